@@ -1,0 +1,18 @@
+"""Skeleton Blobs backend: scene model, fields, collision, deformation, Warp ray casting,
+shading and image output. No bpy: it runs wherever Python, numpy and Warp run."""
+
+from .scene import (BlobObject, Camera, Deformation, MODELS, RenderSettings, Scene, SceneError,
+                    surface_radius_params)
+
+__all__ = ["BlobObject", "Camera", "Deformation", "MODELS", "RenderSettings", "Scene", "SceneError",
+           "surface_radius_params", "Renderer", "RenderResult", "load_scene", "save_scene"]
+
+
+def __getattr__(name):  # keep `import skeleton_blobs.backend` light: Warp loads on first use
+    if name in ("Renderer", "RenderResult"):
+        from . import renderer
+        return getattr(renderer, name)
+    if name in ("load_scene", "save_scene", "scene_from_dict", "scene_to_dict"):
+        from . import sceneio
+        return getattr(sceneio, name)
+    raise AttributeError(name)

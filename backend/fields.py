@@ -1,0 +1,231 @@
+"""SPEC sections 1 to 5 in numpy, float64: fields, collision, compression and deformation.
+
+This is the readable reference of the mathematics. The per-frame preparation uses its
+collision code; the Warp kernels (`kernels.py`) implement the same formulas in float32
+and the tests hold the two together.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+X_MIN = 1e-6  # single layer: x = r / k clamped away from 0 (the field is infinite there)
+
+
+# --- 2.1 dual layer -------------------------------------------------------------------------
+
+def dual_layer_field(r, k, r0, big_r):
+    r = np.asarray(r, np.float64)
+    a = -k * (r0 - big_r) - 2.0
+    b = k * r0 * (r0 - big_r) - big_r + 3.0 * r0
+    rigid = k * (r0 - r) + 1.0
+    deform = (r - big_r) ** 2 * (a * r + b) / (r0 - big_r) ** 3
+    return np.where(r <= r0, rigid, np.where(r <= big_r, deform, 0.0))
+
+
+def dual_layer_inverse(y, k, r0, big_r, iterations=80):
+    """r with f(r) = y on the deformable layer (y <= 1); the support radius for y <= 0."""
+    y = np.asarray(y, np.float64)
+    lo = np.full(np.broadcast(y, r0).shape, 1.0) * r0
+    hi = np.full_like(lo, 1.0) * big_r
+    for _ in range(iterations):
+        mid = 0.5 * (lo + hi)
+        inside = dual_layer_field(mid, k, r0, big_r) > y
+        lo = np.where(inside, mid, lo)
+        hi = np.where(inside, hi, mid)
+    return np.where(y <= 0.0, big_r, np.where(y >= 1.0, r0, hi))
+
+
+# --- 2.2 single layer -----------------------------------------------------------------------
+
+def single_layer_field(r, k):
+    x = np.maximum(np.asarray(r, np.float64) / k, X_MIN)
+    return np.where(x <= 1.0, 1.0 / x - 1.0, 0.0)
+
+
+def single_layer_inverse(y, k):
+    y = np.asarray(y, np.float64)
+    return np.where(y <= 0.0, k, k / (np.maximum(y, 0.0) + 1.0))
+
+
+# --- 4.2 / 4.3 / 4.4 propagation terms ------------------------------------------------------
+
+def dual_propagation(s, k, a0, w):
+    """Gascuel's bulge at signed distance s = r_j - r0_j > 0 outside j (SPEC 4.2)."""
+    s = np.asarray(s, np.float64)
+    first = 4.0 * (w * k - 4.0 * a0) / w**3 * s**3 + 4.0 * (3.0 * a0 - w * k) / w**2 * s**2 + k * s
+    second = 4.0 * a0 * (s - w) ** 2 * (4.0 * s - w) / w**3
+    return np.where(s <= 0.0, 0.0, np.where(s <= 0.5 * w, first, np.where(s <= w, second, 0.0)))
+
+
+def single_propagation(fj, c, m, h, iso):
+    """Angelidis et al.'s term as a function of f_j <= iso (SPEC 4.3, errata of section 7)."""
+    fj = np.asarray(fj, np.float64)
+    big_l = iso - m
+    t = (fj - c) / (m - c)
+    u = (fj - m) / big_l
+    low = h * t * t * (3.0 - 2.0 * t)
+    high = h + (big_l - 3.0 * h) * u * u + (2.0 * h - big_l) * u**3
+    return np.where(fj < c, 0.0, np.where(fj <= m, low, high))
+
+
+def sigma(delta_i, rho_i, kappa):
+    return np.clip(np.asarray(delta_i, np.float64) / (kappa * rho_i), 0.0, 1.0)
+
+
+def scaled_parameters(sig, m, h, iso):
+    """h' and m' of the scaled single layer (SPEC 4.4)."""
+    return sig * h, iso - sig * (iso - m)
+
+
+def propagation_sup(model, par_a, par_b, k_j, iso, m):
+    """sup d_ij of the propagation term (SPEC 6): dual a0 + 2 k_j w / 27, single h' + 4 L' / 27."""
+    if model == "dual_layer":
+        return par_a + 2.0 * k_j * par_b / 27.0
+    return par_a + 4.0 * (iso - par_b) / 27.0
+
+
+# --- 3. closest points ----------------------------------------------------------------------
+
+def _dot(a, b):
+    return np.einsum("...i,...i->...", a, b)
+
+
+def closest_points_segments(p1, q1, p2, q2, eps=1e-18):
+    """Closest points of segments p1q1 and p2q2 (broadcasting over leading axes).
+
+    Robust for parallel, crossing and zero-length segments (Ericson, Real-Time Collision
+    Detection 5.1.9). Returns (c1, c2, s, t).
+    """
+    p1, q1, p2, q2 = (np.asarray(v, np.float64) for v in (p1, q1, p2, q2))
+    d1, d2, r = q1 - p1, q2 - p2, p1 - p2
+    a, e, f = _dot(d1, d1), _dot(d2, d2), _dot(d2, r)
+    c, b = _dot(d1, r), _dot(d1, d2)
+    a_ok, e_ok = a > eps, e > eps
+    denom = a * e - b * b
+    safe_a, safe_e = np.where(a_ok, a, 1.0), np.where(e_ok, e, 1.0)
+    # general case
+    s = np.where(denom > 1e-12 * a * e, np.clip((b * f - c * e) / np.where(denom > 0, denom, 1.0), 0, 1), 0.0)
+    t = (b * s + f) / safe_e
+    s = np.where(t < 0.0, np.clip(-c / safe_a, 0, 1), np.where(t > 1.0, np.clip((b - c) / safe_a, 0, 1), s))
+    t = np.clip(t, 0.0, 1.0)
+    # degenerate cases
+    s = np.where(~e_ok, np.clip(-c / safe_a, 0, 1), s)
+    t = np.where(~e_ok, 0.0, t)
+    s = np.where(~a_ok, 0.0, s)
+    t = np.where(~a_ok, np.where(e_ok, np.clip(f / safe_e, 0, 1), 0.0), t)
+    c1 = p1 + d1 * s[..., None]
+    c2 = p2 + d2 * t[..., None]
+    return c1, c2, s, t
+
+
+def point_segment_distance(p, a, b):
+    p, a, b = (np.asarray(v, np.float64) for v in (p, a, b))
+    ab = b - a
+    den = _dot(ab, ab)
+    t = np.clip(_dot(p - a, ab) / np.where(den > 0, den, 1.0), 0.0, 1.0)
+    return np.linalg.norm(p - (a + ab * t[..., None]), axis=-1)
+
+
+def skeleton_segments(points, cyclic=False):
+    """(n_seg, 3) starts and ends of a skeleton; a point skeleton is one zero-length segment."""
+    pts = np.asarray(points, np.float64)
+    if len(pts) == 1:
+        return pts.copy(), pts.copy()
+    a, b = pts[:-1], pts[1:]
+    if cyclic and len(pts) > 2:
+        a, b = np.vstack([a, pts[-1:]]), np.vstack([b, pts[:1]])
+    return a, b
+
+
+def skeleton_distance(p, seg_a, seg_b):
+    """Distance from points p (n, 3) to the skeleton given by its segments."""
+    p = np.asarray(p, np.float64)
+    d = point_segment_distance(p[:, None, :], seg_a[None], seg_b[None])
+    return d.min(axis=1)
+
+
+def closest_points_skeletons(seg_a_i, seg_b_i, seg_a_j, seg_b_j):
+    """C_i, C_j and D for two skeletons: the minimum over all segment pairs."""
+    c1, c2, _, _ = closest_points_segments(seg_a_i[:, None], seg_b_i[:, None], seg_a_j[None], seg_b_j[None])
+    d = np.linalg.norm(c2 - c1, axis=-1)
+    ii, jj = np.unravel_index(np.argmin(d), d.shape)
+    return c1[ii, jj], c2[ii, jj], float(d[ii, jj])
+
+
+def compressions(model, e, rho_i, rho_j, k_i, k_j):
+    """delta_i, delta_j for overlap e > 0 (SPEC 3.3), each clamped to [0, rho]."""
+    if model == "dual_layer":
+        di, dj = e * k_j / (k_i + k_j), e * k_i / (k_i + k_j)
+    else:
+        di, dj = rho_i * e / (rho_i + rho_j), rho_j * e / (rho_i + rho_j)
+    return np.clip(di, 0.0, rho_i), np.clip(dj, 0.0, rho_j)
+
+
+# --- 4 and 5: brute-force deformed scene (every object, every pair) -------------------------
+
+class ReferenceScene:
+    """Brute-force float64 evaluation of SPEC 3-5 for a validated `Scene` (tests, tools)."""
+
+    def __init__(self, scene):
+        self.scene = scene
+        self.model = scene.model
+        self.dfm = scene.deformation
+        self.params = scene.resolved_params()
+        self.segs = [skeleton_segments(o.points, o.cyclic) for o in scene.objects]
+        n = len(scene.objects)
+        self.delta = np.zeros((n, n))  # delta[i, j]: compression of i by j (0 if no collision)
+        self.collides = np.zeros((n, n), bool)
+        for i in range(n):
+            for j in range(i + 1, n):
+                pi, pj = self.params[i], self.params[j]
+                _, _, dist = closest_points_skeletons(*self.segs[i], *self.segs[j])
+                e = pi["rho"] + pj["rho"] - dist
+                if e > 0:
+                    di, dj = compressions(self.model, e, pi["rho"], pj["rho"], pi["k"], pj["k"])
+                    self.delta[i, j], self.delta[j, i] = di, dj
+                    self.collides[i, j] = self.collides[j, i] = True
+
+    def field(self, i, r):
+        p = self.params[i]
+        if self.model == "dual_layer":
+            return dual_layer_field(r, p["k"], p["r0"], p["R"])
+        return single_layer_field(r, p["k"])
+
+    def term(self, i, j, fj, rj):
+        """d_ij at points where f_j = fj (r_j = rj)."""
+        iso = 1.0 if self.model == "dual_layer" else self.dfm.iso
+        inter = iso - fj
+        pi, pj = self.params[i], self.params[j]
+        if self.model == "dual_layer":
+            w = self.dfm.w if self.dfm.w is not None else 2.0 * pi["r0"]
+            a0 = self.dfm.a * pi["k"] * self.delta[i, j]
+            prop = dual_propagation(rj - pj["r0"], pj["k"], a0, w)
+        else:
+            h, m = self.dfm.h, self.dfm.m
+            if self.model == "single_layer_scaled":
+                h, m = scaled_parameters(sigma(self.delta[i, j], pi["rho"], self.dfm.kappa), m, h, self.dfm.iso)
+            prop = single_propagation(fj, self.dfm.c, m, h, self.dfm.iso)
+        return np.where(fj > iso, inter, prop)
+
+    def iso(self):
+        return 1.0 if self.model == "dual_layer" else self.dfm.iso
+
+    def g(self, i, points):
+        """Deformed field g_i at points (n, 3)."""
+        r = [skeleton_distance(points, *s) for s in self.segs]
+        fi = self.field(i, r[i])
+        total = fi.copy()
+        for j in np.nonzero(self.collides[i])[0]:
+            total += self.term(i, j, self.field(j, r[j]), r[j])
+        return np.where(fi > 0.0, total, 0.0)
+
+    def evaluate(self, points):
+        """G(p) = max_i (g_i - iso) and the owning object index (-1 where no object)."""
+        points = np.asarray(points, np.float64).reshape(-1, 3)
+        n = len(self.scene.objects)
+        if n == 0:
+            return np.full(len(points), -self.iso()), np.full(len(points), -1)
+        gs = np.stack([self.g(i, points) for i in range(n)])
+        owner = np.argmax(gs, axis=0)
+        return gs[owner, np.arange(len(points))] - self.iso(), owner

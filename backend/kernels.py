@@ -1,0 +1,404 @@
+"""Warp kernels: fields, deformation, marching points, shading (SPEC sections 2-6).
+
+One fused launch per frame computes every output. Each thread is one pixel: it casts
+`samples` rays (sample 0 at the pixel centre, the rest jittered), marches each with SPEC 6's
+fixed-step lattice t_k = t_start + k dt, refines the first outside->inside bracket by
+bisection and shades the hit.
+
+The fast path samples the *same* lattice as fixed-step marching, so it finds the same first
+hit; it only skips lattice points that are provably outside: points in grid cells no object
+bound reaches, and points closer than the bound of every object in their cell
+(distance-to-bound skipping, clipped to the cell).
+"""
+
+import warp as wp
+
+wp.set_module_options({"enable_backward": False})  # no gradients needed: half the compile time
+
+FAR = wp.constant(1.0e10)  # background depth, as Blender's Depth pass
+NO_HIT = wp.constant(-1.0e30)
+
+
+@wp.struct
+class SceneData:
+    model: int  # 0 dual layer, 1 single layer, 2 scaled single layer
+    iso: float
+    c: float
+    dt: float
+    tol: float
+    seg_a: wp.array(dtype=wp.vec3)
+    seg_b: wp.array(dtype=wp.vec3)
+    obj_seg: wp.array(dtype=wp.vec2i)  # first segment, count
+    obj_par: wp.array(dtype=wp.vec4)  # k, r0, support radius, rho
+    obj_bound: wp.array(dtype=float)  # rho+
+    obj_color: wp.array(dtype=wp.vec3)
+    obj_nbr: wp.array(dtype=wp.vec2i)  # first neighbour entry, count
+    nbr_obj: wp.array(dtype=int)
+    nbr_par: wp.array(dtype=wp.vec2)  # dual: a0, w; single layers: h', m'
+    grid_origin: wp.vec3
+    inv_cell: float
+    cell: float
+    grid_dims: wp.vec3i
+    grid_hi: wp.vec3
+    cell_start: wp.array(dtype=int)
+    cell_items: wp.array(dtype=int)
+
+
+@wp.struct
+class CameraData:
+    inv_proj: wp.mat44
+    inv_view: wp.mat44
+    is_ortho: int
+    clip_start: float
+    clip_end: float
+    width: int
+    height: int
+
+
+# --- distances ------------------------------------------------------------------------------
+
+@wp.func
+def segment_dist2(p: wp.vec3, a: wp.vec3, b: wp.vec3):
+    ab = b - a
+    den = wp.dot(ab, ab)
+    t = float(0.0)
+    if den > 0.0:
+        t = wp.clamp(wp.dot(p - a, ab) / den, 0.0, 1.0)
+    q = p - (a + ab * t)
+    return wp.dot(q, q)
+
+
+@wp.func
+def skeleton_dist(sd: SceneData, i: int, p: wp.vec3):
+    rng = sd.obj_seg[i]
+    d2 = float(1.0e30)
+    for s in range(rng[0], rng[0] + rng[1]):
+        d2 = wp.min(d2, segment_dist2(p, sd.seg_a[s], sd.seg_b[s]))
+    return wp.sqrt(d2)
+
+
+# --- SPEC 2: fields -------------------------------------------------------------------------
+
+@wp.func
+def field(model: int, r: float, par: wp.vec4):
+    k = par[0]
+    if model == 0:
+        r0 = par[1]
+        big_r = par[2]
+        if r <= r0:
+            return k * (r0 - r) + 1.0
+        if r <= big_r:
+            q = r0 - big_r
+            a = -k * q - 2.0
+            b = k * r0 * q - big_r + 3.0 * r0
+            return (r - big_r) * (r - big_r) * (a * r + b) / (q * q * q)
+        return 0.0
+    x = wp.max(r / k, 1.0e-6)
+    if x <= 1.0:
+        return 1.0 / x - 1.0
+    return 0.0
+
+
+# --- SPEC 4: deformation terms --------------------------------------------------------------
+
+@wp.func
+def deformation_term(model: int, iso: float, c: float, fj: float, rj: float, par_j: wp.vec4, npar: wp.vec2):
+    """d_ij at a point where j's field is fj (distance rj); npar are the pair's parameters."""
+    if fj > iso:
+        return iso - fj  # 4.1 interpenetration zone
+    if model == 0:  # 4.2 Gascuel
+        s = rj - par_j[1]
+        k = par_j[0]
+        a0 = npar[0]
+        w = npar[1]
+        if s <= 0.0 or s > w:
+            return 0.0
+        if s <= 0.5 * w:
+            w2 = w * w
+            return 4.0 * (w * k - 4.0 * a0) / (w2 * w) * s * s * s + 4.0 * (3.0 * a0 - w * k) / w2 * s * s + k * s
+        sw = s - w
+        return 4.0 * a0 * sw * sw * (4.0 * s - w) / (w * w * w)
+    h = npar[0]  # 4.3 / 4.4 (h', m' already scaled)
+    m = npar[1]
+    if fj < c:
+        return 0.0
+    if fj <= m:
+        t = (fj - c) / (m - c)
+        return h * t * t * (3.0 - 2.0 * t)
+    big_l = iso - m
+    u = (fj - m) / big_l
+    return h + (big_l - 3.0 * h) * u * u + (2.0 * h - big_l) * u * u * u
+
+
+@wp.func
+def deformed_field(sd: SceneData, i: int, p: wp.vec3, ri: float):
+    """g_i(p) given r_i(p) (SPEC 4): f_i plus the terms of colliding objects where f_i > 0."""
+    fi = field(sd.model, ri, sd.obj_par[i])
+    if fi <= 0.0:
+        return 0.0
+    total = fi
+    nb = sd.obj_nbr[i]
+    for e in range(nb[0], nb[0] + nb[1]):
+        j = sd.nbr_obj[e]
+        par_j = sd.obj_par[j]
+        rj = skeleton_dist(sd, j, p)
+        fj = field(sd.model, rj, par_j)
+        total += deformation_term(sd.model, sd.iso, sd.c, fj, rj, par_j, sd.nbr_par[e])
+    return total
+
+
+# --- SPEC 5: the scene, through the acceleration grid ---------------------------------------
+
+@wp.func
+def cell_coords(sd: SceneData, p: wp.vec3):
+    q = (p - sd.grid_origin) * sd.inv_cell
+    return wp.vec3i(int(wp.floor(q[0])), int(wp.floor(q[1])), int(wp.floor(q[2])))
+
+
+@wp.func
+def cell_id(sd: SceneData, c: wp.vec3i):
+    dims = sd.grid_dims
+    if c[0] < 0 or c[1] < 0 or c[2] < 0 or c[0] >= dims[0] or c[1] >= dims[1] or c[2] >= dims[2]:
+        return -1
+    return c[0] + dims[0] * (c[1] + dims[1] * c[2])
+
+
+@wp.func
+def eval_cell(sd: SceneData, cell: int, p: wp.vec3):
+    """(G, owner, margin) over the objects listed in `cell`.
+
+    Objects whose bound rho+ does not reach p cannot be inside (g_i < iso) and are not
+    evaluated; `margin` is the smallest distance from p to such a bound. G is NO_HIT when no
+    object's bound reaches p.
+    """
+    best = float(NO_HIT)
+    owner = int(-1)
+    margin = float(1.0e30)
+    for q in range(sd.cell_start[cell], sd.cell_start[cell + 1]):
+        i = sd.cell_items[q]
+        ri = skeleton_dist(sd, i, p)
+        b = sd.obj_bound[i]
+        if ri < b:
+            gi = deformed_field(sd, i, p, ri) - sd.iso
+            if gi > best:
+                best = gi
+                owner = i
+        else:
+            margin = wp.min(margin, ri - b)
+    return best, owner, margin
+
+
+@wp.func
+def eval_scene(sd: SceneData, p: wp.vec3):
+    """G(p) and its owner anywhere in space."""
+    cell = cell_id(sd, cell_coords(sd, p))
+    if cell < 0:
+        return float(NO_HIT), int(-1)
+    g, owner, margin = eval_cell(sd, cell, p)
+    return g, owner
+
+
+@wp.func
+def ray_box(o: wp.vec3, d: wp.vec3, lo: wp.vec3, hi: wp.vec3):
+    t0 = float(-1.0e30)
+    t1 = float(1.0e30)
+    for a in range(3):
+        if wp.abs(d[a]) < 1.0e-20:
+            if o[a] < lo[a] or o[a] > hi[a]:
+                t0 = 1.0e30
+                t1 = -1.0e30
+        else:
+            inv = 1.0 / d[a]
+            ta = (lo[a] - o[a]) * inv
+            tb = (hi[a] - o[a]) * inv
+            t0 = wp.max(t0, wp.min(ta, tb))
+            t1 = wp.min(t1, wp.max(ta, tb))
+    return t0, t1
+
+
+@wp.func
+def cell_exit(sd: SceneData, c: wp.vec3i, o: wp.vec3, d: wp.vec3):
+    lo = sd.grid_origin + wp.vec3(float(c[0]), float(c[1]), float(c[2])) * sd.cell
+    t = float(1.0e30)
+    for a in range(3):
+        if d[a] > 1.0e-20:
+            t = wp.min(t, (lo[a] + sd.cell - o[a]) / d[a])
+        elif d[a] < -1.0e-20:
+            t = wp.min(t, (lo[a] - o[a]) / d[a])
+    return t
+
+
+@wp.func
+def next_lattice(t_start: float, dt: float, t: float, k: int):
+    """First lattice index whose t_k >= t (a little conservative), and at least k + 1."""
+    return wp.max(k + 1, int(wp.ceil((t - t_start) / dt - 1.0e-3)))
+
+
+@wp.func
+def bisect(sd: SceneData, o: wp.vec3, d: wp.vec3, lo_t: float, hi_t: float, owner_hi: int):
+    lo = lo_t
+    hi = hi_t
+    owner = owner_hi
+    while hi - lo > sd.tol:
+        mid = 0.5 * (lo + hi)
+        g, om = eval_scene(sd, o + d * mid)
+        if g > 0.0:
+            hi = mid
+            owner = om
+        else:
+            lo = mid
+    return 0.5 * (lo + hi), owner
+
+
+@wp.func
+def trace(sd: SceneData, o: wp.vec3, d: wp.vec3, t_start: float, t_end: float):
+    """First hit (t, owner) of the ray on [t_start, t_end]; owner -1 for no hit."""
+    tb0, tb1 = ray_box(o, d, sd.grid_origin, sd.grid_hi)
+    ta = wp.max(t_start, tb0)
+    tz = wp.min(t_end, tb1)
+    if ta > tz or sd.cell_items.shape[0] == 0:
+        return float(0.0), int(-1)
+    dt = sd.dt
+    k = wp.max(int(wp.ceil((ta - t_start) / dt)), 0)
+    k_end = int(wp.floor((tz - t_start) / dt))
+    while k <= k_end:
+        t = t_start + float(k) * dt
+        p = o + d * t
+        c = cell_coords(sd, p)
+        cell = cell_id(sd, c)
+        if cell < 0:
+            k += 1
+            continue
+        if sd.cell_start[cell] == sd.cell_start[cell + 1]:
+            k = next_lattice(t_start, dt, cell_exit(sd, c, o, d), k)
+            continue
+        g, owner, margin = eval_cell(sd, cell, p)
+        if g > 0.0:
+            if k == 0:
+                return t, owner  # the ray starts inside
+            return bisect(sd, o, d, t - dt, t, owner)
+        if g == NO_HIT:
+            k = next_lattice(t_start, dt, wp.min(t + margin, cell_exit(sd, c, o, d)), k)
+        else:
+            k += 1
+    return float(0.0), int(-1)
+
+
+# --- normals and shading --------------------------------------------------------------------
+
+@wp.func
+def owner_field(sd: SceneData, i: int, p: wp.vec3):
+    return deformed_field(sd, i, p, skeleton_dist(sd, i, p))
+
+
+@wp.func
+def surface_normal(sd: SceneData, i: int, p: wp.vec3):
+    """Outward unit normal: minus the normalised gradient of the owner's g_i (central differences)."""
+    h = wp.max(sd.obj_par[i][3] * 1.0e-3, sd.tol * 4.0)
+    gx = owner_field(sd, i, p + wp.vec3(h, 0.0, 0.0)) - owner_field(sd, i, p - wp.vec3(h, 0.0, 0.0))
+    gy = owner_field(sd, i, p + wp.vec3(0.0, h, 0.0)) - owner_field(sd, i, p - wp.vec3(0.0, h, 0.0))
+    gz = owner_field(sd, i, p + wp.vec3(0.0, 0.0, h)) - owner_field(sd, i, p - wp.vec3(0.0, 0.0, h))
+    g = wp.vec3(gx, gy, gz)
+    n = wp.length(g)
+    if n < 1.0e-20:
+        return wp.vec3(0.0, 0.0, 0.0)
+    return -g / n
+
+
+@wp.func
+def shade(n: wp.vec3, v: wp.vec3, albedo: wp.vec3, inv_view: wp.mat44):
+    """Key and fill light fixed to the camera, an ambient term and a soft highlight (linear)."""
+    key = wp.normalize(wp.transform_vector(inv_view, wp.vec3(-0.45, 0.55, 0.7)))
+    fill = wp.normalize(wp.transform_vector(inv_view, wp.vec3(0.65, -0.25, 0.45)))
+    nk = wp.max(wp.dot(n, key), 0.0)
+    nf = wp.max(wp.dot(n, fill), 0.0)
+    half = wp.normalize(key + v)
+    spec = 0.22 * wp.pow(wp.max(wp.dot(n, half), 0.0), 48.0)
+    light = 0.16 + 0.82 * nk + 0.28 * nf
+    return albedo * light + wp.vec3(spec, spec, spec)
+
+
+# --- camera ---------------------------------------------------------------------------------
+
+@wp.func
+def camera_ray(cam: CameraData, x: float, y: float):
+    """World ray through image point (x, y) (pixels, rows from the top): o, d, t0, t1, cos."""
+    ndc_x = 2.0 * x / float(cam.width) - 1.0
+    ndc_y = 1.0 - 2.0 * y / float(cam.height)
+    q = cam.inv_proj * wp.vec4(ndc_x, ndc_y, -1.0, 1.0)
+    qv = wp.vec3(q[0], q[1], q[2]) / q[3]
+    ov = wp.vec3(0.0, 0.0, 0.0)
+    dv = wp.vec3(0.0, 0.0, -1.0)
+    if cam.is_ortho != 0:
+        ov = wp.vec3(qv[0], qv[1], 0.0)
+    else:
+        dv = wp.normalize(qv)
+    cosv = -dv[2]
+    o = wp.transform_point(cam.inv_view, ov)
+    d = wp.normalize(wp.transform_vector(cam.inv_view, dv))
+    return o, d, cam.clip_start / cosv, cam.clip_end / cosv, cosv
+
+
+# --- the fused frame kernel -----------------------------------------------------------------
+
+@wp.kernel
+def render_kernel(
+    sd: SceneData,
+    cam: CameraData,
+    samples: int,
+    seed: int,
+    first_pixel: int,
+    rgba: wp.array(dtype=wp.vec4),
+    depth: wp.array(dtype=float),
+    normal: wp.array(dtype=wp.vec3),
+    object_id: wp.array(dtype=int),
+):
+    idx = first_pixel + wp.tid()
+    if idx >= cam.width * cam.height:
+        return
+    px = idx % cam.width
+    py = idx / cam.width
+    state = wp.rand_init(seed, idx)
+    rx = wp.randf(state)
+    ry = wp.randf(state)
+    color = wp.vec3(0.0, 0.0, 0.0)
+    cover = float(0.0)
+    depth[idx] = FAR
+    normal[idx] = wp.vec3(0.0, 0.0, 0.0)
+    object_id[idx] = 0
+    for s in range(samples):
+        jx = float(0.5)
+        jy = float(0.5)
+        if s > 0:  # R2 low-discrepancy points, rotated per pixel (Cranley-Patterson)
+            jx = wp.mod(rx + float(s) * 0.7548776662, 1.0)
+            jy = wp.mod(ry + float(s) * 0.5698402910, 1.0)
+        o, d, t0, t1, cosv = camera_ray(cam, float(px) + jx, float(py) + jy)
+        t, owner = trace(sd, o, d, t0, t1)
+        if owner >= 0:
+            p = o + d * t
+            n = surface_normal(sd, owner, p)
+            color += shade(n, -d, sd.obj_color[owner], cam.inv_view)
+            cover += 1.0
+            if s == 0:
+                depth[idx] = t * cosv
+                normal[idx] = n
+                object_id[idx] = owner + 1
+    inv = 1.0 / float(samples)
+    rgba[idx] = wp.vec4(color[0] * inv, color[1] * inv, color[2] * inv, cover * inv)
+
+
+@wp.kernel
+def field_kernel(sd: SceneData, points: wp.array(dtype=wp.vec3), g_out: wp.array(dtype=float),
+                 owner_out: wp.array(dtype=int)):
+    """G and its owner at arbitrary points (tests and tools)."""
+    tid = wp.tid()
+    g, owner = eval_scene(sd, points[tid])
+    g_out[tid] = g
+    owner_out[tid] = owner
+
+
+@wp.kernel
+def object_field_kernel(sd: SceneData, obj: int, points: wp.array(dtype=wp.vec3), g_out: wp.array(dtype=float)):
+    """g_obj (deformed field of one object) at arbitrary points."""
+    tid = wp.tid()
+    g_out[tid] = owner_field(sd, obj, points[tid])

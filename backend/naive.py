@@ -1,0 +1,113 @@
+"""The naive reference: the paper's algorithm ported literally (benchmark and tests).
+
+Fixed-step marching from clip_start to clip_end with SPEC 6's dt and tol; at every sample
+every object is evaluated and, for each, every other object through a dense pair table
+(collision flag and pair parameters). No bounds, no grid, no skipping. Outputs depth and
+owner only: the benchmark compares coverage, ownership and depth.
+"""
+
+import numpy as np
+import warp as wp
+
+from .kernels import CameraData, camera_ray, deformation_term, field, segment_dist2
+
+wp.set_module_options({"enable_backward": False})
+
+
+@wp.struct
+class NaiveData:
+    n: int
+    model: int
+    iso: float
+    c: float
+    dt: float
+    tol: float
+    seg_a: wp.array(dtype=wp.vec3)
+    seg_b: wp.array(dtype=wp.vec3)
+    obj_seg: wp.array(dtype=wp.vec2i)
+    obj_par: wp.array(dtype=wp.vec4)
+    pair: wp.array(dtype=wp.vec3)  # [i * n + j]: collides (1/0), pair parameters
+
+
+@wp.func
+def naive_dist(nd: NaiveData, i: int, p: wp.vec3):
+    rng = nd.obj_seg[i]
+    d2 = float(1.0e30)
+    for s in range(rng[0], rng[0] + rng[1]):
+        d2 = wp.min(d2, segment_dist2(p, nd.seg_a[s], nd.seg_b[s]))
+    return wp.sqrt(d2)
+
+
+@wp.func
+def naive_eval(nd: NaiveData, p: wp.vec3):
+    best = float(-1.0e30)
+    owner = int(-1)
+    for i in range(nd.n):
+        ri = naive_dist(nd, i, p)
+        fi = field(nd.model, ri, nd.obj_par[i])
+        gi = float(0.0)
+        if fi > 0.0:
+            gi = fi
+            for j in range(nd.n):
+                e = nd.pair[i * nd.n + j]
+                if j != i and e[0] > 0.0:
+                    rj = naive_dist(nd, j, p)
+                    par_j = nd.obj_par[j]
+                    fj = field(nd.model, rj, par_j)
+                    gi += deformation_term(nd.model, nd.iso, nd.c, fj, rj, par_j, wp.vec2(e[1], e[2]))
+        if gi - nd.iso > best:
+            best = gi - nd.iso
+            owner = i
+    return best, owner
+
+
+@wp.kernel
+def naive_kernel(nd: NaiveData, cam: CameraData, depth: wp.array(dtype=float), object_id: wp.array(dtype=int)):
+    idx = wp.tid()
+    px = idx % cam.width
+    py = idx / cam.width
+    o, d, t0, t1, cosv = camera_ray(cam, float(px) + 0.5, float(py) + 0.5)
+    depth[idx] = 1.0e10
+    object_id[idx] = 0
+    k_end = int(wp.floor((t1 - t0) / nd.dt))
+    for k in range(k_end + 1):
+        t = t0 + float(k) * nd.dt
+        g, owner = naive_eval(nd, o + d * t)
+        if g > 0.0:
+            th = t
+            if k > 0:
+                lo = t - nd.dt
+                hi = t
+                while hi - lo > nd.tol:
+                    mid = 0.5 * (lo + hi)
+                    gm, om = naive_eval(nd, o + d * mid)
+                    if gm > 0.0:
+                        hi = mid
+                        owner = om
+                    else:
+                        lo = mid
+                th = 0.5 * (lo + hi)
+            depth[idx] = th * cosv
+            object_id[idx] = owner + 1
+            return
+
+
+def naive_data(frame, device):
+    """NaiveData from a prepared Frame: the same objects and pair parameters, densely."""
+    n = frame.num_objects
+    nd = NaiveData()
+    nd.n = n
+    nd.model, nd.iso, nd.c, nd.dt, nd.tol = frame.model, frame.iso, frame.c, frame.dt, frame.tol
+    table = np.zeros((max(n, 1) * max(n, 1), 3), np.float32)
+    for i in range(n):
+        first, count = frame.obj_nbr[i]
+        for e in range(first, first + count):
+            j = frame.nbr_obj[e]
+            table[i * n + j] = (1.0, *frame.nbr_par[e])
+    pad = lambda a, w: a if len(a) else np.zeros((1, w), a.dtype)  # noqa: E731
+    nd.seg_a = wp.array(pad(frame.seg_a, 3), dtype=wp.vec3, device=device)
+    nd.seg_b = wp.array(pad(frame.seg_b, 3), dtype=wp.vec3, device=device)
+    nd.obj_seg = wp.array(pad(frame.obj_seg, 2), dtype=wp.vec2i, device=device)
+    nd.obj_par = wp.array(pad(frame.obj_par, 4), dtype=wp.vec4, device=device)
+    nd.pair = wp.array(table, dtype=wp.vec3, device=device)
+    return nd

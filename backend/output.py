@@ -1,0 +1,64 @@
+"""Result arrays -> files. Every file is written to a temporary name and renamed, so an
+existing output is never replaced by a failed or partial write."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .sceneio import atomic_write
+
+EXR_CHANNELS = ("R", "G", "B", "A", "Z", "N.X", "N.Y", "N.Z", "ID")
+
+
+def exr_channels(result) -> dict:
+    """float32 planes (rows top to bottom) under the EXR channel names."""
+    f = np.float32
+    return {
+        "R": result.rgba[..., 0].astype(f), "G": result.rgba[..., 1].astype(f),
+        "B": result.rgba[..., 2].astype(f), "A": result.rgba[..., 3].astype(f),
+        "Z": result.depth.astype(f),
+        "N.X": result.normal[..., 0].astype(f), "N.Y": result.normal[..., 1].astype(f),
+        "N.Z": result.normal[..., 2].astype(f),
+        "ID": result.object_id.astype(f),
+    }
+
+
+def write_exr(result, path: str) -> None:
+    import OpenEXR
+
+    channels = {k: np.ascontiguousarray(v) for k, v in exr_channels(result).items()}
+    header = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage}
+
+    def write(tmp):
+        with OpenEXR.File(header, channels) as f:
+            f.write(tmp)
+
+    atomic_write(path, write)
+
+
+def read_exr(path: str) -> dict:
+    """Channel name -> (H, W) float32 array."""
+    import OpenEXR
+
+    with OpenEXR.File(path, separate_channels=True) as f:
+        return {name: np.array(ch.pixels) for name, ch in f.channels().items()}
+
+
+def linear_to_srgb(x: np.ndarray) -> np.ndarray:
+    x = np.clip(x, 0.0, 1.0)
+    return np.where(x <= 0.0031308, 12.92 * x, 1.055 * np.power(x, 1.0 / 2.4) - 0.055)
+
+
+def display_rgba8(rgba: np.ndarray) -> np.ndarray:
+    """Premultiplied scene-linear RGBA -> straight-alpha sRGB 8-bit (display referred)."""
+    alpha = rgba[..., 3:4]
+    straight = np.where(alpha > 1e-6, rgba[..., :3] / np.maximum(alpha, 1e-6), 0.0)
+    out = np.concatenate([linear_to_srgb(straight), np.clip(alpha, 0, 1)], axis=-1)
+    return (out * 255.0 + 0.5).astype(np.uint8)
+
+
+def write_png(result, path: str) -> None:
+    from PIL import Image
+
+    image = Image.fromarray(display_rgba8(result.rgba), mode="RGBA")
+    atomic_write(path, lambda tmp: image.save(tmp, format="PNG"))

@@ -1,0 +1,226 @@
+"""Per-frame preparation: a validated `Scene` -> flat arrays the kernels read (`Frame`).
+
+- skeletons as flat segment arrays (a point is one zero-length segment);
+- collision detection (SPEC 3): a uniform-grid broad phase on the skeletons' boxes grown by
+  rho, then exact closest points between every segment pair of each candidate pair;
+- per-object neighbour lists of colliding objects with the deformation parameters of the
+  pair (dual: a0 and w; single layers: h' and m');
+- the bound radius rho_i+ = f_i^-1(iso - B_i) of every object (SPEC 6);
+- an acceleration grid: for each cell, the objects whose rho+ capsules overlap it. Every
+  point outside all listed objects' bounds is provably outside the scene, which lets the
+  marcher skip lattice samples without changing the first hit.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import fields
+from .scene import Scene
+
+MODEL_IDS = {"dual_layer": 0, "single_layer": 1, "single_layer_scaled": 2}
+MAX_GRID_CELLS = 1 << 21
+MAX_GRID_ENTRIES = 1 << 24
+
+
+@dataclass
+class Frame:
+    model: int
+    iso: float
+    c: float
+    dt: float
+    tol: float
+    seg_a: np.ndarray  # (S, 3) float32
+    seg_b: np.ndarray
+    obj_seg: np.ndarray  # (N, 2) int32: first segment, count
+    obj_par: np.ndarray  # (N, 4) float32: k, r0, support radius, rho
+    obj_bound: np.ndarray  # (N,) float32: rho+
+    obj_color: np.ndarray  # (N, 3) float32
+    obj_nbr: np.ndarray  # (N, 2) int32: first neighbour entry, count
+    nbr_obj: np.ndarray  # (M,) int32
+    nbr_par: np.ndarray  # (M, 2) float32
+    pairs: np.ndarray  # (P, 2) int32 colliding pairs i < j
+    pair_delta: np.ndarray  # (P, 2) compressions delta_i, delta_j
+    grid_origin: np.ndarray  # (3,)
+    grid_cell: float
+    grid_dims: np.ndarray  # (3,) int32
+    cell_start: np.ndarray  # (C + 1,) int32
+    cell_items: np.ndarray  # (K,) int32
+    bounds_lo: np.ndarray
+    bounds_hi: np.ndarray
+
+    @property
+    def num_objects(self) -> int:
+        return len(self.obj_seg)
+
+
+def _bin_boxes(lo, hi, origin, cell, dims):
+    """(cell index, box index) for every grid cell each box overlaps."""
+    i0 = np.clip(np.floor((lo - origin) / cell).astype(np.int64), 0, dims - 1)
+    i1 = np.clip(np.floor((hi - origin) / cell).astype(np.int64), 0, dims - 1)
+    span = i1 - i0 + 1
+    counts = span.prod(axis=1)
+    total = int(counts.sum())
+    box = np.repeat(np.arange(len(lo)), counts)
+    local = np.arange(total) - np.repeat(np.cumsum(counts) - counts, counts)
+    sx, sy = span[box, 0], span[box, 1]
+    ix = i0[box, 0] + local % sx
+    iy = i0[box, 1] + (local // sx) % sy
+    iz = i0[box, 2] + local // (sx * sy)
+    return ix + dims[0] * (iy + dims[1] * iz), box
+
+
+def _grid_for(lo, hi, cell_hint):
+    """Origin, cell size and dims covering [min lo, max hi] with cells about `cell_hint` wide."""
+    glo, ghi = lo.min(axis=0), hi.max(axis=0)
+    extent = np.maximum(ghi - glo, 1e-6)
+    cell = max(float(cell_hint), float(extent.max()) / 1024.0)
+    while True:
+        dims = np.maximum(np.ceil(extent / cell).astype(np.int64), 1)
+        if dims.prod() <= MAX_GRID_CELLS:
+            spans = np.floor((hi - glo) / cell) - np.floor((lo - glo) / cell) + 1
+            if spans.prod(axis=1).sum() <= MAX_GRID_ENTRIES:
+                return glo, cell, dims
+        cell *= 1.25
+
+
+def candidate_pairs(lo, hi, owner):
+    """Pairs (i < j) of owners whose boxes overlap, from boxes lo/hi (n, 3) owned by `owner`."""
+    n = len(lo)
+    if n < 2:
+        return np.zeros((0, 2), np.int64)
+    size = np.median((hi - lo).max(axis=1))
+    origin, cell, dims = _grid_for(lo, hi, max(size, 1e-6))
+    cells, box = _bin_boxes(lo, hi, origin, cell, dims)
+    order = np.lexsort((box, cells))
+    cells, box = cells[order], box[order]
+    found = []
+    start = 0
+    # pair entries k and k + d within each cell (group sizes are small)
+    for d in range(1, len(cells)):
+        same = cells[d:] == cells[:-d]
+        if not same.any():
+            break
+        a, b = box[:-d][same], box[d:][same]
+        found.append(np.stack([a, b], axis=1))
+        start += 1
+    if not found:
+        return np.zeros((0, 2), np.int64)
+    bp = np.concatenate(found)
+    a, b = owner[bp[:, 0]], owner[bp[:, 1]]
+    keep = a != b
+    a, b = np.minimum(a[keep], b[keep]), np.maximum(a[keep], b[keep])
+    # exact box test on the owners' boxes happens in the narrow phase; dedupe here
+    key = np.unique(a.astype(np.int64) * n + b)
+    return np.stack([key // n, key % n], axis=1)
+
+
+def _narrow_phase(pairs, seg_a, seg_b, obj_seg):
+    """Distance D between the skeletons of each candidate pair (min over segment pairs)."""
+    if len(pairs) == 0:
+        return np.zeros(0)
+    ni, nj = obj_seg[pairs[:, 0], 1], obj_seg[pairs[:, 1], 1]
+    counts = ni * nj
+    pidx = np.repeat(np.arange(len(pairs)), counts)
+    local = np.arange(counts.sum()) - np.repeat(np.cumsum(counts) - counts, counts)
+    si = obj_seg[pairs[pidx, 0], 0] + local // nj[pidx]
+    sj = obj_seg[pairs[pidx, 1], 0] + local % nj[pidx]
+    c1, c2, _, _ = fields.closest_points_segments(seg_a[si], seg_b[si], seg_a[sj], seg_b[sj])
+    d = np.linalg.norm(c2 - c1, axis=-1)
+    return np.minimum.reduceat(d, np.cumsum(counts) - counts)
+
+
+def prepare(scene: Scene) -> Frame:
+    """Build the kernel inputs for one frame of a validated scene."""
+    model = scene.model
+    dfm = scene.deformation
+    iso = 1.0 if model == "dual_layer" else dfm.iso
+    params = scene.resolved_params()
+    n = len(scene.objects)
+
+    seg_list = [fields.skeleton_segments(o.points, o.cyclic) for o in scene.objects]
+    counts = np.array([len(s[0]) for s in seg_list], np.int64)
+    starts = np.cumsum(counts) - counts
+    seg_a = np.concatenate([s[0] for s in seg_list]) if n else np.zeros((0, 3))
+    seg_b = np.concatenate([s[1] for s in seg_list]) if n else np.zeros((0, 3))
+    obj_seg = np.stack([starts, counts], axis=1) if n else np.zeros((0, 2), np.int64)
+    seg_owner = np.repeat(np.arange(n), counts)
+
+    k = np.array([p["k"] for p in params])
+    r0 = np.array([p["r0"] for p in params])
+    support = np.array([p["support"] for p in params])
+    rho = np.array([p["rho"] for p in params])
+
+    # --- collision detection (SPEC 3) ---
+    seg_lo, seg_hi = np.minimum(seg_a, seg_b), np.maximum(seg_a, seg_b)
+    grow = rho[seg_owner][:, None] if n else np.zeros((0, 1))
+    cand = candidate_pairs(seg_lo - grow, seg_hi + grow, seg_owner)
+    dist = _narrow_phase(cand, seg_a, seg_b, obj_seg)
+    e = rho[cand[:, 0]] + rho[cand[:, 1]] - dist if len(cand) else np.zeros(0)
+    hit = e > 0
+    pairs, e = cand[hit], e[hit]
+    i, j = pairs[:, 0], pairs[:, 1]
+    di, dj = fields.compressions(model, e, rho[i], rho[j], k[i], k[j])
+
+    # --- neighbour entries: (owner, other, compression of owner) in both directions ---
+    own = np.concatenate([i, j])
+    oth = np.concatenate([j, i])
+    dlt = np.concatenate([di, dj])
+    if model == "dual_layer":
+        w = np.full(len(own), dfm.w) if dfm.w is not None else 2.0 * r0[own]
+        par_a, par_b = dfm.a * k[own] * dlt, w
+    elif model == "single_layer":
+        par_a, par_b = np.full(len(own), dfm.h), np.full(len(own), dfm.m)
+    else:
+        par_a, par_b = fields.scaled_parameters(fields.sigma(dlt, rho[own], dfm.kappa), dfm.m, dfm.h, dfm.iso)
+    sup = fields.propagation_sup(model, par_a, par_b, k[oth], iso, par_b)
+    order = np.lexsort((oth, own))
+    own, oth, par_a, par_b, sup = own[order], oth[order], par_a[order], par_b[order], sup[order]
+    nbr_count = np.bincount(own, minlength=n)
+    obj_nbr = np.stack([np.cumsum(nbr_count) - nbr_count, nbr_count], axis=1) if n else np.zeros((0, 2))
+    bsum = np.bincount(own, weights=sup, minlength=n)
+
+    # --- bound radius rho_i+ (SPEC 6) ---
+    if model == "dual_layer":
+        bound = fields.dual_layer_inverse(iso - bsum, k, r0, support) if n else np.zeros(0)
+    else:
+        bound = fields.single_layer_inverse(iso - bsum, k)
+    bound = np.minimum(bound * (1.0 + 1e-5) + 1e-6 * rho, support) if n else bound
+
+    # --- marching step and tolerance (SPEC 6) ---
+    rmin = float(rho.min()) if n else 1.0
+    dt = scene.render.step if scene.render.step is not None else rmin / 8.0
+    tol = scene.render.tol if scene.render.tol is not None else rmin * 1e-4
+
+    # --- acceleration grid over rho+ capsules ---
+    if n:
+        gb = bound[seg_owner][:, None]
+        blo, bhi = seg_lo - gb, seg_hi + gb
+        cell_hint = 2.0 * float(np.median(bound))
+        origin, cell, dims = _grid_for(blo, bhi, cell_hint)
+        cells, box = _bin_boxes(blo, bhi, origin, cell, dims)
+        key = np.unique(cells * n + seg_owner[box])
+        cells, items = key // n, key % n
+        cell_start = np.searchsorted(cells, np.arange(int(dims.prod()) + 1)).astype(np.int32)
+        lo_all, hi_all = blo.min(axis=0), bhi.max(axis=0)
+    else:
+        origin, cell, dims = np.zeros(3), 1.0, np.ones(3, np.int64)
+        items, cell_start = np.zeros(0, np.int64), np.zeros(2, np.int32)
+        lo_all, hi_all = np.zeros(3), np.zeros(3)
+
+    f32 = np.float32
+    return Frame(
+        model=MODEL_IDS[model], iso=float(iso), c=float(dfm.c), dt=float(dt), tol=float(tol),
+        seg_a=seg_a.astype(f32), seg_b=seg_b.astype(f32), obj_seg=obj_seg.astype(np.int32),
+        obj_par=np.stack([k, r0, support, rho], axis=1).astype(f32) if n else np.zeros((0, 4), f32),
+        obj_bound=bound.astype(f32),
+        obj_color=np.array([o.color for o in scene.objects], f32).reshape(-1, 3),
+        obj_nbr=obj_nbr.astype(np.int32), nbr_obj=oth.astype(np.int32),
+        nbr_par=np.stack([par_a, par_b], axis=1).astype(f32) if len(own) else np.zeros((0, 2), f32),
+        pairs=pairs.astype(np.int32), pair_delta=np.stack([di, dj], axis=1) if len(pairs) else np.zeros((0, 2)),
+        grid_origin=np.asarray(origin, f32), grid_cell=float(cell), grid_dims=np.asarray(dims, np.int32),
+        cell_start=cell_start, cell_items=items.astype(np.int32),
+        bounds_lo=np.asarray(lo_all, np.float64), bounds_hi=np.asarray(hi_all, np.float64),
+    )

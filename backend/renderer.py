@@ -1,0 +1,316 @@
+"""The Warp renderer: scene snapshot in, result arrays out.
+
+    renderer = Renderer("auto")            # CUDA when present, else CPU (one-line notice)
+    result = renderer.render(scene)        # RenderResult: rgba, depth, normal, object_id
+
+Data flows one way: Scene -> prepare() (host arrays) -> device arrays -> one fused kernel
+launch -> read-back. On the CPU the image is split into row bands launched from a thread pool
+(Warp's CPU launches are serial per launch and release the GIL).
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+import threading
+import time
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .camera import CameraMatrices, camera_matrices
+from .prepare import Frame, prepare
+from .scene import Scene, SceneError
+
+_init_lock = threading.Lock()
+_wp = None
+
+
+def warp():
+    """Import and initialise Warp once (quietly), honouring SKELETON_BLOBS_KERNEL_CACHE."""
+    global _wp
+    with _init_lock:
+        if _wp is None:
+            import warp as wp
+
+            cache = os.environ.get("SKELETON_BLOBS_KERNEL_CACHE")
+            if cache:
+                wp.config.kernel_cache_dir = cache
+            wp.config.log_level = getattr(wp, "LOG_WARNING", 30)
+            _init_filtered(wp)
+            _wp = wp
+    return _wp
+
+
+def _init_filtered(wp):
+    """wp.init(), dropping the native library's 'no CUDA driver' line (we say it ourselves).
+
+    Anything else the native library prints on stderr is passed through.
+    """
+    import tempfile
+
+    try:
+        sys.stderr.flush()
+        saved = os.dup(2)
+    except (OSError, ValueError):
+        wp.init()
+        return
+    with tempfile.TemporaryFile(mode="w+b") as tmp:
+        os.dup2(tmp.fileno(), 2)
+        try:
+            wp.init()
+        finally:
+            os.dup2(saved, 2)
+            os.close(saved)
+        tmp.seek(0)
+        for line in tmp.read().decode("utf-8", "replace").splitlines():
+            if "Could not find or load the NVIDIA CUDA driver" not in line and line.strip():
+                print(line, file=sys.stderr)
+
+
+def cuda_available() -> bool:
+    wp = warp()
+    return wp.is_cuda_available()
+
+
+def resolve_device(device: str = "auto", notice=None) -> str:
+    """'auto' | 'cpu' | 'cuda' | 'cuda:N' -> a Warp device name, falling back to the CPU.
+
+    `notice(msg)` receives the one-line fallback message (stderr by default).
+    """
+    if notice is None:
+        notice = lambda msg: print(msg, file=sys.stderr)  # noqa: E731
+    wp = warp()
+    device = (device or "auto").strip().lower()
+    if device == "cpu":
+        return "cpu"
+    if device == "auto":
+        if wp.is_cuda_available():
+            return "cuda:0"
+        notice("skeleton_blobs: no CUDA device found, rendering on the CPU")
+        return "cpu"
+    if device == "cuda" or device.startswith("cuda:"):
+        if not wp.is_cuda_available():
+            notice(f"skeleton_blobs: device {device!r} requested but CUDA is not available; rendering on the CPU")
+            return "cpu"
+        ordinal = 0 if device == "cuda" else device.split(":", 1)[1]
+        try:
+            ordinal = int(ordinal)
+        except ValueError:
+            raise SceneError(f"device: expected auto, cpu, cuda or cuda:N, got {device!r}") from None
+        count = wp.get_cuda_device_count()
+        if not 0 <= ordinal < count:
+            raise SceneError(f"device: {device!r} does not exist ({count} CUDA device(s) present)")
+        return f"cuda:{ordinal}"
+    raise SceneError(f"device: expected auto, cpu, cuda or cuda:N, got {device!r}")
+
+
+@dataclass
+class RenderResult:
+    """Per-pixel outputs, rows top to bottom (as EXR and numpy images)."""
+
+    rgba: np.ndarray  # (H, W, 4) float32, scene-linear, premultiplied alpha
+    depth: np.ndarray  # (H, W) float32 view depth, 1e10 for background
+    normal: np.ndarray  # (H, W, 3) float32 world-space unit normal, 0 for background
+    object_id: np.ndarray  # (H, W) int32, 1-based object index, 0 for background
+    device: str = "cpu"
+    timings: dict = field(default_factory=dict)
+
+    @property
+    def width(self) -> int:
+        return self.rgba.shape[1]
+
+    @property
+    def height(self) -> int:
+        return self.rgba.shape[0]
+
+    def coverage(self) -> np.ndarray:
+        return self.object_id > 0
+
+
+def _padded(a: np.ndarray, dtype, width: int | None = None) -> np.ndarray:
+    a = np.ascontiguousarray(a, dtype=dtype)
+    if len(a) == 0:
+        shape = (1,) if width is None else (1, width)
+        return np.zeros(shape, dtype)
+    return a
+
+
+class Renderer:
+    """Renders `Scene`s on one Warp device, reusing device buffers between frames."""
+
+    def __init__(self, device: str = "auto", notice=None, threads: int | None = None):
+        self.wp = warp()
+        self.device = resolve_device(device, notice)
+        from . import kernels
+
+        self.kernels = kernels
+        with _init_lock:  # compile/load once, before any threaded launch
+            self.wp.load_module(kernels, device=self.device)
+        self.threads = threads or min(os.cpu_count() or 1, 16)
+        self._out = None
+        self._out_shape = None
+        self._host = None
+
+    # --- upload -------------------------------------------------------------------------------
+    def upload(self, frame: Frame):
+        """Frame (host arrays) -> kernels.SceneData on this device."""
+        wp, k, dev = self.wp, self.kernels, self.device
+        sd = k.SceneData()
+        sd.model = frame.model
+        sd.iso = frame.iso
+        sd.c = frame.c
+        sd.dt = frame.dt
+        sd.tol = frame.tol
+        sd.seg_a = wp.array(_padded(frame.seg_a, np.float32, 3), dtype=wp.vec3, device=dev)
+        sd.seg_b = wp.array(_padded(frame.seg_b, np.float32, 3), dtype=wp.vec3, device=dev)
+        sd.obj_seg = wp.array(_padded(frame.obj_seg, np.int32, 2), dtype=wp.vec2i, device=dev)
+        sd.obj_par = wp.array(_padded(frame.obj_par, np.float32, 4), dtype=wp.vec4, device=dev)
+        sd.obj_bound = wp.array(_padded(frame.obj_bound, np.float32), dtype=float, device=dev)
+        sd.obj_color = wp.array(_padded(frame.obj_color, np.float32, 3), dtype=wp.vec3, device=dev)
+        sd.obj_nbr = wp.array(_padded(frame.obj_nbr, np.int32, 2), dtype=wp.vec2i, device=dev)
+        sd.nbr_obj = wp.array(_padded(frame.nbr_obj, np.int32), dtype=int, device=dev)
+        sd.nbr_par = wp.array(_padded(frame.nbr_par, np.float32, 2), dtype=wp.vec2, device=dev)
+        sd.grid_origin = wp.vec3(*frame.grid_origin.tolist())
+        sd.cell = frame.grid_cell
+        sd.inv_cell = 1.0 / frame.grid_cell
+        sd.grid_dims = wp.vec3i(*[int(v) for v in frame.grid_dims])
+        sd.grid_hi = wp.vec3(*(frame.grid_origin + frame.grid_dims * frame.grid_cell).tolist())
+        sd.cell_start = wp.array(frame.cell_start.astype(np.int32), dtype=int, device=dev)
+        items = frame.cell_items if len(frame.cell_items) else np.zeros(0, np.int32)
+        # an empty item list marks an empty scene for the kernel; keep one slot allocated
+        sd.cell_items = wp.array(items.astype(np.int32), dtype=int, device=dev) if len(items) else \
+            wp.zeros(0, dtype=int, device=dev)
+        return sd
+
+    def camera_data(self, mats: CameraMatrices, width: int, height: int):
+        wp = self.wp
+        cd = self.kernels.CameraData()
+        cd.inv_proj = wp.mat44(*mats.inv_projection.astype(np.float32).ravel().tolist())
+        cd.inv_view = wp.mat44(*mats.inv_view.astype(np.float32).ravel().tolist())
+        cd.is_ortho = 1 if mats.is_ortho else 0
+        cd.clip_start = float(mats.clip_start)
+        cd.clip_end = float(mats.clip_end)
+        cd.width = width
+        cd.height = height
+        return cd
+
+    # --- outputs ------------------------------------------------------------------------------
+    def _outputs(self, n: int):
+        wp, dev = self.wp, self.device
+        if self._out_shape != n:
+            self._out = (
+                wp.empty(n, dtype=wp.vec4, device=dev),
+                wp.empty(n, dtype=float, device=dev),
+                wp.empty(n, dtype=wp.vec3, device=dev),
+                wp.empty(n, dtype=int, device=dev),
+            )
+            if dev != "cpu":
+                pinned = dict(device="cpu", pinned=True)
+                self._host = (
+                    wp.empty(n, dtype=wp.vec4, **pinned), wp.empty(n, dtype=float, **pinned),
+                    wp.empty(n, dtype=wp.vec3, **pinned), wp.empty(n, dtype=int, **pinned),
+                )
+            self._out_shape = n
+        return self._out
+
+    # --- launch -------------------------------------------------------------------------------
+    def launch(self, sd, cd, samples: int, seed: int = 0, progress=None, bands: int | None = None):
+        """One fused launch (or row bands of it on the CPU / with progress). Asynchronous on CUDA."""
+        wp, k = self.wp, self.kernels
+        width, height = cd.width, cd.height
+        n = width * height
+        out = self._outputs(n)
+
+        def run(first: int, count: int):
+            wp.launch(k.render_kernel, dim=count, inputs=[sd, cd, samples, seed, first, *out], device=self.device)
+
+        if bands is None:
+            bands = self.threads * 4 if self.device == "cpu" else 1
+            if progress is not None:
+                bands = max(bands, 16)
+        bands = max(1, min(bands, height))
+        if bands == 1:
+            run(0, n)
+            if progress:
+                progress(1.0)
+            return out
+        rows = -(-height // bands)
+        chunks = [(r * width, min(rows, height - r) * width) for r in range(0, height, rows)]
+        done = [0]
+        lock = threading.Lock()
+
+        def job(chunk):
+            run(*chunk)
+            if self.device != "cpu":
+                wp.synchronize_device(self.device)
+            with lock:
+                done[0] += 1
+                if progress:
+                    progress(done[0] / len(chunks))
+
+        if self.device == "cpu":
+            with ThreadPoolExecutor(self.threads) as pool:
+                list(pool.map(job, chunks))
+        else:
+            for c in chunks:
+                job(c)
+        return out
+
+    def read_back(self, out, width: int, height: int) -> RenderResult:
+        wp = self.wp
+        if self.device != "cpu":
+            for src, dst in zip(out, self._host):
+                wp.copy(dst, src)
+            wp.synchronize_device(self.device)
+            out = self._host
+        rgba, depth, normal, oid = (a.numpy() for a in out)
+        return RenderResult(
+            rgba=rgba.reshape(height, width, 4).copy(),
+            depth=depth.reshape(height, width).copy(),
+            normal=normal.reshape(height, width, 3).copy(),
+            object_id=oid.reshape(height, width).astype(np.int32),
+            device=self.device,
+        )
+
+    def render(self, scene: Scene, width: int | None = None, height: int | None = None,
+               samples: int | None = None, progress=None, seed: int = 0) -> RenderResult:
+        """Validate, prepare, launch and read back one frame."""
+        scene.validate()
+        width = int(width or scene.render.width)
+        height = int(height or scene.render.height)
+        if width != scene.render.width or height != scene.render.height:
+            scene.render.width, scene.render.height = width, height
+            scene.render.validate()
+        samples = int(samples or scene.render.samples)
+        t0 = time.perf_counter()
+        frame = prepare(scene)
+        t1 = time.perf_counter()
+        sd = self.upload(frame)
+        cd = self.camera_data(camera_matrices(scene.camera, width, height), width, height)
+        out = self.launch(sd, cd, samples, seed, progress=progress)
+        result = self.read_back(out, width, height)
+        t2 = time.perf_counter()
+        result.timings = {"prepare_ms": (t1 - t0) * 1e3, "render_ms": (t2 - t1) * 1e3}
+        return result
+
+    # --- field queries (tests, tools) ---------------------------------------------------------
+    def evaluate(self, scene: Scene, points: np.ndarray):
+        """G(p) and owner (-1 outside all bounds) at points, with the kernels' own code."""
+        wp = self.wp
+        frame = prepare(scene.validate())
+        sd = self.upload(frame)
+        pts = wp.array(np.asarray(points, np.float32).reshape(-1, 3), dtype=wp.vec3, device=self.device)
+        g = wp.empty(len(pts), dtype=float, device=self.device)
+        owner = wp.empty(len(pts), dtype=int, device=self.device)
+        wp.launch(self.kernels.field_kernel, dim=len(pts), inputs=[sd, pts, g, owner], device=self.device)
+        return g.numpy(), owner.numpy()
+
+    def object_field(self, scene: Scene, obj: int, points: np.ndarray) -> np.ndarray:
+        wp = self.wp
+        sd = self.upload(prepare(scene.validate()))
+        pts = wp.array(np.asarray(points, np.float32).reshape(-1, 3), dtype=wp.vec3, device=self.device)
+        g = wp.empty(len(pts), dtype=float, device=self.device)
+        wp.launch(self.kernels.object_field_kernel, dim=len(pts), inputs=[sd, obj, pts, g], device=self.device)
+        return g.numpy()

@@ -1,0 +1,317 @@
+"""Scene model: plain data, no bpy, validated against SPEC section 8.
+
+A `Scene` is the snapshot the add-on (or a JSON file) hands to the renderer: objects with a
+point or polyline skeleton, the scene's deformation model and parameters, a camera with
+Blender's conventions and the render settings. Every value is checked by `Scene.validate()`,
+whose messages name the offending field and value.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+MODELS = ("dual_layer", "single_layer", "single_layer_scaled")
+CAMERA_TYPES = ("PERSP", "ORTHO", "MATRIX")
+SENSOR_FITS = ("AUTO", "HORIZONTAL", "VERTICAL")
+
+# SPEC section 8 defaults.
+DEFAULT_DEFORMATION = {"c": 0.4, "m": 1.3, "h": 0.5, "iso": 2.3, "kappa": 0.5, "w": None, "a": 0.3}
+DUAL_DEFAULT_RIGID_RADIUS = 5.0
+DUAL_STIFFNESS_TIMES_RADIUS = 2.5  # k r0 = 2.5
+DUAL_INFLUENCE_RATIO = 2.0  # R = 2 r0
+SINGLE_DEFAULT_WIDTH = 1.0
+
+MAX_RESOLUTION = 16384
+MAX_PIXELS = 16384 * 16384 // 4
+MAX_SAMPLES = 256
+
+
+class SceneError(ValueError):
+    """Invalid scene data. The message names the field and the offending value."""
+
+
+def _fmt(value) -> str:
+    if isinstance(value, float):
+        return repr(value)
+    if isinstance(value, np.ndarray):
+        return np.array2string(value, precision=4, separator=", ")
+    return repr(value)
+
+
+def _finite(path: str, value) -> float:
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise SceneError(f"{path}: expected a number, got {_fmt(value)}") from None
+    if not math.isfinite(v):
+        raise SceneError(f"{path}: must be a finite number, got {_fmt(value)}")
+    return v
+
+
+def _positive(path: str, value) -> float:
+    v = _finite(path, value)
+    if v <= 0.0:
+        raise SceneError(f"{path}: must be > 0, got {_fmt(v)}")
+    return v
+
+
+def _int_in(path: str, value, lo: int, hi: int) -> int:
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer, float)):
+        raise SceneError(f"{path}: expected a whole number, got {_fmt(value)}")
+    if isinstance(value, float) and (not math.isfinite(value) or value != int(value)):
+        raise SceneError(f"{path}: expected a whole number, got {_fmt(value)}")
+    v = int(value)
+    if not lo <= v <= hi:
+        raise SceneError(f"{path}: must be between {lo} and {hi}, got {v}")
+    return v
+
+
+def _choice(path: str, value, choices) -> str:
+    if value not in choices:
+        raise SceneError(f"{path}: must be one of {', '.join(choices)}, got {_fmt(value)}")
+    return value
+
+
+def _matrix4(path: str, value) -> np.ndarray:
+    try:
+        m = np.array(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise SceneError(f"{path}: expected 4 rows of 4 numbers") from None
+    if m.shape != (4, 4):
+        raise SceneError(f"{path}: expected 4 rows of 4 numbers, got shape {m.shape}")
+    if not np.all(np.isfinite(m)):
+        raise SceneError(f"{path}: contains NaN or infinite values")
+    return m
+
+
+def orthonormalize(m: np.ndarray, path: str = "camera.matrix_world") -> np.ndarray:
+    """Rigid part of a 4x4 transform (Blender ignores a camera's scale and shear)."""
+    rot = m[:3, :3]
+    if abs(np.linalg.det(rot)) < 1e-12 or np.min(np.linalg.norm(rot, axis=0)) < 1e-9:
+        raise SceneError(f"{path}: the rotation part is singular (zero scale on some axis)")
+    # Gram-Schmidt in Blender's priority: keep -Z (view axis) and +Y (up) as far as possible.
+    z = rot[:, 2] / np.linalg.norm(rot[:, 2])
+    y = rot[:, 1] - z * np.dot(z, rot[:, 1])
+    ny = np.linalg.norm(y)
+    if ny < 1e-9:
+        raise SceneError(f"{path}: the Y and Z axes are parallel")
+    y /= ny
+    x = np.cross(y, z)
+    if np.dot(x, rot[:, 0]) < 0.0:  # mirrored camera: keep a right-handed frame
+        x = -x
+    out = np.eye(4)
+    out[:3, 0], out[:3, 1], out[:3, 2] = x, y, z
+    out[:3, 3] = m[:3, 3]
+    return out
+
+
+@dataclass
+class Camera:
+    """Blender's camera conventions (SPEC section 9)."""
+
+    type: str = "PERSP"
+    matrix_world: np.ndarray = field(default_factory=lambda: np.eye(4))
+    lens: float = 50.0
+    sensor_width: float = 36.0
+    sensor_height: float = 24.0
+    sensor_fit: str = "AUTO"
+    shift_x: float = 0.0
+    shift_y: float = 0.0
+    ortho_scale: float = 6.0
+    clip_start: float = 0.1
+    clip_end: float = 100.0
+    # type MATRIX: a 3D viewport's region_3d.view_matrix and window_matrix.
+    view_matrix: np.ndarray | None = None
+    projection_matrix: np.ndarray | None = None
+
+    def validate(self, path: str = "camera") -> None:
+        _choice(f"{path}.type", self.type, CAMERA_TYPES)
+        self.clip_start = _positive(f"{path}.clip_start", self.clip_start)
+        self.clip_end = _positive(f"{path}.clip_end", self.clip_end)
+        if self.clip_end <= self.clip_start:
+            raise SceneError(
+                f"{path}.clip_end: must be greater than clip_start ({self.clip_start!r}), got {self.clip_end!r}"
+            )
+        if self.type == "MATRIX":
+            if self.view_matrix is None or self.projection_matrix is None:
+                raise SceneError(f"{path}: type MATRIX needs view_matrix and projection_matrix")
+            self.view_matrix = _matrix4(f"{path}.view_matrix", self.view_matrix)
+            self.projection_matrix = _matrix4(f"{path}.projection_matrix", self.projection_matrix)
+            if abs(np.linalg.det(self.view_matrix[:3, :3])) < 1e-12:
+                raise SceneError(f"{path}.view_matrix: is singular")
+            if abs(np.linalg.det(self.projection_matrix)) < 1e-12:
+                raise SceneError(f"{path}.projection_matrix: is singular")
+            return
+        self.matrix_world = _matrix4(f"{path}.matrix_world", self.matrix_world)
+        orthonormalize(self.matrix_world, f"{path}.matrix_world")
+        _choice(f"{path}.sensor_fit", self.sensor_fit, SENSOR_FITS)
+        self.shift_x = _finite(f"{path}.shift_x", self.shift_x)
+        self.shift_y = _finite(f"{path}.shift_y", self.shift_y)
+        if self.type == "PERSP":
+            self.lens = _positive(f"{path}.lens", self.lens)
+            self.sensor_width = _positive(f"{path}.sensor_width", self.sensor_width)
+            self.sensor_height = _positive(f"{path}.sensor_height", self.sensor_height)
+        else:
+            self.ortho_scale = _positive(f"{path}.ortho_scale", self.ortho_scale)
+
+
+@dataclass
+class BlobObject:
+    """One skeleton: a point (one point) or a polyline (two or more, open or closed).
+
+    `params` holds the model's object parameters under the JSON names: `width` (single
+    layers) or `stiffness`, `rigid_radius`, `influence_radius` (dual layer); `radius`, the
+    surface radius, may stand for all of them (SPEC section 8 ratios). Omitted values take
+    SPEC's defaults.
+    """
+
+    name: str
+    points: np.ndarray
+    cyclic: bool = False
+    params: dict = field(default_factory=dict)
+    color: tuple = (0.8, 0.8, 0.8)
+    pass_index: int = 0
+
+    def validate(self, path: str) -> None:
+        try:
+            pts = np.array(self.points, dtype=np.float64)
+        except (TypeError, ValueError):
+            raise SceneError(f"{path}.points: expected a list of [x, y, z] points") from None
+        if pts.ndim != 2 or pts.shape[0] < 1 or pts.shape[1] != 3:
+            bad = next((p for p in (self.points if isinstance(self.points, (list, tuple)) else [])
+                        if not (isinstance(p, (list, tuple, np.ndarray)) and len(p) == 3)), None)
+            detail = f" (point {_fmt(list(bad) if bad is not None else bad)})" if bad is not None else ""
+            raise SceneError(f"{path}.points: every point needs exactly 3 coordinates{detail}")
+        if not np.all(np.isfinite(pts)):
+            raise SceneError(f"{path}.points: contains NaN or infinite coordinates")
+        self.points = pts
+        try:
+            col = np.array(self.color, dtype=np.float64).reshape(-1)
+        except (TypeError, ValueError):
+            raise SceneError(f"{path}.color: expected [r, g, b]") from None
+        if col.shape[0] not in (3, 4) or not np.all(np.isfinite(col)) or np.any(col < 0):
+            raise SceneError(f"{path}.color: expected 3 non-negative numbers, got {_fmt(col)}")
+        self.color = tuple(float(c) for c in col[:3])
+        self.cyclic = bool(self.cyclic)
+        self.pass_index = _int_in(f"{path}.pass_index", self.pass_index, 0, 2**31 - 1)
+        if not isinstance(self.params, dict):
+            raise SceneError(f"{path}.params: expected an object, got {_fmt(self.params)}")
+
+    def field_params(self, model: str, iso: float, path: str = "object") -> dict:
+        """Resolved, validated object parameters for `model` (SPEC sections 2 and 8)."""
+        p = self.params
+        known = {"radius", "width", "stiffness", "rigid_radius", "influence_radius"}
+        unknown = set(p) - known
+        if unknown:
+            raise SceneError(f"{path}.params: unknown key {sorted(unknown)[0]!r} (known: {', '.join(sorted(known))})")
+        if model == "dual_layer":
+            if "rigid_radius" in p:
+                r0 = _positive(f"{path}.params.rigid_radius", p["rigid_radius"])
+            elif "radius" in p:
+                r0 = _positive(f"{path}.params.radius", p["radius"])
+            else:
+                r0 = DUAL_DEFAULT_RIGID_RADIUS
+            k = _positive(f"{path}.params.stiffness", p.get("stiffness", DUAL_STIFFNESS_TIMES_RADIUS / r0))
+            big_r = _positive(f"{path}.params.influence_radius", p.get("influence_radius", DUAL_INFLUENCE_RATIO * r0))
+            if big_r <= r0:
+                raise SceneError(f"{path}.params.influence_radius: must be greater than rigid_radius ({r0!r}), got {big_r!r}")
+            if k * (big_r - r0) > 3.0 + 1e-9:
+                raise SceneError(
+                    f"{path}.params.stiffness: stiffness * (influence_radius - rigid_radius) must be <= 3 "
+                    f"(the field would dip below 0), got {k!r} * ({big_r!r} - {r0!r}) = {k * (big_r - r0)!r}"
+                )
+            return {"k": k, "r0": r0, "R": big_r, "rho": r0, "support": big_r}
+        if "width" in p:
+            k = _positive(f"{path}.params.width", p["width"])
+        elif "radius" in p:
+            k = _positive(f"{path}.params.radius", p["radius"]) * (iso + 1.0)
+        else:
+            k = SINGLE_DEFAULT_WIDTH
+        return {"k": k, "r0": 0.0, "R": k, "rho": k / (iso + 1.0), "support": k}
+
+
+@dataclass
+class Deformation:
+    c: float = 0.4
+    m: float = 1.3
+    h: float = 0.5
+    iso: float = 2.3
+    kappa: float = 0.5
+    w: float | None = None  # dual layer bulge width; None: 2 r0 of the deformed object
+    a: float = 0.3
+
+    def validate(self, model: str, path: str = "deformation") -> None:
+        self.c = _finite(f"{path}.c", self.c)
+        self.m = _finite(f"{path}.m", self.m)
+        self.h = _finite(f"{path}.h", self.h)
+        self.iso = _finite(f"{path}.iso", self.iso)
+        self.kappa = _positive(f"{path}.kappa", self.kappa)
+        self.a = _finite(f"{path}.a", self.a)
+        if self.w is not None:
+            self.w = _positive(f"{path}.w", self.w)
+        if self.a < 0:
+            raise SceneError(f"{path}.a: must be >= 0, got {self.a!r}")
+        if model == "dual_layer":
+            return
+        if self.h < 0:
+            raise SceneError(f"{path}.h: must be >= 0, got {self.h!r}")
+        if not self.c > 0:
+            raise SceneError(f"{path}.c: must be > 0, got {self.c!r}")
+        if not self.m > self.c:
+            raise SceneError(f"{path}.m: must be greater than c ({self.c!r}), got {self.m!r}")
+        if not self.iso > self.m:
+            raise SceneError(f"{path}.iso: must be greater than m ({self.m!r}), got {self.iso!r}")
+
+
+@dataclass
+class RenderSettings:
+    width: int = 256
+    height: int = 256
+    samples: int = 4
+    step: float | None = None  # SPEC 6: default min rho / 8
+    tol: float | None = None  # SPEC 6: default min rho * 1e-4
+
+    def validate(self, path: str = "render") -> None:
+        self.width = _int_in(f"{path}.width", self.width, 1, MAX_RESOLUTION)
+        self.height = _int_in(f"{path}.height", self.height, 1, MAX_RESOLUTION)
+        if self.width * self.height > MAX_PIXELS:
+            raise SceneError(f"{path}: {self.width}x{self.height} is more than {MAX_PIXELS} pixels")
+        self.samples = _int_in(f"{path}.samples", self.samples, 1, MAX_SAMPLES)
+        if self.step is not None:
+            self.step = _positive(f"{path}.step", self.step)
+        if self.tol is not None:
+            self.tol = _positive(f"{path}.tol", self.tol)
+
+
+@dataclass
+class Scene:
+    model: str = "single_layer_scaled"
+    deformation: Deformation = field(default_factory=Deformation)
+    camera: Camera = field(default_factory=Camera)
+    render: RenderSettings = field(default_factory=RenderSettings)
+    objects: list = field(default_factory=list)
+
+    def validate(self) -> "Scene":
+        _choice("model", self.model, MODELS)
+        self.deformation.validate(self.model)
+        self.camera.validate()
+        self.render.validate()
+        for i, obj in enumerate(self.objects):
+            path = f"objects[{i}]" + (f" ({obj.name})" if obj.name else "")
+            obj.validate(path)
+            obj.field_params(self.model, self.deformation.iso, path)
+        return self
+
+    def resolved_params(self) -> list[dict]:
+        return [o.field_params(self.model, self.deformation.iso, f"objects[{i}]") for i, o in enumerate(self.objects)]
+
+
+def surface_radius_params(model: str, radius: float, iso: float = DEFAULT_DEFORMATION["iso"]) -> dict:
+    """Object parameters (JSON names) that give surface radius `radius` (SPEC section 8)."""
+    if model == "dual_layer":
+        return {"rigid_radius": radius, "stiffness": DUAL_STIFFNESS_TIMES_RADIUS / radius,
+                "influence_radius": DUAL_INFLUENCE_RATIO * radius}
+    return {"width": radius * (iso + 1.0)}

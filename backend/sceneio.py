@@ -1,0 +1,167 @@
+"""JSON scene files, version 1 (docs/scene-format.md)."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import tempfile
+
+import numpy as np
+
+from .scene import (BlobObject, Camera, Deformation, RenderSettings, Scene, SceneError)
+
+VERSION = 1
+_TOP_KEYS = {"version", "model", "deformation", "camera", "render", "objects", "frame"}
+_CAMERA_KEYS = {"type", "matrix_world", "lens", "sensor_width", "sensor_height", "sensor_fit", "shift_x",
+                "shift_y", "ortho_scale", "clip_start", "clip_end", "view_matrix", "projection_matrix"}
+_RENDER_KEYS = {"width", "height", "samples", "step", "tol"}
+_OBJECT_KEYS = {"name", "points", "cyclic", "params", "color", "pass_index"}
+
+
+def _check_keys(path: str, data, allowed: set):
+    if not isinstance(data, dict):
+        raise SceneError(f"{path}: expected an object, got {type(data).__name__}")
+    unknown = sorted(set(data) - allowed)
+    if unknown:
+        raise SceneError(f"{path}: unknown key {unknown[0]!r} (known: {', '.join(sorted(allowed))})")
+
+
+def scene_from_dict(data) -> Scene:
+    """Build and validate a Scene from parsed JSON; omitted values take SPEC's defaults."""
+    _check_keys("scene", data, _TOP_KEYS)
+    version = data.get("version")
+    if version is None:
+        raise SceneError("version: missing (this is scene format version 1)")
+    if not isinstance(version, int) or isinstance(version, bool):
+        raise SceneError(f"version: expected a whole number, got {version!r}")
+    if version > VERSION:
+        raise SceneError(f"version: the file is scene format {version}, newer than this Skeleton Blobs reads "
+                         f"({VERSION}); update the add-on")
+    if version < 1:
+        raise SceneError(f"version: must be 1, got {version!r}")
+
+    scene = Scene()
+    if "model" in data:
+        scene.model = data["model"]
+    dfm = data.get("deformation", {})
+    _check_keys("deformation", dfm, set(Deformation.__dataclass_fields__))
+    scene.deformation = Deformation(**dfm)
+
+    cam = data.get("camera")
+    if cam is not None:
+        _check_keys("camera", cam, _CAMERA_KEYS)
+        scene.camera = Camera(**cam)
+    render = data.get("render", {})
+    _check_keys("render", render, _RENDER_KEYS)
+    scene.render = RenderSettings(**render)
+
+    objects = data.get("objects", [])
+    if not isinstance(objects, list):
+        raise SceneError(f"objects: expected a list, got {type(objects).__name__}")
+    for i, o in enumerate(objects):
+        _check_keys(f"objects[{i}]", o, _OBJECT_KEYS)
+        if "points" not in o:
+            raise SceneError(f"objects[{i}].points: missing")
+        scene.objects.append(BlobObject(
+            name=str(o.get("name", f"object{i}")), points=o["points"], cyclic=o.get("cyclic", False),
+            params=o.get("params", {}), color=o.get("color", (0.8, 0.8, 0.8)), pass_index=o.get("pass_index", 0),
+        ))
+    if cam is None:
+        from .camera import frame_bounds  # an omitted camera frames the objects
+
+        if scene.objects:
+            pts = np.concatenate([np.asarray(o.points, np.float64).reshape(-1, 3) for o in scene.objects])
+            if np.all(np.isfinite(pts)):
+                pad = max(max(p["rho"] for p in scene.resolved_params()), 1e-3) * 1.5
+                scene.camera = frame_bounds(pts.min(0) - pad, pts.max(0) + pad,
+                                            width=scene.render.width, height=scene.render.height)
+    return scene.validate()
+
+
+def _reject_constant(name):
+    raise SceneError(f"scene file: {name} is not a valid JSON number")
+
+
+def load_scene(path: str) -> Scene:
+    """Read and validate a version-1 JSON scene file (SceneError on any problem)."""
+    try:
+        with open(path, "r", encoding="utf-8") as fh:
+            text = fh.read()
+    except OSError as exc:
+        raise SceneError(f"{path}: cannot read the scene file ({exc.strerror or exc})") from None
+    except UnicodeDecodeError:
+        raise SceneError(f"{path}: not a text (UTF-8) file") from None
+    try:
+        data = json.loads(text, parse_constant=_reject_constant)
+    except json.JSONDecodeError as exc:
+        raise SceneError(f"{path}: malformed JSON at line {exc.lineno}, column {exc.colno}: {exc.msg}") from None
+    try:
+        return scene_from_dict(data)
+    except TypeError as exc:  # a dataclass given a wrong shape of value
+        raise SceneError(f"{path}: {exc}") from None
+
+
+def _num(v):
+    v = float(v)
+    return v if math.isfinite(v) else None
+
+
+def scene_to_dict(scene: Scene) -> dict:
+    cam = scene.camera
+    camd = {"type": cam.type, "clip_start": cam.clip_start, "clip_end": cam.clip_end}
+    if cam.type == "MATRIX":
+        camd["view_matrix"] = np.asarray(cam.view_matrix, float).tolist()
+        camd["projection_matrix"] = np.asarray(cam.projection_matrix, float).tolist()
+    else:
+        camd.update(matrix_world=np.asarray(cam.matrix_world, float).tolist(), sensor_fit=cam.sensor_fit,
+                    shift_x=cam.shift_x, shift_y=cam.shift_y)
+        if cam.type == "PERSP":
+            camd.update(lens=cam.lens, sensor_width=cam.sensor_width, sensor_height=cam.sensor_height)
+        else:
+            camd["ortho_scale"] = cam.ortho_scale
+    d = scene.deformation
+    dfm = {"c": d.c, "m": d.m, "h": d.h, "iso": d.iso, "kappa": d.kappa, "a": d.a}
+    if d.w is not None:
+        dfm["w"] = d.w
+    render = {"width": scene.render.width, "height": scene.render.height, "samples": scene.render.samples}
+    if scene.render.step is not None:
+        render["step"] = scene.render.step
+    if scene.render.tol is not None:
+        render["tol"] = scene.render.tol
+    return {
+        "version": VERSION, "model": scene.model, "deformation": dfm, "camera": camd, "render": render,
+        "objects": [{"name": o.name, "points": np.asarray(o.points, float).reshape(-1, 3).tolist(),
+                     "cyclic": bool(o.cyclic), "params": {k: _num(v) for k, v in o.params.items()},
+                     "color": [float(c) for c in o.color[:3]], "pass_index": int(o.pass_index)}
+                    for o in scene.objects],
+    }
+
+
+def atomic_write(path: str, write):
+    """Call write(tmp_path) and move the result over `path` only if it succeeded."""
+    folder = os.path.dirname(os.path.abspath(path))
+    os.makedirs(folder, exist_ok=True)
+    base, ext = os.path.splitext(os.path.basename(path))
+    fd, tmp = tempfile.mkstemp(prefix=f".{base}.", suffix=f".partial{ext}", dir=folder)
+    os.close(fd)
+    try:
+        write(tmp)
+        os.replace(tmp, path)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except OSError:
+            pass
+        raise
+
+
+def save_scene(scene: Scene, path: str) -> None:
+    data = scene_to_dict(scene)
+
+    def write(tmp):
+        with open(tmp, "w", encoding="utf-8") as fh:
+            json.dump(data, fh, indent=1)
+            fh.write("\n")
+
+    atomic_write(path, write)
