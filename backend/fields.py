@@ -63,7 +63,7 @@ def single_propagation(fj, c, m, h, iso):
     fj = np.asarray(fj, np.float64)
     big_l = iso - m
     t = (fj - c) / (m - c)
-    u = (fj - m) / big_l
+    u = (fj - m) / np.where(big_l > 0.0, big_l, 1.0)  # L' = 0 (no overlap): that branch is empty
     low = h * t * t * (3.0 - 2.0 * t)
     high = h + (big_l - 3.0 * h) * u * u + (2.0 * h - big_l) * u**3
     return np.where(fj < c, 0.0, np.where(fj <= m, low, high))

@@ -1,0 +1,240 @@
+"""The project's benchmark: python -m skeleton_blobs bench [--device ...] [--quick].
+
+Cases: the paper's table (256x256 and 512x512, its five skeleton mixes), 1920x1080 with 50
+points and 10 lines, and a scale series at 1920x1080 (100, 1 000, 10 000 skeletons). Scenes
+come from a seeded generator: skeletons in a box sized so that each blob touches about two
+others, a fifth of them 3-point polylines unless the case fixes the mix, a camera framing the
+box, one sample per pixel, a few frames of motion so that collisions change.
+
+For each case it reports the median over frames and repeats of: host preparation (collision
+detection, bounds, grid), kernel time (launch to synchronise), kernel plus read-back to host
+memory, FPS and Mrays/s from the kernel time, and against the naive reference (the paper's
+algorithm ported literally, see naive.py) its time, the speed-up and the agreement of the two
+pictures (coverage IoU, owner agreement, median relative depth error).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import platform
+import statistics
+import sys
+import time
+
+import numpy as np
+
+from .camera import camera_matrices, frame_bounds
+from .prepare import prepare
+from .renderer import RenderResult, Renderer
+from .scene import BlobObject, Deformation, RenderSettings, Scene, surface_radius_params
+
+PAPER_MIXES = [(10, 0), (5, 2), (40, 0), (50, 0), (4, 3)]
+PAPER_FPS = {(256, 10, 0): 47, (256, 5, 2): 23, (256, 40, 0): 17, (256, 50, 0): 16, (256, 4, 3): 17,
+             (512, 10, 0): 24, (512, 5, 2): 10, (512, 40, 0): 7, (512, 50, 0): 6, (512, 4, 3): 7}
+
+
+def generate_scene(n_points: int, n_lines: int, width: int, height: int, seed: int = 0, frame: int = 0,
+                   model: str = "single_layer_scaled", radius: float = 1.0) -> Scene:
+    """Skeletons in a box where each blob touches about two others; `frame` moves them."""
+    rng = np.random.default_rng(seed)
+    n = n_points + n_lines
+    radii = radius * rng.uniform(0.8, 1.2, n)
+    # a line blob (2 segments of length ~1.5 r) occupies about 2.5 spheres
+    equiv = n_points + 2.5 * n_lines
+    # expected contacts: neighbours within 2r; 2 = equiv * (4/3 pi (2r)^3) / V
+    side = (equiv * (4.0 / 3.0) * math.pi * 8.0 * radius**3 / 2.0) ** (1.0 / 3.0)
+    centres = rng.uniform(0.0, side, (n, 3))
+    phase = rng.uniform(0, 2 * math.pi, (n, 3))
+    amp = 0.35 * radius
+    t = 0.6 * frame
+    centres = centres + amp * np.sin(t + phase)
+    dfm = Deformation()
+    scene = Scene(model=model, deformation=dfm, render=RenderSettings(width, height, 1))
+    palette = rng.uniform(0.15, 0.9, (n, 3))
+    for i in range(n):
+        c = centres[i]
+        if i < n_lines:
+            d1 = rng.normal(size=3)
+            d1 /= np.linalg.norm(d1)
+            d2 = d1 + 0.6 * rng.normal(size=3)
+            d2 /= np.linalg.norm(d2)
+            rot = 0.25 * math.sin(t + phase[i, 0])
+            pts = np.array([c - 1.5 * radius * d1, c, c + 1.5 * radius * (d2 + rot * d1)])
+            r = radii[i] * 0.6
+        else:
+            pts = c[None]
+            r = radii[i]
+        scene.objects.append(BlobObject(name=f"s{i}", points=pts, params=surface_radius_params(model, r, dfm.iso),
+                                        color=tuple(palette[i])))
+    pad = 2.0 * radius
+    scene.camera = frame_bounds(np.full(3, -pad), np.full(3, side + pad), width=width, height=height, margin=0.9)
+    return scene.validate()
+
+
+def naive_render(renderer: Renderer, scene: Scene, timing: list | None = None) -> RenderResult:
+    """Depth and owner images from the naive reference kernel."""
+    from . import naive
+
+    wp = renderer.wp
+    dev = renderer.device
+    scene.validate()
+    w, h = scene.render.width, scene.render.height
+    frame = prepare(scene)
+    nd = naive.naive_data(frame, dev)
+    cd = renderer.camera_data(camera_matrices(scene.camera, w, h), w, h)
+    depth = wp.empty(w * h, dtype=float, device=dev)
+    oid = wp.empty(w * h, dtype=int, device=dev)
+    wp.load_module(naive, device=dev)
+    wp.synchronize_device(dev)
+    t0 = time.perf_counter()
+    wp.launch(naive.naive_kernel, dim=w * h, inputs=[nd, cd, depth, oid], device=dev)
+    wp.synchronize_device(dev)
+    if timing is not None:
+        timing.append((time.perf_counter() - t0) * 1e3)
+    return RenderResult(rgba=np.zeros((h, w, 4), np.float32), depth=depth.numpy().reshape(h, w),
+                        normal=np.zeros((h, w, 3), np.float32), object_id=oid.numpy().reshape(h, w), device=dev)
+
+
+def agreement(fast: RenderResult, ref: RenderResult):
+    ca, cb = fast.object_id > 0, ref.object_id > 0
+    union = (ca | cb).sum()
+    both = ca & cb
+    iou = float((ca & cb).sum() / union) if union else 1.0
+    owner = float((fast.object_id[both] == ref.object_id[both]).mean()) if both.any() else 1.0
+    depth = float(np.median(np.abs(fast.depth[both] - ref.depth[both]) / np.abs(ref.depth[both]))) if both.any() else 0.0
+    return iou, owner, depth
+
+
+def _naive_estimate_ms(renderer, scene, probe_rows: int) -> float:
+    """Time the naive kernel on a few rows and extrapolate to the full frame."""
+    w, h = scene.render.width, scene.render.height
+    small = Scene(model=scene.model, deformation=scene.deformation, camera=scene.camera,
+                  render=RenderSettings(w, probe_rows, 1), objects=scene.objects)
+    # same rays as the middle band of the full frame: shift the window
+    times: list = []
+    naive_render(renderer, small, times)
+    return times[-1] * h / probe_rows
+
+
+def run_case(renderer, name, n_points, n_lines, width, height, frames, repeats, naive_budget_s, log):
+    wp = renderer.wp
+    prep_ms, kern_ms, read_ms = [], [], []
+    result = None
+    scenes = [generate_scene(n_points, n_lines, width, height, seed=n_points * 131 + n_lines, frame=f)
+              for f in range(frames)]
+    cd = renderer.camera_data(camera_matrices(scenes[0].camera, width, height), width, height)
+    for scene in scenes:
+        t0 = time.perf_counter()
+        frame = prepare(scene)
+        sd = renderer.upload(frame)
+        prep_ms.append((time.perf_counter() - t0) * 1e3)
+        renderer.launch(sd, cd, 1)  # warm
+        wp.synchronize_device(renderer.device)
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            out = renderer.launch(sd, cd, 1)
+            wp.synchronize_device(renderer.device)
+            t1 = time.perf_counter()
+            res = renderer.read_back(out, width, height)
+            t2 = time.perf_counter()
+            kern_ms.append((t1 - t0) * 1e3)
+            read_ms.append((t2 - t0) * 1e3)
+        if result is None:
+            result = res
+    k = statistics.median(kern_ms)
+    row = {
+        "case": name, "width": width, "height": height, "points": n_points, "lines": n_lines,
+        "prepare_ms": statistics.median(prep_ms), "kernel_ms": k, "kernel_readback_ms": statistics.median(read_ms),
+        "fps": 1e3 / k, "mrays_s": width * height / k / 1e3,
+        "coverage": float((result.object_id > 0).mean()),
+    }
+    paper = PAPER_FPS.get((width, n_points, n_lines)) if width == height else None
+    if paper:
+        row["paper_fps"] = paper
+    # naive reference, on the first frame, if it can finish within the budget
+    est = _naive_estimate_ms(renderer, scenes[0], probe_rows=max(1, min(height, 8)))
+    row["naive_estimate_ms"] = est
+    if est <= naive_budget_s * 1e3:
+        times: list = []
+        ref = naive_render(renderer, scenes[0], times)
+        fast = renderer.read_back(renderer.launch(renderer.upload(prepare(scenes[0])), cd, 1), width, height)
+        iou, owner, depth = agreement(fast, ref)
+        row.update(naive_ms=times[0], speedup=times[0] / k, iou=iou, owner=owner, depth_err=depth)
+    log(row)
+    return row
+
+
+def cases(quick: bool):
+    if quick:
+        return [(f"paper {p}p+{l}l @128", p, l, 128, 128) for p, l in PAPER_MIXES]
+    out = []
+    for res in (256, 512):
+        out += [(f"paper {p}p+{l}l @{res}", p, l, res, res) for p, l in PAPER_MIXES]
+    out.append(("1080p 50p+10l", 50, 10, 1920, 1080))
+    for n in (100, 1000, 10000):
+        out.append((f"1080p scale {n}", n - n // 5, n // 5, 1920, 1080))
+    return out
+
+
+def _fmt_row(r):
+    naive = (f"naive {r['naive_ms']:9.1f} ms  x{r['speedup']:7.1f}  IoU {r['iou']:.4f} owner {r['owner']:.4f} "
+             f"depth {r['depth_err']:.1e}") if "naive_ms" in r else f"naive skipped (est. {r['naive_estimate_ms'] / 1e3:.0f} s)"
+    return (f"{r['case']:<22} prep {r['prepare_ms']:7.2f} ms  kernel {r['kernel_ms']:8.3f} ms  +readback "
+            f"{r['kernel_readback_ms']:8.3f} ms  {r['fps']:8.1f} FPS  {r['mrays_s']:8.1f} Mrays/s  {naive}")
+
+
+def hardware(renderer) -> str:
+    wp = renderer.wp
+    if renderer.device.startswith("cuda"):
+        return f"{wp.get_device(renderer.device).name} (Warp {wp.__version__})"
+    import os
+    return f"CPU {platform.processor() or platform.machine()}, {os.cpu_count()} cores (Warp {wp.__version__})"
+
+
+def plot(rows, path):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    series = [r for r in rows if r["width"] == 1920]
+    n = [r["points"] + r["lines"] for r in series]
+    fig, ax = plt.subplots(figsize=(6, 4), dpi=120)
+    ax.loglog(n, [r["kernel_ms"] for r in series], "o-", label="fast path (kernel)")
+    ax.loglog(n, [r["prepare_ms"] for r in series], "s--", label="fast path (host preparation)")
+    nv = [(a, r["naive_ms"]) for a, r in zip(n, series) if "naive_ms" in r]
+    ne = [(a, r["naive_estimate_ms"]) for a, r in zip(n, series) if "naive_ms" not in r]
+    if nv:
+        ax.loglog(*zip(*nv), "x-", label="naive reference (measured)")
+    if ne:
+        ax.loglog(*zip(*ne), "x:", label="naive reference (extrapolated)")
+    ax.set_xlabel("skeletons")
+    ax.set_ylabel("ms per frame, 1920x1080")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(path)
+
+
+def main(device="auto", quick=False, out=None, plot_path=None, plot=None, log=None) -> int:
+    plot_path = plot_path or plot
+    renderer = Renderer(device)
+    log = log or (lambda r: print(_fmt_row(r), flush=True))
+    print(f"# skeleton_blobs bench on {hardware(renderer)}, {'quick' if quick else 'full'} set", flush=True)
+    frames, repeats = (3, 3) if quick else (3, 5)
+    budget = 20.0 if quick else (60.0 if renderer.device.startswith("cuda") else 120.0)
+    rows = [run_case(renderer, name, p, l, w, h, frames, repeats, budget, log) for name, p, l, w, h in cases(quick)]
+    speedups = [r["speedup"] for r in rows if "speedup" in r]
+    geo = math.exp(sum(math.log(s) for s in speedups) / len(speedups)) if speedups else float("nan")
+    if out:
+        with open(out, "w") as fh:
+            json.dump({"hardware": hardware(renderer), "quick": quick, "rows": rows, "speedup_vs_naive": geo}, fh, indent=1)
+    if plot_path:
+        plot(rows, plot_path)
+    print(f"speedup_vs_naive: {geo:.1f}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

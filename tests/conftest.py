@@ -1,0 +1,52 @@
+"""Shared fixtures. Every test process uses one Warp kernel cache, so kernels compile once."""
+
+import os
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+os.environ.setdefault("SKELETON_BLOBS_KERNEL_CACHE", str(REPO / ".cache" / "warp"))
+
+from skeleton_blobs.backend import BlobObject, Camera, Deformation, RenderSettings, Scene  # noqa: E402
+from skeleton_blobs.backend.camera import look_at  # noqa: E402
+from skeleton_blobs.backend.scene import surface_radius_params  # noqa: E402
+
+
+def make_scene(model="single_layer_scaled", blobs=(), camera=None, width=64, height=64, samples=1, **dfm):
+    """blobs: (points, radius) or (points, radius, extra) with extra a dict of BlobObject fields."""
+    scene = Scene(model=model, deformation=Deformation(**dfm), render=RenderSettings(width, height, samples))
+    for n, b in enumerate(blobs):
+        points, radius = b[0], b[1]
+        extra = dict(b[2]) if len(b) > 2 else {}
+        params = extra.pop("params", None) or surface_radius_params(model, radius, scene.deformation.iso)
+        scene.objects.append(BlobObject(name=f"b{n}", points=np.atleast_2d(np.asarray(points, float)),
+                                        params=params, **extra))
+    scene.camera = camera or ortho_camera()
+    return scene.validate()
+
+
+def ortho_camera(eye=(0, -10, 0), target=(0, 0, 0), scale=6.0, up=(0, 0, 1)):
+    return Camera(type="ORTHO", matrix_world=look_at(eye, target, up), ortho_scale=scale, clip_start=0.1,
+                  clip_end=30.0)
+
+
+def persp_camera(eye=(0, -10, 0), target=(0, 0, 0), lens=50.0, up=(0, 0, 1)):
+    return Camera(type="PERSP", matrix_world=look_at(eye, target, up), lens=lens, clip_start=0.1, clip_end=50.0)
+
+
+@pytest.fixture(scope="session")
+def renderer():
+    from skeleton_blobs.backend.renderer import Renderer
+
+    return Renderer("cpu", notice=lambda m: None)
+
+
+def pytest_configure(config):
+    config.addinivalue_line("markers", "blender: needs bpy (from PyPI)")
+    config.addinivalue_line("markers", "cuda: needs a CUDA device")
+
+
+sys.path.insert(0, str(Path(__file__).parent))

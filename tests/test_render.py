@@ -1,0 +1,253 @@
+"""The Warp kernels against the float64 reference, contact placement, outputs and cameras."""
+
+import numpy as np
+import pytest
+
+from skeleton_blobs.backend import fields as F
+from skeleton_blobs.backend.camera import camera_matrices
+from skeleton_blobs.backend.prepare import prepare
+from skeleton_blobs.backend.scene import Camera
+from conftest import make_scene, ortho_camera, persp_camera
+
+MODELS = ["dual_layer", "single_layer", "single_layer_scaled"]
+
+
+def random_blobs(seed, n=12, lines=0.3, box=2.0):
+    r = np.random.default_rng(seed)
+    blobs = []
+    for _ in range(n):
+        p = r.uniform(-box, box, 3)
+        if r.random() < lines:
+            pts = np.array([p, p + r.normal(scale=0.8, size=3), p + r.normal(scale=0.8, size=3)])
+            blobs.append((pts, r.uniform(0.25, 0.5), {"cyclic": bool(r.random() < 0.3)}))
+        else:
+            blobs.append((p, r.uniform(0.3, 0.8)))
+    return blobs
+
+
+def compare_images(a, b):
+    """Coverage IoU, owner agreement on common coverage, median relative depth error."""
+    ca, cb = a.object_id > 0, b.object_id > 0
+    union = (ca | cb).sum()
+    iou = (ca & cb).sum() / union if union else 1.0
+    both = ca & cb
+    owner = (a.object_id[both] == b.object_id[both]).mean() if both.any() else 1.0
+    rel = np.abs(a.depth[both] - b.depth[both]) / np.abs(b.depth[both]) if both.any() else np.zeros(1)
+    return iou, owner, float(np.median(rel))
+
+
+@pytest.mark.parametrize("model", MODELS)
+def test_kernel_field_matches_reference(renderer, model):
+    scene = make_scene(model, random_blobs(3, n=10))
+    ref = F.ReferenceScene(scene)
+    pts = np.random.default_rng(1).uniform(-2.8, 2.8, (4000, 3))
+    g_ref, own_ref = ref.evaluate(pts)
+    g, own = renderer.evaluate(scene, pts)
+    near = g > -1e29  # inside some object's bound: the kernel evaluated it
+    # everything the reference calls inside is inside a bound
+    assert np.all(near[g_ref > 1e-5])
+    # where either says inside, the values agree (outside, the kernel only bounds G below 0)
+    pos = (g > 0) | (g_ref > 0)
+    assert pos.sum() > 100
+    assert np.allclose(g[pos], g_ref[pos], rtol=2e-4, atol=2e-4)
+    clear = np.abs(g_ref) > 1e-3
+    assert np.array_equal(g[clear] > 0, g_ref[clear] > 0)
+    inside = g_ref > 1e-3
+    assert np.mean(own[inside] == own_ref[inside]) > 0.999
+    # per-object deformed field g_i too
+    for i in (0, 4):
+        gi = renderer.object_field(scene, i, pts)
+        assert np.allclose(gi, ref.g(i, pts), rtol=2e-4, atol=2e-4)
+
+
+@pytest.mark.parametrize("model", MODELS)
+def test_bounds_contain_every_object(model):
+    """Points just outside rho_i+ are outside i, with the deformation included (SPEC 6)."""
+    scene = make_scene(model, random_blobs(5, n=12))
+    fr = prepare(scene)
+    ref = F.ReferenceScene(scene)
+    r = np.random.default_rng(2)
+    for i, o in enumerate(scene.objects):
+        segs = ref.segs[i]
+        pts = r.uniform(-4, 4, (6000, 3))
+        dist = F.skeleton_distance(pts, *segs)
+        outside = pts[dist > fr.obj_bound[i] * 1.0001]
+        assert np.all(ref.g(i, outside) <= ref.iso() + 1e-9)
+
+
+@pytest.mark.parametrize("model", ["dual_layer", "single_layer", "single_layer_scaled"])
+def test_equal_blobs_meet_on_the_midplane(renderer, model):
+    scene = make_scene(model, [([-0.8, 0, 0], 1.0), ([0.8, 0, 0], 1.0)], width=96, height=64,
+                       camera=ortho_camera(scale=6.0))
+    res = renderer.render(scene)
+    ids = res.object_id
+    rows = np.nonzero((ids == 1).any(1) & (ids == 2).any(1))[0]
+    assert len(rows) > 10
+    for y in rows:
+        # columns 0..47 are x < 0, 48..95 x > 0: the boundary is exactly the middle
+        assert np.all(ids[y, :48][ids[y, :48] > 0] == 1)
+        assert np.all(ids[y, 48:][ids[y, 48:] > 0] == 2)
+    # on the axis the two surfaces coincide at x = 0: G = 0 there, inside on both sides
+    g, own = renderer.evaluate(scene, [[-1e-3, 0, 0], [1e-3, 0, 0], [0, 0, 0.19]])
+    assert own[0] == 0 and own[1] == 1 and g[0] > 0 and g[1] > 0
+
+
+def contact_on_axis(renderer, scene, lo, hi):
+    xs = np.linspace(lo, hi, 4001)
+    _, own = renderer.evaluate(scene, np.c_[xs, np.zeros_like(xs), np.zeros_like(xs)])
+    switch = np.nonzero(np.diff(own) != 0)[0]
+    return xs[switch]
+
+
+def test_unequal_single_layer_contact_at_F(renderer):
+    scene = make_scene("single_layer", [([0, 0, 0], 1.0), ([1.2, 0, 0], 0.5)])
+    x = contact_on_axis(renderer, scene, 0.2, 1.0)
+    assert len(x) == 1
+    assert x[0] == pytest.approx(1.2 * 1.0 / 1.5, abs=1e-3)  # X = F
+
+
+def test_unequal_dual_layer_contact_where_spec_puts_it(renderer):
+    a = {"params": {"rigid_radius": 1.0, "stiffness": 2.0, "influence_radius": 2.0}}
+    b = {"params": {"rigid_radius": 1.0, "stiffness": 0.5, "influence_radius": 2.0}}
+    scene = make_scene("dual_layer", [([0, 0, 0], 1.0, a), ([1.5, 0, 0], 1.0, b)])
+    x = contact_on_axis(renderer, scene, 0.4, 1.2)
+    delta_i = 0.5 * 0.5 / 2.5
+    assert x[0] == pytest.approx(1.0 - delta_i, abs=1e-3)  # |X - C_i| = rho_i - delta_i
+
+
+@pytest.mark.parametrize("model", MODELS)
+def test_no_deformation_without_collision(renderer, model):
+    scene = make_scene(model, [([-1.05, 0, 0], 1.0), ([1.05, 0, 0], 1.0)], width=80, height=48)
+    fr = prepare(scene)
+    assert len(fr.pairs) == 0 and np.allclose(fr.obj_bound, [1.0, 1.0], rtol=1e-4)
+    res = renderer.render(scene)
+    # the silhouette is the two undeformed discs of radius 1 (ortho scale 6 over 80 px)
+    px = 6.0 / 80
+    xs = (np.arange(80) + 0.5) * px - 3.0
+    ys = 1.8 - (np.arange(48) + 0.5) * px
+    gx, gy = np.meshgrid(xs, ys)
+    discs = (np.hypot(gx + 1.05, gy) < 1.0) | (np.hypot(gx - 1.05, gy) < 1.0)
+    assert np.mean(discs == (res.object_id > 0)) > 0.995
+
+
+def surface_radius(scene, i, direction, r_max=3.0):
+    """Distance from object i's centre to its deformed surface along `direction` (reference)."""
+    ref = F.ReferenceScene(scene)
+    c = np.asarray(scene.objects[i].points[0])
+    d = np.asarray(direction, float) / np.linalg.norm(direction)
+    lo, hi = 0.0, r_max
+    for _ in range(60):
+        mid = 0.5 * (lo + hi)
+        if ref.g(i, (c + d * mid)[None])[0] > ref.iso():
+            lo = mid
+        else:
+            hi = mid
+    return lo
+
+
+def test_scaled_bulge_starts_from_zero_and_grows():
+    bulges = []
+    for gap in (2.0, 1.999, 1.98, 1.9, 1.7, 1.5):
+        scene = make_scene("single_layer_scaled", [([-gap / 2, 0, 0], 1.0), ([gap / 2, 0, 0], 1.0)])
+        # the bulge: beyond radius 1 of the left blob, off the contact, about 55 degrees from the axis
+        bulges.append(max(surface_radius(scene, 0, [np.cos(a), np.sin(a), 0]) for a in np.radians([40, 50, 60, 70])) - 1.0)
+    assert abs(bulges[0]) < 1e-9  # touching: no deformation
+    assert bulges[1] < 2e-3  # barely overlapping: barely bulging
+    assert all(b1 > b0 for b0, b1 in zip(bulges[1:], bulges[2:]))
+    assert bulges[-1] > 0.02
+    # the unscaled single layer bulges already at first contact (the paper's complaint)
+    scene = make_scene("single_layer", [([-0.9995, 0, 0], 1.0), ([0.9995, 0, 0], 1.0)])
+    assert max(surface_radius(scene, 0, [np.cos(a), np.sin(a), 0]) for a in np.radians([40, 50, 60, 70])) - 1 > 0.02
+
+
+@pytest.mark.parametrize("model", MODELS)
+@pytest.mark.parametrize("seed", [11, 12])
+def test_fast_path_draws_the_naive_picture(renderer, model, seed):
+    from skeleton_blobs.backend.bench import naive_render
+
+    blobs = random_blobs(seed, n=9, box=1.6)
+    cam = persp_camera(eye=(4, -9, 3), lens=45) if seed % 2 else ortho_camera(eye=(-3, -9, 4), scale=7.0)
+    scene = make_scene(model, blobs, camera=cam, width=56, height=48)
+    fast = renderer.render(scene)
+    naive = naive_render(renderer, scene)
+    iou, owner, depth = compare_images(fast, naive)
+    assert iou >= 0.999 and owner >= 0.999 and depth <= 1e-4, (iou, owner, depth)
+
+
+def test_outputs(renderer):
+    scene = make_scene("single_layer_scaled", [([-0.7, 0, 0], 1.0, {"color": (1, 0, 0)}), ([0.7, 0, 0.3], 0.8)],
+                       width=64, height=48, samples=4, camera=persp_camera(eye=(0, -8, 0)))
+    res = renderer.render(scene)
+    bg = res.object_id == 0
+    assert bg.any() and (~bg).any()
+    assert np.all(res.depth[bg] == 1e10)
+    assert np.all(res.normal[bg] == 0)
+    n = np.linalg.norm(res.normal[~bg], axis=-1)
+    assert np.allclose(n, 1.0, atol=1e-4)
+    assert res.rgba.dtype == np.float32 and res.rgba.shape == (48, 64, 4)
+    a = res.rgba[..., 3]
+    assert a.min() >= 0 and a.max() <= 1
+    assert np.all(res.rgba[..., :3] <= a[..., None] * 1.5 + 1e-6)  # premultiplied
+    assert ((a > 0) & (a < 1)).sum() > 20  # antialiased edges
+    # depth along the view axis: about 8 - 1 at the front of the blobs
+    front = res.depth[~bg].min()
+    assert 6.7 < front < 7.4
+    # normals face the camera (-y)
+    assert np.median(res.normal[~bg][:, 1]) < -0.5
+    # centre-sample outputs do not depend on the sample count
+    one = renderer.render(scene, samples=1)
+    assert np.array_equal(one.object_id, res.object_id)
+    assert np.allclose(one.depth, res.depth) and np.allclose(one.normal, res.normal)
+
+
+def test_rows_are_top_down_and_columns_left_right(renderer):
+    scene = make_scene("single_layer", [([-2, 0, 1.5], 0.6), ([2, 0, -1.5], 0.6)], width=60, height=60,
+                       camera=ortho_camera(scale=6.0))
+    ids = renderer.render(scene).object_id
+    ys, xs = np.nonzero(ids == 1)
+    assert ys.mean() < 30 and xs.mean() < 30  # upper left
+    ys, xs = np.nonzero(ids == 2)
+    assert ys.mean() > 30 and xs.mean() > 30
+
+
+def test_ray_starting_inside_hits_at_clip_start(renderer):
+    cam = Camera(type="PERSP", matrix_world=np.eye(4), clip_start=0.1, clip_end=10.0)
+    scene = make_scene("single_layer", [([0, 0, 0], 2.0)], camera=cam, width=8, height=8)
+    res = renderer.render(scene)
+    assert np.all(res.object_id == 1)
+    assert np.allclose(res.depth, 0.1, atol=1e-6)
+
+
+def test_matrix_camera_equals_the_blender_camera(renderer):
+    blobs = random_blobs(21, n=6, box=1.2)
+    for cam in (persp_camera(eye=(3, -8, 2)), ortho_camera(eye=(3, -8, 2), scale=6)):
+        scene = make_scene("single_layer_scaled", blobs, camera=cam, width=40, height=30)
+        a = renderer.render(scene)
+        m = camera_matrices(scene.camera, 40, 30)
+        scene.camera = Camera(type="MATRIX", view_matrix=m.view, projection_matrix=m.projection,
+                              clip_start=cam.clip_start, clip_end=cam.clip_end)
+        b = renderer.render(scene)
+        assert np.array_equal(a.object_id, b.object_id)
+        assert np.allclose(a.depth, b.depth, rtol=1e-5)
+
+
+@pytest.mark.parametrize("fit,w,h", [("AUTO", 80, 40), ("AUTO", 40, 80), ("HORIZONTAL", 40, 80), ("VERTICAL", 80, 40)])
+def test_camera_rays_go_through_projected_pixels(fit, w, h):
+    cam = Camera(type="PERSP", matrix_world=persp_camera(eye=(1, -6, 2)).matrix_world, lens=35, sensor_fit=fit,
+                 shift_x=0.1, shift_y=-0.05)
+    cam.validate()
+    m = camera_matrices(cam, w, h)
+    o, d, t0, t1 = m.pixel_rays(w, h)
+    pts = o + d * 5.0
+    px = m.world_to_pixel(pts.reshape(-1, 3), w, h)
+    gx, gy = np.meshgrid(np.arange(w) + 0.5, np.arange(h) + 0.5)
+    assert np.allclose(px, np.c_[gx.ravel(), gy.ravel()], atol=1e-6)
+    # view depth of the ray parameter range is clip_start..clip_end
+    assert np.allclose(m.view_depth((o + d * t0[..., None]).reshape(-1, 3)), cam.clip_start)
+    assert np.allclose(m.view_depth((o + d * t1[..., None]).reshape(-1, 3)), cam.clip_end)
+
+
+def test_empty_scene_renders_background(renderer):
+    scene = make_scene("single_layer_scaled", [], width=16, height=8)
+    res = renderer.render(scene)
+    assert np.all(res.object_id == 0) and np.all(res.rgba == 0) and np.all(res.depth == 1e10)
