@@ -100,7 +100,7 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--height", type=int, help="override the scene's height")
     r.add_argument("--samples", type=int, help="override the samples per pixel")
     r.add_argument("--frames", help="A-B or A: frame range of a .blend (default: the scene's)")
-    r.add_argument("--debug", action="store_true", help=argparse.SUPPRESS)
+    r.add_argument("--debug", action="store_true", default=argparse.SUPPRESS, help=argparse.SUPPRESS)
     r.set_defaults(func=cmd_render)
 
     b = sub.add_parser("bench", help="benchmark the fast path against the naive reference")
@@ -108,7 +108,7 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--quick", action="store_true", help="small CPU-friendly set (under two minutes)")
     b.add_argument("--json", help="write the results as JSON here")
     b.add_argument("--plot", help="write the frame-time plot (PNG) here")
-    b.add_argument("--debug", action="store_true", help=argparse.SUPPRESS)
+    b.add_argument("--debug", action="store_true", default=argparse.SUPPRESS, help=argparse.SUPPRESS)
     b.set_defaults(func=cmd_bench)
     return p
 

@@ -88,7 +88,8 @@ def naive_render(renderer: Renderer, scene: Scene, timing: list | None = None) -
     wp.load_module(naive, device=dev)
     wp.synchronize_device(dev)
     t0 = time.perf_counter()
-    wp.launch(naive.naive_kernel, dim=w * h, inputs=[nd, cd, depth, oid], device=dev)
+    # rows split across the CPU cores exactly as the fast path's are
+    renderer.launch_rows(naive.naive_kernel, [nd, cd], [depth, oid], w, h)
     wp.synchronize_device(dev)
     if timing is not None:
         timing.append((time.perf_counter() - t0) * 1e3)
@@ -106,15 +107,21 @@ def agreement(fast: RenderResult, ref: RenderResult):
     return iou, owner, depth
 
 
-def _naive_estimate_ms(renderer, scene, probe_rows: int) -> float:
-    """Time the naive kernel on a few rows and extrapolate to the full frame."""
+NAIVE_MAX_SKELETONS = 2000  # beyond this the naive N^2 pair loop is not even probed
+
+
+def _naive_estimate_ms(renderer, scene) -> float:
+    """Time the naive kernel on a small image through the same camera, scaled by pixel count."""
     w, h = scene.render.width, scene.render.height
+    if len(scene.objects) > NAIVE_MAX_SKELETONS:
+        return float("inf")
+    pw = min(w, 32)
+    ph = max(1, round(h * pw / w))
     small = Scene(model=scene.model, deformation=scene.deformation, camera=scene.camera,
-                  render=RenderSettings(w, probe_rows, 1), objects=scene.objects)
-    # same rays as the middle band of the full frame: shift the window
+                  render=RenderSettings(pw, ph, 1), objects=scene.objects)
     times: list = []
     naive_render(renderer, small, times)
-    return times[-1] * h / probe_rows
+    return times[-1] * (w * h) / (pw * ph)
 
 
 def run_case(renderer, name, n_points, n_lines, width, height, frames, repeats, naive_budget_s, log):
@@ -153,8 +160,8 @@ def run_case(renderer, name, n_points, n_lines, width, height, frames, repeats, 
     if paper:
         row["paper_fps"] = paper
     # naive reference, on the first frame, if it can finish within the budget
-    est = _naive_estimate_ms(renderer, scenes[0], probe_rows=max(1, min(height, 8)))
-    row["naive_estimate_ms"] = est
+    est = _naive_estimate_ms(renderer, scenes[0])
+    row["naive_estimate_ms"] = est if math.isfinite(est) else None
     if est <= naive_budget_s * 1e3:
         times: list = []
         ref = naive_render(renderer, scenes[0], times)
@@ -179,7 +186,8 @@ def cases(quick: bool):
 
 def _fmt_row(r):
     naive = (f"naive {r['naive_ms']:9.1f} ms  x{r['speedup']:7.1f}  IoU {r['iou']:.4f} owner {r['owner']:.4f} "
-             f"depth {r['depth_err']:.1e}") if "naive_ms" in r else f"naive skipped (est. {r['naive_estimate_ms'] / 1e3:.0f} s)"
+             f"depth {r['depth_err']:.1e}") if "naive_ms" in r else (f"naive skipped (est. {r['naive_estimate_ms'] / 1e3:.0f} s)" if r["naive_estimate_ms"] is not None
+        else "naive not attempted (N^2 pairs per sample)")
     return (f"{r['case']:<22} prep {r['prepare_ms']:7.2f} ms  kernel {r['kernel_ms']:8.3f} ms  +readback "
             f"{r['kernel_readback_ms']:8.3f} ms  {r['fps']:8.1f} FPS  {r['mrays_s']:8.1f} Mrays/s  {naive}")
 
@@ -204,7 +212,8 @@ def plot(rows, path):
     ax.loglog(n, [r["kernel_ms"] for r in series], "o-", label="fast path (kernel)")
     ax.loglog(n, [r["prepare_ms"] for r in series], "s--", label="fast path (host preparation)")
     nv = [(a, r["naive_ms"]) for a, r in zip(n, series) if "naive_ms" in r]
-    ne = [(a, r["naive_estimate_ms"]) for a, r in zip(n, series) if "naive_ms" not in r]
+    ne = [(a, r["naive_estimate_ms"]) for a, r in zip(n, series)
+          if "naive_ms" not in r and r["naive_estimate_ms"] is not None]
     if nv:
         ax.loglog(*zip(*nv), "x-", label="naive reference (measured)")
     if ne:

@@ -62,8 +62,9 @@ def naive_eval(nd: NaiveData, p: wp.vec3):
 
 
 @wp.kernel
-def naive_kernel(nd: NaiveData, cam: CameraData, depth: wp.array(dtype=float), object_id: wp.array(dtype=int)):
-    idx = wp.tid()
+def naive_kernel(nd: NaiveData, cam: CameraData, first_pixel: int, depth: wp.array(dtype=float),
+                 object_id: wp.array(dtype=int)):
+    idx = first_pixel + wp.tid()
     px = idx % cam.width
     py = idx / cam.width
     o, d, t0, t1, cosv = camera_ray(cam, float(px) + 0.5, float(py) + 0.5)

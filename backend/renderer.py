@@ -218,13 +218,22 @@ class Renderer:
     # --- launch -------------------------------------------------------------------------------
     def launch(self, sd, cd, samples: int, seed: int = 0, progress=None, bands: int | None = None):
         """One fused launch (or row bands of it on the CPU / with progress). Asynchronous on CUDA."""
-        wp, k = self.wp, self.kernels
-        width, height = cd.width, cd.height
+        out = self._outputs(cd.width * cd.height)
+        self.launch_rows(self.kernels.render_kernel, [sd, cd, samples, seed], list(out), cd.width, cd.height,
+                         progress=progress, bands=bands)
+        return out
+
+    def launch_rows(self, kernel, inputs, outputs, width, height, progress=None, bands=None):
+        """Launch `kernel(*inputs, first_pixel, *outputs)` over the image, in row bands.
+
+        On the CPU the bands run on a thread pool (each Warp CPU launch is serial and releases
+        the GIL); on CUDA one launch, or bands in sequence when progress is wanted.
+        """
+        wp = self.wp
         n = width * height
-        out = self._outputs(n)
 
         def run(first: int, count: int):
-            wp.launch(k.render_kernel, dim=count, inputs=[sd, cd, samples, seed, first, *out], device=self.device)
+            wp.launch(kernel, dim=count, inputs=[*inputs, first, *outputs], device=self.device)
 
         if bands is None:
             bands = self.threads * 4 if self.device == "cpu" else 1
@@ -235,7 +244,7 @@ class Renderer:
             run(0, n)
             if progress:
                 progress(1.0)
-            return out
+            return
         rows = -(-height // bands)
         chunks = [(r * width, min(rows, height - r) * width) for r in range(0, height, rows)]
         done = [0]
@@ -256,7 +265,6 @@ class Renderer:
         else:
             for c in chunks:
                 job(c)
-        return out
 
     def read_back(self, out, width: int, height: int) -> RenderResult:
         wp = self.wp

@@ -176,15 +176,18 @@ class BlobObject:
     pass_index: int = 0
 
     def validate(self, path: str) -> None:
+        if isinstance(self.points, (list, tuple)):
+            if not self.points:
+                raise SceneError(f"{path}.points: needs at least one point")
+            for n, q in enumerate(self.points):
+                if not (isinstance(q, (list, tuple, np.ndarray)) and len(q) == 3):
+                    raise SceneError(f"{path}.points[{n}]: every point needs exactly 3 coordinates, got {_fmt(q)}")
         try:
             pts = np.array(self.points, dtype=np.float64)
         except (TypeError, ValueError):
             raise SceneError(f"{path}.points: expected a list of [x, y, z] points") from None
         if pts.ndim != 2 or pts.shape[0] < 1 or pts.shape[1] != 3:
-            bad = next((p for p in (self.points if isinstance(self.points, (list, tuple)) else [])
-                        if not (isinstance(p, (list, tuple, np.ndarray)) and len(p) == 3)), None)
-            detail = f" (point {_fmt(list(bad) if bad is not None else bad)})" if bad is not None else ""
-            raise SceneError(f"{path}.points: every point needs exactly 3 coordinates{detail}")
+            raise SceneError(f"{path}.points: every point needs exactly 3 coordinates, got shape {pts.shape}")
         if not np.all(np.isfinite(pts)):
             raise SceneError(f"{path}.points: contains NaN or infinite coordinates")
         self.points = pts

@@ -1,0 +1,162 @@
+"""The command line: output files, and bad input -> exit 2 with one clear line."""
+
+import copy
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from skeleton_blobs.backend.output import EXR_CHANNELS, read_exr
+from skeleton_blobs.cli import main
+
+REPO = Path(__file__).resolve().parents[1]
+
+GOOD = {
+    "version": 1,
+    "model": "single_layer_scaled",
+    "deformation": {"c": 0.4, "m": 1.3, "h": 0.5, "iso": 2.3, "kappa": 0.5},
+    "camera": {"type": "ORTHO", "matrix_world": [[1, 0, 0, 0], [0, 0, -1, -10], [0, 1, 0, 0], [0, 0, 0, 1]],
+               "ortho_scale": 6, "clip_start": 0.1, "clip_end": 100},
+    "render": {"width": 40, "height": 24, "samples": 2},
+    "objects": [
+        {"name": "top", "points": [[0, 0, 1.6]], "params": {"width": 2.31}, "color": [0.8, 0.3, 0.2]},
+        {"name": "low", "points": [[-1, 0, -1], [1, 0, -1]], "params": {"width": 1.6}, "color": [0.2, 0.3, 0.8]},
+    ],
+}
+
+
+def write(tmp_path, data, name="scene.json"):
+    p = tmp_path / name
+    p.write_text(data if isinstance(data, str) else json.dumps(data))
+    return str(p)
+
+
+def run_cli(args, capsys):
+    code = main(args)
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+def test_render_writes_exr_and_png(tmp_path, capsys):
+    scene = write(tmp_path, GOOD)
+    exr, png = str(tmp_path / "o.exr"), str(tmp_path / "o.png")
+    code, out, err = run_cli(["render", scene, "--out", exr, "--png", png, "--device", "cpu"], capsys)
+    assert code == 0, err
+    ch = read_exr(exr)
+    assert set(ch) == set(EXR_CHANNELS)
+    assert all(v.dtype == np.float32 and v.shape == (24, 40) for v in ch.values())
+    # rows top to bottom: the blob at z = +1.6 is in the upper rows and has ID 1
+    ids = ch["ID"]
+    assert np.nonzero(ids == 1)[0].mean() < 12 < np.nonzero(ids == 2)[0].mean()
+    assert np.all(ch["Z"][ids == 0] == 1e10)
+    from PIL import Image
+
+    im = Image.open(png)
+    assert im.mode == "RGBA" and im.size == (40, 24)
+    a = np.asarray(im)[..., 3].astype(int)
+    assert np.abs(a - np.round(np.clip(ch["A"], 0, 1) * 255)).max() <= 1  # straight alpha from A
+    assert a[ch["A"] == 0].max() == 0 and a[ids > 0].min() > 0
+
+
+def test_width_height_override(tmp_path, capsys):
+    scene = write(tmp_path, GOOD)
+    exr = str(tmp_path / "o.exr")
+    code, _, err = run_cli(["render", scene, "--out", exr, "--width", "20", "--height", "10", "--device", "cpu"], capsys)
+    assert code == 0, err
+    assert read_exr(exr)["R"].shape == (10, 20)
+
+
+def mutate(fn):
+    d = copy.deepcopy(GOOD)
+    fn(d)
+    return d
+
+
+BAD = {
+    "malformed": ("{\"version\": 1, \"objects\": [", "malformed JSON"),
+    "unknown_model": (mutate(lambda d: d.update(model="metaballs")), "model"),
+    "nan_literal": (json.dumps(GOOD).replace("[0, 0, 1.6]", "[0, NaN, 1.6]"), "NaN"),
+    "nan_param": (mutate(lambda d: d["objects"][0]["params"].update(width=float("nan"))), "NaN"),
+    "nan_string": (mutate(lambda d: d["objects"][0]["params"].update(width="nan")), "width"),
+    "negative_width": (mutate(lambda d: d["objects"][0]["params"].update(width=-1)), "objects[0] (top).params.width"),
+    "negative_ortho": (mutate(lambda d: d["camera"].update(ortho_scale=-2)), "camera.ortho_scale"),
+    "two_coords": (mutate(lambda d: d["objects"][1].update(points=[[0, 0], [1, 0, 0]])), "objects[1] (low).points[0]: every point needs exactly 3 coordinates"),
+    "singular_camera": (mutate(lambda d: d["camera"].update(matrix_world=[[0, 0, 0, 0]] * 3 + [[0, 0, 0, 1]])), "singular"),
+    "zero_resolution": (mutate(lambda d: d["render"].update(width=0)), "render.width"),
+    "absurd_resolution": (mutate(lambda d: d["render"].update(width=10**7)), "render.width"),
+    "iso_below_m": (mutate(lambda d: d["deformation"].update(iso=1.2)), "deformation.iso"),
+    "future_version": (mutate(lambda d: d.update(version=2)), "version"),
+    "missing_version": (mutate(lambda d: d.pop("version")), "version"),
+    "unknown_key": (mutate(lambda d: d["objects"][0].update(radius=1)), "radius"),
+    "dual_too_stiff": (mutate(lambda d: d.update(model="dual_layer") or d["objects"][0].update(
+        params={"rigid_radius": 1, "stiffness": 5, "influence_radius": 2})), "stiffness"),
+    "clip_order": (mutate(lambda d: d["camera"].update(clip_start=5, clip_end=1)), "clip_end"),
+    "not_an_object": ("[1, 2, 3]", "expected an object"),
+}
+
+
+@pytest.mark.parametrize("case", sorted(BAD))
+def test_bad_input_exits_2_with_one_line(tmp_path, capsys, case):
+    data, needle = BAD[case]
+    scene = write(tmp_path, data)
+    exr = tmp_path / "keep.exr"
+    exr.write_bytes(b"precious")
+    code, out, err = run_cli(["render", scene, "--out", str(exr), "--device", "cpu"], capsys)
+    assert code == 2
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: "), err
+    assert needle in lines[0], lines[0]
+    assert "Traceback" not in err
+    assert exr.read_bytes() == b"precious"  # never replaced by a failed render
+    assert not [p for p in os.listdir(tmp_path) if "partial" in p]
+
+
+def test_missing_file_and_bad_device(tmp_path, capsys):
+    code, _, err = run_cli(["render", str(tmp_path / "nope.json"), "--out", str(tmp_path / "o.exr")], capsys)
+    assert code == 2 and "no such file" in err
+    scene = write(tmp_path, GOOD)
+    code, _, err = run_cli(["render", scene, "--out", str(tmp_path / "o.exr"), "--device", "tpu"], capsys)
+    assert code == 2 and "device" in err
+
+
+def test_debug_shows_traceback(tmp_path):
+    scene = write(tmp_path, mutate(lambda d: d.update(model="metaballs")))
+    p = subprocess.run([sys.executable, "-m", "skeleton_blobs", "--debug", "render", scene, "--out",
+                        str(tmp_path / "o.exr")], capture_output=True, text=True, cwd=tmp_path)
+    assert p.returncode != 0 and "Traceback" in p.stderr
+
+
+def test_failed_write_keeps_existing_output(tmp_path, monkeypatch, capsys):
+    from skeleton_blobs.backend import output
+
+    scene = write(tmp_path, GOOD)
+    exr = tmp_path / "keep.exr"
+    exr.write_bytes(b"precious")
+
+    def broken(tmp):
+        with open(tmp, "wb") as fh:
+            fh.write(b"half")
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(output, "atomic_write", lambda path, write: output.__dict__["_atomic"](path, broken))
+    monkeypatch.setitem(output.__dict__, "_atomic", __import__("skeleton_blobs.backend.sceneio",
+                                                               fromlist=["atomic_write"]).atomic_write)
+    code, _, err = run_cli(["render", scene, "--out", str(exr), "--device", "cpu"], capsys)
+    assert code == 2 and "No space left" in err
+    assert exr.read_bytes() == b"precious"
+    assert sorted(os.listdir(tmp_path)) == ["keep.exr", "scene.json"]
+
+
+def test_auto_device_says_so_once(tmp_path):
+    scene = write(tmp_path, GOOD)
+    p = subprocess.run([sys.executable, "-m", "skeleton_blobs", "render", scene, "--out", str(tmp_path / "o.exr")],
+                       capture_output=True, text=True, cwd=tmp_path)
+    assert p.returncode == 0, p.stderr
+    from skeleton_blobs.backend.renderer import cuda_available
+
+    if not cuda_available():
+        assert p.stderr.strip().splitlines() == ["skeleton_blobs: no CUDA device found, rendering on the CPU"]
