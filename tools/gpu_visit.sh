@@ -1,0 +1,15 @@
+#!/usr/bin/env bash
+# One visit to the GPU machine (no bpy, Python 3.12, numpy 2): CUDA tests, then the full benchmark.
+# Usage there: source .gpu-warp/b/activate.sh && bash tools/gpu_visit.sh [bench args]
+set -uo pipefail
+out=${OUT:-/tmp/out}
+mkdir -p /tmp/pkg "$out" && ln -sfn "$PWD" /tmp/pkg/skeleton_blobs
+export PYTHONPATH=/tmp/pkg${PYTHONPATH:+:$PYTHONPATH} PYTHONUNBUFFERED=1
+export SKELETON_BLOBS_KERNEL_CACHE=/tmp/warp-cache
+nvidia-smi --query-gpu=name,driver_version,memory.total,clocks.max.sm --format=csv | tee "$out/gpu.txt"
+python3 -c 'import numpy, warp; print("numpy", numpy.__version__, "warp", warp.__version__)'
+if [ "${SKIP_TESTS:-0}" != 1 ]; then
+  python3 -m pytest -q -p no:cacheprovider tests/test_cuda.py tests/test_render.py tests/test_fields.py \
+    tests/test_collision.py 2>&1 | tee "$out/tests.txt" | tail -5
+fi
+python3 -m skeleton_blobs bench --device cuda --json "$out/bench.json" --plot "$out/bench.png" "$@" 2>&1 | tee "$out/bench.txt"
