@@ -198,7 +198,7 @@ class ReferenceScene:
         inter = iso - fj
         pi, pj = self.params[i], self.params[j]
         if self.model == "dual_layer":
-            w = self.dfm.w if self.dfm.w is not None else 2.0 * pi["r0"]
+            w = self.dfm.w if self.dfm.w is not None else self.dfm.w_ratio * pi["r0"]
             a0 = self.dfm.a * pi["k"] * self.delta[i, j]
             prop = dual_propagation(rj - pj["r0"], pj["k"], a0, w)
         else:

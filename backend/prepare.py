@@ -169,7 +169,7 @@ def prepare(scene: Scene) -> Frame:
     oth = np.concatenate([j, i])
     dlt = np.concatenate([di, dj])
     if model == "dual_layer":
-        w = np.full(len(own), dfm.w) if dfm.w is not None else 2.0 * r0[own]
+        w = np.full(len(own), dfm.w) if dfm.w is not None else dfm.w_ratio * r0[own]
         par_a, par_b = dfm.a * k[own] * dlt, w
     elif model == "single_layer":
         par_a, par_b = np.full(len(own), dfm.h), np.full(len(own), dfm.m)

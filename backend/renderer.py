@@ -14,7 +14,7 @@ import os
 import sys
 import threading
 import time
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import ThreadPoolExecutor, as_completed
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -247,24 +247,25 @@ class Renderer:
             return
         rows = -(-height // bands)
         chunks = [(r * width, min(rows, height - r) * width) for r in range(0, height, rows)]
-        done = [0]
-        lock = threading.Lock()
-
-        def job(chunk):
-            run(*chunk)
-            if self.device != "cpu":
-                wp.synchronize_device(self.device)
-            with lock:
-                done[0] += 1
+        if self.device != "cpu":
+            for i, c in enumerate(chunks):
+                run(*c)
                 if progress:
-                    progress(done[0] / len(chunks))
-
-        if self.device == "cpu":
-            with ThreadPoolExecutor(self.threads) as pool:
-                list(pool.map(job, chunks))
-        else:
-            for c in chunks:
-                job(c)
+                    wp.synchronize_device(self.device)
+                    progress((i + 1) / len(chunks))
+            return
+        # progress (and cancel, by raising from it) stays on the calling thread
+        with ThreadPoolExecutor(self.threads) as pool:
+            futures = [pool.submit(run, *c) for c in chunks]
+            try:
+                for i, fut in enumerate(as_completed(futures)):
+                    fut.result()
+                    if progress:
+                        progress((i + 1) / len(chunks))
+            except BaseException:
+                for fut in futures:
+                    fut.cancel()
+                raise
 
     def read_back(self, out, width: int, height: int) -> RenderResult:
         wp = self.wp

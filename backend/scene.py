@@ -129,8 +129,11 @@ class Camera:
 
     def validate(self, path: str = "camera") -> None:
         _choice(f"{path}.type", self.type, CAMERA_TYPES)
-        self.clip_start = _positive(f"{path}.clip_start", self.clip_start)
-        self.clip_end = _positive(f"{path}.clip_end", self.clip_end)
+        if self.type == "MATRIX":  # an orthographic viewport clips from behind the view origin
+            self.clip_start = _finite(f"{path}.clip_start", self.clip_start)
+        else:
+            self.clip_start = _positive(f"{path}.clip_start", self.clip_start)
+        self.clip_end = _finite(f"{path}.clip_end", self.clip_end)
         if self.clip_end <= self.clip_start:
             raise SceneError(
                 f"{path}.clip_end: must be greater than clip_start ({self.clip_start!r}), got {self.clip_end!r}"
@@ -144,6 +147,9 @@ class Camera:
                 raise SceneError(f"{path}.view_matrix: is singular")
             if abs(np.linalg.det(self.projection_matrix)) < 1e-12:
                 raise SceneError(f"{path}.projection_matrix: is singular")
+            persp = abs(self.projection_matrix[3, 2]) > 1e-9
+            if persp and self.clip_start <= 0:
+                raise SceneError(f"{path}.clip_start: must be > 0 for a perspective view, got {self.clip_start!r}")
             return
         self.matrix_world = _matrix4(f"{path}.matrix_world", self.matrix_world)
         orthonormalize(self.matrix_world, f"{path}.matrix_world")
@@ -243,8 +249,9 @@ class Deformation:
     h: float = 0.5
     iso: float = 2.3
     kappa: float = 0.5
-    w: float | None = None  # dual layer bulge width; None: 2 r0 of the deformed object
+    w: float | None = None  # dual layer bulge width; None: w_ratio * r0 of the deformed object
     a: float = 0.3
+    w_ratio: float = 2.0  # SPEC 8: w = 2 r0_i
 
     def validate(self, model: str, path: str = "deformation") -> None:
         self.c = _finite(f"{path}.c", self.c)
@@ -255,6 +262,7 @@ class Deformation:
         self.a = _finite(f"{path}.a", self.a)
         if self.w is not None:
             self.w = _positive(f"{path}.w", self.w)
+        self.w_ratio = _positive(f"{path}.w_ratio", self.w_ratio)
         if self.a < 0:
             raise SceneError(f"{path}.a: must be >= 0, got {self.a!r}")
         if model == "dual_layer":

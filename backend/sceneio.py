@@ -121,7 +121,7 @@ def scene_to_dict(scene: Scene) -> dict:
         else:
             camd["ortho_scale"] = cam.ortho_scale
     d = scene.deformation
-    dfm = {"c": d.c, "m": d.m, "h": d.h, "iso": d.iso, "kappa": d.kappa, "a": d.a}
+    dfm = {"c": d.c, "m": d.m, "h": d.h, "iso": d.iso, "kappa": d.kappa, "a": d.a, "w_ratio": d.w_ratio}
     if d.w is not None:
         dfm["w"] = d.w
     render = {"width": scene.render.width, "height": scene.render.height, "samples": scene.render.samples}

@@ -1,0 +1,243 @@
+"""Evaluated depsgraph -> backend Scene (plain arrays). The one place that reads bpy data.
+
+Enabled empties become point skeletons at their world position (radius times the largest
+axis scale); enabled curves become one polyline per spline: the evaluated centre line (hooks,
+shape keys, animation) in world space, sampled at the curve's resolution; bevel and extrude
+are ignored. Instances (collection instances, particles) count; hidden objects don't.
+"""
+
+import math
+
+import numpy as np
+
+from ..backend.scene import (BlobObject, Camera, Deformation, RenderSettings, Scene,
+                             DUAL_INFLUENCE_RATIO)
+from .properties import MODEL_NAMES
+
+
+def _mat(m) -> np.ndarray:
+    return np.array([list(row) for row in m], dtype=np.float64)
+
+
+# --- splines ---------------------------------------------------------------------------------
+
+def _bezier_polyline(spline, resolution: int) -> np.ndarray:
+    pts = spline.bezier_points
+    n = len(pts)
+    if n == 0:
+        return np.zeros((0, 3))
+    if n == 1:
+        return np.array([tuple(pts[0].co)])
+    co = np.array([tuple(p.co) for p in pts])
+    hl = np.array([tuple(p.handle_left) for p in pts])
+    hr = np.array([tuple(p.handle_right) for p in pts])
+    segs = list(range(n - 1)) + ([n - 1] if spline.use_cyclic_u else [])
+    t = np.linspace(0.0, 1.0, resolution + 1)[:-1, None]
+    out = []
+    for i in segs:
+        j = (i + 1) % n
+        p0, p1, p2, p3 = co[i], hr[i], hl[j], co[j]
+        out.append((1 - t) ** 3 * p0 + 3 * (1 - t) ** 2 * t * p1 + 3 * (1 - t) * t**2 * p2 + t**3 * p3)
+    if not spline.use_cyclic_u:
+        out.append(co[-1:])
+    return np.concatenate(out)
+
+
+def _nurbs_knots(n: int, order: int, endpoint: bool, bezier: bool) -> np.ndarray:
+    """Blender's open knot vectors (calcknots in BKE curve.cc) for n control points."""
+    t = n + order
+    knots = np.zeros(t)
+    if endpoint:
+        k = 0.0
+        for a in range(1, t + 1):
+            knots[a - 1] = k
+            if order <= a <= n:
+                k += 1.0
+    elif bezier and order == 4:
+        k = 0.34
+        for a in range(t):
+            knots[a] = math.floor(k)
+            k += 1.0 / 3.0
+    elif bezier and order == 3:
+        k = 0.6
+        for a in range(t):
+            if order <= a <= n:
+                k += 0.5
+            knots[a] = math.floor(k)
+    else:
+        knots = np.arange(t, dtype=np.float64)
+    return knots
+
+
+def _nurbs_polyline(spline, resolution: int) -> np.ndarray:
+    pts = np.array([tuple(p.co) for p in spline.points], dtype=np.float64)  # (x, y, z, w)
+    n = len(pts)
+    if n == 0:
+        return np.zeros((0, 3))
+    order = max(2, min(int(spline.order_u), n))
+    cyclic = bool(spline.use_cyclic_u) and n > 2
+    if cyclic:
+        pts = np.vstack([pts, pts[: order - 1]])
+    nn = len(pts)
+    if cyclic:  # periodic: uniform knots over the wrapped control points
+        knots = np.arange(nn + order, dtype=np.float64)
+        lo, hi = knots[order - 1], knots[order - 1] + n
+    else:
+        knots = _nurbs_knots(nn, order, spline.use_endpoint_u, spline.use_bezier_u)
+        lo, hi = knots[order - 1], knots[nn]
+    samples = max(2, resolution * (n if cyclic else max(n - 1, 1)) + (0 if cyclic else 1))
+    u = np.linspace(lo, hi, samples, endpoint=not cyclic)
+    w = pts[:, 3:4]
+    hom = np.c_[pts[:, :3] * w, w]
+    out = np.empty((len(u), 3))
+    for s, uu in enumerate(u):
+        out[s] = _de_boor(hom, knots, order, min(uu, hi - 1e-9 * (hi - lo)))
+    return out
+
+
+def _de_boor(ctrl, knots, order, u):
+    p = order - 1
+    k = int(np.searchsorted(knots, u, side="right") - 1)
+    k = min(max(k, p), len(ctrl) - 1)
+    d = [ctrl[j + k - p].copy() for j in range(p + 1)]
+    for r in range(1, p + 1):
+        for j in range(p, r - 1, -1):
+            den = knots[j + 1 + k - r] - knots[j + k - p]
+            a = 0.0 if den == 0 else (u - knots[j + k - p]) / den
+            d[j] = (1.0 - a) * d[j - 1] + a * d[j]
+    h = d[p]
+    return h[:3] / h[3] if h[3] != 0 else h[:3]
+
+
+def spline_polylines(curve):
+    """(points (n, 3) in object space, cyclic) for every spline of an evaluated curve."""
+    res_default = max(1, int(getattr(curve, "resolution_u", 12)))
+    out = []
+    for sp in curve.splines:
+        res = max(1, int(getattr(sp, "resolution_u", 0)) or res_default)
+        if sp.type == "BEZIER":
+            pts = _bezier_polyline(sp, res)
+            cyclic = bool(sp.use_cyclic_u) and len(pts) > 2
+        elif sp.type == "NURBS":
+            pts = _nurbs_polyline(sp, res)
+            cyclic = bool(sp.use_cyclic_u) and len(pts) > 2
+        else:  # POLY (and anything else: its control points)
+            pts = np.array([tuple(p.co)[:3] for p in sp.points], dtype=np.float64).reshape(-1, 3)
+            cyclic = bool(sp.use_cyclic_u) and len(pts) > 2
+        if len(pts):
+            out.append((pts, cyclic))
+    return out
+
+
+# --- objects ---------------------------------------------------------------------------------
+
+def _params(model: str, settings, radius: float, dfm: Deformation) -> dict:
+    if model == "dual_layer":
+        influence = settings.influence
+        return {"rigid_radius": radius, "stiffness": settings.stiffness / radius,
+                "influence_radius": influence * radius}
+    return {"width": radius * (dfm.iso + 1.0)}
+
+
+def deformation_from(settings) -> Deformation:
+    return Deformation(c=settings.c, m=settings.m, h=settings.h, iso=settings.iso, kappa=settings.kappa,
+                       a=settings.a, w=None)
+
+
+def gather_objects(depsgraph, model: str, dfm: Deformation, report=None):
+    """BlobObjects for every enabled, visible empty and curve instance in the depsgraph."""
+    objects = []
+    for inst in depsgraph.object_instances:
+        ob = inst.object
+        if ob is None or ob.type not in {"EMPTY", "CURVE"}:
+            continue
+        settings = getattr(ob, "skeleton_blob", None)
+        if settings is None or not settings.enabled:
+            continue
+        m = _mat(inst.matrix_world)
+        name = ob.name if not inst.is_instance else f"{ob.name} ({inst.parent.name if inst.parent else 'instance'})"
+        if not np.all(np.isfinite(m)):
+            if report:
+                report({"WARNING"}, f"Skeleton Blobs: {name} has a non-finite transform and is skipped")
+            continue
+        radius = float(settings.radius)
+        color = tuple(settings.color)
+        index = int(getattr(ob, "pass_index", 0))
+        if ob.type == "EMPTY":
+            scale = float(np.linalg.norm(m[:3, :3], axis=0).max())
+            r = radius * scale
+            if not (r > 0 and math.isfinite(r)):
+                if report:
+                    report({"WARNING"}, f"Skeleton Blobs: {name} has zero scale and is skipped")
+                continue
+            objects.append(BlobObject(name=name, points=m[None, :3, 3].copy(), params=_params(model, settings, r, dfm),
+                                      color=color, pass_index=index))
+            continue
+        curve = ob.data
+        try:
+            polylines = spline_polylines(curve)
+        except Exception as exc:  # a broken curve must not break the frame
+            if report:
+                report({"WARNING"}, f"Skeleton Blobs: {name}: cannot read its splines ({exc})")
+            continue
+        for k, (pts, cyclic) in enumerate(polylines):
+            world = pts @ m[:3, :3].T + m[:3, 3]
+            if not np.all(np.isfinite(world)):
+                continue
+            objects.append(BlobObject(name=f"{name}[{k}]" if len(polylines) > 1 else name, points=world,
+                                      cyclic=cyclic, params=_params(model, settings, radius, dfm), color=color,
+                                      pass_index=index))
+    return objects
+
+
+def camera_from_object(cam_ob, scene, width: int, height: int) -> Camera:
+    cam = cam_ob.data
+    kind = "ORTHO" if cam.type == "ORTHO" else "PERSP"  # panoramic cameras render as perspective
+    return Camera(type=kind, matrix_world=_mat(cam_ob.matrix_world), lens=cam.lens, sensor_width=cam.sensor_width,
+                  sensor_height=cam.sensor_height, sensor_fit=cam.sensor_fit, shift_x=cam.shift_x,
+                  shift_y=cam.shift_y, ortho_scale=cam.ortho_scale, clip_start=cam.clip_start, clip_end=cam.clip_end)
+
+
+def render_size(scene):
+    r = scene.render
+    pct = r.resolution_percentage / 100.0
+    return max(1, int(r.resolution_x * pct)), max(1, int(r.resolution_y * pct))
+
+
+def scene_settings_snapshot(scene, samples: int):
+    s = scene.skeleton_blobs
+    return MODEL_NAMES[s.model], deformation_from(s)
+
+
+def build_scene(depsgraph, camera: Camera, width: int, height: int, samples: int, report=None) -> Scene:
+    """The backend snapshot of the evaluated scene for one camera (not yet validated)."""
+    scene = depsgraph.scene
+    s = scene.skeleton_blobs
+    model, dfm = scene_settings_snapshot(scene, samples)
+    objects = gather_objects(depsgraph, model, dfm, report)
+    snap = Scene(model=model, deformation=dfm, camera=camera, render=RenderSettings(width, height, samples),
+                 objects=objects)
+    if model == "dual_layer":
+        snap.deformation.w_ratio = s.w_ratio  # bulge width w = w_ratio * r0 of the deformed blob
+    if objects and abs(s.step_scale - 1.0) > 1e-9:
+        rho = min(p["rho"] for p in snap.resolved_params())
+        snap.render.step = rho / 8.0 * s.step_scale
+    return snap
+
+
+def scene_camera(depsgraph, width, height) -> Camera:
+    scene = depsgraph.scene
+    if scene.camera is None:
+        raise ValueError("the scene has no camera")
+    cam_eval = scene.camera.evaluated_get(depsgraph)
+    return camera_from_object(cam_eval, scene, width, height)
+
+
+def view_camera(region_3d, clip_start: float, clip_end: float) -> Camera:
+    """A 3D viewport's own view (perspective, orthographic or camera view)."""
+    return Camera(type="MATRIX", view_matrix=_mat(region_3d.view_matrix), projection_matrix=_mat(region_3d.window_matrix),
+                  clip_start=clip_start, clip_end=clip_end)
+
+
+__all__ = ["build_scene", "scene_camera", "view_camera", "render_size", "gather_objects", "spline_polylines",
+           "DUAL_INFLUENCE_RATIO"]

@@ -1,0 +1,312 @@
+"""Live results: the "Skeleton Blobs" Image and the viewport overlay.
+
+The Image follows frame changes and edits (debounced through a timer). The overlay renders
+every 3D viewport from its own view matrices on a worker thread, so the UI never waits: while
+the view or the scene changes it renders at a lower resolution, and once they settle at full.
+The draw callback only ever draws the newest finished texture.
+"""
+
+import queue
+import threading
+import time
+
+import bpy
+import gpu
+import numpy as np
+from gpu_extras.batch import batch_for_shader
+
+from ..backend.output import linear_to_srgb
+from ..backend.scene import Camera, SceneError
+from . import gather, runtime
+
+IMAGE_NAME = "Skeleton Blobs"
+SETTLE_SECONDS = 0.25
+
+_state = {"version": 0, "timer": False, "handle": None, "image_dirty": True}
+_views = {}  # region pointer -> ViewState
+_jobs: "queue.Queue" = queue.Queue()
+_worker = {"thread": None}
+
+
+# --- requests ---------------------------------------------------------------------------------
+
+def request_update(*_args):
+    """The scene changed: re-render the Image (debounced) and every overlay."""
+    _state["version"] += 1
+    _state["image_dirty"] = True
+    if not _state["timer"] and not bpy.app.background:
+        _state["timer"] = True
+        bpy.app.timers.register(_tick, first_interval=0.05)
+    _tag_viewports()
+
+
+def _tag_viewports():
+    wm = getattr(bpy.context, "window_manager", None)
+    if wm is None:
+        return
+    for win in wm.windows:
+        for area in win.screen.areas:
+            if area.type == "VIEW_3D":
+                area.tag_redraw()
+
+
+def _tick():
+    """Main-thread timer: update the Image, collect overlay results, schedule settled renders."""
+    try:
+        scene = bpy.context.scene
+        if _state["image_dirty"] and scene is not None and scene.skeleton_blobs.update_image:
+            _state["image_dirty"] = False
+            update_image(bpy.context.evaluated_depsgraph_get(), quiet=True)
+        busy = False
+        now = time.perf_counter()
+        for view in list(_views.values()):
+            if view.collect():
+                _tag_viewports()
+            busy |= view.pending or (view.scale_done < view.scale_full and now - view.changed_at < 5.0)
+            if view.needs_settled(now):
+                _tag_viewports()
+        if busy or _state["image_dirty"]:
+            return 0.03
+    except ReferenceError:
+        pass
+    _state["timer"] = False
+    return None
+
+
+def _ensure_timer():
+    if not _state["timer"] and not bpy.app.background:
+        _state["timer"] = True
+        bpy.app.timers.register(_tick, first_interval=0.03)
+
+
+# --- the Image --------------------------------------------------------------------------------
+
+def image_size(scene):
+    w, h = gather.render_size(scene)
+    iw = scene.skeleton_blobs.image_width
+    return iw, max(1, round(iw * h / w))
+
+
+def store_image(rgba_top_down: np.ndarray, name: str = IMAGE_NAME):
+    """Float RGBA (rows top-down) -> the Image datablock (rows bottom-up), fast."""
+    h, w = rgba_top_down.shape[:2]
+    img = bpy.data.images.get(name)
+    if img is not None and (not img.is_float or tuple(img.size) != (w, h)):
+        if tuple(img.size) != (w, h):
+            img.scale(w, h)
+        if not img.is_float:
+            bpy.data.images.remove(img)
+            img = None
+    if img is None:
+        img = bpy.data.images.new(name, w, h, alpha=True, float_buffer=True)
+        img.alpha_mode = "PREMUL"
+    img.pixels.foreach_set(np.ascontiguousarray(rgba_top_down[::-1], dtype=np.float32).ravel())
+    img.update()
+    return img
+
+
+def update_image(depsgraph, quiet=False, report=None):
+    """Render the scene camera into the "Skeleton Blobs" image now. Returns the image or None."""
+    scene = depsgraph.scene
+    settings = scene.skeleton_blobs
+    if scene.camera is None:
+        if report:
+            report({"WARNING"}, "Skeleton Blobs: the scene has no camera; the image was not updated")
+        return None
+    w, h = image_size(scene)
+    try:
+        cam = gather.camera_from_object(scene.camera.evaluated_get(depsgraph), scene, w, h)
+        snap = gather.build_scene(depsgraph, cam, w, h, settings.viewport_samples, report=report)
+        result = runtime.get_renderer(settings.device).render(snap)
+    except (SceneError, ValueError) as exc:
+        if report:
+            report({"ERROR"}, f"Skeleton Blobs: {exc}")
+        elif not quiet:
+            print(f"Skeleton Blobs: {exc}")
+        return None
+    return store_image(result.rgba)
+
+
+# --- viewport overlay ----------------------------------------------------------------------------
+
+def clip_from_projection(p: np.ndarray):
+    """Near and far view depths of an OpenGL projection matrix (a viewport's window_matrix)."""
+    if abs(p[3, 2]) > 1e-9:  # perspective
+        return p[2, 3] / (p[2, 2] - 1.0), p[2, 3] / (p[2, 2] + 1.0)
+    return (p[2, 3] + 1.0) / p[2, 2], (p[2, 3] - 1.0) / p[2, 2]
+
+
+def view_scene(depsgraph, view_matrix, projection_matrix, width, height, samples=1):
+    """Backend snapshot of the evaluated scene seen through a viewport's matrices."""
+    v = np.array(view_matrix, np.float64)
+    p = np.array(projection_matrix, np.float64)
+    near, far = clip_from_projection(p)
+    cam = Camera(type="MATRIX", view_matrix=v, projection_matrix=p, clip_start=float(near), clip_end=float(far))
+    return gather.build_scene(depsgraph, cam, width, height, samples)
+
+
+def display_rgba(rgba: np.ndarray, opacity: float = 1.0) -> np.ndarray:
+    """Scene-linear premultiplied -> display (sRGB) premultiplied, for drawing in the viewport."""
+    a = rgba[..., 3:4]
+    straight = np.where(a > 1e-6, rgba[..., :3] / np.maximum(a, 1e-6), 0.0)
+    out = np.concatenate([linear_to_srgb(straight) * a, a], axis=-1) * opacity
+    return np.ascontiguousarray(out[::-1], dtype=np.float32)  # GPU textures are bottom-up
+
+
+_shader = {}
+
+
+def draw_texture(rgba_display_bottom_up: np.ndarray, width: int, height: int):
+    """Draw a premultiplied display-space RGBA image over the whole current region/framebuffer."""
+    th, tw = rgba_display_bottom_up.shape[:2]
+    buf = gpu.types.Buffer("FLOAT", tw * th * 4, rgba_display_bottom_up.ravel())
+    tex = gpu.types.GPUTexture((tw, th), format="RGBA32F", data=buf)
+    if "image" not in _shader:
+        _shader["image"] = gpu.shader.from_builtin("IMAGE")
+    shader = _shader["image"]
+    batch = batch_for_shader(shader, "TRI_FAN", {"pos": ((0, 0), (width, 0), (width, height), (0, height)),
+                                                 "texCoord": ((0, 0), (1, 0), (1, 1), (0, 1))})
+    gpu.state.blend_set("ALPHA_PREMULT")
+    shader.bind()
+    shader.uniform_sampler("image", tex)
+    batch.draw(shader)
+    gpu.state.blend_set("NONE")
+
+
+class ViewState:
+    """One viewport region: what was asked, what is shown, and its worker results."""
+
+    def __init__(self):
+        self.key = None
+        self.changed_at = 0.0
+        self.pending = False
+        self.shown = None  # (key, scale, display rgba)
+        self.result = None
+        self.scale_done = 0.0
+        self.scale_full = 1.0
+        self.snapshot_args = None
+        self.lock = threading.Lock()
+
+    def collect(self) -> bool:
+        with self.lock:
+            if self.result is None:
+                return False
+            self.shown, self.result = self.result, None
+            return True
+
+    def needs_settled(self, now: float) -> bool:
+        return (not self.pending and self.shown is not None and self.shown[0] == self.key
+                and self.shown[1] < self.scale_full and now - self.changed_at >= SETTLE_SECONDS)
+
+
+def _worker_loop():
+    while True:
+        job = _jobs.get()
+        if job is None:
+            return
+        # keep only the newest request of each view
+        latest = {id(job[0]): job}
+        while True:
+            try:
+                j = _jobs.get_nowait()
+            except queue.Empty:
+                break
+            if j is None:
+                return
+            latest[id(j[0])] = j
+        for view, key, scale, snap, device, opacity in latest.values():
+            try:
+                res = runtime.get_renderer(device).render(snap)
+                out = (key, scale, display_rgba(res.rgba, opacity))
+            except Exception as exc:  # never let the worker die; show nothing for this view
+                print(f"Skeleton Blobs overlay: {exc}")
+                out = None
+            with view.lock:
+                view.result = out
+                view.pending = False
+
+
+def _submit(view, key, scale, snap, device, opacity):
+    if _worker["thread"] is None or not _worker["thread"].is_alive():
+        _worker["thread"] = threading.Thread(target=_worker_loop, name="skeleton-blobs-overlay", daemon=True)
+        _worker["thread"].start()
+    view.pending = True
+    _jobs.put((view, key, scale, snap, device, opacity))
+    _ensure_timer()
+
+
+def draw_overlay():
+    """SpaceView3D draw handler (POST_PIXEL)."""
+    context = bpy.context
+    scene = context.scene
+    settings = getattr(scene, "skeleton_blobs", None)
+    region, rv3d = context.region, context.region_data
+    if settings is None or not settings.show_overlay or region is None or rv3d is None:
+        return
+    view = _views.setdefault(region.as_pointer(), ViewState())
+    view_m = np.array(rv3d.view_matrix, np.float64)
+    proj_m = np.array(rv3d.window_matrix, np.float64)
+    key = (region.width, region.height, view_m.round(6).tobytes(), proj_m.round(6).tobytes(), _state["version"],
+           settings.overlay_scale, settings.overlay_opacity, settings.viewport_samples)
+    now = time.perf_counter()
+    if key != view.key:
+        view.key, view.changed_at = key, now
+        scale = settings.moving_scale if view.shown is not None else settings.overlay_scale
+        view.scale_full = settings.overlay_scale
+        _request(view, context, key, min(scale, settings.overlay_scale), view_m, proj_m, settings)
+    elif view.needs_settled(now):
+        _request(view, context, key, settings.overlay_scale, view_m, proj_m, settings)
+    if view.shown is not None:
+        draw_texture(view.shown[2], region.width, region.height)
+
+
+def _request(view, context, key, scale, view_m, proj_m, settings):
+    if view.pending:
+        # one render per view in flight; the timer asks again once it lands
+        _ensure_timer()
+        return
+    w = max(1, int(context.region.width * scale))
+    h = max(1, int(context.region.height * scale))
+    try:
+        snap = view_scene(context.evaluated_depsgraph_get(), view_m, proj_m, w, h, settings.viewport_samples)
+        snap.validate()
+    except (SceneError, ValueError):
+        return
+    view.scale_done = scale
+    _submit(view, key, scale, snap, settings.device, settings.overlay_opacity)
+
+
+def register():
+    _state["handle"] = bpy.types.SpaceView3D.draw_handler_add(draw_overlay, (), "WINDOW", "POST_PIXEL")
+    for handlers in (bpy.app.handlers.frame_change_post, bpy.app.handlers.depsgraph_update_post,
+                     bpy.app.handlers.load_post, bpy.app.handlers.undo_post, bpy.app.handlers.redo_post):
+        if on_change not in handlers:
+            handlers.append(on_change)
+
+
+@bpy.app.handlers.persistent
+def on_change(scene=None, depsgraph=None):
+    if depsgraph is not None and hasattr(depsgraph, "updates"):
+        ids = [u.id for u in depsgraph.updates]
+        if ids and all(isinstance(i, bpy.types.Image) and i.name == IMAGE_NAME for i in ids):
+            return  # our own image update
+    if depsgraph is None and not isinstance(scene, bpy.types.Scene):
+        _views.clear()  # load_post (a file path) or undo: regions and data are new
+    request_update()
+
+
+def unregister():
+    if _state["handle"] is not None:
+        bpy.types.SpaceView3D.draw_handler_remove(_state["handle"], "WINDOW")
+        _state["handle"] = None
+    for handlers in (bpy.app.handlers.frame_change_post, bpy.app.handlers.depsgraph_update_post,
+                     bpy.app.handlers.load_post, bpy.app.handlers.undo_post, bpy.app.handlers.redo_post):
+        while on_change in handlers:
+            handlers.remove(on_change)
+    if bpy.app.timers.is_registered(_tick):
+        bpy.app.timers.unregister(_tick)
+    _state["timer"] = False
+    _views.clear()
+    if _worker["thread"] is not None:
+        _jobs.put(None)
+        _worker["thread"] = None

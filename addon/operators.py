@@ -1,0 +1,303 @@
+"""Operators: add blobs, update the Image, export a JSON scene, render a turntable."""
+
+import math
+import os
+
+import bpy
+import numpy as np
+from bpy.props import FloatProperty, IntProperty, StringProperty
+from bpy_extras.io_utils import ExportHelper
+
+from ..backend.camera import look_at
+from ..backend.scene import SceneError
+from . import gather, live, runtime
+
+
+class SKELETON_BLOBS_OT_add_point_blob(bpy.types.Operator):
+    """Add an empty that is a point skeleton blob"""
+
+    bl_idname = "skeleton_blobs.add_point_blob"
+    bl_label = "Point Blob"
+    bl_options = {"REGISTER", "UNDO"}
+
+    radius: FloatProperty(name="Radius", default=0.5, min=1e-4, unit="LENGTH", description="Surface radius")
+
+    def execute(self, context):
+        ob = bpy.data.objects.new("Point Blob", None)
+        ob.empty_display_type = "SPHERE"
+        ob.empty_display_size = self.radius
+        ob.location = context.scene.cursor.location
+        ob.skeleton_blob.enabled = True
+        ob.skeleton_blob.radius = self.radius
+        ob.skeleton_blob.color = _next_color(context)
+        _link_and_select(context, ob)
+        return {"FINISHED"}
+
+
+class SKELETON_BLOBS_OT_add_line_blob(bpy.types.Operator):
+    """Add a curve that is a line skeleton blob"""
+
+    bl_idname = "skeleton_blobs.add_line_blob"
+    bl_label = "Line Blob"
+    bl_options = {"REGISTER", "UNDO"}
+
+    radius: FloatProperty(name="Radius", default=0.3, min=1e-4, unit="LENGTH", description="Surface radius")
+    length: FloatProperty(name="Length", default=2.0, min=1e-3, unit="LENGTH", description="Length of the line")
+
+    def execute(self, context):
+        curve = bpy.data.curves.new("Line Blob", "CURVE")
+        curve.dimensions = "3D"
+        spline = curve.splines.new("BEZIER")
+        spline.bezier_points.add(1)
+        half = self.length / 2
+        for bp, x in zip(spline.bezier_points, (-half, half)):
+            bp.co = (x, 0, 0)
+            bp.handle_left_type = bp.handle_right_type = "AUTO"
+        ob = bpy.data.objects.new("Line Blob", curve)
+        ob.location = context.scene.cursor.location
+        ob.skeleton_blob.enabled = True
+        ob.skeleton_blob.radius = self.radius
+        ob.skeleton_blob.color = _next_color(context)
+        _link_and_select(context, ob)
+        return {"FINISHED"}
+
+
+def _link_and_select(context, ob):
+    context.collection.objects.link(ob)
+    for o in context.selected_objects:
+        o.select_set(False)
+    ob.select_set(True)
+    context.view_layer.objects.active = ob
+
+
+def _next_color(context):
+    n = sum(1 for o in context.scene.objects if o.skeleton_blob.enabled)
+    hue = (n * 0.618034) % 1.0
+    import colorsys
+
+    return colorsys.hsv_to_rgb(hue, 0.65, 0.8)
+
+
+class SKELETON_BLOBS_OT_update_image(bpy.types.Operator):
+    """Render the scene camera into the "Skeleton Blobs" image now"""
+
+    bl_idname = "skeleton_blobs.update_image"
+    bl_label = "Update Image"
+
+    def execute(self, context):
+        img = live.update_image(context.evaluated_depsgraph_get(), report=self.report)
+        for msg in runtime.take_notices():
+            self.report({"WARNING"}, msg)
+        if img is None:
+            return {"CANCELLED"}
+        self.report({"INFO"}, f"Skeleton Blobs: updated image '{img.name}' ({img.size[0]}x{img.size[1]})")
+        return {"FINISHED"}
+
+
+class SKELETON_BLOBS_OT_export_json(bpy.types.Operator, ExportHelper):
+    """Export the current frame as a Skeleton Blobs JSON scene file"""
+
+    bl_idname = "skeleton_blobs.export_json"
+    bl_label = "Export Skeleton Blobs Scene"
+    filename_ext = ".json"
+    filter_glob: StringProperty(default="*.json", options={"HIDDEN"})
+
+    def execute(self, context):
+        from ..backend.sceneio import save_scene
+
+        depsgraph = context.evaluated_depsgraph_get()
+        try:
+            snap = export_scene(depsgraph)
+            save_scene(snap, self.filepath)
+        except (SceneError, ValueError, OSError) as exc:
+            self.report({"ERROR"}, f"Skeleton Blobs: {exc}")
+            return {"CANCELLED"}
+        self.report({"INFO"}, f"Skeleton Blobs: wrote {self.filepath} ({len(snap.objects)} blobs)")
+        return {"FINISHED"}
+
+
+def export_scene(depsgraph):
+    scene = depsgraph.scene
+    w, h = gather.render_size(scene)
+    camera = gather.scene_camera(depsgraph, w, h)
+    snap = gather.build_scene(depsgraph, camera, w, h, scene.skeleton_blobs.samples)
+    return snap.validate()
+
+
+# --- turntable ----------------------------------------------------------------------------------
+
+def blob_bounds(snap):
+    params = snap.resolved_params()
+    lo = np.full(3, np.inf)
+    hi = np.full(3, -np.inf)
+    for o, p in zip(snap.objects, params):
+        pts = np.asarray(o.points).reshape(-1, 3)
+        lo = np.minimum(lo, pts.min(0) - p["rho"] * 1.6)
+        hi = np.maximum(hi, pts.max(0) + p["rho"] * 1.6)
+    return lo, hi
+
+
+def turntable_camera(lo, hi, angle, elevation, lens, width, height):
+    from ..backend.camera import frame_bounds
+
+    d = np.array([math.cos(angle) * math.cos(elevation), math.sin(angle) * math.cos(elevation), -math.sin(elevation)])
+    return frame_bounds(lo, hi, direction=d, lens=lens, width=width, height=height)
+
+
+def save_with_blender(rgba_top_down, path, file_format, scene):
+    """Write an image through Blender's own image API (to a temporary name, then rename)."""
+    h, w = rgba_top_down.shape[:2]
+    name = "__skeleton_blobs_turntable__"
+    img = bpy.data.images.get(name)
+    if img is not None and (tuple(img.size) != (w, h) or not img.is_float):
+        bpy.data.images.remove(img)
+        img = None
+    if img is None:
+        img = bpy.data.images.new(name, w, h, alpha=True, float_buffer=True)
+    img.alpha_mode = "PREMUL"
+    img.pixels.foreach_set(np.ascontiguousarray(rgba_top_down[::-1], np.float32).ravel())
+    folder, base = os.path.split(path)
+    tmp = os.path.join(folder, f".{base}.partial")
+    settings = scene.render.image_settings
+    old = (settings.file_format, settings.color_mode, settings.color_depth)
+    try:
+        settings.file_format = file_format
+        settings.color_mode = "RGBA"
+        settings.color_depth = "32" if file_format == "OPEN_EXR" else "8"
+        img.save_render(tmp, scene=scene)
+        os.replace(tmp, path)
+    finally:
+        settings.file_format, settings.color_mode, settings.color_depth = old
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+    return path
+
+
+class SKELETON_BLOBS_OT_turntable(bpy.types.Operator):
+    """Render a turntable: a camera orbiting the blobs' bounds, written as EXR and PNG sequences"""
+
+    bl_idname = "skeleton_blobs.turntable"
+    bl_label = "Render Turntable"
+
+    directory: StringProperty(name="Folder", subtype="DIR_PATH", default="//turntable/",
+                              description="Where the frames go (turntable_####.exr and .png)")
+    frames: IntProperty(name="Frames", default=36, min=1, max=10000, description="Frames in one full orbit")
+    elevation: FloatProperty(name="Elevation", default=math.radians(20), subtype="ANGLE",
+                             description="Camera height angle above the blobs' centre")
+    lens: FloatProperty(name="Focal Length", default=50.0, min=1.0, description="Lens of the orbiting camera (mm)")
+
+    _timer = None
+
+    def invoke(self, context, event):
+        return context.window_manager.invoke_props_dialog(self)
+
+    def execute(self, context):
+        if not self._start(context):
+            return {"CANCELLED"}
+        if bpy.app.background or not context.window_manager.windows:
+            while self._index < self.frames:  # no event loop: run to the end
+                self._step(context)
+            return self._finish(context)
+        wm = context.window_manager
+        self._timer = wm.event_timer_add(0.001, window=context.window)
+        wm.progress_begin(0, self.frames)
+        wm.modal_handler_add(self)
+        return {"RUNNING_MODAL"}
+
+    def _start(self, context):
+        depsgraph = context.evaluated_depsgraph_get()
+        scene = context.scene
+        self._w, self._h = gather.render_size(scene)
+        try:
+            probe = gather.build_scene(depsgraph, gather.Camera(), self._w, self._h, scene.skeleton_blobs.samples)
+            if not probe.objects:
+                self.report({"ERROR"}, "Skeleton Blobs: no enabled blobs to orbit")
+                return False
+            probe.validate()
+        except (SceneError, ValueError) as exc:
+            self.report({"ERROR"}, f"Skeleton Blobs: {exc}")
+            return False
+        self._snap = probe
+        self._lo, self._hi = blob_bounds(probe)
+        self._dir = bpy.path.abspath(self.directory)
+        os.makedirs(self._dir, exist_ok=True)
+        self._index = 0
+        self._written = []
+        return True
+
+    def _step(self, context):
+        i = self._index
+        angle = 2 * math.pi * i / self.frames - math.pi / 2
+        self._snap.camera = turntable_camera(self._lo, self._hi, angle, self.elevation, self.lens, self._w, self._h)
+        res = runtime.get_renderer(context.scene.skeleton_blobs.device).render(self._snap)
+        for ext, fmt in (("exr", "OPEN_EXR"), ("png", "PNG")):
+            self._written.append(save_with_blender(res.rgba, os.path.join(self._dir, f"turntable_{i:04d}.{ext}"),
+                                                   fmt, context.scene))
+        self._index += 1
+
+    def modal(self, context, event):
+        if event.type == "ESC":
+            return self._finish(context, cancelled=True)
+        if event.type == "TIMER":
+            try:
+                self._step(context)
+            except (SceneError, ValueError, OSError) as exc:
+                self.report({"ERROR"}, f"Skeleton Blobs: {exc}")
+                return self._finish(context, cancelled=True)
+            context.window_manager.progress_update(self._index)
+            context.workspace.status_text_set(f"Turntable {self._index}/{self.frames} (Esc to cancel)")
+            if self._index >= self.frames:
+                return self._finish(context)
+        return {"RUNNING_MODAL"}
+
+    def _finish(self, context, cancelled=False):
+        wm = context.window_manager
+        if self._timer is not None:
+            wm.event_timer_remove(self._timer)
+            self._timer = None
+            wm.progress_end()
+            context.workspace.status_text_set(None)
+        img = bpy.data.images.get("__skeleton_blobs_turntable__")
+        if img is not None:
+            bpy.data.images.remove(img)
+        done = self._index
+        if cancelled:
+            self.report({"WARNING"}, f"Skeleton Blobs: turntable cancelled after {done} of {self.frames} frames")
+            return {"CANCELLED"}
+        self.report({"INFO"}, f"Skeleton Blobs: wrote {done} turntable frames to {self._dir}")
+        return {"FINISHED"}
+
+
+class SKELETON_BLOBS_MT_add(bpy.types.Menu):
+    bl_idname = "SKELETON_BLOBS_MT_add"
+    bl_label = "Skeleton Blob"
+
+    def draw(self, context):
+        self.layout.operator(SKELETON_BLOBS_OT_add_point_blob.bl_idname, icon="MESH_UVSPHERE")
+        self.layout.operator(SKELETON_BLOBS_OT_add_line_blob.bl_idname, icon="CURVE_PATH")
+
+
+def menu_add(self, context):
+    self.layout.menu(SKELETON_BLOBS_MT_add.bl_idname, icon="META_BALL")
+
+
+def menu_export(self, context):
+    self.layout.operator(SKELETON_BLOBS_OT_export_json.bl_idname, text="Skeleton Blobs Scene (.json)")
+
+
+CLASSES = (SKELETON_BLOBS_OT_add_point_blob, SKELETON_BLOBS_OT_add_line_blob, SKELETON_BLOBS_OT_update_image,
+           SKELETON_BLOBS_OT_export_json, SKELETON_BLOBS_OT_turntable, SKELETON_BLOBS_MT_add)
+
+
+def register():
+    for cls in CLASSES:
+        bpy.utils.register_class(cls)
+    bpy.types.VIEW3D_MT_add.append(menu_add)
+    bpy.types.TOPBAR_MT_file_export.append(menu_export)
+
+
+def unregister():
+    bpy.types.TOPBAR_MT_file_export.remove(menu_export)
+    bpy.types.VIEW3D_MT_add.remove(menu_add)
+    for cls in reversed(CLASSES):
+        bpy.utils.unregister_class(cls)

@@ -1,0 +1,170 @@
+"""Panels: Object and Scene properties, a "Blobs" tab in the 3D viewport sidebar, a header toggle."""
+
+import bpy
+
+from .operators import SKELETON_BLOBS_OT_turntable, SKELETON_BLOBS_OT_update_image
+
+
+def draw_object_settings(layout, ob, scene):
+    s = ob.skeleton_blob
+    layout.use_property_split = True
+    layout.use_property_decorate = True  # keyframe dots
+    col = layout.column()
+    col.active = s.enabled
+    col.prop(s, "radius")
+    col.prop(s, "color")
+    if scene.skeleton_blobs.model == "DUAL_LAYER":
+        col.prop(s, "stiffness")
+        col.prop(s, "influence")
+    layout.prop(ob, "pass_index", text="Pass Index")
+
+
+def draw_scene_settings(layout, scene):
+    s = scene.skeleton_blobs
+    layout.use_property_split = True
+    layout.use_property_decorate = True
+    layout.prop(s, "model")
+    col = layout.column(align=True)
+    if s.model == "DUAL_LAYER":
+        col.prop(s, "a")
+        col.prop(s, "w_ratio")
+    else:
+        col.prop(s, "c")
+        col.prop(s, "m")
+        col.prop(s, "h")
+        col.prop(s, "iso")
+        if s.model == "SINGLE_LAYER_SCALED":
+            col.prop(s, "kappa")
+
+
+def draw_quality(layout, scene):
+    s = scene.skeleton_blobs
+    layout.use_property_split = True
+    layout.use_property_decorate = False
+    layout.prop(s, "device")
+    col = layout.column(align=True)
+    col.prop(s, "samples")
+    col.prop(s, "viewport_samples")
+    layout.prop(s, "step_scale")
+
+
+def draw_output(layout, scene):
+    s = scene.skeleton_blobs
+    layout.use_property_split = True
+    layout.use_property_decorate = False
+    layout.prop(s, "show_overlay")
+    col = layout.column(align=True)
+    col.active = s.show_overlay
+    col.prop(s, "overlay_scale")
+    col.prop(s, "moving_scale")
+    col.prop(s, "overlay_opacity")
+    layout.prop(s, "update_image")
+    row = layout.row()
+    row.active = s.update_image
+    row.prop(s, "image_width")
+    layout.operator(SKELETON_BLOBS_OT_update_image.bl_idname, icon="IMAGE_DATA")
+    layout.operator(SKELETON_BLOBS_OT_turntable.bl_idname, icon="FILE_MOVIE")
+
+
+class SKELETON_BLOBS_PT_object(bpy.types.Panel):
+    bl_label = "Skeleton Blob"
+    bl_space_type = "PROPERTIES"
+    bl_region_type = "WINDOW"
+    bl_context = "object"
+
+    @classmethod
+    def poll(cls, context):
+        return context.object is not None and context.object.type in {"EMPTY", "CURVE"}
+
+    def draw_header(self, context):
+        self.layout.prop(context.object.skeleton_blob, "enabled", text="")
+
+    def draw(self, context):
+        draw_object_settings(self.layout, context.object, context.scene)
+
+
+class SKELETON_BLOBS_PT_scene(bpy.types.Panel):
+    bl_label = "Skeleton Blobs"
+    bl_space_type = "PROPERTIES"
+    bl_region_type = "WINDOW"
+    bl_context = "scene"
+
+    def draw(self, context):
+        draw_scene_settings(self.layout, context.scene)
+
+
+class SKELETON_BLOBS_PT_scene_quality(bpy.types.Panel):
+    bl_label = "Quality"
+    bl_space_type = "PROPERTIES"
+    bl_region_type = "WINDOW"
+    bl_context = "scene"
+    bl_parent_id = "SKELETON_BLOBS_PT_scene"
+
+    def draw(self, context):
+        draw_quality(self.layout, context.scene)
+
+
+class SKELETON_BLOBS_PT_scene_output(bpy.types.Panel):
+    bl_label = "Viewport and Image"
+    bl_space_type = "PROPERTIES"
+    bl_region_type = "WINDOW"
+    bl_context = "scene"
+    bl_parent_id = "SKELETON_BLOBS_PT_scene"
+
+    def draw(self, context):
+        draw_output(self.layout, context.scene)
+
+
+class SKELETON_BLOBS_PT_sidebar(bpy.types.Panel):
+    bl_label = "Skeleton Blobs"
+    bl_space_type = "VIEW_3D"
+    bl_region_type = "UI"
+    bl_category = "Blobs"
+
+    def draw(self, context):
+        layout = self.layout
+        ob = context.object
+        if ob is not None and ob.type in {"EMPTY", "CURVE"}:
+            box = layout.box()
+            box.prop(ob.skeleton_blob, "enabled", text=f"{ob.name} is a blob")
+            draw_object_settings(box, ob, context.scene)
+        else:
+            row = layout.row(align=True)
+            row.operator("skeleton_blobs.add_point_blob", icon="MESH_UVSPHERE")
+            row.operator("skeleton_blobs.add_line_blob", icon="CURVE_PATH")
+        draw_scene_settings(layout, context.scene)
+
+
+class SKELETON_BLOBS_PT_sidebar_output(bpy.types.Panel):
+    bl_label = "Viewport and Image"
+    bl_space_type = "VIEW_3D"
+    bl_region_type = "UI"
+    bl_category = "Blobs"
+    bl_parent_id = "SKELETON_BLOBS_PT_sidebar"
+    bl_options = {"DEFAULT_CLOSED"}
+
+    def draw(self, context):
+        draw_quality(self.layout, context.scene)
+        draw_output(self.layout, context.scene)
+
+
+def header_toggle(self, context):
+    s = getattr(context.scene, "skeleton_blobs", None)
+    if s is not None:
+        self.layout.prop(s, "show_overlay", text="", icon="META_BALL")
+
+
+CLASSES = (SKELETON_BLOBS_PT_object, SKELETON_BLOBS_PT_scene, SKELETON_BLOBS_PT_scene_quality,
+           SKELETON_BLOBS_PT_scene_output, SKELETON_BLOBS_PT_sidebar, SKELETON_BLOBS_PT_sidebar_output)
+
+
+def register():
+    for cls in CLASSES:
+        bpy.utils.register_class(cls)
+    bpy.types.VIEW3D_HT_header.append(header_toggle)
+
+
+def unregister():
+    bpy.types.VIEW3D_HT_header.remove(header_toggle)
+    for cls in reversed(CLASSES):
+        bpy.utils.unregister_class(cls)
