@@ -37,11 +37,11 @@ def write_exr(result, path: str) -> None:
 
 
 def read_exr(path: str) -> dict:
-    """Channel name -> (H, W) float32 array."""
+    """Channel name -> (H, W) float32 array, over every part (Blender's multilayer files have several)."""
     import OpenEXR
 
     with OpenEXR.File(path, separate_channels=True) as f:
-        return {name: np.array(ch.pixels) for name, ch in f.channels().items()}
+        return {name: np.array(ch.pixels) for part in f.parts for name, ch in part.channels.items()}
 
 
 def linear_to_srgb(x: np.ndarray) -> np.ndarray:

@@ -35,8 +35,8 @@ def warp():
             import warp as wp
 
             cache = os.environ.get("SKELETON_BLOBS_KERNEL_CACHE")
-            if cache:
-                wp.config.kernel_cache_dir = cache
+            if cache:  # read by wp.init() (versioned below it); ignored if Warp is already initialised
+                os.environ.setdefault("WARP_CACHE_PATH", cache)
             wp.config.log_level = getattr(wp, "LOG_WARNING", 30)
             _init_filtered(wp)
             _wp = wp

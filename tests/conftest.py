@@ -9,6 +9,11 @@ import pytest
 
 REPO = Path(__file__).resolve().parents[1]
 os.environ.setdefault("SKELETON_BLOBS_KERNEL_CACHE", str(REPO / ".cache" / "warp"))
+# bpy reads this once, at import: extension installs in the tests go to a throw-away folder
+if "BLENDER_USER_RESOURCES" not in os.environ:
+    import tempfile
+
+    os.environ["BLENDER_USER_RESOURCES"] = tempfile.mkdtemp(prefix="skeleton_blobs_blender_user_")
 
 from skeleton_blobs.backend import BlobObject, Camera, Deformation, RenderSettings, Scene  # noqa: E402
 from skeleton_blobs.backend.camera import look_at  # noqa: E402

@@ -1,0 +1,415 @@
+"""The add-on in bpy from PyPI: install, registration, gathering, passes, turntable, overlay, undo."""
+
+import math
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+bpy = pytest.importorskip("bpy")
+
+import skeleton_blobs  # noqa: E402
+from skeleton_blobs.backend.output import read_exr  # noqa: E402
+
+pytestmark = pytest.mark.blender
+REPO = Path(__file__).resolve().parents[1]
+
+
+def our_handlers():
+    found = []
+    for name in dir(bpy.app.handlers):
+        lst = getattr(bpy.app.handlers, name)
+        if isinstance(lst, list):
+            found += [f"{name}:{f.__module__}" for f in lst if "skeleton_blobs" in getattr(f, "__module__", "")]
+    return found
+
+
+def our_classes():
+    return [n for n in dir(bpy.types) if n.startswith("SKELETON_BLOBS")]
+
+
+@pytest.fixture
+def addon():
+    """The package registered directly (not through the extension system)."""
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    skeleton_blobs.register()
+    yield
+    skeleton_blobs.unregister()
+
+
+def new_empty(name, loc, radius, scale=1.0):
+    ob = bpy.data.objects.new(name, None)
+    bpy.context.scene.collection.objects.link(ob)
+    ob.location = loc
+    ob.scale = (scale, scale, scale)
+    ob.skeleton_blob.enabled = True
+    ob.skeleton_blob.radius = radius
+    return ob
+
+
+def new_curve(name, kind, points, radius, cyclic=False):
+    cu = bpy.data.curves.new(name, "CURVE")
+    cu.dimensions = "3D"
+    cu.resolution_u = 4
+    sp = cu.splines.new(kind)
+    if kind == "BEZIER":
+        sp.bezier_points.add(len(points) - 1)
+        for bp, p in zip(sp.bezier_points, points):
+            bp.co = p
+            bp.handle_left_type = bp.handle_right_type = "VECTOR"
+    else:
+        sp.points.add(len(points) - 1)
+        for pt, p in zip(sp.points, points):
+            pt.co = (*p, 1.0)
+        sp.use_endpoint_u = True
+        sp.order_u = 3
+    sp.use_cyclic_u = cyclic
+    ob = bpy.data.objects.new(name, cu)
+    bpy.context.scene.collection.objects.link(ob)
+    ob.skeleton_blob.enabled = True
+    ob.skeleton_blob.radius = radius
+    return ob
+
+
+def add_camera(loc=(0, -8, 0), rot=(math.pi / 2, 0, 0), ortho=None):
+    cam = bpy.data.cameras.new("cam")
+    if ortho:
+        cam.type, cam.ortho_scale = "ORTHO", ortho
+    ob = bpy.data.objects.new("cam", cam)
+    bpy.context.scene.collection.objects.link(ob)
+    ob.location, ob.rotation_euler = loc, rot
+    bpy.context.scene.camera = ob
+    return ob
+
+
+def gathered(radius_of=None):
+    from skeleton_blobs.addon import gather
+
+    dg = bpy.context.evaluated_depsgraph_get()
+    model, dfm = gather.scene_settings_snapshot(bpy.context.scene, 1)
+    return {o.name: o for o in gather.gather_objects(dg, model, dfm)}
+
+
+# --- gathering --------------------------------------------------------------------------------
+
+def test_gathers_empties_and_curves_in_world_space(addon):
+    e = new_empty("E", (1, 2, 3), 0.5, scale=2.0)
+    e.scale = (1.0, 3.0, 2.0)
+    hidden = new_empty("Hidden", (0, 0, 0), 0.5)
+    hidden.hide_render = hidden.hide_viewport = True
+    off = new_empty("Off", (0, 0, 0), 0.5)
+    off.skeleton_blob.enabled = False
+    poly = new_curve("Poly", "POLY", [(0, 0, 0), (1, 0, 0), (1, 1, 0)], 0.2, cyclic=True)
+    poly.location = (10, 0, 0)
+    bez = new_curve("Bez", "BEZIER", [(0, 0, 0), (2, 0, 0)], 0.3)
+    bez.rotation_euler = (0, 0, math.pi / 2)
+    nurbs = new_curve("Nurbs", "NURBS", [(0, 0, 0), (1, 1, 0), (2, 0, 0), (3, 1, 0)], 0.25)
+    nurbs.location = (0, 0, 5)
+    g = gathered()
+    assert set(g) == {"E", "Poly", "Bez", "Nurbs"}
+    assert np.allclose(g["E"].points, [[1, 2, 3]])
+    assert g["E"].params["width"] == pytest.approx(0.5 * 3.0 * 3.3)  # radius x largest axis scale
+    assert np.allclose(g["Poly"].points, [[10, 0, 0], [11, 0, 0], [11, 1, 0]]) and g["Poly"].cyclic
+    bp = g["Bez"].points
+    assert np.allclose(bp[0], [0, 0, 0], atol=1e-6) and np.allclose(bp[-1], [0, 2, 0], atol=1e-6)
+    assert np.allclose(bp[:, 0], 0, atol=1e-6)  # rotated onto the y axis
+    npts = g["Nurbs"].points
+    assert np.allclose(npts[0], [0, 0, 5], atol=1e-6) and np.allclose(npts[-1], [3, 1, 5], atol=1e-6)  # endpoint
+    assert len(npts) > 6 and np.all(npts[:, 1] >= -1e-6) and np.all(npts[:, 1] <= 1 + 1e-6)
+
+
+def test_gathers_instances(addon):
+    coll = bpy.data.collections.new("Blobs")
+    src = bpy.data.objects.new("Src", None)
+    coll.objects.link(src)
+    src.location = (1, 0, 0)
+    src.skeleton_blob.enabled = True
+    src.skeleton_blob.radius = 0.4
+    for i, x in enumerate((0.0, 5.0)):
+        inst = bpy.data.objects.new(f"Inst{i}", None)
+        inst.instance_type = "COLLECTION"
+        inst.instance_collection = coll
+        inst.location = (x, 0, 2)
+        bpy.context.scene.collection.objects.link(inst)
+    g = gathered()
+    pts = sorted(tuple(np.round(o.points[0], 6)) for o in g.values())
+    assert pts == [(1.0, 0.0, 2.0), (6.0, 0.0, 2.0)]
+
+
+def test_keyframes_are_used_at_the_right_frames(addon):
+    ob = new_empty("K", (0, 0, 0), 0.5)
+    ob.location = (0, 0, 0)
+    ob.keyframe_insert("location", frame=1)
+    ob.skeleton_blob.radius = 0.5
+    ob.skeleton_blob.keyframe_insert("radius", frame=1)
+    ob.location = (4, 0, 0)
+    ob.keyframe_insert("location", frame=11)
+    ob.skeleton_blob.radius = 1.5
+    ob.skeleton_blob.keyframe_insert("radius", frame=11)
+    scene = bpy.context.scene
+    scene.skeleton_blobs.h = 0.5
+    scene.skeleton_blobs.keyframe_insert("h", frame=1)
+    scene.skeleton_blobs.h = 1.0
+    scene.skeleton_blobs.keyframe_insert("h", frame=11)
+    for frame, x, r, h in ((1, 0.0, 0.5, 0.5), (11, 4.0, 1.5, 1.0)):
+        scene.frame_set(frame)
+        o = gathered()["K"]
+        assert o.points[0][0] == pytest.approx(x)
+        assert o.params["width"] == pytest.approx(r * 3.3)
+        assert scene.skeleton_blobs.h == pytest.approx(h)
+    scene.frame_set(6)
+    o = gathered()["K"]
+    assert 0.0 < o.points[0][0] < 4.0 and 0.5 < o.params["width"] / 3.3 < 1.5
+
+
+def test_bad_transform_is_skipped_with_a_message(addon):
+    ob = new_empty("Zero", (0, 0, 0), 0.5, scale=0.0)
+    ok = new_empty("Ok", (1, 0, 0), 0.5)
+    from skeleton_blobs.addon import gather
+
+    msgs = []
+    model, dfm = gather.scene_settings_snapshot(bpy.context.scene, 1)
+    objs = gather.gather_objects(bpy.context.evaluated_depsgraph_get(), model, dfm, report=lambda t, m: msgs.append(m))
+    assert [o.name for o in objs] == ["Ok"] and "Zero" in msgs[0]
+
+
+# --- render engine, image, turntable ----------------------------------------------------------
+
+def setup_two_blobs():
+    a = new_empty("A", (-0.8, 0, 0), 1.0)
+    b = new_empty("B", (0.8, 0, 0.0), 1.0)
+    a.pass_index, b.pass_index = 7, 9
+    add_camera()
+    scene = bpy.context.scene
+    scene.render.resolution_x, scene.render.resolution_y, scene.render.resolution_percentage = 64, 40, 100
+    scene.skeleton_blobs.device = "CPU"
+    scene.skeleton_blobs.samples = 2
+    return scene
+
+
+def test_f12_in_background_produces_the_passes(addon, tmp_path):
+    from skeleton_blobs.addon.headless import configure_output
+
+    scene = setup_two_blobs()
+    scene.render.engine = "SKELETON_BLOBS"
+    configure_output(scene, str(tmp_path))
+    scene.render.filepath = str(tmp_path / "still.exr")
+    bpy.ops.render.render(write_still=True)
+    ch = read_exr(str(tmp_path / "still.exr"))
+    names = {k.split(".", 1)[1] for k in ch}
+    for want in ("Combined.R", "Combined.A", "Depth.Z", "Normal.X", "IndexOB.X", "BlobID.X"):
+        assert want in names, names
+    get = lambda suffix: next(v for k, v in ch.items() if k.endswith(suffix))  # noqa: E731
+    ids, index, depth = get("BlobID.X"), get("IndexOB.X"), get("Depth.Z")
+    assert set(np.unique(ids)) == {0.0, 1.0, 2.0}
+    assert set(np.unique(index)) == {0.0, 7.0, 9.0}
+    assert np.all(index[ids == 1] == 7) and np.all(index[ids == 2] == 9)
+    assert np.all(depth[ids == 0] == 1e10) and 6.9 < depth[ids > 0].min() < 7.3
+    # EXR rows are top-down; blob A (x < 0) is on the left
+    assert np.nonzero(ids == 1)[1].mean() < np.nonzero(ids == 2)[1].mean()
+    assert get("Combined.A").max() == pytest.approx(1.0)
+
+
+def test_engine_reports_bad_scene_instead_of_crashing(addon, tmp_path):
+    scene = setup_two_blobs()
+    scene.skeleton_blobs.m = 5.0  # m > iso: invalid
+    scene.render.engine = "SKELETON_BLOBS"
+    scene.render.filepath = str(tmp_path / "bad.png")
+    # the engine reports the error (an operator error in Python) instead of crashing or writing a file
+    with pytest.raises(RuntimeError, match=r"deformation.iso: must be greater than m"):
+        bpy.ops.render.render(write_still=True)
+    assert not (tmp_path / "bad.png").exists()
+
+
+def test_image_datablock(addon):
+    scene = setup_two_blobs()
+    scene.skeleton_blobs.image_width = 48
+    assert bpy.ops.skeleton_blobs.update_image() == {"FINISHED"}
+    img = bpy.data.images["Skeleton Blobs"]
+    assert img.is_float and tuple(img.size) == (48, 30)
+    px = np.empty(48 * 30 * 4, np.float32)
+    img.pixels.foreach_get(px)
+    px = px.reshape(30, 48, 4)
+    assert px[..., 3].max() == pytest.approx(1.0) and px[0, 0, 3] == 0.0
+
+
+def test_turntable_writes_its_files(addon, tmp_path):
+    scene = setup_two_blobs()
+    res = bpy.ops.skeleton_blobs.turntable(directory=str(tmp_path), frames=3)
+    assert res == {"FINISHED"}
+    files = sorted(os.listdir(tmp_path))
+    assert files == [f"turntable_{i:04d}.{e}" for i in range(3) for e in ("exr", "png")]
+    ch = read_exr(str(tmp_path / "turntable_0001.exr"))
+    alpha = next(v for k, v in ch.items() if k.endswith("A"))
+    assert 0.05 < (alpha > 0.5).mean() < 0.95
+    assert "__skeleton_blobs_turntable__" not in bpy.data.images
+
+
+def test_export_json_roundtrip(addon, tmp_path):
+    from skeleton_blobs.backend.sceneio import load_scene
+
+    setup_two_blobs()
+    path = str(tmp_path / "scene.json")
+    assert bpy.ops.skeleton_blobs.export_json(filepath=path) == {"FINISHED"}
+    sc = load_scene(path)
+    assert len(sc.objects) == 2 and sc.render.width == 64 and sc.camera.type == "PERSP"
+
+
+# --- overlay ----------------------------------------------------------------------------------
+
+def test_overlay_draws_into_an_offscreen(addon, tmp_path):
+    import gpu
+    from mathutils import Matrix
+
+    from skeleton_blobs.addon import live
+
+    scene = setup_two_blobs()
+    # a GPU context exists in background mode after one Workbench render
+    scene.render.engine = "BLENDER_WORKBENCH"
+    w0, h0 = scene.render.resolution_x, scene.render.resolution_y
+    scene.render.resolution_x = scene.render.resolution_y = 8
+    scene.render.filepath = str(tmp_path / "wb.png")
+    bpy.ops.render.render(write_still=True)
+    scene.render.resolution_x, scene.render.resolution_y = w0, h0
+    w, h = 80, 60
+    cam = scene.camera
+    view = cam.matrix_world.inverted()
+    proj = cam.calc_matrix_camera(bpy.context.evaluated_depsgraph_get(), x=w, y=h)
+    snap = live.view_scene(bpy.context.evaluated_depsgraph_get(), view, proj, w, h)
+    snap.validate()
+    from skeleton_blobs.addon.runtime import get_renderer
+
+    res = get_renderer("CPU").render(snap)
+    offscreen = gpu.types.GPUOffScreen(w, h)
+    with offscreen.bind():
+        fb = gpu.state.active_framebuffer_get()
+        fb.clear(color=(0.0, 0.0, 0.0, 0.0))
+        with gpu.matrix.push_pop():
+            gpu.matrix.load_matrix(Matrix.Identity(4))
+            gpu.matrix.load_projection_matrix(Matrix.Identity(4))
+            gpu.matrix.translate((-1.0, -1.0, 0.0))
+            gpu.matrix.scale((2.0 / w, 2.0 / h))
+            live.draw_texture(live.display_rgba(res.rgba), w, h)
+        pixels = np.array(fb.read_color(0, 0, w, h, 4, 0, "FLOAT").to_list(), np.float32).reshape(h, w, 4)
+    offscreen.free()
+    drawn = pixels[::-1]  # framebuffer rows are bottom-up
+    cov = res.object_id > 0
+    assert ((drawn[..., 3] > 0.5) == cov).mean() > 0.99
+    # what is drawn is the display (sRGB) version of the render
+    expect = live.display_rgba(res.rgba)[::-1]
+    assert np.abs(drawn[cov] - expect[cov]).max() < 0.02
+    # and the viewport matrices give the same picture as the camera
+    from skeleton_blobs.addon import gather
+
+    cam_snap = gather.build_scene(bpy.context.evaluated_depsgraph_get(),
+                                  gather.camera_from_object(cam, scene, w, h), w, h, 1)
+    ref = get_renderer("CPU").render(cam_snap)
+    assert (ref.object_id == res.object_id).mean() > 0.995
+
+
+# --- undo, reload, registration ---------------------------------------------------------------
+
+def test_undo_and_reload_keep_no_stale_references(addon, tmp_path):
+    from skeleton_blobs.addon import live
+
+    scene = setup_two_blobs()
+    bpy.ops.ed.undo_push(message="start")
+    assert bpy.ops.skeleton_blobs.add_point_blob(radius=0.7) == {"FINISHED"}
+    bpy.ops.ed.undo_push(message="added")
+    assert "Point Blob" in bpy.data.objects
+    bpy.ops.ed.undo()
+    assert bpy.ops.skeleton_blobs.update_image() == {"FINISHED"}
+    path = str(tmp_path / "saved.blend")
+    bpy.ops.wm.save_as_mainfile(filepath=path)
+    bpy.ops.wm.open_mainfile(filepath=path)
+    assert live._views == {}
+    scene = bpy.context.scene
+    assert scene.skeleton_blobs.device == "CPU"
+    assert bpy.data.objects["A"].skeleton_blob.enabled and bpy.data.objects["A"].pass_index == 7
+    assert bpy.ops.skeleton_blobs.update_image() == {"FINISHED"}
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    assert bpy.ops.skeleton_blobs.update_image() == {"CANCELLED"}  # no camera: a message, no crash
+
+
+def test_registration_is_clean_twice():
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    before_handlers, before_classes = our_handlers(), our_classes()
+    from skeleton_blobs.addon import live
+
+    for _ in range(2):
+        skeleton_blobs.register()
+        assert our_handlers() and our_classes() and live._state["handle"] is not None
+        skeleton_blobs.unregister()
+        assert our_handlers() == before_handlers == []
+        assert our_classes() == before_classes == []
+        assert live._state["handle"] is None and not hasattr(bpy.types.Scene, "skeleton_blobs")
+
+
+# --- the extension, as a user installs it ------------------------------------------------------
+
+@pytest.fixture(scope="module")
+def built_zip(tmp_path_factory):
+    out = tmp_path_factory.mktemp("dist")
+    subprocess.run([sys.executable, str(REPO / "tools" / "build_extension.py"), "--no-wheels", "--out", str(out)],
+                   check=True, capture_output=True)
+    zips = list(out.glob("skeleton_blobs-*.zip"))
+    assert len(zips) == 1
+    return zips[0]
+
+
+def test_extension_builds_installs_enables_and_renders(built_zip, tmp_path):
+    import addon_utils
+
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    res = bpy.ops.extensions.package_install_files(filepath=str(built_zip), repo="user_default",
+                                                   enable_on_install=True)
+    assert "FINISHED" in res
+    module = "bl_ext.user_default.skeleton_blobs"
+    assert module in bpy.context.preferences.addons
+    try:
+        scene = setup_two_blobs()
+        scene.render.engine = "SKELETON_BLOBS"
+        scene.render.filepath = str(tmp_path / "ext.png")
+        bpy.ops.render.render(write_still=True)
+        assert (tmp_path / "ext.png").exists()
+        cache = Path(bpy.utils.extension_path_user(module, path="warp_cache"))
+        installed = Path(sys.modules[module].__file__).parent
+        # the kernel cache is in the user folder, never in the installed package
+        assert not any(p.name.endswith((".o", ".ptx", ".cubin")) for p in installed.rglob("*"))
+        for _ in range(2):  # disable and enable twice: nothing left behind
+            addon_utils.disable(module, default_set=True)
+            assert our_classes() == [] and our_handlers() == []
+            addon_utils.enable(module, default_set=True)
+            assert our_classes()
+        assert cache.parent.exists()
+    finally:
+        addon_utils.disable(module, default_set=True)
+        repo = bpy.context.preferences.extensions.repos["User Default"]
+        bpy.ops.extensions.package_uninstall(repo_directory=repo.directory, pkg_id="skeleton_blobs")
+        assert module not in bpy.context.preferences.addons
+
+
+# --- headless .blend rendering and the sample scenes ------------------------------------------
+
+def test_headless_blend_render_cli(tmp_path):
+    out = tmp_path / "frames"
+    p = subprocess.run([sys.executable, "-m", "skeleton_blobs", "render", str(REPO / "sample_scenes" / "two_points.blend"),
+                        "--out", str(out), "--frames", "12-13", "--device", "cpu", "--width", "64", "--height", "36"],
+                       capture_output=True, text=True, cwd=tmp_path)
+    assert p.returncode == 0, p.stderr[-2000:]
+    files = sorted(os.listdir(out))
+    assert files == ["frame_0012.exr", "frame_0013.exr"]
+    ids = next(v for k, v in read_exr(str(out / "frame_0012.exr")).items() if k.endswith("BlobID.X"))
+    assert ids.shape == (36, 64) and set(np.unique(ids)) == {0.0, 1.0, 2.0}
+
+
+def test_headless_bad_blend_exits_2(tmp_path):
+    bad = tmp_path / "broken.blend"
+    bad.write_bytes(b"BLENDER-v500 this is not a blend file")
+    p = subprocess.run([sys.executable, "-m", "skeleton_blobs", "render", str(bad), "--out", str(tmp_path / "o")],
+                       capture_output=True, text=True, cwd=tmp_path)
+    assert p.returncode == 2
+    assert p.stderr.strip().splitlines()[-1].startswith("error: ")
