@@ -41,7 +41,7 @@ class SceneData:
     grid_dims: wp.vec3i
     grid_hi: wp.vec3
     cell_start: wp.array(dtype=int)
-    cell_items: wp.array(dtype=int)
+    cell_items: wp.array(dtype=wp.vec3i)  # object, first segment, segment count (a run near the cell)
 
 
 @wp.struct
@@ -69,12 +69,17 @@ def segment_dist2(p: wp.vec3, a: wp.vec3, b: wp.vec3):
 
 
 @wp.func
-def skeleton_dist(sd: SceneData, i: int, p: wp.vec3):
-    rng = sd.obj_seg[i]
+def segments_dist(sd: SceneData, first: int, count: int, p: wp.vec3):
     d2 = float(1.0e30)
-    for s in range(rng[0], rng[0] + rng[1]):
+    for s in range(first, first + count):
         d2 = wp.min(d2, segment_dist2(p, sd.seg_a[s], sd.seg_b[s]))
     return wp.sqrt(d2)
+
+
+@wp.func
+def skeleton_dist(sd: SceneData, i: int, p: wp.vec3):
+    rng = sd.obj_seg[i]
+    return segments_dist(sd, rng[0], rng[1], p)
 
 
 # --- SPEC 2: fields -------------------------------------------------------------------------
@@ -175,8 +180,11 @@ def eval_cell(sd: SceneData, cell: int, p: wp.vec3):
     owner = int(-1)
     margin = float(1.0e30)
     for q in range(sd.cell_start[cell], sd.cell_start[cell + 1]):
-        i = sd.cell_items[q]
-        ri = skeleton_dist(sd, i, p)
+        item = sd.cell_items[q]
+        i = item[0]
+        # distance to this run of i's segments: exact whenever p is within i's bound (the nearest
+        # segment is then listed here); g_i falls as r_i grows, so the max over runs is exact
+        ri = segments_dist(sd, item[1], item[2], p)
         b = sd.obj_bound[i]
         if ri < b:
             gi = deformed_field(sd, i, p, ri) - sd.iso

@@ -47,7 +47,7 @@ class Frame:
     grid_cell: float
     grid_dims: np.ndarray  # (3,) int32
     cell_start: np.ndarray  # (C + 1,) int32
-    cell_items: np.ndarray  # (K,) int32
+    cell_items: np.ndarray  # (K, 3) int32: object, first segment, segment count
     bounds_lo: np.ndarray
     bounds_hi: np.ndarray
 
@@ -132,6 +132,31 @@ def _narrow_phase(pairs, seg_a, seg_b, obj_seg):
     return np.minimum.reduceat(d, np.cumsum(counts) - counts)
 
 
+def skeleton_segment_arrays(objects):
+    """Flat segment arrays of all skeletons, as fields.skeleton_segments gives them one by one.
+
+    Returns seg_a, seg_b (S, 3) and obj_seg (N, 2): first segment and count of each object.
+    """
+    n = len(objects)
+    if n == 0:
+        return np.zeros((0, 3)), np.zeros((0, 3)), np.zeros((0, 2), np.int64)
+    pts = [np.asarray(o.points, np.float64).reshape(-1, 3) for o in objects]
+    npts = np.array([len(p) for p in pts], np.int64)
+    cyclic = np.array([bool(o.cyclic) for o in objects]) & (npts > 2)
+    allp = np.concatenate(pts)
+    first_pt = np.cumsum(npts) - npts
+    counts = np.where(npts == 1, 1, npts - 1 + cyclic)
+    starts = np.cumsum(counts) - counts
+    owner = np.repeat(np.arange(n), counts)
+    local = np.arange(counts.sum()) - starts[owner]
+    a_idx = first_pt[owner] + local
+    # the end point: the next point, the first point for a closing segment, itself for a point skeleton
+    nxt = local + 1
+    b_local = np.where(npts[owner] == 1, 0, np.where(nxt >= npts[owner], 0, nxt))
+    b_idx = first_pt[owner] + b_local
+    return allp[a_idx], allp[b_idx], np.stack([starts, counts], axis=1)
+
+
 def prepare(scene: Scene) -> Frame:
     """Build the kernel inputs for one frame of a validated scene."""
     model = scene.model
@@ -140,12 +165,8 @@ def prepare(scene: Scene) -> Frame:
     params = scene.resolved_params()
     n = len(scene.objects)
 
-    seg_list = [fields.skeleton_segments(o.points, o.cyclic) for o in scene.objects]
-    counts = np.array([len(s[0]) for s in seg_list], np.int64)
-    starts = np.cumsum(counts) - counts
-    seg_a = np.concatenate([s[0] for s in seg_list]) if n else np.zeros((0, 3))
-    seg_b = np.concatenate([s[1] for s in seg_list]) if n else np.zeros((0, 3))
-    obj_seg = np.stack([starts, counts], axis=1) if n else np.zeros((0, 2), np.int64)
+    seg_a, seg_b, obj_seg = skeleton_segment_arrays(scene.objects)
+    counts = obj_seg[:, 1]
     seg_owner = np.repeat(np.arange(n), counts)
 
     k = np.array([p["k"] for p in params])
@@ -194,20 +215,27 @@ def prepare(scene: Scene) -> Frame:
     dt = scene.render.step if scene.render.step is not None else rmin / 8.0
     tol = scene.render.tol if scene.render.tol is not None else rmin * 1e-4
 
-    # --- acceleration grid over rho+ capsules ---
+    # --- acceleration grid over rho+ capsules: per cell, runs of nearby segments per object ---
     if n:
         gb = bound[seg_owner][:, None]
         blo, bhi = seg_lo - gb, seg_hi + gb
         cell_hint = 2.0 * float(np.median(bound))
         origin, cell, dims = _grid_for(blo, bhi, cell_hint)
-        cells, box = _bin_boxes(blo, bhi, origin, cell, dims)
-        key = np.unique(cells * n + seg_owner[box])
-        cells, items = key // n, key % n
-        cell_start = np.searchsorted(cells, np.arange(int(dims.prod()) + 1)).astype(np.int32)
+        cells, seg = _bin_boxes(blo, bhi, origin, cell, dims)
+        order = np.lexsort((seg, cells))  # by cell, then segment (segments of one object are contiguous)
+        cells, seg = cells[order], seg[order]
+        own_s = seg_owner[seg]
+        new_run = np.ones(len(seg), bool)
+        new_run[1:] = (cells[1:] != cells[:-1]) | (own_s[1:] != own_s[:-1]) | (seg[1:] != seg[:-1] + 1)
+        starts_i = np.nonzero(new_run)[0]
+        run_len = np.diff(np.append(starts_i, len(seg)))
+        run_cell = cells[starts_i]
+        items = np.stack([own_s[starts_i], seg[starts_i], run_len], axis=1)
+        cell_start = np.searchsorted(run_cell, np.arange(int(dims.prod()) + 1)).astype(np.int32)
         lo_all, hi_all = blo.min(axis=0), bhi.max(axis=0)
     else:
         origin, cell, dims = np.zeros(3), 1.0, np.ones(3, np.int64)
-        items, cell_start = np.zeros(0, np.int64), np.zeros(2, np.int32)
+        items, cell_start = np.zeros((0, 3), np.int64), np.zeros(2, np.int32)
         lo_all, hi_all = np.zeros(3), np.zeros(3)
 
     f32 = np.float32

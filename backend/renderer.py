@@ -178,10 +178,9 @@ class Renderer:
         sd.grid_dims = wp.vec3i(*[int(v) for v in frame.grid_dims])
         sd.grid_hi = wp.vec3(*(frame.grid_origin + frame.grid_dims * frame.grid_cell).tolist())
         sd.cell_start = wp.array(frame.cell_start.astype(np.int32), dtype=int, device=dev)
-        items = frame.cell_items if len(frame.cell_items) else np.zeros(0, np.int32)
-        # an empty item list marks an empty scene for the kernel; keep one slot allocated
-        sd.cell_items = wp.array(items.astype(np.int32), dtype=int, device=dev) if len(items) else \
-            wp.zeros(0, dtype=int, device=dev)
+        # an empty item list marks an empty scene for the kernel
+        sd.cell_items = wp.array(np.ascontiguousarray(frame.cell_items, np.int32).reshape(-1, 3), dtype=wp.vec3i,
+                                 device=dev)
         return sd
 
     def camera_data(self, mats: CameraMatrices, width: int, height: int):

@@ -189,23 +189,26 @@ class BlobObject:
                 if not (isinstance(q, (list, tuple, np.ndarray)) and len(q) == 3):
                     raise SceneError(f"{path}.points[{n}]: every point needs exactly 3 coordinates, got {_fmt(q)}")
         try:
-            pts = np.array(self.points, dtype=np.float64)
+            pts = np.asarray(self.points, dtype=np.float64)
         except (TypeError, ValueError):
             raise SceneError(f"{path}.points: expected a list of [x, y, z] points") from None
         if pts.ndim != 2 or pts.shape[0] < 1 or pts.shape[1] != 3:
             raise SceneError(f"{path}.points: every point needs exactly 3 coordinates, got shape {pts.shape}")
-        if not np.all(np.isfinite(pts)):
-            raise SceneError(f"{path}.points: contains NaN or infinite coordinates")
-        self.points = pts
+        self.points = pts  # finiteness: checked for all objects at once by Scene.validate
         try:
-            col = np.array(self.color, dtype=np.float64).reshape(-1)
+            col = tuple(float(c) for c in self.color)
         except (TypeError, ValueError):
-            raise SceneError(f"{path}.color: expected [r, g, b]") from None
-        if col.shape[0] not in (3, 4) or not np.all(np.isfinite(col)) or np.any(col < 0):
+            raise SceneError(f"{path}.color: expected [r, g, b], got {_fmt(self.color)}") from None
+        if len(col) not in (3, 4) or not all(math.isfinite(c) and c >= 0.0 for c in col):
             raise SceneError(f"{path}.color: expected 3 non-negative numbers, got {_fmt(col)}")
-        self.color = tuple(float(c) for c in col[:3])
+        self.color = col[:3]
         self.cyclic = bool(self.cyclic)
-        self.pass_index = _int_in(f"{path}.pass_index", self.pass_index, 0, 2**31 - 1)
+        if self.pass_index != 0:
+            self.pass_index = _int_in(f"{path}.pass_index", self.pass_index, 0, 2**31 - 1)
+
+    def check_finite(self, path: str) -> None:
+        if not np.all(np.isfinite(self.points)):
+            raise SceneError(f"{path}.points: contains NaN or infinite coordinates")
         if not isinstance(self.params, dict):
             raise SceneError(f"{path}.params: expected an object, got {_fmt(self.params)}")
 
@@ -310,13 +313,22 @@ class Scene:
         self.deformation.validate(self.model)
         self.camera.validate()
         self.render.validate()
+        params = []
         for i, obj in enumerate(self.objects):
             path = f"objects[{i}]" + (f" ({obj.name})" if obj.name else "")
             obj.validate(path)
-            obj.field_params(self.model, self.deformation.iso, path)
+            params.append(obj.field_params(self.model, self.deformation.iso, path))
+        if self.objects and not np.all(np.isfinite(np.concatenate([o.points for o in self.objects]))):
+            for i, obj in enumerate(self.objects):  # name the first offending object
+                obj.check_finite(f"objects[{i}]" + (f" ({obj.name})" if obj.name else ""))
+        self._resolved = (self.model, self.deformation.iso, len(self.objects), params)
         return self
 
     def resolved_params(self) -> list[dict]:
+        """Object parameters of every object, as validate() resolved them (recomputed if stale)."""
+        cached = getattr(self, "_resolved", None)
+        if cached is not None and cached[:3] == (self.model, self.deformation.iso, len(self.objects)):
+            return cached[3]
         return [o.field_params(self.model, self.deformation.iso, f"objects[{i}]") for i, o in enumerate(self.objects)]
 
 

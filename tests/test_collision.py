@@ -148,3 +148,16 @@ def test_prepare_matches_reference_pairs_on_random_scenes():
             assert got == want
             for (i, j), (di, dj) in zip(fr.pairs.tolist(), fr.pair_delta):
                 assert di == pytest.approx(ref.delta[i, j]) and dj == pytest.approx(ref.delta[j, i])
+
+
+def test_flat_segment_arrays_match_per_object_segments():
+    from skeleton_blobs.backend.prepare import skeleton_segment_arrays
+    from skeleton_blobs.backend.scene import BlobObject
+
+    r = np.random.default_rng(3)
+    objs = [BlobObject(name=str(i), points=r.normal(size=(int(r.integers(1, 6)), 3)), cyclic=bool(r.random() < 0.5))
+            for i in range(40)]
+    a, b, obj_seg = skeleton_segment_arrays(objs)
+    for o, (first, count) in zip(objs, obj_seg):
+        ea, eb = F.skeleton_segments(o.points, o.cyclic)
+        assert np.array_equal(a[first:first + count], ea) and np.array_equal(b[first:first + count], eb)

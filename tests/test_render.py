@@ -251,3 +251,10 @@ def test_empty_scene_renders_background(renderer):
     scene = make_scene("single_layer_scaled", [], width=16, height=8)
     res = renderer.render(scene)
     assert np.all(res.object_id == 0) and np.all(res.rgba == 0) and np.all(res.depth == 1e10)
+
+
+def test_nan_point_names_the_object():
+    from skeleton_blobs.backend.scene import SceneError
+
+    with pytest.raises(SceneError, match=r"objects\[1\] \(b1\)\.points: contains NaN"):
+        make_scene("single_layer", [([0, 0, 0], 1.0), ([[0, 0, 0], [np.nan, 1, 0]], 0.5)])
