@@ -4,10 +4,9 @@ import bpy
 from bpy.props import BoolProperty, EnumProperty, FloatProperty, FloatVectorProperty, IntProperty, PointerProperty
 
 
-def _redraw(self, context):
-    from . import live
-
-    live.request_update()
+# No update= callbacks: a property edit tags its ID, which reaches live.on_change through
+# depsgraph_update_post. (bpy 4.2 as a Python module also segfaults at exit once a property
+# group with an update callback was registered.)
 
 
 MODEL_ITEMS = [
@@ -26,59 +25,59 @@ DEVICE_ITEMS = [
 
 
 class SkeletonBlobObjectSettings(bpy.types.PropertyGroup):
-    enabled: BoolProperty(name="Skeleton Blob", default=False, update=_redraw,
+    enabled: BoolProperty(name="Skeleton Blob", default=False,
                           description="Make this empty (point skeleton) or curve (line skeleton) a skeleton blob")
-    radius: FloatProperty(name="Radius", default=0.5, min=1e-4, soft_max=10.0, unit="LENGTH", update=_redraw,
+    radius: FloatProperty(name="Radius", default=0.5, min=1e-4, soft_max=10.0, unit="LENGTH",
                           description="Surface radius around the skeleton in scene units, before object scale "
                                       "(empties use their largest axis scale)")
     color: FloatVectorProperty(name="Color", subtype="COLOR", size=3, default=(0.8, 0.3, 0.2), min=0.0, soft_max=1.0,
-                               update=_redraw, description="Surface colour (scene linear)")
-    stiffness: FloatProperty(name="Stiffness", default=2.5, min=0.01, max=3.0, update=_redraw,
+                               description="Surface colour (scene linear)")
+    stiffness: FloatProperty(name="Stiffness", default=2.5, min=0.01, max=3.0,
                              description="Dual layer: stiffness of the rigid layer times its radius (k r0). "
                                          "The stiffer blob gives way less; at most 3 / (Influence - 1)")
-    influence: FloatProperty(name="Influence", default=2.0, min=1.01, soft_max=5.0, update=_redraw,
+    influence: FloatProperty(name="Influence", default=2.0, min=1.01, soft_max=5.0,
                              description="Dual layer: influence radius as a multiple of the surface radius (R / r0)")
 
 
 class SkeletonBlobSceneSettings(bpy.types.PropertyGroup):
-    model: EnumProperty(name="Model", items=MODEL_ITEMS, default="SINGLE_LAYER_SCALED", update=_redraw,
+    model: EnumProperty(name="Model", items=MODEL_ITEMS, default="SINGLE_LAYER_SCALED",
                         description="How colliding blobs deform")
-    c: FloatProperty(name="Start (c)", default=0.4, min=1e-4, soft_max=2.3, update=_redraw,
+    c: FloatProperty(name="Start (c)", default=0.4, min=1e-4, soft_max=2.3,
                      description="Single layers: the other blob's field value where the bulge begins; "
                                  "lower is wider")
-    m: FloatProperty(name="Peak (m)", default=1.3, min=1e-4, soft_max=2.3, update=_redraw,
+    m: FloatProperty(name="Peak (m)", default=1.3, min=1e-4, soft_max=2.3,
                      description="Single layers: the other blob's field value at the top of the bulge (c < m < iso)")
-    h: FloatProperty(name="Height (h)", default=0.5, min=0.0, soft_max=3.0, update=_redraw,
+    h: FloatProperty(name="Height (h)", default=0.5, min=0.0, soft_max=3.0,
                      description="Single layers: height of the bulge in field units")
-    iso: FloatProperty(name="Iso Value", default=2.3, min=1e-3, soft_max=10.0, update=_redraw,
+    iso: FloatProperty(name="Iso Value", default=2.3, min=1e-3, soft_max=10.0,
                        description="Single layers: the field value of the surface (greater than m)")
-    kappa: FloatProperty(name="Full Compression", default=0.5, min=1e-3, soft_max=1.0, update=_redraw,
+    kappa: FloatProperty(name="Full Compression", default=0.5, min=1e-3, soft_max=1.0,
                          description="Scaled single layer: compression (fraction of the radius) at which the "
                                      "bulge reaches full size")
-    a: FloatProperty(name="Bulge Amplitude (a)", default=0.3, min=0.0, soft_max=2.0, update=_redraw,
+    a: FloatProperty(name="Bulge Amplitude (a)", default=0.3, min=0.0, soft_max=2.0,
                      description="Dual layer: bulge height as a fraction of the compression")
-    w_ratio: FloatProperty(name="Bulge Width", default=2.0, min=0.01, soft_max=10.0, update=_redraw,
+    w_ratio: FloatProperty(name="Bulge Width", default=2.0, min=0.01, soft_max=10.0,
                            description="Dual layer: bulge width as a multiple of the deformed blob's radius")
-    device: EnumProperty(name="Device", items=DEVICE_ITEMS, default="AUTO", update=_redraw,
+    device: EnumProperty(name="Device", items=DEVICE_ITEMS, default="AUTO",
                          description="Where the ray casting runs")
     samples: IntProperty(name="Render Samples", default=8, min=1, max=256,
                          description="Antialiasing samples per pixel for F12 and animation renders")
-    viewport_samples: IntProperty(name="Viewport Samples", default=1, min=1, max=16, update=_redraw,
+    viewport_samples: IntProperty(name="Viewport Samples", default=1, min=1, max=16,
                                   description="Antialiasing samples per pixel in the viewport overlay and the Image")
-    step_scale: FloatProperty(name="Step Scale", default=1.0, min=0.05, max=4.0, update=_redraw,
+    step_scale: FloatProperty(name="Step Scale", default=1.0, min=0.05, max=4.0,
                               description="Marching step as a multiple of the default (smallest radius / 8); "
                                           "smaller finds thinner features, larger is faster")
-    show_overlay: BoolProperty(name="Show Blobs Overlay", default=True, update=_redraw,
+    show_overlay: BoolProperty(name="Show Blobs Overlay", default=True,
                                description="Draw the blobs over every 3D viewport")
     overlay_scale: FloatProperty(name="Overlay Resolution", default=1.0, min=0.1, max=1.0, subtype="FACTOR",
-                                 update=_redraw, description="Resolution of the viewport overlay when the view settles")
+                                 description="Resolution of the viewport overlay when the view settles")
     moving_scale: FloatProperty(name="Moving Resolution", default=0.35, min=0.05, max=1.0, subtype="FACTOR",
                                 description="Resolution of the viewport overlay while the view or the scene changes")
     overlay_opacity: FloatProperty(name="Overlay Opacity", default=1.0, min=0.0, max=1.0, subtype="FACTOR",
                                    description="Opacity of the viewport overlay")
-    update_image: BoolProperty(name="Update Image", default=True, update=_redraw,
+    update_image: BoolProperty(name="Update Image", default=True,
                                description="Keep the 'Skeleton Blobs' image up to date on frame changes and edits")
-    image_width: IntProperty(name="Image Width", default=512, min=8, max=8192, update=_redraw,
+    image_width: IntProperty(name="Image Width", default=512, min=8, max=8192,
                              description="Width of the 'Skeleton Blobs' image (the height follows the render aspect)")
 
 

@@ -1,0 +1,39 @@
+"""Run inside bpy 4.2 (a separate Python): install the extension zip, enable it, render F12.
+
+    python blender42_check.py EXTENSION.zip OUT_DIR     (BLENDER_USER_RESOURCES set by the caller)
+Prints one JSON line with what it saw.
+"""
+
+import json
+import math
+import os
+import sys
+
+import bpy
+
+zip_path, out = sys.argv[1], sys.argv[2]
+bpy.ops.wm.read_factory_settings(use_empty=True)
+res = bpy.ops.extensions.package_install_files(filepath=zip_path, repo="user_default", enable_on_install=True)
+module = "bl_ext.user_default.skeleton_blobs"
+info = {"blender": bpy.app.version_string, "install": sorted(res), "enabled": module in bpy.context.preferences.addons}
+scene = bpy.context.scene
+for x in (-0.8, 0.8):
+    ob = bpy.data.objects.new("blob", None)
+    scene.collection.objects.link(ob)
+    ob.location = (x, 0, 0)
+    ob.skeleton_blob.enabled = True
+    ob.skeleton_blob.radius = 1.0
+cam = bpy.data.objects.new("cam", bpy.data.cameras.new("cam"))
+scene.collection.objects.link(cam)
+cam.location, cam.rotation_euler = (0, -8, 0), (math.pi / 2, 0, 0)
+scene.camera = cam
+scene.render.engine = "SKELETON_BLOBS"
+scene.render.resolution_x, scene.render.resolution_y, scene.render.resolution_percentage = 48, 32, 100
+scene.skeleton_blobs.device = "CPU"
+scene.render.image_settings.file_format = "OPEN_EXR_MULTILAYER"
+for vl in scene.view_layers:
+    vl.use_pass_z = vl.use_pass_normal = vl.use_pass_object_index = True
+scene.render.filepath = os.path.join(out, "f12.exr")
+bpy.ops.render.render(write_still=True)
+info["written"] = os.path.exists(scene.render.filepath)
+print("RESULT " + json.dumps(info))
