@@ -56,6 +56,8 @@ def _render_json(args) -> int:
     result = renderer.render(scene, progress=progress)
     write_exr(result, args.out)
     if args.png:
+        if args.png == "1":
+            raise UsageError("--png: give the PNG's path for a JSON scene")
         write_png(result, args.png)
     print(f"{args.out}: {w}x{h}, {len(scene.objects)} objects, {scene.render.samples} samples, "
           f"{result.timings['render_ms']:.1f} ms on {result.device}")
@@ -65,8 +67,10 @@ def _render_json(args) -> int:
 def _render_blend(args) -> int:
     from .addon.headless import render_blend
 
+    if args.samples:
+        raise UsageError("--samples: set the samples in the .blend (Scene > Skeleton Blobs > Quality)")
     return render_blend(args.scene, args.out, frames=args.frames, device=args.device,
-                        width=args.width, height=args.height)
+                        width=args.width, height=args.height, png=bool(args.png))
 
 
 def cmd_render(args) -> int:
@@ -94,7 +98,8 @@ def build_parser() -> argparse.ArgumentParser:
     r = sub.add_parser("render", help="render a JSON scene to EXR (+PNG), or a .blend to a folder")
     r.add_argument("scene", help="SCENE.json or SCENE.blend")
     r.add_argument("--out", required=True, help="OUT.exr for a JSON scene; a folder for a .blend")
-    r.add_argument("--png", help="also write a display-referred PNG preview (JSON scenes)")
+    r.add_argument("--png", nargs="?", const="1", help="also write a display-referred PNG preview: PATH for a JSON "
+                   "scene; for a .blend, a PNG beside every frame (no value)")
     r.add_argument("--device", default="auto", help="auto (default), cpu, cuda or cuda:N")
     r.add_argument("--width", type=int, help="override the scene's width")
     r.add_argument("--height", type=int, help="override the scene's height")

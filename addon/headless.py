@@ -59,7 +59,22 @@ def configure_output(scene, out_dir):
         vl.use_pass_object_index = True
 
 
-def render_blend(path, out_dir, frames=None, device="auto", width=None, height=None, log=print) -> int:
+def combined_to_png(exr_path: str, png_path: str) -> None:
+    """A display-referred PNG preview from a multilayer EXR's Combined pass."""
+    import numpy as np
+
+    from ..backend.output import read_exr, write_png
+    from ..backend.renderer import RenderResult
+
+    ch = read_exr(exr_path)
+    get = lambda c: next(v for k, v in ch.items() if k.endswith(f"Combined.{c}"))  # noqa: E731
+    rgba = np.stack([get(c) for c in "RGBA"], axis=-1)
+    h, w = rgba.shape[:2]
+    write_png(RenderResult(rgba=rgba, depth=np.zeros((h, w)), normal=np.zeros((h, w, 3)),
+                           object_id=np.zeros((h, w), np.int32)), png_path)
+
+
+def render_blend(path, out_dir, frames=None, device="auto", width=None, height=None, png=False, log=print) -> int:
     bpy = _import_bpy()
     path = os.path.abspath(path)
     ensure_registered()  # before loading, so the file's engine and settings resolve
@@ -94,6 +109,9 @@ def render_blend(path, out_dir, frames=None, device="auto", width=None, height=N
     missing = [w for w in written if not os.path.exists(w)]
     if missing:
         raise SceneError(f"{path}: Blender did not write {missing[0]}")
-    log(f"{out_dir}: {len(written)} frame(s) {a}-{b} of {os.path.basename(path)}")
+    if png:
+        for w in written:
+            combined_to_png(w, os.path.splitext(w)[0] + ".png")
+    log(f"{out_dir}: {len(written)} frame(s) {a}-{b} of {os.path.basename(path)}" + (" (EXR and PNG)" if png else ""))
     sys.stdout.flush()
     return 0

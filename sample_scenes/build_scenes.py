@@ -130,7 +130,7 @@ def paper_mixed():
     ring = line_blob(scene, "Ring", [(0, -1.6, 1.5), (1.0, -1.6, 2.2), (0, -1.6, 2.9), (-1.0, -1.6, 2.2)], 0.3,
                      (0.9, 0.45, 0.1), kind="NURBS", cyclic=True, pass_index=7)
     keys(ring, "rotation_euler", [(1, (0, 0, 0)), (48, (0, math.radians(90), 0))])
-    camera(scene, (6.5, -9.0, 5.5), target=(0, 0.2, 0.5))
+    camera(scene, (8.0, -11.5, 6.8), target=(0, 0.1, 0.2), lens=72)
     return scene
 
 

@@ -1,7 +1,9 @@
 #!/usr/bin/env bash
-# Installs what it needs into .venv, then renders the sample scene headless to out/.
+# Installs what it needs into .venv, then renders the sample scene (the paper's mixed scene, a .blend)
+# headless with bpy: out/paper_mixed/frame_0001.exr ... (multilayer: Combined, Depth, Normal,
+# IndexOB, BlobID) with a PNG preview beside each frame.
 set -euo pipefail
+export SKELETON_BLOBS_NO_BPY42=1  # only the tests need Blender 4.2
 source "$(dirname "$0")/env.sh"
 cd "$(dirname "$0")/.."
-mkdir -p out
-python -m skeleton_blobs render sample_scenes/mixed.json --out out/mixed.exr --png out/mixed.png "$@"
+python -m skeleton_blobs render sample_scenes/paper_mixed.blend --out out/paper_mixed --frames 1-3 --png "$@"
