@@ -87,9 +87,9 @@ def image_size(scene):
     return iw, max(1, round(iw * h / w))
 
 
-def store_image(rgba_top_down: np.ndarray, name: str = IMAGE_NAME):
-    """Float RGBA (rows top-down) -> the Image datablock (rows bottom-up), fast."""
-    h, w = rgba_top_down.shape[:2]
+def store_image(rgba_bottom_up: np.ndarray, name: str = IMAGE_NAME):
+    """Float RGBA, rows bottom-up (Blender's order: render with bottom_up=True) -> the Image, fast."""
+    h, w = rgba_bottom_up.shape[:2]
     img = bpy.data.images.get(name)
     if img is not None and (not img.is_float or tuple(img.size) != (w, h)):
         if tuple(img.size) != (w, h):
@@ -100,7 +100,7 @@ def store_image(rgba_top_down: np.ndarray, name: str = IMAGE_NAME):
     if img is None:
         img = bpy.data.images.new(name, w, h, alpha=True, float_buffer=True)
         img.alpha_mode = "PREMUL"
-    img.pixels.foreach_set(np.ascontiguousarray(rgba_top_down[::-1], dtype=np.float32).ravel())
+    img.pixels.foreach_set(np.ascontiguousarray(rgba_bottom_up, dtype=np.float32).ravel())
     img.update()
     return img
 
@@ -117,7 +117,7 @@ def update_image(depsgraph, quiet=False, report=None):
     try:
         cam = gather.camera_from_object(scene.camera.evaluated_get(depsgraph), scene, w, h)
         snap = gather.build_scene(depsgraph, cam, w, h, settings.viewport_samples, report=report)
-        result = runtime.get_renderer(settings.device).render(snap)
+        result = runtime.get_renderer(settings.device).render(snap, bottom_up=True, rgba_only=True)
     except (SceneError, ValueError) as exc:
         if report:
             report({"ERROR"}, f"Skeleton Blobs: {exc}")
@@ -146,29 +146,73 @@ def view_scene(depsgraph, view_matrix, projection_matrix, width, height, samples
 
 
 def display_rgba(rgba: np.ndarray, opacity: float = 1.0) -> np.ndarray:
-    """Scene-linear premultiplied -> display (sRGB) premultiplied, for drawing in the viewport."""
+    """Scene-linear premultiplied -> display (sRGB) premultiplied, rows top-down.
+
+    The numpy twin of the overlay's fragment shader (tests compare the two).
+    """
     a = rgba[..., 3:4]
     straight = np.where(a > 1e-6, rgba[..., :3] / np.maximum(a, 1e-6), 0.0)
-    out = np.concatenate([linear_to_srgb(straight) * a, a], axis=-1) * opacity
-    return np.ascontiguousarray(out[::-1], dtype=np.float32)  # GPU textures are bottom-up
+    return (np.concatenate([linear_to_srgb(straight) * a, a], axis=-1) * opacity).astype(np.float32)
 
+
+_VERTEX = """
+void main()
+{
+  uv = texCoord;
+  gl_Position = ModelViewProjectionMatrix * vec4(pos, 0.0, 1.0);
+}
+"""
+
+_FRAGMENT = """
+void main()
+{
+  vec4 c = texture(image, uv);
+  vec3 s = c.a > 1e-6 ? clamp(c.rgb / c.a, 0.0, 1.0) : vec3(0.0);
+  vec3 lo = s * 12.92;
+  vec3 hi = 1.055 * pow(s, vec3(1.0 / 2.4)) - 0.055;
+  vec3 srgb = mix(hi, lo, vec3(lessThanEqual(s, vec3(0.0031308))));
+  FragColor = vec4(srgb * c.a, c.a) * opacity;
+}
+"""
 
 _shader = {}
 
 
-def draw_texture(rgba_display_bottom_up: np.ndarray, width: int, height: int):
-    """Draw a premultiplied display-space RGBA image over the whole current region/framebuffer."""
-    th, tw = rgba_display_bottom_up.shape[:2]
-    buf = gpu.types.Buffer("FLOAT", tw * th * 4, rgba_display_bottom_up.ravel())
-    tex = gpu.types.GPUTexture((tw, th), format="RGBA32F", data=buf)
-    if "image" not in _shader:
-        _shader["image"] = gpu.shader.from_builtin("IMAGE")
-    shader = _shader["image"]
+def overlay_shader():
+    """Draws a scene-linear premultiplied texture in display space (linear -> sRGB on the GPU)."""
+    if "overlay" not in _shader:
+        info = gpu.types.GPUShaderCreateInfo()
+        info.push_constant("MAT4", "ModelViewProjectionMatrix")
+        info.push_constant("FLOAT", "opacity")
+        info.sampler(0, "FLOAT_2D", "image")
+        info.vertex_in(0, "VEC2", "pos")
+        info.vertex_in(1, "VEC2", "texCoord")
+        iface = gpu.types.GPUStageInterfaceInfo("skeleton_blobs_overlay")
+        iface.smooth("VEC2", "uv")
+        info.vertex_out(iface)
+        info.fragment_out(0, "VEC4", "FragColor")
+        info.vertex_source(_VERTEX)
+        info.fragment_source(_FRAGMENT)
+        _shader["overlay"] = gpu.shader.create_from_info(info)
+    return _shader["overlay"]
+
+
+def upload_texture(rgba_bottom_up: np.ndarray):
+    """Scene-linear RGBA, rows bottom-up (GPU texture order) -> GPUTexture, no conversion."""
+    th, tw = rgba_bottom_up.shape[:2]
+    data = np.ascontiguousarray(rgba_bottom_up, np.float32).ravel()
+    return gpu.types.GPUTexture((tw, th), format="RGBA32F", data=gpu.types.Buffer("FLOAT", data.size, data))
+
+
+def draw_texture(texture, width: int, height: int, opacity: float = 1.0):
+    """Draw an uploaded result over the whole current region or framebuffer (premultiplied)."""
+    shader = overlay_shader()
     batch = batch_for_shader(shader, "TRI_FAN", {"pos": ((0, 0), (width, 0), (width, height), (0, height)),
                                                  "texCoord": ((0, 0), (1, 0), (1, 1), (0, 1))})
     gpu.state.blend_set("ALPHA_PREMULT")
     shader.bind()
-    shader.uniform_sampler("image", tex)
+    shader.uniform_float("opacity", opacity)
+    shader.uniform_sampler("image", texture)
     batch.draw(shader)
     gpu.state.blend_set("NONE")
 
@@ -180,7 +224,8 @@ class ViewState:
         self.key = None
         self.changed_at = 0.0
         self.pending = False
-        self.shown = None  # (key, scale, display rgba)
+        self.shown = None  # (key, scale, scene-linear rgba)
+        self.texture = None  # (the shown tuple it was made from, GPUTexture)
         self.result = None
         self.scale_done = 0.0
         self.scale_full = 1.0
@@ -214,10 +259,10 @@ def _worker_loop():
             if j is None:
                 return
             latest[id(j[0])] = j
-        for view, key, scale, snap, device, opacity in latest.values():
+        for view, key, scale, snap, device in latest.values():
             try:
-                res = runtime.get_renderer(device).render(snap)
-                out = (key, scale, display_rgba(res.rgba, opacity))
+                res = runtime.get_renderer(device).render(snap, bottom_up=True, rgba_only=True)
+                out = (key, scale, res.rgba)
             except Exception as exc:  # never let the worker die; show nothing for this view
                 print(f"Skeleton Blobs overlay: {exc}")
                 out = None
@@ -226,12 +271,12 @@ def _worker_loop():
                 view.pending = False
 
 
-def _submit(view, key, scale, snap, device, opacity):
+def _submit(view, key, scale, snap, device):
     if _worker["thread"] is None or not _worker["thread"].is_alive():
         _worker["thread"] = threading.Thread(target=_worker_loop, name="skeleton-blobs-overlay", daemon=True)
         _worker["thread"].start()
     view.pending = True
-    _jobs.put((view, key, scale, snap, device, opacity))
+    _jobs.put((view, key, scale, snap, device))
     _ensure_timer()
 
 
@@ -247,7 +292,7 @@ def draw_overlay():
     view_m = np.array(rv3d.view_matrix, np.float64)
     proj_m = np.array(rv3d.window_matrix, np.float64)
     key = (region.width, region.height, view_m.round(6).tobytes(), proj_m.round(6).tobytes(), _state["version"],
-           settings.overlay_scale, settings.overlay_opacity, settings.viewport_samples)
+           settings.overlay_scale, settings.viewport_samples)
     now = time.perf_counter()
     if key != view.key:
         view.key, view.changed_at = key, now
@@ -257,7 +302,9 @@ def draw_overlay():
     elif view.needs_settled(now):
         _request(view, context, key, settings.overlay_scale, view_m, proj_m, settings)
     if view.shown is not None:
-        draw_texture(view.shown[2], region.width, region.height)
+        if view.texture is None or view.texture[0] is not view.shown:
+            view.texture = (view.shown, upload_texture(view.shown[2]))
+        draw_texture(view.texture[1], region.width, region.height, settings.overlay_opacity)
 
 
 def _request(view, context, key, scale, view_m, proj_m, settings):
@@ -273,7 +320,7 @@ def _request(view, context, key, scale, view_m, proj_m, settings):
     except (SceneError, ValueError):
         return
     view.scale_done = scale
-    _submit(view, key, scale, snap, settings.device, settings.overlay_opacity)
+    _submit(view, key, scale, snap, settings.device)
 
 
 def register():

@@ -144,9 +144,9 @@ def turntable_camera(lo, hi, angle, elevation, lens, width, height):
     return frame_bounds(lo, hi, direction=d, lens=lens, width=width, height=height)
 
 
-def save_with_blender(rgba_top_down, path, file_format, scene):
-    """Write an image through Blender's own image API (to a temporary name, then rename)."""
-    h, w = rgba_top_down.shape[:2]
+def save_with_blender(rgba_bottom_up, path, file_format, scene):
+    """Write an image (rows bottom-up) through Blender's own image API (temporary name, then rename)."""
+    h, w = rgba_bottom_up.shape[:2]
     name = "__skeleton_blobs_turntable__"
     img = bpy.data.images.get(name)
     if img is not None and (tuple(img.size) != (w, h) or not img.is_float):
@@ -155,7 +155,7 @@ def save_with_blender(rgba_top_down, path, file_format, scene):
     if img is None:
         img = bpy.data.images.new(name, w, h, alpha=True, float_buffer=True)
     img.alpha_mode = "PREMUL"
-    img.pixels.foreach_set(np.ascontiguousarray(rgba_top_down[::-1], np.float32).ravel())
+    img.pixels.foreach_set(np.ascontiguousarray(rgba_bottom_up, np.float32).ravel())
     folder, base = os.path.split(path)
     tmp = os.path.join(folder, f".{base}.partial")
     settings = scene.render.image_settings
@@ -229,7 +229,8 @@ class SKELETON_BLOBS_OT_turntable(bpy.types.Operator):
         i = self._index
         angle = 2 * math.pi * i / self.frames - math.pi / 2
         self._snap.camera = turntable_camera(self._lo, self._hi, angle, self.elevation, self.lens, self._w, self._h)
-        res = runtime.get_renderer(context.scene.skeleton_blobs.device).render(self._snap)
+        res = runtime.get_renderer(context.scene.skeleton_blobs.device).render(self._snap, bottom_up=True,
+                                                                               rgba_only=True)
         for ext, fmt in (("exr", "OPEN_EXR"), ("png", "PNG")):
             self._written.append(save_with_blender(res.rgba, os.path.join(self._dir, f"turntable_{i:04d}.{ext}"),
                                                    fmt, context.scene))

@@ -355,6 +355,7 @@ def render_kernel(
     cam: CameraData,
     samples: int,
     seed: int,
+    bottom_up: int,
     first_pixel: int,
     rgba: wp.array(dtype=wp.vec4),
     depth: wp.array(dtype=float),
@@ -367,6 +368,8 @@ def render_kernel(
     px = idx % cam.width
     py = idx / cam.width
     state = wp.rand_init(seed, idx)
+    if bottom_up != 0:  # Blender's row order: the output row of image row py
+        idx = (cam.height - 1 - py) * cam.width + px
     rx = wp.randf(state)
     ry = wp.randf(state)
     color = wp.vec3(0.0, 0.0, 0.0)

@@ -215,11 +215,12 @@ class Renderer:
         return self._out
 
     # --- launch -------------------------------------------------------------------------------
-    def launch(self, sd, cd, samples: int, seed: int = 0, progress=None, bands: int | None = None):
+    def launch(self, sd, cd, samples: int, seed: int = 0, progress=None, bands: int | None = None,
+               bottom_up: bool = False):
         """One fused launch (or row bands of it on the CPU / with progress). Asynchronous on CUDA."""
         out = self._outputs(cd.width * cd.height)
-        self.launch_rows(self.kernels.render_kernel, [sd, cd, samples, seed], list(out), cd.width, cd.height,
-                         progress=progress, bands=bands)
+        self.launch_rows(self.kernels.render_kernel, [sd, cd, samples, seed, int(bottom_up)], list(out), cd.width,
+                         cd.height, progress=progress, bands=bands)
         return out
 
     def launch_rows(self, kernel, inputs, outputs, width, height, progress=None, bands=None):
@@ -266,25 +267,37 @@ class Renderer:
                     fut.cancel()
                 raise
 
-    def read_back(self, out, width: int, height: int) -> RenderResult:
+    def read_back(self, out, width: int, height: int, rgba_only: bool = False) -> RenderResult:
+        """Device outputs -> host arrays (through pinned buffers on CUDA).
+
+        rgba_only copies just the colour (the Image and the overlay need nothing else); the other
+        fields of the result are then None.
+        """
         wp = self.wp
+        count = 1 if rgba_only else 4
         if self.device != "cpu":
-            for src, dst in zip(out, self._host):
+            for src, dst in list(zip(out, self._host))[:count]:
                 wp.copy(dst, src)
             wp.synchronize_device(self.device)
             out = self._host
-        rgba, depth, normal, oid = (a.numpy() for a in out)
+        arrays = [a.numpy() for a in out[:count]] + [None] * (4 - count)
+        rgba, depth, normal, oid = arrays
         return RenderResult(
             rgba=rgba.reshape(height, width, 4).copy(),
-            depth=depth.reshape(height, width).copy(),
-            normal=normal.reshape(height, width, 3).copy(),
-            object_id=oid.reshape(height, width).astype(np.int32),
+            depth=None if depth is None else depth.reshape(height, width).copy(),
+            normal=None if normal is None else normal.reshape(height, width, 3).copy(),
+            object_id=None if oid is None else oid.reshape(height, width).astype(np.int32),
             device=self.device,
         )
 
     def render(self, scene: Scene, width: int | None = None, height: int | None = None,
-               samples: int | None = None, progress=None, seed: int = 0) -> RenderResult:
-        """Validate, prepare, launch and read back one frame."""
+               samples: int | None = None, progress=None, seed: int = 0, bottom_up: bool = False,
+               rgba_only: bool = False) -> RenderResult:
+        """Validate, prepare, launch and read back one frame.
+
+        bottom_up: rows bottom to top (Blender's images and GPU textures); rgba_only: read back
+        only the colour.
+        """
         scene.validate()
         width = int(width or scene.render.width)
         height = int(height or scene.render.height)
@@ -297,8 +310,8 @@ class Renderer:
         t1 = time.perf_counter()
         sd = self.upload(frame)
         cd = self.camera_data(camera_matrices(scene.camera, width, height), width, height)
-        out = self.launch(sd, cd, samples, seed, progress=progress)
-        result = self.read_back(out, width, height)
+        out = self.launch(sd, cd, samples, seed, progress=progress, bottom_up=bottom_up)
+        result = self.read_back(out, width, height, rgba_only=rgba_only)
         t2 = time.perf_counter()
         result.timings = {"prepare_ms": (t1 - t0) * 1e3, "render_ms": (t2 - t1) * 1e3}
         return result

@@ -283,6 +283,8 @@ def test_overlay_draws_into_an_offscreen(addon, tmp_path):
     from skeleton_blobs.addon.runtime import get_renderer
 
     res = get_renderer("CPU").render(snap)
+    up = get_renderer("CPU").render(snap, bottom_up=True, rgba_only=True)
+    assert np.array_equal(up.rgba, res.rgba[::-1]) and up.depth is None
     offscreen = gpu.types.GPUOffScreen(w, h)
     with offscreen.bind():
         fb = gpu.state.active_framebuffer_get()
@@ -292,14 +294,14 @@ def test_overlay_draws_into_an_offscreen(addon, tmp_path):
             gpu.matrix.load_projection_matrix(Matrix.Identity(4))
             gpu.matrix.translate((-1.0, -1.0, 0.0))
             gpu.matrix.scale((2.0 / w, 2.0 / h))
-            live.draw_texture(live.display_rgba(res.rgba), w, h)
+            live.draw_texture(live.upload_texture(up.rgba), w, h)
         pixels = np.array(fb.read_color(0, 0, w, h, 4, 0, "FLOAT").to_list(), np.float32).reshape(h, w, 4)
     offscreen.free()
     drawn = pixels[::-1]  # framebuffer rows are bottom-up
     cov = res.object_id > 0
     assert ((drawn[..., 3] > 0.5) == cov).mean() > 0.99
     # what is drawn is the display (sRGB) version of the render
-    expect = live.display_rgba(res.rgba)[::-1]
+    expect = live.display_rgba(res.rgba)
     assert np.abs(drawn[cov] - expect[cov]).max() < 0.02
     # and the viewport matrices give the same picture as the camera
     from skeleton_blobs.addon import gather
