@@ -86,7 +86,8 @@ def cmd_render(args) -> int:
 def cmd_bench(args) -> int:
     from .backend.bench import main as bench_main
 
-    return bench_main(device=args.device, quick=args.quick, out=args.json, plot=args.plot)
+    return bench_main(device=args.device, quick=args.quick, out=args.json, plot=args.plot, only=args.only,
+                      frames=args.frames, repeats=args.repeats)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -113,6 +114,9 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--quick", action="store_true", help="small CPU-friendly set (under two minutes)")
     b.add_argument("--json", help="write the results as JSON here")
     b.add_argument("--plot", help="write the frame-time plot (PNG) here")
+    b.add_argument("--only", action="append", help="run only the cases whose name contains this (repeatable)")
+    b.add_argument("--frames", type=int, help="frames of motion per case (default 3)")
+    b.add_argument("--repeats", type=int, help="timed launches per frame (default 5, quick 3)")
     b.add_argument("--debug", action="store_true", default=argparse.SUPPRESS, help=argparse.SUPPRESS)
     b.set_defaults(func=cmd_bench)
     return p

@@ -26,11 +26,7 @@ class SKELETON_BLOBS_OT_add_point_blob(bpy.types.Operator):
         ob = bpy.data.objects.new("Point Blob", None)
         ob.empty_display_type = "SPHERE"
         ob.empty_display_size = self.radius
-        ob.location = context.scene.cursor.location
-        ob.skeleton_blob.enabled = True
-        ob.skeleton_blob.radius = self.radius
-        ob.skeleton_blob.color = _next_color(context)
-        _link_and_select(context, ob)
+        _add_blob(context, ob, self.radius)
         return {"FINISHED"}
 
 
@@ -54,15 +50,16 @@ class SKELETON_BLOBS_OT_add_line_blob(bpy.types.Operator):
             bp.co = (x, 0, 0)
             bp.handle_left_type = bp.handle_right_type = "AUTO"
         ob = bpy.data.objects.new("Line Blob", curve)
-        ob.location = context.scene.cursor.location
-        ob.skeleton_blob.enabled = True
-        ob.skeleton_blob.radius = self.radius
-        ob.skeleton_blob.color = _next_color(context)
-        _link_and_select(context, ob)
+        _add_blob(context, ob, self.radius)
         return {"FINISHED"}
 
 
-def _link_and_select(context, ob):
+def _add_blob(context, ob, radius):
+    """Make `ob` a blob at the 3D cursor, link it to the active collection and select it."""
+    ob.location = context.scene.cursor.location
+    ob.skeleton_blob.enabled = True
+    ob.skeleton_blob.radius = radius
+    ob.skeleton_blob.color = _next_color(context)
     context.collection.objects.link(ob)
     for o in context.selected_objects:
         o.select_set(False)

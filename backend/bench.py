@@ -200,7 +200,7 @@ def hardware(renderer) -> str:
     return f"CPU {platform.processor() or platform.machine()}, {os.cpu_count()} cores (Warp {wp.__version__})"
 
 
-def plot(rows, path):
+def plot_frame_times(rows, path):
     import matplotlib
 
     matplotlib.use("Agg")
@@ -226,21 +226,24 @@ def plot(rows, path):
     fig.savefig(path)
 
 
-def main(device="auto", quick=False, out=None, plot_path=None, plot=None, log=None) -> int:
+def main(device="auto", quick=False, out=None, plot_path=None, plot=None, log=None, only=None, frames=None,
+         repeats=None) -> int:
     plot_path = plot_path or plot
     renderer = Renderer(device)
     log = log or (lambda r: print(_fmt_row(r), flush=True))
     print(f"# skeleton_blobs bench on {hardware(renderer)}, {'quick' if quick else 'full'} set", flush=True)
-    frames, repeats = (3, 3) if quick else (3, 5)
+    frames = frames or 3
+    repeats = repeats or (3 if quick else 5)
     budget = 20.0 if quick else (60.0 if renderer.device.startswith("cuda") else 120.0)
-    rows = [run_case(renderer, name, p, l, w, h, frames, repeats, budget, log) for name, p, l, w, h in cases(quick)]
+    selected = [c for c in cases(quick) if not only or any(o in c[0] for o in only)]
+    rows = [run_case(renderer, name, p, l, w, h, frames, repeats, budget, log) for name, p, l, w, h in selected]
     speedups = [r["speedup"] for r in rows if "speedup" in r]
     geo = math.exp(sum(math.log(s) for s in speedups) / len(speedups)) if speedups else float("nan")
     if out:
         with open(out, "w") as fh:
             json.dump({"hardware": hardware(renderer), "quick": quick, "rows": rows, "speedup_vs_naive": geo}, fh, indent=1)
     if plot_path:
-        plot(rows, plot_path)
+        plot_frame_times(rows, plot_path)
     print(f"speedup_vs_naive: {geo:.1f}")
     return 0
 
