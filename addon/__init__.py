@@ -35,6 +35,8 @@ def register():
 
 def unregister():
     atexit.unregister(_unregister_at_exit)
+    if not _state["registered"]:  # already done (at exit, then again by Blender's add-on shutdown)
+        return
     _state["registered"] = False
     for m in reversed(_MODULES):
         m.unregister()

@@ -94,4 +94,5 @@ def register():
 
 
 def unregister():
-    bpy.utils.unregister_class(SkeletonBlobsRenderEngine)
+    if SkeletonBlobsRenderEngine.is_registered:
+        bpy.utils.unregister_class(SkeletonBlobsRenderEngine)

@@ -323,12 +323,28 @@ def _request(view, context, key, scale, view_m, proj_m, settings):
     _submit(view, key, scale, snap, settings.device)
 
 
+def _handler_lists():
+    h = bpy.app.handlers
+    return ((h.frame_change_post, on_frame_change), (h.depsgraph_update_post, on_change), (h.load_post, on_change),
+            (h.undo_post, on_change), (h.redo_post, on_change))
+
+
 def register():
     _state["handle"] = bpy.types.SpaceView3D.draw_handler_add(draw_overlay, (), "WINDOW", "POST_PIXEL")
-    for handlers in (bpy.app.handlers.frame_change_post, bpy.app.handlers.depsgraph_update_post,
-                     bpy.app.handlers.load_post, bpy.app.handlers.undo_post, bpy.app.handlers.redo_post):
-        if on_change not in handlers:
-            handlers.append(on_change)
+    for handlers, fn in _handler_lists():
+        if fn not in handlers:
+            handlers.append(fn)
+
+
+@bpy.app.handlers.persistent
+def on_frame_change(scene=None, depsgraph=None):
+    request_update()
+    # Background mode has no timers: keep the Image current for the compositor during a
+    # headless animation render, but only when something uses it (a node, a fake user).
+    if bpy.app.background and scene is not None and depsgraph is not None:
+        img = bpy.data.images.get(IMAGE_NAME)
+        if img is not None and (img.users > 0 or img.use_fake_user) and scene.skeleton_blobs.update_image:
+            update_image(depsgraph, quiet=True)
 
 
 @bpy.app.handlers.persistent
@@ -346,10 +362,9 @@ def unregister():
     if _state["handle"] is not None:
         bpy.types.SpaceView3D.draw_handler_remove(_state["handle"], "WINDOW")
         _state["handle"] = None
-    for handlers in (bpy.app.handlers.frame_change_post, bpy.app.handlers.depsgraph_update_post,
-                     bpy.app.handlers.load_post, bpy.app.handlers.undo_post, bpy.app.handlers.redo_post):
-        while on_change in handlers:
-            handlers.remove(on_change)
+    for handlers, fn in _handler_lists():
+        while fn in handlers:
+            handlers.remove(fn)
     if bpy.app.timers.is_registered(_tick):
         bpy.app.timers.unregister(_tick)
     _state["timer"] = False

@@ -298,4 +298,5 @@ def unregister():
     bpy.types.TOPBAR_MT_file_export.remove(menu_export)
     bpy.types.VIEW3D_MT_add.remove(menu_add)
     for cls in reversed(CLASSES):
-        bpy.utils.unregister_class(cls)
+        if cls.is_registered:  # Blender's own shutdown may have gone first
+            bpy.utils.unregister_class(cls)

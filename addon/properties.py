@@ -92,7 +92,9 @@ def register():
 
 
 def unregister():
-    del bpy.types.Scene.skeleton_blobs
-    del bpy.types.Object.skeleton_blob
+    for owner, name in ((bpy.types.Scene, "skeleton_blobs"), (bpy.types.Object, "skeleton_blob")):
+        if hasattr(owner, name):
+            delattr(owner, name)
     for cls in reversed(CLASSES):
-        bpy.utils.unregister_class(cls)
+        if cls.is_registered:  # Blender's own shutdown may have gone first
+            bpy.utils.unregister_class(cls)

@@ -167,4 +167,5 @@ def register():
 def unregister():
     bpy.types.VIEW3D_HT_header.remove(header_toggle)
     for cls in reversed(CLASSES):
-        bpy.utils.unregister_class(cls)
+        if cls.is_registered:  # Blender's own shutdown may have gone first
+            bpy.utils.unregister_class(cls)

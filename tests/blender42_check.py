@@ -1,4 +1,4 @@
-"""Run inside bpy 4.2 (a separate Python): install the extension zip, enable it, render F12.
+"""Run in a separate Python with bpy (4.2 for the minimum): install the extension zip, enable it, render F12.
 
     python blender42_check.py EXTENSION.zip OUT_DIR     (BLENDER_USER_RESOURCES set by the caller)
 Prints one JSON line with what it saw.
@@ -30,6 +30,8 @@ scene.camera = cam
 scene.render.engine = "SKELETON_BLOBS"
 scene.render.resolution_x, scene.render.resolution_y, scene.render.resolution_percentage = 48, 32, 100
 scene.skeleton_blobs.device = "CPU"
+if hasattr(scene.render.image_settings, "media_type"):  # Blender 5.0+
+    scene.render.image_settings.media_type = "MULTI_LAYER_IMAGE"
 scene.render.image_settings.file_format = "OPEN_EXR_MULTILAYER"
 for vl in scene.view_layers:
     vl.use_pass_z = vl.use_pass_normal = vl.use_pass_object_index = True

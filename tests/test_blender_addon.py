@@ -236,6 +236,30 @@ def test_image_datablock(addon):
     assert px[..., 3].max() == pytest.approx(1.0) and px[0, 0, 3] == 0.0
 
 
+def test_image_follows_frames_in_background_when_used(addon):
+    scene = setup_two_blobs()
+    scene.skeleton_blobs.image_width = 32
+    a = bpy.data.objects["A"]
+    a.location = (-3.0, 0, 0)
+    a.keyframe_insert("location", frame=1)
+    a.location = (-0.8, 0, 0)
+    a.keyframe_insert("location", frame=10)
+    bpy.ops.skeleton_blobs.update_image()
+    img = bpy.data.images["Skeleton Blobs"]
+    img.use_fake_user = True  # something uses it (as a compositor node would)
+
+    def coverage():
+        px = np.empty(len(img.pixels), np.float32)
+        img.pixels.foreach_get(px)
+        return (px.reshape(-1, 4)[:, 3] > 0.5).mean()
+
+    scene.frame_set(1)
+    far = coverage()
+    scene.frame_set(10)
+    near = coverage()
+    assert far != near  # re-rendered on the frame change
+
+
 def test_turntable_writes_its_files(addon, tmp_path):
     scene = setup_two_blobs()
     res = bpy.ops.skeleton_blobs.turntable(directory=str(tmp_path), frames=3)
