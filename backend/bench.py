@@ -241,7 +241,8 @@ def main(device="auto", quick=False, out=None, plot_path=None, plot=None, log=No
     geo = math.exp(sum(math.log(s) for s in speedups) / len(speedups)) if speedups else float("nan")
     if out:
         with open(out, "w") as fh:
-            json.dump({"hardware": hardware(renderer), "quick": quick, "rows": rows, "speedup_vs_naive": geo}, fh, indent=1)
+            json.dump({"hardware": hardware(renderer), "quick": quick, "rows": rows,
+                       "speedup_vs_naive": geo if math.isfinite(geo) else None}, fh, indent=1)
     if plot_path:
         plot_frame_times(rows, plot_path)
     print(f"speedup_vs_naive: {geo:.1f}")
