@@ -97,22 +97,20 @@ def candidate_pairs(lo, hi, owner):
     order = np.lexsort((box, cells))
     cells, box = cells[order], box[order]
     found = []
-    start = 0
     # pair entries k and k + d within each cell (group sizes are small)
     for d in range(1, len(cells)):
         same = cells[d:] == cells[:-d]
         if not same.any():
             break
         a, b = box[:-d][same], box[d:][same]
-        found.append(np.stack([a, b], axis=1))
-        start += 1
+        a, b = a[owner[a] != owner[b]], b[owner[a] != owner[b]]
+        overlap = np.all((lo[a] <= hi[b]) & (lo[b] <= hi[a]), axis=1)  # the boxes themselves touch
+        found.append(np.stack([a[overlap], b[overlap]], axis=1))
     if not found:
         return np.zeros((0, 2), np.int64)
     bp = np.concatenate(found)
     a, b = owner[bp[:, 0]], owner[bp[:, 1]]
-    keep = a != b
-    a, b = np.minimum(a[keep], b[keep]), np.maximum(a[keep], b[keep])
-    # exact box test on the owners' boxes happens in the narrow phase; dedupe here
+    a, b = np.minimum(a, b), np.maximum(a, b)
     key = np.unique(a.astype(np.int64) * n + b)
     return np.stack([key // n, key % n], axis=1)
 
