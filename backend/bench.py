@@ -126,7 +126,7 @@ def _naive_estimate_ms(renderer, scene) -> float:
 
 def run_case(renderer, name, n_points, n_lines, width, height, frames, repeats, naive_budget_s, log):
     wp = renderer.wp
-    prep_ms, kern_ms, read_ms = [], [], []
+    prep_ms, kern_ms, read_ms, rgba_ms = [], [], [], []
     result = None
     scenes = [generate_scene(n_points, n_lines, width, height, seed=n_points * 131 + n_lines, frame=f)
               for f in range(frames)]
@@ -147,12 +147,17 @@ def run_case(renderer, name, n_points, n_lines, width, height, frames, repeats, 
             t2 = time.perf_counter()
             kern_ms.append((t1 - t0) * 1e3)
             read_ms.append((t2 - t0) * 1e3)
+            # what the Blender Image / overlay path costs: Blender's row order, colour only
+            t3 = time.perf_counter()
+            renderer.read_back(renderer.launch(sd, cd, 1, bottom_up=True), width, height, rgba_only=True)
+            rgba_ms.append((time.perf_counter() - t3) * 1e3)
         if result is None:
             result = res
     k = statistics.median(kern_ms)
     row = {
         "case": name, "width": width, "height": height, "points": n_points, "lines": n_lines,
         "prepare_ms": statistics.median(prep_ms), "kernel_ms": k, "kernel_readback_ms": statistics.median(read_ms),
+        "kernel_readback_rgba_ms": statistics.median(rgba_ms),
         "fps": 1e3 / k, "mrays_s": width * height / k / 1e3,
         "coverage": float((result.object_id > 0).mean()),
     }
@@ -189,7 +194,7 @@ def _fmt_row(r):
              f"depth {r['depth_err']:.1e}") if "naive_ms" in r else (f"naive skipped (est. {r['naive_estimate_ms'] / 1e3:.0f} s)" if r["naive_estimate_ms"] is not None
         else "naive not attempted (N^2 pairs per sample)")
     return (f"{r['case']:<22} prep {r['prepare_ms']:7.2f} ms  kernel {r['kernel_ms']:8.3f} ms  +readback "
-            f"{r['kernel_readback_ms']:8.3f} ms  {r['fps']:8.1f} FPS  {r['mrays_s']:8.1f} Mrays/s  {naive}")
+            f"{r['kernel_readback_ms']:8.3f} ms (rgba {r['kernel_readback_rgba_ms']:7.3f})  {r['fps']:8.1f} FPS  {r['mrays_s']:8.1f} Mrays/s  {naive}")
 
 
 def hardware(renderer) -> str:

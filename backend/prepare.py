@@ -97,12 +97,17 @@ def candidate_pairs(lo, hi, owner):
     order = np.lexsort((box, cells))
     cells, box = cells[order], box[order]
     found = []
-    # pair entries k and k + d within each cell (group sizes are small)
-    for d in range(1, len(cells)):
-        same = cells[d:] == cells[:-d]
-        if not same.any():
-            break
-        a, b = box[:-d][same], box[d:][same]
+    # pair entry k with k + d inside its cell's run, for d = 1, 2, ...; each round keeps only the
+    # entries that still have a partner d places on, so the work is the number of pairs
+    first = np.flatnonzero(np.r_[True, cells[1:] != cells[:-1]])
+    sizes = np.diff(np.r_[first, len(cells)])
+    after = np.repeat(sizes, sizes) - (np.arange(len(cells)) - np.repeat(first, sizes)) - 1
+    idx = np.flatnonzero(after > 0)
+    d = 1
+    while len(idx):
+        a, b = box[idx], box[idx + d]
+        idx = idx[after[idx] > d]
+        d += 1
         a, b = a[owner[a] != owner[b]], b[owner[a] != owner[b]]
         overlap = np.all((lo[a] <= hi[b]) & (lo[b] <= hi[a]), axis=1)  # the boxes themselves touch
         found.append(np.stack([a[overlap], b[overlap]], axis=1))
