@@ -207,8 +207,8 @@ def upload_texture(rgba_bottom_up: np.ndarray):
 def draw_texture(texture, width: int, height: int, opacity: float = 1.0):
     """Draw an uploaded result over the whole current region or framebuffer (premultiplied)."""
     shader = overlay_shader()
-    batch = batch_for_shader(shader, "TRI_FAN", {"pos": ((0, 0), (width, 0), (width, height), (0, height)),
-                                                 "texCoord": ((0, 0), (1, 0), (1, 1), (0, 1))})
+    batch = batch_for_shader(shader, "TRI_STRIP", {"pos": ((0, 0), (width, 0), (0, height), (width, height)),
+                                                   "texCoord": ((0, 0), (1, 0), (0, 1), (1, 1))})
     gpu.state.blend_set("ALPHA_PREMULT")
     shader.bind()
     shader.uniform_float("opacity", opacity)
