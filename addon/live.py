@@ -261,7 +261,7 @@ def _worker_loop():
             latest[id(j[0])] = j
         for view, key, scale, snap, device in latest.values():
             try:
-                res = runtime.get_renderer(device).render(snap, bottom_up=True, rgba_only=True)
+                res = runtime.get_renderer(device, "overlay").render(snap, bottom_up=True, rgba_only=True)
                 out = (key, scale, res.rgba)
             except Exception as exc:  # never let the worker die; show nothing for this view
                 print(f"Skeleton Blobs overlay: {exc}")

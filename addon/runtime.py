@@ -29,16 +29,20 @@ def kernel_cache_dir() -> str:
         return path
 
 
-def get_renderer(device: str = "AUTO"):
-    """One backend Renderer per device, created on first use."""
+def get_renderer(device: str = "AUTO", purpose: str = "main"):
+    """One backend Renderer per device and purpose, created on first use.
+
+    The overlay's worker thread uses its own ("overlay"), so that it never shares output
+    buffers with renders on the main thread (the Image, F12, the turntable).
+    """
     from ..backend.renderer import Renderer
 
-    key = device.lower()
+    key = (device.lower(), purpose)
     with _lock:
         r = _renderers.get(key)
         if r is None:
             os.environ.setdefault("SKELETON_BLOBS_KERNEL_CACHE", kernel_cache_dir())
-            r = Renderer(key, notice=_notices.append)
+            r = Renderer(key[0], notice=_notices.append)
             _renderers[key] = r
         return r
 

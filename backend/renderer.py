@@ -149,6 +149,7 @@ class Renderer:
         with _init_lock:  # compile/load once, before any threaded launch
             self.wp.load_module(kernels, device=self.device)
         self.threads = threads or min(os.cpu_count() or 1, 16)
+        self._render_lock = threading.Lock()  # one frame at a time: the output buffers are shared
         self._out = None
         self._out_shape = None
         self._host = None
@@ -308,10 +309,11 @@ class Renderer:
         t0 = time.perf_counter()
         frame = prepare(scene)
         t1 = time.perf_counter()
-        sd = self.upload(frame)
-        cd = self.camera_data(camera_matrices(scene.camera, width, height), width, height)
-        out = self.launch(sd, cd, samples, seed, progress=progress, bottom_up=bottom_up)
-        result = self.read_back(out, width, height, rgba_only=rgba_only)
+        with self._render_lock:
+            sd = self.upload(frame)
+            cd = self.camera_data(camera_matrices(scene.camera, width, height), width, height)
+            out = self.launch(sd, cd, samples, seed, progress=progress, bottom_up=bottom_up)
+            result = self.read_back(out, width, height, rgba_only=rgba_only)
         t2 = time.perf_counter()
         result.timings = {"prepare_ms": (t1 - t0) * 1e3, "render_ms": (t2 - t1) * 1e3}
         return result

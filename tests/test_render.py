@@ -258,3 +258,15 @@ def test_nan_point_names_the_object():
 
     with pytest.raises(SceneError, match=r"objects\[1\] \(b1\)\.points: contains NaN"):
         make_scene("single_layer", [([0, 0, 0], 1.0), ([[0, 0, 0], [np.nan, 1, 0]], 0.5)])
+
+
+def test_concurrent_renders_on_one_renderer_do_not_mix(renderer):
+    from concurrent.futures import ThreadPoolExecutor
+
+    a = make_scene("single_layer", [([-1.5, 0, 0], 0.8)], width=48, height=32)
+    b = make_scene("single_layer", [([1.5, 0, 0.5], 0.6), ([0, 0, -1], 0.5)], width=48, height=32)
+    want_a, want_b = renderer.render(a).object_id, renderer.render(b).object_id
+    with ThreadPoolExecutor(4) as pool:
+        futures = [pool.submit(renderer.render, s) for s in (a, b) * 6]
+    for k, f in enumerate(futures):
+        assert np.array_equal(f.result().object_id, want_a if k % 2 == 0 else want_b)
