@@ -56,8 +56,10 @@ def _tick():
         scene = bpy.context.scene
         if _state["image_dirty"] and scene is not None and scene.skeleton_blobs.update_image:
             _state["image_dirty"] = False
-            update_image(bpy.context.evaluated_depsgraph_get(), quiet=True)
-        busy = False
+            _request_image(bpy.context.evaluated_depsgraph_get())
+        if _image_view.collect() and _image_view.shown is not None:
+            store_image(_image_view.shown[2])
+        busy = _image_view.pending
         now = time.perf_counter()
         for view in list(_views.values()):
             if view.collect():
@@ -105,6 +107,25 @@ def store_image(rgba_bottom_up: np.ndarray, name: str = IMAGE_NAME):
     return img
 
 
+def image_scene(depsgraph, report=None):
+    """The snapshot the Image renders: the scene camera at the Image's size."""
+    scene = depsgraph.scene
+    w, h = image_size(scene)
+    cam = gather.camera_from_object(scene.camera.evaluated_get(depsgraph), scene, w, h)
+    return gather.build_scene(depsgraph, cam, w, h, scene.skeleton_blobs.viewport_samples, report=report)
+
+
+def _request_image(depsgraph):
+    """Render the Image on the worker thread; the timer stores it when it lands."""
+    if depsgraph.scene.camera is None:
+        return
+    try:
+        snap = image_scene(depsgraph).validate()
+    except (SceneError, ValueError):
+        return
+    _submit(_image_view, _state["version"], 1.0, snap, depsgraph.scene.skeleton_blobs.device)
+
+
 def update_image(depsgraph, quiet=False, report=None):
     """Render the scene camera into the "Skeleton Blobs" image now. Returns the image or None."""
     scene = depsgraph.scene
@@ -113,10 +134,8 @@ def update_image(depsgraph, quiet=False, report=None):
         if report:
             report({"WARNING"}, "Skeleton Blobs: the scene has no camera; the image was not updated")
         return None
-    w, h = image_size(scene)
     try:
-        cam = gather.camera_from_object(scene.camera.evaluated_get(depsgraph), scene, w, h)
-        snap = gather.build_scene(depsgraph, cam, w, h, settings.viewport_samples, report=report)
+        snap = image_scene(depsgraph, report=report)
         result = runtime.get_renderer(settings.device).render(snap, bottom_up=True, rgba_only=True)
     except (SceneError, ValueError) as exc:
         if report:
@@ -244,6 +263,9 @@ class ViewState:
                 and self.shown[1] < self.scale_full and now - self.changed_at >= SETTLE_SECONDS)
 
 
+_image_view = ViewState()  # the Image's renders go through the worker like a viewport's
+
+
 def _worker_loop():
     while True:
         job = _jobs.get()
@@ -369,6 +391,7 @@ def unregister():
         bpy.app.timers.unregister(_tick)
     _state["timer"] = False
     _views.clear()
+    _image_view.pending, _image_view.result, _image_view.shown = False, None, None
     if _worker["thread"] is not None:
         _jobs.put(None)
         _worker["thread"] = None

@@ -260,6 +260,28 @@ def test_image_follows_frames_in_background_when_used(addon):
     assert far != near  # re-rendered on the frame change
 
 
+def test_image_renders_on_the_worker_thread(addon):
+    import time
+
+    from skeleton_blobs.addon import live
+
+    scene = setup_two_blobs()
+    scene.skeleton_blobs.image_width = 40
+    live._request_image(bpy.context.evaluated_depsgraph_get())
+    deadline = time.time() + 60
+    while live._image_view.pending and time.time() < deadline:
+        time.sleep(0.01)
+    assert live._image_view.collect()
+    live.store_image(live._image_view.shown[2])
+    img = bpy.data.images["Skeleton Blobs"]
+    assert tuple(img.size) == (40, 25)
+    sync = live.update_image(bpy.context.evaluated_depsgraph_get())
+    px_async = np.asarray(live._image_view.shown[2]).ravel()
+    px = np.empty(len(sync.pixels), np.float32)
+    sync.pixels.foreach_get(px)
+    assert np.allclose(px, px_async)  # the worker's Image equals the synchronous one
+
+
 def test_turntable_writes_its_files(addon, tmp_path):
     scene = setup_two_blobs()
     res = bpy.ops.skeleton_blobs.turntable(directory=str(tmp_path), frames=3)
