@@ -71,7 +71,7 @@ class SkeletonBlobsRenderEngine(bpy.types.RenderEngine):
         cam_ob = self.camera_override or depsgraph.scene.camera
         if cam_ob is None:
             raise ValueError("the scene has no camera")
-        camera = gather.camera_from_object(cam_ob.evaluated_get(depsgraph), depsgraph.scene, width, height)
+        camera = gather.camera_from_object(cam_ob.evaluated_get(depsgraph))
         snap = gather.build_scene(depsgraph, camera, width, height, settings.samples, report=self.report)
         snap.validate()
         renderer = runtime.get_renderer(settings.device)

@@ -10,8 +10,7 @@ import math
 
 import numpy as np
 
-from ..backend.scene import (BlobObject, Camera, Deformation, RenderSettings, Scene,
-                             DUAL_INFLUENCE_RATIO)
+from ..backend.scene import BlobObject, Camera, Deformation, RenderSettings, Scene
 from .properties import MODEL_NAMES
 
 
@@ -190,7 +189,8 @@ def gather_objects(depsgraph, model: str, dfm: Deformation, report=None):
     return objects
 
 
-def camera_from_object(cam_ob, scene, width: int, height: int) -> Camera:
+def camera_from_object(cam_ob) -> Camera:
+    """Backend camera of an (evaluated) Blender camera object."""
     cam = cam_ob.data
     kind = "ORTHO" if cam.type == "ORTHO" else "PERSP"  # panoramic cameras render as perspective
     return Camera(type=kind, matrix_world=_mat(cam_ob.matrix_world), lens=cam.lens, sensor_width=cam.sensor_width,
@@ -204,7 +204,7 @@ def render_size(scene):
     return max(1, int(r.resolution_x * pct)), max(1, int(r.resolution_y * pct))
 
 
-def scene_settings_snapshot(scene, samples: int):
+def scene_settings_snapshot(scene):
     s = scene.skeleton_blobs
     return MODEL_NAMES[s.model], deformation_from(s)
 
@@ -213,7 +213,7 @@ def build_scene(depsgraph, camera: Camera, width: int, height: int, samples: int
     """The backend snapshot of the evaluated scene for one camera (not yet validated)."""
     scene = depsgraph.scene
     s = scene.skeleton_blobs
-    model, dfm = scene_settings_snapshot(scene, samples)
+    model, dfm = scene_settings_snapshot(scene)
     objects = gather_objects(depsgraph, model, dfm, report)
     snap = Scene(model=model, deformation=dfm, camera=camera, render=RenderSettings(width, height, samples),
                  objects=objects)
@@ -225,19 +225,11 @@ def build_scene(depsgraph, camera: Camera, width: int, height: int, samples: int
     return snap
 
 
-def scene_camera(depsgraph, width, height) -> Camera:
+def scene_camera(depsgraph) -> Camera:
     scene = depsgraph.scene
     if scene.camera is None:
         raise ValueError("the scene has no camera")
-    cam_eval = scene.camera.evaluated_get(depsgraph)
-    return camera_from_object(cam_eval, scene, width, height)
+    return camera_from_object(scene.camera.evaluated_get(depsgraph))
 
 
-def view_camera(region_3d, clip_start: float, clip_end: float) -> Camera:
-    """A 3D viewport's own view (perspective, orthographic or camera view)."""
-    return Camera(type="MATRIX", view_matrix=_mat(region_3d.view_matrix), projection_matrix=_mat(region_3d.window_matrix),
-                  clip_start=clip_start, clip_end=clip_end)
-
-
-__all__ = ["build_scene", "scene_camera", "view_camera", "render_size", "gather_objects", "spline_polylines",
-           "DUAL_INFLUENCE_RATIO"]
+__all__ = ["build_scene", "scene_camera", "camera_from_object", "render_size", "gather_objects", "spline_polylines"]

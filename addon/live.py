@@ -111,7 +111,7 @@ def image_scene(depsgraph, report=None):
     """The snapshot the Image renders: the scene camera at the Image's size."""
     scene = depsgraph.scene
     w, h = image_size(scene)
-    cam = gather.camera_from_object(scene.camera.evaluated_get(depsgraph), scene, w, h)
+    cam = gather.camera_from_object(scene.camera.evaluated_get(depsgraph))
     return gather.build_scene(depsgraph, cam, w, h, scene.skeleton_blobs.viewport_samples, report=report)
 
 

@@ -116,7 +116,7 @@ class SKELETON_BLOBS_OT_export_json(bpy.types.Operator, ExportHelper):
 def export_scene(depsgraph):
     scene = depsgraph.scene
     w, h = gather.render_size(scene)
-    camera = gather.scene_camera(depsgraph, w, h)
+    camera = gather.scene_camera(depsgraph)
     snap = gather.build_scene(depsgraph, camera, w, h, scene.skeleton_blobs.samples)
     return snap.validate()
 

@@ -89,7 +89,7 @@ def gathered(radius_of=None):
     from skeleton_blobs.addon import gather
 
     dg = bpy.context.evaluated_depsgraph_get()
-    model, dfm = gather.scene_settings_snapshot(bpy.context.scene, 1)
+    model, dfm = gather.scene_settings_snapshot(bpy.context.scene)
     return {o.name: o for o in gather.gather_objects(dg, model, dfm)}
 
 
@@ -171,7 +171,7 @@ def test_bad_transform_is_skipped_with_a_message(addon):
     from skeleton_blobs.addon import gather
 
     msgs = []
-    model, dfm = gather.scene_settings_snapshot(bpy.context.scene, 1)
+    model, dfm = gather.scene_settings_snapshot(bpy.context.scene)
     objs = gather.gather_objects(bpy.context.evaluated_depsgraph_get(), model, dfm, report=lambda t, m: msgs.append(m))
     assert [o.name for o in objs] == ["Ok"] and "Zero" in msgs[0]
 
@@ -353,7 +353,7 @@ def test_overlay_draws_into_an_offscreen(addon, tmp_path):
     from skeleton_blobs.addon import gather
 
     cam_snap = gather.build_scene(bpy.context.evaluated_depsgraph_get(),
-                                  gather.camera_from_object(cam, scene, w, h), w, h, 1)
+                                  gather.camera_from_object(cam), w, h, 1)
     ref = get_renderer("CPU").render(cam_snap)
     assert (ref.object_id == res.object_id).mean() > 0.995
 

@@ -43,7 +43,7 @@ def blender_camera(scene, eye, target, kind="PERSP", lens=50.0, fit="AUTO", shif
 def backend_camera(ob):
     from skeleton_blobs.addon.gather import camera_from_object
 
-    return camera_from_object(ob, bpy.context.scene, 0, 0)
+    return camera_from_object(ob)
 
 
 @pytest.mark.parametrize("kind,fit,w,h,shift", [

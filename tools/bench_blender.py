@@ -73,7 +73,7 @@ def main():
     dg = bpy.context.evaluated_depsgraph_get()
 
     def gather_only():
-        cam = gather.camera_from_object(scene.camera.evaluated_get(dg), scene, w, h)
+        cam = gather.camera_from_object(scene.camera.evaluated_get(dg))
         return gather.build_scene(dg, cam, w, h, 1).validate()
 
     snap = gather_only()
