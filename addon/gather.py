@@ -130,11 +130,17 @@ def spline_polylines(curve):
 
 # --- objects ---------------------------------------------------------------------------------
 
-def _params(model: str, settings, radius: float, dfm: Deformation) -> dict:
+def _params(model: str, settings, radius: float, dfm: Deformation, name: str = "", report=None) -> dict:
     if model == "dual_layer":
         influence = settings.influence
-        return {"rigid_radius": radius, "stiffness": settings.stiffness / radius,
-                "influence_radius": influence * radius}
+        stiffness = settings.stiffness  # k r0, dimensionless
+        limit = 3.0 / (influence - 1.0)  # SPEC 2.1: k (R - r0) <= 3 keeps the field decreasing
+        if stiffness > limit:
+            if report:
+                report({"WARNING"}, f"Skeleton Blobs: {name}: stiffness {stiffness:.3g} is more than "
+                                    f"3 / (influence - 1) = {limit:.3g}; using {limit:.3g}")
+            stiffness = limit
+        return {"rigid_radius": radius, "stiffness": stiffness / radius, "influence_radius": influence * radius}
     return {"width": radius * (dfm.iso + 1.0)}
 
 
@@ -169,7 +175,8 @@ def gather_objects(depsgraph, model: str, dfm: Deformation, report=None):
                 if report:
                     report({"WARNING"}, f"Skeleton Blobs: {name} has zero scale and is skipped")
                 continue
-            objects.append(BlobObject(name=name, points=m[None, :3, 3].copy(), params=_params(model, settings, r, dfm),
+            objects.append(BlobObject(name=name, points=m[None, :3, 3].copy(),
+                                      params=_params(model, settings, r, dfm, name, report),
                                       color=color, pass_index=index))
             continue
         curve = ob.data
@@ -184,7 +191,8 @@ def gather_objects(depsgraph, model: str, dfm: Deformation, report=None):
             if not np.all(np.isfinite(world)):
                 continue
             objects.append(BlobObject(name=f"{name}[{k}]" if len(polylines) > 1 else name, points=world,
-                                      cyclic=cyclic, params=_params(model, settings, radius, dfm), color=color,
+                                      cyclic=cyclic, params=_params(model, settings, radius, dfm, name, report),
+                                      color=color,
                                       pass_index=index))
     return objects
 

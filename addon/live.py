@@ -22,7 +22,7 @@ from . import gather, runtime
 IMAGE_NAME = "Skeleton Blobs"
 SETTLE_SECONDS = 0.25
 
-_state = {"version": 0, "timer": False, "handle": None, "image_dirty": True}
+_state = {"version": 0, "timer": False, "handle": None, "image_dirty": True, "error": None}
 _views = {}  # region pointer -> ViewState
 _jobs: "queue.Queue" = queue.Queue()
 _worker = {"thread": None}
@@ -153,6 +153,11 @@ def clip_from_projection(p: np.ndarray):
     if abs(p[3, 2]) > 1e-9:  # perspective
         return p[2, 3] / (p[2, 2] - 1.0), p[2, 3] / (p[2, 2] + 1.0)
     return (p[2, 3] + 1.0) / p[2, 2], (p[2, 3] - 1.0) / p[2, 2]
+
+
+def last_error():
+    """Why the overlay could not render the current settings (None when it can)."""
+    return _state["error"]
 
 
 def view_scene(depsgraph, view_matrix, projection_matrix, width, height, samples=1):
@@ -339,8 +344,10 @@ def _request(view, context, key, scale, view_m, proj_m, settings):
     try:
         snap = view_scene(context.evaluated_depsgraph_get(), view_m, proj_m, w, h, settings.viewport_samples)
         snap.validate()
-    except (SceneError, ValueError):
+    except (SceneError, ValueError) as exc:
+        _state["error"] = str(exc)  # shown in the Blobs sidebar panel
         return
+    _state["error"] = None
     view.scale_done = scale
     _submit(view, key, scale, snap, settings.device)
 

@@ -5,6 +5,12 @@ import bpy
 from .operators import SKELETON_BLOBS_OT_turntable, SKELETON_BLOBS_OT_update_image
 
 
+def _wrap(text, width):
+    import textwrap
+
+    return textwrap.wrap(text, width) or [""]
+
+
 def draw_object_settings(layout, ob, scene):
     s = ob.skeleton_blob
     layout.use_property_split = True
@@ -123,6 +129,14 @@ class SKELETON_BLOBS_PT_sidebar(bpy.types.Panel):
 
     def draw(self, context):
         layout = self.layout
+        from . import live
+
+        error = live.last_error()
+        if error:
+            box = layout.box()
+            box.alert = True
+            for i, line in enumerate(_wrap(error, 48)):
+                box.label(text=line, icon="ERROR" if i == 0 else "BLANK1")
         ob = context.object
         if ob is not None and ob.type in {"EMPTY", "CURVE"}:
             box = layout.box()

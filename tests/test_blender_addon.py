@@ -165,6 +165,35 @@ def test_keyframes_are_used_at_the_right_frames(addon):
     assert 0.0 < o.points[0][0] < 4.0 and 0.5 < o.params["width"] / 3.3 < 1.5
 
 
+def test_too_stiff_dual_layer_blob_is_clamped_with_a_warning(addon):
+    from skeleton_blobs.addon import gather
+
+    scene = bpy.context.scene
+    scene.skeleton_blobs.model = "DUAL_LAYER"
+    ob = new_empty("Stiff", (0, 0, 0), 1.0)
+    ob.skeleton_blob.stiffness, ob.skeleton_blob.influence = 3.0, 2.5  # k (R - r0) = 4.5 > 3
+    msgs = []
+    model, dfm = gather.scene_settings_snapshot(scene)
+    objs = gather.gather_objects(bpy.context.evaluated_depsgraph_get(), model, dfm, report=lambda t, m: msgs.append(m))
+    p = objs[0].params
+    assert p["stiffness"] * (p["influence_radius"] - p["rigid_radius"]) == pytest.approx(3.0)
+    assert "Stiff" in msgs[0] and "stiffness" in msgs[0]
+
+
+def test_sample_scenes_render(tmp_path):
+    from skeleton_blobs.addon.headless import render_blend
+
+    try:
+        for name in ("two_points", "point_line", "paper_mixed", "dual_layer"):
+            out = tmp_path / name
+            render_blend(str(REPO / "sample_scenes" / f"{name}.blend"), str(out), frames="24", device="cpu",
+                         width=64, height=36, log=lambda m: None)
+            ids = next(v for k, v in read_exr(str(out / "frame_0024.exr")).items() if k.endswith("BlobID.X"))
+            assert len(np.unique(ids)) >= 3, name  # background and at least two blobs
+    finally:
+        skeleton_blobs.unregister()  # render_blend registered the add-on in this process
+
+
 def test_bad_transform_is_skipped_with_a_message(addon):
     ob = new_empty("Zero", (0, 0, 0), 0.5, scale=0.0)
     ok = new_empty("Ok", (1, 0, 0), 0.5)
