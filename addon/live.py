@@ -376,12 +376,17 @@ def on_frame_change(scene=None, depsgraph=None):
             update_image(depsgraph, quiet=True)
 
 
+_NOT_BLOB_DATA = (bpy.types.Image, bpy.types.NodeTree, bpy.types.Material, bpy.types.Texture, bpy.types.Text)
+
+
 @bpy.app.handlers.persistent
 def on_change(scene=None, depsgraph=None):
     if depsgraph is not None and hasattr(depsgraph, "updates"):
         ids = [u.id for u in depsgraph.updates]
-        if ids and all(isinstance(i, bpy.types.Image) and i.name == IMAGE_NAME for i in ids):
-            return  # our own image update
+        # Our own Image update (and a compositor tree or material that uses it) cannot change a
+        # blob; reacting to it would re-render the Image forever.
+        if ids and all(isinstance(i, _NOT_BLOB_DATA) for i in ids):
+            return
     if depsgraph is None and not isinstance(scene, bpy.types.Scene):
         _views.clear()  # load_post (a file path) or undo: regions and data are new
     request_update()
