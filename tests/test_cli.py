@@ -160,3 +160,33 @@ def test_auto_device_says_so_once(tmp_path):
 
     if not cuda_available():
         assert p.stderr.strip().splitlines() == ["skeleton_blobs: no CUDA device found, rendering on the CPU"]
+
+
+def test_long_render_shows_progress_on_a_terminal(tmp_path):
+    import pty
+
+    data = copy.deepcopy(GOOD)
+    data["render"].update(width=512, height=512, samples=4)  # >= 1 M samples: shows progress
+    scene = write(tmp_path, data)
+    master, slave = pty.openpty()
+    p = subprocess.Popen([sys.executable, "-m", "skeleton_blobs", "render", scene, "--out", str(tmp_path / "o.exr"),
+                          "--device", "cpu"], stdout=subprocess.PIPE, stderr=slave, cwd=tmp_path)
+    os.close(slave)
+    chunks = []
+    while True:
+        try:
+            chunk = os.read(master, 4096)
+        except OSError:  # the child closed the terminal
+            break
+        if not chunk:
+            break
+        chunks.append(chunk)
+    p.wait(timeout=300)
+    os.close(master)
+    tty = b"".join(chunks).decode(errors="replace")
+    assert p.returncode == 0
+    assert "rendering 512x512 [" in tty and "100.0%" in tty
+    # and nothing of the kind when stderr is not a terminal
+    q = subprocess.run([sys.executable, "-m", "skeleton_blobs", "render", scene, "--out", str(tmp_path / "p.exr"),
+                        "--device", "cpu"], capture_output=True, text=True, cwd=tmp_path)
+    assert q.returncode == 0 and "rendering" not in q.stderr
