@@ -82,6 +82,31 @@ def skeleton_dist(sd: SceneData, i: int, p: wp.vec3):
     return segments_dist(sd, rng[0], rng[1], p)
 
 
+@wp.func
+def skeleton_nearest(sd: SceneData, i: int, p: wp.vec3):
+    """Distance to i's skeleton and the unit vector from its nearest point to p (its gradient)."""
+    rng = sd.obj_seg[i]
+    best = float(1.0e30)
+    q_best = p
+    for s in range(rng[0], rng[0] + rng[1]):
+        a = sd.seg_a[s]
+        ab = sd.seg_b[s] - a
+        den = wp.dot(ab, ab)
+        t = float(0.0)
+        if den > 0.0:
+            t = wp.clamp(wp.dot(p - a, ab) / den, 0.0, 1.0)
+        q = a + ab * t
+        d2 = wp.dot(p - q, p - q)
+        if d2 < best:
+            best = d2
+            q_best = q
+    r = wp.sqrt(best)
+    u = wp.vec3(0.0, 0.0, 0.0)
+    if r > 0.0:
+        u = (p - q_best) / r
+    return r, u
+
+
 # --- SPEC 2: fields -------------------------------------------------------------------------
 
 @wp.func
@@ -101,6 +126,27 @@ def field(model: int, r: float, par: wp.vec4):
     x = wp.max(r / k, 1.0e-6)
     if x <= 1.0:
         return 1.0 / x - 1.0
+    return 0.0
+
+
+@wp.func
+def field_slope(model: int, r: float, par: wp.vec4):
+    """df/dr."""
+    k = par[0]
+    if model == 0:
+        r0 = par[1]
+        big_r = par[2]
+        if r <= r0:
+            return -k
+        if r <= big_r:
+            q = r0 - big_r
+            a = -k * q - 2.0
+            b = k * r0 * q - big_r + 3.0 * r0
+            return (2.0 * (r - big_r) * (a * r + b) + a * (r - big_r) * (r - big_r)) / (q * q * q)
+        return 0.0
+    x = r / k
+    if x > 1.0e-6 and x <= 1.0:
+        return -k / (r * r)
     return 0.0
 
 
@@ -133,6 +179,54 @@ def deformation_term(model: int, iso: float, c: float, fj: float, rj: float, par
     big_l = iso - m
     u = (fj - m) / big_l
     return h + (big_l - 3.0 * h) * u * u + (2.0 * h - big_l) * u * u * u
+
+
+@wp.func
+def deformation_slope(model: int, iso: float, c: float, fj: float, rj: float, par_j: wp.vec4, npar: wp.vec2):
+    """d(d_ij)/d(r_j): the chain rule through f_j for the single layers."""
+    dfj = field_slope(model, rj, par_j)
+    if fj > iso:
+        return -dfj
+    if model == 0:
+        s = rj - par_j[1]
+        k = par_j[0]
+        a0 = npar[0]
+        w = npar[1]
+        if s <= 0.0 or s > w:
+            return 0.0
+        w2 = w * w
+        if s <= 0.5 * w:
+            return 12.0 * (w * k - 4.0 * a0) / (w2 * w) * s * s + 8.0 * (3.0 * a0 - w * k) / w2 * s + k
+        sw = s - w
+        return 4.0 * a0 * (2.0 * sw * (4.0 * s - w) + 4.0 * sw * sw) / (w2 * w)
+    h = npar[0]
+    m = npar[1]
+    if fj < c:
+        return 0.0
+    if fj <= m:
+        t = (fj - c) / (m - c)
+        return h * 6.0 * t * (1.0 - t) / (m - c) * dfj
+    big_l = iso - m
+    u = (fj - m) / big_l
+    return (2.0 * (big_l - 3.0 * h) * u + 3.0 * (2.0 * h - big_l) * u * u) / big_l * dfj
+
+
+@wp.func
+def deformed_field_gradient(sd: SceneData, i: int, p: wp.vec3):
+    """The gradient of g_i at p (SPEC 4), analytically: zero where f_i <= 0."""
+    ri, ui = skeleton_nearest(sd, i, p)
+    par_i = sd.obj_par[i]
+    if field(sd.model, ri, par_i) <= 0.0:
+        return wp.vec3(0.0, 0.0, 0.0)
+    grad = ui * field_slope(sd.model, ri, par_i)
+    nb = sd.obj_nbr[i]
+    for e in range(nb[0], nb[0] + nb[1]):
+        j = sd.nbr_obj[e]
+        par_j = sd.obj_par[j]
+        rj, uj = skeleton_nearest(sd, j, p)
+        fj = field(sd.model, rj, par_j)
+        grad += uj * deformation_slope(sd.model, sd.iso, sd.c, fj, rj, par_j, sd.nbr_par[e])
+    return grad
 
 
 @wp.func
@@ -301,12 +395,8 @@ def owner_field(sd: SceneData, i: int, p: wp.vec3):
 
 @wp.func
 def surface_normal(sd: SceneData, i: int, p: wp.vec3):
-    """Outward unit normal: minus the normalised gradient of the owner's g_i (central differences)."""
-    h = wp.max(sd.obj_par[i][3] * 1.0e-3, sd.tol * 4.0)
-    gx = owner_field(sd, i, p + wp.vec3(h, 0.0, 0.0)) - owner_field(sd, i, p - wp.vec3(h, 0.0, 0.0))
-    gy = owner_field(sd, i, p + wp.vec3(0.0, h, 0.0)) - owner_field(sd, i, p - wp.vec3(0.0, h, 0.0))
-    gz = owner_field(sd, i, p + wp.vec3(0.0, 0.0, h)) - owner_field(sd, i, p - wp.vec3(0.0, 0.0, h))
-    g = wp.vec3(gx, gy, gz)
+    """Outward unit normal: minus the normalised gradient of the owner's g_i (SPEC 6)."""
+    g = deformed_field_gradient(sd, i, p)
     n = wp.length(g)
     if n < 1.0e-20:
         return wp.vec3(0.0, 0.0, 0.0)
@@ -413,3 +503,10 @@ def object_field_kernel(sd: SceneData, obj: int, points: wp.array(dtype=wp.vec3)
     """g_obj (deformed field of one object) at arbitrary points."""
     tid = wp.tid()
     g_out[tid] = owner_field(sd, obj, points[tid])
+
+
+@wp.kernel
+def gradient_kernel(sd: SceneData, obj: int, points: wp.array(dtype=wp.vec3), g_out: wp.array(dtype=wp.vec3)):
+    """The analytic gradient of g_obj at arbitrary points."""
+    tid = wp.tid()
+    g_out[tid] = deformed_field_gradient(sd, obj, points[tid])

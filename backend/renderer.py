@@ -337,3 +337,12 @@ class Renderer:
         g = wp.empty(len(pts), dtype=float, device=self.device)
         wp.launch(self.kernels.object_field_kernel, dim=len(pts), inputs=[sd, obj, pts, g], device=self.device)
         return g.numpy()
+
+    def object_gradient(self, scene: Scene, obj: int, points: np.ndarray) -> np.ndarray:
+        """The analytic gradient of g_obj at points, with the kernels' own code."""
+        wp = self.wp
+        sd = self.upload(prepare(scene.validate()))
+        pts = wp.array(np.asarray(points, np.float32).reshape(-1, 3), dtype=wp.vec3, device=self.device)
+        g = wp.empty(len(pts), dtype=wp.vec3, device=self.device)
+        wp.launch(self.kernels.gradient_kernel, dim=len(pts), inputs=[sd, obj, pts, g], device=self.device)
+        return g.numpy()

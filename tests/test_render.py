@@ -270,3 +270,26 @@ def test_concurrent_renders_on_one_renderer_do_not_mix(renderer):
         futures = [pool.submit(renderer.render, s) for s in (a, b) * 6]
     for k, f in enumerate(futures):
         assert np.array_equal(f.result().object_id, want_a if k % 2 == 0 else want_b)
+
+
+@pytest.mark.parametrize("model", MODELS)
+def test_analytic_gradient_matches_reference_differences(renderer, model):
+    """The normal is the gradient of the owner's g_i: the kernel's analytic one against float64
+    central differences of the reference, at points near the surfaces (deformed regions included)."""
+    scene = make_scene(model, random_blobs(8, n=10, box=1.6))
+    ref = F.ReferenceScene(scene)
+    r = np.random.default_rng(4)
+    pts = r.uniform(-2.5, 2.5, (6000, 3))
+    g, owner = ref.evaluate(pts)
+    near = (np.abs(g) < 0.3) & (owner >= 0)
+    pts, owner = pts[near][:400], owner[near][:400]
+    assert len(pts) > 150
+    h = 1e-5
+    for i in np.unique(owner):
+        p = pts[owner == i]
+        fd = np.stack([(ref.g(i, p + h * e) - ref.g(i, p - h * e)) / (2 * h) for e in np.eye(3)], axis=1)
+        an = renderer.object_gradient(scene, int(i), p)
+        ok = np.linalg.norm(fd, axis=1) > 1e-3
+        # away from the C1 joins finite differences are exact to ~1e-6; allow float32 in the kernel
+        err = np.linalg.norm(an[ok] - fd[ok], axis=1) / np.linalg.norm(fd[ok], axis=1)
+        assert np.median(err) < 1e-4 and np.mean(err < 1e-2) > 0.98, (i, np.median(err), np.max(err))
