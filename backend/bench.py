@@ -232,14 +232,14 @@ def plot_frame_times(rows, path):
 
 
 def main(device="auto", quick=False, out=None, plot_path=None, plot=None, log=None, only=None, frames=None,
-         repeats=None) -> int:
+         repeats=None, naive_budget=None) -> int:
     plot_path = plot_path or plot
     renderer = Renderer(device)
     log = log or (lambda r: print(_fmt_row(r), flush=True))
     print(f"# skeleton_blobs bench on {hardware(renderer)}, {'quick' if quick else 'full'} set", flush=True)
     frames = frames or 3
     repeats = repeats or (3 if quick else 5)
-    budget = 20.0 if quick else (60.0 if renderer.device.startswith("cuda") else 120.0)
+    budget = naive_budget or (20.0 if quick else (60.0 if renderer.device.startswith("cuda") else 120.0))
     selected = [c for c in cases(quick) if not only or any(o in c[0] for o in only)]
     rows = [run_case(renderer, name, p, l, w, h, frames, repeats, budget, log) for name, p, l, w, h in selected]
     speedups = [r["speedup"] for r in rows if "speedup" in r]
