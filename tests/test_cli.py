@@ -190,3 +190,11 @@ def test_long_render_shows_progress_on_a_terminal(tmp_path):
     q = subprocess.run([sys.executable, "-m", "skeleton_blobs", "render", scene, "--out", str(tmp_path / "p.exr"),
                         "--device", "cpu"], capture_output=True, text=True, cwd=tmp_path)
     assert q.returncode == 0 and "rendering" not in q.stderr
+
+
+def test_importing_the_package_and_backend_never_imports_bpy():
+    code = ("import sys, skeleton_blobs, skeleton_blobs.backend, skeleton_blobs.backend.renderer, "
+            "skeleton_blobs.backend.bench, skeleton_blobs.cli; "
+            "assert 'bpy' not in sys.modules and 'gpu' not in sys.modules, 'bpy imported'")
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert p.returncode == 0, p.stderr
