@@ -139,6 +139,35 @@ def test_gathers_instances(addon):
     assert pts == [(1.0, 0.0, 2.0), (6.0, 0.0, 2.0)]
 
 
+def test_gathers_particle_instances(addon):
+    import bmesh
+
+    blob = new_empty("Grain", (0, 0, 50), 0.2)
+    me = bpy.data.meshes.new("Emitter")
+    bm = bmesh.new()
+    bmesh.ops.create_grid(bm, x_segments=1, y_segments=1, size=1.0)
+    bm.to_mesh(me)
+    bm.free()
+    emitter = bpy.data.objects.new("Emitter", me)
+    bpy.context.scene.collection.objects.link(emitter)
+    psys = emitter.modifiers.new("Particles", "PARTICLE_SYSTEM").particle_system
+    ps = psys.settings
+    ps.count, ps.frame_start, ps.frame_end, ps.lifetime = 7, 1, 1, 100
+    ps.physics_type = "NO"
+    ps.render_type = "OBJECT"
+    ps.instance_object = blob
+    ps.particle_size = 1.0
+    bpy.context.scene.frame_set(2)
+    from skeleton_blobs.addon import gather
+
+    model, dfm = gather.scene_settings_snapshot(bpy.context.scene)
+    objs = gather.gather_objects(bpy.context.evaluated_depsgraph_get(), model, dfm)
+    pts = np.array([o.points[0] for o in objs])
+    on_plane = np.abs(pts[:, 2]) < 1e-4
+    assert on_plane.sum() == 7  # seven particles, in world space on the emitter plane
+    assert np.all(np.abs(pts[on_plane, :2]) <= 1.0 + 1e-4)
+
+
 def test_keyframes_are_used_at_the_right_frames(addon):
     ob = new_empty("K", (0, 0, 0), 0.5)
     ob.location = (0, 0, 0)
