@@ -7,7 +7,25 @@ from skeleton_blobs.backend.renderer import Renderer, cuda_available
 from conftest import make_scene, ortho_camera, persp_camera
 from test_render import compare_images, random_blobs
 
-pytestmark = [pytest.mark.cuda, pytest.mark.skipif(not cuda_available(), reason="no CUDA device")]
+needs_gpu = pytest.mark.skipif(not cuda_available(), reason="no CUDA device")
+pytestmark = [pytest.mark.cuda]
+
+
+@pytest.mark.parametrize("arch", [90, 86])  # Hopper (H100/H200) and Ampere
+def test_kernels_compile_for_cuda_without_a_gpu(arch, tmp_path):
+    """Warp's NVRTC compiles the CUDA code ahead of time even where no GPU is present."""
+    from skeleton_blobs.backend import kernels, naive
+    from skeleton_blobs.backend.renderer import warp
+
+    wp = warp()
+    for module in (kernels, naive):
+        try:
+            out = wp.compile_aot_module(module, arch=arch, module_dir=str(tmp_path), use_ptx=False)
+        except RuntimeError as exc:
+            if "NVRTC" in str(exc) or "CUDA" in str(exc):
+                pytest.skip(f"no CUDA compiler in this Warp build: {exc}")
+            raise
+        assert out and all(p.exists() and p.stat().st_size > 10_000 for p in out)
 
 
 @pytest.fixture(scope="module")
@@ -15,6 +33,7 @@ def gpu():
     return Renderer("cuda")
 
 
+@needs_gpu
 @pytest.mark.parametrize("model", ["dual_layer", "single_layer", "single_layer_scaled"])
 @pytest.mark.parametrize("seed", [31, 32, 33])
 def test_cpu_and_cuda_agree(renderer, gpu, model, seed):
