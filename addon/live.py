@@ -57,16 +57,18 @@ def _tick():
         if _state["image_dirty"] and scene is not None and scene.skeleton_blobs.update_image:
             _state["image_dirty"] = False
             _request_image(bpy.context.evaluated_depsgraph_get())
-        if _image_view.collect() and _image_view.shown is not None:
+        if _image_view.collect() and _image_view.shown[2] is not None:
             store_image(_image_view.shown[2])
         busy = _image_view.pending
         now = time.perf_counter()
         for view in list(_views.values()):
             if view.collect():
                 _tag_viewports()
-            busy |= view.pending or (view.scale_done < view.scale_full and now - view.changed_at < 5.0)
-            if view.needs_settled(now):
-                _tag_viewports()
+            if view.wanted_scale(now, view.scale_full, view.scale_moving) is not None:
+                _tag_viewports()  # the draw callback asks for it (it has the region and matrices)
+            recent = now - view.changed_at < 10.0  # a closed viewport stops asking after that
+            busy |= view.pending or (recent and (view.shown is None or view.shown[0] != view.key or (
+                view.shown[1] < view.scale_full and view.shown[2] is not None)))
         if busy or _state["image_dirty"]:
             return 0.03
     except ReferenceError:
@@ -251,9 +253,8 @@ class ViewState:
         self.shown = None  # (key, scale, scene-linear rgba)
         self.texture = None  # (the shown tuple it was made from, GPUTexture)
         self.result = None
-        self.scale_done = 0.0
         self.scale_full = 1.0
-        self.snapshot_args = None
+        self.scale_moving = 0.35
         self.lock = threading.Lock()
 
     def collect(self) -> bool:
@@ -263,9 +264,22 @@ class ViewState:
             self.shown, self.result = self.result, None
             return True
 
-    def needs_settled(self, now: float) -> bool:
-        return (not self.pending and self.shown is not None and self.shown[0] == self.key
-                and self.shown[1] < self.scale_full and now - self.changed_at >= SETTLE_SECONDS)
+    def wanted_scale(self, now: float, full: float, moving: float):
+        """The resolution to render next, or None when nothing should be asked now.
+
+        One render per view is in flight at a time. What is shown is stale when it was made
+        for another key (the view or the scene changed since); then a low-resolution render
+        while things keep changing, full resolution once they settle. A settled view shown at
+        low resolution gets its full-resolution render.
+        """
+        if self.pending or self.key is None:
+            return None
+        settled = now - self.changed_at >= SETTLE_SECONDS
+        if self.shown is None or self.shown[0] != self.key:
+            return full if (self.shown is None or settled) else min(moving, full)
+        if self.shown[1] < full and settled and self.shown[2] is not None:
+            return full
+        return None
 
 
 _image_view = ViewState()  # the Image's renders go through the worker like a viewport's
@@ -290,9 +304,9 @@ def _worker_loop():
             try:
                 res = runtime.get_renderer(device, "overlay").render(snap, bottom_up=True, rgba_only=True)
                 out = (key, scale, res.rgba)
-            except Exception as exc:  # never let the worker die; show nothing for this view
+            except Exception as exc:  # never let the worker die; show nothing for this key
                 print(f"Skeleton Blobs overlay: {exc}")
-                out = None
+                out = (key, scale, None)
             with view.lock:
                 view.result = out
                 view.pending = False
@@ -323,22 +337,19 @@ def draw_overlay():
     now = time.perf_counter()
     if key != view.key:
         view.key, view.changed_at = key, now
-        scale = settings.moving_scale if view.shown is not None else settings.overlay_scale
-        view.scale_full = settings.overlay_scale
-        _request(view, context, key, min(scale, settings.overlay_scale), view_m, proj_m, settings)
-    elif view.needs_settled(now):
-        _request(view, context, key, settings.overlay_scale, view_m, proj_m, settings)
-    if view.shown is not None:
+    view.scale_full, view.scale_moving = settings.overlay_scale, settings.moving_scale
+    scale = view.wanted_scale(now, settings.overlay_scale, settings.moving_scale)
+    if scale is not None:
+        _request(view, context, key, scale, view_m, proj_m, settings)
+    elif view.pending:
+        _ensure_timer()
+    if view.shown is not None and view.shown[2] is not None:
         if view.texture is None or view.texture[0] is not view.shown:
             view.texture = (view.shown, upload_texture(view.shown[2]))
         draw_texture(view.texture[1], region.width, region.height, settings.overlay_opacity)
 
 
 def _request(view, context, key, scale, view_m, proj_m, settings):
-    if view.pending:
-        # one render per view in flight; the timer asks again once it lands
-        _ensure_timer()
-        return
     w = max(1, int(context.region.width * scale))
     h = max(1, int(context.region.height * scale))
     try:
@@ -346,9 +357,9 @@ def _request(view, context, key, scale, view_m, proj_m, settings):
         snap.validate()
     except (SceneError, ValueError) as exc:
         _state["error"] = str(exc)  # shown in the Blobs sidebar panel
+        view.shown = (key, scale, None)  # nothing to draw for this key; do not ask again until it changes
         return
     _state["error"] = None
-    view.scale_done = scale
     _submit(view, key, scale, snap, settings.device)
 
 

@@ -416,6 +416,34 @@ def test_overlay_draws_into_an_offscreen(addon, tmp_path):
     assert (ref.object_id == res.object_id).mean() > 0.995
 
 
+def test_overlay_asks_for_the_right_resolution():
+    from skeleton_blobs.addon.live import SETTLE_SECONDS, ViewState
+
+    v = ViewState()
+    full, moving = 1.0, 0.35
+    assert v.wanted_scale(0.0, full, moving) is None  # never drawn
+    v.key, v.changed_at = "k1", 0.0
+    assert v.wanted_scale(0.0, full, moving) == full  # nothing shown yet: full at once
+    v.pending = True
+    assert v.wanted_scale(0.1, full, moving) is None  # one render in flight per view
+    v.pending, v.shown = False, ("k1", full, "img")
+    assert v.wanted_scale(0.2, full, moving) is None  # up to date
+    v.key, v.changed_at = "k2", 1.0  # the view moves
+    assert v.wanted_scale(1.0, full, moving) == moving
+    v.pending = True
+    v.key, v.changed_at = "k3", 1.05  # moves again while k2 renders
+    assert v.wanted_scale(1.05, full, moving) is None
+    v.pending, v.shown = False, ("k2", moving, "img")  # k2 lands: stale, ask again for k3
+    assert v.wanted_scale(1.1, full, moving) == moving
+    v.shown = ("k3", moving, "img")
+    assert v.wanted_scale(1.1, full, moving) is None  # still moving: keep the low resolution
+    assert v.wanted_scale(1.05 + SETTLE_SECONDS, full, moving) == full  # settled: full resolution
+    v.shown = ("k3", full, "img")
+    assert v.wanted_scale(9.0, full, moving) is None
+    v.shown = ("k3", moving, None)  # a failed render is not retried for the same key
+    assert v.wanted_scale(9.0, full, moving) is None
+
+
 # --- undo, reload, registration ---------------------------------------------------------------
 
 def test_undo_and_reload_keep_no_stale_references(addon, tmp_path):
