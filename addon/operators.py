@@ -8,7 +8,6 @@ import numpy as np
 from bpy.props import FloatProperty, IntProperty, StringProperty
 from bpy_extras.io_utils import ExportHelper
 
-from ..backend.camera import look_at
 from ..backend.scene import SceneError
 from . import gather, live, runtime
 

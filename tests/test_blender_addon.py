@@ -224,8 +224,8 @@ def test_sample_scenes_render(tmp_path):
 
 
 def test_bad_transform_is_skipped_with_a_message(addon):
-    ob = new_empty("Zero", (0, 0, 0), 0.5, scale=0.0)
-    ok = new_empty("Ok", (1, 0, 0), 0.5)
+    new_empty("Zero", (0, 0, 0), 0.5, scale=0.0)
+    new_empty("Ok", (1, 0, 0), 0.5)
     from skeleton_blobs.addon import gather
 
     msgs = []
@@ -341,7 +341,7 @@ def test_image_renders_on_the_worker_thread(addon):
 
 
 def test_turntable_writes_its_files(addon, tmp_path):
-    scene = setup_two_blobs()
+    setup_two_blobs()
     res = bpy.ops.skeleton_blobs.turntable(directory=str(tmp_path), frames=3)
     assert res == {"FINISHED"}
     files = sorted(os.listdir(tmp_path))

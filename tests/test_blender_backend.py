@@ -1,8 +1,5 @@
 """The backend against Blender itself (bpy from PyPI): camera rays and silhouettes."""
 
-import math
-import os
-
 import numpy as np
 import pytest
 
@@ -12,7 +9,6 @@ from mathutils import Vector  # noqa: E402
 
 from skeleton_blobs.backend.camera import camera_matrices, look_at  # noqa: E402
 from skeleton_blobs.backend.output import read_exr  # noqa: E402
-from skeleton_blobs.backend.scene import Camera  # noqa: E402
 from conftest import make_scene  # noqa: E402
 
 pytestmark = pytest.mark.blender

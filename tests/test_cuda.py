@@ -43,5 +43,5 @@ def test_cpu_and_cuda_agree(renderer, gpu, model, seed):
     iou, owner, depth = compare_images(b, a)
     assert iou >= 0.999 and owner >= 0.999 and depth <= 1e-4, (iou, owner, depth)
     both = (a.object_id > 0) & (b.object_id > 0)
-    assert np.median(np.abs(a.rgba - b.rgba)) < 1e-3
+    assert np.median(np.abs(a.rgba[both] - b.rgba[both])) < 1e-3  # the same shading where both hit
     assert b.device.startswith("cuda")
