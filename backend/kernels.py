@@ -110,6 +110,16 @@ def skeleton_nearest(sd: SceneData, i: int, p: wp.vec3):
 # --- SPEC 2: fields -------------------------------------------------------------------------
 
 @wp.func
+def dual_coefficients(par: wp.vec4):
+    """q = r0 - R, A and B of the dual layer's deformable layer (SPEC 2.1)."""
+    k = par[0]
+    r0 = par[1]
+    big_r = par[2]
+    q = r0 - big_r
+    return q, -k * q - 2.0, k * r0 * q - big_r + 3.0 * r0
+
+
+@wp.func
 def field(model: int, r: float, par: wp.vec4):
     k = par[0]
     if model == 0:
@@ -118,9 +128,7 @@ def field(model: int, r: float, par: wp.vec4):
         if r <= r0:
             return k * (r0 - r) + 1.0
         if r <= big_r:
-            q = r0 - big_r
-            a = -k * q - 2.0
-            b = k * r0 * q - big_r + 3.0 * r0
+            q, a, b = dual_coefficients(par)
             return (r - big_r) * (r - big_r) * (a * r + b) / (q * q * q)
         return 0.0
     x = wp.max(r / k, 1.0e-6)
@@ -139,9 +147,7 @@ def field_slope(model: int, r: float, par: wp.vec4):
         if r <= r0:
             return -k
         if r <= big_r:
-            q = r0 - big_r
-            a = -k * q - 2.0
-            b = k * r0 * q - big_r + 3.0 * r0
+            q, a, b = dual_coefficients(par)
             return (2.0 * (r - big_r) * (a * r + b) + a * (r - big_r) * (r - big_r)) / (q * q * q)
         return 0.0
     x = r / k
