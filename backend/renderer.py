@@ -10,6 +10,7 @@ launch -> read-back. On the CPU the image is split into row bands launched from 
 
 from __future__ import annotations
 
+import itertools
 import os
 import sys
 import threading
@@ -137,6 +138,25 @@ def _padded(a: np.ndarray, dtype, width: int | None = None) -> np.ndarray:
     return a
 
 
+def scene_fingerprint(scene: Scene) -> bytes:
+    """A digest of everything prepare() reads (not the camera nor the image settings)."""
+    import hashlib
+
+    h = hashlib.blake2b(digest_size=20)
+    d = scene.deformation
+    h.update(repr((scene.model, d.c, d.m, d.h, d.iso, d.kappa, d.w, d.a, d.w_ratio, scene.render.step,
+                   scene.render.tol, len(scene.objects))).encode())
+    objs = scene.objects
+    if objs:
+        h.update(np.ascontiguousarray(np.concatenate([np.asarray(o.points, np.float64).reshape(-1, 3)
+                                                      for o in objs])).tobytes())
+        meta = np.fromiter(itertools.chain.from_iterable((len(o.points), bool(o.cyclic), *o.color[:3]) for o in objs),
+                           np.float64)
+        h.update(meta.tobytes())
+        h.update(repr([o.params for o in objs]).encode())  # dicts keep their insertion order
+    return h.digest()
+
+
 class Renderer:
     """Renders `Scene`s on one Warp device, reusing device buffers between frames."""
 
@@ -150,6 +170,8 @@ class Renderer:
             self.wp.load_module(kernels, device=self.device)
         self.threads = threads or min(os.cpu_count() or 1, 16)
         self._render_lock = threading.Lock()  # one frame at a time: the output buffers are shared
+        self._frame_cache = (None, None, None)  # (fingerprint, Frame, SceneData) of the last scene
+        self.prepared_frames = 0  # how many times the skeleton data had to be prepared
         self._out = None
         self._out_shape = None
         self._host = None
@@ -307,16 +329,31 @@ class Renderer:
             scene.render.validate()
         samples = int(samples or scene.render.samples)
         t0 = time.perf_counter()
-        frame = prepare(scene)
-        t1 = time.perf_counter()
         with self._render_lock:
-            sd = self.upload(frame)
+            sd = self._prepared(scene)
+            t1 = time.perf_counter()
             cd = self.camera_data(camera_matrices(scene.camera, width, height), width, height)
             out = self.launch(sd, cd, samples, seed, progress=progress, bottom_up=bottom_up)
             result = self.read_back(out, width, height, rgba_only=rgba_only)
         t2 = time.perf_counter()
         result.timings = {"prepare_ms": (t1 - t0) * 1e3, "render_ms": (t2 - t1) * 1e3}
         return result
+
+    def _prepared(self, scene: Scene):
+        """The uploaded frame of `scene`, reused when only the camera or the image changed.
+
+        Orbiting a viewport or rendering a turntable leaves the skeletons alone: collision
+        detection, bounds, grid and upload are then skipped.
+        """
+        key = scene_fingerprint(scene)
+        cached_key, _frame, cached_sd = self._frame_cache
+        if cached_key is not None and cached_key == key:
+            return cached_sd
+        frame = prepare(scene)
+        sd = self.upload(frame)
+        self._frame_cache = (key, frame, sd)
+        self.prepared_frames += 1
+        return sd
 
     # --- field queries (tests, tools) ---------------------------------------------------------
     def evaluate(self, scene: Scene, points: np.ndarray):

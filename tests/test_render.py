@@ -293,3 +293,27 @@ def test_analytic_gradient_matches_reference_differences(renderer, model):
         # away from the C1 joins finite differences are exact to ~1e-6; allow float32 in the kernel
         err = np.linalg.norm(an[ok] - fd[ok], axis=1) / np.linalg.norm(fd[ok], axis=1)
         assert np.median(err) < 1e-4 and np.mean(err < 1e-2) > 0.98, (i, np.median(err), np.max(err))
+
+
+def test_camera_only_changes_reuse_the_prepared_frame():
+    from skeleton_blobs.backend.renderer import Renderer
+
+    r = Renderer("cpu", notice=lambda m: None)
+    blobs = random_blobs(41, n=8, box=1.5)
+    scene = make_scene("single_layer_scaled", blobs, camera=persp_camera(eye=(3, -8, 2)), width=40, height=30)
+    r.render(scene)
+    scene.camera = ortho_camera(eye=(-4, -8, 3), scale=7)  # the view moves: nothing to prepare again
+    cached = r.render(scene, width=48, height=32)
+    assert r.prepared_frames == 1
+    fresh = Renderer("cpu", notice=lambda m: None).render(scene, width=48, height=32)
+    assert np.array_equal(cached.object_id, fresh.object_id) and np.array_equal(cached.rgba, fresh.rgba)
+    # any change to the skeletons, their parameters, colours or the model prepares again
+    scene.objects[0].points = scene.objects[0].points + 0.01
+    r.render(scene)
+    scene.objects[1].color = (0.1, 0.9, 0.1)
+    r.render(scene)
+    scene.deformation.h = 0.8
+    moved = r.render(scene)
+    assert r.prepared_frames == 4
+    fresh = Renderer("cpu", notice=lambda m: None).render(scene)
+    assert np.array_equal(moved.object_id, fresh.object_id) and np.array_equal(moved.rgba, fresh.rgba)
