@@ -58,13 +58,19 @@ class CameraData:
 # --- distances ------------------------------------------------------------------------------
 
 @wp.func
-def segment_dist2(p: wp.vec3, a: wp.vec3, b: wp.vec3):
+def segment_closest(p: wp.vec3, a: wp.vec3, b: wp.vec3):
+    """The point of segment ab nearest to p (a zero-length segment is its point)."""
     ab = b - a
     den = wp.dot(ab, ab)
     t = float(0.0)
     if den > 0.0:
         t = wp.clamp(wp.dot(p - a, ab) / den, 0.0, 1.0)
-    q = p - (a + ab * t)
+    return a + ab * t
+
+
+@wp.func
+def segment_dist2(p: wp.vec3, a: wp.vec3, b: wp.vec3):
+    q = p - segment_closest(p, a, b)
     return wp.dot(q, q)
 
 
@@ -89,13 +95,7 @@ def skeleton_nearest(sd: SceneData, i: int, p: wp.vec3):
     best = float(1.0e30)
     q_best = p
     for s in range(rng[0], rng[0] + rng[1]):
-        a = sd.seg_a[s]
-        ab = sd.seg_b[s] - a
-        den = wp.dot(ab, ab)
-        t = float(0.0)
-        if den > 0.0:
-            t = wp.clamp(wp.dot(p - a, ab) / den, 0.0, 1.0)
-        q = a + ab * t
+        q = segment_closest(p, sd.seg_a[s], sd.seg_b[s])
         d2 = wp.dot(p - q, p - q)
         if d2 < best:
             best = d2
