@@ -34,10 +34,6 @@ class CameraMatrices:
     def inv_projection(self) -> np.ndarray:
         return np.linalg.inv(self.projection)
 
-    @property
-    def position(self) -> np.ndarray:
-        return self.inv_view[:3, 3]
-
     def world_to_ndc(self, points: np.ndarray) -> np.ndarray:
         """World points (n, 3) -> NDC (n, 3): x right, y up, both in [-1, 1] inside the image."""
         p = np.c_[np.asarray(points, np.float64), np.ones(len(points))]

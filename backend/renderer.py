@@ -126,9 +126,6 @@ class RenderResult:
     def height(self) -> int:
         return self.rgba.shape[0]
 
-    def coverage(self) -> np.ndarray:
-        return self.object_id > 0
-
 
 def _padded(a: np.ndarray, dtype, width: int | None = None) -> np.ndarray:
     a = np.ascontiguousarray(a, dtype=dtype)
@@ -356,30 +353,24 @@ class Renderer:
         return sd
 
     # --- field queries (tests, tools) ---------------------------------------------------------
-    def evaluate(self, scene: Scene, points: np.ndarray):
-        """G(p) and owner (-1 outside all bounds) at points, with the kernels' own code."""
-        wp = self.wp
-        frame = prepare(scene.validate())
-        sd = self.upload(frame)
-        pts = wp.array(np.asarray(points, np.float32).reshape(-1, 3), dtype=wp.vec3, device=self.device)
-        g = wp.empty(len(pts), dtype=float, device=self.device)
-        owner = wp.empty(len(pts), dtype=int, device=self.device)
-        wp.launch(self.kernels.field_kernel, dim=len(pts), inputs=[sd, pts, g, owner], device=self.device)
-        return g.numpy(), owner.numpy()
-
-    def object_field(self, scene: Scene, obj: int, points: np.ndarray) -> np.ndarray:
+    def _point_query(self, kernel, scene: Scene, points: np.ndarray, extra: list, out_dtypes: list):
+        """Launch `kernel(sd, *extra, points, *outputs)` over points; the outputs as numpy arrays."""
         wp = self.wp
         sd = self.upload(prepare(scene.validate()))
         pts = wp.array(np.asarray(points, np.float32).reshape(-1, 3), dtype=wp.vec3, device=self.device)
-        g = wp.empty(len(pts), dtype=float, device=self.device)
-        wp.launch(self.kernels.object_field_kernel, dim=len(pts), inputs=[sd, obj, pts, g], device=self.device)
-        return g.numpy()
+        outs = [wp.empty(len(pts), dtype=dt, device=self.device) for dt in out_dtypes]
+        wp.launch(kernel, dim=len(pts), inputs=[sd, *extra, pts, *outs], device=self.device)
+        return [o.numpy() for o in outs]
+
+    def evaluate(self, scene: Scene, points: np.ndarray):
+        """G(p) and owner (-1 outside all bounds) at points, with the kernels' own code."""
+        g, owner = self._point_query(self.kernels.field_kernel, scene, points, [], [float, int])
+        return g, owner
+
+    def object_field(self, scene: Scene, obj: int, points: np.ndarray) -> np.ndarray:
+        """The deformed field g_obj at points, with the kernels' own code."""
+        return self._point_query(self.kernels.object_field_kernel, scene, points, [obj], [float])[0]
 
     def object_gradient(self, scene: Scene, obj: int, points: np.ndarray) -> np.ndarray:
         """The analytic gradient of g_obj at points, with the kernels' own code."""
-        wp = self.wp
-        sd = self.upload(prepare(scene.validate()))
-        pts = wp.array(np.asarray(points, np.float32).reshape(-1, 3), dtype=wp.vec3, device=self.device)
-        g = wp.empty(len(pts), dtype=wp.vec3, device=self.device)
-        wp.launch(self.kernels.gradient_kernel, dim=len(pts), inputs=[sd, obj, pts, g], device=self.device)
-        return g.numpy()
+        return self._point_query(self.kernels.gradient_kernel, scene, points, [obj], [self.wp.vec3])[0]
