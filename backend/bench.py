@@ -170,8 +170,7 @@ def run_case(renderer, name, n_points, n_lines, width, height, frames, repeats, 
     if est <= naive_budget_s * 1e3:
         times: list = []
         ref = naive_render(renderer, scenes[0], times)
-        fast = renderer.read_back(renderer.launch(renderer.upload(prepare(scenes[0])), cd, 1), width, height)
-        iou, owner, depth = agreement(fast, ref)
+        iou, owner, depth = agreement(result, ref)  # result: the fast path's picture of frame 0
         row.update(naive_ms=times[0], speedup=times[0] / k, iou=iou, owner=owner, depth_err=depth)
     log(row)
     return row

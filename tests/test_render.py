@@ -25,17 +25,6 @@ def random_blobs(seed, n=12, lines=0.3, box=2.0):
     return blobs
 
 
-def compare_images(a, b):
-    """Coverage IoU, owner agreement on common coverage, median relative depth error."""
-    ca, cb = a.object_id > 0, b.object_id > 0
-    union = (ca | cb).sum()
-    iou = (ca & cb).sum() / union if union else 1.0
-    both = ca & cb
-    owner = (a.object_id[both] == b.object_id[both]).mean() if both.any() else 1.0
-    rel = np.abs(a.depth[both] - b.depth[both]) / np.abs(b.depth[both]) if both.any() else np.zeros(1)
-    return iou, owner, float(np.median(rel))
-
-
 @pytest.mark.parametrize("model", MODELS)
 def test_kernel_field_matches_reference(renderer, model):
     scene = make_scene(model, random_blobs(3, n=10))
@@ -163,14 +152,14 @@ def test_scaled_bulge_starts_from_zero_and_grows():
 @pytest.mark.parametrize("model", MODELS)
 @pytest.mark.parametrize("seed", [11, 12])
 def test_fast_path_draws_the_naive_picture(renderer, model, seed):
-    from skeleton_blobs.backend.bench import naive_render
+    from skeleton_blobs.backend.bench import agreement, naive_render
 
     blobs = random_blobs(seed, n=9, box=1.6)
     cam = persp_camera(eye=(4, -9, 3), lens=45) if seed % 2 else ortho_camera(eye=(-3, -9, 4), scale=7.0)
     scene = make_scene(model, blobs, camera=cam, width=56, height=48)
     fast = renderer.render(scene)
     naive = naive_render(renderer, scene)
-    iou, owner, depth = compare_images(fast, naive)
+    iou, owner, depth = agreement(fast, naive)
     assert iou >= 0.999 and owner >= 0.999 and depth <= 1e-4, (iou, owner, depth)
 
 
