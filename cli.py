@@ -58,7 +58,7 @@ def _render_json(args) -> int:
     if args.png:
         if args.png == "1":
             raise UsageError("--png: give the PNG's path for a JSON scene")
-        write_png(result, args.png)
+        write_png(result.rgba, args.png)
     print(f"{args.out}: {w}x{h}, {len(scene.objects)} objects, {scene.render.samples} samples, "
           f"{result.timings['render_ms']:.1f} ms on {result.device}")
     return 0

@@ -64,14 +64,10 @@ def combined_to_png(exr_path: str, png_path: str) -> None:
     import numpy as np
 
     from ..backend.output import read_exr, write_png
-    from ..backend.renderer import RenderResult
 
     ch = read_exr(exr_path)
     get = lambda c: next(v for k, v in ch.items() if k.endswith(f"Combined.{c}"))  # noqa: E731
-    rgba = np.stack([get(c) for c in "RGBA"], axis=-1)
-    h, w = rgba.shape[:2]
-    write_png(RenderResult(rgba=rgba, depth=np.zeros((h, w)), normal=np.zeros((h, w, 3)),
-                           object_id=np.zeros((h, w), np.int32)), png_path)
+    write_png(np.stack([get(c) for c in "RGBA"], axis=-1), png_path)
 
 
 def render_blend(path, out_dir, frames=None, device="auto", width=None, height=None, png=False, log=print) -> int:

@@ -15,7 +15,7 @@ import gpu
 import numpy as np
 from gpu_extras.batch import batch_for_shader
 
-from ..backend.output import linear_to_srgb
+from ..backend.output import linear_to_srgb, unpremultiply
 from ..backend.scene import Camera, SceneError
 from . import gather, runtime
 
@@ -176,8 +176,7 @@ def display_rgba(rgba: np.ndarray, opacity: float = 1.0) -> np.ndarray:
 
     The numpy twin of the overlay's fragment shader (tests compare the two).
     """
-    a = rgba[..., 3:4]
-    straight = np.where(a > 1e-6, rgba[..., :3] / np.maximum(a, 1e-6), 0.0)
+    straight, a = unpremultiply(rgba)
     return (np.concatenate([linear_to_srgb(straight) * a, a], axis=-1) * opacity).astype(np.float32)
 
 

@@ -49,16 +49,22 @@ def linear_to_srgb(x: np.ndarray) -> np.ndarray:
     return np.where(x <= 0.0031308, 12.92 * x, 1.055 * np.power(x, 1.0 / 2.4) - 0.055)
 
 
+def unpremultiply(rgba: np.ndarray):
+    """Premultiplied RGBA -> (straight RGB, alpha (..., 1)); 0 where there is no coverage."""
+    alpha = rgba[..., 3:4]
+    return np.where(alpha > 1e-6, rgba[..., :3] / np.maximum(alpha, 1e-6), 0.0), alpha
+
+
 def display_rgba8(rgba: np.ndarray) -> np.ndarray:
     """Premultiplied scene-linear RGBA -> straight-alpha sRGB 8-bit (display referred)."""
-    alpha = rgba[..., 3:4]
-    straight = np.where(alpha > 1e-6, rgba[..., :3] / np.maximum(alpha, 1e-6), 0.0)
+    straight, alpha = unpremultiply(rgba)
     out = np.concatenate([linear_to_srgb(straight), np.clip(alpha, 0, 1)], axis=-1)
     return (out * 255.0 + 0.5).astype(np.uint8)
 
 
-def write_png(result, path: str) -> None:
+def write_png(rgba: np.ndarray, path: str) -> None:
+    """A display-referred PNG preview of premultiplied scene-linear RGBA (rows top-down)."""
     from PIL import Image
 
-    image = Image.fromarray(display_rgba8(result.rgba), mode="RGBA")
+    image = Image.fromarray(display_rgba8(rgba), mode="RGBA")
     atomic_write(path, lambda tmp: image.save(tmp, format="PNG"))

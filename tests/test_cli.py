@@ -131,7 +131,7 @@ def test_debug_shows_traceback(tmp_path):
 
 
 def test_failed_write_keeps_existing_output(tmp_path, monkeypatch, capsys):
-    from skeleton_blobs.backend import output
+    from skeleton_blobs.backend import output, sceneio
 
     scene = write(tmp_path, GOOD)
     exr = tmp_path / "keep.exr"
@@ -142,9 +142,8 @@ def test_failed_write_keeps_existing_output(tmp_path, monkeypatch, capsys):
             fh.write(b"half")
         raise OSError(28, "No space left on device")
 
-    monkeypatch.setattr(output, "atomic_write", lambda path, write: output.__dict__["_atomic"](path, broken))
-    monkeypatch.setitem(output.__dict__, "_atomic", __import__("skeleton_blobs.backend.sceneio",
-                                                               fromlist=["atomic_write"]).atomic_write)
+    # the real atomic writer, with a writer that fails half-way (a full disk)
+    monkeypatch.setattr(output, "atomic_write", lambda path, write: sceneio.atomic_write(path, broken))
     code, _, err = run_cli(["render", scene, "--out", str(exr), "--device", "cpu"], capsys)
     assert code == 2 and "No space left" in err
     assert exr.read_bytes() == b"precious"
