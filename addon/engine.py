@@ -84,7 +84,8 @@ class SkeletonBlobsRenderEngine(bpy.types.RenderEngine):
             if self.test_break():
                 raise Cancelled()
 
-        res = renderer.render(snap, progress=progress if width * height * settings.samples > 1 << 16 else None)
+        res = renderer.render(snap, progress=progress if width * height * settings.samples > 1 << 16 else None,
+                              validate=False)  # validated above
         pass_index = np.array([o.pass_index for o in snap.objects], np.float32)
         return result_planes(res, pass_index)
 

@@ -301,7 +301,9 @@ def _worker_loop():
             latest[id(j[0])] = j
         for view, key, scale, snap, device in latest.values():
             try:
-                res = runtime.get_renderer(device, "overlay").render(snap, bottom_up=True, rgba_only=True)
+                # validated on the main thread before it was submitted
+                res = runtime.get_renderer(device, "overlay").render(snap, bottom_up=True, rgba_only=True,
+                                                                     validate=False)
                 out = (key, scale, res.rgba)
             except Exception as exc:  # never let the worker die; show nothing for this key
                 print(f"Skeleton Blobs overlay: {exc}")

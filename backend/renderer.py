@@ -312,13 +312,14 @@ class Renderer:
 
     def render(self, scene: Scene, width: int | None = None, height: int | None = None,
                samples: int | None = None, progress=None, seed: int = 0, bottom_up: bool = False,
-               rgba_only: bool = False) -> RenderResult:
+               rgba_only: bool = False, validate: bool = True) -> RenderResult:
         """Validate, prepare, launch and read back one frame.
 
         bottom_up: rows bottom to top (Blender's images and GPU textures); rgba_only: read back
-        only the colour.
+        only the colour; validate=False: the caller has just validated this very snapshot.
         """
-        scene.validate()
+        if validate:
+            scene.validate()
         width = int(width or scene.render.width)
         height = int(height or scene.render.height)
         if width != scene.render.width or height != scene.render.height:
