@@ -270,30 +270,101 @@ def cell_id(sd: SceneData, c: wp.vec3i):
 
 @wp.func
 def eval_cell(sd: SceneData, cell: int, p: wp.vec3):
-    """(G, owner, margin) over the objects listed in `cell`.
+    """(G, owner) over the objects listed in `cell`.
 
     Objects whose bound rho+ does not reach p cannot be inside (g_i < iso) and are not
-    evaluated; `margin` is the smallest distance from p to such a bound. G is NO_HIT when no
-    object's bound reaches p.
+    evaluated. G is NO_HIT when no object's bound reaches p.
     """
     best = float(NO_HIT)
     owner = int(-1)
-    margin = float(1.0e30)
     for q in range(sd.cell_start[cell], sd.cell_start[cell + 1]):
         item = sd.cell_items[q]
         i = item[0]
         # distance to this run of i's segments: exact whenever p is within i's bound (the nearest
         # segment is then listed here); g_i falls as r_i grows, so the max over runs is exact
         ri = segments_dist(sd, item[1], item[2], p)
-        b = sd.obj_bound[i]
-        if ri < b:
+        if ri < sd.obj_bound[i]:
             gi = deformed_field(sd, i, p, ri) - sd.iso
             if gi > best:
                 best = gi
                 owner = i
-        else:
-            margin = wp.min(margin, ri - b)
-    return best, owner, margin
+    return best, owner
+
+
+@wp.func
+def sphere_interval(o: wp.vec3, d: wp.vec3, c: wp.vec3, r: float):
+    """[t0, t1] of the unit-direction ray o + t d inside the ball (c, r); t0 > t1 when it misses.
+
+    The discriminant is r^2 minus the squared distance from c to the ray's line, formed from
+    that distance's vector rather than as b^2 - |oc|^2 + r^2, which cancels in float32.
+    """
+    oc = o - c
+    b = wp.dot(oc, d)
+    q = oc - d * b
+    disc = r * r - wp.dot(q, q)
+    if disc < 0.0:
+        return float(1.0e30), float(-1.0e30)
+    h = wp.sqrt(disc)
+    return -b - h, -b + h
+
+
+@wp.func
+def capsule_interval(o: wp.vec3, d: wp.vec3, a: wp.vec3, b: wp.vec3, r: float):
+    """[t0, t1] of the ray inside the capsule of segment ab and radius r (a convex set, so one
+    interval: the hull of the intervals of its two end balls and its cylinder between the caps)."""
+    t0, t1 = sphere_interval(o, d, a, r)
+    ba = b - a
+    len2 = wp.dot(ba, ba)
+    if len2 > 0.0:
+        s0, s1 = sphere_interval(o, d, b, r)
+        t0 = wp.min(t0, s0)
+        t1 = wp.max(t1, s1)
+        oa = o - a
+        dba = wp.dot(d, ba)
+        oba = wp.dot(oa, ba)
+        dp = d - ba * (dba / len2)  # components across the axis
+        op = oa - ba * (oba / len2)
+        qa = wp.dot(dp, dp)
+        qb = wp.dot(op, dp)
+        qc = wp.dot(op, op) - r * r
+        c0 = float(1.0e30)
+        c1 = float(-1.0e30)
+        if qa > 1.0e-12:
+            disc = qb * qb - qa * qc
+            if disc >= 0.0:
+                h = wp.sqrt(disc)
+                c0 = (-qb - h) / qa
+                c1 = (-qb + h) / qa
+        elif qc <= 0.0:  # along the axis, inside the cylinder: the caps' balls hold the interval
+            c0 = 1.0e30
+        # the slab 0 <= (o + t d - a).ba <= len2
+        if wp.abs(dba) > 1.0e-20:
+            u0 = -oba / dba
+            u1 = (len2 - oba) / dba
+            c0 = wp.max(c0, wp.min(u0, u1))
+            c1 = wp.min(c1, wp.max(u0, u1))
+        elif oba < 0.0 or oba > len2:
+            c0 = 1.0e30
+        if c0 <= c1:
+            t0 = wp.min(t0, c0)
+            t1 = wp.max(t1, c1)
+    return t0, t1
+
+
+@wp.func
+def bound_entry(sd: SceneData, cell: int, p: wp.vec3, d: wp.vec3, t: float, t_exit: float):
+    """The first t' in [t, t_exit) where the ray (at p when t' = t) is inside the bound rho+ of
+    an object listed in `cell`, or t_exit if there is none (SPEC 6's spheres and capsules give
+    exact intervals). The intervals are taken from p, near the cell, to keep float32 exact."""
+    best = t_exit - t
+    for q in range(sd.cell_start[cell], sd.cell_start[cell + 1]):
+        item = sd.cell_items[q]
+        r = sd.obj_bound[item[0]]
+        for s in range(item[1], item[1] + item[2]):
+            t0, t1 = capsule_interval(p, d, sd.seg_a[s], sd.seg_b[s], r)
+            if t1 >= 0.0 and t0 < best:
+                best = wp.max(t0, 0.0)
+    return t + best
 
 
 @wp.func
@@ -302,8 +373,7 @@ def eval_scene(sd: SceneData, p: wp.vec3):
     cell = cell_id(sd, cell_coords(sd, p))
     if cell < 0:
         return float(NO_HIT), int(-1)
-    g, owner, margin = eval_cell(sd, cell, p)
-    return g, owner
+    return eval_cell(sd, cell, p)
 
 
 @wp.func
@@ -369,6 +439,7 @@ def trace(sd: SceneData, o: wp.vec3, d: wp.vec3, t_start: float, t_end: float):
     dt = sd.dt
     k = wp.max(int(wp.ceil((ta - t_start) / dt)), 0)
     k_end = int(wp.floor((tz - t_start) / dt))
+    last_cell = int(-1)
     while k <= k_end:
         t = t_start + float(k) * dt
         p = o + d * t
@@ -380,13 +451,19 @@ def trace(sd: SceneData, o: wp.vec3, d: wp.vec3, t_start: float, t_end: float):
         if sd.cell_start[cell] == sd.cell_start[cell + 1]:
             k = next_lattice(t_start, dt, cell_exit(sd, c, o, d), k)
             continue
-        g, owner, margin = eval_cell(sd, cell, p)
+        if cell != last_cell:  # a new cell: straight to where the ray first enters a bound in it
+            last_cell = cell
+            t_in = bound_entry(sd, cell, p, d, t, cell_exit(sd, c, o, d))
+            if t_in > t:
+                k = next_lattice(t_start, dt, t_in, k)
+                continue
+        g, owner = eval_cell(sd, cell, p)
         if g > 0.0:
             if k == 0:
                 return t, owner  # the ray starts inside
             return bisect(sd, o, d, t - dt, t, owner)
-        if g == NO_HIT:
-            k = next_lattice(t_start, dt, wp.min(t + margin, cell_exit(sd, c, o, d)), k)
+        if g == NO_HIT:  # outside every bound here: on to where the ray enters one, or the next cell
+            k = next_lattice(t_start, dt, bound_entry(sd, cell, p, d, t, cell_exit(sd, c, o, d)), k)
         else:
             k += 1
     return float(0.0), int(-1)
