@@ -520,6 +520,21 @@ def camera_ray(cam: CameraData, x: float, y: float):
     return o, d, cam.clip_start / cosv, cam.clip_end / cosv, cosv
 
 
+# --- pixels in tiles --------------------------------------------------------------------------
+
+TILE_W = 8  # a warp of 32 threads takes an 8x4 tile of pixels: neighbouring rays march together
+TILE_H = 4
+
+
+@wp.func
+def tile_pixel(t: int, width: int):
+    """Pixel (x, y) of thread t: threads go tile by tile, tiles row by row (x may pass the width)."""
+    tiles_x = (width + TILE_W - 1) / TILE_W
+    tile = t / (TILE_W * TILE_H)
+    lane = t - tile * (TILE_W * TILE_H)
+    return (tile % tiles_x) * TILE_W + lane % TILE_W, (tile / tiles_x) * TILE_H + lane / TILE_W
+
+
 # --- the fused frame kernel -----------------------------------------------------------------
 
 @wp.kernel
@@ -529,17 +544,16 @@ def render_kernel(
     samples: int,
     seed: int,
     bottom_up: int,
-    first_pixel: int,
+    first_thread: int,
     rgba: wp.array(dtype=wp.vec4),
     depth: wp.array(dtype=float),
     normal: wp.array(dtype=wp.vec3),
     object_id: wp.array(dtype=int),
 ):
-    idx = first_pixel + wp.tid()
-    if idx >= cam.width * cam.height:
+    px, py = tile_pixel(first_thread + wp.tid(), cam.width)
+    if px >= cam.width or py >= cam.height:
         return
-    px = idx % cam.width
-    py = idx / cam.width
+    idx = py * cam.width + px
     state = wp.rand_init(seed, idx)
     if bottom_up != 0:  # Blender's row order: the output row of image row py
         idx = (cam.height - 1 - py) * cam.width + px

@@ -9,7 +9,7 @@ owner only: the benchmark compares coverage, ownership and depth.
 import numpy as np
 import warp as wp
 
-from .kernels import CameraData, camera_ray, deformation_term, field, segment_dist2
+from .kernels import CameraData, camera_ray, deformation_term, field, segment_dist2, tile_pixel
 
 wp.set_module_options({"enable_backward": False})
 
@@ -62,11 +62,12 @@ def naive_eval(nd: NaiveData, p: wp.vec3):
 
 
 @wp.kernel
-def naive_kernel(nd: NaiveData, cam: CameraData, first_pixel: int, depth: wp.array(dtype=float),
+def naive_kernel(nd: NaiveData, cam: CameraData, first_thread: int, depth: wp.array(dtype=float),
                  object_id: wp.array(dtype=int)):
-    idx = first_pixel + wp.tid()
-    px = idx % cam.width
-    py = idx / cam.width
+    px, py = tile_pixel(first_thread + wp.tid(), cam.width)  # the fast path's launch layout
+    if px >= cam.width or py >= cam.height:
+        return
+    idx = py * cam.width + px
     o, d, t0, t1, cosv = camera_ray(cam, float(px) + 0.5, float(py) + 0.5)
     depth[idx] = 1.0e10
     object_id[idx] = 0

@@ -166,6 +166,7 @@ class Renderer:
         with _init_lock:  # compile/load once, before any threaded launch
             self.wp.load_module(kernels, device=self.device)
         self.threads = threads or min(os.cpu_count() or 1, 16)
+        self.block_dim = 128  # threads per CUDA block: 4 warps, 4 tiles
         self._render_lock = threading.Lock()  # one frame at a time: the output buffers are shared
         self._frame_cache = (None, None, None)  # (fingerprint, Frame, SceneData) of the last scene
         self.prepared_frames = 0  # how many times the skeleton data had to be prepared
@@ -244,29 +245,35 @@ class Renderer:
         return out
 
     def launch_rows(self, kernel, inputs, outputs, width, height, progress=None, bands=None):
-        """Launch `kernel(*inputs, first_pixel, *outputs)` over the image, in row bands.
+        """Launch `kernel(*inputs, first_thread, *outputs)` over the image, in bands of rows.
 
-        On the CPU the bands run on a thread pool (each Warp CPU launch is serial and releases
-        the GIL); on CUDA one launch, or bands in sequence when progress is wanted.
+        Threads go in tiles of kernels.TILE_W x TILE_H pixels (one warp each on CUDA), tiles row by
+        row; a band is a run of tile rows. On the CPU the bands run on a thread pool (each Warp
+        CPU launch is serial and releases the GIL); on CUDA one launch, or bands in sequence when
+        progress is wanted.
         """
-        wp = self.wp
-        n = width * height
+        wp, k = self.wp, self.kernels
+        tile = k.TILE_W * k.TILE_H
+        tiles_x = -(-width // k.TILE_W)
+        tile_rows = -(-height // k.TILE_H)
+        row_threads = tiles_x * tile
 
         def run(first: int, count: int):
-            wp.launch(kernel, dim=count, inputs=[*inputs, first, *outputs], device=self.device)
+            wp.launch(kernel, dim=count, inputs=[*inputs, first, *outputs], device=self.device,
+                      block_dim=self.block_dim)
 
         if bands is None:
             bands = self.threads * 4 if self.device == "cpu" else 1
             if progress is not None:
                 bands = max(bands, 16)
-        bands = max(1, min(bands, height))
+        bands = max(1, min(bands, tile_rows))
         if bands == 1:
-            run(0, n)
+            run(0, tile_rows * row_threads)
             if progress:
                 progress(1.0)
             return
-        rows = -(-height // bands)
-        chunks = [(r * width, min(rows, height - r) * width) for r in range(0, height, rows)]
+        rows = -(-tile_rows // bands)
+        chunks = [(r * row_threads, min(rows, tile_rows - r) * row_threads) for r in range(0, tile_rows, rows)]
         if self.device != "cpu":
             for i, c in enumerate(chunks):
                 run(*c)
