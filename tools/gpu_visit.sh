@@ -9,7 +9,8 @@ export SKELETON_BLOBS_KERNEL_CACHE=/tmp/warp-cache
 nvidia-smi --query-gpu=name,driver_version,memory.total,clocks.max.sm --format=csv | tee "$out/gpu.txt"
 python3 -c 'import numpy, warp; print("numpy", numpy.__version__, "warp", warp.__version__)'
 if [ "${SKIP_TESTS:-0}" != 1 ]; then
-  python3 -m pytest -q -p no:cacheprovider tests/test_cuda.py 2>&1 | tee "$out/tests.txt" | tail -5
+  # the picture agreement on the GPU (the ahead-of-time compile tests run in CI without one)
+  python3 -m pytest -q -p no:cacheprovider tests/test_cuda.py -k agree 2>&1 | tee "$out/tests.txt" | tail -5
 fi
 python3 -m skeleton_blobs render sample_scenes/mixed.json --device cuda --out "$out/mixed_cuda.exr" \
   --png "$out/mixed_cuda.png" 2>&1 | tee "$out/render.txt"
