@@ -428,6 +428,58 @@ def bisect(sd: SceneData, o: wp.vec3, d: wp.vec3, lo_t: float, hi_t: float, owne
     return 0.5 * (lo + hi), owner
 
 
+MAX_BISECT_CANDIDATES = 4
+
+
+@wp.func
+def bisect_in_cell(sd: SceneData, cell: int, o: wp.vec3, d: wp.vec3, lo_t: float, hi_t: float, owner_hi: int):
+    """bisect() for a bracket inside one cell: the same midpoints and signs, but each midpoint
+    evaluates only the runs of `cell` whose bound capsules meet the bracket (found once); the
+    others cannot be inside anywhere on it. Falls back to bisect() when too many meet it."""
+    p_lo = o + d * lo_t
+    span = hi_t - lo_t
+    slack = span * 1.0e-3
+    cand = wp.vec4i(0, 0, 0, 0)
+    n = int(0)
+    for q in range(sd.cell_start[cell], sd.cell_start[cell + 1]):
+        item = sd.cell_items[q]
+        r = sd.obj_bound[item[0]]
+        meets = int(0)
+        for s in range(item[1], item[1] + item[2]):
+            t0, t1 = capsule_interval(p_lo, d, sd.seg_a[s], sd.seg_b[s], r)
+            if t1 >= -slack and t0 <= span + slack:
+                meets = 1
+        if meets != 0:
+            if n < MAX_BISECT_CANDIDATES:
+                cand[n] = q
+            n += 1
+    if n > MAX_BISECT_CANDIDATES:
+        return bisect(sd, o, d, lo_t, hi_t, owner_hi)
+    lo = lo_t
+    hi = hi_t
+    owner = owner_hi
+    while hi - lo > sd.tol:
+        mid = 0.5 * (lo + hi)
+        p = o + d * mid
+        best = float(NO_HIT)
+        om = int(-1)
+        for m in range(n):  # as eval_cell, over the candidates (in the cell's order)
+            item = sd.cell_items[cand[m]]
+            i = item[0]
+            ri = segments_dist(sd, item[1], item[2], p)
+            if ri < sd.obj_bound[i]:
+                gi = deformed_field(sd, i, p, ri) - sd.iso
+                if gi > best:
+                    best = gi
+                    om = i
+        if best > 0.0:
+            hi = mid
+            owner = om
+        else:
+            lo = mid
+    return 0.5 * (lo + hi), owner
+
+
 @wp.func
 def trace(sd: SceneData, o: wp.vec3, d: wp.vec3, t_start: float, t_end: float):
     """First hit (t, owner) of the ray on [t_start, t_end]; owner -1 for no hit."""
@@ -461,6 +513,8 @@ def trace(sd: SceneData, o: wp.vec3, d: wp.vec3, t_start: float, t_end: float):
         if g > 0.0:
             if k == 0:
                 return t, owner  # the ray starts inside
+            if cell_id(sd, cell_coords(sd, p - d * dt)) == cell:
+                return bisect_in_cell(sd, cell, o, d, t - dt, t, owner)
             return bisect(sd, o, d, t - dt, t, owner)
         if g == NO_HIT:  # outside every bound here: on to where the ray enters one, or the next cell
             k = next_lattice(t_start, dt, bound_entry(sd, cell, p, d, t, cell_exit(sd, c, o, d)), k)
