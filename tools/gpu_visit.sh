@@ -12,6 +12,6 @@ if [ "${SKIP_TESTS:-0}" != 1 ]; then
   # the picture agreement on the GPU (the ahead-of-time compile tests run in CI without one)
   python3 -m pytest -q -p no:cacheprovider tests/test_cuda.py -k agree 2>&1 | tee "$out/tests.txt" | tail -5
 fi
-python3 -m skeleton_blobs render sample_scenes/mixed.json --device cuda --out "$out/mixed_cuda.exr" \
+python3 -m skeleton_blobs render sample_scenes/mixed.json --device cuda --out /tmp/mixed_cuda.exr \
   --png "$out/mixed_cuda.png" 2>&1 | tee "$out/render.txt"
 python3 -m skeleton_blobs bench --device cuda --json "$out/bench.json" --plot "$out/bench.png" "$@" 2>&1 | tee "$out/bench.txt"
