@@ -269,15 +269,21 @@ def cell_id(sd: SceneData, c: wp.vec3i):
 
 
 @wp.func
-def eval_cell(sd: SceneData, cell: int, p: wp.vec3):
-    """(G, owner) over the objects listed in `cell`.
+def eval_cell(sd: SceneData, cell: int, p: wp.vec3, skip: int):
+    """(G, owner) over the runs listed in `cell`, less those whose bit is set in `skip` (bit j
+    for the cell's j-th run, j < 32): a caller skips runs it has shown cannot reach p.
 
     Objects whose bound rho+ does not reach p cannot be inside (g_i < iso) and are not
     evaluated. G is NO_HIT when no object's bound reaches p.
     """
     best = float(NO_HIT)
     owner = int(-1)
-    for q in range(sd.cell_start[cell], sd.cell_start[cell + 1]):
+    first = sd.cell_start[cell]
+    for q in range(first, sd.cell_start[cell + 1]):
+        j = q - first
+        if j < 32:
+            if (skip >> j) & 1 != 0:
+                continue
         item = sd.cell_items[q]
         i = item[0]
         # distance to this run of i's segments: exact whenever p is within i's bound (the nearest
@@ -373,7 +379,7 @@ def eval_scene(sd: SceneData, p: wp.vec3):
     cell = cell_id(sd, cell_coords(sd, p))
     if cell < 0:
         return float(NO_HIT), int(-1)
-    return eval_cell(sd, cell, p)
+    return eval_cell(sd, cell, p, 0)
 
 
 @wp.func
@@ -413,76 +419,35 @@ def next_lattice(t_start: float, dt: float, t: float, k: int):
 
 
 @wp.func
-def bisect(sd: SceneData, o: wp.vec3, d: wp.vec3, lo_t: float, hi_t: float, owner_hi: int):
-    lo = lo_t
-    hi = hi_t
-    owner = owner_hi
-    while hi - lo > sd.tol:
-        mid = 0.5 * (lo + hi)
-        g, om = eval_scene(sd, o + d * mid)
-        if g > 0.0:
-            hi = mid
-            owner = om
-        else:
-            lo = mid
-    return 0.5 * (lo + hi), owner
-
-
-MAX_BISECT_CANDIDATES = 4
-
-
-@wp.func
-def bisect_in_cell(sd: SceneData, cell: int, o: wp.vec3, d: wp.vec3, lo_t: float, hi_t: float, owner_hi: int):
-    """bisect() for a bracket inside one cell: the same midpoints and signs, but each midpoint
-    evaluates only the runs of `cell` whose bound capsules meet the bracket (found once); the
-    others cannot be inside anywhere on it. Falls back to bisect() when too many meet it."""
-    p_lo = o + d * lo_t
-    span = hi_t - lo_t
+def runs_missing(sd: SceneData, cell: int, o: wp.vec3, d: wp.vec3, t_lo: float, t_hi: float):
+    """Bit j set for each of the first 32 runs of `cell` whose bound capsules miss the ray on
+    [t_lo, t_hi] (with a little slack): no point of that stretch is inside their objects."""
+    p = o + d * t_lo
+    span = t_hi - t_lo
     slack = span * 1.0e-3
-    cand = wp.vec4i(0, 0, 0, 0)
-    n = int(0)
-    for q in range(sd.cell_start[cell], sd.cell_start[cell + 1]):
+    first = sd.cell_start[cell]
+    missing = int(0)
+    for q in range(first, wp.min(sd.cell_start[cell + 1], first + 32)):
         item = sd.cell_items[q]
         r = sd.obj_bound[item[0]]
         meets = int(0)
         for s in range(item[1], item[1] + item[2]):
-            t0, t1 = capsule_interval(p_lo, d, sd.seg_a[s], sd.seg_b[s], r)
+            t0, t1 = capsule_interval(p, d, sd.seg_a[s], sd.seg_b[s], r)
             if t1 >= -slack and t0 <= span + slack:
                 meets = 1
-        if meets != 0:
-            if n < MAX_BISECT_CANDIDATES:
-                cand[n] = q
-            n += 1
-    if n > MAX_BISECT_CANDIDATES:
-        return bisect(sd, o, d, lo_t, hi_t, owner_hi)
-    lo = lo_t
-    hi = hi_t
-    owner = owner_hi
-    while hi - lo > sd.tol:
-        mid = 0.5 * (lo + hi)
-        p = o + d * mid
-        best = float(NO_HIT)
-        om = int(-1)
-        for m in range(n):  # as eval_cell, over the candidates (in the cell's order)
-            item = sd.cell_items[cand[m]]
-            i = item[0]
-            ri = segments_dist(sd, item[1], item[2], p)
-            if ri < sd.obj_bound[i]:
-                gi = deformed_field(sd, i, p, ri) - sd.iso
-                if gi > best:
-                    best = gi
-                    om = i
-        if best > 0.0:
-            hi = mid
-            owner = om
-        else:
-            lo = mid
-    return 0.5 * (lo + hi), owner
+        if meets == 0:
+            missing = missing | (1 << (q - first))
+    return missing
 
 
 @wp.func
 def trace(sd: SceneData, o: wp.vec3, d: wp.vec3, t_start: float, t_end: float):
-    """First hit (t, owner) of the ray on [t_start, t_end]; owner -1 for no hit."""
+    """First hit (t, owner) of the ray on [t_start, t_end]; owner -1 for no hit.
+
+    One loop, one evaluation site (it keeps the CUDA kernel's registers down): marching the
+    lattice t_k = t_start + k dt, then bisecting the first outside->inside bracket to tol. While
+    bisecting inside one cell, runs whose bounds miss the bracket are skipped.
+    """
     tb0, tb1 = ray_box(o, d, sd.grid_origin, sd.grid_hi)
     ta = wp.max(t_start, tb0)
     tz = wp.min(t_end, tb1)
@@ -492,34 +457,65 @@ def trace(sd: SceneData, o: wp.vec3, d: wp.vec3, t_start: float, t_end: float):
     k = wp.max(int(wp.ceil((ta - t_start) / dt)), 0)
     k_end = int(wp.floor((tz - t_start) / dt))
     last_cell = int(-1)
-    while k <= k_end:
-        t = t_start + float(k) * dt
+    bisecting = int(0)
+    lo = float(0.0)
+    hi = float(0.0)
+    owner_hi = int(-1)
+    bracket_cell = int(-1)
+    skip = int(0)
+    while True:
+        t = float(0.0)
+        if bisecting == 0:
+            if k > k_end:
+                return float(0.0), int(-1)
+            t = t_start + float(k) * dt
+        else:
+            if hi - lo <= sd.tol:
+                return 0.5 * (lo + hi), owner_hi
+            t = 0.5 * (lo + hi)
         p = o + d * t
         c = cell_coords(sd, p)
         cell = cell_id(sd, c)
-        if cell < 0:
-            k += 1
-            continue
-        if sd.cell_start[cell] == sd.cell_start[cell + 1]:
-            k = next_lattice(t_start, dt, cell_exit(sd, c, o, d), k)
-            continue
-        if cell != last_cell:  # a new cell: straight to where the ray first enters a bound in it
-            last_cell = cell
-            t_in = bound_entry(sd, cell, p, d, t, cell_exit(sd, c, o, d))
-            if t_in > t:
-                k = next_lattice(t_start, dt, t_in, k)
-                continue
-        g, owner = eval_cell(sd, cell, p)
-        if g > 0.0:
-            if k == 0:
-                return t, owner  # the ray starts inside
-            if cell_id(sd, cell_coords(sd, p - d * dt)) == cell:
-                return bisect_in_cell(sd, cell, o, d, t - dt, t, owner)
-            return bisect(sd, o, d, t - dt, t, owner)
-        if g == NO_HIT:  # outside every bound here: on to where the ray enters one, or the next cell
-            k = next_lattice(t_start, dt, bound_entry(sd, cell, p, d, t, cell_exit(sd, c, o, d)), k)
+        g = float(NO_HIT)
+        owner = int(-1)
+        if cell >= 0:
+            if bisecting == 0:
+                if sd.cell_start[cell] == sd.cell_start[cell + 1]:  # empty: on to the cell's exit
+                    k = next_lattice(t_start, dt, cell_exit(sd, c, o, d), k)
+                    continue
+                if cell != last_cell:  # a new cell: straight to where the ray first enters a bound
+                    last_cell = cell
+                    t_in = bound_entry(sd, cell, p, d, t, cell_exit(sd, c, o, d))
+                    if t_in > t:
+                        k = next_lattice(t_start, dt, t_in, k)
+                        continue
+            cell_skip = int(0)
+            if cell == bracket_cell:
+                cell_skip = skip
+            g, owner = eval_cell(sd, cell, p, cell_skip)
+        if bisecting == 0:
+            if g > 0.0:
+                if k == 0:
+                    return t, owner  # the ray starts inside
+                bisecting = 1
+                lo = t - dt
+                hi = t
+                owner_hi = owner
+                if cell_id(sd, cell_coords(sd, p - d * dt)) == cell:
+                    bracket_cell = cell
+                    skip = runs_missing(sd, cell, o, d, lo, hi)
+            elif cell < 0:
+                k += 1
+            elif g == NO_HIT:  # outside every bound here: on to where the ray enters one, or the next cell
+                k = next_lattice(t_start, dt, bound_entry(sd, cell, p, d, t, cell_exit(sd, c, o, d)), k)
+            else:
+                k += 1
         else:
-            k += 1
+            if g > 0.0:
+                hi = t
+                owner_hi = owner
+            else:
+                lo = t
     return float(0.0), int(-1)
 
 
