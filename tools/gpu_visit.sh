@@ -1,5 +1,7 @@
 #!/usr/bin/env bash
-# One visit to the GPU machine (no bpy, Python 3.12, numpy 2): CUDA tests, then the full benchmark.
+# One visit to the GPU machine (no bpy, Python 3.12, numpy 2): the full benchmark first, then the
+# CPU-against-CUDA picture tests and a CUDA render of the sample scene. Everything lands in $OUT as
+# it is produced, so a visit cut short still returns what it finished.
 # Usage there: source .gpu-warp/b/activate.sh && bash tools/gpu_visit.sh [bench args]
 set -uo pipefail
 out=${OUT:-/tmp/out}
@@ -7,11 +9,11 @@ mkdir -p /tmp/pkg "$out" && ln -sfn "$PWD" /tmp/pkg/skeleton_blobs
 export PYTHONPATH=/tmp/pkg${PYTHONPATH:+:$PYTHONPATH} PYTHONUNBUFFERED=1
 export SKELETON_BLOBS_KERNEL_CACHE=/tmp/warp-cache
 nvidia-smi --query-gpu=name,driver_version,memory.total,clocks.max.sm --format=csv | tee "$out/gpu.txt"
-python3 -c 'import numpy, warp; print("numpy", numpy.__version__, "warp", warp.__version__)'
+python3 -c 'import numpy, warp; print("numpy", numpy.__version__, "warp", warp.__version__)' | tee -a "$out/gpu.txt"
+python3 -m skeleton_blobs bench --device cuda --json "$out/bench.json" --plot "$out/bench.png" "$@" 2>&1 | tee "$out/bench.txt"
 if [ "${SKIP_TESTS:-0}" != 1 ]; then
   # the picture agreement on the GPU (the ahead-of-time compile tests run in CI without one)
   python3 -m pytest -q -p no:cacheprovider tests/test_cuda.py -k agree 2>&1 | tee "$out/tests.txt" | tail -5
 fi
 python3 -m skeleton_blobs render sample_scenes/mixed.json --device cuda --out /tmp/mixed_cuda.exr \
   --png "$out/mixed_cuda.png" 2>&1 | tee "$out/render.txt"
-python3 -m skeleton_blobs bench --device cuda --json "$out/bench.json" --plot "$out/bench.png" "$@" 2>&1 | tee "$out/bench.txt"
