@@ -75,11 +75,16 @@ def segment_dist2(p: wp.vec3, a: wp.vec3, b: wp.vec3):
 
 
 @wp.func
-def segments_dist(sd: SceneData, first: int, count: int, p: wp.vec3):
+def segments_dist2(sd: SceneData, first: int, count: int, p: wp.vec3):
     d2 = float(1.0e30)
     for s in range(first, first + count):
         d2 = wp.min(d2, segment_dist2(p, sd.seg_a[s], sd.seg_b[s]))
-    return wp.sqrt(d2)
+    return d2
+
+
+@wp.func
+def segments_dist(sd: SceneData, first: int, count: int, p: wp.vec3):
+    return wp.sqrt(segments_dist2(sd, first, count, p))
 
 
 @wp.func
@@ -288,9 +293,10 @@ def eval_cell(sd: SceneData, cell: int, p: wp.vec3, skip: int):
         i = item[0]
         # distance to this run of i's segments: exact whenever p is within i's bound (the nearest
         # segment is then listed here); g_i falls as r_i grows, so the max over runs is exact
-        ri = segments_dist(sd, item[1], item[2], p)
-        if ri < sd.obj_bound[i]:
-            gi = deformed_field(sd, i, p, ri) - sd.iso
+        ri2 = segments_dist2(sd, item[1], item[2], p)
+        b = sd.obj_bound[i]
+        if ri2 < b * b:  # the square root only for runs within the bound
+            gi = deformed_field(sd, i, p, wp.sqrt(ri2)) - sd.iso
             if gi > best:
                 best = gi
                 owner = i
