@@ -167,6 +167,7 @@ class Renderer:
             self.wp.load_module(kernels, device=self.device)
         self.threads = threads or min(os.cpu_count() or 1, 16)
         self.block_dim = 128  # threads per CUDA block: 4 warps, 4 tiles
+        self.render_kernel = kernels.render_kernel  # tools/gpu_tune.py swaps in register-capped builds
         self._render_lock = threading.Lock()  # one frame at a time: the output buffers are shared
         self._frame_cache = (None, None, None)  # (fingerprint, Frame, SceneData) of the last scene
         self.prepared_frames = 0  # how many times the skeleton data had to be prepared
@@ -240,7 +241,7 @@ class Renderer:
                bottom_up: bool = False):
         """One fused launch (or row bands of it on the CPU / with progress). Asynchronous on CUDA."""
         out = self._outputs(cd.width * cd.height)
-        self.launch_rows(self.kernels.render_kernel, [sd, cd, samples, seed, int(bottom_up)], list(out), cd.width,
+        self.launch_rows(self.render_kernel, [sd, cd, samples, seed, int(bottom_up)], list(out), cd.width,
                          cd.height, progress=progress, bands=bands)
         return out
 

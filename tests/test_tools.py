@@ -1,0 +1,38 @@
+"""The benchmark and the GPU tuning tool run end to end (CPU, tiny cases)."""
+
+import importlib.util
+import json
+
+import pytest
+
+from conftest import REPO
+
+
+def test_bench_quick_case_reports_agreement_and_speedup(tmp_path, capsys):
+    from skeleton_blobs.backend import bench
+
+    out = tmp_path / "bench.json"
+    assert bench.main(device="cpu", quick=True, only=["10p+0l"], frames=1, repeats=1, out=str(out)) == 0
+    lines = capsys.readouterr().out.strip().splitlines()
+    assert lines[-1].startswith("speedup_vs_naive: ")
+    data = json.loads(out.read_text())
+    (row,) = data["rows"]
+    assert row["case"] == "paper 10p+0l @128" and row["kernel_ms"] > 0
+    # the fast path draws the naive reference's picture
+    assert row["iou"] == 1.0 and row["owner"] == 1.0 and row["depth_err"] == 0.0
+    assert row["speedup"] > 1.0 and data["speedup_vs_naive"] == pytest.approx(row["speedup"])  # one case: its own mean
+
+
+def test_gpu_tune_runs_its_variants(tmp_path, capsys, monkeypatch):
+    spec = importlib.util.spec_from_file_location("gpu_tune", REPO / "tools" / "gpu_tune.py")
+    tune = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(tune)
+    monkeypatch.setattr(tune, "CASES", [("tiny", 5, 1, 48, 32)])
+    out = tmp_path / "tune.json"
+    assert tune.main(["--device", "cpu", "--blocks", "64,128", "--caps", "none,96", "--json", str(out)]) == 0
+    data = json.loads(out.read_text())
+    (row,) = data["rows"]
+    assert set(row) == {"case", "block 64", "block 128", "cap 96"}
+    assert all(v > 0 for k, v in row.items() if k != "case")
+    assert data["launch_python_us"] > 0
+    assert "launch overhead" in capsys.readouterr().out

@@ -1,0 +1,119 @@
+"""Tuning runs for the CUDA render kernel: block size and register cap, and the launch overhead.
+
+    python tools/gpu_tune.py [--device cuda] [--blocks 64,128,256] [--caps none,168,128] [--json F]
+
+For each of the issue's target cases (512x512 with 50 points; 1920x1080 with 60, 1 000 and
+10 000 skeletons), the median kernel time over 15 launches by CUDA events (wall clock on the
+CPU device), for every block size with the kernel as built, and for every register cap at the
+Renderer's block size. A cap builds the same kernel function with `cuda_max_registers` in a
+module of its own. The winner belongs in `kernels.render_kernel`'s decorator and
+`Renderer.block_dim`; the pictures do not depend on either (the test suite checks CPU
+against CUDA).
+
+Run it on the GPU machine from tools/gpu_visit.sh (skeleton_blobs importable, as set-up or
+gpu_visit.sh make it). Needs no bpy.
+"""
+
+import argparse
+import json
+import statistics
+import sys
+import time
+
+from skeleton_blobs.backend import kernels
+from skeleton_blobs.backend.bench import generate_scene
+from skeleton_blobs.backend.camera import camera_matrices
+from skeleton_blobs.backend.prepare import prepare
+from skeleton_blobs.backend.renderer import Renderer
+
+CASES = [("512x512 50p", 50, 0, 512, 512), ("1080p 60", 50, 10, 1920, 1080),
+         ("1080p 1000", 800, 200, 1920, 1080), ("1080p 10000", 8000, 2000, 1920, 1080)]
+
+
+def kernel_ms(r, sd, cd, repeats=15):
+    """Median kernel time (CUDA events; wall clock on the CPU) and median wall time, in ms."""
+    wp = r.wp
+    cuda = r.device != "cpu"
+    r.launch(sd, cd, 1)
+    wp.synchronize_device(r.device)
+    gpu, wall = [], []
+    for _ in range(repeats):
+        ev = (wp.Event(enable_timing=True), wp.Event(enable_timing=True)) if cuda else None
+        t0 = time.perf_counter()
+        if cuda:
+            wp.record_event(ev[0])
+        r.launch(sd, cd, 1)
+        if cuda:
+            wp.record_event(ev[1])
+        wp.synchronize_device(r.device)
+        wall.append((time.perf_counter() - t0) * 1e3)
+        if cuda:
+            gpu.append(wp.get_event_elapsed_time(*ev))
+    return statistics.median(gpu or wall), statistics.median(wall)
+
+
+def launch_overhead_us(r, sd, scene, repeats=200):
+    """Python's side of one render launch, and launch to synchronise, over a 1x1 image (us)."""
+    wp = r.wp
+    cd = r.camera_data(camera_matrices(scene.camera, 1, 1), 1, 1)
+    r.launch(sd, cd, 1)
+    wp.synchronize_device(r.device)
+    py, total = [], []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        r.launch(sd, cd, 1)
+        t1 = time.perf_counter()
+        wp.synchronize_device(r.device)
+        py.append((t1 - t0) * 1e6)
+        total.append((time.perf_counter() - t0) * 1e6)
+    return statistics.median(py), statistics.median(total)
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--device", default="cuda")
+    ap.add_argument("--blocks", default="64,128,256")
+    ap.add_argument("--caps", default="none,168,128")
+    ap.add_argument("--json")
+    args = ap.parse_args(argv)
+    r = Renderer(args.device)
+    wp = r.wp
+    blocks = [int(b) for b in args.blocks.split(",")]
+    builds = {"none": kernels.render_kernel}
+    for cap in args.caps.split(","):
+        if cap != "none":
+            k = wp.kernel(kernels.render_kernel.func, cuda_max_registers=int(cap), enable_backward=False,
+                          module="unique")
+            wp.load_module(k.module, device=r.device)
+            builds[cap] = k
+    default_block = r.block_dim
+    rows = []
+    print(f"# gpu_tune on {wp.get_device(r.device).name}, Warp {wp.__version__}; ms per frame, kernel alone", flush=True)
+    for name, p, lines, w, h in CASES:
+        scene = generate_scene(p, lines, w, h, seed=p * 131 + lines)
+        sd = r.upload(prepare(scene))
+        cd = r.camera_data(camera_matrices(scene.camera, w, h), w, h)
+        row = {"case": name}
+        r.render_kernel = builds["none"]
+        for b in blocks:
+            r.block_dim = b
+            row[f"block {b}"] = kernel_ms(r, sd, cd)[0]
+        r.block_dim = default_block
+        for cap, k in builds.items():
+            if cap != "none":
+                r.render_kernel = k
+                row[f"cap {cap}"] = kernel_ms(r, sd, cd)[0]
+        r.render_kernel = builds["none"]
+        rows.append(row)
+        print(f"{name:<13}" + "  ".join(f"{k}: {v:.3f}" for k, v in row.items() if k != "case"), flush=True)
+    py, total = launch_overhead_us(r, sd, scene)
+    print(f"launch overhead (1x1 image): Python side {py:.1f} us, launch to synchronise {total:.1f} us")
+    if args.json:
+        with open(args.json, "w") as fh:
+            json.dump({"device": wp.get_device(r.device).name, "rows": rows, "default_block": default_block,
+                       "launch_python_us": py, "launch_sync_us": total}, fh, indent=1)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
