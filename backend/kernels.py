@@ -1,14 +1,15 @@
 """Warp kernels: fields, deformation, marching points, shading (SPEC sections 2-6).
 
-One fused launch per frame computes every output. Each thread is one pixel: it casts
-`samples` rays (sample 0 at the pixel centre, the rest jittered), marches each with SPEC 6's
-fixed-step lattice t_k = t_start + k dt, refines the first outside->inside bracket by
-bisection and shades the hit.
+One fused launch per frame computes every output. Each thread is one pixel (a warp takes an
+8x4 tile): it casts `samples` rays (sample 0 at the pixel centre, the rest jittered), marches
+each with SPEC 6's fixed-step lattice t_k = t_start + k dt, refines the first outside->inside
+bracket by bisection and shades the hit.
 
 The fast path samples the *same* lattice as fixed-step marching, so it finds the same first
 hit; it only skips lattice points that are provably outside: points in grid cells no object
-bound reaches, and points closer than the bound of every object in their cell
-(distance-to-bound skipping, clipped to the cell).
+bound reaches, and points outside the bound spheres and capsules (radius rho+) of every object
+listed in their cell, whose ray intervals are exact (`capsule_interval`). The bisection takes
+the same midpoints; inside one cell it leaves out the objects whose bounds miss its bracket.
 """
 
 import warp as wp

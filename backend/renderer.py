@@ -166,7 +166,7 @@ class Renderer:
         with _init_lock:  # compile/load once, before any threaded launch
             self.wp.load_module(kernels, device=self.device)
         self.threads = threads or min(os.cpu_count() or 1, 16)
-        self.block_dim = 128  # threads per CUDA block: 4 warps, 4 tiles
+        self.block_dim = 128  # threads per CUDA block: 4 warps, 4 tiles (not yet tuned: tools/gpu_tune.py)
         self.render_kernel = kernels.render_kernel  # tools/gpu_tune.py swaps in register-capped builds
         self._render_lock = threading.Lock()  # one frame at a time: the output buffers are shared
         self._frame_cache = (None, None, None)  # (fingerprint, Frame, SceneData) of the last scene
