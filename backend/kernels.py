@@ -419,10 +419,27 @@ def cell_exit(sd: SceneData, c: wp.vec3i, o: wp.vec3, d: wp.vec3):
     return t
 
 
+MAX_LATTICE = wp.constant(1.0e9)  # lattice indices stay well inside int32, however small dt
+
+
+@wp.func
+def lattice_index(x: float):
+    """int(x) for a lattice index computed in float, clamped so that it cannot overflow."""
+    return int(wp.clamp(x, -1.0, MAX_LATTICE))
+
+
 @wp.func
 def next_lattice(t_start: float, dt: float, t: float, k: int):
     """First lattice index whose t_k >= t (a little conservative), and at least k + 1."""
-    return wp.max(k + 1, int(wp.ceil((t - t_start) / dt - 1.0e-3)))
+    return wp.max(k + 1, lattice_index(wp.ceil((t - t_start) / dt - 1.0e-3)))
+
+
+@wp.func
+def bisection_done(lo: float, hi: float, tol: float):
+    """The bracket is shorter than tol, or float32 cannot split it any more (far from the origin,
+    tol can be below the spacing of floats: without this the bisection would never end)."""
+    mid = 0.5 * (lo + hi)
+    return hi - lo <= tol or mid <= lo or mid >= hi
 
 
 @wp.func
@@ -461,8 +478,8 @@ def trace(sd: SceneData, o: wp.vec3, d: wp.vec3, t_start: float, t_end: float):
     if ta > tz or sd.cell_items.shape[0] == 0:
         return float(0.0), int(-1)
     dt = sd.dt
-    k = wp.max(int(wp.ceil((ta - t_start) / dt)), 0)
-    k_end = int(wp.floor((tz - t_start) / dt))
+    k = wp.max(lattice_index(wp.ceil((ta - t_start) / dt)), 0)
+    k_end = lattice_index(wp.floor((tz - t_start) / dt))
     last_cell = int(-1)
     bisecting = int(0)
     lo = float(0.0)
@@ -477,7 +494,7 @@ def trace(sd: SceneData, o: wp.vec3, d: wp.vec3, t_start: float, t_end: float):
                 return float(0.0), int(-1)
             t = t_start + float(k) * dt
         else:
-            if hi - lo <= sd.tol:
+            if bisection_done(lo, hi, sd.tol):
                 return 0.5 * (lo + hi), owner_hi
             t = 0.5 * (lo + hi)
         p = o + d * t

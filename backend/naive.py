@@ -9,7 +9,8 @@ owner only: the benchmark compares coverage, ownership and depth.
 import numpy as np
 import warp as wp
 
-from .kernels import CameraData, camera_ray, deformation_term, field, segment_dist2, tile_pixel
+from .kernels import (CameraData, bisection_done, camera_ray, deformation_term, field, lattice_index, segment_dist2,
+                      tile_pixel)
 
 wp.set_module_options({"enable_backward": False})
 
@@ -71,7 +72,7 @@ def naive_kernel(nd: NaiveData, cam: CameraData, first_thread: int, depth: wp.ar
     o, d, t0, t1, cosv = camera_ray(cam, float(px) + 0.5, float(py) + 0.5)
     depth[idx] = 1.0e10
     object_id[idx] = 0
-    k_end = int(wp.floor((t1 - t0) / nd.dt))
+    k_end = lattice_index(wp.floor((t1 - t0) / nd.dt))
     for k in range(k_end + 1):
         t = t0 + float(k) * nd.dt
         g, owner = naive_eval(nd, o + d * t)
@@ -80,7 +81,7 @@ def naive_kernel(nd: NaiveData, cam: CameraData, first_thread: int, depth: wp.ar
             if k > 0:
                 lo = t - nd.dt
                 hi = t
-                while hi - lo > nd.tol:
+                while not bisection_done(lo, hi, nd.tol):
                     mid = 0.5 * (lo + hi)
                     gm, om = naive_eval(nd, o + d * mid)
                     if gm > 0.0:

@@ -207,6 +207,24 @@ def test_ray_starting_inside_hits_at_clip_start(renderer):
     assert np.allclose(res.depth, 0.1, atol=1e-6)
 
 
+def test_small_blob_far_from_the_origin_finishes_and_matches_naive(renderer):
+    """200 units out, tol (radius * 1e-4) is below float32's spacing there: the bisection must
+    stop when the bracket cannot be split any more, in both marchers (it used to spin forever)."""
+    from skeleton_blobs.backend.bench import agreement, naive_render
+    from skeleton_blobs.backend.camera import look_at
+
+    far = 200.0
+    cam = Camera(type="PERSP", matrix_world=look_at((far, -far, 0), (far, 0, 0), (0, 0, 1)), lens=12000.0,
+                 clip_start=0.1, clip_end=3 * far)
+    scene = make_scene(blobs=[([[far, 0, 0]], 0.1)], camera=cam, width=16, height=16)
+    assert scene.resolved_params()[0]["rho"] * 1e-4 < np.spacing(np.float32(far))
+    res = renderer.render(scene)
+    hit = res.object_id > 0
+    assert 0.05 < hit.mean() < 0.9
+    assert np.allclose(res.depth[hit].min(), far - 0.1, atol=2e-3)
+    assert agreement(res, naive_render(renderer, scene)) == (1.0, 1.0, 0.0)
+
+
 def test_matrix_camera_equals_the_blender_camera(renderer):
     blobs = random_blobs(21, n=6, box=1.2)
     for cam in (persp_camera(eye=(3, -8, 2)), ortho_camera(eye=(3, -8, 2), scale=6)):
