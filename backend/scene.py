@@ -29,6 +29,9 @@ MAX_PIXELS = 16384 * 16384 // 4
 MAX_SAMPLES = 256
 
 
+MAX_STEPS_PER_BLOB = 1e5  # lattice samples across the largest blob's diameter (see Scene._check_step)
+
+
 class SceneError(ValueError):
     """Invalid scene data. The message names the field and the offending value."""
 
@@ -322,7 +325,27 @@ class Scene:
             for i, obj in enumerate(self.objects):  # name the first offending object
                 obj.check_finite(f"objects[{i}]" + (f" ({obj.name})" if obj.name else ""))
         self._resolved = (self.model, self.deformation.iso, len(self.objects), params)
+        self._check_step(params)
         return self
+
+    def _check_step(self, params) -> None:
+        """The marching step must not be absurdly fine for the largest blob: a ray through it
+        takes 2 rho_max / dt lattice samples, and past MAX_STEPS_PER_BLOB a frame never ends."""
+        if not params:
+            return
+        rho = np.array([p["rho"] for p in params])
+        big, small = int(np.argmax(rho)), int(np.argmin(rho))
+        dt = self.render.step if self.render.step is not None else rho[small] / 8.0
+        steps = 2.0 * rho[big] / dt
+        if steps > MAX_STEPS_PER_BLOB:
+            name = lambda i: f"objects[{i}]" + (f" ({self.objects[i].name})" if self.objects[i].name else "")  # noqa: E731
+            cause = (f"render.step = {_fmt(float(dt))}" if self.render.step is not None else
+                     f"the default step (SPEC 6: the smallest radius / 8), set by {name(small)} of radius "
+                     f"{_fmt(float(rho[small]))}")
+            raise SceneError(f"{cause} takes {steps:.3g} steps across {name(big)} of radius {_fmt(float(rho[big]))}; "
+                             f"at most {MAX_STEPS_PER_BLOB:.0e} are allowed: "
+                             + ("set render.step larger (in Blender: Step Scale)" if self.render.step is not None
+                                else f"enlarge or hide {name(small)}, or set render.step"))
 
     def resolved_params(self) -> list[dict]:
         """Object parameters of every object, as validate() resolved them (recomputed if stale)."""

@@ -324,3 +324,18 @@ def test_camera_only_changes_reuse_the_prepared_frame():
     assert r.prepared_frames == 4
     fresh = Renderer("cpu", notice=lambda m: None).render(scene)
     assert np.array_equal(moved.object_id, fresh.object_id) and np.array_equal(moved.rgba, fresh.rgba)
+
+
+def test_absurdly_fine_step_is_refused_with_a_clear_message():
+    """A step that would take more than 1e5 samples across a blob would never finish a frame."""
+    from skeleton_blobs.backend.scene import SceneError
+
+    with pytest.raises(SceneError, match=r"the default step .* set by objects\[1\] \(b1\) of radius 1e-06 .*"
+                                         r"enlarge or hide objects\[1\] \(b1\)"):
+        make_scene(blobs=[([0, 0, 0], 1.0), ([3, 0, 0], 1e-6)])
+    scene = make_scene(blobs=[([0, 0, 0], 1.0)])
+    scene.render.step = 1e-9
+    with pytest.raises(SceneError, match=r"render.step = 1e-09 takes 2e\+09 steps across objects\[0\] \(b0\)"):
+        scene.validate()
+    scene.render.step = 1e-4  # 2e4 steps across: slow, but allowed
+    assert scene.validate() is scene
