@@ -229,7 +229,7 @@ def build_scene(depsgraph, camera: Camera, width: int, height: int, samples: int
         snap.deformation.w_ratio = s.w_ratio  # bulge width w = w_ratio * r0 of the deformed blob
     if objects and abs(s.step_scale - 1.0) > 1e-9:
         rho = min(p["rho"] for p in snap.resolved_params())
-        snap.render.step = rho / 8.0 * s.step_scale
+        snap.render.step = snap.render.marching_step(rho) * s.step_scale  # a multiple of SPEC 6's default
     return snap
 
 

@@ -215,8 +215,8 @@ def prepare(scene: Scene) -> Frame:
 
     # --- marching step and tolerance (SPEC 6) ---
     rmin = float(rho.min()) if n else 1.0
-    dt = scene.render.step if scene.render.step is not None else rmin / 8.0
-    tol = scene.render.tol if scene.render.tol is not None else rmin * 1e-4
+    dt = scene.render.marching_step(rmin)
+    tol = scene.render.bisection_tol(rmin)
 
     # --- acceleration grid over rho+ capsules: per cell, runs of nearby segments per object ---
     if n:

@@ -36,6 +36,11 @@ class SceneError(ValueError):
     """Invalid scene data. The message names the field and the offending value."""
 
 
+def _object_path(i: int, obj) -> str:
+    """How messages name object i: its index, and its name when it has one."""
+    return f"objects[{i}]" + (f" ({obj.name})" if obj.name else "")
+
+
 def _fmt(value) -> str:
     if isinstance(value, float):
         return repr(value)
@@ -291,6 +296,14 @@ class RenderSettings:
     step: float | None = None  # SPEC 6: default min rho / 8
     tol: float | None = None  # SPEC 6: default min rho * 1e-4
 
+    def marching_step(self, rho_min: float) -> float:
+        """dt: `step`, or SPEC 6's default for a scene whose smallest radius is rho_min."""
+        return self.step if self.step is not None else rho_min / 8.0
+
+    def bisection_tol(self, rho_min: float) -> float:
+        """tol: `tol`, or SPEC 6's default for a scene whose smallest radius is rho_min."""
+        return self.tol if self.tol is not None else rho_min * 1e-4
+
     def validate(self, path: str = "render") -> None:
         self.width = _int_in(f"{path}.width", self.width, 1, MAX_RESOLUTION)
         self.height = _int_in(f"{path}.height", self.height, 1, MAX_RESOLUTION)
@@ -318,12 +331,12 @@ class Scene:
         self.render.validate()
         params = []
         for i, obj in enumerate(self.objects):
-            path = f"objects[{i}]" + (f" ({obj.name})" if obj.name else "")
+            path = _object_path(i, obj)
             obj.validate(path)
             params.append(obj.field_params(self.model, self.deformation.iso, path))
         if self.objects and not np.all(np.isfinite(np.concatenate([o.points for o in self.objects]))):
             for i, obj in enumerate(self.objects):  # name the first offending object
-                obj.check_finite(f"objects[{i}]" + (f" ({obj.name})" if obj.name else ""))
+                obj.check_finite(_object_path(i, obj))
         self._resolved = (self.model, self.deformation.iso, len(self.objects), params)
         self._check_step(params)
         return self
@@ -335,17 +348,17 @@ class Scene:
             return
         rho = np.array([p["rho"] for p in params])
         big, small = int(np.argmax(rho)), int(np.argmin(rho))
-        dt = self.render.step if self.render.step is not None else rho[small] / 8.0
+        dt = self.render.marching_step(float(rho[small]))
         steps = 2.0 * rho[big] / dt
         if steps > MAX_STEPS_PER_BLOB:
-            name = lambda i: f"objects[{i}]" + (f" ({self.objects[i].name})" if self.objects[i].name else "")  # noqa: E731
+            big_name, small_name = _object_path(big, self.objects[big]), _object_path(small, self.objects[small])
             cause = (f"render.step = {_fmt(float(dt))}" if self.render.step is not None else
-                     f"the default step (SPEC 6: the smallest radius / 8), set by {name(small)} of radius "
+                     f"the default step (SPEC 6: the smallest radius / 8), set by {small_name} of radius "
                      f"{_fmt(float(rho[small]))}")
-            raise SceneError(f"{cause} takes {steps:.3g} steps across {name(big)} of radius {_fmt(float(rho[big]))}; "
+            raise SceneError(f"{cause} takes {steps:.3g} steps across {big_name} of radius {_fmt(float(rho[big]))}; "
                              f"at most {MAX_STEPS_PER_BLOB:.0e} are allowed: "
                              + ("set render.step larger (in Blender: Step Scale)" if self.render.step is not None
-                                else f"enlarge or hide {name(small)}, or set render.step"))
+                                else f"enlarge or hide {small_name}, or set render.step"))
 
     def resolved_params(self) -> list[dict]:
         """Object parameters of every object, as validate() resolved them (recomputed if stale)."""
