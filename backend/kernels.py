@@ -659,6 +659,11 @@ def render_kernel(
     rgba[idx] = wp.vec4(color[0] * inv, color[1] * inv, color[2] * inv, cover * inv)
 
 
+def capped_render_kernel(max_registers: int):
+    """render_kernel built with a CUDA register cap, in a module of its own (tuning tools)."""
+    return wp.kernel(render_kernel.func, cuda_max_registers=max_registers, enable_backward=False, module="unique")
+
+
 @wp.kernel
 def field_kernel(sd: SceneData, points: wp.array(dtype=wp.vec3), g_out: wp.array(dtype=float),
                  owner_out: wp.array(dtype=int)):

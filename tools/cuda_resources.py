@@ -71,13 +71,10 @@ def main(argv=None):
     ap.add_argument("--arch", type=int, default=90)
     ap.add_argument("--caps", default="none")
     args = ap.parse_args(argv)
-    wp = warp()
     builds = [("as built", kernels)]
     for cap in args.caps.split(","):
         if cap != "none":
-            k = wp.kernel(kernels.render_kernel.func, cuda_max_registers=int(cap), enable_backward=False,
-                          module="unique")
-            builds.append((f"render_kernel capped at {cap}", k.module))
+            builds.append((f"render_kernel capped at {cap}", kernels.capped_render_kernel(int(cap)).module))
     for label, module in builds:
         print(f"# sm_{args.arch}, {label}")
         for kname, (regs, frame, code) in sorted(report(module, args.arch).items()):

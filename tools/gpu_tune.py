@@ -82,8 +82,7 @@ def main(argv=None):
     builds = {"none": kernels.render_kernel}
     for cap in args.caps.split(","):
         if cap != "none":
-            k = wp.kernel(kernels.render_kernel.func, cuda_max_registers=int(cap), enable_backward=False,
-                          module="unique")
+            k = kernels.capped_render_kernel(int(cap))
             wp.load_module(k.module, device=r.device)
             builds[cap] = k
     default_block = r.block_dim
