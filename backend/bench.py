@@ -25,7 +25,6 @@ import time
 import numpy as np
 
 from .camera import camera_matrices, frame_bounds
-from .prepare import prepare
 from .renderer import RenderResult, Renderer
 from .scene import BlobObject, Deformation, RenderSettings, Scene, surface_radius_params
 
@@ -80,7 +79,7 @@ def naive_render(renderer: Renderer, scene: Scene, timing: list | None = None) -
     dev = renderer.device
     scene.validate()
     w, h = scene.render.width, scene.render.height
-    frame = prepare(scene)
+    frame = renderer.prepare(scene)
     nd = naive.naive_data(frame, dev)
     cd = renderer.camera_data(camera_matrices(scene.camera, w, h), w, h)
     depth = wp.empty(w * h, dtype=float, device=dev)
@@ -133,7 +132,7 @@ def run_case(renderer, name, n_points, n_lines, width, height, frames, repeats, 
     cd = renderer.camera_data(camera_matrices(scenes[0].camera, width, height), width, height)
     for scene in scenes:
         t0 = time.perf_counter()
-        frame = prepare(scene)
+        frame = renderer.prepare(scene)
         sd = renderer.upload(frame)
         prep_ms.append((time.perf_counter() - t0) * 1e3)
         renderer.launch(sd, cd, 1)  # warm

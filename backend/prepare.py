@@ -1,8 +1,9 @@
 """Per-frame preparation: a validated `Scene` -> flat arrays the kernels read (`Frame`).
 
 - skeletons as flat segment arrays (a point is one zero-length segment);
-- collision detection (SPEC 3): a uniform-grid broad phase on the skeletons' boxes grown by
-  rho, then exact closest points between every segment pair of each candidate pair;
+- collision detection (SPEC 3): a broad phase on the segments' boxes grown by rho, then exact
+  closest points between segment pairs (`collide_numpy` here, `prepare_kernels.DeviceOps` on the
+  renderer's Warp device);
 - per-object neighbour lists of colliding objects with the deformation parameters of the
   pair (dual: a0 and w; single layers: h' and m');
 - the bound radius rho_i+ = f_i^-1(iso - B_i) of every object (SPEC 6);
@@ -14,6 +15,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from operator import itemgetter
 
 import numpy as np
 
@@ -135,18 +137,63 @@ def _narrow_phase(pairs, seg_a, seg_b, obj_seg):
     return np.minimum.reduceat(d, np.cumsum(counts) - counts)
 
 
+def collide_numpy(seg_a, seg_b, seg_owner, rho):
+    """Object pairs (i < j, sorted) that may collide, and the distance D of each (SPEC 3).
+
+    The reference `pairs` of `prepare`, in numpy: a uniform-grid broad phase on the segments'
+    boxes grown by rho, then every segment pair of each candidate pair.
+    `prepare_kernels.DeviceOps.pairs` does the same on a Warp device. Pairs with D >= rho_i + rho_j may be among them.
+    """
+    if len(seg_a) == 0:
+        return np.zeros((0, 2), np.int64), np.zeros(0)
+    grow = rho[seg_owner][:, None]
+    cand = candidate_pairs(np.minimum(seg_a, seg_b) - grow, np.maximum(seg_a, seg_b) + grow, seg_owner)
+    counts = np.bincount(seg_owner, minlength=len(rho))
+    obj_seg = np.stack([np.cumsum(counts) - counts, counts], axis=1)
+    return cand, _narrow_phase(cand, seg_a, seg_b, obj_seg)
+
+
+def grid_runs_numpy(lo, hi, seg_owner, origin, cell, dims):
+    """The acceleration grid of segment boxes lo/hi (S, 3): per cell, runs of consecutive segments
+    of one object whose boxes overlap it.
+
+    Returns cell_start (C + 1,) int32 and items (K, 3): object, first segment, segment count, the
+    items of cell c being items[cell_start[c]:cell_start[c + 1]], in segment order. The reference
+    `grid` of `prepare`; `prepare_kernels.DeviceOps.grid` builds the same on a Warp device.
+    """
+    cells, seg = _bin_boxes(lo, hi, origin, cell, dims)
+    order = np.argsort(cells, kind="stable")  # by cell, then segment (segments of one object are contiguous)
+    cells, seg = cells[order], seg[order]
+    own_s = seg_owner[seg]
+    new_run = np.ones(len(seg), bool)
+    new_run[1:] = (cells[1:] != cells[:-1]) | (own_s[1:] != own_s[:-1]) | (seg[1:] != seg[:-1] + 1)
+    starts_i = np.nonzero(new_run)[0]
+    run_len = np.diff(np.append(starts_i, len(seg)))
+    run_cell = cells[starts_i]
+    items = np.stack([own_s[starts_i], seg[starts_i], run_len], axis=1)
+    return np.searchsorted(run_cell, np.arange(int(np.prod(dims)) + 1)).astype(np.int32), items
+
+
+class NumpyOps:
+    """`prepare`'s pair search and grid build in numpy (`prepare_kernels.DeviceOps`: on a Warp device)."""
+
+    pairs = staticmethod(collide_numpy)
+    grid = staticmethod(grid_runs_numpy)
+
+
 def skeleton_segment_arrays(objects):
     """Flat segment arrays of all skeletons, as fields.skeleton_segments gives them one by one.
 
     Returns seg_a, seg_b (S, 3) and obj_seg (N, 2): first segment and count of each object.
+    Every object's points are a (k, 3) array, as validate() leaves them.
     """
     n = len(objects)
     if n == 0:
         return np.zeros((0, 3)), np.zeros((0, 3)), np.zeros((0, 2), np.int64)
-    pts = [np.asarray(o.points, np.float64).reshape(-1, 3) for o in objects]
-    npts = np.array([len(p) for p in pts], np.int64)
-    cyclic = np.array([bool(o.cyclic) for o in objects]) & (npts > 2)
-    allp = np.concatenate(pts)
+    pts = [o.points for o in objects]
+    npts = np.fromiter(map(len, pts), np.int64, n)
+    cyclic = np.fromiter((o.cyclic for o in objects), bool, n) & (npts > 2)
+    allp = np.concatenate(pts).astype(np.float64, copy=False)
     first_pt = np.cumsum(npts) - npts
     counts = np.where(npts == 1, 1, npts - 1 + cyclic)
     starts = np.cumsum(counts) - counts
@@ -160,8 +207,13 @@ def skeleton_segment_arrays(objects):
     return allp[a_idx], allp[b_idx], np.stack([starts, counts], axis=1)
 
 
-def prepare(scene: Scene) -> Frame:
-    """Build the kernel inputs for one frame of a validated scene."""
+def prepare(scene: Scene, ops=NumpyOps) -> Frame:
+    """Build the kernel inputs for one frame of a validated scene.
+
+    ops: where the two big steps run, the pair search `ops.pairs` (as `collide_numpy`) and the
+    grid build `ops.grid` (as `grid_runs_numpy`): `NumpyOps`, or the renderer's
+    `prepare_kernels.DeviceOps` on its Warp device. Both give the same frame.
+    """
     model = scene.model
     dfm = scene.deformation
     iso = 1.0 if model == "dual_layer" else dfm.iso
@@ -172,16 +224,12 @@ def prepare(scene: Scene) -> Frame:
     counts = obj_seg[:, 1]
     seg_owner = np.repeat(np.arange(n), counts)
 
-    k = np.array([p["k"] for p in params])
-    r0 = np.array([p["r0"] for p in params])
-    support = np.array([p["support"] for p in params])
-    rho = np.array([p["rho"] for p in params])
+    k, r0, support, rho = np.array(list(map(itemgetter("k", "r0", "support", "rho"), params)),
+                                   np.float64).reshape(n, 4).T
 
     # --- collision detection (SPEC 3) ---
     seg_lo, seg_hi = np.minimum(seg_a, seg_b), np.maximum(seg_a, seg_b)
-    grow = rho[seg_owner][:, None] if n else np.zeros((0, 1))
-    cand = candidate_pairs(seg_lo - grow, seg_hi + grow, seg_owner)
-    dist = _narrow_phase(cand, seg_a, seg_b, obj_seg)
+    cand, dist = ops.pairs(seg_a, seg_b, seg_owner, rho)
     e = rho[cand[:, 0]] + rho[cand[:, 1]] - dist if len(cand) else np.zeros(0)
     hit = e > 0
     pairs, e = cand[hit], e[hit]
@@ -224,17 +272,7 @@ def prepare(scene: Scene) -> Frame:
         blo, bhi = seg_lo - gb, seg_hi + gb
         cell_hint = 2.0 * float(np.median(bound))
         origin, cell, dims = _grid_for(blo, bhi, cell_hint)
-        cells, seg = _bin_boxes(blo, bhi, origin, cell, dims)
-        order = np.lexsort((seg, cells))  # by cell, then segment (segments of one object are contiguous)
-        cells, seg = cells[order], seg[order]
-        own_s = seg_owner[seg]
-        new_run = np.ones(len(seg), bool)
-        new_run[1:] = (cells[1:] != cells[:-1]) | (own_s[1:] != own_s[:-1]) | (seg[1:] != seg[:-1] + 1)
-        starts_i = np.nonzero(new_run)[0]
-        run_len = np.diff(np.append(starts_i, len(seg)))
-        run_cell = cells[starts_i]
-        items = np.stack([own_s[starts_i], seg[starts_i], run_len], axis=1)
-        cell_start = np.searchsorted(run_cell, np.arange(int(dims.prod()) + 1)).astype(np.int32)
+        cell_start, items = ops.grid(blo, bhi, seg_owner, origin, cell, dims)
         lo_all, hi_all = blo.min(axis=0), bhi.max(axis=0)
     else:
         origin, cell, dims = np.zeros(3), 1.0, np.ones(3, np.int64)

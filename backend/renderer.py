@@ -160,11 +160,13 @@ class Renderer:
     def __init__(self, device: str = "auto", notice=None, threads: int | None = None):
         self.wp = warp()
         self.device = resolve_device(device, notice)
-        from . import kernels
+        from . import kernels, prepare_kernels
 
         self.kernels = kernels
         with _init_lock:  # compile/load once, before any threaded launch
             self.wp.load_module(kernels, device=self.device)
+            self.wp.load_module(prepare_kernels, device=self.device)
+        self.prepare_ops = prepare_kernels.DeviceOps(self.device)  # prepare()'s pair search and grid, here
         self.threads = threads or min(os.cpu_count() or 1, 16)
         self.block_dim = 128  # threads per CUDA block: 4 warps, 4 tiles (not yet tuned: tools/gpu_tune.py)
         self.render_kernel = kernels.render_kernel  # tools/gpu_tune.py swaps in register-capped builds
@@ -345,6 +347,10 @@ class Renderer:
         result.timings = {"prepare_ms": (t1 - t0) * 1e3, "render_ms": (t2 - t1) * 1e3}
         return result
 
+    def prepare(self, scene: Scene) -> Frame:
+        """prepare() of a validated scene, its pair search and grid build on this renderer's device."""
+        return prepare(scene, self.prepare_ops)
+
     def _prepared(self, scene: Scene):
         """The uploaded frame of `scene`, reused when only the camera or the image changed.
 
@@ -355,7 +361,7 @@ class Renderer:
         cached_key, _frame, cached_sd = self._frame_cache
         if cached_key is not None and cached_key == key:
             return cached_sd
-        frame = prepare(scene)
+        frame = self.prepare(scene)
         sd = self.upload(frame)
         self._frame_cache = (key, frame, sd)
         self.prepared_frames += 1
@@ -365,7 +371,7 @@ class Renderer:
     def _point_query(self, kernel, scene: Scene, points: np.ndarray, extra: list, out_dtypes: list):
         """Launch `kernel(sd, *extra, points, *outputs)` over points; the outputs as numpy arrays."""
         wp = self.wp
-        sd = self.upload(prepare(scene.validate()))
+        sd = self.upload(self.prepare(scene.validate()))
         pts = wp.array(np.asarray(points, np.float32).reshape(-1, 3), dtype=wp.vec3, device=self.device)
         outs = [wp.empty(len(pts), dtype=dt, device=self.device) for dt in out_dtypes]
         wp.launch(kernel, dim=len(pts), inputs=[sd, *extra, pts, *outs], device=self.device)

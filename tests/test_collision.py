@@ -161,3 +161,86 @@ def test_flat_segment_arrays_match_per_object_segments():
     for o, (first, count) in zip(objs, obj_seg):
         ea, eb = F.skeleton_segments(o.points, o.cyclic)
         assert np.array_equal(a[first:first + count], ea) and np.array_equal(b[first:first + count], eb)
+
+
+def _random_segments(r, n_obj, spread, outliers=False):
+    """Flat segment arrays of n_obj skeletons: points, open and closed polylines, some degenerate."""
+    from skeleton_blobs.backend.prepare import skeleton_segment_arrays
+    from skeleton_blobs.backend.scene import BlobObject
+
+    objs = []
+    for i in range(n_obj):
+        k = int(r.choice([1, 1, 2, 3, 5]))
+        p = r.uniform(-spread, spread, 3) + np.cumsum(r.normal(scale=0.7, size=(k, 3)), axis=0)
+        if r.random() < 0.05:
+            p[:] = p[0]  # all points equal: zero-length segments
+        objs.append(BlobObject(name=str(i), points=p, cyclic=bool(r.random() < 0.3)))
+    a, b, obj_seg = skeleton_segment_arrays(objs)
+    rho = r.uniform(0.1, 0.8, n_obj)
+    if outliers:
+        rho[:3] = [6.0, 0.001, 3.0]  # one huge blob, one tiny one
+    return a, b, np.repeat(np.arange(n_obj), obj_seg[:, 1]), rho
+
+
+def _colliding(pairs, dist, rho):
+    hit = rho[pairs[:, 0]] + rho[pairs[:, 1]] - dist > 0
+    return pairs[hit], dist[hit]
+
+
+@pytest.mark.parametrize("seed,n_obj,spread,outliers", [(0, 60, 3.0, False), (1, 400, 8.0, True), (2, 2, 0.5, False),
+                                                        (3, 300, 1.0, False)])
+def test_device_pair_search_matches_numpy(renderer, seed, n_obj, spread, outliers):
+    """DeviceOps.pairs (a BVH on the Warp device) finds exactly collide_numpy's pairs and D."""
+    from skeleton_blobs.backend.prepare import collide_numpy
+
+    a, b, owner, rho = _random_segments(np.random.default_rng(seed), n_obj, spread, outliers)
+    want, want_d = _colliding(*collide_numpy(a, b, owner, rho), rho)
+    got, got_d = _colliding(*renderer.prepare_ops.pairs(a, b, owner, rho), rho)
+    assert len(want) > 0 or n_obj == 2
+    assert np.array_equal(got, want)
+    np.testing.assert_allclose(got_d, want_d, rtol=0, atol=1e-12)
+
+
+def test_device_pair_search_grows_its_output():
+    """More touching segment pairs than the first buffer holds: counted, then searched again larger."""
+    from skeleton_blobs.backend.prepare import collide_numpy
+    from skeleton_blobs.backend.prepare_kernels import DeviceOps
+
+    finder = DeviceOps("cpu")
+    r = np.random.default_rng(5)
+    n = 120  # all in one small ball: every pair collides, 7140 pairs > the 1024 first held
+    a = r.uniform(-0.5, 0.5, (n, 3))
+    owner, rho = np.arange(n), np.full(n, 1.0)
+    got, d = finder.pairs(a, a.copy(), owner, rho)
+    want, want_d = collide_numpy(a, a.copy(), owner, rho)
+    assert finder.last_hits == n * (n - 1) // 2 and finder.capacity >= finder.last_hits
+    assert np.array_equal(got, want) and np.allclose(d, want_d, rtol=0, atol=1e-12)
+
+
+def test_renderer_prepare_matches_reference_frame(renderer):
+    """The renderer's prepare (pair search and grid on its device) builds the numpy reference's frame."""
+    from skeleton_blobs.backend.bench import generate_scene
+
+    scene = generate_scene(160, 40, 64, 48, seed=3).validate()
+    ref, got = prepare(scene), renderer.prepare(scene)
+    assert len(ref.pairs) > 100
+    assert np.array_equal(got.pairs, ref.pairs)
+    np.testing.assert_allclose(got.pair_delta, ref.pair_delta, rtol=0, atol=1e-12)
+    assert np.array_equal(got.nbr_obj, ref.nbr_obj)
+    assert np.array_equal(got.cell_start, ref.cell_start) and np.array_equal(got.cell_items, ref.cell_items)
+    assert got.grid_cell == ref.grid_cell and np.array_equal(got.grid_dims, ref.grid_dims)
+
+
+@pytest.mark.parametrize("seed,n_obj,spread,outliers", [(0, 60, 3.0, False), (1, 400, 8.0, True), (2, 1, 0.5, False)])
+def test_device_grid_matches_numpy(renderer, seed, n_obj, spread, outliers):
+    """DeviceOps.grid builds grid_runs_numpy's cell runs, item for item, for boxes of any size."""
+    from skeleton_blobs.backend.prepare import _grid_for, grid_runs_numpy
+
+    a, b, owner, rho = _random_segments(np.random.default_rng(seed), n_obj, spread, outliers)
+    lo, hi = np.minimum(a, b) - rho[owner][:, None], np.maximum(a, b) + rho[owner][:, None]
+    for hint in (2.0 * np.median(rho), 0.05, 1e3):  # typical, many small cells (clamped), one cell
+        origin, cell, dims = _grid_for(lo, hi, hint)
+        want_start, want_items = grid_runs_numpy(lo, hi, owner, origin, cell, dims)
+        got_start, got_items = renderer.prepare_ops.grid(lo, hi, owner, origin, cell, dims)
+        assert np.array_equal(got_start, want_start) and np.array_equal(got_items, want_items)
+        assert got_items[:, 2].max() >= 1 and got_start[-1] == len(want_items)

@@ -17,18 +17,18 @@ pytestmark = [pytest.mark.cuda]
 @pytest.mark.parametrize("arch", [90, 86])  # Hopper (H100/H200) and Ampere
 def test_kernels_compile_for_cuda_without_a_gpu(arch, tmp_path):
     """Warp's NVRTC compiles the CUDA code ahead of time even where no GPU is present."""
-    from skeleton_blobs.backend import kernels, naive
+    from skeleton_blobs.backend import kernels, naive, prepare_kernels
     from skeleton_blobs.backend.renderer import warp
 
     wp = warp()
-    for module in (kernels, naive):
+    for module in (kernels, naive, prepare_kernels):
         try:
             out = wp.compile_aot_module(module, arch=arch, module_dir=str(tmp_path), use_ptx=False)
         except RuntimeError as exc:
             if "NVRTC" in str(exc) or "CUDA" in str(exc):
                 pytest.skip(f"no CUDA compiler in this Warp build: {exc}")
             raise
-        assert out and all(p.exists() and p.stat().st_size > 10_000 for p in out)
+        assert out and all(p.exists() and p.stat().st_size > 5_000 for p in out)
         if module is kernels:  # tools/cuda_resources.py reads the cubin's resource records
             spec = importlib.util.spec_from_file_location("cuda_resources", REPO / "tools" / "cuda_resources.py")
             tool = importlib.util.module_from_spec(spec)
@@ -59,3 +59,18 @@ def test_cpu_and_cuda_agree(renderer, gpu, model, seed):
     both = (a.object_id > 0) & (b.object_id > 0)
     assert np.median(np.abs(a.rgba[both] - b.rgba[both])) < 1e-3  # the same shading where both hit
     assert b.device.startswith("cuda")
+
+
+@needs_gpu
+@pytest.mark.parametrize("n", [200, 3000])
+def test_cuda_prepare_agrees_with_numpy(gpu, n):
+    """The pair search and grid build on CUDA (atomics, LBVH, radix sort) give numpy's frame."""
+    from skeleton_blobs.backend.bench import generate_scene
+    from skeleton_blobs.backend.prepare import prepare
+
+    scene = generate_scene(n - n // 5, n // 5, 64, 48, seed=n).validate()
+    ref, got = prepare(scene), gpu.prepare(scene)
+    assert len(ref.pairs) > n // 2
+    assert np.array_equal(got.pairs, ref.pairs)
+    np.testing.assert_allclose(got.pair_delta, ref.pair_delta, rtol=0, atol=1e-12)
+    assert np.array_equal(got.cell_start, ref.cell_start) and np.array_equal(got.cell_items, ref.cell_items)

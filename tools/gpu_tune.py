@@ -23,7 +23,6 @@ import time
 from skeleton_blobs.backend import kernels
 from skeleton_blobs.backend.bench import generate_scene
 from skeleton_blobs.backend.camera import camera_matrices
-from skeleton_blobs.backend.prepare import prepare
 from skeleton_blobs.backend.renderer import Renderer
 
 CASES = [("512x512 50p", 50, 0, 512, 512), ("1080p 60", 50, 10, 1920, 1080),
@@ -90,7 +89,7 @@ def main(argv=None):
     print(f"# gpu_tune on {wp.get_device(r.device).name}, Warp {wp.__version__}; ms per frame, kernel alone", flush=True)
     for name, p, lines, w, h in CASES:
         scene = generate_scene(p, lines, w, h, seed=p * 131 + lines)
-        sd = r.upload(prepare(scene))
+        sd = r.upload(r.prepare(scene))
         cd = r.camera_data(camera_matrices(scene.camera, w, h), w, h)
         row = {"case": name}
         r.render_kernel = builds["none"]

@@ -1,0 +1,252 @@
+"""Warp kernels of the per-frame preparation: `prepare`'s two big steps on the renderer's device.
+
+`prepare(scene, ops)` takes its pair search and grid build from `ops`; `prepare.NumpyOps` is the
+numpy reference, `DeviceOps` runs both here, on the Warp CPU device (native code instead of
+numpy's passes over temporary arrays) or on CUDA. Both give the same `Frame`
+(tests/test_collision.py checks pairs, distances and grid against the numpy reference).
+
+Pair search (SPEC 3):
+1. every segment's box, grown by its object's rho, goes into a `wp.Bvh`;
+2. one thread per segment queries the tree with its own box and, for each later segment of
+   another object whose box overlaps, computes the exact segment-segment distance in float64;
+3. distances below rho_i + rho_j are appended, and the host keeps, per object pair, the
+   smallest (SPEC 3: D is the minimum over segment pairs).
+Segment pairs whose grown boxes miss are farther apart than rho_i + rho_j, so they can neither
+collide nor be the minimum of a colliding pair: the pairs and their D are those of the full
+search over every segment pair.
+
+Grid build: every segment box writes (cell, segment) for each cell it overlaps, a stable radix
+sort orders the entries by cell (segments stay in order within a cell), and runs of
+consecutive segments of one object become the cell's items.
+"""
+
+import numpy as np
+import warp as wp
+
+wp.set_module_options({"enable_backward": False})
+
+
+@wp.func
+def segment_distance(p1: wp.vec3d, q1: wp.vec3d, p2: wp.vec3d, q2: wp.vec3d) -> wp.float64:
+    """|c1 - c2| for the closest points of segments p1q1 and p2q2, as fields.closest_points_segments."""
+    d1 = q1 - p1
+    d2 = q2 - p2
+    r = p1 - p2
+    a = wp.dot(d1, d1)
+    e = wp.dot(d2, d2)
+    f = wp.dot(d2, r)
+    c = wp.dot(d1, r)
+    b = wp.dot(d1, d2)
+    eps = wp.float64(1.0e-18)
+    zero = wp.float64(0.0)
+    one = wp.float64(1.0)
+    s = zero
+    t = zero
+    if a <= eps:
+        if e > eps:
+            t = wp.clamp(f / e, zero, one)
+    elif e <= eps:
+        s = wp.clamp(-c / a, zero, one)
+    else:
+        denom = a * e - b * b
+        if denom > wp.float64(1.0e-12) * a * e:
+            s = wp.clamp((b * f - c * e) / denom, zero, one)
+        t = (b * s + f) / e
+        if t < zero:
+            s = wp.clamp(-c / a, zero, one)
+            t = zero
+        elif t > one:
+            s = wp.clamp((b - c) / a, zero, one)
+            t = one
+    return wp.length((p1 + d1 * s) - (p2 + d2 * t))
+
+
+@wp.kernel
+def segment_pairs_kernel(bvh: wp.uint64, lo: wp.array(dtype=wp.vec3), hi: wp.array(dtype=wp.vec3),
+                         seg_a: wp.array(dtype=wp.vec3d), seg_b: wp.array(dtype=wp.vec3d),
+                         owner: wp.array(dtype=wp.int32), rho: wp.array(dtype=wp.float64),
+                         count: wp.array(dtype=wp.int32), out_seg: wp.array(dtype=wp.vec2i),
+                         out_dist: wp.array(dtype=wp.float64)):
+    i = wp.tid()
+    oi = owner[i]
+    query = wp.bvh_query_aabb(bvh, lo[i], hi[i])
+    j = int(0)
+    while wp.bvh_query_next(query, j):
+        if j > i:
+            oj = owner[j]
+            if oj != oi:
+                d = segment_distance(seg_a[i], seg_b[i], seg_a[j], seg_b[j])
+                if d < rho[oi] + rho[oj]:
+                    k = wp.atomic_add(count, 0, 1)
+                    if k < out_dist.shape[0]:  # on overflow: counted, and the host retries larger
+                        out_seg[k] = wp.vec2i(i, j)
+                        out_dist[k] = d
+
+
+@wp.kernel
+def grid_span_kernel(lo: wp.array(dtype=wp.vec3d), hi: wp.array(dtype=wp.vec3d), origin: wp.vec3d,
+                     cell: wp.float64, dims: wp.vec3i, i0: wp.array(dtype=wp.vec3i),
+                     span: wp.array(dtype=wp.vec3i), count: wp.array(dtype=wp.int32)):
+    """The cells a box overlaps, as prepare._bin_boxes: clip(floor((lo - origin) / cell))."""
+    s = wp.tid()
+    a = wp.vec3i()
+    n = wp.vec3i()
+    for k in range(3):
+        top = dims[k] - 1
+        c0 = wp.clamp(int(wp.floor((lo[s][k] - origin[k]) / cell)), 0, top)
+        c1 = wp.clamp(int(wp.floor((hi[s][k] - origin[k]) / cell)), 0, top)
+        a[k] = c0
+        n[k] = c1 - c0 + 1
+    i0[s] = a
+    span[s] = n
+    count[s] = n[0] * n[1] * n[2]
+
+
+@wp.kernel
+def grid_fill_kernel(i0: wp.array(dtype=wp.vec3i), span: wp.array(dtype=wp.vec3i), offset: wp.array(dtype=wp.int32),
+                     dims: wp.vec3i, keys: wp.array(dtype=wp.int32), vals: wp.array(dtype=wp.int32)):
+    s = wp.tid()
+    a = i0[s]
+    n = span[s]
+    k = offset[s]
+    for z in range(n[2]):
+        for y in range(n[1]):
+            for x in range(n[0]):
+                keys[k] = (a[0] + x) + dims[0] * ((a[1] + y) + dims[1] * (a[2] + z))
+                vals[k] = s
+                k += 1
+
+
+@wp.kernel
+def run_start_kernel(keys: wp.array(dtype=wp.int32), vals: wp.array(dtype=wp.int32), owner: wp.array(dtype=wp.int32),
+                     new_run: wp.array(dtype=wp.int32)):
+    """1 where a run starts: a new cell, a new object, or a gap in the segments."""
+    e = wp.tid()
+    flag = int(1)
+    if e > 0:
+        if keys[e] == keys[e - 1] and owner[vals[e]] == owner[vals[e - 1]] and vals[e] == vals[e - 1] + 1:
+            flag = 0
+    new_run[e] = flag
+
+
+@wp.kernel
+def run_write_kernel(keys: wp.array(dtype=wp.int32), vals: wp.array(dtype=wp.int32), owner: wp.array(dtype=wp.int32),
+                     new_run: wp.array(dtype=wp.int32), run_id: wp.array(dtype=wp.int32), total: int,
+                     items: wp.array(dtype=wp.vec3i), run_cell: wp.array(dtype=wp.int32)):
+    """Each run's first entry writes (object, first segment, length) and the run's cell."""
+    e = wp.tid()
+    if new_run[e] == 1:
+        end = e + 1
+        while end < total and new_run[end] == 0:
+            end += 1
+        r = run_id[e] - 1
+        items[r] = wp.vec3i(owner[vals[e]], vals[e], end - e)
+        run_cell[r] = keys[e]
+
+
+@wp.kernel
+def cell_start_kernel(run_cell: wp.array(dtype=wp.int32), n_runs: int, cell_start: wp.array(dtype=wp.int32)):
+    """cell_start[c]: the first run of a cell >= c (numpy's searchsorted, side left)."""
+    c = wp.tid()
+    lo = int(0)
+    hi = n_runs
+    while lo < hi:
+        mid = (lo + hi) // 2
+        if run_cell[mid] < c:
+            lo = mid + 1
+        else:
+            hi = mid
+    cell_start[c] = lo
+
+
+class DeviceOps:
+    """`prepare`'s pair search and grid build on one Warp device (`prepare.NumpyOps` in numpy)."""
+
+    def __init__(self, device):
+        self.device = device
+        self.capacity = 0  # segment pairs the pair search's output holds; grows when exceeded
+        self.last_hits = 0  # segment pairs found by the last pair search (tests, tools)
+
+    def pairs(self, seg_a, seg_b, seg_owner, rho):
+        """Object pairs (i < j, sorted) with D < rho_i + rho_j among them, and D of each.
+
+        seg_a, seg_b: (S, 3) float64 segment ends; seg_owner: (S,) object of each segment;
+        rho: (N,) float64 radius of each object. May return extra pairs with D >= rho_i + rho_j.
+        """
+        n_seg = len(seg_a)
+        if n_seg < 2:
+            return np.zeros((0, 2), np.int64), np.zeros(0)
+        dev = self.device
+        grow = rho[seg_owner][:, None]
+        lo = np.minimum(seg_a, seg_b) - grow
+        hi = np.maximum(seg_a, seg_b) + grow
+        # float32 boxes for the tree, rounded outwards by far more than float32's spacing
+        pad = 1e-6 * max(float(np.abs(lo).max()), float(np.abs(hi).max())) + 1e-30
+        lo_w = wp.array((lo - pad).astype(np.float32), dtype=wp.vec3, device=dev)
+        hi_w = wp.array((hi + pad).astype(np.float32), dtype=wp.vec3, device=dev)
+        bvh = wp.Bvh(lo_w, hi_w)
+        inputs = [bvh.id, lo_w, hi_w, wp.array(seg_a, dtype=wp.vec3d, device=dev),
+                  wp.array(seg_b, dtype=wp.vec3d, device=dev),
+                  wp.array(seg_owner.astype(np.int32), dtype=wp.int32, device=dev),
+                  wp.array(rho, dtype=wp.float64, device=dev)]
+        self.capacity = max(self.capacity, 4 * n_seg, 1024)
+        while True:
+            count = wp.zeros(1, dtype=wp.int32, device=dev)
+            out_seg = wp.empty(self.capacity, dtype=wp.vec2i, device=dev)
+            out_dist = wp.empty(self.capacity, dtype=wp.float64, device=dev)
+            wp.launch(segment_pairs_kernel, dim=n_seg, inputs=[*inputs, count, out_seg, out_dist], device=dev)
+            hits = int(count.numpy()[0])
+            if hits <= self.capacity:
+                break
+            self.capacity = 2 * hits
+        self.last_hits = hits
+        if hits == 0:
+            return np.zeros((0, 2), np.int64), np.zeros(0)
+        seg = out_seg.numpy()[:hits]
+        dist = out_dist.numpy()[:hits]
+        return _min_per_pair(seg_owner[seg[:, 0]], seg_owner[seg[:, 1]], dist, len(rho))
+
+    def grid(self, lo, hi, seg_owner, origin, cell, dims):
+        """cell_start (C + 1,) int32 and items (K, 3) int32 exactly as `prepare.grid_runs_numpy`."""
+        dev = self.device
+        n_seg = len(lo)
+        n_cells = int(np.prod(dims))
+        dims_v = wp.vec3i(*(int(d) for d in dims))
+        origin_v = wp.vec3d(*(float(o) for o in origin))
+        owner = wp.array(np.asarray(seg_owner, np.int32), dtype=wp.int32, device=dev)
+        i0 = wp.empty(n_seg, dtype=wp.vec3i, device=dev)
+        span = wp.empty(n_seg, dtype=wp.vec3i, device=dev)
+        count = wp.empty(n_seg, dtype=wp.int32, device=dev)
+        wp.launch(grid_span_kernel, dim=n_seg, device=dev,
+                  inputs=[wp.array(lo, dtype=wp.vec3d, device=dev), wp.array(hi, dtype=wp.vec3d, device=dev),
+                          origin_v, wp.float64(cell), dims_v, i0, span, count])
+        offset = wp.empty(n_seg, dtype=wp.int32, device=dev)
+        wp.utils.array_scan(count, offset, inclusive=False)
+        last = np.concatenate([offset[n_seg - 1:].numpy(), count[n_seg - 1:].numpy()])
+        total = int(last.sum())  # entries: at most prepare.MAX_GRID_ENTRIES (see _grid_for)
+        keys = wp.empty(2 * total, dtype=wp.int32, device=dev)  # radix sort's room: twice the count
+        vals = wp.empty(2 * total, dtype=wp.int32, device=dev)
+        wp.launch(grid_fill_kernel, dim=n_seg, inputs=[i0, span, offset, dims_v, keys, vals], device=dev)
+        wp.utils.radix_sort_pairs(keys, vals, total, end_bit=max(1, int(n_cells - 1).bit_length()))
+        new_run = wp.empty(total, dtype=wp.int32, device=dev)
+        wp.launch(run_start_kernel, dim=total, inputs=[keys, vals, owner, new_run], device=dev)
+        run_id = wp.empty(total, dtype=wp.int32, device=dev)
+        wp.utils.array_scan(new_run, run_id, inclusive=True)
+        n_runs = int(run_id[total - 1:].numpy()[0])
+        items = wp.empty(n_runs, dtype=wp.vec3i, device=dev)
+        run_cell = wp.empty(n_runs, dtype=wp.int32, device=dev)
+        wp.launch(run_write_kernel, dim=total, inputs=[keys, vals, owner, new_run, run_id, total, items, run_cell],
+                  device=dev)
+        cell_start = wp.empty(n_cells + 1, dtype=wp.int32, device=dev)
+        wp.launch(cell_start_kernel, dim=n_cells + 1, inputs=[run_cell, n_runs, cell_start], device=dev)
+        return cell_start.numpy(), items.numpy()
+
+
+def _min_per_pair(a, b, dist, n):
+    """Unique object pairs (min, max), sorted, and the smallest distance of each."""
+    key = np.minimum(a, b).astype(np.int64) * n + np.maximum(a, b)
+    order = np.argsort(key, kind="stable")
+    key, dist = key[order], dist[order]
+    first = np.flatnonzero(np.r_[True, key[1:] != key[:-1]])
+    key = key[first]
+    return np.stack([key // n, key % n], axis=1), np.minimum.reduceat(dist, first)
