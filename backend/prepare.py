@@ -15,6 +15,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from itertools import chain
 from operator import itemgetter
 
 import numpy as np
@@ -56,6 +57,16 @@ class Frame:
     @property
     def num_objects(self) -> int:
         return len(self.obj_seg)
+
+
+def rows(tuples, width: int, n: int) -> np.ndarray:
+    """(n, width) float64 from n tuples of `width` numbers (np.fromiter: twice np.array's speed)."""
+    return np.fromiter(chain.from_iterable(tuples), np.float64, n * width).reshape(n, width)
+
+
+def param_columns(params) -> np.ndarray:
+    """(N, 4) k, r0, support radius, rho of resolved object parameters (Scene.resolved_params)."""
+    return rows(map(itemgetter("k", "r0", "support", "rho"), params), 4, len(params))
 
 
 def _bin_boxes(lo, hi, origin, cell, dims):
@@ -224,8 +235,7 @@ def prepare(scene: Scene, ops=NumpyOps) -> Frame:
     counts = obj_seg[:, 1]
     seg_owner = np.repeat(np.arange(n), counts)
 
-    k, r0, support, rho = np.array(list(map(itemgetter("k", "r0", "support", "rho"), params)),
-                                   np.float64).reshape(n, 4).T
+    k, r0, support, rho = param_columns(params).T
 
     # --- collision detection (SPEC 3) ---
     seg_lo, seg_hi = np.minimum(seg_a, seg_b), np.maximum(seg_a, seg_b)
@@ -285,7 +295,7 @@ def prepare(scene: Scene, ops=NumpyOps) -> Frame:
         seg_a=seg_a.astype(f32), seg_b=seg_b.astype(f32), obj_seg=obj_seg.astype(np.int32),
         obj_par=np.stack([k, r0, support, rho], axis=1).astype(f32) if n else np.zeros((0, 4), f32),
         obj_bound=bound.astype(f32),
-        obj_color=np.array([o.color for o in scene.objects], f32).reshape(-1, 3),
+        obj_color=rows((o.color for o in scene.objects), 3, n).astype(f32),
         obj_nbr=obj_nbr.astype(np.int32), nbr_obj=oth.astype(np.int32),
         nbr_par=np.stack([par_a, par_b], axis=1).astype(f32) if len(own) else np.zeros((0, 2), f32),
         pairs=pairs.astype(np.int32), pair_delta=np.stack([di, dj], axis=1) if len(pairs) else np.zeros((0, 2)),

@@ -10,7 +10,6 @@ launch -> read-back. On the CPU the image is split into row bands launched from 
 
 from __future__ import annotations
 
-import itertools
 import os
 import sys
 import threading
@@ -21,7 +20,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .camera import CameraMatrices, camera_matrices
-from .prepare import Frame, prepare
+from .prepare import Frame, param_columns, prepare, rows
 from .scene import Scene, SceneError
 
 _init_lock = threading.Lock()
@@ -136,7 +135,8 @@ def _padded(a: np.ndarray, dtype, width: int | None = None) -> np.ndarray:
 
 
 def scene_fingerprint(scene: Scene) -> bytes:
-    """A digest of everything prepare() reads (not the camera nor the image settings)."""
+    """A digest of everything prepare() reads (not the camera nor the image settings), of a
+    validated scene: its points are (k, 3) float64 arrays and its object parameters resolved."""
     import hashlib
 
     h = hashlib.blake2b(digest_size=20)
@@ -145,12 +145,10 @@ def scene_fingerprint(scene: Scene) -> bytes:
                    scene.render.tol, len(scene.objects))).encode())
     objs = scene.objects
     if objs:
-        h.update(np.ascontiguousarray(np.concatenate([np.asarray(o.points, np.float64).reshape(-1, 3)
-                                                      for o in objs])).tobytes())
-        meta = np.fromiter(itertools.chain.from_iterable((len(o.points), bool(o.cyclic), *o.color[:3]) for o in objs),
-                           np.float64)
-        h.update(meta.tobytes())
-        h.update(repr([o.params for o in objs]).encode())  # dicts keep their insertion order
+        h.update(np.concatenate([o.points for o in objs]).tobytes())
+        h.update(rows(((len(o.points), o.cyclic, *o.color) for o in objs), 5, len(objs)).tobytes())
+        # prepare() reads the object parameters only as resolved by validate()
+        h.update(param_columns(scene.resolved_params()).tobytes())
     return h.digest()
 
 
