@@ -20,7 +20,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .camera import CameraMatrices, camera_matrices
-from .prepare import Frame, param_columns, prepare, rows
+from .prepare import Frame, NumpyOps, param_columns, prepare, rows
 from .scene import Scene, SceneError
 
 _init_lock = threading.Lock()
@@ -345,9 +345,15 @@ class Renderer:
         result.timings = {"prepare_ms": (t1 - t0) * 1e3, "render_ms": (t2 - t1) * 1e3}
         return result
 
+    # below this many skeletons numpy's pair search and grid build are quicker than the ten or so
+    # launches of DeviceOps (Warp CPU device, 2 cores: 10 skeletons 0.75 vs 1.06 ms, 250: 2.5 vs 2.0)
+    DEVICE_PREPARE_MIN_OBJECTS = 128
+
     def prepare(self, scene: Scene) -> Frame:
-        """prepare() of a validated scene, its pair search and grid build on this renderer's device."""
-        return prepare(scene, self.prepare_ops)
+        """prepare() of a validated scene; from DEVICE_PREPARE_MIN_OBJECTS skeletons on, its pair
+        search and grid build run on this renderer's device (the same frame either way)."""
+        big = len(scene.objects) >= self.DEVICE_PREPARE_MIN_OBJECTS
+        return prepare(scene, self.prepare_ops if big else NumpyOps)
 
     def _prepared(self, scene: Scene):
         """The uploaded frame of `scene`, reused when only the camera or the image changed.
