@@ -41,6 +41,9 @@ class SceneData:
     cell: float
     grid_dims: wp.vec3i
     grid_hi: wp.vec3
+    far_cell: int  # the last "cell": the far list, for every point outside the grid
+    scene_lo: wp.vec3  # the box of every bound, far list included
+    scene_hi: wp.vec3
     cell_start: wp.array(dtype=int)
     cell_items: wp.array(dtype=wp.vec3i)  # object, first segment, segment count (a run near the cell)
 
@@ -268,9 +271,10 @@ def cell_coords(sd: SceneData, p: wp.vec3):
 
 @wp.func
 def cell_id(sd: SceneData, c: wp.vec3i):
+    """The cell at grid coordinates c; outside the grid, the far list (often empty)."""
     dims = sd.grid_dims
     if c[0] < 0 or c[1] < 0 or c[2] < 0 or c[0] >= dims[0] or c[1] >= dims[1] or c[2] >= dims[2]:
-        return -1
+        return sd.far_cell
     return c[0] + dims[0] * (c[1] + dims[1] * c[2])
 
 
@@ -383,10 +387,7 @@ def bound_entry(sd: SceneData, cell: int, p: wp.vec3, d: wp.vec3, t: float, t_ex
 @wp.func
 def eval_scene(sd: SceneData, p: wp.vec3):
     """G(p) and its owner anywhere in space."""
-    cell = cell_id(sd, cell_coords(sd, p))
-    if cell < 0:
-        return float(NO_HIT), int(-1)
-    return eval_cell(sd, cell, p, 0)
+    return eval_cell(sd, cell_id(sd, cell_coords(sd, p)), p, 0)
 
 
 @wp.func
@@ -408,7 +409,13 @@ def ray_box(o: wp.vec3, d: wp.vec3, lo: wp.vec3, hi: wp.vec3):
 
 
 @wp.func
-def cell_exit(sd: SceneData, c: wp.vec3i, o: wp.vec3, d: wp.vec3):
+def cell_exit(sd: SceneData, cell: int, c: wp.vec3i, o: wp.vec3, d: wp.vec3, t: float, grid_in: float):
+    """Where the ray (o + t' d, now at t) leaves `cell`; for the far list, where it enters the
+    grid (grid_in, or 1e30 if it does not) if it has not yet."""
+    if cell == sd.far_cell:
+        if grid_in > t:
+            return grid_in
+        return float(1.0e30)
     lo = sd.grid_origin + wp.vec3(float(c[0]), float(c[1]), float(c[2])) * sd.cell
     t = float(1.0e30)
     for a in range(3):
@@ -472,11 +479,14 @@ def trace(sd: SceneData, o: wp.vec3, d: wp.vec3, t_start: float, t_end: float):
     lattice t_k = t_start + k dt, then bisecting the first outside->inside bracket to tol. While
     bisecting inside one cell, runs whose bounds miss the bracket are skipped.
     """
-    tb0, tb1 = ray_box(o, d, sd.grid_origin, sd.grid_hi)
+    tb0, tb1 = ray_box(o, d, sd.scene_lo, sd.scene_hi)
     ta = wp.max(t_start, tb0)
     tz = wp.min(t_end, tb1)
     if ta > tz or sd.cell_items.shape[0] == 0:
         return float(0.0), int(-1)
+    grid_in, grid_out = ray_box(o, d, sd.grid_origin, sd.grid_hi)  # the far list ends where the grid starts
+    if grid_in > grid_out:
+        grid_in = float(1.0e30)
     dt = sd.dt
     k = wp.max(lattice_index(wp.ceil((ta - t_start) / dt)), 0)
     k_end = lattice_index(wp.floor((tz - t_start) / dt))
@@ -500,23 +510,20 @@ def trace(sd: SceneData, o: wp.vec3, d: wp.vec3, t_start: float, t_end: float):
         p = o + d * t
         c = cell_coords(sd, p)
         cell = cell_id(sd, c)
-        g = float(NO_HIT)
-        owner = int(-1)
-        if cell >= 0:
-            if bisecting == 0:
-                if sd.cell_start[cell] == sd.cell_start[cell + 1]:  # empty: on to the cell's exit
-                    k = next_lattice(t_start, dt, cell_exit(sd, c, o, d), k)
+        if bisecting == 0:
+            if sd.cell_start[cell] == sd.cell_start[cell + 1]:  # empty: on to the cell's exit
+                k = next_lattice(t_start, dt, cell_exit(sd, cell, c, o, d, t, grid_in), k)
+                continue
+            if cell != last_cell:  # a new cell: straight to where the ray first enters a bound
+                last_cell = cell
+                t_in = bound_entry(sd, cell, p, d, t, cell_exit(sd, cell, c, o, d, t, grid_in))
+                if t_in > t:
+                    k = next_lattice(t_start, dt, t_in, k)
                     continue
-                if cell != last_cell:  # a new cell: straight to where the ray first enters a bound
-                    last_cell = cell
-                    t_in = bound_entry(sd, cell, p, d, t, cell_exit(sd, c, o, d))
-                    if t_in > t:
-                        k = next_lattice(t_start, dt, t_in, k)
-                        continue
-            cell_skip = int(0)
-            if cell == bracket_cell:
-                cell_skip = skip
-            g, owner = eval_cell(sd, cell, p, cell_skip)
+        cell_skip = int(0)
+        if cell == bracket_cell:
+            cell_skip = skip
+        g, owner = eval_cell(sd, cell, p, cell_skip)
         if bisecting == 0:
             if g > 0.0:
                 if k == 0:
@@ -528,10 +535,8 @@ def trace(sd: SceneData, o: wp.vec3, d: wp.vec3, t_start: float, t_end: float):
                 if cell_id(sd, cell_coords(sd, p - d * dt)) == cell:
                     bracket_cell = cell
                     skip = runs_missing(sd, cell, o, d, lo, hi)
-            elif cell < 0:
-                k += 1
             elif g == NO_HIT:  # outside every bound here: on to where the ray enters one, or the next cell
-                k = next_lattice(t_start, dt, bound_entry(sd, cell, p, d, t, cell_exit(sd, c, o, d)), k)
+                k = next_lattice(t_start, dt, bound_entry(sd, cell, p, d, t, cell_exit(sd, cell, c, o, d, t, grid_in)), k)
             else:
                 k += 1
         else:

@@ -9,7 +9,8 @@
 - the bound radius rho_i+ = f_i^-1(iso - B_i) of every object (SPEC 6);
 - an acceleration grid: for each cell, the objects whose rho+ capsules overlap it. Every
   point outside all listed objects' bounds is provably outside the scene, which lets the
-  marcher skip lattice samples without changing the first hit.
+  marcher skip lattice samples without changing the first hit. Blobs far away from the rest
+  go to a far list, the grid's last "cell", which stands for all space outside the grid.
 """
 
 from __future__ import annotations
@@ -26,6 +27,7 @@ from .scene import Scene
 MODEL_IDS = {"dual_layer": 0, "single_layer": 1, "single_layer_scaled": 2}
 MAX_GRID_CELLS = 1 << 21
 MAX_GRID_ENTRIES = 1 << 24
+FAR_GAP_CELLS = 64  # an empty stretch this many cells wide splits a far-off group from the grid
 
 
 @dataclass
@@ -49,9 +51,9 @@ class Frame:
     grid_origin: np.ndarray  # (3,)
     grid_cell: float
     grid_dims: np.ndarray  # (3,) int32
-    cell_start: np.ndarray  # (C + 1,) int32
+    cell_start: np.ndarray  # (C + 2,) int32: C grid cells, then the far list (see _core_box)
     cell_items: np.ndarray  # (K, 3) int32: object, first segment, segment count
-    bounds_lo: np.ndarray
+    bounds_lo: np.ndarray  # (3,) the box of every bound rho+, far list included
     bounds_hi: np.ndarray
 
     @property
@@ -83,6 +85,54 @@ def _bin_boxes(lo, hi, origin, cell, dims):
     iy = i0[box, 1] + (local // sx) % sy
     iz = i0[box, 2] + local // (sx * sy)
     return ix + dims[0] * (iy + dims[1] * iz), box
+
+
+def _fits(extent, cell):
+    """A grid of cells `cell` wide over `extent` stays within _grid_for's limits."""
+    dims = np.ceil(np.maximum(extent, 1e-6) / cell)
+    return dims.max() <= 1024 and dims.prod() <= MAX_GRID_CELLS
+
+
+def _core_box(lo, hi, cell_hint):
+    """The box the acceleration grid covers (lo, hi (3,)), and the mask of the boxes that stick
+    out of it: those go to the far list, which the marcher searches outside the grid.
+
+    Normally the box of all boxes, with an empty far list. When cells `cell_hint` wide cannot
+    span it (a blob parked far away would make every cell huge, and every sample evaluate the
+    whole scene), the grid covers the largest group of box centres along each axis instead,
+    cut at empty stretches wider than FAR_GAP_CELLS cells, unless that leaves more than
+    max(16, S / 16) boxes outside: then the grid covers everything, with coarser cells.
+    """
+    glo, ghi = lo.min(axis=0), hi.max(axis=0)
+    none_out = np.zeros(len(lo), bool)
+    if _fits(ghi - glo, cell_hint):
+        return glo, ghi, none_out
+    centre = 0.5 * (lo + hi)
+    keep = np.ones(len(lo), bool)
+    for a in range(3):
+        order = np.argsort(centre[:, a], kind="stable")
+        cuts = np.flatnonzero(np.diff(centre[order, a]) > FAR_GAP_CELLS * cell_hint) + 1
+        if len(cuts):
+            edges = np.r_[0, cuts, len(lo)]
+            big = int(np.argmax(np.diff(edges)))
+            group = np.zeros(len(lo), bool)
+            group[order[edges[big]:edges[big + 1]]] = True
+            keep &= group
+    if keep.all() or (~keep).sum() > max(16, len(lo) // 16):
+        return glo, ghi, none_out
+    core_lo, core_hi = lo[keep].min(axis=0), hi[keep].max(axis=0)
+    return core_lo, core_hi, ~np.all((lo >= core_lo) & (hi <= core_hi), axis=1)
+
+
+def _far_runs(out, seg_owner):
+    """Items (object, first segment, count) of the segments flagged in `out`, in runs."""
+    far = np.flatnonzero(out)
+    if len(far) == 0:
+        return np.zeros((0, 3), np.int64)
+    own = seg_owner[far]
+    new = np.r_[True, (own[1:] != own[:-1]) | (far[1:] != far[:-1] + 1)]
+    starts = np.flatnonzero(new)
+    return np.stack([own[starts], far[starts], np.diff(np.r_[starts, len(far)])], axis=1)
 
 
 def _grid_for(lo, hi, cell_hint):
@@ -281,12 +331,17 @@ def prepare(scene: Scene, ops=NumpyOps) -> Frame:
         gb = bound[seg_owner][:, None]
         blo, bhi = seg_lo - gb, seg_hi + gb
         cell_hint = 2.0 * float(np.median(bound))
-        origin, cell, dims = _grid_for(blo, bhi, cell_hint)
-        cell_start, items = ops.grid(blo, bhi, seg_owner, origin, cell, dims)
+        core_lo, core_hi, out = _core_box(blo, bhi, cell_hint)
+        clo, chi = np.clip(blo, core_lo, core_hi), np.clip(bhi, core_lo, core_hi)
+        origin, cell, dims = _grid_for(clo, chi, cell_hint)
+        cell_start, items = ops.grid(clo, chi, seg_owner, origin, cell, dims)
+        far = _far_runs(out, seg_owner)  # the last "cell": boxes that stick out of the grid
+        cell_start = np.append(cell_start, cell_start[-1] + len(far)).astype(np.int32)
+        items = np.concatenate([items, far]) if len(far) else items
         lo_all, hi_all = blo.min(axis=0), bhi.max(axis=0)
     else:
         origin, cell, dims = np.zeros(3), 1.0, np.ones(3, np.int64)
-        items, cell_start = np.zeros((0, 3), np.int64), np.zeros(2, np.int32)
+        items, cell_start = np.zeros((0, 3), np.int64), np.zeros(3, np.int32)
         lo_all, hi_all = np.zeros(3), np.zeros(3)
 
     f32 = np.float32

@@ -198,7 +198,15 @@ class Renderer:
         sd.cell = frame.grid_cell
         sd.inv_cell = 1.0 / frame.grid_cell
         sd.grid_dims = wp.vec3i(*[int(v) for v in frame.grid_dims])
-        sd.grid_hi = wp.vec3(*(frame.grid_origin + frame.grid_dims * frame.grid_cell).tolist())
+        grid_hi = frame.grid_origin + frame.grid_dims * frame.grid_cell
+        sd.grid_hi = wp.vec3(*grid_hi.tolist())
+        sd.far_cell = int(np.prod(frame.grid_dims))
+        # rays are clipped to the grid, or with a far list to the box of all bounds, rounded outwards
+        pad = 1e-5 * float(np.abs(np.r_[frame.bounds_lo, frame.bounds_hi]).max()) + 1e-3 * frame.grid_cell
+        has_far = frame.cell_start[-1] > frame.cell_start[-2]
+        sd.scene_lo = wp.vec3(*(np.minimum(frame.grid_origin, frame.bounds_lo - pad) if has_far
+                                else frame.grid_origin).tolist())
+        sd.scene_hi = wp.vec3(*(np.maximum(grid_hi, frame.bounds_hi + pad) if has_far else grid_hi).tolist())
         sd.cell_start = wp.array(frame.cell_start.astype(np.int32), dtype=int, device=dev)
         # an empty item list marks an empty scene for the kernel
         sd.cell_items = wp.array(np.ascontiguousarray(frame.cell_items, np.int32).reshape(-1, 3), dtype=wp.vec3i,

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from skeleton_blobs.backend import fields as F
-from skeleton_blobs.backend.camera import camera_matrices
+from skeleton_blobs.backend.camera import camera_matrices, look_at
 from skeleton_blobs.backend.prepare import prepare
 from skeleton_blobs.backend.scene import Camera
 from conftest import make_scene, ortho_camera, persp_camera
@@ -222,6 +222,53 @@ def test_small_blob_far_from_the_origin_finishes_and_matches_naive(renderer):
     hit = res.object_id > 0
     assert 0.05 < hit.mean() < 0.9
     assert np.allclose(res.depth[hit].min(), far - 0.1, atol=2e-3)
+    assert agreement(res, naive_render(renderer, scene)) == (1.0, 1.0, 0.0)
+
+
+def _cluster(n=60, seed=4, far=()):
+    """n blobs touching in a small box, plus one blob of the same size at each point of `far`."""
+    r = np.random.default_rng(seed)
+    blobs = [(r.uniform(-2.5, 2.5, 3), 0.5) for _ in range(n)]
+    return blobs + [(np.asarray(p, float), 0.5) for p in far]
+
+
+def test_a_blob_parked_far_away_does_not_coarsen_the_grid(renderer):
+    """One blob 1e5 units off used to stretch the grid over it (cells of ~100 units, the whole
+    cluster in one cell, every sample evaluating everything). It now goes to the far list and
+    the cluster keeps its fine grid and its picture."""
+    cam = persp_camera(eye=(0, -12, 2), lens=35)
+    near = renderer.prepare(make_scene(blobs=_cluster(), camera=cam, width=48, height=32))
+    scene = make_scene(blobs=_cluster(far=[(1e5, 0, 0)]), camera=cam, width=48, height=32)
+    frame = renderer.prepare(scene)
+    assert frame.grid_cell == pytest.approx(near.grid_cell, rel=0.01)  # cells of 2 median bounds, as before
+    assert np.abs(frame.grid_dims - near.grid_dims).max() <= 1
+    far_items = frame.cell_items[frame.cell_start[-2]:frame.cell_start[-1]]
+    assert far_items[:, 0].tolist() == [60]
+    a = renderer.render(make_scene(blobs=_cluster(), camera=cam, width=48, height=32))
+    b = renderer.render(scene)
+    assert np.array_equal(a.object_id, b.object_id) and np.array_equal(a.depth, b.depth)
+
+
+@pytest.mark.parametrize("camera", ["outside", "among_far_blobs"])
+def test_far_blobs_in_view_match_the_naive_picture(renderer, camera):
+    """Blobs in the far list are drawn exactly as the naive reference draws them, whether a ray
+    meets them before the grid, after it, or starts among them."""
+    from skeleton_blobs.backend.bench import agreement, naive_render
+
+    far = [(2000, 0, 0), (2000, 0, 0.8), (-1500, 5, 0)]  # too far for one grid of fine cells
+    if camera == "outside":  # looking along +x: the blob at -1500 first, then the cluster, then 2000
+        cam = Camera(type="ORTHO", matrix_world=look_at((-1520, 0, 0), (0, 0, 0), (0, 0, 1)), ortho_scale=14.0,
+                     clip_start=0.1, clip_end=4000.0)
+    else:  # from just beside the blobs at 2000, looking back at the cluster
+        cam = Camera(type="PERSP", matrix_world=look_at((2005, -3, 0.4), (0, 0, 0), (0, 0, 1)), lens=30.0,
+                     clip_start=0.1, clip_end=4000.0)
+    scene = make_scene(blobs=_cluster(n=20, far=far), camera=cam, width=24, height=16)
+    scene.render.step = 0.25  # the naive reference marches all 4000 units of every ray
+    frame = renderer.prepare(scene)
+    assert frame.cell_start[-1] - frame.cell_start[-2] == 3 and frame.grid_dims.max() < 64
+    res = renderer.render(scene)
+    seen = set(np.unique(res.object_id).tolist())
+    assert {21, 22, 23} & seen if camera == "outside" else {21, 22} & seen
     assert agreement(res, naive_render(renderer, scene)) == (1.0, 1.0, 0.0)
 
 
