@@ -1,11 +1,13 @@
 """Tuning runs for the CUDA render kernel: block size and register cap, and the launch overhead.
 
-    python tools/gpu_tune.py [--device cuda] [--blocks 64,128,256] [--caps none,168,128] [--json F]
+    python tools/gpu_tune.py [--device cuda] [--blocks 64,128,256] [--caps none,168,128] [--grid] [--json F]
 
 For each of the issue's target cases (512x512 with 50 points; 1920x1080 with 60, 1 000 and
 10 000 skeletons), the median kernel time over 15 launches by CUDA events (wall clock on the
 CPU device), for every block size with the kernel as built, and for every register cap at the
-Renderer's block size. A cap builds the same kernel function with `cuda_max_registers` in a
+Renderer's block size (with --grid: for every pair of the two). Then the read-back at 1920x1080,
+split into its copies: device -> pinned host buffer (colour alone, all four outputs) and pinned
+buffer -> a new numpy array. A cap builds the same kernel function with `cuda_max_registers` in a
 module of its own. The winner belongs in `kernels.render_kernel`'s decorator and
 `Renderer.block_dim`; the pictures do not depend on either (the test suite checks CPU
 against CUDA).
@@ -68,11 +70,46 @@ def launch_overhead_us(r, sd, scene, repeats=200):
     return statistics.median(py), statistics.median(total)
 
 
+def readback_ms(r, sd, scene, w=1920, h=1080, repeats=15):
+    """Median ms of each copy of the read-back, after a finished launch at w x h."""
+    wp = r.wp
+    cd = r.camera_data(camera_matrices(scene.camera, w, h), w, h)
+    out = r.launch(sd, cd, 1)
+    wp.synchronize_device(r.device)
+    host = r._host  # the renderer's pinned buffers
+
+    def timed(fn):
+        ts = []
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            fn()
+            ts.append((time.perf_counter() - t0) * 1e3)
+        return statistics.median(ts)
+
+    def to_pinned(count):
+        for src, dst in list(zip(out, host))[:count]:
+            wp.copy(dst, src)
+        wp.synchronize_device(r.device)
+
+    return {"colour to pinned": timed(lambda: to_pinned(1)), "all four to pinned": timed(lambda: to_pinned(4)),
+            "pinned colour to new numpy": timed(lambda: host[0].numpy().copy()),
+            "pinned colour to reused numpy": _reused_copy_ms(host[0].numpy(), timed)}
+
+
+def _reused_copy_ms(src, timed):
+    import numpy as np
+
+    dst = np.empty_like(src)
+    np.copyto(dst, src)
+    return timed(lambda: np.copyto(dst, src))
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--device", default="cuda")
     ap.add_argument("--blocks", default="64,128,256")
     ap.add_argument("--caps", default="none,168,128")
+    ap.add_argument("--grid", action="store_true", help="every block size with every cap")
     ap.add_argument("--json")
     args = ap.parse_args(argv)
     r = Renderer(args.device)
@@ -96,9 +133,15 @@ def main(argv=None):
         for b in blocks:
             r.block_dim = b
             row[f"block {b}"] = kernel_ms(r, sd, cd)[0]
+            if args.grid:
+                for cap, k in builds.items():
+                    if cap != "none":
+                        r.render_kernel = k
+                        row[f"block {b} cap {cap}"] = kernel_ms(r, sd, cd)[0]
+                r.render_kernel = builds["none"]
         r.block_dim = default_block
         for cap, k in builds.items():
-            if cap != "none":
+            if cap != "none" and not args.grid:
                 r.render_kernel = k
                 row[f"cap {cap}"] = kernel_ms(r, sd, cd)[0]
         r.render_kernel = builds["none"]
@@ -106,10 +149,13 @@ def main(argv=None):
         print(f"{name:<13}" + "  ".join(f"{k}: {v:.3f}" for k, v in row.items() if k != "case"), flush=True)
     py, total = launch_overhead_us(r, sd, scene)
     print(f"launch overhead (1x1 image): Python side {py:.1f} us, launch to synchronise {total:.1f} us")
+    readback = readback_ms(r, sd, scene) if r.device != "cpu" else {}
+    if readback:
+        print("read-back at 1920x1080: " + ", ".join(f"{k} {v:.3f} ms" for k, v in readback.items()), flush=True)
     if args.json:
         with open(args.json, "w") as fh:
             json.dump({"device": wp.get_device(r.device).name, "rows": rows, "default_block": default_block,
-                       "launch_python_us": py, "launch_sync_us": total}, fh, indent=1)
+                       "launch_python_us": py, "launch_sync_us": total, "readback_ms": readback}, fh, indent=1)
     return 0
 
 
