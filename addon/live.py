@@ -138,7 +138,9 @@ def update_image(depsgraph, quiet=False, report=None):
         return None
     try:
         snap = image_scene(depsgraph, report=report)
-        result = runtime.get_renderer(settings.device).render(snap, bottom_up=True, rgba_only=True)
+        renderer = runtime.get_renderer(settings.device)
+        result = renderer.render(snap, bottom_up=True, rgba_only=True,
+                                 into=_reusable(_sync_buffers, renderer, snap.render.width, snap.render.height))
     except (SceneError, ValueError) as exc:
         if report:
             report({"ERROR"}, f"Skeleton Blobs: {exc}")
@@ -242,6 +244,17 @@ def draw_texture(texture, width: int, height: int, opacity: float = 1.0):
     gpu.state.blend_set("NONE")
 
 
+def _reusable(slot: dict, renderer, width: int, height: int):
+    """slot["buffers"]: colour read-back buffers for this renderer and size, made when needed."""
+    b = slot.get("buffers")
+    if b is None or not b.fits(renderer.device, width, height):
+        b = slot["buffers"] = renderer.host_buffers(width, height, rgba_only=True)
+    return b
+
+
+_sync_buffers = {}  # update_image's read-back lands here; store_image copies it into the Image at once
+
+
 class ViewState:
     """One viewport region: what was asked, what is shown, and its worker results."""
 
@@ -255,6 +268,19 @@ class ViewState:
         self.scale_full = 1.0
         self.scale_moving = 0.35
         self.lock = threading.Lock()
+        # the worker's renders land in these two in turn (pinned memory on CUDA, no copy after the
+        # device's): the one that the shown result views stays untouched until it is replaced
+        self._buffers = ({}, {})
+
+    def target_buffers(self, renderer, width: int, height: int):
+        """Read-back buffers for the render in flight: not those the shown result views. Called
+        by the worker while this view is pending, when `shown` cannot change."""
+        shown = self.shown[2] if self.shown is not None else None
+        for slot in self._buffers:
+            b = slot.get("buffers")
+            if b is None or not b.holds(shown):
+                return _reusable(slot, renderer, width, height)
+        return _reusable(self._buffers[0], renderer, width, height)  # not reached: one view, two slots
 
     def collect(self) -> bool:
         with self.lock:
@@ -302,8 +328,9 @@ def _worker_loop():
         for view, key, scale, snap, device in latest.values():
             try:
                 # validated on the main thread before it was submitted
-                res = runtime.get_renderer(device, "overlay").render(snap, bottom_up=True, rgba_only=True,
-                                                                     validate=False)
+                r = runtime.get_renderer(device, "overlay")
+                into = view.target_buffers(r, snap.render.width, snap.render.height)
+                res = r.render(snap, bottom_up=True, rgba_only=True, validate=False, into=into)
                 out = (key, scale, res.rgba)
             except Exception as exc:  # never let the worker die; show nothing for this key
                 print(f"Skeleton Blobs overlay: {exc}")

@@ -219,14 +219,17 @@ class SKELETON_BLOBS_OT_turntable(bpy.types.Operator):
         os.makedirs(self._dir, exist_ok=True)
         self._index = 0
         self._written = []
+        self._buffers = None  # read-back buffers, reused frame after frame (save_with_blender copies)
         return True
 
     def _step(self, context):
         i = self._index
         angle = 2 * math.pi * i / self.frames - math.pi / 2
         self._snap.camera = turntable_camera(self._lo, self._hi, angle, self.elevation, self.lens, self._w, self._h)
-        res = runtime.get_renderer(context.scene.skeleton_blobs.device).render(self._snap, bottom_up=True,
-                                                                               rgba_only=True)
+        renderer = runtime.get_renderer(context.scene.skeleton_blobs.device)
+        if self._buffers is None or not self._buffers.fits(renderer.device, self._w, self._h):
+            self._buffers = renderer.host_buffers(self._w, self._h, rgba_only=True)
+        res = renderer.render(self._snap, bottom_up=True, rgba_only=True, into=self._buffers)
         for ext, fmt in (("exr", "OPEN_EXR"), ("png", "PNG")):
             self._written.append(save_with_blender(res.rgba, os.path.join(self._dir, f"turntable_{i:04d}.{ext}"),
                                                    fmt, context.scene))

@@ -130,6 +130,9 @@ def run_case(renderer, name, n_points, n_lines, width, height, frames, repeats, 
     scenes = [generate_scene(n_points, n_lines, width, height, seed=n_points * 131 + n_lines, frame=f)
               for f in range(frames)]
     cd = renderer.camera_data(camera_matrices(scenes[0].camera, width, height), width, height)
+    # read-backs land in buffers of ours (pinned on CUDA), as the Image and the overlay have them
+    host = renderer.host_buffers(width, height)
+    host_rgba = renderer.host_buffers(width, height, rgba_only=True)
     for scene in scenes:
         t0 = time.perf_counter()
         frame = renderer.prepare(scene)
@@ -142,16 +145,18 @@ def run_case(renderer, name, n_points, n_lines, width, height, frames, repeats, 
             out = renderer.launch(sd, cd, 1)
             wp.synchronize_device(renderer.device)
             t1 = time.perf_counter()
-            res = renderer.read_back(out, width, height)
+            res = renderer.read_back(out, width, height, into=host)
             t2 = time.perf_counter()
             kern_ms.append((t1 - t0) * 1e3)
             read_ms.append((t2 - t0) * 1e3)
             # what the Blender Image / overlay path costs: Blender's row order, colour only
             t3 = time.perf_counter()
-            renderer.read_back(renderer.launch(sd, cd, 1, bottom_up=True), width, height, rgba_only=True)
+            renderer.read_back(renderer.launch(sd, cd, 1, bottom_up=True), width, height, rgba_only=True,
+                               into=host_rgba)
             rgba_ms.append((time.perf_counter() - t3) * 1e3)
-        if result is None:
-            result = res
+        if result is None:  # the first frame's picture, for the agreement with the naive reference
+            result = RenderResult(res.rgba.copy(), res.depth.copy(), res.normal.copy(), res.object_id.copy(),
+                                  device=res.device)
     k = statistics.median(kern_ms)
     row = {
         "case": name, "width": width, "height": height, "points": n_points, "lines": n_lines,

@@ -126,6 +126,27 @@ class RenderResult:
         return self.rgba.shape[0]
 
 
+class HostBuffers:
+    """Host memory a caller owns for read-backs of one image size (`Renderer.host_buffers`):
+    pinned on CUDA, so the copy from the device lands there directly. A result read into them
+    (`render(..., into=)`) is views of this memory, valid until the next read into them."""
+
+    def __init__(self, wp, device: str, width: int, height: int, rgba_only: bool):
+        n = width * height
+        kw = dict(device="cpu", pinned=device != "cpu")
+        dtypes = (wp.vec4, float, wp.vec3, int)[: 1 if rgba_only else 4]
+        self.device, self.width, self.height, self.rgba_only = device, width, height, rgba_only
+        self.arrays = tuple(wp.empty(n, dtype=dt, **kw) for dt in dtypes)
+        self.views = tuple(a.numpy() for a in self.arrays)
+
+    def fits(self, device: str, width: int, height: int, rgba_only: bool = True) -> bool:
+        return (self.device, self.width, self.height) == (device, width, height) and (rgba_only or not self.rgba_only)
+
+    def holds(self, array) -> bool:
+        """Whether `array` is (a view of) this memory."""
+        return array is not None and any(np.may_share_memory(array, v) for v in self.views)
+
+
 def _padded(a: np.ndarray, dtype, width: int | None = None) -> np.ndarray:
     a = np.ascontiguousarray(a, dtype=dtype)
     if len(a) == 0:
@@ -303,36 +324,53 @@ class Renderer:
                     fut.cancel()
                 raise
 
-    def read_back(self, out, width: int, height: int, rgba_only: bool = False) -> RenderResult:
+    def host_buffers(self, width: int, height: int, rgba_only: bool = False) -> HostBuffers:
+        """Host memory for read-backs into it (`render(..., into=)`): no copy after the device's."""
+        return HostBuffers(self.wp, self.device, width, height, rgba_only)
+
+    def read_back(self, out, width: int, height: int, rgba_only: bool = False,
+                  into: HostBuffers | None = None) -> RenderResult:
         """Device outputs -> host arrays (through pinned buffers on CUDA).
 
         rgba_only copies just the colour (the Image and the overlay need nothing else); the other
-        fields of the result are then None.
+        fields of the result are then None. into: the caller's buffers, which the result's arrays
+        then view (no copy of their own); without it the result owns fresh copies.
         """
         wp = self.wp
         count = 1 if rgba_only else 4
-        if self.device != "cpu":
-            for src, dst in list(zip(out, self._host))[:count]:
+        if into is not None:
+            if not into.fits(self.device, width, height, rgba_only):
+                have = f"{into.width}x{into.height}{', colour only,' if into.rgba_only else ''} on {into.device}"
+                want = f"{width}x{height}{'' if rgba_only else ', all four outputs,'} on {self.device}"
+                raise ValueError(f"read_back: buffers for {have} cannot take {want}")
+            for src, dst in list(zip(out, into.arrays))[:count]:
                 wp.copy(dst, src)
             wp.synchronize_device(self.device)
-            out = self._host
-        arrays = [a.numpy() for a in out[:count]] + [None] * (4 - count)
+            arrays = list(into.views[:count]) + [None] * (4 - count)
+        else:
+            if self.device != "cpu":
+                for src, dst in list(zip(out, self._host))[:count]:
+                    wp.copy(dst, src)
+                wp.synchronize_device(self.device)
+                out = self._host
+            arrays = [a.numpy().copy() for a in out[:count]] + [None] * (4 - count)
         rgba, depth, normal, oid = arrays
         return RenderResult(
-            rgba=rgba.reshape(height, width, 4).copy(),
-            depth=None if depth is None else depth.reshape(height, width).copy(),
-            normal=None if normal is None else normal.reshape(height, width, 3).copy(),
-            object_id=None if oid is None else oid.reshape(height, width).astype(np.int32),
+            rgba=rgba.reshape(height, width, 4),
+            depth=None if depth is None else depth.reshape(height, width),
+            normal=None if normal is None else normal.reshape(height, width, 3),
+            object_id=None if oid is None else oid.reshape(height, width).view(np.int32),
             device=self.device,
         )
 
     def render(self, scene: Scene, width: int | None = None, height: int | None = None,
                samples: int | None = None, progress=None, seed: int = 0, bottom_up: bool = False,
-               rgba_only: bool = False, validate: bool = True) -> RenderResult:
+               rgba_only: bool = False, validate: bool = True, into: HostBuffers | None = None) -> RenderResult:
         """Validate, prepare, launch and read back one frame.
 
         bottom_up: rows bottom to top (Blender's images and GPU textures); rgba_only: read back
-        only the colour; validate=False: the caller has just validated this very snapshot.
+        only the colour; validate=False: the caller has just validated this very snapshot;
+        into: read back into these `host_buffers` (the result views them) instead of new arrays.
         """
         if validate:
             scene.validate()
@@ -348,7 +386,7 @@ class Renderer:
             t1 = time.perf_counter()
             cd = self.camera_data(camera_matrices(scene.camera, width, height), width, height)
             out = self.launch(sd, cd, samples, seed, progress=progress, bottom_up=bottom_up)
-            result = self.read_back(out, width, height, rgba_only=rgba_only)
+            result = self.read_back(out, width, height, rgba_only=rgba_only, into=into)
         t2 = time.perf_counter()
         result.timings = {"prepare_ms": (t1 - t0) * 1e3, "render_ms": (t2 - t1) * 1e3}
         return result

@@ -386,3 +386,23 @@ def test_absurdly_fine_step_is_refused_with_a_clear_message():
         scene.validate()
     scene.render.step = 1e-4  # 2e4 steps across: slow, but allowed
     assert scene.validate() is scene
+
+
+def test_read_back_into_caller_buffers(renderer):
+    """render(into=) gives the same picture as the owning read-back, as views of the caller's
+    buffers (no copy of its own); buffers of another size are refused."""
+    scene = make_scene(blobs=random_blobs(5, n=6), width=40, height=24)
+    own = renderer.render(scene)
+    host = renderer.host_buffers(40, 24)
+    lent = renderer.render(scene, into=host)
+    for a, b in ((own.rgba, lent.rgba), (own.depth, lent.depth), (own.normal, lent.normal),
+                 (own.object_id, lent.object_id)):
+        assert np.array_equal(a, b) and a.dtype == b.dtype and a.shape == b.shape
+    assert host.holds(lent.rgba) and host.holds(lent.object_id) and not host.holds(own.rgba)
+    colour = renderer.host_buffers(40, 24, rgba_only=True)
+    only = renderer.render(scene, rgba_only=True, bottom_up=True, into=colour)
+    assert np.array_equal(only.rgba, own.rgba[::-1]) and only.depth is None
+    with pytest.raises(ValueError, match="colour only"):
+        renderer.render(scene, into=colour)  # colour-only buffers cannot take all four outputs
+    with pytest.raises(ValueError, match="buffers for 40x24 on cpu cannot take 20x12"):
+        renderer.render(scene, width=20, height=12, into=host)
