@@ -18,4 +18,4 @@ fi
 python3 -m skeleton_blobs render sample_scenes/mixed.json --device cuda --out /tmp/mixed_cuda.exr \
   --png "$out/mixed_cuda.png" 2>&1 | tee "$out/render.txt"
 # tuning runs: block size, register cap, launch overhead (see tools/gpu_tune.py)
-python3 tools/gpu_tune.py 2>&1 | tee "$out/tune.txt"  # at most 8 files come back from a visit
+python3 tools/gpu_tune.py ${TUNE_ARGS:-} 2>&1 | tee "$out/tune.txt"  # at most 8 files come back from a visit
