@@ -616,7 +616,12 @@ def tile_pixel(t: int, width: int):
 
 # --- the fused frame kernel -----------------------------------------------------------------
 
-@wp.kernel
+# CUDA register cap of the render kernel: measured by tools/gpu_tune.py on an H200 (BENCHMARKS.md);
+# a cap lets more warps stay resident, which these latency-bound rays need more than registers
+RENDER_MAX_REGISTERS = 128
+
+
+@wp.kernel(cuda_max_registers=RENDER_MAX_REGISTERS)
 def render_kernel(
     sd: SceneData,
     cam: CameraData,
@@ -664,9 +669,11 @@ def render_kernel(
     rgba[idx] = wp.vec4(color[0] * inv, color[1] * inv, color[2] * inv, cover * inv)
 
 
-def capped_render_kernel(max_registers: int):
-    """render_kernel built with a CUDA register cap, in a module of its own (tuning tools)."""
-    return wp.kernel(render_kernel.func, cuda_max_registers=max_registers, enable_backward=False, module="unique")
+def capped_render_kernel(max_registers: int, smem_spilling: bool = False):
+    """render_kernel built with another CUDA register cap (255: none), optionally spilling to
+    shared memory instead of local memory, in a module of its own (tuning tools)."""
+    return wp.kernel(render_kernel.func, cuda_max_registers=max_registers, enable_backward=False, module="unique",
+                     enable_cuda_smem_spilling=smem_spilling or None)
 
 
 @wp.kernel

@@ -29,10 +29,13 @@ def test_gpu_tune_runs_its_variants(tmp_path, capsys, monkeypatch):
     spec.loader.exec_module(tune)
     monkeypatch.setattr(tune, "CASES", [("tiny", 5, 1, 48, 32)])
     out = tmp_path / "tune.json"
-    assert tune.main(["--device", "cpu", "--blocks", "64,128", "--caps", "none,96", "--json", str(out)]) == 0
+    assert tune.main(["--device", "cpu", "--blocks", "64,128", "--caps", "255,96s", "--json", str(out)]) == 0
     data = json.loads(out.read_text())
     (row,) = data["rows"]
-    assert set(row) == {"case", "block 64", "block 128", "cap 96"}
+    assert set(row) == {"case", "block 64", "block 128", "cap 255", "cap 96s"}
+    assert tune.main(["--device", "cpu", "--blocks", "64", "--caps", "96", "--grid", "--json", str(out)]) == 0
+    (row,) = json.loads(out.read_text())["rows"]
+    assert set(row) == {"case", "block 64", "block 64 cap 96"}
     assert all(v > 0 for k, v in row.items() if k != "case")
     assert data["launch_python_us"] > 0
     assert "launch overhead" in capsys.readouterr().out

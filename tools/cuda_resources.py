@@ -1,6 +1,6 @@
 """Registers, local-memory frame and code size of the CUDA kernels, with no GPU.
 
-    python tools/cuda_resources.py [--arch 90] [--caps none,168,128]
+    python tools/cuda_resources.py [--arch 90] [--caps 255,168,128,96s]
 
 Warp's NVRTC compiles the kernel module to a cubin ahead of time; this reads each kernel's
 register count (EIATTR_REGCOUNT) and frame size (EIATTR_FRAME_SIZE: local memory, spills
@@ -73,8 +73,9 @@ def main(argv=None):
     args = ap.parse_args(argv)
     builds = [("as built", kernels)]
     for cap in args.caps.split(","):
-        if cap != "none":
-            builds.append((f"render_kernel capped at {cap}", kernels.capped_render_kernel(int(cap)).module))
+        if cap not in ("", "none", "built"):
+            k = kernels.capped_render_kernel(int(cap.rstrip("s")), smem_spilling=cap.endswith("s"))
+            builds.append((f"render_kernel capped at {cap}", k.module))
     for label, module in builds:
         print(f"# sm_{args.arch}, {label}")
         for kname, (regs, frame, code) in sorted(report(module, args.arch).items()):

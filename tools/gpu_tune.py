@@ -1,6 +1,6 @@
 """Tuning runs for the CUDA render kernel: block size and register cap, and the launch overhead.
 
-    python tools/gpu_tune.py [--device cuda] [--blocks 64,128,256] [--caps none,168,128] [--grid] [--json F]
+    python tools/gpu_tune.py [--device cuda] [--blocks 64,128,256] [--caps 255,168,128,96s] [--grid] [--json F]
 
 For each of the issue's target cases (512x512 with 50 points; 1920x1080 with 60, 1 000 and
 10 000 skeletons), the median kernel time over 15 launches by CUDA events (wall clock on the
@@ -108,43 +108,47 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--device", default="cuda")
     ap.add_argument("--blocks", default="64,128,256")
-    ap.add_argument("--caps", default="none,168,128")
+    ap.add_argument("--caps", default="255,168,128",
+                    help="register caps to build besides the kernel as built (255: none; a trailing s: spill to "
+                         "shared memory)")
     ap.add_argument("--grid", action="store_true", help="every block size with every cap")
     ap.add_argument("--json")
     args = ap.parse_args(argv)
     r = Renderer(args.device)
     wp = r.wp
     blocks = [int(b) for b in args.blocks.split(",")]
-    builds = {"none": kernels.render_kernel}
+    builds = {"built": kernels.render_kernel}
     for cap in args.caps.split(","):
-        if cap != "none":
-            k = kernels.capped_render_kernel(int(cap))
+        if cap not in ("", "none", "built"):
+            k = kernels.capped_render_kernel(int(cap.rstrip("s")), smem_spilling=cap.endswith("s"))
             wp.load_module(k.module, device=r.device)
             builds[cap] = k
     default_block = r.block_dim
     rows = []
-    print(f"# gpu_tune on {wp.get_device(r.device).name}, Warp {wp.__version__}; ms per frame, kernel alone", flush=True)
+    print(f"# gpu_tune on {wp.get_device(r.device).name}, Warp {wp.__version__}; ms per frame, kernel alone; "
+          f"'block B': as built (cap {kernels.RENDER_MAX_REGISTERS}), 'cap C': built with cap C (255: none, "
+          f"s: spills to shared memory)", flush=True)
     for name, p, lines, w, h in CASES:
         scene = generate_scene(p, lines, w, h, seed=p * 131 + lines)
         sd = r.upload(r.prepare(scene))
         cd = r.camera_data(camera_matrices(scene.camera, w, h), w, h)
         row = {"case": name}
-        r.render_kernel = builds["none"]
+        r.render_kernel = builds["built"]
         for b in blocks:
             r.block_dim = b
             row[f"block {b}"] = kernel_ms(r, sd, cd)[0]
             if args.grid:
                 for cap, k in builds.items():
-                    if cap != "none":
+                    if cap != "built":
                         r.render_kernel = k
                         row[f"block {b} cap {cap}"] = kernel_ms(r, sd, cd)[0]
-                r.render_kernel = builds["none"]
+                r.render_kernel = builds["built"]
         r.block_dim = default_block
         for cap, k in builds.items():
-            if cap != "none" and not args.grid:
+            if cap != "built" and not args.grid:
                 r.render_kernel = k
                 row[f"cap {cap}"] = kernel_ms(r, sd, cd)[0]
-        r.render_kernel = builds["none"]
+        r.render_kernel = builds["built"]
         rows.append(row)
         print(f"{name:<13}" + "  ".join(f"{k}: {v:.3f}" for k, v in row.items() if k != "case"), flush=True)
     py, total = launch_overhead_us(r, sd, scene)
