@@ -669,11 +669,13 @@ def render_kernel(
     rgba[idx] = wp.vec4(color[0] * inv, color[1] * inv, color[2] * inv, cover * inv)
 
 
-def capped_render_kernel(max_registers: int, smem_spilling: bool = False):
+def capped_render_kernel(max_registers: int, smem_spilling: bool = False, fast_math: bool = False):
     """render_kernel built with another CUDA register cap (255: none), optionally spilling to
-    shared memory instead of local memory, in a module of its own (tuning tools)."""
+    shared memory instead of local memory, or with fast (approximate) division and square
+    roots, in a module of its own (tuning tools)."""
+    options = {"enable_backward": False, "fast_math": True} if fast_math else None
     return wp.kernel(render_kernel.func, cuda_max_registers=max_registers, enable_backward=False, module="unique",
-                     enable_cuda_smem_spilling=smem_spilling or None)
+                     enable_cuda_smem_spilling=smem_spilling or None, module_options=options)
 
 
 @wp.kernel

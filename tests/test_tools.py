@@ -32,10 +32,12 @@ def test_gpu_tune_runs_its_variants(tmp_path, capsys, monkeypatch):
     assert tune.main(["--device", "cpu", "--blocks", "64,128", "--caps", "255,96s", "--json", str(out)]) == 0
     data = json.loads(out.read_text())
     (row,) = data["rows"]
-    assert set(row) == {"case", "block 64", "block 128", "cap 255", "cap 96s"}
+    assert set(row) == {"case", "block 64", "block 128", "cap 255", "cap 96s", "255 owner differs", "255 depth err max",
+                        "96s owner differs", "96s depth err max"}
+    assert row["255 owner differs"] == 0 and row["96s depth err max"] == 0  # the CPU ignores CUDA's caps
     assert tune.main(["--device", "cpu", "--blocks", "64", "--caps", "96", "--grid", "--json", str(out)]) == 0
     (row,) = json.loads(out.read_text())["rows"]
-    assert set(row) == {"case", "block 64", "block 64 cap 96"}
-    assert all(v > 0 for k, v in row.items() if k != "case")
+    assert {"block 64", "block 64 cap 96", "96 owner differs"} <= set(row)
+    assert all(v > 0 for k, v in row.items() if k.startswith(("block", "cap")))
     assert data["launch_python_us"] > 0
     assert "launch overhead" in capsys.readouterr().out

@@ -22,6 +22,8 @@ import statistics
 import sys
 import time
 
+import numpy as np
+
 from skeleton_blobs.backend import kernels
 from skeleton_blobs.backend.bench import generate_scene
 from skeleton_blobs.backend.camera import camera_matrices
@@ -97,8 +99,6 @@ def readback_ms(r, sd, scene, w=1920, h=1080, repeats=15):
 
 
 def _reused_copy_ms(src, timed):
-    import numpy as np
-
     dst = np.empty_like(src)
     np.copyto(dst, src)
     return timed(lambda: np.copyto(dst, src))
@@ -109,8 +109,8 @@ def main(argv=None):
     ap.add_argument("--device", default="cuda")
     ap.add_argument("--blocks", default="64,128,256")
     ap.add_argument("--caps", default="255,168,128",
-                    help="register caps to build besides the kernel as built (255: none; a trailing s: spill to "
-                         "shared memory)")
+                    help="register caps to build besides the kernel as built (255: none; with s: spill to shared "
+                         "memory; with f: fast math)")
     ap.add_argument("--grid", action="store_true", help="every block size with every cap")
     ap.add_argument("--json")
     args = ap.parse_args(argv)
@@ -120,14 +120,14 @@ def main(argv=None):
     builds = {"built": kernels.render_kernel}
     for cap in args.caps.split(","):
         if cap not in ("", "none", "built"):
-            k = kernels.capped_render_kernel(int(cap.rstrip("s")), smem_spilling=cap.endswith("s"))
+            k = kernels.capped_render_kernel(int(cap.rstrip("sf")), smem_spilling="s" in cap, fast_math="f" in cap)
             wp.load_module(k.module, device=r.device)
             builds[cap] = k
     default_block = r.block_dim
     rows = []
     print(f"# gpu_tune on {wp.get_device(r.device).name}, Warp {wp.__version__}; ms per frame, kernel alone; "
           f"'block B': as built (cap {kernels.RENDER_MAX_REGISTERS}), 'cap C': built with cap C (255: none, "
-          f"s: spills to shared memory)", flush=True)
+          f"s: spills to shared memory, f: fast math)", flush=True)
     for name, p, lines, w, h in CASES:
         scene = generate_scene(p, lines, w, h, seed=p * 131 + lines)
         sd = r.upload(r.prepare(scene))
@@ -149,8 +149,19 @@ def main(argv=None):
                 r.render_kernel = k
                 row[f"cap {cap}"] = kernel_ms(r, sd, cd)[0]
         r.render_kernel = builds["built"]
+        # each build's picture against the kernel as built: pixels whose object differs, depth
+        ref = r.read_back(r.launch(sd, cd, 1), w, h)
+        for cap, k in builds.items():
+            if cap != "built":
+                r.render_kernel = k
+                pic = r.read_back(r.launch(sd, cd, 1), w, h)
+                both = (pic.object_id > 0) & (ref.object_id > 0)
+                rel = np.abs(pic.depth[both] - ref.depth[both]) / ref.depth[both]
+                row[f"{cap} owner differs"] = float((pic.object_id != ref.object_id).mean())
+                row[f"{cap} depth err max"] = float(rel.max()) if both.any() else 0.0
+        r.render_kernel = builds["built"]
         rows.append(row)
-        print(f"{name:<13}" + "  ".join(f"{k}: {v:.3f}" for k, v in row.items() if k != "case"), flush=True)
+        print(f"{name:<13}" + "  ".join(f"{k}: {v:.3g}" for k, v in row.items() if k != "case"), flush=True)
     py, total = launch_overhead_us(r, sd, scene)
     print(f"launch overhead (1x1 image): Python side {py:.1f} us, launch to synchronise {total:.1f} us")
     readback = readback_ms(r, sd, scene) if r.device != "cpu" else {}
