@@ -235,11 +235,17 @@ def plot_frame_times(rows, path):
 
 
 def main(device="auto", quick=False, out=None, plot_path=None, plot=None, log=None, only=None, frames=None,
-         repeats=None, naive_budget=None) -> int:
+         repeats=None, naive_budget=None, build=None) -> int:
     plot_path = plot_path or plot
     renderer = Renderer(device)
+    if build:  # another build of the render kernel (kernels.render_kernel_build), for tuning on a GPU
+        from . import kernels
+
+        renderer.render_kernel = kernels.render_kernel_build(build)
+        renderer.wp.load_module(renderer.render_kernel.module, device=renderer.device)
     log = log or (lambda r: print(_fmt_row(r), flush=True))
-    print(f"# skeleton_blobs bench on {hardware(renderer)}, {'quick' if quick else 'full'} set", flush=True)
+    print(f"# skeleton_blobs bench on {hardware(renderer)}, {'quick' if quick else 'full'} set"
+          + (f", render kernel build {build}" if build else ""), flush=True)
     frames = frames or 3
     repeats = repeats or (3 if quick else 5)
     budget = naive_budget or (20.0 if quick else (60.0 if renderer.device.startswith("cuda") else 120.0))

@@ -669,6 +669,14 @@ def render_kernel(
     rgba[idx] = wp.vec4(color[0] * inv, color[1] * inv, color[2] * inv, cover * inv)
 
 
+def render_kernel_build(spec: str):
+    """The render kernel a tuning spec names: "built" (as decorated), or a register cap with
+    optional suffixes, s for spilling to shared memory and f for fast math ("255", "96s", "128f")."""
+    if spec in ("", "built", "none"):
+        return render_kernel
+    return capped_render_kernel(int(spec.rstrip("sf")), smem_spilling="s" in spec, fast_math="f" in spec)
+
+
 def capped_render_kernel(max_registers: int, smem_spilling: bool = False, fast_math: bool = False):
     """render_kernel built with another CUDA register cap (255: none), optionally spilling to
     shared memory instead of local memory, or with fast (approximate) division and square

@@ -74,8 +74,7 @@ def main(argv=None):
     builds = [("as built", kernels)]
     for cap in args.caps.split(","):
         if cap not in ("", "none", "built"):
-            k = kernels.capped_render_kernel(int(cap.rstrip("sf")), smem_spilling="s" in cap, fast_math="f" in cap)
-            builds.append((f"render_kernel capped at {cap}", k.module))
+            builds.append((f"render_kernel capped at {cap}", kernels.render_kernel_build(cap).module))
     for label, module in builds:
         print(f"# sm_{args.arch}, {label}")
         for kname, (regs, frame, code) in sorted(report(module, args.arch).items()):

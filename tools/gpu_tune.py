@@ -120,7 +120,7 @@ def main(argv=None):
     builds = {"built": kernels.render_kernel}
     for cap in args.caps.split(","):
         if cap not in ("", "none", "built"):
-            k = kernels.capped_render_kernel(int(cap.rstrip("sf")), smem_spilling="s" in cap, fast_math="f" in cap)
+            k = kernels.render_kernel_build(cap)
             wp.load_module(k.module, device=r.device)
             builds[cap] = k
     default_block = r.block_dim

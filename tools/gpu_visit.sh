@@ -10,12 +10,17 @@ export PYTHONPATH=/tmp/pkg${PYTHONPATH:+:$PYTHONPATH} PYTHONUNBUFFERED=1
 export SKELETON_BLOBS_KERNEL_CACHE=/tmp/warp-cache
 nvidia-smi --query-gpu=name,driver_version,memory.total,clocks.max.sm --format=csv | tee "$out/gpu.txt"
 python3 -c 'import numpy, warp; print("numpy", numpy.__version__, "warp", warp.__version__)' | tee -a "$out/gpu.txt"
-python3 -m skeleton_blobs bench --device cuda --json "$out/bench.json" --plot "$out/bench.png" "$@" 2>&1 | tee "$out/bench.txt"
+# (the plot is drawn at home from bench.json: python -c "...bench.plot_frame_times(rows, path)")
+python3 -m skeleton_blobs bench --device cuda --json "$out/bench.json" "$@" 2>&1 | tee "$out/bench.txt"
 if [ "${SKIP_TESTS:-0}" != 1 ]; then
   # the picture agreement on the GPU (the ahead-of-time compile tests run in CI without one)
   python3 -m pytest -q -p no:cacheprovider tests/test_cuda.py -k agree 2>&1 | tee "$out/tests.txt" | tail -5
 fi
 python3 -m skeleton_blobs render sample_scenes/mixed.json --device cuda --out /tmp/mixed_cuda.exr \
   --png "$out/mixed_cuda.png" 2>&1 | tee "$out/render.txt"
+# the benchmark again with another build of the render kernel (BUILD2=128f: cap 128, fast math)
+if [ -n "${BUILD2:-}" ]; then
+  python3 -m skeleton_blobs bench --device cuda --build "$BUILD2" "$@" 2>&1 | tee "$out/bench_$BUILD2.txt"
+fi
 # tuning runs: block size, register cap, launch overhead (see tools/gpu_tune.py)
 python3 tools/gpu_tune.py ${TUNE_ARGS:-} 2>&1 | tee "$out/tune.txt"  # at most 8 files come back from a visit
