@@ -10,7 +10,7 @@ export PYTHONPATH=/tmp/pkg${PYTHONPATH:+:$PYTHONPATH} PYTHONUNBUFFERED=1
 export SKELETON_BLOBS_KERNEL_CACHE=/tmp/warp-cache
 nvidia-smi --query-gpu=name,driver_version,memory.total,clocks.max.sm --format=csv | tee "$out/gpu.txt"
 python3 -c 'import numpy, warp; print("numpy", numpy.__version__, "warp", warp.__version__)' | tee -a "$out/gpu.txt"
-# (the plot is drawn at home from bench.json: python -c "...bench.plot_frame_times(rows, path)")
+# (no --plot: the plot is drawn afterwards from bench.json with backend.bench.plot_frame_times)
 python3 -m skeleton_blobs bench --device cuda --json "$out/bench.json" "$@" 2>&1 | tee "$out/bench.txt"
 if [ "${SKIP_TESTS:-0}" != 1 ]; then
   # the picture agreement on the GPU (the ahead-of-time compile tests run in CI without one)
