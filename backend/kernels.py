@@ -409,12 +409,17 @@ def ray_box(o: wp.vec3, d: wp.vec3, lo: wp.vec3, hi: wp.vec3):
 
 
 @wp.func
-def cell_exit(sd: SceneData, cell: int, c: wp.vec3i, o: wp.vec3, d: wp.vec3, t: float, grid_in: float):
-    """Where the ray (o + t' d, now at t) leaves `cell`; for the far list, where it enters the
-    grid (grid_in, or 1e30 if it does not) if it has not yet."""
+def cell_exit(sd: SceneData, cell: int, c: wp.vec3i, o: wp.vec3, d: wp.vec3, t: float, grid_in: float,
+              grid_out: float):
+    """Where the ray (o + t' d, now at t) leaves `cell`. For the far list: where the ray enters
+    the grid [grid_in, grid_out] if it has not yet, t itself where p rounded to just outside the
+    grid while t is within it (the marcher then takes one lattice step, as before the far list
+    existed), and 1e30 past the grid."""
     if cell == sd.far_cell:
         if grid_in > t:
             return grid_in
+        if t <= grid_out:
+            return t
         return float(1.0e30)
     lo = sd.grid_origin + wp.vec3(float(c[0]), float(c[1]), float(c[2])) * sd.cell
     t = float(1.0e30)
@@ -485,8 +490,9 @@ def trace(sd: SceneData, o: wp.vec3, d: wp.vec3, t_start: float, t_end: float):
     if ta > tz or sd.cell_items.shape[0] == 0:
         return float(0.0), int(-1)
     grid_in, grid_out = ray_box(o, d, sd.grid_origin, sd.grid_hi)  # the far list ends where the grid starts
-    if grid_in > grid_out:
+    if grid_in > grid_out:  # the ray misses the grid
         grid_in = float(1.0e30)
+        grid_out = float(-1.0e30)
     dt = sd.dt
     k = wp.max(lattice_index(wp.ceil((ta - t_start) / dt)), 0)
     k_end = lattice_index(wp.floor((tz - t_start) / dt))
@@ -512,11 +518,11 @@ def trace(sd: SceneData, o: wp.vec3, d: wp.vec3, t_start: float, t_end: float):
         cell = cell_id(sd, c)
         if bisecting == 0:
             if sd.cell_start[cell] == sd.cell_start[cell + 1]:  # empty: on to the cell's exit
-                k = next_lattice(t_start, dt, cell_exit(sd, cell, c, o, d, t, grid_in), k)
+                k = next_lattice(t_start, dt, cell_exit(sd, cell, c, o, d, t, grid_in, grid_out), k)
                 continue
             if cell != last_cell:  # a new cell: straight to where the ray first enters a bound
                 last_cell = cell
-                t_in = bound_entry(sd, cell, p, d, t, cell_exit(sd, cell, c, o, d, t, grid_in))
+                t_in = bound_entry(sd, cell, p, d, t, cell_exit(sd, cell, c, o, d, t, grid_in, grid_out))
                 if t_in > t:
                     k = next_lattice(t_start, dt, t_in, k)
                     continue
@@ -536,7 +542,7 @@ def trace(sd: SceneData, o: wp.vec3, d: wp.vec3, t_start: float, t_end: float):
                     bracket_cell = cell
                     skip = runs_missing(sd, cell, o, d, lo, hi)
             elif g == NO_HIT:  # outside every bound here: on to where the ray enters one, or the next cell
-                k = next_lattice(t_start, dt, bound_entry(sd, cell, p, d, t, cell_exit(sd, cell, c, o, d, t, grid_in)), k)
+                k = next_lattice(t_start, dt, bound_entry(sd, cell, p, d, t, cell_exit(sd, cell, c, o, d, t, grid_in, grid_out)), k)
             else:
                 k += 1
         else:

@@ -406,3 +406,30 @@ def test_read_back_into_caller_buffers(renderer):
         renderer.render(scene, into=colour)  # colour-only buffers cannot take all four outputs
     with pytest.raises(ValueError, match="buffers for 40x24 on cpu cannot take 20x12"):
         renderer.render(scene, width=20, height=12, into=host)
+
+
+def test_a_sample_rounded_just_outside_the_grid_steps_on(renderer):
+    """Outside the grid the marcher is in the far list's "cell", whose exit is where the ray
+    enters the grid, or 1e30 past it; but a lattice point whose float32 position rounds to just
+    outside the grid while its t lies within the ray's stretch through the grid takes one
+    lattice step (its exit is t itself), as before the far list existed: ending the ray there
+    lost a pixel of the paper's 50-point scene at 256x256."""
+    import warp as wp
+
+    from skeleton_blobs.backend import kernels
+
+    @wp.kernel
+    def far_exit(sd: kernels.SceneData, o: wp.vec3, d: wp.vec3, ts: wp.array(dtype=float), grid_in: float,
+                 grid_out: float, out: wp.array(dtype=float)):
+        i = wp.tid()
+        c = wp.vec3i(-1, 0, 0)  # outside the grid
+        out[i] = kernels.cell_exit(sd, kernels.cell_id(sd, c), c, o, d, ts[i], grid_in, grid_out)
+
+    sd = renderer.upload(renderer.prepare(make_scene(blobs=random_blobs(3, n=5))))
+    ts = wp.array([4.0, 5.0, 6.5, 8.0, 9.0], dtype=float, device="cpu")
+    out = wp.zeros(5, dtype=float, device="cpu")
+    wp.launch(far_exit, dim=5, inputs=[sd, wp.vec3(0.0), wp.vec3(1.0, 0.0, 0.0), ts, 5.0, 8.0, out], device="cpu")
+    before, entry, within, leaving, past = out.numpy().tolist()
+    assert before == 5.0  # before the grid: on to where the ray enters it
+    assert (entry, within, leaving) == (5.0, 6.5, 8.0)  # rounded out of the grid: one step on
+    assert past >= 1e29  # beyond the grid: nothing more
