@@ -9,6 +9,7 @@ whose messages name the offending field and value.
 from __future__ import annotations
 
 import math
+import sys
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -41,6 +42,26 @@ def _object_path(i: int, obj) -> str:
     return f"objects[{i}]" + (f" ({obj.name})" if obj.name else "")
 
 
+class _ObjectPath:
+    """_object_path(i, obj), formatted only when a message needs it (validate() names every
+    object it checks, and formatting 10 000 names it never shows costs milliseconds)."""
+
+    __slots__ = ("i", "obj")
+
+    def __init__(self, i: int, obj):
+        self.i, self.obj = i, obj
+
+    def __str__(self) -> str:
+        return _object_path(self.i, self.obj)
+
+    def __format__(self, spec: str) -> str:
+        return format(str(self), spec)
+
+
+_MAX_FLOAT = sys.float_info.max
+_PARAM_KEYS = frozenset({"radius", "width", "stiffness", "rigid_radius", "influence_radius"})
+
+
 def _fmt(value) -> str:
     if isinstance(value, float):
         return repr(value)
@@ -64,6 +85,13 @@ def _positive(path: str, value) -> float:
     if v <= 0.0:
         raise SceneError(f"{path}: must be > 0, got {_fmt(v)}")
     return v
+
+
+def _param(path, key: str, value) -> float:
+    """_positive for the object parameter `key`, the message's path formatted only on error."""
+    if type(value) is float and 0.0 < value <= _MAX_FLOAT:
+        return value
+    return _positive(f"{path}.params.{key}", value)
 
 
 def _int_in(path: str, value, lo: int, hi: int) -> int:
@@ -190,6 +218,20 @@ class BlobObject:
     pass_index: int = 0
 
     def validate(self, path: str) -> None:
+        pts = self.points
+        if not (type(pts) is np.ndarray and pts.dtype == np.float64 and pts.ndim == 2 and pts.shape[1] == 3
+                and len(pts) >= 1):  # else: what validate() has not yet made of them
+            self._validate_points(path)
+        col = self.color
+        if not (type(col) is tuple and len(col) == 3 and type(col[0]) is float and type(col[1]) is float
+                and type(col[2]) is float and 0.0 <= col[0] <= _MAX_FLOAT and 0.0 <= col[1] <= _MAX_FLOAT
+                and 0.0 <= col[2] <= _MAX_FLOAT):  # else: not yet three finite floats >= 0
+            self._validate_color(path)
+        self.cyclic = bool(self.cyclic)
+        if self.pass_index != 0:
+            self.pass_index = _int_in(f"{path}.pass_index", self.pass_index, 0, 2**31 - 1)
+
+    def _validate_points(self, path) -> None:
         if isinstance(self.points, (list, tuple)):
             if not self.points:
                 raise SceneError(f"{path}.points: needs at least one point")
@@ -203,6 +245,8 @@ class BlobObject:
         if pts.ndim != 2 or pts.shape[0] < 1 or pts.shape[1] != 3:
             raise SceneError(f"{path}.points: every point needs exactly 3 coordinates, got shape {pts.shape}")
         self.points = pts  # finiteness: checked for all objects at once by Scene.validate
+
+    def _validate_color(self, path) -> None:
         try:
             col = tuple(float(c) for c in self.color)
         except (TypeError, ValueError):
@@ -210,9 +254,6 @@ class BlobObject:
         if len(col) not in (3, 4) or not all(math.isfinite(c) and c >= 0.0 for c in col):
             raise SceneError(f"{path}.color: expected 3 non-negative numbers, got {_fmt(col)}")
         self.color = col[:3]
-        self.cyclic = bool(self.cyclic)
-        if self.pass_index != 0:
-            self.pass_index = _int_in(f"{path}.pass_index", self.pass_index, 0, 2**31 - 1)
 
     def check_finite(self, path: str) -> None:
         if not np.all(np.isfinite(self.points)):
@@ -223,19 +264,19 @@ class BlobObject:
     def field_params(self, model: str, iso: float, path: str = "object") -> dict:
         """Resolved, validated object parameters for `model` (SPEC sections 2 and 8)."""
         p = self.params
-        known = {"radius", "width", "stiffness", "rigid_radius", "influence_radius"}
-        unknown = set(p) - known
+        known = _PARAM_KEYS
+        unknown = p.keys() - known
         if unknown:
             raise SceneError(f"{path}.params: unknown key {sorted(unknown)[0]!r} (known: {', '.join(sorted(known))})")
         if model == "dual_layer":
             if "rigid_radius" in p:
-                r0 = _positive(f"{path}.params.rigid_radius", p["rigid_radius"])
+                r0 = _param(path, "rigid_radius", p["rigid_radius"])
             elif "radius" in p:
-                r0 = _positive(f"{path}.params.radius", p["radius"])
+                r0 = _param(path, "radius", p["radius"])
             else:
                 r0 = DUAL_DEFAULT_RIGID_RADIUS
-            k = _positive(f"{path}.params.stiffness", p.get("stiffness", DUAL_STIFFNESS_TIMES_RADIUS / r0))
-            big_r = _positive(f"{path}.params.influence_radius", p.get("influence_radius", DUAL_INFLUENCE_RATIO * r0))
+            k = _param(path, "stiffness", p.get("stiffness", DUAL_STIFFNESS_TIMES_RADIUS / r0))
+            big_r = _param(path, "influence_radius", p.get("influence_radius", DUAL_INFLUENCE_RATIO * r0))
             if big_r <= r0:
                 raise SceneError(f"{path}.params.influence_radius: must be greater than rigid_radius ({r0!r}), got {big_r!r}")
             if k * (big_r - r0) > 3.0 + 1e-9:
@@ -245,9 +286,9 @@ class BlobObject:
                 )
             return {"k": k, "r0": r0, "R": big_r, "rho": r0, "support": big_r}
         if "width" in p:
-            k = _positive(f"{path}.params.width", p["width"])
+            k = _param(path, "width", p["width"])
         elif "radius" in p:
-            k = _positive(f"{path}.params.radius", p["radius"]) * (iso + 1.0)
+            k = _param(path, "radius", p["radius"]) * (iso + 1.0)
         else:
             k = SINGLE_DEFAULT_WIDTH
         return {"k": k, "r0": 0.0, "R": k, "rho": k / (iso + 1.0), "support": k}
@@ -331,7 +372,7 @@ class Scene:
         self.render.validate()
         params = []
         for i, obj in enumerate(self.objects):
-            path = _object_path(i, obj)
+            path = _ObjectPath(i, obj)
             obj.validate(path)
             params.append(obj.field_params(self.model, self.deformation.iso, path))
         if self.objects and not np.all(np.isfinite(np.concatenate([o.points for o in self.objects]))):
