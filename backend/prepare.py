@@ -124,15 +124,21 @@ def _core_box(lo, hi, cell_hint):
     return core_lo, core_hi, ~np.all((lo >= core_lo) & (hi <= core_hi), axis=1)
 
 
+def _segment_runs(seg, seg_owner, cells=None):
+    """Runs of consecutive segments of one object (and one cell) in a segment list sorted so that
+    they are adjacent: (index of each run's first entry, items (object, first segment, count))."""
+    own = seg_owner[seg]
+    new_run = np.ones(len(seg), bool)
+    new_run[1:] = (own[1:] != own[:-1]) | (seg[1:] != seg[:-1] + 1)
+    if cells is not None:
+        new_run[1:] |= cells[1:] != cells[:-1]
+    starts = np.flatnonzero(new_run)
+    return starts, np.stack([own[starts], seg[starts], np.diff(np.r_[starts, len(seg)])], axis=1)
+
+
 def _far_runs(out, seg_owner):
     """Items (object, first segment, count) of the segments flagged in `out`, in runs."""
-    far = np.flatnonzero(out)
-    if len(far) == 0:
-        return np.zeros((0, 3), np.int64)
-    own = seg_owner[far]
-    new = np.r_[True, (own[1:] != own[:-1]) | (far[1:] != far[:-1] + 1)]
-    starts = np.flatnonzero(new)
-    return np.stack([own[starts], far[starts], np.diff(np.r_[starts, len(far)])], axis=1)
+    return _segment_runs(np.flatnonzero(out), seg_owner)[1]
 
 
 def _grid_for(lo, hi, cell_hint):
@@ -225,14 +231,8 @@ def grid_runs_numpy(lo, hi, seg_owner, origin, cell, dims):
     cells, seg = _bin_boxes(lo, hi, origin, cell, dims)
     order = np.argsort(cells, kind="stable")  # by cell, then segment (segments of one object are contiguous)
     cells, seg = cells[order], seg[order]
-    own_s = seg_owner[seg]
-    new_run = np.ones(len(seg), bool)
-    new_run[1:] = (cells[1:] != cells[:-1]) | (own_s[1:] != own_s[:-1]) | (seg[1:] != seg[:-1] + 1)
-    starts_i = np.nonzero(new_run)[0]
-    run_len = np.diff(np.append(starts_i, len(seg)))
-    run_cell = cells[starts_i]
-    items = np.stack([own_s[starts_i], seg[starts_i], run_len], axis=1)
-    return np.searchsorted(run_cell, np.arange(int(np.prod(dims)) + 1)).astype(np.int32), items
+    starts, items = _segment_runs(seg, seg_owner, cells)
+    return np.searchsorted(cells[starts], np.arange(int(np.prod(dims)) + 1)).astype(np.int32), items
 
 
 class NumpyOps:
