@@ -139,8 +139,9 @@ def update_image(depsgraph, quiet=False, report=None):
     try:
         snap = image_scene(depsgraph, report=report)
         renderer = runtime.get_renderer(settings.device)
-        result = renderer.render(snap, bottom_up=True, rgba_only=True,
-                                 into=_reusable(_sync_buffers, renderer, snap.render.width, snap.render.height))
+        _sync_buffers[0] = renderer.host_buffers(snap.render.width, snap.render.height, rgba_only=True,
+                                                 reuse=_sync_buffers[0])
+        result = renderer.render(snap, bottom_up=True, rgba_only=True, into=_sync_buffers[0])
     except (SceneError, ValueError) as exc:
         if report:
             report({"ERROR"}, f"Skeleton Blobs: {exc}")
@@ -244,15 +245,7 @@ def draw_texture(texture, width: int, height: int, opacity: float = 1.0):
     gpu.state.blend_set("NONE")
 
 
-def _reusable(slot: dict, renderer, width: int, height: int):
-    """slot["buffers"]: colour read-back buffers for this renderer and size, made when needed."""
-    b = slot.get("buffers")
-    if b is None or not b.fits(renderer.device, width, height):
-        b = slot["buffers"] = renderer.host_buffers(width, height, rgba_only=True)
-    return b
-
-
-_sync_buffers = {}  # update_image's read-back lands here; store_image copies it into the Image at once
+_sync_buffers = [None]  # update_image's read-back lands here; store_image copies it into the Image at once
 
 
 class ViewState:
@@ -270,17 +263,16 @@ class ViewState:
         self.lock = threading.Lock()
         # the worker's renders land in these two in turn (pinned memory on CUDA, no copy after the
         # device's): the one that the shown result views stays untouched until it is replaced
-        self._buffers = ({}, {})
+        self._buffers = [None, None]
 
     def target_buffers(self, renderer, width: int, height: int):
         """Read-back buffers for the render in flight: not those the shown result views. Called
         by the worker while this view is pending, when `shown` cannot change."""
         shown = self.shown[2] if self.shown is not None else None
-        for slot in self._buffers:
-            b = slot.get("buffers")
-            if b is None or not b.holds(shown):
-                return _reusable(slot, renderer, width, height)
-        return _reusable(self._buffers[0], renderer, width, height)  # not reached: one view, two slots
+        first = self._buffers[0]
+        slot = 1 if first is not None and first.holds(shown) else 0
+        self._buffers[slot] = renderer.host_buffers(width, height, rgba_only=True, reuse=self._buffers[slot])
+        return self._buffers[slot]
 
     def collect(self) -> bool:
         with self.lock:

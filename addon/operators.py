@@ -227,8 +227,7 @@ class SKELETON_BLOBS_OT_turntable(bpy.types.Operator):
         angle = 2 * math.pi * i / self.frames - math.pi / 2
         self._snap.camera = turntable_camera(self._lo, self._hi, angle, self.elevation, self.lens, self._w, self._h)
         renderer = runtime.get_renderer(context.scene.skeleton_blobs.device)
-        if self._buffers is None or not self._buffers.fits(renderer.device, self._w, self._h):
-            self._buffers = renderer.host_buffers(self._w, self._h, rgba_only=True)
+        self._buffers = renderer.host_buffers(self._w, self._h, rgba_only=True, reuse=self._buffers)
         res = renderer.render(self._snap, bottom_up=True, rgba_only=True, into=self._buffers)
         for ext, fmt in (("exr", "OPEN_EXR"), ("png", "PNG")):
             self._written.append(save_with_blender(res.rgba, os.path.join(self._dir, f"turntable_{i:04d}.{ext}"),

@@ -187,7 +187,7 @@ class Renderer:
             self.wp.load_module(prepare_kernels, device=self.device)
         self.prepare_ops = prepare_kernels.DeviceOps(self.device)  # prepare()'s pair search and grid, here
         self.threads = threads or min(os.cpu_count() or 1, 16)
-        self.block_dim = 128  # threads per CUDA block: 4 warps, 4 tiles (not yet tuned: tools/gpu_tune.py)
+        self.block_dim = 128  # threads per CUDA block: 4 warps, 4 tiles (H200: 64 within 1-5%, 256 slower)
         self.render_kernel = kernels.render_kernel  # tools/gpu_tune.py swaps in register-capped builds
         self._render_lock = threading.Lock()  # one frame at a time: the output buffers are shared
         self._frame_cache = (None, None, None)  # (fingerprint, Frame, SceneData) of the last scene
@@ -247,29 +247,26 @@ class Renderer:
         return cd
 
     # --- outputs ------------------------------------------------------------------------------
-    def _outputs(self, n: int):
+    def _outputs(self, width: int, height: int):
         wp, dev = self.wp, self.device
-        if self._out_shape != n:
+        if self._out_shape != (width, height):
+            n = width * height
             self._out = (
                 wp.empty(n, dtype=wp.vec4, device=dev),
                 wp.empty(n, dtype=float, device=dev),
                 wp.empty(n, dtype=wp.vec3, device=dev),
                 wp.empty(n, dtype=int, device=dev),
             )
-            if dev != "cpu":
-                pinned = dict(device="cpu", pinned=True)
-                self._host = (
-                    wp.empty(n, dtype=wp.vec4, **pinned), wp.empty(n, dtype=float, **pinned),
-                    wp.empty(n, dtype=wp.vec3, **pinned), wp.empty(n, dtype=int, **pinned),
-                )
-            self._out_shape = n
+            # on CUDA, read-backs without the caller's buffers go through pinned ones of ours
+            self._host = self.host_buffers(width, height) if dev != "cpu" else None
+            self._out_shape = (width, height)
         return self._out
 
     # --- launch -------------------------------------------------------------------------------
     def launch(self, sd, cd, samples: int, seed: int = 0, progress=None, bands: int | None = None,
                bottom_up: bool = False):
         """One fused launch (or row bands of it on the CPU / with progress). Asynchronous on CUDA."""
-        out = self._outputs(cd.width * cd.height)
+        out = self._outputs(cd.width, cd.height)
         self.launch_rows(self.render_kernel, [sd, cd, samples, seed, int(bottom_up)], list(out), cd.width,
                          cd.height, progress=progress, bands=bands)
         return out
@@ -324,8 +321,12 @@ class Renderer:
                     fut.cancel()
                 raise
 
-    def host_buffers(self, width: int, height: int, rgba_only: bool = False) -> HostBuffers:
-        """Host memory for read-backs into it (`render(..., into=)`): no copy after the device's."""
+    def host_buffers(self, width: int, height: int, rgba_only: bool = False,
+                     reuse: HostBuffers | None = None) -> HostBuffers:
+        """Host memory for read-backs into it (`render(..., into=)`): no copy after the device's.
+        reuse: buffers from before, returned as they are when they fit this device and size."""
+        if reuse is not None and reuse.fits(self.device, width, height, rgba_only):
+            return reuse
         return HostBuffers(self.wp, self.device, width, height, rgba_only)
 
     def read_back(self, out, width: int, height: int, rgba_only: bool = False,
@@ -338,23 +339,21 @@ class Renderer:
         """
         wp = self.wp
         count = 1 if rgba_only else 4
-        if into is not None:
-            if not into.fits(self.device, width, height, rgba_only):
-                have = f"{into.width}x{into.height}{', colour only,' if into.rgba_only else ''} on {into.device}"
-                want = f"{width}x{height}{'' if rgba_only else ', all four outputs,'} on {self.device}"
-                raise ValueError(f"read_back: buffers for {have} cannot take {want}")
-            for src, dst in list(zip(out, into.arrays))[:count]:
+        if into is not None and not into.fits(self.device, width, height, rgba_only):
+            have = f"{into.width}x{into.height}{', colour only,' if into.rgba_only else ''} on {into.device}"
+            want = f"{width}x{height}{'' if rgba_only else ', all four outputs,'} on {self.device}"
+            raise ValueError(f"read_back: buffers for {have} cannot take {want}")
+        host = into if into is not None else self._host  # our pinned buffers on CUDA, none on the CPU
+        if host is not None:
+            for src, dst in list(zip(out, host.arrays))[:count]:
                 wp.copy(dst, src)
             wp.synchronize_device(self.device)
-            arrays = list(into.views[:count]) + [None] * (4 - count)
+            arrays = list(host.views[:count])
         else:
-            if self.device != "cpu":
-                for src, dst in list(zip(out, self._host))[:count]:
-                    wp.copy(dst, src)
-                wp.synchronize_device(self.device)
-                out = self._host
-            arrays = [a.numpy().copy() for a in out[:count]] + [None] * (4 - count)
-        rgba, depth, normal, oid = arrays
+            arrays = [a.numpy() for a in out[:count]]
+        if into is None:  # the result owns its arrays: the next frame reuses our buffers
+            arrays = [a.copy() for a in arrays]
+        rgba, depth, normal, oid = arrays + [None] * (4 - count)
         return RenderResult(
             rgba=rgba.reshape(height, width, 4),
             depth=None if depth is None else depth.reshape(height, width),

@@ -399,6 +399,9 @@ def test_read_back_into_caller_buffers(renderer):
                  (own.object_id, lent.object_id)):
         assert np.array_equal(a, b) and a.dtype == b.dtype and a.shape == b.shape
     assert host.holds(lent.rgba) and host.holds(lent.object_id) and not host.holds(own.rgba)
+    assert renderer.host_buffers(40, 24, reuse=host) is host  # reused while they fit
+    assert renderer.host_buffers(40, 24, rgba_only=True, reuse=host) is host
+    assert renderer.host_buffers(20, 12, reuse=host) is not host
     colour = renderer.host_buffers(40, 24, rgba_only=True)
     only = renderer.render(scene, rgba_only=True, bottom_up=True, into=colour)
     assert np.array_equal(only.rgba, own.rgba[::-1]) and only.depth is None

@@ -78,7 +78,7 @@ def readback_ms(r, sd, scene, w=1920, h=1080, repeats=15):
     cd = r.camera_data(camera_matrices(scene.camera, w, h), w, h)
     out = r.launch(sd, cd, 1)
     wp.synchronize_device(r.device)
-    host = r._host  # the renderer's pinned buffers
+    host = r._host.arrays  # the renderer's pinned buffers
 
     def timed(fn):
         ts = []
