@@ -264,6 +264,8 @@ class BlobObject:
     def field_params(self, model: str, iso: float, path: str = "object") -> dict:
         """Resolved, validated object parameters for `model` (SPEC sections 2 and 8)."""
         p = self.params
+        if not isinstance(p, dict):
+            raise SceneError(f"{path}.params: expected an object, got {_fmt(p)}")
         known = _PARAM_KEYS
         unknown = p.keys() - known
         if unknown:

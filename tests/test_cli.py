@@ -85,6 +85,7 @@ BAD = {
     "negative_width": (mutate(lambda d: d["objects"][0]["params"].update(width=-1)), "objects[0] (top).params.width"),
     "negative_colour": (mutate(lambda d: d["objects"][1].update(color=[0.5, -1, 0])), "objects[1] (low).color"),
     "zero_radius": (mutate(lambda d: d["objects"][1].update(params={"radius": 0.0})), "objects[1] (low).params.radius"),
+    "params_not_object": (mutate(lambda d: d["objects"][1].update(params=["width"])), "objects[1] (low).params: expected an object"),
     "negative_ortho": (mutate(lambda d: d["camera"].update(ortho_scale=-2)), "camera.ortho_scale"),
     "two_coords": (mutate(lambda d: d["objects"][1].update(points=[[0, 0], [1, 0, 0]])), "objects[1] (low).points[0]: every point needs exactly 3 coordinates"),
     "singular_camera": (mutate(lambda d: d["camera"].update(matrix_world=[[0, 0, 0, 0]] * 3 + [[0, 0, 0, 1]])), "singular"),
