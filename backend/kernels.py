@@ -27,6 +27,8 @@ class SceneData:
     c: float
     dt: float
     tol: float
+    march_points: int  # lattice points evaluated together while marching (1-3, Renderer.march_points)
+    bisect_split: int  # 1: two bisection steps per evaluation (Renderer.bisect_split)
     seg_a: wp.array(dtype=wp.vec3)
     seg_b: wp.array(dtype=wp.vec3)
     obj_seg: wp.array(dtype=wp.vec2i)  # first segment, count
@@ -79,22 +81,19 @@ def segment_dist2(p: wp.vec3, a: wp.vec3, b: wp.vec3):
 
 
 @wp.func
-def segments_dist2(sd: SceneData, first: int, count: int, p: wp.vec3):
-    d2 = float(1.0e30)
+def segments_dist2(sd: SceneData, first: int, count: int, p0: wp.vec3, p1: wp.vec3, p2: wp.vec3, n: int):
+    """Squared distances from the first n of p0, p1, p2 to the segments first .. first + count - 1
+    (1e30 for the others): each segment is loaded once for all of them."""
+    d2 = wp.vec3(1.0e30, 1.0e30, 1.0e30)
     for s in range(first, first + count):
-        d2 = wp.min(d2, segment_dist2(p, sd.seg_a[s], sd.seg_b[s]))
+        a = sd.seg_a[s]
+        b = sd.seg_b[s]
+        d2[0] = wp.min(d2[0], segment_dist2(p0, a, b))
+        if n > 1:
+            d2[1] = wp.min(d2[1], segment_dist2(p1, a, b))
+            if n > 2:
+                d2[2] = wp.min(d2[2], segment_dist2(p2, a, b))
     return d2
-
-
-@wp.func
-def segments_dist(sd: SceneData, first: int, count: int, p: wp.vec3):
-    return wp.sqrt(segments_dist2(sd, first, count, p))
-
-
-@wp.func
-def skeleton_dist(sd: SceneData, i: int, p: wp.vec3):
-    rng = sd.obj_seg[i]
-    return segments_dist(sd, rng[0], rng[1], p)
 
 
 @wp.func
@@ -245,20 +244,38 @@ def deformed_field_gradient(sd: SceneData, i: int, p: wp.vec3):
 
 
 @wp.func
-def deformed_field(sd: SceneData, i: int, p: wp.vec3, ri: float):
-    """g_i(p) given r_i(p) (SPEC 4): f_i plus the terms of colliding objects where f_i > 0."""
-    fi = field(sd.model, ri, sd.obj_par[i])
-    if fi <= 0.0:
-        return 0.0
-    total = fi
-    nb = sd.obj_nbr[i]
-    for e in range(nb[0], nb[0] + nb[1]):
-        j = sd.nbr_obj[e]
-        par_j = sd.obj_par[j]
-        rj = skeleton_dist(sd, j, p)
-        fj = field(sd.model, rj, par_j)
-        total += deformation_term(sd.model, sd.iso, sd.c, fj, rj, par_j, sd.nbr_par[e])
+def deformed_fields(sd: SceneData, i: int, p0: wp.vec3, p1: wp.vec3, p2: wp.vec3, n: int, r2: wp.vec3, near: int):
+    """g_i (SPEC 4) at those of p0, p1, p2 whose bit is set in `near`, given their squared
+    distances r2 to i's skeleton: f_i plus the terms of the colliding objects where f_i > 0, and
+    0 where f_i <= 0. The neighbours' data and segments are loaded once for all the points."""
+    par_i = sd.obj_par[i]
+    total = wp.vec3(0.0, 0.0, 0.0)
+    grows = int(0)  # bit k: f_i > 0 at point k, which takes the deformation terms
+    for k in range(3):
+        if (near >> k) & 1 != 0:
+            fk = field(sd.model, wp.sqrt(r2[k]), par_i)
+            if fk > 0.0:
+                total[k] = fk
+                grows = grows | (1 << k)
+    if grows != 0:
+        nb = sd.obj_nbr[i]
+        for e in range(nb[0], nb[0] + nb[1]):
+            j = sd.nbr_obj[e]
+            par_j = sd.obj_par[j]
+            npar = sd.nbr_par[e]
+            rng = sd.obj_seg[j]
+            rj2 = segments_dist2(sd, rng[0], rng[1], p0, p1, p2, n)
+            for k in range(3):
+                if (grows >> k) & 1 != 0:
+                    rj = wp.sqrt(rj2[k])
+                    total[k] += deformation_term(sd.model, sd.iso, sd.c, field(sd.model, rj, par_j), rj, par_j, npar)
     return total
+
+
+@wp.func
+def object_dist2(sd: SceneData, i: int, p: wp.vec3):
+    rng = sd.obj_seg[i]
+    return segments_dist2(sd, rng[0], rng[1], p, p, p, 1)
 
 
 # --- SPEC 5: the scene, through the acceleration grid ---------------------------------------
@@ -279,15 +296,18 @@ def cell_id(sd: SceneData, c: wp.vec3i):
 
 
 @wp.func
-def eval_cell(sd: SceneData, cell: int, p: wp.vec3, skip: int):
-    """(G, owner) over the runs listed in `cell`, less those whose bit is set in `skip` (bit j
-    for the cell's j-th run, j < 32): a caller skips runs it has shown cannot reach p.
+def eval_cell(sd: SceneData, cell: int, p0: wp.vec3, p1: wp.vec3, p2: wp.vec3, n: int, skip: int):
+    """(G, owner) at the first n of p0, p1, p2 (points in one cell, n <= 3: the marcher's next
+    lattice points, or a midpoint and the midpoints of its two halves), over the runs listed in
+    `cell`, less those whose bit is set in `skip` (bit j for the cell's j-th run, j < 32): a
+    caller skips runs it has shown cannot reach the points. Every run, object and neighbour is
+    loaded once for all the points: on a GPU that shortens each ray's chain of dependent loads.
 
-    Objects whose bound rho+ does not reach p cannot be inside (g_i < iso) and are not
-    evaluated. G is NO_HIT when no object's bound reaches p.
+    Objects whose bound rho+ does not reach a point cannot be inside there (g_i < iso) and are
+    not evaluated. G is NO_HIT where no object's bound reaches the point.
     """
-    best = float(NO_HIT)
-    owner = int(-1)
+    best = wp.vec3(NO_HIT, NO_HIT, NO_HIT)
+    owner = wp.vec3i(-1, -1, -1)
     first = sd.cell_start[cell]
     for q in range(first, sd.cell_start[cell + 1]):
         j = q - first
@@ -296,15 +316,21 @@ def eval_cell(sd: SceneData, cell: int, p: wp.vec3, skip: int):
                 continue
         item = sd.cell_items[q]
         i = item[0]
-        # distance to this run of i's segments: exact whenever p is within i's bound (the nearest
-        # segment is then listed here); g_i falls as r_i grows, so the max over runs is exact
-        ri2 = segments_dist2(sd, item[1], item[2], p)
+        # distance to this run of i's segments: exact whenever a point is within i's bound (the
+        # nearest segment is then listed here); g_i falls as r_i grows, so the max over runs is exact
+        r2 = segments_dist2(sd, item[1], item[2], p0, p1, p2, n)
         b = sd.obj_bound[i]
-        if ri2 < b * b:  # the square root only for runs within the bound
-            gi = deformed_field(sd, i, p, wp.sqrt(ri2)) - sd.iso
-            if gi > best:
-                best = gi
-                owner = i
+        near = int(0)  # bit k: point k is within the bound
+        for k in range(3):
+            if r2[k] < b * b:
+                near = near | (1 << k)
+        if near != 0:
+            g = deformed_fields(sd, i, p0, p1, p2, n, r2, near)
+            for k in range(3):
+                if (near >> k) & 1 != 0:
+                    if g[k] - sd.iso > best[k]:
+                        best[k] = g[k] - sd.iso
+                        owner[k] = i
     return best, owner
 
 
@@ -387,7 +413,8 @@ def bound_entry(sd: SceneData, cell: int, p: wp.vec3, d: wp.vec3, t: float, t_ex
 @wp.func
 def eval_scene(sd: SceneData, p: wp.vec3):
     """G(p) and its owner anywhere in space."""
-    return eval_cell(sd, cell_id(sd, cell_coords(sd, p)), p, 0)
+    g, owner = eval_cell(sd, cell_id(sd, cell_coords(sd, p)), p, p, p, 1, 0)
+    return g[0], owner[0]
 
 
 @wp.func
@@ -477,12 +504,28 @@ def runs_missing(sd: SceneData, cell: int, o: wp.vec3, d: wp.vec3, t_lo: float, 
 
 
 @wp.func
+def pick(j: int, v: wp.vec3):
+    """v[j] for j in 0..2 (a select, so that v stays in registers)."""
+    return wp.where(j == 0, v[0], wp.where(j == 1, v[1], v[2]))
+
+
+@wp.func
+def pick_int(j: int, v: wp.vec3i):
+    return wp.where(j == 0, v[0], wp.where(j == 1, v[1], v[2]))
+
+
+@wp.func
 def trace(sd: SceneData, o: wp.vec3, d: wp.vec3, t_start: float, t_end: float):
     """First hit (t, owner) of the ray on [t_start, t_end]; owner -1 for no hit.
 
     One loop, one evaluation site (it keeps the CUDA kernel's registers down): marching the
     lattice t_k = t_start + k dt, then bisecting the first outside->inside bracket to tol. While
     bisecting inside one cell, runs whose bounds miss the bracket are skipped.
+
+    Each evaluation takes up to three points of one cell at once, sharing their loads: while
+    marching, lattice points k .. k + march_points - 1; while bisecting (bisect_split), the
+    midpoint and the midpoints of both its halves, which is two bisection steps. The points and
+    the decisions are those of one point at a time, so the hit is the same.
     """
     tb0, tb1 = ray_box(o, d, sd.scene_lo, sd.scene_hi)
     ta = wp.max(t_start, tb0)
@@ -526,31 +569,71 @@ def trace(sd: SceneData, o: wp.vec3, d: wp.vec3, t_start: float, t_end: float):
                 if t_in > t:
                     k = next_lattice(t_start, dt, t_in, k)
                     continue
+        # the evaluation's other points, if they lie in this cell
+        n = int(1)
+        t1 = t
+        t2 = t
+        if bisecting == 0:
+            want = wp.min(sd.march_points, k_end - k + 1)
+            if want > 1:
+                t1 = t_start + float(k + 1) * dt
+                if cell_id(sd, cell_coords(sd, o + d * t1)) == cell:
+                    n = 2
+                    if want > 2:
+                        t2 = t_start + float(k + 2) * dt
+                        if cell_id(sd, cell_coords(sd, o + d * t2)) == cell:
+                            n = 3
+        elif sd.bisect_split != 0:
+            t1 = 0.5 * (lo + t)
+            t2 = 0.5 * (t + hi)
+            if not bisection_done(lo, t, sd.tol) and not bisection_done(t, hi, sd.tol):
+                if cell_id(sd, cell_coords(sd, o + d * t1)) == cell and cell_id(sd, cell_coords(sd, o + d * t2)) == cell:
+                    n = 3
         cell_skip = int(0)
         if cell == bracket_cell:
             cell_skip = skip
-        g, owner = eval_cell(sd, cell, p, cell_skip)
+        g, owner = eval_cell(sd, cell, p, o + d * t1, o + d * t2, n, cell_skip)
         if bisecting == 0:
-            if g > 0.0:
-                if k == 0:
-                    return t, owner  # the ray starts inside
-                bisecting = 1
-                lo = t - dt
-                hi = t
-                owner_hi = owner
-                if cell_id(sd, cell_coords(sd, p - d * dt)) == cell:
-                    bracket_cell = cell
-                    skip = runs_missing(sd, cell, o, d, lo, hi)
-            elif g == NO_HIT:  # outside every bound here: on to where the ray enters one, or the next cell
-                k = next_lattice(t_start, dt, bound_entry(sd, cell, p, d, t, cell_exit(sd, cell, c, o, d, t, grid_in, grid_out)), k)
+            j = n  # the first point inside, or outside every bound; n if none is
+            for q in range(3):
+                if j == n and q < n:
+                    if g[q] > 0.0 or g[q] == NO_HIT:
+                        j = q
+            if j == n:
+                k += n
             else:
-                k += 1
+                tj = wp.where(j == 0, t, wp.where(j == 1, t1, t2))
+                pj = o + d * tj
+                if pick(j, g) > 0.0:
+                    if k + j == 0:
+                        return tj, pick_int(j, owner)  # the ray starts inside
+                    bisecting = 1
+                    lo = tj - dt
+                    hi = tj
+                    owner_hi = pick_int(j, owner)
+                    if cell_id(sd, cell_coords(sd, pj - d * dt)) == cell:
+                        bracket_cell = cell
+                        skip = runs_missing(sd, cell, o, d, lo, hi)
+                else:  # outside every bound here: on to where the ray enters one, or the next cell
+                    k = next_lattice(t_start, dt, bound_entry(sd, cell, pj, d, tj, cell_exit(sd, cell, c, o, d, tj, grid_in, grid_out)), k + j)
         else:
-            if g > 0.0:
+            if g[0] > 0.0:
                 hi = t
-                owner_hi = owner
+                owner_hi = owner[0]
+                if n == 3:  # the second step, in [lo, t]
+                    if g[1] > 0.0:
+                        hi = t1
+                        owner_hi = owner[1]
+                    else:
+                        lo = t1
             else:
                 lo = t
+                if n == 3:  # in [t, hi]
+                    if g[2] > 0.0:
+                        hi = t2
+                        owner_hi = owner[2]
+                    else:
+                        lo = t2
     return float(0.0), int(-1)
 
 
@@ -558,7 +641,8 @@ def trace(sd: SceneData, o: wp.vec3, d: wp.vec3, t_start: float, t_end: float):
 
 @wp.func
 def owner_field(sd: SceneData, i: int, p: wp.vec3):
-    return deformed_field(sd, i, p, skeleton_dist(sd, i, p))
+    """g_i(p), anywhere."""
+    return deformed_fields(sd, i, p, p, p, 1, object_dist2(sd, i, p), 1)[0]
 
 
 @wp.func

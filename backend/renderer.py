@@ -187,6 +187,10 @@ class Renderer:
             self.wp.load_module(prepare_kernels, device=self.device)
         self.prepare_ops = prepare_kernels.DeviceOps(self.device)  # prepare()'s pair search and grid, here
         self.threads = threads or min(os.cpu_count() or 1, 16)
+        # points per evaluation (kernels.trace): lattice points marched together (1-3), and two
+        # bisection steps per evaluation; the picture is the same for every setting
+        self.march_points = 2
+        self.bisect_split = 1
         self.block_dim = 128  # threads per CUDA block: 4 warps, 4 tiles (H200: 64 within 1-5%, 256 slower)
         self.render_kernel = kernels.render_kernel  # tools/gpu_tune.py swaps in register-capped builds
         self._render_lock = threading.Lock()  # one frame at a time: the output buffers are shared
@@ -206,6 +210,8 @@ class Renderer:
         sd.c = frame.c
         sd.dt = frame.dt
         sd.tol = frame.tol
+        sd.march_points = int(min(max(self.march_points, 1), 3))
+        sd.bisect_split = int(bool(self.bisect_split))
         sd.seg_a = wp.array(_padded(frame.seg_a, np.float32, 3), dtype=wp.vec3, device=dev)
         sd.seg_b = wp.array(_padded(frame.seg_b, np.float32, 3), dtype=wp.vec3, device=dev)
         sd.obj_seg = wp.array(_padded(frame.obj_seg, np.int32, 2), dtype=wp.vec2i, device=dev)

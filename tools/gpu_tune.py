@@ -1,11 +1,15 @@
 """Tuning runs for the CUDA render kernel: block size and register cap, and the launch overhead.
 
-    python tools/gpu_tune.py [--device cuda] [--blocks 64,128,256] [--caps 255,168,128,96s] [--grid] [--json F]
+    python tools/gpu_tune.py [--device cuda] [--blocks 64,128,256] [--caps 255,168,128,96s] [--grid]
+                             [--points 1x0,2x1,3x1] [--json F]
 
 For each of the issue's target cases (512x512 with 50 points; 1920x1080 with 60, 1 000 and
 10 000 skeletons), the median kernel time over 15 launches by CUDA events (wall clock on the
 CPU device), for every block size with the kernel as built, and for every register cap at the
-Renderer's block size (with --grid: for every pair of the two). Then the read-back at 1920x1080,
+Renderer's block size (with --grid: for every pair of the two), and for every points setting
+MxS (--points: M lattice points per evaluation while marching, S = 1 for two bisection steps per
+evaluation; Renderer.march_points and bisect_split) with the kernel as built, each with its
+picture against the 1x0 setting. Then the read-back at 1920x1080,
 split into its copies: device -> pinned host buffer (colour alone, all four outputs) and pinned
 buffer -> a new numpy array. A cap builds the same kernel function with `cuda_max_registers` in a
 module of its own. The winner belongs in `kernels.render_kernel`'s decorator and
@@ -112,6 +116,9 @@ def main(argv=None):
                     help="register caps to build besides the kernel as built (255: none; with s: spill to shared "
                          "memory; with f: fast math)")
     ap.add_argument("--grid", action="store_true", help="every block size with every cap")
+    ap.add_argument("--points", default="",
+                    help="points settings MxS to time: M lattice points per evaluation while marching (1-3), "
+                         "S=1 for two bisection steps per evaluation")
     ap.add_argument("--json")
     args = ap.parse_args(argv)
     r = Renderer(args.device)
@@ -160,6 +167,18 @@ def main(argv=None):
                 row[f"{cap} owner differs"] = float((pic.object_id != ref.object_id).mean())
                 row[f"{cap} depth err max"] = float(rel.max()) if both.any() else 0.0
         r.render_kernel = builds["built"]
+        # points per evaluation (the kernel as built): times, and pictures against one point at a time
+        base = None
+        for spec in [s for s in args.points.split(",") if s]:
+            sd.march_points, sd.bisect_split = (int(v) for v in spec.split("x"))
+            row[f"points {spec}"] = kernel_ms(r, sd, cd)[0]
+            sd.march_points, sd.bisect_split = 1, 0
+            base = base or r.read_back(r.launch(sd, cd, 1), w, h)
+            sd.march_points, sd.bisect_split = (int(v) for v in spec.split("x"))
+            pic = r.read_back(r.launch(sd, cd, 1), w, h)
+            row[f"points {spec} differs"] = int((pic.object_id != base.object_id).sum()
+                                                + (pic.depth != base.depth).sum())
+        sd.march_points, sd.bisect_split = r.march_points, r.bisect_split
         rows.append(row)
         print(f"{name:<13}" + "  ".join(f"{k}: {v:.3g}" for k, v in row.items() if k != "case"), flush=True)
     py, total = launch_overhead_us(r, sd, scene)

@@ -18,9 +18,19 @@ if [ "${SKIP_TESTS:-0}" != 1 ]; then
 fi
 python3 -m skeleton_blobs render sample_scenes/mixed.json --device cuda --out /tmp/mixed_cuda.exr \
   --png "$out/mixed_cuda.png" 2>&1 | tee "$out/render.txt"
+# tuning runs: block size, register cap, points per evaluation, launch overhead (tools/gpu_tune.py)
+python3 tools/gpu_tune.py ${TUNE_ARGS:-} 2>&1 | tee "$out/tune.txt"
+# how long each warp traces: latency- or throughput-bound (tools/gpu_profile.py), into the same file
+python3 tools/gpu_profile.py 2>&1 | tee -a "$out/tune.txt"
+# the same tuning runs from another tree of the package (BASE=dir, e.g. the last commit's, for A/B
+# in one visit; BASE_TUNE_ARGS: the options that tree's tuner takes)
+if [ -n "${BASE:-}" ] && [ -d "${BASE}" ]; then
+  mkdir -p /tmp/pkgbase && ln -sfn "$(cd "$BASE" && pwd)" /tmp/pkgbase/skeleton_blobs
+  (cd "$BASE" && PYTHONPATH=/tmp/pkgbase:${PYTHONPATH#/tmp/pkg:} SKELETON_BLOBS_KERNEL_CACHE=/tmp/warp-cache-base \
+     python3 tools/gpu_tune.py ${BASE_TUNE_ARGS:-}) 2>&1 | tee "$out/tune_base.txt"
+fi
 # the benchmark again with another build of the render kernel (BUILD2=128f: cap 128, fast math)
 if [ -n "${BUILD2:-}" ]; then
   python3 -m skeleton_blobs bench --device cuda --build "$BUILD2" "$@" 2>&1 | tee "$out/bench_$BUILD2.txt"
 fi
-# tuning runs: block size, register cap, launch overhead (see tools/gpu_tune.py)
-python3 tools/gpu_tune.py ${TUNE_ARGS:-} 2>&1 | tee "$out/tune.txt"  # at most 8 files come back from a visit
+# at most 8 files come back from a visit: gpu, bench.json, bench, tune, tune_base, tests, render, mixed_cuda.png
