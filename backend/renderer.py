@@ -210,8 +210,7 @@ class Renderer:
         sd.c = frame.c
         sd.dt = frame.dt
         sd.tol = frame.tol
-        sd.march_points = int(min(max(self.march_points, 1), 3))
-        sd.bisect_split = int(bool(self.bisect_split))
+        self._set_points(sd)
         sd.seg_a = wp.array(_padded(frame.seg_a, np.float32, 3), dtype=wp.vec3, device=dev)
         sd.seg_b = wp.array(_padded(frame.seg_b, np.float32, 3), dtype=wp.vec3, device=dev)
         sd.obj_seg = wp.array(_padded(frame.obj_seg, np.int32, 2), dtype=wp.vec2i, device=dev)
@@ -239,6 +238,11 @@ class Renderer:
         sd.cell_items = wp.array(np.ascontiguousarray(frame.cell_items, np.int32).reshape(-1, 3), dtype=wp.vec3i,
                                  device=dev)
         return sd
+
+    def _set_points(self, sd):
+        """The tracer's points per evaluation, as this renderer is set now (a struct field: cheap)."""
+        sd.march_points = int(min(max(self.march_points, 1), 3))
+        sd.bisect_split = int(bool(self.bisect_split))
 
     def camera_data(self, mats: CameraMatrices, width: int, height: int):
         wp = self.wp
@@ -273,6 +277,7 @@ class Renderer:
                bottom_up: bool = False):
         """One fused launch (or row bands of it on the CPU / with progress). Asynchronous on CUDA."""
         out = self._outputs(cd.width, cd.height)
+        self._set_points(sd)
         self.launch_rows(self.render_kernel, [sd, cd, samples, seed, int(bottom_up)], list(out), cd.width,
                          cd.height, progress=progress, bands=bands)
         return out

@@ -163,6 +163,27 @@ def test_fast_path_draws_the_naive_picture(renderer, model, seed):
     assert iou >= 0.999 and owner >= 0.999 and depth <= 1e-4, (iou, owner, depth)
 
 
+
+@pytest.mark.parametrize("model", MODELS)
+def test_points_per_evaluation_do_not_change_the_picture(model):
+    """Marching one to three lattice points per evaluation, and one or two bisection steps,
+    give the same bits: the same points, the same decisions (kernels.trace)."""
+    from skeleton_blobs.backend.bench import generate_scene
+    from skeleton_blobs.backend.renderer import Renderer
+
+    r = Renderer("cpu")
+    scene = generate_scene(14, 4, 64, 48, seed=5, model=model)  # colliding blobs filling the frame
+    scene.render.samples = 2
+    pictures = []
+    for march, split in [(1, 0), (2, 0), (3, 1), (2, 1)]:
+        r.march_points, r.bisect_split = march, split
+        res = r.render(scene)
+        pictures.append((res.depth, res.object_id, res.rgba, res.normal))
+    assert (pictures[0][1] > 0).sum() > 150  # enough hits to mean something
+    for other in pictures[1:]:
+        for a, b in zip(pictures[0], other):
+            np.testing.assert_array_equal(a, b)
+
 def test_outputs(renderer):
     scene = make_scene("single_layer_scaled", [([-0.7, 0, 0], 1.0, {"color": (1, 0, 0)}), ([0.7, 0, 0.3], 0.8)],
                        width=64, height=48, samples=4, camera=persp_camera(eye=(0, -8, 0)))

@@ -169,16 +169,17 @@ def main(argv=None):
         r.render_kernel = builds["built"]
         # points per evaluation (the kernel as built): times, and pictures against one point at a time
         base = None
+        default_points = r.march_points, r.bisect_split
         for spec in [s for s in args.points.split(",") if s]:
-            sd.march_points, sd.bisect_split = (int(v) for v in spec.split("x"))
+            r.march_points, r.bisect_split = (int(v) for v in spec.split("x"))
             row[f"points {spec}"] = kernel_ms(r, sd, cd)[0]
-            sd.march_points, sd.bisect_split = 1, 0
-            base = base or r.read_back(r.launch(sd, cd, 1), w, h)
-            sd.march_points, sd.bisect_split = (int(v) for v in spec.split("x"))
-            pic = r.read_back(r.launch(sd, cd, 1), w, h)
+            pic = r.read_back(r.launch(sd, cd, 1), w, h, into=r.host_buffers(w, h))
+            if base is None:
+                r.march_points, r.bisect_split = 1, 0
+                base = r.read_back(r.launch(sd, cd, 1), w, h, into=r.host_buffers(w, h))
             row[f"points {spec} differs"] = int((pic.object_id != base.object_id).sum()
                                                 + (pic.depth != base.depth).sum())
-        sd.march_points, sd.bisect_split = r.march_points, r.bisect_split
+        r.march_points, r.bisect_split = default_points
         rows.append(row)
         print(f"{name:<13}" + "  ".join(f"{k}: {v:.3g}" for k, v in row.items() if k != "case"), flush=True)
     py, total = launch_overhead_us(r, sd, scene)
