@@ -38,6 +38,8 @@ class SceneData:
     obj_nbr: wp.array(dtype=wp.vec2i)  # first neighbour entry, count
     nbr_obj: wp.array(dtype=int)
     nbr_par: wp.array(dtype=wp.vec2)  # dual: a0, w; single layers: h', m'
+    nbr_seg: wp.array(dtype=wp.vec2i)  # the neighbour's obj_seg and obj_par, copied per entry: one
+    nbr_opar: wp.array(dtype=wp.vec4)  # dependent load less in the deformation loop
     grid_origin: wp.vec3
     inv_cell: float
     cell: float
@@ -244,11 +246,12 @@ def deformed_field_gradient(sd: SceneData, i: int, p: wp.vec3):
 
 
 @wp.func
-def deformed_fields(sd: SceneData, i: int, p0: wp.vec3, p1: wp.vec3, p2: wp.vec3, n: int, r2: wp.vec3, near: int):
-    """g_i (SPEC 4) at those of p0, p1, p2 whose bit is set in `near`, given their squared
-    distances r2 to i's skeleton: f_i plus the terms of the colliding objects where f_i > 0, and
-    0 where f_i <= 0. The neighbours' data and segments are loaded once for all the points."""
-    par_i = sd.obj_par[i]
+def deformed_fields(sd: SceneData, par_i: wp.vec4, nb: wp.vec2i, p0: wp.vec3, p1: wp.vec3, p2: wp.vec3, n: int,
+                    r2: wp.vec3, near: int):
+    """g_i (SPEC 4) at those of p0, p1, p2 whose bit is set in `near`, given i's parameters and
+    neighbour entries and the points' squared distances r2 to i's skeleton: f_i plus the terms
+    of the colliding objects where f_i > 0, and 0 where f_i <= 0. The neighbours' data and
+    segments are loaded once for all the points."""
     total = wp.vec3(0.0, 0.0, 0.0)
     grows = int(0)  # bit k: f_i > 0 at point k, which takes the deformation terms
     for k in range(3):
@@ -258,12 +261,10 @@ def deformed_fields(sd: SceneData, i: int, p0: wp.vec3, p1: wp.vec3, p2: wp.vec3
                 total[k] = fk
                 grows = grows | (1 << k)
     if grows != 0:
-        nb = sd.obj_nbr[i]
         for e in range(nb[0], nb[0] + nb[1]):
-            j = sd.nbr_obj[e]
-            par_j = sd.obj_par[j]
+            rng = sd.nbr_seg[e]
+            par_j = sd.nbr_opar[e]
             npar = sd.nbr_par[e]
-            rng = sd.obj_seg[j]
             rj2 = segments_dist2(sd, rng[0], rng[1], p0, p1, p2, n)
             for k in range(3):
                 if (grows >> k) & 1 != 0:
@@ -316,16 +317,18 @@ def eval_cell(sd: SceneData, cell: int, p0: wp.vec3, p1: wp.vec3, p2: wp.vec3, n
                 continue
         item = sd.cell_items[q]
         i = item[0]
+        b = sd.obj_bound[i]  # i's data, loaded while the distances are computed
+        par_i = sd.obj_par[i]
+        nb = sd.obj_nbr[i]
         # distance to this run of i's segments: exact whenever a point is within i's bound (the
         # nearest segment is then listed here); g_i falls as r_i grows, so the max over runs is exact
         r2 = segments_dist2(sd, item[1], item[2], p0, p1, p2, n)
-        b = sd.obj_bound[i]
         near = int(0)  # bit k: point k is within the bound
         for k in range(3):
             if r2[k] < b * b:
                 near = near | (1 << k)
         if near != 0:
-            g = deformed_fields(sd, i, p0, p1, p2, n, r2, near)
+            g = deformed_fields(sd, par_i, nb, p0, p1, p2, n, r2, near)
             for k in range(3):
                 if (near >> k) & 1 != 0:
                     if g[k] - sd.iso > best[k]:
@@ -642,7 +645,7 @@ def trace(sd: SceneData, o: wp.vec3, d: wp.vec3, t_start: float, t_end: float):
 @wp.func
 def owner_field(sd: SceneData, i: int, p: wp.vec3):
     """g_i(p), anywhere."""
-    return deformed_fields(sd, i, p, p, p, 1, object_dist2(sd, i, p), 1)[0]
+    return deformed_fields(sd, sd.obj_par[i], sd.obj_nbr[i], p, p, p, 1, object_dist2(sd, i, p), 1)[0]
 
 
 @wp.func

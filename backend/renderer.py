@@ -220,6 +220,9 @@ class Renderer:
         sd.obj_nbr = wp.array(_padded(frame.obj_nbr, np.int32, 2), dtype=wp.vec2i, device=dev)
         sd.nbr_obj = wp.array(_padded(frame.nbr_obj, np.int32), dtype=int, device=dev)
         sd.nbr_par = wp.array(_padded(frame.nbr_par, np.float32, 2), dtype=wp.vec2, device=dev)
+        nbr = np.asarray(frame.nbr_obj, np.int64)
+        sd.nbr_seg = wp.array(_padded(np.asarray(frame.obj_seg)[nbr], np.int32, 2), dtype=wp.vec2i, device=dev)
+        sd.nbr_opar = wp.array(_padded(np.asarray(frame.obj_par)[nbr], np.float32, 4), dtype=wp.vec4, device=dev)
         sd.grid_origin = wp.vec3(*frame.grid_origin.tolist())
         sd.cell = frame.grid_cell
         sd.inv_cell = 1.0 / frame.grid_cell
