@@ -518,8 +518,11 @@ def pick_int(j: int, v: wp.vec3i):
 
 
 @wp.func
-def trace(sd: SceneData, o: wp.vec3, d: wp.vec3, t_start: float, t_end: float):
-    """First hit (t, owner) of the ray on [t_start, t_end]; owner -1 for no hit.
+def trace(sd: SceneData, o: wp.vec3, d: wp.vec3, t_start: float, t_end: float, part: int, parts: int):
+    """First hit (t, owner) of the ray on [t_start, t_end]; owner -1 for no hit. With parts > 1,
+    only the part-th of `parts` equal runs of the ray's lattice points is marched: the ray's
+    first hit is then that of its first part with a hit (a part ends where the next begins,
+    so every part before it has shown its lattice points outside).
 
     One loop, one evaluation site (it keeps the CUDA kernel's registers down): marching the
     lattice t_k = t_start + k dt, then bisecting the first outside->inside bracket to tol. While
@@ -542,6 +545,10 @@ def trace(sd: SceneData, o: wp.vec3, d: wp.vec3, t_start: float, t_end: float):
     dt = sd.dt
     k = wp.max(lattice_index(wp.ceil((ta - t_start) / dt)), 0)
     k_end = lattice_index(wp.floor((tz - t_start) / dt))
+    if parts > 1 and k_end >= k:
+        size = (k_end - k + parts) / parts
+        k = k + part * size
+        k_end = wp.min(k_end, k + size - 1)
     last_cell = int(-1)
     bisecting = int(0)
     lo = float(0.0)
@@ -714,6 +721,57 @@ def tile_pixel(t: int, width: int):
 RENDER_MAX_REGISTERS = 128
 
 
+@wp.func
+def pixel_jitter(seed: int, idx: int):
+    """The pixel's random rotation of its sample pattern (Cranley-Patterson)."""
+    state = wp.rand_init(seed, idx)
+    rx = wp.randf(state)
+    ry = wp.randf(state)
+    return rx, ry
+
+
+@wp.func
+def sample_ray(cam: CameraData, px: int, py: int, s: int, rx: float, ry: float):
+    """Sample s of pixel (px, py): the centre for s = 0, then R2 low-discrepancy points, rotated."""
+    jx = float(0.5)
+    jy = float(0.5)
+    if s > 0:
+        jx = wp.mod(rx + float(s) * 0.7548776662, 1.0)
+        jy = wp.mod(ry + float(s) * 0.5698402910, 1.0)
+    return camera_ray(cam, float(px) + jx, float(py) + jy)
+
+
+@wp.kernel(cuda_max_registers=RENDER_MAX_REGISTERS)
+def trace_parts_kernel(
+    sd: SceneData,
+    cam: CameraData,
+    samples: int,
+    seed: int,
+    parts: int,
+    first_thread: int,
+    hit_t: wp.array(dtype=float),
+    hit_owner: wp.array(dtype=int),
+):
+    """Small images: every ray in `parts` parts, one thread each (see trace), so that a frame's
+    slowest rays are shorter; render_kernel then takes each ray's first part with a hit.
+    Threads go by part, then tile by tile, so that a warp holds one part of 32 neighbouring rays."""
+    u = first_thread + wp.tid()
+    tiles_x = (cam.width + TILE_W - 1) / TILE_W
+    per_part = tiles_x * ((cam.height + TILE_H - 1) / TILE_H) * TILE_W * TILE_H
+    part = u / per_part
+    px, py = tile_pixel(u - part * per_part, cam.width)
+    if px >= cam.width or py >= cam.height:
+        return
+    idx = py * cam.width + px
+    rx, ry = pixel_jitter(seed, idx)
+    for s in range(samples):
+        o, d, t0, t1, cosv = sample_ray(cam, px, py, s, rx, ry)
+        t, owner = trace(sd, o, d, t0, t1, part, parts)
+        slot = (s * parts + part) * cam.width * cam.height + idx
+        hit_t[slot] = t
+        hit_owner[slot] = owner
+
+
 @wp.kernel(cuda_max_registers=RENDER_MAX_REGISTERS)
 def render_kernel(
     sd: SceneData,
@@ -721,45 +779,53 @@ def render_kernel(
     samples: int,
     seed: int,
     bottom_up: int,
+    parts: int,
+    hit_t: wp.array(dtype=float),
+    hit_owner: wp.array(dtype=int),
     first_thread: int,
     rgba: wp.array(dtype=wp.vec4),
     depth: wp.array(dtype=float),
     normal: wp.array(dtype=wp.vec3),
     object_id: wp.array(dtype=int),
 ):
+    """The frame: every pixel's samples traced (parts = 1) or taken from trace_parts_kernel's
+    parts, then shaded, into the four outputs."""
     px, py = tile_pixel(first_thread + wp.tid(), cam.width)
     if px >= cam.width or py >= cam.height:
         return
     idx = py * cam.width + px
-    state = wp.rand_init(seed, idx)
+    rx, ry = pixel_jitter(seed, idx)
+    out = idx
     if bottom_up != 0:  # Blender's row order: the output row of image row py
-        idx = (cam.height - 1 - py) * cam.width + px
-    rx = wp.randf(state)
-    ry = wp.randf(state)
+        out = (cam.height - 1 - py) * cam.width + px
     color = wp.vec3(0.0, 0.0, 0.0)
     cover = float(0.0)
-    depth[idx] = FAR
-    normal[idx] = wp.vec3(0.0, 0.0, 0.0)
-    object_id[idx] = 0
+    depth[out] = FAR
+    normal[out] = wp.vec3(0.0, 0.0, 0.0)
+    object_id[out] = 0
     for s in range(samples):
-        jx = float(0.5)
-        jy = float(0.5)
-        if s > 0:  # R2 low-discrepancy points, rotated per pixel (Cranley-Patterson)
-            jx = wp.mod(rx + float(s) * 0.7548776662, 1.0)
-            jy = wp.mod(ry + float(s) * 0.5698402910, 1.0)
-        o, d, t0, t1, cosv = camera_ray(cam, float(px) + jx, float(py) + jy)
-        t, owner = trace(sd, o, d, t0, t1)
+        o, d, t0, t1, cosv = sample_ray(cam, px, py, s, rx, ry)
+        t = float(0.0)
+        owner = int(-1)
+        if parts > 1:
+            for part in range(parts):
+                if owner < 0:
+                    slot = (s * parts + part) * cam.width * cam.height + idx
+                    owner = hit_owner[slot]
+                    t = hit_t[slot]
+        else:
+            t, owner = trace(sd, o, d, t0, t1, 0, 1)
         if owner >= 0:
             p = o + d * t
             n = surface_normal(sd, owner, p)
             color += shade(n, -d, sd.obj_color[owner], cam.inv_view)
             cover += 1.0
             if s == 0:
-                depth[idx] = t * cosv
-                normal[idx] = n
-                object_id[idx] = owner + 1
+                depth[out] = t * cosv
+                normal[out] = n
+                object_id[out] = owner + 1
     inv = 1.0 / float(samples)
-    rgba[idx] = wp.vec4(color[0] * inv, color[1] * inv, color[2] * inv, cover * inv)
+    rgba[out] = wp.vec4(color[0] * inv, color[1] * inv, color[2] * inv, cover * inv)
 
 
 def render_kernel_build(spec: str):

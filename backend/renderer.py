@@ -176,6 +176,8 @@ def scene_fingerprint(scene: Scene) -> bytes:
 class Renderer:
     """Renders `Scene`s on one Warp device, reusing device buffers between frames."""
 
+    PARTS_THREADS = 1 << 20  # "auto" ray parts: threads to aim for on CUDA (parts_for)
+
     def __init__(self, device: str = "auto", notice=None, threads: int | None = None):
         self.wp = warp()
         self.device = resolve_device(device, notice)
@@ -191,6 +193,8 @@ class Renderer:
         # bisection steps per evaluation; the picture is the same for every setting
         self.march_points = 2
         self.bisect_split = 1
+        self.ray_parts = "auto"  # parts per ray (parts_for): "auto" or a number, 1 to 16
+        self._hits = None
         self.block_dim = 128  # threads per CUDA block: 4 warps, 4 tiles (H200: 64 within 1-5%, 256 slower)
         self.render_kernel = kernels.render_kernel  # tools/gpu_tune.py swaps in register-capped builds
         self._render_lock = threading.Lock()  # one frame at a time: the output buffers are shared
@@ -281,9 +285,35 @@ class Renderer:
         """One fused launch (or row bands of it on the CPU / with progress). Asynchronous on CUDA."""
         out = self._outputs(cd.width, cd.height)
         self._set_points(sd)
-        self.launch_rows(self.render_kernel, [sd, cd, samples, seed, int(bottom_up)], list(out), cd.width,
-                         cd.height, progress=progress, bands=bands)
+        parts = self.parts_for(cd.width, cd.height, samples)
+        hit_t, hit_owner = self._part_hits(cd.width * cd.height * samples * parts if parts > 1 else 0)
+        if parts > 1:  # the rays in parts first, one thread each (kernels.trace_parts_kernel)
+            k = self.kernels
+            per_part = -(-cd.width // k.TILE_W) * -(-cd.height // k.TILE_H) * k.TILE_W * k.TILE_H
+            self.wp.launch(k.trace_parts_kernel, dim=parts * per_part,
+                           inputs=[sd, cd, samples, seed, parts, 0, hit_t, hit_owner], device=self.device,
+                           block_dim=self.block_dim)
+        self.launch_rows(self.render_kernel, [sd, cd, samples, seed, int(bottom_up), parts, hit_t, hit_owner],
+                         list(out), cd.width, cd.height, progress=progress, bands=bands)
         return out
+
+    def parts_for(self, width: int, height: int, samples: int) -> int:
+        """How many parts each ray is marched in (kernels.trace): `ray_parts`, or with "auto" on
+        CUDA enough to give the GPU about PARTS_THREADS threads for a small image (whose frame
+        time is otherwise that of its slowest rays), 1 on the CPU."""
+        if self.ray_parts != "auto":
+            return max(1, min(int(self.ray_parts), 16))
+        if self.device == "cpu":
+            return 1
+        return max(1, min(self.PARTS_THREADS // max(width * height * samples, 1), 8))
+
+    def _part_hits(self, n: int):
+        """The parts' hits (t, owner), n of each, reused between frames (a dummy when n is 0)."""
+        n = max(n, 1)
+        if self._hits is None or self._hits[0].shape[0] < n:
+            self._hits = (self.wp.empty(n, dtype=float, device=self.device),
+                          self.wp.empty(n, dtype=int, device=self.device))
+        return self._hits
 
     def launch_rows(self, kernel, inputs, outputs, width, height, progress=None, bands=None):
         """Launch `kernel(*inputs, first_thread, *outputs)` over the image, in bands of rows.

@@ -3,7 +3,7 @@
     python tools/gpu_profile.py [--device cuda] [--json F]
 
 For each of the issue's target cases, a copy of the render kernel's ray (the same `trace`, the
-same tiles, the same block size) reads the SM's cycle counter and the GPU's global timer before
+same tiles, the same block size; each ray in one part) reads the SM's cycle counter and the GPU's global timer before
 and after tracing. Per warp (one 8x4 tile) that gives its time in cycles; over the frame, when
 warps start and end. It prints the kernel's span, the distribution of warp times (median, p90,
 p99, max: the frame cannot end before its slowest warp) and how much of the span the slowest
@@ -63,7 +63,7 @@ def timed_trace_kernel(sd: kernels.SceneData, cam: kernels.CameraData, ns0: wp.a
     owner = int(-2)
     if px < cam.width and py < cam.height:
         o, d, t0, t1, cosv = kernels.camera_ray(cam, float(px) + 0.5, float(py) + 0.5)
-        t, owner = kernels.trace(sd, o, d, t0, t1)
+        t, owner = kernels.trace(sd, o, d, t0, t1, 0, 1)
     cyc[tid] = cycles() - c0
     ns1[tid] = nanoseconds()
     ns0[tid] = t_ns

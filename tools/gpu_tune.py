@@ -1,7 +1,7 @@
 """Tuning runs for the CUDA render kernel: block size and register cap, and the launch overhead.
 
     python tools/gpu_tune.py [--device cuda] [--blocks 64,128,256] [--caps 255,168,128,96s] [--grid]
-                             [--points 1x0,2x1,3x1] [--json F]
+                             [--points 1x0,2x1,3x1] [--parts 1,2,4,8] [--json F]
 
 For each of the issue's target cases (512x512 with 50 points; 1920x1080 with 60, 1 000 and
 10 000 skeletons), the median kernel time over 15 launches by CUDA events (wall clock on the
@@ -9,7 +9,8 @@ CPU device), for every block size with the kernel as built, and for every regist
 Renderer's block size (with --grid: for every pair of the two), and for every points setting
 MxS (--points: M lattice points per evaluation while marching, S = 1 for two bisection steps per
 evaluation; Renderer.march_points and bisect_split) with the kernel as built, each with its
-picture against the 1x0 setting. Then the read-back at 1920x1080,
+picture against the 1x0 setting, and for every number of parts per ray (--parts,
+Renderer.ray_parts). Then the read-back at 1920x1080,
 split into its copies: device -> pinned host buffer (colour alone, all four outputs) and pinned
 buffer -> a new numpy array. A cap builds the same kernel function with `cuda_max_registers` in a
 module of its own. The winner belongs in `kernels.render_kernel`'s decorator and
@@ -119,6 +120,7 @@ def main(argv=None):
     ap.add_argument("--points", default="",
                     help="points settings MxS to time: M lattice points per evaluation while marching (1-3), "
                          "S=1 for two bisection steps per evaluation")
+    ap.add_argument("--parts", default="", help="parts per ray to time (Renderer.ray_parts), e.g. 1,2,4,8")
     ap.add_argument("--json")
     args = ap.parse_args(argv)
     r = Renderer(args.device)
@@ -180,6 +182,12 @@ def main(argv=None):
             row[f"points {spec} differs"] = int((pic.object_id != base.object_id).sum()
                                                 + (pic.depth != base.depth).sum())
         r.march_points, r.bisect_split = default_points
+        for parts in [int(s) for s in args.parts.split(",") if s]:
+            r.ray_parts = parts
+            row[f"parts {parts}"] = kernel_ms(r, sd, cd)[0]
+            pic = r.read_back(r.launch(sd, cd, 1), w, h)
+            row[f"parts {parts} differs"] = int((pic.object_id != ref.object_id).sum() + (pic.depth != ref.depth).sum())
+        r.ray_parts = "auto"
         rows.append(row)
         print(f"{name:<13}" + "  ".join(f"{k}: {v:.3g}" for k, v in row.items() if k != "case"), flush=True)
     py, total = launch_overhead_us(r, sd, scene)

@@ -22,13 +22,16 @@ python3 -m skeleton_blobs render sample_scenes/mixed.json --device cuda --out /t
 python3 tools/gpu_tune.py ${TUNE_ARGS:-} 2>&1 | tee "$out/tune.txt"
 # how long each warp traces: latency- or throughput-bound (tools/gpu_profile.py), into the same file
 python3 tools/gpu_profile.py 2>&1 | tee -a "$out/tune.txt"
-# the same tuning runs from another tree of the package (BASE=dir, e.g. the last commit's, for A/B
-# in one visit; BASE_TUNE_ARGS: the options that tree's tuner takes)
-if [ -n "${BASE:-}" ] && [ -d "${BASE}" ]; then
-  mkdir -p /tmp/pkgbase && ln -sfn "$(cd "$BASE" && pwd)" /tmp/pkgbase/skeleton_blobs
-  (cd "$BASE" && PYTHONPATH=/tmp/pkgbase:${PYTHONPATH#/tmp/pkg:} SKELETON_BLOBS_KERNEL_CACHE=/tmp/warp-cache-base \
-     python3 tools/gpu_tune.py ${BASE_TUNE_ARGS:-}) 2>&1 | tee "$out/tune_base.txt"
-fi
+# the same tuning runs from other trees of the package (BASES="dir ...", e.g. earlier commits', for
+# A/B in one visit; BASE_TUNE_ARGS: the options those trees' tuners take), all into one file
+for base in ${BASES:-}; do
+  [ -d "$base" ] || continue
+  mkdir -p "/tmp/pkgbase/$(basename "$base")" && ln -sfn "$(cd "$base" && pwd)" "/tmp/pkgbase/$(basename "$base")/skeleton_blobs"
+  echo "## tree $base" >> "$out/tune_base.txt"
+  (cd "$base" && PYTHONPATH="/tmp/pkgbase/$(basename "$base"):${PYTHONPATH#/tmp/pkg:}" \
+     SKELETON_BLOBS_KERNEL_CACHE="/tmp/warp-cache-$(basename "$base")" python3 tools/gpu_tune.py ${BASE_TUNE_ARGS:-}) 2>&1 \
+    | tee -a "$out/tune_base.txt"
+done
 # the benchmark again with another build of the render kernel (BUILD2=128f: cap 128, fast math)
 if [ -n "${BUILD2:-}" ]; then
   python3 -m skeleton_blobs bench --device cuda --build "$BUILD2" "$@" 2>&1 | tee "$out/bench_$BUILD2.txt"
