@@ -27,6 +27,7 @@ from .scene import Scene
 MODEL_IDS = {"dual_layer": 0, "single_layer": 1, "single_layer_scaled": 2}
 MAX_GRID_CELLS = 1 << 21
 MAX_GRID_ENTRIES = 1 << 24
+CELL_BOUNDS = 2.0  # grid cells are this many median bounds rho+ wide
 FAR_GAP_CELLS = 64  # an empty stretch this many cells wide splits a far-off group from the grid
 
 
@@ -330,7 +331,7 @@ def prepare(scene: Scene, ops=NumpyOps) -> Frame:
     if n:
         gb = bound[seg_owner][:, None]
         blo, bhi = seg_lo - gb, seg_hi + gb
-        cell_hint = 2.0 * float(np.median(bound))
+        cell_hint = CELL_BOUNDS * float(np.median(bound))
         core_lo, core_hi, out = _core_box(blo, bhi, cell_hint)
         clo, chi = np.clip(blo, core_lo, core_hi), np.clip(bhi, core_lo, core_hi)
         origin, cell, dims = _grid_for(clo, chi, cell_hint)
