@@ -301,11 +301,12 @@ class Renderer:
         """How many parts each ray is marched in (kernels.trace): `ray_parts`, or with "auto" on
         CUDA enough to give the GPU about PARTS_THREADS threads for a small image (whose frame
         time is otherwise that of its slowest rays), 1 on the CPU."""
-        if self.ray_parts != "auto":
-            return max(1, min(int(self.ray_parts), 16))
+        rays = max(width * height * samples, 1)
+        if self.ray_parts != "auto":  # within 2^24 hits (128 MB of them)
+            return max(1, min(int(self.ray_parts), 16, (1 << 24) // rays))
         if self.device == "cpu":
             return 1
-        return max(1, min(self.PARTS_THREADS // max(width * height * samples, 1), 8))
+        return max(1, min(self.PARTS_THREADS // rays, 8))
 
     def _part_hits(self, n: int):
         """The parts' hits (t, owner), n of each, reused between frames (a dummy when n is 0)."""
