@@ -74,3 +74,24 @@ def test_cuda_prepare_agrees_with_numpy(gpu, n):
     assert np.array_equal(got.pairs, ref.pairs)
     np.testing.assert_allclose(got.pair_delta, ref.pair_delta, rtol=0, atol=1e-12)
     assert np.array_equal(got.cell_start, ref.cell_start) and np.array_equal(got.cell_items, ref.cell_items)
+
+
+@needs_gpu
+def test_cuda_ray_parts_and_points_give_the_same_bits(gpu):
+    """On CUDA too, rays marched in parts and several points per evaluation change nothing."""
+    from skeleton_blobs.backend.bench import generate_scene
+
+    scene = generate_scene(40, 8, 160, 120, seed=7)
+    pictures = []
+    saved = gpu.march_points, gpu.bisect_split, gpu.ray_parts
+    try:
+        for march, split, parts in [(1, 0, 1), (2, 1, 1), (3, 1, 4), (2, 1, 8)]:
+            gpu.march_points, gpu.bisect_split, gpu.ray_parts = march, split, parts
+            res = gpu.render(scene)
+            pictures.append((res.depth, res.object_id, res.rgba))
+    finally:
+        gpu.march_points, gpu.bisect_split, gpu.ray_parts = saved
+    assert (pictures[0][1] > 0).sum() > 500
+    for other in pictures[1:]:
+        for a, b in zip(pictures[0], other):
+            np.testing.assert_array_equal(a, b)
