@@ -195,6 +195,7 @@ class Renderer:
         self.bisect_split = 1
         self.ray_parts = "auto"  # parts per ray (parts_for): "auto" or a number, 1 to 16
         self._hits = None
+        self._launches = {}  # recorded CUDA launches (_launch), oldest first
         self.block_dim = 128  # threads per CUDA block: 4 warps, 4 tiles (H200: 64 within 1-5%, 256 slower)
         self.render_kernel = kernels.render_kernel  # tools/gpu_tune.py swaps in register-capped builds
         self._render_lock = threading.Lock()  # one frame at a time: the output buffers are shared
@@ -290,12 +291,27 @@ class Renderer:
         if parts > 1:  # the rays in parts first, one thread each (kernels.trace_parts_kernel)
             k = self.kernels
             per_part = -(-cd.width // k.TILE_W) * -(-cd.height // k.TILE_H) * k.TILE_W * k.TILE_H
-            self.wp.launch(k.trace_parts_kernel, dim=parts * per_part,
-                           inputs=[sd, cd, samples, seed, parts, 0, hit_t, hit_owner], device=self.device,
-                           block_dim=self.block_dim)
+            self._launch(k.trace_parts_kernel, parts * per_part, [sd, cd, samples, seed, parts, 0, hit_t, hit_owner])
         self.launch_rows(self.render_kernel, [sd, cd, samples, seed, int(bottom_up), parts, hit_t, hit_owner],
                          list(out), cd.width, cd.height, progress=progress, bands=bands)
         return out
+
+    def _launch(self, kernel, dim: int, args: list):
+        """wp.launch; on CUDA, a recorded launch replayed when the kernel, size and arguments are
+        those of a recent one (the same objects: a struct's fields are read at each launch).
+        Warp's packing of the arguments is most of the Python time of a small frame's launch."""
+        if self.device == "cpu":
+            self.wp.launch(kernel, dim=dim, inputs=args, device=self.device, block_dim=self.block_dim)
+            return
+        key = (kernel, dim, self.block_dim, *((type(a), a) if isinstance(a, (int, float)) else id(a) for a in args))
+        hit = self._launches.pop(key, None)
+        if hit is None or any(a is not b for a, b in zip(hit[0], args)):
+            hit = (list(args), self.wp.launch(kernel, dim=dim, inputs=args, device=self.device,
+                                              block_dim=self.block_dim, record_cmd=True))
+            while len(self._launches) >= 6:  # the oldest goes (and its arguments with it)
+                self._launches.pop(next(iter(self._launches)))
+        self._launches[key] = hit  # most recent last
+        hit[1].launch()
 
     def parts_for(self, width: int, height: int, samples: int) -> int:
         """How many parts each ray is marched in (kernels.trace): `ray_parts`, or with "auto" on
@@ -331,8 +347,7 @@ class Renderer:
         row_threads = tiles_x * tile
 
         def run(first: int, count: int):
-            wp.launch(kernel, dim=count, inputs=[*inputs, first, *outputs], device=self.device,
-                      block_dim=self.block_dim)
+            self._launch(kernel, count, [*inputs, first, *outputs])
 
         if bands is None:
             bands = self.threads * 4 if self.device == "cpu" else 1
