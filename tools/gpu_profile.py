@@ -32,25 +32,18 @@ CASES = [("512x512 50p", 50, 0, 512, 512), ("256x256 50p", 50, 0, 256, 256), ("1
 @wp.func_native("""
 #if defined(__CUDA_ARCH__)
     long long c;
-    asm volatile("mov.u64 %0, %%clock64;" : "=l"(c));
+    if (which == 0)
+        asm volatile("mov.u64 %0, %%clock64;" : "=l"(c));
+    else
+        asm volatile("mov.u64 %0, %%globaltimer;" : "=l"(c));
     return c;
 #else
     return 0;
 #endif
 """)
-def cycles() -> wp.int64: ...
-
-
-@wp.func_native("""
-#if defined(__CUDA_ARCH__)
-    long long c;
-    asm volatile("mov.u64 %0, %%globaltimer;" : "=l"(c));
-    return c;
-#else
-    return 0;
-#endif
-""")
-def nanoseconds() -> wp.int64: ...
+def timer(which: int) -> wp.int64:
+    """0: the SM's cycle counter; 1: the GPU's global timer (ns). Zero on the CPU."""
+    ...
 
 
 @wp.kernel(cuda_max_registers=kernels.RENDER_MAX_REGISTERS)
@@ -58,14 +51,14 @@ def timed_trace_kernel(sd: kernels.SceneData, cam: kernels.CameraData, ns0: wp.a
                        ns1: wp.array(dtype=wp.int64), cyc: wp.array(dtype=wp.int64), hit: wp.array(dtype=int)):
     tid = wp.tid()
     px, py = kernels.tile_pixel(tid, cam.width)
-    t_ns = nanoseconds()
-    c0 = cycles()
+    t_ns = timer(1)
+    c0 = timer(0)
     owner = int(-2)
     if px < cam.width and py < cam.height:
         o, d, t0, t1, cosv = kernels.camera_ray(cam, float(px) + 0.5, float(py) + 0.5)
         t, owner = kernels.trace(sd, o, d, t0, t1, 0, 1)
-    cyc[tid] = cycles() - c0
-    ns1[tid] = nanoseconds()
+    cyc[tid] = timer(0) - c0
+    ns1[tid] = timer(1)
     ns0[tid] = t_ns
     hit[tid] = owner
 
