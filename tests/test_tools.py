@@ -41,3 +41,21 @@ def test_gpu_tune_runs_its_variants(tmp_path, capsys, monkeypatch):
     assert all(v > 0 for k, v in row.items() if k.startswith(("block", "cap")))
     assert data["launch_python_us"] > 0
     assert "launch overhead" in capsys.readouterr().out
+    assert tune.main(["--device", "cpu", "--blocks", "64", "--caps", "", "--points", "1x0,3x1", "--parts", "1,3",
+                      "--json", str(out)]) == 0
+    (row,) = json.loads(out.read_text())["rows"]
+    assert row["points 1x0"] > 0 and row["points 3x1"] > 0 and row["parts 3"] > 0
+    # every setting draws the same picture
+    assert row["points 3x1 differs"] == 0 and row["parts 1 differs"] == 0 and row["parts 3 differs"] == 0
+
+
+def test_gpu_profile_runs_on_the_cpu(tmp_path, monkeypatch):
+    """The per-warp profile runs anywhere (its timers read zero off CUDA)."""
+    spec = importlib.util.spec_from_file_location("gpu_profile", REPO / "tools" / "gpu_profile.py")
+    prof = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(prof)
+    monkeypatch.setattr(prof, "CASES", [("tiny", 5, 1, 40, 24)])
+    out = tmp_path / "profile.json"
+    assert prof.main(["--device", "cpu", "--json", str(out)]) == 0
+    (row,) = json.loads(out.read_text())["rows"]
+    assert row["warps"] == 5 * 6 and row["span_us"] == 0.0  # 40x24 pixels in 8x4 tiles; no timers on the CPU
