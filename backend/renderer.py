@@ -283,7 +283,8 @@ class Renderer:
     # --- launch -------------------------------------------------------------------------------
     def launch(self, sd, cd, samples: int, seed: int = 0, progress=None, bands: int | None = None,
                bottom_up: bool = False):
-        """One fused launch (or row bands of it on the CPU / with progress). Asynchronous on CUDA."""
+        """One fused launch (or row bands of it on the CPU / with progress), after one that marches
+        the rays in parts when parts_for says so (small images on CUDA). Asynchronous on CUDA."""
         out = self._outputs(cd.width, cd.height)
         self._set_points(sd)
         parts = self.parts_for(cd.width, cd.height, samples)
