@@ -86,16 +86,18 @@ def segment_dist2(p: wp.vec3, a: wp.vec3, b: wp.vec3):
 def segments_dist2(sd: SceneData, first: int, count: int, p0: wp.vec3, p1: wp.vec3, p2: wp.vec3, n: int):
     """Squared distances from the first n of p0, p1, p2 to the segments first .. first + count - 1
     (1e30 for the others): each segment is loaded once for all of them."""
-    d2 = wp.vec3(1.0e30, 1.0e30, 1.0e30)
+    d0 = float(1.0e30)
+    d1 = float(1.0e30)
+    d2 = float(1.0e30)
     for s in range(first, first + count):
         a = sd.seg_a[s]
         b = sd.seg_b[s]
-        d2[0] = wp.min(d2[0], segment_dist2(p0, a, b))
+        d0 = wp.min(d0, segment_dist2(p0, a, b))
         if n > 1:
-            d2[1] = wp.min(d2[1], segment_dist2(p1, a, b))
+            d1 = wp.min(d1, segment_dist2(p1, a, b))
             if n > 2:
-                d2[2] = wp.min(d2[2], segment_dist2(p2, a, b))
-    return d2
+                d2 = wp.min(d2, segment_dist2(p2, a, b))
+    return wp.vec3(d0, d1, d2)
 
 
 @wp.func
@@ -246,31 +248,43 @@ def deformed_field_gradient(sd: SceneData, i: int, p: wp.vec3):
 
 
 @wp.func
+def base_field(model: int, live: int, r2: float, par: wp.vec4):
+    """f_i at squared distance r2 where `live` (else 0), and whether it takes deformation terms."""
+    if live != 0:
+        f = field(model, wp.sqrt(r2), par)
+        if f > 0.0:
+            return f, True
+    return float(0.0), False
+
+
+@wp.func
+def add_term(sd: SceneData, grows: bool, total: float, rj2: float, par_j: wp.vec4, npar: wp.vec2):
+    if grows:
+        rj = wp.sqrt(rj2)
+        return total + deformation_term(sd.model, sd.iso, sd.c, field(sd.model, rj, par_j), rj, par_j, npar)
+    return total
+
+
+@wp.func
 def deformed_fields(sd: SceneData, par_i: wp.vec4, nb: wp.vec2i, p0: wp.vec3, p1: wp.vec3, p2: wp.vec3, n: int,
                     r2: wp.vec3, near: int):
     """g_i (SPEC 4) at those of p0, p1, p2 whose bit is set in `near`, given i's parameters and
     neighbour entries and the points' squared distances r2 to i's skeleton: f_i plus the terms
     of the colliding objects where f_i > 0, and 0 where f_i <= 0. The neighbours' data and
     segments are loaded once for all the points."""
-    total = wp.vec3(0.0, 0.0, 0.0)
-    grows = int(0)  # bit k: f_i > 0 at point k, which takes the deformation terms
-    for k in range(3):
-        if (near >> k) & 1 != 0:
-            fk = field(sd.model, wp.sqrt(r2[k]), par_i)
-            if fk > 0.0:
-                total[k] = fk
-                grows = grows | (1 << k)
-    if grows != 0:
+    t0, g0 = base_field(sd.model, near & 1, r2[0], par_i)
+    t1, g1 = base_field(sd.model, near & 2, r2[1], par_i)
+    t2, g2 = base_field(sd.model, near & 4, r2[2], par_i)
+    if g0 or g1 or g2:
         for e in range(nb[0], nb[0] + nb[1]):
             rng = sd.nbr_seg[e]
             par_j = sd.nbr_opar[e]
             npar = sd.nbr_par[e]
             rj2 = segments_dist2(sd, rng[0], rng[1], p0, p1, p2, n)
-            for k in range(3):
-                if (grows >> k) & 1 != 0:
-                    rj = wp.sqrt(rj2[k])
-                    total[k] += deformation_term(sd.model, sd.iso, sd.c, field(sd.model, rj, par_j), rj, par_j, npar)
-    return total
+            t0 = add_term(sd, g0, t0, rj2[0], par_j, npar)
+            t1 = add_term(sd, g1, t1, rj2[1], par_j, npar)
+            t2 = add_term(sd, g2, t2, rj2[2], par_j, npar)
+    return wp.vec3(t0, t1, t2)
 
 
 @wp.func
@@ -297,6 +311,13 @@ def cell_id(sd: SceneData, c: wp.vec3i):
 
 
 @wp.func
+def keep_best(live: int, g: float, i: int, best: float, owner: int):
+    if live != 0 and g > best:
+        return g, i
+    return best, owner
+
+
+@wp.func
 def eval_cell(sd: SceneData, cell: int, p0: wp.vec3, p1: wp.vec3, p2: wp.vec3, n: int, skip: int):
     """(G, owner) at the first n of p0, p1, p2 (points in one cell, n <= 3: the marcher's next
     lattice points, or a midpoint and the midpoints of its two halves), over the runs listed in
@@ -307,8 +328,12 @@ def eval_cell(sd: SceneData, cell: int, p0: wp.vec3, p1: wp.vec3, p2: wp.vec3, n
     Objects whose bound rho+ does not reach a point cannot be inside there (g_i < iso) and are
     not evaluated. G is NO_HIT where no object's bound reaches the point.
     """
-    best = wp.vec3(NO_HIT, NO_HIT, NO_HIT)
-    owner = wp.vec3i(-1, -1, -1)
+    b0 = float(NO_HIT)
+    b1 = float(NO_HIT)
+    b2 = float(NO_HIT)
+    o0 = int(-1)
+    o1 = int(-1)
+    o2 = int(-1)
     first = sd.cell_start[cell]
     for q in range(first, sd.cell_start[cell + 1]):
         j = q - first
@@ -324,16 +349,19 @@ def eval_cell(sd: SceneData, cell: int, p0: wp.vec3, p1: wp.vec3, p2: wp.vec3, n
         # nearest segment is then listed here); g_i falls as r_i grows, so the max over runs is exact
         r2 = segments_dist2(sd, item[1], item[2], p0, p1, p2, n)
         near = int(0)  # bit k: point k is within the bound
-        for k in range(3):
-            if r2[k] < b * b:
-                near = near | (1 << k)
+        if r2[0] < b * b:
+            near = 1
+        if r2[1] < b * b:
+            near = near | 2
+        if r2[2] < b * b:
+            near = near | 4
         if near != 0:
             g = deformed_fields(sd, par_i, nb, p0, p1, p2, n, r2, near)
-            for k in range(3):
-                if (near >> k) & 1 != 0:
-                    if g[k] - sd.iso > best[k]:
-                        best[k] = g[k] - sd.iso
-                        owner[k] = i
+            b0, o0 = keep_best(near & 1, g[0] - sd.iso, i, b0, o0)
+            b1, o1 = keep_best(near & 2, g[1] - sd.iso, i, b1, o1)
+            b2, o2 = keep_best(near & 4, g[2] - sd.iso, i, b2, o2)
+    best = wp.vec3(b0, b1, b2)
+    owner = wp.vec3i(o0, o1, o2)
     return best, owner
 
 
