@@ -10,6 +10,9 @@ hit; it only skips lattice points that are provably outside: points in grid cell
 bound reaches, and points outside the bound spheres and capsules (radius rho+) of every object
 listed in their cell, whose ray intervals are exact (`capsule_interval`). The bisection takes
 the same midpoints; inside one cell it leaves out the objects whose bounds miss its bracket.
+Each evaluation takes up to three points of one cell at once (the next lattice points, or two
+bisection steps), sharing their loads; on small images each ray is marched in parts, one thread
+each (`trace_parts_kernel`). Neither changes a bit of the picture.
 """
 
 import warp as wp
