@@ -643,7 +643,7 @@ def trace(sd: SceneData, o: wp.vec3, d: wp.vec3, t_start: float, t_end: float, p
             if j == n:
                 k += n
             else:
-                tj = wp.where(j == 0, t, wp.where(j == 1, t1, t2))
+                tj = pick(j, wp.vec3(t, t1, t2))
                 pj = o + d * tj
                 if pick(j, g) > 0.0:
                     if k + j == 0:
@@ -772,6 +772,12 @@ def sample_ray(cam: CameraData, px: int, py: int, s: int, rx: float, ry: float):
     return camera_ray(cam, float(px) + jx, float(py) + jy)
 
 
+@wp.func
+def part_slot(cam: CameraData, s: int, part: int, parts: int, idx: int):
+    """Where trace_parts_kernel leaves, and render_kernel finds, part `part` of sample s of pixel idx."""
+    return (s * parts + part) * cam.width * cam.height + idx
+
+
 @wp.kernel(cuda_max_registers=RENDER_MAX_REGISTERS)
 def trace_parts_kernel(
     sd: SceneData,
@@ -798,7 +804,7 @@ def trace_parts_kernel(
     for s in range(samples):
         o, d, t0, t1, cosv = sample_ray(cam, px, py, s, rx, ry)
         t, owner = trace(sd, o, d, t0, t1, part, parts)
-        slot = (s * parts + part) * cam.width * cam.height + idx
+        slot = part_slot(cam, s, part, parts, idx)
         hit_t[slot] = t
         hit_owner[slot] = owner
 
@@ -841,7 +847,7 @@ def render_kernel(
         if parts > 1:
             for part in range(parts):
                 if owner < 0:
-                    slot = (s * parts + part) * cam.width * cam.height + idx
+                    slot = part_slot(cam, s, part, parts, idx)
                     owner = hit_owner[slot]
                     t = hit_t[slot]
         else:

@@ -215,7 +215,7 @@ class Renderer:
         sd.c = frame.c
         sd.dt = frame.dt
         sd.tol = frame.tol
-        self._set_points(sd)
+        self._set_points(sd)  # launch() sets them again; this is for kernels launched elsewhere (tools)
         sd.seg_a = wp.array(_padded(frame.seg_a, np.float32, 3), dtype=wp.vec3, device=dev)
         sd.seg_b = wp.array(_padded(frame.seg_b, np.float32, 3), dtype=wp.vec3, device=dev)
         sd.obj_seg = wp.array(_padded(frame.obj_seg, np.int32, 2), dtype=wp.vec2i, device=dev)
@@ -290,9 +290,8 @@ class Renderer:
         parts = self.parts_for(cd.width, cd.height, samples)
         hit_t, hit_owner = self._part_hits(cd.width * cd.height * samples * parts if parts > 1 else 0)
         if parts > 1:  # the rays in parts first, one thread each (kernels.trace_parts_kernel)
-            k = self.kernels
-            per_part = -(-cd.width // k.TILE_W) * -(-cd.height // k.TILE_H) * k.TILE_W * k.TILE_H
-            self._launch(k.trace_parts_kernel, parts * per_part, [sd, cd, samples, seed, parts, 0, hit_t, hit_owner])
+            self._launch(self.kernels.trace_parts_kernel, parts * self.tile_threads(cd.width, cd.height),
+                         [sd, cd, samples, seed, parts, 0, hit_t, hit_owner])
         self.launch_rows(self.render_kernel, [sd, cd, samples, seed, int(bottom_up), parts, hit_t, hit_owner],
                          list(out), cd.width, cd.height, progress=progress, bands=bands)
         return out
@@ -333,6 +332,11 @@ class Renderer:
                           self.wp.empty(n, dtype=int, device=self.device))
         return self._hits
 
+    def tile_threads(self, width: int, height: int) -> int:
+        """Threads over a width x height image in whole tiles of kernels.TILE_W x TILE_H pixels."""
+        k = self.kernels
+        return -(-width // k.TILE_W) * -(-height // k.TILE_H) * k.TILE_W * k.TILE_H
+
     def launch_rows(self, kernel, inputs, outputs, width, height, progress=None, bands=None):
         """Launch `kernel(*inputs, first_thread, *outputs)` over the image, in bands of rows.
 
@@ -342,10 +346,8 @@ class Renderer:
         progress is wanted.
         """
         wp, k = self.wp, self.kernels
-        tile = k.TILE_W * k.TILE_H
-        tiles_x = -(-width // k.TILE_W)
         tile_rows = -(-height // k.TILE_H)
-        row_threads = tiles_x * tile
+        row_threads = self.tile_threads(width, k.TILE_H)  # one row of tiles
 
         def run(first: int, count: int):
             self._launch(kernel, count, [*inputs, first, *outputs])
