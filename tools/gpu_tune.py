@@ -109,6 +109,11 @@ def _reused_copy_ms(src, timed):
     return timed(lambda: np.copyto(dst, src))
 
 
+def _differing(pic, ref) -> int:
+    """Pixels whose object differs between two pictures, plus those whose depth does."""
+    return int((pic.object_id != ref.object_id).sum() + (pic.depth != ref.depth).sum())
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--device", default="cuda")
@@ -170,23 +175,20 @@ def main(argv=None):
                 row[f"{cap} depth err max"] = float(rel.max()) if both.any() else 0.0
         r.render_kernel = builds["built"]
         # points per evaluation (the kernel as built): times, and pictures against one point at a time
-        base = None
+        specs = [s for s in args.points.split(",") if s]
         default_points = r.march_points, r.bisect_split
-        for spec in [s for s in args.points.split(",") if s]:
+        if specs:
+            r.march_points, r.bisect_split = 1, 0
+            one_point = r.read_back(r.launch(sd, cd, 1), w, h)
+        for spec in specs:
             r.march_points, r.bisect_split = (int(v) for v in spec.split("x"))
             row[f"points {spec}"] = kernel_ms(r, sd, cd)[0]
-            pic = r.read_back(r.launch(sd, cd, 1), w, h, into=r.host_buffers(w, h))
-            if base is None:
-                r.march_points, r.bisect_split = 1, 0
-                base = r.read_back(r.launch(sd, cd, 1), w, h, into=r.host_buffers(w, h))
-            row[f"points {spec} differs"] = int((pic.object_id != base.object_id).sum()
-                                                + (pic.depth != base.depth).sum())
+            row[f"points {spec} differs"] = _differing(r.read_back(r.launch(sd, cd, 1), w, h), one_point)
         r.march_points, r.bisect_split = default_points
         for parts in [int(s) for s in args.parts.split(",") if s]:
             r.ray_parts = parts
             row[f"parts {parts}"] = kernel_ms(r, sd, cd)[0]
-            pic = r.read_back(r.launch(sd, cd, 1), w, h)
-            row[f"parts {parts} differs"] = int((pic.object_id != ref.object_id).sum() + (pic.depth != ref.depth).sum())
+            row[f"parts {parts} differs"] = _differing(r.read_back(r.launch(sd, cd, 1), w, h), ref)
         r.ray_parts = "auto"
         rows.append(row)
         print(f"{name:<13}" + "  ".join(f"{k}: {v:.3g}" for k, v in row.items() if k != "case"), flush=True)
