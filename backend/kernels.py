@@ -12,7 +12,10 @@ listed in their cell, whose ray intervals are exact (`capsule_interval`). The bi
 the same midpoints; inside one cell it leaves out the objects whose bounds miss its bracket.
 Each evaluation takes up to three points of one cell at once (the next lattice points, or two
 bisection steps), sharing their loads; on small images each ray is marched in parts, one thread
-each (`trace_parts_kernel`). Neither changes a bit of the picture.
+each (`trace_parts_kernel`). While marching, each evaluation also bounds every listed object
+over a ball around its last point (`term_bound`): where none can be inside within the
+look-ahead, the lattice points there are skipped (safe steps). None of this changes a bit of
+the picture.
 """
 
 import warp as wp
@@ -32,6 +35,7 @@ class SceneData:
     tol: float
     march_points: int  # lattice points evaluated together while marching (1-3, Renderer.march_points)
     bisect_split: int  # 1: two bisection steps per evaluation (Renderer.bisect_split)
+    march_ahead: float  # safe-step look-ahead distance while marching, 0: none (Renderer.safe_step)
     seg_a: wp.array(dtype=wp.vec3)
     seg_b: wp.array(dtype=wp.vec3)
     obj_seg: wp.array(dtype=wp.vec2i)  # first segment, count
@@ -67,6 +71,17 @@ class CameraData:
 
 
 # --- distances ------------------------------------------------------------------------------
+
+@wp.func
+def pick(j: int, v: wp.vec3):
+    """v[j] for j in 0..2 (a select, so that v stays in registers)."""
+    return wp.where(j == 0, v[0], wp.where(j == 1, v[1], v[2]))
+
+
+@wp.func
+def pick_int(j: int, v: wp.vec3i):
+    return wp.where(j == 0, v[0], wp.where(j == 1, v[1], v[2]))
+
 
 @wp.func
 def segment_closest(p: wp.vec3, a: wp.vec3, b: wp.vec3):
@@ -269,16 +284,46 @@ def add_term(sd: SceneData, grows: bool, total: float, rj2: float, par_j: wp.vec
 
 
 @wp.func
+def term_bound(sd: SceneData, r_near: float, r_far: float, par_j: wp.vec4, npar: wp.vec2):
+    """The most d_ij (SPEC 4) can be at a point whose distance to j's skeleton is between r_near
+    and r_far. Dual layer: 0 unless that range meets the propagation zone (0, w] past r0_j, else
+    SPEC 6's sup. Single layers: d_ij grows with f_j from c up to m', so below m' its value at
+    f_j(r_near) (f_j falls as r_j grows); past m', SPEC 6's sup. The interpenetration zone's
+    terms are negative, so 0 bounds them."""
+    if sd.model == 0:
+        if r_near - par_j[1] > npar[1] or r_far - par_j[1] <= 0.0:
+            return 0.0
+        return npar[0] + 2.0 * par_j[0] * npar[1] / 27.0
+    fj = field(sd.model, r_near, par_j)
+    h = npar[0]
+    m = npar[1]
+    if fj < sd.c:
+        return 0.0
+    if fj <= m:
+        t = (fj - sd.c) / (m - sd.c)
+        return h * t * t * (3.0 - 2.0 * t)
+    return h + 4.0 * (sd.iso - m) / 27.0
+
+
+@wp.func
 def deformed_fields(sd: SceneData, par_i: wp.vec4, nb: wp.vec2i, p0: wp.vec3, p1: wp.vec3, p2: wp.vec3, n: int,
-                    r2: wp.vec3, near: int):
+                    r2: wp.vec3, near: int, r_last: float, ahead: float):
     """g_i (SPEC 4) at those of p0, p1, p2 whose bit is set in `near`, given i's parameters and
     neighbour entries and the points' squared distances r2 to i's skeleton: f_i plus the terms
     of the colliding objects where f_i > 0, and 0 where f_i <= 0. The neighbours' data and
-    segments are loaded once for all the points."""
+    segments are loaded once for all the points.
+
+    With ahead > 0, also an upper bound of g_i over the ball of radius `ahead` around the last
+    point (whose distance to i's skeleton is r_last): distances change at most as fast as the
+    point moves, f_i falls with r_i and term_bound bounds each term."""
     t0, g0 = base_field(sd.model, near & 1, r2[0], par_i)
     t1, g1 = base_field(sd.model, near & 2, r2[1], par_i)
     t2, g2 = base_field(sd.model, near & 4, r2[2], par_i)
-    if g0 or g1 or g2:
+    ub = float(0.0)
+    if ahead > 0.0:
+        ub = field(sd.model, wp.max(r_last - ahead, 0.0), par_i)  # g_i is 0 wherever f_i <= 0
+    bounded = ub > 0.0
+    if g0 or g1 or g2 or bounded:
         for e in range(nb[0], nb[0] + nb[1]):
             rng = sd.nbr_seg[e]
             par_j = sd.nbr_opar[e]
@@ -287,7 +332,10 @@ def deformed_fields(sd: SceneData, par_i: wp.vec4, nb: wp.vec2i, p0: wp.vec3, p1
             t0 = add_term(sd, g0, t0, rj2[0], par_j, npar)
             t1 = add_term(sd, g1, t1, rj2[1], par_j, npar)
             t2 = add_term(sd, g2, t2, rj2[2], par_j, npar)
-    return wp.vec3(t0, t1, t2)
+            if bounded:
+                rj = wp.sqrt(pick(n - 1, rj2))
+                ub += term_bound(sd, wp.max(rj - ahead, 0.0), rj + ahead, par_j, npar)
+    return wp.vec3(t0, t1, t2), ub
 
 
 @wp.func
@@ -321,7 +369,7 @@ def keep_best(live: int, g: float, i: int, best: float, owner: int):
 
 
 @wp.func
-def eval_cell(sd: SceneData, cell: int, p0: wp.vec3, p1: wp.vec3, p2: wp.vec3, n: int, skip: int):
+def eval_cell(sd: SceneData, cell: int, p0: wp.vec3, p1: wp.vec3, p2: wp.vec3, n: int, skip: int, ahead: float):
     """(G, owner) at the first n of p0, p1, p2 (points in one cell, n <= 3: the marcher's next
     lattice points, or a midpoint and the midpoints of its two halves), over the runs listed in
     `cell`, less those whose bit is set in `skip` (bit j for the cell's j-th run, j < 32): a
@@ -330,6 +378,12 @@ def eval_cell(sd: SceneData, cell: int, p0: wp.vec3, p1: wp.vec3, p2: wp.vec3, n
 
     Objects whose bound rho+ does not reach a point cannot be inside there (g_i < iso) and are
     not evaluated. G is NO_HIT where no object's bound reaches the point.
+
+    With ahead > 0 (the marcher's look-ahead), also a safe distance from the last point: no
+    object listed in the cell is inside within it (0 with ahead = 0). Per object it is the
+    distance to its bound, or, where the last point is within the bound, `ahead` if
+    deformed_fields' bound of g_i over that ball stays below iso (with a margin of 1e-4 iso
+    for rounding). Only points in the cell are covered: the caller stops at its exit.
     """
     b0 = float(NO_HIT)
     b1 = float(NO_HIT)
@@ -337,6 +391,9 @@ def eval_cell(sd: SceneData, cell: int, p0: wp.vec3, p1: wp.vec3, p2: wp.vec3, n
     o0 = int(-1)
     o1 = int(-1)
     o2 = int(-1)
+    safe = float(0.0)
+    if ahead > 0.0:
+        safe = 1.0e30
     first = sd.cell_start[cell]
     for q in range(first, sd.cell_start[cell + 1]):
         j = q - first
@@ -358,14 +415,25 @@ def eval_cell(sd: SceneData, cell: int, p0: wp.vec3, p1: wp.vec3, p2: wp.vec3, n
             near = near | 2
         if r2[2] < b * b:
             near = near | 4
+        r_last = float(0.0)
+        look = float(0.0)  # the look-ahead, where the last point is within i's bound
+        if ahead > 0.0:
+            r_last = wp.sqrt(pick(n - 1, r2))
+            if r_last < b:
+                look = ahead
+        s_i = r_last - b  # nothing of i within s_i of the last point (none if negative)
         if near != 0:
-            g = deformed_fields(sd, par_i, nb, p0, p1, p2, n, r2, near)
+            g, ub = deformed_fields(sd, par_i, nb, p0, p1, p2, n, r2, near, r_last, look)
             b0, o0 = keep_best(near & 1, g[0] - sd.iso, i, b0, o0)
             b1, o1 = keep_best(near & 2, g[1] - sd.iso, i, b1, o1)
             b2, o2 = keep_best(near & 4, g[2] - sd.iso, i, b2, o2)
+            if look > 0.0 and ub < sd.iso * (1.0 - 1.0e-4):
+                s_i = look
+        if ahead > 0.0:
+            safe = wp.min(safe, s_i)
     best = wp.vec3(b0, b1, b2)
     owner = wp.vec3i(o0, o1, o2)
-    return best, owner
+    return best, owner, safe
 
 
 @wp.func
@@ -447,7 +515,7 @@ def bound_entry(sd: SceneData, cell: int, p: wp.vec3, d: wp.vec3, t: float, t_ex
 @wp.func
 def eval_scene(sd: SceneData, p: wp.vec3):
     """G(p) and its owner anywhere in space."""
-    g, owner = eval_cell(sd, cell_id(sd, cell_coords(sd, p)), p, p, p, 1, 0)
+    g, owner, safe = eval_cell(sd, cell_id(sd, cell_coords(sd, p)), p, p, p, 1, 0, 0.0)
     return g[0], owner[0]
 
 
@@ -538,17 +606,6 @@ def runs_missing(sd: SceneData, cell: int, o: wp.vec3, d: wp.vec3, t_lo: float, 
 
 
 @wp.func
-def pick(j: int, v: wp.vec3):
-    """v[j] for j in 0..2 (a select, so that v stays in registers)."""
-    return wp.where(j == 0, v[0], wp.where(j == 1, v[1], v[2]))
-
-
-@wp.func
-def pick_int(j: int, v: wp.vec3i):
-    return wp.where(j == 0, v[0], wp.where(j == 1, v[1], v[2]))
-
-
-@wp.func
 def trace(sd: SceneData, o: wp.vec3, d: wp.vec3, t_start: float, t_end: float, part: int, parts: int):
     """First hit (t, owner) of the ray on [t_start, t_end]; owner -1 for no hit. With parts > 1,
     only the part-th of `parts` equal runs of the ray's lattice points is marched: the ray's
@@ -562,7 +619,10 @@ def trace(sd: SceneData, o: wp.vec3, d: wp.vec3, t_start: float, t_end: float, p
     Each evaluation takes up to three points of one cell at once, sharing their loads: while
     marching, lattice points k .. k + march_points - 1; while bisecting (bisect_split), the
     midpoint and the midpoints of both its halves, which is two bisection steps. The points and
-    the decisions are those of one point at a time, so the hit is the same.
+    the decisions are those of one point at a time, so the hit is the same. Where an evaluation
+    shows no listed object inside within `sd.march_ahead` of its last point (eval_cell's safe
+    distance; d is a unit vector, so t measures length), the lattice points there are outside and
+    the march goes on past them, within the cell.
     """
     tb0, tb1 = ray_box(o, d, sd.scene_lo, sd.scene_hi)
     ta = wp.max(t_start, tb0)
@@ -633,7 +693,10 @@ def trace(sd: SceneData, o: wp.vec3, d: wp.vec3, t_start: float, t_end: float, p
         cell_skip = int(0)
         if cell == bracket_cell:
             cell_skip = skip
-        g, owner = eval_cell(sd, cell, p, o + d * t1, o + d * t2, n, cell_skip)
+        ahead = float(0.0)
+        if bisecting == 0:
+            ahead = sd.march_ahead
+        g, owner, safe = eval_cell(sd, cell, p, o + d * t1, o + d * t2, n, cell_skip, ahead)
         if bisecting == 0:
             j = n  # the first point inside, or outside every bound; n if none is
             for q in range(3):
@@ -641,7 +704,12 @@ def trace(sd: SceneData, o: wp.vec3, d: wp.vec3, t_start: float, t_end: float, p
                     if g[q] > 0.0 or g[q] == NO_HIT:
                         j = q
             if j == n:
-                k += n
+                if safe > 0.0:  # nothing inside within `safe` of the last point: past it, within the cell
+                    t_last = pick(n - 1, wp.vec3(t, t1, t2))
+                    t_safe = wp.min(t_last + safe, cell_exit(sd, cell, c, o, d, t_last, grid_in, grid_out))
+                    k = next_lattice(t_start, dt, t_safe, k + n - 1)
+                else:
+                    k += n
             else:
                 tj = pick(j, wp.vec3(t, t1, t2))
                 pj = o + d * tj
@@ -683,7 +751,8 @@ def trace(sd: SceneData, o: wp.vec3, d: wp.vec3, t_start: float, t_end: float, p
 @wp.func
 def owner_field(sd: SceneData, i: int, p: wp.vec3):
     """g_i(p), anywhere."""
-    return deformed_fields(sd, sd.obj_par[i], sd.obj_nbr[i], p, p, p, 1, object_dist2(sd, i, p), 1)[0]
+    g, ub = deformed_fields(sd, sd.obj_par[i], sd.obj_nbr[i], p, p, p, 1, object_dist2(sd, i, p), 1, 0.0, 0.0)
+    return g[0]
 
 
 @wp.func

@@ -77,20 +77,21 @@ def test_cuda_prepare_agrees_with_numpy(gpu, n):
 
 
 @needs_gpu
-def test_cuda_ray_parts_and_points_give_the_same_bits(gpu):
-    """On CUDA too, rays marched in parts and several points per evaluation change nothing."""
+def test_cuda_ray_parts_points_and_safe_steps_give_the_same_bits(gpu):
+    """On CUDA too, rays marched in parts, several points per evaluation and safe steps change
+    nothing."""
     from skeleton_blobs.backend.bench import generate_scene
 
     scene = generate_scene(40, 8, 160, 120, seed=7)
     pictures = []
-    saved = gpu.march_points, gpu.bisect_split, gpu.ray_parts
+    saved = gpu.march_points, gpu.bisect_split, gpu.ray_parts, gpu.safe_step
     try:
-        for march, split, parts in [(1, 0, 1), (2, 1, 1), (3, 1, 4), (2, 1, 8)]:
-            gpu.march_points, gpu.bisect_split, gpu.ray_parts = march, split, parts
+        for march, split, parts, safe in [(1, 0, 1, 0), (2, 1, 1, 3), (3, 1, 4, 3), (2, 1, 8, 0), (1, 0, 1, 4)]:
+            gpu.march_points, gpu.bisect_split, gpu.ray_parts, gpu.safe_step = march, split, parts, safe
             res = gpu.render(scene)
             pictures.append((res.depth, res.object_id, res.rgba))
     finally:
-        gpu.march_points, gpu.bisect_split, gpu.ray_parts = saved
+        gpu.march_points, gpu.bisect_split, gpu.ray_parts, gpu.safe_step = saved
     assert (pictures[0][1] > 0).sum() > 500
     for other in pictures[1:]:
         for a, b in zip(pictures[0], other):

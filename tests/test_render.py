@@ -165,9 +165,10 @@ def test_fast_path_draws_the_naive_picture(renderer, model, seed):
 
 
 @pytest.mark.parametrize("model", MODELS)
-def test_points_per_evaluation_and_ray_parts_do_not_change_the_picture(model):
-    """Marching one to three lattice points per evaluation, one or two bisection steps, and rays
-    marched in parts give the same bits: the same points, the same decisions (kernels.trace)."""
+def test_points_per_evaluation_ray_parts_and_safe_steps_do_not_change_the_picture(model):
+    """Marching one to three lattice points per evaluation, one or two bisection steps, rays
+    marched in parts and safe steps of any look-ahead give the same bits: the same points, the
+    same decisions (kernels.trace), less lattice points proven outside."""
     from skeleton_blobs.backend.bench import generate_scene
     from skeleton_blobs.backend.renderer import Renderer
 
@@ -175,8 +176,9 @@ def test_points_per_evaluation_and_ray_parts_do_not_change_the_picture(model):
     scene = generate_scene(14, 4, 64, 48, seed=5, model=model)  # colliding blobs filling the frame
     scene.render.samples = 2
     pictures = []
-    for march, split, parts in [(1, 0, 1), (2, 0, 1), (3, 1, 1), (2, 1, 1), (2, 1, 3), (1, 0, 2), (3, 1, 8)]:
-        r.march_points, r.bisect_split, r.ray_parts = march, split, parts
+    for march, split, parts, safe in [(1, 0, 1, 0), (2, 0, 1, 0), (3, 1, 1, 0), (2, 1, 1, 3), (2, 1, 3, 3),
+                                      (1, 0, 2, 1), (3, 1, 8, 8), (1, 0, 1, 3), (2, 1, 1, 20)]:
+        r.march_points, r.bisect_split, r.ray_parts, r.safe_step = march, split, parts, safe
         res = r.render(scene)
         pictures.append((res.depth, res.object_id, res.rgba, res.normal))
     assert (pictures[0][1] > 0).sum() > 150  # enough hits to mean something
@@ -457,3 +459,49 @@ def test_a_sample_rounded_just_outside_the_grid_steps_on(renderer):
     assert before == 5.0  # before the grid: on to where the ray enters it
     assert (entry, within, leaving) == (5.0, 6.5, 8.0)  # rounded out of the grid: one step on
     assert past >= 1e29  # beyond the grid: nothing more
+
+
+@pytest.mark.parametrize("model", MODELS)
+def test_term_bound_bounds_every_deformation_term_within_its_range(model):
+    """kernels.term_bound, which the marcher's safe steps rest on, is at least d_ij (SPEC 4) at
+    every distance from j's skeleton in [r - S, r + S], for every colliding pair of a scene with
+    its real parameters; and it is tighter than SPEC 6's sup in places (0 far from j)."""
+    import warp as wp
+
+    from skeleton_blobs.backend import kernels
+    from skeleton_blobs.backend.bench import generate_scene
+    from skeleton_blobs.backend.renderer import Renderer
+
+    @wp.kernel
+    def excess(sd: kernels.SceneData, radii: wp.array(dtype=float), steps: wp.array(dtype=float),
+               bound: wp.array(dtype=float), worst: wp.array(dtype=float)):
+        e, a, b = wp.tid()
+        par_j = sd.nbr_opar[e]
+        npar = sd.nbr_par[e]
+        r = radii[a] * par_j[2]  # up to the support radius
+        s = steps[b] * sd.dt
+        lo = wp.max(r - s, 0.0)
+        ub = kernels.term_bound(sd, lo, r + s, par_j, npar)
+        most = float(-1.0e30)
+        for q in range(65):
+            rq = lo + (r + s - lo) * float(q) / 64.0
+            d = kernels.deformation_term(sd.model, sd.iso, sd.c, kernels.field(sd.model, rq, par_j), rq, par_j, npar)
+            most = wp.max(most, d)
+        i = (e * radii.shape[0] + a) * steps.shape[0] + b
+        bound[i] = ub
+        worst[i] = most - ub
+
+    r = Renderer("cpu")
+    frame = r.prepare(generate_scene(14, 4, 64, 48, seed=5, model=model))
+    sd = r.upload(frame)
+    entries = len(frame.nbr_obj)
+    assert entries > 4
+    radii = wp.array(np.linspace(0.0, 1.1, 45, dtype=np.float32), dtype=float, device="cpu")
+    steps = wp.array(np.array([0.5, 1.0, 3.0, 8.0], np.float32), dtype=float, device="cpu")
+    n = entries * 45 * 4
+    bound = wp.zeros(n, dtype=float, device="cpu")
+    worst = wp.zeros(n, dtype=float, device="cpu")
+    wp.launch(excess, dim=(entries, 45, 4), inputs=[sd, radii, steps, bound, worst], device="cpu")
+    assert worst.numpy().max() <= 1e-5
+    ub = bound.numpy()
+    assert (ub == 0).any() and (ub > 0).any()

@@ -42,11 +42,12 @@ def test_gpu_tune_runs_its_variants(tmp_path, capsys, monkeypatch):
     assert data["launch_python_us"] > 0
     assert "launch overhead" in capsys.readouterr().out
     assert tune.main(["--device", "cpu", "--blocks", "64", "--caps", "", "--points", "1x0,3x1", "--parts", "1,3",
-                      "--json", str(out)]) == 0
+                      "--safe", "0,4", "--json", str(out)]) == 0
     (row,) = json.loads(out.read_text())["rows"]
-    assert row["points 1x0"] > 0 and row["points 3x1"] > 0 and row["parts 3"] > 0
+    assert row["points 1x0"] > 0 and row["points 3x1"] > 0 and row["parts 3"] > 0 and row["safe 0"] > 0
     # every setting draws the same picture
     assert row["points 3x1 differs"] == 0 and row["parts 1 differs"] == 0 and row["parts 3 differs"] == 0
+    assert row["safe 0 differs"] == 0 and row["safe 4 differs"] == 0
 
 
 def test_gpu_profile_runs_on_the_cpu(tmp_path, monkeypatch):
