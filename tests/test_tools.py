@@ -2,6 +2,8 @@
 
 import importlib.util
 import json
+import subprocess
+import sys
 
 import pytest
 
@@ -60,3 +62,16 @@ def test_gpu_profile_runs_on_the_cpu(tmp_path, monkeypatch):
     assert prof.main(["--device", "cpu", "--json", str(out)]) == 0
     (row,) = json.loads(out.read_text())["rows"]
     assert row["warps"] == 5 * 6 and row["span_us"] == 0.0  # 40x24 pixels in 8x4 tiles; no timers on the CPU
+
+
+def test_ray_work_counts_the_tracer_of_the_tree(tmp_path):
+    """tools/ray_work.py patches counters into a copy of kernels.py (it fails if the tracer has
+    changed under it) and counts per ray; safe steps never add work."""
+    out = tmp_path / "work.json"
+    proc = subprocess.run([sys.executable, str(REPO / "tools" / "ray_work.py"), "--only", "1080p 60", "--scale", "16",
+                           "--safe", "0,3", "--json", str(out)], capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    off, on = json.loads(out.read_text())
+    assert off["safe"] == 0 and on["safe"] == 3 and off["case"] == "1080p 60 @120x67"
+    assert off["items"] > 0 and off["bisect"] > 0 and off["max ray evals"] >= 1
+    assert on["march"] <= off["march"] and on["items"] <= off["items"] and on["bisect"] == off["bisect"]
