@@ -13,8 +13,8 @@ the same midpoints; inside one cell it leaves out the objects whose bounds miss 
 Each evaluation takes up to three points of one cell at once (the next lattice points, or two
 bisection steps), sharing their loads; on small images each ray is marched in parts, one thread
 each (`trace_parts_kernel`). While marching, each evaluation also bounds every listed object
-over a ball around its last point (`term_bound`): where none can be inside within the
-look-ahead, the lattice points there are skipped (safe steps). None of this changes a bit of
+over the stretch of ray ahead of its last point (`term_bound`): where none can be inside on
+it, the lattice points there are skipped (safe steps). None of this changes a bit of
 the picture.
 """
 
@@ -101,12 +101,51 @@ def segment_dist2(p: wp.vec3, a: wp.vec3, b: wp.vec3):
 
 
 @wp.func
-def segments_dist2(sd: SceneData, first: int, count: int, p0: wp.vec3, p1: wp.vec3, p2: wp.vec3, n: int):
+def segment_segment_dist2(p1: wp.vec3, q1: wp.vec3, p2: wp.vec3, q2: wp.vec3):
+    """Squared distance between the segments p1q1 and p2q2 (Ericson, Real-Time Collision
+    Detection 5.1.9; a zero-length segment is its point). Its closest points lie on the
+    segments, so rounding can only make it a little too large: callers allow for that."""
+    d1 = q1 - p1
+    d2 = q2 - p2
+    r = p1 - p2
+    a = wp.dot(d1, d1)
+    e = wp.dot(d2, d2)
+    f = wp.dot(d2, r)
+    s = float(0.0)
+    t = float(0.0)
+    if a <= 1.0e-30:
+        if e > 1.0e-30:
+            t = wp.clamp(f / e, 0.0, 1.0)
+    else:
+        c = wp.dot(d1, r)
+        if e <= 1.0e-30:
+            s = wp.clamp(-c / a, 0.0, 1.0)
+        else:
+            b = wp.dot(d1, d2)
+            den = a * e - b * b
+            if den > 0.0:
+                s = wp.clamp((b * f - c * e) / den, 0.0, 1.0)
+            t = (b * s + f) / e
+            if t < 0.0:
+                t = 0.0
+                s = wp.clamp(-c / a, 0.0, 1.0)
+            elif t > 1.0:
+                t = 1.0
+                s = wp.clamp((b - c) / a, 0.0, 1.0)
+    w = p1 + d1 * s - (p2 + d2 * t)
+    return wp.dot(w, w)
+
+
+@wp.func
+def segments_dist2(sd: SceneData, first: int, count: int, p0: wp.vec3, p1: wp.vec3, p2: wp.vec3, n: int,
+                   qa: wp.vec3, qb: wp.vec3, stretch: bool):
     """Squared distances from the first n of p0, p1, p2 to the segments first .. first + count - 1
-    (1e30 for the others): each segment is loaded once for all of them."""
+    (1e30 for the others), and with `stretch` the squared distance from the segment qa-qb to
+    them (else 1e30): each segment is loaded once for all of them."""
     d0 = float(1.0e30)
     d1 = float(1.0e30)
     d2 = float(1.0e30)
+    ds = float(1.0e30)
     for s in range(first, first + count):
         a = sd.seg_a[s]
         b = sd.seg_b[s]
@@ -115,7 +154,9 @@ def segments_dist2(sd: SceneData, first: int, count: int, p0: wp.vec3, p1: wp.ve
             d1 = wp.min(d1, segment_dist2(p1, a, b))
             if n > 2:
                 d2 = wp.min(d2, segment_dist2(p2, a, b))
-    return wp.vec3(d0, d1, d2)
+        if stretch:
+            ds = wp.min(ds, segment_segment_dist2(qa, qb, a, b))
+    return wp.vec3(d0, d1, d2), ds
 
 
 @wp.func
@@ -307,41 +348,43 @@ def term_bound(sd: SceneData, r_near: float, r_far: float, par_j: wp.vec4, npar:
 
 @wp.func
 def deformed_fields(sd: SceneData, par_i: wp.vec4, nb: wp.vec2i, p0: wp.vec3, p1: wp.vec3, p2: wp.vec3, n: int,
-                    r2: wp.vec3, near: int, r_last: float, ahead: float):
+                    r2: wp.vec3, near: int, ahead: float, qa: wp.vec3, qb: wp.vec3, r_stretch: float, slack: float):
     """g_i (SPEC 4) at those of p0, p1, p2 whose bit is set in `near`, given i's parameters and
     neighbour entries and the points' squared distances r2 to i's skeleton: f_i plus the terms
     of the colliding objects where f_i > 0, and 0 where f_i <= 0. The neighbours' data and
     segments are loaded once for all the points.
 
-    With ahead > 0, also an upper bound of g_i over the ball of radius `ahead` around the last
-    point (whose distance to i's skeleton is r_last): distances change at most as fast as the
-    point moves, f_i falls with r_i and term_bound bounds each term."""
+    With ahead > 0, also an upper bound of g_i over the stretch of ray qa-qb (from the last
+    point, `ahead` long), whose distance to i's skeleton is at least r_stretch: f_i falls with
+    r_i, so f_i(r_stretch) bounds it; each term is bounded by term_bound between the stretch's
+    distance to j's skeleton (less `slack`, for rounding) and the last point's plus `ahead`."""
     t0, g0 = base_field(sd.model, near & 1, r2[0], par_i)
     t1, g1 = base_field(sd.model, near & 2, r2[1], par_i)
     t2, g2 = base_field(sd.model, near & 4, r2[2], par_i)
     ub = float(0.0)
     if ahead > 0.0:
-        ub = field(sd.model, wp.max(r_last - ahead, 0.0), par_i)  # g_i is 0 wherever f_i <= 0
+        ub = field(sd.model, r_stretch, par_i)  # g_i is 0 wherever f_i <= 0
     bounded = ub > 0.0
     if g0 or g1 or g2 or bounded:
         for e in range(nb[0], nb[0] + nb[1]):
             rng = sd.nbr_seg[e]
             par_j = sd.nbr_opar[e]
             npar = sd.nbr_par[e]
-            rj2 = segments_dist2(sd, rng[0], rng[1], p0, p1, p2, n)
+            rj2, sj2 = segments_dist2(sd, rng[0], rng[1], p0, p1, p2, n, qa, qb, bounded)
             t0 = add_term(sd, g0, t0, rj2[0], par_j, npar)
             t1 = add_term(sd, g1, t1, rj2[1], par_j, npar)
             t2 = add_term(sd, g2, t2, rj2[2], par_j, npar)
             if bounded:
-                rj = wp.sqrt(pick(n - 1, rj2))
-                ub += term_bound(sd, wp.max(rj - ahead, 0.0), rj + ahead, par_j, npar)
+                r_near = wp.max(wp.sqrt(sj2) - slack, 0.0)
+                ub += term_bound(sd, r_near, wp.sqrt(pick(n - 1, rj2)) + ahead, par_j, npar)
     return wp.vec3(t0, t1, t2), ub
 
 
 @wp.func
 def object_dist2(sd: SceneData, i: int, p: wp.vec3):
     rng = sd.obj_seg[i]
-    return segments_dist2(sd, rng[0], rng[1], p, p, p, 1)
+    r2, unused = segments_dist2(sd, rng[0], rng[1], p, p, p, 1, p, p, False)
+    return r2
 
 
 # --- SPEC 5: the scene, through the acceleration grid ---------------------------------------
@@ -369,7 +412,8 @@ def keep_best(live: int, g: float, i: int, best: float, owner: int):
 
 
 @wp.func
-def eval_cell(sd: SceneData, cell: int, p0: wp.vec3, p1: wp.vec3, p2: wp.vec3, n: int, skip: int, ahead: float):
+def eval_cell(sd: SceneData, cell: int, p0: wp.vec3, p1: wp.vec3, p2: wp.vec3, n: int, skip: int, ahead: float,
+              d: wp.vec3):
     """(G, owner) at the first n of p0, p1, p2 (points in one cell, n <= 3: the marcher's next
     lattice points, or a midpoint and the midpoints of its two halves), over the runs listed in
     `cell`, less those whose bit is set in `skip` (bit j for the cell's j-th run, j < 32): a
@@ -379,11 +423,13 @@ def eval_cell(sd: SceneData, cell: int, p0: wp.vec3, p1: wp.vec3, p2: wp.vec3, n
     Objects whose bound rho+ does not reach a point cannot be inside there (g_i < iso) and are
     not evaluated. G is NO_HIT where no object's bound reaches the point.
 
-    With ahead > 0 (the marcher's look-ahead), also a safe distance from the last point: no
-    object listed in the cell is inside within it (0 with ahead = 0). Per object it is the
-    distance to its bound, or, where the last point is within the bound, `ahead` if
-    deformed_fields' bound of g_i over that ball stays below iso (with a margin of 1e-4 iso
-    for rounding). Only points in the cell are covered: the caller stops at its exit.
+    With ahead > 0 (the marcher's look-ahead) and d the ray's unit direction, also a safe
+    distance along the ray from the last point: no object listed in the cell is inside on that
+    stretch (0 with ahead = 0). Per object it is `ahead` where the stretch of that length misses
+    its bound, or where the last point is within the bound and deformed_fields' bound of g_i over
+    the stretch stays below iso (with a margin of 1e-4 iso); otherwise the distance from the last
+    point to the bound. Distances to the stretch are taken `slack` shorter than computed, for
+    rounding. Only points in the cell are covered: the caller stops at its exit.
     """
     b0 = float(NO_HIT)
     b1 = float(NO_HIT)
@@ -392,6 +438,9 @@ def eval_cell(sd: SceneData, cell: int, p0: wp.vec3, p1: wp.vec3, p2: wp.vec3, n
     o1 = int(-1)
     o2 = int(-1)
     safe = float(0.0)
+    p_last = wp.where(n == 1, p0, wp.where(n == 2, p1, p2))
+    q_end = p_last + d * ahead
+    slack = 1.0e-3 * ahead + 2.0e-6 * wp.max(wp.max(wp.abs(p_last[0]), wp.abs(p_last[1])), wp.abs(p_last[2]))
     if ahead > 0.0:
         safe = 1.0e30
     first = sd.cell_start[cell]
@@ -407,7 +456,7 @@ def eval_cell(sd: SceneData, cell: int, p0: wp.vec3, p1: wp.vec3, p2: wp.vec3, n
         nb = sd.obj_nbr[i]
         # distance to this run of i's segments: exact whenever a point is within i's bound (the
         # nearest segment is then listed here); g_i falls as r_i grows, so the max over runs is exact
-        r2 = segments_dist2(sd, item[1], item[2], p0, p1, p2, n)
+        r2, s2 = segments_dist2(sd, item[1], item[2], p0, p1, p2, n, p_last, q_end, ahead > 0.0)
         near = int(0)  # bit k: point k is within the bound
         if r2[0] < b * b:
             near = 1
@@ -415,15 +464,19 @@ def eval_cell(sd: SceneData, cell: int, p0: wp.vec3, p1: wp.vec3, p2: wp.vec3, n
             near = near | 2
         if r2[2] < b * b:
             near = near | 4
-        r_last = float(0.0)
+        s_i = float(0.0)  # nothing of i on the ray within s_i of the last point
+        r_stretch = float(0.0)
         look = float(0.0)  # the look-ahead, where the last point is within i's bound
         if ahead > 0.0:
             r_last = wp.sqrt(pick(n - 1, r2))
-            if r_last < b:
+            r_stretch = wp.max(wp.sqrt(s2) - slack, 0.0)
+            s_i = r_last - b
+            if r_stretch >= b:  # the stretch misses i's bound
+                s_i = ahead
+            elif r_last < b:
                 look = ahead
-        s_i = r_last - b  # nothing of i within s_i of the last point (none if negative)
         if near != 0:
-            g, ub = deformed_fields(sd, par_i, nb, p0, p1, p2, n, r2, near, r_last, look)
+            g, ub = deformed_fields(sd, par_i, nb, p0, p1, p2, n, r2, near, look, p_last, q_end, r_stretch, slack)
             b0, o0 = keep_best(near & 1, g[0] - sd.iso, i, b0, o0)
             b1, o1 = keep_best(near & 2, g[1] - sd.iso, i, b1, o1)
             b2, o2 = keep_best(near & 4, g[2] - sd.iso, i, b2, o2)
@@ -515,7 +568,7 @@ def bound_entry(sd: SceneData, cell: int, p: wp.vec3, d: wp.vec3, t: float, t_ex
 @wp.func
 def eval_scene(sd: SceneData, p: wp.vec3):
     """G(p) and its owner anywhere in space."""
-    g, owner, safe = eval_cell(sd, cell_id(sd, cell_coords(sd, p)), p, p, p, 1, 0, 0.0)
+    g, owner, safe = eval_cell(sd, cell_id(sd, cell_coords(sd, p)), p, p, p, 1, 0, 0.0, p)
     return g[0], owner[0]
 
 
@@ -620,9 +673,9 @@ def trace(sd: SceneData, o: wp.vec3, d: wp.vec3, t_start: float, t_end: float, p
     marching, lattice points k .. k + march_points - 1; while bisecting (bisect_split), the
     midpoint and the midpoints of both its halves, which is two bisection steps. The points and
     the decisions are those of one point at a time, so the hit is the same. Where an evaluation
-    shows no listed object inside within `sd.march_ahead` of its last point (eval_cell's safe
-    distance; d is a unit vector, so t measures length), the lattice points there are outside and
-    the march goes on past them, within the cell.
+    shows no listed object inside on the next `sd.march_ahead` of the ray after its last point
+    (eval_cell's safe distance; d is a unit vector, so t measures length), the lattice points
+    there are outside and the march goes on past them, within the cell.
     """
     tb0, tb1 = ray_box(o, d, sd.scene_lo, sd.scene_hi)
     ta = wp.max(t_start, tb0)
@@ -696,7 +749,7 @@ def trace(sd: SceneData, o: wp.vec3, d: wp.vec3, t_start: float, t_end: float, p
         ahead = float(0.0)
         if bisecting == 0:
             ahead = sd.march_ahead
-        g, owner, safe = eval_cell(sd, cell, p, o + d * t1, o + d * t2, n, cell_skip, ahead)
+        g, owner, safe = eval_cell(sd, cell, p, o + d * t1, o + d * t2, n, cell_skip, ahead, d)
         if bisecting == 0:
             j = n  # the first point inside, or outside every bound; n if none is
             for q in range(3):
@@ -751,7 +804,8 @@ def trace(sd: SceneData, o: wp.vec3, d: wp.vec3, t_start: float, t_end: float, p
 @wp.func
 def owner_field(sd: SceneData, i: int, p: wp.vec3):
     """g_i(p), anywhere."""
-    g, ub = deformed_fields(sd, sd.obj_par[i], sd.obj_nbr[i], p, p, p, 1, object_dist2(sd, i, p), 1, 0.0, 0.0)
+    g, ub = deformed_fields(sd, sd.obj_par[i], sd.obj_nbr[i], p, p, p, 1, object_dist2(sd, i, p), 1, 0.0, p, p, 0.0,
+                            0.0)
     return g[0]
 
 

@@ -193,9 +193,9 @@ class Renderer:
         # bisection steps per evaluation; the picture is the same for every setting
         self.march_points = 2
         self.bisect_split = 1
-        # safe steps while marching (kernels.eval_cell): lattice steps looked ahead of each outside
-        # point, skipped where no object can be inside; 0 turns them off, the picture is the same
-        self.safe_step = 3
+        # safe steps while marching (kernels.eval_cell): lattice steps of ray looked ahead of each
+        # outside point, skipped where no object can be inside; 0 turns them off, the picture is the same
+        self.safe_step = 6
         self.ray_parts = "auto"  # parts per ray (parts_for): "auto" or a number, 1 to 16
         self._hits = None
         self._launches = {}  # recorded CUDA launches (_launch), oldest first

@@ -505,3 +505,47 @@ def test_term_bound_bounds_every_deformation_term_within_its_range(model):
     assert worst.numpy().max() <= 1e-5
     ub = bound.numpy()
     assert (ub == 0).any() and (ub > 0).any()
+
+
+def test_segment_segment_distance_in_float32_is_within_the_safe_steps_slack():
+    """kernels.segment_segment_dist2, from which the safe steps bound the distance of a stretch
+    of ray to a skeleton, against float64 (the reference's closest points, checked by dense
+    sampling) on random, parallel, nearly parallel, crossing and zero-length segments: never
+    more than 1e-4 too far, well within eval_cell's slack of 1e-3 of the look-ahead."""
+    import warp as wp
+
+    from skeleton_blobs.backend import kernels
+
+    @wp.kernel
+    def dist(p1: wp.array(dtype=wp.vec3), q1: wp.array(dtype=wp.vec3), p2: wp.array(dtype=wp.vec3),
+             q2: wp.array(dtype=wp.vec3), out: wp.array(dtype=float)):
+        i = wp.tid()
+        out[i] = wp.sqrt(kernels.segment_segment_dist2(p1[i], q1[i], p2[i], q2[i]))
+
+    rng = np.random.default_rng(4)
+    n = 4000
+    p1 = rng.uniform(-8, 8, (n, 3))
+    q1 = p1 + rng.normal(size=(n, 3)) * 0.3  # a stretch of ray
+    p2 = p1 + rng.normal(size=(n, 3))
+    q2 = p2 + rng.normal(size=(n, 3))
+    k = n // 5
+    q2[:k] = p2[:k] + (q1[:k] - p1[:k]) * rng.uniform(-3, 3, (k, 1))  # parallel
+    q2[k:2 * k] = p2[k:2 * k] + (q1[k:2 * k] - p1[k:2 * k]) * 2 + rng.normal(size=(k, 3)) * 1e-6  # nearly
+    q2[2 * k:3 * k] = p2[2 * k:3 * k]  # points
+    q1[3 * k:3 * k + 50] = p1[3 * k:3 * k + 50]  # a stretch of length 0
+    mid = (p1[3 * k + 50:4 * k] + q1[3 * k + 50:4 * k]) / 2  # crossing
+    p2[3 * k + 50:4 * k], q2[3 * k + 50:4 * k] = mid - 0.5, mid + 0.5
+    p1, q1, p2, q2 = (v.astype(np.float32).astype(np.float64) for v in (p1, q1, p2, q2))
+    c1, c2, _, _ = F.closest_points_segments(p1, q1, p2, q2)
+    truth = np.linalg.norm(c1 - c2, axis=-1)
+    u = np.linspace(0, 1, 41)
+    a = p1[:, None, :] + (q1 - p1)[:, None, :] * u[None, :, None]
+    b = p2[:, None, :] + (q2 - p2)[:, None, :] * u[None, :, None]
+    sampled = np.linalg.norm(a[:, :, None] - b[:, None, :], axis=-1).min(axis=(1, 2))
+    assert np.all(truth <= sampled + 1e-6)  # (float64 rounding of nearly parallel pairs: 1e-8)
+    arrays = [wp.array(v.astype(np.float32), dtype=wp.vec3, device="cpu") for v in (p1, q1, p2, q2)]
+    out = wp.zeros(n, dtype=float, device="cpu")
+    wp.launch(dist, dim=n, inputs=[*arrays, out], device="cpu")
+    got = out.numpy().astype(np.float64)
+    assert np.all(got <= truth + 1e-4), np.max(got - truth)
+    assert np.all(got >= truth - 1e-4)

@@ -37,15 +37,15 @@ PATCH = [
     ("    cell_items: wp.array(dtype=wp.vec3i)  # object, first segment, segment count (a run near the cell)\n",
      "    cell_items: wp.array(dtype=wp.vec3i)  # object, first segment, segment count (a run near the cell)\n"
      "    count: wp.array(dtype=int)\n"),
-    ("p2: wp.vec3, n: int, skip: int, ahead: float):", "p2: wp.vec3, n: int, skip: int, ahead: float, slot: int):"),
+    ("skip: int, ahead: float,\n              d: wp.vec3):", "skip: int, ahead: float,\n              d: wp.vec3, slot: int):"),
     ("        item = sd.cell_items[q]\n        i = item[0]\n",
      "        item = sd.cell_items[q]\n        if slot >= 0:\n            wp.atomic_add(sd.count, slot * 4 + 2, 1)\n"
      "        i = item[0]\n"),
-    ("p, p, p, 1, 0, 0.0)", "p, p, p, 1, 0, 0.0, -1)"),
+    ("p, p, p, 1, 0, 0.0, p)", "p, p, p, 1, 0, 0.0, p, -1)"),
     ("t_end: float, part: int, parts: int):\n", "t_end: float, part: int, parts: int, slot: int):\n"),
     ("    while True:\n        t = float(0.0)\n",
      "    while True:\n        wp.atomic_add(sd.count, slot * 4 + 3, 1)\n        t = float(0.0)\n"),
-    ("n, cell_skip, ahead)\n", "n, cell_skip, ahead, slot)\n        wp.atomic_add(sd.count, slot * 4 + bisecting, 1)\n"),
+    ("n, cell_skip, ahead, d)\n", "n, cell_skip, ahead, d, slot)\n        wp.atomic_add(sd.count, slot * 4 + bisecting, 1)\n"),
     ("trace(sd, o, d, t0, t1, 0, 1)", "trace(sd, o, d, t0, t1, 0, 1, first_thread + wp.tid())"),
     ("trace(sd, o, d, t0, t1, part, parts)", "trace(sd, o, d, t0, t1, part, parts, -1)"),
 ]
