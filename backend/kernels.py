@@ -18,6 +18,8 @@ it, the lattice points there are skipped (safe steps). None of this changes a bi
 the picture.
 """
 
+from typing import Any
+
 import warp as wp
 
 wp.set_module_options({"enable_backward": False})  # no gradients needed: half the compile time
@@ -101,38 +103,42 @@ def segment_dist2(p: wp.vec3, a: wp.vec3, b: wp.vec3):
 
 
 @wp.func
-def segment_segment_dist2(p1: wp.vec3, q1: wp.vec3, p2: wp.vec3, q2: wp.vec3):
-    """Squared distance between the segments p1q1 and p2q2 (Ericson, Real-Time Collision
-    Detection 5.1.9; a zero-length segment is its point). Its closest points lie on the
-    segments, so rounding can only make it a little too large: callers allow for that."""
+def segment_segment_dist2(p1: Any, q1: Any, p2: Any, q2: Any):
+    """Squared distance between the segments p1q1 and p2q2, in their precision (vec3 or vec3d):
+    Ericson, Real-Time Collision Detection 5.1.9, as fields.closest_points_segments (robust for
+    parallel and zero-length segments). The tracer's safe steps take it in float32, the pair
+    search (prepare_kernels) in float64. Its closest points lie on the segments, so rounding can
+    only make it a little too large: the tracer allows for that."""
     d1 = q1 - p1
     d2 = q2 - p2
     r = p1 - p2
     a = wp.dot(d1, d1)
     e = wp.dot(d2, d2)
     f = wp.dot(d2, r)
-    s = float(0.0)
-    t = float(0.0)
-    if a <= 1.0e-30:
-        if e > 1.0e-30:
-            t = wp.clamp(f / e, 0.0, 1.0)
+    c = wp.dot(d1, r)
+    b = wp.dot(d1, d2)
+    eps = type(a)(1.0e-18)
+    zero = type(a)(0.0)
+    one = type(a)(1.0)
+    s = zero
+    t = zero
+    if a <= eps:
+        if e > eps:
+            t = wp.clamp(f / e, zero, one)
+    elif e <= eps:
+        s = wp.clamp(-c / a, zero, one)
     else:
-        c = wp.dot(d1, r)
-        if e <= 1.0e-30:
-            s = wp.clamp(-c / a, 0.0, 1.0)
-        else:
-            b = wp.dot(d1, d2)
-            den = a * e - b * b
-            if den > 0.0:
-                s = wp.clamp((b * f - c * e) / den, 0.0, 1.0)
-            t = (b * s + f) / e
-            if t < 0.0:
-                t = 0.0
-                s = wp.clamp(-c / a, 0.0, 1.0)
-            elif t > 1.0:
-                t = 1.0
-                s = wp.clamp((b - c) / a, 0.0, 1.0)
-    w = p1 + d1 * s - (p2 + d2 * t)
+        denom = a * e - b * b
+        if denom > type(a)(1.0e-12) * a * e:
+            s = wp.clamp((b * f - c * e) / denom, zero, one)
+        t = (b * s + f) / e
+        if t < zero:
+            s = wp.clamp(-c / a, zero, one)
+            t = zero
+        elif t > one:
+            s = wp.clamp((b - c) / a, zero, one)
+            t = one
+    w = (p1 + d1 * s) - (p2 + d2 * t)
     return wp.dot(w, w)
 
 
