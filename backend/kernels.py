@@ -444,11 +444,14 @@ def eval_cell(sd: SceneData, cell: int, p0: wp.vec3, p1: wp.vec3, p2: wp.vec3, n
     o1 = int(-1)
     o2 = int(-1)
     safe = float(0.0)
-    p_last = wp.where(n == 1, p0, wp.where(n == 2, p1, p2))
-    q_end = p_last + d * ahead
-    slack = 1.0e-3 * ahead + 2.0e-6 * wp.max(wp.max(wp.abs(p_last[0]), wp.abs(p_last[1])), wp.abs(p_last[2]))
+    p_last = p0  # the stretch p_last .. q_end and its slack, when looking ahead
+    q_end = p0
+    slack = float(0.0)
     if ahead > 0.0:
         safe = 1.0e30
+        p_last = wp.where(n == 1, p0, wp.where(n == 2, p1, p2))
+        q_end = p_last + d * ahead
+        slack = 1.0e-3 * ahead + 2.0e-6 * wp.max(wp.max(wp.abs(p_last[0]), wp.abs(p_last[1])), wp.abs(p_last[2]))
     first = sd.cell_start[cell]
     for q in range(first, sd.cell_start[cell + 1]):
         j = q - first
