@@ -114,6 +114,18 @@ def _differing(pic, ref) -> int:
     return int((pic.object_id != ref.object_id).sum() + (pic.depth != ref.depth).sum())
 
 
+def _sweep(r, sd, cd, w, h, ref, row, label: str, attr: str, values: str):
+    """For each of the comma-separated integer values of the Renderer setting `attr`: its kernel
+    time and its picture's differing pixels against ref, into row as "label v" and "label v
+    differs". The setting is restored afterwards."""
+    saved = getattr(r, attr)
+    for v in [int(s) for s in values.split(",") if s]:
+        setattr(r, attr, v)
+        row[f"{label} {v}"] = kernel_ms(r, sd, cd)[0]
+        row[f"{label} {v} differs"] = _differing(r.read_back(r.launch(sd, cd, 1), w, h), ref)
+    setattr(r, attr, saved)
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--device", default="cuda")
@@ -187,17 +199,8 @@ def main(argv=None):
             row[f"points {spec}"] = kernel_ms(r, sd, cd)[0]
             row[f"points {spec} differs"] = _differing(r.read_back(r.launch(sd, cd, 1), w, h), one_point)
         r.march_points, r.bisect_split = default_points
-        for parts in [int(s) for s in args.parts.split(",") if s]:
-            r.ray_parts = parts
-            row[f"parts {parts}"] = kernel_ms(r, sd, cd)[0]
-            row[f"parts {parts} differs"] = _differing(r.read_back(r.launch(sd, cd, 1), w, h), ref)
-        r.ray_parts = "auto"
-        default_safe = r.safe_step
-        for safe in [int(s) for s in args.safe.split(",") if s]:
-            r.safe_step = safe
-            row[f"safe {safe}"] = kernel_ms(r, sd, cd)[0]
-            row[f"safe {safe} differs"] = _differing(r.read_back(r.launch(sd, cd, 1), w, h), ref)
-        r.safe_step = default_safe
+        _sweep(r, sd, cd, w, h, ref, row, "parts", "ray_parts", args.parts)
+        _sweep(r, sd, cd, w, h, ref, row, "safe", "safe_step", args.safe)
         rows.append(row)
         print(f"{name:<13}" + "  ".join(f"{k}: {v:.3g}" for k, v in row.items() if k != "case"), flush=True)
     py, total = launch_overhead_us(r, sd, scene)
