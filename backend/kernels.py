@@ -12,13 +12,8 @@ listed in their cell, whose ray intervals are exact (`capsule_interval`). The bi
 the same midpoints; inside one cell it leaves out the objects whose bounds miss its bracket.
 Each evaluation takes up to three points of one cell at once (the next lattice points, or two
 bisection steps), sharing their loads; on small images each ray is marched in parts, one thread
-each (`trace_parts_kernel`). While marching, each evaluation also bounds every listed object
-over the stretch of ray ahead of its last point (`term_bound`): where none can be inside on
-it, the lattice points there are skipped (safe steps). None of this changes a bit of
-the picture.
+each (`trace_parts_kernel`). Neither changes a bit of the picture.
 """
-
-from typing import Any
 
 import warp as wp
 
@@ -37,7 +32,6 @@ class SceneData:
     tol: float
     march_points: int  # lattice points evaluated together while marching (1-3, Renderer.march_points)
     bisect_split: int  # 1: two bisection steps per evaluation (Renderer.bisect_split)
-    march_ahead: float  # safe-step look-ahead distance while marching, 0: none (Renderer.safe_step)
     seg_a: wp.array(dtype=wp.vec3)
     seg_b: wp.array(dtype=wp.vec3)
     obj_seg: wp.array(dtype=wp.vec2i)  # first segment, count
@@ -75,17 +69,6 @@ class CameraData:
 # --- distances ------------------------------------------------------------------------------
 
 @wp.func
-def pick(j: int, v: wp.vec3):
-    """v[j] for j in 0..2 (a select, so that v stays in registers)."""
-    return wp.where(j == 0, v[0], wp.where(j == 1, v[1], v[2]))
-
-
-@wp.func
-def pick_int(j: int, v: wp.vec3i):
-    return wp.where(j == 0, v[0], wp.where(j == 1, v[1], v[2]))
-
-
-@wp.func
 def segment_closest(p: wp.vec3, a: wp.vec3, b: wp.vec3):
     """The point of segment ab nearest to p (a zero-length segment is its point)."""
     ab = b - a
@@ -103,55 +86,12 @@ def segment_dist2(p: wp.vec3, a: wp.vec3, b: wp.vec3):
 
 
 @wp.func
-def segment_segment_dist2(p1: Any, q1: Any, p2: Any, q2: Any):
-    """Squared distance between the segments p1q1 and p2q2, in their precision (vec3 or vec3d):
-    Ericson, Real-Time Collision Detection 5.1.9, as fields.closest_points_segments (robust for
-    parallel and zero-length segments). The tracer's safe steps take it in float32, the pair
-    search (prepare_kernels) in float64. Its closest points lie on the segments, so rounding can
-    only make it a little too large: the tracer allows for that."""
-    d1 = q1 - p1
-    d2 = q2 - p2
-    r = p1 - p2
-    a = wp.dot(d1, d1)
-    e = wp.dot(d2, d2)
-    f = wp.dot(d2, r)
-    c = wp.dot(d1, r)
-    b = wp.dot(d1, d2)
-    eps = type(a)(1.0e-18)
-    zero = type(a)(0.0)
-    one = type(a)(1.0)
-    s = zero
-    t = zero
-    if a <= eps:
-        if e > eps:
-            t = wp.clamp(f / e, zero, one)
-    elif e <= eps:
-        s = wp.clamp(-c / a, zero, one)
-    else:
-        denom = a * e - b * b
-        if denom > type(a)(1.0e-12) * a * e:
-            s = wp.clamp((b * f - c * e) / denom, zero, one)
-        t = (b * s + f) / e
-        if t < zero:
-            s = wp.clamp(-c / a, zero, one)
-            t = zero
-        elif t > one:
-            s = wp.clamp((b - c) / a, zero, one)
-            t = one
-    w = (p1 + d1 * s) - (p2 + d2 * t)
-    return wp.dot(w, w)
-
-
-@wp.func
-def segments_dist2(sd: SceneData, first: int, count: int, p0: wp.vec3, p1: wp.vec3, p2: wp.vec3, n: int,
-                   qa: wp.vec3, qb: wp.vec3, stretch: bool):
+def segments_dist2(sd: SceneData, first: int, count: int, p0: wp.vec3, p1: wp.vec3, p2: wp.vec3, n: int):
     """Squared distances from the first n of p0, p1, p2 to the segments first .. first + count - 1
-    (1e30 for the others), and with `stretch` the squared distance from the segment qa-qb to
-    them (else 1e30): each segment is loaded once for all of them."""
+    (1e30 for the others): each segment is loaded once for all of them."""
     d0 = float(1.0e30)
     d1 = float(1.0e30)
     d2 = float(1.0e30)
-    ds = float(1.0e30)
     for s in range(first, first + count):
         a = sd.seg_a[s]
         b = sd.seg_b[s]
@@ -160,9 +100,7 @@ def segments_dist2(sd: SceneData, first: int, count: int, p0: wp.vec3, p1: wp.ve
             d1 = wp.min(d1, segment_dist2(p1, a, b))
             if n > 2:
                 d2 = wp.min(d2, segment_dist2(p2, a, b))
-        if stretch:
-            ds = wp.min(ds, segment_segment_dist2(qa, qb, a, b))
-    return wp.vec3(d0, d1, d2), ds
+    return wp.vec3(d0, d1, d2)
 
 
 @wp.func
@@ -331,66 +269,31 @@ def add_term(sd: SceneData, grows: bool, total: float, rj2: float, par_j: wp.vec
 
 
 @wp.func
-def term_bound(sd: SceneData, r_near: float, r_far: float, par_j: wp.vec4, npar: wp.vec2):
-    """The most d_ij (SPEC 4) can be at a point whose distance to j's skeleton is between r_near
-    and r_far. Dual layer: 0 unless that range meets the propagation zone (0, w] past r0_j, else
-    SPEC 6's sup. Single layers: d_ij grows with f_j from c up to m', so below m' its value at
-    f_j(r_near) (f_j falls as r_j grows); past m', SPEC 6's sup. The interpenetration zone's
-    terms are negative, so 0 bounds them."""
-    if sd.model == 0:
-        if r_near - par_j[1] > npar[1] or r_far - par_j[1] <= 0.0:
-            return 0.0
-        return npar[0] + 2.0 * par_j[0] * npar[1] / 27.0
-    fj = field(sd.model, r_near, par_j)
-    h = npar[0]
-    m = npar[1]
-    if fj < sd.c:
-        return 0.0
-    if fj <= m:
-        t = (fj - sd.c) / (m - sd.c)
-        return h * t * t * (3.0 - 2.0 * t)
-    return h + 4.0 * (sd.iso - m) / 27.0
-
-
-@wp.func
 def deformed_fields(sd: SceneData, par_i: wp.vec4, nb: wp.vec2i, p0: wp.vec3, p1: wp.vec3, p2: wp.vec3, n: int,
-                    r2: wp.vec3, near: int, ahead: float, qa: wp.vec3, qb: wp.vec3, r_stretch: float, slack: float):
+                    r2: wp.vec3, near: int):
     """g_i (SPEC 4) at those of p0, p1, p2 whose bit is set in `near`, given i's parameters and
     neighbour entries and the points' squared distances r2 to i's skeleton: f_i plus the terms
     of the colliding objects where f_i > 0, and 0 where f_i <= 0. The neighbours' data and
-    segments are loaded once for all the points.
-
-    With ahead > 0, also an upper bound of g_i over the stretch of ray qa-qb (from the last
-    point, `ahead` long), whose distance to i's skeleton is at least r_stretch: f_i falls with
-    r_i, so f_i(r_stretch) bounds it; each term is bounded by term_bound between the stretch's
-    distance to j's skeleton (less `slack`, for rounding) and the last point's plus `ahead`."""
+    segments are loaded once for all the points."""
     t0, g0 = base_field(sd.model, near & 1, r2[0], par_i)
     t1, g1 = base_field(sd.model, near & 2, r2[1], par_i)
     t2, g2 = base_field(sd.model, near & 4, r2[2], par_i)
-    ub = float(0.0)
-    if ahead > 0.0:
-        ub = field(sd.model, r_stretch, par_i)  # g_i is 0 wherever f_i <= 0
-    bounded = ub > 0.0
-    if g0 or g1 or g2 or bounded:
+    if g0 or g1 or g2:
         for e in range(nb[0], nb[0] + nb[1]):
             rng = sd.nbr_seg[e]
             par_j = sd.nbr_opar[e]
             npar = sd.nbr_par[e]
-            rj2, sj2 = segments_dist2(sd, rng[0], rng[1], p0, p1, p2, n, qa, qb, bounded)
+            rj2 = segments_dist2(sd, rng[0], rng[1], p0, p1, p2, n)
             t0 = add_term(sd, g0, t0, rj2[0], par_j, npar)
             t1 = add_term(sd, g1, t1, rj2[1], par_j, npar)
             t2 = add_term(sd, g2, t2, rj2[2], par_j, npar)
-            if bounded:
-                r_near = wp.max(wp.sqrt(sj2) - slack, 0.0)
-                ub += term_bound(sd, r_near, wp.sqrt(pick(n - 1, rj2)) + ahead, par_j, npar)
-    return wp.vec3(t0, t1, t2), ub
+    return wp.vec3(t0, t1, t2)
 
 
 @wp.func
 def object_dist2(sd: SceneData, i: int, p: wp.vec3):
     rng = sd.obj_seg[i]
-    r2, unused = segments_dist2(sd, rng[0], rng[1], p, p, p, 1, p, p, False)
-    return r2
+    return segments_dist2(sd, rng[0], rng[1], p, p, p, 1)
 
 
 # --- SPEC 5: the scene, through the acceleration grid ---------------------------------------
@@ -418,8 +321,7 @@ def keep_best(live: int, g: float, i: int, best: float, owner: int):
 
 
 @wp.func
-def eval_cell(sd: SceneData, cell: int, p0: wp.vec3, p1: wp.vec3, p2: wp.vec3, n: int, skip: int, ahead: float,
-              d: wp.vec3):
+def eval_cell(sd: SceneData, cell: int, p0: wp.vec3, p1: wp.vec3, p2: wp.vec3, n: int, skip: int):
     """(G, owner) at the first n of p0, p1, p2 (points in one cell, n <= 3: the marcher's next
     lattice points, or a midpoint and the midpoints of its two halves), over the runs listed in
     `cell`, less those whose bit is set in `skip` (bit j for the cell's j-th run, j < 32): a
@@ -428,14 +330,6 @@ def eval_cell(sd: SceneData, cell: int, p0: wp.vec3, p1: wp.vec3, p2: wp.vec3, n
 
     Objects whose bound rho+ does not reach a point cannot be inside there (g_i < iso) and are
     not evaluated. G is NO_HIT where no object's bound reaches the point.
-
-    With ahead > 0 (the marcher's look-ahead) and d the ray's unit direction, also a safe
-    distance along the ray from the last point: no object listed in the cell is inside on that
-    stretch (0 with ahead = 0). Per object it is `ahead` where the stretch of that length misses
-    its bound, or where the last point is within the bound and deformed_fields' bound of g_i over
-    the stretch stays below iso (with a margin of 1e-4 iso); otherwise the distance from the last
-    point to the bound. Distances to the stretch are taken `slack` shorter than computed, for
-    rounding. Only points in the cell are covered: the caller stops at its exit.
     """
     b0 = float(NO_HIT)
     b1 = float(NO_HIT)
@@ -443,15 +337,6 @@ def eval_cell(sd: SceneData, cell: int, p0: wp.vec3, p1: wp.vec3, p2: wp.vec3, n
     o0 = int(-1)
     o1 = int(-1)
     o2 = int(-1)
-    safe = float(0.0)
-    p_last = p0  # the stretch p_last .. q_end and its slack, when looking ahead
-    q_end = p0
-    slack = float(0.0)
-    if ahead > 0.0:
-        safe = 1.0e30
-        p_last = wp.where(n == 1, p0, wp.where(n == 2, p1, p2))
-        q_end = p_last + d * ahead
-        slack = 1.0e-3 * ahead + 2.0e-6 * wp.max(wp.max(wp.abs(p_last[0]), wp.abs(p_last[1])), wp.abs(p_last[2]))
     first = sd.cell_start[cell]
     for q in range(first, sd.cell_start[cell + 1]):
         j = q - first
@@ -465,7 +350,7 @@ def eval_cell(sd: SceneData, cell: int, p0: wp.vec3, p1: wp.vec3, p2: wp.vec3, n
         nb = sd.obj_nbr[i]
         # distance to this run of i's segments: exact whenever a point is within i's bound (the
         # nearest segment is then listed here); g_i falls as r_i grows, so the max over runs is exact
-        r2, s2 = segments_dist2(sd, item[1], item[2], p0, p1, p2, n, p_last, q_end, ahead > 0.0)
+        r2 = segments_dist2(sd, item[1], item[2], p0, p1, p2, n)
         near = int(0)  # bit k: point k is within the bound
         if r2[0] < b * b:
             near = 1
@@ -473,29 +358,14 @@ def eval_cell(sd: SceneData, cell: int, p0: wp.vec3, p1: wp.vec3, p2: wp.vec3, n
             near = near | 2
         if r2[2] < b * b:
             near = near | 4
-        s_i = float(0.0)  # nothing of i on the ray within s_i of the last point
-        r_stretch = float(0.0)
-        look = float(0.0)  # the look-ahead, where the last point is within i's bound
-        if ahead > 0.0:
-            r_last = wp.sqrt(pick(n - 1, r2))
-            r_stretch = wp.max(wp.sqrt(s2) - slack, 0.0)
-            s_i = r_last - b
-            if r_stretch >= b:  # the stretch misses i's bound
-                s_i = ahead
-            elif r_last < b:
-                look = ahead
         if near != 0:
-            g, ub = deformed_fields(sd, par_i, nb, p0, p1, p2, n, r2, near, look, p_last, q_end, r_stretch, slack)
+            g = deformed_fields(sd, par_i, nb, p0, p1, p2, n, r2, near)
             b0, o0 = keep_best(near & 1, g[0] - sd.iso, i, b0, o0)
             b1, o1 = keep_best(near & 2, g[1] - sd.iso, i, b1, o1)
             b2, o2 = keep_best(near & 4, g[2] - sd.iso, i, b2, o2)
-            if look > 0.0 and ub < sd.iso * (1.0 - 1.0e-4):
-                s_i = look
-        if ahead > 0.0:
-            safe = wp.min(safe, s_i)
     best = wp.vec3(b0, b1, b2)
     owner = wp.vec3i(o0, o1, o2)
-    return best, owner, safe
+    return best, owner
 
 
 @wp.func
@@ -577,7 +447,7 @@ def bound_entry(sd: SceneData, cell: int, p: wp.vec3, d: wp.vec3, t: float, t_ex
 @wp.func
 def eval_scene(sd: SceneData, p: wp.vec3):
     """G(p) and its owner anywhere in space."""
-    g, owner, safe = eval_cell(sd, cell_id(sd, cell_coords(sd, p)), p, p, p, 1, 0, 0.0, p)
+    g, owner = eval_cell(sd, cell_id(sd, cell_coords(sd, p)), p, p, p, 1, 0)
     return g[0], owner[0]
 
 
@@ -668,6 +538,17 @@ def runs_missing(sd: SceneData, cell: int, o: wp.vec3, d: wp.vec3, t_lo: float, 
 
 
 @wp.func
+def pick(j: int, v: wp.vec3):
+    """v[j] for j in 0..2 (a select, so that v stays in registers)."""
+    return wp.where(j == 0, v[0], wp.where(j == 1, v[1], v[2]))
+
+
+@wp.func
+def pick_int(j: int, v: wp.vec3i):
+    return wp.where(j == 0, v[0], wp.where(j == 1, v[1], v[2]))
+
+
+@wp.func
 def trace(sd: SceneData, o: wp.vec3, d: wp.vec3, t_start: float, t_end: float, part: int, parts: int):
     """First hit (t, owner) of the ray on [t_start, t_end]; owner -1 for no hit. With parts > 1,
     only the part-th of `parts` equal runs of the ray's lattice points is marched: the ray's
@@ -681,10 +562,7 @@ def trace(sd: SceneData, o: wp.vec3, d: wp.vec3, t_start: float, t_end: float, p
     Each evaluation takes up to three points of one cell at once, sharing their loads: while
     marching, lattice points k .. k + march_points - 1; while bisecting (bisect_split), the
     midpoint and the midpoints of both its halves, which is two bisection steps. The points and
-    the decisions are those of one point at a time, so the hit is the same. Where an evaluation
-    shows no listed object inside on the next `sd.march_ahead` of the ray after its last point
-    (eval_cell's safe distance; d is a unit vector, so t measures length), the lattice points
-    there are outside and the march goes on past them, within the cell.
+    the decisions are those of one point at a time, so the hit is the same.
     """
     tb0, tb1 = ray_box(o, d, sd.scene_lo, sd.scene_hi)
     ta = wp.max(t_start, tb0)
@@ -755,10 +633,7 @@ def trace(sd: SceneData, o: wp.vec3, d: wp.vec3, t_start: float, t_end: float, p
         cell_skip = int(0)
         if cell == bracket_cell:
             cell_skip = skip
-        ahead = float(0.0)
-        if bisecting == 0:
-            ahead = sd.march_ahead
-        g, owner, safe = eval_cell(sd, cell, p, o + d * t1, o + d * t2, n, cell_skip, ahead, d)
+        g, owner = eval_cell(sd, cell, p, o + d * t1, o + d * t2, n, cell_skip)
         if bisecting == 0:
             j = n  # the first point inside, or outside every bound; n if none is
             for q in range(3):
@@ -766,12 +641,7 @@ def trace(sd: SceneData, o: wp.vec3, d: wp.vec3, t_start: float, t_end: float, p
                     if g[q] > 0.0 or g[q] == NO_HIT:
                         j = q
             if j == n:
-                if safe > 0.0:  # nothing inside within `safe` of the last point: past it, within the cell
-                    t_last = pick(n - 1, wp.vec3(t, t1, t2))
-                    t_safe = wp.min(t_last + safe, cell_exit(sd, cell, c, o, d, t_last, grid_in, grid_out))
-                    k = next_lattice(t_start, dt, t_safe, k + n - 1)
-                else:
-                    k += n
+                k += n
             else:
                 tj = pick(j, wp.vec3(t, t1, t2))
                 pj = o + d * tj
@@ -813,9 +683,7 @@ def trace(sd: SceneData, o: wp.vec3, d: wp.vec3, t_start: float, t_end: float, p
 @wp.func
 def owner_field(sd: SceneData, i: int, p: wp.vec3):
     """g_i(p), anywhere."""
-    g, ub = deformed_fields(sd, sd.obj_par[i], sd.obj_nbr[i], p, p, p, 1, object_dist2(sd, i, p), 1, 0.0, p, p, 0.0,
-                            0.0)
-    return g[0]
+    return deformed_fields(sd, sd.obj_par[i], sd.obj_nbr[i], p, p, p, 1, object_dist2(sd, i, p), 1)[0]
 
 
 @wp.func

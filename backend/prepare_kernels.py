@@ -23,15 +23,42 @@ consecutive segments of one object become the cell's items.
 import numpy as np
 import warp as wp
 
-from .kernels import segment_segment_dist2
-
 wp.set_module_options({"enable_backward": False})
 
 
 @wp.func
 def segment_distance(p1: wp.vec3d, q1: wp.vec3d, p2: wp.vec3d, q2: wp.vec3d) -> wp.float64:
     """|c1 - c2| for the closest points of segments p1q1 and p2q2, as fields.closest_points_segments."""
-    return wp.sqrt(segment_segment_dist2(p1, q1, p2, q2))
+    d1 = q1 - p1
+    d2 = q2 - p2
+    r = p1 - p2
+    a = wp.dot(d1, d1)
+    e = wp.dot(d2, d2)
+    f = wp.dot(d2, r)
+    c = wp.dot(d1, r)
+    b = wp.dot(d1, d2)
+    eps = wp.float64(1.0e-18)
+    zero = wp.float64(0.0)
+    one = wp.float64(1.0)
+    s = zero
+    t = zero
+    if a <= eps:
+        if e > eps:
+            t = wp.clamp(f / e, zero, one)
+    elif e <= eps:
+        s = wp.clamp(-c / a, zero, one)
+    else:
+        denom = a * e - b * b
+        if denom > wp.float64(1.0e-12) * a * e:
+            s = wp.clamp((b * f - c * e) / denom, zero, one)
+        t = (b * s + f) / e
+        if t < zero:
+            s = wp.clamp(-c / a, zero, one)
+            t = zero
+        elif t > one:
+            s = wp.clamp((b - c) / a, zero, one)
+            t = one
+    return wp.length((p1 + d1 * s) - (p2 + d2 * t))
 
 
 @wp.kernel

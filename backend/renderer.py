@@ -193,9 +193,6 @@ class Renderer:
         # bisection steps per evaluation; the picture is the same for every setting
         self.march_points = 2
         self.bisect_split = 1
-        # safe steps while marching (kernels.eval_cell): lattice steps of ray looked ahead of each
-        # outside point, skipped where no object can be inside; 0 turns them off, the picture is the same
-        self.safe_step = 6
         self.ray_parts = "auto"  # parts per ray (parts_for): "auto" or a number, 1 to 16
         self._hits = None
         self._launches = {}  # recorded CUDA launches (_launch), oldest first
@@ -251,11 +248,9 @@ class Renderer:
         return sd
 
     def _set_points(self, sd):
-        """The tracer's points per evaluation and safe-step look-ahead, as this renderer is set now
-        (struct fields: cheap)."""
+        """The tracer's points per evaluation, as this renderer is set now (a struct field: cheap)."""
         sd.march_points = int(min(max(self.march_points, 1), 3))
         sd.bisect_split = int(bool(self.bisect_split))
-        sd.march_ahead = float(max(self.safe_step, 0)) * float(sd.dt)
 
     def camera_data(self, mats: CameraMatrices, width: int, height: int):
         wp = self.wp
