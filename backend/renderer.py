@@ -176,8 +176,6 @@ def scene_fingerprint(scene: Scene) -> bytes:
 class Renderer:
     """Renders `Scene`s on one Warp device, reusing device buffers between frames."""
 
-    PARTS_THREADS = 1 << 20  # "auto" ray parts: threads to aim for on CUDA (parts_for)
-
     def __init__(self, device: str = "auto", notice=None, threads: int | None = None):
         self.wp = warp()
         self.device = resolve_device(device, notice)
@@ -193,8 +191,9 @@ class Renderer:
         # bisection steps per evaluation; the picture is the same for every setting
         self.march_points = 2
         self.bisect_split = 1
-        self.ray_parts = "auto"  # parts per ray (parts_for): "auto" or a number, 1 to 16
-        self._hits = None
+        # on CUDA, the 32 rays of a warp take their tracer loop turns together (kernels.warp_any);
+        # the picture is the same either way
+        self.lockstep = True
         self._launches = {}  # recorded CUDA launches (_launch), oldest first
         self.block_dim = 128  # threads per CUDA block: 4 warps, 4 tiles (H200: 64 within 1-5%, 256 slower)
         self.render_kernel = kernels.render_kernel  # tools/gpu_tune.py swaps in register-capped builds
@@ -248,9 +247,11 @@ class Renderer:
         return sd
 
     def _set_points(self, sd):
-        """The tracer's points per evaluation, as this renderer is set now (a struct field: cheap)."""
+        """The tracer's points per evaluation and lockstep, as this renderer is set now (struct
+        fields: cheap)."""
         sd.march_points = int(min(max(self.march_points, 1), 3))
         sd.bisect_split = int(bool(self.bisect_split))
+        sd.lockstep = int(bool(self.lockstep))
 
     def camera_data(self, mats: CameraMatrices, width: int, height: int):
         wp = self.wp
@@ -283,16 +284,10 @@ class Renderer:
     # --- launch -------------------------------------------------------------------------------
     def launch(self, sd, cd, samples: int, seed: int = 0, progress=None, bands: int | None = None,
                bottom_up: bool = False):
-        """One fused launch (or row bands of it on the CPU / with progress), after one that marches
-        the rays in parts when parts_for says so (small images on CUDA). Asynchronous on CUDA."""
+        """One fused launch (or row bands of it on the CPU / with progress). Asynchronous on CUDA."""
         out = self._outputs(cd.width, cd.height)
         self._set_points(sd)
-        parts = self.parts_for(cd.width, cd.height, samples)
-        hit_t, hit_owner = self._part_hits(cd.width * cd.height * samples * parts if parts > 1 else 0)
-        if parts > 1:  # the rays in parts first, one thread each (kernels.trace_parts_kernel)
-            self._launch(self.kernels.trace_parts_kernel, parts * self.tile_threads(cd.width, cd.height),
-                         [sd, cd, samples, seed, parts, 0, hit_t, hit_owner])
-        self.launch_rows(self.render_kernel, [sd, cd, samples, seed, int(bottom_up), parts, hit_t, hit_owner],
+        self.launch_rows(self.render_kernel, [sd, cd, samples, seed, int(bottom_up)],
                          list(out), cd.width, cd.height, progress=progress, bands=bands)
         return out
 
@@ -312,25 +307,6 @@ class Renderer:
                 self._launches.pop(next(iter(self._launches)))
         self._launches[key] = hit  # most recent last
         hit[1].launch()
-
-    def parts_for(self, width: int, height: int, samples: int) -> int:
-        """How many parts each ray is marched in (kernels.trace): `ray_parts`, or with "auto" on
-        CUDA enough to give the GPU about PARTS_THREADS threads for a small image (whose frame
-        time is otherwise that of its slowest rays), 1 on the CPU."""
-        rays = max(width * height * samples, 1)
-        if self.ray_parts != "auto":  # within 2^24 hits (128 MB of them)
-            return max(1, min(int(self.ray_parts), 16, (1 << 24) // rays))
-        if self.device == "cpu":
-            return 1
-        return max(1, min(self.PARTS_THREADS // rays, 8))
-
-    def _part_hits(self, n: int):
-        """The parts' hits (t, owner), n of each, reused between frames (a dummy when n is 0)."""
-        n = max(n, 1)
-        if self._hits is None or self._hits[0].shape[0] < n:
-            self._hits = (self.wp.empty(n, dtype=float, device=self.device),
-                          self.wp.empty(n, dtype=int, device=self.device))
-        return self._hits
 
     def tile_threads(self, width: int, height: int) -> int:
         """Threads over a width x height image in whole tiles of kernels.TILE_W x TILE_H pixels."""

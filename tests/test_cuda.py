@@ -77,22 +77,24 @@ def test_cuda_prepare_agrees_with_numpy(gpu, n):
 
 
 @needs_gpu
-def test_cuda_ray_parts_points_and_safe_steps_give_the_same_bits(gpu):
-    """On CUDA too, rays marched in parts, several points per evaluation and safe steps change
-    nothing."""
+def test_cuda_points_and_lockstep_give_the_same_bits(gpu):
+    """On CUDA too, several points per evaluation and the lockstep vote change nothing, also on
+    an image whose edge tiles are partly outside it (those lanes leave the kernel while the
+    others of their warp vote)."""
     from skeleton_blobs.backend.bench import generate_scene
 
-    scene = generate_scene(40, 8, 160, 120, seed=7)
-    pictures = []
-    saved = gpu.march_points, gpu.bisect_split, gpu.ray_parts, gpu.safe_step
+    saved = gpu.march_points, gpu.bisect_split, gpu.lockstep
     try:
-        for march, split, parts, safe in [(1, 0, 1, 0), (2, 1, 1, 3), (3, 1, 4, 3), (2, 1, 8, 0), (1, 0, 1, 4)]:
-            gpu.march_points, gpu.bisect_split, gpu.ray_parts, gpu.safe_step = march, split, parts, safe
-            res = gpu.render(scene)
-            pictures.append((res.depth, res.object_id, res.rgba))
+        for w, h in [(160, 120), (157, 117)]:
+            scene = generate_scene(40, 8, w, h, seed=7)
+            pictures = []
+            for march, split, lockstep in [(1, 0, False), (2, 1, True), (3, 1, True), (1, 0, True), (3, 1, False)]:
+                gpu.march_points, gpu.bisect_split, gpu.lockstep = march, split, lockstep
+                res = gpu.render(scene)
+                pictures.append((res.depth, res.object_id, res.rgba))
+            assert (pictures[0][1] > 0).sum() > 500
+            for other in pictures[1:]:
+                for a, b in zip(pictures[0], other):
+                    np.testing.assert_array_equal(a, b)
     finally:
-        gpu.march_points, gpu.bisect_split, gpu.ray_parts, gpu.safe_step = saved
-    assert (pictures[0][1] > 0).sum() > 500
-    for other in pictures[1:]:
-        for a, b in zip(pictures[0], other):
-            np.testing.assert_array_equal(a, b)
+        gpu.march_points, gpu.bisect_split, gpu.lockstep = saved

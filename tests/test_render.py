@@ -165,10 +165,10 @@ def test_fast_path_draws_the_naive_picture(renderer, model, seed):
 
 
 @pytest.mark.parametrize("model", MODELS)
-def test_points_per_evaluation_ray_parts_and_safe_steps_do_not_change_the_picture(model):
-    """Marching one to three lattice points per evaluation, one or two bisection steps, rays
-    marched in parts and safe steps of any look-ahead give the same bits: the same points, the
-    same decisions (kernels.trace), less lattice points proven outside."""
+def test_points_per_evaluation_and_lockstep_do_not_change_the_picture(model):
+    """Marching one to three lattice points per evaluation, one or two bisection steps, with the
+    lockstep vote on or off, give the same bits: the same points, the same decisions
+    (kernels.trace). (On the CPU the vote is the lane's own flag; test_cuda covers the warp.)"""
     from skeleton_blobs.backend.bench import generate_scene
     from skeleton_blobs.backend.renderer import Renderer
 
@@ -176,15 +176,15 @@ def test_points_per_evaluation_ray_parts_and_safe_steps_do_not_change_the_pictur
     scene = generate_scene(14, 4, 64, 48, seed=5, model=model)  # colliding blobs filling the frame
     scene.render.samples = 2
     pictures = []
-    for march, split, parts, safe in [(1, 0, 1, 0), (2, 0, 1, 0), (3, 1, 1, 0), (2, 1, 1, 3), (2, 1, 3, 3),
-                                      (1, 0, 2, 1), (3, 1, 8, 8), (1, 0, 1, 3), (2, 1, 1, 20)]:
-        r.march_points, r.bisect_split, r.ray_parts, r.safe_step = march, split, parts, safe
+    for march, split, lockstep in [(1, 0, False), (2, 0, True), (3, 1, True), (2, 1, False), (1, 0, True)]:
+        r.march_points, r.bisect_split, r.lockstep = march, split, lockstep
         res = r.render(scene)
         pictures.append((res.depth, res.object_id, res.rgba, res.normal))
     assert (pictures[0][1] > 0).sum() > 150  # enough hits to mean something
     for other in pictures[1:]:
         for a, b in zip(pictures[0], other):
             np.testing.assert_array_equal(a, b)
+
 
 def test_outputs(renderer):
     scene = make_scene("single_layer_scaled", [([-0.7, 0, 0], 1.0, {"color": (1, 0, 0)}), ([0.7, 0, 0.3], 0.8)],
@@ -459,93 +459,3 @@ def test_a_sample_rounded_just_outside_the_grid_steps_on(renderer):
     assert before == 5.0  # before the grid: on to where the ray enters it
     assert (entry, within, leaving) == (5.0, 6.5, 8.0)  # rounded out of the grid: one step on
     assert past >= 1e29  # beyond the grid: nothing more
-
-
-@pytest.mark.parametrize("model", MODELS)
-def test_term_bound_bounds_every_deformation_term_within_its_range(model):
-    """kernels.term_bound, which the marcher's safe steps rest on, is at least d_ij (SPEC 4) at
-    every distance from j's skeleton in [r - S, r + S], for every colliding pair of a scene with
-    its real parameters; and it is tighter than SPEC 6's sup in places (0 far from j)."""
-    import warp as wp
-
-    from skeleton_blobs.backend import kernels
-    from skeleton_blobs.backend.bench import generate_scene
-    from skeleton_blobs.backend.renderer import Renderer
-
-    @wp.kernel
-    def excess(sd: kernels.SceneData, radii: wp.array(dtype=float), steps: wp.array(dtype=float),
-               bound: wp.array(dtype=float), worst: wp.array(dtype=float)):
-        e, a, b = wp.tid()
-        par_j = sd.nbr_opar[e]
-        npar = sd.nbr_par[e]
-        r = radii[a] * par_j[2]  # up to the support radius
-        s = steps[b] * sd.dt
-        lo = wp.max(r - s, 0.0)
-        ub = kernels.term_bound(sd, lo, r + s, par_j, npar)
-        most = float(-1.0e30)
-        for q in range(65):
-            rq = lo + (r + s - lo) * float(q) / 64.0
-            d = kernels.deformation_term(sd.model, sd.iso, sd.c, kernels.field(sd.model, rq, par_j), rq, par_j, npar)
-            most = wp.max(most, d)
-        i = (e * radii.shape[0] + a) * steps.shape[0] + b
-        bound[i] = ub
-        worst[i] = most - ub
-
-    r = Renderer("cpu")
-    frame = r.prepare(generate_scene(14, 4, 64, 48, seed=5, model=model))
-    sd = r.upload(frame)
-    entries = len(frame.nbr_obj)
-    assert entries > 4
-    radii = wp.array(np.linspace(0.0, 1.1, 45, dtype=np.float32), dtype=float, device="cpu")
-    steps = wp.array(np.array([0.5, 1.0, 3.0, 8.0], np.float32), dtype=float, device="cpu")
-    n = entries * 45 * 4
-    bound = wp.zeros(n, dtype=float, device="cpu")
-    worst = wp.zeros(n, dtype=float, device="cpu")
-    wp.launch(excess, dim=(entries, 45, 4), inputs=[sd, radii, steps, bound, worst], device="cpu")
-    assert worst.numpy().max() <= 1e-5
-    ub = bound.numpy()
-    assert (ub == 0).any() and (ub > 0).any()
-
-
-def test_segment_segment_distance_in_float32_is_within_the_safe_steps_slack():
-    """kernels.segment_segment_dist2, from which the safe steps bound the distance of a stretch
-    of ray to a skeleton, against float64 (the reference's closest points, checked by dense
-    sampling) on random, parallel, nearly parallel, crossing and zero-length segments: never
-    more than 1e-4 too far, well within eval_cell's slack of 1e-3 of the look-ahead."""
-    import warp as wp
-
-    from skeleton_blobs.backend import kernels
-
-    @wp.kernel
-    def dist(p1: wp.array(dtype=wp.vec3), q1: wp.array(dtype=wp.vec3), p2: wp.array(dtype=wp.vec3),
-             q2: wp.array(dtype=wp.vec3), out: wp.array(dtype=float)):
-        i = wp.tid()
-        out[i] = wp.sqrt(kernels.segment_segment_dist2(p1[i], q1[i], p2[i], q2[i]))
-
-    rng = np.random.default_rng(4)
-    n = 4000
-    p1 = rng.uniform(-8, 8, (n, 3))
-    q1 = p1 + rng.normal(size=(n, 3)) * 0.3  # a stretch of ray
-    p2 = p1 + rng.normal(size=(n, 3))
-    q2 = p2 + rng.normal(size=(n, 3))
-    k = n // 5
-    q2[:k] = p2[:k] + (q1[:k] - p1[:k]) * rng.uniform(-3, 3, (k, 1))  # parallel
-    q2[k:2 * k] = p2[k:2 * k] + (q1[k:2 * k] - p1[k:2 * k]) * 2 + rng.normal(size=(k, 3)) * 1e-6  # nearly
-    q2[2 * k:3 * k] = p2[2 * k:3 * k]  # points
-    q1[3 * k:3 * k + 50] = p1[3 * k:3 * k + 50]  # a stretch of length 0
-    mid = (p1[3 * k + 50:4 * k] + q1[3 * k + 50:4 * k]) / 2  # crossing
-    p2[3 * k + 50:4 * k], q2[3 * k + 50:4 * k] = mid - 0.5, mid + 0.5
-    p1, q1, p2, q2 = (v.astype(np.float32).astype(np.float64) for v in (p1, q1, p2, q2))
-    c1, c2, _, _ = F.closest_points_segments(p1, q1, p2, q2)
-    truth = np.linalg.norm(c1 - c2, axis=-1)
-    u = np.linspace(0, 1, 41)
-    a = p1[:, None, :] + (q1 - p1)[:, None, :] * u[None, :, None]
-    b = p2[:, None, :] + (q2 - p2)[:, None, :] * u[None, :, None]
-    sampled = np.linalg.norm(a[:, :, None] - b[:, None, :], axis=-1).min(axis=(1, 2))
-    assert np.all(truth <= sampled + 1e-6)  # (float64 rounding of nearly parallel pairs: 1e-8)
-    arrays = [wp.array(v.astype(np.float32), dtype=wp.vec3, device="cpu") for v in (p1, q1, p2, q2)]
-    out = wp.zeros(n, dtype=float, device="cpu")
-    wp.launch(dist, dim=n, inputs=[*arrays, out], device="cpu")
-    got = out.numpy().astype(np.float64)
-    assert np.all(got <= truth + 1e-4), np.max(got - truth)
-    assert np.all(got >= truth - 1e-4)

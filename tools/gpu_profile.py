@@ -3,7 +3,7 @@
     python tools/gpu_profile.py [--device cuda] [--json F]
 
 For each of the issue's target cases, a copy of the render kernel's ray (the same `trace`, the
-same tiles, the same block size; each ray in one part) reads the SM's cycle counter and the GPU's global timer before
+same tiles, the same block size, the renderer's settings) reads the SM's cycle counter and the GPU's global timer before
 and after tracing. Per warp (one 8x4 tile) that gives its time in cycles; over the frame, when
 warps start and end. It prints the kernel's span, the distribution of warp times (median, p90,
 p99, max: the frame cannot end before its slowest warp) and how much of the span the slowest
@@ -56,7 +56,7 @@ def timed_trace_kernel(sd: kernels.SceneData, cam: kernels.CameraData, ns0: wp.a
     owner = int(-2)
     if px < cam.width and py < cam.height:
         o, d, t0, t1, cosv = kernels.camera_ray(cam, float(px) + 0.5, float(py) + 0.5)
-        t, owner = kernels.trace(sd, o, d, t0, t1, 0, 1)
+        t, owner = kernels.trace(sd, o, d, t0, t1)
     cyc[tid] = timer(0) - c0
     ns1[tid] = timer(1)
     ns0[tid] = t_ns
@@ -83,7 +83,7 @@ def profile(r, sd, cd, w, h):
         "warps": int(tiles), "span_us": span_ns / 1e3,
         "warp_cycles": {"median": q(warp_cyc, 50), "p90": q(warp_cyc, 90), "p99": q(warp_cyc, 99),
                         "max": float(warp_cyc.max()), "mean": float(warp_cyc.mean())},
-        "slowest_warp_us": float(warp_ns[slowest]), "slowest_share_of_span": float(warp_ns[slowest] / max(span_ns, 1.0)),
+        "slowest_warp_us": float(warp_ns[slowest]) / 1e3, "slowest_share_of_span": float(warp_ns[slowest] / max(span_ns, 1.0)),
         "slowest_tile_hits": int((hits[slowest] >= 0).sum()),
         "last_warp_start_us": float(start.max() / 1e3),
         "warps_started_after_half_span": float((start > span_ns / 2).mean()),

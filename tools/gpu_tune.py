@@ -1,7 +1,7 @@
 """Tuning runs for the CUDA render kernel: block size and register cap, and the launch overhead.
 
     python tools/gpu_tune.py [--device cuda] [--blocks 64,128,256] [--caps 255,168,128,96s] [--grid]
-                             [--points 1x0,2x1,3x1] [--parts 1,2,4,8] [--safe 0,3] [--json F]
+                             [--points 1x0,2x1,3x1] [--lockstep 0,1] [--json F]
 
 For each of the issue's target cases (512x512 with 50 points; 1920x1080 with 60, 1 000 and
 10 000 skeletons), the median kernel time over 15 launches by CUDA events (wall clock on the
@@ -9,8 +9,8 @@ CPU device), for every block size with the kernel as built, and for every regist
 Renderer's block size (with --grid: for every pair of the two), and for every points setting
 MxS (--points: M lattice points per evaluation while marching, S = 1 for two bisection steps per
 evaluation; Renderer.march_points and bisect_split) with the kernel as built, each with its
-picture against the 1x0 setting, for every number of parts per ray (--parts,
-Renderer.ray_parts) and every safe-step look-ahead (--safe, Renderer.safe_step). Then the read-back at 1920x1080,
+picture against the 1x0 setting, and with the warp's rays in lockstep or not (--lockstep,
+Renderer.lockstep), each with its picture against the kernel as built. Then the read-back at 1920x1080,
 split into its copies: device -> pinned host buffer (colour alone, all four outputs) and pinned
 buffer -> a new numpy array. A cap builds the same kernel function with `cuda_max_registers` in a
 module of its own. The winner belongs in `kernels.render_kernel`'s decorator and
@@ -137,9 +137,7 @@ def main(argv=None):
     ap.add_argument("--points", default="",
                     help="points settings MxS to time: M lattice points per evaluation while marching (1-3), "
                          "S=1 for two bisection steps per evaluation")
-    ap.add_argument("--parts", default="", help="parts per ray to time (Renderer.ray_parts), e.g. 1,2,4,8")
-    ap.add_argument("--safe", default="", help="safe-step look-aheads to time, in lattice steps (Renderer.safe_step; "
-                                                "0: off), e.g. 0,2,3,4")
+    ap.add_argument("--lockstep", default="", help="lockstep settings to time (Renderer.lockstep), e.g. 0,1")
     ap.add_argument("--json")
     args = ap.parse_args(argv)
     r = Renderer(args.device)
@@ -199,8 +197,7 @@ def main(argv=None):
             row[f"points {spec}"] = kernel_ms(r, sd, cd)[0]
             row[f"points {spec} differs"] = _differing(r.read_back(r.launch(sd, cd, 1), w, h), one_point)
         r.march_points, r.bisect_split = default_points
-        _sweep(r, sd, cd, w, h, ref, row, "parts", "ray_parts", args.parts)
-        _sweep(r, sd, cd, w, h, ref, row, "safe", "safe_step", args.safe)
+        _sweep(r, sd, cd, w, h, ref, row, "lockstep", "lockstep", args.lockstep)
         rows.append(row)
         print(f"{name:<13}" + "  ".join(f"{k}: {v:.3g}" for k, v in row.items() if k != "case"), flush=True)
     py, total = launch_overhead_us(r, sd, scene)

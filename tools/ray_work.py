@@ -1,13 +1,18 @@
 """How much work each ray of the tracer does, counted: the evidence for the tracer's optimisations.
 
-    python tools/ray_work.py [--safe 0,3] [--points 2x1] [--scale 4] [--only NAME] [--json F]
+    python tools/ray_work.py [--device cpu|cuda] [--points 2x1,1x0] [--lockstep 0,1] [--scale 4] [--only NAME]
+                             [--json F]
 
 For each of the issue's target cases (512x512 with 10 and 50 points; 1920x1080 with 60, 1 000
 and 10 000 skeletons, at 1/scale of the resolution), the CPU renders one frame with a counting
 copy of `kernels.trace` and reports per ray the evaluations while marching and while bisecting,
 the cell items (runs) evaluated and the loop turns, and per warp (one 8x4 tile) its slowest
-ray's, since a GPU warp runs as long as its slowest ray. Each --safe look-ahead
-(Renderer.safe_step) is counted on its own, so settings compare on the same rays.
+ray's, since a GPU warp runs as long as its slowest ray, and the sum over its rays' cell items, which is
+what a warp whose rays run one after the other does. Each --points setting (Renderer.march_points
+and bisect_split) and --lockstep (Renderer.lockstep) is counted on its own, so settings compare on
+the same rays. On CUDA it also counts how many of a warp's lanes run each loop turn and each cell
+item together (__activemask): 32 for a warp that stays together, near 1 for one whose rays run
+one after the other.
 
 The copy is the package's own backend, put in a temporary folder with counters added to
 kernels.py: an extra SceneData array, and one atomic add for each loop turn, each evaluation
@@ -31,23 +36,40 @@ CASES = [("512x512 10p", 10, 0, 512, 512, False), ("512x512 50p", 50, 0, 512, 51
          ("1080p 60", 50, 10, 1920, 1080, True), ("1080p 1000", 800, 200, 1920, 1080, True),
          ("1080p 10000", 8000, 2000, 1920, 1080, True)]
 
-# (the text in kernels.py, what replaces it): counters at slot * 4 + 0 marching evaluations,
-# + 1 bisection evaluations, + 2 cell items, + 3 loop turns; slot is the thread (tile order)
+# (the text in kernels.py, what replaces it): counters at slot * 6 + 0 marching evaluations,
+# + 1 bisection evaluations, + 2 cell items, + 3 loop turns, + 4 lanes running each turn together,
+# + 5 lanes running each cell item together; slot is the thread (tile order)
+SLOTS = 6
+ACTIVE_LANES = '''@wp.func_native("""
+#if defined(__CUDA_ARCH__)
+    return __popc(__activemask()) + 0 * x;
+#else
+    return 1 + 0 * x;
+#endif
+""")
+def active_lanes(x: int) -> int:
+    ...
+
+
+@wp.func
+def trace('''
 PATCH = [
+    ("@wp.func\ndef trace(", ACTIVE_LANES),
     ("    cell_items: wp.array(dtype=wp.vec3i)  # object, first segment, segment count (a run near the cell)\n",
      "    cell_items: wp.array(dtype=wp.vec3i)  # object, first segment, segment count (a run near the cell)\n"
      "    count: wp.array(dtype=int)\n"),
-    ("skip: int, ahead: float,\n              d: wp.vec3):", "skip: int, ahead: float,\n              d: wp.vec3, slot: int):"),
+    ("n: int, skip: int):\n", "n: int, skip: int, slot: int):\n"),
     ("        item = sd.cell_items[q]\n        i = item[0]\n",
-     "        item = sd.cell_items[q]\n        if slot >= 0:\n            wp.atomic_add(sd.count, slot * 4 + 2, 1)\n"
+     "        item = sd.cell_items[q]\n        if slot >= 0:\n            wp.atomic_add(sd.count, slot * 6 + 2, 1)\n"
+     "            wp.atomic_add(sd.count, slot * 6 + 5, active_lanes(q))\n"
      "        i = item[0]\n"),
-    ("p, p, p, 1, 0, 0.0, p)", "p, p, p, 1, 0, 0.0, p, -1)"),
-    ("t_end: float, part: int, parts: int):\n", "t_end: float, part: int, parts: int, slot: int):\n"),
-    ("    while True:\n        t = float(0.0)\n",
-     "    while True:\n        wp.atomic_add(sd.count, slot * 4 + 3, 1)\n        t = float(0.0)\n"),
-    ("n, cell_skip, ahead, d)\n", "n, cell_skip, ahead, d, slot)\n        wp.atomic_add(sd.count, slot * 4 + bisecting, 1)\n"),
-    ("trace(sd, o, d, t0, t1, 0, 1)", "trace(sd, o, d, t0, t1, 0, 1, first_thread + wp.tid())"),
-    ("trace(sd, o, d, t0, t1, part, parts)", "trace(sd, o, d, t0, t1, part, parts, -1)"),
+    ("p, p, p, 1, 0)", "p, p, p, 1, 0, -1)"),
+    ("t_start: float, t_end: float):\n", "t_start: float, t_end: float, slot: int):\n"),
+    ("        if live == 0:\n            continue\n        t = float(0.0)\n",
+     "        if live == 0:\n            continue\n        wp.atomic_add(sd.count, slot * 6 + 3, 1)\n"
+     "        wp.atomic_add(sd.count, slot * 6 + 4, active_lanes(k))\n        t = float(0.0)\n"),
+    ("n, cell_skip)\n", "n, cell_skip, slot)\n        wp.atomic_add(sd.count, slot * 6 + bisecting, 1)\n"),
+    ("trace(sd, o, d, t0, t1)", "trace(sd, o, d, t0, t1, first_thread + wp.tid())"),
 ]
 
 
@@ -63,32 +85,33 @@ def counting_package(dest: Path) -> Path:
         if src.count(old) != 1:
             raise SystemExit(f"ray_work: kernels.py has changed, {old.strip()[:60]!r} is not there once")
         src = src.replace(old, new)
-    # the parts kernel's rays are not counted (slot -1): the counted frame is marched in one part
-    src = src.replace("wp.atomic_add(sd.count, slot * 4 + 3, 1)", "if slot >= 0:\n            wp.atomic_add(sd.count, slot * 4 + 3, 1)")
-    src = src.replace("        wp.atomic_add(sd.count, slot * 4 + bisecting, 1)\n",
-                      "        if slot >= 0:\n            wp.atomic_add(sd.count, slot * 4 + bisecting, 1)\n")
     path.write_text(src)
     return dest
 
 
 def count(renderer, scene, w, h):
-    """Per-ray counters (rays in tile order, 4 each) of one frame."""
+    """Per-ray counters (rays in tile order, SLOTS each) of one frame."""
     from skeleton_blobs.backend.camera import camera_matrices
 
     wp = renderer.wp
     sd = renderer.upload(renderer.prepare(scene))
     cd = renderer.camera_data(camera_matrices(scene.camera, w, h), w, h)
-    sd.count = wp.zeros(renderer.tile_threads(w, h) * 4, dtype=int, device="cpu")
+    sd.count = wp.zeros(renderer.tile_threads(w, h) * SLOTS, dtype=int, device=renderer.device)
     renderer.launch(sd, cd, 1)
-    wp.synchronize()
-    return sd.count.numpy().reshape(-1, 32, 4)
+    wp.synchronize_device(renderer.device)
+    return sd.count.numpy().reshape(-1, 32, SLOTS)
 
 
 def summary(c) -> dict:
     evals = c[..., 0] + c[..., 1]
-    return {"march": float(c[..., 0].mean()), "bisect": float(c[..., 1].mean()), "items": float(c[..., 2].mean()),
-            "turns": float(c[..., 3].mean()), "max ray evals": int(evals.max()), "max ray items": int(c[..., 2].max()),
-            "warp max items": float(c[..., 2].max(axis=1).mean()), "warp max turns": float(c[..., 3].max(axis=1).mean())}
+    items, turns = c[..., 2], c[..., 3]
+    return {"march": float(c[..., 0].mean()), "bisect": float(c[..., 1].mean()), "items": float(items.mean()),
+            "turns": float(turns.mean()), "max ray evals": int(evals.max()), "max ray items": int(items.max()),
+            "warp max items": float(items.max(axis=1).mean()), "warp max turns": float(turns.max(axis=1).mean()),
+            "warp sum items": float(items.sum(axis=1).mean()), "max warp sum items": int(items.sum(axis=1).max()),
+            # lanes that ran each turn / each cell item together, averaged over turns / items
+            "lanes per turn": float(c[..., 4].sum() / max(turns.sum(), 1)),
+            "lanes per item": float(c[..., 5].sum() / max(items.sum(), 1))}
 
 
 def run(args):
@@ -96,34 +119,40 @@ def run(args):
     from skeleton_blobs.backend import bench
     from skeleton_blobs.backend.renderer import Renderer
 
-    r = Renderer("cpu")
-    r.march_points, r.bisect_split = (int(v) for v in args.points.split("x"))
-    r.ray_parts = 1
+    r = Renderer(args.device)
     rows = []
     print("# per ray: evaluations marching / bisecting, cell items, loop turns; the slowest ray's evaluations "
-          "and items; per warp, its slowest ray's items and turns (mean over warps)", flush=True)
+          "and items; per warp, its slowest ray's items and turns and the sum of its rays' items (mean over "
+          "warps); lanes together per turn and per item (CUDA)", flush=True)
     for name, p, lines, w, h, scaled in CASES:
         if args.only and not any(o in name for o in args.only):
             continue
         if scaled:
             w, h = w // args.scale, h // args.scale
         scene = bench.generate_scene(p, lines, w, h, seed=p * 131 + lines).validate()
-        for safe in [int(s) for s in args.safe.split(",") if s]:
-            r.safe_step = safe
-            row = {"case": f"{name} @{w}x{h}", "safe": safe, **summary(count(r, scene, w, h))}
-            rows.append(row)
-            print(f"{row['case']:<22} safe {safe}: march {row['march']:.2f} bisect {row['bisect']:.2f} "
-                  f"items {row['items']:.2f} turns {row['turns']:.2f} | slowest ray {row['max ray evals']} evals, "
-                  f"{row['max ray items']} items | warp {row['warp max items']:.1f} items, "
-                  f"{row['warp max turns']:.2f} turns", flush=True)
+        for spec in [s for s in args.points.split(",") if s]:
+            for lockstep in [int(v) for v in args.lockstep.split(",") if v]:
+                r.march_points, r.bisect_split = (int(v) for v in spec.split("x"))
+                r.lockstep = bool(lockstep)
+                row = {"case": f"{name} @{w}x{h}", "points": spec, "lockstep": lockstep,
+                       **summary(count(r, scene, w, h))}
+                rows.append(row)
+                print(f"{row['case']:<22} points {spec} lockstep {lockstep}: march {row['march']:.2f} bisect "
+                      f"{row['bisect']:.2f} items {row['items']:.2f} turns {row['turns']:.2f} | slowest ray "
+                      f"{row['max ray evals']} evals, {row['max ray items']} items | warp {row['warp max items']:.1f} "
+                      f"items, {row['warp max turns']:.2f} turns, sum {row['warp sum items']:.0f} (max "
+                      f"{row['max warp sum items']}) | lanes per turn {row['lanes per turn']:.1f}, per item "
+                      f"{row['lanes per item']:.1f}", flush=True)
     if args.json:
         Path(args.json).write_text(json.dumps(rows, indent=1))
 
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--safe", default="0,3", help="safe-step look-aheads to count (Renderer.safe_step)")
-    ap.add_argument("--points", default="2x1", help="points setting MxS (Renderer.march_points, bisect_split)")
+    ap.add_argument("--device", default="cpu")
+    ap.add_argument("--points", default="2x1", help="points settings MxS to count (Renderer.march_points, "
+                                                     "bisect_split), e.g. 1x0,2x1")
+    ap.add_argument("--lockstep", default="1", help="lockstep settings to count (Renderer.lockstep), e.g. 0,1")
     ap.add_argument("--scale", type=int, default=4, help="1080p cases at 1/scale of the resolution")
     ap.add_argument("--only", action="append", help="case names to run (substring)")
     ap.add_argument("--json")
