@@ -238,11 +238,13 @@ def main(device="auto", quick=False, out=None, plot_path=None, plot=None, log=No
          repeats=None, naive_budget=None, build=None) -> int:
     plot_path = plot_path or plot
     renderer = Renderer(device)
-    if build:  # another build of the render kernel (kernels.render_kernel_build), for tuning on a GPU
-        from . import kernels
+    from . import kernels
 
+    if build:  # another build of the render kernel (kernels.render_kernel_build), for tuning on a GPU
         renderer.render_kernel = kernels.render_kernel_build(build)
         renderer.wp.load_module(renderer.render_kernel.module, device=renderer.device)
+    elif renderer.device != "cpu":
+        build = kernels.CUDA_RENDER_BUILD
     log = log or (lambda r: print(_fmt_row(r), flush=True))
     print(f"# skeleton_blobs bench on {hardware(renderer)}, {'quick' if quick else 'full'} set"
           + (f", render kernel build {build}" if build else ""), flush=True)

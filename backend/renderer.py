@@ -185,18 +185,19 @@ class Renderer:
         with _init_lock:  # compile/load once, before any threaded launch
             self.wp.load_module(kernels, device=self.device)
             self.wp.load_module(prepare_kernels, device=self.device)
+            # the frame kernel: on CUDA its tuned build (kernels.CUDA_RENDER_BUILD; tools/gpu_tune.py
+            # and `bench --build` swap in others), on the CPU as written
+            self.render_kernel = (kernels.render_kernel if self.device == "cpu"
+                                  else kernels.render_kernel_build(kernels.CUDA_RENDER_BUILD))
+            self.wp.load_module(self.render_kernel.module, device=self.device)
         self.prepare_ops = prepare_kernels.DeviceOps(self.device)  # prepare()'s pair search and grid, here
         self.threads = threads or min(os.cpu_count() or 1, 16)
         # points per evaluation (kernels.trace): lattice points marched together (1-3), and two
         # bisection steps per evaluation; the picture is the same for every setting
         self.march_points = 2
         self.bisect_split = 1
-        # on CUDA, the 32 rays of a warp take their tracer loop turns together (kernels.warp_any);
-        # the picture is the same either way
-        self.lockstep = True
         self._launches = {}  # recorded CUDA launches (_launch), oldest first
         self.block_dim = 128  # threads per CUDA block: 4 warps, 4 tiles (H200: 64 within 1-5%, 256 slower)
-        self.render_kernel = kernels.render_kernel  # tools/gpu_tune.py swaps in register-capped builds
         self._render_lock = threading.Lock()  # one frame at a time: the output buffers are shared
         self._frame_cache = (None, None, None)  # (fingerprint, Frame, SceneData) of the last scene
         self.prepared_frames = 0  # how many times the skeleton data had to be prepared
@@ -247,11 +248,9 @@ class Renderer:
         return sd
 
     def _set_points(self, sd):
-        """The tracer's points per evaluation and lockstep, as this renderer is set now (struct
-        fields: cheap)."""
+        """The tracer's points per evaluation, as this renderer is set now (struct fields: cheap)."""
         sd.march_points = int(min(max(self.march_points, 1), 3))
         sd.bisect_split = int(bool(self.bisect_split))
-        sd.lockstep = int(bool(self.lockstep))
 
     def camera_data(self, mats: CameraMatrices, width: int, height: int):
         wp = self.wp

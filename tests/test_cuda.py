@@ -77,19 +77,18 @@ def test_cuda_prepare_agrees_with_numpy(gpu, n):
 
 
 @needs_gpu
-def test_cuda_points_and_lockstep_give_the_same_bits(gpu):
-    """On CUDA too, several points per evaluation and the lockstep vote change nothing, also on
-    an image whose edge tiles are partly outside it (those lanes leave the kernel while the
-    others of their warp vote)."""
+def test_cuda_points_per_evaluation_give_the_same_bits(gpu):
+    """On CUDA too (the renderer's fast-math build), several points per evaluation change
+    nothing, also on an image whose edge tiles are partly outside it."""
     from skeleton_blobs.backend.bench import generate_scene
 
-    saved = gpu.march_points, gpu.bisect_split, gpu.lockstep
+    saved = gpu.march_points, gpu.bisect_split
     try:
         for w, h in [(160, 120), (157, 117)]:
             scene = generate_scene(40, 8, w, h, seed=7)
             pictures = []
-            for march, split, lockstep in [(1, 0, False), (2, 1, True), (3, 1, True), (1, 0, True), (3, 1, False)]:
-                gpu.march_points, gpu.bisect_split, gpu.lockstep = march, split, lockstep
+            for march, split in [(1, 0), (2, 1), (3, 1), (3, 0)]:
+                gpu.march_points, gpu.bisect_split = march, split
                 res = gpu.render(scene)
                 pictures.append((res.depth, res.object_id, res.rgba))
             assert (pictures[0][1] > 0).sum() > 500
@@ -97,4 +96,27 @@ def test_cuda_points_and_lockstep_give_the_same_bits(gpu):
                 for a, b in zip(pictures[0], other):
                     np.testing.assert_array_equal(a, b)
     finally:
-        gpu.march_points, gpu.bisect_split, gpu.lockstep = saved
+        gpu.march_points, gpu.bisect_split = saved
+
+
+@needs_gpu
+def test_cuda_fast_math_build_keeps_the_picture(gpu):
+    """The renderer's CUDA build (kernels.CUDA_RENDER_BUILD, fast math) against the same kernel
+    with IEEE arithmetic on a bench scene: the same objects but at a few grazing pixels (the H100
+    showed 2.4 in a million at 1000 skeletons), depths within 1e-4 where both hit the same object."""
+    from skeleton_blobs.backend import kernels
+    from skeleton_blobs.backend.bench import generate_scene
+
+    scene = generate_scene(160, 40, 480, 270, seed=11)
+    saved = gpu.render_kernel
+    try:
+        fast = gpu.render(scene)
+        gpu.render_kernel = kernels.render_kernel_build(str(kernels.RENDER_MAX_REGISTERS))
+        precise = gpu.render(scene)
+    finally:
+        gpu.render_kernel = saved
+    assert (precise.object_id > 0).mean() > 0.2
+    assert (fast.object_id != precise.object_id).mean() <= 1e-4
+    same = (fast.object_id == precise.object_id) & (fast.object_id > 0)
+    rel = np.abs(fast.depth[same] - precise.depth[same]) / precise.depth[same]
+    assert np.median(rel) <= 1e-6 and np.quantile(rel, 0.9999) <= 1e-4

@@ -43,12 +43,11 @@ def test_gpu_tune_runs_its_variants(tmp_path, capsys, monkeypatch):
     assert all(v > 0 for k, v in row.items() if k.startswith(("block", "cap")))
     assert data["launch_python_us"] > 0
     assert "launch overhead" in capsys.readouterr().out
-    assert tune.main(["--device", "cpu", "--blocks", "64", "--caps", "", "--points", "1x0,3x1", "--lockstep", "0,1",
+    assert tune.main(["--device", "cpu", "--blocks", "64", "--caps", "", "--points", "1x0,3x1",
                       "--json", str(out)]) == 0
     (row,) = json.loads(out.read_text())["rows"]
-    assert row["points 1x0"] > 0 and row["points 3x1"] > 0 and row["lockstep 0"] > 0 and row["lockstep 1"] > 0
-    # every setting draws the same picture
-    assert row["points 3x1 differs"] == 0 and row["lockstep 0 differs"] == 0 and row["lockstep 1 differs"] == 0
+    assert row["points 1x0"] > 0 and row["points 3x1"] > 0
+    assert row["points 1x0 differs"] == 0 and row["points 3x1 differs"] == 0  # the same picture
 
 
 def test_gpu_profile_runs_on_the_cpu(tmp_path, monkeypatch):
@@ -69,13 +68,12 @@ def test_ray_work_counts_the_tracer_of_the_tree(tmp_path):
     on the CPU every lane runs alone."""
     out = tmp_path / "work.json"
     proc = subprocess.run([sys.executable, str(REPO / "tools" / "ray_work.py"), "--only", "1080p 60", "--scale", "16",
-                           "--points", "1x0,3x1", "--lockstep", "0,1", "--json", str(out)],
+                           "--points", "1x0,3x1", "--json", str(out)],
                           capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr[-2000:]
-    one, one_ls, three, three_ls = json.loads(out.read_text())
+    one, three = json.loads(out.read_text())
     assert one["points"] == "1x0" and three["points"] == "3x1" and one["case"] == "1080p 60 @120x67"
     assert one["items"] > 0 and one["bisect"] > 0 and one["max ray evals"] >= 1
     assert three["turns"] <= one["turns"] and three["march"] <= one["march"]
-    assert one_ls == {**one, "lockstep": 1} and three_ls == {**three, "lockstep": 1}  # the CPU has no warps
     assert one["lanes per turn"] == 1.0 and one["lanes per item"] == 1.0
     assert one["warp sum items"] >= one["warp max items"]

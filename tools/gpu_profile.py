@@ -46,7 +46,8 @@ def timer(which: int) -> wp.int64:
     ...
 
 
-@wp.kernel(cuda_max_registers=kernels.RENDER_MAX_REGISTERS)
+@wp.kernel(cuda_max_registers=kernels.RENDER_MAX_REGISTERS, module="unique",
+           module_options={"enable_backward": False, "fast_math": kernels.CUDA_RENDER_BUILD.endswith("f")})
 def timed_trace_kernel(sd: kernels.SceneData, cam: kernels.CameraData, ns0: wp.array(dtype=wp.int64),
                        ns1: wp.array(dtype=wp.int64), cyc: wp.array(dtype=wp.int64), hit: wp.array(dtype=int)):
     tid = wp.tid()

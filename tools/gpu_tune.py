@@ -1,7 +1,7 @@
 """Tuning runs for the CUDA render kernel: block size and register cap, and the launch overhead.
 
     python tools/gpu_tune.py [--device cuda] [--blocks 64,128,256] [--caps 255,168,128,96s] [--grid]
-                             [--points 1x0,2x1,3x1] [--lockstep 0,1] [--json F]
+                             [--points 1x0,2x1,3x1] [--json F]
 
 For each of the issue's target cases (512x512 with 50 points; 1920x1080 with 60, 1 000 and
 10 000 skeletons), the median kernel time over 15 launches by CUDA events (wall clock on the
@@ -9,13 +9,13 @@ CPU device), for every block size with the kernel as built, and for every regist
 Renderer's block size (with --grid: for every pair of the two), and for every points setting
 MxS (--points: M lattice points per evaluation while marching, S = 1 for two bisection steps per
 evaluation; Renderer.march_points and bisect_split) with the kernel as built, each with its
-picture against the 1x0 setting, and with the warp's rays in lockstep or not (--lockstep,
-Renderer.lockstep), each with its picture against the kernel as built. Then the read-back at 1920x1080,
+picture against the 1x0 setting. "As built" is the build the Renderer launches (on CUDA
+kernels.CUDA_RENDER_BUILD). Then the read-back at 1920x1080,
 split into its copies: device -> pinned host buffer (colour alone, all four outputs) and pinned
 buffer -> a new numpy array. A cap builds the same kernel function with `cuda_max_registers` in a
-module of its own. The winner belongs in `kernels.render_kernel`'s decorator and
-`Renderer.block_dim`; the pictures do not depend on either (the test suite checks CPU
-against CUDA).
+module of its own. The winner belongs in `kernels.CUDA_RENDER_BUILD` and `Renderer.block_dim`;
+each build's picture is compared with the kernel as built (fast math moves a few grazing pixels),
+the block size changes none.
 
 Run it on the GPU machine from tools/gpu_visit.sh (skeleton_blobs importable, as set-up or
 gpu_visit.sh make it). Needs no bpy.
@@ -114,18 +114,6 @@ def _differing(pic, ref) -> int:
     return int((pic.object_id != ref.object_id).sum() + (pic.depth != ref.depth).sum())
 
 
-def _sweep(r, sd, cd, w, h, ref, row, label: str, attr: str, values: str):
-    """For each of the comma-separated integer values of the Renderer setting `attr`: its kernel
-    time and its picture's differing pixels against ref, into row as "label v" and "label v
-    differs". The setting is restored afterwards."""
-    saved = getattr(r, attr)
-    for v in [int(s) for s in values.split(",") if s]:
-        setattr(r, attr, v)
-        row[f"{label} {v}"] = kernel_ms(r, sd, cd)[0]
-        row[f"{label} {v} differs"] = _differing(r.read_back(r.launch(sd, cd, 1), w, h), ref)
-    setattr(r, attr, saved)
-
-
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--device", default="cuda")
@@ -137,13 +125,12 @@ def main(argv=None):
     ap.add_argument("--points", default="",
                     help="points settings MxS to time: M lattice points per evaluation while marching (1-3), "
                          "S=1 for two bisection steps per evaluation")
-    ap.add_argument("--lockstep", default="", help="lockstep settings to time (Renderer.lockstep), e.g. 0,1")
     ap.add_argument("--json")
     args = ap.parse_args(argv)
     r = Renderer(args.device)
     wp = r.wp
     blocks = [int(b) for b in args.blocks.split(",")]
-    builds = {"built": kernels.render_kernel}
+    builds = {"built": r.render_kernel}
     for cap in args.caps.split(","):
         if cap not in ("", "none", "built"):
             k = kernels.render_kernel_build(cap)
@@ -152,7 +139,7 @@ def main(argv=None):
     default_block = r.block_dim
     rows = []
     print(f"# gpu_tune on {wp.get_device(r.device).name}, Warp {wp.__version__}; ms per frame, kernel alone; "
-          f"'block B': as built (cap {kernels.RENDER_MAX_REGISTERS}), 'cap C': built with cap C (255: none, "
+          f"'block B': as built ({kernels.CUDA_RENDER_BUILD if r.device != 'cpu' else 'CPU'}), 'cap C': built with cap C (255: none, "
           f"s: spills to shared memory, f: fast math)", flush=True)
     for name, p, lines, w, h in CASES:
         scene = generate_scene(p, lines, w, h, seed=p * 131 + lines)
@@ -197,7 +184,6 @@ def main(argv=None):
             row[f"points {spec}"] = kernel_ms(r, sd, cd)[0]
             row[f"points {spec} differs"] = _differing(r.read_back(r.launch(sd, cd, 1), w, h), one_point)
         r.march_points, r.bisect_split = default_points
-        _sweep(r, sd, cd, w, h, ref, row, "lockstep", "lockstep", args.lockstep)
         rows.append(row)
         print(f"{name:<13}" + "  ".join(f"{k}: {v:.3g}" for k, v in row.items() if k != "case"), flush=True)
     py, total = launch_overhead_us(r, sd, scene)

@@ -1,7 +1,6 @@
 """How much work each ray of the tracer does, counted: the evidence for the tracer's optimisations.
 
-    python tools/ray_work.py [--device cpu|cuda] [--points 2x1,1x0] [--lockstep 0,1] [--scale 4] [--only NAME]
-                             [--json F]
+    python tools/ray_work.py [--device cpu|cuda] [--points 2x1,1x0] [--scale 4] [--only NAME] [--json F]
 
 For each of the issue's target cases (512x512 with 10 and 50 points; 1920x1080 with 60, 1 000
 and 10 000 skeletons, at 1/scale of the resolution), the CPU renders one frame with a counting
@@ -9,8 +8,7 @@ copy of `kernels.trace` and reports per ray the evaluations while marching and w
 the cell items (runs) evaluated and the loop turns, and per warp (one 8x4 tile) its slowest
 ray's, since a GPU warp runs as long as its slowest ray, and the sum over its rays' cell items, which is
 what a warp whose rays run one after the other does. Each --points setting (Renderer.march_points
-and bisect_split) and --lockstep (Renderer.lockstep) is counted on its own, so settings compare on
-the same rays. On CUDA it also counts how many of a warp's lanes run each loop turn and each cell
+and bisect_split) is counted on its own, so settings compare on the same rays. On CUDA it also counts how many of a warp's lanes run each loop turn and each cell
 item together (__activemask): 32 for a warp that stays together, near 1 for one whose rays run
 one after the other.
 
@@ -65,8 +63,8 @@ PATCH = [
      "        i = item[0]\n"),
     ("p, p, p, 1, 0)", "p, p, p, 1, 0, -1)"),
     ("t_start: float, t_end: float):\n", "t_start: float, t_end: float, slot: int):\n"),
-    ("        if live == 0:\n            continue\n        t = float(0.0)\n",
-     "        if live == 0:\n            continue\n        wp.atomic_add(sd.count, slot * 6 + 3, 1)\n"
+    ("    while True:\n        t = float(0.0)\n",
+     "    while True:\n        wp.atomic_add(sd.count, slot * 6 + 3, 1)\n"
      "        wp.atomic_add(sd.count, slot * 6 + 4, active_lanes(k))\n        t = float(0.0)\n"),
     ("n, cell_skip)\n", "n, cell_skip, slot)\n        wp.atomic_add(sd.count, slot * 6 + bisecting, 1)\n"),
     ("trace(sd, o, d, t0, t1)", "trace(sd, o, d, t0, t1, first_thread + wp.tid())"),
@@ -131,18 +129,15 @@ def run(args):
             w, h = w // args.scale, h // args.scale
         scene = bench.generate_scene(p, lines, w, h, seed=p * 131 + lines).validate()
         for spec in [s for s in args.points.split(",") if s]:
-            for lockstep in [int(v) for v in args.lockstep.split(",") if v]:
-                r.march_points, r.bisect_split = (int(v) for v in spec.split("x"))
-                r.lockstep = bool(lockstep)
-                row = {"case": f"{name} @{w}x{h}", "points": spec, "lockstep": lockstep,
-                       **summary(count(r, scene, w, h))}
-                rows.append(row)
-                print(f"{row['case']:<22} points {spec} lockstep {lockstep}: march {row['march']:.2f} bisect "
-                      f"{row['bisect']:.2f} items {row['items']:.2f} turns {row['turns']:.2f} | slowest ray "
-                      f"{row['max ray evals']} evals, {row['max ray items']} items | warp {row['warp max items']:.1f} "
-                      f"items, {row['warp max turns']:.2f} turns, sum {row['warp sum items']:.0f} (max "
-                      f"{row['max warp sum items']}) | lanes per turn {row['lanes per turn']:.1f}, per item "
-                      f"{row['lanes per item']:.1f}", flush=True)
+            r.march_points, r.bisect_split = (int(v) for v in spec.split("x"))
+            row = {"case": f"{name} @{w}x{h}", "points": spec, **summary(count(r, scene, w, h))}
+            rows.append(row)
+            print(f"{row['case']:<22} points {spec}: march {row['march']:.2f} bisect {row['bisect']:.2f} items "
+                  f"{row['items']:.2f} turns {row['turns']:.2f} | slowest ray {row['max ray evals']} evals, "
+                  f"{row['max ray items']} items | warp {row['warp max items']:.1f} items, "
+                  f"{row['warp max turns']:.2f} turns, sum {row['warp sum items']:.0f} (max "
+                  f"{row['max warp sum items']}) | lanes per turn {row['lanes per turn']:.1f}, per item "
+                  f"{row['lanes per item']:.1f}", flush=True)
     if args.json:
         Path(args.json).write_text(json.dumps(rows, indent=1))
 
@@ -152,7 +147,6 @@ def main(argv=None):
     ap.add_argument("--device", default="cpu")
     ap.add_argument("--points", default="2x1", help="points settings MxS to count (Renderer.march_points, "
                                                      "bisect_split), e.g. 1x0,2x1")
-    ap.add_argument("--lockstep", default="1", help="lockstep settings to count (Renderer.lockstep), e.g. 0,1")
     ap.add_argument("--scale", type=int, default=4, help="1080p cases at 1/scale of the resolution")
     ap.add_argument("--only", action="append", help="case names to run (substring)")
     ap.add_argument("--json")
