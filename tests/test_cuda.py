@@ -77,18 +77,19 @@ def test_cuda_prepare_agrees_with_numpy(gpu, n):
 
 
 @needs_gpu
-def test_cuda_points_per_evaluation_give_the_same_bits(gpu):
-    """On CUDA too (the renderer's fast-math build), several points per evaluation change
-    nothing, also on an image whose edge tiles are partly outside it."""
+def test_cuda_points_and_lockstep_give_the_same_bits(gpu):
+    """On CUDA too (the renderer's fast-math build), several points per evaluation and the
+    lockstep vote change nothing, also on an image whose edge tiles are partly outside it (those
+    lanes leave the kernel while the others of their warp vote)."""
     from skeleton_blobs.backend.bench import generate_scene
 
-    saved = gpu.march_points, gpu.bisect_split
+    saved = gpu.march_points, gpu.bisect_split, gpu.lockstep
     try:
         for w, h in [(160, 120), (157, 117)]:
             scene = generate_scene(40, 8, w, h, seed=7)
             pictures = []
-            for march, split in [(1, 0), (2, 1), (3, 1), (3, 0)]:
-                gpu.march_points, gpu.bisect_split = march, split
+            for march, split, lockstep in [(1, 0, 0), (2, 1, 1), (3, 1, 1), (3, 0, 0), (1, 0, 1)]:
+                gpu.march_points, gpu.bisect_split, gpu.lockstep = march, split, bool(lockstep)
                 res = gpu.render(scene)
                 pictures.append((res.depth, res.object_id, res.rgba))
             assert (pictures[0][1] > 0).sum() > 500
@@ -96,7 +97,7 @@ def test_cuda_points_per_evaluation_give_the_same_bits(gpu):
                 for a, b in zip(pictures[0], other):
                     np.testing.assert_array_equal(a, b)
     finally:
-        gpu.march_points, gpu.bisect_split = saved
+        gpu.march_points, gpu.bisect_split, gpu.lockstep = saved
 
 
 @needs_gpu

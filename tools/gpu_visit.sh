@@ -37,7 +37,7 @@ python3 tools/gpu_profile.py 2>&1 | tee -a "$out/tune.txt"
 python3 -m skeleton_blobs bench --device cuda --json "$out/bench.json" "$@" 2>&1 | tee "$out/bench.txt"
 if [ "${SKIP_TESTS:-0}" != 1 ]; then
   # the picture agreement on the GPU (the ahead-of-time compile tests run in CI without one)
-  python3 -m pytest -q -p no:cacheprovider tests/test_cuda.py -k "agree or same_bits" 2>&1 | tee "$out/checks.txt" | tail -5
+  python3 -m pytest -q -p no:cacheprovider tests/test_cuda.py -k "agree or same_bits or keeps_the_picture" 2>&1 | tee "$out/checks.txt" | tail -5
 fi
 python3 -m skeleton_blobs render sample_scenes/mixed.json --device cuda --out /tmp/mixed_cuda.exr \
   --png /tmp/mixed_cuda.png 2>&1 | tee -a "$out/checks.txt"
