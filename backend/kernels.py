@@ -11,8 +11,7 @@ bound reaches, and points outside the bound spheres and capsules (radius rho+) o
 listed in their cell, whose ray intervals are exact (`capsule_interval`). The bisection takes
 the same midpoints; inside one cell it leaves out the objects whose bounds miss its bracket.
 Each evaluation takes up to three points of one cell at once (the next lattice points, or two
-bisection steps), sharing their loads, which changes no bit of the picture. On CUDA the lanes of
-a warp can be held in lockstep (`warp_any`), one loop turn at a time.
+bisection steps), sharing their loads, which changes no bit of the picture.
 """
 
 import warp as wp
@@ -32,7 +31,6 @@ class SceneData:
     tol: float
     march_points: int  # lattice points evaluated together while marching (1-3, Renderer.march_points)
     bisect_split: int  # 1: two bisection steps per evaluation (Renderer.bisect_split)
-    lockstep: int  # 1: on CUDA, a warp's rays take their loop turns together (Renderer.lockstep, warp_any)
     seg_a: wp.array(dtype=wp.vec3)
     seg_b: wp.array(dtype=wp.vec3)
     obj_seg: wp.array(dtype=wp.vec2i)  # first segment, count
@@ -549,21 +547,6 @@ def pick_int(j: int, v: wp.vec3i):
     return wp.where(j == 0, v[0], wp.where(j == 1, v[1], v[2]))
 
 
-@wp.func_native("""
-#if defined(__CUDA_ARCH__)
-    if (lockstep != 0)
-        return __any_sync(0xffffffffu, live != 0) ? 1 : 0;
-#endif
-    return live != 0 ? 1 : 0;
-""")
-def warp_any(live: int, lockstep: int) -> int:
-    """Whether any lane of the warp is live (CUDA, lockstep on), else whether this one is. The
-    vote makes the warp's lanes wait for each other at each loop turn of trace: without it, lanes
-    whose paths part inside a turn may not meet again until the loop ends, and then a warp runs
-    its 32 rays one after the other. Lanes that have left the kernel do not take part."""
-    ...
-
-
 @wp.func
 def trace(sd: SceneData, o: wp.vec3, d: wp.vec3, t_start: float, t_end: float):
     """First hit (t, owner) of the ray on [t_start, t_end]; owner -1 for no hit.
@@ -577,8 +560,9 @@ def trace(sd: SceneData, o: wp.vec3, d: wp.vec3, t_start: float, t_end: float):
     midpoint and the midpoints of both its halves, which is two bisection steps. The points and
     the decisions are those of one point at a time, so the hit is the same.
 
-    The loop runs while warp_any says a lane is live: with sd.lockstep on CUDA, a lane whose ray
-    is done waits for the others, doing nothing, so that the warp's lanes take each turn together.
+    The loop has one exit: a finished ray sets `live` to 0 and leaves at the next turn, instead of
+    returning from inside the loop. With CUDA's fast-math build that is 1.3-1.4x faster on an H100
+    (BENCHMARKS.md), with IEEE arithmetic the same.
     """
     tb0, tb1 = ray_box(o, d, sd.scene_lo, sd.scene_hi)
     ta = wp.max(t_start, tb0)
@@ -602,9 +586,7 @@ def trace(sd: SceneData, o: wp.vec3, d: wp.vec3, t_start: float, t_end: float):
     owner_hi = int(-1)
     bracket_cell = int(-1)
     skip = int(0)
-    while warp_any(live, sd.lockstep) != 0:
-        if live == 0:
-            continue
+    while live != 0:
         t = float(0.0)
         if bisecting == 0:
             if k > k_end:

@@ -193,12 +193,10 @@ class Renderer:
         self.prepare_ops = prepare_kernels.DeviceOps(self.device)  # prepare()'s pair search and grid, here
         self.threads = threads or min(os.cpu_count() or 1, 16)
         # points per evaluation (kernels.trace): lattice points marched together (1-3), and two
-        # bisection steps per evaluation; the picture is the same for every setting
-        self.march_points = 2
+        # bisection steps per evaluation; the picture is the same for every setting. 3 and 1 were
+        # fastest of 1x0 .. 3x1 in all four target cases on an H100 (BENCHMARKS.md)
+        self.march_points = 3
         self.bisect_split = 1
-        # on CUDA, the 32 rays of a warp take their tracer loop turns together (kernels.warp_any);
-        # the picture is the same either way
-        self.lockstep = True
         self._launches = {}  # recorded CUDA launches (_launch), oldest first
         self.block_dim = 128  # threads per CUDA block: 4 warps, 4 tiles (H200: 64 within 1-5%, 256 slower)
         self._render_lock = threading.Lock()  # one frame at a time: the output buffers are shared
@@ -251,11 +249,9 @@ class Renderer:
         return sd
 
     def _set_points(self, sd):
-        """The tracer's points per evaluation and lockstep, as this renderer is set now (struct
-        fields: cheap)."""
+        """The tracer's points per evaluation, as this renderer is set now (struct fields: cheap)."""
         sd.march_points = int(min(max(self.march_points, 1), 3))
         sd.bisect_split = int(bool(self.bisect_split))
-        sd.lockstep = int(bool(self.lockstep))
 
     def camera_data(self, mats: CameraMatrices, width: int, height: int):
         wp = self.wp

@@ -165,10 +165,9 @@ def test_fast_path_draws_the_naive_picture(renderer, model, seed):
 
 
 @pytest.mark.parametrize("model", MODELS)
-def test_points_per_evaluation_and_lockstep_do_not_change_the_picture(model):
-    """Marching one to three lattice points per evaluation, with one or two bisection steps, the
-    lockstep vote on or off, gives the same bits: the same points, the same decisions
-    (kernels.trace). (On the CPU the vote is the lane's own flag; test_cuda covers the warp.)"""
+def test_points_per_evaluation_do_not_change_the_picture(model):
+    """Marching one to three lattice points per evaluation, with one or two bisection steps, gives
+    the same bits: the same points, the same decisions (kernels.trace)."""
     from skeleton_blobs.backend.bench import generate_scene
     from skeleton_blobs.backend.renderer import Renderer
 
@@ -176,8 +175,8 @@ def test_points_per_evaluation_and_lockstep_do_not_change_the_picture(model):
     scene = generate_scene(14, 4, 64, 48, seed=5, model=model)  # colliding blobs filling the frame
     scene.render.samples = 2
     pictures = []
-    for march, split, lockstep in [(1, 0, 1), (2, 0, 0), (3, 0, 1), (1, 1, 0), (2, 1, 1), (3, 1, 0)]:
-        r.march_points, r.bisect_split, r.lockstep = march, split, bool(lockstep)
+    for march, split in [(1, 0), (2, 0), (3, 0), (1, 1), (2, 1), (3, 1)]:
+        r.march_points, r.bisect_split = march, split
         res = r.render(scene)
         pictures.append((res.depth, res.object_id, res.rgba, res.normal))
     assert (pictures[0][1] > 0).sum() > 150  # enough hits to mean something

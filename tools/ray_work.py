@@ -63,8 +63,8 @@ PATCH = [
      "        i = item[0]\n"),
     ("p, p, p, 1, 0)", "p, p, p, 1, 0, -1)"),
     ("t_start: float, t_end: float):\n", "t_start: float, t_end: float, slot: int):\n"),
-    ("        if live == 0:\n            continue\n        t = float(0.0)\n",
-     "        if live == 0:\n            continue\n        wp.atomic_add(sd.count, slot * 6 + 3, 1)\n"
+    ("    while live != 0:\n        t = float(0.0)\n",
+     "    while live != 0:\n        wp.atomic_add(sd.count, slot * 6 + 3, 1)\n"
      "        wp.atomic_add(sd.count, slot * 6 + 4, active_lanes(k))\n        t = float(0.0)\n"),
     ("n, cell_skip)\n", "n, cell_skip, slot)\n        wp.atomic_add(sd.count, slot * 6 + bisecting, 1)\n"),
     ("trace(sd, o, d, t0, t1)", "trace(sd, o, d, t0, t1, first_thread + wp.tid())"),
