@@ -31,7 +31,6 @@ class SceneData:
     tol: float
     march_points: int  # lattice points evaluated together while marching (1-3, Renderer.march_points)
     bisect_split: int  # 1: two bisection steps per evaluation (Renderer.bisect_split)
-    lanes: int  # threads per ray (1, 2, 4 or 8; Renderer.ray_lanes): they share each cell's runs
     seg_a: wp.array(dtype=wp.vec3)
     seg_b: wp.array(dtype=wp.vec3)
     obj_seg: wp.array(dtype=wp.vec2i)  # first segment, count
@@ -320,81 +319,13 @@ def keep_best(live: int, g: float, i: int, best: float, owner: int):
     return best, owner
 
 
-@wp.func_native("""
-#if defined(__CUDA_ARCH__)
-    unsigned lane = threadIdx.x & 31u;
-    unsigned group = (lanes >= 32) ? 0xffffffffu : (((1u << lanes) - 1u) << (lane & ~(unsigned)(lanes - 1)));
-    return __shfl_xor_sync(group, x, offset, lanes);
-#else
-    return x;
-#endif
-""")
-def lanes_xor(x: float, offset: int, lanes: int) -> float:
-    """x of the lane `offset` away (lane ^ offset) within this thread's group of `lanes` lanes
-    (CUDA; lanes a power of two up to 32, the group's lanes taking the same path). x on the CPU."""
-    ...
-
-
-@wp.func_native("""
-#if defined(__CUDA_ARCH__)
-    unsigned lane = threadIdx.x & 31u;
-    unsigned group = (lanes >= 32) ? 0xffffffffu : (((1u << lanes) - 1u) << (lane & ~(unsigned)(lanes - 1)));
-    return __shfl_xor_sync(group, x, offset, lanes);
-#else
-    return x;
-#endif
-""")
-def lanes_xor_int(x: int, offset: int, lanes: int) -> int:
-    """lanes_xor for an int."""
-    ...
-
-
 @wp.func
-def first_best(b: float, o: int, q: int, lanes: int):
-    """Over a ray's lanes, the best (b, o) with the smallest run index q among equal b: what one
-    lane going through all the runs in order keeps (keep_best takes a strictly greater b)."""
-    step = int(1)
-    while step < lanes:
-        bx = lanes_xor(b, step, lanes)
-        ox = lanes_xor_int(o, step, lanes)
-        qx = lanes_xor_int(q, step, lanes)
-        if bx > b or (bx == b and qx < q):
-            b = bx
-            o = ox
-            q = qx
-        step = step * 2
-    return b, o
-
-
-@wp.func
-def lanes_min(x: float, lanes: int):
-    step = int(1)
-    while step < lanes:
-        x = wp.min(x, lanes_xor(x, step, lanes))
-        step = step * 2
-    return x
-
-
-@wp.func
-def lanes_or(x: int, lanes: int):
-    step = int(1)
-    while step < lanes:
-        x = x | lanes_xor_int(x, step, lanes)
-        step = step * 2
-    return x
-
-
-@wp.func
-def eval_cell(sd: SceneData, cell: int, p0: wp.vec3, p1: wp.vec3, p2: wp.vec3, n: int, skip: int, sub: int,
-              lanes: int):
+def eval_cell(sd: SceneData, cell: int, p0: wp.vec3, p1: wp.vec3, p2: wp.vec3, n: int, skip: int):
     """(G, owner) at the first n of p0, p1, p2 (points in one cell, n <= 3: the marcher's next
     lattice points, or a midpoint and the midpoints of its two halves), over the runs listed in
     `cell`, less those whose bit is set in `skip` (bit j for the cell's j-th run, j < 32): a
     caller skips runs it has shown cannot reach the points. Every run, object and neighbour is
     loaded once for all the points: on a GPU that shortens each ray's chain of dependent loads.
-    With lanes > 1 the ray's lanes (sub = 0 .. lanes - 1) take every lanes-th run and combine
-    their bests as one lane would have found them (first_best): the same result, in a chain of
-    runs lanes times shorter.
 
     Objects whose bound rho+ does not reach a point cannot be inside there (g_i < iso) and are
     not evaluated. G is NO_HIT where no object's bound reaches the point.
@@ -405,11 +336,8 @@ def eval_cell(sd: SceneData, cell: int, p0: wp.vec3, p1: wp.vec3, p2: wp.vec3, n
     o0 = int(-1)
     o1 = int(-1)
     o2 = int(-1)
-    q0 = int(1 << 30)
-    q1 = int(1 << 30)
-    q2 = int(1 << 30)
     first = sd.cell_start[cell]
-    for q in range(first + sub, sd.cell_start[cell + 1], lanes):
+    for q in range(first, sd.cell_start[cell + 1]):
         j = q - first
         if j < 32:
             if (skip >> j) & 1 != 0:
@@ -431,19 +359,9 @@ def eval_cell(sd: SceneData, cell: int, p0: wp.vec3, p1: wp.vec3, p2: wp.vec3, n
             near = near | 4
         if near != 0:
             g = deformed_fields(sd, par_i, nb, p0, p1, p2, n, r2, near)
-            if (near & 1) != 0 and g[0] - sd.iso > b0:
-                q0 = q
-            if (near & 2) != 0 and g[1] - sd.iso > b1:
-                q1 = q
-            if (near & 4) != 0 and g[2] - sd.iso > b2:
-                q2 = q
             b0, o0 = keep_best(near & 1, g[0] - sd.iso, i, b0, o0)
             b1, o1 = keep_best(near & 2, g[1] - sd.iso, i, b1, o1)
             b2, o2 = keep_best(near & 4, g[2] - sd.iso, i, b2, o2)
-    if lanes > 1:
-        b0, o0 = first_best(b0, o0, q0, lanes)
-        b1, o1 = first_best(b1, o1, q1, lanes)
-        b2, o2 = first_best(b2, o2, q2, lanes)
     best = wp.vec3(b0, b1, b2)
     owner = wp.vec3i(o0, o1, o2)
     return best, owner
@@ -510,28 +428,25 @@ def capsule_interval(o: wp.vec3, d: wp.vec3, a: wp.vec3, b: wp.vec3, r: float):
 
 
 @wp.func
-def bound_entry(sd: SceneData, cell: int, p: wp.vec3, d: wp.vec3, t: float, t_exit: float, sub: int):
+def bound_entry(sd: SceneData, cell: int, p: wp.vec3, d: wp.vec3, t: float, t_exit: float):
     """The first t' in [t, t_exit) where the ray (at p when t' = t) is inside the bound rho+ of
     an object listed in `cell`, or t_exit if there is none (SPEC 6's spheres and capsules give
-    exact intervals). The intervals are taken from p, near the cell, to keep float32 exact. The
-    ray's sd.lanes lanes share the runs (a minimum: the same in any order)."""
+    exact intervals). The intervals are taken from p, near the cell, to keep float32 exact."""
     best = t_exit - t
-    for q in range(sd.cell_start[cell] + sub, sd.cell_start[cell + 1], sd.lanes):
+    for q in range(sd.cell_start[cell], sd.cell_start[cell + 1]):
         item = sd.cell_items[q]
         r = sd.obj_bound[item[0]]
         for s in range(item[1], item[1] + item[2]):
             t0, t1 = capsule_interval(p, d, sd.seg_a[s], sd.seg_b[s], r)
             if t1 >= 0.0 and t0 < best:
                 best = wp.max(t0, 0.0)
-    if sd.lanes > 1:
-        best = lanes_min(best, sd.lanes)
     return t + best
 
 
 @wp.func
 def eval_scene(sd: SceneData, p: wp.vec3):
     """G(p) and its owner anywhere in space."""
-    g, owner = eval_cell(sd, cell_id(sd, cell_coords(sd, p)), p, p, p, 1, 0, 0, 1)
+    g, owner = eval_cell(sd, cell_id(sd, cell_coords(sd, p)), p, p, p, 1, 0)
     return g[0], owner[0]
 
 
@@ -600,16 +515,15 @@ def bisection_done(lo: float, hi: float, tol: float):
 
 
 @wp.func
-def runs_missing(sd: SceneData, cell: int, o: wp.vec3, d: wp.vec3, t_lo: float, t_hi: float, sub: int):
+def runs_missing(sd: SceneData, cell: int, o: wp.vec3, d: wp.vec3, t_lo: float, t_hi: float):
     """Bit j set for each of the first 32 runs of `cell` whose bound capsules miss the ray on
-    [t_lo, t_hi] (with a little slack): no point of that stretch is inside their objects. The
-    ray's sd.lanes lanes share the runs (their bits or-ed)."""
+    [t_lo, t_hi] (with a little slack): no point of that stretch is inside their objects."""
     p = o + d * t_lo
     span = t_hi - t_lo
     slack = span * 1.0e-3
     first = sd.cell_start[cell]
     missing = int(0)
-    for q in range(first + sub, wp.min(sd.cell_start[cell + 1], first + 32), sd.lanes):
+    for q in range(first, wp.min(sd.cell_start[cell + 1], first + 32)):
         item = sd.cell_items[q]
         r = sd.obj_bound[item[0]]
         meets = int(0)
@@ -619,8 +533,6 @@ def runs_missing(sd: SceneData, cell: int, o: wp.vec3, d: wp.vec3, t_lo: float, 
                 meets = 1
         if meets == 0:
             missing = missing | (1 << (q - first))
-    if sd.lanes > 1:
-        missing = lanes_or(missing, sd.lanes)
     return missing
 
 
@@ -636,10 +548,8 @@ def pick_int(j: int, v: wp.vec3i):
 
 
 @wp.func
-def trace(sd: SceneData, o: wp.vec3, d: wp.vec3, t_start: float, t_end: float, sub: int):
-    """First hit (t, owner) of the ray on [t_start, t_end]; owner -1 for no hit. The ray is traced
-    by sd.lanes threads, this one its lane `sub`: they take the same path, sharing each cell's
-    runs (eval_cell), and return the same hit.
+def trace(sd: SceneData, o: wp.vec3, d: wp.vec3, t_start: float, t_end: float):
+    """First hit (t, owner) of the ray on [t_start, t_end]; owner -1 for no hit.
 
     One loop, one evaluation site (it keeps the CUDA kernel's registers down): marching the
     lattice t_k = t_start + k dt, then bisecting the first outside->inside bracket to tol. While
@@ -699,7 +609,7 @@ def trace(sd: SceneData, o: wp.vec3, d: wp.vec3, t_start: float, t_end: float, s
                 continue
             if cell != last_cell:  # a new cell: straight to where the ray first enters a bound
                 last_cell = cell
-                t_in = bound_entry(sd, cell, p, d, t, cell_exit(sd, cell, c, o, d, t, grid_in, grid_out), sub)
+                t_in = bound_entry(sd, cell, p, d, t, cell_exit(sd, cell, c, o, d, t, grid_in, grid_out))
                 if t_in > t:
                     k = next_lattice(t_start, dt, t_in, k)
                     continue
@@ -726,7 +636,7 @@ def trace(sd: SceneData, o: wp.vec3, d: wp.vec3, t_start: float, t_end: float, s
         cell_skip = int(0)
         if cell == bracket_cell:
             cell_skip = skip
-        g, owner = eval_cell(sd, cell, p, o + d * t1, o + d * t2, n, cell_skip, sub, sd.lanes)
+        g, owner = eval_cell(sd, cell, p, o + d * t1, o + d * t2, n, cell_skip)
         if bisecting == 0:
             j = n  # the first point inside, or outside every bound; n if none is
             for q in range(3):
@@ -750,9 +660,9 @@ def trace(sd: SceneData, o: wp.vec3, d: wp.vec3, t_start: float, t_end: float, s
                     owner_hi = pick_int(j, owner)
                     if cell_id(sd, cell_coords(sd, pj - d * dt)) == cell:
                         bracket_cell = cell
-                        skip = runs_missing(sd, cell, o, d, lo, hi, sub)
+                        skip = runs_missing(sd, cell, o, d, lo, hi)
                 else:  # outside every bound here: on to where the ray enters one, or the next cell
-                    k = next_lattice(t_start, dt, bound_entry(sd, cell, pj, d, tj, cell_exit(sd, cell, c, o, d, tj, grid_in, grid_out), sub), k + j)
+                    k = next_lattice(t_start, dt, bound_entry(sd, cell, pj, d, tj, cell_exit(sd, cell, c, o, d, tj, grid_in, grid_out)), k + j)
         else:
             if g[0] > 0.0:
                 hi = t
@@ -887,11 +797,8 @@ def render_kernel(
     normal: wp.array(dtype=wp.vec3),
     object_id: wp.array(dtype=int),
 ):
-    """The frame: every pixel's samples traced and shaded, into the four outputs. sd.lanes
-    consecutive threads trace each pixel's rays together (see trace); the first writes them."""
-    u = first_thread + wp.tid()
-    px, py = tile_pixel(u / sd.lanes, cam.width)
-    sub = u % sd.lanes
+    """The frame: every pixel's samples traced and shaded, into the four outputs."""
+    px, py = tile_pixel(first_thread + wp.tid(), cam.width)
     if px >= cam.width or py >= cam.height:
         return
     idx = py * cam.width + px
@@ -901,27 +808,23 @@ def render_kernel(
         out = (cam.height - 1 - py) * cam.width + px
     color = wp.vec3(0.0, 0.0, 0.0)
     cover = float(0.0)
-    hit_depth = float(FAR)
-    hit_normal = wp.vec3(0.0, 0.0, 0.0)
-    hit_id = int(0)
+    depth[out] = FAR
+    normal[out] = wp.vec3(0.0, 0.0, 0.0)
+    object_id[out] = 0
     for s in range(samples):
         o, d, t0, t1, cosv = sample_ray(cam, px, py, s, rx, ry)
-        t, owner = trace(sd, o, d, t0, t1, sub)
+        t, owner = trace(sd, o, d, t0, t1)
         if owner >= 0:
             p = o + d * t
             n = surface_normal(sd, owner, p)
             color += shade(n, -d, sd.obj_color[owner], cam.inv_view)
             cover += 1.0
             if s == 0:
-                hit_depth = t * cosv
-                hit_normal = n
-                hit_id = owner + 1
-    if sub == 0:
-        inv = 1.0 / float(samples)
-        rgba[out] = wp.vec4(color[0] * inv, color[1] * inv, color[2] * inv, cover * inv)
-        depth[out] = hit_depth
-        normal[out] = hit_normal
-        object_id[out] = hit_id
+                depth[out] = t * cosv
+                normal[out] = n
+                object_id[out] = owner + 1
+    inv = 1.0 / float(samples)
+    rgba[out] = wp.vec4(color[0] * inv, color[1] * inv, color[2] * inv, cover * inv)
 
 
 _builds = {}

@@ -197,9 +197,6 @@ class Renderer:
         # fastest of 1x0 .. 3x1 in all four target cases on an H100 (BENCHMARKS.md)
         self.march_points = 3
         self.bisect_split = 1
-        # threads per ray (kernels.trace; lanes_for): "auto" or 1, 2, 4, 8. Small images on CUDA
-        # trace each ray with several threads that share its cells' runs; the picture is the same
-        self.ray_lanes = "auto"
         self._launches = {}  # recorded CUDA launches (_launch), oldest first
         self.block_dim = 128  # threads per CUDA block: 4 warps, 4 tiles (H200: 64 within 1-5%, 256 slower)
         self._render_lock = threading.Lock()  # one frame at a time: the output buffers are shared
@@ -255,7 +252,6 @@ class Renderer:
         """The tracer's points per evaluation, as this renderer is set now (struct fields: cheap)."""
         sd.march_points = int(min(max(self.march_points, 1), 3))
         sd.bisect_split = int(bool(self.bisect_split))
-        sd.lanes = 1  # launch() sets the frame's
 
     def camera_data(self, mats: CameraMatrices, width: int, height: int):
         wp = self.wp
@@ -291,9 +287,8 @@ class Renderer:
         """One fused launch (or row bands of it on the CPU / with progress). Asynchronous on CUDA."""
         out = self._outputs(cd.width, cd.height)
         self._set_points(sd)
-        sd.lanes = self.lanes_for(cd.width, cd.height, samples)
         self.launch_rows(self.render_kernel, [sd, cd, samples, seed, int(bottom_up)],
-                         list(out), cd.width, cd.height, progress=progress, bands=bands, lanes=sd.lanes)
+                         list(out), cd.width, cd.height, progress=progress, bands=bands)
         return out
 
     def _launch(self, kernel, dim: int, args: list):
@@ -313,41 +308,22 @@ class Renderer:
         self._launches[key] = hit  # most recent last
         hit[1].launch()
 
-    LANES_THREADS = 1 << 20  # "auto" lanes per ray: threads to aim for on CUDA (lanes_for)
-
-    def lanes_for(self, width: int, height: int, samples: int) -> int:
-        """Threads per ray on CUDA: `ray_lanes`, or with "auto" as many (1, 2, 4 or 8) as bring a
-        small image to about LANES_THREADS threads, whose frame otherwise lasts as long as its
-        slowest rays. Always 1 on the CPU, whose threads run one after another (a ray's lanes
-        must run together to share their results)."""
-        if self.device == "cpu":
-            return 1
-        if self.ray_lanes != "auto":
-            v = int(self.ray_lanes)
-            if v not in (1, 2, 4, 8):
-                raise ValueError(f"ray_lanes must be 'auto', 1, 2, 4 or 8, not {self.ray_lanes!r}")
-            return v
-        lanes = 1
-        while lanes < 8 and width * height * samples * lanes * 2 <= self.LANES_THREADS:
-            lanes *= 2
-        return lanes
-
     def tile_threads(self, width: int, height: int) -> int:
         """Threads over a width x height image in whole tiles of kernels.TILE_W x TILE_H pixels."""
         k = self.kernels
         return -(-width // k.TILE_W) * -(-height // k.TILE_H) * k.TILE_W * k.TILE_H
 
-    def launch_rows(self, kernel, inputs, outputs, width, height, progress=None, bands=None, lanes: int = 1):
+    def launch_rows(self, kernel, inputs, outputs, width, height, progress=None, bands=None):
         """Launch `kernel(*inputs, first_thread, *outputs)` over the image, in bands of rows.
 
         Threads go in tiles of kernels.TILE_W x TILE_H pixels (one warp each on CUDA), tiles row by
-        row, `lanes` threads per pixel; a band is a run of tile rows. On the CPU the bands run on a thread pool (each Warp
+        row; a band is a run of tile rows. On the CPU the bands run on a thread pool (each Warp
         CPU launch is serial and releases the GIL); on CUDA one launch, or bands in sequence when
         progress is wanted.
         """
         wp, k = self.wp, self.kernels
         tile_rows = -(-height // k.TILE_H)
-        row_threads = self.tile_threads(width, k.TILE_H) * lanes  # one row of tiles
+        row_threads = self.tile_threads(width, k.TILE_H)  # one row of tiles
 
         def run(first: int, count: int):
             self._launch(kernel, count, [*inputs, first, *outputs])

@@ -77,18 +77,18 @@ def test_cuda_prepare_agrees_with_numpy(gpu, n):
 
 
 @needs_gpu
-def test_cuda_points_and_lanes_give_the_same_bits(gpu):
-    """On CUDA too (the renderer's fast-math build), several points per evaluation and several
-    lanes per ray change nothing, also on an image whose edge tiles are partly outside it."""
+def test_cuda_points_per_evaluation_give_the_same_bits(gpu):
+    """On CUDA too (the renderer's fast-math build), several points per evaluation change
+    nothing, also on an image whose edge tiles are partly outside it."""
     from skeleton_blobs.backend.bench import generate_scene
 
-    saved = gpu.march_points, gpu.bisect_split, gpu.ray_lanes
+    saved = gpu.march_points, gpu.bisect_split
     try:
         for w, h in [(160, 120), (157, 117)]:
             scene = generate_scene(40, 8, w, h, seed=7)
             pictures = []
-            for march, split, lanes in [(1, 0, 1), (2, 1, 1), (3, 1, 1), (3, 0, 2), (3, 1, 4), (1, 0, 8), (2, 1, 8)]:
-                gpu.march_points, gpu.bisect_split, gpu.ray_lanes = march, split, lanes
+            for march, split in [(1, 0), (2, 1), (3, 1), (3, 0)]:
+                gpu.march_points, gpu.bisect_split = march, split
                 res = gpu.render(scene)
                 pictures.append((res.depth, res.object_id, res.rgba))
             assert (pictures[0][1] > 0).sum() > 500
@@ -96,7 +96,7 @@ def test_cuda_points_and_lanes_give_the_same_bits(gpu):
                 for a, b in zip(pictures[0], other):
                     np.testing.assert_array_equal(a, b)
     finally:
-        gpu.march_points, gpu.bisect_split, gpu.ray_lanes = saved
+        gpu.march_points, gpu.bisect_split = saved
 
 
 @needs_gpu

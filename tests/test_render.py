@@ -185,25 +185,6 @@ def test_points_per_evaluation_do_not_change_the_picture(model):
             np.testing.assert_array_equal(a, b)
 
 
-def test_lanes_per_ray_are_one_on_the_cpu_and_checked():
-    """Several threads per ray need CUDA's warps; the CPU always takes one. "auto" gives small
-    images more lanes on CUDA, up to 8, and none past about 2^20 threads."""
-    from skeleton_blobs.backend.renderer import Renderer
-
-    r = Renderer("cpu")
-    r.ray_lanes = 4
-    assert r.lanes_for(64, 48, 1) == 1
-    r.device = "cuda:0"  # the choice alone, no launch
-    assert r.lanes_for(1920, 1080, 1) == 4  # as set
-    r.ray_lanes = "auto"
-    assert r.lanes_for(512, 512, 1) == 4 and r.lanes_for(256, 256, 1) == 8 and r.lanes_for(1920, 1080, 1) == 1
-    assert r.lanes_for(1024, 1024, 1) == 1 and r.lanes_for(512, 512, 4) == 1
-    r.ray_lanes = 3
-    with pytest.raises(ValueError):
-        r.lanes_for(64, 48, 1)
-    r.device = "cpu"
-
-
 def test_outputs(renderer):
     scene = make_scene("single_layer_scaled", [([-0.7, 0, 0], 1.0, {"color": (1, 0, 0)}), ([0.7, 0, 0.3], 0.8)],
                        width=64, height=48, samples=4, camera=persp_camera(eye=(0, -8, 0)))

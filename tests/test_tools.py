@@ -43,12 +43,11 @@ def test_gpu_tune_runs_its_variants(tmp_path, capsys, monkeypatch):
     assert all(v > 0 for k, v in row.items() if k.startswith(("block", "cap")))
     assert data["launch_python_us"] > 0
     assert "launch overhead" in capsys.readouterr().out
-    assert tune.main(["--device", "cpu", "--blocks", "64", "--caps", "", "--points", "1x0,3x1", "--lanes", "1,4",
+    assert tune.main(["--device", "cpu", "--blocks", "64", "--caps", "", "--points", "1x0,3x1",
                       "--json", str(out)]) == 0
     (row,) = json.loads(out.read_text())["rows"]
     assert row["points 1x0"] > 0 and row["points 3x1"] > 0
     assert row["points 1x0 differs"] == 0 and row["points 3x1 differs"] == 0  # the same picture
-    assert row["lanes 4"] > 0 and row["lanes 4 differs"] == 0  # (one lane on the CPU)
 
 
 def test_gpu_profile_runs_on_the_cpu(tmp_path, monkeypatch):

@@ -51,13 +51,13 @@ def timer(which: int) -> wp.int64:
 def timed_trace_kernel(sd: kernels.SceneData, cam: kernels.CameraData, ns0: wp.array(dtype=wp.int64),
                        ns1: wp.array(dtype=wp.int64), cyc: wp.array(dtype=wp.int64), hit: wp.array(dtype=int)):
     tid = wp.tid()
-    px, py = kernels.tile_pixel(tid / sd.lanes, cam.width)
+    px, py = kernels.tile_pixel(tid, cam.width)
     t_ns = timer(1)
     c0 = timer(0)
     owner = int(-2)
     if px < cam.width and py < cam.height:
         o, d, t0, t1, cosv = kernels.camera_ray(cam, float(px) + 0.5, float(py) + 0.5)
-        t, owner = kernels.trace(sd, o, d, t0, t1, tid % sd.lanes)
+        t, owner = kernels.trace(sd, o, d, t0, t1)
     cyc[tid] = timer(0) - c0
     ns1[tid] = timer(1)
     ns0[tid] = t_ns
@@ -65,8 +65,7 @@ def timed_trace_kernel(sd: kernels.SceneData, cam: kernels.CameraData, ns0: wp.a
 
 
 def profile(r, sd, cd, w, h):
-    sd.lanes = r.lanes_for(w, h, 1)  # as the renderer launches the frame
-    tiles = -(-w // kernels.TILE_W) * -(-h // kernels.TILE_H) * sd.lanes  # warps
+    tiles = -(-w // kernels.TILE_W) * -(-h // kernels.TILE_H)
     n = tiles * kernels.TILE_W * kernels.TILE_H
     arrs = [wp.zeros(n, dtype=wp.int64, device=r.device) for _ in range(3)]
     hit = wp.zeros(n, dtype=int, device=r.device)

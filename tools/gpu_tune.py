@@ -1,7 +1,7 @@
 """Tuning runs for the CUDA render kernel: block size and register cap, and the launch overhead.
 
     python tools/gpu_tune.py [--device cuda] [--blocks 64,128,256] [--caps 255,168,128,96s] [--grid]
-                             [--points 1x0,2x1,3x1] [--lanes 1,2,4,8] [--json F]
+                             [--points 1x0,2x1,3x1] [--json F]
 
 For each of the issue's target cases (512x512 with 50 points; 1920x1080 with 60, 1 000 and
 10 000 skeletons), the median kernel time over 15 launches by CUDA events (wall clock on the
@@ -9,8 +9,7 @@ CPU device), for every block size with the kernel as built, and for every regist
 Renderer's block size (with --grid: for every pair of the two), and for every points setting
 MxS (--points: M lattice points per evaluation while marching, S = 1 for two bisection steps per
 evaluation; Renderer.march_points and bisect_split) with the kernel as built, each with its
-picture against the 1x0 setting, and for every number of threads per ray (--lanes,
-Renderer.ray_lanes), each with its picture against the default's. "As built" is the build the Renderer launches (on CUDA
+picture against the 1x0 setting. "As built" is the build the Renderer launches (on CUDA
 kernels.CUDA_RENDER_BUILD). Then the read-back at 1920x1080,
 split into its copies: device -> pinned host buffer (colour alone, all four outputs) and pinned
 buffer -> a new numpy array. A cap builds the same kernel function with `cuda_max_registers` in a
@@ -126,7 +125,6 @@ def main(argv=None):
     ap.add_argument("--points", default="",
                     help="points settings MxS to time: M lattice points per evaluation while marching (1-3), "
                          "S=1 for two bisection steps per evaluation")
-    ap.add_argument("--lanes", default="", help="threads per ray to time (Renderer.ray_lanes), e.g. 1,2,4,8")
     ap.add_argument("--json")
     args = ap.parse_args(argv)
     r = Renderer(args.device)
@@ -186,11 +184,6 @@ def main(argv=None):
             row[f"points {spec}"] = kernel_ms(r, sd, cd)[0]
             row[f"points {spec} differs"] = _differing(r.read_back(r.launch(sd, cd, 1), w, h), one_point)
         r.march_points, r.bisect_split = default_points
-        for v in [int(x) for x in args.lanes.split(",") if x]:
-            r.ray_lanes = v
-            row[f"lanes {v}"] = kernel_ms(r, sd, cd)[0]
-            row[f"lanes {v} differs"] = _differing(r.read_back(r.launch(sd, cd, 1), w, h), ref)
-        r.ray_lanes = "auto"
         rows.append(row)
         print(f"{name:<13}" + "  ".join(f"{k}: {v:.3g}" for k, v in row.items() if k != "case"), flush=True)
     py, total = launch_overhead_us(r, sd, scene)

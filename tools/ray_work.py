@@ -56,18 +56,18 @@ PATCH = [
     ("    cell_items: wp.array(dtype=wp.vec3i)  # object, first segment, segment count (a run near the cell)\n",
      "    cell_items: wp.array(dtype=wp.vec3i)  # object, first segment, segment count (a run near the cell)\n"
      "    count: wp.array(dtype=int)\n"),
-    ("n: int, skip: int, sub: int,\n              lanes: int):\n", "n: int, skip: int, sub: int,\n              lanes: int, slot: int):\n"),
+    ("n: int, skip: int):\n", "n: int, skip: int, slot: int):\n"),
     ("        item = sd.cell_items[q]\n        i = item[0]\n",
      "        item = sd.cell_items[q]\n        if slot >= 0:\n            wp.atomic_add(sd.count, slot * 6 + 2, 1)\n"
      "            wp.atomic_add(sd.count, slot * 6 + 5, active_lanes(q))\n"
      "        i = item[0]\n"),
-    ("p, p, p, 1, 0, 0, 1)", "p, p, p, 1, 0, 0, 1, -1)"),
-    ("t_start: float, t_end: float, sub: int):\n", "t_start: float, t_end: float, sub: int, slot: int):\n"),
+    ("p, p, p, 1, 0)", "p, p, p, 1, 0, -1)"),
+    ("t_start: float, t_end: float):\n", "t_start: float, t_end: float, slot: int):\n"),
     ("    while live != 0:\n        t = float(0.0)\n",
      "    while live != 0:\n        wp.atomic_add(sd.count, slot * 6 + 3, 1)\n"
      "        wp.atomic_add(sd.count, slot * 6 + 4, active_lanes(k))\n        t = float(0.0)\n"),
-    ("n, cell_skip, sub, sd.lanes)\n", "n, cell_skip, sub, sd.lanes, slot)\n        wp.atomic_add(sd.count, slot * 6 + bisecting, 1)\n"),
-    ("trace(sd, o, d, t0, t1, sub)", "trace(sd, o, d, t0, t1, sub, first_thread + wp.tid())"),
+    ("n, cell_skip)\n", "n, cell_skip, slot)\n        wp.atomic_add(sd.count, slot * 6 + bisecting, 1)\n"),
+    ("trace(sd, o, d, t0, t1)", "trace(sd, o, d, t0, t1, first_thread + wp.tid())"),
 ]
 
 
@@ -118,7 +118,6 @@ def run(args):
     from skeleton_blobs.backend.renderer import Renderer
 
     r = Renderer(args.device)
-    r.ray_lanes = 1  # one thread per ray: the counters are per ray
     rows = []
     print("# per ray: evaluations marching / bisecting, cell items, loop turns; the slowest ray's evaluations "
           "and items; per warp, its slowest ray's items and turns and the sum of its rays' items (mean over "
