@@ -77,3 +77,21 @@ def test_ray_work_counts_the_tracer_of_the_tree(tmp_path):
     assert three["turns"] <= one["turns"] and three["march"] <= one["march"]
     assert one["lanes per turn"] == 1.0 and one["lanes per item"] == 1.0
     assert one["warp sum items"] >= one["warp max items"]
+
+
+def test_cell_sweep_times_each_cell_width_with_the_same_picture(capsys, monkeypatch):
+    """tools/cell_sweep.py prepares each case with every grid cell width; the lattice is the
+    same, so no pixel differs; the default width is restored."""
+    from skeleton_blobs.backend import prepare
+
+    monkeypatch.syspath_prepend(str(REPO / "tools"))
+    spec = importlib.util.spec_from_file_location("cell_sweep", REPO / "tools" / "cell_sweep.py")
+    sweep = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(sweep)
+    monkeypatch.setattr(sweep, "CASES", [("tiny", 5, 1, 48, 32)])
+    default = prepare.CELL_BOUNDS
+    assert sweep.main(["--device", "cpu", "--widths", "1,3"]) == 0
+    out = capsys.readouterr().out
+    assert prepare.CELL_BOUNDS == default
+    line = [ln for ln in out.splitlines() if ln.startswith("tiny")][0]
+    assert line.count("(0 differ)") == 3 and " 1: " in line and " 3: " in line
