@@ -27,7 +27,7 @@ from .scene import Scene
 MODEL_IDS = {"dual_layer": 0, "single_layer": 1, "single_layer_scaled": 2}
 MAX_GRID_CELLS = 1 << 21
 MAX_GRID_ENTRIES = 1 << 24
-CELL_BOUNDS = 2.0  # grid cells are this many median bounds rho+ wide
+CELL_BOUNDS = 1.5  # grid cells are this many median bounds rho+ wide (H100: 1.5 best of 1-3, BENCHMARKS.md)
 FAR_GAP_CELLS = 64  # an empty stretch this many cells wide splits a far-off group from the grid
 
 
