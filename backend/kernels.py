@@ -758,10 +758,20 @@ def tile_pixel(t: int, width: int):
 # than registers
 RENDER_MAX_REGISTERS = 128
 # The build of render_kernel the Renderer launches on CUDA (render_kernel_build): the cap above
-# and fast math (approximate division and square root, denormals flushed), 1.4-2.2x faster on the
+# and fast math (approximate division and square root, denormals flushed), 1.4-2.1x faster on the
 # H100; it moves a few grazing pixels in a million, within the CPU-against-CUDA agreement. "128"
 # is the same cap with IEEE arithmetic. The CPU ignores both (it runs render_kernel as is).
 CUDA_RENDER_BUILD = "128f"
+
+
+def build_options(spec: str) -> dict:
+    """wp.kernel's options for a build spec of the frame kernel: a CUDA register cap (255: none)
+    with optional suffixes, s for spilling to shared memory and f for fast math ("255", "96s",
+    "128f"). Each build is a module of its own, so that loading this module compiles none of
+    them, and builds the renderer does not launch are never compiled."""
+    return {"cuda_max_registers": int(spec.rstrip("sf")), "enable_backward": False, "module": "unique",
+            "enable_cuda_smem_spilling": ("s" in spec) or None,
+            "module_options": {"enable_backward": False, "fast_math": True} if "f" in spec else None}
 
 
 @wp.func
@@ -784,7 +794,7 @@ def sample_ray(cam: CameraData, px: int, py: int, s: int, rx: float, ry: float):
     return camera_ray(cam, float(px) + jx, float(py) + jy)
 
 
-@wp.kernel(cuda_max_registers=RENDER_MAX_REGISTERS)
+@wp.kernel(**build_options(str(RENDER_MAX_REGISTERS)))
 def render_kernel(
     sd: SceneData,
     cam: CameraData,
@@ -831,24 +841,14 @@ _builds = {}
 
 
 def render_kernel_build(spec: str):
-    """The render kernel a build spec names: "built" (as decorated), or a register cap with
-    optional suffixes, s for spilling to shared memory and f for fast math ("255", "96s", "128f").
-    One kernel (and module) per spec and process."""
+    """The frame kernel a build spec names (build_options): "built" for render_kernel as
+    decorated (the CPU's, and the IEEE build with the default cap), else a build of the same
+    function. One kernel (and module) per spec and process."""
     if spec in ("", "built", "none"):
         return render_kernel
     if spec not in _builds:
-        _builds[spec] = capped_render_kernel(int(spec.rstrip("sf")), smem_spilling="s" in spec,
-                                             fast_math="f" in spec)
+        _builds[spec] = wp.kernel(render_kernel.func, **build_options(spec))
     return _builds[spec]
-
-
-def capped_render_kernel(max_registers: int, smem_spilling: bool = False, fast_math: bool = False):
-    """render_kernel built with another CUDA register cap (255: none), optionally spilling to
-    shared memory instead of local memory, or with fast (approximate) division and square
-    roots, in a module of its own (tuning tools)."""
-    options = {"enable_backward": False, "fast_math": True} if fast_math else None
-    return wp.kernel(render_kernel.func, cuda_max_registers=max_registers, enable_backward=False, module="unique",
-                     enable_cuda_smem_spilling=smem_spilling or None, module_options=options)
 
 
 @wp.kernel

@@ -21,7 +21,7 @@ def test_kernels_compile_for_cuda_without_a_gpu(arch, tmp_path):
     from skeleton_blobs.backend.renderer import warp
 
     wp = warp()
-    for module in (kernels, naive, prepare_kernels):
+    for module in (kernels, kernels.render_kernel.module, naive, prepare_kernels):
         try:
             out = wp.compile_aot_module(module, arch=arch, module_dir=str(tmp_path), use_ptx=False)
         except RuntimeError as exc:
@@ -29,7 +29,7 @@ def test_kernels_compile_for_cuda_without_a_gpu(arch, tmp_path):
                 pytest.skip(f"no CUDA compiler in this Warp build: {exc}")
             raise
         assert out and all(p.exists() and p.stat().st_size > 5_000 for p in out)
-        if module is kernels:  # tools/cuda_resources.py reads the cubin's resource records
+        if module is kernels.render_kernel.module:  # tools/cuda_resources.py reads the cubin's resource records
             spec = importlib.util.spec_from_file_location("cuda_resources", REPO / "tools" / "cuda_resources.py")
             tool = importlib.util.module_from_spec(spec)
             spec.loader.exec_module(tool)

@@ -71,7 +71,9 @@ def main(argv=None):
     ap.add_argument("--arch", type=int, default=90)
     ap.add_argument("--caps", default="none")
     args = ap.parse_args(argv)
-    builds = [("as built", kernels)]
+    builds = [("the kernels module", kernels), ("render_kernel as decorated (the CPU's)", kernels.render_kernel.module),
+              (f"render_kernel as the renderer builds it on CUDA ({kernels.CUDA_RENDER_BUILD})",
+               kernels.render_kernel_build(kernels.CUDA_RENDER_BUILD).module)]
     for cap in args.caps.split(","):
         if cap not in ("", "none", "built"):
             builds.append((f"render_kernel capped at {cap}", kernels.render_kernel_build(cap).module))

@@ -46,8 +46,7 @@ def timer(which: int) -> wp.int64:
     ...
 
 
-@wp.kernel(cuda_max_registers=kernels.RENDER_MAX_REGISTERS, module="unique",
-           module_options={"enable_backward": False, "fast_math": kernels.CUDA_RENDER_BUILD.endswith("f")})
+@wp.kernel(**kernels.build_options(kernels.CUDA_RENDER_BUILD))  # as the renderer's frame kernel on CUDA
 def timed_trace_kernel(sd: kernels.SceneData, cam: kernels.CameraData, ns0: wp.array(dtype=wp.int64),
                        ns1: wp.array(dtype=wp.int64), cyc: wp.array(dtype=wp.int64), hit: wp.array(dtype=int)):
     tid = wp.tid()
