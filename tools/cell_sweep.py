@@ -9,13 +9,14 @@ the default width's picture (the lattice is the same, so none should).
 
 import argparse
 import sys
+from pathlib import Path
 
 from skeleton_blobs.backend import prepare
 from skeleton_blobs.backend.bench import generate_scene
 from skeleton_blobs.backend.camera import camera_matrices
 from skeleton_blobs.backend.renderer import Renderer
 
-sys.path.insert(0, str(__import__("pathlib").Path(__file__).resolve().parent))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
 from gpu_tune import CASES, _differing, kernel_ms  # noqa: E402
 
 
@@ -31,12 +32,14 @@ def main(argv=None):
         scene = generate_scene(p, lines, w, h, seed=p * 131 + lines)
         cd = r.camera_data(camera_matrices(scene.camera, w, h), w, h)
         row, ref = [], None
-        for width in [default] + [float(x) for x in args.widths.split(",") if float(x) != default]:
+        widths = [float(x) for x in args.widths.split(",") if x]
+        for width in [default] + [x for x in widths if x != default]:
             prepare.CELL_BOUNDS = width
             sd = r.upload(r.prepare(scene))
             ms = kernel_ms(r, sd, cd)[0]
             pic = r.read_back(r.launch(sd, cd, 1), w, h)
-            ref = ref or pic
+            if ref is None:
+                ref = pic
             row.append(f"{width:g}: {ms:.3f} ms ({_differing(pic, ref)} differ)")
         prepare.CELL_BOUNDS = default
         print(f"{name:<13}" + "  ".join(row), flush=True)

@@ -3,14 +3,15 @@
     python tools/ray_work.py [--device cpu|cuda] [--points 2x1,1x0] [--scale 4] [--only NAME] [--json F]
 
 For each of the issue's target cases (512x512 with 10 and 50 points; 1920x1080 with 60, 1 000
-and 10 000 skeletons, at 1/scale of the resolution), the CPU renders one frame with a counting
+and 10 000 skeletons, at 1/scale of the resolution), the device renders one frame with a counting
 copy of `kernels.trace` and reports per ray the evaluations while marching and while bisecting,
-the cell items (runs) evaluated and the loop turns, and per warp (one 8x4 tile) its slowest
-ray's, since a GPU warp runs as long as its slowest ray, and the sum over its rays' cell items, which is
-what a warp whose rays run one after the other does. Each --points setting (Renderer.march_points
-and bisect_split) is counted on its own, so settings compare on the same rays. On CUDA it also counts how many of a warp's lanes run each loop turn and each cell
-item together (__activemask): 32 for a warp that stays together, near 1 for one whose rays run
-one after the other.
+the cell items (runs) evaluated and the loop turns; per warp (one 8x4 tile) its slowest ray's,
+since a GPU warp runs as long as its slowest ray, and the sum over its rays' cell items, which is
+what a warp whose rays ran one after the other would take. Each --points setting
+(Renderer.march_points and bisect_split) is counted on its own, so settings compare on the same
+rays. On CUDA it also counts how many of a warp's lanes run each loop turn and each cell item
+together (__activemask): 32 for a warp that stays together, near 1 for one whose rays run one
+after the other.
 
 The copy is the package's own backend, put in a temporary folder with counters added to
 kernels.py: an extra SceneData array, and one atomic add for each loop turn, each evaluation
