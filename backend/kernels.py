@@ -31,8 +31,8 @@ class SceneData:
     tol: float
     march_points: int  # lattice points evaluated together while marching (1-3, Renderer.march_points)
     bisect_split: int  # 1: two bisection steps per evaluation (Renderer.bisect_split)
-    seg_a: wp.array(dtype=wp.vec3)
-    seg_b: wp.array(dtype=wp.vec3)
+    seg_a: wp.array(dtype=wp.vec3)  # a segment's first end
+    seg_d: wp.array(dtype=wp.vec4)  # b - a, and 1 / |b - a|^2 (0 for a point): no division per distance
     obj_seg: wp.array(dtype=wp.vec2i)  # first segment, count
     obj_par: wp.array(dtype=wp.vec4)  # k, r0, support radius, rho
     obj_bound: wp.array(dtype=float)  # rho+
@@ -40,6 +40,7 @@ class SceneData:
     obj_nbr: wp.array(dtype=wp.vec2i)  # first neighbour entry, count
     nbr_obj: wp.array(dtype=int)
     nbr_par: wp.array(dtype=wp.vec2)  # dual: a0, w; single layers: h', m'
+    nbr_coef: wp.array(dtype=wp.vec4)  # the same terms as coefficients (prepare.term_coefficients)
     nbr_seg: wp.array(dtype=wp.vec2i)  # the neighbour's obj_seg and obj_par, copied per entry: one
     nbr_opar: wp.array(dtype=wp.vec4)  # dependent load less in the deformation loop
     grid_origin: wp.vec3
@@ -68,20 +69,34 @@ class CameraData:
 # --- distances ------------------------------------------------------------------------------
 
 @wp.func
-def segment_closest(p: wp.vec3, a: wp.vec3, b: wp.vec3):
-    """The point of segment ab nearest to p (a zero-length segment is its point)."""
-    ab = b - a
-    den = wp.dot(ab, ab)
-    t = float(0.0)
-    if den > 0.0:
-        t = wp.clamp(wp.dot(p - a, ab) / den, 0.0, 1.0)
-    return a + ab * t
+def seg_dir(d: wp.vec4):
+    return wp.vec3(d[0], d[1], d[2])
 
 
 @wp.func
-def segment_dist2(p: wp.vec3, a: wp.vec3, b: wp.vec3):
-    q = p - segment_closest(p, a, b)
+def segment_closest(p: wp.vec3, a: wp.vec3, d: wp.vec4):
+    """The point nearest to p of the segment from a along d's b - a (d[3] = 1 / |b - a|^2, 0 for a
+    zero-length segment, which is its point)."""
+    ab = seg_dir(d)
+    return a + ab * wp.clamp(wp.dot(p - a, ab) * d[3], 0.0, 1.0)
+
+
+@wp.func
+def segment_dist2(p: wp.vec3, a: wp.vec3, d: wp.vec4):
+    q = p - segment_closest(p, a, d)
     return wp.dot(q, q)
+
+
+@wp.func_native("""
+#if defined(__CUDA_ARCH__)
+    return rsqrtf(x);
+#else
+    return 1.0f / sqrtf(x);
+#endif
+""")
+def rsqrt(x: float) -> float:
+    """1 / sqrt(x): one instruction on CUDA (sqrt then a division are two, in a chain)."""
+    ...
 
 
 @wp.func
@@ -93,12 +108,12 @@ def segments_dist2(sd: SceneData, first: int, count: int, p0: wp.vec3, p1: wp.ve
     d2 = float(1.0e30)
     for s in range(first, first + count):
         a = sd.seg_a[s]
-        b = sd.seg_b[s]
-        d0 = wp.min(d0, segment_dist2(p0, a, b))
+        sdir = sd.seg_d[s]
+        d0 = wp.min(d0, segment_dist2(p0, a, sdir))
         if n > 1:
-            d1 = wp.min(d1, segment_dist2(p1, a, b))
+            d1 = wp.min(d1, segment_dist2(p1, a, sdir))
             if n > 2:
-                d2 = wp.min(d2, segment_dist2(p2, a, b))
+                d2 = wp.min(d2, segment_dist2(p2, a, sdir))
     return wp.vec3(d0, d1, d2)
 
 
@@ -109,7 +124,7 @@ def skeleton_nearest(sd: SceneData, i: int, p: wp.vec3):
     best = float(1.0e30)
     q_best = p
     for s in range(rng[0], rng[0] + rng[1]):
-        q = segment_closest(p, sd.seg_a[s], sd.seg_b[s])
+        q = segment_closest(p, sd.seg_a[s], sd.seg_d[s])
         d2 = wp.dot(p - q, p - q)
         if d2 < best:
             best = d2
@@ -152,6 +167,18 @@ def field(model: int, r: float, par: wp.vec4):
 
 
 @wp.func
+def field_sq(model: int, r2: float, par: wp.vec4):
+    """f at squared distance r2: the single layer's k / r - 1 (r < k, at most 1e6 - 1) as k
+    rsqrt(r2), without r; the dual layer through field."""
+    if model == 0:
+        return field(model, wp.sqrt(r2), par)
+    k = par[0]
+    if r2 >= k * k:
+        return 0.0
+    return wp.min(k * rsqrt(r2), 1.0e6) - 1.0
+
+
+@wp.func
 def field_slope(model: int, r: float, par: wp.vec4):
     """df/dr."""
     k = par[0]
@@ -173,32 +200,32 @@ def field_slope(model: int, r: float, par: wp.vec4):
 # --- SPEC 4: deformation terms --------------------------------------------------------------
 
 @wp.func
-def deformation_term(model: int, iso: float, c: float, fj: float, rj: float, par_j: wp.vec4, npar: wp.vec2):
-    """d_ij at a point where j's field is fj (distance rj); npar are the pair's parameters."""
-    if fj > iso:
-        return iso - fj  # 4.1 interpenetration zone
-    if model == 0:  # 4.2 Gascuel
-        s = rj - par_j[1]
-        k = par_j[0]
-        a0 = npar[0]
-        w = npar[1]
+def deformation_term(model: int, iso: float, c: float, fj: float, rj: float, par_j: wp.vec4, coef: wp.vec4):
+    """d_ij at a point where j's field is fj (distance rj, used by the dual layer only); coef are
+    the pair's terms as prepare.term_coefficients writes them: dual A, B, C, w; single layers
+    h', m', 1 / (m' - c), 1 / L' (0 when L' = 0). The single layers' branches are selects, so that
+    a warp's lanes in different zones do not take turns."""
+    if model == 0:
+        if fj > iso:
+            return iso - fj  # 4.1 interpenetration zone
+        s = rj - par_j[1]  # 4.2 Gascuel
+        w = coef[3]
         if s <= 0.0 or s > w:
             return 0.0
         if s <= 0.5 * w:
-            w2 = w * w
-            return 4.0 * (w * k - 4.0 * a0) / (w2 * w) * s * s * s + 4.0 * (3.0 * a0 - w * k) / w2 * s * s + k * s
+            return ((coef[0] * s + coef[1]) * s + par_j[0]) * s
         sw = s - w
-        return 4.0 * a0 * sw * sw * (4.0 * s - w) / (w * w * w)
-    h = npar[0]  # 4.3 / 4.4 (h', m' already scaled)
-    m = npar[1]
-    if fj < c:
-        return 0.0
-    if fj <= m:
-        t = (fj - c) / (m - c)
-        return h * t * t * (3.0 - 2.0 * t)
+        return coef[2] * sw * sw * (4.0 * s - w)
+    h = coef[0]  # 4.3 / 4.4 (h', m' already scaled)
+    m = coef[1]
+    t = (fj - c) * coef[2]
+    low = h * t * t * (3.0 - 2.0 * t)
     big_l = iso - m
-    u = (fj - m) / big_l
-    return h + (big_l - 3.0 * h) * u * u + (2.0 * h - big_l) * u * u * u
+    u = (fj - m) * coef[3]
+    high = h + (big_l - 3.0 * h) * u * u + (2.0 * h - big_l) * u * u * u
+    d = wp.where(fj <= m, low, high)
+    d = wp.where(fj < c, 0.0, d)
+    return wp.where(fj > iso, iso - fj, d)  # 4.1 interpenetration zone
 
 
 @wp.func
@@ -253,17 +280,19 @@ def deformed_field_gradient(sd: SceneData, i: int, p: wp.vec3):
 def base_field(model: int, live: int, r2: float, par: wp.vec4):
     """f_i at squared distance r2 where `live` (else 0), and whether it takes deformation terms."""
     if live != 0:
-        f = field(model, wp.sqrt(r2), par)
+        f = field_sq(model, r2, par)
         if f > 0.0:
             return f, True
     return float(0.0), False
 
 
 @wp.func
-def add_term(sd: SceneData, grows: bool, total: float, rj2: float, par_j: wp.vec4, npar: wp.vec2):
+def add_term(sd: SceneData, grows: bool, total: float, rj2: float, par_j: wp.vec4, coef: wp.vec4):
     if grows:
-        rj = wp.sqrt(rj2)
-        return total + deformation_term(sd.model, sd.iso, sd.c, field(sd.model, rj, par_j), rj, par_j, npar)
+        rj = float(0.0)  # the single layers need f_j only
+        if sd.model == 0:
+            rj = wp.sqrt(rj2)
+        return total + deformation_term(sd.model, sd.iso, sd.c, field_sq(sd.model, rj2, par_j), rj, par_j, coef)
     return total
 
 
@@ -281,11 +310,11 @@ def deformed_fields(sd: SceneData, par_i: wp.vec4, nb: wp.vec2i, p0: wp.vec3, p1
         for e in range(nb[0], nb[0] + nb[1]):
             rng = sd.nbr_seg[e]
             par_j = sd.nbr_opar[e]
-            npar = sd.nbr_par[e]
+            coef = sd.nbr_coef[e]
             rj2 = segments_dist2(sd, rng[0], rng[1], p0, p1, p2, n)
-            t0 = add_term(sd, g0, t0, rj2[0], par_j, npar)
-            t1 = add_term(sd, g1, t1, rj2[1], par_j, npar)
-            t2 = add_term(sd, g2, t2, rj2[2], par_j, npar)
+            t0 = add_term(sd, g0, t0, rj2[0], par_j, coef)
+            t1 = add_term(sd, g1, t1, rj2[1], par_j, coef)
+            t2 = add_term(sd, g2, t2, rj2[2], par_j, coef)
     return wp.vec3(t0, t1, t2)
 
 
@@ -385,21 +414,23 @@ def sphere_interval(o: wp.vec3, d: wp.vec3, c: wp.vec3, r: float):
 
 
 @wp.func
-def capsule_interval(o: wp.vec3, d: wp.vec3, a: wp.vec3, b: wp.vec3, r: float):
-    """[t0, t1] of the ray inside the capsule of segment ab and radius r (a convex set, so one
-    interval: the hull of the intervals of its two end balls and its cylinder between the caps)."""
+def capsule_interval(o: wp.vec3, d: wp.vec3, a: wp.vec3, sdir: wp.vec4, r: float):
+    """[t0, t1] of the ray inside the capsule of radius r around the segment from a along sdir
+    (as SceneData.seg_d): a convex set, so one interval, the hull of the intervals of its two end
+    balls and its cylinder between the caps."""
     t0, t1 = sphere_interval(o, d, a, r)
-    ba = b - a
-    len2 = wp.dot(ba, ba)
-    if len2 > 0.0:
-        s0, s1 = sphere_interval(o, d, b, r)
+    ba = seg_dir(sdir)
+    inv_len2 = sdir[3]
+    if inv_len2 > 0.0:
+        len2 = wp.dot(ba, ba)
+        s0, s1 = sphere_interval(o, d, a + ba, r)
         t0 = wp.min(t0, s0)
         t1 = wp.max(t1, s1)
         oa = o - a
         dba = wp.dot(d, ba)
         oba = wp.dot(oa, ba)
-        dp = d - ba * (dba / len2)  # components across the axis
-        op = oa - ba * (oba / len2)
+        dp = d - ba * (dba * inv_len2)  # components across the axis
+        op = oa - ba * (oba * inv_len2)
         qa = wp.dot(dp, dp)
         qb = wp.dot(op, dp)
         qc = wp.dot(op, op) - r * r
@@ -409,14 +440,16 @@ def capsule_interval(o: wp.vec3, d: wp.vec3, a: wp.vec3, b: wp.vec3, r: float):
             disc = qb * qb - qa * qc
             if disc >= 0.0:
                 h = wp.sqrt(disc)
-                c0 = (-qb - h) / qa
-                c1 = (-qb + h) / qa
+                inv_qa = 1.0 / qa
+                c0 = (-qb - h) * inv_qa
+                c1 = (-qb + h) * inv_qa
         elif qc <= 0.0:  # along the axis, inside the cylinder: the caps' balls hold the interval
             c0 = 1.0e30
         # the slab 0 <= (o + t d - a).ba <= len2
         if wp.abs(dba) > 1.0e-20:
-            u0 = -oba / dba
-            u1 = (len2 - oba) / dba
+            inv_dba = 1.0 / dba
+            u0 = -oba * inv_dba
+            u1 = (len2 - oba) * inv_dba
             c0 = wp.max(c0, wp.min(u0, u1))
             c1 = wp.min(c1, wp.max(u0, u1))
         elif oba < 0.0 or oba > len2:
@@ -437,7 +470,7 @@ def bound_entry(sd: SceneData, cell: int, p: wp.vec3, d: wp.vec3, t: float, t_ex
         item = sd.cell_items[q]
         r = sd.obj_bound[item[0]]
         for s in range(item[1], item[1] + item[2]):
-            t0, t1 = capsule_interval(p, d, sd.seg_a[s], sd.seg_b[s], r)
+            t0, t1 = capsule_interval(p, d, sd.seg_a[s], sd.seg_d[s], r)
             if t1 >= 0.0 and t0 < best:
                 best = wp.max(t0, 0.0)
     return t + best
@@ -528,7 +561,7 @@ def runs_missing(sd: SceneData, cell: int, o: wp.vec3, d: wp.vec3, t_lo: float, 
         r = sd.obj_bound[item[0]]
         meets = int(0)
         for s in range(item[1], item[1] + item[2]):
-            t0, t1 = capsule_interval(p, d, sd.seg_a[s], sd.seg_b[s], r)
+            t0, t1 = capsule_interval(p, d, sd.seg_a[s], sd.seg_d[s], r)
             if t1 >= -slack and t0 <= span + slack:
                 meets = 1
         if meets == 0:

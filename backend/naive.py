@@ -9,7 +9,7 @@ owner only: the benchmark compares coverage, ownership and depth.
 import numpy as np
 import warp as wp
 
-from .kernels import (CameraData, bisection_done, camera_ray, deformation_term, field, lattice_index, segment_dist2,
+from .kernels import (CameraData, bisection_done, camera_ray, deformation_term, field_sq, lattice_index, segment_dist2,
                       tile_pixel)
 
 wp.set_module_options({"enable_backward": False})
@@ -24,19 +24,20 @@ class NaiveData:
     dt: float
     tol: float
     seg_a: wp.array(dtype=wp.vec3)
-    seg_b: wp.array(dtype=wp.vec3)
+    seg_d: wp.array(dtype=wp.vec4)  # as SceneData's
     obj_seg: wp.array(dtype=wp.vec2i)
     obj_par: wp.array(dtype=wp.vec4)
-    pair: wp.array(dtype=wp.vec3)  # [i * n + j]: collides (1/0), pair parameters
+    collides: wp.array(dtype=int)  # [i * n + j]: 1 if i and j collide
+    pair: wp.array(dtype=wp.vec4)  # [i * n + j]: the pair's term coefficients (prepare.term_coefficients)
 
 
 @wp.func
-def naive_dist(nd: NaiveData, i: int, p: wp.vec3):
+def naive_dist2(nd: NaiveData, i: int, p: wp.vec3):
     rng = nd.obj_seg[i]
     d2 = float(1.0e30)
     for s in range(rng[0], rng[0] + rng[1]):
-        d2 = wp.min(d2, segment_dist2(p, nd.seg_a[s], nd.seg_b[s]))
-    return wp.sqrt(d2)
+        d2 = wp.min(d2, segment_dist2(p, nd.seg_a[s], nd.seg_d[s]))
+    return d2
 
 
 @wp.func
@@ -44,18 +45,16 @@ def naive_eval(nd: NaiveData, p: wp.vec3):
     best = float(-1.0e30)
     owner = int(-1)
     for i in range(nd.n):
-        ri = naive_dist(nd, i, p)
-        fi = field(nd.model, ri, nd.obj_par[i])
+        fi = field_sq(nd.model, naive_dist2(nd, i, p), nd.obj_par[i])
         gi = float(0.0)
         if fi > 0.0:
             gi = fi
             for j in range(nd.n):
-                e = nd.pair[i * nd.n + j]
-                if j != i and e[0] > 0.0:
-                    rj = naive_dist(nd, j, p)
+                if j != i and nd.collides[i * nd.n + j] != 0:
+                    rj2 = naive_dist2(nd, j, p)
                     par_j = nd.obj_par[j]
-                    fj = field(nd.model, rj, par_j)
-                    gi += deformation_term(nd.model, nd.iso, nd.c, fj, rj, par_j, wp.vec2(e[1], e[2]))
+                    gi += deformation_term(nd.model, nd.iso, nd.c, field_sq(nd.model, rj2, par_j), wp.sqrt(rj2), par_j,
+                                           nd.pair[i * nd.n + j])
         if gi - nd.iso > best:
             best = gi - nd.iso
             owner = i
@@ -101,16 +100,19 @@ def naive_data(frame, device):
     nd = NaiveData()
     nd.n = n
     nd.model, nd.iso, nd.c, nd.dt, nd.tol = frame.model, frame.iso, frame.c, frame.dt, frame.tol
-    table = np.zeros((max(n, 1) * max(n, 1), 3), np.float32)
+    collides = np.zeros(max(n, 1) * max(n, 1), np.int32)
+    table = np.zeros((max(n, 1) * max(n, 1), 4), np.float32)
     for i in range(n):
         first, count = frame.obj_nbr[i]
         for e in range(first, first + count):
             j = frame.nbr_obj[e]
-            table[i * n + j] = (1.0, *frame.nbr_par[e])
+            collides[i * n + j] = 1
+            table[i * n + j] = frame.nbr_coef[e]
     pad = lambda a, w: a if len(a) else np.zeros((1, w), a.dtype)  # noqa: E731
     nd.seg_a = wp.array(pad(frame.seg_a, 3), dtype=wp.vec3, device=device)
-    nd.seg_b = wp.array(pad(frame.seg_b, 3), dtype=wp.vec3, device=device)
+    nd.seg_d = wp.array(pad(frame.seg_d, 4), dtype=wp.vec4, device=device)
     nd.obj_seg = wp.array(pad(frame.obj_seg, 2), dtype=wp.vec2i, device=device)
     nd.obj_par = wp.array(pad(frame.obj_par, 4), dtype=wp.vec4, device=device)
-    nd.pair = wp.array(table, dtype=wp.vec3, device=device)
+    nd.collides = wp.array(collides, dtype=int, device=device)
+    nd.pair = wp.array(table, dtype=wp.vec4, device=device)
     return nd

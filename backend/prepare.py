@@ -40,6 +40,7 @@ class Frame:
     tol: float
     seg_a: np.ndarray  # (S, 3) float32
     seg_b: np.ndarray
+    seg_d: np.ndarray  # (S, 4) float32: b - a, 1 / |b - a|^2 (segment_directions)
     obj_seg: np.ndarray  # (N, 2) int32: first segment, count
     obj_par: np.ndarray  # (N, 4) float32: k, r0, support radius, rho
     obj_bound: np.ndarray  # (N,) float32: rho+
@@ -47,6 +48,7 @@ class Frame:
     obj_nbr: np.ndarray  # (N, 2) int32: first neighbour entry, count
     nbr_obj: np.ndarray  # (M,) int32
     nbr_par: np.ndarray  # (M, 2) float32
+    nbr_coef: np.ndarray  # (M, 4) float32: the same terms as the kernels' coefficients (term_coefficients)
     pairs: np.ndarray  # (P, 2) int32 colliding pairs i < j
     pair_delta: np.ndarray  # (P, 2) compressions delta_i, delta_j
     grid_origin: np.ndarray  # (3,)
@@ -65,6 +67,33 @@ class Frame:
 def rows(tuples, width: int, n: int) -> np.ndarray:
     """(n, width) float64 from n tuples of `width` numbers (np.fromiter: twice np.array's speed)."""
     return np.fromiter(chain.from_iterable(tuples), np.float64, n * width).reshape(n, width)
+
+
+def segment_directions(seg_a: np.ndarray, seg_b: np.ndarray) -> np.ndarray:
+    """(S, 4) float32: each segment's b - a and 1 / |b - a|^2 (0 for a zero-length segment), from
+    the float32 ends the kernels hold, so that a distance takes no division (kernels.segment_closest)."""
+    a = np.asarray(seg_a, np.float32).reshape(-1, 3)
+    ab = np.asarray(seg_b, np.float32).reshape(-1, 3) - a
+    den = np.einsum("ij,ij->i", ab, ab)
+    inv = np.divide(np.float32(1.0), den, out=np.zeros_like(den), where=den > 0)
+    return np.concatenate([ab, inv[:, None]], axis=1).astype(np.float32)
+
+
+def term_coefficients(model: int, iso: float, c: float, nbr_par: np.ndarray, k_j: np.ndarray) -> np.ndarray:
+    """(M, 4) float32 coefficients of each neighbour entry's deformation term, as
+    kernels.deformation_term reads them, from its parameters (a0, w: dual layer; h', m': single
+    layers) and the neighbour's k: dual A = 4 (w k - 4 a0) / w^3, B = 4 (3 a0 - w k) / w^2,
+    C = 4 a0 / w^3, w (SPEC 4.2 as ((A s + B) s + k) s and C (s - w)^2 (4 s - w)); single layers
+    h', m', 1 / (m' - c), 1 / L' with L' = iso - m' (0 when L' = 0: that branch is empty)."""
+    par = np.asarray(nbr_par, np.float64).reshape(-1, 2)
+    a, b = par[:, 0], par[:, 1]
+    if model == MODEL_IDS["dual_layer"]:
+        k = np.asarray(k_j, np.float64)
+        cols = [4.0 * (b * k - 4.0 * a) / b**3, 4.0 * (3.0 * a - b * k) / b**2, 4.0 * a / b**3, b]
+    else:
+        big_l = iso - b
+        cols = [a, b, 1.0 / (b - c), np.divide(1.0, big_l, out=np.zeros_like(big_l), where=big_l > 0)]
+    return np.stack(cols, axis=1).astype(np.float32) if len(par) else np.zeros((0, 4), np.float32)
 
 
 def param_columns(params) -> np.ndarray:
@@ -346,14 +375,16 @@ def prepare(scene: Scene, ops=NumpyOps) -> Frame:
         lo_all, hi_all = np.zeros(3), np.zeros(3)
 
     f32 = np.float32
+    nbr_par = np.stack([par_a, par_b], axis=1).astype(f32) if len(own) else np.zeros((0, 2), f32)
     return Frame(
         model=MODEL_IDS[model], iso=float(iso), c=float(dfm.c), dt=float(dt), tol=float(tol),
-        seg_a=seg_a.astype(f32), seg_b=seg_b.astype(f32), obj_seg=obj_seg.astype(np.int32),
+        seg_a=seg_a.astype(f32), seg_b=seg_b.astype(f32), seg_d=segment_directions(seg_a, seg_b),
+        obj_seg=obj_seg.astype(np.int32),
         obj_par=np.stack([k, r0, support, rho], axis=1).astype(f32) if n else np.zeros((0, 4), f32),
         obj_bound=bound.astype(f32),
         obj_color=rows((o.color for o in scene.objects), 3, n).astype(f32),
         obj_nbr=obj_nbr.astype(np.int32), nbr_obj=oth.astype(np.int32),
-        nbr_par=np.stack([par_a, par_b], axis=1).astype(f32) if len(own) else np.zeros((0, 2), f32),
+        nbr_par=nbr_par, nbr_coef=term_coefficients(MODEL_IDS[model], iso, dfm.c, nbr_par, k[oth]),
         pairs=pairs.astype(np.int32), pair_delta=np.stack([di, dj], axis=1) if len(pairs) else np.zeros((0, 2)),
         grid_origin=np.asarray(origin, f32), grid_cell=float(cell), grid_dims=np.asarray(dims, np.int32),
         cell_start=cell_start, cell_items=items.astype(np.int32),

@@ -218,7 +218,7 @@ class Renderer:
         sd.tol = frame.tol
         self._set_points(sd)  # launch() sets them again; this is for kernels launched elsewhere (tools)
         sd.seg_a = wp.array(_padded(frame.seg_a, np.float32, 3), dtype=wp.vec3, device=dev)
-        sd.seg_b = wp.array(_padded(frame.seg_b, np.float32, 3), dtype=wp.vec3, device=dev)
+        sd.seg_d = wp.array(_padded(frame.seg_d, np.float32, 4), dtype=wp.vec4, device=dev)
         sd.obj_seg = wp.array(_padded(frame.obj_seg, np.int32, 2), dtype=wp.vec2i, device=dev)
         sd.obj_par = wp.array(_padded(frame.obj_par, np.float32, 4), dtype=wp.vec4, device=dev)
         sd.obj_bound = wp.array(_padded(frame.obj_bound, np.float32), dtype=float, device=dev)
@@ -226,6 +226,7 @@ class Renderer:
         sd.obj_nbr = wp.array(_padded(frame.obj_nbr, np.int32, 2), dtype=wp.vec2i, device=dev)
         sd.nbr_obj = wp.array(_padded(frame.nbr_obj, np.int32), dtype=int, device=dev)
         sd.nbr_par = wp.array(_padded(frame.nbr_par, np.float32, 2), dtype=wp.vec2, device=dev)
+        sd.nbr_coef = wp.array(_padded(frame.nbr_coef, np.float32, 4), dtype=wp.vec4, device=dev)
         nbr = np.asarray(frame.nbr_obj, np.int64)
         sd.nbr_seg = wp.array(_padded(np.asarray(frame.obj_seg)[nbr], np.int32, 2), dtype=wp.vec2i, device=dev)
         sd.nbr_opar = wp.array(_padded(np.asarray(frame.obj_par)[nbr], np.float32, 4), dtype=wp.vec4, device=dev)
