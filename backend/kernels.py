@@ -461,19 +461,31 @@ def capsule_interval(o: wp.vec3, d: wp.vec3, a: wp.vec3, sdir: wp.vec4, r: float
 
 
 @wp.func
-def bound_entry(sd: SceneData, cell: int, p: wp.vec3, d: wp.vec3, t: float, t_exit: float):
-    """The first t' in [t, t_exit) where the ray (at p when t' = t) is inside the bound rho+ of
-    an object listed in `cell`, or t_exit if there is none (SPEC 6's spheres and capsules give
-    exact intervals). The intervals are taken from p, near the cell, to keep float32 exact."""
-    best = t_exit - t
-    for q in range(sd.cell_start[cell], sd.cell_start[cell + 1]):
+def cell_runs(sd: SceneData, cell: int, p: wp.vec3, d: wp.vec3, span: float):
+    """The runs listed in `cell` against the stretch of ray from p (t' = 0) to t' = span, through
+    their bound capsules rho+ (SPEC 6's spheres and capsules give exact intervals; they are taken
+    from p, near the cell, to keep float32 exact): the first t' in [0, span) where the ray is
+    inside one (span if it enters none), and bit j set for each of the cell's first 32 runs whose
+    capsules miss the stretch, with a little slack (1e-3 of the stretch and 1e-4 of the bound, for
+    points that round into the cell): no point of it is inside their objects, so an evaluation
+    there may skip them (eval_cell)."""
+    best = span
+    first = sd.cell_start[cell]
+    missing = int(0)
+    for q in range(first, sd.cell_start[cell + 1]):
         item = sd.cell_items[q]
         r = sd.obj_bound[item[0]]
+        slack = span * 1.0e-3 + r * 1.0e-4
+        meets = int(0)
         for s in range(item[1], item[1] + item[2]):
             t0, t1 = capsule_interval(p, d, sd.seg_a[s], sd.seg_d[s], r)
             if t1 >= 0.0 and t0 < best:
                 best = wp.max(t0, 0.0)
-    return t + best
+            if t1 >= -slack and t0 <= span + slack:
+                meets = 1
+        if meets == 0 and q - first < 32:
+            missing = missing | (1 << (q - first))
+    return best, missing
 
 
 @wp.func
@@ -548,28 +560,6 @@ def bisection_done(lo: float, hi: float, tol: float):
 
 
 @wp.func
-def runs_missing(sd: SceneData, cell: int, o: wp.vec3, d: wp.vec3, t_lo: float, t_hi: float):
-    """Bit j set for each of the first 32 runs of `cell` whose bound capsules miss the ray on
-    [t_lo, t_hi] (with a little slack): no point of that stretch is inside their objects."""
-    p = o + d * t_lo
-    span = t_hi - t_lo
-    slack = span * 1.0e-3
-    first = sd.cell_start[cell]
-    missing = int(0)
-    for q in range(first, wp.min(sd.cell_start[cell + 1], first + 32)):
-        item = sd.cell_items[q]
-        r = sd.obj_bound[item[0]]
-        meets = int(0)
-        for s in range(item[1], item[1] + item[2]):
-            t0, t1 = capsule_interval(p, d, sd.seg_a[s], sd.seg_d[s], r)
-            if t1 >= -slack and t0 <= span + slack:
-                meets = 1
-        if meets == 0:
-            missing = missing | (1 << (q - first))
-    return missing
-
-
-@wp.func
 def pick(j: int, v: wp.vec3):
     """v[j] for j in 0..2 (a select, so that v stays in registers)."""
     return wp.where(j == 0, v[0], wp.where(j == 1, v[1], v[2]))
@@ -585,8 +575,9 @@ def trace(sd: SceneData, o: wp.vec3, d: wp.vec3, t_start: float, t_end: float):
     """First hit (t, owner) of the ray on [t_start, t_end]; owner -1 for no hit.
 
     One loop, one evaluation site (it keeps the CUDA kernel's registers down): marching the
-    lattice t_k = t_start + k dt, then bisecting the first outside->inside bracket to tol. While
-    bisecting inside one cell, runs whose bounds miss the bracket are skipped.
+    lattice t_k = t_start + k dt, then bisecting the first outside->inside bracket to tol. Runs
+    whose bounds miss the rest of the ray in a grid cell are skipped while marching there, and
+    those that miss the bracket while bisecting inside one cell (cell_runs).
 
     Each evaluation takes up to three points of one cell at once, sharing their loads: while
     marching, lattice points k .. k + march_points - 1; while bisecting (bisect_split), the
@@ -638,11 +629,17 @@ def trace(sd: SceneData, o: wp.vec3, d: wp.vec3, t_start: float, t_end: float):
         cell = cell_id(sd, c)
         if bisecting == 0:
             if sd.cell_start[cell] == sd.cell_start[cell + 1]:  # empty: on to the cell's exit
+                last_cell = cell
                 k = next_lattice(t_start, dt, cell_exit(sd, cell, c, o, d, t, grid_in, grid_out), k)
                 continue
             if cell != last_cell:  # a new cell: straight to where the ray first enters a bound
+                # (a ray meets a cell once, but the far list again past the grid: last_cell tracks
+                # empty cells too, so that the far list's runs are looked at afresh there)
                 last_cell = cell
-                t_in = bound_entry(sd, cell, p, d, t, cell_exit(sd, cell, c, o, d, t, grid_in, grid_out))
+                entry, skip = cell_runs(sd, cell, p, d, cell_exit(sd, cell, c, o, d, t, grid_in, grid_out) - t)
+                bracket_cell = wp.where(cell == sd.far_cell, -1, cell)  # the runs that miss the rest of
+                # the ray in this cell are skipped (not in the far list, which is not one convex cell)
+                t_in = t + entry
                 if t_in > t:
                     k = next_lattice(t_start, dt, t_in, k)
                     continue
@@ -691,11 +688,14 @@ def trace(sd: SceneData, o: wp.vec3, d: wp.vec3, t_start: float, t_end: float):
                     lo = tj - dt
                     hi = tj
                     owner_hi = pick_int(j, owner)
+                    bracket_cell = -1  # while bisecting, runs are skipped only where they miss the bracket
                     if cell_id(sd, cell_coords(sd, pj - d * dt)) == cell:
                         bracket_cell = cell
-                        skip = runs_missing(sd, cell, o, d, lo, hi)
+                        entry, skip = cell_runs(sd, cell, o + d * lo, d, hi - lo)
                 else:  # outside every bound here: on to where the ray enters one, or the next cell
-                    k = next_lattice(t_start, dt, bound_entry(sd, cell, pj, d, tj, cell_exit(sd, cell, c, o, d, tj, grid_in, grid_out)), k + j)
+                    entry, skip = cell_runs(sd, cell, pj, d, cell_exit(sd, cell, c, o, d, tj, grid_in, grid_out) - tj)
+                    bracket_cell = wp.where(cell == sd.far_cell, -1, cell)
+                    k = next_lattice(t_start, dt, tj + entry, k + j)
         else:
             if g[0] > 0.0:
                 hi = t

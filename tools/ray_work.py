@@ -12,7 +12,7 @@ what a warp whose rays ran one after the other would take. Each --points setting
 rays. On CUDA it also counts how many of a warp's lanes run each loop turn and each cell item
 together (__activemask): 32 for a warp that stays together, near 1 for one whose rays run one
 after the other; and, from the SM's cycle counter, the warp that traces longest: its cycles and
-the most any of its lanes spent in eval_cell and in bound_entry (the counters' atomics are
+the most any of its lanes spent in eval_cell and in cell_runs while marching (the counters' atomics are
 timed with them, so these say where the time goes, not how long a frame takes).
 
 The copy is the package's own backend, put in a temporary folder with counters added to
@@ -41,7 +41,7 @@ CASES = [("512x512 10p", 10, 0, 512, 512, False), ("512x512 50p", 50, 0, 512, 51
 
 # (the text in kernels.py, what replaces it): counters at slot * 9 + 0 marching evaluations,
 # + 1 bisection evaluations, + 2 cell items, + 3 loop turns, + 4 lanes running each turn together,
-# + 5 lanes running each cell item together, + 6 SM cycles in eval_cell, + 7 in bound_entry, + 8 in
+# + 5 lanes running each cell item together, + 6 SM cycles in eval_cell, + 7 in cell_runs while marching, + 8 in
 # trace (CUDA; 0 on the CPU); slot is the thread (tile order)
 SLOTS = 9
 ACTIVE_LANES = '''@wp.func_native("""
@@ -89,16 +89,14 @@ PATCH = [
      "        c_ev = cycles(k)\n        g, owner = eval_cell(sd, cell, p, o + d * t1, o + d * t2, n, cell_skip, slot)\n"
      "        wp.atomic_add(sd.count, slot * 9 + 6, int(cycles(k) - c_ev))\n"
      "        wp.atomic_add(sd.count, slot * 9 + bisecting, 1)\n"),
-    ("                t_in = bound_entry(sd, cell, p, d, t, cell_exit(sd, cell, c, o, d, t, grid_in, grid_out))\n",
+    ("                entry, skip = cell_runs(sd, cell, p, d, cell_exit(sd, cell, c, o, d, t, grid_in, grid_out) - t)\n",
      "                c_be = cycles(k)\n"
-     "                t_in = bound_entry(sd, cell, p, d, t, cell_exit(sd, cell, c, o, d, t, grid_in, grid_out))\n"
+     "                entry, skip = cell_runs(sd, cell, p, d, cell_exit(sd, cell, c, o, d, t, grid_in, grid_out) - t)\n"
      "                wp.atomic_add(sd.count, slot * 9 + 7, int(cycles(k) - c_be))\n"),
-    ("                    k = next_lattice(t_start, dt, bound_entry(sd, cell, pj, d, tj, cell_exit(sd, cell, c, o, d, tj, "
-     "grid_in, grid_out)), k + j)\n",
+    ("                    entry, skip = cell_runs(sd, cell, pj, d, cell_exit(sd, cell, c, o, d, tj, grid_in, grid_out) - tj)\n",
      "                    c_be = cycles(k)\n"
-     "                    t_in = bound_entry(sd, cell, pj, d, tj, cell_exit(sd, cell, c, o, d, tj, grid_in, grid_out))\n"
-     "                    wp.atomic_add(sd.count, slot * 9 + 7, int(cycles(k) - c_be))\n"
-     "                    k = next_lattice(t_start, dt, t_in, k + j)\n"),
+     "                    entry, skip = cell_runs(sd, cell, pj, d, cell_exit(sd, cell, c, o, d, tj, grid_in, grid_out) - tj)\n"
+     "                    wp.atomic_add(sd.count, slot * 9 + 7, int(cycles(k) - c_be))\n"),
     ("        t, owner = trace(sd, o, d, t0, t1)\n",
      "        c_tr = cycles(s)\n        t, owner = trace(sd, o, d, t0, t1, first_thread + wp.tid())\n"
      "        wp.atomic_add(sd.count, (first_thread + wp.tid()) * 9 + 8, int(cycles(s) - c_tr))\n"),
@@ -138,12 +136,12 @@ def summary(c) -> dict:
     evals = c[..., 0] + c[..., 1]
     items, turns = c[..., 2], c[..., 3]
     # the warp that traces longest (its slowest lane's cycles; zeros on the CPU) and, for it, the
-    # cycles its lanes spent at most in eval_cell and in bound_entry, and its slowest lane's items
+    # cycles its lanes spent at most in eval_cell and in cell_runs, and its slowest lane's items
     slow = int(np.argmax(c[..., 8].max(axis=1)))
     sw = c[slow]
     lane = int(np.argmax(sw[:, 8]))
     timed = {"slow warp cycles": int(sw[:, 8].max()), "slow warp eval_cell cycles": int(sw[:, 6].max()),
-             "slow warp bound_entry cycles": int(sw[:, 7].max()), "slow warp lane items": int(sw[lane, 2]),
+             "slow warp cell_runs cycles": int(sw[:, 7].max()), "slow warp lane items": int(sw[lane, 2]),
              "slow warp lane turns": int(sw[lane, 3]), "slow warp lane evals": int(sw[lane, 0] + sw[lane, 1])}
     return {**timed, "march": float(c[..., 0].mean()), "bisect": float(c[..., 1].mean()), "items": float(items.mean()),
             "turns": float(turns.mean()), "max ray evals": int(evals.max()), "max ray items": int(items.max()),
@@ -180,7 +178,7 @@ def run(args):
                   f"{row['warp max turns']:.2f} turns, sum {row['warp sum items']:.0f} (max "
                   f"{row['max warp sum items']}) | lanes per turn {row['lanes per turn']:.1f}, per item "
                   f"{row['lanes per item']:.1f}" + (f" | slowest warp {row['slow warp cycles']} cycles, eval_cell "
-                  f"{row['slow warp eval_cell cycles']}, bound_entry {row['slow warp bound_entry cycles']} (at most, "
+                  f"{row['slow warp eval_cell cycles']}, cell_runs {row['slow warp cell_runs cycles']} (at most, "
                   f"over its lanes); its slowest lane {row['slow warp lane evals']} evals, {row['slow warp lane items']} "
                   f"items, {row['slow warp lane turns']} turns" if row['slow warp cycles'] else ""), flush=True)
     if args.json:
