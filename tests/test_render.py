@@ -458,3 +458,60 @@ def test_a_sample_rounded_just_outside_the_grid_steps_on(renderer):
     assert before == 5.0  # before the grid: on to where the ray enters it
     assert (entry, within, leaving) == (5.0, 6.5, 8.0)  # rounded out of the grid: one step on
     assert past >= 1e29  # beyond the grid: nothing more
+
+
+def test_cell_runs_entry_and_missing_runs(renderer):
+    """kernels.cell_runs, for stretches of ray from random points: no sample of the stretch before
+    its entry lies inside the bound rho+ of a run listed in the cell, one at the entry does (to
+    rounding), and no sample at all lies inside the bound of a run it flags as missing."""
+    import warp as wp
+
+    from skeleton_blobs.backend import kernels
+
+    @wp.kernel
+    def runs(sd: kernels.SceneData, ps: wp.array(dtype=wp.vec3), ds: wp.array(dtype=wp.vec3), span: float,
+             cells: wp.array(dtype=int), entry: wp.array(dtype=float), missing: wp.array(dtype=int)):
+        i = wp.tid()
+        cell = kernels.cell_id(sd, kernels.cell_coords(sd, ps[i]))
+        cells[i] = cell
+        e, m = kernels.cell_runs(sd, cell, ps[i], ds[i], span)
+        entry[i] = e
+        missing[i] = m
+
+    scene = make_scene("single_layer_scaled", random_blobs(5, n=14))
+    fr = renderer.prepare(scene)
+    sd = renderer.upload(fr)
+    rng = np.random.default_rng(2)
+    n = 300
+    lo, hi = fr.grid_origin, fr.grid_origin + fr.grid_dims * fr.grid_cell
+    ps = rng.uniform(lo, hi, (n, 3)).astype(np.float32)
+    ds = rng.normal(size=(n, 3))
+    ds = (ds / np.linalg.norm(ds, axis=1, keepdims=True)).astype(np.float32)
+    span = 2.0 * fr.grid_cell
+    out = [wp.zeros(n, dtype=t, device="cpu") for t in (int, float, int)]
+    wp.launch(runs, dim=n, inputs=[sd, wp.array(ps, dtype=wp.vec3, device="cpu"),
+                                   wp.array(ds, dtype=wp.vec3, device="cpu"), span, *out], device="cpu")
+    cells, entry, missing = (a.numpy() for a in out)
+    ts = np.linspace(0.0, span, 801)
+    flagged = entered = 0
+    for i in range(n):
+        samples = ps[i] + ds[i] * ts[:, None]
+        inside = np.zeros(len(ts), bool)
+        at_entry = False
+        first = fr.cell_start[cells[i]]
+        for q in range(first, fr.cell_start[cells[i] + 1]):
+            obj, s0, count = fr.cell_items[q]
+            run = fr.seg_a[s0:s0 + count], fr.seg_b[s0:s0 + count]
+            at_entry |= F.skeleton_distance(ps[i][None] + ds[i] * entry[i], *run)[0] < fr.obj_bound[obj] * 1.001
+            dist = F.skeleton_distance(samples, *run)
+            within = dist < fr.obj_bound[obj] * (1.0 - 1e-4)
+            if q - first < 32 and (missing[i] >> (q - first)) & 1:
+                flagged += 1
+                assert not within.any(), f"ray {i}: run {q - first} flagged missing, yet the ray enters its bound"
+            inside |= dist < fr.obj_bound[obj] * (1.0 + 1e-4)
+        strictly = ts < entry[i] - 1e-4 * span
+        assert not inside[strictly].any(), f"ray {i}: inside a bound before the entry"
+        if entry[i] < span:
+            entered += 1
+            assert at_entry, f"ray {i}: at its entry, the ray is in no bound"
+    assert flagged > 50 and entered > 20  # the check saw both kinds
