@@ -33,7 +33,8 @@ if [ -n "${RAY_WORK_ARGS:-}" ]; then
   python3 tools/ray_work.py --device cuda $RAY_WORK_ARGS 2>&1 | tee "$out/ray_work.txt"
 fi
 # how long each warp traces: latency- or throughput-bound (tools/gpu_profile.py), into the same file
-python3 tools/gpu_profile.py 2>&1 | tee -a "$out/tune.txt"
+# (SKIP_PROFILE=1: not this visit)
+[ "${SKIP_PROFILE:-0}" = 1 ] || python3 tools/gpu_profile.py 2>&1 | tee -a "$out/tune.txt"
 python3 -m skeleton_blobs bench --device cuda --json "$out/bench.json" "$@" 2>&1 | tee "$out/bench.txt"
 if [ "${SKIP_TESTS:-0}" != 1 ]; then
   # the picture agreement on the GPU (the ahead-of-time compile tests run in CI without one)
