@@ -287,12 +287,19 @@ def base_field(model: int, live: int, r2: float, par: wp.vec4):
 
 
 @wp.func
+def term_sq(model: int, iso: float, c: float, rj2: float, par_j: wp.vec4, coef: wp.vec4):
+    """d_ij at squared distance rj2 from j's skeleton (deformation_term; the distance itself is
+    taken only for the dual layer, the single layers need f_j alone)."""
+    rj = float(0.0)
+    if model == 0:
+        rj = wp.sqrt(rj2)
+    return deformation_term(model, iso, c, field_sq(model, rj2, par_j), rj, par_j, coef)
+
+
+@wp.func
 def add_term(sd: SceneData, grows: bool, total: float, rj2: float, par_j: wp.vec4, coef: wp.vec4):
     if grows:
-        rj = float(0.0)  # the single layers need f_j only
-        if sd.model == 0:
-            rj = wp.sqrt(rj2)
-        return total + deformation_term(sd.model, sd.iso, sd.c, field_sq(sd.model, rj2, par_j), rj, par_j, coef)
+        return total + term_sq(sd.model, sd.iso, sd.c, rj2, par_j, coef)
     return total
 
 

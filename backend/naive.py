@@ -9,8 +9,7 @@ owner only: the benchmark compares coverage, ownership and depth.
 import numpy as np
 import warp as wp
 
-from .kernels import (CameraData, bisection_done, camera_ray, deformation_term, field_sq, lattice_index, segment_dist2,
-                      tile_pixel)
+from .kernels import CameraData, bisection_done, camera_ray, field_sq, lattice_index, segment_dist2, term_sq, tile_pixel
 
 wp.set_module_options({"enable_backward": False})
 
@@ -51,10 +50,7 @@ def naive_eval(nd: NaiveData, p: wp.vec3):
             gi = fi
             for j in range(nd.n):
                 if j != i and nd.collides[i * nd.n + j] != 0:
-                    rj2 = naive_dist2(nd, j, p)
-                    par_j = nd.obj_par[j]
-                    gi += deformation_term(nd.model, nd.iso, nd.c, field_sq(nd.model, rj2, par_j), wp.sqrt(rj2), par_j,
-                                           nd.pair[i * nd.n + j])
+                    gi += term_sq(nd.model, nd.iso, nd.c, naive_dist2(nd, j, p), nd.obj_par[j], nd.pair[i * nd.n + j])
         if gi - nd.iso > best:
             best = gi - nd.iso
             owner = i
