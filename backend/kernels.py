@@ -615,7 +615,7 @@ def trace(sd: SceneData, o: wp.vec3, d: wp.vec3, t_start: float, t_end: float):
     lo = float(0.0)
     hi = float(0.0)
     owner_hi = int(-1)
-    bracket_cell = int(-1)
+    skip_cell = int(-1)  # the cell whose runs with a bit set in `skip` are left out (cell_runs)
     skip = int(0)
     while live != 0:
         t = float(0.0)
@@ -644,7 +644,7 @@ def trace(sd: SceneData, o: wp.vec3, d: wp.vec3, t_start: float, t_end: float):
                 # empty cells too, so that the far list's runs are looked at afresh there)
                 last_cell = cell
                 entry, skip = cell_runs(sd, cell, p, d, cell_exit(sd, cell, c, o, d, t, grid_in, grid_out) - t)
-                bracket_cell = wp.where(cell == sd.far_cell, -1, cell)  # the runs that miss the rest of
+                skip_cell = wp.where(cell == sd.far_cell, -1, cell)  # the runs that miss the rest of
                 # the ray in this cell are skipped (not in the far list, which is not one convex cell)
                 t_in = t + entry
                 if t_in > t:
@@ -671,7 +671,7 @@ def trace(sd: SceneData, o: wp.vec3, d: wp.vec3, t_start: float, t_end: float):
                 if cell_id(sd, cell_coords(sd, o + d * t1)) == cell and cell_id(sd, cell_coords(sd, o + d * t2)) == cell:
                     n = 3
         cell_skip = int(0)
-        if cell == bracket_cell:
+        if cell == skip_cell:
             cell_skip = skip
         g, owner = eval_cell(sd, cell, p, o + d * t1, o + d * t2, n, cell_skip)
         if bisecting == 0:
@@ -695,13 +695,13 @@ def trace(sd: SceneData, o: wp.vec3, d: wp.vec3, t_start: float, t_end: float):
                     lo = tj - dt
                     hi = tj
                     owner_hi = pick_int(j, owner)
-                    bracket_cell = -1  # while bisecting, runs are skipped only where they miss the bracket
+                    skip_cell = -1  # while bisecting, runs are skipped only where they miss the bracket
                     if cell_id(sd, cell_coords(sd, pj - d * dt)) == cell:
-                        bracket_cell = cell
+                        skip_cell = cell
                         entry, skip = cell_runs(sd, cell, o + d * lo, d, hi - lo)
                 else:  # outside every bound here: on to where the ray enters one, or the next cell
                     entry, skip = cell_runs(sd, cell, pj, d, cell_exit(sd, cell, c, o, d, tj, grid_in, grid_out) - tj)
-                    bracket_cell = wp.where(cell == sd.far_cell, -1, cell)
+                    skip_cell = wp.where(cell == sd.far_cell, -1, cell)
                     k = next_lattice(t_start, dt, tj + entry, k + j)
         else:
             if g[0] > 0.0:
