@@ -95,3 +95,22 @@ def test_cell_sweep_times_each_cell_width_with_the_same_picture(capsys, monkeypa
     assert prepare.CELL_BOUNDS == default
     line = [ln for ln in out.splitlines() if ln.startswith("tiny")][0]
     assert line.count("(0 differ)") == 3 and " 1: " in line and " 3: " in line
+
+
+def test_lone_warp_runs_on_the_cpu(tmp_path, monkeypatch):
+    """tools/lone_warp.py picks the frame's slowest tiles and a median one and runs its three
+    probes on each (timers read zero off CUDA; the eval_cell probe still finds each hit's cell)."""
+    monkeypatch.syspath_prepend(str(REPO / "tools"))
+    spec = importlib.util.spec_from_file_location("lone_warp", REPO / "tools" / "lone_warp.py")
+    lone = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(lone)
+    out = tmp_path / "lone.json"
+    assert lone.main(["--device", "cpu", "--size", "48", "--points", "10", "--builds", "128f", "--reps", "1",
+                      "--tiles", "2", "--json", str(out)]) == 0
+    rows = json.loads(out.read_text())["rows"]
+    assert len(rows) == 3 and all(0 <= r["tile"] < 6 * 12 for r in rows)  # 48x48 pixels in 8x4 tiles
+    for r in rows:
+        b = r["builds"]["128f"]
+        assert r["frame_cycles"] == 0 and b["alone_first"] == 0 and b["slowest_ray_alone"] == 0
+        assert b["cell_items_at_hit_max"] >= 0
+    assert max(r["builds"]["128f"]["cell_items_at_hit_max"] for r in rows) > 0  # 10 blobs fill the middle of the frame

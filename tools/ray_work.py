@@ -142,7 +142,11 @@ def summary(c) -> dict:
     lane = int(np.argmax(sw[:, 8]))
     timed = {"slow warp cycles": int(sw[:, 8].max()), "slow warp eval_cell cycles": int(sw[:, 6].max()),
              "slow warp cell_runs cycles": int(sw[:, 7].max()), "slow warp lane items": int(sw[lane, 2]),
-             "slow warp lane turns": int(sw[lane, 3]), "slow warp lane evals": int(sw[lane, 0] + sw[lane, 1])}
+             "slow warp lane turns": int(sw[lane, 3]), "slow warp lane evals": int(sw[lane, 0] + sw[lane, 1]),
+             # the same warp's lanes together per turn and per cell item (32: in step; near 1: one after another)
+             "slow warp lanes per turn": float(sw[:, 4].sum() / max(sw[:, 3].sum(), 1)),
+             "slow warp lanes per item": float(sw[:, 5].sum() / max(sw[:, 2].sum(), 1)),
+             "slow warp sum items": int(sw[:, 2].sum())}
     return {**timed, "march": float(c[..., 0].mean()), "bisect": float(c[..., 1].mean()), "items": float(items.mean()),
             "turns": float(turns.mean()), "max ray evals": int(evals.max()), "max ray items": int(items.max()),
             "warp max items": float(items.max(axis=1).mean()), "warp max turns": float(turns.max(axis=1).mean()),
@@ -180,7 +184,9 @@ def run(args):
                   f"{row['lanes per item']:.1f}" + (f" | slowest warp {row['slow warp cycles']} cycles, eval_cell "
                   f"{row['slow warp eval_cell cycles']}, cell_runs {row['slow warp cell_runs cycles']} (at most, "
                   f"over its lanes); its slowest lane {row['slow warp lane evals']} evals, {row['slow warp lane items']} "
-                  f"items, {row['slow warp lane turns']} turns" if row['slow warp cycles'] else ""), flush=True)
+                  f"items, {row['slow warp lane turns']} turns; its lanes together per turn {row['slow warp lanes per turn']:.1f}, "
+                  f"per item {row['slow warp lanes per item']:.1f} ({row['slow warp sum items']} items in all)"
+                  if row['slow warp cycles'] else ""), flush=True)
     if args.json:
         Path(args.json).write_text(json.dumps(rows, indent=1))
 
