@@ -114,3 +114,17 @@ def test_lone_warp_runs_on_the_cpu(tmp_path, monkeypatch):
         assert r["frame_cycles"] == 0 and b["alone_first"] == 0 and b["slowest_ray_alone"] == 0
         assert b["cell_items_at_hit_max"] >= 0
     assert max(r["builds"]["128f"]["cell_items_at_hit_max"] for r in rows) > 0  # 10 blobs fill the middle of the frame
+
+
+def test_simt_model_bounds_a_warp_between_its_lanes_in_step_and_apart(tmp_path):
+    """tools/simt_model.py logs what each cell item costs each lane of the heaviest tiles (in a
+    copy of the tracer; it fails if the tracer has changed under it): lanes one after another
+    cost at least as much as lanes in step, which cost at least the slowest lane."""
+    out = tmp_path / "simt.json"
+    proc = subprocess.run([sys.executable, str(REPO / "tools" / "simt_model.py"), "--case", "1080p 60", "--scale", "16",
+                           "--tiles", "2", "--json", str(out)], capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    rows = json.loads(out.read_text())["rows"]
+    assert len(rows) == 2 and rows[0]["tile"] != rows[1]["tile"]
+    for r in rows:
+        assert r["apart"] >= r["in step"] >= r["slowest lane"] > 0
