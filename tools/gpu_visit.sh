@@ -1,11 +1,11 @@
 #!/usr/bin/env bash
 # One visit to the GPU machine (no bpy, Python 3.12, numpy 2): the tuning runs of this tree and of
 # other trees (BASES, for A/B on the same warm machine) first (what the defaults should be), the
-# tracer's per-ray work counted on the GPU (RAY_WORK_ARGS, tools/ray_work.py), the per-warp
-# profile, then the full benchmark, the CPU-against-CUDA picture tests and a CUDA render of the
-# sample scene.
+# tracer's per-ray work counted on the GPU (RAY_WORK_ARGS, tools/ray_work.py), the slowest warp
+# taken apart (LONE_WARP_ARGS, tools/lone_warp.py), the per-warp profile, then the full benchmark,
+# the CPU-against-CUDA picture tests and a CUDA render of the sample scene.
 # Everything lands in $OUT as it is produced, so a visit cut short still returns what it finished;
-# at most 8 files come back: tune.txt (GPU, tuner, profile), tune_base.txt, ray_work.txt,
+# at most 8 files come back: tune.txt (GPU, tuner, profile), tune_base.txt, ray_work.txt (and lone_warp),
 # bench.json, bench.txt, checks.txt (tests, render), and tune.json if TUNE_ARGS names it.
 # Usage there: source .gpu-warp/b/activate.sh && bash tools/gpu_visit.sh [bench args]
 set -uo pipefail
@@ -31,6 +31,11 @@ done
 # the tracer's work per ray and how many lanes of a warp run together, counted on the GPU
 if [ -n "${RAY_WORK_ARGS:-}" ]; then
   python3 tools/ray_work.py --device cuda $RAY_WORK_ARGS 2>&1 | tee "$out/ray_work.txt"
+fi
+# the slowest warp taken apart: alone, its rays alone, eval_cell alone (tools/lone_warp.py), into
+# the same file (LONE_WARP_ARGS, e.g. "--builds 128f")
+if [ -n "${LONE_WARP_ARGS:-}" ]; then
+  (cd tools && python3 lone_warp.py $LONE_WARP_ARGS) 2>&1 | tee -a "$out/ray_work.txt"
 fi
 # how long each warp traces: latency- or throughput-bound (tools/gpu_profile.py), into the same file
 # (SKIP_PROFILE=1: not this visit)
