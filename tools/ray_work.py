@@ -204,12 +204,18 @@ def main(argv=None):
     if args.counting:
         run(args)
         return 0
-    # a process of its own: Warp knows its modules by name, so the copy must not meet the real package
-    with tempfile.TemporaryDirectory(prefix="skeleton_blobs_ray_work_") as tmp:
-        copy = counting_package(Path(tmp))
+    return run_in_copy(counting_package, __file__, argv, "--counting")
+
+
+def run_in_copy(make_copy, script, argv, flag):
+    """Run `script` again with `flag` added, in a process whose skeleton_blobs is the copy that
+    make_copy(folder) writes (the package under folder/skeleton_blobs): Warp knows its modules by
+    name, so the copy must not meet the real package in one process. Its exit status."""
+    with tempfile.TemporaryDirectory(prefix="skeleton_blobs_copy_") as tmp:
+        copy = make_copy(Path(tmp))
         env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(copy), *filter(None, [os.environ.get("PYTHONPATH")])]))
         argv = list(sys.argv[1:] if argv is None else argv)
-        return subprocess.run([sys.executable, __file__, *argv, "--counting"], env=env).returncode
+        return subprocess.run([sys.executable, script, *argv, flag], env=env).returncode
 
 
 if __name__ == "__main__":

@@ -22,10 +22,7 @@ in step could gain. The counts do not depend on the machine.
 
 import argparse
 import json
-import os
-import subprocess
 import sys
-import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -115,11 +112,7 @@ def main(argv=None):
     if args.modelled:
         run(args)
         return 0
-    with tempfile.TemporaryDirectory(prefix="skeleton_blobs_simt_") as tmp:
-        copy = model_package(Path(tmp))
-        env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(copy), *filter(None, [os.environ.get("PYTHONPATH")])]))
-        argv = list(sys.argv[1:] if argv is None else argv)
-        return subprocess.run([sys.executable, __file__, *argv, "--modelled"], env=env).returncode
+    return ray_work.run_in_copy(model_package, __file__, argv, "--modelled")
 
 
 if __name__ == "__main__":
