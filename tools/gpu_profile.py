@@ -63,16 +63,23 @@ def timed_trace_kernel(sd: kernels.SceneData, cam: kernels.CameraData, ns0: wp.a
     hit[tid] = owner
 
 
-def profile(r, sd, cd, w, h):
+def timed_frame(r, sd, cd, w, h):
+    """The frame traced by timed_trace_kernel (warmed, the third launch kept): per tile (one
+    warp) x lane, the global timer before and after tracing (ns), the SM cycles and the owner hit
+    (-1 none, -2 outside the image)."""
     tiles = -(-w // kernels.TILE_W) * -(-h // kernels.TILE_H)
     n = tiles * kernels.TILE_W * kernels.TILE_H
     arrs = [wp.zeros(n, dtype=wp.int64, device=r.device) for _ in range(3)]
     hit = wp.zeros(n, dtype=int, device=r.device)
-    for _ in range(3):  # warm, then the last launch counts
+    for _ in range(3):
         wp.launch(timed_trace_kernel, dim=n, inputs=[sd, cd, *arrs, hit], device=r.device, block_dim=r.block_dim)
     wp.synchronize_device(r.device)
-    ns0, ns1, cyc = (a.numpy().reshape(tiles, 32) for a in arrs)
-    hits = hit.numpy().reshape(tiles, 32)
+    return tuple(a.numpy().reshape(tiles, 32) for a in (*arrs, hit))
+
+
+def profile(r, sd, cd, w, h):
+    ns0, ns1, cyc, hits = timed_frame(r, sd, cd, w, h)
+    tiles = len(cyc)
     span_ns = float(ns1.max() - ns0.min())
     warp_cyc = cyc.max(axis=1).astype(np.float64)  # a warp runs as long as its slowest lane
     warp_ns = (ns1.max(axis=1) - ns0.min(axis=1)).astype(np.float64)

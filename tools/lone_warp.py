@@ -27,6 +27,7 @@ tools/gpu_visit.sh makes it).
 import argparse
 import json
 import sys
+from pathlib import Path
 
 import numpy as np
 import warp as wp
@@ -36,11 +37,8 @@ from skeleton_blobs.backend.bench import generate_scene
 from skeleton_blobs.backend.camera import camera_matrices
 from skeleton_blobs.backend.renderer import Renderer
 
-try:
-    from gpu_profile import timer
-except ImportError:  # run from elsewhere
-    sys.path.insert(0, str(__import__("pathlib").Path(__file__).resolve().parent))
-    from gpu_profile import timer
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from gpu_profile import timed_frame, timer  # noqa: E402  (the frame's per-warp timing, the timers)
 
 
 def lone_trace(sd: kernels.SceneData, cam: kernels.CameraData, first: int, reps: int,
@@ -119,11 +117,15 @@ def eval_loop(sd: kernels.SceneData, cam: kernels.CameraData, first: int, reps: 
 _kernels = {}
 
 
-def build(fn, spec):
+def launch_twice(fn, spec, dim, inputs, device):
+    """fn built as build spec names it (one module per function and spec), launched twice in
+    blocks of 32 (one warp each; the second launch, with warm caches and code, counts)."""
     key = (fn.__name__, spec)
     if key not in _kernels:
         _kernels[key] = wp.kernel(fn, **kernels.build_options(spec))
-    return _kernels[key]
+    for _ in range(2):
+        wp.launch(_kernels[key], dim=dim, inputs=inputs, device=device, block_dim=32)
+    wp.synchronize_device(device)
 
 
 def main(argv=None):
@@ -136,24 +138,17 @@ def main(argv=None):
     ap.add_argument("--tiles", type=int, default=3, help="how many of the slowest tiles")
     ap.add_argument("--json")
     args = ap.parse_args(argv)
-    from gpu_profile import timed_trace_kernel
 
     r = Renderer(args.device)
     w = h = args.size
     scene = generate_scene(args.points, 0, w, h, seed=args.points * 131)
-    frame = r.prepare(scene)
-    sd = r.upload(frame)
+    sd = r.upload(r.prepare(scene))
     cd = r.camera_data(camera_matrices(scene.camera, w, h), w, h)
     dev = r.device
-    tiles = -(-w // kernels.TILE_W) * -(-h // kernels.TILE_H)
-    n = tiles * 32
-    arrs = [wp.zeros(n, dtype=wp.int64, device=dev) for _ in range(3)]
-    hit_all = wp.zeros(n, dtype=int, device=dev)
-    for _ in range(3):
-        wp.launch(timed_trace_kernel, dim=n, inputs=[sd, cd, *arrs, hit_all], device=dev, block_dim=r.block_dim)
-    wp.synchronize_device(dev)
-    warp_cyc = arrs[2].numpy().reshape(tiles, 32).max(axis=1)
-    tile_hits = (hit_all.numpy().reshape(tiles, 32) >= 0).sum(axis=1)
+    _, _, cyc, hit = timed_frame(r, sd, cd, w, h)  # (the timers before and after: unused here)
+    tiles = len(cyc)
+    warp_cyc = cyc.max(axis=1)
+    tile_hits = (hit >= 0).sum(axis=1)
     order = np.lexsort((tile_hits, warp_cyc))[::-1]  # the slowest first; ties (no timers: the CPU) by hits
     picked = [int(t) for t in order[:args.tiles]] + [int(order[len(order) // 2])]
     print(f"# lone_warp on {wp.get_device(dev).name}, {w}x{w} {args.points}p: {tiles} tiles; cycles "
@@ -167,35 +162,24 @@ def main(argv=None):
             outs = [wp.zeros(32, dtype=wp.int64, device=dev) for _ in range(2)]
             ht = wp.zeros(32, dtype=float, device=dev)
             hh = wp.zeros(32, dtype=int, device=dev)
-            k = build(lone_trace, spec)
-            for _ in range(2):
-                wp.launch(k, dim=32, inputs=[sd, cd, tile * 32, args.reps, *outs, ht, hh], device=dev, block_dim=32)
-            wp.synchronize_device(dev)
+            launch_twice(lone_trace, spec, 32, [sd, cd, tile * 32, args.reps, *outs, ht, hh], dev)
             first, last = (int(a.numpy().max()) for a in outs)
             lone = wp.zeros(32, dtype=wp.int64, device=dev)
-            kr = build(lone_ray, spec)
-            for _ in range(2):
-                wp.launch(kr, dim=32 * 32, inputs=[sd, cd, tile * 32, lone], device=dev, block_dim=32)
-            wp.synchronize_device(dev)
+            launch_twice(lone_ray, spec, 32 * 32, [sd, cd, tile * 32, lone], dev)
             ray_max = int(lone.numpy().max())
-            cyc = wp.zeros(32, dtype=wp.int64, device=dev)
+            ev_cyc = wp.zeros(32, dtype=wp.int64, device=dev)
             items = wp.zeros(32, dtype=int, device=dev)
             sink = wp.zeros(32, dtype=float, device=dev)
-            ke = build(eval_loop, spec)
             calls = args.reps * 8
-            for _ in range(2):
-                wp.launch(ke, dim=32, inputs=[sd, cd, tile * 32, calls, ht, hh, cyc, items, sink], device=dev,
-                          block_dim=32)
-            wp.synchronize_device(dev)
-            ec = int(cyc.numpy().max())
-            it = items.numpy()
-            per_call = ec / calls
-            max_items = int(it.max())
-            row["builds"][spec] = {"alone_first": first, "alone_last": last, "slowest_ray_alone": ray_max, "eval_cell_cycles_per_call": per_call,
-                                   "cell_items_at_hit_max": max_items,
-                                   "cycles_per_item": per_call / max(max_items, 1)}
-            line += (f" | {spec}: alone {first:8d} first, {last:8d} warm; its slowest ray alone {ray_max:8d}; eval_cell alone {per_call:7.0f}/call "
-                     f"({max_items} items, {per_call / max(max_items, 1):5.0f}/item)")
+            launch_twice(eval_loop, spec, 32, [sd, cd, tile * 32, calls, ht, hh, ev_cyc, items, sink], dev)
+            per_call = int(ev_cyc.numpy().max()) / calls
+            max_items = int(items.numpy().max())
+            per_item = per_call / max(max_items, 1)
+            row["builds"][spec] = {"alone_first": first, "alone_last": last, "slowest_ray_alone": ray_max,
+                                   "eval_cell_cycles_per_call": per_call, "cell_items_at_hit_max": max_items,
+                                   "cycles_per_item": per_item}
+            line += (f" | {spec}: alone {first:8d} first, {last:8d} warm; its slowest ray alone {ray_max:8d}; "
+                     f"eval_cell alone {per_call:7.0f}/call ({max_items} items, {per_item:5.0f}/item)")
         print(line, flush=True)
         rows.append(row)
     if args.json:
