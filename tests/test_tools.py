@@ -124,7 +124,14 @@ def test_simt_model_bounds_a_warp_between_its_lanes_in_step_and_apart(tmp_path):
     proc = subprocess.run([sys.executable, str(REPO / "tools" / "simt_model.py"), "--case", "1080p 60", "--scale", "16",
                            "--tiles", "2", "--json", str(out)], capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr[-2000:]
-    rows = json.loads(out.read_text())["rows"]
+    data = json.loads(out.read_text())
+    rows = data["rows"]
     assert len(rows) == 2 and rows[0]["tile"] != rows[1]["tile"]
     for r in rows:
         assert r["apart"] >= r["in step"] >= r["slowest lane"] > 0
+    # over the frame: every cell item logged; lanes together per item between 1 and 32, fewer
+    # when heavier tiles run apart
+    assert data["logged items"] == data["items"] > 0
+    frame = data["frame"]
+    apart = [a["lanes per item"] for a in frame["heaviest apart"]]
+    assert 1.0 <= apart[-1] and apart == sorted(apart, reverse=True) and apart[0] <= frame["in step"] <= 32.0

@@ -15,6 +15,10 @@ those, per tile (one warp):
   lane pays, summed: what it costs if lanes meet again at every cell item;
 - "slowest lane": the most one lane pays.
 
+Over the whole frame it also gives the lanes together per cell item that ray_work's CUDA count
+(`lanes per item`) would read if every warp were in step, and if the heaviest 0.1-3% of tiles
+ran their lanes apart and the rest in step.
+
 The units are loop turns, not cycles. Against the GPU's per-warp cycles (tools/gpu_profile.py)
 they say which of the two the hardware is closer to, and how much a warp whose lanes are kept
 in step could gain. The counts do not depend on the machine.
@@ -22,7 +26,9 @@ in step could gain. The counts do not depend on the machine.
 
 import argparse
 import json
+import re
 import sys
+import textwrap
 from pathlib import Path
 
 import numpy as np
@@ -31,11 +37,15 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import ray_work  # noqa: E402  (its counting copy of the tracer)
 
 EVALS, ITEMS = 48, 32  # per lane: evaluations and cell items per evaluation logged (more are left out)
-NEAR = "        if near != 0:\n            g = deformed_fields(sd, par_i, nb, p0, p1, p2, n, r2, near)\n"
-LOG = (f"        if slot >= 0:\n            row = sd.log_row[slot / 32]\n"
-       f"            ev = sd.count[slot * 9] + sd.count[slot * 9 + 1]\n"
-       f"            if row >= 0 and ev < {EVALS} and q - first < {ITEMS}:\n"
-       f"                sd.log[((row * 32 + slot % 32) * {EVALS} + ev) * {ITEMS} + q - first] = "
+# where the log goes: before eval_cell's deformed fields of a near run, at that line's indentation
+NEAR = re.compile(r"^( *)if near != 0:\n\1    g = deformed_fields\(", re.M)
+LOG = (f"if slot >= 0:\n    ev = sd.count[slot * 9] + sd.count[slot * 9 + 1]\n"
+       f"    if ev < {EVALS} and q - first < {ITEMS}:\n"
+       f"        if sd.lanes.shape[0] > 1:\n"
+       f"            wp.atomic_add(sd.lanes, ((slot / 32) * {EVALS} + ev) * {ITEMS} + q - first, 1)\n"
+       f"        row = sd.log_row[slot / 32]\n"
+       f"        if row >= 0:\n"
+       f"            sd.log[((row * 32 + slot % 32) * {EVALS} + ev) * {ITEMS} + q - first] = "
        f"wp.where(near != 0, 2 + nb[1], 1)\n")
 
 
@@ -45,16 +55,22 @@ def model_package(dest: Path) -> Path:
     path = dest / "skeleton_blobs" / "backend" / "kernels.py"
     src = path.read_text()
     field = "    count: wp.array(dtype=int)\n"
-    if src.count(NEAR) != 1 or src.count(field) != 1:
+    near = NEAR.findall(src)
+    if len(near) != 1 or src.count(field) != 1:
         raise SystemExit("simt_model: kernels.py has changed, the item log does not fit it")
-    src = src.replace(field, field + "    log_row: wp.array(dtype=int)\n    log: wp.array(dtype=int)\n")
-    path.write_text(src.replace(NEAR, LOG + NEAR))
+    src = src.replace(field, field + "    lanes: wp.array(dtype=int)\n    log_row: wp.array(dtype=int)\n"
+                      "    log: wp.array(dtype=int)\n")
+    at = NEAR.search(src).start()
+    path.write_text(src[:at] + textwrap.indent(LOG, near[0]) + src[at:])
     return dest
 
 
 def costs(case: str, tiles: int, scale: int = 1):
-    """(tile indices, per tile x lane x evaluation x item costs, (width, height)) of the case's
-    heaviest tiles."""
+    """The case's frame counted twice: first every tile's lanes per (evaluation, cell item),
+    tiles x evaluations x items (the lanes that would run that item together if in step), then
+    each cell item's cost per lane in the heaviest tiles. Returns (their tile indices, their
+    costs as tiles x lanes x evaluations x items, the lane counts, the cell items in all,
+    (width, height))."""
     from skeleton_blobs.backend import bench
     from skeleton_blobs.backend.camera import camera_matrices
     from skeleton_blobs.backend.renderer import Renderer
@@ -68,37 +84,68 @@ def costs(case: str, tiles: int, scale: int = 1):
     sd = r.upload(r.prepare(scene))
     cd = r.camera_data(camera_matrices(scene.camera, w, h), w, h)
     n = r.tile_threads(w, h)
+
+    def counted(lanes: int, rows: np.ndarray, log: int):
+        sd.lanes = wp.zeros(lanes, dtype=int, device="cpu")
+        sd.log_row = wp.array(rows, dtype=int, device="cpu")
+        sd.log = wp.zeros(log, dtype=int, device="cpu")
+        sd.count = wp.zeros(n * ray_work.SLOTS, dtype=int, device="cpu")
+        r.launch(sd, cd, 1)
+        wp.synchronize_device("cpu")
+
     rows = np.full(n // 32, -1, np.int32)
-    sd.log_row = wp.array(rows, dtype=int, device="cpu")
-    sd.log = wp.zeros(1, dtype=int, device="cpu")
-    sd.count = wp.zeros(n * ray_work.SLOTS, dtype=int, device="cpu")
-    r.launch(sd, cd, 1)  # first pass: the items per tile pick the heaviest
-    items = sd.count.numpy().reshape(-1, 32, ray_work.SLOTS)[..., 2].sum(axis=1)
-    picked = np.argsort(items)[::-1][:tiles]
+    counted(n // 32 * EVALS * ITEMS, rows, 1)
+    lanes = sd.lanes.numpy().reshape(n // 32, EVALS, ITEMS)
+    all_items = int(sd.count.numpy().reshape(-1, ray_work.SLOTS)[:, 2].sum())
+    picked = np.argsort(lanes.sum(axis=(1, 2)))[::-1][:tiles]  # the most cell items first
     rows[picked] = np.arange(len(picked))
-    sd.log_row = wp.array(rows, dtype=int, device="cpu")
-    sd.log = wp.zeros(len(picked) * 32 * EVALS * ITEMS, dtype=int, device="cpu")
-    sd.count = wp.zeros(n * ray_work.SLOTS, dtype=int, device="cpu")
-    r.launch(sd, cd, 1)
-    wp.synchronize_device("cpu")
-    return picked, sd.log.numpy().reshape(len(picked), 32, EVALS, ITEMS), (w, h)
+    counted(1, rows, len(picked) * 32 * EVALS * ITEMS)
+    return picked, sd.log.numpy().reshape(len(picked), 32, EVALS, ITEMS), lanes, all_items, (w, h)
+
+
+def frame_lanes(lanes, fractions=(0.001, 0.003, 0.01, 0.03)) -> dict:
+    """Lanes together per cell item over the frame (as ray_work's `lanes per item` counts them on
+    CUDA) if every warp's lanes were in step at each (evaluation, item), and if the heaviest
+    fractions of its tiles ran their lanes apart (one lane per item) and the rest in step, with
+    the share of the items those tiles hold."""
+    n = lanes.reshape(len(lanes), -1).astype(np.float64)
+    items, sq = n.sum(axis=1), (n * n).sum(axis=1)  # per tile: lane-items, and their lanes together summed
+    total = max(items.sum(), 1.0)
+    order = np.argsort(items)[::-1]
+    out = {"in step": float(sq.sum() / total), "heaviest apart": []}
+    for frac in fractions:
+        k = max(1, int(len(order) * frac))
+        top, rest = order[:k], order[k:]
+        out["heaviest apart"].append({"tiles": frac, "items": float(items[top].sum() / total),
+                                      "lanes per item": float((sq[rest].sum() + items[top].sum()) / total)})
+    return out
 
 
 def model(log) -> dict:
     """The three costs of one tile's log (lanes x evaluations x items)."""
-    return {"apart": int(log.sum()), "in step": int(log.max(axis=0).sum()), "slowest lane": int(log.sum(axis=(1, 2)).max())}
+    return {"apart": int(log.sum()), "in step": int(log.max(axis=0).sum()),
+            "slowest lane": int(log.sum(axis=(1, 2)).max())}
 
 
 def run(args):
-    picked, log, (w, h) = costs(args.case, args.tiles, args.scale)
+    picked, log, lanes, all_items, (w, h) = costs(args.case, args.tiles, args.scale)
     rows = [{"tile": int(t), **model(log[k])} for k, t in enumerate(picked)]
-    print(f"# simt_model, {args.case} at {w}x{h}: the {len(rows)} tiles with the most cell items; loop turns of eval_cell "
-          f"if the warp's lanes run one after another (apart), meet at every cell item (in step), the slowest lane")
+    frame = frame_lanes(lanes)
+    print(f"# simt_model, {args.case} at {w}x{h}: the {len(rows)} tiles with the most cell items; loop turns of "
+          f"eval_cell if the warp's lanes run one after another (apart), meet at every cell item (in step), the "
+          f"slowest lane")
     for row in rows:
         print(f"tile {row['tile']:6d}: apart {row['apart']:6d}, in step {row['in step']:5d}, slowest lane "
               f"{row['slowest lane']:5d} (apart / in step {row['apart'] / max(row['in step'], 1):.1f})", flush=True)
+    logged = int(lanes.sum())
+    print(f"over the frame ({logged} of {all_items} cell items logged): lanes per item {frame['in step']:.1f} "
+          f"in step; "
+          + ", ".join(f"{a['lanes per item']:.1f} with the heaviest "
+                      f"{100 * a['tiles']:.1f}% of tiles apart ({100 * a['items']:.1f}% of items)"
+                      for a in frame["heaviest apart"]), flush=True)
     if args.json:
-        Path(args.json).write_text(json.dumps({"case": args.case, "size": [w, h], "rows": rows}, indent=1))
+        Path(args.json).write_text(json.dumps({"case": args.case, "size": [w, h], "rows": rows, "frame": frame,
+                                               "logged items": logged, "items": all_items}, indent=1))
 
 
 def main(argv=None):
