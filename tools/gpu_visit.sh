@@ -6,7 +6,8 @@
 # the CPU-against-CUDA picture tests and a CUDA render of the sample scene.
 # Everything lands in $OUT as it is produced, so a visit cut short still returns what it finished;
 # at most 8 files come back: tune.txt (GPU, tuner, profile), tune_base.txt, ray_work.txt (and lone_warp),
-# bench.json, bench.txt, checks.txt (tests, render), and tune.json if TUNE_ARGS names it.
+# bench.json, bench.txt, checks.txt (tests, render), and tune.json if TUNE_ARGS names it, or
+# bench_<tree>.txt for each tree in BENCH_BASES (the benchmark run in that tree, last).
 # Usage there: source .gpu-warp/b/activate.sh && bash tools/gpu_visit.sh [bench args]
 set -uo pipefail
 out=${OUT:-/tmp/out}
@@ -51,3 +52,12 @@ python3 -m skeleton_blobs render sample_scenes/mixed.json --device cuda --out /t
 if [ -n "${BUILD2:-}" ]; then
   python3 -m skeleton_blobs bench --device cuda --build "$BUILD2" "$@" 2>&1 | tee "$out/bench_$BUILD2.txt"
 fi
+# the benchmark in other trees as well (BENCH_BASES="dir ...", e.g. a variant the tuners may favour),
+# last, so that what came before is back even if the visit runs out of time here
+for base in ${BENCH_BASES:-}; do
+  [ -d "$base" ] || continue
+  name=$(basename "$base")
+  mkdir -p "/tmp/pkgbase/$name" && ln -sfn "$(cd "$base" && pwd)" "/tmp/pkgbase/$name/skeleton_blobs"
+  (cd "$base" && PYTHONPATH="/tmp/pkgbase/$name:${PYTHONPATH#/tmp/pkg:}" SKELETON_BLOBS_KERNEL_CACHE="/tmp/warp-cache-$name" \
+     python3 -m skeleton_blobs bench --device cuda "$@") 2>&1 | tee "$out/bench_$name.txt"
+done
