@@ -106,7 +106,7 @@ def test_lone_warp_runs_on_the_cpu(tmp_path, monkeypatch):
     spec.loader.exec_module(lone)
     out = tmp_path / "lone.json"
     assert lone.main(["--device", "cpu", "--size", "48", "--points", "10", "--builds", "128f", "--reps", "1",
-                      "--tiles", "2", "--json", str(out)]) == 0
+                      "--tiles", "2", "--eval-points", "2", "--json", str(out)]) == 0
     rows = json.loads(out.read_text())["rows"]
     assert len(rows) == 3 and all(0 <= r["tile"] < 6 * 12 for r in rows)  # 48x48 pixels in 8x4 tiles
     for r in rows:

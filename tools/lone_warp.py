@@ -13,8 +13,9 @@ This separates what that warp's time is made of:
    warps slow it (issue slots, caches). And each of the tile's rays alone, one lane of a warp of
    its own: the slowest of them against the tile says what the tile's lanes cost one another
    (SIMT divergence: a warp runs the union of its lanes' paths);
-3. the evaluation alone: each of the tile's hit rays calls `eval_cell` at its hit, with three
-   points, `reps * 8` times one after another (each call's points depend on the last result), in
+3. the evaluation alone: each of the tile's hit rays calls `eval_cell` at its hit, with
+   `--eval-points` points (3, as the marcher), `reps * 8` times one after another (each call's
+   points depend on the last result at the hit point, the one sure to be within a bound), in
    a kernel of a few hundred instructions: cycles per call and per cell item there, against the
    cycles per call inside the tracer (from 2 and the counts of tools/ray_work.py), say whether
    the tracer's surroundings (its code size, its spills) make each evaluation slower.
@@ -87,10 +88,12 @@ def lone_ray(sd: kernels.SceneData, cam: kernels.CameraData, first: int, cyc: wp
         cyc[ray] = c
 
 
-def eval_loop(sd: kernels.SceneData, cam: kernels.CameraData, first: int, reps: int,
+def eval_loop(sd: kernels.SceneData, cam: kernels.CameraData, first: int, reps: int, n: int,
               hit_t: wp.array(dtype=float), hit: wp.array(dtype=int), cyc: wp.array(dtype=wp.int64),
               items: wp.array(dtype=int), sink: wp.array(dtype=float)):
-    """eval_cell at each hit ray's hit (three points, dt / 4 apart), reps calls in a chain."""
+    """eval_cell at each hit ray's hit (n points, dt / 4 apart), reps calls in a chain through the
+    first point's result: an unused point's NO_HIT (-1e30) in the chain would move the points
+    off the surface."""
     tid = wp.tid()
     px, py = kernels.tile_pixel(first + tid, cam.width)
     c = wp.int64(0)
@@ -106,8 +109,8 @@ def eval_loop(sd: kernels.SceneData, cam: kernels.CameraData, first: int, reps: 
         c0 = timer(0)
         for r in range(reps):
             q = p + d * (acc * 1.0e-30)
-            g, owner = kernels.eval_cell(sd, cell, q, q + step, q + step * 2.0, 3, 0)
-            acc += g[0] + g[1] + g[2] + float(owner[0])
+            g, owner = kernels.eval_cell(sd, cell, q, q + step, q + step * 2.0, n, 0)
+            acc += g[0] + float(owner[0])
         c = timer(0) - c0
     cyc[tid] = c
     items[tid] = n_items
@@ -136,6 +139,8 @@ def main(argv=None):
     ap.add_argument("--size", type=int, default=512)
     ap.add_argument("--points", type=int, default=50)
     ap.add_argument("--tiles", type=int, default=3, help="how many of the slowest tiles")
+    ap.add_argument("--eval-points", type=int, default=3, choices=(1, 2, 3),
+                    help="points per eval_cell call in the evaluation alone")
     ap.add_argument("--json")
     args = ap.parse_args(argv)
 
@@ -171,7 +176,7 @@ def main(argv=None):
             items = wp.zeros(32, dtype=int, device=dev)
             sink = wp.zeros(32, dtype=float, device=dev)
             calls = args.reps * 8
-            launch_twice(eval_loop, spec, 32, [sd, cd, tile * 32, calls, ht, hh, ev_cyc, items, sink], dev)
+            launch_twice(eval_loop, spec, 32, [sd, cd, tile * 32, calls, args.eval_points, ht, hh, ev_cyc, items, sink], dev)
             per_call = int(ev_cyc.numpy().max()) / calls
             max_items = int(items.numpy().max())
             per_item = per_call / max(max_items, 1)
