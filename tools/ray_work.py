@@ -147,8 +147,10 @@ def summary(c) -> dict:
              "slow warp lanes per turn": float(sw[:, 4].sum() / max(sw[:, 3].sum(), 1)),
              "slow warp lanes per item": float(sw[:, 5].sum() / max(sw[:, 2].sum(), 1)),
              "slow warp sum items": int(sw[:, 2].sum())}
+    worst = np.unravel_index(int(np.argmax(evals)), evals.shape)  # the ray with the most evaluations
     return {**timed, "march": float(c[..., 0].mean()), "bisect": float(c[..., 1].mean()), "items": float(items.mean()),
             "turns": float(turns.mean()), "max ray evals": int(evals.max()), "max ray items": int(items.max()),
+            "max ray march": int(c[worst][0]), "max ray bisect": int(c[worst][1]),
             "warp max items": float(items.max(axis=1).mean()), "warp max turns": float(turns.max(axis=1).mean()),
             "warp sum items": float(items.sum(axis=1).mean()), "max warp sum items": int(items.sum(axis=1).max()),
             # lanes that ran each turn / each cell item together, averaged over turns / items
@@ -177,7 +179,8 @@ def run(args):
             row = {"case": f"{name} @{w}x{h}", "points": spec, **summary(count(r, scene, w, h))}
             rows.append(row)
             print(f"{row['case']:<22} points {spec}: march {row['march']:.2f} bisect {row['bisect']:.2f} items "
-                  f"{row['items']:.2f} turns {row['turns']:.2f} | slowest ray {row['max ray evals']} evals, "
+                  f"{row['items']:.2f} turns {row['turns']:.2f} | slowest ray {row['max ray evals']} evals "
+                  f"({row['max ray march']} marching, {row['max ray bisect']} bisecting), "
                   f"{row['max ray items']} items | warp {row['warp max items']:.1f} items, "
                   f"{row['warp max turns']:.2f} turns, sum {row['warp sum items']:.0f} (max "
                   f"{row['max warp sum items']}) | lanes per turn {row['lanes per turn']:.1f}, per item "
