@@ -14,6 +14,15 @@ out=${OUT:-/tmp/out}
 mkdir -p /tmp/pkg "$out" && ln -sfn "$PWD" /tmp/pkg/skeleton_blobs
 export PYTHONPATH=/tmp/pkg${PYTHONPATH:+:$PYTHONPATH} PYTHONUNBUFFERED=1
 export SKELETON_BLOBS_KERNEL_CACHE=/tmp/warp-cache
+# in_tree DIR CMD...: CMD run in DIR with DIR as the package skeleton_blobs (instead of this tree)
+# and a kernel cache of its own, kept between that tree's tuner and benchmark
+in_tree() {
+  local name
+  name=$(basename "$1")
+  mkdir -p "/tmp/pkgbase/$name" && ln -sfn "$(cd "$1" && pwd)" "/tmp/pkgbase/$name/skeleton_blobs"
+  (cd "$1" && shift && PYTHONPATH="/tmp/pkgbase/$name:${PYTHONPATH#/tmp/pkg:}" \
+     SKELETON_BLOBS_KERNEL_CACHE="/tmp/warp-cache-$name" "$@")
+}
 nvidia-smi --query-gpu=name,driver_version,memory.total,clocks.max.sm --format=csv | tee "$out/tune.txt"
 python3 -c 'import numpy, warp; print("numpy", numpy.__version__, "warp", warp.__version__)' | tee -a "$out/tune.txt"
 # (no --plot: the plot is drawn afterwards from bench.json with backend.bench.plot_frame_times)
@@ -23,11 +32,8 @@ python3 tools/gpu_tune.py ${TUNE_ARGS:-} 2>&1 | tee -a "$out/tune.txt"
 # A/B in one visit; BASE_TUNE_ARGS: the options those trees' tuners take), all into one file
 for base in ${BASES:-}; do
   [ -d "$base" ] || continue
-  mkdir -p "/tmp/pkgbase/$(basename "$base")" && ln -sfn "$(cd "$base" && pwd)" "/tmp/pkgbase/$(basename "$base")/skeleton_blobs"
   echo "## tree $base" >> "$out/tune_base.txt"
-  (cd "$base" && PYTHONPATH="/tmp/pkgbase/$(basename "$base"):${PYTHONPATH#/tmp/pkg:}" \
-     SKELETON_BLOBS_KERNEL_CACHE="/tmp/warp-cache-$(basename "$base")" python3 tools/gpu_tune.py ${BASE_TUNE_ARGS:-}) 2>&1 \
-    | tee -a "$out/tune_base.txt"
+  in_tree "$base" python3 tools/gpu_tune.py ${BASE_TUNE_ARGS:-} 2>&1 | tee -a "$out/tune_base.txt"
 done
 # the tracer's work per ray and how many lanes of a warp run together, counted on the GPU
 if [ -n "${RAY_WORK_ARGS:-}" ]; then
@@ -56,8 +62,5 @@ fi
 # last, so that what came before is back even if the visit runs out of time here
 for base in ${BENCH_BASES:-}; do
   [ -d "$base" ] || continue
-  name=$(basename "$base")
-  mkdir -p "/tmp/pkgbase/$name" && ln -sfn "$(cd "$base" && pwd)" "/tmp/pkgbase/$name/skeleton_blobs"
-  (cd "$base" && PYTHONPATH="/tmp/pkgbase/$name:${PYTHONPATH#/tmp/pkg:}" SKELETON_BLOBS_KERNEL_CACHE="/tmp/warp-cache-$name" \
-     python3 -m skeleton_blobs bench --device cuda "$@") 2>&1 | tee "$out/bench_$name.txt"
+  in_tree "$base" python3 -m skeleton_blobs bench --device cuda "$@" 2>&1 | tee "$out/bench_$(basename "$base").txt"
 done
