@@ -10,6 +10,7 @@ for patch in "$@"; do
   dest=.abtest/$name
   rm -rf "$dest" && mkdir -p "$dest"
   git archive HEAD __init__.py __main__.py cli.py backend tools | tar -x -C "$dest"
-  git apply --unsafe-paths --directory="$dest" "$patch"
+  # the patch's backend and tools only (a variant meant to land may carry its tests too)
+  git apply --unsafe-paths --directory="$dest" --include="$dest/backend/*" --include="$dest/tools/*" "$patch"
   echo "$dest: HEAD ($(git rev-parse --short HEAD)) + $patch"
 done
