@@ -33,16 +33,12 @@ def test_kernels_compile_for_cuda_without_a_gpu(arch, tmp_path):
             spec = importlib.util.spec_from_file_location("cuda_resources", REPO / "tools" / "cuda_resources.py")
             tool = importlib.util.module_from_spec(spec)
             spec.loader.exec_module(tool)
-            found, syncs = {}, {}
-            for path in out:
-                found.update(tool.cubin_resources(path))
-                syncs.update(tool.cubin_sync_counts(path))
-            render = [k for k in found if k.startswith("render_kernel") and k.endswith("_forward")]
+            found = tool.cubin_kernels(out)
+            render = [v for k, v in found.items() if k.startswith("render_kernel") and k.endswith("_forward")]
             assert len(render) == 1
-            regs, frame, code = found[render[0]]
+            regs, frame, code, sync = render[0]
             assert 16 <= regs <= 255 and frame is not None and code > 10_000
             # every BSSY names a BSYNC (the opcodes are read right); the tracer's loops have regions
-            sync = syncs[render[0]]
             assert sync is not None and sync["BSSY"] > 10 and sync["VOTE"] == 0
 
 

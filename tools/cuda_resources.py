@@ -45,10 +45,20 @@ def _elf_sections(data):
     return [(name(sec), sec[4], sec[5], sec[7]) for sec in secs]
 
 
-def cubin_resources(path):
-    """{kernel name: (registers, frame bytes, code bytes)} of an ELF cubin."""
-    data = Path(path).read_bytes()
-    secs = _elf_sections(data)
+def cubin_kernels(paths):
+    """{kernel name: (registers, frame bytes, code bytes, sync counts)} over ELF cubins, each read
+    once (sync counts: _sync_counts)."""
+    out = {}
+    for path in paths:
+        data = Path(path).read_bytes()
+        secs = _elf_sections(data)
+        syncs = _sync_counts(data, secs)
+        out.update({k: v + (syncs.get(k),) for k, v in _resources(data, secs).items()})
+    return out
+
+
+def _resources(data, secs):
+    """{kernel name: (registers, frame bytes, code bytes)} of a cubin's bytes and sections."""
     attrs = {}  # (attribute, symbol index) -> value, from the global .nv.info
     for n, at, size, _ in secs:
         if n == ".nv.info":
@@ -71,12 +81,11 @@ def cubin_resources(path):
     return out
 
 
-def cubin_sync_counts(path):
-    """{kernel name: {"BSSY", "BREAK", "VOTE": count}} of an sm_70+ cubin, or None for a kernel
-    whose BSSY targets are not all BSYNCs (the opcodes were not read right)."""
-    data = Path(path).read_bytes()
+def _sync_counts(data, secs):
+    """{kernel name: {"BSSY", "BREAK", "VOTE": count}} of an sm_70+ cubin's bytes and sections, or
+    None for a kernel whose BSSY targets are not all BSYNCs (the opcodes were not read right)."""
     out = {}
-    for n, at, size, _ in _elf_sections(data):
+    for n, at, size, _ in secs:
         if not n.startswith(".text."):
             continue
         code = [int.from_bytes(data[i:i + 16], "little") for i in range(at, at + size - 15, 16)]
@@ -98,11 +107,8 @@ def _bssy_target(x, k, ops):
 
 def report(module, arch):
     wp = warp()
-    rows, syncs = {}, {}
-    for path in wp.compile_aot_module(module, arch=arch, module_dir=tempfile.mkdtemp(), use_ptx=False):
-        rows.update(cubin_resources(path))
-        syncs.update(cubin_sync_counts(path))
-    return {k: v + (syncs.get(k),) for k, v in rows.items() if k.endswith("_cuda_kernel_forward")}
+    rows = cubin_kernels(wp.compile_aot_module(module, arch=arch, module_dir=tempfile.mkdtemp(), use_ptx=False))
+    return {k: v for k, v in rows.items() if k.endswith("_cuda_kernel_forward")}
 
 
 def main(argv=None):
