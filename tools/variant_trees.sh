@@ -1,16 +1,22 @@
 #!/usr/bin/env bash
-# Trees of the package as committed with one variant patch each applied, for an A/B on a GPU
-# visit: the tuner of each runs beside this tree's (tools/gpu_visit.sh BASES).
+# Trees of the package as committed with variant patches applied, for an A/B on a GPU visit: the
+# tuner of each runs beside this tree's (tools/gpu_visit.sh BASES).
 #   bash tools/variant_trees.sh docs/bench/variants/ns.diff ...    -> .abtest/ns ... (ignored by git)
+# An argument may chain patches with "+", applied in order and named after the last, for a
+# variant made on top of another:
+#   bash tools/variant_trees.sh docs/bench/variants/p6b.diff+docs/bench/variants/p8b.diff  -> .abtest/p8b
 # then carry .abtest/<name> with the visit's second call and pass BASES=".abtest/ns ...".
 set -euo pipefail
 cd "$(dirname "$0")/.."
-for patch in "$@"; do
-  name=$(basename "$patch" .diff)
+for chain in "$@"; do
+  IFS=+ read -r -a patches <<< "$chain"
+  name=$(basename "${patches[-1]}" .diff)
   dest=.abtest/$name
   rm -rf "$dest" && mkdir -p "$dest"
   git archive HEAD __init__.py __main__.py cli.py backend tools | tar -x -C "$dest"
-  # the patch's backend and tools only (a variant meant to land may carry its tests too)
-  git apply --unsafe-paths --directory="$dest" --include="$dest/backend/*" --include="$dest/tools/*" "$patch"
-  echo "$dest: HEAD ($(git rev-parse --short HEAD)) + $patch"
+  for patch in "${patches[@]}"; do
+    # the patch's backend and tools only (a variant meant to land may carry its tests too)
+    git apply --unsafe-paths --directory="$dest" --include="$dest/backend/*" --include="$dest/tools/*" "$patch"
+  done
+  echo "$dest: HEAD ($(git rev-parse --short HEAD)) + ${patches[*]}"
 done
