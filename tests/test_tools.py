@@ -2,6 +2,7 @@
 
 import importlib.util
 import json
+import os
 import subprocess
 import sys
 
@@ -135,3 +136,35 @@ def test_simt_model_bounds_a_warp_between_its_lanes_in_step_and_apart(tmp_path):
     frame = data["frame"]
     apart = [a["lanes per item"] for a in frame["heaviest apart"]]
     assert 1.0 <= apart[-1] and apart == sorted(apart, reverse=True) and apart[0] <= frame["in step"] <= 32.0
+
+
+def test_variant_trees_apply_the_backend_and_tools_parts_of_chained_patches(tmp_path):
+    """tools/variant_trees.sh: a tree of the committed package with a chain of patches applied in
+    order (named after the last), leaving out what the patches change elsewhere (their tests)."""
+    import difflib
+
+    def show(path):
+        return subprocess.run(["git", "-C", str(REPO), "show", f"HEAD:{path}"], capture_output=True, text=True,
+                              check=True).stdout
+
+    def patch(name, changes):
+        text = "".join("".join(difflib.unified_diff(old.splitlines(True), new.splitlines(True), f"a/{path}",
+                                                    f"b/{path}")) for path, old, new in changes)
+        (tmp_path / name).write_text(text)
+        return str(tmp_path / name)
+
+    init, conftest = show("backend/__init__.py"), show("tests/conftest.py")
+    first, second = init.replace("Skeleton Blobs backend", "first", 1), init.replace("Skeleton Blobs backend", "second", 1)
+    one = patch("one.diff", [("backend/__init__.py", init, first), ("tests/conftest.py", conftest, "# changed\n" + conftest)])
+    two = patch("two.diff", [("backend/__init__.py", first, second)])  # applies only on top of one
+    proc = subprocess.run(["bash", str(REPO / "tools" / "variant_trees.sh"), one, f"{one}+{two}"],
+                          env={**os.environ, "VARIANT_DIR": str(tmp_path / "trees")},
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    trees = tmp_path / "trees"
+    assert sorted(p.name for p in trees.iterdir()) == ["one", "two"]
+    assert (trees / "one" / "backend" / "__init__.py").read_text() == first
+    assert (trees / "two" / "backend" / "__init__.py").read_text() == second
+    assert (trees / "two" / "backend" / "kernels.py").read_text() == show("backend/kernels.py")
+    assert (trees / "two" / "tools" / "variant_trees.sh").is_file() and not (trees / "two" / "tests").exists()
+    assert not (trees / "two" / "addon").exists()  # only the package's bpy-free parts

@@ -6,12 +6,14 @@
 # variant made on top of another:
 #   bash tools/variant_trees.sh docs/bench/variants/p6b.diff+docs/bench/variants/p8b.diff  -> .abtest/p8b
 # then carry .abtest/<name> with the visit's second call and pass BASES=".abtest/ns ...".
+# VARIANT_DIR: where the trees go instead of .abtest (relative to the repository root).
 set -euo pipefail
 cd "$(dirname "$0")/.."
+root=${VARIANT_DIR:-.abtest}
 for chain in "$@"; do
   IFS=+ read -r -a patches <<< "$chain"
   name=$(basename "${patches[-1]}" .diff)
-  dest=.abtest/$name
+  dest=$root/$name
   rm -rf "$dest" && mkdir -p "$dest"
   git archive HEAD __init__.py __main__.py cli.py backend tools | tar -x -C "$dest"
   for patch in "${patches[@]}"; do
