@@ -140,7 +140,8 @@ def test_simt_model_bounds_a_warp_between_its_lanes_in_step_and_apart(tmp_path):
 
 def test_variant_trees_apply_the_backend_and_tools_parts_of_chained_patches(tmp_path):
     """tools/variant_trees.sh: a tree of the committed package with a chain of patches applied in
-    order (named after the last), leaving out what the patches change elsewhere (their tests)."""
+    order (named after the last), leaving out what the patches change elsewhere (their tests)
+    unless VARIANT_TESTS=1."""
     import difflib
 
     def show(path):
@@ -168,3 +169,10 @@ def test_variant_trees_apply_the_backend_and_tools_parts_of_chained_patches(tmp_
     assert (trees / "two" / "backend" / "kernels.py").read_text() == show("backend/kernels.py")
     assert (trees / "two" / "tools" / "variant_trees.sh").is_file() and not (trees / "two" / "tests").exists()
     assert not (trees / "two" / "addon").exists()  # only the package's bpy-free parts
+    # VARIANT_TESTS=1: the patches' tests too
+    proc = subprocess.run(["bash", str(REPO / "tools" / "variant_trees.sh"), one],
+                          env={**os.environ, "VARIANT_DIR": str(trees), "VARIANT_TESTS": "1"},
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert (trees / "one" / "tests" / "conftest.py").read_text() == "# changed\n" + conftest
+    assert (trees / "one" / "backend" / "__init__.py").read_text() == first

@@ -10,19 +10,7 @@
 # bench_<tree>.txt for each tree in BENCH_BASES (the benchmark run in that tree, last).
 # Usage there: source .gpu-warp/b/activate.sh && bash tools/gpu_visit.sh [bench args]
 set -uo pipefail
-out=${OUT:-/tmp/out}
-mkdir -p /tmp/pkg "$out" && ln -sfn "$PWD" /tmp/pkg/skeleton_blobs
-export PYTHONPATH=/tmp/pkg${PYTHONPATH:+:$PYTHONPATH} PYTHONUNBUFFERED=1
-export SKELETON_BLOBS_KERNEL_CACHE=/tmp/warp-cache
-# in_tree DIR CMD...: CMD run in DIR with DIR as the package skeleton_blobs (instead of this tree)
-# and a kernel cache of its own, kept between that tree's tuner and benchmark
-in_tree() {
-  local name
-  name=$(basename "$1")
-  mkdir -p "/tmp/pkgbase/$name" && ln -sfn "$(cd "$1" && pwd)" "/tmp/pkgbase/$name/skeleton_blobs"
-  (cd "$1" && shift && PYTHONPATH="/tmp/pkgbase/$name:${PYTHONPATH#/tmp/pkg:}" \
-     SKELETON_BLOBS_KERNEL_CACHE="/tmp/warp-cache-$name" "$@")
-}
+source "$(dirname "$0")/visit_env.sh"
 nvidia-smi --query-gpu=name,driver_version,memory.total,clocks.max.sm --format=csv | tee "$out/tune.txt"
 python3 -c 'import numpy, warp; print("numpy", numpy.__version__, "warp", warp.__version__)' | tee -a "$out/tune.txt"
 # (no --plot: the plot is drawn afterwards from bench.json with backend.bench.plot_frame_times)

@@ -1,0 +1,37 @@
+#!/usr/bin/env bash
+# One GPU visit that times this tree against the more-points variants of this folder (p6b, p8b,
+# pf, p3), the most telling runs first, so that a visit cut short still returns them:
+# the tuners of this tree, p6b and p8b (P8_CAPS="--caps 255f" adds p8b uncapped), the benchmark's
+# target cases in p6b, this tree and p8b, this tree's tuner again (drift), the tuners of pf and
+# p3, and p6b's own CUDA tests.
+# Before: V=docs/bench/variants; VARIANT_TESTS=1 bash tools/variant_trees.sh $V/p6b.diff $V/p6b.diff+$V/{p3,p8b,pf}.diff
+# There (carry .gpu-warp/b and .abtest/{p6b,p8b,pf,p3}):
+#   source .gpu-warp/b/activate.sh && bash docs/bench/variants/visit.sh
+# Everything lands in $OUT as it is produced: tune.txt, tune_base.txt, bench*.txt, bench.json, checks.txt.
+set -uo pipefail
+source "$(dirname "$0")/../../../tools/visit_env.sh"
+stamp() { echo "## $(date -u +%H:%M:%S) $*" | tee -a "$out/$1"; }
+nvidia-smi --query-gpu=name,driver_version,memory.total,clocks.max.sm --format=csv | tee "$out/tune.txt"
+python3 -c 'import numpy, warp; print("numpy", numpy.__version__, "warp", warp.__version__)' | tee -a "$out/tune.txt"
+stamp tune.txt HEAD tuner
+python3 tools/gpu_tune.py --blocks 128 2>&1 | tee -a "$out/tune.txt"
+stamp tune_base.txt tree p6b
+in_tree .abtest/p6b python3 tools/gpu_tune.py --blocks 128 --points 3x1,4x1,6x1 2>&1 | tee -a "$out/tune_base.txt"
+stamp tune_base.txt tree p8b
+in_tree .abtest/p8b python3 tools/gpu_tune.py --blocks 128 ${P8_CAPS:-} --points 6x1,8x1,8x2 2>&1 | tee -a "$out/tune_base.txt"
+B=(--naive-budget 2 --only "50p+0l @512" --only 1080p)
+stamp bench_p6b.txt bench p6b
+in_tree .abtest/p6b python3 -m skeleton_blobs bench --device cuda "${B[@]}" 2>&1 | tee -a "$out/bench_p6b.txt"
+stamp bench.txt HEAD bench
+python3 -m skeleton_blobs bench --device cuda --json "$out/bench.json" "${B[@]}" 2>&1 | tee -a "$out/bench.txt"
+stamp bench_p8b.txt bench p8b
+in_tree .abtest/p8b python3 -m skeleton_blobs bench --device cuda "${B[@]}" 2>&1 | tee -a "$out/bench_p8b.txt"
+stamp tune.txt HEAD tuner again
+python3 tools/gpu_tune.py --blocks 128 2>&1 | tee -a "$out/tune.txt"
+for t in pf p3; do
+  stamp tune_base.txt tree $t
+  in_tree .abtest/$t python3 tools/gpu_tune.py --blocks 128 2>&1 | tee -a "$out/tune_base.txt"
+done
+stamp checks.txt p6b CUDA tests
+in_tree .abtest/p6b python3 -m pytest -q -p no:cacheprovider tests/test_cuda.py 2>&1 | tail -15 | tee -a "$out/checks.txt"
+stamp checks.txt done
