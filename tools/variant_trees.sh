@@ -6,7 +6,7 @@
 # variant made on top of another:
 #   bash tools/variant_trees.sh docs/bench/variants/p6b.diff+docs/bench/variants/p8b.diff  -> .abtest/p8b
 # then carry .abtest/<name> with the visit's second call and pass BASES=".abtest/ns ...".
-# VARIANT_DIR: where the trees go instead of .abtest (relative to the repository root).
+# VARIANT_DIR: where the trees go instead of .abtest (a relative path is taken from the repository root).
 # VARIANT_TESTS=1: the trees get tests/ as well, with the patches' tests applied (to run a
 # variant's own suite there).
 set -euo pipefail
