@@ -11,8 +11,7 @@
 # Usage there: source .gpu-warp/b/activate.sh && bash tools/gpu_visit.sh [bench args]
 set -uo pipefail
 source "$(dirname "$0")/visit_env.sh"
-nvidia-smi --query-gpu=name,driver_version,memory.total,clocks.max.sm --format=csv | tee "$out/tune.txt"
-python3 -c 'import numpy, warp; print("numpy", numpy.__version__, "warp", warp.__version__)' | tee -a "$out/tune.txt"
+machine_header tune.txt
 # (no --plot: the plot is drawn afterwards from bench.json with backend.bench.plot_frame_times)
 # tuning runs: block size, register cap, points per evaluation, launch overhead (tools/gpu_tune.py)
 python3 tools/gpu_tune.py ${TUNE_ARGS:-} 2>&1 | tee -a "$out/tune.txt"

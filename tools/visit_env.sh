@@ -1,6 +1,6 @@
 # Sourced by the GPU visit scripts (tools/gpu_visit.sh, docs/bench/variants/visit.sh), run in the
 # repository root there: $out (results, $OUT), this tree as the package skeleton_blobs, one kernel
-# cache, and in_tree.
+# cache, machine_header and in_tree.
 out=${OUT:-/tmp/out}
 mkdir -p /tmp/pkg "$out" && ln -sfn "$PWD" /tmp/pkg/skeleton_blobs
 export PYTHONPATH=/tmp/pkg${PYTHONPATH:+:$PYTHONPATH} PYTHONUNBUFFERED=1
@@ -13,4 +13,9 @@ in_tree() {
   mkdir -p "/tmp/pkgbase/$name" && ln -sfn "$(cd "$1" && pwd)" "/tmp/pkgbase/$name/skeleton_blobs"
   (cd "$1" && shift && PYTHONPATH="/tmp/pkgbase/$name:${PYTHONPATH#/tmp/pkg:}" \
      SKELETON_BLOBS_KERNEL_CACHE="/tmp/warp-cache-$name" "$@")
+}
+# machine_header FILE: the GPU, its driver and clock, numpy and Warp, as FILE's first lines in $out
+machine_header() {
+  nvidia-smi --query-gpu=name,driver_version,memory.total,clocks.max.sm --format=csv | tee "$out/$1"
+  python3 -c 'import numpy, warp; print("numpy", numpy.__version__, "warp", warp.__version__)' | tee -a "$out/$1"
 }

@@ -10,28 +10,25 @@
 # Everything lands in $OUT as it is produced: tune.txt, tune_base.txt, bench*.txt, bench.json, checks.txt.
 set -uo pipefail
 source "$(dirname "$0")/../../../tools/visit_env.sh"
-stamp() { echo "## $(date -u +%H:%M:%S) $*" | tee -a "$out/$1"; }
-nvidia-smi --query-gpu=name,driver_version,memory.total,clocks.max.sm --format=csv | tee "$out/tune.txt"
-python3 -c 'import numpy, warp; print("numpy", numpy.__version__, "warp", warp.__version__)' | tee -a "$out/tune.txt"
-stamp tune.txt HEAD tuner
-python3 tools/gpu_tune.py --blocks 128 2>&1 | tee -a "$out/tune.txt"
-stamp tune_base.txt tree p6b
-in_tree .abtest/p6b python3 tools/gpu_tune.py --blocks 128 --points 3x1,4x1,6x1 2>&1 | tee -a "$out/tune_base.txt"
-stamp tune_base.txt tree p8b
-in_tree .abtest/p8b python3 tools/gpu_tune.py --blocks 128 ${P8_CAPS:-} --points 6x1,8x1,8x2 2>&1 | tee -a "$out/tune_base.txt"
+# step FILE WHAT CMD...: CMD's output (its last TAIL lines if TAIL is set) appended to $out/FILE
+# under a line with the time and WHAT
+step() {
+  local file=$1 what=$2
+  shift 2
+  echo "## $(date -u +%H:%M:%S) $what" | tee -a "$out/$file"
+  "$@" 2>&1 | tail -n "${TAIL:-+1}" | tee -a "$out/$file"
+}
+machine_header tune.txt
+step tune.txt "HEAD tuner" python3 tools/gpu_tune.py --blocks 128
+step tune_base.txt "tree p6b" in_tree .abtest/p6b python3 tools/gpu_tune.py --blocks 128 --points 3x1,4x1,6x1
+step tune_base.txt "tree p8b" in_tree .abtest/p8b python3 tools/gpu_tune.py --blocks 128 ${P8_CAPS:-} --points 6x1,8x1,8x2
 B=(--naive-budget 2 --only "50p+0l @512" --only 1080p)
-stamp bench_p6b.txt bench p6b
-in_tree .abtest/p6b python3 -m skeleton_blobs bench --device cuda "${B[@]}" 2>&1 | tee -a "$out/bench_p6b.txt"
-stamp bench.txt HEAD bench
-python3 -m skeleton_blobs bench --device cuda --json "$out/bench.json" "${B[@]}" 2>&1 | tee -a "$out/bench.txt"
-stamp bench_p8b.txt bench p8b
-in_tree .abtest/p8b python3 -m skeleton_blobs bench --device cuda "${B[@]}" 2>&1 | tee -a "$out/bench_p8b.txt"
-stamp tune.txt HEAD tuner again
-python3 tools/gpu_tune.py --blocks 128 2>&1 | tee -a "$out/tune.txt"
+step bench_p6b.txt "bench p6b" in_tree .abtest/p6b python3 -m skeleton_blobs bench --device cuda "${B[@]}"
+step bench.txt "HEAD bench" python3 -m skeleton_blobs bench --device cuda --json "$out/bench.json" "${B[@]}"
+step bench_p8b.txt "bench p8b" in_tree .abtest/p8b python3 -m skeleton_blobs bench --device cuda "${B[@]}"
+step tune.txt "HEAD tuner again" python3 tools/gpu_tune.py --blocks 128
 for t in pf p3; do
-  stamp tune_base.txt tree $t
-  in_tree .abtest/$t python3 tools/gpu_tune.py --blocks 128 2>&1 | tee -a "$out/tune_base.txt"
+  step tune_base.txt "tree $t" in_tree .abtest/$t python3 tools/gpu_tune.py --blocks 128
 done
-stamp checks.txt p6b CUDA tests
-in_tree .abtest/p6b python3 -m pytest -q -p no:cacheprovider tests/test_cuda.py 2>&1 | tail -15 | tee -a "$out/checks.txt"
-stamp checks.txt done
+TAIL=15 step checks.txt "p6b CUDA tests" in_tree .abtest/p6b python3 -m pytest -q -p no:cacheprovider tests/test_cuda.py
+step checks.txt done true
