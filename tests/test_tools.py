@@ -154,25 +154,25 @@ def test_variant_trees_apply_the_backend_and_tools_parts_of_chained_patches(tmp_
         (tmp_path / name).write_text(text)
         return str(tmp_path / name)
 
+    trees = tmp_path / "trees"
+
+    def variant_trees(*chains, **env):
+        proc = subprocess.run(["bash", str(REPO / "tools" / "variant_trees.sh"), *chains],
+                              env={**os.environ, "VARIANT_DIR": str(trees), **env},
+                              capture_output=True, text=True, timeout=120)
+        assert proc.returncode == 0, proc.stderr[-2000:]
+
     init, conftest = show("backend/__init__.py"), show("tests/conftest.py")
     first, second = init.replace("Skeleton Blobs backend", "first", 1), init.replace("Skeleton Blobs backend", "second", 1)
     one = patch("one.diff", [("backend/__init__.py", init, first), ("tests/conftest.py", conftest, "# changed\n" + conftest)])
     two = patch("two.diff", [("backend/__init__.py", first, second)])  # applies only on top of one
-    proc = subprocess.run(["bash", str(REPO / "tools" / "variant_trees.sh"), one, f"{one}+{two}"],
-                          env={**os.environ, "VARIANT_DIR": str(tmp_path / "trees")},
-                          capture_output=True, text=True, timeout=120)
-    assert proc.returncode == 0, proc.stderr[-2000:]
-    trees = tmp_path / "trees"
+    variant_trees(one, f"{one}+{two}")
     assert sorted(p.name for p in trees.iterdir()) == ["one", "two"]
     assert (trees / "one" / "backend" / "__init__.py").read_text() == first
     assert (trees / "two" / "backend" / "__init__.py").read_text() == second
     assert (trees / "two" / "backend" / "kernels.py").read_text() == show("backend/kernels.py")
     assert (trees / "two" / "tools" / "variant_trees.sh").is_file() and not (trees / "two" / "tests").exists()
     assert not (trees / "two" / "addon").exists()  # only the package's bpy-free parts
-    # VARIANT_TESTS=1: the patches' tests too
-    proc = subprocess.run(["bash", str(REPO / "tools" / "variant_trees.sh"), one],
-                          env={**os.environ, "VARIANT_DIR": str(trees), "VARIANT_TESTS": "1"},
-                          capture_output=True, text=True, timeout=120)
-    assert proc.returncode == 0, proc.stderr[-2000:]
+    variant_trees(one, VARIANT_TESTS="1")  # the patches' tests too
     assert (trees / "one" / "tests" / "conftest.py").read_text() == "# changed\n" + conftest
     assert (trees / "one" / "backend" / "__init__.py").read_text() == first
