@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # One GPU visit that times this tree against the more-points variants of this folder (p6b, p8b,
 # pf, p3), the most telling runs first, so that a visit cut short still returns them:
-# the tuners of this tree, p6b and p8b (P8_CAPS="--caps 255f" adds p8b uncapped), the benchmark's
+# the tuners of p6b, this tree and p8b (P8_CAPS="--caps 255f" adds p8b uncapped), the benchmark's
 # target cases in p6b, this tree and p8b, this tree's tuner again (drift), the tuners of pf and
 # p3, and p6b's own CUDA tests.
 # Before: V=docs/bench/variants; VARIANT_TESTS=1 bash tools/variant_trees.sh $V/p6b.diff $V/p6b.diff+$V/{p3,p8b,pf}.diff
@@ -19,16 +19,21 @@ step() {
   "$@" 2>&1 | tail -n "${TAIL:-+1}" | tee -a "$out/$file"
 }
 machine_header tune.txt
-step tune.txt "HEAD tuner" python3 tools/gpu_tune.py --blocks 128
-step tune_base.txt "tree p6b" in_tree .abtest/p6b python3 tools/gpu_tune.py --blocks 128 --points 3x1,4x1,6x1
-step tune_base.txt "tree p8b" in_tree .abtest/p8b python3 tools/gpu_tune.py --blocks 128 ${P8_CAPS:-} --points 6x1,8x1,8x2
+# the kernel as built at the Renderer's block size, and no other register caps (the tuner's
+# default builds three more, one compile each)
+T=(--blocks 128 --caps none)
+# p6b first: its 3x1 setting marches as HEAD does (in the rewritten code), so this one run, one
+# compile, is already the A/B of 6 points against 3; HEAD next, for the rewrite itself
+step tune_base.txt "tree p6b" in_tree .abtest/p6b python3 tools/gpu_tune.py "${T[@]}" --points 3x1,4x1,6x1
+step tune.txt "HEAD tuner" python3 tools/gpu_tune.py "${T[@]}"
+step tune_base.txt "tree p8b" in_tree .abtest/p8b python3 tools/gpu_tune.py "${T[@]}" ${P8_CAPS:-} --points 6x1,8x1,8x2
 B=(--naive-budget 2 --only "50p+0l @512" --only 1080p)
 step bench_p6b.txt "bench p6b" in_tree .abtest/p6b python3 -m skeleton_blobs bench --device cuda "${B[@]}"
 step bench.txt "HEAD bench" python3 -m skeleton_blobs bench --device cuda --json "$out/bench.json" "${B[@]}"
 step bench_p8b.txt "bench p8b" in_tree .abtest/p8b python3 -m skeleton_blobs bench --device cuda "${B[@]}"
-step tune.txt "HEAD tuner again" python3 tools/gpu_tune.py --blocks 128
+step tune.txt "HEAD tuner again" python3 tools/gpu_tune.py "${T[@]}"
 for t in pf p3; do
-  step tune_base.txt "tree $t" in_tree .abtest/$t python3 tools/gpu_tune.py --blocks 128
+  step tune_base.txt "tree $t" in_tree .abtest/$t python3 tools/gpu_tune.py "${T[@]}"
 done
 TAIL=15 step checks.txt "p6b CUDA tests" in_tree .abtest/p6b python3 -m pytest -q -p no:cacheprovider tests/test_cuda.py
 step checks.txt done true
