@@ -138,6 +138,42 @@ def test_simt_model_bounds_a_warp_between_its_lanes_in_step_and_apart(tmp_path):
     assert 1.0 <= apart[-1] and apart == sorted(apart, reverse=True) and apart[0] <= frame["in step"] <= 32.0
 
 
+def test_tile_model_lays_rays_out_as_dilated_tiles(tmp_path, monkeypatch):
+    """tools/tile_model.py: plain tiles give back the thread order, a dilated warp takes pixels
+    dx and dy apart in its block, every pixel once; end to end it models each dilation from
+    the counting copy of the tracer."""
+    import numpy as np
+
+    monkeypatch.syspath_prepend(str(REPO / "tools"))
+    spec = importlib.util.spec_from_file_location("tile_model", REPO / "tools" / "tile_model.py")
+    model = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(model)
+    w, h = 40, 24
+    y, x = np.mgrid[:h, :w]
+    tiles = ((y // 4) * (w // 8) + x // 8) * 32 + (y % 4) * 8 + x % 8  # the thread of each pixel, plain tiles
+    order = np.empty(w * h, int)
+    order[tiles.ravel()] = (y * w + x).ravel()  # the pixel of each thread
+    img = model.cost_image(order.reshape(-1, 32).astype(float), w)
+    np.testing.assert_array_equal(img, (y * w + x))
+    np.testing.assert_array_equal(model.dilated_warps(img, 1, 1), order.reshape(-1, 32))
+    warps = model.dilated_warps(img + 1, 4, 3)  # +1: padding pixels read 0
+    assert warps.shape == (2 * 2 * 12, 32)  # blocks of 32x12 pixels over 40x24: 2 x 2 blocks, 12 warps each
+    real = warps[warps > 0] - 1
+    assert sorted(real.astype(int).tolist()) == list(range(w * h))
+    full = warps[0] - 1  # the first warp lies inside the image
+    np.testing.assert_array_equal(np.diff(full[:8] % w), 4)
+    np.testing.assert_array_equal(np.diff(full[::8] // w), 3)
+    out = tmp_path / "tile.json"
+    proc = subprocess.run([sys.executable, str(REPO / "tools" / "tile_model.py"), "--only", "1080p 60", "--scale",
+                           "16", "--dilations", "1x1,4x2", "--json", str(out)], capture_output=True, text=True,
+                          timeout=600)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    plain, dilated = json.loads(out.read_text())
+    assert plain["dilation"] == "1x1" and dilated["dilation"] == "4x2" and plain["case"] == "1080p 60 @120x67"
+    assert plain["slowest warp"] > 0 and plain["all warps"] >= plain["slowest warp"]
+    assert plain["warps"] == 15 * 17 and dilated["warps"] == 4 * 9 * 8  # 120x67: 8x4 tiles; 32x8 blocks of 8 warps
+
+
 def test_variant_trees_apply_the_backend_and_tools_parts_of_chained_patches(tmp_path):
     """tools/variant_trees.sh: a tree of the committed package with a chain of patches applied in
     order (named after the last), leaving out what the patches change elsewhere (their tests)
