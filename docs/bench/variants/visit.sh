@@ -28,7 +28,7 @@ T=(--blocks 128 --caps none)
 step tune_base.txt "tree p6b" in_tree .abtest/p6b python3 tools/gpu_tune.py "${T[@]}" --points 3x1,4x1,6x1
 # dl: p6b with dilated tiles, a runtime setting, so one compile times them all against 1x1 (= p6b);
 # its other columns are at its auto dilation (16x4 at 512x512, plain tiles at 1080p)
-step tune_base.txt "tree dl" in_tree .abtest/dl python3 tools/gpu_tune.py "${T[@]}" --dilations 1x1,2x2,4x2,8x4,16x4,64x1
+step tune_base.txt "tree dl" in_tree .abtest/dl python3 tools/gpu_tune.py "${T[@]}" --dilations 1x1,2x2,4x2,8x4,16x4,32x2,64x1
 step tune.txt "HEAD tuner" python3 tools/gpu_tune.py "${T[@]}"
 step tune_base.txt "tree p8b" in_tree .abtest/p8b python3 tools/gpu_tune.py "${T[@]}" ${P8_CAPS:-} --points 6x1,8x1,8x2
 B=(--naive-budget 2 --only "50p+0l @512" --only 1080p)
