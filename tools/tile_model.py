@@ -6,7 +6,7 @@
 A frame lasts at least as long as its slowest warp, and at 512x512 with 50 points it lasts
 little more (BENCHMARKS.md, visit 10): one 8x4 tile over a contact, most of whose 32 rays are
 slow. A dilated tile (the `dl` variant's `Renderer.tile_dilation`, dx x dy) gives a warp the
-pixels of a (8 dx) x (4 dy) block whose offsets are its own modulo dx and dy, its lanes dx and
+pixels of a (TILE_W dx) x (TILE_H dy) block whose offsets are its own modulo dx and dy, its lanes dx and
 dy pixels apart, so that a cluster of slow rays is spread over dx * dy warps; the price is
 less alike rays in each warp, so more work in all.
 
@@ -34,6 +34,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import ray_work  # noqa: E402  (its counting copy of the tracer)
 
+TILE_W, TILE_H = 8, 4  # backend/kernels.py's plain tile, one warp (tests/test_tools.py checks they agree)
 ITEM_CYCLES, TURN_CYCLES = 2200.0, 1200.0
 DIVERGENCE = 0.082  # visit 10's slowest tile: (765 132 / 311 361 - 1) * slowest / (sum - slowest), in these units
 
@@ -43,22 +44,22 @@ def ray_costs(c: np.ndarray) -> np.ndarray:
     return c[..., 2] * ITEM_CYCLES + c[..., 3] * TURN_CYCLES
 
 
-def cost_image(cost: np.ndarray, width: int) -> np.ndarray:
+def cost_image(cost: np.ndarray, width: int, tw: int = TILE_W, th: int = TILE_H) -> np.ndarray:
     """Rays in plain-tile thread order (warps x 32) -> an image of whole tiles (rows x columns)."""
-    tiles_x = -(-width // 8)
-    t = cost.reshape(-1, tiles_x, 4, 8)  # tile rows, tiles, lane rows, lanes
-    return t.transpose(0, 2, 1, 3).reshape(t.shape[0] * 4, tiles_x * 8)
+    tiles_x = -(-width // tw)
+    t = cost.reshape(-1, tiles_x, th, tw)  # tile rows, tiles, lane rows, lanes
+    return t.transpose(0, 2, 1, 3).reshape(t.shape[0] * th, tiles_x * tw)
 
 
-def dilated_warps(img: np.ndarray, dx: int, dy: int) -> np.ndarray:
-    """The warps (n x 32) of a dx x dy dilation over an image padded with zero-cost pixels to
+def dilated_warps(img: np.ndarray, dx: int, dy: int, tw: int = TILE_W, th: int = TILE_H) -> np.ndarray:
+    """The warps (n x tw * th) of a dx x dy dilation over an image padded with zero-cost pixels to
     whole blocks, as kernels.tile_pixel of the dl variant lays them out."""
-    bh, bw = 4 * dy, 8 * dx
+    bh, bw = th * dy, tw * dx
     h, w = img.shape
     pad = np.zeros((-(-h // bh) * bh, -(-w // bw) * bw))
     pad[:h, :w] = img
-    b = pad.reshape(pad.shape[0] // bh, 4, dy, pad.shape[1] // bw, 8, dx)  # block row, lane row, wy, block, lane, wx
-    return b.transpose(0, 3, 2, 5, 1, 4).reshape(-1, 32)
+    b = pad.reshape(pad.shape[0] // bh, th, dy, pad.shape[1] // bw, tw, dx)  # block row, lane row, wy, block, lane, wx
+    return b.transpose(0, 3, 2, 5, 1, 4).reshape(-1, tw * th)
 
 
 def warp_cycles(warps: np.ndarray) -> np.ndarray:
