@@ -6,9 +6,9 @@
 A frame lasts at least as long as its slowest warp, and at 512x512 with 50 points it lasts
 little more (BENCHMARKS.md, visit 10): one 8x4 tile over a contact, most of whose 32 rays are
 slow. A dilated tile (the `dl` variant's `Renderer.tile_dilation`, dx x dy) gives a warp the
-pixels of a (TILE_W dx) x (TILE_H dy) block whose offsets are its own modulo dx and dy, its lanes dx and
-dy pixels apart, so that a cluster of slow rays is spread over dx * dy warps; the price is
-less alike rays in each warp, so more work in all.
+pixels of a (TILE_W dx) x (TILE_H dy) block whose offsets are its own modulo dx and dy, its
+lanes dx and dy pixels apart, so that a cluster of slow rays is spread over dx * dy warps; the
+price is less alike rays in each warp, so more work in all.
 
 This counts every ray's cell items and loop turns once, with plain tiles (tools/ray_work.py's
 counting copy of the tracer; a ray's counts do not depend on which thread traces it), lays the
@@ -44,22 +44,23 @@ def ray_costs(c: np.ndarray) -> np.ndarray:
     return c[..., 2] * ITEM_CYCLES + c[..., 3] * TURN_CYCLES
 
 
-def cost_image(cost: np.ndarray, width: int, tw: int = TILE_W, th: int = TILE_H) -> np.ndarray:
-    """Rays in plain-tile thread order (warps x 32) -> an image of whole tiles (rows x columns)."""
-    tiles_x = -(-width // tw)
-    t = cost.reshape(-1, tiles_x, th, tw)  # tile rows, tiles, lane rows, lanes
-    return t.transpose(0, 2, 1, 3).reshape(t.shape[0] * th, tiles_x * tw)
+def cost_image(cost: np.ndarray, width: int) -> np.ndarray:
+    """Rays in plain-tile thread order (warps x lanes) -> an image of whole tiles (rows x columns)."""
+    tiles_x = -(-width // TILE_W)
+    t = cost.reshape(-1, tiles_x, TILE_H, TILE_W)  # tile rows, tiles, lane rows, lanes
+    return t.transpose(0, 2, 1, 3).reshape(t.shape[0] * TILE_H, tiles_x * TILE_W)
 
 
-def dilated_warps(img: np.ndarray, dx: int, dy: int, tw: int = TILE_W, th: int = TILE_H) -> np.ndarray:
-    """The warps (n x tw * th) of a dx x dy dilation over an image padded with zero-cost pixels to
+def dilated_warps(img: np.ndarray, dx: int, dy: int) -> np.ndarray:
+    """The warps (n x TILE_W * TILE_H) of a dx x dy dilation over an image padded with zero-cost pixels to
     whole blocks, as kernels.tile_pixel of the dl variant lays them out."""
-    bh, bw = th * dy, tw * dx
+    bh, bw = TILE_H * dy, TILE_W * dx
     h, w = img.shape
     pad = np.zeros((-(-h // bh) * bh, -(-w // bw) * bw))
     pad[:h, :w] = img
-    b = pad.reshape(pad.shape[0] // bh, th, dy, pad.shape[1] // bw, tw, dx)  # block row, lane row, wy, block, lane, wx
-    return b.transpose(0, 3, 2, 5, 1, 4).reshape(-1, tw * th)
+    # axes: block row, lane row, wy, block, lane, wx
+    b = pad.reshape(pad.shape[0] // bh, TILE_H, dy, pad.shape[1] // bw, TILE_W, dx)
+    return b.transpose(0, 3, 2, 5, 1, 4).reshape(-1, TILE_W * TILE_H)
 
 
 def warp_cycles(warps: np.ndarray) -> np.ndarray:
