@@ -148,9 +148,6 @@ def test_tile_model_lays_rays_out_as_dilated_tiles(tmp_path, monkeypatch):
     spec = importlib.util.spec_from_file_location("tile_model", REPO / "tools" / "tile_model.py")
     model = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(model)
-    from skeleton_blobs.backend import kernels
-
-    assert (model.TILE_W, model.TILE_H) == (kernels.TILE_W, kernels.TILE_H)
     w, h = 40, 24
     y, x = np.mgrid[:h, :w]
     tiles = ((y // 4) * (w // 8) + x // 8) * 32 + (y % 4) * 8 + x % 8  # the thread of each pixel, plain tiles

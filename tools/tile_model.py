@@ -6,9 +6,9 @@
 A frame lasts at least as long as its slowest warp, and at 512x512 with 50 points it lasts
 little more (BENCHMARKS.md, visit 10): one 8x4 tile over a contact, most of whose 32 rays are
 slow. A dilated tile (the `dl` variant's `Renderer.tile_dilation`, dx x dy) gives a warp the
-pixels of a (TILE_W dx) x (TILE_H dy) block whose offsets are its own modulo dx and dy, its
-lanes dx and dy pixels apart, so that a cluster of slow rays is spread over dx * dy warps; the
-price is less alike rays in each warp, so more work in all.
+pixels of a (kernels.TILE_W dx) x (kernels.TILE_H dy) block whose offsets are its own modulo dx
+and dy, its lanes dx and dy pixels apart, so that a cluster of slow rays is spread over dx * dy
+warps; the price is less alike rays in each warp, so more work in all.
 
 This counts every ray's cell items and loop turns once, with plain tiles (tools/ray_work.py's
 counting copy of the tracer; a ray's counts do not depend on which thread traces it), lays the
@@ -34,7 +34,6 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import ray_work  # noqa: E402  (its counting copy of the tracer)
 
-TILE_W, TILE_H = 8, 4  # backend/kernels.py's plain tile, one warp (tests/test_tools.py checks they agree)
 ITEM_CYCLES, TURN_CYCLES = 2200.0, 1200.0
 DIVERGENCE = 0.082  # visit 10's slowest tile: (765 132 / 311 361 - 1) * slowest / (sum - slowest), in these units
 
@@ -46,14 +45,18 @@ def ray_costs(c: np.ndarray) -> np.ndarray:
 
 def cost_image(cost: np.ndarray, width: int) -> np.ndarray:
     """Rays in plain-tile thread order (warps x lanes) -> an image of whole tiles (rows x columns)."""
+    from skeleton_blobs.backend.kernels import TILE_H, TILE_W
+
     tiles_x = -(-width // TILE_W)
     t = cost.reshape(-1, tiles_x, TILE_H, TILE_W)  # tile rows, tiles, lane rows, lanes
     return t.transpose(0, 2, 1, 3).reshape(t.shape[0] * TILE_H, tiles_x * TILE_W)
 
 
 def dilated_warps(img: np.ndarray, dx: int, dy: int) -> np.ndarray:
-    """The warps (n x TILE_W * TILE_H) of a dx x dy dilation over an image padded with zero-cost pixels to
-    whole blocks, as kernels.tile_pixel of the dl variant lays them out."""
+    """The warps (n x TILE_W * TILE_H) of a dx x dy dilation over an image padded with zero-cost
+    pixels to whole blocks, as kernels.tile_pixel of the dl variant lays them out."""
+    from skeleton_blobs.backend.kernels import TILE_H, TILE_W
+
     bh, bw = TILE_H * dy, TILE_W * dx
     h, w = img.shape
     pad = np.zeros((-(-h // bh) * bh, -(-w // bw) * bw))
