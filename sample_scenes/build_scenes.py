@@ -152,8 +152,9 @@ SCENES = {"two_points": two_points, "point_line": point_line, "paper_mixed": pap
 
 def main(names):
     for name in names or SCENES:
-        SCENES[name]()
+        SCENES[name]()  # factory settings, preferences included, then the scene
         path = os.path.join(HERE, f"{name}.blend")
+        bpy.context.preferences.filepaths.save_version = 0  # no .blend1 backup: git keeps the old scene
         bpy.ops.wm.save_as_mainfile(filepath=path, compress=True)
         print(f"wrote {path}")
 
