@@ -118,7 +118,7 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--frames", type=int, help="frames of motion per case (default 3)")
     b.add_argument("--repeats", type=int, help="timed launches per frame (default 5, quick 3)")
     b.add_argument("--build", help="another build of the render kernel: a CUDA register cap, with s for shared-memory "
-                                   "spilling and f for fast math (128f); see tools/gpu_tune.py")
+                                   "spilling and f for fast math (128f)")
     b.add_argument("--naive-budget", type=float, help="seconds the naive reference may take per case "
                    "(default 20 quick, 60 CUDA, 120 CPU)")
     b.add_argument("--debug", action="store_true", default=argparse.SUPPRESS, help=argparse.SUPPRESS)

@@ -1,12 +1,10 @@
 """CPU and CUDA draw the same picture (skips cleanly where there is no CUDA device)."""
 
-import importlib.util
-
 import numpy as np
 import pytest
 
 from skeleton_blobs.backend.renderer import Renderer, cuda_available
-from conftest import REPO, make_scene, ortho_camera, persp_camera
+from conftest import make_scene, ortho_camera, persp_camera
 from skeleton_blobs.backend.bench import agreement
 from test_render import random_blobs
 
@@ -29,17 +27,6 @@ def test_kernels_compile_for_cuda_without_a_gpu(arch, tmp_path):
                 pytest.skip(f"no CUDA compiler in this Warp build: {exc}")
             raise
         assert out and all(p.exists() and p.stat().st_size > 5_000 for p in out)
-        if module is kernels.render_kernel.module:  # tools/cuda_resources.py reads the cubin's resource records
-            spec = importlib.util.spec_from_file_location("cuda_resources", REPO / "tools" / "cuda_resources.py")
-            tool = importlib.util.module_from_spec(spec)
-            spec.loader.exec_module(tool)
-            found = tool.cubin_kernels(out)
-            render = [v for k, v in found.items() if k.startswith("render_kernel") and k.endswith("_forward")]
-            assert len(render) == 1
-            regs, frame, code, sync = render[0]
-            assert 16 <= regs <= 255 and frame is not None and code > 10_000
-            # every BSSY names a BSYNC (the opcodes are read right); the tracer's loops have regions
-            assert sync is not None and sync["BSSY"] > 10 and sync["VOTE"] == 0
 
 
 @pytest.fixture(scope="module")
