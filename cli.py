@@ -41,14 +41,9 @@ def _render_json(args) -> int:
 
     if not args.out.lower().endswith(".exr"):
         raise UsageError(f"--out: a JSON scene renders to one EXR file, got {args.out!r}")
-    scene = load_scene(args.scene)
-    if args.width:
-        scene.render.width = args.width
-    if args.height:
-        scene.render.height = args.height
-    if args.samples:
-        scene.render.samples = args.samples
-    scene.validate()
+    scene = load_scene(args.scene)  # validated, once
+    if args.width or args.height or args.samples:
+        scene = scene.with_render(args.width, args.height, args.samples)
     renderer = Renderer(args.device)
     w, h = scene.render.width, scene.render.height
     # progress only for renders that take a while
@@ -59,7 +54,7 @@ def _render_json(args) -> int:
         if args.png == "1":
             raise UsageError("--png: give the PNG's path for a JSON scene")
         write_png(result.rgba, args.png)
-    print(f"{args.out}: {w}x{h}, {len(scene.objects)} objects, {scene.render.samples} samples, "
+    print(f"{args.out}: {w}x{h}, {scene.num_objects} objects, {scene.render.samples} samples, "
           f"{result.timings['render_ms']:.1f} ms on {result.device}")
     return 0
 

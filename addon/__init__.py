@@ -4,9 +4,9 @@ import atexit
 
 import bpy
 
-from . import engine, live, operators, properties, runtime, ui
+from . import engine, handlers, operators, properties, runtime, ui
 
-_MODULES = (properties, engine, operators, ui, live)
+_MODULES = (properties, engine, operators, ui, handlers)
 _state = {"registered": False}
 
 

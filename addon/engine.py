@@ -72,22 +72,19 @@ class SkeletonBlobsRenderEngine(bpy.types.RenderEngine):
         if cam_ob is None:
             raise ValueError("the scene has no camera")
         camera = gather.camera_from_object(cam_ob.evaluated_get(depsgraph))
-        snap = gather.build_scene(depsgraph, camera, width, height, settings.samples, report=self.report)
-        snap.validate()
+        snap = gather.build_scene(depsgraph, camera, width, height, settings.samples, report=self.report).validate()
         renderer = runtime.get_renderer(settings.device)
         for msg in runtime.take_notices():
             self.report({"WARNING"}, msg)
-        self.update_stats("", f"Skeleton Blobs: {len(snap.objects)} blobs on {renderer.device}")
+        self.update_stats("", f"Skeleton Blobs: {snap.num_objects} blobs on {renderer.device}")
 
         def progress(fraction):
             self.update_progress(fraction)
             if self.test_break():
                 raise Cancelled()
 
-        res = renderer.render(snap, progress=progress if width * height * settings.samples > 1 << 16 else None,
-                              validate=False)  # validated above
-        pass_index = np.array([o.pass_index for o in snap.objects], np.float32)
-        return result_planes(res, pass_index)
+        res = renderer.render(snap, progress=progress if width * height * settings.samples > 1 << 16 else None)
+        return result_planes(res, snap.pass_index.astype(np.float32))
 
 
 def register():

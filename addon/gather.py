@@ -10,8 +10,9 @@ import math
 
 import numpy as np
 
-from ..backend.scene import BlobObject, Camera, Deformation, RenderSettings, Scene
-from .properties import MODEL_NAMES
+from ..backend.scene import (BlobObject, Camera, Deformation, RenderSettings, Scene, dual_stiffness_limit,
+                             surface_radius_params)
+from .properties import model_name
 
 
 def _mat(m) -> np.ndarray:
@@ -131,22 +132,24 @@ def spline_polylines(curve):
 # --- objects ---------------------------------------------------------------------------------
 
 def _params(model: str, settings, radius: float, dfm: Deformation, name: str = "", report=None) -> dict:
-    if model == "dual_layer":
-        influence = settings.influence
-        stiffness = settings.stiffness  # k r0, dimensionless
-        limit = 3.0 / (influence - 1.0)  # SPEC 2.1: k (R - r0) <= 3 keeps the field decreasing
-        if stiffness > limit:
-            if report:
-                report({"WARNING"}, f"Skeleton Blobs: {name}: stiffness {stiffness:.3g} is more than "
-                                    f"3 / (influence - 1) = {limit:.3g}; using {limit:.3g}")
-            stiffness = limit
-        return {"rigid_radius": radius, "stiffness": stiffness / radius, "influence_radius": influence * radius}
-    return {"width": radius * (dfm.iso + 1.0)}
+    """The object parameters of a blob of surface radius `radius` with these settings."""
+    if model != "dual_layer":
+        return surface_radius_params(model, radius, dfm.iso)
+    stiffness = settings.stiffness  # k r0, dimensionless
+    limit = dual_stiffness_limit(settings.influence)
+    if stiffness > limit:
+        if report:
+            report({"WARNING"}, f"Skeleton Blobs: {name}: stiffness {stiffness:.3g} is more than "
+                                f"3 / (influence - 1) = {limit:.3g}; using {limit:.3g}")
+        stiffness = limit
+    return surface_radius_params(model, radius, stiffness=stiffness, influence=settings.influence)
 
 
-def deformation_from(settings) -> Deformation:
+def deformation_from(settings, model: str) -> Deformation:
+    """The scene's deformation parameters; the dual layer's bulge width follows each deformed blob
+    (w = w_ratio r0)."""
     return Deformation(c=settings.c, m=settings.m, h=settings.h, iso=settings.iso, kappa=settings.kappa,
-                       a=settings.a, w=None)
+                       a=settings.a, w=None, w_ratio=settings.w_ratio)
 
 
 def gather_objects(depsgraph, model: str, dfm: Deformation, report=None):
@@ -192,8 +195,7 @@ def gather_objects(depsgraph, model: str, dfm: Deformation, report=None):
                 continue
             objects.append(BlobObject(name=f"{name}[{k}]" if len(polylines) > 1 else name, points=world,
                                       cyclic=cyclic, params=_params(model, settings, radius, dfm, name, report),
-                                      color=color,
-                                      pass_index=index))
+                                      color=color, pass_index=index))
     return objects
 
 
@@ -214,7 +216,8 @@ def render_size(scene):
 
 def scene_settings_snapshot(scene):
     s = scene.skeleton_blobs
-    return MODEL_NAMES[s.model], deformation_from(s)
+    model = model_name(s.model)
+    return model, deformation_from(s, model)
 
 
 def build_scene(depsgraph, camera: Camera, width: int, height: int, samples: int, report=None) -> Scene:
@@ -225,11 +228,9 @@ def build_scene(depsgraph, camera: Camera, width: int, height: int, samples: int
     objects = gather_objects(depsgraph, model, dfm, report)
     snap = Scene(model=model, deformation=dfm, camera=camera, render=RenderSettings(width, height, samples),
                  objects=objects)
-    if model == "dual_layer":
-        snap.deformation.w_ratio = s.w_ratio  # bulge width w = w_ratio * r0 of the deformed blob
-    if objects and abs(s.step_scale - 1.0) > 1e-9:
-        rho = min(p["rho"] for p in snap.resolved_params())
-        snap.render.step = snap.render.marching_step(rho) * s.step_scale  # a multiple of SPEC 6's default
+    if objects and abs(s.step_scale - 1.0) > 1e-9:  # a multiple of the default step, smallest radius / 8
+        rho = min(o.field_params(model, dfm.iso)["rho"] for o in objects)
+        snap.render.step = snap.render.marching_step(rho) * s.step_scale
     return snap
 
 

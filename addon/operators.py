@@ -9,7 +9,7 @@ from bpy.props import FloatProperty, IntProperty, StringProperty
 from bpy_extras.io_utils import ExportHelper
 
 from ..backend.scene import SceneError
-from . import gather, live, runtime
+from . import gather, image, runtime
 
 
 class SKELETON_BLOBS_OT_add_point_blob(bpy.types.Operator):
@@ -81,7 +81,7 @@ class SKELETON_BLOBS_OT_update_image(bpy.types.Operator):
     bl_label = "Update Image"
 
     def execute(self, context):
-        img = live.update_image(context.evaluated_depsgraph_get(), report=self.report)
+        img = image.update_image(context.evaluated_depsgraph_get(), report=self.report)
         for msg in runtime.take_notices():
             self.report({"WARNING"}, msg)
         if img is None:
@@ -108,7 +108,7 @@ class SKELETON_BLOBS_OT_export_json(bpy.types.Operator, ExportHelper):
         except (SceneError, ValueError, OSError) as exc:
             self.report({"ERROR"}, f"Skeleton Blobs: {exc}")
             return {"CANCELLED"}
-        self.report({"INFO"}, f"Skeleton Blobs: wrote {self.filepath} ({len(snap.objects)} blobs)")
+        self.report({"INFO"}, f"Skeleton Blobs: wrote {self.filepath} ({snap.num_objects} blobs)")
         return {"FINISHED"}
 
 
@@ -123,14 +123,9 @@ def export_scene(depsgraph):
 # --- turntable ----------------------------------------------------------------------------------
 
 def blob_bounds(snap):
-    params = snap.resolved_params()
-    lo = np.full(3, np.inf)
-    hi = np.full(3, -np.inf)
-    for o, p in zip(snap.objects, params):
-        pts = np.asarray(o.points).reshape(-1, 3)
-        lo = np.minimum(lo, pts.min(0) - p["rho"] * 1.6)
-        hi = np.maximum(hi, pts.max(0) + p["rho"] * 1.6)
-    return lo, hi
+    """The box around every blob of a ValidScene, with room for its deformation (1.6 radii)."""
+    pad = np.repeat(snap.rho * 1.6, snap.point_counts)[:, None]
+    return (snap.points - pad).min(0), (snap.points + pad).max(0)
 
 
 def turntable_camera(lo, hi, angle, elevation, lens, width, height):
@@ -205,11 +200,11 @@ class SKELETON_BLOBS_OT_turntable(bpy.types.Operator):
         scene = context.scene
         self._w, self._h = gather.render_size(scene)
         try:
-            probe = gather.build_scene(depsgraph, gather.Camera(), self._w, self._h, scene.skeleton_blobs.samples)
-            if not probe.objects:
+            probe = gather.build_scene(depsgraph, gather.Camera(), self._w, self._h,
+                                       scene.skeleton_blobs.samples).validate()
+            if not probe.num_objects:
                 self.report({"ERROR"}, "Skeleton Blobs: no enabled blobs to orbit")
                 return False
-            probe.validate()
         except (SceneError, ValueError) as exc:
             self.report({"ERROR"}, f"Skeleton Blobs: {exc}")
             return False
@@ -225,10 +220,11 @@ class SKELETON_BLOBS_OT_turntable(bpy.types.Operator):
     def _step(self, context):
         i = self._index
         angle = 2 * math.pi * i / self.frames - math.pi / 2
-        self._snap.camera = turntable_camera(self._lo, self._hi, angle, self.elevation, self.lens, self._w, self._h)
+        snap = self._snap.with_camera(turntable_camera(self._lo, self._hi, angle, self.elevation, self.lens,
+                                                       self._w, self._h))
         renderer = runtime.get_renderer(context.scene.skeleton_blobs.device)
         self._buffers = renderer.host_buffers(self._w, self._h, rgba_only=True, reuse=self._buffers)
-        res = renderer.render(self._snap, bottom_up=True, rgba_only=True, into=self._buffers)
+        res = renderer.render(snap, bottom_up=True, rgba_only=True, into=self._buffers)
         for ext, fmt in (("exr", "OPEN_EXR"), ("png", "PNG")):
             self._written.append(save_with_blender(res.rgba, os.path.join(self._dir, f"turntable_{i:04d}.{ext}"),
                                                    fmt, context.scene))

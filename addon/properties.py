@@ -3,19 +3,37 @@
 import bpy
 from bpy.props import BoolProperty, EnumProperty, FloatProperty, FloatVectorProperty, IntProperty, PointerProperty
 
+from ..backend.scene import MAX_SAMPLES, PARAMETERS
 
-# No update= callbacks: a property edit tags its ID, which reaches live.on_change through
+
+# No update= callbacks: a property edit tags its ID, which reaches handlers.on_change through
 # depsgraph_update_post. (bpy 4.2 as a Python module also segfaults at exit once a property
 # group with an update callback was registered.)
 
 
+# The Blender enum of the backend's models (scene.MODELS): identifier = the model's name in
+# capitals (model_name() turns it back). The numbers are what .blend files store: never renumber.
 MODEL_ITEMS = [
     ("SINGLE_LAYER_SCALED", "Scaled Single Layer",
-     "The paper's model: Angelidis et al.'s single layer with the bulge scaled by how much the blobs overlap"),
-    ("SINGLE_LAYER", "Single Layer", "Angelidis, Jepp and Cani: a bulge of fixed height as soon as blobs touch"),
-    ("DUAL_LAYER", "Dual Layer", "Gascuel: a rigid core inside a deformable layer; stiffness decides who gives way"),
+     "The paper's model: Angelidis et al.'s single layer with the bulge scaled by how much the blobs overlap", 0),
+    ("SINGLE_LAYER", "Single Layer", "Angelidis, Jepp and Cani: a bulge of fixed height as soon as blobs touch", 1),
+    ("DUAL_LAYER", "Dual Layer", "Gascuel: a rigid core inside a deformable layer; stiffness decides who gives way", 2),
 ]
-MODEL_NAMES = {"SINGLE_LAYER_SCALED": "single_layer_scaled", "SINGLE_LAYER": "single_layer", "DUAL_LAYER": "dual_layer"}
+
+
+def model_name(identifier: str) -> str:
+    """The backend's model name (scene.MODELS) of a Model enum identifier."""
+    return identifier.lower()
+
+
+def _ranged(key: str) -> dict:
+    """FloatProperty arguments of a backend parameter: its default and range (scene.PARAMETERS)."""
+    p = PARAMETERS[key]
+    out = {"default": p.default, "min": p.minimum, "soft_max": p.soft_max}
+    if p.maximum is not None:
+        out["max"] = p.maximum
+    return out
+
 
 DEVICE_ITEMS = [
     ("AUTO", "Automatic", "CUDA when an NVIDIA GPU is present, otherwise the CPU"),
@@ -27,40 +45,40 @@ DEVICE_ITEMS = [
 class SkeletonBlobObjectSettings(bpy.types.PropertyGroup):
     enabled: BoolProperty(name="Skeleton Blob", default=False,
                           description="Make this empty (point skeleton) or curve (line skeleton) a skeleton blob")
-    radius: FloatProperty(name="Radius", default=0.5, min=1e-4, soft_max=10.0, unit="LENGTH",
+    radius: FloatProperty(name="Radius", **_ranged("radius"), unit="LENGTH",
                           description="Surface radius around the skeleton in scene units, before object scale "
                                       "(empties use their largest axis scale)")
     color: FloatVectorProperty(name="Color", subtype="COLOR", size=3, default=(0.8, 0.3, 0.2), min=0.0, soft_max=1.0,
                                description="Surface colour (scene linear)")
-    stiffness: FloatProperty(name="Stiffness", default=2.5, min=0.01, max=3.0,
+    stiffness: FloatProperty(name="Stiffness", **_ranged("stiffness"),
                              description="Dual layer: stiffness of the rigid layer times its radius (k r0). "
                                          "The stiffer blob gives way less; at most 3 / (Influence - 1)")
-    influence: FloatProperty(name="Influence", default=2.0, min=1.01, soft_max=5.0,
+    influence: FloatProperty(name="Influence", **_ranged("influence"),
                              description="Dual layer: influence radius as a multiple of the surface radius (R / r0)")
 
 
 class SkeletonBlobSceneSettings(bpy.types.PropertyGroup):
     model: EnumProperty(name="Model", items=MODEL_ITEMS, default="SINGLE_LAYER_SCALED",
                         description="How colliding blobs deform")
-    c: FloatProperty(name="Start (c)", default=0.4, min=1e-4, soft_max=2.3,
+    c: FloatProperty(name="Start (c)", **_ranged("c"),
                      description="Single layers: the other blob's field value where the bulge begins; "
                                  "lower is wider")
-    m: FloatProperty(name="Peak (m)", default=1.3, min=1e-4, soft_max=2.3,
+    m: FloatProperty(name="Peak (m)", **_ranged("m"),
                      description="Single layers: the other blob's field value at the top of the bulge (c < m < iso)")
-    h: FloatProperty(name="Height (h)", default=0.5, min=0.0, soft_max=3.0,
+    h: FloatProperty(name="Height (h)", **_ranged("h"),
                      description="Single layers: height of the bulge in field units")
-    iso: FloatProperty(name="Iso Value", default=2.3, min=1e-3, soft_max=10.0,
+    iso: FloatProperty(name="Iso Value", **_ranged("iso"),
                        description="Single layers: the field value of the surface (greater than m)")
-    kappa: FloatProperty(name="Full Compression", default=0.5, min=1e-3, soft_max=1.0,
+    kappa: FloatProperty(name="Full Compression", **_ranged("kappa"),
                          description="Scaled single layer: compression (fraction of the radius) at which the "
                                      "bulge reaches full size")
-    a: FloatProperty(name="Bulge Amplitude (a)", default=0.3, min=0.0, soft_max=2.0,
+    a: FloatProperty(name="Bulge Amplitude (a)", **_ranged("a"),
                      description="Dual layer: bulge height as a fraction of the compression")
-    w_ratio: FloatProperty(name="Bulge Width", default=2.0, min=0.01, soft_max=10.0,
+    w_ratio: FloatProperty(name="Bulge Width", **_ranged("w_ratio"),
                            description="Dual layer: bulge width as a multiple of the deformed blob's radius")
     device: EnumProperty(name="Device", items=DEVICE_ITEMS, default="AUTO",
                          description="Where the ray casting runs")
-    samples: IntProperty(name="Render Samples", default=8, min=1, max=256,
+    samples: IntProperty(name="Render Samples", default=8, min=1, max=MAX_SAMPLES,
                          description="Antialiasing samples per pixel for F12 and animation renders")
     viewport_samples: IntProperty(name="Viewport Samples", default=1, min=1, max=16,
                                   description="Antialiasing samples per pixel in the viewport overlay and the Image")

@@ -129,9 +129,9 @@ class SKELETON_BLOBS_PT_sidebar(bpy.types.Panel):
 
     def draw(self, context):
         layout = self.layout
-        from . import live
+        from . import overlay
 
-        error = live.last_error()
+        error = overlay.last_error()
         if error:
             box = layout.box()
             box.alert = True

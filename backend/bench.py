@@ -26,7 +26,7 @@ import numpy as np
 
 from .camera import camera_matrices, frame_bounds
 from .renderer import RenderResult, Renderer
-from .scene import BlobObject, Deformation, RenderSettings, Scene, surface_radius_params
+from .scene import BlobObject, Deformation, RenderSettings, Scene, ValidScene, surface_radius_params, valid_scene
 
 PAPER_MIXES = [(10, 0), (5, 2), (40, 0), (50, 0), (4, 3)]
 PAPER_FPS = {(256, 10, 0): 47, (256, 5, 2): 23, (256, 40, 0): 17, (256, 50, 0): 16, (256, 4, 3): 17,
@@ -34,7 +34,7 @@ PAPER_FPS = {(256, 10, 0): 47, (256, 5, 2): 23, (256, 40, 0): 17, (256, 50, 0): 
 
 
 def generate_scene(n_points: int, n_lines: int, width: int, height: int, seed: int = 0, frame: int = 0,
-                   model: str = "single_layer_scaled", radius: float = 1.0) -> Scene:
+                   model: str = "single_layer_scaled", radius: float = 1.0) -> ValidScene:
     """Skeletons in a box where each blob touches about two others; `frame` moves them."""
     rng = np.random.default_rng(seed)
     n = n_points + n_lines
@@ -71,13 +71,13 @@ def generate_scene(n_points: int, n_lines: int, width: int, height: int, seed: i
     return scene.validate()
 
 
-def naive_render(renderer: Renderer, scene: Scene, timing: list | None = None) -> RenderResult:
+def naive_render(renderer: Renderer, scene: Scene | ValidScene, timing: list | None = None) -> RenderResult:
     """Depth and owner images from the naive reference kernel."""
     from . import naive
 
+    scene = valid_scene(scene)
     wp = renderer.wp
     dev = renderer.device
-    scene.validate()
     w, h = scene.render.width, scene.render.height
     frame = renderer.prepare(scene)
     nd = naive.naive_data(frame, dev)
@@ -112,12 +112,11 @@ NAIVE_MAX_SKELETONS = 2000  # beyond this the naive N^2 pair loop is not even pr
 def _naive_estimate_ms(renderer, scene) -> float:
     """Time the naive kernel on a small image through the same camera, scaled by pixel count."""
     w, h = scene.render.width, scene.render.height
-    if len(scene.objects) > NAIVE_MAX_SKELETONS:
+    if scene.num_objects > NAIVE_MAX_SKELETONS:
         return float("inf")
     pw = min(w, 32)
     ph = max(1, round(h * pw / w))
-    small = Scene(model=scene.model, deformation=scene.deformation, camera=scene.camera,
-                  render=RenderSettings(pw, ph, 1), objects=scene.objects)
+    small = scene.with_render(pw, ph, 1)
     times: list = []
     naive_render(renderer, small, times)
     return times[-1] * (w * h) / (pw * ph)

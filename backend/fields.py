@@ -1,7 +1,7 @@
-"""SPEC sections 1 to 5 in numpy, float64: fields, collision, compression and deformation.
+"""docs/math.md sections 1 to 5 in numpy, float64: fields, collision, compression and deformation.
 
 This is the readable reference of the mathematics. The per-frame preparation uses its
-collision code; the Warp kernels (`kernels.py`) implement the same formulas in float32
+collision code; the Warp kernels (`kernels/`) implement the same formulas in float32
 and the tests hold the two together.
 """
 
@@ -51,7 +51,7 @@ def single_layer_inverse(y, k):
 # --- 4.2 / 4.3 / 4.4 propagation terms ------------------------------------------------------
 
 def dual_propagation(s, k, a0, w):
-    """Gascuel's bulge at signed distance s = r_j - r0_j > 0 outside j (SPEC 4.2)."""
+    """Gascuel's bulge at signed distance s = r_j - r0_j > 0 outside j (docs/math.md 4.2)."""
     s = np.asarray(s, np.float64)
     first = 4.0 * (w * k - 4.0 * a0) / w**3 * s**3 + 4.0 * (3.0 * a0 - w * k) / w**2 * s**2 + k * s
     second = 4.0 * a0 * (s - w) ** 2 * (4.0 * s - w) / w**3
@@ -59,7 +59,7 @@ def dual_propagation(s, k, a0, w):
 
 
 def single_propagation(fj, c, m, h, iso):
-    """Angelidis et al.'s term as a function of f_j <= iso (SPEC 4.3, errata of section 7)."""
+    """Angelidis et al.'s term as a function of f_j <= iso (docs/math.md 4.3 and its errata, section 7)."""
     fj = np.asarray(fj, np.float64)
     big_l = iso - m
     t = (fj - c) / (m - c)
@@ -74,12 +74,12 @@ def sigma(delta_i, rho_i, kappa):
 
 
 def scaled_parameters(sig, m, h, iso):
-    """h' and m' of the scaled single layer (SPEC 4.4)."""
+    """h' and m' of the scaled single layer (docs/math.md 4.4)."""
     return sig * h, iso - sig * (iso - m)
 
 
 def propagation_sup(model, par_a, par_b, k_j, iso, m):
-    """sup d_ij of the propagation term (SPEC 6): dual a0 + 2 k_j w / 27, single h' + 4 L' / 27."""
+    """sup d_ij of the propagation term (docs/math.md 6): dual a0 + 2 k_j w / 27, single h' + 4 L' / 27."""
     if model == "dual_layer":
         return par_a + 2.0 * k_j * par_b / 27.0
     return par_a + 4.0 * (iso - par_b) / 27.0
@@ -154,7 +154,7 @@ def closest_points_skeletons(seg_a_i, seg_b_i, seg_a_j, seg_b_j):
 
 
 def compressions(model, e, rho_i, rho_j, k_i, k_j):
-    """delta_i, delta_j for overlap e > 0 (SPEC 3.3), each clamped to [0, rho]."""
+    """delta_i, delta_j for overlap e > 0 (docs/math.md 3.3), each clamped to [0, rho]."""
     if model == "dual_layer":
         di, dj = e * k_j / (k_i + k_j), e * k_i / (k_i + k_j)
     else:
@@ -165,15 +165,20 @@ def compressions(model, e, rho_i, rho_j, k_i, k_j):
 # --- 4 and 5: brute-force deformed scene (every object, every pair) -------------------------
 
 class ReferenceScene:
-    """Brute-force float64 evaluation of SPEC 3-5 for a validated `Scene` (tests, tools)."""
+    """Brute-force float64 evaluation of docs/math.md sections 3-5 for a scene (tests)."""
 
     def __init__(self, scene):
+        from .scene import PARAM_COLUMNS, valid_scene
+
+        scene = valid_scene(scene)
         self.scene = scene
         self.model = scene.model
         self.dfm = scene.deformation
-        self.params = scene.resolved_params()
-        self.segs = [skeleton_segments(o.points, o.cyclic) for o in scene.objects]
-        n = len(scene.objects)
+        self.params = [dict(zip(PARAM_COLUMNS, row)) for row in scene.params.tolist()]
+        for p in self.params:
+            p["R"] = p["support"]
+        n = scene.num_objects
+        self.segs = [skeleton_segments(scene.object_points(i), bool(scene.cyclic[i])) for i in range(n)]
         self.delta = np.zeros((n, n))  # delta[i, j]: compression of i by j (0 if no collision)
         self.collides = np.zeros((n, n), bool)
         for i in range(n):
@@ -223,7 +228,7 @@ class ReferenceScene:
     def evaluate(self, points):
         """G(p) = max_i (g_i - iso) and the owning object index (-1 where no object)."""
         points = np.asarray(points, np.float64).reshape(-1, 3)
-        n = len(self.scene.objects)
+        n = self.scene.num_objects
         if n == 0:
             return np.full(len(points), -self.iso()), np.full(len(points), -1)
         gs = np.stack([self.g(i, points) for i in range(n)])

@@ -1,12 +1,12 @@
-"""Per-frame preparation: a validated `Scene` -> flat arrays the kernels read (`Frame`).
+"""Per-frame preparation: a `ValidScene` -> flat arrays the kernels read (`Frame`).
 
 - skeletons as flat segment arrays (a point is one zero-length segment);
-- collision detection (SPEC 3): a broad phase on the segments' boxes grown by rho, then exact
+- collision detection (docs/math.md section 3): a broad phase on the segments' boxes grown by rho, then exact
   closest points between segment pairs (`collide_numpy` here, `prepare_kernels.DeviceOps` on the
   renderer's Warp device);
 - per-object neighbour lists of colliding objects with the deformation parameters of the
   pair (dual: a0 and w; single layers: h' and m');
-- the bound radius rho_i+ = f_i^-1(iso - B_i) of every object (SPEC 6);
+- the bound radius rho_i+ = f_i^-1(iso - B_i) of every object (docs/math.md section 6);
 - an acceleration grid: for each cell, the objects whose rho+ capsules overlap it. Every
   point outside all listed objects' bounds is provably outside the scene, which lets the
   marcher skip lattice samples without changing the first hit. Blobs far away from the rest
@@ -15,16 +15,14 @@
 
 from __future__ import annotations
 
+import hashlib
 from dataclasses import dataclass
-from itertools import chain
-from operator import itemgetter
 
 import numpy as np
 
 from . import fields
-from .scene import Scene
+from .scene import MODEL_ID, ValidScene
 
-MODEL_IDS = {"dual_layer": 0, "single_layer": 1, "single_layer_scaled": 2}
 MAX_GRID_CELLS = 1 << 21
 MAX_GRID_ENTRIES = 1 << 24
 CELL_BOUNDS = 1.5  # grid cells are this many median bounds rho+ wide (H100: 1.5 best of 1-3, BENCHMARKS.md)
@@ -33,7 +31,7 @@ FAR_GAP_CELLS = 64  # an empty stretch this many cells wide splits a far-off gro
 
 @dataclass
 class Frame:
-    model: int
+    model: int  # scene.MODEL_ID
     iso: float
     c: float
     dt: float
@@ -64,11 +62,6 @@ class Frame:
         return len(self.obj_seg)
 
 
-def rows(tuples, width: int, n: int) -> np.ndarray:
-    """(n, width) float64 from n tuples of `width` numbers (np.fromiter: twice np.array's speed)."""
-    return np.fromiter(chain.from_iterable(tuples), np.float64, n * width).reshape(n, width)
-
-
 def segment_directions(seg_a: np.ndarray, seg_b: np.ndarray) -> np.ndarray:
     """(S, 4) float32: each segment's b - a and 1 / |b - a|^2 (0 for a zero-length segment), from
     the float32 ends the kernels hold, so that a distance takes no division (kernels.segment_closest)."""
@@ -87,18 +80,13 @@ def term_coefficients(model: int, iso: float, c: float, nbr_par: np.ndarray, k_j
     h', m', 1 / (m' - c), 1 / L' with L' = iso - m' (0 when L' = 0: that branch is empty)."""
     par = np.asarray(nbr_par, np.float64).reshape(-1, 2)
     a, b = par[:, 0], par[:, 1]
-    if model == MODEL_IDS["dual_layer"]:
+    if model == MODEL_ID["dual_layer"]:
         k = np.asarray(k_j, np.float64)
         cols = [4.0 * (b * k - 4.0 * a) / b**3, 4.0 * (3.0 * a - b * k) / b**2, 4.0 * a / b**3, b]
     else:
         big_l = iso - b
         cols = [a, b, 1.0 / (b - c), np.divide(1.0, big_l, out=np.zeros_like(big_l), where=big_l > 0)]
     return np.stack(cols, axis=1).astype(np.float32) if len(par) else np.zeros((0, 4), np.float32)
-
-
-def param_columns(params) -> np.ndarray:
-    """(N, 4) k, r0, support radius, rho of resolved object parameters (Scene.resolved_params)."""
-    return rows(map(itemgetter("k", "r0", "support", "rho"), params), 4, len(params))
 
 
 def _bin_boxes(lo, hi, origin, cell, dims):
@@ -235,7 +223,7 @@ def _narrow_phase(pairs, seg_a, seg_b, obj_seg):
 
 
 def collide_numpy(seg_a, seg_b, seg_owner, rho):
-    """Object pairs (i < j, sorted) that may collide, and the distance D of each (SPEC 3).
+    """Object pairs (i < j, sorted) that may collide, and the distance D of each (docs/math.md 3).
 
     The reference `pairs` of `prepare`, in numpy: a uniform-grid broad phase on the segments'
     boxes grown by rho, then every segment pair of each candidate pair.
@@ -272,19 +260,19 @@ class NumpyOps:
     grid = staticmethod(grid_runs_numpy)
 
 
-def skeleton_segment_arrays(objects):
+def skeleton_segment_arrays(points, point_counts, cyclic):
     """Flat segment arrays of all skeletons, as fields.skeleton_segments gives them one by one.
 
-    Returns seg_a, seg_b (S, 3) and obj_seg (N, 2): first segment and count of each object.
-    Every object's points are a (k, 3) array, as validate() leaves them.
+    points (P, 3): every skeleton's points, object after object, point_counts (N,) of them and
+    cyclic (N,), as a ValidScene holds them. Returns seg_a, seg_b (S, 3) and obj_seg (N, 2): first
+    segment and count of each object.
     """
-    n = len(objects)
+    npts = np.asarray(point_counts, np.int64)
+    n = len(npts)
     if n == 0:
         return np.zeros((0, 3)), np.zeros((0, 3)), np.zeros((0, 2), np.int64)
-    pts = [o.points for o in objects]
-    npts = np.fromiter(map(len, pts), np.int64, n)
-    cyclic = np.fromiter((o.cyclic for o in objects), bool, n) & (npts > 2)
-    allp = np.concatenate(pts).astype(np.float64, copy=False)
+    cyclic = np.asarray(cyclic, bool) & (npts > 2)
+    allp = np.asarray(points, np.float64)
     first_pt = np.cumsum(npts) - npts
     counts = np.where(npts == 1, 1, npts - 1 + cyclic)
     starts = np.cumsum(counts) - counts
@@ -298,7 +286,18 @@ def skeleton_segment_arrays(objects):
     return allp[a_idx], allp[b_idx], np.stack([starts, counts], axis=1)
 
 
-def prepare(scene: Scene, ops=NumpyOps) -> Frame:
+def scene_fingerprint(scene: ValidScene) -> bytes:
+    """A digest of everything prepare() reads (not the camera nor the image settings)."""
+    h = hashlib.blake2b(digest_size=20)
+    d = scene.deformation
+    h.update(repr((scene.model, d.c, d.m, d.h, d.iso, d.kappa, d.w, d.a, d.w_ratio, scene.render.step,
+                   scene.render.tol, scene.num_objects)).encode())
+    for a in (scene.points, scene.point_counts, scene.cyclic, scene.color, scene.params):
+        h.update(a.tobytes())
+    return h.digest()
+
+
+def prepare(scene: ValidScene, ops=NumpyOps) -> Frame:
     """Build the kernel inputs for one frame of a validated scene.
 
     ops: where the two big steps run, the pair search `ops.pairs` (as `collide_numpy`) and the
@@ -307,17 +306,16 @@ def prepare(scene: Scene, ops=NumpyOps) -> Frame:
     """
     model = scene.model
     dfm = scene.deformation
-    iso = 1.0 if model == "dual_layer" else dfm.iso
-    params = scene.resolved_params()
-    n = len(scene.objects)
+    iso = scene.iso
+    n = scene.num_objects
 
-    seg_a, seg_b, obj_seg = skeleton_segment_arrays(scene.objects)
+    seg_a, seg_b, obj_seg = skeleton_segment_arrays(scene.points, scene.point_counts, scene.cyclic)
     counts = obj_seg[:, 1]
     seg_owner = np.repeat(np.arange(n), counts)
 
-    k, r0, support, rho = param_columns(params).T
+    k, r0, support, rho = scene.params.T
 
-    # --- collision detection (SPEC 3) ---
+    # --- collision detection (docs/math.md section 3) ---
     seg_lo, seg_hi = np.minimum(seg_a, seg_b), np.maximum(seg_a, seg_b)
     cand, dist = ops.pairs(seg_a, seg_b, seg_owner, rho)
     e = rho[cand[:, 0]] + rho[cand[:, 1]] - dist if len(cand) else np.zeros(0)
@@ -344,14 +342,14 @@ def prepare(scene: Scene, ops=NumpyOps) -> Frame:
     obj_nbr = np.stack([np.cumsum(nbr_count) - nbr_count, nbr_count], axis=1) if n else np.zeros((0, 2))
     bsum = np.bincount(own, weights=sup, minlength=n)
 
-    # --- bound radius rho_i+ (SPEC 6) ---
+    # --- bound radius rho_i+ (docs/math.md section 6) ---
     if model == "dual_layer":
         bound = fields.dual_layer_inverse(iso - bsum, k, r0, support) if n else np.zeros(0)
     else:
         bound = fields.single_layer_inverse(iso - bsum, k)
     bound = np.minimum(bound * (1.0 + 1e-5) + 1e-6 * rho, support) if n else bound
 
-    # --- marching step and tolerance (SPEC 6) ---
+    # --- marching step and tolerance (docs/math.md section 6) ---
     rmin = float(rho.min()) if n else 1.0
     dt = scene.render.marching_step(rmin)
     tol = scene.render.bisection_tol(rmin)
@@ -377,14 +375,14 @@ def prepare(scene: Scene, ops=NumpyOps) -> Frame:
     f32 = np.float32
     nbr_par = np.stack([par_a, par_b], axis=1).astype(f32) if len(own) else np.zeros((0, 2), f32)
     return Frame(
-        model=MODEL_IDS[model], iso=float(iso), c=float(dfm.c), dt=float(dt), tol=float(tol),
+        model=MODEL_ID[model], iso=float(iso), c=float(dfm.c), dt=float(dt), tol=float(tol),
         seg_a=seg_a.astype(f32), seg_b=seg_b.astype(f32), seg_d=segment_directions(seg_a, seg_b),
         obj_seg=obj_seg.astype(np.int32),
         obj_par=np.stack([k, r0, support, rho], axis=1).astype(f32) if n else np.zeros((0, 4), f32),
         obj_bound=bound.astype(f32),
-        obj_color=rows((o.color for o in scene.objects), 3, n).astype(f32),
+        obj_color=scene.color.astype(f32),
         obj_nbr=obj_nbr.astype(np.int32), nbr_obj=oth.astype(np.int32),
-        nbr_par=nbr_par, nbr_coef=term_coefficients(MODEL_IDS[model], iso, dfm.c, nbr_par, k[oth]),
+        nbr_par=nbr_par, nbr_coef=term_coefficients(MODEL_ID[model], iso, dfm.c, nbr_par, k[oth]),
         pairs=pairs.astype(np.int32), pair_delta=np.stack([di, dj], axis=1) if len(pairs) else np.zeros((0, 2)),
         grid_origin=np.asarray(origin, f32), grid_cell=float(cell), grid_dims=np.asarray(dims, np.int32),
         cell_start=cell_start, cell_items=items.astype(np.int32),

@@ -1,36 +1,74 @@
-"""Scene model: plain data, no bpy, validated against SPEC section 8.
+"""Scene model: plain data, no bpy, validated against docs/math.md section 8.
 
 A `Scene` is the snapshot the add-on (or a JSON file) hands to the renderer: objects with a
 point or polyline skeleton, the scene's deformation model and parameters, a camera with
-Blender's conventions and the render settings. Every value is checked by `Scene.validate()`,
-whose messages name the offending field and value.
+Blender's conventions and the render settings. `Scene.validate()` checks every value, with
+messages that name the offending field and value, and returns a `ValidScene`: the renderer's
+input, a snapshot in plain arrays that later edits of the `Scene` do not reach.
 """
 
 from __future__ import annotations
 
 import math
 import sys
-from dataclasses import dataclass, field
+from itertools import chain
+from operator import itemgetter
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+# The scene's model names. A model's index here is its id in the kernels (kernels.data's
+# DUAL_LAYER, SINGLE_LAYER, SCALED_SINGLE_LAYER) and in prepared frames.
 MODELS = ("dual_layer", "single_layer", "single_layer_scaled")
+MODEL_ID = {name: i for i, name in enumerate(MODELS)}
 CAMERA_TYPES = ("PERSP", "ORTHO", "MATRIX")
 SENSOR_FITS = ("AUTO", "HORIZONTAL", "VERTICAL")
 
-# SPEC section 8 defaults.
-DEFAULT_DEFORMATION = {"c": 0.4, "m": 1.3, "h": 0.5, "iso": 2.3, "kappa": 0.5, "w": None, "a": 0.3}
+
+@dataclass(frozen=True)
+class Parameter:
+    """A model parameter's default and the range a user is offered (the add-on's properties read
+    these). Validation enforces the mathematical limits of docs/math.md section 8; `minimum` is
+    inside them."""
+
+    default: float
+    minimum: float
+    soft_max: float
+    maximum: float | None = None
+
+
+PARAMETERS = {
+    # deformation, the paper's values (docs/math.md section 8)
+    "c": Parameter(0.4, 1e-4, 2.3),
+    "m": Parameter(1.3, 1e-4, 2.3),
+    "h": Parameter(0.5, 0.0, 3.0),
+    "iso": Parameter(2.3, 1e-3, 10.0),
+    "kappa": Parameter(0.5, 1e-3, 1.0),
+    "a": Parameter(0.3, 0.0, 2.0),
+    "w_ratio": Parameter(2.0, 0.01, 10.0),  # dual layer: w = w_ratio r0 of the deformed object
+    # objects, as an artist sets them: the surface radius, and the dual layer's ratios k r0 and R / r0
+    "radius": Parameter(0.5, 1e-4, 10.0),
+    "stiffness": Parameter(2.5, 0.01, 3.0, maximum=3.0),
+    "influence": Parameter(2.0, 1.01, 5.0),
+}
+# A JSON object with no size at all takes the paper's own (docs/math.md section 8).
 DUAL_DEFAULT_RIGID_RADIUS = 5.0
-DUAL_STIFFNESS_TIMES_RADIUS = 2.5  # k r0 = 2.5
-DUAL_INFLUENCE_RATIO = 2.0  # R = 2 r0
 SINGLE_DEFAULT_WIDTH = 1.0
+# The dual layer's field decreases only while k (R - r0) <= 3 (docs/math.md section 2.1).
+DUAL_SLOPE_LIMIT = 3.0
+DEFAULT_COLOR = (0.8, 0.8, 0.8)
 
 MAX_RESOLUTION = 16384
 MAX_PIXELS = 16384 * 16384 // 4
 MAX_SAMPLES = 256
+MAX_STEPS_PER_BLOB = 1e5  # lattice samples across the largest blob's diameter (see _check_step)
+# the resolved object parameters, the columns of ValidScene.params
+PARAM_COLUMNS = ("k", "r0", "support", "rho")
 
 
-MAX_STEPS_PER_BLOB = 1e5  # lattice samples across the largest blob's diameter (see Scene._check_step)
+def dual_stiffness_limit(influence: float) -> float:
+    """The largest k r0 whose field still decreases, for R = influence r0: 3 / (influence - 1)."""
+    return DUAL_SLOPE_LIMIT / (influence - 1.0)
 
 
 class SceneError(ValueError):
@@ -146,7 +184,7 @@ def orthonormalize(m: np.ndarray, path: str = "camera.matrix_world") -> np.ndarr
 
 @dataclass
 class Camera:
-    """Blender's camera conventions (SPEC section 9)."""
+    """Blender's camera conventions (docs/math.md section 9)."""
 
     type: str = "PERSP"
     matrix_world: np.ndarray = field(default_factory=lambda: np.eye(4))
@@ -162,6 +200,12 @@ class Camera:
     # type MATRIX: a 3D viewport's region_3d.view_matrix and window_matrix.
     view_matrix: np.ndarray | None = None
     projection_matrix: np.ndarray | None = None
+
+    def copy(self) -> "Camera":
+        """A copy that shares no array with this camera."""
+        own = lambda m: None if m is None else np.array(m, dtype=np.float64)  # noqa: E731
+        return replace(self, matrix_world=own(self.matrix_world), view_matrix=own(self.view_matrix),
+                       projection_matrix=own(self.projection_matrix))
 
     def validate(self, path: str = "camera") -> None:
         _choice(f"{path}.type", self.type, CAMERA_TYPES)
@@ -206,15 +250,15 @@ class BlobObject:
 
     `params` holds the model's object parameters under the JSON names: `width` (single
     layers) or `stiffness`, `rigid_radius`, `influence_radius` (dual layer); `radius`, the
-    surface radius, may stand for all of them (SPEC section 8 ratios). Omitted values take
-    SPEC's defaults.
+    surface radius, may stand for all of them (the ratios of docs/math.md section 8). Omitted
+    values take the paper's defaults.
     """
 
     name: str
     points: np.ndarray
     cyclic: bool = False
     params: dict = field(default_factory=dict)
-    color: tuple = (0.8, 0.8, 0.8)
+    color: tuple = DEFAULT_COLOR
     pass_index: int = 0
 
     def validate(self, path: str) -> None:
@@ -262,7 +306,7 @@ class BlobObject:
             raise SceneError(f"{path}.params: expected an object, got {_fmt(self.params)}")
 
     def field_params(self, model: str, iso: float, path: str = "object") -> dict:
-        """Resolved, validated object parameters for `model` (SPEC sections 2 and 8)."""
+        """Resolved, validated object parameters for `model` (docs/math.md sections 2 and 8)."""
         p = self.params
         if not isinstance(p, dict):
             raise SceneError(f"{path}.params: expected an object, got {_fmt(p)}")
@@ -277,13 +321,13 @@ class BlobObject:
                 r0 = _param(path, "radius", p["radius"])
             else:
                 r0 = DUAL_DEFAULT_RIGID_RADIUS
-            k = _param(path, "stiffness", p.get("stiffness", DUAL_STIFFNESS_TIMES_RADIUS / r0))
-            big_r = _param(path, "influence_radius", p.get("influence_radius", DUAL_INFLUENCE_RATIO * r0))
+            k = _param(path, "stiffness", p.get("stiffness", PARAMETERS["stiffness"].default / r0))
+            big_r = _param(path, "influence_radius", p.get("influence_radius", PARAMETERS["influence"].default * r0))
             if big_r <= r0:
                 raise SceneError(f"{path}.params.influence_radius: must be greater than rigid_radius ({r0!r}), got {big_r!r}")
-            if k * (big_r - r0) > 3.0 + 1e-9:
+            if k * (big_r - r0) > DUAL_SLOPE_LIMIT + 1e-9:
                 raise SceneError(
-                    f"{path}.params.stiffness: stiffness * (influence_radius - rigid_radius) must be <= 3 "
+                    f"{path}.params.stiffness: stiffness * (influence_radius - rigid_radius) must be <= {DUAL_SLOPE_LIMIT:g} "
                     f"(the field would dip below 0), got {k!r} * ({big_r!r} - {r0!r}) = {k * (big_r - r0)!r}"
                 )
             return {"k": k, "r0": r0, "R": big_r, "rho": r0, "support": big_r}
@@ -298,14 +342,14 @@ class BlobObject:
 
 @dataclass
 class Deformation:
-    c: float = 0.4
-    m: float = 1.3
-    h: float = 0.5
-    iso: float = 2.3
-    kappa: float = 0.5
+    c: float = PARAMETERS["c"].default
+    m: float = PARAMETERS["m"].default
+    h: float = PARAMETERS["h"].default
+    iso: float = PARAMETERS["iso"].default
+    kappa: float = PARAMETERS["kappa"].default
     w: float | None = None  # dual layer bulge width; None: w_ratio * r0 of the deformed object
-    a: float = 0.3
-    w_ratio: float = 2.0  # SPEC 8: w = 2 r0_i
+    a: float = PARAMETERS["a"].default
+    w_ratio: float = PARAMETERS["w_ratio"].default
 
     def validate(self, model: str, path: str = "deformation") -> None:
         self.c = _finite(f"{path}.c", self.c)
@@ -336,15 +380,15 @@ class RenderSettings:
     width: int = 256
     height: int = 256
     samples: int = 4
-    step: float | None = None  # SPEC 6: default min rho / 8
-    tol: float | None = None  # SPEC 6: default min rho * 1e-4
+    step: float | None = None  # docs/math.md section 6: default min rho / 8
+    tol: float | None = None  # docs/math.md section 6: default min rho * 1e-4
 
     def marching_step(self, rho_min: float) -> float:
-        """dt: `step`, or SPEC 6's default for a scene whose smallest radius is rho_min."""
+        """dt: `step`, or the default of docs/math.md section 6 for a smallest radius rho_min."""
         return self.step if self.step is not None else rho_min / 8.0
 
     def bisection_tol(self, rho_min: float) -> float:
-        """tol: `tol`, or SPEC 6's default for a scene whose smallest radius is rho_min."""
+        """tol: `tol`, or the default of docs/math.md section 6 for a smallest radius rho_min."""
         return self.tol if self.tol is not None else rho_min * 1e-4
 
     def validate(self, path: str = "render") -> None:
@@ -367,7 +411,9 @@ class Scene:
     render: RenderSettings = field(default_factory=RenderSettings)
     objects: list = field(default_factory=list)
 
-    def validate(self) -> "Scene":
+    def validate(self) -> "ValidScene":
+        """Check every value (SceneError names the first bad one) and return the snapshot the
+        renderer takes. Values are normalised in place (lists become arrays, and so on)."""
         _choice("model", self.model, MODELS)
         self.deformation.validate(self.model)
         self.camera.validate()
@@ -377,43 +423,118 @@ class Scene:
             path = _ObjectPath(i, obj)
             obj.validate(path)
             params.append(obj.field_params(self.model, self.deformation.iso, path))
-        if self.objects and not np.all(np.isfinite(np.concatenate([o.points for o in self.objects]))):
+        n = len(self.objects)
+        points = np.concatenate([o.points for o in self.objects]) if n else np.zeros((0, 3))
+        if not np.all(np.isfinite(points)):
             for i, obj in enumerate(self.objects):  # name the first offending object
                 obj.check_finite(_object_path(i, obj))
-        self._resolved = (self.model, self.deformation.iso, len(self.objects), params)
-        self._check_step(params)
-        return self
-
-    def _check_step(self, params) -> None:
-        """The marching step must not be absurdly fine for the largest blob: a ray through it
-        takes 2 rho_max / dt lattice samples, and past MAX_STEPS_PER_BLOB a frame never ends."""
-        if not params:
-            return
-        rho = np.array([p["rho"] for p in params])
-        big, small = int(np.argmax(rho)), int(np.argmin(rho))
-        dt = self.render.marching_step(float(rho[small]))
-        steps = 2.0 * rho[big] / dt
-        if steps > MAX_STEPS_PER_BLOB:
-            big_name, small_name = _object_path(big, self.objects[big]), _object_path(small, self.objects[small])
-            cause = (f"render.step = {_fmt(float(dt))}" if self.render.step is not None else
-                     f"the default step (SPEC 6: the smallest radius / 8), set by {small_name} of radius "
-                     f"{_fmt(float(rho[small]))}")
-            raise SceneError(f"{cause} takes {steps:.3g} steps across {big_name} of radius {_fmt(float(rho[big]))}; "
-                             f"at most {MAX_STEPS_PER_BLOB:.0e} are allowed: "
-                             + ("set render.step larger (in Blender: Step Scale)" if self.render.step is not None
-                                else f"enlarge or hide {small_name}, or set render.step"))
-
-    def resolved_params(self) -> list[dict]:
-        """Object parameters of every object, as validate() resolved them (recomputed if stale)."""
-        cached = getattr(self, "_resolved", None)
-        if cached is not None and cached[:3] == (self.model, self.deformation.iso, len(self.objects)):
-            return cached[3]
-        return [o.field_params(self.model, self.deformation.iso, f"objects[{i}]") for i, o in enumerate(self.objects)]
+        names = tuple(o.name for o in self.objects)
+        columns = _rows((itemgetter(*PARAM_COLUMNS)(p) for p in params), len(PARAM_COLUMNS), n)
+        _check_step(self.render, columns[:, 3], names)
+        return ValidScene(
+            model=self.model, deformation=replace(self.deformation), camera=self.camera.copy(),
+            render=replace(self.render), names=names, points=_frozen(points),
+            point_counts=_frozen(np.fromiter(map(len, (o.points for o in self.objects)), np.int64, n)),
+            cyclic=_frozen(np.fromiter((o.cyclic for o in self.objects), bool, n)),
+            color=_frozen(_rows((o.color for o in self.objects), 3, n)),
+            pass_index=_frozen(np.fromiter((o.pass_index for o in self.objects), np.int64, n)),
+            params=_frozen(columns))
 
 
-def surface_radius_params(model: str, radius: float, iso: float = DEFAULT_DEFORMATION["iso"]) -> dict:
-    """Object parameters (JSON names) that give surface radius `radius` (SPEC section 8)."""
+def _rows(tuples, width: int, n: int) -> np.ndarray:
+    """(n, width) float64 from n tuples of `width` numbers (np.fromiter: twice np.array's speed)."""
+    return np.fromiter(chain.from_iterable(tuples), np.float64, n * width).reshape(n, width)
+
+
+def _frozen(a: np.ndarray) -> np.ndarray:
+    a.flags.writeable = False
+    return a
+
+
+def _object_name(i: int, names) -> str:
+    return f"objects[{i}]" + (f" ({names[i]})" if names[i] else "")
+
+
+def _check_step(render: "RenderSettings", rho: np.ndarray, names) -> None:
+    """The marching step must not be absurdly fine for the largest blob: a ray through it
+    takes 2 rho_max / dt lattice samples, and past MAX_STEPS_PER_BLOB a frame never ends."""
+    if not len(rho):
+        return
+    big, small = int(np.argmax(rho)), int(np.argmin(rho))
+    dt = render.marching_step(float(rho[small]))
+    steps = 2.0 * rho[big] / dt
+    if steps > MAX_STEPS_PER_BLOB:
+        big_name, small_name = _object_name(big, names), _object_name(small, names)
+        cause = (f"render.step = {_fmt(float(dt))}" if render.step is not None else
+                 f"the default step (the smallest radius / 8), set by {small_name} of radius "
+                 f"{_fmt(float(rho[small]))}")
+        raise SceneError(f"{cause} takes {steps:.3g} steps across {big_name} of radius {_fmt(float(rho[big]))}; "
+                         f"at most {MAX_STEPS_PER_BLOB:.0e} are allowed: "
+                         + ("set render.step larger (in Blender: Step Scale)" if render.step is not None
+                            else f"enlarge or hide {small_name}, or set render.step"))
+
+
+@dataclass(frozen=True, eq=False)
+class ValidScene:
+    """A scene as `Scene.validate()` checked it: what the renderer, the preparation and the
+    references read. Its arrays are read-only copies, so an edit of the `Scene` after validation
+    does not reach it: validate again. `with_camera` and `with_render` validate just the part
+    they replace."""
+
+    model: str
+    deformation: Deformation
+    camera: Camera
+    render: RenderSettings
+    names: tuple
+    points: np.ndarray  # (P, 3) float64: every skeleton's points, object after object
+    point_counts: np.ndarray  # (N,) int64
+    cyclic: np.ndarray  # (N,) bool, as given (only polylines of three or more points close)
+    color: np.ndarray  # (N, 3) float64
+    pass_index: np.ndarray  # (N,) int64
+    params: np.ndarray  # (N, 4) float64: PARAM_COLUMNS, the object parameters resolved
+
+    @property
+    def num_objects(self) -> int:
+        return len(self.names)
+
+    @property
+    def rho(self) -> np.ndarray:
+        """Each object's surface radius."""
+        return self.params[:, 3]
+
+    @property
+    def iso(self) -> float:
+        """The surface's field value: 1 for the dual layer, `deformation.iso` for the single layers."""
+        return 1.0 if self.model == "dual_layer" else self.deformation.iso
+
+    def object_points(self, i: int) -> np.ndarray:
+        first = int(self.point_counts[:i].sum())
+        return self.points[first:first + int(self.point_counts[i])]
+
+    def with_camera(self, camera: Camera) -> "ValidScene":
+        camera.validate()
+        return replace(self, camera=camera.copy())
+
+    def with_render(self, width: int | None = None, height: int | None = None,
+                    samples: int | None = None) -> "ValidScene":
+        """This scene with other image settings (None keeps a value), validated."""
+        r = self.render
+        render = RenderSettings(width or r.width, height or r.height, samples or r.samples, r.step, r.tol)
+        render.validate()
+        _check_step(render, self.rho, self.names)
+        return replace(self, render=render)
+
+
+def valid_scene(scene: "Scene | ValidScene") -> ValidScene:
+    """`scene` as a ValidScene: validated if it is a Scene, as it is if it already is one."""
+    return scene if isinstance(scene, ValidScene) else scene.validate()
+
+
+def surface_radius_params(model: str, radius: float, iso: float = PARAMETERS["iso"].default,
+                          stiffness: float = PARAMETERS["stiffness"].default,
+                          influence: float = PARAMETERS["influence"].default) -> dict:
+    """Object parameters (JSON names) that give surface radius `radius` (docs/math.md section 8):
+    for the dual layer, k r0 = stiffness and R = influence r0; for the single layers k = radius (iso + 1)."""
     if model == "dual_layer":
-        return {"rigid_radius": radius, "stiffness": DUAL_STIFFNESS_TIMES_RADIUS / radius,
-                "influence_radius": DUAL_INFLUENCE_RATIO * radius}
+        return {"rigid_radius": radius, "stiffness": stiffness / radius, "influence_radius": influence * radius}
     return {"width": radius * (iso + 1.0)}

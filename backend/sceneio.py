@@ -3,13 +3,12 @@
 from __future__ import annotations
 
 import json
-import math
 import os
 import tempfile
 
 import numpy as np
 
-from .scene import (BlobObject, Camera, Deformation, RenderSettings, Scene, SceneError)
+from .scene import DEFAULT_COLOR, BlobObject, Camera, Deformation, RenderSettings, Scene, SceneError, ValidScene
 
 VERSION = 1
 _TOP_KEYS = {"version", "model", "deformation", "camera", "render", "objects", "frame"}
@@ -27,8 +26,9 @@ def _check_keys(path: str, data, allowed: set):
         raise SceneError(f"{path}: unknown key {unknown[0]!r} (known: {', '.join(sorted(allowed))})")
 
 
-def scene_from_dict(data) -> Scene:
-    """Build and validate a Scene from parsed JSON; omitted values take SPEC's defaults."""
+def scene_from_dict(data) -> ValidScene:
+    """Build and validate a scene from parsed JSON; omitted values take the defaults of
+    docs/math.md section 8, and an omitted camera frames the objects."""
     _check_keys("scene", data, _TOP_KEYS)
     version = data.get("version")
     if version is None:
@@ -65,25 +65,23 @@ def scene_from_dict(data) -> Scene:
             raise SceneError(f"objects[{i}].points: missing")
         scene.objects.append(BlobObject(
             name=str(o.get("name", f"object{i}")), points=o["points"], cyclic=o.get("cyclic", False),
-            params=o.get("params", {}), color=o.get("color", (0.8, 0.8, 0.8)), pass_index=o.get("pass_index", 0),
+            params=o.get("params", {}), color=o.get("color", DEFAULT_COLOR), pass_index=o.get("pass_index", 0),
         ))
-    if cam is None:
+    valid = scene.validate()
+    if cam is None and valid.num_objects:
         from .camera import frame_bounds  # an omitted camera frames the objects
 
-        if scene.objects:
-            pts = np.concatenate([np.asarray(o.points, np.float64).reshape(-1, 3) for o in scene.objects])
-            if np.all(np.isfinite(pts)):
-                pad = max(max(p["rho"] for p in scene.resolved_params()), 1e-3) * 1.5
-                scene.camera = frame_bounds(pts.min(0) - pad, pts.max(0) + pad,
-                                            width=scene.render.width, height=scene.render.height)
-    return scene.validate()
+        pad = max(float(valid.rho.max()), 1e-3) * 1.5
+        valid = valid.with_camera(frame_bounds(valid.points.min(0) - pad, valid.points.max(0) + pad,
+                                               width=valid.render.width, height=valid.render.height))
+    return valid
 
 
 def _reject_constant(name):
     raise SceneError(f"scene file: {name} is not a valid JSON number")
 
 
-def load_scene(path: str) -> Scene:
+def load_scene(path: str) -> ValidScene:
     """Read and validate a version-1 JSON scene file (SceneError on any problem)."""
     try:
         with open(path, "r", encoding="utf-8") as fh:
@@ -102,12 +100,18 @@ def load_scene(path: str) -> Scene:
         raise SceneError(f"{path}: {exc}") from None
 
 
-def _num(v):
-    v = float(v)
-    return v if math.isfinite(v) else None
+def _json_params(model: str, k: float, r0: float, support: float) -> dict:
+    """A resolved object's parameters under their JSON names."""
+    if model == "dual_layer":
+        return {"rigid_radius": r0, "stiffness": k, "influence_radius": support}
+    return {"width": k}
 
 
-def scene_to_dict(scene: Scene) -> dict:
+def scene_to_dict(scene: Scene | ValidScene) -> dict:
+    """A scene as version-1 JSON data (a Scene is validated first). Object parameters are written
+    as resolved, so the file renders the same whatever defaults a later version has."""
+    if not isinstance(scene, ValidScene):
+        scene = scene.validate()
     cam = scene.camera
     camd = {"type": cam.type, "clip_start": cam.clip_start, "clip_end": cam.clip_end}
     if cam.type == "MATRIX":
@@ -129,13 +133,12 @@ def scene_to_dict(scene: Scene) -> dict:
         render["step"] = scene.render.step
     if scene.render.tol is not None:
         render["tol"] = scene.render.tol
-    return {
-        "version": VERSION, "model": scene.model, "deformation": dfm, "camera": camd, "render": render,
-        "objects": [{"name": o.name, "points": np.asarray(o.points, float).reshape(-1, 3).tolist(),
-                     "cyclic": bool(o.cyclic), "params": {k: _num(v) for k, v in o.params.items()},
-                     "color": [float(c) for c in o.color[:3]], "pass_index": int(o.pass_index)}
-                    for o in scene.objects],
-    }
+    objects = [{"name": scene.names[i], "points": scene.object_points(i).tolist(), "cyclic": bool(scene.cyclic[i]),
+                "params": _json_params(scene.model, *scene.params[i, :3].tolist()),
+                "color": scene.color[i].tolist(), "pass_index": int(scene.pass_index[i])}
+               for i in range(scene.num_objects)]
+    return {"version": VERSION, "model": scene.model, "deformation": dfm, "camera": camd, "render": render,
+            "objects": objects}
 
 
 def atomic_write(path: str, write):
@@ -156,7 +159,7 @@ def atomic_write(path: str, write):
         raise
 
 
-def save_scene(scene: Scene, path: str) -> None:
+def save_scene(scene: Scene | ValidScene, path: str) -> None:
     data = scene_to_dict(scene)
 
     def write(tmp):

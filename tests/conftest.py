@@ -30,7 +30,8 @@ def make_scene(model="single_layer_scaled", blobs=(), camera=None, width=64, hei
         scene.objects.append(BlobObject(name=f"b{n}", points=np.atleast_2d(np.asarray(points, float)),
                                         params=params, **extra))
     scene.camera = camera or ortho_camera()
-    return scene.validate()
+    scene.validate()  # bad test data fails here; the renderer validates what it is given
+    return scene
 
 
 def ortho_camera(eye=(0, -10, 0), target=(0, 0, 0), scale=6.0, up=(0, 0, 1)):

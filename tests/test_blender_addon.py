@@ -321,20 +321,21 @@ def test_image_follows_frames_in_background_when_used(addon):
 def test_image_renders_on_the_worker_thread(addon):
     import time
 
-    from skeleton_blobs.addon import live
+    from skeleton_blobs.addon import image
+    from skeleton_blobs.addon.state import LIVE
 
     scene = setup_two_blobs()
     scene.skeleton_blobs.image_width = 40
-    live._request_image(bpy.context.evaluated_depsgraph_get())
+    image.request_image(bpy.context.evaluated_depsgraph_get())
     deadline = time.time() + 60
-    while live._image_view.pending and time.time() < deadline:
+    while LIVE.image_view.pending and time.time() < deadline:
         time.sleep(0.01)
-    assert live._image_view.collect()
-    live.store_image(live._image_view.shown[2])
+    assert LIVE.image_view.result is not None
+    image.collect_image()
     img = bpy.data.images["Skeleton Blobs"]
     assert tuple(img.size) == (40, 25)
-    sync = live.update_image(bpy.context.evaluated_depsgraph_get())
-    px_async = np.asarray(live._image_view.shown[2]).ravel()
+    sync = image.update_image(bpy.context.evaluated_depsgraph_get())
+    px_async = np.asarray(LIVE.image_view.shown[2]).ravel()
     px = np.empty(len(sync.pixels), np.float32)
     sync.pixels.foreach_get(px)
     assert np.allclose(px, px_async)  # the worker's Image equals the synchronous one
@@ -359,7 +360,7 @@ def test_export_json_roundtrip(addon, tmp_path):
     path = str(tmp_path / "scene.json")
     assert bpy.ops.skeleton_blobs.export_json(filepath=path) == {"FINISHED"}
     sc = load_scene(path)
-    assert len(sc.objects) == 2 and sc.render.width == 64 and sc.camera.type == "PERSP"
+    assert sc.num_objects == 2 and sc.render.width == 64 and sc.camera.type == "PERSP"
 
 
 # --- overlay ----------------------------------------------------------------------------------
@@ -368,7 +369,7 @@ def test_overlay_draws_into_an_offscreen(addon, tmp_path):
     import gpu
     from mathutils import Matrix
 
-    from skeleton_blobs.addon import live
+    from skeleton_blobs.addon import overlay
 
     scene = setup_two_blobs()
     # a GPU context exists in background mode after one Workbench render
@@ -382,8 +383,7 @@ def test_overlay_draws_into_an_offscreen(addon, tmp_path):
     cam = scene.camera
     view = cam.matrix_world.inverted()
     proj = cam.calc_matrix_camera(bpy.context.evaluated_depsgraph_get(), x=w, y=h)
-    snap = live.view_scene(bpy.context.evaluated_depsgraph_get(), view, proj, w, h)
-    snap.validate()
+    snap = overlay.view_scene(bpy.context.evaluated_depsgraph_get(), view, proj, w, h).validate()
     from skeleton_blobs.addon.runtime import get_renderer
 
     res = get_renderer("CPU").render(snap)
@@ -398,14 +398,14 @@ def test_overlay_draws_into_an_offscreen(addon, tmp_path):
             gpu.matrix.load_projection_matrix(Matrix.Identity(4))
             gpu.matrix.translate((-1.0, -1.0, 0.0))
             gpu.matrix.scale((2.0 / w, 2.0 / h))
-            live.draw_texture(live.upload_texture(up.rgba), w, h)
+            overlay.draw_texture(overlay.upload_texture(up.rgba), w, h)
         pixels = np.array(fb.read_color(0, 0, w, h, 4, 0, "FLOAT").to_list(), np.float32).reshape(h, w, 4)
     offscreen.free()
     drawn = pixels[::-1]  # framebuffer rows are bottom-up
     cov = res.object_id > 0
     assert ((drawn[..., 3] > 0.5) == cov).mean() > 0.99
     # what is drawn is the display (sRGB) version of the render
-    expect = live.display_rgba(res.rgba)
+    expect = overlay.display_rgba(res.rgba)
     assert np.abs(drawn[cov] - expect[cov]).max() < 0.02
     # and the viewport matrices give the same picture as the camera
     from skeleton_blobs.addon import gather
@@ -417,7 +417,7 @@ def test_overlay_draws_into_an_offscreen(addon, tmp_path):
 
 
 def test_overlay_asks_for_the_right_resolution():
-    from skeleton_blobs.addon.live import SETTLE_SECONDS, ViewState
+    from skeleton_blobs.addon.state import SETTLE_SECONDS, ViewState
 
     v = ViewState()
     full, moving = 1.0, 0.35
@@ -447,7 +447,7 @@ def test_overlay_asks_for_the_right_resolution():
 # --- undo, reload, registration ---------------------------------------------------------------
 
 def test_undo_and_reload_keep_no_stale_references(addon, tmp_path):
-    from skeleton_blobs.addon import live
+    from skeleton_blobs.addon.state import LIVE
 
     scene = setup_two_blobs()
     bpy.ops.ed.undo_push(message="start")
@@ -459,7 +459,7 @@ def test_undo_and_reload_keep_no_stale_references(addon, tmp_path):
     path = str(tmp_path / "saved.blend")
     bpy.ops.wm.save_as_mainfile(filepath=path)
     bpy.ops.wm.open_mainfile(filepath=path)
-    assert live._views == {}
+    assert LIVE.views == {}
     scene = bpy.context.scene
     assert scene.skeleton_blobs.device == "CPU"
     assert bpy.data.objects["A"].skeleton_blob.enabled and bpy.data.objects["A"].pass_index == 7
@@ -471,15 +471,15 @@ def test_undo_and_reload_keep_no_stale_references(addon, tmp_path):
 def test_registration_is_clean_twice():
     bpy.ops.wm.read_factory_settings(use_empty=True)
     before_handlers, before_classes = our_handlers(), our_classes()
-    from skeleton_blobs.addon import live
+    from skeleton_blobs.addon.state import LIVE
 
     for _ in range(2):
         skeleton_blobs.register()
-        assert our_handlers() and our_classes() and live._state["handle"] is not None
+        assert our_handlers() and our_classes() and LIVE.draw_handle is not None
         skeleton_blobs.unregister()
         assert our_handlers() == before_handlers == []
         assert our_classes() == before_classes == []
-        assert live._state["handle"] is None and not hasattr(bpy.types.Scene, "skeleton_blobs")
+        assert LIVE.draw_handle is None and not hasattr(bpy.types.Scene, "skeleton_blobs")
 
 
 # --- the extension, as a user installs it ------------------------------------------------------

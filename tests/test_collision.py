@@ -55,7 +55,7 @@ def test_segment_segment_random_against_brute_force():
 
 def collide_pair(model, a, ra, b, rb, **kw):
     scene = make_scene(model, [(a, ra, kw.get("ea", {})), (b, rb, kw.get("eb", {}))])
-    frame = prepare(scene)
+    frame = prepare(scene.validate())
     return scene, frame
 
 
@@ -141,13 +141,18 @@ def test_prepare_matches_reference_pairs_on_random_scenes():
                 blobs.append((r.uniform(-2, 2, 3), r.uniform(0.2, 0.8)))
         for model in ("dual_layer", "single_layer_scaled"):
             scene = make_scene(model, blobs)
-            fr = prepare(scene)
+            fr = prepare(scene.validate())
             ref = F.ReferenceScene(scene)
             got = {tuple(p) for p in fr.pairs.tolist()}
             want = {(i, j) for i, j in zip(*np.nonzero(np.triu(ref.collides)))}
             assert got == want
             for (i, j), (di, dj) in zip(fr.pairs.tolist(), fr.pair_delta):
                 assert di == pytest.approx(ref.delta[i, j]) and dj == pytest.approx(ref.delta[j, i])
+
+
+def _flat(objs):
+    """points, point counts and cyclic flags of BlobObjects, as a ValidScene holds them."""
+    return (np.concatenate([o.points for o in objs]), [len(o.points) for o in objs], [o.cyclic for o in objs])
 
 
 def test_flat_segment_arrays_match_per_object_segments():
@@ -157,7 +162,7 @@ def test_flat_segment_arrays_match_per_object_segments():
     r = np.random.default_rng(3)
     objs = [BlobObject(name=str(i), points=r.normal(size=(int(r.integers(1, 6)), 3)), cyclic=bool(r.random() < 0.5))
             for i in range(40)]
-    a, b, obj_seg = skeleton_segment_arrays(objs)
+    a, b, obj_seg = skeleton_segment_arrays(*_flat(objs))
     for o, (first, count) in zip(objs, obj_seg):
         ea, eb = F.skeleton_segments(o.points, o.cyclic)
         assert np.array_equal(a[first:first + count], ea) and np.array_equal(b[first:first + count], eb)
@@ -175,7 +180,7 @@ def _random_segments(r, n_obj, spread, outliers=False):
         if r.random() < 0.05:
             p[:] = p[0]  # all points equal: zero-length segments
         objs.append(BlobObject(name=str(i), points=p, cyclic=bool(r.random() < 0.3)))
-    a, b, obj_seg = skeleton_segment_arrays(objs)
+    a, b, obj_seg = skeleton_segment_arrays(*_flat(objs))
     rho = r.uniform(0.1, 0.8, n_obj)
     if outliers:
         rho[:3] = [6.0, 0.001, 3.0]  # one huge blob, one tiny one
@@ -221,7 +226,7 @@ def test_renderer_prepare_matches_reference_frame(renderer):
     """The renderer's prepare (pair search and grid on its device) builds the numpy reference's frame."""
     from skeleton_blobs.backend.bench import generate_scene
 
-    scene = generate_scene(160, 40, 64, 48, seed=3).validate()
+    scene = generate_scene(160, 40, 64, 48, seed=3)
     ref, got = prepare(scene), renderer.prepare(scene)
     assert len(ref.pairs) > 100
     assert np.array_equal(got.pairs, ref.pairs)

@@ -19,7 +19,7 @@ def test_kernels_compile_for_cuda_without_a_gpu(arch, tmp_path):
     from skeleton_blobs.backend.renderer import warp
 
     wp = warp()
-    for module in (kernels, kernels.render_kernel.module, naive, prepare_kernels):
+    for module in (kernels.frame, kernels.render_kernel.module, naive, prepare_kernels):
         try:
             out = wp.compile_aot_module(module, arch=arch, module_dir=str(tmp_path), use_ptx=False)
         except RuntimeError as exc:
@@ -55,7 +55,7 @@ def test_cuda_prepare_agrees_with_numpy(gpu, n):
     from skeleton_blobs.backend.bench import generate_scene
     from skeleton_blobs.backend.prepare import prepare
 
-    scene = generate_scene(n - n // 5, n // 5, 64, 48, seed=n).validate()
+    scene = generate_scene(n - n // 5, n // 5, 64, 48, seed=n)
     ref, got = prepare(scene), gpu.prepare(scene)
     assert len(ref.pairs) > n // 2
     assert np.array_equal(got.pairs, ref.pairs)

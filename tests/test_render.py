@@ -53,7 +53,7 @@ def test_kernel_field_matches_reference(renderer, model):
 def test_bounds_contain_every_object(model):
     """Points just outside rho_i+ are outside i, with the deformation included (SPEC 6)."""
     scene = make_scene(model, random_blobs(5, n=12))
-    fr = prepare(scene)
+    fr = prepare(scene.validate())
     ref = F.ReferenceScene(scene)
     r = np.random.default_rng(2)
     for i, o in enumerate(scene.objects):
@@ -107,7 +107,7 @@ def test_unequal_dual_layer_contact_where_spec_puts_it(renderer):
 @pytest.mark.parametrize("model", MODELS)
 def test_no_deformation_without_collision(renderer, model):
     scene = make_scene(model, [([-1.05, 0, 0], 1.0), ([1.05, 0, 0], 1.0)], width=80, height=48)
-    fr = prepare(scene)
+    fr = prepare(scene.validate())
     assert len(fr.pairs) == 0 and np.allclose(fr.obj_bound, [1.0, 1.0], rtol=1e-4)
     res = renderer.render(scene)
     # the silhouette is the two undeformed discs of radius 1 (ortho scale 6 over 80 px)
@@ -239,7 +239,7 @@ def test_small_blob_far_from_the_origin_finishes_and_matches_naive(renderer):
     cam = Camera(type="PERSP", matrix_world=look_at((far, -far, 0), (far, 0, 0), (0, 0, 1)), lens=12000.0,
                  clip_start=0.1, clip_end=3 * far)
     scene = make_scene(blobs=[([[far, 0, 0]], 0.1)], camera=cam, width=16, height=16)
-    assert scene.resolved_params()[0]["rho"] * 1e-4 < np.spacing(np.float32(far))
+    assert scene.validate().rho[0] * 1e-4 < np.spacing(np.float32(far))
     res = renderer.render(scene)
     hit = res.object_id > 0
     assert 0.05 < hit.mean() < 0.9
@@ -407,7 +407,7 @@ def test_absurdly_fine_step_is_refused_with_a_clear_message():
     with pytest.raises(SceneError, match=r"render.step = 1e-09 takes 2e\+09 steps across objects\[0\] \(b0\)"):
         scene.validate()
     scene.render.step = 1e-4  # 2e4 steps across: slow, but allowed
-    assert scene.validate() is scene
+    assert scene.validate().num_objects == 1
 
 
 def test_read_back_into_caller_buffers(renderer):
@@ -448,7 +448,7 @@ def test_a_sample_rounded_just_outside_the_grid_steps_on(renderer):
                  grid_out: float, out: wp.array(dtype=float)):
         i = wp.tid()
         c = wp.vec3i(-1, 0, 0)  # outside the grid
-        out[i] = kernels.cell_exit(sd, kernels.cell_id(sd, c), c, o, d, ts[i], grid_in, grid_out)
+        out[i] = kernels.trace.cell_exit(sd, kernels.trace.cell_id(sd, c), c, o, d, ts[i], grid_in, grid_out)
 
     sd = renderer.upload(renderer.prepare(make_scene(blobs=random_blobs(3, n=5))))
     ts = wp.array([4.0, 5.0, 6.5, 8.0, 9.0], dtype=float, device="cpu")
@@ -472,9 +472,9 @@ def test_cell_runs_entry_and_missing_runs(renderer):
     def runs(sd: kernels.SceneData, ps: wp.array(dtype=wp.vec3), ds: wp.array(dtype=wp.vec3), span: float,
              cells: wp.array(dtype=int), entry: wp.array(dtype=float), missing: wp.array(dtype=int)):
         i = wp.tid()
-        cell = kernels.cell_id(sd, kernels.cell_coords(sd, ps[i]))
+        cell = kernels.trace.cell_id(sd, kernels.trace.cell_coords(sd, ps[i]))
         cells[i] = cell
-        e, m = kernels.cell_runs(sd, cell, ps[i], ds[i], span)
+        e, m = kernels.trace.cell_runs(sd, cell, ps[i], ds[i], span)
         entry[i] = e
         missing[i] = m
 

@@ -1,0 +1,111 @@
+"""Blender's handlers and the main-thread timer of the live results: a change of the scene asks
+for a new Image (debounced) and new overlays; the timer stores finished renders and keeps
+asking while views settle."""
+
+import time
+
+import bpy
+
+from . import image, overlay
+from .state import LIVE
+
+
+def request_update(*_args):
+    """The scene changed: re-render the Image (debounced) and every overlay."""
+    LIVE.version += 1
+    LIVE.image_dirty = True
+    ensure_timer(0.05)
+    _tag_viewports()
+
+
+def ensure_timer(first_interval: float = 0.03):
+    if not LIVE.timer and not bpy.app.background:
+        LIVE.timer = True
+        bpy.app.timers.register(tick, first_interval=first_interval)
+
+
+def _tag_viewports():
+    wm = getattr(bpy.context, "window_manager", None)
+    if wm is None:
+        return
+    for win in wm.windows:
+        for area in win.screen.areas:
+            if area.type == "VIEW_3D":
+                area.tag_redraw()
+
+
+def tick():
+    """Main-thread timer: update the Image, collect overlay results, schedule settled renders."""
+    try:
+        scene = bpy.context.scene
+        if LIVE.image_dirty and scene is not None and scene.skeleton_blobs.update_image:
+            LIVE.image_dirty = False
+            image.request_image(bpy.context.evaluated_depsgraph_get())
+        image.collect_image()
+        busy = LIVE.image_view.pending
+        now = time.perf_counter()
+        for view in list(LIVE.views.values()):
+            if view.collect():
+                _tag_viewports()
+            if view.wanted_scale(now, view.scale_full, view.scale_moving) is not None:
+                _tag_viewports()  # the draw callback asks for it (it has the region and matrices)
+            recent = now - view.changed_at < 10.0  # a closed viewport stops asking after that
+            busy |= view.pending or (recent and (view.shown is None or view.shown[0] != view.key or (
+                view.shown[1] < view.scale_full and view.shown[2] is not None)))
+        if busy or LIVE.image_dirty:
+            return 0.03
+    except ReferenceError:
+        pass
+    LIVE.timer = False
+    return None
+
+
+@bpy.app.handlers.persistent
+def on_frame_change(scene=None, depsgraph=None):
+    request_update()
+    # Background mode has no timers: keep the Image current for the compositor during a
+    # headless animation render, but only when something uses it (a node, a fake user).
+    if bpy.app.background and scene is not None and depsgraph is not None:
+        img = bpy.data.images.get(image.IMAGE_NAME)
+        if img is not None and (img.users > 0 or img.use_fake_user) and scene.skeleton_blobs.update_image:
+            image.update_image(depsgraph, quiet=True)
+
+
+_NOT_BLOB_DATA = (bpy.types.Image, bpy.types.NodeTree, bpy.types.Material, bpy.types.Texture, bpy.types.Text)
+
+
+@bpy.app.handlers.persistent
+def on_change(scene=None, depsgraph=None):
+    if depsgraph is not None and hasattr(depsgraph, "updates"):
+        ids = [u.id for u in depsgraph.updates]
+        # Our own Image update (and a compositor tree or material that uses it) cannot change a
+        # blob; reacting to it would re-render the Image forever.
+        if ids and all(isinstance(i, _NOT_BLOB_DATA) for i in ids):
+            return
+    if depsgraph is None and not isinstance(scene, bpy.types.Scene):
+        LIVE.forget_views()  # load_post (a file path) or undo: regions and data are new
+    request_update()
+
+
+def _handler_lists():
+    h = bpy.app.handlers
+    return ((h.frame_change_post, on_frame_change), (h.depsgraph_update_post, on_change), (h.load_post, on_change),
+            (h.undo_post, on_change), (h.redo_post, on_change))
+
+
+def register():
+    LIVE.draw_handle = bpy.types.SpaceView3D.draw_handler_add(overlay.draw_overlay, (), "WINDOW", "POST_PIXEL")
+    for handlers, fn in _handler_lists():
+        if fn not in handlers:
+            handlers.append(fn)
+
+
+def unregister():
+    if LIVE.draw_handle is not None:
+        bpy.types.SpaceView3D.draw_handler_remove(LIVE.draw_handle, "WINDOW")
+    for handlers, fn in _handler_lists():
+        while fn in handlers:
+            handlers.remove(fn)
+    if bpy.app.timers.is_registered(tick):
+        bpy.app.timers.unregister(tick)
+    LIVE.reset()

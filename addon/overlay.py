@@ -1,0 +1,153 @@
+"""The viewport overlay: every 3D viewport rendered from its own view matrices on the worker
+thread, at a lower resolution while the view or the scene changes and at full once they settle;
+the draw callback only ever draws the newest finished texture, converted to display space on
+the GPU."""
+
+import time
+
+import bpy
+import gpu
+import numpy as np
+from gpu_extras.batch import batch_for_shader
+
+from ..backend.output import linear_to_srgb, unpremultiply
+from ..backend.scene import Camera, SceneError
+from . import gather
+from .state import LIVE, ViewState
+from .worker import submit
+
+
+def clip_from_projection(p: np.ndarray):
+    """Near and far view depths of an OpenGL projection matrix (a viewport's window_matrix)."""
+    if abs(p[3, 2]) > 1e-9:  # perspective
+        return p[2, 3] / (p[2, 2] - 1.0), p[2, 3] / (p[2, 2] + 1.0)
+    return (p[2, 3] + 1.0) / p[2, 2], (p[2, 3] - 1.0) / p[2, 2]
+
+
+def last_error():
+    """Why the overlay could not render the current settings (None when it can)."""
+    return LIVE.error
+
+
+def view_scene(depsgraph, view_matrix, projection_matrix, width, height, samples=1):
+    """Backend snapshot of the evaluated scene seen through a viewport's matrices (not yet validated)."""
+    v = np.array(view_matrix, np.float64)
+    p = np.array(projection_matrix, np.float64)
+    near, far = clip_from_projection(p)
+    cam = Camera(type="MATRIX", view_matrix=v, projection_matrix=p, clip_start=float(near), clip_end=float(far))
+    return gather.build_scene(depsgraph, cam, width, height, samples)
+
+
+def display_rgba(rgba: np.ndarray, opacity: float = 1.0) -> np.ndarray:
+    """Scene-linear premultiplied -> display (sRGB) premultiplied, rows top-down.
+
+    The numpy twin of the overlay's fragment shader (tests compare the two).
+    """
+    straight, a = unpremultiply(rgba)
+    return (np.concatenate([linear_to_srgb(straight) * a, a], axis=-1) * opacity).astype(np.float32)
+
+
+_VERTEX = """
+void main()
+{
+  uv = texCoord;
+  gl_Position = ModelViewProjectionMatrix * vec4(pos, 0.0, 1.0);
+}
+"""
+
+_FRAGMENT = """
+void main()
+{
+  vec4 c = texture(image, uv);
+  vec3 s = c.a > 1e-6 ? clamp(c.rgb / c.a, 0.0, 1.0) : vec3(0.0);
+  vec3 lo = s * 12.92;
+  vec3 hi = 1.055 * pow(s, vec3(1.0 / 2.4)) - 0.055;
+  vec3 srgb = mix(hi, lo, vec3(lessThanEqual(s, vec3(0.0031308))));
+  FragColor = vec4(srgb * c.a, c.a) * opacity;
+}
+"""
+
+_shader = {}
+
+
+def overlay_shader():
+    """Draws a scene-linear premultiplied texture in display space (linear -> sRGB on the GPU)."""
+    if "overlay" not in _shader:
+        info = gpu.types.GPUShaderCreateInfo()
+        info.push_constant("MAT4", "ModelViewProjectionMatrix")
+        info.push_constant("FLOAT", "opacity")
+        info.sampler(0, "FLOAT_2D", "image")
+        info.vertex_in(0, "VEC2", "pos")
+        info.vertex_in(1, "VEC2", "texCoord")
+        iface = gpu.types.GPUStageInterfaceInfo("skeleton_blobs_overlay")
+        iface.smooth("VEC2", "uv")
+        info.vertex_out(iface)
+        info.fragment_out(0, "VEC4", "FragColor")
+        info.vertex_source(_VERTEX)
+        info.fragment_source(_FRAGMENT)
+        _shader["overlay"] = gpu.shader.create_from_info(info)
+    return _shader["overlay"]
+
+
+def upload_texture(rgba_bottom_up: np.ndarray):
+    """Scene-linear RGBA, rows bottom-up (GPU texture order) -> GPUTexture, no conversion."""
+    th, tw = rgba_bottom_up.shape[:2]
+    data = np.ascontiguousarray(rgba_bottom_up, np.float32).ravel()
+    return gpu.types.GPUTexture((tw, th), format="RGBA32F", data=gpu.types.Buffer("FLOAT", data.size, data))
+
+
+def draw_texture(texture, width: int, height: int, opacity: float = 1.0):
+    """Draw an uploaded result over the whole current region or framebuffer (premultiplied)."""
+    shader = overlay_shader()
+    batch = batch_for_shader(shader, "TRI_STRIP", {"pos": ((0, 0), (width, 0), (0, height), (width, height)),
+                                                   "texCoord": ((0, 0), (1, 0), (0, 1), (1, 1))})
+    gpu.state.blend_set("ALPHA_PREMULT")
+    shader.bind()
+    shader.uniform_float("opacity", opacity)
+    shader.uniform_sampler("image", texture)
+    batch.draw(shader)
+    gpu.state.blend_set("NONE")
+
+
+def draw_overlay():
+    """SpaceView3D draw handler (POST_PIXEL)."""
+    context = bpy.context
+    scene = context.scene
+    settings = getattr(scene, "skeleton_blobs", None)
+    region, rv3d = context.region, context.region_data
+    if settings is None or not settings.show_overlay or region is None or rv3d is None:
+        return
+    view = LIVE.views.setdefault(region.as_pointer(), ViewState())
+    view_m = np.array(rv3d.view_matrix, np.float64)
+    proj_m = np.array(rv3d.window_matrix, np.float64)
+    key = (region.width, region.height, view_m.round(6).tobytes(), proj_m.round(6).tobytes(), LIVE.version,
+           settings.overlay_scale, settings.viewport_samples)
+    now = time.perf_counter()
+    if key != view.key:
+        view.key, view.changed_at = key, now
+    view.scale_full, view.scale_moving = settings.overlay_scale, settings.moving_scale
+    scale = view.wanted_scale(now, settings.overlay_scale, settings.moving_scale)
+    if scale is not None:
+        _request(view, context, key, scale, view_m, proj_m, settings)
+    elif view.pending:
+        from .handlers import ensure_timer
+
+        ensure_timer()
+    if view.shown is not None and view.shown[2] is not None:
+        if view.texture is None or view.texture[0] is not view.shown:
+            view.texture = (view.shown, upload_texture(view.shown[2]))
+        draw_texture(view.texture[1], region.width, region.height, settings.overlay_opacity)
+
+
+def _request(view, context, key, scale, view_m, proj_m, settings):
+    w = max(1, int(context.region.width * scale))
+    h = max(1, int(context.region.height * scale))
+    try:
+        snap = view_scene(context.evaluated_depsgraph_get(), view_m, proj_m, w, h,
+                          settings.viewport_samples).validate()
+    except (SceneError, ValueError) as exc:
+        LIVE.error = str(exc)  # shown in the Blobs sidebar panel
+        view.shown = (key, scale, None)  # nothing to draw for this key; do not ask again until it changes
+        return
+    LIVE.error = None
+    submit(view, key, scale, snap, settings.device)

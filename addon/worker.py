@@ -1,0 +1,52 @@
+"""The overlay's and the Image's renders, on a worker thread, so that the UI never waits.
+
+The main thread validates a snapshot and submits it for a view; the worker keeps only the
+newest request of each view, renders it and leaves the result in the view for the main thread
+to collect (handlers.tick, the draw callback).
+"""
+
+import queue
+import threading
+
+from . import runtime
+from .state import LIVE
+
+
+def _loop(jobs: "queue.Queue"):
+    while True:
+        job = jobs.get()
+        if job is None:
+            return
+        latest = {id(job[0]): job}  # keep only the newest request of each view
+        while True:
+            try:
+                j = jobs.get_nowait()
+            except queue.Empty:
+                break
+            if j is None:
+                return
+            latest[id(j[0])] = j
+        for view, key, scale, snap, device in latest.values():
+            try:
+                r = runtime.get_renderer(device, "overlay")
+                into = view.target_buffers(r, snap.render.width, snap.render.height)
+                res = r.render(snap, bottom_up=True, rgba_only=True, into=into)
+                out = (key, scale, res.rgba)
+            except Exception as exc:  # never let the worker die; show nothing for this key
+                print(f"Skeleton Blobs overlay: {exc}")
+                out = (key, scale, None)
+            with view.lock:
+                view.result = out
+                view.pending = False
+
+
+def submit(view, key, scale, snap, device: str):
+    """Render `snap` (a ValidScene) for `view` on the worker thread."""
+    from .handlers import ensure_timer
+
+    if LIVE.worker is None or not LIVE.worker.is_alive():
+        LIVE.worker = threading.Thread(target=_loop, args=(LIVE.jobs,), name="skeleton-blobs-overlay", daemon=True)
+        LIVE.worker.start()
+    view.pending = True
+    LIVE.jobs.put((view, key, scale, snap, device))
+    ensure_timer()

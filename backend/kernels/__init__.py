@@ -1,0 +1,33 @@
+"""Warp kernels: fields, deformation, the tracer and shading (docs/math.md sections 2-6).
+
+One fused launch per frame computes every output (`frame.render_kernel`). Each thread is one
+pixel (a warp takes an 8x4 tile): it casts `samples` rays (sample 0 at the pixel centre, the
+rest jittered), marches each on the fixed-step lattice t_k = t_start + k dt, refines the first
+outside->inside bracket by bisection and shades the hit.
+
+The fast path samples the *same* lattice as fixed-step marching, so it finds the same first
+hit; it only skips lattice points that are provably outside: points in grid cells no object
+bound reaches, and points outside the bound spheres and capsules (radius rho+) of every object
+listed in their cell, whose ray intervals are exact (`trace.capsule_interval`). The bisection
+takes the same midpoints; inside one cell it leaves out the objects whose bounds miss its
+bracket. Each evaluation takes up to three points of one cell at once (the next lattice points,
+or two bisection steps), sharing their loads, which changes no bit of the picture.
+
+Modules, each a Warp module: `data` (the structs, model ids and named constants), `fields`
+(distances, fields, deformation terms, g_i and its gradient), `trace` (the grid, the bounds'
+ray intervals, the marcher), `shade` (normals, shading, camera rays, samples), `frame` (the
+frame kernel and its builds, the point queries). The names below are the package's interface.
+"""
+
+from . import frame
+from .data import (DUAL_LAYER, FAR, NO_HIT, SCALED_SINGLE_LAYER, SINGLE_LAYER, CameraData, SceneData)
+from .fields import field_sq, segment_dist2, term_sq
+from .frame import (CUDA_RENDER_BUILD, RENDER_MAX_REGISTERS, TILE_H, TILE_W, build_options, field_kernel,
+                    gradient_kernel, object_field_kernel, render_kernel, render_kernel_build, tile_pixel)
+from .shade import camera_ray
+from .trace import bisection_done, cell_runs, lattice_index
+
+__all__ = ["frame", "DUAL_LAYER", "FAR", "NO_HIT", "SCALED_SINGLE_LAYER", "SINGLE_LAYER", "CameraData", "SceneData",
+           "field_sq", "segment_dist2", "term_sq", "CUDA_RENDER_BUILD", "RENDER_MAX_REGISTERS", "TILE_H", "TILE_W",
+           "build_options", "field_kernel", "gradient_kernel", "object_field_kernel", "render_kernel",
+           "render_kernel_build", "tile_pixel", "camera_ray", "bisection_done", "cell_runs", "lattice_index"]

@@ -1,0 +1,71 @@
+"""The kernels' data: the scene and camera as structs, the model ids and the named constants."""
+
+import warp as wp
+
+from .. import fields as _reference
+from ..scene import MODEL_ID
+
+wp.set_module_options({"enable_backward": False})
+
+# model ids, as scene.MODEL_ID numbers them
+DUAL_LAYER = wp.constant(MODEL_ID["dual_layer"])
+SINGLE_LAYER = wp.constant(MODEL_ID["single_layer"])
+SCALED_SINGLE_LAYER = wp.constant(MODEL_ID["single_layer_scaled"])
+
+FAR = wp.constant(1.0e10)  # background depth, as Blender's Depth pass
+NO_HIT = wp.constant(-1.0e30)  # G where no object's bound reaches the point
+FAR_DIST2 = wp.constant(1.0e30)  # a squared distance beyond every skeleton
+T_NEVER = wp.constant(1.0e30)  # a ray parameter past every scene: empty intervals are [T_NEVER, -T_NEVER]
+DIR_EPS = wp.constant(1.0e-20)  # a direction component this small counts as zero (parallel to that axis)
+AXIS_EPS2 = wp.constant(1.0e-12)  # a ray whose squared component across a capsule's axis is this small runs along it
+ZERO_GRADIENT = wp.constant(1.0e-20)  # a gradient this short has no direction: the normal is 0
+X_MIN = wp.constant(_reference.X_MIN)  # single layer: x = r / k clamped away from 0 (the field is infinite there)
+F_MAX = wp.constant(1.0 / _reference.X_MIN)  # single layer: k / r capped where x = X_MIN
+MAX_LATTICE = wp.constant(1.0e9)  # lattice indices stay well inside int32, however small dt
+LATTICE_SLACK = wp.constant(1.0e-3)  # of a step: next_lattice's margin for rounding, towards the earlier point
+RUN_SLACK_SPAN = wp.constant(1.0e-3)  # cell_runs: slack of a stretch of ray, as a fraction of its length
+RUN_SLACK_BOUND = wp.constant(1.0e-4)  # ... and as a fraction of the bound rho+
+
+
+@wp.struct
+class SceneData:
+    model: int  # DUAL_LAYER, SINGLE_LAYER or SCALED_SINGLE_LAYER
+    iso: float
+    c: float
+    dt: float
+    tol: float
+    march_points: int  # lattice points evaluated together while marching (1-3, Renderer.march_points)
+    bisect_split: int  # 1: two bisection steps per evaluation (Renderer.bisect_split)
+    seg_a: wp.array(dtype=wp.vec3)  # a segment's first end
+    seg_d: wp.array(dtype=wp.vec4)  # b - a, and 1 / |b - a|^2 (0 for a point): no division per distance
+    obj_seg: wp.array(dtype=wp.vec2i)  # first segment, count
+    obj_par: wp.array(dtype=wp.vec4)  # k, r0, support radius, rho
+    obj_bound: wp.array(dtype=float)  # rho+
+    obj_color: wp.array(dtype=wp.vec3)
+    obj_nbr: wp.array(dtype=wp.vec2i)  # first neighbour entry, count
+    nbr_obj: wp.array(dtype=int)
+    nbr_par: wp.array(dtype=wp.vec2)  # dual: a0, w; single layers: h', m'
+    nbr_coef: wp.array(dtype=wp.vec4)  # the same terms as coefficients (prepare.term_coefficients)
+    nbr_seg: wp.array(dtype=wp.vec2i)  # the neighbour's obj_seg and obj_par, copied per entry: one
+    nbr_opar: wp.array(dtype=wp.vec4)  # dependent load less in the deformation loop
+    grid_origin: wp.vec3
+    inv_cell: float
+    cell: float
+    grid_dims: wp.vec3i
+    grid_hi: wp.vec3
+    far_cell: int  # the last "cell": the far list, for every point outside the grid
+    scene_lo: wp.vec3  # the box of every bound, far list included
+    scene_hi: wp.vec3
+    cell_start: wp.array(dtype=int)
+    cell_items: wp.array(dtype=wp.vec3i)  # object, first segment, segment count (a run near the cell)
+
+
+@wp.struct
+class CameraData:
+    inv_proj: wp.mat44
+    inv_view: wp.mat44
+    is_ortho: int
+    clip_start: float
+    clip_end: float
+    width: int
+    height: int

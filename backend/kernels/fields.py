@@ -1,0 +1,280 @@
+"""Distances to skeletons, the fields, the deformation terms and the deformed fields g_i with
+their analytic gradient (docs/math.md sections 1, 2 and 4), in float32."""
+
+import warp as wp
+
+from .data import (DUAL_LAYER, F_MAX, FAR_DIST2, X_MIN, SceneData)
+
+wp.set_module_options({"enable_backward": False})
+
+
+# --- distances ------------------------------------------------------------------------------
+
+@wp.func
+def seg_dir(d: wp.vec4):
+    return wp.vec3(d[0], d[1], d[2])
+
+
+@wp.func
+def segment_closest(p: wp.vec3, a: wp.vec3, d: wp.vec4):
+    """The point nearest to p of the segment from a along d's b - a (d[3] = 1 / |b - a|^2, 0 for a
+    zero-length segment, which is its point)."""
+    ab = seg_dir(d)
+    return a + ab * wp.clamp(wp.dot(p - a, ab) * d[3], 0.0, 1.0)
+
+
+@wp.func
+def segment_dist2(p: wp.vec3, a: wp.vec3, d: wp.vec4):
+    q = p - segment_closest(p, a, d)
+    return wp.dot(q, q)
+
+
+@wp.func_native("""
+#if defined(__CUDA_ARCH__)
+    return rsqrtf(x);
+#else
+    return 1.0f / sqrtf(x);
+#endif
+""")
+def rsqrt(x: float) -> float:
+    """1 / sqrt(x): one instruction on CUDA (sqrt then a division are two, in a chain)."""
+    ...
+
+
+@wp.func
+def segments_dist2(sd: SceneData, first: int, count: int, p0: wp.vec3, p1: wp.vec3, p2: wp.vec3, n: int):
+    """Squared distances from the first n of p0, p1, p2 to the segments first .. first + count - 1
+    (FAR_DIST2 for the others): each segment is loaded once for all of them."""
+    d0 = float(FAR_DIST2)
+    d1 = float(FAR_DIST2)
+    d2 = float(FAR_DIST2)
+    for s in range(first, first + count):
+        a = sd.seg_a[s]
+        sdir = sd.seg_d[s]
+        d0 = wp.min(d0, segment_dist2(p0, a, sdir))
+        if n > 1:
+            d1 = wp.min(d1, segment_dist2(p1, a, sdir))
+            if n > 2:
+                d2 = wp.min(d2, segment_dist2(p2, a, sdir))
+    return wp.vec3(d0, d1, d2)
+
+
+@wp.func
+def skeleton_nearest(sd: SceneData, i: int, p: wp.vec3):
+    """Distance to i's skeleton and the unit vector from its nearest point to p (its gradient)."""
+    rng = sd.obj_seg[i]
+    best = float(FAR_DIST2)
+    q_best = p
+    for s in range(rng[0], rng[0] + rng[1]):
+        q = segment_closest(p, sd.seg_a[s], sd.seg_d[s])
+        d2 = wp.dot(p - q, p - q)
+        if d2 < best:
+            best = d2
+            q_best = q
+    r = wp.sqrt(best)
+    u = wp.vec3(0.0, 0.0, 0.0)
+    if r > 0.0:
+        u = (p - q_best) / r
+    return r, u
+
+
+# --- fields (docs/math.md section 2) -------------------------------------------------------
+
+@wp.func
+def dual_coefficients(par: wp.vec4):
+    """q = r0 - R, A and B of the dual layer's deformable layer (docs/math.md 2.1)."""
+    k = par[0]
+    r0 = par[1]
+    big_r = par[2]
+    q = r0 - big_r
+    return q, -k * q - 2.0, k * r0 * q - big_r + 3.0 * r0
+
+
+@wp.func
+def field(model: int, r: float, par: wp.vec4):
+    k = par[0]
+    if model == DUAL_LAYER:
+        r0 = par[1]
+        big_r = par[2]
+        if r <= r0:
+            return k * (r0 - r) + 1.0
+        if r <= big_r:
+            q, a, b = dual_coefficients(par)
+            return (r - big_r) * (r - big_r) * (a * r + b) / (q * q * q)
+        return 0.0
+    x = wp.max(r / k, X_MIN)
+    if x <= 1.0:
+        return 1.0 / x - 1.0
+    return 0.0
+
+
+@wp.func
+def field_sq(model: int, r2: float, par: wp.vec4):
+    """f at squared distance r2: the single layer's k / r - 1 (r < k, at most F_MAX - 1) as k
+    rsqrt(r2), without r; the dual layer through field."""
+    if model == DUAL_LAYER:
+        return field(model, wp.sqrt(r2), par)
+    k = par[0]
+    if r2 >= k * k:
+        return 0.0
+    return wp.min(k * rsqrt(r2), F_MAX) - 1.0
+
+
+@wp.func
+def field_slope(model: int, r: float, par: wp.vec4):
+    """df/dr."""
+    k = par[0]
+    if model == DUAL_LAYER:
+        r0 = par[1]
+        big_r = par[2]
+        if r <= r0:
+            return -k
+        if r <= big_r:
+            q, a, b = dual_coefficients(par)
+            return (2.0 * (r - big_r) * (a * r + b) + a * (r - big_r) * (r - big_r)) / (q * q * q)
+        return 0.0
+    x = r / k
+    if x > X_MIN and x <= 1.0:
+        return -k / (r * r)
+    return 0.0
+
+
+# --- deformation terms (docs/math.md section 4) ---------------------------------------------
+
+@wp.func
+def deformation_term(model: int, iso: float, c: float, fj: float, rj: float, par_j: wp.vec4, coef: wp.vec4):
+    """d_ij at a point where j's field is fj (distance rj, used by the dual layer only); coef are
+    the pair's terms as prepare.term_coefficients writes them: dual A, B, C, w; single layers
+    h', m', 1 / (m' - c), 1 / L' (0 when L' = 0). The single layers' branches are selects, so that
+    a warp's lanes in different zones do not take turns."""
+    if model == DUAL_LAYER:
+        if fj > iso:
+            return iso - fj  # 4.1 interpenetration zone
+        s = rj - par_j[1]  # 4.2 Gascuel
+        w = coef[3]
+        if s <= 0.0 or s > w:
+            return 0.0
+        if s <= 0.5 * w:
+            return ((coef[0] * s + coef[1]) * s + par_j[0]) * s
+        sw = s - w
+        return coef[2] * sw * sw * (4.0 * s - w)
+    h = coef[0]  # 4.3 / 4.4 (h', m' already scaled)
+    m = coef[1]
+    t = (fj - c) * coef[2]
+    low = h * t * t * (3.0 - 2.0 * t)
+    big_l = iso - m
+    u = (fj - m) * coef[3]
+    high = h + (big_l - 3.0 * h) * u * u + (2.0 * h - big_l) * u * u * u
+    d = wp.where(fj <= m, low, high)
+    d = wp.where(fj < c, 0.0, d)
+    return wp.where(fj > iso, iso - fj, d)  # 4.1 interpenetration zone
+
+
+@wp.func
+def deformation_slope(model: int, iso: float, c: float, fj: float, rj: float, par_j: wp.vec4, npar: wp.vec2):
+    """d(d_ij)/d(r_j): the chain rule through f_j for the single layers."""
+    dfj = field_slope(model, rj, par_j)
+    if fj > iso:
+        return -dfj
+    if model == DUAL_LAYER:
+        s = rj - par_j[1]
+        k = par_j[0]
+        a0 = npar[0]
+        w = npar[1]
+        if s <= 0.0 or s > w:
+            return 0.0
+        w2 = w * w
+        if s <= 0.5 * w:
+            return 12.0 * (w * k - 4.0 * a0) / (w2 * w) * s * s + 8.0 * (3.0 * a0 - w * k) / w2 * s + k
+        sw = s - w
+        return 4.0 * a0 * (2.0 * sw * (4.0 * s - w) + 4.0 * sw * sw) / (w2 * w)
+    h = npar[0]
+    m = npar[1]
+    if fj < c:
+        return 0.0
+    if fj <= m:
+        t = (fj - c) / (m - c)
+        return h * 6.0 * t * (1.0 - t) / (m - c) * dfj
+    big_l = iso - m
+    u = (fj - m) / big_l
+    return (2.0 * (big_l - 3.0 * h) * u + 3.0 * (2.0 * h - big_l) * u * u) / big_l * dfj
+
+
+@wp.func
+def deformed_field_gradient(sd: SceneData, i: int, p: wp.vec3):
+    """The gradient of g_i at p (docs/math.md section 4), analytically: zero where f_i <= 0."""
+    ri, ui = skeleton_nearest(sd, i, p)
+    par_i = sd.obj_par[i]
+    if field(sd.model, ri, par_i) <= 0.0:
+        return wp.vec3(0.0, 0.0, 0.0)
+    grad = ui * field_slope(sd.model, ri, par_i)
+    nb = sd.obj_nbr[i]
+    for e in range(nb[0], nb[0] + nb[1]):
+        j = sd.nbr_obj[e]
+        par_j = sd.obj_par[j]
+        rj, uj = skeleton_nearest(sd, j, p)
+        fj = field(sd.model, rj, par_j)
+        grad += uj * deformation_slope(sd.model, sd.iso, sd.c, fj, rj, par_j, sd.nbr_par[e])
+    return grad
+
+
+@wp.func
+def base_field(model: int, live: int, r2: float, par: wp.vec4):
+    """f_i at squared distance r2 where `live` (else 0), and whether it takes deformation terms."""
+    if live != 0:
+        f = field_sq(model, r2, par)
+        if f > 0.0:
+            return f, True
+    return float(0.0), False
+
+
+@wp.func
+def term_sq(model: int, iso: float, c: float, rj2: float, par_j: wp.vec4, coef: wp.vec4):
+    """d_ij at squared distance rj2 from j's skeleton (deformation_term; the distance itself is
+    taken only for the dual layer, the single layers need f_j alone)."""
+    rj = float(0.0)
+    if model == DUAL_LAYER:
+        rj = wp.sqrt(rj2)
+    return deformation_term(model, iso, c, field_sq(model, rj2, par_j), rj, par_j, coef)
+
+
+@wp.func
+def add_term(sd: SceneData, grows: bool, total: float, rj2: float, par_j: wp.vec4, coef: wp.vec4):
+    if grows:
+        return total + term_sq(sd.model, sd.iso, sd.c, rj2, par_j, coef)
+    return total
+
+
+@wp.func
+def deformed_fields(sd: SceneData, par_i: wp.vec4, nb: wp.vec2i, p0: wp.vec3, p1: wp.vec3, p2: wp.vec3, n: int,
+                    r2: wp.vec3, near: int):
+    """g_i (docs/math.md section 4) at those of p0, p1, p2 whose bit is set in `near`, given i's parameters and
+    neighbour entries and the points' squared distances r2 to i's skeleton: f_i plus the terms
+    of the colliding objects where f_i > 0, and 0 where f_i <= 0. The neighbours' data and
+    segments are loaded once for all the points."""
+    t0, g0 = base_field(sd.model, near & 1, r2[0], par_i)
+    t1, g1 = base_field(sd.model, near & 2, r2[1], par_i)
+    t2, g2 = base_field(sd.model, near & 4, r2[2], par_i)
+    if g0 or g1 or g2:
+        for e in range(nb[0], nb[0] + nb[1]):
+            rng = sd.nbr_seg[e]
+            par_j = sd.nbr_opar[e]
+            coef = sd.nbr_coef[e]
+            rj2 = segments_dist2(sd, rng[0], rng[1], p0, p1, p2, n)
+            t0 = add_term(sd, g0, t0, rj2[0], par_j, coef)
+            t1 = add_term(sd, g1, t1, rj2[1], par_j, coef)
+            t2 = add_term(sd, g2, t2, rj2[2], par_j, coef)
+    return wp.vec3(t0, t1, t2)
+
+
+@wp.func
+def object_dist2(sd: SceneData, i: int, p: wp.vec3):
+    rng = sd.obj_seg[i]
+    return segments_dist2(sd, rng[0], rng[1], p, p, p, 1)
+
+
+
+@wp.func
+def owner_field(sd: SceneData, i: int, p: wp.vec3):
+    """g_i(p), anywhere."""
+    return deformed_fields(sd, sd.obj_par[i], sd.obj_nbr[i], p, p, p, 1, object_dist2(sd, i, p), 1)[0]

@@ -1,0 +1,89 @@
+"""Launching a kernel over an image: tiles of pixels, row bands, and recorded CUDA launches.
+
+Threads go in tiles of kernels.TILE_W x TILE_H pixels (one warp each on CUDA), tiles row by row;
+a band is a run of tile rows. On the CPU the bands run on a thread pool (each Warp CPU launch is
+serial and releases the GIL); on CUDA one launch, or bands in sequence when progress is wanted.
+"""
+
+from __future__ import annotations
+
+import os
+from concurrent.futures import ThreadPoolExecutor, as_completed
+
+from .kernels import TILE_H, TILE_W
+
+RECORDED_LAUNCHES = 6  # CUDA launches kept for replay (a viewport and the Image each keep a couple)
+
+
+def tile_threads(width: int, height: int) -> int:
+    """Threads over a width x height image in whole tiles of TILE_W x TILE_H pixels."""
+    return -(-width // TILE_W) * -(-height // TILE_H) * TILE_W * TILE_H
+
+
+class Launcher:
+    """Launches kernels on one Warp device, in row bands of whole tiles."""
+
+    def __init__(self, wp, device: str, threads: int | None = None, block_dim: int = 128):
+        self.wp, self.device = wp, device
+        self.threads = threads or min(os.cpu_count() or 1, 16)
+        self.block_dim = block_dim  # threads per CUDA block: 4 warps, 4 tiles (H200: 64 within 1-5%, 256 slower)
+        self._recorded = {}  # recorded CUDA launches (launch), oldest first
+
+    def launch(self, kernel, dim: int, args: list):
+        """wp.launch; on CUDA, a recorded launch replayed when the kernel, size and arguments are
+        those of a recent one (the same objects: a struct's fields are read at each launch).
+        Warp's packing of the arguments is most of the Python time of a small frame's launch."""
+        if self.device == "cpu":
+            self.wp.launch(kernel, dim=dim, inputs=args, device=self.device, block_dim=self.block_dim)
+            return
+        key = (kernel, dim, self.block_dim, *((type(a), a) if isinstance(a, (int, float)) else id(a) for a in args))
+        hit = self._recorded.pop(key, None)
+        if hit is None or any(a is not b for a, b in zip(hit[0], args)):
+            hit = (list(args), self.wp.launch(kernel, dim=dim, inputs=args, device=self.device,
+                                              block_dim=self.block_dim, record_cmd=True))
+            while len(self._recorded) >= RECORDED_LAUNCHES:  # the oldest goes (and its arguments with it)
+                self._recorded.pop(next(iter(self._recorded)))
+        self._recorded[key] = hit  # most recent last
+        hit[1].launch()
+
+    def launch_rows(self, kernel, inputs, outputs, width, height, progress=None, bands=None):
+        """Launch `kernel(*inputs, first_thread, *outputs)` over the image, in bands of tile rows.
+
+        progress(fraction) is called on the calling thread; raising from it cancels the rest.
+        """
+        tile_rows = -(-height // TILE_H)
+        row_threads = tile_threads(width, TILE_H)  # one row of tiles
+
+        def run(first: int, count: int):
+            self.launch(kernel, count, [*inputs, first, *outputs])
+
+        if bands is None:
+            bands = self.threads * 4 if self.device == "cpu" else 1
+            if progress is not None:
+                bands = max(bands, 16)
+        bands = max(1, min(bands, tile_rows))
+        if bands == 1:
+            run(0, tile_rows * row_threads)
+            if progress:
+                progress(1.0)
+            return
+        rows = -(-tile_rows // bands)
+        chunks = [(r * row_threads, min(rows, tile_rows - r) * row_threads) for r in range(0, tile_rows, rows)]
+        if self.device != "cpu":
+            for i, c in enumerate(chunks):
+                run(*c)
+                if progress:
+                    self.wp.synchronize_device(self.device)
+                    progress((i + 1) / len(chunks))
+            return
+        with ThreadPoolExecutor(self.threads) as pool:
+            futures = [pool.submit(run, *c) for c in chunks]
+            try:
+                for i, fut in enumerate(as_completed(futures)):
+                    fut.result()
+                    if progress:
+                        progress((i + 1) / len(chunks))
+            except BaseException:
+                for fut in futures:
+                    fut.cancel()
+                raise

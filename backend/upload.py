@@ -1,0 +1,73 @@
+"""Host to device: a prepared `Frame` and a camera become the kernels' SceneData and CameraData."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .camera import CameraMatrices
+from .kernels import CameraData, SceneData
+from .prepare import Frame
+
+
+def _padded(a: np.ndarray, dtype, width: int | None = None) -> np.ndarray:
+    a = np.ascontiguousarray(a, dtype=dtype)
+    if len(a) == 0:
+        shape = (1,) if width is None else (1, width)
+        return np.zeros(shape, dtype)
+    return a
+
+
+def upload(wp, device: str, frame: Frame):
+    """Frame (host arrays) -> kernels.SceneData on `device`. The tracer's points per evaluation
+    (march_points, bisect_split) are the renderer's to set, at each launch."""
+    dev = device
+    sd = SceneData()
+    sd.model = frame.model
+    sd.iso = frame.iso
+    sd.c = frame.c
+    sd.dt = frame.dt
+    sd.tol = frame.tol
+    sd.seg_a = wp.array(_padded(frame.seg_a, np.float32, 3), dtype=wp.vec3, device=dev)
+    sd.seg_d = wp.array(_padded(frame.seg_d, np.float32, 4), dtype=wp.vec4, device=dev)
+    sd.obj_seg = wp.array(_padded(frame.obj_seg, np.int32, 2), dtype=wp.vec2i, device=dev)
+    sd.obj_par = wp.array(_padded(frame.obj_par, np.float32, 4), dtype=wp.vec4, device=dev)
+    sd.obj_bound = wp.array(_padded(frame.obj_bound, np.float32), dtype=float, device=dev)
+    sd.obj_color = wp.array(_padded(frame.obj_color, np.float32, 3), dtype=wp.vec3, device=dev)
+    sd.obj_nbr = wp.array(_padded(frame.obj_nbr, np.int32, 2), dtype=wp.vec2i, device=dev)
+    sd.nbr_obj = wp.array(_padded(frame.nbr_obj, np.int32), dtype=int, device=dev)
+    sd.nbr_par = wp.array(_padded(frame.nbr_par, np.float32, 2), dtype=wp.vec2, device=dev)
+    sd.nbr_coef = wp.array(_padded(frame.nbr_coef, np.float32, 4), dtype=wp.vec4, device=dev)
+    nbr = np.asarray(frame.nbr_obj, np.int64)
+    sd.nbr_seg = wp.array(_padded(np.asarray(frame.obj_seg)[nbr], np.int32, 2), dtype=wp.vec2i, device=dev)
+    sd.nbr_opar = wp.array(_padded(np.asarray(frame.obj_par)[nbr], np.float32, 4), dtype=wp.vec4, device=dev)
+    sd.grid_origin = wp.vec3(*frame.grid_origin.tolist())
+    sd.cell = frame.grid_cell
+    sd.inv_cell = 1.0 / frame.grid_cell
+    sd.grid_dims = wp.vec3i(*[int(v) for v in frame.grid_dims])
+    grid_hi = frame.grid_origin + frame.grid_dims * frame.grid_cell
+    sd.grid_hi = wp.vec3(*grid_hi.tolist())
+    sd.far_cell = int(np.prod(frame.grid_dims))
+    # rays are clipped to the grid, or with a far list to the box of all bounds, rounded outwards
+    pad = 1e-5 * float(np.abs(np.r_[frame.bounds_lo, frame.bounds_hi]).max()) + 1e-3 * frame.grid_cell
+    has_far = frame.cell_start[-1] > frame.cell_start[-2]
+    sd.scene_lo = wp.vec3(*(np.minimum(frame.grid_origin, frame.bounds_lo - pad) if has_far
+                            else frame.grid_origin).tolist())
+    sd.scene_hi = wp.vec3(*(np.maximum(grid_hi, frame.bounds_hi + pad) if has_far else grid_hi).tolist())
+    sd.cell_start = wp.array(frame.cell_start.astype(np.int32), dtype=int, device=dev)
+    # an empty item list marks an empty scene for the kernel
+    sd.cell_items = wp.array(np.ascontiguousarray(frame.cell_items, np.int32).reshape(-1, 3), dtype=wp.vec3i,
+                             device=dev)
+    return sd
+
+
+def camera_data(wp, mats: CameraMatrices, width: int, height: int):
+    """The camera as the kernels read it, for a width x height image."""
+    cd = CameraData()
+    cd.inv_proj = wp.mat44(*mats.inv_projection.astype(np.float32).ravel().tolist())
+    cd.inv_view = wp.mat44(*mats.inv_view.astype(np.float32).ravel().tolist())
+    cd.is_ortho = 1 if mats.is_ortho else 0
+    cd.clip_start = float(mats.clip_start)
+    cd.clip_end = float(mats.clip_end)
+    cd.width = width
+    cd.height = height
+    return cd
