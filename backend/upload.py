@@ -34,8 +34,6 @@ def upload(wp, device: str, frame: Frame):
     sd.obj_bound = wp.array(_padded(frame.obj_bound, np.float32), dtype=float, device=dev)
     sd.obj_color = wp.array(_padded(frame.obj_color, np.float32, 3), dtype=wp.vec3, device=dev)
     sd.obj_nbr = wp.array(_padded(frame.obj_nbr, np.int32, 2), dtype=wp.vec2i, device=dev)
-    sd.nbr_obj = wp.array(_padded(frame.nbr_obj, np.int32), dtype=int, device=dev)
-    sd.nbr_par = wp.array(_padded(frame.nbr_par, np.float32, 2), dtype=wp.vec2, device=dev)
     sd.nbr_coef = wp.array(_padded(frame.nbr_coef, np.float32, 4), dtype=wp.vec4, device=dev)
     nbr = np.asarray(frame.nbr_obj, np.int64)
     sd.nbr_seg = wp.array(_padded(np.asarray(frame.obj_seg)[nbr], np.int32, 2), dtype=wp.vec2i, device=dev)

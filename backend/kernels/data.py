@@ -43,8 +43,6 @@ class SceneData:
     obj_bound: wp.array(dtype=float)  # rho+
     obj_color: wp.array(dtype=wp.vec3)
     obj_nbr: wp.array(dtype=wp.vec2i)  # first neighbour entry, count
-    nbr_obj: wp.array(dtype=int)
-    nbr_par: wp.array(dtype=wp.vec2)  # dual: a0, w; single layers: h', m'
     nbr_coef: wp.array(dtype=wp.vec4)  # the same terms as coefficients (prepare.term_coefficients)
     nbr_seg: wp.array(dtype=wp.vec2i)  # the neighbour's obj_seg and obj_par, copied per entry: one
     nbr_opar: wp.array(dtype=wp.vec4)  # dependent load less in the deformation loop

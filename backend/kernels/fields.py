@@ -60,9 +60,9 @@ def segments_dist2(sd: SceneData, first: int, count: int, p0: wp.vec3, p1: wp.ve
 
 
 @wp.func
-def skeleton_nearest(sd: SceneData, i: int, p: wp.vec3):
-    """Distance to i's skeleton and the unit vector from its nearest point to p (its gradient)."""
-    rng = sd.obj_seg[i]
+def skeleton_nearest(sd: SceneData, rng: wp.vec2i, p: wp.vec3):
+    """Distance to the skeleton of segments rng (first, count) and the unit vector from its
+    nearest point to p (the distance's gradient)."""
     best = float(FAR_DIST2)
     q_best = p
     for s in range(rng[0], rng[0] + rng[1]):
@@ -171,50 +171,48 @@ def deformation_term(model: int, iso: float, c: float, fj: float, rj: float, par
 
 
 @wp.func
-def deformation_slope(model: int, iso: float, c: float, fj: float, rj: float, par_j: wp.vec4, npar: wp.vec2):
-    """d(d_ij)/d(r_j): the chain rule through f_j for the single layers."""
+def deformation_slope(model: int, iso: float, c: float, fj: float, rj: float, par_j: wp.vec4, coef: wp.vec4):
+    """d(d_ij)/d(r_j), from the pair's coefficients as deformation_term reads them (the chain
+    rule through f_j for the single layers)."""
     dfj = field_slope(model, rj, par_j)
     if fj > iso:
-        return -dfj
-    if model == DUAL_LAYER:
+        return -dfj  # 4.1 interpenetration zone
+    if model == DUAL_LAYER:  # 4.2: d/ds of ((A s + B) s + k) s and of C (s - w)^2 (4 s - w)
         s = rj - par_j[1]
-        k = par_j[0]
-        a0 = npar[0]
-        w = npar[1]
+        w = coef[3]
         if s <= 0.0 or s > w:
             return 0.0
-        w2 = w * w
         if s <= 0.5 * w:
-            return 12.0 * (w * k - 4.0 * a0) / (w2 * w) * s * s + 8.0 * (3.0 * a0 - w * k) / w2 * s + k
+            return (3.0 * coef[0] * s + 2.0 * coef[1]) * s + par_j[0]
         sw = s - w
-        return 4.0 * a0 * (2.0 * sw * (4.0 * s - w) + 4.0 * sw * sw) / (w2 * w)
-    h = npar[0]
-    m = npar[1]
+        return coef[2] * (2.0 * sw * (4.0 * s - w) + 4.0 * sw * sw)
+    h = coef[0]  # 4.3 / 4.4 in f_j: t = (f_j - c) / (m' - c), u = (f_j - m') / L'
+    m = coef[1]
     if fj < c:
         return 0.0
     if fj <= m:
-        t = (fj - c) / (m - c)
-        return h * 6.0 * t * (1.0 - t) / (m - c) * dfj
+        t = (fj - c) * coef[2]
+        return h * 6.0 * t * (1.0 - t) * coef[2] * dfj
     big_l = iso - m
-    u = (fj - m) / big_l
-    return (2.0 * (big_l - 3.0 * h) * u + 3.0 * (2.0 * h - big_l) * u * u) / big_l * dfj
+    u = (fj - m) * coef[3]
+    return (2.0 * (big_l - 3.0 * h) * u + 3.0 * (2.0 * h - big_l) * u * u) * coef[3] * dfj
 
 
 @wp.func
 def deformed_field_gradient(sd: SceneData, i: int, p: wp.vec3):
-    """The gradient of g_i at p (docs/math.md section 4), analytically: zero where f_i <= 0."""
-    ri, ui = skeleton_nearest(sd, i, p)
+    """The gradient of g_i at p (docs/math.md section 4), analytically: zero where f_i <= 0. It
+    reads the neighbour entries as deformed_fields does (nbr_seg, nbr_opar, nbr_coef)."""
+    ri, ui = skeleton_nearest(sd, sd.obj_seg[i], p)
     par_i = sd.obj_par[i]
     if field(sd.model, ri, par_i) <= 0.0:
         return wp.vec3(0.0, 0.0, 0.0)
     grad = ui * field_slope(sd.model, ri, par_i)
     nb = sd.obj_nbr[i]
     for e in range(nb[0], nb[0] + nb[1]):
-        j = sd.nbr_obj[e]
-        par_j = sd.obj_par[j]
-        rj, uj = skeleton_nearest(sd, j, p)
+        par_j = sd.nbr_opar[e]
+        rj, uj = skeleton_nearest(sd, sd.nbr_seg[e], p)
         fj = field(sd.model, rj, par_j)
-        grad += uj * deformation_slope(sd.model, sd.iso, sd.c, fj, rj, par_j, sd.nbr_par[e])
+        grad += uj * deformation_slope(sd.model, sd.iso, sd.c, fj, rj, par_j, sd.nbr_coef[e])
     return grad
 
 
