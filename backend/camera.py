@@ -1,4 +1,4 @@
-"""Camera maths with Blender's conventions (SPEC section 9).
+"""Camera maths with Blender's conventions (docs/math.md section 9).
 
 Every camera becomes a view matrix (world -> camera, rigid) and an OpenGL-style projection
 matrix (camera -> clip space), exactly what a 3D viewport supplies as `region_3d.view_matrix`

@@ -1,6 +1,6 @@
 """The naive reference: the paper's algorithm ported literally (benchmark and tests).
 
-Fixed-step marching from clip_start to clip_end with SPEC 6's dt and tol; at every sample
+Fixed-step marching from clip_start to clip_end with the dt and tol of docs/math.md section 6; at every sample
 every object is evaluated and, for each, every other object through a dense pair table
 (collision flag and pair parameters). No bounds, no grid, no skipping. Outputs depth and
 owner only: the benchmark compares coverage, ownership and depth.

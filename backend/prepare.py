@@ -76,7 +76,7 @@ def term_coefficients(model: int, iso: float, c: float, nbr_par: np.ndarray, k_j
     """(M, 4) float32 coefficients of each neighbour entry's deformation term, as
     kernels.deformation_term reads them, from its parameters (a0, w: dual layer; h', m': single
     layers) and the neighbour's k: dual A = 4 (w k - 4 a0) / w^3, B = 4 (3 a0 - w k) / w^2,
-    C = 4 a0 / w^3, w (SPEC 4.2 as ((A s + B) s + k) s and C (s - w)^2 (4 s - w)); single layers
+    C = 4 a0 / w^3, w (docs/math.md 4.2 and 4.5: ((A s + B) s + k) s and C (s - w)^2 (4 s - w)); single layers
     h', m', 1 / (m' - c), 1 / L' with L' = iso - m' (0 when L' = 0: that branch is empty)."""
     par = np.asarray(nbr_par, np.float64).reshape(-1, 2)
     a, b = par[:, 0], par[:, 1]

@@ -5,12 +5,12 @@ numpy reference, `DeviceOps` runs both here, on the Warp CPU device (native code
 numpy's passes over temporary arrays) or on CUDA. Both give the same `Frame`
 (tests/test_collision.py checks pairs, distances and grid against the numpy reference).
 
-Pair search (SPEC 3):
+Pair search (docs/math.md section 3):
 1. every segment's box, grown by its object's rho, goes into a `wp.Bvh`;
 2. one thread per segment queries the tree with its own box and, for each later segment of
    another object whose box overlaps, computes the exact segment-segment distance in float64;
 3. distances below rho_i + rho_j are appended, and the host keeps, per object pair, the
-   smallest (SPEC 3: D is the minimum over segment pairs).
+   smallest (D is the minimum over segment pairs).
 Segment pairs whose grown boxes miss are farther apart than rho_i + rho_j, so they can neither
 collide nor be the minimum of a colliding pair: the pairs and their D are those of the full
 search over every segment pair.

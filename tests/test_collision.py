@@ -1,4 +1,4 @@
-"""SPEC 3: closest points, collision, compression and the contact point."""
+"""docs/math.md section 3: closest points, collision, compression and the contact point."""
 
 import numpy as np
 import pytest

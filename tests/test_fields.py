@@ -1,4 +1,4 @@
-"""Every check SPEC sections 2 and 4 list: values, continuity and slopes at the joins."""
+"""Every check docs/math.md sections 2 and 4 list: values, continuity and slopes at the joins."""
 
 import numpy as np
 import pytest
@@ -76,7 +76,7 @@ def test_dual_propagation_checks(k, a0, w):
     assert d(w) == pytest.approx(0.0, abs=1e-12)
     assert slope(d, w, -1) == pytest.approx(0.0, abs=1e-4)
     assert d(w * 1.01) == 0.0
-    # the tau form of SPEC 4.2 and the bound 2 k w / 27 + a0
+    # the tau form of the dual-layer bulge (docs/math.md 4.2) and the bound 2 k w / 27 + a0
     s = np.linspace(1e-9, w / 2, 1001)
     tau = 2 * s / w
     assert np.allclose(F.dual_propagation(s, k, a0, w),

@@ -51,7 +51,7 @@ def test_kernel_field_matches_reference(renderer, model):
 
 @pytest.mark.parametrize("model", MODELS)
 def test_bounds_contain_every_object(model):
-    """Points just outside rho_i+ are outside i, with the deformation included (SPEC 6)."""
+    """Points just outside rho_i+ are outside i, with the deformation included (docs/math.md 6.2)."""
     scene = make_scene(model, random_blobs(5, n=12))
     fr = prepare(scene.validate())
     ref = F.ReferenceScene(scene)
