@@ -53,6 +53,8 @@ def renderer():
 def pytest_configure(config):
     config.addinivalue_line("markers", "blender: needs bpy (from PyPI)")
     config.addinivalue_line("markers", "cuda: needs a CUDA device")
+    config.addinivalue_line("markers", "slow: a subprocess, an extension build or an ahead-of-time compile; "
+                                       "tools/test.sh --fast leaves these out")
 
 
 sys.path.insert(0, str(Path(__file__).parent))

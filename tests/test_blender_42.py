@@ -17,7 +17,7 @@ from skeleton_blobs.backend.output import read_exr
 REPO = Path(__file__).resolve().parents[1]
 PY42 = os.environ.get("SKELETON_BLOBS_BPY42")
 
-pytestmark = [pytest.mark.blender,
+pytestmark = [pytest.mark.blender, pytest.mark.slow,
               pytest.mark.skipif(not PY42, reason="SKELETON_BLOBS_BPY42 not set (tools/test.sh sets it)")]
 
 

@@ -494,6 +494,7 @@ def built_zip(tmp_path_factory):
     return zips[0]
 
 
+@pytest.mark.slow
 def test_extension_builds_installs_enables_and_renders(built_zip, tmp_path):
     import addon_utils
 
@@ -528,6 +529,7 @@ def test_extension_builds_installs_enables_and_renders(built_zip, tmp_path):
 
 # --- headless .blend rendering and the sample scenes ------------------------------------------
 
+@pytest.mark.slow
 def test_headless_blend_render_cli(tmp_path):
     out = tmp_path / "frames"
     p = subprocess.run([sys.executable, "-m", "skeleton_blobs", "render", str(REPO / "sample_scenes" / "two_points.blend"),
@@ -540,6 +542,7 @@ def test_headless_blend_render_cli(tmp_path):
     assert ids.shape == (36, 64) and set(np.unique(ids)) == {0.0, 1.0, 2.0}
 
 
+@pytest.mark.slow
 def test_headless_bad_blend_exits_2(tmp_path):
     bad = tmp_path / "broken.blend"
     bad.write_bytes(b"BLENDER-v500 this is not a blend file")

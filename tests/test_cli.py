@@ -164,6 +164,7 @@ def test_auto_device_says_so_once(tmp_path):
         assert p.stderr.strip().splitlines() == ["skeleton_blobs: no CUDA device found, rendering on the CPU"]
 
 
+@pytest.mark.slow
 def test_long_render_shows_progress_on_a_terminal(tmp_path):
     import pty
 

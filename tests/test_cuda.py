@@ -12,6 +12,7 @@ needs_gpu = pytest.mark.skipif(not cuda_available(), reason="no CUDA device")
 pytestmark = [pytest.mark.cuda]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("arch", [90, 86])  # Hopper (H100/H200) and Ampere
 def test_kernels_compile_for_cuda_without_a_gpu(arch, tmp_path):
     """Warp's NVRTC compiles the CUDA code ahead of time even where no GPU is present."""
