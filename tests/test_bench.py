@@ -1,8 +1,12 @@
-"""The benchmark runs end to end (CPU, a tiny case)."""
+"""The benchmarks run end to end: the project's (CPU, a tiny case) and Blender's share of a frame."""
 
 import json
+import subprocess
+import sys
 
 import pytest
+
+from conftest import REPO
 
 
 def test_bench_quick_case_reports_agreement_and_speedup(tmp_path, capsys):
@@ -18,3 +22,15 @@ def test_bench_quick_case_reports_agreement_and_speedup(tmp_path, capsys):
     # the fast path draws the naive reference's picture
     assert row["iou"] == 1.0 and row["owner"] == 1.0 and row["depth_err"] == 0.0
     assert row["speedup"] > 1.0 and data["speedup_vs_naive"] == pytest.approx(row["speedup"])  # one case: its own mean
+
+
+@pytest.mark.slow
+@pytest.mark.blender
+def test_blender_share_benchmark_runs():
+    pytest.importorskip("bpy")
+    proc = subprocess.run([sys.executable, str(REPO / "tools" / "bench_blender.py"), "--repeats", "1"],
+                          capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    lines = dict(line.split(": ") for line in proc.stdout.splitlines() if line.startswith("blender_share_"))
+    assert float(lines["blender_share_image_ms"]) > 0 and float(lines["blender_share_overlay_ms"]) > 0
+    assert "60 skeletons" in proc.stdout

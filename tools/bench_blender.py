@@ -65,7 +65,7 @@ def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--repeats", type=int, default=20)
     args = ap.parse_args()
-    from skeleton_blobs.addon import gather, live
+    from skeleton_blobs.addon import gather, image, overlay
     from skeleton_blobs.backend.prepare import prepare
 
     scene = build()
@@ -80,13 +80,13 @@ def main():
     rgba = np.random.default_rng(1).random((h, w, 4), dtype=np.float32)
     t_gather = median_ms(gather_only, args.repeats)
     t_prep = median_ms(lambda: prepare(snap), args.repeats)
-    t_image = median_ms(lambda: live.store_image(rgba), args.repeats)
+    t_image = median_ms(lambda: image.store_image(rgba), args.repeats)
     # the overlay's GPU upload needs a GPU context: one tiny Workbench render makes it
     scene.render.engine = "BLENDER_WORKBENCH"
     scene.render.resolution_x = scene.render.resolution_y = 8
     bpy.ops.render.render()
-    t_upload = median_ms(lambda: live.upload_texture(rgba), max(3, args.repeats // 4))
-    print(f"# Blender's share at {w}x{h}, {len(snap.objects)} skeletons, bpy {bpy.app.version_string}, "
+    t_upload = median_ms(lambda: overlay.upload_texture(rgba), max(3, args.repeats // 4))
+    print(f"# Blender's share at {w}x{h}, {snap.num_objects} skeletons, bpy {bpy.app.version_string}, "
           f"median of {args.repeats}")
     print(f"gather (depsgraph -> Scene, validate)   {t_gather:8.2f} ms")
     print(f"prepare (collision, bounds, grid)       {t_prep:8.2f} ms")
