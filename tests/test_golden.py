@@ -22,6 +22,8 @@ OUTPUTS = ("rgba", "depth", "normal", "object_id")
 
 
 def _blobs(seed, n, lines, box):
+    """test_render.random_blobs with colours, kept as a frozen copy: the golden file depends on
+    its every number, so a change to the other must not move these scenes."""
     r = np.random.default_rng(seed)
     blobs = []
     for _ in range(n):
