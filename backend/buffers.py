@@ -12,7 +12,7 @@ class RenderResult:
     """Per-pixel outputs, rows top to bottom (as EXR and numpy images)."""
 
     rgba: np.ndarray  # (H, W, 4) float32, scene-linear, premultiplied alpha
-    depth: np.ndarray  # (H, W) float32 view depth, 1e10 for background
+    depth: np.ndarray  # (H, W) float32 view depth, kernels.FAR (1e10) for background
     normal: np.ndarray  # (H, W, 3) float32 world-space unit normal, 0 for background
     object_id: np.ndarray  # (H, W) int32, 1-based object index, 0 for background
     device: str = "cpu"

@@ -199,7 +199,7 @@ class ReferenceScene:
 
     def term(self, i, j, fj, rj):
         """d_ij at points where f_j = fj (r_j = rj)."""
-        iso = 1.0 if self.model == "dual_layer" else self.dfm.iso
+        iso = self.scene.iso
         inter = iso - fj
         pi, pj = self.params[i], self.params[j]
         if self.model == "dual_layer":
@@ -214,7 +214,7 @@ class ReferenceScene:
         return np.where(fj > iso, inter, prop)
 
     def iso(self):
-        return 1.0 if self.model == "dual_layer" else self.dfm.iso
+        return self.scene.iso
 
     def g(self, i, points):
         """Deformed field g_i at points (n, 3)."""

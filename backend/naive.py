@@ -9,7 +9,9 @@ owner only: the benchmark compares coverage, ownership and depth.
 import numpy as np
 import warp as wp
 
-from .kernels import CameraData, bisection_done, camera_ray, field_sq, lattice_index, segment_dist2, term_sq, tile_pixel
+from .kernels import (FAR, NO_HIT, CameraData, bisection_done, camera_ray, field_sq, lattice_index, segment_dist2, term_sq,
+                      tile_pixel)
+from .kernels.data import FAR_DIST2
 
 wp.set_module_options({"enable_backward": False})
 
@@ -33,7 +35,7 @@ class NaiveData:
 @wp.func
 def naive_dist2(nd: NaiveData, i: int, p: wp.vec3):
     rng = nd.obj_seg[i]
-    d2 = float(1.0e30)
+    d2 = float(FAR_DIST2)
     for s in range(rng[0], rng[0] + rng[1]):
         d2 = wp.min(d2, segment_dist2(p, nd.seg_a[s], nd.seg_d[s]))
     return d2
@@ -41,7 +43,7 @@ def naive_dist2(nd: NaiveData, i: int, p: wp.vec3):
 
 @wp.func
 def naive_eval(nd: NaiveData, p: wp.vec3):
-    best = float(-1.0e30)
+    best = float(NO_HIT)
     owner = int(-1)
     for i in range(nd.n):
         fi = field_sq(nd.model, naive_dist2(nd, i, p), nd.obj_par[i])
@@ -65,7 +67,7 @@ def naive_kernel(nd: NaiveData, cam: CameraData, first_thread: int, depth: wp.ar
         return
     idx = py * cam.width + px
     o, d, t0, t1, cosv = camera_ray(cam, float(px) + 0.5, float(py) + 0.5)
-    depth[idx] = 1.0e10
+    depth[idx] = FAR
     object_id[idx] = 0
     k_end = lattice_index(wp.floor((t1 - t0) / nd.dt))
     for k in range(k_end + 1):

@@ -25,6 +25,10 @@ from .scene import MODEL_ID, ValidScene
 
 MAX_GRID_CELLS = 1 << 21
 MAX_GRID_ENTRIES = 1 << 24
+# rho+ is grown by this much of itself, and of rho, against rounding (docs/math.md 6.2)
+BOUND_GROWTH = 1e-5
+BOUND_GROWTH_RHO = 1e-6
+MIN_EXTENT = 1e-6  # a grid spans at least this much along each axis (a lone point skeleton has none)
 CELL_BOUNDS = 1.5  # grid cells are this many median bounds rho+ wide (H100: 1.5 best of 1-3, BENCHMARKS.md)
 FAR_GAP_CELLS = 64  # an empty stretch this many cells wide splits a far-off group from the grid
 
@@ -107,7 +111,7 @@ def _bin_boxes(lo, hi, origin, cell, dims):
 
 def _fits(extent, cell):
     """A grid of cells `cell` wide over `extent` stays within _grid_for's limits."""
-    dims = np.ceil(np.maximum(extent, 1e-6) / cell)
+    dims = np.ceil(np.maximum(extent, MIN_EXTENT) / cell)
     return dims.max() <= 1024 and dims.prod() <= MAX_GRID_CELLS
 
 
@@ -162,7 +166,7 @@ def _far_runs(out, seg_owner):
 def _grid_for(lo, hi, cell_hint):
     """Origin, cell size and dims covering [min lo, max hi] with cells about `cell_hint` wide."""
     glo, ghi = lo.min(axis=0), hi.max(axis=0)
-    extent = np.maximum(ghi - glo, 1e-6)
+    extent = np.maximum(ghi - glo, MIN_EXTENT)
     cell = max(float(cell_hint), float(extent.max()) / 1024.0)
     while True:
         dims = np.maximum(np.ceil(extent / cell).astype(np.int64), 1)
@@ -179,7 +183,7 @@ def candidate_pairs(lo, hi, owner):
     if n < 2:
         return np.zeros((0, 2), np.int64)
     size = np.median((hi - lo).max(axis=1))
-    origin, cell, dims = _grid_for(lo, hi, max(size, 1e-6))
+    origin, cell, dims = _grid_for(lo, hi, max(size, MIN_EXTENT))
     cells, box = _bin_boxes(lo, hi, origin, cell, dims)
     order = np.lexsort((box, cells))
     cells, box = cells[order], box[order]
@@ -347,7 +351,7 @@ def prepare(scene: ValidScene, ops=NumpyOps) -> Frame:
         bound = fields.dual_layer_inverse(iso - bsum, k, r0, support) if n else np.zeros(0)
     else:
         bound = fields.single_layer_inverse(iso - bsum, k)
-    bound = np.minimum(bound * (1.0 + 1e-5) + 1e-6 * rho, support) if n else bound
+    bound = np.minimum(bound * (1.0 + BOUND_GROWTH) + BOUND_GROWTH_RHO * rho, support) if n else bound
 
     # --- marching step and tolerance (docs/math.md section 6) ---
     rmin = float(rho.min()) if n else 1.0
