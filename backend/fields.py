@@ -178,7 +178,7 @@ class ReferenceScene:
         for p in self.params:
             p["R"] = p["support"]
         n = scene.num_objects
-        self.segs = [skeleton_segments(scene.object_points(i), bool(scene.cyclic[i])) for i in range(n)]
+        self.segs = [skeleton_segments(pts, bool(cyc)) for pts, cyc in zip(scene.object_points(), scene.cyclic)]
         self.delta = np.zeros((n, n))  # delta[i, j]: compression of i by j (0 if no collision)
         self.collides = np.zeros((n, n), bool)
         for i in range(n):

@@ -507,9 +507,9 @@ class ValidScene:
         """The surface's field value: 1 for the dual layer, `deformation.iso` for the single layers."""
         return 1.0 if self.model == "dual_layer" else self.deformation.iso
 
-    def object_points(self, i: int) -> np.ndarray:
-        first = int(self.point_counts[:i].sum())
-        return self.points[first:first + int(self.point_counts[i])]
+    def object_points(self) -> list:
+        """Each object's points, (k, 3) views of `points`."""
+        return np.split(self.points, np.cumsum(self.point_counts)[:-1]) if self.num_objects else []
 
     def with_camera(self, camera: Camera) -> "ValidScene":
         camera.validate()

@@ -133,10 +133,10 @@ def scene_to_dict(scene: Scene | ValidScene) -> dict:
         render["step"] = scene.render.step
     if scene.render.tol is not None:
         render["tol"] = scene.render.tol
-    objects = [{"name": scene.names[i], "points": scene.object_points(i).tolist(), "cyclic": bool(scene.cyclic[i]),
+    objects = [{"name": scene.names[i], "points": pts.tolist(), "cyclic": bool(scene.cyclic[i]),
                 "params": _json_params(scene.model, *scene.params[i, :3].tolist()),
                 "color": scene.color[i].tolist(), "pass_index": int(scene.pass_index[i])}
-               for i in range(scene.num_objects)]
+               for i, pts in enumerate(scene.object_points())]
     return {"version": VERSION, "model": scene.model, "deformation": dfm, "camera": camd, "render": render,
             "objects": objects}
 

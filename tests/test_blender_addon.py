@@ -468,6 +468,23 @@ def test_undo_and_reload_keep_no_stale_references(addon, tmp_path):
     assert bpy.ops.skeleton_blobs.update_image() == {"CANCELLED"}  # no camera: a message, no crash
 
 
+def test_properties_take_the_backends_defaults_and_models(addon):
+    from skeleton_blobs.addon.properties import model_name
+    from skeleton_blobs.backend.scene import MODELS, PARAMETERS
+
+    rna = {**bpy.types.Scene.bl_rna.properties["skeleton_blobs"].fixed_type.properties,
+           **bpy.types.Object.bl_rna.properties["skeleton_blob"].fixed_type.properties}
+    for key in ("c", "m", "h", "iso", "kappa", "a", "w_ratio", "radius", "stiffness", "influence"):
+        p = PARAMETERS[key]
+        assert rna[key].default == pytest.approx(p.default) and rna[key].hard_min == pytest.approx(p.minimum), key
+        assert rna[key].soft_max == pytest.approx(p.soft_max), key
+    model = rna["model"]
+    assert sorted(model_name(item.identifier) for item in model.enum_items) == sorted(MODELS)
+    # the numbers .blend files store
+    assert [(i.identifier, i.value) for i in model.enum_items] == [
+        ("SINGLE_LAYER_SCALED", 0), ("SINGLE_LAYER", 1), ("DUAL_LAYER", 2)]
+
+
 def test_registration_is_clean_twice():
     bpy.ops.wm.read_factory_settings(use_empty=True)
     before_handlers, before_classes = our_handlers(), our_classes()
