@@ -7,14 +7,56 @@ from __future__ import annotations
 
 import argparse
 import os
+import re
 import sys
 import time
 
 EXIT_BAD_INPUT = 2
+EXIT_INTERRUPTED = 130
+DEVICE_FORM = re.compile(r"auto|cpu|cuda(:\d+)?", re.IGNORECASE)
+BUILD_FORM = re.compile(r"(built|none|(\d+)[sf]*)")
 
 
 class UsageError(Exception):
     pass
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse, with its errors as one line (exit 2) like every other bad input."""
+
+    def error(self, message):
+        raise UsageError(message)
+
+
+def _check_scene_file(path: str) -> None:
+    if not os.path.exists(path):
+        raise UsageError(f"{path}: no such file")
+    if os.path.isdir(path):
+        raise UsageError(f"{path}: is a folder, not a scene file")
+    if not os.path.isfile(path):
+        raise UsageError(f"{path}: not a regular file (a scene is a .json or .blend file)")
+
+
+def _same_file(a: str, b: str) -> bool:
+    try:
+        return os.path.samefile(a, b)
+    except OSError:
+        return os.path.abspath(a) == os.path.abspath(b)
+
+
+def _check_counts(args) -> None:
+    """--width, --height and --samples: whole numbers within the renderer's limits."""
+    from .backend.scene import MAX_RESOLUTION, MAX_SAMPLES
+
+    for name, hi in (("width", MAX_RESOLUTION), ("height", MAX_RESOLUTION), ("samples", MAX_SAMPLES)):
+        v = getattr(args, name, None)
+        if v is not None and not 1 <= v <= hi:
+            raise UsageError(f"--{name}: must be between 1 and {hi}, got {v}")
+
+
+def _check_device(device: str) -> None:
+    if not DEVICE_FORM.fullmatch(device or ""):
+        raise UsageError(f"--device: expected auto, cpu, cuda or cuda:N, got {device!r}")
 
 
 def _progress_printer(label: str):
@@ -35,12 +77,22 @@ def _progress_printer(label: str):
 
 
 def _render_json(args) -> int:
-    from .backend.output import write_exr, write_png
+    from .backend.files import check_output
+    from .backend.output import exr_writer, png_writer, write_outputs
     from .backend.renderer import Renderer
     from .backend.sceneio import load_scene
 
     if not args.out.lower().endswith(".exr"):
         raise UsageError(f"--out: a JSON scene renders to one EXR file, got {args.out!r}")
+    if args.png == "1":
+        raise UsageError("--png: give the PNG's path for a JSON scene")
+    if _same_file(args.out, args.scene):
+        raise UsageError(f"--out: {args.out} is the scene file itself")
+    if args.png and (_same_file(args.png, args.scene) or _same_file(args.png, args.out)):
+        raise UsageError(f"--png: {args.png} is the scene file or the EXR itself")
+    check_output(args.out, "EXR")  # every output can be written, before anything is rendered
+    if args.png:
+        check_output(args.png, "PNG")
     scene = load_scene(args.scene)  # validated, once
     if args.width or args.height or args.samples:
         scene = scene.with_render(args.width, args.height, args.samples)
@@ -49,11 +101,8 @@ def _render_json(args) -> int:
     # progress only for renders that take a while
     progress = _progress_printer(f"rendering {w}x{h}") if w * h * scene.render.samples >= 1 << 20 else None
     result = renderer.render(scene, progress=progress)
-    write_exr(result, args.out)
-    if args.png:
-        if args.png == "1":
-            raise UsageError("--png: give the PNG's path for a JSON scene")
-        write_png(result.rgba, args.png)
+    # both files or neither: a failure writing the PNG leaves the old EXR too
+    write_outputs([(args.out, exr_writer(result))] + ([(args.png, png_writer(result.rgba))] if args.png else []))
     print(f"{args.out}: {w}x{h}, {scene.num_objects} objects, {scene.render.samples} samples, "
           f"{result.timings['render_ms']:.1f} ms on {result.device}")
     return 0
@@ -69,8 +118,9 @@ def _render_blend(args) -> int:
 
 
 def cmd_render(args) -> int:
-    if not os.path.isfile(args.scene):
-        raise UsageError(f"{args.scene}: no such file")
+    _check_scene_file(args.scene)
+    _check_counts(args)
+    _check_device(args.device)
     if args.scene.lower().endswith(".blend"):
         return _render_blend(args)
     if args.frames:
@@ -81,15 +131,24 @@ def cmd_render(args) -> int:
 def cmd_bench(args) -> int:
     from .backend.bench import main as bench_main
 
+    _check_device(args.device)
+    m = BUILD_FORM.fullmatch(args.build or "built")
+    if not m or (m.group(2) is not None and not 1 <= int(m.group(2)) <= 255):
+        raise UsageError(f"--build: expected a register cap from 1 to 255 with optional s and f (128f), "
+                         f"got {args.build!r}")
+    for name in ("frames", "repeats"):
+        if getattr(args, name) is not None and getattr(args, name) < 1:
+            raise UsageError(f"--{name}: must be at least 1, got {getattr(args, name)}")
+
     return bench_main(device=args.device, quick=args.quick, out=args.json, plot=args.plot, only=args.only,
                       frames=args.frames, repeats=args.repeats, naive_budget=args.naive_budget, build=args.build)
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="python -m skeleton_blobs",
+    p = _Parser(prog="python -m skeleton_blobs",
                                 description="Contact-deforming skeleton blobs, ray cast with Warp.")
     p.add_argument("--debug", action="store_true", help="show tracebacks")
-    sub = p.add_subparsers(dest="command", required=True)
+    sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
     r = sub.add_parser("render", help="render a JSON scene to EXR (+PNG), or a .blend to a folder")
     r.add_argument("scene", help="SCENE.json or SCENE.blend")
@@ -121,25 +180,37 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def _one_line(text) -> str:
+    from .backend.scene import printable
+
+    return printable(" ".join(ln.strip() for ln in str(text).splitlines() if ln.strip()), limit=400)
+
+
+def _os_error(exc: OSError) -> str:
+    if exc.filename and exc.strerror:
+        return f"{exc.filename}: {exc.strerror}"
+    return str(exc.strerror or exc)
+
+
 def main(argv=None) -> int:
     from .backend.scene import SceneError
 
-    parser = build_parser()
-    args = parser.parse_args(argv)
+    debug = "--debug" in (sys.argv[1:] if argv is None else argv)
     try:
+        args = build_parser().parse_args(argv)
         return int(args.func(args) or 0)
     except (SceneError, UsageError) as exc:
-        if args.debug:
+        if debug:
             raise
-        print(f"error: {exc}", file=sys.stderr)
+        print(f"error: {_one_line(exc)}", file=sys.stderr)
         return EXIT_BAD_INPUT
     except KeyboardInterrupt:
         print("interrupted: no output was replaced", file=sys.stderr)
-        return 130
+        return EXIT_INTERRUPTED
     except OSError as exc:
-        if args.debug:
+        if debug:
             raise
-        print(f"error: {exc.filename or ''}: {exc.strerror or exc}", file=sys.stderr)
+        print(f"error: {_one_line(_os_error(exc))}", file=sys.stderr)
         return EXIT_BAD_INPUT
 
 

@@ -1,11 +1,11 @@
-"""Result arrays -> files. Every file is written to a temporary name and renamed, so an
-existing output is never replaced by a failed or partial write."""
+"""Result arrays -> files. Every file is written to a temporary name and renamed (`files.py`),
+so an existing output is never replaced by a failed or partial write."""
 
 from __future__ import annotations
 
 import numpy as np
 
-from .sceneio import atomic_write
+from .files import atomic_write, write_all
 
 EXR_CHANNELS = ("R", "G", "B", "A", "Z", "N.X", "N.Y", "N.Z", "ID")
 
@@ -23,7 +23,8 @@ def exr_channels(result) -> dict:
     }
 
 
-def write_exr(result, path: str) -> None:
+def exr_writer(result):
+    """write(path): the result as an EXR file (every pass, one part)."""
     import OpenEXR
 
     channels = {k: np.ascontiguousarray(v) for k, v in exr_channels(result).items()}
@@ -33,7 +34,11 @@ def write_exr(result, path: str) -> None:
         with OpenEXR.File(header, channels) as f:
             f.write(tmp)
 
-    atomic_write(path, write)
+    return write
+
+
+def write_exr(result, path: str) -> None:
+    atomic_write(path, exr_writer(result))
 
 
 def read_exr(path: str) -> dict:
@@ -62,9 +67,18 @@ def display_rgba8(rgba: np.ndarray) -> np.ndarray:
     return (out * 255.0 + 0.5).astype(np.uint8)
 
 
-def write_png(rgba: np.ndarray, path: str) -> None:
-    """A display-referred PNG preview of premultiplied scene-linear RGBA (rows top-down)."""
+def png_writer(rgba: np.ndarray):
+    """write(path): a display-referred PNG preview of premultiplied scene-linear RGBA (rows top-down)."""
     from PIL import Image
 
     image = Image.fromarray(display_rgba8(rgba), mode="RGBA")
-    atomic_write(path, lambda tmp: image.save(tmp, format="PNG"))
+    return lambda tmp: image.save(tmp, format="PNG")
+
+
+def write_png(rgba: np.ndarray, path: str) -> None:
+    atomic_write(path, png_writer(rgba))
+
+
+def write_outputs(outputs) -> None:
+    """(path, writer) pairs, all written or none (files.write_all)."""
+    write_all(outputs)

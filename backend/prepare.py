@@ -21,7 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import fields
-from .scene import MODEL_ID, ValidScene
+from .scene import MODEL_ID, SceneError, ValidScene, printable
 
 MAX_GRID_CELLS = 1 << 21
 MAX_GRID_ENTRIES = 1 << 24
@@ -29,6 +29,7 @@ MAX_GRID_ENTRIES = 1 << 24
 BOUND_GROWTH = 1e-5
 BOUND_GROWTH_RHO = 1e-6
 MIN_EXTENT = 1e-6  # a grid spans at least this much along each axis (a lone point skeleton has none)
+MAX_NEIGHBOURS = 1024  # colliding neighbours of one blob: each sample near it evaluates them all
 CELL_BOUNDS = 1.5  # grid cells are this many median bounds rho+ wide (H100: 1.5 best of 1-3, BENCHMARKS.md)
 FAR_GAP_CELLS = 64  # an empty stretch this many cells wide splits a far-off group from the grid
 
@@ -301,6 +302,19 @@ def scene_fingerprint(scene: ValidScene) -> bytes:
     return h.digest()
 
 
+def _check_single_precision(scene: ValidScene, *tables) -> None:
+    """Every (values, owning object) table must be finite in float32, the kernels' precision:
+    parameters that validation passed can still combine into something float32 cannot hold."""
+    for values, owner in tables:
+        with np.errstate(over="ignore", invalid="ignore"):
+            bad = ~np.all(np.isfinite(np.asarray(values, np.float64).astype(np.float32)), axis=1) if len(values) else []
+        if np.any(bad):
+            i = int(owner[np.argmax(bad)])
+            name = f"objects[{i}]" + (f" ({printable(scene.names[i])})" if scene.names[i] else "")
+            raise SceneError(f"{name}: its parameters give a field or deformation that single precision cannot "
+                             "hold; bring its size and the deformation parameters closer to the other blobs'")
+
+
 def prepare(scene: ValidScene, ops=NumpyOps) -> Frame:
     """Build the kernel inputs for one frame of a validated scene.
 
@@ -321,7 +335,10 @@ def prepare(scene: ValidScene, ops=NumpyOps) -> Frame:
 
     # --- collision detection (docs/math.md section 3) ---
     seg_lo, seg_hi = np.minimum(seg_a, seg_b), np.maximum(seg_a, seg_b)
-    cand, dist = ops.pairs(seg_a, seg_b, seg_owner, rho)
+    if n > 1:
+        cand, dist = ops.pairs(seg_a, seg_b, seg_owner, rho)
+    else:  # one skeleton collides with nothing, however many segments it has
+        cand, dist = np.zeros((0, 2), np.int64), np.zeros(0)
     e = rho[cand[:, 0]] + rho[cand[:, 1]] - dist if len(cand) else np.zeros(0)
     hit = e > 0
     pairs, e = cand[hit], e[hit]
@@ -343,6 +360,11 @@ def prepare(scene: ValidScene, ops=NumpyOps) -> Frame:
     order = np.lexsort((oth, own))
     own, oth, par_a, par_b, sup = own[order], oth[order], par_a[order], par_b[order], sup[order]
     nbr_count = np.bincount(own, minlength=n)
+    if n and nbr_count.max() > MAX_NEIGHBOURS:
+        worst = int(np.argmax(nbr_count))
+        name = f"objects[{worst}]" + (f" ({printable(scene.names[worst])})" if scene.names[worst] else "")
+        raise SceneError(f"{name} collides with {int(nbr_count[worst])} other blobs, more than the "
+                         f"{MAX_NEIGHBOURS} allowed: the blobs overlap too much; spread them out or make them smaller")
     obj_nbr = np.stack([np.cumsum(nbr_count) - nbr_count, nbr_count], axis=1) if n else np.zeros((0, 2))
     bsum = np.bincount(own, weights=sup, minlength=n)
 
@@ -378,6 +400,8 @@ def prepare(scene: ValidScene, ops=NumpyOps) -> Frame:
 
     f32 = np.float32
     nbr_par = np.stack([par_a, par_b], axis=1).astype(f32) if len(own) else np.zeros((0, 2), f32)
+    nbr_coef = term_coefficients(MODEL_ID[model], iso, dfm.c, nbr_par, k[oth])
+    _check_single_precision(scene, (np.c_[k, r0, support, rho, bound], np.arange(n)), (nbr_coef, own))
     return Frame(
         model=MODEL_ID[model], iso=float(iso), c=float(dfm.c), dt=float(dt), tol=float(tol),
         seg_a=seg_a.astype(f32), seg_b=seg_b.astype(f32), seg_d=segment_directions(seg_a, seg_b),
@@ -386,7 +410,7 @@ def prepare(scene: ValidScene, ops=NumpyOps) -> Frame:
         obj_bound=bound.astype(f32),
         obj_color=scene.color.astype(f32),
         obj_nbr=obj_nbr.astype(np.int32), nbr_obj=oth.astype(np.int32),
-        nbr_par=nbr_par, nbr_coef=term_coefficients(MODEL_ID[model], iso, dfm.c, nbr_par, k[oth]),
+        nbr_par=nbr_par, nbr_coef=nbr_coef,
         pairs=pairs.astype(np.int32), pair_delta=np.stack([di, dj], axis=1) if len(pairs) else np.zeros((0, 2)),
         grid_origin=np.asarray(origin, f32), grid_cell=float(cell), grid_dims=np.asarray(dims, np.int32),
         cell_start=cell_start, cell_items=items.astype(np.int32),

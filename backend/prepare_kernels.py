@@ -23,7 +23,12 @@ consecutive segments of one object become the cell's items.
 import numpy as np
 import warp as wp
 
+from .scene import SceneError
+
 wp.set_module_options({"enable_backward": False})
+
+# colliding pairs of skeleton segments a frame may have (a scene packed tighter is refused)
+MAX_SEGMENT_PAIRS = 1 << 23
 
 
 @wp.func
@@ -66,12 +71,14 @@ def segment_pairs_kernel(bvh: wp.uint64, lo: wp.array(dtype=wp.vec3), hi: wp.arr
                          seg_a: wp.array(dtype=wp.vec3d), seg_b: wp.array(dtype=wp.vec3d),
                          owner: wp.array(dtype=wp.int32), rho: wp.array(dtype=wp.float64),
                          count: wp.array(dtype=wp.int32), out_seg: wp.array(dtype=wp.vec2i),
-                         out_dist: wp.array(dtype=wp.float64)):
+                         out_dist: wp.array(dtype=wp.float64), limit: int):
     i = wp.tid()
     oi = owner[i]
     query = wp.bvh_query_aabb(bvh, lo[i], hi[i])
     j = int(0)
     while wp.bvh_query_next(query, j):
+        if count[0] > limit:  # more than the frame may take: the host refuses it, so stop early
+            break
         if j > i:
             oj = owner[j]
             if oj != oi:
@@ -194,11 +201,15 @@ class DeviceOps:
             count = wp.zeros(1, dtype=wp.int32, device=dev)
             out_seg = wp.empty(self.capacity, dtype=wp.vec2i, device=dev)
             out_dist = wp.empty(self.capacity, dtype=wp.float64, device=dev)
-            wp.launch(segment_pairs_kernel, dim=n_seg, inputs=[*inputs, count, out_seg, out_dist], device=dev)
+            wp.launch(segment_pairs_kernel, dim=n_seg, inputs=[*inputs, count, out_seg, out_dist, MAX_SEGMENT_PAIRS],
+                      device=dev)
             hits = int(count.numpy()[0])
+            if hits > MAX_SEGMENT_PAIRS:
+                raise SceneError(f"the blobs overlap too much: more than {MAX_SEGMENT_PAIRS} pairs of skeleton "
+                                 "segments collide; spread them out or make them smaller")
             if hits <= self.capacity:
                 break
-            self.capacity = 2 * hits
+            self.capacity = min(2 * hits, MAX_SEGMENT_PAIRS + 1)
         self.last_hits = hits
         if hits == 0:
             return np.zeros((0, 2), np.int64), np.zeros(0)

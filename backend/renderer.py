@@ -33,6 +33,9 @@ class Renderer:
     # below this many skeletons numpy's pair search and grid build are quicker than the ten or so
     # launches of DeviceOps (Warp CPU device, 2 cores: 10 skeletons 0.75 vs 1.06 ms, 250: 2.5 vs 2.0)
     DEVICE_PREPARE_MIN_OBJECTS = 128
+    # ... or this many segments: numpy's broad and narrow phases grow with segments per cell and
+    # segment pairs per object pair, the device's BVH does not
+    DEVICE_PREPARE_MIN_SEGMENTS = 1024
 
     def __init__(self, device: str = "auto", notice=None, threads: int | None = None):
         self.wp = warp()
@@ -90,7 +93,8 @@ class Renderer:
         skeletons on, its pair search and grid build run on this renderer's device (the same frame
         either way)."""
         scene = _valid(scene)
-        big = scene.num_objects >= self.DEVICE_PREPARE_MIN_OBJECTS
+        big = (scene.num_objects >= self.DEVICE_PREPARE_MIN_OBJECTS
+               or int(scene.point_counts.sum()) >= self.DEVICE_PREPARE_MIN_SEGMENTS)
         return prepare(scene, self.prepare_ops if big else NumpyOps)
 
     def _prepared(self, scene: ValidScene):

@@ -10,7 +10,6 @@ input, a snapshot in plain arrays that later edits of the `Scene` do not reach.
 from __future__ import annotations
 
 import math
-import sys
 from itertools import chain
 from operator import itemgetter
 from dataclasses import dataclass, field, replace
@@ -58,6 +57,12 @@ SINGLE_DEFAULT_WIDTH = 1.0
 DUAL_SLOPE_LIMIT = 3.0
 DEFAULT_COLOR = (0.8, 0.8, 0.8)
 
+# Every number of a scene stays within +-MAX_MAGNITUDE, and every length within
+# [MIN_LENGTH, MAX_MAGNITUDE]: the kernels work in float32 (docs/math.md section 10), where a
+# squared distance must stay finite and a marching step must not round to zero.
+MAX_MAGNITUDE = 1e12
+MIN_LENGTH = 1e-6
+
 MAX_RESOLUTION = 16384
 MAX_PIXELS = 16384 * 16384 // 4
 MAX_SAMPLES = 256
@@ -77,7 +82,7 @@ class SceneError(ValueError):
 
 def _object_path(i: int, obj) -> str:
     """How messages name object i: its index, and its name when it has one."""
-    return f"objects[{i}]" + (f" ({obj.name})" if obj.name else "")
+    return f"objects[{i}]" + (f" ({printable(obj.name)})" if obj.name else "")
 
 
 class _ObjectPath:
@@ -96,8 +101,17 @@ class _ObjectPath:
         return format(str(self), spec)
 
 
-_MAX_FLOAT = sys.float_info.max
 _PARAM_KEYS = frozenset({"radius", "width", "stiffness", "rigid_radius", "influence_radius"})
+
+
+def printable(text, limit: int = 80) -> str:
+    """Text as messages show it: control characters (newlines, terminal escapes) escaped, and
+    at most `limit` characters."""
+    text = str(text)
+    if text.isprintable() and len(text) <= limit:
+        return text
+    shown = "".join(c if c.isprintable() else repr(c)[1:-1] for c in text)
+    return shown if len(shown) <= limit else shown[:limit - 3] + "..."
 
 
 def _fmt(value) -> str:
@@ -105,16 +119,28 @@ def _fmt(value) -> str:
         return repr(value)
     if isinstance(value, np.ndarray):
         return np.array2string(value, precision=4, separator=", ")
-    return repr(value)
+    if isinstance(value, str):
+        return repr(printable(value))
+    return printable(repr(value))
+
+
+def _is_number(value) -> bool:
+    """A real number, not a bool and not a string that looks like one."""
+    return isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, (bool, np.bool_))
 
 
 def _finite(path: str, value) -> float:
+    if not _is_number(value):
+        raise SceneError(f"{path}: expected a number, got {_fmt(value)}")
     try:
         v = float(value)
-    except (TypeError, ValueError):
-        raise SceneError(f"{path}: expected a number, got {_fmt(value)}") from None
+    except OverflowError:  # an integer beyond float64
+        raise SceneError(f"{path}: must be at most {MAX_MAGNITUDE:g} in magnitude") from None
     if not math.isfinite(v):
         raise SceneError(f"{path}: must be a finite number, got {_fmt(value)}")
+    if abs(v) > MAX_MAGNITUDE:
+        raise SceneError(f"{path}: must be at most {MAX_MAGNITUDE:g} in magnitude "
+                         f"(the renderer works in single precision), got {_fmt(v)}")
     return v
 
 
@@ -125,11 +151,24 @@ def _positive(path: str, value) -> float:
     return v
 
 
+def _length(path: str, value) -> float:
+    """A positive length: at least MIN_LENGTH, at most MAX_MAGNITUDE."""
+    v = _positive(path, value)
+    if v < MIN_LENGTH:
+        raise SceneError(f"{path}: must be at least {MIN_LENGTH:g}, got {_fmt(v)}")
+    return v
+
+
+_LENGTH_KEYS = frozenset({"radius", "width", "rigid_radius", "influence_radius"})
+
+
 def _param(path, key: str, value) -> float:
-    """_positive for the object parameter `key`, the message's path formatted only on error."""
-    if type(value) is float and 0.0 < value <= _MAX_FLOAT:
+    """_length (or _positive, for the stiffness) of the object parameter `key`, the message's path
+    formatted only on error."""
+    if type(value) is float and MIN_LENGTH <= value <= MAX_MAGNITUDE:
         return value
-    return _positive(f"{path}.params.{key}", value)
+    check = _length if key in _LENGTH_KEYS else _positive
+    return check(f"{path}.params.{key}", value)
 
 
 def _int_in(path: str, value, lo: int, hi: int) -> int:
@@ -149,15 +188,30 @@ def _choice(path: str, value, choices) -> str:
     return value
 
 
+def _numbers(value) -> bool:
+    """Whether nested lists (or an array) hold only real numbers (no bools, no strings)."""
+    kind = np.asarray(value, dtype=object if isinstance(value, (list, tuple)) else None).dtype.kind
+    if kind in "iuf":
+        return True
+    if kind != "O":
+        return False
+    flat = np.asarray(value, dtype=object).ravel()
+    return all(_is_number(v) for v in flat)
+
+
 def _matrix4(path: str, value) -> np.ndarray:
     try:
+        if not _numbers(value):
+            raise SceneError(f"{path}: expected 4 rows of 4 numbers")
         m = np.array(value, dtype=np.float64)
-    except (TypeError, ValueError):
+    except (TypeError, ValueError, OverflowError):
         raise SceneError(f"{path}: expected 4 rows of 4 numbers") from None
     if m.shape != (4, 4):
         raise SceneError(f"{path}: expected 4 rows of 4 numbers, got shape {m.shape}")
     if not np.all(np.isfinite(m)):
         raise SceneError(f"{path}: contains NaN or infinite values")
+    if np.abs(m).max() > MAX_MAGNITUDE:
+        raise SceneError(f"{path}: has an entry beyond {MAX_MAGNITUDE:g} (the renderer works in single precision)")
     return m
 
 
@@ -268,8 +322,8 @@ class BlobObject:
             self._validate_points(path)
         col = self.color
         if not (type(col) is tuple and len(col) == 3 and type(col[0]) is float and type(col[1]) is float
-                and type(col[2]) is float and 0.0 <= col[0] <= _MAX_FLOAT and 0.0 <= col[1] <= _MAX_FLOAT
-                and 0.0 <= col[2] <= _MAX_FLOAT):  # else: not yet three finite floats >= 0
+                and type(col[2]) is float and 0.0 <= col[0] <= MAX_MAGNITUDE and 0.0 <= col[1] <= MAX_MAGNITUDE
+                and 0.0 <= col[2] <= MAX_MAGNITUDE):  # else: not yet three floats in range
             self._validate_color(path)
         self.cyclic = bool(self.cyclic)
         if self.pass_index != 0:
@@ -283,8 +337,10 @@ class BlobObject:
                 if not (isinstance(q, (list, tuple, np.ndarray)) and len(q) == 3):
                     raise SceneError(f"{path}.points[{n}]: every point needs exactly 3 coordinates, got {_fmt(q)}")
         try:
+            if not _numbers(self.points):
+                raise SceneError(f"{path}.points: expected a list of [x, y, z] points of numbers")
             pts = np.asarray(self.points, dtype=np.float64)
-        except (TypeError, ValueError):
+        except (TypeError, ValueError, OverflowError):
             raise SceneError(f"{path}.points: expected a list of [x, y, z] points") from None
         if pts.ndim != 2 or pts.shape[0] < 1 or pts.shape[1] != 3:
             raise SceneError(f"{path}.points: every point needs exactly 3 coordinates, got shape {pts.shape}")
@@ -292,16 +348,22 @@ class BlobObject:
 
     def _validate_color(self, path) -> None:
         try:
+            if isinstance(self.color, (str, bytes)) or not all(_is_number(c) for c in self.color):
+                raise TypeError
             col = tuple(float(c) for c in self.color)
-        except (TypeError, ValueError):
+        except (TypeError, ValueError, OverflowError):
             raise SceneError(f"{path}.color: expected [r, g, b], got {_fmt(self.color)}") from None
-        if len(col) not in (3, 4) or not all(math.isfinite(c) and c >= 0.0 for c in col):
-            raise SceneError(f"{path}.color: expected 3 non-negative numbers, got {_fmt(col)}")
+        if len(col) not in (3, 4) or not all(math.isfinite(c) and 0.0 <= c <= MAX_MAGNITUDE for c in col):
+            raise SceneError(f"{path}.color: expected 3 non-negative numbers of at most {MAX_MAGNITUDE:g}, "
+                             f"got {_fmt(col)}")
         self.color = col[:3]
 
     def check_finite(self, path: str) -> None:
         if not np.all(np.isfinite(self.points)):
             raise SceneError(f"{path}.points: contains NaN or infinite coordinates")
+        if np.abs(self.points).max() > MAX_MAGNITUDE:
+            raise SceneError(f"{path}.points: has a coordinate beyond {MAX_MAGNITUDE:g} "
+                             "(the renderer works in single precision)")
         if not isinstance(self.params, dict):
             raise SceneError(f"{path}.params: expected an object, got {_fmt(self.params)}")
 
@@ -398,7 +460,7 @@ class RenderSettings:
             raise SceneError(f"{path}: {self.width}x{self.height} is more than {MAX_PIXELS} pixels")
         self.samples = _int_in(f"{path}.samples", self.samples, 1, MAX_SAMPLES)
         if self.step is not None:
-            self.step = _positive(f"{path}.step", self.step)
+            self.step = _positive(f"{path}.step", self.step)  # bounded by _check_step
         if self.tol is not None:
             self.tol = _positive(f"{path}.tol", self.tol)
 
@@ -425,9 +487,10 @@ class Scene:
             params.append(obj.field_params(self.model, self.deformation.iso, path))
         n = len(self.objects)
         points = np.concatenate([o.points for o in self.objects]) if n else np.zeros((0, 3))
-        if not np.all(np.isfinite(points)):
+        if not (np.all(np.isfinite(points)) and (not len(points) or np.abs(points).max() <= MAX_MAGNITUDE)):
             for i, obj in enumerate(self.objects):  # name the first offending object
                 obj.check_finite(_object_path(i, obj))
+        _check_camera_precision(self.camera, self.render.width, self.render.height)
         names = tuple(o.name for o in self.objects)
         columns = _rows((itemgetter(*PARAM_COLUMNS)(p) for p in params), len(PARAM_COLUMNS), n)
         _check_step(self.render, columns[:, 3], names)
@@ -441,6 +504,25 @@ class Scene:
             params=_frozen(columns))
 
 
+def _check_camera_precision(camera: Camera, width: int, height: int) -> None:
+    """The camera's inverse view and projection, which the kernels unproject pixels with, must be
+    finite in float32 (a lens of 1e-308 passes every range check, yet its projection has no inverse)."""
+    from .camera import camera_matrices
+
+    with np.errstate(all="ignore"):
+        try:
+            m = camera_matrices(camera, width, height)
+            inverses = (m.inv_view, m.inv_projection)
+        except (np.linalg.LinAlgError, ZeroDivisionError, FloatingPointError):
+            inverses = None
+        ok = inverses is not None and all(np.all(np.isfinite(a.astype(np.float32))) for a in inverses)
+    if not ok:
+        what = ("lens, sensor, clipping and shift" if camera.type == "PERSP" else
+                "ortho_scale, clipping and shift" if camera.type == "ORTHO" else "view_matrix and projection_matrix")
+        raise SceneError(f"camera: its projection cannot be inverted in single precision at {width}x{height}; "
+                         f"check its {what}")
+
+
 def _rows(tuples, width: int, n: int) -> np.ndarray:
     """(n, width) float64 from n tuples of `width` numbers (np.fromiter: twice np.array's speed)."""
     return np.fromiter(chain.from_iterable(tuples), np.float64, n * width).reshape(n, width)
@@ -452,7 +534,7 @@ def _frozen(a: np.ndarray) -> np.ndarray:
 
 
 def _object_name(i: int, names) -> str:
-    return f"objects[{i}]" + (f" ({names[i]})" if names[i] else "")
+    return f"objects[{i}]" + (f" ({printable(names[i])})" if names[i] else "")
 
 
 def _check_step(render: "RenderSettings", rho: np.ndarray, names) -> None:

@@ -3,15 +3,14 @@
 from __future__ import annotations
 
 import json
-import os
-import tempfile
 
 import numpy as np
 
-from .scene import DEFAULT_COLOR, BlobObject, Camera, Deformation, RenderSettings, Scene, SceneError, ValidScene
+from .files import atomic_write
+from .scene import DEFAULT_COLOR, BlobObject, printable, Camera, Deformation, RenderSettings, Scene, SceneError, ValidScene
 
 VERSION = 1
-_TOP_KEYS = {"version", "model", "deformation", "camera", "render", "objects", "frame"}
+_TOP_KEYS = {"version", "model", "deformation", "camera", "render", "objects"}
 _CAMERA_KEYS = {"type", "matrix_world", "lens", "sensor_width", "sensor_height", "sensor_fit", "shift_x",
                 "shift_y", "ortho_scale", "clip_start", "clip_end", "view_matrix", "projection_matrix"}
 _RENDER_KEYS = {"width", "height", "samples", "step", "tol"}
@@ -34,7 +33,7 @@ def scene_from_dict(data) -> ValidScene:
     if version is None:
         raise SceneError("version: missing (this is scene format version 1)")
     if not isinstance(version, int) or isinstance(version, bool):
-        raise SceneError(f"version: expected a whole number, got {version!r}")
+        raise SceneError(f"version: expected a whole number, got {printable(repr(version))}")
     if version > VERSION:
         raise SceneError(f"version: the file is scene format {version}, newer than this Skeleton Blobs reads "
                          f"({VERSION}); update the add-on")
@@ -94,10 +93,16 @@ def load_scene(path: str) -> ValidScene:
         data = json.loads(text, parse_constant=_reject_constant)
     except json.JSONDecodeError as exc:
         raise SceneError(f"{path}: malformed JSON at line {exc.lineno}, column {exc.colno}: {exc.msg}") from None
+    except RecursionError:
+        raise SceneError(f"{path}: nested too deeply to be a scene file") from None
+    except ValueError as exc:  # an integer of thousands of digits
+        raise SceneError(f"{path}: not a valid scene file ({exc})") from None
     try:
         return scene_from_dict(data)
     except TypeError as exc:  # a dataclass given a wrong shape of value
         raise SceneError(f"{path}: {exc}") from None
+    except RecursionError:  # deeply nested values inside a valid structure
+        raise SceneError(f"{path}: nested too deeply to be a scene file") from None
 
 
 def _json_params(model: str, k: float, r0: float, support: float) -> dict:
@@ -139,24 +144,6 @@ def scene_to_dict(scene: Scene | ValidScene) -> dict:
                for i, pts in enumerate(scene.object_points())]
     return {"version": VERSION, "model": scene.model, "deformation": dfm, "camera": camd, "render": render,
             "objects": objects}
-
-
-def atomic_write(path: str, write):
-    """Call write(tmp_path) and move the result over `path` only if it succeeded."""
-    folder = os.path.dirname(os.path.abspath(path))
-    os.makedirs(folder, exist_ok=True)
-    base, ext = os.path.splitext(os.path.basename(path))
-    fd, tmp = tempfile.mkstemp(prefix=f".{base}.", suffix=f".partial{ext}", dir=folder)
-    os.close(fd)
-    try:
-        write(tmp)
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except OSError:
-            pass
-        raise
 
 
 def save_scene(scene: Scene | ValidScene, path: str) -> None:

@@ -133,22 +133,24 @@ def test_debug_shows_traceback(tmp_path):
     assert p.returncode != 0 and "Traceback" in p.stderr
 
 
-def test_failed_write_keeps_existing_output(tmp_path, monkeypatch, capsys):
-    from skeleton_blobs.backend import output, sceneio
+@pytest.mark.parametrize("failure", [OSError(28, "No space left on device"), RuntimeError("No space left on device")])
+def test_failed_write_keeps_existing_output(tmp_path, monkeypatch, capsys, failure):
+    """A disk that fills half-way through the EXR (OpenEXR reports it as a RuntimeError): the old
+    file stays, no temporary is left, and the message names the file."""
+    import OpenEXR
 
     scene = write(tmp_path, GOOD)
     exr = tmp_path / "keep.exr"
     exr.write_bytes(b"precious")
 
-    def broken(tmp):
-        with open(tmp, "wb") as fh:
+    def broken(self, path):
+        with open(path, "wb") as fh:
             fh.write(b"half")
-        raise OSError(28, "No space left on device")
+        raise failure
 
-    # the real atomic writer, with a writer that fails half-way (a full disk)
-    monkeypatch.setattr(output, "atomic_write", lambda path, write: sceneio.atomic_write(path, broken))
+    monkeypatch.setattr(OpenEXR.File, "write", broken)
     code, _, err = run_cli(["render", scene, "--out", str(exr), "--device", "cpu"], capsys)
-    assert code == 2 and "No space left" in err
+    assert code == 2 and "No space left" in err and str(exr) in err and len(err.strip().splitlines()) == 1
     assert exr.read_bytes() == b"precious"
     assert sorted(os.listdir(tmp_path)) == ["keep.exr", "scene.json"]
 
