@@ -7,7 +7,7 @@ Passes: Combined, Depth, Normal, IndexOB (the object's pass_index, as in Blender
 import bpy
 import numpy as np
 
-from ..backend.scene import SceneError
+from ..backend.scene import SceneError, printable
 from . import gather, runtime
 
 EXTRA_PASSES = (("Depth", 1, "Z", "VALUE"), ("Normal", 3, "XYZ", "VECTOR"), ("IndexOB", 1, "X", "VALUE"),
@@ -15,7 +15,14 @@ EXTRA_PASSES = (("Depth", 1, "Z", "VALUE"), ("Normal", 3, "XYZ", "VECTOR"), ("In
 
 
 class Cancelled(Exception):
-    pass
+    """Blender asked to stop (Esc): test_break()."""
+
+
+class Interrupted(Exception):
+    """Ctrl-C reached a headless render (runtime.interrupted())."""
+
+
+INTERRUPTED = "interrupted"
 
 
 def result_planes(result, pass_index: np.ndarray):
@@ -44,28 +51,44 @@ class SkeletonBlobsRenderEngine(bpy.types.RenderEngine):
             self.register_pass(scene, renderlayer, name, channels, chan_id, kind)
 
     def render(self, depsgraph):
+        """One frame. Every result begun here is ended on every path (an unended result takes
+        Blender down), and every failure becomes a message, never an exception out of here."""
         scene = depsgraph.scene
         width, height = self.resolution_x, self.resolution_y
         settings = scene.skeleton_blobs
         for name, channels, chan_id, _ in EXTRA_PASSES:
             self.add_pass(name, channels, chan_id)
         result = self.begin_result(0, 0, width, height)
+        cancel = False
         try:
+            if runtime.interrupted():  # Ctrl-C during an earlier frame of this animation: render no more
+                raise Interrupted()
             planes = self._render_planes(depsgraph, width, height, settings)
-        except Cancelled:
-            self.end_result(result, cancel=True)
-            return
-        except (SceneError, ValueError) as exc:
-            self.report({"ERROR"}, f"Skeleton Blobs: {exc}")
-            self.error_set(f"Skeleton Blobs: {exc}")
-            planes = None
-        layer = result.layers[0]
-        if planes is not None:
+            layer = result.layers[0]
             for rp in layer.passes:
                 data = planes.get(rp.name)
                 if data is not None and data.shape[1] == rp.channels:
                     rp.rect.foreach_set(data.ravel())
-        self.end_result(result)
+        except Cancelled:
+            cancel = True
+        except (Interrupted, KeyboardInterrupt):
+            # failed rather than cancelled: an ERROR report stops the animation, where a cancelled
+            # result with multilayer EXR output takes Blender 5.0 down
+            runtime.set_interrupted()
+            self._fail(INTERRUPTED)
+        except (SceneError, ValueError) as exc:
+            self._fail(str(exc))
+        except Exception as exc:  # a bug or the environment (a kernel cache that cannot be written...)
+            self._fail(f"{type(exc).__name__}: {exc}")
+        finally:
+            self.end_result(result, cancel=cancel)
+
+    def _fail(self, message: str):
+        """The frame failed: the render window shows why (error_set), and the ERROR report stops
+        an animation there (Blender then writes no further frame) and fails the render operator."""
+        message = f"Skeleton Blobs: {printable(message, limit=400)}"
+        self.error_set(message)
+        self.report({"ERROR"}, message)
 
     def _render_planes(self, depsgraph, width, height, settings):
         cam_ob = self.camera_override or depsgraph.scene.camera
@@ -82,8 +105,12 @@ class SkeletonBlobsRenderEngine(bpy.types.RenderEngine):
             self.update_progress(fraction)
             if self.test_break():
                 raise Cancelled()
+            if runtime.interrupted():
+                raise Interrupted()
 
         res = renderer.render(snap, progress=progress if width * height * settings.samples > 1 << 16 else None)
+        if runtime.interrupted():  # Ctrl-C while this frame rendered: it is not written
+            raise Interrupted()
         return result_planes(res, snap.pass_index.astype(np.float32))
 
 

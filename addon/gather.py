@@ -10,8 +10,10 @@ import math
 
 import numpy as np
 
-from ..backend.scene import (BlobObject, Camera, Deformation, RenderSettings, Scene, dual_stiffness_limit,
-                             surface_radius_params)
+import bpy
+
+from ..backend.scene import (MAX_MAGNITUDE, MIN_LENGTH, BlobObject, Camera, Deformation, RenderSettings, Scene,
+                             dual_stiffness_limit, printable, surface_radius_params)
 from .properties import model_name
 
 
@@ -152,9 +154,51 @@ def deformation_from(settings, model: str) -> Deformation:
                        a=settings.a, w=None, w_ratio=settings.w_ratio)
 
 
-def gather_objects(depsgraph, model: str, dfm: Deformation, report=None):
-    """BlobObjects for every enabled, visible empty and curve instance in the depsgraph."""
+def current_depsgraph(context):
+    """The evaluated depsgraph with every blob's settings as they are now. A Python edit of
+    ob.skeleton_blob.* tags nothing, so the evaluated copies keep the old values until the object
+    changes otherwise (F12 evaluates afresh and sees it); the operators that read the scene on
+    demand (Update Image, Export, Turntable) tag the blobs first."""
+    for ob in bpy.data.objects:
+        if ob.type in {"EMPTY", "CURVE"} and getattr(ob, "skeleton_blob", None) is not None and ob.skeleton_blob.enabled:
+            ob.update_tag()
+    return context.evaluated_depsgraph_get()
+
+
+def _render_hidden(scene):
+    """Which objects a render of `scene` leaves out, as a test: hidden from render themselves,
+    or in no collection that renders (a collection renders unless it or every path to the
+    scene's own collection is hidden from render). The viewport's depsgraph still holds them."""
+    parents = {}
+    stack = [scene.collection]
+    while stack:
+        c = stack.pop()
+        for child in c.children:
+            parents.setdefault(child.name, []).append(c)
+            stack.append(child)
+    renders = {}
+
+    def collection_renders(c):
+        if c == scene.collection:
+            return True
+        if c.name not in renders:
+            renders[c.name] = False  # a cycle guard; Blender forbids cycles anyway
+            renders[c.name] = not c.hide_render and any(collection_renders(p) for p in parents.get(c.name, []))
+        return renders[c.name]
+
+    def hidden(ob):
+        ob = ob.original
+        return ob.hide_render or not any(collection_renders(c) for c in ob.users_collection)
+
+    return hidden
+
+
+def gather_objects(depsgraph, model: str, dfm: Deformation, report=None, for_render: bool = False):
+    """BlobObjects for every enabled, visible empty and curve instance in the depsgraph.
+    for_render: leave out what a render leaves out (hide_render, collections hidden from render),
+    for the Image, the JSON export and the turntable, which read the viewport's depsgraph."""
     objects = []
+    hidden = _render_hidden(depsgraph.scene) if for_render else None
     for inst in depsgraph.object_instances:
         ob = inst.object
         if ob is None or ob.type not in {"EMPTY", "CURVE"}:
@@ -162,11 +206,14 @@ def gather_objects(depsgraph, model: str, dfm: Deformation, report=None):
         settings = getattr(ob, "skeleton_blob", None)
         if settings is None or not settings.enabled:
             continue
+        if hidden is not None and (hidden(inst.parent if inst.is_instance and inst.parent else ob)
+                                   or (inst.is_instance and ob.original.hide_render)):
+            continue
         m = _mat(inst.matrix_world)
         name = ob.name if not inst.is_instance else f"{ob.name} ({inst.parent.name if inst.parent else 'instance'})"
         if not np.all(np.isfinite(m)):
             if report:
-                report({"WARNING"}, f"Skeleton Blobs: {name} has a non-finite transform and is skipped")
+                report({"WARNING"}, f"Skeleton Blobs: {printable(name)} has a non-finite transform and is skipped")
             continue
         radius = float(settings.radius)
         color = tuple(settings.color)
@@ -174,9 +221,10 @@ def gather_objects(depsgraph, model: str, dfm: Deformation, report=None):
         if ob.type == "EMPTY":
             scale = float(np.linalg.norm(m[:3, :3], axis=0).max())
             r = radius * scale
-            if not (r > 0 and math.isfinite(r)):
+            if not (MIN_LENGTH <= r <= MAX_MAGNITUDE):
                 if report:
-                    report({"WARNING"}, f"Skeleton Blobs: {name} has zero scale and is skipped")
+                    kind = "zero" if not r > 0 else "too small a" if r < MIN_LENGTH else "too large a"
+                    report({"WARNING"}, f"Skeleton Blobs: {printable(name)} has {kind} scale and is skipped")
                 continue
             objects.append(BlobObject(name=name, points=m[None, :3, 3].copy(),
                                       params=_params(model, settings, r, dfm, name, report),
@@ -220,12 +268,14 @@ def scene_settings_snapshot(scene):
     return model, deformation_from(s, model)
 
 
-def build_scene(depsgraph, camera: Camera, width: int, height: int, samples: int, report=None) -> Scene:
-    """The backend snapshot of the evaluated scene for one camera (not yet validated)."""
+def build_scene(depsgraph, camera: Camera, width: int, height: int, samples: int, report=None,
+                for_render: bool = False) -> Scene:
+    """The backend snapshot of the evaluated scene for one camera (not yet validated);
+    for_render as gather_objects."""
     scene = depsgraph.scene
     s = scene.skeleton_blobs
     model, dfm = scene_settings_snapshot(scene)
-    objects = gather_objects(depsgraph, model, dfm, report)
+    objects = gather_objects(depsgraph, model, dfm, report, for_render=for_render)
     snap = Scene(model=model, deformation=dfm, camera=camera, render=RenderSettings(width, height, samples),
                  objects=objects)
     if objects and abs(s.step_scale - 1.0) > 1e-9:  # a multiple of the default step, smallest radius / 8

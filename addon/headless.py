@@ -3,13 +3,25 @@
 Opens the file, registers the add-on in this process, selects the SKELETON_BLOBS engine and
 lets Blender's own pipeline write the frames (multilayer EXR with Combined, Depth, Normal,
 IndexOB and BlobID), exactly as `blender -b file.blend -a` would.
+
+All or nothing: Blender writes the frames into a staging folder inside the output folder, and
+they (with their PNG previews) replace the old files only once every frame has rendered. A
+failed or interrupted range leaves every earlier output as it was.
 """
 
 import os
 import re
+import shutil
+import signal
 import sys
+import tempfile
 
-from ..backend.scene import SceneError
+from ..backend.files import check_output
+from ..backend.scene import MAX_RESOLUTION, SceneError, printable
+
+BLENDER_MIN_RESOLUTION = 4  # Blender clamps a smaller resolution up to this
+BLENDER_FRAMES = (0, 1048574)  # Blender's range for a scene's start and end frame
+STAGING = ".skeleton_blobs-staging-"
 
 
 def _import_bpy():
@@ -29,17 +41,41 @@ def ensure_registered():
         register()
 
 
-def parse_frames(text, scene):
+def parse_frames(text, scene=None):
+    """(first, last) of --frames A-B or A (the scene's range without it), within Blender's."""
     if not text:
         return scene.frame_start, scene.frame_end
-    m = re.fullmatch(r"\s*(-?\d+)\s*(?:[-:]\s*(-?\d+))?\s*", text)
+    m = re.fullmatch(r"\s*(-?\d{1,12})\s*(?:[-:]\s*(-?\d{1,12}))?\s*", text)
     if not m:
-        raise SceneError(f"--frames: expected A-B or A, got {text!r}")
+        raise SceneError(f"--frames: expected A-B or A with frames from {BLENDER_FRAMES[0]} to "
+                         f"{BLENDER_FRAMES[1]}, got {printable(repr(text))}")
     a = int(m.group(1))
     b = int(m.group(2)) if m.group(2) is not None else a
+    lo, hi = BLENDER_FRAMES
+    if not (lo <= a <= hi and lo <= b <= hi):
+        raise SceneError(f"--frames: Blender's frames go from {lo} to {hi}, got {text.strip()}")
     if b < a:
         raise SceneError(f"--frames: the end ({b}) is before the start ({a})")
     return a, b
+
+
+def check_arguments(path, out_dir, frames, device, width, height):
+    """Everything about the arguments that can be checked before Blender opens the file."""
+    if frames:
+        parse_frames(frames)
+    dev = (device or "auto").lower()
+    if dev not in ("auto", "cpu", "cuda", "cuda:0"):
+        raise SceneError(f"--device: a .blend renders on auto, cpu or cuda (the first CUDA device), got {device!r}")
+    for name, v in (("width", width), ("height", height)):
+        if v is not None and not BLENDER_MIN_RESOLUTION <= v <= MAX_RESOLUTION:
+            raise SceneError(f"--{name}: a .blend renders from {BLENDER_MIN_RESOLUTION} to {MAX_RESOLUTION} pixels, "
+                             f"got {v}")
+    full = os.path.abspath(out_dir)
+    if os.path.exists(full) and not os.path.isdir(full):
+        raise SceneError(f"--out: {out_dir} is a file; a .blend renders into a folder")
+    check_output(os.path.join(full, "frame_0001.exr"), "frames")
+    if os.path.abspath(path) == full:
+        raise SceneError(f"--out: {out_dir} is the scene file itself")
 
 
 def configure_output(scene, out_dir):
@@ -70,23 +106,61 @@ def combined_to_png(exr_path: str, png_path: str) -> None:
     write_png(np.stack([get(c) for c in "RGBA"], axis=-1), png_path)
 
 
+def _remove_stale_staging(out_dir):
+    """Staging folders of runs that were killed (their process is gone)."""
+    from ..backend.files import _pid_alive
+
+    for name in os.listdir(out_dir):
+        m = re.fullmatch(re.escape(STAGING) + r"(\d+)-.*", name)
+        if m and not _pid_alive(int(m.group(1))):
+            shutil.rmtree(os.path.join(out_dir, name), ignore_errors=True)
+
+
+def _warn_outputs_outside(scene, out_dir):
+    """A compositor File Output node writes where the .blend says, not into --out: say so."""
+    import bpy
+
+    tree = getattr(scene, "compositing_node_group", None) or getattr(scene, "node_tree", None)
+    if tree is None:
+        return
+    root = os.path.abspath(out_dir) + os.sep
+    for node in tree.nodes:
+        if getattr(node, "bl_idname", "") == "CompositorNodeOutputFile":
+            base = getattr(node, "base_path", None) or getattr(node, "directory", "")
+            target = os.path.abspath(bpy.path.abspath(base))
+            if not (target + os.sep).startswith(root):
+                print(f"warning: the compositor's File Output node '{printable(node.name)}' writes to {target}, "
+                      f"outside {out_dir}", file=sys.stderr)
+
+
+def _catch_ctrl_c(runtime):
+    """While Blender renders, Ctrl-C only sets runtime's flag: a KeyboardInterrupt raised inside
+    one of Blender's own callbacks takes the process down. The engine renders no further frame
+    once it is set, and render_blend raises KeyboardInterrupt after Blender returns. Returns the
+    handler to restore (None off the main thread, where signals cannot be caught)."""
+    runtime.clear_interrupted()
+    try:
+        return signal.signal(signal.SIGINT, lambda signum, frame: runtime.set_interrupted())
+    except ValueError:
+        return None
+
+
 def render_blend(path, out_dir, frames=None, device="auto", width=None, height=None, png=False, log=print) -> int:
+    check_arguments(path, out_dir, frames, device, width, height)
     bpy = _import_bpy()
     path = os.path.abspath(path)
     ensure_registered()  # before loading, so the file's engine and settings resolve
+    from . import runtime
+
     try:
         bpy.ops.wm.open_mainfile(filepath=path, load_ui=False)
     except RuntimeError as exc:
         raise SceneError(f"{path}: cannot open the .blend file ({str(exc).strip().splitlines()[-1]})") from None
     scene = bpy.context.scene
     if scene.camera is None:
-        raise SceneError(f"{path}: the scene '{scene.name}' has no camera")
+        raise SceneError(f"{path}: the scene '{printable(scene.name)}' has no camera")
     dev = (device or "auto").upper()
-    if dev.startswith("CUDA"):
-        dev = "CUDA"
-    if dev not in {"AUTO", "CPU", "CUDA"}:
-        raise SceneError(f"--device: expected auto, cpu or cuda, got {device!r}")
-    scene.skeleton_blobs.device = dev
+    scene.skeleton_blobs.device = "CUDA" if dev.startswith("CUDA") else dev
     scene.render.engine = "SKELETON_BLOBS"
     if width:
         scene.render.resolution_x = width
@@ -96,18 +170,40 @@ def render_blend(path, out_dir, frames=None, device="auto", width=None, height=N
         scene.render.resolution_percentage = 100
     a, b = parse_frames(frames, scene)
     scene.frame_start, scene.frame_end = a, b
+    out_dir = os.path.abspath(out_dir)
     os.makedirs(out_dir, exist_ok=True)
-    configure_output(scene, out_dir)
-    result = bpy.ops.render.render(animation=True)
-    if "FINISHED" not in result:
-        raise SceneError(f"{path}: rendering was cancelled")
-    written = [scene.render.frame_path(frame=f) for f in range(a, b + 1)]
-    missing = [w for w in written if not os.path.exists(w)]
-    if missing:
-        raise SceneError(f"{path}: Blender did not write {missing[0]}")
-    if png:
-        for w in written:
-            combined_to_png(w, os.path.splitext(w)[0] + ".png")
-    log(f"{out_dir}: {len(written)} frame(s) {a}-{b} of {os.path.basename(path)}" + (" (EXR and PNG)" if png else ""))
+    _remove_stale_staging(out_dir)
+    _warn_outputs_outside(scene, out_dir)
+    staging = tempfile.mkdtemp(prefix=f"{STAGING}{os.getpid()}-", dir=out_dir)
+    previous = _catch_ctrl_c(runtime)
+    try:
+        configure_output(scene, staging)
+        try:
+            result = bpy.ops.render.render(animation=True)
+        except RuntimeError as exc:  # the engine's error_set, or Blender's own
+            if runtime.interrupted():
+                raise KeyboardInterrupt from None
+            lines = [ln.strip() for ln in str(exc).splitlines() if ln.strip()]
+            first = lines[0] if lines else "the render failed"
+            raise SceneError(f"{path}: {first.removeprefix('Error: ')}") from None
+        if runtime.interrupted():
+            raise KeyboardInterrupt
+        if "FINISHED" not in result:
+            raise SceneError(f"{path}: rendering was cancelled")
+        written = [scene.render.frame_path(frame=f) for f in range(a, b + 1)]
+        missing = [w for w in written if not os.path.exists(w)]
+        if missing:
+            raise SceneError(f"{path}: Blender did not write {missing[0]}")
+        if png:
+            for w in written:
+                combined_to_png(w, os.path.splitext(w)[0] + ".png")
+        for name in sorted(os.listdir(staging)):  # every frame is there: now they replace the old ones
+            os.replace(os.path.join(staging, name), os.path.join(out_dir, name))
+    finally:
+        shutil.rmtree(staging, ignore_errors=True)
+        if previous is not None:
+            signal.signal(signal.SIGINT, previous)
+        runtime.clear_interrupted()
+    log(f"{out_dir}: {b - a + 1} frame(s) {a}-{b} of {os.path.basename(path)}" + (" (EXR and PNG)" if png else ""))
     sys.stdout.flush()
     return 0

@@ -41,7 +41,8 @@ def image_scene(depsgraph, report=None):
     scene = depsgraph.scene
     w, h = image_size(scene)
     cam = gather.camera_from_object(scene.camera.evaluated_get(depsgraph))
-    return gather.build_scene(depsgraph, cam, w, h, scene.skeleton_blobs.viewport_samples, report=report).validate()
+    return gather.build_scene(depsgraph, cam, w, h, scene.skeleton_blobs.viewport_samples, report=report,
+                              for_render=True).validate()
 
 
 def request_image(depsgraph):

@@ -81,7 +81,7 @@ class SKELETON_BLOBS_OT_update_image(bpy.types.Operator):
     bl_label = "Update Image"
 
     def execute(self, context):
-        img = image.update_image(context.evaluated_depsgraph_get(), report=self.report)
+        img = image.update_image(gather.current_depsgraph(context), report=self.report)
         for msg in runtime.take_notices():
             self.report({"WARNING"}, msg)
         if img is None:
@@ -101,7 +101,7 @@ class SKELETON_BLOBS_OT_export_json(bpy.types.Operator, ExportHelper):
     def execute(self, context):
         from ..backend.sceneio import save_scene
 
-        depsgraph = context.evaluated_depsgraph_get()
+        depsgraph = gather.current_depsgraph(context)
         try:
             snap = export_scene(depsgraph)
             save_scene(snap, self.filepath)
@@ -116,7 +116,7 @@ def export_scene(depsgraph):
     scene = depsgraph.scene
     w, h = gather.render_size(scene)
     camera = gather.scene_camera(depsgraph)
-    snap = gather.build_scene(depsgraph, camera, w, h, scene.skeleton_blobs.samples)
+    snap = gather.build_scene(depsgraph, camera, w, h, scene.skeleton_blobs.samples, for_render=True)
     return snap.validate()
 
 
@@ -187,7 +187,11 @@ class SKELETON_BLOBS_OT_turntable(bpy.types.Operator):
             return {"CANCELLED"}
         if bpy.app.background or not context.window_manager.windows:
             while self._index < self.frames:  # no event loop: run to the end
-                self._step(context)
+                try:
+                    self._step(context)
+                except (SceneError, ValueError, OSError) as exc:
+                    self.report({"ERROR"}, f"Skeleton Blobs: {exc}")
+                    return self._finish(context, cancelled=True)
             return self._finish(context)
         wm = context.window_manager
         self._timer = wm.event_timer_add(0.001, window=context.window)
@@ -196,22 +200,25 @@ class SKELETON_BLOBS_OT_turntable(bpy.types.Operator):
         return {"RUNNING_MODAL"}
 
     def _start(self, context):
-        depsgraph = context.evaluated_depsgraph_get()
+        from ..backend.files import check_output
+
+        depsgraph = gather.current_depsgraph(context)
         scene = context.scene
         self._w, self._h = gather.render_size(scene)
         try:
             probe = gather.build_scene(depsgraph, gather.Camera(), self._w, self._h,
-                                       scene.skeleton_blobs.samples).validate()
+                                       scene.skeleton_blobs.samples, for_render=True).validate()
             if not probe.num_objects:
                 self.report({"ERROR"}, "Skeleton Blobs: no enabled blobs to orbit")
                 return False
-        except (SceneError, ValueError) as exc:
+            self._dir = bpy.path.abspath(self.directory)
+            check_output(os.path.join(self._dir, "turntable_0000.exr"), "turntable")
+            os.makedirs(self._dir, exist_ok=True)
+        except (SceneError, ValueError, OSError) as exc:
             self.report({"ERROR"}, f"Skeleton Blobs: {exc}")
             return False
         self._snap = probe
         self._lo, self._hi = blob_bounds(probe)
-        self._dir = bpy.path.abspath(self.directory)
-        os.makedirs(self._dir, exist_ok=True)
         self._index = 0
         self._written = []
         self._buffers = None  # read-back buffers, reused frame after frame (save_with_blender copies)

@@ -3,6 +3,7 @@ thread, at a lower resolution while the view or the scene changes and at full on
 the draw callback only ever draws the newest finished texture, converted to display space on
 the GPU."""
 
+import math
 import time
 
 import bpy
@@ -121,12 +122,12 @@ def draw_overlay():
     view_m = np.array(rv3d.view_matrix, np.float64)
     proj_m = np.array(rv3d.window_matrix, np.float64)
     key = (region.width, region.height, view_m.round(6).tobytes(), proj_m.round(6).tobytes(), LIVE.version,
-           settings.overlay_scale, settings.viewport_samples)
+           factor(settings.overlay_scale), settings.viewport_samples)
     now = time.perf_counter()
     if key != view.key:
         view.key, view.changed_at = key, now
-    view.scale_full, view.scale_moving = settings.overlay_scale, settings.moving_scale
-    scale = view.wanted_scale(now, settings.overlay_scale, settings.moving_scale)
+    view.scale_full, view.scale_moving = factor(settings.overlay_scale), factor(settings.moving_scale, 0.35)
+    scale = view.wanted_scale(now, view.scale_full, view.scale_moving)
     if scale is not None:
         _request(view, context, key, scale, view_m, proj_m, settings)
     elif view.pending:
@@ -136,12 +137,25 @@ def draw_overlay():
     if view.shown is not None and view.shown[2] is not None:
         if view.texture is None or view.texture[0] is not view.shown:
             view.texture = (view.shown, upload_texture(view.shown[2]))
-        draw_texture(view.texture[1], region.width, region.height, settings.overlay_opacity)
+        draw_texture(view.texture[1], region.width, region.height, factor(settings.overlay_opacity, 0.0))
+
+
+def factor(value, default: float = 1.0) -> float:
+    """A 0-1 factor setting as the overlay uses it, whatever it holds (a Python script can store
+    NaN in one; the draw callback must not fail on every redraw)."""
+    if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+        return default
+    return min(float(value), 1.0)
+
+
+def scaled_size(width: int, height: int, scale: float):
+    """The overlay's render size for a region at `scale`."""
+    scale = factor(scale)
+    return max(1, int(width * scale)), max(1, int(height * scale))
 
 
 def _request(view, context, key, scale, view_m, proj_m, settings):
-    w = max(1, int(context.region.width * scale))
-    h = max(1, int(context.region.height * scale))
+    w, h = scaled_size(context.region.width, context.region.height, scale)
     try:
         snap = view_scene(context.evaluated_depsgraph_get(), view_m, proj_m, w, h,
                           settings.viewport_samples).validate()

@@ -12,6 +12,21 @@ import bpy
 _lock = threading.Lock()
 _renderers = {}
 _notices = []
+_interrupt = {"set": False}
+
+
+def set_interrupted():
+    """Ctrl-C reached a render: the rest of the animation is not rendered (headless.render_blend
+    turns it into exit code 130)."""
+    _interrupt["set"] = True
+
+
+def interrupted() -> bool:
+    return _interrupt["set"]
+
+
+def clear_interrupted():
+    _interrupt["set"] = False
 
 
 def extension_package() -> str:
@@ -19,14 +34,13 @@ def extension_package() -> str:
     return __package__.rsplit(".", 1)[0]
 
 
-def kernel_cache_dir() -> str:
+def kernel_cache_dir():
+    """The extension's user folder for the kernel cache, or None outside an installed extension
+    (headless, tests), where backend.device.kernel_cache_dir decides."""
     try:
         return bpy.utils.extension_path_user(extension_package(), path="warp_cache", create=True)
-    except (ValueError, RuntimeError, TypeError):  # not installed as an extension (headless, tests)
-        base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
-        path = os.path.join(base, "skeleton_blobs", "warp")
-        os.makedirs(path, exist_ok=True)
-        return path
+    except (ValueError, RuntimeError, TypeError, OSError):  # not an extension, or its folder cannot be made
+        return None
 
 
 def get_renderer(device: str = "AUTO", purpose: str = "main"):
@@ -41,7 +55,9 @@ def get_renderer(device: str = "AUTO", purpose: str = "main"):
     with _lock:
         r = _renderers.get(key)
         if r is None:
-            os.environ.setdefault("SKELETON_BLOBS_KERNEL_CACHE", kernel_cache_dir())
+            folder = kernel_cache_dir()
+            if folder:
+                os.environ.setdefault("SKELETON_BLOBS_KERNEL_CACHE", folder)
             r = Renderer(key[0], notice=_notices.append)
             _renderers[key] = r
         return r

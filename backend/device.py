@@ -12,16 +12,52 @@ _init_lock = threading.Lock()
 _wp = None
 
 
-def warp():
-    """Import and initialise Warp once (quietly), honouring SKELETON_BLOBS_KERNEL_CACHE."""
+def _stderr(msg: str):
+    print(msg, file=sys.stderr)
+
+
+def _writable_folder(path: str) -> str | None:
+    """None if `path` is (or can be made) a folder we can write in, else why not."""
+    try:
+        os.makedirs(path, exist_ok=True)
+    except OSError as exc:
+        return exc.strerror or str(exc)
+    if not os.access(path, os.W_OK | os.X_OK):
+        return "no permission to write there"
+    return None
+
+
+def kernel_cache_dir(notice=None) -> str:
+    """Where Warp keeps the compiled kernels: SKELETON_BLOBS_KERNEL_CACHE, else WARP_CACHE_PATH,
+    else $XDG_CACHE_HOME/skeleton_blobs/warp (~/.cache/...). When that folder cannot be written (a
+    user without a writable home, a path under a file), a temporary folder, and notice() says so."""
+    path = os.environ.get("SKELETON_BLOBS_KERNEL_CACHE") or os.environ.get("WARP_CACHE_PATH")
+    if not path:
+        base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+        path = os.path.join(base, "skeleton_blobs", "warp")
+    why = _writable_folder(path)
+    if why is None:
+        return path
+    import tempfile
+
+    fallback = os.path.join(tempfile.gettempdir(), f"skeleton_blobs-warp-{os.getuid() if hasattr(os, 'getuid') else 0}")
+    if _writable_folder(fallback) is not None:
+        raise SceneError(f"kernel cache: {path} cannot be written ({why}), nor {fallback}; "
+                         "set SKELETON_BLOBS_KERNEL_CACHE to a writable folder")
+    (notice or _stderr)(f"skeleton_blobs: the kernel cache {path} cannot be written ({why}); "
+                        f"using {fallback} (set SKELETON_BLOBS_KERNEL_CACHE to choose one)")
+    return fallback
+
+
+def warp(notice=None):
+    """Import and initialise Warp once (quietly), its kernel cache in kernel_cache_dir()."""
     global _wp
     with _init_lock:
         if _wp is None:
             import warp as wp
 
-            cache = os.environ.get("SKELETON_BLOBS_KERNEL_CACHE")
-            if cache:  # read by wp.init() (versioned below it); ignored if Warp is already initialised
-                os.environ.setdefault("WARP_CACHE_PATH", cache)
+            # read by wp.init() (versioned below it); ignored if Warp is already initialised
+            os.environ["WARP_CACHE_PATH"] = kernel_cache_dir(notice)
             wp.config.log_level = getattr(wp, "LOG_WARNING", 30)
             _init_filtered(wp)
             _wp = wp
@@ -64,9 +100,8 @@ def resolve_device(device: str = "auto", notice=None) -> str:
 
     `notice(msg)` receives the one-line fallback message (stderr by default).
     """
-    if notice is None:
-        notice = lambda msg: print(msg, file=sys.stderr)  # noqa: E731
-    wp = warp()
+    notice = notice or _stderr
+    wp = warp(notice)
     device = (device or "auto").strip().lower()
     if device == "cpu":
         return "cpu"

@@ -38,7 +38,7 @@ class Renderer:
     DEVICE_PREPARE_MIN_SEGMENTS = 1024
 
     def __init__(self, device: str = "auto", notice=None, threads: int | None = None):
-        self.wp = warp()
+        self.wp = warp(notice)
         self.device = resolve_device(device, notice)
         from . import kernels, prepare_kernels
 
