@@ -269,14 +269,16 @@ def test_a_nan_overlay_resolution_is_drawn_at_full(addon):
     assert overlay.factor(float("nan"), 0.0) == 0.0
 
 
-def test_an_empty_of_extreme_scale_is_skipped_with_the_usual_warning(addon):
+@pytest.mark.parametrize("scale,said", [(1e20, "has too large a scale and is skipped"),
+                                        (float("inf"), "and is skipped"), (0.0, "has zero scale and is skipped")])
+def test_an_empty_of_extreme_scale_is_skipped_with_the_usual_warning(addon, scale, said):
     from skeleton_blobs.addon import gather
 
-    new_empty("huge", (0, 0, 0), 1.0, scale=1e20)
+    new_empty("odd", (0, 0, 0), 1.0, scale=scale)
     new_empty("fine", (3, 0, 0), 1.0)
     msgs = []
     dg = bpy.context.evaluated_depsgraph_get()
     model, dfm = gather.scene_settings_snapshot(bpy.context.scene)
     objs = gather.gather_objects(dg, model, dfm, report=lambda t, m: msgs.append(m))
     assert [o.name for o in objs] == ["fine"]
-    assert msgs == ["Skeleton Blobs: huge has too large a scale and is skipped"]
+    assert len(msgs) == 1 and msgs[0].startswith("Skeleton Blobs: odd ") and msgs[0].endswith(said), msgs
