@@ -48,6 +48,7 @@ class Frame:
     obj_par: np.ndarray  # (N, 4) float32: k, r0, support radius, rho
     obj_bound: np.ndarray  # (N,) float32: rho+
     obj_color: np.ndarray  # (N, 3) float32
+    obj_holdout: np.ndarray  # (N,) int32: 1 for a holdout
     obj_nbr: np.ndarray  # (N, 2) int32: first neighbour entry, count
     nbr_obj: np.ndarray  # (M,) int32
     nbr_par: np.ndarray  # (M, 2) float32
@@ -297,7 +298,7 @@ def scene_fingerprint(scene: ValidScene) -> bytes:
     d = scene.deformation
     h.update(repr((scene.model, d.c, d.m, d.h, d.iso, d.kappa, d.w, d.a, d.w_ratio, scene.render.step,
                    scene.render.tol, scene.num_objects)).encode())
-    for a in (scene.points, scene.point_counts, scene.cyclic, scene.color, scene.params):
+    for a in (scene.points, scene.point_counts, scene.cyclic, scene.color, scene.holdout, scene.params):
         h.update(a.tobytes())
     return h.digest()
 
@@ -408,7 +409,7 @@ def prepare(scene: ValidScene, ops=NumpyOps) -> Frame:
         obj_seg=obj_seg.astype(np.int32),
         obj_par=np.stack([k, r0, support, rho], axis=1).astype(f32) if n else np.zeros((0, 4), f32),
         obj_bound=bound.astype(f32),
-        obj_color=scene.color.astype(f32),
+        obj_color=scene.color.astype(f32), obj_holdout=scene.holdout.astype(np.int32),
         obj_nbr=obj_nbr.astype(np.int32), nbr_obj=oth.astype(np.int32),
         nbr_par=nbr_par, nbr_coef=nbr_coef,
         pairs=pairs.astype(np.int32), pair_delta=np.stack([di, dj], axis=1) if len(pairs) else np.zeros((0, 2)),

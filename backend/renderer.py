@@ -22,9 +22,29 @@ from .camera import CameraMatrices, camera_matrices
 from .device import _init_lock, cuda_available, resolve_device, warp
 from .launch import Launcher, tile_threads
 from .prepare import Frame, NumpyOps, prepare, scene_fingerprint
-from .scene import Scene, ValidScene, valid_scene as _valid
+from .scene import Scene, SceneError, ValidScene, valid_scene as _valid
 
 __all__ = ["Renderer", "RenderResult", "HostBuffers", "cuda_available", "resolve_device", "warp"]
+
+
+def _check_window(window, width: int, height: int):
+    """(x0, y0, w, h) inside a width x height image, or None for all of it."""
+    if window is None:
+        return None
+    try:
+        x0, y0, w, h = (int(v) for v in window)
+    except (TypeError, ValueError):
+        raise SceneError(f"window: expected (x0, y0, width, height), got {window!r}") from None
+    if not (0 <= x0 and 0 <= y0 and w >= 1 and h >= 1 and x0 + w <= width and y0 + h <= height):
+        raise SceneError(f"window: ({x0}, {y0}, {w}, {h}) is not inside the {width}x{height} image")
+    return x0, y0, w, h
+
+
+def _check_background(background):
+    c = np.asarray(background, np.float64).ravel()
+    if c.shape != (4,) or not np.all(np.isfinite(c)) or np.any(c < 0) or c[3] > 1:
+        raise SceneError(f"background: expected premultiplied r, g, b, a >= 0 with a <= 1, got {background!r}")
+    return tuple(c.tolist())
 
 
 class Renderer:
@@ -66,24 +86,29 @@ class Renderer:
     # --- the render flow ----------------------------------------------------------------------
     def render(self, scene: Scene | ValidScene, width: int | None = None, height: int | None = None,
                samples: int | None = None, progress=None, seed: int = 0, bottom_up: bool = False,
-               rgba_only: bool = False, into: HostBuffers | None = None) -> RenderResult:
+               rgba_only: bool = False, into: HostBuffers | None = None, window=None,
+               background=(0.0, 0.0, 0.0, 0.0)) -> RenderResult:
         """Validate (a Scene; a ValidScene is taken as it is), prepare, launch and read back one frame.
 
         width, height, samples: override the scene's; bottom_up: rows bottom to top (Blender's
         images and GPU textures); rgba_only: read back only the colour; into: read back into these
-        `host_buffers` (the result views them) instead of new arrays.
+        `host_buffers` (the result views them) instead of new arrays. window: (x0, y0, w, h), a part
+        of the image (rows from the top) rendered alone, pixel for pixel as in the whole image (a
+        border render); the result is w x h. background: the premultiplied RGBA behind the blobs.
         """
         scene = _valid(scene)
         if (width, height, samples) != (None, None, None):
             scene = scene.with_render(width, height, samples)
         width, height, samples = scene.render.width, scene.render.height, scene.render.samples
+        window = _check_window(window, width, height)
+        background = _check_background(background)
         t0 = time.perf_counter()
         with self._render_lock:
             sd = self._prepared(scene)
             t1 = time.perf_counter()
-            cd = self.camera_data(camera_matrices(scene.camera, width, height), width, height)
+            cd = self.camera_data(camera_matrices(scene.camera, width, height), width, height, window, background)
             out = self.launch(sd, cd, samples, seed, progress=progress, bottom_up=bottom_up)
-            result = self.read_back(out, width, height, rgba_only=rgba_only, into=into)
+            result = self.read_back(out, cd.width, cd.height, rgba_only=rgba_only, into=into)
         t2 = time.perf_counter()
         result.timings = {"prepare_ms": (t1 - t0) * 1e3, "render_ms": (t2 - t1) * 1e3}
         return result
@@ -127,8 +152,9 @@ class Renderer:
         """Frame (host arrays) -> kernels.SceneData on this device."""
         return _upload.upload(self.wp, self.device, frame)
 
-    def camera_data(self, mats: CameraMatrices, width: int, height: int):
-        return _upload.camera_data(self.wp, mats, width, height)
+    def camera_data(self, mats: CameraMatrices, width: int, height: int, window=None,
+                    background=(0.0, 0.0, 0.0, 0.0)):
+        return _upload.camera_data(self.wp, mats, width, height, window, background)
 
     def launch_rows(self, kernel, inputs, outputs, width, height, progress=None, bands=None):
         self.launcher.launch_rows(kernel, inputs, outputs, width, height, progress=progress, bands=bands)

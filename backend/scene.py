@@ -314,6 +314,7 @@ class BlobObject:
     params: dict = field(default_factory=dict)
     color: tuple = DEFAULT_COLOR
     pass_index: int = 0
+    holdout: bool = False  # hides what is behind it, and adds no colour or alpha (Blender's holdout)
 
     def validate(self, path: str) -> None:
         pts = self.points
@@ -326,6 +327,8 @@ class BlobObject:
                 and 0.0 <= col[2] <= MAX_MAGNITUDE):  # else: not yet three floats in range
             self._validate_color(path)
         self.cyclic = bool(self.cyclic)
+        if not isinstance(self.holdout, (bool, np.bool_)):
+            raise SceneError(f"{path}.holdout: expected true or false, got {_fmt(self.holdout)}")
         if self.pass_index != 0:
             self.pass_index = _int_in(f"{path}.pass_index", self.pass_index, 0, 2**31 - 1)
 
@@ -501,6 +504,7 @@ class Scene:
             cyclic=_frozen(np.fromiter((o.cyclic for o in self.objects), bool, n)),
             color=_frozen(_rows((o.color for o in self.objects), 3, n)),
             pass_index=_frozen(np.fromiter((o.pass_index for o in self.objects), np.int64, n)),
+            holdout=_frozen(np.fromiter((o.holdout for o in self.objects), bool, n)),
             params=_frozen(columns))
 
 
@@ -573,6 +577,7 @@ class ValidScene:
     cyclic: np.ndarray  # (N,) bool, as given (only polylines of three or more points close)
     color: np.ndarray  # (N, 3) float64
     pass_index: np.ndarray  # (N,) int64
+    holdout: np.ndarray  # (N,) bool
     params: np.ndarray  # (N, 4) float64: PARAM_COLUMNS, the object parameters resolved
 
     @property

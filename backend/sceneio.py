@@ -14,7 +14,7 @@ _TOP_KEYS = {"version", "model", "deformation", "camera", "render", "objects"}
 _CAMERA_KEYS = {"type", "matrix_world", "lens", "sensor_width", "sensor_height", "sensor_fit", "shift_x",
                 "shift_y", "ortho_scale", "clip_start", "clip_end", "view_matrix", "projection_matrix"}
 _RENDER_KEYS = {"width", "height", "samples", "step", "tol"}
-_OBJECT_KEYS = {"name", "points", "cyclic", "params", "color", "pass_index"}
+_OBJECT_KEYS = {"name", "points", "cyclic", "params", "color", "pass_index", "holdout"}
 
 
 def _check_keys(path: str, data, allowed: set):
@@ -65,6 +65,7 @@ def scene_from_dict(data) -> ValidScene:
         scene.objects.append(BlobObject(
             name=str(o.get("name", f"object{i}")), points=o["points"], cyclic=o.get("cyclic", False),
             params=o.get("params", {}), color=o.get("color", DEFAULT_COLOR), pass_index=o.get("pass_index", 0),
+            holdout=o.get("holdout", False),
         ))
     valid = scene.validate()
     if cam is None and valid.num_objects:
@@ -140,7 +141,8 @@ def scene_to_dict(scene: Scene | ValidScene) -> dict:
         render["tol"] = scene.render.tol
     objects = [{"name": scene.names[i], "points": pts.tolist(), "cyclic": bool(scene.cyclic[i]),
                 "params": _json_params(scene.model, *scene.params[i, :3].tolist()),
-                "color": scene.color[i].tolist(), "pass_index": int(scene.pass_index[i])}
+                "color": scene.color[i].tolist(), "pass_index": int(scene.pass_index[i]),
+                **({"holdout": True} if scene.holdout[i] else {})}
                for i, pts in enumerate(scene.object_points())]
     return {"version": VERSION, "model": scene.model, "deformation": dfm, "camera": camd, "render": render,
             "objects": objects}

@@ -33,6 +33,7 @@ def upload(wp, device: str, frame: Frame):
     sd.obj_par = wp.array(_padded(frame.obj_par, np.float32, 4), dtype=wp.vec4, device=dev)
     sd.obj_bound = wp.array(_padded(frame.obj_bound, np.float32), dtype=float, device=dev)
     sd.obj_color = wp.array(_padded(frame.obj_color, np.float32, 3), dtype=wp.vec3, device=dev)
+    sd.obj_holdout = wp.array(_padded(frame.obj_holdout, np.int32), dtype=int, device=dev)
     sd.obj_nbr = wp.array(_padded(frame.obj_nbr, np.int32, 2), dtype=wp.vec2i, device=dev)
     sd.nbr_coef = wp.array(_padded(frame.nbr_coef, np.float32, 4), dtype=wp.vec4, device=dev)
     nbr = np.asarray(frame.nbr_obj, np.int64)
@@ -58,14 +59,22 @@ def upload(wp, device: str, frame: Frame):
     return sd
 
 
-def camera_data(wp, mats: CameraMatrices, width: int, height: int):
-    """The camera as the kernels read it, for a width x height image."""
+def camera_data(wp, mats: CameraMatrices, width: int, height: int, window=None, background=(0.0, 0.0, 0.0, 0.0)):
+    """The camera as the kernels read it, for a width x height image. window: (x0, y0, w, h), the
+    part of the image to render (rows from the top; all of it by default). background: the
+    premultiplied RGBA behind the blobs (transparent by default)."""
+    x0, y0, w, h = window if window is not None else (0, 0, width, height)
     cd = CameraData()
     cd.inv_proj = wp.mat44(*mats.inv_projection.astype(np.float32).ravel().tolist())
     cd.inv_view = wp.mat44(*mats.inv_view.astype(np.float32).ravel().tolist())
     cd.is_ortho = 1 if mats.is_ortho else 0
     cd.clip_start = float(mats.clip_start)
     cd.clip_end = float(mats.clip_end)
-    cd.width = width
-    cd.height = height
+    cd.width = w
+    cd.height = h
+    cd.image_width = width
+    cd.image_height = height
+    cd.x0 = x0
+    cd.y0 = y0
+    cd.background = wp.vec4(*(float(c) for c in background))
     return cd

@@ -515,3 +515,43 @@ def test_cell_runs_entry_and_missing_runs(renderer):
             entered += 1
             assert at_entry, f"ray {i}: at its entry, the ray is in no bound"
     assert flagged > 50 and entered > 20  # the check saw both kinds
+
+
+@pytest.mark.parametrize("window", [(0, 0, 37, 29), (5, 7, 11, 13), (36, 28, 1, 1), (0, 10, 37, 3)])
+def test_a_window_renders_the_same_pixels_as_the_whole_image(renderer, window):
+    """A border render: the window's pixels are the whole image's, bit for bit, in every output,
+    also in Blender's row order."""
+    scene = make_scene("single_layer_scaled", random_blobs(4, n=8), camera=persp_camera(eye=(3, -9, 2)),
+                       width=37, height=29, samples=3)
+    full = renderer.render(scene)
+    part = renderer.render(scene, window=window)
+    x0, y0, w, h = window
+    for out in ("rgba", "depth", "normal", "object_id"):
+        assert np.array_equal(getattr(part, out), getattr(full, out)[y0:y0 + h, x0:x0 + w]), out
+    up = renderer.render(scene, window=window, bottom_up=True)
+    assert np.array_equal(up.rgba, full.rgba[y0:y0 + h, x0:x0 + w][::-1])
+
+
+def test_a_window_outside_the_image_is_refused(renderer):
+    from skeleton_blobs.backend.scene import SceneError
+
+    scene = make_scene(blobs=[([0, 0, 0], 1.0)], width=20, height=10)
+    with pytest.raises(SceneError, match=r"window: \(15, 0, 10, 5\) is not inside the 20x10 image"):
+        renderer.render(scene, window=(15, 0, 10, 5))
+
+
+def test_holdout_and_background(renderer):
+    """A holdout hides what is behind it and leaves alpha 0; an opaque background fills the rest."""
+    blobs = [([0, 0, 0], 1.0, {"color": (0.8, 0.2, 0.1)}), ([0, -2.5, 0], 0.6, {"holdout": True})]
+    scene = make_scene("single_layer_scaled", blobs, width=48, height=48, samples=1)  # edges: no mixed pixels
+    plain = renderer.render(scene)
+    ids = plain.object_id
+    front = ids == 2  # the holdout, in front of the big blob
+    assert front.sum() > 50 and (ids == 1).sum() > front.sum()
+    assert np.all(plain.rgba[front] == 0) and np.all(plain.depth[front] < 10)
+    assert np.all(plain.rgba[ids == 1][:, 3] > 0)
+    world = (0.05, 0.1, 0.2, 1.0)
+    opaque = renderer.render(scene, background=world)
+    miss = ids == 0
+    assert np.allclose(opaque.rgba[miss], world) and np.all(opaque.rgba[front] == 0)
+    assert np.array_equal(opaque.rgba[ids == 1], plain.rgba[ids == 1])

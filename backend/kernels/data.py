@@ -42,6 +42,7 @@ class SceneData:
     obj_par: wp.array(dtype=wp.vec4)  # k, r0, support radius, rho
     obj_bound: wp.array(dtype=float)  # rho+
     obj_color: wp.array(dtype=wp.vec3)
+    obj_holdout: wp.array(dtype=int)  # 1: a holdout, which hides what is behind it and adds no colour or alpha
     obj_nbr: wp.array(dtype=wp.vec2i)  # first neighbour entry, count
     nbr_coef: wp.array(dtype=wp.vec4)  # the same terms as coefficients (prepare.term_coefficients)
     nbr_seg: wp.array(dtype=wp.vec2i)  # the neighbour's obj_seg and obj_par, copied per entry: one
@@ -65,5 +66,10 @@ class CameraData:
     is_ortho: int
     clip_start: float
     clip_end: float
-    width: int
+    width: int  # the window rendered (the outputs' size): all of the image, or a border region of it
     height: int
+    image_width: int  # the whole image, whose pixels the rays go through
+    image_height: int
+    x0: int  # the window's first column and row in the image (rows from the top)
+    y0: int
+    background: wp.vec4  # premultiplied colour and alpha a sample that hits nothing adds (0: transparent film)

@@ -60,15 +60,17 @@ def render_kernel(
     normal: wp.array(dtype=wp.vec3),
     object_id: wp.array(dtype=int),
 ):
-    """The frame: every pixel's samples traced and shaded, into the four outputs."""
-    px, py = tile_pixel(first_thread + wp.tid(), cam.width)
-    if px >= cam.width or py >= cam.height:
+    """The frame (or the window of it that cam names): every pixel's samples traced and shaded,
+    into the four outputs. A pixel's rays and jitter are those of the whole image's pixel."""
+    wx, wy = tile_pixel(first_thread + wp.tid(), cam.width)
+    if wx >= cam.width or wy >= cam.height:
         return
-    idx = py * cam.width + px
-    rx, ry = pixel_jitter(seed, idx)
-    out = idx
-    if bottom_up != 0:  # Blender's row order: the output row of image row py
-        out = (cam.height - 1 - py) * cam.width + px
+    px = wx + cam.x0
+    py = wy + cam.y0
+    rx, ry = pixel_jitter(seed, py * cam.image_width + px)
+    out = wy * cam.width + wx
+    if bottom_up != 0:  # Blender's row order: the output row of window row wy
+        out = (cam.height - 1 - wy) * cam.width + wx
     color = wp.vec3(0.0, 0.0, 0.0)
     cover = float(0.0)
     depth[out] = FAR
@@ -80,12 +82,16 @@ def render_kernel(
         if owner >= 0:
             p = o + d * t
             n = surface_normal(sd, owner, p)
-            color += shade(n, -d, sd.obj_color[owner], cam.inv_view)
-            cover += 1.0
+            if sd.obj_holdout[owner] == 0:
+                color += shade(n, -d, sd.obj_color[owner], cam.inv_view)
+                cover += 1.0
             if s == 0:
                 depth[out] = t * cosv
                 normal[out] = n
                 object_id[out] = owner + 1
+        else:
+            color += wp.vec3(cam.background[0], cam.background[1], cam.background[2])
+            cover += cam.background[3]
     inv = 1.0 / float(samples)
     rgba[out] = wp.vec4(color[0] * inv, color[1] * inv, color[2] * inv, cover * inv)
 

@@ -35,9 +35,10 @@ def shade(n: wp.vec3, v: wp.vec3, albedo: wp.vec3, inv_view: wp.mat44):
 
 @wp.func
 def camera_ray(cam: CameraData, x: float, y: float):
-    """World ray through image point (x, y) (pixels, rows from the top): o, d, t0, t1, cos."""
-    ndc_x = 2.0 * x / float(cam.width) - 1.0
-    ndc_y = 1.0 - 2.0 * y / float(cam.height)
+    """World ray through image point (x, y) (pixels of the whole image, rows from the top): o, d,
+    t0, t1, cos."""
+    ndc_x = 2.0 * x / float(cam.image_width) - 1.0
+    ndc_y = 1.0 - 2.0 * y / float(cam.image_height)
     q = cam.inv_proj * wp.vec4(ndc_x, ndc_y, -1.0, 1.0)
     qv = wp.vec3(q[0], q[1], q[2]) / q[3]
     ov = wp.vec3(0.0, 0.0, 0.0)
