@@ -1,17 +1,41 @@
 """RenderEngine SKELETON_BLOBS: F12, Render Animation, `blender -b file.blend -a`, bpy scripts.
 
-Passes: Combined, Depth, Normal, IndexOB (the object's pass_index, as in Blender) and BlobID
-(1-based blob index, 0 for background). Progress and cancel go through the engine.
+It sits in Blender's pipeline as Blender's own engines do: one render per view layer, into that
+layer; border renders (with or without crop); the view layer's pass toggles decide the passes,
+named as Blender's own engines name them in the running version (Combined, Depth, Normal, the
+object index pass, and BlobID, the 1-based blob index); Film > Transparent off puts the world's
+colour behind the blobs; holdout collections and objects cut alpha. Settings it does not honour
+yet are named in a warning. Progress and cancel go through the engine.
 """
+
+import math
 
 import bpy
 import numpy as np
 
 from ..backend.scene import SceneError, printable
-from . import gather, runtime
+from . import gather, messages, runtime
 
-EXTRA_PASSES = (("Depth", 1, "Z", "VALUE"), ("Normal", 3, "XYZ", "VECTOR"), ("IndexOB", 1, "X", "VALUE"),
-                ("BlobID", 1, "X", "VALUE"))
+
+def object_index_pass() -> str:
+    """Blender's name of the object index pass: "IndexOB" up to 4.x, "Object Index" from 5.0."""
+    return "Object Index" if bpy.app.version >= (5, 0, 0) else "IndexOB"
+
+
+def passes(view_layer):
+    """(name, channels, channel ids, kind) of every pass besides Combined, as the view layer's
+    toggles ask for them."""
+    out = []
+    if view_layer.use_pass_z:
+        out.append(("Depth", 1, "Z", "VALUE"))
+    if view_layer.use_pass_normal:
+        out.append(("Normal", 3, "XYZ", "VECTOR"))
+    if view_layer.use_pass_object_index:
+        out.append((object_index_pass(), 1, "X", "VALUE"))
+    settings = getattr(view_layer, "skeleton_blobs", None)
+    if settings is None or settings.use_pass_blob_id:
+        out.append(("BlobID", 1, "X", "VALUE"))
+    return out
 
 
 class Cancelled(Exception):
@@ -34,9 +58,63 @@ def result_planes(result, pass_index: np.ndarray):
         "Combined": flip(result.rgba.astype(np.float32)),
         "Depth": flip(result.depth.astype(np.float32)),
         "Normal": flip(result.normal.astype(np.float32)),
-        "IndexOB": flip(index.astype(np.float32)),
+        object_index_pass(): flip(index.astype(np.float32)),
         "BlobID": flip(ids.astype(np.float32)),
     }
+
+
+def border_window(render, width: int, height: int):
+    """The border region of a width x height render as (x0, y0, w, h), rows from the top, as
+    Blender clips the result to it (its corners truncated to whole pixels); None without a border."""
+    if not render.use_border:
+        return None
+    x0, x1 = int(render.border_min_x * width), int(render.border_max_x * width)
+    y0, y1 = int(render.border_min_y * height), int(render.border_max_y * height)  # from the bottom
+    x0, y0 = min(max(x0, 0), width - 1), min(max(y0, 0), height - 1)
+    x1, y1 = min(max(x1, x0 + 1), width), min(max(y1, y0 + 1), height)
+    return x0, height - y1, x1 - x0, y1 - y0
+
+
+def world_color(scene):
+    """The world's colour times its strength (a uniform environment), scene linear."""
+    world = scene.world
+    if world is None:
+        return (0.0, 0.0, 0.0)
+    tree = getattr(world, "node_tree", None)
+    if tree is not None and getattr(world, "use_nodes", True):
+        output = next((n for n in tree.nodes if n.bl_idname == "ShaderNodeOutputWorld" and n.is_active_output), None)
+        link = output.inputs["Surface"].links[0] if output is not None and output.inputs["Surface"].links else None
+        node = link.from_node if link is not None else None
+        if node is not None and node.bl_idname == "ShaderNodeBackground":
+            color, strength = node.inputs["Color"], node.inputs["Strength"]
+            if not color.is_linked and not strength.is_linked:
+                return tuple(float(c) * float(strength.default_value) for c in color.default_value[:3])
+    return tuple(float(c) for c in world.color)
+
+
+def unhonoured(scene, depsgraph, cam_ob):
+    """The settings of this render that the engine does not honour yet, one phrase each."""
+    out = []
+    cam = cam_ob.data
+    if cam.type == "PANO":
+        out.append("panoramic cameras (rendered as perspective)")
+    if cam.dof.use_dof:
+        out.append("depth of field")
+    r = scene.render
+    if r.use_motion_blur:
+        out.append("motion blur")
+    if r.use_multiview:
+        out.append("stereoscopy and multiview")
+    if any(inst.object.type == "LIGHT" for inst in depsgraph.object_instances):
+        out.append("the scene's lights (a key and a fill light fixed to the camera shade the blobs)")
+    for inst in depsgraph.object_instances:
+        ob = inst.object
+        if ob.type == "CURVE" and getattr(ob, "skeleton_blob", None) is not None and ob.skeleton_blob.enabled:
+            cu = ob.data
+            if cu.bevel_depth > 0 or cu.extrude > 0 or cu.taper_object is not None or cu.bevel_object is not None:
+                out.append("a curve's bevel, extrude and taper (a line blob's thickness is its Radius)")
+                break
+    return out
 
 
 class SkeletonBlobsRenderEngine(bpy.types.RenderEngine):
@@ -47,27 +125,31 @@ class SkeletonBlobsRenderEngine(bpy.types.RenderEngine):
 
     def update_render_passes(self, scene=None, renderlayer=None):
         self.register_pass(scene, renderlayer, "Combined", 4, "RGBA", "COLOR")
-        for name, channels, chan_id, kind in EXTRA_PASSES:
+        for name, channels, chan_id, kind in passes(renderlayer):
             self.register_pass(scene, renderlayer, name, channels, chan_id, kind)
 
     def render(self, depsgraph):
-        """One frame. Every result begun here is ended on every path (an unended result takes
-        Blender down), and every failure becomes a message, never an exception out of here."""
+        """One view layer of one frame. Every result begun here is ended on every path (an
+        unended result takes Blender down), and every failure becomes a message, never an
+        exception out of here."""
         scene = depsgraph.scene
+        view_layer = depsgraph.view_layer
         width, height = self.resolution_x, self.resolution_y
         settings = scene.skeleton_blobs
-        for name, channels, chan_id, _ in EXTRA_PASSES:
-            self.add_pass(name, channels, chan_id)
-        result = self.begin_result(0, 0, width, height)
+        for name, channels, chan_id, _ in passes(view_layer):
+            self.add_pass(name, channels, chan_id, layer=view_layer.name)
+        window = border_window(scene.render, width, height)
+        w, h = (window[2], window[3]) if window is not None else (width, height)
+        result = self.begin_result(0, 0, w, h, layer=view_layer.name)  # relative to the border, if any
         cancel = False
         try:
             if runtime.interrupted():  # Ctrl-C during an earlier frame of this animation: render no more
                 raise Interrupted()
-            planes = self._render_planes(depsgraph, width, height, settings)
+            planes = self._render_planes(depsgraph, width, height, window, settings)
             layer = result.layers[0]
             for rp in layer.passes:
                 data = planes.get(rp.name)
-                if data is not None and data.shape[1] == rp.channels:
+                if data is not None and data.shape[1] == rp.channels and data.size == len(rp.rect) * rp.channels:
                     rp.rect.foreach_set(data.ravel())
         except Cancelled:
             cancel = True
@@ -86,19 +168,23 @@ class SkeletonBlobsRenderEngine(bpy.types.RenderEngine):
     def _fail(self, message: str):
         """The frame failed: the render window shows why (error_set), and the ERROR report stops
         an animation there (Blender then writes no further frame) and fails the render operator."""
-        message = f"Skeleton Blobs: {printable(message, limit=400)}"
+        message = f"Skeleton Blobs: {printable(messages.ui_names(message), limit=400)}"
         self.error_set(message)
         self.report({"ERROR"}, message)
 
-    def _render_planes(self, depsgraph, width, height, settings):
-        cam_ob = self.camera_override or depsgraph.scene.camera
+    def _render_planes(self, depsgraph, width, height, window, settings):
+        scene = depsgraph.scene
+        cam_ob = self.camera_override or scene.camera
         if cam_ob is None:
             raise ValueError("the scene has no camera")
-        camera = gather.camera_from_object(cam_ob.evaluated_get(depsgraph))
+        cam_ob = cam_ob.evaluated_get(depsgraph)
+        camera = gather.camera_from_object(cam_ob)
         snap = gather.build_scene(depsgraph, camera, width, height, settings.samples, report=self.report).validate()
         renderer = runtime.get_renderer(settings.device)
         for msg in runtime.take_notices():
             self.report({"WARNING"}, msg)
+        for what in unhonoured(scene, depsgraph, cam_ob):
+            self.report({"WARNING"}, f"Skeleton Blobs does not render {what} yet")
         self.update_stats("", f"Skeleton Blobs: {snap.num_objects} blobs on {renderer.device}")
 
         def progress(fraction):
@@ -108,7 +194,15 @@ class SkeletonBlobsRenderEngine(bpy.types.RenderEngine):
             if runtime.interrupted():
                 raise Interrupted()
 
-        res = renderer.render(snap, progress=progress if width * height * settings.samples > 1 << 16 else None)
+        if scene.render.film_transparent:
+            background = (0.0, 0.0, 0.0, 0.0)
+        else:
+            background = (*world_color(scene), 1.0)
+            if not all(math.isfinite(c) and c >= 0 for c in background):
+                background = (0.0, 0.0, 0.0, 1.0)
+        area = (window[2] * window[3]) if window is not None else width * height
+        res = renderer.render(snap, progress=progress if area * settings.samples > 1 << 16 else None, window=window,
+                              background=background)
         if runtime.interrupted():  # Ctrl-C while this frame rendered: it is not written
             raise Interrupted()
         return result_planes(res, snap.pass_index.astype(np.float32))

@@ -193,12 +193,30 @@ def _render_hidden(scene):
     return hidden
 
 
+def _holdouts(depsgraph):
+    """The names of the objects the depsgraph's view layer holds out: an object's own Holdout,
+    or a holdout collection of the view layer."""
+    names = set()
+    view_layer = getattr(depsgraph, "view_layer", None)
+    if view_layer is None:
+        return names
+    stack = [view_layer.layer_collection]
+    while stack:
+        lc = stack.pop()
+        if lc.holdout:
+            names.update(ob.name for ob in lc.collection.all_objects)
+        else:
+            stack.extend(lc.children)
+    return names
+
+
 def gather_objects(depsgraph, model: str, dfm: Deformation, report=None, for_render: bool = False):
     """BlobObjects for every enabled, visible empty and curve instance in the depsgraph.
     for_render: leave out what a render leaves out (hide_render, collections hidden from render),
     for the Image, the JSON export and the turntable, which read the viewport's depsgraph."""
     objects = []
     hidden = _render_hidden(depsgraph.scene) if for_render else None
+    held = _holdouts(depsgraph)
     for inst in depsgraph.object_instances:
         ob = inst.object
         if ob is None or ob.type not in {"EMPTY", "CURVE"}:
@@ -218,6 +236,8 @@ def gather_objects(depsgraph, model: str, dfm: Deformation, report=None, for_ren
         radius = float(settings.radius)
         color = tuple(settings.color)
         index = int(getattr(ob, "pass_index", 0))
+        holdout = bool(getattr(ob.original, "is_holdout", False)) or ob.original.name in held or (
+            inst.is_instance and inst.parent is not None and inst.parent.original.name in held)
         if ob.type == "EMPTY":
             scale = float(np.linalg.norm(m[:3, :3], axis=0).max())
             r = radius * scale
@@ -228,7 +248,7 @@ def gather_objects(depsgraph, model: str, dfm: Deformation, report=None, for_ren
                 continue
             objects.append(BlobObject(name=name, points=m[None, :3, 3].copy(),
                                       params=_params(model, settings, r, dfm, name, report),
-                                      color=color, pass_index=index))
+                                      color=color, pass_index=index, holdout=holdout))
             continue
         curve = ob.data
         try:
@@ -243,7 +263,7 @@ def gather_objects(depsgraph, model: str, dfm: Deformation, report=None, for_ren
                 continue
             objects.append(BlobObject(name=f"{name}[{k}]" if len(polylines) > 1 else name, points=world,
                                       cyclic=cyclic, params=_params(model, settings, radius, dfm, name, report),
-                                      color=color, pass_index=index))
+                                      color=color, pass_index=index, holdout=holdout))
     return objects
 
 

@@ -87,10 +87,22 @@ def on_change(scene=None, depsgraph=None):
     request_update()
 
 
+@bpy.app.handlers.persistent
+def on_save(*_args):
+    """The Image is generated, so a saved file would reload it blank: pack it when something
+    (a material, a compositor node, a fake user) uses it."""
+    img = bpy.data.images.get(image.IMAGE_NAME)
+    if img is not None and (img.users > 0 or img.use_fake_user) and img.has_data:
+        try:
+            img.pack()
+        except RuntimeError as exc:
+            print(f"Skeleton Blobs: the image could not be packed into the file ({exc})")
+
+
 def _handler_lists():
     h = bpy.app.handlers
     return ((h.frame_change_post, on_frame_change), (h.depsgraph_update_post, on_change), (h.load_post, on_change),
-            (h.undo_post, on_change), (h.redo_post, on_change))
+            (h.undo_post, on_change), (h.redo_post, on_change), (h.save_pre, on_save))
 
 
 def register():

@@ -1,7 +1,8 @@
 """Object.skeleton_blob and Scene.skeleton_blobs. Every float is animatable."""
 
 import bpy
-from bpy.props import BoolProperty, EnumProperty, FloatProperty, FloatVectorProperty, IntProperty, PointerProperty
+from bpy.props import (BoolProperty, EnumProperty, FloatProperty, FloatVectorProperty, IntProperty, PointerProperty,
+                       StringProperty)
 
 from ..backend.scene import MAX_SAMPLES, PARAMETERS
 
@@ -99,7 +100,32 @@ class SkeletonBlobSceneSettings(bpy.types.PropertyGroup):
                              description="Width of the 'Skeleton Blobs' image (the height follows the render aspect)")
 
 
-CLASSES = (SkeletonBlobObjectSettings, SkeletonBlobSceneSettings)
+class SkeletonBlobsPreferences(bpy.types.AddonPreferences):
+    """Edit > Preferences > Add-ons (Get Extensions) > Skeleton Blobs."""
+
+    bl_idname = __package__.rsplit(".", 1)[0]  # the add-on: skeleton_blobs, or bl_ext.<repo>.skeleton_blobs
+
+    device: EnumProperty(name="Default Device", items=DEVICE_ITEMS, default="AUTO",
+                         description="Where scenes whose Device is Automatic render: CUDA when present, the CPU, "
+                                     "or CUDA always")
+    kernel_cache: StringProperty(name="Kernel Cache", subtype="DIR_PATH", default="",
+                                 description="Where the compiled kernels are kept (empty: the extension's user "
+                                             "folder). Takes effect at the next start of Blender")
+
+    def draw(self, context):
+        layout = self.layout
+        layout.use_property_split = True
+        layout.prop(self, "device")
+        layout.prop(self, "kernel_cache")
+
+
+class SkeletonBlobViewLayerSettings(bpy.types.PropertyGroup):
+    use_pass_blob_id: BoolProperty(name="Blob ID", default=True,
+                                   description="Render the BlobID pass: the 1-based index of the blob seen, 0 for none")
+
+
+CLASSES = (SkeletonBlobObjectSettings, SkeletonBlobSceneSettings, SkeletonBlobViewLayerSettings,
+           SkeletonBlobsPreferences)
 
 
 def register():
@@ -107,10 +133,12 @@ def register():
         bpy.utils.register_class(cls)
     bpy.types.Object.skeleton_blob = PointerProperty(type=SkeletonBlobObjectSettings)
     bpy.types.Scene.skeleton_blobs = PointerProperty(type=SkeletonBlobSceneSettings)
+    bpy.types.ViewLayer.skeleton_blobs = PointerProperty(type=SkeletonBlobViewLayerSettings)
 
 
 def unregister():
-    for owner, name in ((bpy.types.Scene, "skeleton_blobs"), (bpy.types.Object, "skeleton_blob")):
+    for owner, name in ((bpy.types.ViewLayer, "skeleton_blobs"), (bpy.types.Scene, "skeleton_blobs"),
+                        (bpy.types.Object, "skeleton_blob")):
         if hasattr(owner, name):
             delattr(owner, name)
     for cls in reversed(CLASSES):

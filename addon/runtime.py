@@ -43,6 +43,13 @@ def kernel_cache_dir():
         return None
 
 
+def preferences():
+    """The add-on's preferences, or None where Blender has not enabled it through them (a script
+    that called register() itself)."""
+    addon = bpy.context.preferences.addons.get(extension_package())
+    return addon.preferences if addon is not None else None
+
+
 def get_renderer(device: str = "AUTO", purpose: str = "main"):
     """One backend Renderer per device and purpose, created on first use.
 
@@ -51,11 +58,15 @@ def get_renderer(device: str = "AUTO", purpose: str = "main"):
     """
     from ..backend.renderer import Renderer
 
+    prefs = preferences()
+    if device == "AUTO" and prefs is not None:
+        device = prefs.device
     key = (device.lower(), purpose)
     with _lock:
         r = _renderers.get(key)
         if r is None:
-            folder = kernel_cache_dir()
+            folder = (bpy.path.abspath(prefs.kernel_cache) if prefs is not None and prefs.kernel_cache
+                      else kernel_cache_dir())
             if folder:
                 os.environ.setdefault("SKELETON_BLOBS_KERNEL_CACHE", folder)
             r = Renderer(key[0], notice=_notices.append)

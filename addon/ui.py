@@ -1,6 +1,40 @@
-"""Panels: Object and Scene properties, a "Blobs" tab in the 3D viewport sidebar, a header toggle."""
+"""Panels: Object and Scene properties, a "Blobs" tab in the 3D viewport sidebar, a header toggle,
+the render engine's Film and pass panels, and Blender's own panels that the engine honours."""
 
 import bpy
+
+ENGINE = "SKELETON_BLOBS"
+
+# Blender's own panels whose settings the engine honours (or names in a warning when it does not
+# yet: depth of field, lights), as external engines list themselves in their COMPAT_ENGINES.
+# Names missing from a Blender version are skipped.
+COMPAT_PANELS = (
+    "RENDER_PT_format", "RENDER_PT_format_presets", "RENDER_PT_frame_range", "RENDER_PT_time_stretching",
+    "RENDER_PT_output", "RENDER_PT_output_color_management", "RENDER_PT_encoding", "RENDER_PT_encoding_video",
+    "RENDER_PT_encoding_audio", "RENDER_PT_post_processing", "RENDER_PT_stamp", "RENDER_PT_stamp_note",
+    "RENDER_PT_stamp_burn", "RENDER_PT_color_management", "RENDER_PT_color_management_curves",
+    "RENDER_PT_color_management_display_settings", "RENDER_PT_color_management_working_space",
+    "RENDER_PT_color_management_advanced", "RENDER_PT_color_management_white_balance",
+    "VIEWLAYER_PT_layer", "VIEWLAYER_PT_layer_passes",
+    "DATA_PT_context_camera", "DATA_PT_lens", "DATA_PT_camera", "DATA_PT_camera_dof", "DATA_PT_camera_dof_aperture",
+    "DATA_PT_camera_display", "DATA_PT_camera_safe_areas", "DATA_PT_camera_background_image",
+    "DATA_PT_context_light", "DATA_PT_light", "DATA_PT_spot",
+)
+_added = []  # the panels this registration added the engine to (unregister takes it out of these)
+
+
+def add_to_compat_panels():
+    for name in COMPAT_PANELS:
+        panel = getattr(bpy.types, name, None)
+        engines = getattr(panel, "COMPAT_ENGINES", None)
+        if isinstance(engines, set) and ENGINE not in engines:
+            engines.add(ENGINE)
+            _added.append(panel)
+
+
+def remove_from_compat_panels():
+    while _added:
+        _added.pop().COMPAT_ENGINES.discard(ENGINE)
 
 from .operators import SKELETON_BLOBS_OT_turntable, SKELETON_BLOBS_OT_update_image
 
@@ -70,6 +104,50 @@ def draw_output(layout, scene):
     row.prop(s, "image_width")
     layout.operator(SKELETON_BLOBS_OT_update_image.bl_idname, icon="IMAGE_DATA")
     layout.operator(SKELETON_BLOBS_OT_turntable.bl_idname, icon="FILE_MOVIE")
+
+
+class SKELETON_BLOBS_PT_film(bpy.types.Panel):
+    bl_label = "Film"
+    bl_space_type = "PROPERTIES"
+    bl_region_type = "WINDOW"
+    bl_context = "render"
+    COMPAT_ENGINES = {ENGINE}
+
+    @classmethod
+    def poll(cls, context):
+        return context.engine in cls.COMPAT_ENGINES
+
+    def draw(self, context):
+        layout = self.layout
+        layout.use_property_split = True
+        layout.prop(context.scene.render, "film_transparent", text="Transparent")
+        if not context.scene.render.film_transparent:
+            layout.label(text="The world's colour is seen behind the blobs", icon="WORLD")
+
+
+class SKELETON_BLOBS_PT_layer_passes(bpy.types.Panel):
+    bl_label = "Data"
+    bl_space_type = "PROPERTIES"
+    bl_region_type = "WINDOW"
+    bl_context = "view_layer"
+    bl_parent_id = "VIEWLAYER_PT_layer_passes"
+    COMPAT_ENGINES = {ENGINE}
+
+    @classmethod
+    def poll(cls, context):
+        return context.engine in cls.COMPAT_ENGINES
+
+    def draw(self, context):
+        layout = self.layout
+        layout.use_property_split = True
+        layout.use_property_decorate = False
+        vl = context.view_layer
+        col = layout.column(heading="Include", align=True)
+        col.label(text="Combined (always)")
+        col.prop(vl, "use_pass_z")
+        col.prop(vl, "use_pass_normal")
+        col.prop(vl, "use_pass_object_index")
+        col.prop(vl.skeleton_blobs, "use_pass_blob_id")
 
 
 class SKELETON_BLOBS_PT_object(bpy.types.Panel):
@@ -168,17 +246,20 @@ def header_toggle(self, context):
         self.layout.prop(s, "show_overlay", text="", icon="META_BALL")
 
 
-CLASSES = (SKELETON_BLOBS_PT_object, SKELETON_BLOBS_PT_scene, SKELETON_BLOBS_PT_scene_quality,
-           SKELETON_BLOBS_PT_scene_output, SKELETON_BLOBS_PT_sidebar, SKELETON_BLOBS_PT_sidebar_output)
+CLASSES = (SKELETON_BLOBS_PT_film, SKELETON_BLOBS_PT_layer_passes, SKELETON_BLOBS_PT_object, SKELETON_BLOBS_PT_scene,
+           SKELETON_BLOBS_PT_scene_quality, SKELETON_BLOBS_PT_scene_output, SKELETON_BLOBS_PT_sidebar,
+           SKELETON_BLOBS_PT_sidebar_output)
 
 
 def register():
     for cls in CLASSES:
         bpy.utils.register_class(cls)
     bpy.types.VIEW3D_HT_header.append(header_toggle)
+    add_to_compat_panels()
 
 
 def unregister():
+    remove_from_compat_panels()
     bpy.types.VIEW3D_HT_header.remove(header_toggle)
     for cls in reversed(CLASSES):
         if cls.is_registered:  # Blender's own shutdown may have gone first

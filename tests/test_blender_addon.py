@@ -256,12 +256,15 @@ def test_f12_in_background_produces_the_passes(addon, tmp_path):
     configure_output(scene, str(tmp_path))
     scene.render.filepath = str(tmp_path / "still.exr")
     bpy.ops.render.render(write_still=True)
+    from skeleton_blobs.addon.engine import object_index_pass
+
     ch = read_exr(str(tmp_path / "still.exr"))
     names = {k.split(".", 1)[1] for k in ch}
-    for want in ("Combined.R", "Combined.A", "Depth.Z", "Normal.X", "IndexOB.X", "BlobID.X"):
+    index_pass = f"{object_index_pass()}.X"
+    for want in ("Combined.R", "Combined.A", "Depth.Z", "Normal.X", index_pass, "BlobID.X"):
         assert want in names, names
     get = lambda suffix: next(v for k, v in ch.items() if k.endswith(suffix))  # noqa: E731
-    ids, index, depth = get("BlobID.X"), get("IndexOB.X"), get("Depth.Z")
+    ids, index, depth = get("BlobID.X"), get(index_pass), get("Depth.Z")
     assert set(np.unique(ids)) == {0.0, 1.0, 2.0}
     assert set(np.unique(index)) == {0.0, 7.0, 9.0}
     assert np.all(index[ids == 1] == 7) and np.all(index[ids == 2] == 9)
@@ -277,7 +280,7 @@ def test_engine_reports_bad_scene_instead_of_crashing(addon, tmp_path):
     scene.render.engine = "SKELETON_BLOBS"
     scene.render.filepath = str(tmp_path / "bad.png")
     # the engine reports the error (an operator error in Python) instead of crashing or writing a file
-    with pytest.raises(RuntimeError, match=r"deformation.iso: must be greater than m"):
+    with pytest.raises(RuntimeError, match=r"Iso Value: must be greater than m"):  # the panel's name
         bpy.ops.render.render(write_still=True)
     assert not (tmp_path / "bad.png").exists()
 

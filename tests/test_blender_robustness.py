@@ -83,7 +83,7 @@ def test_a_range_that_fails_at_frame_3_replaces_nothing(addon, tmp_path):
     ("zero_scale_camera", lambda s: setattr(s.camera, "scale", (0, 0, 0)), "singular"),
     ("nan_camera", lambda s: setattr(s.camera, "location", (math.nan, 0, 0)), "camera.matrix_world"),
     ("over_the_limit", lambda s: (setattr(s.render, "resolution_x", 20000), setattr(s.render, "resolution_y", 20000)),
-     "render.width: must be between 1 and 16384"),
+     "Resolution X: must be between 1 and 16384"),  # the panel's name for render.width
 ])
 def test_engine_errors_give_one_line_and_exit_2(addon, tmp_path, case, build, needle):
     path = save_scene(tmp_path, case, build)

@@ -1,0 +1,223 @@
+"""The render engine inside Blender's pipeline, as Blender's own engines are: panels, border
+renders, view layers, pass toggles and names, film, holdout, files, warnings, preferences."""
+
+import os
+
+import numpy as np
+import pytest
+
+bpy = pytest.importorskip("bpy")
+
+import skeleton_blobs  # noqa: E402
+from skeleton_blobs.backend.output import read_exr  # noqa: E402
+from test_blender_addon import addon, new_empty, setup_two_blobs  # noqa: E402,F401
+
+pytestmark = pytest.mark.blender
+
+PANELS = ("RENDER_PT_format", "RENDER_PT_frame_range", "RENDER_PT_output", "RENDER_PT_color_management",
+          "VIEWLAYER_PT_layer_passes", "DATA_PT_camera", "DATA_PT_lens", "DATA_PT_camera_dof", "DATA_PT_light")
+
+
+class _Context:
+    engine = "SKELETON_BLOBS"
+
+
+def polls(name):
+    panel = getattr(bpy.types, name)
+    return "SKELETON_BLOBS" in panel.COMPAT_ENGINES and panel.poll(_Context()) if hasattr(panel, "poll") else \
+        "SKELETON_BLOBS" in panel.COMPAT_ENGINES
+
+
+def test_blenders_panels_show_with_the_engine_and_go_with_it():
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    skeleton_blobs.register()
+    try:
+        for name in PANELS:
+            assert "SKELETON_BLOBS" in getattr(bpy.types, name).COMPAT_ENGINES, name
+        for name in ("RENDER_PT_format", "RENDER_PT_frame_range", "RENDER_PT_output"):
+            assert getattr(bpy.types, name).poll(_Context()), name
+        assert bpy.types.SKELETON_BLOBS_PT_film.poll(_Context())
+        assert bpy.types.SKELETON_BLOBS_PT_layer_passes.poll(_Context())
+    finally:
+        skeleton_blobs.unregister()
+    for name in PANELS:
+        assert "SKELETON_BLOBS" not in getattr(bpy.types, name).COMPAT_ENGINES, name
+    assert not bpy.types.RENDER_PT_format.poll(_Context())
+
+
+def render_to(tmp_path, name, scene=None, layer=None):
+    """F12 into a multilayer EXR; its channels as {name: array}."""
+    from skeleton_blobs.addon.headless import configure_output
+
+    scene = scene or bpy.context.scene
+    scene.render.engine = "SKELETON_BLOBS"
+    configure_output(scene, str(tmp_path))
+    for vl in scene.view_layers:  # configure_output turns every pass on; the test decides
+        vl.use_pass_z = vl.use_pass_normal = vl.use_pass_object_index = True
+    scene.render.filepath = str(tmp_path / f"{name}.exr")
+    bpy.ops.render.render(write_still=True)
+    return read_exr(str(tmp_path / f"{name}.exr"))
+
+
+def channel(ch, suffix, layer="ViewLayer"):
+    return ch[f"{layer}.{suffix}"]
+
+
+@pytest.mark.parametrize("crop", [False, True])
+def test_a_border_render_is_the_same_region_of_the_full_render(addon, tmp_path, crop):
+    scene = setup_two_blobs()
+    scene.render.resolution_x, scene.render.resolution_y = 61, 37
+    full = render_to(tmp_path, "full")
+    r = scene.render
+    r.use_border, r.use_crop_to_border = True, crop
+    r.border_min_x, r.border_max_x, r.border_min_y, r.border_max_y = 0.21, 0.73, 0.12, 0.64
+    part = render_to(tmp_path, f"border_{crop}")
+    W, H = 61, 37
+    x0, x1, y0, y1 = int(0.21 * W), int(0.73 * W), int(0.12 * H), int(0.64 * H)  # y from the bottom
+    rows = slice(H - y1, H - y0)  # EXR rows top-down
+    for suffix in ("Combined.R", "Combined.A", "Depth.Z", "BlobID.X"):
+        want = channel(full, suffix)[rows, x0:x1]
+        got = channel(part, suffix)
+        if not crop:  # the full frame with only the border rendered
+            assert got.shape == (H, W)
+            got = got[rows, x0:x1]
+        assert got.shape == want.shape and np.array_equal(got, want), suffix
+    assert (channel(full, "BlobID.X")[rows, x0:x1] > 0).sum() > 100
+
+
+def test_each_view_layer_renders_its_own_blobs_into_its_own_layer(addon, tmp_path):
+    scene = setup_two_blobs()
+    coll = bpy.data.collections.new("right")
+    scene.collection.children.link(coll)
+    b = bpy.data.objects["B"]
+    scene.collection.objects.unlink(b)
+    coll.objects.link(b)
+    second = scene.view_layers.new("NoRight")
+    second.layer_collection.children["right"].exclude = True
+    ch = render_to(tmp_path, "layers")
+    first_ids, second_ids = channel(ch, "BlobID.X"), channel(ch, "BlobID.X", "NoRight")
+    assert set(np.unique(first_ids)) == {0, 1, 2}
+    assert set(np.unique(second_ids)) == {0, 1}  # only A in the second layer
+    assert channel(ch, "Combined.A", "NoRight").max() > 0.9
+
+
+def test_pass_toggles_decide_the_passes_and_names_match_cycles(addon, tmp_path):
+    scene = setup_two_blobs()
+    vl = scene.view_layers[0]
+    from skeleton_blobs.addon.headless import configure_output
+
+    def names(engine):
+        scene.render.engine = engine
+        configure_output(scene, str(tmp_path))
+        vl.use_pass_z, vl.use_pass_normal, vl.use_pass_object_index = True, False, True
+        vl.skeleton_blobs.use_pass_blob_id = False
+        if engine == "CYCLES":
+            scene.cycles.samples = 1
+            scene.cycles.device = "CPU"
+        scene.render.filepath = str(tmp_path / f"{engine}.exr")
+        bpy.ops.render.render(write_still=True)
+        return {k.split(".", 1)[1].rsplit(".", 1)[0] for k in read_exr(str(tmp_path / f"{engine}.exr"))}
+
+    ours = names("SKELETON_BLOBS")
+    assert "Normal" not in ours and "BlobID" not in ours
+    assert ours == names("CYCLES") - {"Noisy Image", "Denoising Albedo", "Denoising Normal"}
+
+
+def test_film_opaque_gives_the_world_behind_the_blobs_with_alpha_1(addon, tmp_path):
+    scene = setup_two_blobs()
+    scene.skeleton_blobs.samples = 1  # a pixel is a hit or a miss
+    world = bpy.data.worlds.new("w")
+    scene.world = world
+    world.color = (0.2, 0.1, 0.05)
+    background = next((n for n in world.node_tree.nodes if n.bl_idname == "ShaderNodeBackground"), None) \
+        if world.node_tree is not None else None
+    if background is not None:  # a world of nodes (every new world in 5.0): its Background node counts
+        background.inputs["Color"].default_value = (0.1, 0.05, 0.025, 1.0)
+        background.inputs["Strength"].default_value = 2.0
+    scene.render.film_transparent = True
+    clear = render_to(tmp_path, "transparent")
+    scene.render.film_transparent = False
+    opaque = render_to(tmp_path, "opaque")
+    miss = channel(clear, "BlobID.X") == 0
+    assert miss.sum() > 100 and np.all(channel(clear, "Combined.A")[miss] == 0)
+    assert np.allclose(channel(opaque, "Combined.A"), 1.0)
+    assert np.allclose(channel(opaque, "Combined.R")[miss], 0.2) and np.allclose(channel(opaque, "Combined.B")[miss], 0.05)
+
+
+def test_holdout_collections_and_objects_cut_alpha(addon, tmp_path):
+    scene = setup_two_blobs()
+    scene.skeleton_blobs.samples = 1
+    before = render_to(tmp_path, "plain")
+    bpy.data.objects["B"].is_holdout = True
+    held = render_to(tmp_path, "held")
+    ids = channel(before, "BlobID.X")
+    assert np.all(channel(held, "Combined.A")[ids == 2] == 0) and np.all(channel(held, "Combined.A")[ids == 1] > 0)
+    bpy.data.objects["B"].is_holdout = False
+    coll = bpy.data.collections.new("hold")
+    scene.collection.children.link(coll)
+    a = bpy.data.objects["A"]
+    scene.collection.objects.unlink(a)
+    coll.objects.link(a)
+    scene.view_layers[0].layer_collection.children["hold"].holdout = True
+    held = render_to(tmp_path, "held_collection")
+    assert np.all(channel(held, "Combined.A")[ids == 1] == 0) and np.all(channel(held, "Combined.A")[ids == 2] > 0)
+
+
+def test_settings_not_honoured_are_named_once_each(addon, tmp_path):
+    scene = setup_two_blobs()
+    scene.camera.data.dof.use_dof = True
+    scene.render.use_motion_blur = True
+    light = bpy.data.objects.new("sun", bpy.data.lights.new("sun", "SUN"))
+    scene.collection.objects.link(light)
+    from skeleton_blobs.addon import engine, gather
+
+    dg = bpy.context.evaluated_depsgraph_get()
+    said = engine.unhonoured(scene, dg, scene.camera.evaluated_get(dg))
+    assert said == ["depth of field", "motion blur",
+                    "the scene's lights (a key and a fill light fixed to the camera shade the blobs)"]
+    scene.camera.data.type = "PANO"
+    assert engine.unhonoured(scene, dg, scene.camera)[0] == "panoramic cameras (rendered as perspective)"
+    assert gather  # the warnings go through the engine's report (rendered below without error)
+    scene.camera.data.type = "PERSP"
+    render_to(tmp_path, "warned")
+
+
+def test_reports_use_the_interfaces_names(addon, tmp_path):
+    from skeleton_blobs.addon.messages import ui_names
+
+    assert ui_names("deformation.iso: must be greater than m (1.3), got 1.2") == \
+        "Iso Value: must be greater than m (1.3), got 1.2"
+    assert ui_names("objects[1] (B).params.width: must be > 0") == "B: Radius: must be > 0"
+    scene = setup_two_blobs()
+    scene.skeleton_blobs.m = 5.0
+    scene.render.engine = "SKELETON_BLOBS"
+    scene.render.filepath = str(tmp_path / "bad.png")
+    with pytest.raises(RuntimeError, match=r"Skeleton Blobs: Iso Value: must be greater than m"):
+        bpy.ops.render.render(write_still=True)
+
+
+def test_preferences_hold_the_default_device_and_kernel_cache(addon):
+    from skeleton_blobs.addon.properties import SkeletonBlobsPreferences
+
+    assert SkeletonBlobsPreferences.bl_idname == "skeleton_blobs"
+    props = SkeletonBlobsPreferences.bl_rna.properties
+    assert props["device"].default == "AUTO" and props["kernel_cache"].subtype == "DIR_PATH"
+
+
+def test_the_image_survives_save_and_reload_when_a_material_uses_it(addon, tmp_path):
+    setup_two_blobs()
+    assert bpy.ops.skeleton_blobs.update_image() == {"FINISHED"}
+    img = bpy.data.images["Skeleton Blobs"]
+    mat = bpy.data.materials.new("uses it")
+    mat.use_nodes = True
+    node = mat.node_tree.nodes.new("ShaderNodeTexImage")
+    node.image = img
+    before = np.empty(len(img.pixels), np.float32)
+    img.pixels.foreach_get(before)
+    path = str(tmp_path / "saved.blend")
+    bpy.ops.wm.save_as_mainfile(filepath=path)
+    bpy.ops.wm.open_mainfile(filepath=path)
+    img = bpy.data.images["Skeleton Blobs"]
+    after = np.empty(len(img.pixels), np.float32)
+    img.pixels.foreach_get(after)
+    assert len(after) == len(before) and np.allclose(after, before, atol=1e-3) and before[3::4].max() > 0.9
