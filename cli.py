@@ -78,7 +78,7 @@ def _progress_printer(label: str):
 
 def _render_json(args) -> int:
     from .backend.files import check_output
-    from .backend.output import exr_writer, png_writer, write_outputs
+    from .backend.output import PNG_TRANSFORM, exr_writer, png_writer, write_outputs
     from .backend.renderer import Renderer
     from .backend.sceneio import load_scene
 
@@ -102,9 +102,10 @@ def _render_json(args) -> int:
     progress = _progress_printer(f"rendering {w}x{h}") if w * h * scene.render.samples >= 1 << 20 else None
     result = renderer.render(scene, progress=progress)
     # both files or neither: a failure writing the PNG leaves the old EXR too
-    write_outputs([(args.out, exr_writer(result))] + ([(args.png, png_writer(result.rgba))] if args.png else []))
+    write_outputs([(args.out, exr_writer(result, scene.pass_index))]
+                  + ([(args.png, png_writer(result.rgba))] if args.png else []))
     print(f"{args.out}: {w}x{h}, {scene.num_objects} objects, {scene.render.samples} samples, "
-          f"{result.timings['render_ms']:.1f} ms on {result.device}")
+          f"{result.timings['render_ms']:.1f} ms on {result.device}" + (f"; {args.png}: {PNG_TRANSFORM}" if args.png else ""))
     return 0
 
 

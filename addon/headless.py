@@ -95,15 +95,17 @@ def configure_output(scene, out_dir):
         vl.use_pass_object_index = True
 
 
-def combined_to_png(exr_path: str, png_path: str) -> None:
-    """A display-referred PNG preview from a multilayer EXR's Combined pass."""
+def combined_to_png(exr_path: str, png_path: str, scene) -> None:
+    """A PNG preview of a multilayer EXR's Combined pass, through the scene's colour management
+    (as Blender would save the render as a PNG)."""
     import numpy as np
 
-    from ..backend.output import read_exr, write_png
+    from ..backend.output import read_exr
+    from .image import save_with_blender
 
     ch = read_exr(exr_path)
     get = lambda c: next(v for k, v in ch.items() if k.endswith(f"Combined.{c}"))  # noqa: E731
-    write_png(np.stack([get(c) for c in "RGBA"], axis=-1), png_path)
+    save_with_blender(np.stack([get(c) for c in "RGBA"], axis=-1)[::-1], png_path, "PNG", scene)
 
 
 def _remove_stale_staging(out_dir):
@@ -196,7 +198,7 @@ def render_blend(path, out_dir, frames=None, device="auto", width=None, height=N
             raise SceneError(f"{path}: Blender did not write {missing[0]}")
         if png:
             for w in written:
-                combined_to_png(w, os.path.splitext(w)[0] + ".png")
+                combined_to_png(w, os.path.splitext(w)[0] + ".png", scene)
         for name in sorted(os.listdir(staging)):  # every frame is there: now they replace the old ones
             os.replace(os.path.join(staging, name), os.path.join(out_dir, name))
     finally:

@@ -84,3 +84,44 @@ def update_image(depsgraph, quiet=False, report=None):
             print(f"Skeleton Blobs: {exc}")
         return None
     return store_image(result.rgba)
+
+
+SCRATCH = "__skeleton_blobs_save__"
+
+
+def save_with_blender(rgba_bottom_up: np.ndarray, path: str, file_format: str, scene):
+    """Write premultiplied scene-linear RGBA (rows bottom-up) through Blender's own image writer,
+    with the scene's colour management for display formats (view transform, look, exposure,
+    gamma), as Blender saves a render; all or nothing (backend.files)."""
+    from ..backend.files import atomic_write
+
+    h, w = rgba_bottom_up.shape[:2]
+    img = bpy.data.images.get(SCRATCH)
+    if img is not None and (tuple(img.size) != (w, h) or not img.is_float):
+        bpy.data.images.remove(img)
+        img = None
+    if img is None:
+        img = bpy.data.images.new(SCRATCH, w, h, alpha=True, float_buffer=True)
+    img.alpha_mode = "PREMUL"
+    img.pixels.foreach_set(np.ascontiguousarray(rgba_bottom_up, np.float32).ravel())
+    settings = scene.render.image_settings
+    media = getattr(settings, "media_type", None)  # Blender 5.0: multilayer EXR is a media type of its own
+    old = (settings.file_format, settings.color_mode, settings.color_depth)
+    try:
+        if media is not None:
+            settings.media_type = "IMAGE"
+        settings.file_format = file_format
+        settings.color_mode = "RGBA"
+        settings.color_depth = "32" if file_format.startswith("OPEN_EXR") else "8"
+        atomic_write(path, lambda tmp: img.save_render(tmp, scene=scene))
+    finally:
+        if media is not None:
+            settings.media_type = media
+        settings.file_format, settings.color_mode, settings.color_depth = old
+    return path
+
+
+def forget_scratch():
+    img = bpy.data.images.get(SCRATCH)
+    if img is not None:
+        bpy.data.images.remove(img)

@@ -135,35 +135,6 @@ def turntable_camera(lo, hi, angle, elevation, lens, width, height):
     return frame_bounds(lo, hi, direction=d, lens=lens, width=width, height=height)
 
 
-def save_with_blender(rgba_bottom_up, path, file_format, scene):
-    """Write an image (rows bottom-up) through Blender's own image API (temporary name, then rename)."""
-    h, w = rgba_bottom_up.shape[:2]
-    name = "__skeleton_blobs_turntable__"
-    img = bpy.data.images.get(name)
-    if img is not None and (tuple(img.size) != (w, h) or not img.is_float):
-        bpy.data.images.remove(img)
-        img = None
-    if img is None:
-        img = bpy.data.images.new(name, w, h, alpha=True, float_buffer=True)
-    img.alpha_mode = "PREMUL"
-    img.pixels.foreach_set(np.ascontiguousarray(rgba_bottom_up, np.float32).ravel())
-    folder, base = os.path.split(path)
-    tmp = os.path.join(folder, f".{base}.partial")
-    settings = scene.render.image_settings
-    old = (settings.file_format, settings.color_mode, settings.color_depth)
-    try:
-        settings.file_format = file_format
-        settings.color_mode = "RGBA"
-        settings.color_depth = "32" if file_format == "OPEN_EXR" else "8"
-        img.save_render(tmp, scene=scene)
-        os.replace(tmp, path)
-    finally:
-        settings.file_format, settings.color_mode, settings.color_depth = old
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-    return path
-
-
 class SKELETON_BLOBS_OT_turntable(bpy.types.Operator):
     """Render a turntable: a camera orbiting the blobs' bounds, written as EXR and PNG sequences"""
 
@@ -233,8 +204,8 @@ class SKELETON_BLOBS_OT_turntable(bpy.types.Operator):
         self._buffers = renderer.host_buffers(self._w, self._h, rgba_only=True, reuse=self._buffers)
         res = renderer.render(snap, bottom_up=True, rgba_only=True, into=self._buffers)
         for ext, fmt in (("exr", "OPEN_EXR"), ("png", "PNG")):
-            self._written.append(save_with_blender(res.rgba, os.path.join(self._dir, f"turntable_{i:04d}.{ext}"),
-                                                   fmt, context.scene))
+            self._written.append(image.save_with_blender(res.rgba, os.path.join(self._dir, f"turntable_{i:04d}.{ext}"),
+                                                         fmt, context.scene))
         self._index += 1
 
     def modal(self, context, event):
@@ -259,9 +230,7 @@ class SKELETON_BLOBS_OT_turntable(bpy.types.Operator):
             self._timer = None
             wm.progress_end()
             context.workspace.status_text_set(None)
-        img = bpy.data.images.get("__skeleton_blobs_turntable__")
-        if img is not None:
-            bpy.data.images.remove(img)
+        image.forget_scratch()
         done = self._index
         if cancelled:
             self.report({"WARNING"}, f"Skeleton Blobs: turntable cancelled after {done} of {self.frames} frames")

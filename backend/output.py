@@ -7,27 +7,33 @@ import numpy as np
 
 from .files import atomic_write, write_all
 
-EXR_CHANNELS = ("R", "G", "B", "A", "Z", "N.X", "N.Y", "N.Z", "ID")
+# The layout of Blender's multilayer EXR as the engine writes it (Blender 5.0's pass names), so
+# that one compositing script reads the command line's files and Blender's alike.
+LAYER = "ViewLayer"
+OBJECT_INDEX_PASS = "Object Index"
+EXR_CHANNELS = tuple(f"{LAYER}.{c}" for c in (
+    "Combined.R", "Combined.G", "Combined.B", "Combined.A", "Depth.Z", "Normal.X", "Normal.Y", "Normal.Z",
+    f"{OBJECT_INDEX_PASS}.X", "BlobID.X"))
 
 
-def exr_channels(result) -> dict:
-    """float32 planes (rows top to bottom) under the EXR channel names."""
+def exr_channels(result, pass_index=None) -> dict:
+    """float32 planes (rows top to bottom) under the EXR channel names; pass_index: each blob's
+    object index (0 for all without it)."""
     f = np.float32
-    return {
-        "R": result.rgba[..., 0].astype(f), "G": result.rgba[..., 1].astype(f),
-        "B": result.rgba[..., 2].astype(f), "A": result.rgba[..., 3].astype(f),
-        "Z": result.depth.astype(f),
-        "N.X": result.normal[..., 0].astype(f), "N.Y": result.normal[..., 1].astype(f),
-        "N.Z": result.normal[..., 2].astype(f),
-        "ID": result.object_id.astype(f),
-    }
+    ids = result.object_id
+    index = np.zeros_like(ids)
+    if pass_index is not None and len(pass_index):
+        index = np.where(ids > 0, np.asarray(pass_index)[np.maximum(ids - 1, 0)], 0)
+    planes = (result.rgba[..., 0], result.rgba[..., 1], result.rgba[..., 2], result.rgba[..., 3], result.depth,
+              result.normal[..., 0], result.normal[..., 1], result.normal[..., 2], index, ids)
+    return {name: p.astype(f) for name, p in zip(EXR_CHANNELS, planes)}
 
 
-def exr_writer(result):
+def exr_writer(result, pass_index=None):
     """write(path): the result as an EXR file (every pass, one part)."""
     import OpenEXR
 
-    channels = {k: np.ascontiguousarray(v) for k, v in exr_channels(result).items()}
+    channels = {k: np.ascontiguousarray(v) for k, v in exr_channels(result, pass_index).items()}
     header = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage}
 
     def write(tmp):
@@ -37,8 +43,8 @@ def exr_writer(result):
     return write
 
 
-def write_exr(result, path: str) -> None:
-    atomic_write(path, exr_writer(result))
+def write_exr(result, path: str, pass_index=None) -> None:
+    atomic_write(path, exr_writer(result, pass_index))
 
 
 def read_exr(path: str) -> dict:
@@ -67,8 +73,12 @@ def display_rgba8(rgba: np.ndarray) -> np.ndarray:
     return (out * 255.0 + 0.5).astype(np.uint8)
 
 
+PNG_TRANSFORM = "sRGB, the Standard view transform"
+
+
 def png_writer(rgba: np.ndarray):
-    """write(path): a display-referred PNG preview of premultiplied scene-linear RGBA (rows top-down)."""
+    """write(path): a display-referred PNG preview of premultiplied scene-linear RGBA (rows top-down),
+    in PNG_TRANSFORM."""
     from PIL import Image
 
     image = Image.fromarray(display_rgba8(rgba), mode="RGBA")

@@ -221,3 +221,44 @@ def test_the_image_survives_save_and_reload_when_a_material_uses_it(addon, tmp_p
     after = np.empty(len(img.pixels), np.float32)
     img.pixels.foreach_get(after)
     assert len(after) == len(before) and np.allclose(after, before, atol=1e-3) and before[3::4].max() > 0.9
+
+
+def test_the_command_lines_exr_has_blenders_layout(addon, tmp_path, capsys):
+    """A JSON scene's EXR and the engine's multilayer EXR of the same scene have the same channels
+    and, for the same samples, the same blob ids."""
+    from skeleton_blobs.backend.output import EXR_CHANNELS
+    from skeleton_blobs.cli import main
+
+    scene = setup_two_blobs()
+    blender = render_to(tmp_path, "blender")
+    assert bpy.ops.skeleton_blobs.export_json(filepath=str(tmp_path / "s.json")) == {"FINISHED"}
+    assert main(["render", str(tmp_path / "s.json"), "--out", str(tmp_path / "json.exr"), "--device", "cpu"]) == 0
+    ours = read_exr(str(tmp_path / "json.exr"))
+    assert set(ours) == set(blender) == set(EXR_CHANNELS)
+    assert np.array_equal(ours["ViewLayer.BlobID.X"], blender["ViewLayer.BlobID.X"])
+    assert np.array_equal(ours["ViewLayer.Object Index.X"], blender["ViewLayer.Object Index.X"])
+    assert scene.name
+
+
+@pytest.mark.parametrize("view", ["AgX", "Standard"])
+def test_png_previews_go_through_the_scenes_colour_management(addon, tmp_path, view):
+    """The PNG beside each headless frame is what Blender itself saves of the render as a PNG."""
+    from PIL import Image
+
+    from skeleton_blobs.addon.headless import combined_to_png
+
+    scene = setup_two_blobs()
+    scene.view_settings.view_transform = view
+    scene.render.dither_intensity = 0.0  # Blender's own PNG would carry +-1 of noise
+    render_to(tmp_path, "frame")
+    combined_to_png(str(tmp_path / "frame.exr"), str(tmp_path / "preview.png"), scene)
+    scene.render.image_settings.media_type = "IMAGE" if hasattr(scene.render.image_settings, "media_type") else None
+    scene.render.image_settings.file_format = "PNG"
+    scene.render.image_settings.color_mode = "RGBA"
+    scene.render.image_settings.color_depth = "8"
+    scene.render.filepath = str(tmp_path / "blender.png")
+    bpy.ops.render.render(write_still=True)
+    ours = np.asarray(Image.open(tmp_path / "preview.png"), np.int16)
+    theirs = np.asarray(Image.open(tmp_path / "blender.png"), np.int16)
+    assert ours.shape == theirs.shape and np.abs(ours - theirs).max() <= 1
+    assert np.abs(ours[..., :3] - theirs[..., :3]).mean() < 0.1

@@ -50,16 +50,17 @@ def test_render_writes_exr_and_png(tmp_path, capsys):
     assert set(ch) == set(EXR_CHANNELS)
     assert all(v.dtype == np.float32 and v.shape == (24, 40) for v in ch.values())
     # rows top to bottom: the blob at z = +1.6 is in the upper rows and has ID 1
-    ids = ch["ID"]
+    ids = ch["ViewLayer.BlobID.X"]
     assert np.nonzero(ids == 1)[0].mean() < 12 < np.nonzero(ids == 2)[0].mean()
-    assert np.all(ch["Z"][ids == 0] == 1e10)
+    assert np.all(ch["ViewLayer.Depth.Z"][ids == 0] == 1e10)
     from PIL import Image
 
     im = Image.open(png)
     assert im.mode == "RGBA" and im.size == (40, 24)
     a = np.asarray(im)[..., 3].astype(int)
-    assert np.abs(a - np.round(np.clip(ch["A"], 0, 1) * 255)).max() <= 1  # straight alpha from A
-    assert a[ch["A"] == 0].max() == 0 and a[ids > 0].min() > 0
+    alpha = ch["ViewLayer.Combined.A"]
+    assert np.abs(a - np.round(np.clip(alpha, 0, 1) * 255)).max() <= 1  # straight alpha from A
+    assert a[alpha == 0].max() == 0 and a[ids > 0].min() > 0
 
 
 def test_width_height_override(tmp_path, capsys):
@@ -67,7 +68,7 @@ def test_width_height_override(tmp_path, capsys):
     exr = str(tmp_path / "o.exr")
     code, _, err = run_cli(["render", scene, "--out", exr, "--width", "20", "--height", "10", "--device", "cpu"], capsys)
     assert code == 0, err
-    assert read_exr(exr)["R"].shape == (10, 20)
+    assert read_exr(exr)["ViewLayer.Combined.R"].shape == (10, 20)
 
 
 def mutate(fn):
