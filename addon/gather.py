@@ -210,10 +210,12 @@ def _holdouts(depsgraph):
     return names
 
 
-def gather_objects(depsgraph, model: str, dfm: Deformation, report=None, for_render: bool = False):
+def gather_objects(depsgraph, model: str, dfm: Deformation, report=None, for_render: bool = False, include=None):
     """BlobObjects for every enabled, visible empty and curve instance in the depsgraph.
     for_render: leave out what a render leaves out (hide_render, collections hidden from render),
-    for the Image, the JSON export and the turntable, which read the viewport's depsgraph."""
+    for the Image, the JSON export and the turntable, which read the viewport's depsgraph.
+    include: a test of the original object (or instancer) an instance comes from, such as a
+    viewport's local view."""
     objects = []
     hidden = _render_hidden(depsgraph.scene) if for_render else None
     held = _holdouts(depsgraph)
@@ -226,6 +228,8 @@ def gather_objects(depsgraph, model: str, dfm: Deformation, report=None, for_ren
             continue
         if hidden is not None and (hidden(inst.parent if inst.is_instance and inst.parent else ob)
                                    or (inst.is_instance and ob.original.hide_render)):
+            continue
+        if include is not None and not include((inst.parent if inst.is_instance and inst.parent else ob).original):
             continue
         m = _mat(inst.matrix_world)
         name = ob.name if not inst.is_instance else f"{ob.name} ({inst.parent.name if inst.parent else 'instance'})"
@@ -289,13 +293,13 @@ def scene_settings_snapshot(scene):
 
 
 def build_scene(depsgraph, camera: Camera, width: int, height: int, samples: int, report=None,
-                for_render: bool = False) -> Scene:
+                for_render: bool = False, include=None) -> Scene:
     """The backend snapshot of the evaluated scene for one camera (not yet validated);
-    for_render as gather_objects."""
+    for_render and include as gather_objects."""
     scene = depsgraph.scene
     s = scene.skeleton_blobs
     model, dfm = scene_settings_snapshot(scene)
-    objects = gather_objects(depsgraph, model, dfm, report, for_render=for_render)
+    objects = gather_objects(depsgraph, model, dfm, report, for_render=for_render, include=include)
     snap = Scene(model=model, deformation=dfm, camera=camera, render=RenderSettings(width, height, samples),
                  objects=objects)
     if objects and abs(s.step_scale - 1.0) > 1e-9:  # a multiple of the default step, smallest radius / 8

@@ -30,13 +30,21 @@ def last_error():
     return LIVE.error
 
 
-def view_scene(depsgraph, view_matrix, projection_matrix, width, height, samples=1):
-    """Backend snapshot of the evaluated scene seen through a viewport's matrices (not yet validated)."""
+def local_view_filter(space):
+    """For a 3D viewport in local view, the test of which objects it shows; None otherwise."""
+    if space is None or not getattr(space, "local_view", None):
+        return None
+    return lambda ob: bool(ob.local_view_get(space))
+
+
+def view_scene(depsgraph, view_matrix, projection_matrix, width, height, samples=1, include=None):
+    """Backend snapshot of the evaluated scene seen through a viewport's matrices (not yet
+    validated); include: a test of the objects shown (local_view_filter)."""
     v = np.array(view_matrix, np.float64)
     p = np.array(projection_matrix, np.float64)
     near, far = clip_from_projection(p)
     cam = Camera(type="MATRIX", view_matrix=v, projection_matrix=p, clip_start=float(near), clip_end=float(far))
-    return gather.build_scene(depsgraph, cam, width, height, samples)
+    return gather.build_scene(depsgraph, cam, width, height, samples, include=include)
 
 
 def display_rgba(rgba: np.ndarray, opacity: float = 1.0) -> np.ndarray:
@@ -121,7 +129,8 @@ def draw_overlay():
     view = LIVE.views.setdefault(region.as_pointer(), ViewState())
     view_m = np.array(rv3d.view_matrix, np.float64)
     proj_m = np.array(rv3d.window_matrix, np.float64)
-    key = (region.width, region.height, view_m.round(6).tobytes(), proj_m.round(6).tobytes(), LIVE.version,
+    local = bool(getattr(context.space_data, "local_view", None))
+    key = (region.width, region.height, view_m.round(6).tobytes(), proj_m.round(6).tobytes(), LIVE.version, local,
            factor(settings.overlay_scale), settings.viewport_samples)
     now = time.perf_counter()
     if key != view.key:
@@ -157,8 +166,8 @@ def scaled_size(width: int, height: int, scale: float):
 def _request(view, context, key, scale, view_m, proj_m, settings):
     w, h = scaled_size(context.region.width, context.region.height, scale)
     try:
-        snap = view_scene(context.evaluated_depsgraph_get(), view_m, proj_m, w, h,
-                          settings.viewport_samples).validate()
+        snap = view_scene(context.evaluated_depsgraph_get(), view_m, proj_m, w, h, settings.viewport_samples,
+                          include=local_view_filter(context.space_data)).validate()
     except (SceneError, ValueError) as exc:
         LIVE.error = str(exc)  # shown in the Blobs sidebar panel
         view.shown = (key, scale, None)  # nothing to draw for this key; do not ask again until it changes

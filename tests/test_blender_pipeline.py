@@ -262,3 +262,23 @@ def test_png_previews_go_through_the_scenes_colour_management(addon, tmp_path, v
     theirs = np.asarray(Image.open(tmp_path / "blender.png"), np.int16)
     assert ours.shape == theirs.shape and np.abs(ours - theirs).max() <= 1
     assert np.abs(ours[..., :3] - theirs[..., :3]).mean() < 0.1
+
+
+def test_the_overlay_shows_only_what_a_local_view_shows(addon):
+    from skeleton_blobs.addon import gather, overlay
+
+    setup_two_blobs()
+
+    class Space:  # a 3D viewport in local view that holds A
+        local_view = True
+
+    class Plain:
+        local_view = None
+
+    assert overlay.local_view_filter(Plain()) is None and overlay.local_view_filter(None) is None
+    test = overlay.local_view_filter(Space())
+    assert callable(test)
+    dg = bpy.context.evaluated_depsgraph_get()
+    model, dfm = gather.scene_settings_snapshot(bpy.context.scene)
+    shown = gather.gather_objects(dg, model, dfm, include=lambda ob: ob.name == "A")
+    assert [o.name for o in shown] == ["A"]
