@@ -11,9 +11,8 @@ import gpu
 import numpy as np
 from gpu_extras.batch import batch_for_shader
 
-from ..backend.output import linear_to_srgb, unpremultiply
 from ..backend.scene import Camera, SceneError
-from . import gather
+from . import display, gather
 from .state import LIVE, ViewState
 from .worker import submit
 
@@ -47,15 +46,6 @@ def view_scene(depsgraph, view_matrix, projection_matrix, width, height, samples
     return gather.build_scene(depsgraph, cam, width, height, samples, include=include)
 
 
-def display_rgba(rgba: np.ndarray, opacity: float = 1.0) -> np.ndarray:
-    """Scene-linear premultiplied -> display (sRGB) premultiplied, rows top-down.
-
-    The numpy twin of the overlay's fragment shader (tests compare the two).
-    """
-    straight, a = unpremultiply(rgba)
-    return (np.concatenate([linear_to_srgb(straight) * a, a], axis=-1) * opacity).astype(np.float32)
-
-
 _VERTEX = """
 void main()
 {
@@ -64,15 +54,12 @@ void main()
 }
 """
 
-_FRAGMENT = """
+_FRAGMENT = display.GLSL + """
 void main()
 {
   vec4 c = texture(image, uv);
-  vec3 s = c.a > 1e-6 ? clamp(c.rgb / c.a, 0.0, 1.0) : vec3(0.0);
-  vec3 lo = s * 12.92;
-  vec3 hi = 1.055 * pow(s, vec3(1.0 / 2.4)) - 0.055;
-  vec3 srgb = mix(hi, lo, vec3(lessThanEqual(s, vec3(0.0031308))));
-  FragColor = vec4(srgb * c.a, c.a) * opacity;
+  vec3 s = c.a > 1e-6 ? c.rgb / c.a : vec3(0.0);
+  FragColor = vec4(display_transform(s) * c.a, c.a) * opacity;
 }
 """
 
@@ -80,12 +67,16 @@ _shader = {}
 
 
 def overlay_shader():
-    """Draws a scene-linear premultiplied texture in display space (linear -> sRGB on the GPU)."""
+    """Draws a scene-linear premultiplied texture in display space: through the scene's display
+    transform (display.py's table), on the GPU."""
     if "overlay" not in _shader:
         info = gpu.types.GPUShaderCreateInfo()
         info.push_constant("MAT4", "ModelViewProjectionMatrix")
         info.push_constant("FLOAT", "opacity")
+        for name in display.shader_constants():
+            info.push_constant("FLOAT", name)
         info.sampler(0, "FLOAT_2D", "image")
+        info.sampler(1, "FLOAT_3D", "lut")
         info.vertex_in(0, "VEC2", "pos")
         info.vertex_in(1, "VEC2", "texCoord")
         iface = gpu.types.GPUStageInterfaceInfo("skeleton_blobs_overlay")
@@ -105,15 +96,29 @@ def upload_texture(rgba_bottom_up: np.ndarray):
     return gpu.types.GPUTexture((tw, th), format="RGBA32F", data=gpu.types.Buffer("FLOAT", data.size, data))
 
 
-def draw_texture(texture, width: int, height: int, opacity: float = 1.0):
-    """Draw an uploaded result over the whole current region or framebuffer (premultiplied)."""
+def display_lut(scene):
+    """The scene's display table as a GPU texture, made again when its display settings change."""
+    lut = display.lut_for(scene, LIVE.display)
+    if LIVE.display.get("texture_of") is not lut:
+        LIVE.display["texture"] = display.upload(lut)
+        LIVE.display["texture_of"] = lut
+    return LIVE.display["texture"]
+
+
+def draw_texture(texture, width: int, height: int, opacity: float = 1.0, scene=None):
+    """Draw an uploaded result over the whole current region or framebuffer (premultiplied),
+    through the display transform of `scene` (the context's by default)."""
+    lut = display_lut(scene or bpy.context.scene)
     shader = overlay_shader()
     batch = batch_for_shader(shader, "TRI_STRIP", {"pos": ((0, 0), (width, 0), (0, height), (width, height)),
                                                    "texCoord": ((0, 0), (1, 0), (0, 1), (1, 1))})
     gpu.state.blend_set("ALPHA_PREMULT")
     shader.bind()
     shader.uniform_float("opacity", opacity)
+    for name, value in display.shader_constants().items():
+        shader.uniform_float(name, value)
     shader.uniform_sampler("image", texture)
+    shader.uniform_sampler("lut", lut)
     batch.draw(shader)
     gpu.state.blend_set("NONE")
 

@@ -72,6 +72,7 @@ class LiveState:
         self.sync_buffers = None  # image.update_image's read-back lands here; the Image copies it at once
         self.jobs = queue.Queue()  # (view, key, scale, ValidScene, device) for the worker; None stops it
         self.worker = None  # the worker thread
+        self.display = {}  # the scene's display table and its texture (overlay.display_lut)
 
     def forget_views(self):
         """Regions and their data are new (a file was loaded, an undo step)."""

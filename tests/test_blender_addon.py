@@ -407,8 +407,10 @@ def test_overlay_draws_into_an_offscreen(addon, tmp_path):
     drawn = pixels[::-1]  # framebuffer rows are bottom-up
     cov = res.object_id > 0
     assert ((drawn[..., 3] > 0.5) == cov).mean() > 0.99
-    # what is drawn is the display (sRGB) version of the render
-    expect = overlay.display_rgba(res.rgba)
+    # what is drawn is the render through the scene's display transform (display.apply, the shader's twin)
+    from skeleton_blobs.addon import display
+
+    expect = display.apply(display.lut_for(scene, {}), res.rgba)
     assert np.abs(drawn[cov] - expect[cov]).max() < 0.02
     # and the viewport matrices give the same picture as the camera
     from skeleton_blobs.addon import gather

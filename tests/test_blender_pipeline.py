@@ -282,3 +282,67 @@ def test_the_overlay_shows_only_what_a_local_view_shows(addon):
     model, dfm = gather.scene_settings_snapshot(bpy.context.scene)
     shown = gather.gather_objects(dg, model, dfm, include=lambda ob: ob.name == "A")
     assert [o.name for o in shown] == ["A"]
+
+
+def offscreen_draw(texture, w, h, scene):
+    """The overlay's drawing of a texture, read back (rows top-down)."""
+    import gpu
+    from mathutils import Matrix
+
+    from skeleton_blobs.addon import overlay
+
+    offscreen = gpu.types.GPUOffScreen(w, h)
+    with offscreen.bind():
+        fb = gpu.state.active_framebuffer_get()
+        fb.clear(color=(0.0, 0.0, 0.0, 0.0))
+        with gpu.matrix.push_pop():
+            gpu.matrix.load_matrix(Matrix.Identity(4))
+            gpu.matrix.load_projection_matrix(Matrix.Identity(4))
+            gpu.matrix.translate((-1.0, -1.0, 0.0))
+            gpu.matrix.scale((2.0 / w, 2.0 / h))
+            overlay.draw_texture(texture, w, h, scene=scene)
+        pixels = np.array(fb.read_color(0, 0, w, h, 4, 0, "FLOAT").to_list(), np.float32).reshape(h, w, 4)
+    offscreen.free()
+    return pixels[::-1]
+
+
+@pytest.mark.parametrize("view,exposure", [("AgX", 0.0), ("Standard", 0.0), ("AgX", 1.5)])
+def test_the_viewport_shows_what_f12_shows(addon, tmp_path, view, exposure):
+    """The overlay (and the rendered viewport, which draws the same way) against the F12 PNG
+    under the scene's view transform: within 1/255 where the blobs cover a pixel."""
+    from PIL import Image
+
+    from skeleton_blobs.addon import overlay, runtime
+
+    scene = setup_two_blobs()
+    scene.skeleton_blobs.samples = 1
+    scene.view_settings.view_transform = view
+    scene.view_settings.exposure = exposure
+    scene.render.dither_intensity = 0.0
+    scene.render.engine = "BLENDER_WORKBENCH"  # a GPU context in background mode: one small render
+    scene.render.filepath = str(tmp_path / "wb.png")
+    bpy.ops.render.render(write_still=True)
+    scene.render.engine = "SKELETON_BLOBS"
+    if hasattr(scene.render.image_settings, "media_type"):
+        scene.render.image_settings.media_type = "IMAGE"
+    scene.render.image_settings.file_format, scene.render.image_settings.color_mode = "PNG", "RGBA"
+    scene.render.image_settings.color_depth = "8"
+    scene.render.filepath = str(tmp_path / "f12.png")
+    bpy.ops.render.render(write_still=True)
+    f12 = np.asarray(Image.open(tmp_path / "f12.png"), np.float32) / 255.0
+    w, h = scene.render.resolution_x, scene.render.resolution_y
+    cam = gather_camera(scene)
+    res = runtime.get_renderer("CPU").render(cam, bottom_up=True, rgba_only=True)
+    drawn = offscreen_draw(overlay.upload_texture(res.rgba), w, h, scene)
+    full = f12[..., 3] == 1.0
+    assert full.sum() > 500
+    assert np.abs(drawn[full][:, :3] - f12[full][:, :3]).max() <= 1.0 / 255 + 1e-6
+
+
+def gather_camera(scene):
+    from skeleton_blobs.addon import gather
+
+    dg = bpy.context.evaluated_depsgraph_get()
+    cam = gather.camera_from_object(scene.camera.evaluated_get(dg))
+    w, h = gather.render_size(scene)
+    return gather.build_scene(dg, cam, w, h, 1).validate()
