@@ -92,6 +92,14 @@ def world_color(scene):
     return tuple(float(c) for c in world.color)
 
 
+def film_background(scene):
+    """The opaque film's background: the world's colour with alpha 1 (black for a broken world)."""
+    background = (*world_color(scene), 1.0)
+    if not all(math.isfinite(c) and c >= 0 for c in background):
+        return (0.0, 0.0, 0.0, 1.0)
+    return background
+
+
 def unhonoured(scene, depsgraph, cam_ob):
     """The settings of this render that the engine does not honour yet, one phrase each."""
     out = []
@@ -122,6 +130,22 @@ class SkeletonBlobsRenderEngine(bpy.types.RenderEngine):
     bl_label = "Skeleton Blobs"
     bl_use_preview = False
     bl_use_postprocess = True
+
+    # --- the 3D viewport's Rendered shading ---------------------------------------------------------
+    def view_update(self, context, depsgraph):
+        """The scene changed: the live results (overlay, Image, this view) render again."""
+        from .handlers import request_update
+
+        request_update()
+
+    def view_draw(self, context, depsgraph):
+        """Rendered shading: the blobs as F12 renders them (the film's background, the scene's
+        display transform), through the overlay's drawing and its worker thread."""
+        from . import overlay
+
+        scene = depsgraph.scene
+        background = (0.0, 0.0, 0.0, 0.0) if scene.render.film_transparent else film_background(scene)
+        overlay.draw_view(context, 1.0, background)
 
     def update_render_passes(self, scene=None, renderlayer=None):
         self.register_pass(scene, renderlayer, "Combined", 4, "RGBA", "COLOR")
@@ -194,12 +218,7 @@ class SkeletonBlobsRenderEngine(bpy.types.RenderEngine):
             if runtime.interrupted():
                 raise Interrupted()
 
-        if scene.render.film_transparent:
-            background = (0.0, 0.0, 0.0, 0.0)
-        else:
-            background = (*world_color(scene), 1.0)
-            if not all(math.isfinite(c) and c >= 0 for c in background):
-                background = (0.0, 0.0, 0.0, 1.0)
+        background = (0.0, 0.0, 0.0, 0.0) if scene.render.film_transparent else film_background(scene)
         area = (window[2] * window[3]) if window is not None else width * height
         res = renderer.render(snap, progress=progress if area * settings.samples > 1 << 16 else None, window=window,
                               background=background)

@@ -53,7 +53,7 @@ def request_image(depsgraph):
         snap = image_scene(depsgraph)
     except (SceneError, ValueError):
         return
-    submit(LIVE.image_view, LIVE.version, 1.0, snap, depsgraph.scene.skeleton_blobs.device)
+    submit(LIVE.image_view, LIVE.version, 1.0, snap, depsgraph.scene.skeleton_blobs.device)  # transparent
 
 
 def collect_image():

@@ -123,27 +123,43 @@ def draw_texture(texture, width: int, height: int, opacity: float = 1.0, scene=N
     gpu.state.blend_set("NONE")
 
 
+def rendered_by_engine(context) -> bool:
+    """The viewport is in Rendered shading with this engine: its view_draw draws the blobs."""
+    space = context.space_data
+    shading = getattr(space, "shading", None)
+    return shading is not None and shading.type == "RENDERED" and context.engine == "SKELETON_BLOBS"
+
+
 def draw_overlay():
-    """SpaceView3D draw handler (POST_PIXEL)."""
+    """SpaceView3D draw handler (POST_PIXEL): the blobs over whatever the viewport shows (not in
+    Rendered shading with this engine, where the engine's view_draw shows them)."""
     context = bpy.context
-    scene = context.scene
-    settings = getattr(scene, "skeleton_blobs", None)
+    settings = getattr(context.scene, "skeleton_blobs", None)
+    if settings is None or not settings.show_overlay or rendered_by_engine(context):
+        return
+    draw_view(context, factor(settings.overlay_opacity, 0.0))
+
+
+def draw_view(context, opacity: float = 1.0, background=(0.0, 0.0, 0.0, 0.0)):
+    """Draw the blobs as this viewport region sees them: the newest finished render, and a new
+    one asked for when the view or the scene changed (lower resolution while they change)."""
+    settings = context.scene.skeleton_blobs
     region, rv3d = context.region, context.region_data
-    if settings is None or not settings.show_overlay or region is None or rv3d is None:
+    if region is None or rv3d is None:
         return
     view = LIVE.views.setdefault(region.as_pointer(), ViewState())
     view_m = np.array(rv3d.view_matrix, np.float64)
     proj_m = np.array(rv3d.window_matrix, np.float64)
     local = bool(getattr(context.space_data, "local_view", None))
     key = (region.width, region.height, view_m.round(6).tobytes(), proj_m.round(6).tobytes(), LIVE.version, local,
-           factor(settings.overlay_scale), settings.viewport_samples)
+           factor(settings.overlay_scale), settings.viewport_samples, tuple(background))
     now = time.perf_counter()
     if key != view.key:
         view.key, view.changed_at = key, now
     view.scale_full, view.scale_moving = factor(settings.overlay_scale), factor(settings.moving_scale, 0.35)
     scale = view.wanted_scale(now, view.scale_full, view.scale_moving)
     if scale is not None:
-        _request(view, context, key, scale, view_m, proj_m, settings)
+        _request(view, context, key, scale, view_m, proj_m, settings, background)
     elif view.pending:
         from .handlers import ensure_timer
 
@@ -151,7 +167,7 @@ def draw_overlay():
     if view.shown is not None and view.shown[2] is not None:
         if view.texture is None or view.texture[0] is not view.shown:
             view.texture = (view.shown, upload_texture(view.shown[2]))
-        draw_texture(view.texture[1], region.width, region.height, factor(settings.overlay_opacity, 0.0))
+        draw_texture(view.texture[1], region.width, region.height, opacity)
 
 
 def factor(value, default: float = 1.0) -> float:
@@ -168,7 +184,7 @@ def scaled_size(width: int, height: int, scale: float):
     return max(1, int(width * scale)), max(1, int(height * scale))
 
 
-def _request(view, context, key, scale, view_m, proj_m, settings):
+def _request(view, context, key, scale, view_m, proj_m, settings, background):
     w, h = scaled_size(context.region.width, context.region.height, scale)
     try:
         snap = view_scene(context.evaluated_depsgraph_get(), view_m, proj_m, w, h, settings.viewport_samples,
@@ -178,4 +194,4 @@ def _request(view, context, key, scale, view_m, proj_m, settings):
         view.shown = (key, scale, None)  # nothing to draw for this key; do not ask again until it changes
         return
     LIVE.error = None
-    submit(view, key, scale, snap, settings.device)
+    submit(view, key, scale, snap, settings.device, background)

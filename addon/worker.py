@@ -26,11 +26,11 @@ def _loop(jobs: "queue.Queue"):
             if j is None:
                 return
             latest[id(j[0])] = j
-        for view, key, scale, snap, device in latest.values():
+        for view, key, scale, snap, device, background in latest.values():
             try:
                 r = runtime.get_renderer(device, "overlay")
                 into = view.target_buffers(r, snap.render.width, snap.render.height)
-                res = r.render(snap, bottom_up=True, rgba_only=True, into=into)
+                res = r.render(snap, bottom_up=True, rgba_only=True, into=into, background=background)
                 out = (key, scale, res.rgba)
             except Exception as exc:  # never let the worker die; show nothing for this key
                 print(f"Skeleton Blobs overlay: {exc}")
@@ -40,13 +40,13 @@ def _loop(jobs: "queue.Queue"):
                 view.pending = False
 
 
-def submit(view, key, scale, snap, device: str):
-    """Render `snap` (a ValidScene) for `view` on the worker thread."""
+def submit(view, key, scale, snap, device: str, background=(0.0, 0.0, 0.0, 0.0)):
+    """Render `snap` (a ValidScene) for `view` on the worker thread, over `background`."""
     from .handlers import ensure_timer
 
     if LIVE.worker is None or not LIVE.worker.is_alive():
         LIVE.worker = threading.Thread(target=_loop, args=(LIVE.jobs,), name="skeleton-blobs-overlay", daemon=True)
         LIVE.worker.start()
     view.pending = True
-    LIVE.jobs.put((view, key, scale, snap, device))
+    LIVE.jobs.put((view, key, scale, snap, device, background))
     ensure_timer()

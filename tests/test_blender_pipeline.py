@@ -346,3 +346,95 @@ def gather_camera(scene):
     cam = gather.camera_from_object(scene.camera.evaluated_get(dg))
     w, h = gather.render_size(scene)
     return gather.build_scene(dg, cam, w, h, 1).validate()
+
+
+def test_rendered_shading_draws_what_f12_renders_with_the_film(addon, tmp_path):
+    """The engine's view_draw is overlay.draw_view over the film's background: a stand-in viewport
+    (the camera's matrices) asks the worker for a render, then draws it like F12's PNG."""
+    import time
+
+    from PIL import Image
+
+    from skeleton_blobs.addon import engine, handlers, overlay
+    from skeleton_blobs.addon.state import LIVE
+
+    scene = setup_two_blobs()
+    scene.skeleton_blobs.samples = scene.skeleton_blobs.viewport_samples = 1
+    scene.render.film_transparent = False
+    world = bpy.data.worlds.new("w")
+    scene.world = world
+    scene.render.dither_intensity = 0.0
+    scene.render.engine = "BLENDER_WORKBENCH"
+    scene.render.filepath = str(tmp_path / "wb.png")
+    bpy.ops.render.render(write_still=True)
+    scene.render.engine = "SKELETON_BLOBS"
+    if hasattr(scene.render.image_settings, "media_type"):
+        scene.render.image_settings.media_type = "IMAGE"
+    scene.render.image_settings.file_format, scene.render.image_settings.color_mode = "PNG", "RGBA"
+    scene.render.image_settings.color_depth = "8"
+    scene.render.filepath = str(tmp_path / "f12.png")
+    bpy.ops.render.render(write_still=True)
+    f12 = np.asarray(Image.open(tmp_path / "f12.png"), np.float32) / 255.0
+    w, h = scene.render.resolution_x, scene.render.resolution_y
+    dg = bpy.context.evaluated_depsgraph_get()
+
+    class Region:
+        width, height = w, h
+
+        def as_pointer(self):
+            return 12345
+
+    class RegionData:
+        view_matrix = scene.camera.matrix_world.inverted()
+        window_matrix = scene.camera.calc_matrix_camera(dg, x=w, y=h)
+
+    class Shading:
+        type = "RENDERED"
+
+    class Space:
+        local_view = None
+        shading = Shading()
+
+    class Context:
+        engine = "SKELETON_BLOBS"
+        region, region_data, space_data = Region(), RegionData(), Space()
+
+        def __init__(self):
+            self.scene = scene
+
+        def evaluated_depsgraph_get(self):
+            return bpy.context.evaluated_depsgraph_get()
+
+    ctx = Context()
+    assert overlay.rendered_by_engine(ctx)  # the overlay stays out of the engine's way there
+    background = engine.film_background(scene)
+    view = None
+    drawn = None
+    deadline = time.time() + 60
+    while time.time() < deadline:
+        import gpu
+        from mathutils import Matrix
+
+        offscreen = gpu.types.GPUOffScreen(w, h)
+        with offscreen.bind():
+            fb = gpu.state.active_framebuffer_get()
+            fb.clear(color=(0.0, 0.0, 0.0, 0.0))
+            with gpu.matrix.push_pop():
+                gpu.matrix.load_matrix(Matrix.Identity(4))
+                gpu.matrix.load_projection_matrix(Matrix.Identity(4))
+                gpu.matrix.translate((-1.0, -1.0, 0.0))
+                gpu.matrix.scale((2.0 / w, 2.0 / h))
+                overlay.draw_view(ctx, 1.0, background)
+            pixels = np.array(fb.read_color(0, 0, w, h, 4, 0, "FLOAT").to_list(), np.float32).reshape(h, w, 4)
+        offscreen.free()
+        view = LIVE.views[12345]
+        view.collect()
+        if view.shown is not None and view.shown[1] == 1.0 and view.texture is not None and \
+                view.texture[0] is view.shown:
+            drawn = pixels[::-1]
+            break
+        time.sleep(0.05)
+        handlers.tick()
+    assert drawn is not None, "the worker's render never arrived"
+    assert np.allclose(drawn[..., 3], 1.0)  # an opaque film: the world behind the blobs
+    assert np.abs(drawn[..., :3] - f12[..., :3]).max() <= 1.0 / 255 + 1e-6

@@ -555,3 +555,9 @@ def test_holdout_and_background(renderer):
     miss = ids == 0
     assert np.allclose(opaque.rgba[miss], world) and np.all(opaque.rgba[front] == 0)
     assert np.array_equal(opaque.rgba[ids == 1], plain.rgba[ids == 1])
+
+
+def test_combined_is_scene_linear_hdr_without_a_clamp(renderer):
+    bright = make_scene(blobs=[([0, 0, 0], 1.0, {"color": (4.0, 2.0, 1.0)})], width=32, height=32)
+    rgba = renderer.render(bright).rgba
+    assert rgba[..., 0].max() > 3.0 and rgba[..., 1].max() > 1.5  # a colour above 1 stays above 1
