@@ -70,12 +70,17 @@ def test_a_range_that_fails_at_frame_3_replaces_nothing(addon, tmp_path):
     p = cli("render", path, "--out", out, "--device", "cpu", "--png")
     one_line_refusal(p, "steps across")
     unchanged(out, before)
-    # the same range without the failure writes every frame, over the old ones
+    # the same range without the failure writes every frame, over the old ones, with the umask's mode
     good = save_scene(tmp_path, "good", lambda s: None)
-    p = cli("render", good, "--out", out, "--device", "cpu", "--png")
+    old_mask = os.umask(0o022)
+    try:
+        p = cli("render", good, "--out", out, "--device", "cpu", "--png")
+    finally:
+        os.umask(old_mask)
     assert p.returncode == 0, p.stderr[-2000:]
     assert sorted(os.listdir(out)) == [f"frame_000{i}.{e}" for i in range(1, 5) for e in ("exr", "png")]
     assert (out / "frame_0001.exr").read_bytes() != before["frame_0001.exr"]
+    assert {oct(os.stat(out / f).st_mode & 0o777) for f in os.listdir(out)} == {oct(0o644)}
 
 
 @pytest.mark.slow
