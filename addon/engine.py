@@ -81,7 +81,8 @@ def world_color(scene):
     if world is None:
         return (0.0, 0.0, 0.0)
     tree = getattr(world, "node_tree", None)
-    if tree is not None and getattr(world, "use_nodes", True):
+    uses_nodes = world.use_nodes if bpy.app.version < (5, 0, 0) else True  # 5.0: always nodes (use_nodes deprecated)
+    if tree is not None and uses_nodes:
         output = next((n for n in tree.nodes if n.bl_idname == "ShaderNodeOutputWorld" and n.is_active_output), None)
         link = output.inputs["Surface"].links[0] if output is not None and output.inputs["Surface"].links else None
         node = link.from_node if link is not None else None

@@ -209,7 +209,8 @@ def test_the_image_survives_save_and_reload_when_a_material_uses_it(addon, tmp_p
     assert bpy.ops.skeleton_blobs.update_image() == {"FINISHED"}
     img = bpy.data.images["Skeleton Blobs"]
     mat = bpy.data.materials.new("uses it")
-    mat.use_nodes = True
+    if bpy.app.version < (5, 0, 0):
+        mat.use_nodes = True
     node = mat.node_tree.nodes.new("ShaderNodeTexImage")
     node.image = img
     before = np.empty(len(img.pixels), np.float32)
@@ -252,7 +253,8 @@ def test_png_previews_go_through_the_scenes_colour_management(addon, tmp_path, v
     scene.render.dither_intensity = 0.0  # Blender's own PNG would carry +-1 of noise
     render_to(tmp_path, "frame")
     combined_to_png(str(tmp_path / "frame.exr"), str(tmp_path / "preview.png"), scene)
-    scene.render.image_settings.media_type = "IMAGE" if hasattr(scene.render.image_settings, "media_type") else None
+    if hasattr(scene.render.image_settings, "media_type"):
+        scene.render.image_settings.media_type = "IMAGE"
     scene.render.image_settings.file_format = "PNG"
     scene.render.image_settings.color_mode = "RGBA"
     scene.render.image_settings.color_depth = "8"
