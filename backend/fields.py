@@ -10,6 +10,7 @@ from __future__ import annotations
 import numpy as np
 
 X_MIN = 1e-6  # single layer: x = r / k clamped away from 0 (the field is infinite there)
+SEAM = 1e-30  # G, at least, inside an undeformed blob (docs/math.md section 5)
 
 
 # --- 2.1 dual layer -------------------------------------------------------------------------
@@ -231,6 +232,11 @@ class ReferenceScene:
         n = self.scene.num_objects
         if n == 0:
             return np.full(len(points), -self.iso()), np.full(len(points), -1)
-        gs = np.stack([self.g(i, points) for i in range(n)])
+        values = []
+        for i in range(n):  # g_i - iso, at least SEAM inside i's undeformed blob (docs/math.md section 5)
+            v = self.g(i, points) - self.iso()
+            inside = skeleton_distance(points, *self.segs[i]) < self.params[i]["rho"]
+            values.append(np.where(inside, np.maximum(v, SEAM), v))
+        gs = np.stack(values)
         owner = np.argmax(gs, axis=0)
-        return gs[owner, np.arange(len(points))] - self.iso(), owner
+        return gs[owner, np.arange(len(points))], owner

@@ -9,8 +9,8 @@ owner only: the benchmark compares coverage, ownership and depth.
 import numpy as np
 import warp as wp
 
-from .kernels import (FAR, NO_HIT, CameraData, bisection_done, camera_ray, field_sq, lattice_index, segment_dist2, term_sq,
-                      tile_pixel)
+from .kernels import (FAR, NO_HIT, CameraData, bisection_done, camera_ray, field_sq, lattice_index, scene_value,
+                      segment_dist2, term_sq, tile_pixel)
 from .kernels.data import FAR_DIST2
 
 wp.set_module_options({"enable_backward": False})
@@ -46,15 +46,17 @@ def naive_eval(nd: NaiveData, p: wp.vec3):
     best = float(NO_HIT)
     owner = int(-1)
     for i in range(nd.n):
-        fi = field_sq(nd.model, naive_dist2(nd, i, p), nd.obj_par[i])
+        di2 = naive_dist2(nd, i, p)
+        fi = field_sq(nd.model, di2, nd.obj_par[i])
         gi = float(0.0)
         if fi > 0.0:
             gi = fi
             for j in range(nd.n):
                 if j != i and nd.collides[i * nd.n + j] != 0:
                     gi += term_sq(nd.model, nd.iso, nd.c, naive_dist2(nd, j, p), nd.obj_par[j], nd.pair[i * nd.n + j])
-        if gi - nd.iso > best:
-            best = gi - nd.iso
+        vi = scene_value(gi, nd.iso, di2, nd.obj_par[i][3])
+        if vi > best:
+            best = vi
             owner = i
     return best, owner
 

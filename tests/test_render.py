@@ -1,5 +1,7 @@
 """The Warp kernels against the float64 reference, contact placement, outputs and cameras."""
 
+import math
+
 import numpy as np
 import pytest
 
@@ -561,3 +563,58 @@ def test_combined_is_scene_linear_hdr_without_a_clamp(renderer):
     bright = make_scene(blobs=[([0, 0, 0], 1.0, {"color": (4.0, 2.0, 1.0)})], width=32, height=32)
     rgba = renderer.render(bright).rgba
     assert rgba[..., 0].max() > 3.0 and rgba[..., 1].max() > 1.5  # a colour above 1 stays above 1
+
+
+def _symmetric_pair(model, rng, camera, width, samples):
+    r = rng.uniform(0.6, 1.2)
+    half = r * rng.uniform(0.35, 0.9)  # the overlap: from deep to light
+    blobs = [([-half, 0, 0], r), ([half, 0, 0], r)]
+    scene = make_scene(model, blobs, camera=camera, width=width, height=width - 16, samples=samples)
+    return scene, math.sqrt(r * r - half * half)  # and the radius of the contact disk, in the plane x = 0
+
+
+def _rows_through_the_contact(scene, disk, width):
+    """The rows whose centre-column ray crosses the contact disk (centre 0, radius `disk`, in the
+    plane x = 0, which holds every centre-column ray of these cameras)."""
+    m = camera_matrices(scene.camera, width, scene.render.height)
+    o, d, _, _ = m.pixel_rays(width, scene.render.height)
+    o, d = o[:, width // 2], d[:, width // 2]
+    closest = o - d * np.einsum("ij,ij->i", o, d)[:, None]
+    return np.nonzero(np.linalg.norm(closest, axis=-1) < disk * 0.98)[0]
+
+
+@pytest.mark.parametrize("model", MODELS)
+@pytest.mark.parametrize("kind", ["persp", "ortho"])
+def test_no_see_through_seam_between_a_symmetric_pair(renderer, model, kind):
+    """The contact surface of two equal blobs lies on the image's centre column at odd widths:
+    rays along it used to see G = 0 all the way and hit nothing (docs/math.md section 5)."""
+    from skeleton_blobs.backend.bench import agreement, naive_render
+    from skeleton_blobs.backend.camera import look_at
+
+    rng = np.random.default_rng(hash((model, kind)) % 2**32)
+    for width in (65, 97):
+        if kind == "persp":
+            cam = Camera(type="PERSP", matrix_world=look_at((0, -6, 2.5), (0, 0, 0), (0, 0, 1)), lens=50.0,
+                         clip_start=0.1, clip_end=50.0)
+        else:
+            cam = Camera(type="ORTHO", matrix_world=look_at((0, -6, 2.5), (0, 0, 0), (0, 0, 1)), ortho_scale=5.0,
+                         clip_start=0.1, clip_end=50.0)
+        scene, disk = _symmetric_pair(model, rng, cam, width, 1)
+        res = renderer.render(scene)
+        mid = width // 2
+        ids = res.object_id
+        rows = _rows_through_the_contact(scene, disk, width)
+        assert len(rows) > 5 and np.all(ids[rows, mid - 1] > 0) and np.all(ids[rows, mid + 1] > 0)
+        assert np.all(ids[rows, mid] > 0), f"{width}: {np.sum(ids[rows, mid] == 0)} background pixels on the seam"
+        assert np.all(res.depth[rows, mid] < 1e9)
+        assert np.all(np.linalg.norm(res.normal[rows, mid], axis=-1) > 0.5)
+        # no dark line in colour at 4 samples
+        four, disk4 = _symmetric_pair(model, np.random.default_rng(7), cam, width, 4)
+        lit = renderer.render(four).rgba
+        rows4 = _rows_through_the_contact(four, disk4, width)
+        lum = lit[..., :3].mean(axis=-1)
+        sides = np.minimum(lum[rows4, mid - 2], lum[rows4, mid + 2])
+        assert np.all(lum[rows4, mid] >= 0.5 * sides - 1e-6), "a dark line on the seam"
+        # and the naive reference draws the same picture (it takes the same rule)
+        iou, owner, depth = agreement(res, naive_render(renderer, scene))
+        assert (iou, owner, depth) == (1.0, 1.0, 0.0)

@@ -14,6 +14,7 @@ SCALED_SINGLE_LAYER = wp.constant(MODEL_ID["single_layer_scaled"])
 
 FAR = wp.constant(1.0e10)  # background depth, as Blender's Depth pass
 NO_HIT = wp.constant(-1.0e30)  # G where no object's bound reaches the point
+SEAM = wp.constant(_reference.SEAM)  # G, at least, inside an undeformed blob: the contact surface is inside
 FAR_DIST2 = wp.constant(1.0e30)  # a squared distance beyond every skeleton
 T_NEVER = wp.constant(1.0e30)  # a ray parameter past every scene: empty intervals are [T_NEVER, -T_NEVER]
 DIR_EPS = wp.constant(1.0e-20)  # a direction component this small counts as zero (parallel to that axis)

@@ -4,8 +4,8 @@ sections 5 and 6)."""
 
 import warp as wp
 
-from .data import (AXIS_EPS2, DIR_EPS, LATTICE_SLACK, MAX_LATTICE, NO_HIT, RUN_SLACK_BOUND, RUN_SLACK_SPAN, T_NEVER,
-                   SceneData)
+from .data import (AXIS_EPS2, DIR_EPS, LATTICE_SLACK, MAX_LATTICE, NO_HIT, RUN_SLACK_BOUND, RUN_SLACK_SPAN, SEAM,
+                   T_NEVER, SceneData)
 from .fields import deformed_fields, segments_dist2, seg_dir
 
 wp.set_module_options({"enable_backward": False})
@@ -33,6 +33,17 @@ def keep_best(live: int, g: float, i: int, best: float, owner: int):
     if live != 0 and g > best:
         return g, i
     return best, owner
+
+
+@wp.func
+def scene_value(g: float, iso: float, r2: float, rho: float):
+    """g_i - iso, at least SEAM inside i's undeformed blob (r_i < rho_i): there the pair's union is
+    inside, and on the contact surface, where g_i = g_j = iso exactly, this keeps the ray from
+    seeing through it (docs/math.md section 5)."""
+    v = g - iso
+    if r2 < rho * rho:
+        v = wp.max(v, SEAM)
+    return v
 
 
 @wp.func
@@ -75,9 +86,10 @@ def eval_cell(sd: SceneData, cell: int, p0: wp.vec3, p1: wp.vec3, p2: wp.vec3, n
             near = near | 4
         if near != 0:
             g = deformed_fields(sd, par_i, nb, p0, p1, p2, n, r2, near)
-            b0, o0 = keep_best(near & 1, g[0] - sd.iso, i, b0, o0)
-            b1, o1 = keep_best(near & 2, g[1] - sd.iso, i, b1, o1)
-            b2, o2 = keep_best(near & 4, g[2] - sd.iso, i, b2, o2)
+            rho = par_i[3]
+            b0, o0 = keep_best(near & 1, scene_value(g[0], sd.iso, r2[0], rho), i, b0, o0)
+            b1, o1 = keep_best(near & 2, scene_value(g[1], sd.iso, r2[1], rho), i, b1, o1)
+            b2, o2 = keep_best(near & 4, scene_value(g[2], sd.iso, r2[2], rho), i, b2, o2)
     best = wp.vec3(b0, b1, b2)
     owner = wp.vec3i(o0, o1, o2)
     return best, owner
