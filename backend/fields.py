@@ -226,6 +226,13 @@ class ReferenceScene:
             total += self.term(i, j, self.field(j, r[j]), r[j])
         return np.where(fi > 0.0, total, 0.0)
 
+    def blob_of(self, points):
+        """The blob each point belongs to, -1 outside every blob: the owner where G > 0 (docs/math.md
+        5.1: blob i is the part of the union where its value is the largest). No point belongs to
+        two blobs, and the blobs together are the union."""
+        g, owner = self.evaluate(points)
+        return np.where(g > 0, owner, -1)
+
     def evaluate(self, points):
         """G(p) = max_i (g_i - iso) and the owning object index (-1 where no object)."""
         points = np.asarray(points, np.float64).reshape(-1, 3)

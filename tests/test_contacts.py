@@ -1,0 +1,89 @@
+"""Three or more blobs in mutual contact (docs/math.md 5.1): each blob is the part of the union
+where its deformed field is the largest, so no point lies in two blobs and contacts have no gap."""
+
+import numpy as np
+import pytest
+
+from skeleton_blobs.backend import fields as F
+from skeleton_blobs.backend.prepare import prepare
+from conftest import make_scene
+
+MODELS = ["dual_layer", "single_layer", "single_layer_scaled"]
+
+
+def cluster(model, seed, n, spread=0.6, **dfm):
+    """n blobs around a common centre, each touching its neighbours; every third a short line."""
+    rng = np.random.default_rng(seed)
+    blobs = []
+    for i in range(n):
+        ang = 2 * np.pi * i / n + rng.uniform(-0.2, 0.2)
+        c = spread * np.array([np.cos(ang), np.sin(ang), rng.uniform(-0.2, 0.2)])
+        r = rng.uniform(0.6, 0.9)
+        if i % 3 == 2:
+            d = rng.normal(size=3)
+            d /= np.linalg.norm(d)
+            blobs.append((np.array([c - 0.4 * d, c + 0.4 * d]), 0.7 * r))
+        else:
+            blobs.append((c, r))
+    return make_scene(model, blobs, **dfm)
+
+
+@pytest.mark.parametrize("model", MODELS)
+@pytest.mark.parametrize("n,seed", [(3, 1), (4, 2), (5, 3), (6, 4)])
+def test_no_point_lies_in_two_blobs_and_contacts_have_no_gap(renderer, model, n, seed):
+    scene = cluster(model, seed, n)
+    ref = F.ReferenceScene(scene)
+    assert ref.collides.sum(axis=1).min() >= 2  # mutual contacts: every blob presses two others or more
+    pts = np.random.default_rng(seed).uniform(-2.2, 2.2, (60_000, 3))
+    blob = ref.blob_of(pts)
+    each = [(blob == i) for i in range(n)]
+    volume = [e.mean() for e in each]
+    # one owner per point: the volume where two blobs are inside is none at all
+    assert (np.sum(each, axis=0) <= 1).all()
+    # the blobs together are the union of the deformed fields, undeformed blobs included: no gap
+    inside_any = np.any([ref.g(i, pts) > ref.iso() for i in range(n)], axis=0)
+    undeformed = np.any([F.skeleton_distance(pts, *ref.segs[i]) < ref.params[i]["rho"] for i in range(n)], axis=0)
+    assert np.all(blob[inside_any | undeformed] >= 0)
+    assert min(volume) > 0.002
+    # along every contact (between the two skeletons' closest points) the union is closed
+    for i in range(n):
+        for j in range(i + 1, n):
+            if ref.collides[i, j]:
+                a, b, _ = F.closest_points_skeletons(*ref.segs[i], *ref.segs[j])
+                line = a + np.linspace(0, 1, 101)[:, None] * (b - a)
+                assert np.all(ref.blob_of(line) >= 0)
+    # and the kernels own points as the reference does (away from ties)
+    g, owner = renderer.evaluate(scene, pts)
+    g_ref, owner_ref = ref.evaluate(pts)
+    clear = g_ref > 1e-3
+    assert np.mean(owner[clear] == owner_ref[clear]) > 0.999
+
+
+def test_the_old_per_blob_sets_did_overlap():
+    """What the rule mends: {g_i > iso} of different blobs overlap in a cluster of four."""
+    scene = cluster("single_layer", 2, 4)
+    ref = F.ReferenceScene(scene)
+    pts = np.random.default_rng(0).uniform(-2.2, 2.2, (60_000, 3))
+    sets = np.stack([ref.g(i, pts) > ref.iso() for i in range(4)])
+    smallest = sets.mean(axis=1).min()
+    assert (sets.sum(axis=0) >= 2).mean() > 0.1 * smallest
+
+
+@pytest.mark.parametrize("n", [2, 3])
+def test_a_40_frame_approach_has_no_jump_at_first_contact(renderer, n):
+    """The scaled model grows its bulges from zero: the picture changes at first contact no more
+    than it does from the approach alone, for a cluster as for a pair."""
+    coverage, touching = [], []
+    for frame in range(40):
+        spread = 1.2 - 0.015 * frame
+        scene = cluster("single_layer_scaled", 9, n, spread=spread)
+        scene.render.width = scene.render.height = 96
+        for o in scene.objects:
+            o.params = {"width": 0.7 * 3.3}
+            o.points = o.points[:1] if len(o.points) > 1 else o.points
+        touching.append(len(prepare(scene.validate()).pairs) > 0)
+        coverage.append((renderer.render(scene).object_id > 0).sum())
+    first = touching.index(True)
+    assert 0 < first < 39
+    steps = np.abs(np.diff(coverage))
+    assert steps[first - 1] <= 3 * np.median(steps) + 2
