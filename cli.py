@@ -129,6 +129,22 @@ def cmd_render(args) -> int:
     return _render_json(args)
 
 
+def cmd_volumes(args) -> int:
+    """Each blob's volume under contact against its volume at rest (a JSON scene)."""
+    from .backend.renderer import Renderer
+    from .backend.sceneio import load_scene
+
+    _check_scene_file(args.scene)
+    _check_device(args.device)
+    if args.samples is not None and not 8 <= args.samples <= 256:
+        raise UsageError(f"--samples: must be between 8 and 256, got {args.samples}")
+    scene = load_scene(args.scene)
+    volume, rest = Renderer(args.device).blob_volumes(scene, args.samples or 48)
+    for name, v, r in zip(scene.names, volume, rest):
+        print(f"{name}: {v:.6g} (at rest {r:.6g}, {100.0 * (v / r - 1.0):+.2f}%)")
+    return 0
+
+
 def cmd_bench(args) -> int:
     from .backend.bench import main as bench_main
 
@@ -163,6 +179,13 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--frames", help="A-B or A: frame range of a .blend (default: the scene's)")
     r.add_argument("--debug", action="store_true", default=argparse.SUPPRESS, help=argparse.SUPPRESS)
     r.set_defaults(func=cmd_render)
+
+    v = sub.add_parser("volumes", help="each blob's volume under contact against its volume at rest")
+    v.add_argument("scene", help="SCENE.json")
+    v.add_argument("--device", default="auto", help="auto (default), cpu, cuda or cuda:N")
+    v.add_argument("--samples", type=int, help="sampling cells along each axis of a blob's box (default 48)")
+    v.add_argument("--debug", action="store_true", default=argparse.SUPPRESS, help=argparse.SUPPRESS)
+    v.set_defaults(func=cmd_volumes)
 
     b = sub.add_parser("bench", help="benchmark the fast path against the naive reference")
     b.add_argument("--device", default="auto", help="auto (default), cpu, cuda or cuda:N")

@@ -151,7 +151,7 @@ def deformation_from(settings, model: str) -> Deformation:
     """The scene's deformation parameters; the dual layer's bulge width follows each deformed blob
     (w = w_ratio r0)."""
     return Deformation(c=settings.c, m=settings.m, h=settings.h, iso=settings.iso, kappa=settings.kappa,
-                       a=settings.a, w=None, w_ratio=settings.w_ratio)
+                       a=settings.a, w=None, w_ratio=settings.w_ratio, preserve_volume=bool(settings.preserve_volume))
 
 
 def current_depsgraph(context):

@@ -77,6 +77,10 @@ class SkeletonBlobSceneSettings(bpy.types.PropertyGroup):
                      description="Dual layer: bulge height as a fraction of the compression")
     w_ratio: FloatProperty(name="Bulge Width", **_ranged("w_ratio"),
                            description="Dual layer: bulge width as a multiple of the deformed blob's radius")
+    preserve_volume: BoolProperty(name="Preserve Volume", default=False,
+                                  description="Scale each blob's bulges so that it keeps its volume at rest however "
+                                              "hard it is pressed (squash and stretch); costs a few volume integrals "
+                                              "per changed frame")
     device: EnumProperty(name="Device", items=DEVICE_ITEMS, default="AUTO",
                          description="Where the ray casting runs")
     samples: IntProperty(name="Render Samples", default=8, min=1, max=MAX_SAMPLES,

@@ -75,6 +75,7 @@ def draw_scene_settings(layout, scene):
         col.prop(s, "iso")
         if s.model == "SINGLE_LAYER_SCALED":
             col.prop(s, "kappa")
+    layout.prop(s, "preserve_volume")
 
 
 def draw_quality(layout, scene):

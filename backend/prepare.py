@@ -30,6 +30,7 @@ BOUND_GROWTH = 1e-5
 BOUND_GROWTH_RHO = 1e-6
 MIN_EXTENT = 1e-6  # a grid spans at least this much along each axis (a lone point skeleton has none)
 MAX_NEIGHBOURS = 1024  # colliding neighbours of one blob: each sample near it evaluates them all
+AMPLITUDE_MIN = 1e-3  # the dual layer's bulge width is scaled by at least this (w must stay > 0)
 CELL_BOUNDS = 1.5  # grid cells are this many median bounds rho+ wide (H100: 1.5 best of 1-3, BENCHMARKS.md)
 FAR_GAP_CELLS = 64  # an empty stretch this many cells wide splits a far-off group from the grid
 
@@ -296,8 +297,8 @@ def scene_fingerprint(scene: ValidScene) -> bytes:
     """A digest of everything prepare() reads (not the camera nor the image settings)."""
     h = hashlib.blake2b(digest_size=20)
     d = scene.deformation
-    h.update(repr((scene.model, d.c, d.m, d.h, d.iso, d.kappa, d.w, d.a, d.w_ratio, scene.render.step,
-                   scene.render.tol, scene.num_objects)).encode())
+    h.update(repr((scene.model, d.c, d.m, d.h, d.iso, d.kappa, d.w, d.a, d.w_ratio, d.preserve_volume,
+                   scene.render.step, scene.render.tol, scene.num_objects)).encode())
     for a in (scene.points, scene.point_counts, scene.cyclic, scene.color, scene.holdout, scene.params):
         h.update(a.tobytes())
     return h.digest()
@@ -316,12 +317,14 @@ def _check_single_precision(scene: ValidScene, *tables) -> None:
                              "hold; bring its size and the deformation parameters closer to the other blobs'")
 
 
-def prepare(scene: ValidScene, ops=NumpyOps) -> Frame:
+def prepare(scene: ValidScene, ops=NumpyOps, amplitude=None) -> Frame:
     """Build the kernel inputs for one frame of a validated scene.
 
     ops: where the two big steps run, the pair search `ops.pairs` (as `collide_numpy`) and the
     grid build `ops.grid` (as `grid_runs_numpy`): `NumpyOps`, or the renderer's
     `prepare_kernels.DeviceOps` on its Warp device. Both give the same frame.
+    amplitude: (N,) a factor on each blob's bulges (docs/math.md 4.6, preserved volume): the
+    single layers' sigma (h' = s sigma h, L' = s sigma L), the dual layer's a0 and w.
     """
     model = scene.model
     dfm = scene.deformation
@@ -350,13 +353,19 @@ def prepare(scene: ValidScene, ops=NumpyOps) -> Frame:
     own = np.concatenate([i, j])
     oth = np.concatenate([j, i])
     dlt = np.concatenate([di, dj])
+    s = None if amplitude is None else np.asarray(amplitude, np.float64)[own]
     if model == "dual_layer":
         w = np.full(len(own), dfm.w) if dfm.w is not None else dfm.w_ratio * r0[own]
         par_a, par_b = dfm.a * k[own] * dlt, w
-    elif model == "single_layer":
+        if s is not None:
+            par_a, par_b = par_a * s, par_b * np.maximum(s, AMPLITUDE_MIN)
+    elif model == "single_layer" and s is None:
         par_a, par_b = np.full(len(own), dfm.h), np.full(len(own), dfm.m)
     else:
-        par_a, par_b = fields.scaled_parameters(fields.sigma(dlt, rho[own], dfm.kappa), dfm.m, dfm.h, dfm.iso)
+        sig = np.ones(len(own)) if model == "single_layer" else fields.sigma(dlt, rho[own], dfm.kappa)
+        if s is not None:
+            sig = np.clip(sig * s, 0.0, (dfm.iso - dfm.c) / (dfm.iso - dfm.m) * (1.0 - 1e-6))  # m' stays above c
+        par_a, par_b = fields.scaled_parameters(sig, dfm.m, dfm.h, dfm.iso)
     sup = fields.propagation_sup(model, par_a, par_b, k[oth], iso, par_b)
     order = np.lexsort((oth, own))
     own, oth, par_a, par_b, sup = own[order], oth[order], par_a[order], par_b[order], sup[order]

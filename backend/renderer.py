@@ -17,6 +17,7 @@ import time
 import numpy as np
 
 from . import upload as _upload
+from . import volume
 from .buffers import DeviceOutputs, HostBuffers, RenderResult
 from .camera import CameraMatrices, camera_matrices
 from .device import _init_lock, cuda_available, resolve_device, warp
@@ -82,6 +83,7 @@ class Renderer:
         self._frame_cache = (None, None)  # (fingerprint, SceneData) of the last scene
         self.prepared_frames = 0  # how many times the skeleton data had to be prepared
         self.outputs = DeviceOutputs(self.wp, self.device)
+        self._rest_cache = {}  # rest volumes by blob shape (rest_volumes)
 
     # --- the render flow ----------------------------------------------------------------------
     def render(self, scene: Scene | ValidScene, width: int | None = None, height: int | None = None,
@@ -113,14 +115,14 @@ class Renderer:
         result.timings = {"prepare_ms": (t1 - t0) * 1e3, "render_ms": (t2 - t1) * 1e3}
         return result
 
-    def prepare(self, scene: Scene | ValidScene) -> Frame:
+    def prepare(self, scene: Scene | ValidScene, amplitude=None) -> Frame:
         """prepare() of a scene (validated first if it is a Scene); from DEVICE_PREPARE_MIN_OBJECTS
         skeletons on, its pair search and grid build run on this renderer's device (the same frame
-        either way)."""
+        either way). amplitude: prepare's factor on each blob's bulges."""
         scene = _valid(scene)
         big = (scene.num_objects >= self.DEVICE_PREPARE_MIN_OBJECTS
                or int(scene.point_counts.sum()) >= self.DEVICE_PREPARE_MIN_SEGMENTS)
-        return prepare(scene, self.prepare_ops if big else NumpyOps)
+        return prepare(scene, self.prepare_ops if big else NumpyOps, amplitude=amplitude)
 
     def _prepared(self, scene: ValidScene):
         """The uploaded frame of `scene`, reused when only the camera or the image changed.
@@ -132,10 +134,80 @@ class Renderer:
         cached_key, cached_sd = self._frame_cache
         if cached_key is not None and cached_key == key:
             return cached_sd
-        sd = self.upload(self.prepare(scene))
+        if scene.deformation.preserve_volume:
+            _frame, sd, _volumes = self.preserving_volume(scene)
+        else:
+            sd = self.upload(self.prepare(scene))
         self._frame_cache = (key, sd)
         self.prepared_frames += 1
         return sd
+
+    # --- volumes (docs/math.md 4.6) ---------------------------------------------------------------
+    PRESERVE_TOLERANCE = 0.004  # relative: the solve stops when every touched blob is this close
+    PRESERVE_STEPS = 12
+    PRESERVE_MAX_AMPLITUDE = 8.0
+
+    def rest_volumes(self, scene: ValidScene, samples: int = volume.DEFAULT_SAMPLES) -> np.ndarray:
+        """Each blob's volume with no contact, cached by its shape (not its place)."""
+        out = np.empty(scene.num_objects)
+        for i, pts in enumerate(scene.object_points()):
+            key = (scene.model, scene.deformation.iso, samples, scene.params[i].tobytes(),
+                   (pts - pts[0]).tobytes(), bool(scene.cyclic[i]))
+            if key not in self._rest_cache:
+                one = volume.alone(scene, i)
+                frame = self.prepare(one)
+                self._rest_cache[key] = float(volume.frame_volumes(self, frame, self.upload(frame), samples)[0])
+            out[i] = self._rest_cache[key]
+        return out
+
+    def blob_volumes(self, scene: Scene | ValidScene, samples: int = volume.DEFAULT_SAMPLES):
+        """(volume, rest volume) of every blob: the part of the union it owns (docs/math.md 5.1),
+        integrated on this renderer's device, and the same with no contact."""
+        scene = _valid(scene)
+        if scene.deformation.preserve_volume:
+            frame, sd, _ = self.preserving_volume(scene, samples)
+        else:
+            frame = self.prepare(scene)
+            sd = self.upload(frame)
+        return volume.frame_volumes(self, frame, sd, samples, seed=1), self.rest_volumes(scene, samples)
+
+    def preserving_volume(self, scene: ValidScene, samples: int = volume.DEFAULT_SAMPLES):
+        """The frame whose bulges keep every touched blob at its rest volume: a factor per blob on
+        its bulges (prepare's amplitude), found by regula falsi (Illinois) on the volumes
+        integrated on this device. Returns (frame, uploaded frame, volumes)."""
+        n = scene.num_objects
+        frame = self.prepare(scene)
+        touched = np.zeros(n, bool)
+        touched[np.asarray(frame.pairs, np.int64).ravel()] = True
+        sd = self.upload(frame)
+        v = volume.frame_volumes(self, frame, sd, samples)
+        if not touched.any():
+            return frame, sd, v
+        rest = self.rest_volumes(scene, samples)
+        s = np.ones(n)
+        lo, hi = np.zeros(n), np.full(n, self.PRESERVE_MAX_AMPLITUDE)
+        e_lo, e_hi = np.full(n, np.nan), np.full(n, np.nan)
+        side = np.zeros(n)  # Illinois: which end moved last
+        for _ in range(self.PRESERVE_STEPS):
+            err = v / rest - 1.0
+            if np.all(~touched | (np.abs(err) <= self.PRESERVE_TOLERANCE)):
+                break
+            over = err > 0
+            hi, e_hi = np.where(over, s, hi), np.where(over, err, e_hi)
+            lo, e_lo = np.where(over, lo, s), np.where(over, e_lo, err)
+            e_lo = np.where(over & (side > 0), e_lo * 0.5, e_lo)  # the end that stayed twice is halved
+            e_hi = np.where(~over & (side < 0), e_hi * 0.5, e_hi)
+            side = np.where(over, 1.0, -1.0)
+            both = np.isfinite(e_lo) & np.isfinite(e_hi)
+            falsi = lo + (hi - lo) * np.divide(e_lo, e_lo - e_hi, out=np.full(n, 0.5), where=both & (e_lo != e_hi))
+            # unbracketed: too much volume tries no bulge at all (lo is 0 until an undershoot), too
+            # little doubles the bulge
+            guess = np.where(over, lo, np.minimum(2.0 * s, self.PRESERVE_MAX_AMPLITUDE))
+            s = np.where(touched, np.where(both, falsi, guess), 1.0)
+            frame = self.prepare(scene, amplitude=s)
+            sd = self.upload(frame)
+            v = volume.frame_volumes(self, frame, sd, samples)
+        return frame, sd, v
 
     def launch(self, sd, cd, samples: int, seed: int = 0, progress=None, bands: int | None = None,
                bottom_up: bool = False):

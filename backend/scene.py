@@ -415,6 +415,7 @@ class Deformation:
     w: float | None = None  # dual layer bulge width; None: w_ratio * r0 of the deformed object
     a: float = PARAMETERS["a"].default
     w_ratio: float = PARAMETERS["w_ratio"].default
+    preserve_volume: bool = False  # scale each blob's bulges so that it keeps its rest volume (docs/math.md 4.6)
 
     def validate(self, model: str, path: str = "deformation") -> None:
         self.c = _finite(f"{path}.c", self.c)
@@ -426,6 +427,8 @@ class Deformation:
         if self.w is not None:
             self.w = _positive(f"{path}.w", self.w)
         self.w_ratio = _positive(f"{path}.w_ratio", self.w_ratio)
+        if not isinstance(self.preserve_volume, (bool, np.bool_)):
+            raise SceneError(f"{path}.preserve_volume: expected true or false, got {_fmt(self.preserve_volume)}")
         if self.a < 0:
             raise SceneError(f"{path}.a: must be >= 0, got {self.a!r}")
         if model == "dual_layer":

@@ -134,6 +134,8 @@ def scene_to_dict(scene: Scene | ValidScene) -> dict:
     dfm = {"c": d.c, "m": d.m, "h": d.h, "iso": d.iso, "kappa": d.kappa, "a": d.a, "w_ratio": d.w_ratio}
     if d.w is not None:
         dfm["w"] = d.w
+    if d.preserve_volume:
+        dfm["preserve_volume"] = True
     render = {"width": scene.render.width, "height": scene.render.height, "samples": scene.render.samples}
     if scene.render.step is not None:
         render["step"] = scene.render.step

@@ -440,3 +440,13 @@ def test_rendered_shading_draws_what_f12_renders_with_the_film(addon, tmp_path):
     assert drawn is not None, "the worker's render never arrived"
     assert np.allclose(drawn[..., 3], 1.0)  # an opaque film: the world behind the blobs
     assert np.abs(drawn[..., :3] - f12[..., :3]).max() <= 1.0 / 255 + 1e-6
+
+
+def test_preserve_volume_reaches_the_render_from_the_scene_settings(addon):
+    from skeleton_blobs.addon import gather
+
+    scene = setup_two_blobs()
+    scene.skeleton_blobs.preserve_volume = True
+    dg = bpy.context.evaluated_depsgraph_get()
+    snap = gather.build_scene(dg, gather.camera_from_object(scene.camera), 32, 20, 1).validate()
+    assert snap.deformation.preserve_volume is True

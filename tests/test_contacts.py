@@ -87,3 +87,59 @@ def test_a_40_frame_approach_has_no_jump_at_first_contact(renderer, n):
     assert 0 < first < 39
     steps = np.abs(np.diff(coverage))
     assert steps[first - 1] <= 3 * np.median(steps) + 2
+
+
+def press(model, n, frame, preserve):
+    """n blobs (two, or four on a square) pressed together over 40 frames, from apart to deep."""
+    t = frame / 39.0
+    if n == 2:
+        centres = [(-1.05 + 0.45 * t, 0, 0), (1.05 - 0.45 * t, 0, 0)]
+    else:
+        d = 1.0 - 0.35 * t
+        centres = [(-d, -d, 0), (d, -d, 0), (-d, d, 0), (d, d, 0)]
+    blobs = [(c, 1.0 if k % 2 == 0 else 0.85) for k, c in enumerate(centres)]
+    return make_scene(model, blobs, preserve_volume=preserve)
+
+
+@pytest.mark.parametrize("model", MODELS)
+@pytest.mark.parametrize("n", [2, 4])
+def test_preserve_volume_keeps_every_blob_at_its_rest_volume_through_a_press(renderer, model, n):
+    worst_off, worst_on = 0.0, 0.0
+    for frame in range(40):
+        off, rest = renderer.blob_volumes(press(model, n, frame, False))
+        on, rest_on = renderer.blob_volumes(press(model, n, frame, True))
+        assert np.allclose(rest, rest_on)
+        worst_off = max(worst_off, float(np.max(np.abs(off / rest - 1))))
+        worst_on = max(worst_on, float(np.max(np.abs(on / rest - 1))))
+    assert worst_on <= 0.01, worst_on
+    assert worst_off > 0.02  # what it mends: the model alone does not keep volume
+
+
+def test_rest_volume_of_a_point_blob_is_a_balls():
+    from skeleton_blobs.backend.renderer import Renderer
+
+    r = Renderer("cpu", notice=lambda m: None)
+    _, rest = r.blob_volumes(make_scene(blobs=[([0, 0, 0], 0.7)]), samples=64)
+    assert rest[0] == pytest.approx(4.0 / 3.0 * np.pi * 0.7 ** 3, rel=2e-3)
+
+
+def test_preserve_volume_off_leaves_the_picture_and_on_changes_only_touching_blobs(renderer):
+    scene = press("single_layer_scaled", 2, 30, False)
+    plain = renderer.render(scene).object_id
+    kept = renderer.render(press("single_layer_scaled", 2, 30, True)).object_id
+    assert (plain != kept).sum() > 0  # the bulges are smaller: some pixels change
+    apart = renderer.render(press("single_layer_scaled", 2, 0, True)).object_id  # no contact yet
+    assert np.array_equal(apart, renderer.render(press("single_layer_scaled", 2, 0, False)).object_id)
+
+
+def test_the_volumes_command(tmp_path, capsys):
+    import json
+
+    from skeleton_blobs.backend.sceneio import scene_to_dict
+    from skeleton_blobs.cli import main
+
+    path = tmp_path / "pair.json"
+    path.write_text(json.dumps(scene_to_dict(press("dual_layer", 2, 39, False))))
+    assert main(["volumes", str(path), "--device", "cpu"]) == 0
+    lines = capsys.readouterr().out.strip().splitlines()
+    assert len(lines) == 2 and all("at rest" in ln and "%" in ln for ln in lines)

@@ -23,11 +23,11 @@ from . import frame
 from .data import (DUAL_LAYER, FAR, NO_HIT, SCALED_SINGLE_LAYER, SINGLE_LAYER, CameraData, SceneData)
 from .fields import field_sq, segment_dist2, term_sq
 from .frame import (CUDA_RENDER_BUILD, RENDER_MAX_REGISTERS, TILE_H, TILE_W, build_options, field_kernel,
-                    gradient_kernel, object_field_kernel, render_kernel, render_kernel_build, tile_pixel)
+                    gradient_kernel, object_field_kernel, render_kernel, render_kernel_build, tile_pixel, volume_kernel)
 from .shade import camera_ray
 from .trace import bisection_done, cell_runs, lattice_index, scene_value
 
 __all__ = ["frame", "DUAL_LAYER", "FAR", "NO_HIT", "SCALED_SINGLE_LAYER", "SINGLE_LAYER", "CameraData", "SceneData",
            "field_sq", "segment_dist2", "term_sq", "CUDA_RENDER_BUILD", "RENDER_MAX_REGISTERS", "TILE_H", "TILE_W",
            "build_options", "field_kernel", "gradient_kernel", "object_field_kernel", "render_kernel",
-           "render_kernel_build", "tile_pixel", "camera_ray", "bisection_done", "cell_runs", "lattice_index", "scene_value"]
+           "render_kernel_build", "tile_pixel", "volume_kernel", "camera_ray", "bisection_done", "cell_runs", "lattice_index", "scene_value"]

@@ -132,3 +132,24 @@ def gradient_kernel(sd: SceneData, obj: int, points: wp.array(dtype=wp.vec3), g_
     """The analytic gradient of g_obj at arbitrary points."""
     tid = wp.tid()
     g_out[tid] = deformed_field_gradient(sd, obj, points[tid])
+
+
+@wp.kernel
+def volume_kernel(sd: SceneData, lo: wp.array(dtype=wp.vec3), size: wp.array(dtype=wp.vec3), n: int, seed: int,
+                  counts: wp.array(dtype=int)):
+    """Stratified samples of each blob's box (n^3 cells, one jittered point each): counts[b] is how
+    many lie in blob b, the part of the union it owns (docs/math.md 5.1)."""
+    tid = wp.tid()
+    per = n * n * n
+    b = tid / per
+    c = tid - b * per
+    iz = c / (n * n)
+    iy = (c - iz * n * n) / n
+    ix = c - iz * n * n - iy * n
+    state = wp.rand_init(seed, tid)
+    q = wp.vec3(float(ix) + wp.randf(state), float(iy) + wp.randf(state), float(iz) + wp.randf(state)) / float(n)
+    s = size[b]
+    p = lo[b] + wp.vec3(q[0] * s[0], q[1] * s[1], q[2] * s[2])
+    g, owner = eval_scene(sd, p)
+    if g > 0.0 and owner == b:
+        wp.atomic_add(counts, b, 1)

@@ -1,0 +1,51 @@
+"""Each blob's volume: the part of the union it owns (docs/math.md 5.1), integrated on the
+renderer's Warp device by stratified sampling of the blob's bound box, and its rest volume (the
+same integral with no contact). Used by the `preserve_volume` deformation setting and reported
+by `Renderer.blob_volumes`."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+
+DEFAULT_SAMPLES = 48  # cells along each axis of a blob's box (48^3 = 110 592 points)
+
+
+def blob_boxes(frame):
+    """(N, 3) lo and size of each blob's box: its segments grown by its bound rho+."""
+    n = frame.num_objects
+    first, count = frame.obj_seg[:, 0].astype(np.int64), frame.obj_seg[:, 1].astype(np.int64)
+    owner = np.repeat(np.arange(n), count)
+    a, b = frame.seg_a.astype(np.float64), frame.seg_b.astype(np.float64)
+    lo = np.full((n, 3), np.inf)
+    hi = np.full((n, 3), -np.inf)
+    np.minimum.at(lo, owner, np.minimum(a, b))
+    np.maximum.at(hi, owner, np.maximum(a, b))
+    grow = frame.obj_bound.astype(np.float64)[:, None] * 1.001
+    assert np.all(first >= 0)
+    return lo - grow, (hi - lo) + 2 * grow
+
+
+def frame_volumes(renderer, frame, sd, samples: int = DEFAULT_SAMPLES, seed: int = 0) -> np.ndarray:
+    """The volume of every blob of a prepared and uploaded frame."""
+    wp = renderer.wp
+    n = frame.num_objects
+    if n == 0:
+        return np.zeros(0)
+    lo, size = blob_boxes(frame)
+    counts = wp.zeros(n, dtype=int, device=renderer.device)
+    wp.launch(renderer.kernels.volume_kernel, dim=n * samples ** 3, device=renderer.device,
+              inputs=[sd, wp.array(lo.astype(np.float32), dtype=wp.vec3, device=renderer.device),
+                      wp.array(size.astype(np.float32), dtype=wp.vec3, device=renderer.device), samples, seed, counts])
+    return counts.numpy().astype(np.float64) / samples ** 3 * np.prod(size, axis=1)
+
+
+def alone(scene, i: int):
+    """Blob i of a ValidScene as a scene of its own (no contact: its rest shape)."""
+    first = int(scene.point_counts[:i].sum())
+    pts = scene.points[first:first + int(scene.point_counts[i])]
+    one = slice(i, i + 1)
+    return replace(scene, names=scene.names[one], points=pts, point_counts=scene.point_counts[one],
+                   cyclic=scene.cyclic[one], color=scene.color[one], pass_index=scene.pass_index[one],
+                   holdout=scene.holdout[one], params=scene.params[one])
