@@ -135,7 +135,7 @@ class Renderer:
         if cached_key is not None and cached_key == key:
             return cached_sd
         if scene.deformation.preserve_volume:
-            _frame, sd, _volumes = self.preserving_volume(scene)
+            _frame, sd, _volumes = self.preserving_volume(scene, self.PRESERVE_SAMPLES)
         else:
             sd = self.upload(self.prepare(scene))
         self._frame_cache = (key, sd)
@@ -144,7 +144,8 @@ class Renderer:
 
     # --- volumes (docs/math.md 4.6) ---------------------------------------------------------------
     PRESERVE_TOLERANCE = 0.004  # relative: the solve stops when every touched blob is this close
-    PRESERVE_STEPS = 12
+    PRESERVE_STEPS = 16
+    PRESERVE_SAMPLES = 32  # cells along each axis of a blob's box while rendering (blob_volumes: its samples)
     PRESERVE_MAX_AMPLITUDE = 8.0
 
     def rest_volumes(self, scene: ValidScene, samples: int = volume.DEFAULT_SAMPLES) -> np.ndarray:
@@ -180,17 +181,18 @@ class Renderer:
         touched = np.zeros(n, bool)
         touched[np.asarray(frame.pairs, np.int64).ravel()] = True
         sd = self.upload(frame)
-        v = volume.frame_volumes(self, frame, sd, samples)
+        which = np.flatnonzero(touched)
         if not touched.any():
-            return frame, sd, v
+            return frame, sd, volume.frame_volumes(self, frame, sd, samples)
+        v = volume.frame_volumes(self, frame, sd, samples, which=which)
         rest = self.rest_volumes(scene, samples)
         s = np.ones(n)
         lo, hi = np.zeros(n), np.full(n, self.PRESERVE_MAX_AMPLITUDE)
         e_lo, e_hi = np.full(n, np.nan), np.full(n, np.nan)
         side = np.zeros(n)  # Illinois: which end moved last
         for _ in range(self.PRESERVE_STEPS):
-            err = v / rest - 1.0
-            if np.all(~touched | (np.abs(err) <= self.PRESERVE_TOLERANCE)):
+            err = np.where(touched, v / rest - 1.0, 0.0)
+            if np.all(np.abs(err) <= self.PRESERVE_TOLERANCE):
                 break
             over = err > 0
             hi, e_hi = np.where(over, s, hi), np.where(over, err, e_hi)
@@ -206,7 +208,7 @@ class Renderer:
             s = np.where(touched, np.where(both, falsi, guess), 1.0)
             frame = self.prepare(scene, amplitude=s)
             sd = self.upload(frame)
-            v = volume.frame_volumes(self, frame, sd, samples)
+            v = volume.frame_volumes(self, frame, sd, samples, which=which)
         return frame, sd, v
 
     def launch(self, sd, cd, samples: int, seed: int = 0, progress=None, bands: int | None = None,

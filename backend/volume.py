@@ -27,18 +27,26 @@ def blob_boxes(frame):
     return lo - grow, (hi - lo) + 2 * grow
 
 
-def frame_volumes(renderer, frame, sd, samples: int = DEFAULT_SAMPLES, seed: int = 0) -> np.ndarray:
-    """The volume of every blob of a prepared and uploaded frame."""
+def frame_volumes(renderer, frame, sd, samples: int = DEFAULT_SAMPLES, seed: int = 0, which=None) -> np.ndarray:
+    """The volume of every blob of a prepared and uploaded frame (NaN for those not in `which`,
+    when given: the blobs to integrate)."""
     wp = renderer.wp
     n = frame.num_objects
     if n == 0:
         return np.zeros(0)
     lo, size = blob_boxes(frame)
-    counts = wp.zeros(n, dtype=int, device=renderer.device)
-    wp.launch(renderer.kernels.volume_kernel, dim=n * samples ** 3, device=renderer.device,
-              inputs=[sd, wp.array(lo.astype(np.float32), dtype=wp.vec3, device=renderer.device),
-                      wp.array(size.astype(np.float32), dtype=wp.vec3, device=renderer.device), samples, seed, counts])
-    return counts.numpy().astype(np.float64) / samples ** 3 * np.prod(size, axis=1)
+    blobs = np.arange(n) if which is None else np.asarray(which, np.int64)
+    out = np.full(n, np.nan)
+    if len(blobs) == 0:
+        return out
+    dev = renderer.device
+    counts = wp.zeros(len(blobs), dtype=int, device=dev)
+    wp.launch(renderer.kernels.volume_kernel, dim=len(blobs) * samples ** 3, device=dev,
+              inputs=[sd, wp.array(blobs.astype(np.int32), dtype=int, device=dev),
+                      wp.array(lo[blobs].astype(np.float32), dtype=wp.vec3, device=dev),
+                      wp.array(size[blobs].astype(np.float32), dtype=wp.vec3, device=dev), samples, seed, counts])
+    out[blobs] = counts.numpy().astype(np.float64) / samples ** 3 * np.prod(size[blobs], axis=1)
+    return out
 
 
 def alone(scene, i: int):

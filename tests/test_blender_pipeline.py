@@ -1,8 +1,6 @@
 """The render engine inside Blender's pipeline, as Blender's own engines are: panels, border
 renders, view layers, pass toggles and names, film, holdout, files, warnings, preferences."""
 
-import os
-
 import numpy as np
 import pytest
 
@@ -10,7 +8,7 @@ bpy = pytest.importorskip("bpy")
 
 import skeleton_blobs  # noqa: E402
 from skeleton_blobs.backend.output import read_exr  # noqa: E402
-from test_blender_addon import addon, new_empty, setup_two_blobs  # noqa: E402,F401
+from test_blender_addon import addon, setup_two_blobs  # noqa: E402,F401 (addon: a fixture)
 
 pytestmark = pytest.mark.blender
 

@@ -13,7 +13,6 @@ import numpy as np
 import pytest
 
 from skeleton_blobs.backend.scene import SceneError
-from skeleton_blobs.cli import main
 from test_cli import GOOD, mutate, run_cli, write
 
 

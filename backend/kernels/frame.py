@@ -135,10 +135,10 @@ def gradient_kernel(sd: SceneData, obj: int, points: wp.array(dtype=wp.vec3), g_
 
 
 @wp.kernel
-def volume_kernel(sd: SceneData, lo: wp.array(dtype=wp.vec3), size: wp.array(dtype=wp.vec3), n: int, seed: int,
-                  counts: wp.array(dtype=int)):
-    """Stratified samples of each blob's box (n^3 cells, one jittered point each): counts[b] is how
-    many lie in blob b, the part of the union it owns (docs/math.md 5.1)."""
+def volume_kernel(sd: SceneData, blobs: wp.array(dtype=int), lo: wp.array(dtype=wp.vec3), size: wp.array(dtype=wp.vec3),
+                  n: int, seed: int, counts: wp.array(dtype=int)):
+    """Stratified samples of the boxes of the blobs listed (n^3 cells, one jittered point each):
+    counts[b] is how many lie in blob blobs[b], the part of the union it owns (docs/math.md 5.1)."""
     tid = wp.tid()
     per = n * n * n
     b = tid / per
@@ -151,5 +151,5 @@ def volume_kernel(sd: SceneData, lo: wp.array(dtype=wp.vec3), size: wp.array(dty
     s = size[b]
     p = lo[b] + wp.vec3(q[0] * s[0], q[1] * s[1], q[2] * s[2])
     g, owner = eval_scene(sd, p)
-    if g > 0.0 and owner == b:
+    if g > 0.0 and owner == blobs[b]:
         wp.atomic_add(counts, b, 1)
