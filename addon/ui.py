@@ -107,16 +107,21 @@ def draw_output(layout, scene):
     layout.operator(SKELETON_BLOBS_OT_turntable.bl_idname, icon="FILE_MOVIE")
 
 
-class SKELETON_BLOBS_PT_film(bpy.types.Panel):
-    bl_label = "Film"
+class EnginePanel:
+    """A Properties panel shown only with this render engine."""
+
     bl_space_type = "PROPERTIES"
     bl_region_type = "WINDOW"
-    bl_context = "render"
     COMPAT_ENGINES = {ENGINE}
 
     @classmethod
     def poll(cls, context):
         return context.engine in cls.COMPAT_ENGINES
+
+
+class SKELETON_BLOBS_PT_film(EnginePanel, bpy.types.Panel):
+    bl_label = "Film"
+    bl_context = "render"
 
     def draw(self, context):
         layout = self.layout
@@ -126,17 +131,10 @@ class SKELETON_BLOBS_PT_film(bpy.types.Panel):
             layout.label(text="The world's colour is seen behind the blobs", icon="WORLD")
 
 
-class SKELETON_BLOBS_PT_layer_passes(bpy.types.Panel):
+class SKELETON_BLOBS_PT_layer_passes(EnginePanel, bpy.types.Panel):
     bl_label = "Data"
-    bl_space_type = "PROPERTIES"
-    bl_region_type = "WINDOW"
     bl_context = "view_layer"
     bl_parent_id = "VIEWLAYER_PT_layer_passes"
-    COMPAT_ENGINES = {ENGINE}
-
-    @classmethod
-    def poll(cls, context):
-        return context.engine in cls.COMPAT_ENGINES
 
     def draw(self, context):
         layout = self.layout

@@ -236,6 +236,27 @@ def test_bad_transform_is_skipped_with_a_message(addon):
 
 # --- render engine, image, turntable ----------------------------------------------------------
 
+def offscreen(w, h, draw):
+    """What draw() draws into a cleared w x h framebuffer in pixel coordinates, read back (rows
+    top-down), as a draw handler of a region that size would."""
+    import gpu
+    from mathutils import Matrix
+
+    buffer = gpu.types.GPUOffScreen(w, h)
+    with buffer.bind():
+        fb = gpu.state.active_framebuffer_get()
+        fb.clear(color=(0.0, 0.0, 0.0, 0.0))
+        with gpu.matrix.push_pop():
+            gpu.matrix.load_matrix(Matrix.Identity(4))
+            gpu.matrix.load_projection_matrix(Matrix.Identity(4))
+            gpu.matrix.translate((-1.0, -1.0, 0.0))
+            gpu.matrix.scale((2.0 / w, 2.0 / h))
+            draw()
+        pixels = np.array(fb.read_color(0, 0, w, h, 4, 0, "FLOAT").to_list(), np.float32).reshape(h, w, 4)
+    buffer.free()
+    return pixels[::-1]
+
+
 def setup_two_blobs():
     a = new_empty("A", (-0.8, 0, 0), 1.0)
     b = new_empty("B", (0.8, 0, 0.0), 1.0)
@@ -369,9 +390,6 @@ def test_export_json_roundtrip(addon, tmp_path):
 # --- overlay ----------------------------------------------------------------------------------
 
 def test_overlay_draws_into_an_offscreen(addon, tmp_path):
-    import gpu
-    from mathutils import Matrix
-
     from skeleton_blobs.addon import overlay
 
     scene = setup_two_blobs()
@@ -392,19 +410,7 @@ def test_overlay_draws_into_an_offscreen(addon, tmp_path):
     res = get_renderer("CPU").render(snap)
     up = get_renderer("CPU").render(snap, bottom_up=True, rgba_only=True)
     assert np.array_equal(up.rgba, res.rgba[::-1]) and up.depth is None
-    offscreen = gpu.types.GPUOffScreen(w, h)
-    with offscreen.bind():
-        fb = gpu.state.active_framebuffer_get()
-        fb.clear(color=(0.0, 0.0, 0.0, 0.0))
-        with gpu.matrix.push_pop():
-            gpu.matrix.load_matrix(Matrix.Identity(4))
-            gpu.matrix.load_projection_matrix(Matrix.Identity(4))
-            gpu.matrix.translate((-1.0, -1.0, 0.0))
-            gpu.matrix.scale((2.0 / w, 2.0 / h))
-            overlay.draw_texture(overlay.upload_texture(up.rgba), w, h)
-        pixels = np.array(fb.read_color(0, 0, w, h, 4, 0, "FLOAT").to_list(), np.float32).reshape(h, w, 4)
-    offscreen.free()
-    drawn = pixels[::-1]  # framebuffer rows are bottom-up
+    drawn = offscreen(w, h, lambda: overlay.draw_texture(overlay.upload_texture(up.rgba), w, h))
     cov = res.object_id > 0
     assert ((drawn[..., 3] > 0.5) == cov).mean() > 0.99
     # what is drawn is the render through the scene's display transform (display.apply, the shader's twin)

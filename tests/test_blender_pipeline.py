@@ -8,7 +8,7 @@ bpy = pytest.importorskip("bpy")
 
 import skeleton_blobs  # noqa: E402
 from skeleton_blobs.backend.output import read_exr  # noqa: E402
-from test_blender_addon import addon, setup_two_blobs  # noqa: E402,F401 (addon: a fixture)
+from test_blender_addon import addon, offscreen, setup_two_blobs  # noqa: E402,F401 (addon: a fixture)
 
 pytestmark = pytest.mark.blender
 
@@ -284,56 +284,39 @@ def test_the_overlay_shows_only_what_a_local_view_shows(addon):
     assert [o.name for o in shown] == ["A"]
 
 
-def offscreen_draw(texture, w, h, scene):
-    """The overlay's drawing of a texture, read back (rows top-down)."""
-    import gpu
-    from mathutils import Matrix
+def f12_png(scene, tmp_path):
+    """The engine's F12 of `scene` saved by Blender as an 8-bit PNG (undithered), as floats; a
+    Workbench render first gives background mode the GPU context that drawing needs."""
+    from PIL import Image
 
-    from skeleton_blobs.addon import overlay
-
-    offscreen = gpu.types.GPUOffScreen(w, h)
-    with offscreen.bind():
-        fb = gpu.state.active_framebuffer_get()
-        fb.clear(color=(0.0, 0.0, 0.0, 0.0))
-        with gpu.matrix.push_pop():
-            gpu.matrix.load_matrix(Matrix.Identity(4))
-            gpu.matrix.load_projection_matrix(Matrix.Identity(4))
-            gpu.matrix.translate((-1.0, -1.0, 0.0))
-            gpu.matrix.scale((2.0 / w, 2.0 / h))
-            overlay.draw_texture(texture, w, h, scene=scene)
-        pixels = np.array(fb.read_color(0, 0, w, h, 4, 0, "FLOAT").to_list(), np.float32).reshape(h, w, 4)
-    offscreen.free()
-    return pixels[::-1]
+    scene.render.dither_intensity = 0.0
+    scene.render.engine = "BLENDER_WORKBENCH"
+    scene.render.filepath = str(tmp_path / "wb.png")
+    bpy.ops.render.render(write_still=True)
+    scene.render.engine = "SKELETON_BLOBS"
+    settings = scene.render.image_settings
+    if hasattr(settings, "media_type"):
+        settings.media_type = "IMAGE"
+    settings.file_format, settings.color_mode, settings.color_depth = "PNG", "RGBA", "8"
+    scene.render.filepath = str(tmp_path / "f12.png")
+    bpy.ops.render.render(write_still=True)
+    return np.asarray(Image.open(tmp_path / "f12.png"), np.float32) / 255.0
 
 
 @pytest.mark.parametrize("view,exposure", [("AgX", 0.0), ("Standard", 0.0), ("AgX", 1.5)])
 def test_the_viewport_shows_what_f12_shows(addon, tmp_path, view, exposure):
     """The overlay (and the rendered viewport, which draws the same way) against the F12 PNG
     under the scene's view transform: within 1/255 where the blobs cover a pixel."""
-    from PIL import Image
-
     from skeleton_blobs.addon import overlay, runtime
 
     scene = setup_two_blobs()
     scene.skeleton_blobs.samples = 1
     scene.view_settings.view_transform = view
     scene.view_settings.exposure = exposure
-    scene.render.dither_intensity = 0.0
-    scene.render.engine = "BLENDER_WORKBENCH"  # a GPU context in background mode: one small render
-    scene.render.filepath = str(tmp_path / "wb.png")
-    bpy.ops.render.render(write_still=True)
-    scene.render.engine = "SKELETON_BLOBS"
-    if hasattr(scene.render.image_settings, "media_type"):
-        scene.render.image_settings.media_type = "IMAGE"
-    scene.render.image_settings.file_format, scene.render.image_settings.color_mode = "PNG", "RGBA"
-    scene.render.image_settings.color_depth = "8"
-    scene.render.filepath = str(tmp_path / "f12.png")
-    bpy.ops.render.render(write_still=True)
-    f12 = np.asarray(Image.open(tmp_path / "f12.png"), np.float32) / 255.0
+    f12 = f12_png(scene, tmp_path)
     w, h = scene.render.resolution_x, scene.render.resolution_y
-    cam = gather_camera(scene)
-    res = runtime.get_renderer("CPU").render(cam, bottom_up=True, rgba_only=True)
-    drawn = offscreen_draw(overlay.upload_texture(res.rgba), w, h, scene)
+    res = runtime.get_renderer("CPU").render(gather_camera(scene), bottom_up=True, rgba_only=True)
+    drawn = offscreen(w, h, lambda: overlay.draw_texture(overlay.upload_texture(res.rgba), w, h, scene=scene))
     full = f12[..., 3] == 1.0
     assert full.sum() > 500
     assert np.abs(drawn[full][:, :3] - f12[full][:, :3]).max() <= 1.0 / 255 + 1e-6
@@ -353,28 +336,14 @@ def test_rendered_shading_draws_what_f12_renders_with_the_film(addon, tmp_path):
     (the camera's matrices) asks the worker for a render, then draws it like F12's PNG."""
     import time
 
-    from PIL import Image
-
     from skeleton_blobs.addon import engine, handlers, overlay
     from skeleton_blobs.addon.state import LIVE
 
     scene = setup_two_blobs()
     scene.skeleton_blobs.samples = scene.skeleton_blobs.viewport_samples = 1
     scene.render.film_transparent = False
-    world = bpy.data.worlds.new("w")
-    scene.world = world
-    scene.render.dither_intensity = 0.0
-    scene.render.engine = "BLENDER_WORKBENCH"
-    scene.render.filepath = str(tmp_path / "wb.png")
-    bpy.ops.render.render(write_still=True)
-    scene.render.engine = "SKELETON_BLOBS"
-    if hasattr(scene.render.image_settings, "media_type"):
-        scene.render.image_settings.media_type = "IMAGE"
-    scene.render.image_settings.file_format, scene.render.image_settings.color_mode = "PNG", "RGBA"
-    scene.render.image_settings.color_depth = "8"
-    scene.render.filepath = str(tmp_path / "f12.png")
-    bpy.ops.render.render(write_still=True)
-    f12 = np.asarray(Image.open(tmp_path / "f12.png"), np.float32) / 255.0
+    scene.world = bpy.data.worlds.new("w")
+    f12 = f12_png(scene, tmp_path)
     w, h = scene.render.resolution_x, scene.render.resolution_y
     dg = bpy.context.evaluated_depsgraph_get()
 
@@ -412,26 +381,12 @@ def test_rendered_shading_draws_what_f12_renders_with_the_film(addon, tmp_path):
     drawn = None
     deadline = time.time() + 60
     while time.time() < deadline:
-        import gpu
-        from mathutils import Matrix
-
-        offscreen = gpu.types.GPUOffScreen(w, h)
-        with offscreen.bind():
-            fb = gpu.state.active_framebuffer_get()
-            fb.clear(color=(0.0, 0.0, 0.0, 0.0))
-            with gpu.matrix.push_pop():
-                gpu.matrix.load_matrix(Matrix.Identity(4))
-                gpu.matrix.load_projection_matrix(Matrix.Identity(4))
-                gpu.matrix.translate((-1.0, -1.0, 0.0))
-                gpu.matrix.scale((2.0 / w, 2.0 / h))
-                overlay.draw_view(ctx, 1.0, background)
-            pixels = np.array(fb.read_color(0, 0, w, h, 4, 0, "FLOAT").to_list(), np.float32).reshape(h, w, 4)
-        offscreen.free()
+        pixels = offscreen(w, h, lambda: overlay.draw_view(ctx, 1.0, background))
         view = LIVE.views[12345]
         view.collect()
         if view.shown is not None and view.shown[1] == 1.0 and view.texture is not None and \
                 view.texture[0] is view.shown:
-            drawn = pixels[::-1]
+            drawn = pixels
             break
         time.sleep(0.05)
         handlers.tick()
