@@ -15,15 +15,13 @@ DEFAULT_SAMPLES = 48  # cells along each axis of a blob's box (48^3 = 110 592 po
 def blob_boxes(frame):
     """(N, 3) lo and size of each blob's box: its segments grown by its bound rho+."""
     n = frame.num_objects
-    first, count = frame.obj_seg[:, 0].astype(np.int64), frame.obj_seg[:, 1].astype(np.int64)
-    owner = np.repeat(np.arange(n), count)
+    owner = np.repeat(np.arange(n), frame.obj_seg[:, 1].astype(np.int64))
     a, b = frame.seg_a.astype(np.float64), frame.seg_b.astype(np.float64)
     lo = np.full((n, 3), np.inf)
     hi = np.full((n, 3), -np.inf)
     np.minimum.at(lo, owner, np.minimum(a, b))
     np.maximum.at(hi, owner, np.maximum(a, b))
     grow = frame.obj_bound.astype(np.float64)[:, None] * 1.001
-    assert np.all(first >= 0)
     return lo - grow, (hi - lo) + 2 * grow
 
 
