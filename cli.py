@@ -129,6 +129,15 @@ def cmd_render(args) -> int:
     return _render_json(args)
 
 
+def cmd_doctor(args) -> int:
+    from .doctor import run
+
+    _check_device(args.device)
+    if args.blend:
+        _check_scene_file(args.blend)
+    return run(args.blend, args.device)
+
+
 def cmd_volumes(args) -> int:
     """Each blob's volume under contact against its volume at rest (a JSON scene)."""
     from .backend.renderer import Renderer
@@ -179,6 +188,13 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--frames", help="A-B or A: frame range of a .blend (default: the scene's)")
     r.add_argument("--debug", action="store_true", default=argparse.SUPPRESS, help=argparse.SUPPRESS)
     r.set_defaults(func=cmd_render)
+
+    d = sub.add_parser("doctor", help="preflight: versions, device, kernels, and whether a .blend renders with "
+                                      "Skeleton Blobs (exit 1 when a render here would not be ours)")
+    d.add_argument("--blend", help="a .blend to check as a farm worker would render it")
+    d.add_argument("--device", default="auto", help="auto (default), cpu, cuda or cuda:N")
+    d.add_argument("--debug", action="store_true", default=argparse.SUPPRESS, help=argparse.SUPPRESS)
+    d.set_defaults(func=cmd_doctor)
 
     v = sub.add_parser("volumes", help="each blob's volume under contact against its volume at rest")
     v.add_argument("scene", help="SCENE.json")

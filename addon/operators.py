@@ -239,6 +239,31 @@ class SKELETON_BLOBS_OT_turntable(bpy.types.Operator):
         return {"FINISHED"}
 
 
+class SKELETON_BLOBS_OT_doctor(bpy.types.Operator):
+    """Check that this Blender renders the current scene with Skeleton Blobs: the add-on, the
+    device, the kernels, the scene's engine and camera (for a farm: see the README)"""
+
+    bl_idname = "skeleton_blobs.doctor"
+    bl_label = "Check Set-up (Doctor)"
+
+    def execute(self, context):
+        from .. import doctor
+
+        lines = []
+        report = doctor.Report(out=lines.append)
+        doctor.check_environment(report)
+        renderer = doctor.check_renderer(report, context.scene.skeleton_blobs.device.lower())
+        report.ok("Blender", bpy.app.version_string)
+        doctor.check_scene(report, context.scene, context.evaluated_depsgraph_get(), renderer)
+        for line in lines:
+            print(line)
+        if report.failed:
+            self.report({"ERROR"}, "Skeleton Blobs doctor: " + "; ".join(report.failed))
+            return {"CANCELLED"}
+        self.report({"INFO"}, "Skeleton Blobs doctor: ready")
+        return {"FINISHED"}
+
+
 class SKELETON_BLOBS_MT_add(bpy.types.Menu):
     bl_idname = "SKELETON_BLOBS_MT_add"
     bl_label = "Skeleton Blob"
@@ -257,7 +282,7 @@ def menu_export(self, context):
 
 
 CLASSES = (SKELETON_BLOBS_OT_add_point_blob, SKELETON_BLOBS_OT_add_line_blob, SKELETON_BLOBS_OT_update_image,
-           SKELETON_BLOBS_OT_export_json, SKELETON_BLOBS_OT_turntable, SKELETON_BLOBS_MT_add)
+           SKELETON_BLOBS_OT_export_json, SKELETON_BLOBS_OT_turntable, SKELETON_BLOBS_OT_doctor, SKELETON_BLOBS_MT_add)
 
 
 def register():

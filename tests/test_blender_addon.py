@@ -538,6 +538,7 @@ def test_extension_builds_installs_enables_and_renders(built_zip, tmp_path):
         scene.render.filepath = str(tmp_path / "ext.png")
         bpy.ops.render.render(write_still=True)
         assert (tmp_path / "ext.png").exists()
+        assert bpy.ops.skeleton_blobs.doctor() == {"FINISHED"}  # the farm's preflight, in the installed add-on
         cache = Path(bpy.utils.extension_path_user(module, path="warp_cache"))
         installed = Path(sys.modules[module].__file__).parent
         # the kernel cache is in the user folder, never in the installed package
