@@ -28,7 +28,8 @@ def _import_bpy():
     try:
         import bpy  # noqa: F401
     except ImportError:
-        raise SceneError("rendering a .blend needs bpy: pip install bpy==5.0.1 (Python 3.11)") from None
+        raise SceneError("rendering a .blend needs bpy: pip install bpy==5.2.3 (Python 3.13; or bpy 5.0.1 with "
+                         "Python 3.11)") from None
     return bpy
 
 

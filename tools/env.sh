@@ -1,30 +1,48 @@
-# Source me: creates/updates the project's virtual environment (.venv) and activates it.
-# Installs requirements.txt once (re-installs only when it changes) and the package in editable mode.
+# Source me: creates/updates the project's virtual environments and activates the main one.
+#   .venv         Python 3.13, bpy 5.2 LTS (requirements.txt): the command line, the benchmark, the tests
+#   .venv-bpy50   Python 3.11, bpy 5.0.1    (requirements-bpy50.txt) } where the extension zip must install
+#   .venv-bpy42   Python 3.11, bpy 4.2.0    (requirements-bpy42.txt) } and render (SKELETON_BLOBS_NO_OLD_BLENDERS=1: skip)
+# Each installs once, and again only when its requirements change.
 set -e
 _root=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
-_py=${PYTHON:-$(command -v python3.11 || command -v python3)}
-if [ ! -x "$_root/.venv/bin/python" ]; then
-  "$_py" -m venv "$_root/.venv"
-fi
-_stamp="$_root/.venv/.requirements.sha"
-_want=$(sha256sum "$_root/requirements.txt" "$_root/pyproject.toml" | sha256sum | cut -d' ' -f1)
-if [ "$(cat "$_stamp" 2>/dev/null)" != "$_want" ]; then
-  "$_root/.venv/bin/python" -m pip install -q --upgrade pip
-  "$_root/.venv/bin/python" -m pip install -q -r "$_root/requirements.txt"
-  "$_root/.venv/bin/python" -m pip install -q --no-deps -e "$_root"
-  echo "$_want" > "$_stamp"
-fi
-# bpy 4.2 LTS (the manifest's blender_version_min) in a second environment, for one test
-if [ "${SKELETON_BLOBS_NO_BPY42:-0}" != 1 ]; then
-  _stamp42="$_root/.venv-bpy42/.requirements.sha"
-  _want42=$(sha256sum "$_root/requirements-bpy42.txt" | cut -d' ' -f1)
-  if [ "$(cat "$_stamp42" 2>/dev/null)" != "$_want42" ]; then
-    [ -x "$_root/.venv-bpy42/bin/python" ] || "$_py" -m venv "$_root/.venv-bpy42"
-    "$_root/.venv-bpy42/bin/python" -m pip install -q --upgrade pip
-    "$_root/.venv-bpy42/bin/python" -m pip install -q -r "$_root/requirements-bpy42.txt"
-    echo "$_want42" > "$_stamp42"
+
+_find_python() {  # _find_python 3.13: a Python of that version (python3.13, or pyenv's)
+  local c
+  for c in "python$1" "$(pyenv root 2>/dev/null)"/versions/"$1"*/bin/"python$1" /root/.pyenv/versions/"$1"*/bin/"python$1"; do
+    if [ -n "$c" ] && "$c" -c "import sys; sys.exit(sys.version_info[:2] != tuple(map(int, '$1'.split('.'))))" 2>/dev/null; then
+      echo "$c"
+      return 0
+    fi
+  done
+  echo "tools/env.sh: Python $1 is needed (install it, or set PYTHON$2 to one)" >&2
+  return 1
+}
+
+_version() { "$1" -c 'import sys; print("%d.%d" % sys.version_info[:2])' 2>/dev/null; }
+
+_venv() {  # _venv DIR PYTHON REQUIREMENTS [editable]: DIR has REQUIREMENTS installed with PYTHON's version
+  local dir=$1 py=$2 req=$3 stamp want
+  want=$(sha256sum "$req" "$_root/pyproject.toml" | sha256sum | cut -d' ' -f1)
+  stamp="$dir/.requirements.sha"
+  if [ -x "$dir/bin/python" ] && [ "$(_version "$dir/bin/python")" != "$(_version "$py")" ]; then
+    rm -rf "$dir"  # made with another Python (the main environment was 3.11 before 5.2 LTS): start again
   fi
-  export SKELETON_BLOBS_BPY42="$_root/.venv-bpy42/bin/python"
+  if [ "$(cat "$stamp" 2>/dev/null)" != "$want" ]; then
+    [ -x "$dir/bin/python" ] || "$py" -m venv "$dir"
+    "$dir/bin/python" -m pip install -q --upgrade pip
+    "$dir/bin/python" -m pip install -q -r "$req"
+    [ "${4:-}" != editable ] || "$dir/bin/python" -m pip install -q --no-deps -e "$_root"
+    echo "$want" > "$stamp"
+  fi
+}
+
+_py=${PYTHON:-$(_find_python 3.13 "")}
+_venv "$_root/.venv" "$_py" "$_root/requirements.txt" editable
+if [ "${SKELETON_BLOBS_NO_OLD_BLENDERS:-${SKELETON_BLOBS_NO_BPY42:-0}}" != 1 ]; then
+  _py311=${PYTHON311:-$(_find_python 3.11 311)}
+  _venv "$_root/.venv-bpy50" "$_py311" "$_root/requirements-bpy50.txt"
+  _venv "$_root/.venv-bpy42" "$_py311" "$_root/requirements-bpy42.txt"
+  export SKELETON_BLOBS_BPY50="$_root/.venv-bpy50/bin/python" SKELETON_BLOBS_BPY42="$_root/.venv-bpy42/bin/python"
 fi
 export PATH="$_root/.venv/bin:$PATH"
 export SKELETON_BLOBS_KERNEL_CACHE=${SKELETON_BLOBS_KERNEL_CACHE:-$_root/.cache/warp}

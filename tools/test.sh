@@ -9,7 +9,7 @@ args=()
 marker=()
 for a in "$@"; do
   if [ "$a" = "--fast" ]; then
-    export SKELETON_BLOBS_NO_BPY42=1  # the 4.2 environment serves a slow test only
+    export SKELETON_BLOBS_NO_OLD_BLENDERS=1  # the 4.2 and 5.0 environments serve slow tests only
     marker=(-m "not slow")
   else
     args+=("$a")

@@ -1,6 +1,6 @@
-"""Run in a separate Python with bpy (4.2 for the minimum): install the extension zip, enable it, render F12.
+"""Run in a separate Python with another bpy (4.2, 5.0): install the extension zip, enable it, render F12.
 
-    python blender42_check.py EXTENSION.zip OUT_DIR     (BLENDER_USER_RESOURCES set by the caller)
+    python blender_version_check.py EXTENSION.zip OUT_DIR     (BLENDER_USER_RESOURCES set by the caller)
 Prints one JSON line with what it saw.
 """
 
