@@ -111,11 +111,11 @@ def combined_to_png(exr_path: str, png_path: str, scene) -> None:
 
 def _remove_stale_staging(out_dir):
     """Staging folders of runs that were killed (their process is gone)."""
-    from ..backend.files import _pid_alive
+    from ..backend.files import pid_alive
 
     for name in os.listdir(out_dir):
         m = re.fullmatch(re.escape(STAGING) + r"(\d+)-.*", name)
-        if m and not _pid_alive(int(m.group(1))):
+        if m and not pid_alive(int(m.group(1))):
             shutil.rmtree(os.path.join(out_dir, name), ignore_errors=True)
 
 

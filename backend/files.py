@@ -52,7 +52,8 @@ def check_output(path: str, what: str = "output") -> str:
     return full
 
 
-def _pid_alive(pid: int) -> bool:
+def pid_alive(pid: int) -> bool:
+    """Whether the process pid still runs (a temporary of a run that is gone can be removed)."""
     if pid == os.getpid():
         return True
     try:
@@ -73,7 +74,7 @@ def remove_stale_partials(folder: str) -> list[str]:
         return removed
     for name in names:
         m = re.fullmatch(r"\..+\.(\d+)\.[^.]+" + re.escape(PARTIAL) + r"(\.[^.]*)?", name)
-        if m and not _pid_alive(int(m.group(1))):
+        if m and not pid_alive(int(m.group(1))):
             try:
                 os.unlink(os.path.join(folder, name))
                 removed.append(name)

@@ -135,7 +135,7 @@ class Renderer:
         if cached_key is not None and cached_key == key:
             return cached_sd
         if scene.deformation.preserve_volume:
-            _frame, sd, _volumes = self.preserving_volume(scene, self.PRESERVE_SAMPLES)
+            _frame, sd = self.preserving_volume(scene, self.PRESERVE_SAMPLES)
         else:
             sd = self.upload(self.prepare(scene))
         self._frame_cache = (key, sd)
@@ -148,10 +148,14 @@ class Renderer:
     PRESERVE_SAMPLES = 32  # cells along each axis of a blob's box while rendering (blob_volumes: its samples)
     PRESERVE_MAX_AMPLITUDE = 8.0
 
-    def rest_volumes(self, scene: ValidScene, samples: int = volume.DEFAULT_SAMPLES) -> np.ndarray:
-        """Each blob's volume with no contact, cached by its shape (not its place)."""
-        out = np.empty(scene.num_objects)
+    def rest_volumes(self, scene: ValidScene, samples: int = volume.DEFAULT_SAMPLES, which=None) -> np.ndarray:
+        """Each blob's volume with no contact, cached by its shape (not its place); which: only
+        these blobs (NaN for the others)."""
+        out = np.full(scene.num_objects, np.nan)
+        wanted = None if which is None else set(np.asarray(which).tolist())
         for i, pts in enumerate(scene.object_points()):
+            if wanted is not None and i not in wanted:
+                continue
             key = (scene.model, scene.deformation.iso, samples, scene.params[i].tobytes(),
                    (pts - pts[0]).tobytes(), bool(scene.cyclic[i]))
             if key not in self._rest_cache:
@@ -166,7 +170,7 @@ class Renderer:
         integrated on this renderer's device, and the same with no contact."""
         scene = _valid(scene)
         if scene.deformation.preserve_volume:
-            frame, sd, _ = self.preserving_volume(scene, samples)
+            frame, sd = self.preserving_volume(scene, samples)
         else:
             frame = self.prepare(scene)
             sd = self.upload(frame)
@@ -175,17 +179,17 @@ class Renderer:
     def preserving_volume(self, scene: ValidScene, samples: int = volume.DEFAULT_SAMPLES):
         """The frame whose bulges keep every touched blob at its rest volume: a factor per blob on
         its bulges (prepare's amplitude), found by regula falsi (Illinois) on the volumes
-        integrated on this device. Returns (frame, uploaded frame, volumes)."""
+        integrated on this device. Returns (frame, uploaded frame)."""
         n = scene.num_objects
         frame = self.prepare(scene)
         touched = np.zeros(n, bool)
         touched[np.asarray(frame.pairs, np.int64).ravel()] = True
         sd = self.upload(frame)
         which = np.flatnonzero(touched)
-        if not touched.any():
-            return frame, sd, volume.frame_volumes(self, frame, sd, samples)
+        if not touched.any():  # no contact, nothing to keep
+            return frame, sd
         v = volume.frame_volumes(self, frame, sd, samples, which=which)
-        rest = self.rest_volumes(scene, samples)
+        rest = self.rest_volumes(scene, samples, which)
         s = np.ones(n)
         lo, hi = np.zeros(n), np.full(n, self.PRESERVE_MAX_AMPLITUDE)
         e_lo, e_hi = np.full(n, np.nan), np.full(n, np.nan)
@@ -209,7 +213,7 @@ class Renderer:
             frame = self.prepare(scene, amplitude=s)
             sd = self.upload(frame)
             v = volume.frame_volumes(self, frame, sd, samples, which=which)
-        return frame, sd, v
+        return frame, sd
 
     def launch(self, sd, cd, samples: int, seed: int = 0, progress=None, bands: int | None = None,
                bottom_up: bool = False):
