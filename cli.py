@@ -167,7 +167,35 @@ def cmd_bench(args) -> int:
             raise UsageError(f"--{name}: must be at least 1, got {getattr(args, name)}")
 
     return bench_main(device=args.device, quick=args.quick, out=args.json, plot=args.plot, only=args.only,
-                      frames=args.frames, repeats=args.repeats, naive_budget=args.naive_budget, build=args.build)
+                      frames=args.frames, repeats=args.repeats, naive_budget=args.naive_budget, build=args.build,
+                      first=args.first_render)
+
+
+def cmd_kernels(args) -> int:
+    from .backend import prebuilt
+    from .backend.device import warp
+    from .backend.scene import SceneError
+
+    wp = warp()
+    if args.build:
+        out = prebuilt.build(prebuilt.default_folder() if args.build == "default" else args.build, cpu=not args.no_cpu, ptx_arch=None if args.no_cuda else prebuilt.PTX_ARCH,
+                             cubin_archs=() if args.no_cuda else prebuilt.CUBIN_ARCHS,
+                             log=lambda m: print(m, file=sys.stderr, flush=True))
+        _, files = prebuilt.describe_folder(out, wp.__version__)
+        size = sum((out / rel).stat().st_size for rel in files)
+        print(f"{out}: {len(files)} files, {size / 1e6:.1f} MB")
+        return 0
+    try:
+        where, files = prebuilt.describe(wp)
+    except ValueError as exc:
+        raise SceneError(str(exc)) from None
+    if where is None:
+        print(f"no kernels shipped for Warp {wp.__version__} (the first render compiles them)")
+        return 1
+    print(f"{where}: {len(files)} files for Warp {wp.__version__}")
+    for rel in sorted(files):
+        print(f"  {rel}")
+    return 0
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -203,6 +231,14 @@ def build_parser() -> argparse.ArgumentParser:
     v.add_argument("--debug", action="store_true", default=argparse.SUPPRESS, help=argparse.SUPPRESS)
     v.set_defaults(func=cmd_volumes)
 
+    k = sub.add_parser("kernels", help="list the kernels shipped compiled, or build them (--build)")
+    k.add_argument("--build", nargs="?", const="default", metavar="DIR",
+                   help="compile them into DIR (default: kernels_prebuilt/ in the package, which the extension ships)")
+    k.add_argument("--no-cpu", action="store_true", help="leave out the CPU objects")
+    k.add_argument("--no-cuda", action="store_true", help="leave out PTX and CUBINs")
+    k.add_argument("--debug", action="store_true", default=argparse.SUPPRESS, help=argparse.SUPPRESS)
+    k.set_defaults(func=cmd_kernels)
+
     b = sub.add_parser("bench", help="benchmark the fast path against the naive reference")
     b.add_argument("--device", default="auto", help="auto (default), cpu, cuda or cuda:N")
     b.add_argument("--quick", action="store_true", help="small CPU-friendly set (under two minutes)")
@@ -213,6 +249,8 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--repeats", type=int, help="timed launches per frame (default 5, quick 3)")
     b.add_argument("--build", help="another build of the render kernel: a CUDA register cap, with s for shared-memory "
                                    "spilling and f for fast math (128f)")
+    b.add_argument("--first-render", action="store_true", help="only the first render of a fresh process "
+                   "(640x360, CPU, empty kernel cache), with the shipped kernels and without")
     b.add_argument("--naive-budget", type=float, help="seconds the naive reference may take per case "
                    "(default 20 quick, 60 CUDA, 120 CPU)")
     b.add_argument("--debug", action="store_true", default=argparse.SUPPRESS, help=argparse.SUPPRESS)

@@ -71,7 +71,7 @@ def check_renderer(report: Report, device: str):
     os.environ["SKELETON_BLOBS_KERNEL_CACHE"] = cache  # the folder chosen (a fallback, maybe)
     wp = warp(notices.append)
     root = wp.config.kernel_cache_dir or cache
-    before = set(os.listdir(root)) if os.path.isdir(root) else set()
+    before = _compiled_modules(root)
     t0 = time.perf_counter()
     try:
         from .backend.renderer import Renderer
@@ -86,12 +86,23 @@ def check_renderer(report: Report, device: str):
     report.ok("kernel cache", root)
     report.ok("device", renderer.device + ("" if renderer.device != "cpu" or device.lower() == "cpu"
                                              else " (no CUDA device: the CPU renders)"))
-    compiled = set(os.listdir(root)) - before if os.path.isdir(root) else set()
+    from .backend import device as _device
+
+    seeded = _device.seed_report
+    if seeded is not None and (seeded.folder or seeded.error):
+        (report.note if seeded.error or seeded.rejected else report.ok)("shipped kernels", seeded.summary())
+    compiled = _compiled_modules(root) - before
     if compiled:
         report.note("kernels", f"compiled now, in {seconds:.1f} s ({len(compiled)} modules); later starts load them")
     else:
         report.ok("kernels", f"ready, loaded from the cache in {seconds:.1f} s")
     return renderer
+
+
+def _compiled_modules(root: str) -> set:
+    """The kernel cache's module folders that Warp compiled here (it writes the source beside
+    the binary; the kernels the package ships come without it)."""
+    return {dirpath for dirpath, _, names in os.walk(root) if any(n.endswith((".cpp", ".cu")) for n in names)}
 
 
 def check_scene(report: Report, scene, depsgraph, renderer):

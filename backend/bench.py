@@ -233,9 +233,96 @@ def plot_frame_times(rows, path):
     fig.savefig(path)
 
 
+# --- the first render on a machine ----------------------------------------------------------------
+FIRST_RENDER = (640, 360, 5, 2)  # width, height, points, lines: the paper's mixed scene
+
+
+def first_render_child():
+    """What the timed process does: import, start Warp, render one CPU frame, read it back."""
+    width, height, n_points, n_lines = FIRST_RENDER
+    result = Renderer("cpu").render(generate_scene(n_points, n_lines, width, height))
+    assert result.rgba.shape == (height, width, 4)
+
+
+def _timed_first_render(cache: str, prebuilt_dir: str | None) -> tuple[float, int]:
+    """(seconds, modules compiled) of a fresh process's first render with an empty kernel cache."""
+    import os
+    import subprocess
+
+    from .prebuilt import package_name
+
+    env = dict(os.environ, SKELETON_BLOBS_KERNEL_CACHE=cache, SKELETON_BLOBS_PREBUILT=prebuilt_dir or "none")
+    env.pop("WARP_CACHE_PATH", None)
+    code = (f"import sys; sys.path[:0] = {sys.path!r}; "
+            f"from {package_name()}.backend.bench import first_render_child; first_render_child()")
+    t0 = time.perf_counter()
+    done = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True)
+    seconds = time.perf_counter() - t0
+    if done.returncode != 0:
+        raise RuntimeError(f"the first-render process failed:\n{done.stderr.strip()[-2000:]}")
+    compiled = sum(1 for dirpath, _, names in os.walk(cache) for n in names if n.endswith((".cpp", ".cu")))
+    return seconds, compiled
+
+
+def first_render(repeats: int = 3, log=print) -> list:
+    """The first render at 640x360 on the CPU in a fresh process with an empty kernel cache: with
+    the kernels the package ships (or, when it ships none, the CPU kernels built here first) and
+    without them (Warp compiles every module). Medians over `repeats` processes of each."""
+    import os
+    import shutil
+    import tempfile
+
+    from . import prebuilt
+    from .device import warp
+
+    wp = warp()
+    work = tempfile.mkdtemp(prefix="skeleton_blobs_first_render_")
+    try:
+        where, files = prebuilt.describe(wp)
+        source = "shipped with the package"
+        if not files:
+            where = prebuilt.build(os.path.join(work, "prebuilt"), cpu=True, ptx_arch=None, cubin_archs=(),
+                                   log=lambda m: None)
+            source = "the CPU kernels, built for this measurement"
+        shipped_dir = str(where.parent)
+        rows = []
+        for label, pdir in (("compile", None), ("shipped kernels", shipped_dir)):
+            runs = []
+            for i in range(repeats):
+                cache = os.path.join(work, f"cache-{label[0]}{i}")
+                runs.append(_timed_first_render(cache, pdir))
+                shutil.rmtree(cache, ignore_errors=True)
+            width, height, p, l = FIRST_RENDER
+            row = {"case": f"first render {width}x{height} ({label})", "width": width, "height": height,
+                   "points": p, "lines": l, "seconds": statistics.median(r[0] for r in runs),
+                   "runs_s": [round(r[0], 3) for r in runs], "modules_compiled": max(r[1] for r in runs)}
+            if pdir:
+                row["kernels"] = source
+            rows.append(row)
+            log(row)
+        rows[1]["speedup"] = rows[0]["seconds"] / rows[1]["seconds"]
+        return rows
+    finally:
+        shutil.rmtree(work, ignore_errors=True)
+
+
+def _fmt_first(r) -> str:
+    extra = f", {r['kernels']}" if "kernels" in r else ""
+    return (f"{r['case']:<40} {r['seconds']:6.2f} s median of {len(r['runs_s'])} "
+            f"({', '.join(f'{s:.2f}' for s in r['runs_s'])}); modules compiled: {r['modules_compiled']}{extra}")
+
+
 def main(device="auto", quick=False, out=None, plot_path=None, plot=None, log=None, only=None, frames=None,
-         repeats=None, naive_budget=None, build=None) -> int:
+         repeats=None, naive_budget=None, build=None, first=False) -> int:
     plot_path = plot_path or plot
+    if first:  # only the first render of a fresh process (always on the CPU)
+        print(f"# skeleton_blobs bench: first render, CPU {platform.processor() or platform.machine()}", flush=True)
+        rows = first_render(repeats or 3, log=lambda r: print(_fmt_first(r), flush=True))
+        print(f"shipped kernels: x{rows[1]['speedup']:.1f} faster first render")
+        if out:
+            with open(out, "w") as fh:
+                json.dump({"hardware": f"CPU {platform.processor() or platform.machine()}", "rows": rows}, fh, indent=1)
+        return 0
     renderer = Renderer(device)
     from . import kernels
 

@@ -10,6 +10,7 @@ from .scene import SceneError
 
 _init_lock = threading.Lock()
 _wp = None
+seed_report = None  # what prebuilt.seed did at start-up (the doctor reports it)
 
 
 def _stderr(msg: str):
@@ -50,16 +51,20 @@ def kernel_cache_dir(notice=None) -> str:
 
 
 def warp(notice=None):
-    """Import and initialise Warp once (quietly), its kernel cache in kernel_cache_dir()."""
-    global _wp
+    """Import and initialise Warp once (quietly), its kernel cache in kernel_cache_dir(), and
+    seed the cache with the kernels the package ships (prebuilt.py)."""
+    global _wp, seed_report
     with _init_lock:
         if _wp is None:
             import warp as wp
+
+            from . import prebuilt
 
             # read by wp.init() (versioned below it); ignored if Warp is already initialised
             os.environ["WARP_CACHE_PATH"] = kernel_cache_dir(notice)
             wp.config.log_level = getattr(wp, "LOG_WARNING", 30)
             _init_filtered(wp)
+            seed_report = prebuilt.seed(wp.config.kernel_cache_dir, wp.__version__, notice or _stderr)
             _wp = wp
     return _wp
 

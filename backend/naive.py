@@ -11,9 +11,9 @@ import warp as wp
 
 from .kernels import (FAR, NO_HIT, CameraData, bisection_done, camera_ray, field_sq, lattice_index, scene_value,
                       segment_dist2, term_sq, tile_pixel)
-from .kernels.data import FAR_DIST2
+from .kernels.data import FAR_DIST2, MODULE_OPTIONS
 
-wp.set_module_options({"enable_backward": False})
+wp.set_module_options(MODULE_OPTIONS)
 
 
 @wp.struct

@@ -23,9 +23,10 @@ consecutive segments of one object become the cell's items.
 import numpy as np
 import warp as wp
 
+from .kernels.data import MODULE_OPTIONS
 from .scene import SceneError
 
-wp.set_module_options({"enable_backward": False})
+wp.set_module_options(MODULE_OPTIONS)
 
 # colliding pairs of skeleton segments a frame may have (a scene packed tighter is refused)
 MAX_SEGMENT_PAIRS = 1 << 23

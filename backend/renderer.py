@@ -48,6 +48,22 @@ def _check_background(background):
     return tuple(c.tolist())
 
 
+def frame_kernel(device: str):
+    """The frame kernel a Renderer on `device` launches: on CUDA its tuned build
+    (kernels.CUDA_RENDER_BUILD; `bench --build` swaps in others), on the CPU as written."""
+    from . import kernels
+
+    return kernels.render_kernel if device == "cpu" else kernels.render_kernel_build(kernels.CUDA_RENDER_BUILD)
+
+
+def kernel_modules(wp, device: str) -> list:
+    """The Warp modules a Renderer on `device` loads, in order (prebuilt.py ships these)."""
+    from . import kernels, prepare_kernels
+
+    return [wp.get_module(kernels.frame.__name__), wp.get_module(prepare_kernels.__name__),
+            frame_kernel(device).module]
+
+
 class Renderer:
     """Renders scenes on one Warp device, reusing device buffers between frames."""
 
@@ -65,13 +81,9 @@ class Renderer:
 
         self.kernels = kernels
         with _init_lock:  # compile/load once, before any threaded launch
-            self.wp.load_module(kernels.frame, device=self.device)
-            self.wp.load_module(prepare_kernels, device=self.device)
-            # the frame kernel: on CUDA its tuned build (kernels.CUDA_RENDER_BUILD; `bench --build`
-            # swaps in others), on the CPU as written
-            self.render_kernel = (kernels.render_kernel if self.device == "cpu"
-                                  else kernels.render_kernel_build(kernels.CUDA_RENDER_BUILD))
-            self.wp.load_module(self.render_kernel.module, device=self.device)
+            self.render_kernel = frame_kernel(self.device)
+            for module in kernel_modules(self.wp, self.device):
+                self.wp.load_module(module, device=self.device)
         self.prepare_ops = prepare_kernels.DeviceOps(self.device)  # prepare()'s pair search and grid, here
         self.launcher = Launcher(self.wp, self.device, threads)
         # points per evaluation (kernels.trace): lattice points marched together (1-3), and two

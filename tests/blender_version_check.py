@@ -1,13 +1,15 @@
 """Run in a separate Python with another bpy (4.2, 5.0): install the extension zip, enable it, render F12.
 
     python blender_version_check.py EXTENSION.zip OUT_DIR     (BLENDER_USER_RESOURCES set by the caller)
-Prints one JSON line with what it saw.
+Prints one JSON line with what it saw: the first F12's seconds (the kernel cache starts empty) and
+how many kernel modules it compiled (none when the zip's shipped kernels fit).
 """
 
 import json
 import math
 import os
 import sys
+import time
 
 import bpy
 
@@ -36,6 +38,11 @@ scene.render.image_settings.file_format = "OPEN_EXR_MULTILAYER"
 for vl in scene.view_layers:
     vl.use_pass_z = vl.use_pass_normal = vl.use_pass_object_index = True
 scene.render.filepath = os.path.join(out, "f12.exr")
+t0 = time.perf_counter()
 bpy.ops.render.render(write_still=True)
+info["f12_seconds"] = time.perf_counter() - t0
 info["written"] = os.path.exists(scene.render.filepath)
+cache = bpy.utils.extension_path_user(module, path="warp_cache")
+info["compiled"] = sum(1 for _, _, names in os.walk(cache) for n in names if n.endswith((".cpp", ".cu")))
+info["seeded"] = sum(1 for _, _, names in os.walk(cache) for n in names if n.endswith(".o"))
 print("RESULT " + json.dumps(info))

@@ -1,5 +1,6 @@
 """The add-on in bpy from PyPI: install, registration, gathering, passes, turntable, overlay, undo."""
 
+import json
 import math
 import os
 import subprocess
@@ -515,8 +516,8 @@ def test_registration_is_clean_twice():
 @pytest.fixture(scope="module")
 def built_zip(tmp_path_factory):
     out = tmp_path_factory.mktemp("dist")
-    subprocess.run([sys.executable, str(REPO / "tools" / "build_extension.py"), "--no-wheels", "--out", str(out)],
-                   check=True, capture_output=True)
+    subprocess.run([sys.executable, str(REPO / "tools" / "build_extension.py"), "--no-wheels", "--kernels", "cpu",
+                    "--out", str(out)], check=True, capture_output=True)
     zips = list(out.glob("skeleton_blobs-*.zip"))
     assert len(zips) == 1
     return zips[0]
@@ -541,8 +542,12 @@ def test_extension_builds_installs_enables_and_renders(built_zip, tmp_path):
         assert bpy.ops.skeleton_blobs.doctor() == {"FINISHED"}  # the farm's preflight, in the installed add-on
         cache = Path(bpy.utils.extension_path_user(module, path="warp_cache"))
         installed = Path(sys.modules[module].__file__).parent
-        # the kernel cache is in the user folder, never in the installed package
-        assert not any(p.name.endswith((".o", ".ptx", ".cubin")) for p in installed.rglob("*"))
+        # the kernel cache is in the user folder, never in the installed package: the package has
+        # only the kernels it ships
+        shipped = {p.relative_to(installed).as_posix() for p in installed.rglob("*")
+                   if p.name.endswith((".o", ".ptx", ".cubin", ".meta", ".cpp"))}
+        index = json.loads(next(installed.glob("kernels_prebuilt/*/index.json")).read_text())
+        assert shipped == {f"kernels_prebuilt/{index['warp']}/{rel}" for rel in index["files"]}
         for _ in range(2):  # disable and enable twice: nothing left behind
             addon_utils.disable(module, default_set=True)
             assert our_classes() == [] and our_handlers() == []

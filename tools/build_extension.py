@@ -1,10 +1,14 @@
 """Fetch the wheels the manifest lists and build the extension with Blender's own tool.
 
-    python tools/build_extension.py [--out DIST] [--no-wheels] [--validate-only]
+    python tools/build_extension.py [--out DIST] [--no-wheels] [--kernels all|cpu|none] [--validate-only]
 
 --split-platforms gives one zip per platform (skeleton_blobs-0.1.0-linux_x64.zip, ...).
 --no-wheels builds one zip without the large wheels (for an environment that already has
 warp-lang and OpenEXR, e.g. the tests); it edits the manifest of a staged copy, never the repo's.
+--kernels: the compiled kernels the zip ships in kernels_prebuilt/ (backend/prebuilt.py), so that
+the first render does not compile: "all" (default) the CPU objects for this platform plus CUDA PTX
+and CUBINs, "cpu" the CPU objects only (quick, for the tests), "none" nothing. They are compiled by
+the running Python's Warp, which must be the version the manifest's wheels are.
 Needs bpy (for blender_ext.py) in the running Python.
 """
 
@@ -75,11 +79,33 @@ def stage(no_wheels: bool) -> Path:
     return src
 
 
+def manifest_warp_version(text: str) -> str | None:
+    found = {name.split("-")[1] for name in manifest_wheels(text) if name.startswith("warp_lang-")}
+    return found.pop() if len(found) == 1 else None
+
+
+def build_kernels(src: Path, which: str):
+    """Compile the shipped kernels into the staged copy (src/kernels_prebuilt)."""
+    import warp
+
+    wanted = manifest_warp_version((ROOT / "blender_manifest.toml").read_text())
+    if wanted and wanted != warp.__version__:
+        sys.exit(f"error: the manifest ships warp-lang {wanted} but this Python has {warp.__version__}; "
+                 "kernels compiled here would never be used (pass --kernels none, or use that Warp)")
+    cmd = [sys.executable, "-m", "skeleton_blobs", "kernels", "--build", str(src / "kernels_prebuilt")]
+    if which == "cpu":
+        cmd.append("--no-cuda")
+    print("compiling the kernels to ship", flush=True)
+    subprocess.run(cmd, check=True, cwd=ROOT)
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser()
     ap.add_argument("--out", default=str(ROOT / "dist"))
     ap.add_argument("--no-wheels", action="store_true")
     ap.add_argument("--validate-only", action="store_true")
+    ap.add_argument("--kernels", choices=("all", "cpu", "none"), default="all",
+                    help="compiled kernels to ship (default all: CPU for this platform, CUDA PTX and CUBINs)")
     args = ap.parse_args(argv)
     tool = blender_ext()
     if not args.no_wheels:
@@ -89,6 +115,8 @@ def main(argv=None):
         subprocess.run([sys.executable, str(tool), "validate", str(src)], check=True)
         if args.validate_only:
             return 0
+        if args.kernels != "none":
+            build_kernels(src, args.kernels)
         os.makedirs(args.out, exist_ok=True)
         cmd = [sys.executable, str(tool), "build", "--source-dir", str(src), "--output-dir", args.out]
         if not args.no_wheels:

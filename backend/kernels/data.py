@@ -1,11 +1,23 @@
 """The kernels' data: the scene and camera as structs, the model ids and the named constants."""
 
+import platform
+
 import warp as wp
 
 from .. import fields as _reference
 from ..scene import MODEL_ID
 
-wp.set_module_options({"enable_backward": False})
+# CPU code for the platform's baseline CPU (Warp's tuning flags without -march=native): one object
+# runs on every CPU of the platform, so the kernels the extension ships load anywhere (prebuilt.py);
+# on the benchmark's CPU cases it is as fast as -march=native (the tracer is scalar code). Spelled
+# out rather than derived from wp.config, so that another add-on's global setting cannot change
+# our modules' hashes (the flags are part of them).
+CPU_FLAGS = ("-mllvm=-inline-threshold=9000 -mllvm=-inline-cold-callsite-threshold=3000 -mllvm=-slp-recursion-max-depth=4"
+             + (" -mllvm=-undef-reg-clearance=4294967295" if platform.machine().lower() in ("x86_64", "amd64") else ""))
+# every kernel module's options (frame.build_options adds to them for the frame kernel's builds)
+MODULE_OPTIONS = {"enable_backward": False, "cpu_compiler_flags": CPU_FLAGS}
+
+wp.set_module_options(MODULE_OPTIONS)
 
 # model ids, as scene.MODEL_ID numbers them
 DUAL_LAYER = wp.constant(MODEL_ID["dual_layer"])

@@ -3,9 +3,9 @@ their analytic gradient (docs/math.md sections 1, 2 and 4), in float32."""
 
 import warp as wp
 
-from .data import (DUAL_LAYER, F_MAX, FAR_DIST2, X_MIN, SceneData)
+from .data import DUAL_LAYER, F_MAX, FAR_DIST2, MODULE_OPTIONS, X_MIN, SceneData
 
-wp.set_module_options({"enable_backward": False})
+wp.set_module_options(MODULE_OPTIONS)
 
 
 # --- distances ------------------------------------------------------------------------------

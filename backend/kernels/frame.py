@@ -3,12 +3,12 @@ queries the tests use."""
 
 import warp as wp
 
-from .data import FAR, CameraData, SceneData
+from .data import FAR, MODULE_OPTIONS, CameraData, SceneData
 from .fields import deformed_field_gradient, owner_field
 from .shade import sample_ray, pixel_jitter, shade, surface_normal
 from .trace import eval_scene, trace
 
-wp.set_module_options({"enable_backward": False})
+wp.set_module_options(MODULE_OPTIONS)
 
 
 TILE_W = 8  # a warp of 32 threads takes an 8x4 tile of pixels: neighbouring rays march together
@@ -43,7 +43,7 @@ def build_options(spec: str) -> dict:
     them, and builds the renderer does not launch are never compiled."""
     return {"cuda_max_registers": int(spec.rstrip("sf")), "enable_backward": False, "module": "unique",
             "enable_cuda_smem_spilling": ("s" in spec) or None,
-            "module_options": {"enable_backward": False, "fast_math": True} if "f" in spec else None}
+            "module_options": {**MODULE_OPTIONS, "fast_math": True} if "f" in spec else dict(MODULE_OPTIONS)}
 
 
 

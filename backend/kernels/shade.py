@@ -2,10 +2,10 @@
 
 import warp as wp
 
-from .data import ZERO_GRADIENT, CameraData, SceneData
+from .data import MODULE_OPTIONS, ZERO_GRADIENT, CameraData, SceneData
 from .fields import deformed_field_gradient
 
-wp.set_module_options({"enable_backward": False})
+wp.set_module_options(MODULE_OPTIONS)
 
 
 @wp.func

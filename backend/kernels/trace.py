@@ -4,11 +4,11 @@ sections 5 and 6)."""
 
 import warp as wp
 
-from .data import (AXIS_EPS2, DIR_EPS, LATTICE_SLACK, MAX_LATTICE, NO_HIT, RUN_SLACK_BOUND, RUN_SLACK_SPAN, SEAM,
+from .data import (AXIS_EPS2, DIR_EPS, MODULE_OPTIONS, LATTICE_SLACK, MAX_LATTICE, NO_HIT, RUN_SLACK_BOUND, RUN_SLACK_SPAN, SEAM,
                    T_NEVER, SceneData)
 from .fields import deformed_fields, segments_dist2, seg_dir
 
-wp.set_module_options({"enable_backward": False})
+wp.set_module_options(MODULE_OPTIONS)
 
 
 # --- the scene, through the acceleration grid -------------------------------------------------
