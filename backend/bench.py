@@ -11,6 +11,9 @@ detection, bounds, grid), kernel time (launch to synchronise), kernel plus read-
 memory, FPS and Mrays/s from the kernel time, and against the naive reference (the paper's
 algorithm ported literally, see naive.py) its time, the speed-up and the agreement of the two
 pictures (coverage IoU, owner agreement, median relative depth error).
+
+`--first-render` times instead the first render of a fresh process with an empty kernel cache
+(640x360, CPU), with the kernels the package ships (prebuilt.py) and without them.
 """
 
 from __future__ import annotations
@@ -199,12 +202,24 @@ def _fmt_row(r):
             f"{r['kernel_readback_ms']:8.3f} ms (rgba {r['kernel_readback_rgba_ms']:7.3f})  {r['fps']:8.1f} FPS  {r['mrays_s']:8.1f} Mrays/s  {naive}")
 
 
+def cpu_name() -> str:
+    """The CPU's model name where the OS tells it (Linux), else what platform knows."""
+    try:
+        with open("/proc/cpuinfo", encoding="utf-8", errors="replace") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
 def hardware(renderer) -> str:
     wp = renderer.wp
     if renderer.device.startswith("cuda"):
         return f"{wp.get_device(renderer.device).name} (Warp {wp.__version__})"
     import os
-    return f"CPU {platform.processor() or platform.machine()}, {os.cpu_count()} cores (Warp {wp.__version__})"
+    return f"CPU {cpu_name()}, {os.cpu_count()} cores (Warp {wp.__version__})"
 
 
 def plot_frame_times(rows, path):
@@ -316,12 +331,15 @@ def main(device="auto", quick=False, out=None, plot_path=None, plot=None, log=No
          repeats=None, naive_budget=None, build=None, first=False) -> int:
     plot_path = plot_path or plot
     if first:  # only the first render of a fresh process (always on the CPU)
-        print(f"# skeleton_blobs bench: first render, CPU {platform.processor() or platform.machine()}", flush=True)
+        import os
+
+        where = f"CPU {cpu_name()}, {os.cpu_count()} cores"
+        print(f"# skeleton_blobs bench: first render, {where}", flush=True)
         rows = first_render(repeats or 3, log=lambda r: print(_fmt_first(r), flush=True))
         print(f"shipped kernels: x{rows[1]['speedup']:.1f} faster first render")
         if out:
             with open(out, "w") as fh:
-                json.dump({"hardware": f"CPU {platform.processor() or platform.machine()}", "rows": rows}, fh, indent=1)
+                json.dump({"hardware": where, "rows": rows}, fh, indent=1)
         return 0
     renderer = Renderer(device)
     from . import kernels

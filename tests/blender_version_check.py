@@ -1,6 +1,6 @@
 """Run in a separate Python with another bpy (4.2, 5.0): install the extension zip, enable it, render F12.
 
-    python blender_version_check.py EXTENSION.zip OUT_DIR     (BLENDER_USER_RESOURCES set by the caller)
+    python blender_version_check.py EXTENSION.zip OUT_DIR [WIDTHxHEIGHT]   (BLENDER_USER_RESOURCES set by the caller)
 Prints one JSON line with what it saw: the first F12's seconds (the kernel cache starts empty) and
 how many kernel modules it compiled (none when the zip's shipped kernels fit).
 """
@@ -14,6 +14,7 @@ import time
 import bpy
 
 zip_path, out = sys.argv[1], sys.argv[2]
+width, height = (int(v) for v in (sys.argv[3] if len(sys.argv) > 3 else "48x32").split("x"))
 bpy.ops.wm.read_factory_settings(use_empty=True)
 res = bpy.ops.extensions.package_install_files(filepath=zip_path, repo="user_default", enable_on_install=True)
 module = "bl_ext.user_default.skeleton_blobs"
@@ -30,7 +31,7 @@ scene.collection.objects.link(cam)
 cam.location, cam.rotation_euler = (0, -8, 0), (math.pi / 2, 0, 0)
 scene.camera = cam
 scene.render.engine = "SKELETON_BLOBS"
-scene.render.resolution_x, scene.render.resolution_y, scene.render.resolution_percentage = 48, 32, 100
+scene.render.resolution_x, scene.render.resolution_y, scene.render.resolution_percentage = width, height, 100
 scene.skeleton_blobs.device = "CPU"
 if hasattr(scene.render.image_settings, "media_type"):  # Blender 5.0+
     scene.render.image_settings.media_type = "MULTI_LAYER_IMAGE"
