@@ -1,4 +1,4 @@
-"""Command line: python -m skeleton_blobs render|bench ...
+"""Command line: python -m skeleton_blobs render|mesh|volumes|doctor|kernels|bench ...
 
 Bad input exits with code 2 and one clear line on stderr (a traceback only with --debug).
 """
@@ -154,6 +154,44 @@ def cmd_volumes(args) -> int:
     return 0
 
 
+def cmd_mesh(args) -> int:
+    """The deformed blobs as a mesh file (.ply, .obj, .glb) from a JSON scene or a .blend frame."""
+    from .backend import mesh as _mesh
+    from .backend.files import check_output
+    from .backend.meshio import mesh_format, write_mesh
+    from .backend.renderer import Renderer
+
+    _check_scene_file(args.scene)
+    _check_device(args.device)
+    mesh_format(args.out)
+    if _same_file(args.out, args.scene):
+        raise UsageError(f"--out: {args.out} is the scene file itself")
+    if args.voxel is not None:
+        _mesh.check_voxel(args.voxel)
+    if args.max_triangles is not None and args.max_triangles < 1:
+        raise UsageError(f"--max-triangles: must be at least 1, got {args.max_triangles}")
+    check_output(args.out, "mesh")
+    if args.scene.lower().endswith(".blend"):
+        from .addon.headless import blend_scene
+
+        scene = blend_scene(args.scene, args.frame)
+    else:
+        if args.frame is not None:
+            raise UsageError("--frame: only for .blend files")
+        from .backend.sceneio import load_scene
+
+        scene = load_scene(args.scene)
+    t0 = time.perf_counter()
+    mesh = _mesh.extract(Renderer(args.device), scene, voxel=args.voxel, separate=args.separate,
+                         max_triangles=args.max_triangles or _mesh.DEFAULT_MAX_TRIANGLES)
+    seconds = time.perf_counter() - t0
+    write_mesh(mesh, args.out)
+    print(f"{args.out}: {len(mesh.vertices)} vertices, {len(mesh.triangles)} triangles, "
+          f"{len(mesh.blobs())} blobs{' (separate)' if args.separate else ''}, voxel {mesh.voxel:.4g}, "
+          f"{seconds * 1e3:.0f} ms")
+    return 0
+
+
 def cmd_bench(args) -> int:
     from .backend.bench import main as bench_main
 
@@ -168,7 +206,7 @@ def cmd_bench(args) -> int:
 
     return bench_main(device=args.device, quick=args.quick, out=args.json, plot=args.plot, only=args.only,
                       frames=args.frames, repeats=args.repeats, naive_budget=args.naive_budget, build=args.build,
-                      first=args.first_render)
+                      first=args.first_render, meshes=args.mesh)
 
 
 def cmd_kernels(args) -> int:
@@ -231,6 +269,17 @@ def build_parser() -> argparse.ArgumentParser:
     v.add_argument("--debug", action="store_true", default=argparse.SUPPRESS, help=argparse.SUPPRESS)
     v.set_defaults(func=cmd_volumes)
 
+    m = sub.add_parser("mesh", help="the deformed blobs as a mesh: .ply, .obj or .glb")
+    m.add_argument("scene", help="SCENE.json or SCENE.blend")
+    m.add_argument("--out", required=True, help="OUT.ply, OUT.obj or OUT.glb")
+    m.add_argument("--voxel", type=float, help="lattice spacing (default: the smallest blob radius / 16)")
+    m.add_argument("--separate", action="store_true", help="each blob its own closed mesh, meeting on the contacts")
+    m.add_argument("--frame", type=int, help="the frame of a .blend (default: its current frame)")
+    m.add_argument("--max-triangles", type=int, help="refuse meshes larger than this (default 4 000 000)")
+    m.add_argument("--device", default="auto", help="auto (default), cpu, cuda or cuda:N")
+    m.add_argument("--debug", action="store_true", default=argparse.SUPPRESS, help=argparse.SUPPRESS)
+    m.set_defaults(func=cmd_mesh)
+
     k = sub.add_parser("kernels", help="list the kernels shipped compiled, or build them (--build)")
     k.add_argument("--build", nargs="?", const="default", metavar="DIR",
                    help="compile them into DIR (default: kernels_prebuilt/ in the package, which the extension ships)")
@@ -249,6 +298,8 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--repeats", type=int, help="timed launches per frame (default 5, quick 3)")
     b.add_argument("--build", help="another build of the render kernel: a CUDA register cap, with s for shared-memory "
                                    "spilling and f for fast math (128f)")
+    b.add_argument("--mesh", action="store_true", help="only the mesh cases (the deformed blobs as triangles, "
+                   "60 and 1 000 skeletons at the default voxel)")
     b.add_argument("--first-render", action="store_true", help="only the first render of a fresh process "
                    "(640x360, CPU, empty kernel cache), with the shipped kernels and without")
     b.add_argument("--naive-budget", type=float, help="seconds the naive reference may take per case "

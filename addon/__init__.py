@@ -4,9 +4,9 @@ import atexit
 
 import bpy
 
-from . import engine, handlers, operators, properties, runtime, ui
+from . import engine, handlers, mesh, operators, properties, runtime, ui
 
-_MODULES = (properties, engine, operators, ui, handlers)
+_MODULES = (properties, engine, operators, mesh, ui, handlers)
 _state = {"registered": False}
 
 

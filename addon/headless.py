@@ -148,6 +148,26 @@ def _catch_ctrl_c(runtime):
         return None
 
 
+def blend_scene(path, frame=None):
+    """The validated backend scene of a .blend at `frame` (default: its current frame), as F12
+    would gather it; a scene without a camera gets a default one (a mesh needs none)."""
+    bpy = _import_bpy()
+    path = os.path.abspath(path)
+    ensure_registered()
+    try:
+        bpy.ops.wm.open_mainfile(filepath=path, load_ui=False)
+    except RuntimeError as exc:
+        raise SceneError(f"{path}: cannot open the .blend file ({str(exc).strip().splitlines()[-1]})") from None
+    scene = bpy.context.scene
+    if frame is not None:
+        if not BLENDER_FRAMES[0] <= frame <= BLENDER_FRAMES[1]:
+            raise SceneError(f"--frame: must be between {BLENDER_FRAMES[0]} and {BLENDER_FRAMES[1]}, got {frame}")
+        scene.frame_set(frame)
+    from .mesh import blob_scene
+
+    return blob_scene(bpy.context.evaluated_depsgraph_get(), for_render=True)
+
+
 def render_blend(path, out_dir, frames=None, device="auto", width=None, height=None, png=False, log=print) -> int:
     check_arguments(path, out_dir, frames, device, width, height)
     bpy = _import_bpy()

@@ -58,6 +58,21 @@ class SkeletonBlobObjectSettings(bpy.types.PropertyGroup):
                              description="Dual layer: influence radius as a multiple of the surface radius (R / r0)")
 
 
+class SkeletonBlobMeshSettings(bpy.types.PropertyGroup):
+    """A mesh object made of the blobs (addon/mesh.py): converted once, or live."""
+    live: BoolProperty(name="Live", default=False,
+                       description="Rebuild this mesh from the blobs whenever the frame or a blob changes "
+                                   "(renders with Cycles and EEVEE; exporters and Alembic/USD write it per frame)")
+    voxel: FloatProperty(name="Voxel Size", default=0.0, min=0.0, soft_max=1.0, unit="LENGTH", precision=4,
+                         description="Lattice spacing of the mesh (0: the smallest blob radius / 16)")
+    separate: BoolProperty(name="Separate Blobs", default=False,
+                           description="Each blob a closed shell of its own, meeting the others on the contact "
+                                       "surfaces (else one shell around the union)")
+    velocity: BoolProperty(name="Velocity", default=True,
+                           description="A 'velocity' attribute from the skeletons' motion since the previous "
+                                       "frame, which Cycles' motion blur reads (the topology changes every frame)")
+
+
 class SkeletonBlobSceneSettings(bpy.types.PropertyGroup):
     model: EnumProperty(name="Model", items=MODEL_ITEMS, default="SINGLE_LAYER_SCALED",
                         description="How colliding blobs deform")
@@ -128,21 +143,22 @@ class SkeletonBlobViewLayerSettings(bpy.types.PropertyGroup):
                                    description="Render the BlobID pass: the 1-based index of the blob seen, 0 for none")
 
 
-CLASSES = (SkeletonBlobObjectSettings, SkeletonBlobSceneSettings, SkeletonBlobViewLayerSettings,
-           SkeletonBlobsPreferences)
+CLASSES = (SkeletonBlobObjectSettings, SkeletonBlobMeshSettings, SkeletonBlobSceneSettings,
+           SkeletonBlobViewLayerSettings, SkeletonBlobsPreferences)
 
 
 def register():
     for cls in CLASSES:
         bpy.utils.register_class(cls)
     bpy.types.Object.skeleton_blob = PointerProperty(type=SkeletonBlobObjectSettings)
+    bpy.types.Object.skeleton_blobs_mesh = PointerProperty(type=SkeletonBlobMeshSettings)
     bpy.types.Scene.skeleton_blobs = PointerProperty(type=SkeletonBlobSceneSettings)
     bpy.types.ViewLayer.skeleton_blobs = PointerProperty(type=SkeletonBlobViewLayerSettings)
 
 
 def unregister():
     for owner, name in ((bpy.types.ViewLayer, "skeleton_blobs"), (bpy.types.Scene, "skeleton_blobs"),
-                        (bpy.types.Object, "skeleton_blob")):
+                        (bpy.types.Object, "skeleton_blobs_mesh"), (bpy.types.Object, "skeleton_blob")):
         if hasattr(owner, name):
             delattr(owner, name)
     for cls in reversed(CLASSES):

@@ -239,6 +239,31 @@ class SKELETON_BLOBS_PT_sidebar_output(bpy.types.Panel):
         draw_output(self.layout, context.scene)
 
 
+class SKELETON_BLOBS_PT_sidebar_mesh(bpy.types.Panel):
+    bl_label = "Mesh"
+    bl_space_type = "VIEW_3D"
+    bl_region_type = "UI"
+    bl_category = "Blobs"
+    bl_parent_id = "SKELETON_BLOBS_PT_sidebar"
+    bl_options = {"DEFAULT_CLOSED"}
+
+    def draw(self, context):
+        layout = self.layout
+        col = layout.column(align=True)
+        col.operator("skeleton_blobs.convert_to_mesh", icon="MESH_DATA")
+        col.operator("skeleton_blobs.add_live_mesh", icon="MOD_REMESH")
+        col.operator("skeleton_blobs.bake_mesh", icon="EXPORT")
+        ob = context.object
+        if ob is not None and ob.type == "MESH" and ob.skeleton_blobs_mesh.live:
+            box = layout.box()
+            box.label(text=ob.name, icon="MOD_REMESH")
+            settings = ob.skeleton_blobs_mesh
+            box.prop(settings, "live")
+            box.prop(settings, "voxel")
+            box.prop(settings, "separate")
+            box.prop(settings, "velocity")
+
+
 def header_toggle(self, context):
     s = getattr(context.scene, "skeleton_blobs", None)
     if s is not None:
@@ -247,7 +272,7 @@ def header_toggle(self, context):
 
 CLASSES = (SKELETON_BLOBS_PT_film, SKELETON_BLOBS_PT_layer_passes, SKELETON_BLOBS_PT_object, SKELETON_BLOBS_PT_scene,
            SKELETON_BLOBS_PT_scene_quality, SKELETON_BLOBS_PT_scene_output, SKELETON_BLOBS_PT_sidebar,
-           SKELETON_BLOBS_PT_sidebar_output)
+           SKELETON_BLOBS_PT_sidebar_output, SKELETON_BLOBS_PT_sidebar_mesh)
 
 
 def register():

@@ -12,6 +12,7 @@ memory, FPS and Mrays/s from the kernel time, and against the naive reference (t
 algorithm ported literally, see naive.py) its time, the speed-up and the agreement of the two
 pictures (coverage IoU, owner agreement, median relative depth error).
 
+`--mesh` times instead mesh extraction (mesh.py) of the generator's scenes at the default voxel.
 `--first-render` times instead the first render of a fresh process with an empty kernel cache
 (640x360, CPU), with the kernels the package ships (prebuilt.py) and without them.
 """
@@ -248,6 +249,42 @@ def plot_frame_times(rows, path):
     fig.savefig(path)
 
 
+# --- meshes ----------------------------------------------------------------------------------------
+MESH_CASES = [("mesh 60 skeletons", 50, 10), ("mesh 1 000 skeletons", 800, 200)]
+
+
+def mesh_cases(renderer, repeats: int = 3, log=print, only=None) -> list:
+    """mesh.extract of the benchmark's scenes at the default voxel (the smallest radius / 16),
+    union and separate: median seconds over `repeats` after one warm-up, triangles, and the
+    lattice blocks and surface cells it took."""
+    from . import mesh
+
+    rows = []
+    for name, p, l in MESH_CASES:
+        if only and not any(o in name for o in only):
+            continue
+        scene = generate_scene(p, l, 256, 256)
+        for separate in (False, True):
+            stats = {}
+            m = mesh.extract(renderer, scene, separate=separate, stats=stats)  # warm-up (and kernel load)
+            times = []
+            for _ in range(repeats):
+                t0 = time.perf_counter()
+                mesh.extract(renderer, scene, separate=separate)
+                times.append(time.perf_counter() - t0)
+            row = {"case": f"{name}{' separate' if separate else ''}", "points": p, "lines": l,
+                   "seconds": statistics.median(times), "triangles": int(len(m.triangles)),
+                   "vertices": int(len(m.vertices)), "voxel": m.voxel, **stats}
+            rows.append(row)
+            log(row)
+    return rows
+
+
+def _fmt_mesh(r) -> str:
+    return (f"{r['case']:<32} {r['seconds'] * 1e3:9.1f} ms  {r['triangles']:>9,} triangles  voxel {r['voxel']:.4f}  "
+            f"{r['blocks']:>7,} blocks  {r['cells']:>9,} surface cells")
+
+
 # --- the first render on a machine ----------------------------------------------------------------
 FIRST_RENDER = (640, 360, 5, 2)  # width, height, points, lines: the paper's mixed scene
 
@@ -328,8 +365,16 @@ def _fmt_first(r) -> str:
 
 
 def main(device="auto", quick=False, out=None, plot_path=None, plot=None, log=None, only=None, frames=None,
-         repeats=None, naive_budget=None, build=None, first=False) -> int:
+         repeats=None, naive_budget=None, build=None, first=False, meshes=False) -> int:
     plot_path = plot_path or plot
+    if meshes:  # only the mesh cases
+        renderer = Renderer(device)
+        print(f"# skeleton_blobs bench: meshes on {hardware(renderer)}", flush=True)
+        rows = mesh_cases(renderer, repeats or 3, log=lambda r: print(_fmt_mesh(r), flush=True), only=only)
+        if out:
+            with open(out, "w") as fh:
+                json.dump({"hardware": hardware(renderer), "rows": rows}, fh, indent=1)
+        return 0
     if first:  # only the first render of a fresh process (always on the CPU)
         import os
 

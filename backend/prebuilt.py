@@ -1,7 +1,8 @@
 """Kernels shipped compiled, so that the first render on a machine does not wait for a compile.
 
 The extension carries Warp's own cache entries for the modules the Renderer loads
-(`renderer.kernel_modules`):
+(`renderer.kernel_modules`), and Warp's sparse marching cubes that a mesh loads
+(`mesh.warp_modules`):
 the CPU object of each module (built for the platform's baseline CPU, `kernels.data.CPU_FLAGS`,
 so one object fits every CPU of that platform), the CUDA PTX that Warp loads on any GPU whose
 driver is at least as new as Warp's CUDA toolkit, and CUBINs for the architectures the wheel
@@ -164,7 +165,8 @@ def _compile_cpu(cache: Path):
     import subprocess
 
     code = (f"import sys; sys.path[:0] = {sys.path!r}; "
-            f"from {package_name()}.backend.renderer import Renderer; Renderer('cpu')")
+            f"from {package_name()}.backend.renderer import Renderer; from {package_name()}.backend import mesh; "
+            "r = Renderer('cpu'); [r.wp.load_module(m, device='cpu') for m in mesh.warp_modules()]")
     env = dict(os.environ, SKELETON_BLOBS_KERNEL_CACHE=str(cache), SKELETON_BLOBS_PREBUILT="none")
     env.pop("WARP_CACHE_PATH", None)
     done = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True)
@@ -177,6 +179,7 @@ def build(out: str | os.PathLike, cpu: bool = True, ptx_arch: int | None = PTX_A
     """Compile the Renderer's modules and write them, with their index, to
     out/<warp version>/ (replacing what was there). CPU objects are for this platform; CUDA
     targets compile through NVRTC and need no GPU. Returns that folder."""
+    from . import mesh
     from .device import warp
     from .renderer import kernel_modules
 
@@ -190,7 +193,7 @@ def build(out: str | os.PathLike, cpu: bool = True, ptx_arch: int | None = PTX_A
             log("compiling the CPU kernels")
             _compile_cpu(work / "cache")
         if ptx_arch or cubin_archs:
-            for module in kernel_modules(wp, "cuda"):
+            for module in kernel_modules(wp, "cuda") + mesh.warp_modules():
                 mdir = compiled / module.get_module_identifier()
                 if ptx_arch:
                     log(f"compiling {module.name} to PTX (sm_{ptx_arch})")

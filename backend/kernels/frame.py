@@ -3,10 +3,10 @@ queries the tests use."""
 
 import warp as wp
 
-from .data import FAR, MODULE_OPTIONS, CameraData, SceneData
-from .fields import deformed_field_gradient, owner_field
+from .data import FAR, MODULE_OPTIONS, NO_HIT, SEAM, ZERO_GRADIENT, CameraData, SceneData
+from .fields import deformed_field_gradient, deformed_fields, object_dist2, owner_field, segments_dist2, skeleton_nearest
 from .shade import sample_ray, pixel_jitter, shade, surface_normal
-from .trace import eval_scene, trace
+from .trace import cell_coords, cell_id, eval_scene, scene_value, trace
 
 wp.set_module_options(MODULE_OPTIONS)
 
@@ -153,3 +153,268 @@ def volume_kernel(sd: SceneData, blobs: wp.array(dtype=int), lo: wp.array(dtype=
     g, owner = eval_scene(sd, p)
     if g > 0.0 and owner == blobs[b]:
         wp.atomic_add(counts, b, 1)
+
+
+# --- meshes (mesh.py, docs/math.md section 11) ----------------------------------------------------
+MESH_BLOCK = wp.constant(8)  # cells along each side of a block of the mesh lattice
+MESH_BLOCK_POINTS = (MESH_BLOCK + 1) ** 3  # lattice points a block evaluates (its cells' corners)
+BOUND_CUT = wp.constant(1.0e-4)  # a vertex this close (relative) to its blob's bound lies where the bound cuts it
+
+
+@wp.func
+def blob_region(sd: SceneData, b: int, p: wp.vec3):
+    """(G, g_b - g_j, j) at p: the union's value G, and how far blob b's deformed field exceeds
+    the largest of any other blob j (raw fields, without the seam rule, so that in the seam
+    between two flattened blobs the partition is their equal-field surface). Blobs whose bound
+    does not reach p do not count (g_b there: NO_HIT; no j: j = -1 and the difference is huge)."""
+    G = float(NO_HIT)
+    gb = float(NO_HIT)
+    gj = float(NO_HIT)
+    j = int(-1)
+    cell = cell_id(sd, cell_coords(sd, p))
+    for q in range(sd.cell_start[cell], sd.cell_start[cell + 1]):
+        item = sd.cell_items[q]
+        i = item[0]
+        bound = sd.obj_bound[i]
+        r2 = segments_dist2(sd, item[1], item[2], p, p, p, 1)
+        if r2[0] < bound * bound:
+            par_i = sd.obj_par[i]
+            g = deformed_fields(sd, par_i, sd.obj_nbr[i], p, p, p, 1, r2, 1)[0]
+            G = wp.max(G, scene_value(g, sd.iso, r2[0], par_i[3]))
+            if i == b:
+                gb = wp.max(gb, g)
+            elif g > gj:
+                gj = g
+                j = i
+    d = float(-NO_HIT)
+    if gb <= float(NO_HIT):
+        d = float(NO_HIT)
+    elif j >= 0:
+        d = gb - gj
+    return G, d, j
+
+
+@wp.func
+def region_value(sd: SceneData, b: int, p: wp.vec3):
+    """> 0 inside the part of the union that blob b owns (inside the union, where its deformed
+    field is larger than every other blob's, docs/math.md 11), < 0 outside it; b < 0: G, the whole
+    union. Across the contact surface of b and j it is g_b - g_j, the exact negative of j's value
+    there, so both meshes cross each lattice edge at the same point."""
+    if b < 0:
+        g, owner = eval_scene(sd, p)
+        return g
+    G, d, j = blob_region(sd, b, p)
+    if d == 0.0:  # equal fields: the lower index owns the point, for both blobs' meshes alike
+        if b < j:
+            d = float(SEAM)
+        else:
+            d = -float(SEAM)
+    return wp.min(G, d)
+
+
+@wp.func
+def refine_value(sd: SceneData, b: int, p: wp.vec3, contact: int):
+    """What the refinement brackets: region_value, or on a contact edge (both ends inside the
+    union, b >= 0) the partition term g_b - g_j alone, which is the exact negative of j's, so that
+    both blobs' refinements take the same steps to the same point."""
+    if contact == 0:
+        return region_value(sd, b, p)
+    G, d, j = blob_region(sd, b, p)
+    if d == 0.0:
+        if b < j:
+            d = float(SEAM)
+        else:
+            d = -float(SEAM)
+    return d
+
+
+@wp.func
+def lattice_point(origin: wp.vec3, h: float, c: wp.vec3i):
+    """The mesh lattice's point c: computed from its integer coordinates alone, so that every block
+    sharing it gets the same float32 point, and the same value."""
+    return wp.vec3(origin[0] + h * float(c[0]), origin[1] + h * float(c[1]), origin[2] + h * float(c[2]))
+
+
+@wp.kernel
+def mesh_lattice_kernel(sd: SceneData, blob: int, blocks: wp.array(dtype=wp.vec3i), origin: wp.vec3, h: float,
+                        values: wp.array(dtype=float)):
+    """region_value at every lattice point of the blocks listed: block k's point (x, y, z), each
+    0..MESH_BLOCK, is values[k * MESH_BLOCK_POINTS + (z * (B + 1) + y) * (B + 1) + x]."""
+    tid = wp.tid()
+    n = MESH_BLOCK + 1
+    k = tid / (n * n * n)
+    local = tid - k * n * n * n
+    z = local / (n * n)
+    y = (local - z * n * n) / n
+    x = local - z * n * n - y * n
+    c = blocks[k] * MESH_BLOCK + wp.vec3i(x, y, z)
+    values[tid] = region_value(sd, blob, lattice_point(origin, h, c))
+
+
+@wp.func
+def lattice_value(values: wp.array(dtype=float), base: int, x: int, y: int, z: int):
+    n = MESH_BLOCK + 1
+    return values[base + (z * n + y) * n + x]
+
+
+@wp.kernel
+def mesh_cells_kernel(values: wp.array(dtype=float), blocks: wp.array(dtype=wp.vec3i), capacity: int,
+                      count: wp.array(dtype=int), cells: wp.array(dtype=wp.vec3i), corners: wp.array(dtype=float)):
+    """The cells of evaluated blocks (mesh_lattice_kernel) with corners on both sides of the
+    surface: each gets a slot (count[0] counts them all, slots up to `capacity` are written), its
+    global cell coordinates and its 8 corner values negated for Warp's marching cubes (inside is
+    below 0 there), in its corner order, (0,0,0) (1,0,0) (1,1,0) (0,1,0) and the same at z + 1.
+    A corner beyond every bound (NO_HIT) takes minus the largest other corner value, so that
+    the interpolated vertex stays on its edge (the refinement then finds the surface)."""
+    tid = wp.tid()
+    B = MESH_BLOCK
+    k = tid / (B * B * B)
+    local = tid - k * B * B * B
+    z = local / (B * B)
+    y = (local - z * B * B) / B
+    x = local - z * B * B - y * B
+    base = k * (B + 1) * (B + 1) * (B + 1)
+    v = wp.vector(lattice_value(values, base, x, y, z), lattice_value(values, base, x + 1, y, z),
+                  lattice_value(values, base, x + 1, y + 1, z), lattice_value(values, base, x, y + 1, z),
+                  lattice_value(values, base, x, y, z + 1), lattice_value(values, base, x + 1, y, z + 1),
+                  lattice_value(values, base, x + 1, y + 1, z + 1), lattice_value(values, base, x, y + 1, z + 1),
+                  length=8, dtype=float)
+    inside = int(0)
+    largest = float(0.0)
+    for c in range(8):
+        if v[c] > 0.0:
+            inside += 1
+        if v[c] > float(NO_HIT) * 0.1:
+            largest = wp.max(largest, wp.abs(v[c]))
+    if inside == 0 or inside == 8:
+        return
+    slot = wp.atomic_add(count, 0, 1)
+    if slot >= capacity:
+        return
+    cells[slot] = blocks[k] * B + wp.vec3i(x, y, z)
+    for c in range(8):
+        value = v[c]
+        if value <= float(NO_HIT) * 0.1:
+            value = -wp.max(largest, 1.0e-6)
+        corners[8 * slot + c] = -value
+
+
+@wp.kernel
+def mesh_refine_kernel(sd: SceneData, blobs: wp.array(dtype=int), lo: wp.array(dtype=wp.vec3i), axis: wp.array(dtype=int),
+                       origin: wp.vec3, h: float, steps: int, points: wp.array(dtype=wp.vec3)):
+    """Moves each vertex onto the surface along its lattice edge, from the point lo along `axis`,
+    when the edge's ends are on both sides (else the vertex stays): regula falsi, Illinois' way
+    (the end that stays twice has its value halved), with a bisection after any step that did not
+    halve the bracket and where an end is beyond every bound (NO_HIT): within h / 2^(steps / 2)
+    of the surface at worst, much closer where the field is smooth."""
+    tid = wp.tid()
+    b = blobs[tid]
+    c0 = lo[tid]
+    ax = axis[tid]
+    c1 = c0 + wp.vec3i(wp.where(ax == 0, 1, 0), wp.where(ax == 1, 1, 0), wp.where(ax == 2, 1, 0))
+    a = lattice_point(origin, h, c0)
+    e = lattice_point(origin, h, c1)
+    contact = int(0)
+    if b >= 0:
+        Ga, da, ja = blob_region(sd, b, a)
+        Ge, de, je = blob_region(sd, b, e)
+        if Ga > 0.0 and Ge > 0.0:
+            contact = 1
+    fa = refine_value(sd, b, a, contact)
+    fe = refine_value(sd, b, e, contact)
+    inside_a = fa > 0.0
+    if inside_a == (fe > 0.0):
+        return
+    best = (a + e) * 0.5
+    side = int(0)
+    width = wp.length_sq(e - a)
+    bisect = int(0)
+    for step in range(steps):
+        t = float(0.5)
+        if bisect == 0 and fa > float(NO_HIT) * 0.1 and fe > float(NO_HIT) * 0.1:
+            t = wp.clamp(fa / (fa - fe), 0.01, 0.99)
+        m = a + (e - a) * t
+        fm = refine_value(sd, b, m, contact)
+        best = m
+        if (fm > 0.0) == inside_a:
+            a = m
+            fa = fm
+            if side == -1:
+                fe = fe * 0.5
+            side = -1
+        else:
+            e = m
+            fe = fm
+            if side == 1:
+                fa = fa * 0.5
+            side = 1
+        # a step that did not halve the bracket is followed by a bisection
+        shrunk = wp.length_sq(e - a)
+        bisect = wp.where(shrunk > 0.25 * width, 1, 0)
+        width = shrunk
+    points[tid] = best
+
+
+@wp.func
+def nearest_bound(sd: SceneData, p: wp.vec3):
+    """(relative gap, object) of the bound rho+ nearest p among the objects listed in p's grid
+    cell (every bound through p is): |r_i - rho+_i| / rho+_i."""
+    best = float(FAR)
+    obj = int(-1)
+    cell = cell_id(sd, cell_coords(sd, p))
+    for q in range(sd.cell_start[cell], sd.cell_start[cell + 1]):
+        item = sd.cell_items[q]
+        i = item[0]
+        bound = sd.obj_bound[i]
+        gap = wp.abs(wp.sqrt(segments_dist2(sd, item[1], item[2], p, p, p, 1)[0]) - bound) / bound
+        if gap < best:
+            best = gap
+            obj = i
+    return best, obj
+
+
+@wp.kernel
+def mesh_normal_kernel(sd: SceneData, blobs: wp.array(dtype=int), points: wp.array(dtype=wp.vec3),
+                       normals: wp.array(dtype=wp.vec3), owners: wp.array(dtype=int)):
+    """The outward unit normal at each vertex from the analytic gradient of the region's value:
+    -grad g_o for the union (o its owner there), and for blob b -grad g_b, or -(grad g_b - grad g_j)
+    where the contact with j bounds it. Where a bound rho+ cuts the surface (the region's value
+    jumps there, for the marcher too), the bound's own normal. The owner: o (or the blob whose
+    bound cuts there), or b."""
+    tid = wp.tid()
+    p = points[tid]
+    b = blobs[tid]
+    owner = b
+    j = int(-1)
+    cut = int(-1)
+    if b < 0:
+        g, o = eval_scene(sd, p)
+        owner = o
+        gap, i = nearest_bound(sd, p)
+        if gap < BOUND_CUT:
+            cut = i
+            if o < 0:
+                owner = i
+    else:
+        G, d, rival = blob_region(sd, b, p)
+        if d < G:  # the contact with rival bounds b here
+            j = rival
+        rb, ub = skeleton_nearest(sd, sd.obj_seg[b], p)
+        if wp.abs(rb - sd.obj_bound[b]) < BOUND_CUT * sd.obj_bound[b]:
+            cut = b
+    n = wp.vec3(0.0)
+    if cut >= 0:
+        r, u = skeleton_nearest(sd, sd.obj_seg[cut], p)
+        n = u
+    elif owner >= 0:
+        grad = deformed_field_gradient(sd, owner, p)
+        if j >= 0:
+            grad = grad - deformed_field_gradient(sd, j, p)
+        n = -grad
+    length = wp.length(n)
+    if length > ZERO_GRADIENT:
+        n = n / length
+    else:
+        n = wp.vec3(0.0)
+    normals[tid] = n
+    owners[tid] = owner

@@ -1,0 +1,320 @@
+"""The deformed blobs as a triangle mesh (docs/math.md section 11).
+
+    mesh = extract(renderer, scene)                  # one mesh of the whole union
+    mesh = extract(renderer, scene, separate=True)   # each blob its own closed mesh
+    mesh.vertices, mesh.normals, mesh.triangles, mesh.triangle_blob, mesh.vertex_blob
+
+The field is sampled on the renderer's device on a lattice of spacing `voxel` (origin at 0), in
+blocks of 8^3 cells kept only where a blob's bound rho+ reaches (never a dense grid over the
+scene). The cells whose corners lie on both sides of the surface go to Warp's sparse marching
+cubes, which shares the vertices of neighbouring cells, so the mesh is closed. Each vertex is
+then moved onto the surface by bisection along its lattice edge, and its normal comes from the
+analytic gradient.
+
+With `separate`, blob b's mesh bounds the part of the union it owns: its value there is v_b less
+the largest other value (kernels.frame.region_value). Across a contact surface that is the exact
+negative of the other blob's value, so the two meshes meet on the same vertices: no gap and no
+overlap.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .scene import SceneError, ValidScene, valid_scene
+
+VOXEL_FRACTION = 1.0 / 16.0  # the default voxel: the smallest blob radius over 16
+DEFAULT_MAX_TRIANGLES = 4_000_000
+REFINE_STEPS = 10  # regula falsi steps along a lattice edge (the tests: within voxel / 1000 at the median)
+CHUNK_BLOCKS = 8192  # blocks evaluated per launch (6 million lattice points, 24 MB)
+
+
+@dataclass
+class Mesh:
+    """Triangles (T, 3) into vertices (V, 3); per-vertex normals and blob; per-triangle blob.
+    Blobs are indices into `names` and `colors` (the scene's objects). In a separate mesh no
+    vertex is shared between blobs."""
+
+    vertices: np.ndarray
+    normals: np.ndarray
+    triangles: np.ndarray
+    vertex_blob: np.ndarray
+    triangle_blob: np.ndarray
+    names: list = field(default_factory=list)
+    colors: np.ndarray = None
+    voxel: float = 0.0
+    separate: bool = False
+
+    @property
+    def vertex_colors(self) -> np.ndarray:
+        """(V, 3) each vertex's blob colour (linear RGB)."""
+        if len(self.vertices) == 0:
+            return np.zeros((0, 3), np.float32)
+        return np.asarray(self.colors, np.float32)[np.maximum(self.vertex_blob, 0)]
+
+    def part(self, blob: int) -> Mesh:
+        """The triangles of one blob, with only the vertices they use."""
+        tri = self.triangles[self.triangle_blob == blob]
+        used, inverse = np.unique(tri.ravel(), return_inverse=True)
+        return Mesh(self.vertices[used], self.normals[used], inverse.reshape(-1, 3).astype(np.int32),
+                    self.vertex_blob[used], np.full(len(tri), blob, np.int32), self.names, self.colors, self.voxel,
+                    self.separate)
+
+    def blobs(self) -> list:
+        """The blobs that have triangles, in order."""
+        return [int(b) for b in np.unique(self.triangle_blob)]
+
+
+def warp_modules() -> list:
+    """Warp's own modules that a mesh loads (its sparse marching cubes), which prebuilt.py ships
+    beside ours; [] if this Warp does not lay them out so."""
+    try:
+        import warp.geometry  # noqa: F401  (registers the module)
+        from warp._src.geometry import sparse_marching_cubes as smc
+
+        return [smc._mark_active_edges_kernel.module]
+    except (ImportError, AttributeError):
+        return []
+
+
+def default_voxel(scene: ValidScene) -> float:
+    """The smallest blob radius (rho, its distance surface at rest) over 16."""
+    scene = valid_scene(scene)
+    if scene.num_objects == 0:
+        raise SceneError("mesh: the scene has no blobs")
+    return float(np.min(scene.params[:, 3])) * VOXEL_FRACTION
+
+
+def check_voxel(voxel) -> float:
+    try:
+        v = float(voxel)
+    except (TypeError, ValueError):
+        raise SceneError(f"mesh: voxel must be a number, got {voxel!r}") from None
+    if not np.isfinite(v) or v <= 0:
+        raise SceneError(f"mesh: voxel must be a positive length, got {voxel!r}")
+    return v
+
+
+KEY_BITS = 21  # bits per axis of a packed block coordinate
+KEY_HALF = 1 << (KEY_BITS - 1)
+
+
+class Blocks:
+    """The lattice blocks each blob's bound rho+ reaches, and which of them lie wholly inside its
+    undeformed blob (r < rho). Inside an undeformed blob the union is inside (the seam rule,
+    docs/math.md 5), so such a block holds no surface of the union, nor of that blob's own part
+    when no other bound reaches it: neither is evaluated."""
+
+    def __init__(self, frame, block_size: float):
+        keys, objs, inner = [], [], []
+        half_diag = 0.5 * np.sqrt(3.0) * block_size
+        for i in range(frame.num_objects):
+            first, count = (int(v) for v in frame.obj_seg[i])
+            reach = float(frame.obj_bound[i]) * 1.001 + half_diag
+            rho = float(frame.obj_par[i, 3])
+            for s in range(first, first + count):
+                a = frame.seg_a[s].astype(np.float64)
+                b = frame.seg_b[s].astype(np.float64)
+                lo = np.floor((np.minimum(a, b) - reach) / block_size).astype(np.int64)
+                hi = np.floor((np.maximum(a, b) + reach) / block_size).astype(np.int64)
+                if np.any(np.abs(lo) >= KEY_HALF - 1) or np.any(np.abs(hi) >= KEY_HALF - 1):
+                    raise SceneError("mesh: the voxel is too small for where the blobs are (more than a million "
+                                     "blocks from the origin); use a larger voxel")
+                axes = [np.arange(lo[k], hi[k] + 1) for k in range(3)]
+                grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
+                centre = (grid + 0.5) * block_size
+                ab = b - a
+                den = float(ab @ ab)
+                t = np.clip(((centre - a) @ ab) / den, 0.0, 1.0) if den > 0 else np.zeros(len(centre))
+                d = np.sqrt(np.sum((centre - (a + t[:, None] * ab)) ** 2, axis=1))
+                near = d <= reach
+                keys.append(self.pack(grid[near]))
+                objs.append(np.full(int(near.sum()), i, np.int32))
+                inner.append(d[near] + half_diag < rho * (1.0 - 1e-4))
+        self.keys = np.concatenate(keys) if keys else np.zeros(0, np.int64)
+        self.objs = np.concatenate(objs) if objs else np.zeros(0, np.int32)
+        self.inner = np.concatenate(inner) if inner else np.zeros(0, bool)
+
+    @staticmethod
+    def pack(c: np.ndarray) -> np.ndarray:
+        c = c.astype(np.int64) + KEY_HALF
+        return (c[:, 0] << (2 * KEY_BITS)) | (c[:, 1] << KEY_BITS) | c[:, 2]
+
+    @staticmethod
+    def unpack(k: np.ndarray) -> np.ndarray:
+        mask = (1 << KEY_BITS) - 1
+        return (np.stack([k >> (2 * KEY_BITS), (k >> KEY_BITS) & mask, k & mask], axis=1) - KEY_HALF).astype(np.int32)
+
+    def union(self) -> np.ndarray:
+        """(K, 3) the blocks that may hold the union's surface."""
+        inside = np.unique(self.keys[self.inner])
+        return self.unpack(np.setdiff1d(np.unique(self.keys), inside, assume_unique=True))
+
+    def of_blob(self, b: int) -> np.ndarray:
+        """(K, 3) the blocks that may hold blob b's part's surface."""
+        mine = self.objs == b
+        own = np.unique(self.keys[mine])
+        others = np.unique(self.keys[~mine])
+        inside = np.unique(self.keys[mine & self.inner])
+        skip = np.setdiff1d(inside, others, assume_unique=True)
+        return self.unpack(np.setdiff1d(own, skip, assume_unique=True))
+
+
+def _edges_of(vertices: np.ndarray, voxel: float):
+    """Each vertex's lattice edge (marching cubes puts it on one): its lower end and axis."""
+    u = vertices.astype(np.float64) / voxel
+    r = np.round(u)
+    axis = np.argmax(np.abs(u - r), axis=1)
+    lo = r.copy()
+    rows = np.arange(len(u))
+    lo[rows, axis] = np.floor(u[rows, axis])
+    return lo.astype(np.int32), axis.astype(np.int32)
+
+
+def _timed(state, phase, t0):
+    t1 = time.perf_counter()
+    state["ms"][phase] = state["ms"].get(phase, 0.0) + (t1 - t0) * 1e3
+    return t1
+
+
+def _extract_region(renderer, sd, blocks, blob: int, voxel: float, state: dict):
+    """Vertices and triangles of one region (blob b's part, or the union for -1), all on the device:
+    the lattice values of its blocks, the cells they cross the surface in, Warp's sparse marching
+    cubes on those."""
+    import warp.geometry as wpg
+
+    wp = renderer.wp
+    dev = renderer.device
+    k = renderer.kernels
+    B = int(k.MESH_BLOCK)
+    t = time.perf_counter()
+    blocks = blocks.union() if blob < 0 else blocks.of_blob(blob)
+    t = _timed(state, "blocks", t)
+    state["blocks"] += len(blocks)
+    capacity = max(1, state["max_triangles"] // 2 - state["cells"])
+    count = wp.zeros(1, dtype=int, device=dev)
+    cells = wp.empty(0, dtype=wp.vec3i, device=dev)
+    corners = wp.empty(0, dtype=float, device=dev)
+    found = 0
+    for start in range(0, len(blocks), CHUNK_BLOCKS):
+        chunk = wp.array(blocks[start:start + CHUNK_BLOCKS], dtype=wp.vec3i, device=dev)
+        values = wp.empty(chunk.shape[0] * k.MESH_BLOCK_POINTS, dtype=float, device=dev)
+        wp.launch(k.mesh_lattice_kernel, dim=values.shape[0], device=dev,
+                  inputs=[sd, int(blob), chunk, wp.vec3(0.0, 0.0, 0.0), float(voxel), values])
+        if cells.shape[0] == 0:  # the first chunk shows the capacity needed (at most the budget's)
+            cells = wp.empty(capacity, dtype=wp.vec3i, device=dev)
+            corners = wp.empty(8 * capacity, dtype=float, device=dev)
+        wp.launch(k.mesh_cells_kernel, dim=chunk.shape[0] * B ** 3, device=dev,
+                  inputs=[values, chunk, capacity, count, cells, corners])
+    if len(blocks):
+        found = int(count.numpy()[0])
+    t = _timed(state, "lattice and cells", t)
+    state["cells"] += found
+    if found > capacity or 2 * state["cells"] > state["max_triangles"]:
+        raise SceneError(f"mesh: more than {state['max_triangles']:,} triangles at voxel {voxel:g}; "
+                         f"use a larger voxel (about {voxel * np.sqrt(2 * state['cells'] / state['max_triangles']):.3g}"
+                         " or more), or raise the triangle budget")
+    if found == 0:
+        return np.zeros((0, 3), np.float32), np.zeros((0, 3), np.int32)
+    verts, idx = wpg.sparse_marching_cubes_from_cells(cells[:found], corners[:8 * found], origin=(0.0, 0.0, 0.0),
+                                                      cell_width=float(voxel), threshold=0.0, device=dev)
+    result = verts.numpy().reshape(-1, 3).astype(np.float32), idx.numpy().reshape(-1, 3).astype(np.int32)
+    _timed(state, "marching cubes", t)
+    return result
+
+
+def _fill_flat_normals(vertices, triangles, normals):
+    """Where the gradient gives no direction (zero), the area-weighted normal of the faces around."""
+    flat = ~np.any(normals != 0, axis=1)
+    if not flat.any():
+        return
+    tri = triangles[flat[triangles].any(axis=1)]
+    face = np.cross(vertices[tri[:, 1]] - vertices[tri[:, 0]], vertices[tri[:, 2]] - vertices[tri[:, 0]]).astype(np.float64)
+    acc = np.zeros((len(vertices), 3))
+    for k in range(3):
+        np.add.at(acc, tri[:, k], face)
+    rows = np.flatnonzero(flat)
+    length = np.linalg.norm(acc[rows], axis=1, keepdims=True)
+    normals[rows] = np.where(length > 0, acc[rows] / np.maximum(length, 1e-30), 0.0).astype(np.float32)
+
+
+def extract(renderer, scene, voxel: float | None = None, separate: bool = False,
+            max_triangles: int = DEFAULT_MAX_TRIANGLES, stats: dict | None = None) -> Mesh:
+    """The deformed blobs of `scene` as a Mesh (see the module's docstring), on the renderer's
+    device. `voxel` defaults to default_voxel(scene); more than `max_triangles` triangles (or
+    the lattice cells that would make them) is refused with a SceneError naming a voxel that fits.
+    `stats`, when given, receives the blocks and surface cells it took."""
+    scene = valid_scene(scene)
+    voxel = default_voxel(scene) if voxel is None else check_voxel(voxel)
+    if int(max_triangles) < 1:
+        raise SceneError(f"mesh: the triangle budget must be at least 1, got {max_triangles!r}")
+    wp = renderer.wp
+    dev = renderer.device
+    k = renderer.kernels
+    n = scene.num_objects
+    if n == 0:
+        raise SceneError("mesh: the scene has no blobs")
+    if scene.deformation.preserve_volume:
+        frame, sd = renderer.preserving_volume(scene)
+    else:
+        frame = renderer.prepare(scene)
+        sd = renderer.upload(frame)
+    state = {"cells": 0, "blocks": 0, "max_triangles": int(max_triangles), "ms": {}}
+    t0 = time.perf_counter()
+    blocks = Blocks(frame, int(k.MESH_BLOCK) * voxel)
+    _timed(state, "blocks", t0)
+    parts = []
+    offset = 0
+    for blob in (range(n) if separate else [-1]):
+        v, t = _extract_region(renderer, sd, blocks, blob, voxel, state)
+        if len(t) == 0:
+            continue
+        parts.append((blob, v, t + offset))
+        offset += len(v)
+    if stats is not None:
+        stats.update(blocks=state["blocks"], cells=state["cells"])
+    if not parts:
+        empty3 = np.zeros((0, 3), np.float32)
+        return Mesh(empty3, empty3.copy(), np.zeros((0, 3), np.int32), np.zeros(0, np.int32), np.zeros(0, np.int32),
+                    list(scene.names), np.asarray(scene.color, np.float32), voxel, separate)
+    vertices = np.concatenate([p[1] for p in parts])
+    triangles = np.concatenate([p[2] for p in parts]).astype(np.int32)
+    blob_of = np.concatenate([np.full(len(p[1]), p[0], np.int32) for p in parts])
+
+    # onto the surface, along each vertex's lattice edge; then the analytic normals and owners
+    t = time.perf_counter()
+    lo, axis = _edges_of(vertices, voxel)
+    pts = wp.array(vertices, dtype=wp.vec3, device=dev)
+    blobs = wp.array(blob_of, dtype=int, device=dev)
+    wp.launch(k.mesh_refine_kernel, dim=len(vertices), device=dev,
+              inputs=[sd, blobs, wp.array(lo, dtype=wp.vec3i, device=dev), wp.array(axis, dtype=int, device=dev),
+                      wp.vec3(0.0, 0.0, 0.0), float(voxel), REFINE_STEPS, pts])
+    normals = wp.empty(len(vertices), dtype=wp.vec3, device=dev)
+    owners = wp.empty(len(vertices), dtype=int, device=dev)
+    pts.numpy()
+    t = _timed(state, "refine", t)
+    wp.launch(k.mesh_normal_kernel, dim=len(vertices), device=dev, inputs=[sd, blobs, pts, normals, owners])
+    vertices = pts.numpy().astype(np.float32)
+    normals = normals.numpy().astype(np.float32)
+    vertex_blob = owners.numpy().astype(np.int32)
+    t = _timed(state, "normals", t)
+    _fill_flat_normals(vertices, triangles, normals)
+    if not separate:  # a triangle belongs to the blob most of its vertices do (the first, on a tie)
+        o = vertex_blob[triangles]
+        tri_blob = np.where(o[:, 1] == o[:, 2], o[:, 1], o[:, 0])
+    else:
+        tri_blob = blob_of[triangles[:, 0]]
+    # one winding for the whole mesh: the triangles' faces agree with the analytic normals (a
+    # sample of them decides; marching cubes winds them all alike)
+    few = triangles[:: max(1, len(triangles) // 20000)]
+    face = np.cross(vertices[few[:, 1]] - vertices[few[:, 0]], vertices[few[:, 2]] - vertices[few[:, 0]])
+    if np.einsum("ij,ij->", face, normals[few].sum(axis=1)) < 0:
+        triangles = triangles[:, ::-1].copy()
+    _timed(state, "attributes", t)
+    if stats is not None:
+        stats["ms"] = state["ms"]
+    return Mesh(vertices, normals, np.ascontiguousarray(triangles, np.int32), vertex_blob,
+                tri_blob.astype(np.int32), list(scene.names), np.asarray(scene.color, np.float32), voxel, separate)

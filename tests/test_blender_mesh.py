@@ -1,0 +1,204 @@
+"""The blobs as Blender meshes (addon/mesh.py): Convert, the live mesh over frames, Cycles and
+Workbench rendering it, baking a frame range and exporting it with Blender's Alembic exporter."""
+
+import math
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+bpy = pytest.importorskip("bpy")
+import bmesh  # noqa: E402
+
+from test_blender_addon import REPO, add_camera, addon, new_empty  # noqa: E402,F401 (addon: a fixture)
+
+pytestmark = pytest.mark.blender
+
+
+def two_blobs():
+    a = new_empty("A", (-0.8, 0, 0), 1.0)
+    b = new_empty("B", (0.8, 0, 0), 1.0)
+    a.skeleton_blob.color, b.skeleton_blob.color = (0.9, 0.2, 0.1), (0.1, 0.3, 0.9)
+    scene = bpy.context.scene
+    scene.skeleton_blobs.device = "CPU"
+    return scene, a, b
+
+
+def assert_closed(me):
+    bm = bmesh.new()
+    bm.from_mesh(me)
+    try:
+        assert len(bm.faces) > 1000
+        assert not [e for e in bm.edges if e.is_boundary or not e.is_manifold]
+        assert not [v for v in bm.verts if not v.is_manifold]
+    finally:
+        bm.free()
+
+
+def positions(me):
+    co = np.zeros(len(me.vertices) * 3, np.float32)
+    me.vertices.foreach_get("co", co)
+    return co.reshape(-1, 3)
+
+
+def attribute(me, name, field, width=1):
+    attr = me.attributes[name]
+    out = np.zeros(len(attr.data) * width, np.float32 if field != "value" else np.int32)
+    attr.data.foreach_get(field, out)
+    return out.reshape(-1, width) if width > 1 else out
+
+
+def test_convert_one_object_or_one_per_blob(addon):
+    scene, a, b = two_blobs()
+    assert "UNDO" in bpy.types.SKELETON_BLOBS_OT_convert_to_mesh.bl_options
+    assert bpy.ops.skeleton_blobs.convert_to_mesh() == {"FINISHED"}
+    ob = bpy.context.active_object
+    assert ob.type == "MESH" and [m.name for m in ob.data.materials] == ["A (blob)", "B (blob)"]
+    assert_closed(ob.data)
+    blob = attribute(ob.data, "blob", "value")
+    assert set(blob) == {0, 1}
+    colors = attribute(ob.data, "Blob Color", "color", 4)
+    assert np.allclose(colors[blob == 1][:, :3], (0.1, 0.3, 0.9))
+    mat = np.zeros(len(ob.data.polygons), np.int32)
+    ob.data.polygons.foreach_get("material_index", mat)
+    assert set(mat) == {0, 1}
+    # the blobs are still blobs, and a second conversion does not take the mesh for one
+    assert a.skeleton_blob.enabled and b.skeleton_blob.enabled
+    assert bpy.ops.skeleton_blobs.convert_to_mesh(separate=True) == {"FINISHED"}
+    made = sorted(o.name for o in bpy.context.selected_objects)
+    assert made == ["A (mesh)", "B (mesh)"]
+    for name in made:
+        assert_closed(bpy.data.objects[name].data)
+    assert bpy.types.VIEW3D_MT_object_convert.is_extended()
+
+
+def test_convert_without_blobs_reports(addon):
+    with pytest.raises(RuntimeError, match="no enabled blobs"):
+        bpy.ops.skeleton_blobs.convert_to_mesh()
+
+
+def test_live_mesh_follows_the_keyframes_with_velocity(addon):
+    scene, a, b = two_blobs()
+    a.keyframe_insert("location", frame=1)
+    a.location = (-2.0, 0, 0)
+    a.keyframe_insert("location", frame=11)
+    scene.frame_set(1)
+    assert bpy.ops.skeleton_blobs.add_live_mesh() == {"FINISHED"}
+    live = bpy.context.active_object
+    assert live.skeleton_blobs_mesh.live
+    first = positions(live.data)
+    scene.frame_set(2)
+    second = positions(live.data)
+    scene.frame_set(11)
+    last = positions(live.data)
+    assert_closed(live.data)
+    assert first.shape != last.shape or not np.allclose(first, last)
+    assert positions(live.data)[:, 0].min() < first[:, 0].min() - 1.0  # A moved 1.2 to the left
+    vel = attribute(live.data, "velocity", "vector", 3)
+    assert np.abs(vel).max() == 0  # frame 11 came after frame 2: no previous frame, no velocity
+    scene.frame_set(10)
+    scene.frame_set(11)
+    vel = attribute(live.data, "velocity", "vector", 3)
+    blob = attribute(live.data, "blob", "value")
+    fps = scene.render.fps / scene.render.fps_base
+    assert vel[blob == 0, 0].min() < -0.01 * fps and np.abs(vel[blob == 1]).max() == 0  # only A moves
+    del second
+    # a blob edit reaches it too (throttled in the UI; in the background every change counts)
+    right = positions(live.data)[:, 0].max()
+    b.location.x = 1.5
+    bpy.context.view_layer.update()
+    from skeleton_blobs.addon import mesh as addon_mesh
+
+    addon_mesh.update_all(scene, bpy.context.evaluated_depsgraph_get(), force=True)
+    assert positions(live.data)[:, 0].max() > right + 0.5
+
+
+def render_silhouette(scene, engine, path):
+    scene.render.engine = engine
+    scene.render.film_transparent = True
+    scene.render.image_settings.file_format = "PNG"
+    scene.render.image_settings.color_mode = "RGBA"
+    scene.render.filepath = str(path)
+    bpy.ops.render.render(write_still=True)
+    img = bpy.data.images.load(str(path))
+    w, h = img.size
+    px = np.zeros(w * h * 4, np.float32)
+    img.pixels.foreach_get(px)
+    bpy.data.images.remove(img)
+    return px.reshape(h, w, 4)[..., 3] > 0.5
+
+
+@pytest.mark.slow
+def test_the_mesh_renders_like_the_engine_in_workbench_and_with_cycles(addon, tmp_path):
+    scene, a, b = two_blobs()
+    add_camera()
+    scene.render.resolution_x, scene.render.resolution_y, scene.render.resolution_percentage = 160, 100, 100
+    scene.skeleton_blobs.samples = 1
+    engine = render_silhouette(scene, "SKELETON_BLOBS", tmp_path / "engine.png")
+    assert bpy.ops.skeleton_blobs.add_live_mesh() == {"FINISHED"}
+    live = bpy.context.active_object
+    scene.display.render_aa = "OFF"
+    workbench = render_silhouette(scene, "BLENDER_WORKBENCH", tmp_path / "workbench.png")
+    iou = (engine & workbench).sum() / (engine | workbench).sum()
+    assert engine.sum() > 2000 and iou >= 0.98, iou
+    # Cycles, with the blob's material
+    mat = live.data.materials[0]
+    assert mat.node_tree.nodes["Principled BSDF"].inputs["Base Color"].default_value[0] == pytest.approx(0.9)
+    scene.cycles.samples = 1
+    scene.cycles.device = "CPU"
+    cycles = render_silhouette(scene, "CYCLES", tmp_path / "cycles.png")
+    assert (cycles & engine).sum() / (cycles | engine).sum() >= 0.95
+
+
+@pytest.mark.slow
+def test_bake_a_frame_range_and_export_it_with_alembic(addon, tmp_path):
+    from skeleton_blobs.backend.meshio import read_ply
+
+    scene, a, b = two_blobs()
+    a.keyframe_insert("location", frame=1)
+    a.location = (-1.6, 0, 0)
+    a.keyframe_insert("location", frame=3)
+    assert bpy.ops.skeleton_blobs.bake_mesh(directory=str(tmp_path / "bake"), frame_start=1, frame_end=3,
+                                            voxel=0.1) == {"FINISHED"}
+    files = sorted(os.listdir(tmp_path / "bake"))
+    assert files == ["blobs_0001.ply", "blobs_0002.ply", "blobs_0003.ply"]
+    v1, *_ = read_ply(str(tmp_path / "bake" / files[0]))
+    v3, *_ = read_ply(str(tmp_path / "bake" / files[2]))
+    assert v3[:, 0].min() < v1[:, 0].min() - 0.5
+    # the live mesh through Blender's own Alembic exporter: a mesh sequence
+    scene.frame_set(1)
+    assert bpy.ops.skeleton_blobs.add_live_mesh(voxel=0.1) == {"FINISHED"}
+    live = bpy.context.active_object
+    abc = tmp_path / "blobs.abc"
+    bpy.ops.wm.alembic_export(filepath=str(abc), start=1, end=3, selected=True)
+    assert abc.stat().st_size > 10000
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    bpy.ops.wm.alembic_import(filepath=str(abc))
+    imported = next(o for o in bpy.data.objects if o.type == "MESH")
+    seen = []
+    for frame in (1, 3):
+        bpy.context.scene.frame_set(frame)
+        ev = imported.evaluated_get(bpy.context.evaluated_depsgraph_get())
+        seen.append(positions(ev.data)[:, 0].min())
+    assert seen[1] < seen[0] - 0.5
+    del live
+
+
+@pytest.mark.slow
+def test_mesh_command_on_a_blend(tmp_path):
+    out = tmp_path / "two.glb"
+    p = subprocess.run([sys.executable, "-m", "skeleton_blobs", "mesh", str(REPO / "sample_scenes" / "two_points.blend"),
+                        "--out", str(out), "--frame", "12", "--device", "cpu", "--separate"],
+                       capture_output=True, text=True, cwd=tmp_path)
+    assert p.returncode == 0, p.stderr[-2000:]
+    assert out.read_bytes()[:4] == b"glTF" and "2 blobs (separate)" in p.stdout
+
+
+def test_mesh_settings_are_keyframable(addon):
+    ob = bpy.data.objects.new("m", bpy.data.meshes.new("m"))
+    bpy.context.scene.collection.objects.link(ob)
+    ob.skeleton_blobs_mesh.voxel = 0.05
+    assert ob.keyframe_insert("skeleton_blobs_mesh.voxel", frame=1)
+    assert math.isclose(ob.skeleton_blobs_mesh.voxel, 0.05, rel_tol=1e-6)

@@ -1,0 +1,212 @@
+"""The deformed blobs as a mesh (backend/mesh.py, meshio.py, `python -m skeleton_blobs mesh`):
+closed and consistently wound, on the ray caster's surface, per-blob shells meeting on the
+contacts, the budget, and the files."""
+
+import json
+import os
+import struct
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from conftest import REPO, make_scene
+from skeleton_blobs.backend import mesh as M
+from skeleton_blobs.backend import meshio
+from skeleton_blobs.backend.scene import SceneError
+from test_render import random_blobs
+
+MODELS = ["single_layer_scaled", "single_layer", "dual_layer"]
+
+
+def edges_of(tri):
+    return np.concatenate([tri[:, [0, 1]], tri[:, [1, 2]], tri[:, [2, 0]]])
+
+
+def assert_closed_and_wound(mesh):
+    """Every edge of every shell is used by two triangles, in opposite directions."""
+    for b in mesh.blobs() if mesh.separate else [None]:
+        tri = mesh.triangles if b is None else mesh.triangles[mesh.triangle_blob == b]
+        directed = edges_of(tri)
+        _, counts = np.unique(np.sort(directed, axis=1), axis=0, return_counts=True)
+        assert np.all(counts == 2), f"{int((counts != 2).sum())} edges not shared by exactly two triangles"
+        _, dcounts = np.unique(directed, axis=0, return_counts=True)
+        assert np.all(dcounts == 1), "triangles disagree on the winding"
+
+
+def surface_distance(renderer, scene, points):
+    """How far each point is from the surface the ray caster finds: |G| over the gradient of the
+    blob that owns it, or, where a bound rho+ cuts the surface, the distance to that bound."""
+    g, owner = renderer.evaluate(scene, points)
+    dist = np.full(len(g), np.inf)
+    for b in np.unique(owner[owner >= 0]):
+        rows = owner == b
+        grad = renderer.object_gradient(scene, int(b), points[rows])
+        dist[rows] = np.abs(g[rows]) / np.maximum(np.linalg.norm(grad, axis=1), 1e-12)
+    frame = renderer.prepare(scene)
+    for b in range(frame.num_objects):
+        dist = np.minimum(dist, np.abs(skeleton_distance(frame, b, points) - frame.obj_bound[b]))
+    return dist
+
+
+def skeleton_distance(frame, b, points):
+    first, count = frame.obj_seg[b]
+    best = np.full(len(points), np.inf)
+    for s in range(first, first + count):
+        a, ab = frame.seg_a[s].astype(np.float64), (frame.seg_b[s] - frame.seg_a[s]).astype(np.float64)
+        den = ab @ ab
+        t = np.clip((points - a) @ ab / den, 0, 1) if den > 0 else np.zeros(len(points))
+        best = np.minimum(best, np.linalg.norm(points - (a + t[:, None] * ab), axis=1))
+    return best
+
+
+def nearest(a, b, chunk=512):
+    """Each point of a's distance to the nearest point of b."""
+    out = np.empty(len(a))
+    bb = (b.astype(np.float64) ** 2).sum(axis=1)
+    for i in range(0, len(a), chunk):
+        q = a[i:i + chunk].astype(np.float64)
+        d2 = (q ** 2).sum(axis=1)[:, None] - 2 * q @ b.T.astype(np.float64) + bb[None, :]
+        out[i:i + chunk] = np.sqrt(np.maximum(d2.min(axis=1), 0))
+    return out
+
+
+def signed_volume(mesh, tri=None):
+    tri = mesh.triangles if tri is None else tri
+    v = mesh.vertices.astype(np.float64)
+    return np.einsum("ij,ij->i", v[tri[:, 0]], np.cross(v[tri[:, 1]], v[tri[:, 2]])).sum() / 6.0
+
+
+@pytest.mark.parametrize("model", MODELS)
+@pytest.mark.parametrize("seed", [0, 1])
+def test_random_scenes_give_closed_meshes_on_the_surface(renderer, model, seed):
+    scene = make_scene(model, random_blobs(seed, n=8, box=1.5))
+    mesh = M.extract(renderer, scene)
+    assert len(mesh.triangles) > 1000
+    assert_closed_and_wound(mesh)
+    assert signed_volume(mesh) > 0  # wound outwards
+    # every vertex on the surface the ray caster finds: G's root, within voxel / 2 along the
+    # gradient; or, where a blob's bound rho+ cuts the surface (G jumps there: in packed dual-layer
+    # scenes bulges reach the support radius R), on that bound
+    dist = surface_distance(renderer, scene, mesh.vertices)
+    assert dist.max() <= mesh.voxel / 2
+    assert np.median(dist) <= mesh.voxel * 1e-3
+    # analytic normals: unit length, pointing the way the triangles face
+    assert np.allclose(np.linalg.norm(mesh.normals, axis=1), 1.0, atol=1e-4)
+    face = np.cross(mesh.vertices[mesh.triangles[:, 1]] - mesh.vertices[mesh.triangles[:, 0]],
+                    mesh.vertices[mesh.triangles[:, 2]] - mesh.vertices[mesh.triangles[:, 0]])
+    agree = np.einsum("ij,ij->i", face, mesh.normals[mesh.triangles].sum(axis=1)) > 0
+    area = np.linalg.norm(face, axis=1)
+    assert (area * agree).sum() / area.sum() > 0.99  # (slivers at the creases where blobs meet may not)
+
+
+@pytest.mark.parametrize("model", MODELS)
+def test_separate_shells_meet_on_the_contact_without_gap_or_overlap(renderer, model):
+    scene = make_scene(model, [([-0.75, 0, 0], 1.0), ([0.75, 0.1, 0], 0.9)])
+    union = M.extract(renderer, scene)
+    sep = M.extract(renderer, scene, separate=True)
+    assert sep.blobs() == [0, 1]
+    assert_closed_and_wound(sep)
+    v0 = signed_volume(sep, sep.triangles[sep.triangle_blob == 0])
+    v1 = signed_volume(sep, sep.triangles[sep.triangle_blob == 1])
+    assert v0 > 0 and v1 > 0
+    # the contact: each shell's vertices there are the other's (the same points, but where the
+    # contact meets the outer surface and both fields equal iso); every vertex farther than a
+    # voxel from the other shell is on the union's surface, and the shells cover it within one
+    # voxel (marching cubes rounds the crease where the contact meets the outer surface, which
+    # costs a little volume there)
+    p0, p1 = sep.vertices[sep.vertex_blob == 0], sep.vertices[sep.vertex_blob == 1]
+    d0, d1 = nearest(p0, p1), nearest(p1, p0)
+    assert (d0 < 1e-3 * sep.voxel).sum() > 100 and (d0 < 1e-3 * sep.voxel).sum() == (d1 < 1e-3 * sep.voxel).sum()
+    assert abs(v0 + v1 - signed_volume(union)) <= 2e-3 * signed_volume(union)
+    outer = np.concatenate([p0[d0 >= sep.voxel], p1[d1 >= sep.voxel]])  # beyond a voxel from the other shell
+    assert surface_distance(renderer, scene, outer).max() <= sep.voxel / 2  # on the union's surface
+    assert nearest(union.vertices, np.concatenate([p0, p1])).max() <= sep.voxel
+
+
+def test_parts_and_attributes(renderer):
+    scene = make_scene("single_layer_scaled", [([-0.75, 0, 0], 1.0, {"color": (1, 0, 0)}),
+                                               ([0.75, 0, 0], 1.0, {"color": (0, 0, 1)})])
+    mesh = M.extract(renderer, scene, separate=True)
+    part = mesh.part(1)
+    assert set(part.triangle_blob) == {1} and set(part.vertex_blob) == {1}
+    assert part.triangles.max() == len(part.vertices) - 1
+    assert np.allclose(part.vertex_colors, [0, 0, 1])
+    assert mesh.names == ["b0", "b1"]
+
+
+def test_memory_follows_the_surface_not_the_box(renderer):
+    """Two blobs far apart: the lattice covers their bounds only."""
+    near = M.extract(renderer, make_scene(blobs=[([0, 0, 0], 1.0), ([4, 0, 0], 1.0)]), voxel=0.125, stats=(s1 := {}))
+    far = M.extract(renderer, make_scene(blobs=[([0, 0, 0], 1.0), ([400, 0, 0], 1.0)]), voxel=0.125, stats=(s2 := {}))
+    assert s1["blocks"] == s2["blocks"] and s1["cells"] == s2["cells"]
+    assert len(near.triangles) == len(far.triangles)
+
+
+def test_voxel_budget_and_bad_settings(renderer):
+    scene = make_scene(blobs=[([0, 0, 0], 1.0)])
+    assert M.default_voxel(scene) == pytest.approx(1.0 / 16, rel=1e-6)
+    with pytest.raises(SceneError, match="larger voxel"):
+        M.extract(renderer, scene, max_triangles=100)
+    for bad in (0, -1, float("nan"), float("inf"), "x"):
+        with pytest.raises(SceneError, match="voxel"):
+            M.extract(renderer, scene, voxel=bad)
+    with pytest.raises(SceneError, match="budget"):
+        M.extract(renderer, scene, max_triangles=0)
+    coarse = M.extract(renderer, scene, voxel=0.5)
+    assert_closed_and_wound(coarse)
+
+
+def test_files_round_trip(renderer, tmp_path):
+    scene = make_scene(blobs=[([-0.75, 0, 0], 1.0, {"color": (1, 0.5, 0)}), ([0.75, 0, 0], 1.0)])
+    mesh = M.extract(renderer, scene, voxel=0.2)
+    meshio.write_mesh(mesh, str(tmp_path / "m.ply"))
+    v, n, c, blob, tri = meshio.read_ply(str(tmp_path / "m.ply"))
+    assert np.array_equal(v, mesh.vertices) and np.array_equal(tri, mesh.triangles)
+    assert np.array_equal(blob, mesh.vertex_blob) and np.allclose(n, mesh.normals)
+    assert tuple(c[mesh.vertex_blob == 0][0]) == (255, 188, 0)  # sRGB of (1, 0.5, 0)
+
+    meshio.write_mesh(mesh, str(tmp_path / "m.obj"))
+    lines = (tmp_path / "m.obj").read_text().splitlines()
+    assert sum(ln.startswith("v ") for ln in lines) == len(mesh.vertices)
+    assert sum(ln.startswith("f ") for ln in lines) == len(mesh.triangles)
+    assert [ln for ln in lines if ln.startswith("o ")] == ["o b0", "o b1"]
+
+    meshio.write_mesh(mesh, str(tmp_path / "m.glb"))
+    data = (tmp_path / "m.glb").read_bytes()
+    magic, version, total = struct.unpack_from("<4sII", data)
+    assert (magic, version, total) == (b"glTF", 2, len(data))
+    jlen, jtype = struct.unpack_from("<I4s", data, 12)
+    doc = json.loads(data[20:20 + jlen])
+    assert [m["name"] for m in doc["meshes"]] == ["b0", "b1"]
+    counts = [doc["accessors"][m["primitives"][0]["indices"]]["count"] for m in doc["meshes"]]
+    assert sum(counts) == 3 * len(mesh.triangles)
+    assert doc["buffers"][0]["byteLength"] == struct.unpack_from("<I", data, 20 + jlen)[0]
+    assert not [p for p in os.listdir(tmp_path) if "partial" in p]
+    with pytest.raises(SceneError, match="ply, .obj or .glb"):
+        meshio.write_mesh(mesh, str(tmp_path / "m.stl"))
+
+
+def _cli(*args, cwd=None):
+    return subprocess.run([sys.executable, "-m", "skeleton_blobs", "mesh", *args], capture_output=True, text=True,
+                          cwd=cwd)
+
+
+@pytest.mark.slow
+def test_mesh_command(tmp_path):
+    scene = str(REPO / "sample_scenes" / "mixed.json")
+    p = _cli(scene, "--out", str(tmp_path / "mixed.ply"), "--device", "cpu", "--separate")
+    assert p.returncode == 0, p.stderr
+    assert "triangles" in p.stdout and (tmp_path / "mixed.ply").stat().st_size > 1000
+    for bad, says in ((["--out", str(tmp_path / "x.stl")], ".ply, .obj or .glb"),
+                      (["--out", str(tmp_path / "x.ply"), "--voxel", "-1"], "voxel"),
+                      (["--out", str(tmp_path / "x.ply"), "--frame", "3"], "only for .blend"),
+                      (["--out", str(tmp_path / "x.ply"), "--max-triangles", "10"], "larger voxel")):
+        p = _cli(scene, "--device", "cpu", *bad)
+        assert p.returncode == 2 and says in p.stderr and p.stderr.count("\n") == 1, p.stderr
+    assert not (tmp_path / "x.ply").exists()
+    broken = tmp_path / "broken.json"
+    broken.write_text("{")
+    p = _cli(str(broken), "--out", str(tmp_path / "y.ply"))
+    assert p.returncode == 2 and p.stderr.startswith("error: ")
