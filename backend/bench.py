@@ -289,14 +289,14 @@ def _fmt_mesh(r) -> str:
 FIRST_RENDER = (640, 360, 5, 2)  # width, height, points, lines: the paper's mixed scene
 
 
-def first_render_child():
-    """What the timed process does: import, start Warp, render one CPU frame, read it back."""
+def first_render_child(device: str = "cpu"):
+    """What the timed process does: import, start Warp, render one frame, read it back."""
     width, height, n_points, n_lines = FIRST_RENDER
-    result = Renderer("cpu").render(generate_scene(n_points, n_lines, width, height))
+    result = Renderer(device).render(generate_scene(n_points, n_lines, width, height))
     assert result.rgba.shape == (height, width, 4)
 
 
-def _timed_first_render(cache: str, prebuilt_dir: str | None) -> tuple[float, int]:
+def _timed_first_render(cache: str, prebuilt_dir: str | None, device: str = "cpu") -> tuple[float, int]:
     """(seconds, modules compiled) of a fresh process's first render with an empty kernel cache."""
     import os
     import subprocess
@@ -306,7 +306,7 @@ def _timed_first_render(cache: str, prebuilt_dir: str | None) -> tuple[float, in
     env = dict(os.environ, SKELETON_BLOBS_KERNEL_CACHE=cache, SKELETON_BLOBS_PREBUILT=prebuilt_dir or "none")
     env.pop("WARP_CACHE_PATH", None)
     code = (f"import sys; sys.path[:0] = {sys.path!r}; "
-            f"from {package_name()}.backend.bench import first_render_child; first_render_child()")
+            f"from {package_name()}.backend.bench import first_render_child; first_render_child({device!r})")
     t0 = time.perf_counter()
     done = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True)
     seconds = time.perf_counter() - t0
@@ -316,10 +316,11 @@ def _timed_first_render(cache: str, prebuilt_dir: str | None) -> tuple[float, in
     return seconds, compiled
 
 
-def first_render(repeats: int = 3, log=print) -> list:
-    """The first render at 640x360 on the CPU in a fresh process with an empty kernel cache: with
-    the kernels the package ships (or, when it ships none, the CPU kernels built here first) and
-    without them (Warp compiles every module). Medians over `repeats` processes of each."""
+def first_render(repeats: int = 3, log=print, device: str = "cpu") -> list:
+    """The first render at 640x360 on `device` (the CPU unless asked) in a fresh process with an
+    empty kernel cache: with the kernels the package ships (or, when it ships none, the CPU kernels
+    built here first) and without them (Warp compiles every module). Medians over `repeats`
+    processes of each."""
     import os
     import shutil
     import tempfile
@@ -333,6 +334,8 @@ def first_render(repeats: int = 3, log=print) -> list:
         where, files = prebuilt.describe(wp)
         source = "shipped with the package"
         if not files:
+            if device != "cpu":
+                raise RuntimeError("no shipped kernels to time on CUDA: python -m skeleton_blobs kernels --build")
             where = prebuilt.build(os.path.join(work, "prebuilt"), cpu=True, ptx_arch=None, cubin_archs=(),
                                    log=lambda m: None)
             source = "the CPU kernels, built for this measurement"
@@ -342,10 +345,10 @@ def first_render(repeats: int = 3, log=print) -> list:
             runs = []
             for i in range(repeats):
                 cache = os.path.join(work, f"cache-{label[0]}{i}")
-                runs.append(_timed_first_render(cache, pdir))
+                runs.append(_timed_first_render(cache, pdir, device))
                 shutil.rmtree(cache, ignore_errors=True)
             width, height, p, l = FIRST_RENDER
-            row = {"case": f"first render {width}x{height} ({label})", "width": width, "height": height,
+            row = {"case": f"first render {width}x{height} {device} ({label})", "width": width, "height": height,
                    "points": p, "lines": l, "seconds": statistics.median(r[0] for r in runs),
                    "runs_s": [round(r[0], 3) for r in runs], "modules_compiled": max(r[1] for r in runs)}
             if pdir:
@@ -375,12 +378,15 @@ def main(device="auto", quick=False, out=None, plot_path=None, plot=None, log=No
             with open(out, "w") as fh:
                 json.dump({"hardware": hardware(renderer), "rows": rows}, fh, indent=1)
         return 0
-    if first:  # only the first render of a fresh process (always on the CPU)
+    if first:  # only the first render of a fresh process (the CPU unless a device is named)
         import os
 
+        dev = "cpu" if device in (None, "auto") else device
         where = f"CPU {cpu_name()}, {os.cpu_count()} cores"
+        if dev != "cpu":
+            where = hardware(Renderer(dev))
         print(f"# skeleton_blobs bench: first render, {where}", flush=True)
-        rows = first_render(repeats or 3, log=lambda r: print(_fmt_first(r), flush=True))
+        rows = first_render(repeats or 3, log=lambda r: print(_fmt_first(r), flush=True), device=dev)
         print(f"shipped kernels: x{rows[1]['speedup']:.1f} faster first render")
         if out:
             with open(out, "w") as fh:

@@ -87,3 +87,21 @@ class Launcher:
                 for fut in futures:
                     fut.cancel()
                 raise
+
+    def launch_split(self, kernel, dim: int, inputs, outputs, min_chunk: int = 4096):
+        """Launch `kernel(*inputs, first, *outputs)` over dim threads (each thread's index is
+        first + wp.tid()): on the CPU in chunks on the thread pool, on CUDA as one launch. For
+        kernels whose threads write only their own outputs (no atomics: Warp's CPU atomics
+        assume one launch at a time)."""
+        if dim <= 0:
+            return
+        if self.device != "cpu" or self.threads == 1 or dim < 2 * min_chunk:
+            self.wp.launch(kernel, dim=dim, inputs=[*inputs, 0, *outputs], device=self.device)
+            return
+        size = max(min_chunk, -(-dim // (self.threads * 2)))
+        chunks = [(first, min(size, dim - first)) for first in range(0, dim, size)]
+        with ThreadPoolExecutor(self.threads) as pool:
+            futures = [pool.submit(self.wp.launch, kernel, dim=n, inputs=[*inputs, first, *outputs], device=self.device)
+                       for first, n in chunks]
+            for fut in futures:
+                fut.result()

@@ -28,7 +28,7 @@ from .scene import SceneError, ValidScene, valid_scene
 
 VOXEL_FRACTION = 1.0 / 16.0  # the default voxel: the smallest blob radius over 16
 DEFAULT_MAX_TRIANGLES = 4_000_000
-REFINE_STEPS = 10  # regula falsi steps along a lattice edge (the tests: within voxel / 1000 at the median)
+REFINE_STEPS = 8  # regula falsi steps along a lattice edge (the tests: within voxel / 1000 at the median)
 CHUNK_BLOCKS = 8192  # blocks evaluated per launch (6 million lattice points, 24 MB)
 
 
@@ -202,8 +202,8 @@ def _extract_region(renderer, sd, blocks, blob: int, voxel: float, state: dict):
     for start in range(0, len(blocks), CHUNK_BLOCKS):
         chunk = wp.array(blocks[start:start + CHUNK_BLOCKS], dtype=wp.vec3i, device=dev)
         values = wp.empty(chunk.shape[0] * k.MESH_BLOCK_POINTS, dtype=float, device=dev)
-        wp.launch(k.mesh_lattice_kernel, dim=values.shape[0], device=dev,
-                  inputs=[sd, int(blob), chunk, wp.vec3(0.0, 0.0, 0.0), float(voxel), values])
+        renderer.launcher.launch_split(k.mesh_lattice_kernel, values.shape[0],
+                                       [sd, int(blob), chunk, wp.vec3(0.0, 0.0, 0.0), float(voxel)], [values])
         if cells.shape[0] == 0:  # the first chunk shows the capacity needed (at most the budget's)
             cells = wp.empty(capacity, dtype=wp.vec3i, device=dev)
             corners = wp.empty(8 * capacity, dtype=float, device=dev)
@@ -289,14 +289,15 @@ def extract(renderer, scene, voxel: float | None = None, separate: bool = False,
     lo, axis = _edges_of(vertices, voxel)
     pts = wp.array(vertices, dtype=wp.vec3, device=dev)
     blobs = wp.array(blob_of, dtype=int, device=dev)
-    wp.launch(k.mesh_refine_kernel, dim=len(vertices), device=dev,
-              inputs=[sd, blobs, wp.array(lo, dtype=wp.vec3i, device=dev), wp.array(axis, dtype=int, device=dev),
-                      wp.vec3(0.0, 0.0, 0.0), float(voxel), REFINE_STEPS, pts])
+    renderer.launcher.launch_split(k.mesh_refine_kernel, len(vertices),
+                                   [sd, blobs, wp.array(lo, dtype=wp.vec3i, device=dev),
+                                    wp.array(axis, dtype=int, device=dev), wp.vec3(0.0, 0.0, 0.0), float(voxel),
+                                    REFINE_STEPS], [pts])
     normals = wp.empty(len(vertices), dtype=wp.vec3, device=dev)
     owners = wp.empty(len(vertices), dtype=int, device=dev)
     pts.numpy()
     t = _timed(state, "refine", t)
-    wp.launch(k.mesh_normal_kernel, dim=len(vertices), device=dev, inputs=[sd, blobs, pts, normals, owners])
+    renderer.launcher.launch_split(k.mesh_normal_kernel, len(vertices), [sd, blobs, pts], [normals, owners])
     vertices = pts.numpy().astype(np.float32)
     normals = normals.numpy().astype(np.float32)
     vertex_blob = owners.numpy().astype(np.int32)

@@ -108,3 +108,20 @@ def test_cuda_fast_math_build_keeps_the_picture(gpu):
     same = (fast.object_id == precise.object_id) & (fast.object_id > 0)
     rel = np.abs(fast.depth[same] - precise.depth[same]) / precise.depth[same]
     assert np.median(rel) <= 1e-6 and np.quantile(rel, 0.9999) <= 1e-4
+
+
+@needs_gpu
+@pytest.mark.parametrize("separate", [False, True])
+def test_cuda_mesh_matches_the_cpu_mesh(renderer, gpu, separate):
+    from skeleton_blobs.backend import mesh as M
+
+    scene = make_scene("single_layer_scaled", random_blobs(5, n=8, box=1.5))
+    cpu = M.extract(renderer, scene, separate=separate)
+    cuda = M.extract(gpu, scene, separate=separate)
+    assert len(cuda.triangles) == len(cpu.triangles) and len(cuda.vertices) == len(cpu.vertices)
+    # the same points, in another order (the device's surface cells come in any order)
+    order = lambda m: m.vertices[np.lexsort(m.vertices.T)]  # noqa: E731
+    assert np.abs(order(cuda) - order(cpu)).max() < 1e-4 * cpu.voxel
+    _, counts = np.unique(np.sort(np.concatenate([cuda.triangles[:, [0, 1]], cuda.triangles[:, [1, 2]],
+                                                  cuda.triangles[:, [2, 0]]]), axis=1), axis=0, return_counts=True)
+    assert np.all(counts == 2) or separate

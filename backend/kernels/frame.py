@@ -237,10 +237,11 @@ def lattice_point(origin: wp.vec3, h: float, c: wp.vec3i):
 
 @wp.kernel
 def mesh_lattice_kernel(sd: SceneData, blob: int, blocks: wp.array(dtype=wp.vec3i), origin: wp.vec3, h: float,
-                        values: wp.array(dtype=float)):
+                        first: int, values: wp.array(dtype=float)):
     """region_value at every lattice point of the blocks listed: block k's point (x, y, z), each
-    0..MESH_BLOCK, is values[k * MESH_BLOCK_POINTS + (z * (B + 1) + y) * (B + 1) + x]."""
-    tid = wp.tid()
+    0..MESH_BLOCK, is values[k * MESH_BLOCK_POINTS + (z * (B + 1) + y) * (B + 1) + x]. Thread
+    first + wp.tid() (launch.launch_split)."""
+    tid = wp.tid() + first
     n = MESH_BLOCK + 1
     k = tid / (n * n * n)
     local = tid - k * n * n * n
@@ -301,13 +302,13 @@ def mesh_cells_kernel(values: wp.array(dtype=float), blocks: wp.array(dtype=wp.v
 
 @wp.kernel
 def mesh_refine_kernel(sd: SceneData, blobs: wp.array(dtype=int), lo: wp.array(dtype=wp.vec3i), axis: wp.array(dtype=int),
-                       origin: wp.vec3, h: float, steps: int, points: wp.array(dtype=wp.vec3)):
+                       origin: wp.vec3, h: float, steps: int, first: int, points: wp.array(dtype=wp.vec3)):
     """Moves each vertex onto the surface along its lattice edge, from the point lo along `axis`,
     when the edge's ends are on both sides (else the vertex stays): regula falsi, Illinois' way
     (the end that stays twice has its value halved), with a bisection after any step that did not
     halve the bracket and where an end is beyond every bound (NO_HIT): within h / 2^(steps / 2)
     of the surface at worst, much closer where the field is smooth."""
-    tid = wp.tid()
+    tid = wp.tid() + first
     b = blobs[tid]
     c0 = lo[tid]
     ax = axis[tid]
@@ -374,14 +375,14 @@ def nearest_bound(sd: SceneData, p: wp.vec3):
 
 
 @wp.kernel
-def mesh_normal_kernel(sd: SceneData, blobs: wp.array(dtype=int), points: wp.array(dtype=wp.vec3),
+def mesh_normal_kernel(sd: SceneData, blobs: wp.array(dtype=int), points: wp.array(dtype=wp.vec3), first: int,
                        normals: wp.array(dtype=wp.vec3), owners: wp.array(dtype=int)):
     """The outward unit normal at each vertex from the analytic gradient of the region's value:
     -grad g_o for the union (o its owner there), and for blob b -grad g_b, or -(grad g_b - grad g_j)
     where the contact with j bounds it. Where a bound rho+ cuts the surface (the region's value
     jumps there, for the marcher too), the bound's own normal. The owner: o (or the blob whose
     bound cuts there), or b."""
-    tid = wp.tid()
+    tid = wp.tid() + first
     p = points[tid]
     b = blobs[tid]
     owner = b
