@@ -250,27 +250,30 @@ def plot_frame_times(rows, path):
 
 
 # --- meshes ----------------------------------------------------------------------------------------
-MESH_CASES = [("mesh 60 skeletons", 50, 10), ("mesh 1 000 skeletons", 800, 200)]
+# name, points, lines, voxel as a multiple of the default (1 000 skeletons at the default voxel
+# would pass the 4 000 000-triangle budget)
+MESH_CASES = [("mesh 60 skeletons", 50, 10, 1.0), ("mesh 1 000 skeletons, voxel x4", 800, 200, 4.0)]
 
 
 def mesh_cases(renderer, repeats: int = 3, log=print, only=None) -> list:
-    """mesh.extract of the benchmark's scenes at the default voxel (the smallest radius / 16),
-    union and separate: median seconds over `repeats` after one warm-up, triangles, and the
-    lattice blocks and surface cells it took."""
+    """mesh.extract of the benchmark's scenes (the default voxel is the smallest radius / 16),
+    union and separate: median seconds over `repeats` after one warm-up, triangles, the lattice
+    blocks and surface cells it took, and the milliseconds of each phase in the last run."""
     from . import mesh
 
     rows = []
-    for name, p, l in MESH_CASES:
+    for name, p, l, scale in MESH_CASES:
         if only and not any(o in name for o in only):
             continue
         scene = generate_scene(p, l, 256, 256)
+        voxel = mesh.default_voxel(scene) * scale
         for separate in (False, True):
-            stats = {}
-            m = mesh.extract(renderer, scene, separate=separate, stats=stats)  # warm-up (and kernel load)
+            m = mesh.extract(renderer, scene, voxel=voxel, separate=separate)  # warm-up (and kernel load)
             times = []
             for _ in range(repeats):
+                stats = {}
                 t0 = time.perf_counter()
-                mesh.extract(renderer, scene, separate=separate)
+                mesh.extract(renderer, scene, voxel=voxel, separate=separate, stats=stats)
                 times.append(time.perf_counter() - t0)
             row = {"case": f"{name}{' separate' if separate else ''}", "points": p, "lines": l,
                    "seconds": statistics.median(times), "triangles": int(len(m.triangles)),
@@ -281,8 +284,9 @@ def mesh_cases(renderer, repeats: int = 3, log=print, only=None) -> list:
 
 
 def _fmt_mesh(r) -> str:
-    return (f"{r['case']:<32} {r['seconds'] * 1e3:9.1f} ms  {r['triangles']:>9,} triangles  voxel {r['voxel']:.4f}  "
-            f"{r['blocks']:>7,} blocks  {r['cells']:>9,} surface cells")
+    phases = ", ".join(f"{k} {v:.0f}" for k, v in r["ms"].items())
+    return (f"{r['case']:<40} {r['seconds'] * 1e3:9.1f} ms  {r['triangles']:>9,} triangles  voxel {r['voxel']:.4f}  "
+            f"{r['blocks']:>7,} blocks  {r['cells']:>9,} surface cells  ({phases} ms)")
 
 
 # --- the first render on a machine ----------------------------------------------------------------

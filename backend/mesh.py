@@ -134,9 +134,21 @@ class Blocks:
                 keys.append(self.pack(grid[near]))
                 objs.append(np.full(int(near.sum()), i, np.int32))
                 inner.append(d[near] + half_diag < rho * (1.0 - 1e-4))
-        self.keys = np.concatenate(keys) if keys else np.zeros(0, np.int64)
-        self.objs = np.concatenate(objs) if objs else np.zeros(0, np.int32)
-        self.inner = np.concatenate(inner) if inner else np.zeros(0, bool)
+        keys = np.concatenate(keys) if keys else np.zeros(0, np.int64)
+        objs = np.concatenate(objs) if objs else np.zeros(0, np.int32)
+        inner = np.concatenate(inner) if inner else np.zeros(0, bool)
+        # one entry per (block, blob): inside the blob if any of its segments says so
+        order = np.lexsort((~inner, objs, keys))  # per (key, obj), an inner entry first
+        keys, objs, inner = keys[order], objs[order], inner[order]
+        first = np.ones(len(keys), bool)
+        first[1:] = (keys[1:] != keys[:-1]) | (objs[1:] != objs[:-1])
+        self.keys, self.objs, self.inner = keys[first], objs[first], inner[first]
+        # blocks more than one blob's bound reaches
+        ukeys, counts = np.unique(self.keys, return_counts=True)
+        self.shared = counts[np.searchsorted(ukeys, self.keys)] > 1
+        by_obj = np.argsort(self.objs, kind="stable")
+        bounds = np.searchsorted(self.objs[by_obj], np.arange(frame.num_objects + 1))
+        self._rows = [by_obj[bounds[i]:bounds[i + 1]] for i in range(frame.num_objects)]
 
     @staticmethod
     def pack(c: np.ndarray) -> np.ndarray:
@@ -155,12 +167,9 @@ class Blocks:
 
     def of_blob(self, b: int) -> np.ndarray:
         """(K, 3) the blocks that may hold blob b's part's surface."""
-        mine = self.objs == b
-        own = np.unique(self.keys[mine])
-        others = np.unique(self.keys[~mine])
-        inside = np.unique(self.keys[mine & self.inner])
-        skip = np.setdiff1d(inside, others, assume_unique=True)
-        return self.unpack(np.setdiff1d(own, skip, assume_unique=True))
+        rows = self._rows[b]
+        keep = ~self.inner[rows] | self.shared[rows]
+        return self.unpack(self.keys[rows[keep]])
 
 
 def _edges_of(vertices: np.ndarray, voxel: float):

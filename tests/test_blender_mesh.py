@@ -167,23 +167,23 @@ def test_bake_a_frame_range_and_export_it_with_alembic(addon, tmp_path):
     v1, *_ = read_ply(str(tmp_path / "bake" / files[0]))
     v3, *_ = read_ply(str(tmp_path / "bake" / files[2]))
     assert v3[:, 0].min() < v1[:, 0].min() - 0.5
-    # the live mesh through Blender's own Alembic exporter: a mesh sequence
+    # the live mesh through Blender's own Alembic and USD exporters: mesh sequences
     scene.frame_set(1)
+    scene.frame_start, scene.frame_end = 1, 3
     assert bpy.ops.skeleton_blobs.add_live_mesh(voxel=0.1) == {"FINISHED"}
-    live = bpy.context.active_object
-    abc = tmp_path / "blobs.abc"
+    abc, usd = tmp_path / "blobs.abc", tmp_path / "blobs.usdc"
     bpy.ops.wm.alembic_export(filepath=str(abc), start=1, end=3, selected=True)
-    assert abc.stat().st_size > 10000
-    bpy.ops.wm.read_factory_settings(use_empty=True)
-    bpy.ops.wm.alembic_import(filepath=str(abc))
-    imported = next(o for o in bpy.data.objects if o.type == "MESH")
-    seen = []
-    for frame in (1, 3):
-        bpy.context.scene.frame_set(frame)
-        ev = imported.evaluated_get(bpy.context.evaluated_depsgraph_get())
-        seen.append(positions(ev.data)[:, 0].min())
-    assert seen[1] < seen[0] - 0.5
-    del live
+    bpy.ops.wm.usd_export(filepath=str(usd), selected_objects_only=True, export_animation=True)
+    for path, load in ((abc, bpy.ops.wm.alembic_import), (usd, bpy.ops.wm.usd_import)):
+        bpy.ops.wm.read_factory_settings(use_empty=True)
+        load(filepath=str(path))
+        imported = next(o for o in bpy.data.objects if o.type == "MESH")
+        seen = []
+        for frame in (1, 3):
+            bpy.context.scene.frame_set(frame)
+            ev = imported.evaluated_get(bpy.context.evaluated_depsgraph_get())
+            seen.append(positions(ev.data)[:, 0].min())
+        assert seen[1] < seen[0] - 0.5, (path.name, seen)
 
 
 @pytest.mark.slow
