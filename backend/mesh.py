@@ -208,10 +208,10 @@ def _extract_region(renderer, sd, blocks, blob: int, voxel: float, state: dict):
     cells = wp.empty(0, dtype=wp.vec3i, device=dev)
     corners = wp.empty(0, dtype=float, device=dev)
     found = 0
+    values = wp.empty(min(len(blocks), CHUNK_BLOCKS) * k.MESH_BLOCK_POINTS, dtype=float, device=dev)
     for start in range(0, len(blocks), CHUNK_BLOCKS):
         chunk = wp.array(blocks[start:start + CHUNK_BLOCKS], dtype=wp.vec3i, device=dev)
-        values = wp.empty(chunk.shape[0] * k.MESH_BLOCK_POINTS, dtype=float, device=dev)
-        renderer.launcher.launch_split(k.mesh_lattice_kernel, values.shape[0],
+        renderer.launcher.launch_split(k.mesh_lattice_kernel, chunk.shape[0] * k.MESH_BLOCK_POINTS,
                                        [sd, int(blob), chunk, wp.vec3(0.0, 0.0, 0.0), float(voxel)], [values])
         if cells.shape[0] == 0:  # the first chunk shows the capacity needed (at most the budget's)
             cells = wp.empty(capacity, dtype=wp.vec3i, device=dev)
