@@ -110,10 +110,19 @@ def _render_json(args) -> int:
 
 
 def _render_blend(args) -> int:
-    from .addon.headless import render_blend
-
     if args.samples:
         raise UsageError("--samples: set the samples in the .blend (Scene > Skeleton Blobs > Quality)")
+    if args.ray is not None:
+        from .farm import render_on_ray
+
+        return render_on_ray(args.scene, args.out, frames=args.frames, device=args.device, width=args.width,
+                             height=args.height, png=bool(args.png), address=args.ray, workers=args.workers,
+                             chunk=args.chunk, resume=args.resume)
+    for name in ("workers", "chunk", "resume"):
+        if getattr(args, name):
+            raise UsageError(f"--{name}: only with --ray")
+    from .addon.headless import render_blend
+
     return render_blend(args.scene, args.out, frames=args.frames, device=args.device,
                         width=args.width, height=args.height, png=bool(args.png))
 
@@ -126,6 +135,8 @@ def cmd_render(args) -> int:
         return _render_blend(args)
     if args.frames:
         raise UsageError("--frames: only for .blend files")
+    if args.ray is not None or args.workers or args.chunk or args.resume:
+        raise UsageError("--ray, --workers, --chunk and --resume: only for .blend files")
     return _render_json(args)
 
 
@@ -195,6 +206,19 @@ def cmd_mesh(args) -> int:
 def cmd_bench(args) -> int:
     from .backend.bench import main as bench_main
 
+    if args.ray:
+        from .farm import bench as ray_bench
+
+        _check_scene_file(args.ray)
+        print(f"# skeleton_blobs bench: {args.ray} over local Ray workers, {os.cpu_count()} CPU cores", flush=True)
+        rows = ray_bench(args.ray, frames=args.ray_frames, device=args.device if args.device != "auto" else "cpu")
+        if args.json:
+            import json
+
+            with open(args.json, "w") as fh:
+                json.dump({"scene": args.ray, "cpus": os.cpu_count(), "rows": rows}, fh, indent=1)
+        return 0
+
     _check_device(args.device)
     m = BUILD_FORM.fullmatch(args.build or "built")
     if not m or (m.group(2) is not None and not 1 <= int(m.group(2)) <= 255):
@@ -252,6 +276,11 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--height", type=int, help="override the scene's height")
     r.add_argument("--samples", type=int, help="override the samples per pixel")
     r.add_argument("--frames", help="A-B or A: frame range of a .blend (default: the scene's)")
+    r.add_argument("--ray", nargs="?", const="local", metavar="ADDRESS",
+                   help="spread a .blend's frames over a Ray cluster (a local one without ADDRESS)")
+    r.add_argument("--workers", type=int, help="with --ray: worker processes (default: one per CPU)")
+    r.add_argument("--chunk", type=int, help="with --ray: frames per task (default: four tasks a worker)")
+    r.add_argument("--resume", action="store_true", help="with --ray: keep the frames already in --out")
     r.add_argument("--debug", action="store_true", default=argparse.SUPPRESS, help=argparse.SUPPRESS)
     r.set_defaults(func=cmd_render)
 
@@ -302,6 +331,9 @@ def build_parser() -> argparse.ArgumentParser:
                    "60 and 1 000 skeletons at the default voxel)")
     b.add_argument("--first-render", action="store_true", help="only the first render of a fresh process "
                    "(640x360, CPU, empty kernel cache), with the shipped kernels and without")
+    b.add_argument("--ray", metavar="SCENE.blend", help="only the farm case: the .blend's frames over 1, 2 and 4 "
+                   "local Ray workers (frames per second, parallel efficiency)")
+    b.add_argument("--ray-frames", default="1-24", help="with --ray: the frames (default 1-24)")
     b.add_argument("--naive-budget", type=float, help="seconds the naive reference may take per case "
                    "(default 20 quick, 60 CUDA, 120 CPU)")
     b.add_argument("--debug", action="store_true", default=argparse.SUPPRESS, help=argparse.SUPPRESS)

@@ -109,7 +109,7 @@ def combined_to_png(exr_path: str, png_path: str, scene) -> None:
     save_with_blender(np.stack([get(c) for c in "RGBA"], axis=-1)[::-1], png_path, "PNG", scene)
 
 
-def _remove_stale_staging(out_dir):
+def remove_stale_staging(out_dir):
     """Staging folders of runs that were killed (their process is gone)."""
     from ..backend.files import pid_alive
 
@@ -168,13 +168,12 @@ def blend_scene(path, frame=None):
     return blob_scene(bpy.context.evaluated_depsgraph_get(), for_render=True)
 
 
-def render_blend(path, out_dir, frames=None, device="auto", width=None, height=None, png=False, log=print) -> int:
-    check_arguments(path, out_dir, frames, device, width, height)
+def open_for_render(path, device="auto", width=None, height=None):
+    """Open a .blend to render with this engine on `device` (the add-on registered first, so
+    the file's engine and settings resolve), the resolution overridden when given: its scene."""
     bpy = _import_bpy()
     path = os.path.abspath(path)
-    ensure_registered()  # before loading, so the file's engine and settings resolve
-    from . import runtime
-
+    ensure_registered()
     try:
         bpy.ops.wm.open_mainfile(filepath=path, load_ui=False)
     except RuntimeError as exc:
@@ -191,11 +190,21 @@ def render_blend(path, out_dir, frames=None, device="auto", width=None, height=N
     if height:
         scene.render.resolution_y = height
         scene.render.resolution_percentage = 100
+    return scene
+
+
+def render_blend(path, out_dir, frames=None, device="auto", width=None, height=None, png=False, log=print) -> int:
+    check_arguments(path, out_dir, frames, device, width, height)
+    bpy = _import_bpy()
+    path = os.path.abspath(path)
+    from . import runtime
+
+    scene = open_for_render(path, device, width, height)
     a, b = parse_frames(frames, scene)
     scene.frame_start, scene.frame_end = a, b
     out_dir = os.path.abspath(out_dir)
     os.makedirs(out_dir, exist_ok=True)
-    _remove_stale_staging(out_dir)
+    remove_stale_staging(out_dir)
     _warn_outputs_outside(scene, out_dir)
     staging = tempfile.mkdtemp(prefix=f"{STAGING}{os.getpid()}-", dir=out_dir)
     previous = _catch_ctrl_c(runtime)

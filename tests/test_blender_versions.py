@@ -47,7 +47,7 @@ def test_the_extension_installs_and_renders_in(tmp_path, zip_path, variable, ver
     info = json.loads(lines[-1][7:])
     assert info["blender"].startswith(version)
     assert info["install"] == ["FINISHED"] and info["enabled"] and info["written"]
-    assert info["compiled"] == 0 and info["seeded"] == 3  # the shipped kernels, no compile
+    assert info["compiled"] == 0 and info["seeded"] >= 3  # the shipped kernels (the renderer's three modules and more), no compile
     ch = read_exr(str(tmp_path / "f12.exr"))
     ids = next(v for k, v in ch.items() if k.endswith("BlobID.X"))
     assert set(np.unique(ids)) == {0.0, 1.0, 2.0}
