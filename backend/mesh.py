@@ -29,6 +29,7 @@ from .scene import SceneError, ValidScene, valid_scene
 VOXEL_FRACTION = 1.0 / 16.0  # the default voxel: the smallest blob radius over 16
 DEFAULT_MAX_TRIANGLES = 4_000_000
 REFINE_STEPS = 8  # regula falsi steps along a lattice edge (the tests: within voxel / 1000 at the median)
+SPLIT_MIN_CELLS = 200_000  # from this many surface cells the CPU polygonises two halves at once
 CHUNK_BLOCKS = 8192  # blocks evaluated per launch (6 million lattice points, 24 MB)
 
 
@@ -172,6 +173,13 @@ class Blocks:
         return self.unpack(self.keys[rows[keep]])
 
 
+def _edge_keys(lo: np.ndarray, axis: np.ndarray) -> np.ndarray:
+    """One int64 per lattice edge of one x plane (its lower end's y and z, and its axis; lattice
+    coordinates stay within 2^24, Blocks)."""
+    c = lo.astype(np.int64) + (1 << 29)
+    return ((c[:, 1] << 30) | c[:, 2]) << 2 | axis.astype(np.int64)
+
+
 def _edges_of(vertices: np.ndarray, voxel: float):
     """Each vertex's lattice edge (marching cubes puts it on one): its lower end and axis."""
     u = vertices.astype(np.float64) / voxel
@@ -189,7 +197,7 @@ def _timed(state, phase, t0):
     return t1
 
 
-def _extract_region(renderer, sd, blocks, blob: int, voxel: float, state: dict):
+def _extract_region(renderer, sd, blocks, blob: int, voxel: float, state: dict, far: float):
     """Vertices and triangles of one region (blob b's part, or the union for -1), all on the device:
     the lattice values of its blocks, the cells they cross the surface in, Warp's sparse marching
     cubes on those."""
@@ -217,7 +225,7 @@ def _extract_region(renderer, sd, blocks, blob: int, voxel: float, state: dict):
             cells = wp.empty(capacity, dtype=wp.vec3i, device=dev)
             corners = wp.empty(8 * capacity, dtype=float, device=dev)
         wp.launch(k.mesh_cells_kernel, dim=chunk.shape[0] * B ** 3, device=dev,
-                  inputs=[values, chunk, capacity, count, cells, corners])
+                  inputs=[values, chunk, float(far), capacity, count, cells, corners])
     if len(blocks):
         found = int(count.numpy()[0])
     t = _timed(state, "lattice and cells", t)
@@ -228,11 +236,55 @@ def _extract_region(renderer, sd, blocks, blob: int, voxel: float, state: dict):
                          " or more), or raise the triangle budget")
     if found == 0:
         return np.zeros((0, 3), np.float32), np.zeros((0, 3), np.int32)
-    verts, idx = wpg.sparse_marching_cubes_from_cells(cells[:found], corners[:8 * found], origin=(0.0, 0.0, 0.0),
-                                                      cell_width=float(voxel), threshold=0.0, device=dev)
-    result = verts.numpy().reshape(-1, 3).astype(np.float32), idx.numpy().reshape(-1, 3).astype(np.int32)
+    if dev == "cpu" and renderer.launcher.threads > 1 and found >= SPLIT_MIN_CELLS:
+        result = _polygonise_halves(wp, cells.numpy()[:found], corners.numpy()[:8 * found], voxel)
+    else:
+        verts, idx = wpg.sparse_marching_cubes_from_cells(cells[:found], corners[:8 * found], origin=(0.0, 0.0, 0.0),
+                                                          cell_width=float(voxel), threshold=0.0, device=dev)
+        result = verts.numpy().reshape(-1, 3).astype(np.float32), idx.numpy().reshape(-1, 3).astype(np.int32)
     _timed(state, "marching cubes", t)
     return result
+
+
+def _polygonise_halves(wp, cells: np.ndarray, corners: np.ndarray, voxel: float):
+    """Warp's sparse marching cubes on the CPU, whose launches are serial, on the two halves of
+    the cells (split across x) in two threads, the vertices of the plane they share then welded:
+    both halves interpolate them from the same corner values, so they are the same float32
+    points."""
+    import warp.geometry as wpg
+    from concurrent.futures import ThreadPoolExecutor
+
+    split = int(np.median(cells[:, 0]))
+    low = cells[:, 0] < split
+
+    def run(mask):
+        c = np.ascontiguousarray(cells[mask])
+        v = np.ascontiguousarray(corners.reshape(-1, 8)[mask]).ravel()
+        if not len(c):
+            return np.zeros((0, 3), np.float32), np.zeros((0, 3), np.int32)
+        verts, idx = wpg.sparse_marching_cubes_from_cells(wp.array(c, dtype=wp.vec3i, device="cpu"),
+                                                          wp.array(v, dtype=float, device="cpu"), origin=(0.0, 0.0, 0.0),
+                                                          cell_width=float(voxel), threshold=0.0, device="cpu")
+        return verts.numpy().reshape(-1, 3).astype(np.float32), idx.numpy().reshape(-1, 3).astype(np.int32)
+
+    with ThreadPoolExecutor(2) as pool:
+        (va, ta), (vb, tb) = pool.map(run, (low, ~low))
+    # the same lattice edge is the same vertex (each call computes positions from its own offset,
+    # so they differ in the last bits): match the halves' vertices on the shared plane by edge
+    lo_a, ax_a = _edges_of(va, voxel)
+    on_a = np.flatnonzero((lo_a[:, 0] == split) & (ax_a != 0))
+    key_a = _edge_keys(lo_a[on_a], ax_a[on_a])
+    lo_b, ax_b = _edges_of(vb, voxel)
+    key_b = _edge_keys(lo_b, ax_b)
+    order = np.argsort(key_a)
+    pos = np.minimum(np.searchsorted(key_a[order], key_b), max(len(order) - 1, 0))
+    matched = (key_a[order][pos] == key_b) & (lo_b[:, 0] == split) if len(order) else np.zeros(len(vb), bool)
+    remap = np.empty(len(vb), np.int64)
+    remap[matched] = on_a[order[pos[matched]]]
+    remap[~matched] = len(va) + np.arange(int((~matched).sum()))
+    vertices = np.concatenate([va, vb[~matched]])
+    triangles = np.concatenate([ta, remap[tb].astype(np.int32)])
+    return vertices, triangles
 
 
 def _fill_flat_normals(vertices, triangles, normals):
@@ -278,7 +330,7 @@ def extract(renderer, scene, voxel: float | None = None, separate: bool = False,
     parts = []
     offset = 0
     for blob in (range(n) if separate else [-1]):
-        v, t = _extract_region(renderer, sd, blocks, blob, voxel, state)
+        v, t = _extract_region(renderer, sd, blocks, blob, voxel, state, far=max(float(frame.iso), 1e-3))
         if len(t) == 0:
             continue
         parts.append((blob, v, t + offset))

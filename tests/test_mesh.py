@@ -210,3 +210,17 @@ def test_mesh_command(tmp_path):
     broken.write_text("{")
     p = _cli(str(broken), "--out", str(tmp_path / "y.ply"))
     assert p.returncode == 2 and p.stderr.startswith("error: ")
+
+
+@pytest.mark.parametrize("separate", [False, True])
+def test_two_halves_on_the_cpu_give_the_same_mesh(renderer, monkeypatch, separate):
+    """Large meshes are polygonised as two halves in two threads and welded: the same mesh."""
+    scene = make_scene("dual_layer", random_blobs(0, n=8, box=1.5))
+    whole = M.extract(renderer, scene, separate=separate)
+    monkeypatch.setattr(M, "SPLIT_MIN_CELLS", 1)
+    halves = M.extract(renderer, scene, separate=separate)
+    assert_closed_and_wound(halves)
+    assert len(halves.vertices) == len(whole.vertices) and len(halves.triangles) == len(whole.triangles)
+    for b in (whole.blobs() if separate else [None]):
+        pick = (lambda m: m.triangles) if b is None else (lambda m: m.triangles[m.triangle_blob == b])  # noqa: E731
+        assert signed_volume(halves, pick(halves)) == pytest.approx(signed_volume(whole, pick(whole)), rel=1e-6)

@@ -259,14 +259,16 @@ def lattice_value(values: wp.array(dtype=float), base: int, x: int, y: int, z: i
 
 
 @wp.kernel
-def mesh_cells_kernel(values: wp.array(dtype=float), blocks: wp.array(dtype=wp.vec3i), capacity: int,
+def mesh_cells_kernel(values: wp.array(dtype=float), blocks: wp.array(dtype=wp.vec3i), far: float, capacity: int,
                       count: wp.array(dtype=int), cells: wp.array(dtype=wp.vec3i), corners: wp.array(dtype=float)):
     """The cells of evaluated blocks (mesh_lattice_kernel) with corners on both sides of the
     surface: each gets a slot (count[0] counts them all, slots up to `capacity` are written), its
     global cell coordinates and its 8 corner values negated for Warp's marching cubes (inside is
     below 0 there), in its corner order, (0,0,0) (1,0,0) (1,1,0) (0,1,0) and the same at z + 1.
-    A corner beyond every bound (NO_HIT) takes minus the largest other corner value, so that
-    the interpolated vertex stays on its edge (the refinement then finds the surface)."""
+    A corner beyond every bound (NO_HIT) takes the value -far, and values are kept at least
+    far / 1000 from 0, so that every interpolated vertex lies inside its edge, not on a corner,
+    and names that edge (the refinement then finds the surface on it); the values depend on the
+    point alone, so neighbouring cells agree on them."""
     tid = wp.tid()
     B = MESH_BLOCK
     k = tid / (B * B * B)
@@ -281,12 +283,9 @@ def mesh_cells_kernel(values: wp.array(dtype=float), blocks: wp.array(dtype=wp.v
                   lattice_value(values, base, x + 1, y + 1, z + 1), lattice_value(values, base, x, y + 1, z + 1),
                   length=8, dtype=float)
     inside = int(0)
-    largest = float(0.0)
     for c in range(8):
         if v[c] > 0.0:
             inside += 1
-        if v[c] > float(NO_HIT) * 0.1:
-            largest = wp.max(largest, wp.abs(v[c]))
     if inside == 0 or inside == 8:
         return
     slot = wp.atomic_add(count, 0, 1)
@@ -296,7 +295,11 @@ def mesh_cells_kernel(values: wp.array(dtype=float), blocks: wp.array(dtype=wp.v
     for c in range(8):
         value = v[c]
         if value <= float(NO_HIT) * 0.1:
-            value = -wp.max(largest, 1.0e-6)
+            value = -far
+        elif value > 0.0:  # kept a thousandth of `far` from 0, so that no vertex lands on a corner
+            value = wp.max(value, 1.0e-3 * far)
+        else:
+            value = wp.min(value, -1.0e-3 * far)
         corners[8 * slot + c] = -value
 
 
