@@ -168,6 +168,9 @@ def run_case(renderer, name, n_points, n_lines, width, height, frames, repeats, 
         "fps": 1e3 / k, "mrays_s": width * height / k / 1e3,
         "coverage": float((result.object_id > 0).mean()),
     }
+    # a changed frame for the viewport: preparation, then the colour in Blender's row order
+    row["end_to_end_ms"] = row["prepare_ms"] + row["kernel_readback_rgba_ms"]
+    row["end_to_end_fps"] = 1e3 / row["end_to_end_ms"]
     paper = PAPER_FPS.get((width, n_points, n_lines)) if width == height else None
     if paper:
         row["paper_fps"] = paper
@@ -190,6 +193,7 @@ def cases(quick: bool):
     for res in (256, 512):
         out += [(f"paper {p}p+{l}l @{res}", p, l, res, res) for p, l in PAPER_MIXES]
     out.append(("1080p 50p+10l", 50, 10, 1920, 1080))
+    out.append(("viewport 480x270 50p+10l", 50, 10, 480, 270))  # what an artist drags blobs around in
     for n in (100, 1000, 10000):
         out.append((f"1080p scale {n}", n - n // 5, n // 5, 1920, 1080))
     return out
@@ -199,8 +203,9 @@ def _fmt_row(r):
     naive = (f"naive {r['naive_ms']:9.1f} ms  x{r['speedup']:7.1f}  IoU {r['iou']:.4f} owner {r['owner']:.4f} "
              f"depth {r['depth_err']:.1e}") if "naive_ms" in r else (f"naive skipped (est. {r['naive_estimate_ms'] / 1e3:.0f} s)" if r["naive_estimate_ms"] is not None
         else "naive not attempted (N^2 pairs per sample)")
-    return (f"{r['case']:<22} prep {r['prepare_ms']:7.2f} ms  kernel {r['kernel_ms']:8.3f} ms  +readback "
-            f"{r['kernel_readback_ms']:8.3f} ms (rgba {r['kernel_readback_rgba_ms']:7.3f})  {r['fps']:8.1f} FPS  {r['mrays_s']:8.1f} Mrays/s  {naive}")
+    return (f"{r['case']:<24} prep {r['prepare_ms']:7.2f} ms  kernel {r['kernel_ms']:8.3f} ms  +readback "
+            f"{r['kernel_readback_ms']:8.3f} ms (rgba {r['kernel_readback_rgba_ms']:7.3f})  {r['fps']:8.1f} FPS  {r['mrays_s']:8.1f} Mrays/s  "
+            f"end to end {r['end_to_end_fps']:7.1f} FPS  {naive}")
 
 
 def cpu_name() -> str:
