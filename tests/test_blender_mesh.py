@@ -202,3 +202,33 @@ def test_mesh_settings_are_keyframable(addon):
     ob.skeleton_blobs_mesh.voxel = 0.05
     assert ob.keyframe_insert("skeleton_blobs_mesh.voxel", frame=1)
     assert math.isclose(ob.skeleton_blobs_mesh.voxel, 0.05, rel_tol=1e-6)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("model", ["SINGLE_LAYER_SCALED", "SINGLE_LAYER", "DUAL_LAYER"])
+def test_random_blobs_convert_to_closed_manifold_meshes(addon, model):
+    """Point and line blobs in contact, every model: bmesh finds no boundary or non-manifold edge,
+    in the union and in every per-blob shell."""
+    from test_blender_addon import new_curve
+
+    rng = np.random.default_rng(7)
+    scene = bpy.context.scene
+    scene.skeleton_blobs.device = "CPU"
+    scene.skeleton_blobs.model = model
+    for i in range(6):
+        new_empty(f"p{i}", tuple(rng.uniform(-1.2, 1.2, 3)), float(rng.uniform(0.5, 0.8)))
+    for i in range(2):
+        c = rng.uniform(-1.0, 1.0, 3)
+        new_curve(f"l{i}", "POLY", [tuple(c), tuple(c + rng.normal(size=3)), tuple(c + rng.normal(size=3))], 0.35)
+    assert bpy.ops.skeleton_blobs.convert_to_mesh(voxel=0.06) == {"FINISHED"}
+    assert_closed(bpy.context.active_object.data)
+    assert bpy.ops.skeleton_blobs.convert_to_mesh(voxel=0.06, separate=True) == {"FINISHED"}
+    shells = list(bpy.context.selected_objects)
+    assert len(shells) == 8
+    for ob in shells:
+        bm = bmesh.new()
+        bm.from_mesh(ob.data)
+        try:
+            assert not [e for e in bm.edges if e.is_boundary or not e.is_manifold], ob.name
+        finally:
+            bm.free()
