@@ -143,15 +143,15 @@ def render_on_ray(path, out_dir, frames=None, device="auto", width=None, height=
         wanted = list(range(a, b + 1))
         final = lambda f: os.path.join(out_dir, f"frame_{f:04d}.exr")  # noqa: E731
         # without --resume every frame is rendered again, an old one replaced only by its new one
-        todo = [f for f in wanted if not (resume and os.path.exists(final(f)))]
-        if len(todo) < len(wanted):
-            log(f"skipping {len(wanted) - len(todo)} frame(s) already in {out_dir}")
+        to_render = [f for f in wanted if not (resume and os.path.exists(final(f)))]
+        if len(to_render) < len(wanted):
+            log(f"skipping {len(wanted) - len(to_render)} frame(s) already in {out_dir}")
         t_ready = time.perf_counter()
-        size = chunk or max(1, -(-len(todo) // (n * CHUNKS_PER_WORKER)))
-        queue = deque(_chunks(todo, size))
+        size = chunk or max(1, -(-len(to_render) // (n * CHUNKS_PER_WORKER)))
+        queue = deque(_chunks(to_render, size))
         running = {}
         replaced = 0
-        finished = len(wanted) - len(todo)
+        finished = len(wanted) - len(to_render)
 
         def submit(actor, pid):
             if queue:
@@ -192,7 +192,7 @@ def render_on_ray(path, out_dir, frames=None, device="auto", width=None, height=
         if missing:
             raise SceneError(f"{path}: frame {missing[0]} was not written")
         if stats is not None:
-            stats.update(start_s=t_ready - t0, render_s=time.perf_counter() - t_ready, frames=len(todo), workers=n)
+            stats.update(start_s=t_ready - t0, render_s=time.perf_counter() - t_ready, frames=len(to_render), workers=n)
     finally:
         ray.shutdown()
         for d in staging_dirs:

@@ -165,8 +165,9 @@ BOUND_CUT = wp.constant(1.0e-4)  # a vertex this close (relative) to its blob's 
 def blob_region(sd: SceneData, b: int, p: wp.vec3):
     """(G, g_b - g_j, j) at p: the union's value G, and how far blob b's deformed field exceeds
     the largest of any other blob j (raw fields, without the seam rule, so that in the seam
-    between two flattened blobs the partition is their equal-field surface). Blobs whose bound
-    does not reach p do not count (g_b there: NO_HIT; no j: j = -1 and the difference is huge)."""
+    between two flattened blobs the partition is their equal-field surface; an exact tie is
+    +-SEAM, the lower index's). Blobs whose bound does not reach p do not count (g_b there:
+    NO_HIT; no j: j = -1 and the difference is huge)."""
     G = float(NO_HIT)
     gb = float(NO_HIT)
     gj = float(NO_HIT)
@@ -191,6 +192,11 @@ def blob_region(sd: SceneData, b: int, p: wp.vec3):
         d = float(NO_HIT)
     elif j >= 0:
         d = gb - gj
+        if d == 0.0:  # equal fields: the lower index owns the point, for both blobs' meshes alike
+            if b < j:
+                d = float(SEAM)
+            else:
+                d = -float(SEAM)
     return G, d, j
 
 
@@ -204,11 +210,6 @@ def region_value(sd: SceneData, b: int, p: wp.vec3):
         g, owner = eval_scene(sd, p)
         return g
     G, d, j = blob_region(sd, b, p)
-    if d == 0.0:  # equal fields: the lower index owns the point, for both blobs' meshes alike
-        if b < j:
-            d = float(SEAM)
-        else:
-            d = -float(SEAM)
     return wp.min(G, d)
 
 
@@ -220,11 +221,6 @@ def refine_value(sd: SceneData, b: int, p: wp.vec3, contact: int):
     if contact == 0:
         return region_value(sd, b, p)
     G, d, j = blob_region(sd, b, p)
-    if d == 0.0:
-        if b < j:
-            d = float(SEAM)
-        else:
-            d = -float(SEAM)
     return d
 
 
