@@ -102,7 +102,7 @@ def press(model, n, frame, preserve):
 
 
 @pytest.mark.parametrize("model", MODELS)
-@pytest.mark.parametrize("n", [2, 4])
+@pytest.mark.parametrize("n", [2, pytest.param(4, marks=pytest.mark.slow)])  # four blobs: 8-13 s each
 def test_preserve_volume_keeps_every_blob_at_its_rest_volume_through_a_press(renderer, model, n):
     worst_off, worst_on = 0.0, 0.0
     for frame in range(40):

@@ -212,6 +212,7 @@ def test_mesh_command(tmp_path):
     assert p.returncode == 2 and p.stderr.startswith("error: ")
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("separate", [False, True])
 def test_two_halves_on_the_cpu_give_the_same_mesh(renderer, monkeypatch, separate):
     """Large meshes are polygonised as two halves in two threads and welded: the same mesh."""
