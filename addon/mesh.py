@@ -25,6 +25,7 @@ from bpy.props import BoolProperty, EnumProperty, FloatProperty, IntProperty, St
 
 from ..backend.scene import Camera, SceneError
 from . import gather, runtime
+from .operators import end_modal, start_modal
 
 LIVE_NAME = "Skeleton Blobs Mesh"
 SLOTS_KEY = "skeleton_blobs_slots"  # the live object's blob names, in material slot order
@@ -365,11 +366,7 @@ class SKELETON_BLOBS_OT_bake_mesh(_MeshOptions, bpy.types.Operator):
                 if not self._step(context):
                     return self._finish(context, cancelled=True)
             return self._finish(context)
-        wm = context.window_manager
-        self._timer = wm.event_timer_add(0.001, window=context.window)
-        wm.progress_begin(0, len(self._frames))
-        wm.modal_handler_add(self)
-        return {"RUNNING_MODAL"}
+        return start_modal(self, context, len(self._frames))
 
     def _path(self, frame):
         return os.path.join(self._dir, f"blobs_{frame:04d}{self._ext}")
@@ -396,16 +393,13 @@ class SKELETON_BLOBS_OT_bake_mesh(_MeshOptions, bpy.types.Operator):
             if not self._step(context):
                 return self._finish(context, cancelled=True)
             context.window_manager.progress_update(self._index)
+            context.workspace.status_text_set(f"Bake Mesh Sequence {self._index}/{len(self._frames)} (Esc to cancel)")
             if self._index >= len(self._frames):
                 return self._finish(context)
         return {"RUNNING_MODAL"}
 
     def _finish(self, context, cancelled=False):
-        wm = context.window_manager
-        if self._timer is not None:
-            wm.event_timer_remove(self._timer)
-            self._timer = None
-            wm.progress_end()
+        end_modal(self, context)
         context.scene.frame_set(self._frame0)
         done = f"{len(self._written)} of {len(self._frames)} frames to {self._dir}"
         self.report({"WARNING"} if cancelled else {"INFO"}, f"Skeleton Blobs: {'stopped: ' if cancelled else ''}{done}")

@@ -120,6 +120,28 @@ def export_scene(depsgraph):
     return snap.validate()
 
 
+# --- frame jobs: a modal operator that does one frame per timer event -------------------------
+
+def start_modal(op, context, total: int):
+    """Run `op` modal, one step per timer event, with the window manager's progress over `total`."""
+    wm = context.window_manager
+    op._timer = wm.event_timer_add(0.001, window=context.window)
+    wm.progress_begin(0, total)
+    wm.modal_handler_add(op)
+    return {"RUNNING_MODAL"}
+
+
+def end_modal(op, context):
+    """Undo start_modal: the timer, the progress and the status text (nothing if it never ran)."""
+    if op._timer is None:
+        return
+    wm = context.window_manager
+    wm.event_timer_remove(op._timer)
+    op._timer = None
+    wm.progress_end()
+    context.workspace.status_text_set(None)
+
+
 # --- turntable ----------------------------------------------------------------------------------
 
 def blob_bounds(snap):
@@ -164,11 +186,7 @@ class SKELETON_BLOBS_OT_turntable(bpy.types.Operator):
                     self.report({"ERROR"}, f"Skeleton Blobs: {exc}")
                     return self._finish(context, cancelled=True)
             return self._finish(context)
-        wm = context.window_manager
-        self._timer = wm.event_timer_add(0.001, window=context.window)
-        wm.progress_begin(0, self.frames)
-        wm.modal_handler_add(self)
-        return {"RUNNING_MODAL"}
+        return start_modal(self, context, self.frames)
 
     def _start(self, context):
         from ..backend.files import check_output
@@ -224,12 +242,7 @@ class SKELETON_BLOBS_OT_turntable(bpy.types.Operator):
         return {"RUNNING_MODAL"}
 
     def _finish(self, context, cancelled=False):
-        wm = context.window_manager
-        if self._timer is not None:
-            wm.event_timer_remove(self._timer)
-            self._timer = None
-            wm.progress_end()
-            context.workspace.status_text_set(None)
+        end_modal(self, context)
         image.forget_scratch()
         done = self._index
         if cancelled:
