@@ -226,26 +226,26 @@ class SKELETON_BLOBS_PT_sidebar(bpy.types.Panel):
         draw_scene_settings(layout, context.scene)
 
 
-class SKELETON_BLOBS_PT_sidebar_output(bpy.types.Panel):
-    bl_label = "Viewport and Image"
+class SidebarSubpanel:
+    """A closed-by-default subpanel of the sidebar's Blobs panel."""
+
     bl_space_type = "VIEW_3D"
     bl_region_type = "UI"
     bl_category = "Blobs"
     bl_parent_id = "SKELETON_BLOBS_PT_sidebar"
     bl_options = {"DEFAULT_CLOSED"}
+
+
+class SKELETON_BLOBS_PT_sidebar_output(SidebarSubpanel, bpy.types.Panel):
+    bl_label = "Viewport and Image"
 
     def draw(self, context):
         draw_quality(self.layout, context.scene)
         draw_output(self.layout, context.scene)
 
 
-class SKELETON_BLOBS_PT_sidebar_mesh(bpy.types.Panel):
+class SKELETON_BLOBS_PT_sidebar_mesh(SidebarSubpanel, bpy.types.Panel):
     bl_label = "Mesh"
-    bl_space_type = "VIEW_3D"
-    bl_region_type = "UI"
-    bl_category = "Blobs"
-    bl_parent_id = "SKELETON_BLOBS_PT_sidebar"
-    bl_options = {"DEFAULT_CLOSED"}
 
     def draw(self, context):
         layout = self.layout
