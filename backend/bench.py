@@ -1,7 +1,8 @@
 """The project's benchmark: python -m skeleton_blobs bench [--device ...] [--quick].
 
 Cases: the paper's table (256x256 and 512x512, its five skeleton mixes), 1920x1080 with 50
-points and 10 lines, and a scale series at 1920x1080 (100, 1 000, 10 000 skeletons). Scenes
+points and 10 lines, and a scale series at 1920x1080 (100, 1 000, 10 000, 100 000 skeletons, and 1 000 000
+point skeletons). Scenes
 come from a seeded generator: skeletons in a box sized so that each blob touches about two
 others, a fifth of them 3-point polylines unless the case fixes the mix, a camera framing the
 box, one sample per pixel, a few frames of motion so that collisions change.
@@ -126,6 +127,14 @@ def _naive_estimate_ms(renderer, scene) -> float:
     return times[-1] * (w * h) / (pw * ph)
 
 
+def _device_memory_mb(renderer):
+    """What Warp's memory pool holds on a CUDA device now (None on the CPU)."""
+    wp = renderer.wp
+    if not renderer.device.startswith("cuda") or not wp.is_mempool_enabled(renderer.device):
+        return None
+    return wp.get_mempool_used_mem_current(renderer.device) / 2**20
+
+
 def run_case(renderer, name, n_points, n_lines, width, height, frames, repeats, naive_budget_s, log):
     wp = renderer.wp
     prep_ms, kern_ms, read_ms, rgba_ms = [], [], [], []
@@ -157,6 +166,7 @@ def run_case(renderer, name, n_points, n_lines, width, height, frames, repeats, 
             renderer.read_back(renderer.launch(sd, cd, 1, bottom_up=True), width, height, rgba_only=True,
                                into=host_rgba)
             rgba_ms.append((time.perf_counter() - t3) * 1e3)
+        device_memory_mb = _device_memory_mb(renderer)  # the frame's data and outputs, still alive
         if result is None:  # the first frame's picture, for the agreement with the naive reference
             result = RenderResult(res.rgba.copy(), res.depth.copy(), res.normal.copy(), res.object_id.copy(),
                                   device=res.device)
@@ -167,6 +177,7 @@ def run_case(renderer, name, n_points, n_lines, width, height, frames, repeats, 
         "kernel_readback_rgba_ms": statistics.median(rgba_ms),
         "fps": 1e3 / k, "mrays_s": width * height / k / 1e3,
         "coverage": float((result.object_id > 0).mean()),
+        "device_memory_mb": device_memory_mb,
     }
     # a changed frame for the viewport: preparation, then the colour in Blender's row order
     row["end_to_end_ms"] = row["prepare_ms"] + row["kernel_readback_rgba_ms"]
@@ -194,18 +205,20 @@ def cases(quick: bool):
         out += [(f"paper {p}p+{l}l @{res}", p, l, res, res) for p, l in PAPER_MIXES]
     out.append(("1080p 50p+10l", 50, 10, 1920, 1080))
     out.append(("viewport 480x270 50p+10l", 50, 10, 480, 270))  # what an artist drags blobs around in
-    for n in (100, 1000, 10000):
+    for n in (100, 1000, 10000, 100000):
         out.append((f"1080p scale {n}", n - n // 5, n // 5, 1920, 1080))
+    out.append(("1080p scale 1000000 points", 1000000, 0, 1920, 1080))
     return out
 
 
 def _fmt_row(r):
+    mem = f"device memory {r['device_memory_mb']:.0f} MB  " if r.get("device_memory_mb") is not None else ""
     naive = (f"naive {r['naive_ms']:9.1f} ms  x{r['speedup']:7.1f}  IoU {r['iou']:.4f} owner {r['owner']:.4f} "
              f"depth {r['depth_err']:.1e}") if "naive_ms" in r else (f"naive skipped (est. {r['naive_estimate_ms'] / 1e3:.0f} s)" if r["naive_estimate_ms"] is not None
         else "naive not attempted (N^2 pairs per sample)")
     return (f"{r['case']:<24} prep {r['prepare_ms']:7.2f} ms  kernel {r['kernel_ms']:8.3f} ms  +readback "
             f"{r['kernel_readback_ms']:8.3f} ms (rgba {r['kernel_readback_rgba_ms']:7.3f})  {r['fps']:8.1f} FPS  {r['mrays_s']:8.1f} Mrays/s  "
-            f"end to end {r['end_to_end_fps']:7.1f} FPS  {naive}")
+            f"end to end {r['end_to_end_fps']:7.1f} FPS  {mem}{naive}")
 
 
 def cpu_name() -> str:
