@@ -8,8 +8,8 @@ The field is sampled on the renderer's device on a lattice of spacing `voxel` (o
 blocks of 8^3 cells kept only where a blob's bound rho+ reaches (never a dense grid over the
 scene). The cells whose corners lie on both sides of the surface go to Warp's sparse marching
 cubes, which shares the vertices of neighbouring cells, so the mesh is closed. Each vertex is
-then moved onto the surface by bisection along its lattice edge, and its normal comes from the
-analytic gradient.
+then moved onto the surface along its lattice edge (regula falsi with a bisection fallback), and
+its normal comes from the analytic gradient.
 
 With `separate`, blob b's mesh bounds the part of the union it owns: its value there is v_b less
 the largest other value (kernels.frame.region_value). Across a contact surface that is the exact
@@ -20,6 +20,7 @@ overlap.
 from __future__ import annotations
 
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -30,7 +31,7 @@ VOXEL_FRACTION = 1.0 / 16.0  # the default voxel: the smallest blob radius over 
 DEFAULT_MAX_TRIANGLES = 4_000_000
 REFINE_STEPS = 8  # regula falsi steps along a lattice edge (the tests: within voxel / 1000 at the median)
 SPLIT_MIN_CELLS = 200_000  # from this many surface cells the CPU polygonises two halves at once
-CHUNK_BLOCKS = 8192  # blocks evaluated per launch (6 million lattice points, 24 MB)
+MIN_MAX_BLOCKS = 65536  # lattice blocks a mesh may take at least (2 KB each); else max_triangles / 8
 
 
 @dataclass
@@ -100,12 +101,13 @@ def check_voxel(voxel) -> float:
 
 
 KEY_BITS = 21  # bits per axis of a packed block coordinate
+MESH_OUTSIDE, MESH_INSIDE = -1, -2  # kernels.frame's: a missing neighbour block beyond the bounds, or inside
 KEY_HALF = 1 << (KEY_BITS - 1)
 
 
 class Blocks:
     """The lattice blocks each blob's bound rho+ reaches, and which of them lie wholly inside its
-    undeformed blob (r < rho). Inside an undeformed blob the union is inside (the seam rule,
+    undeformed blob (r < rho), each decided by the block's box. Inside an undeformed blob the union is inside (the seam rule,
     docs/math.md 5), so such a block holds no surface of the union, nor of that blob's own part
     when no other bound reaches it: neither is evaluated."""
 
@@ -114,8 +116,9 @@ class Blocks:
         half_diag = 0.5 * np.sqrt(3.0) * block_size
         for i in range(frame.num_objects):
             first, count = (int(v) for v in frame.obj_seg[i])
-            reach = float(frame.obj_bound[i]) * 1.001 + half_diag
-            rho = float(frame.obj_par[i, 3])
+            bound = float(frame.obj_bound[i]) * 1.001  # (a margin for the kernels' float32 distances)
+            reach = bound + half_diag
+            rho_in = float(frame.obj_par[i, 3]) * (1.0 - 1e-4)
             for s in range(first, first + count):
                 a = frame.seg_a[s].astype(np.float64)
                 b = frame.seg_b[s].astype(np.float64)
@@ -126,15 +129,21 @@ class Blocks:
                                      "blocks from the origin); use a larger voxel")
                 axes = [np.arange(lo[k], hi[k] + 1) for k in range(3)]
                 grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
-                centre = (grid + 0.5) * block_size
-                ab = b - a
-                den = float(ab @ ab)
-                t = np.clip(((centre - a) @ ab) / den, 0.0, 1.0) if den > 0 else np.zeros(len(centre))
-                d = np.sqrt(np.sum((centre - (a + t[:, None] * ab)) ** 2, axis=1))
+                d = _segment_point_distance(a, b, (grid + 0.5) * block_size)
+                # the centre's distance decides most blocks; the box's own nearest and farthest
+                # points decide those whose sphere straddles the bound or rho
                 near = d <= reach
-                keys.append(self.pack(grid[near]))
-                objs.append(np.full(int(near.sum()), i, np.int32))
-                inner.append(d[near] + half_diag < rho * (1.0 - 1e-4))
+                edge = near & (d > bound - half_diag)
+                if edge.any():
+                    near[edge] = _box_min_distance(a, b, grid[edge] * block_size, block_size) <= bound
+                grid, d = grid[near], d[near]
+                inside = d + half_diag < rho_in
+                edge = ~inside & (d - half_diag < rho_in)
+                if edge.any():
+                    inside[edge] = _box_max_distance(a, b, grid[edge] * block_size, block_size) < rho_in
+                keys.append(self.pack(grid))
+                objs.append(np.full(len(grid), i, np.int32))
+                inner.append(inside)
         keys = np.concatenate(keys) if keys else np.zeros(0, np.int64)
         objs = np.concatenate(objs) if objs else np.zeros(0, np.int32)
         inner = np.concatenate(inner) if inner else np.zeros(0, bool)
@@ -161,16 +170,80 @@ class Blocks:
         mask = (1 << KEY_BITS) - 1
         return (np.stack([k >> (2 * KEY_BITS), (k >> KEY_BITS) & mask, k & mask], axis=1) - KEY_HALF).astype(np.int32)
 
-    def union(self) -> np.ndarray:
-        """(K, 3) the blocks that may hold the union's surface."""
+    def union(self):
+        """(blocks (K, 3), neighbours (K, 7)) of the union's region: the blocks that may hold its
+        surface, and region_neighbours of each."""
         inside = np.unique(self.keys[self.inner])
-        return self.unpack(np.setdiff1d(np.unique(self.keys), inside, assume_unique=True))
+        keys = np.setdiff1d(np.unique(self.keys), inside, assume_unique=True)
+        return self.unpack(keys), self.region_neighbours(keys, inside)
 
-    def of_blob(self, b: int) -> np.ndarray:
-        """(K, 3) the blocks that may hold blob b's part's surface."""
+    def of_blob(self, b: int):
+        """(blocks (K, 3), neighbours (K, 7)) of blob b's part: the blocks that may hold its
+        surface, and region_neighbours of each."""
         rows = self._rows[b]
         keep = ~self.inner[rows] | self.shared[rows]
-        return self.unpack(self.keys[rows[keep]])
+        keys = self.keys[rows[keep]]  # ascending (the entries are sorted by key)
+        return self.unpack(keys), self.region_neighbours(keys, self.keys[rows[~keep]])
+
+    @staticmethod
+    def region_neighbours(keys: np.ndarray, inside: np.ndarray) -> np.ndarray:
+        """(K, 7) int32: for each of the sorted `keys`, the index among them of its neighbour
+        block across +x, +y, +x+y, +z, +x+z, +y+z, +x+y+z (bit 1 x, 2 y, 4 z, less one), or
+        MESH_INSIDE where that block is in `inside` (skipped, wholly inside an undeformed blob),
+        or MESH_OUTSIDE (no bound reaching the region reaches it: its points are beyond them)."""
+        known = np.concatenate([keys, inside])
+        label = np.concatenate([np.arange(len(keys), dtype=np.int32), np.full(len(inside), MESH_INSIDE, np.int32)])
+        order = np.argsort(known, kind="stable")
+        known, label = known[order], label[order]
+        out = np.full((len(keys), 7), MESH_OUTSIDE, np.int32)
+        if not len(known):
+            return out
+        for bits in range(1, 8):
+            step = ((bits & 1) << (2 * KEY_BITS)) + (((bits >> 1) & 1) << KEY_BITS) + ((bits >> 2) & 1)
+            nk = keys + step
+            pos = np.minimum(np.searchsorted(known, nk), len(known) - 1)
+            out[:, bits - 1] = np.where(known[pos] == nk, label[pos], MESH_OUTSIDE)
+        return out
+
+
+def _segment_point_distance(a, b, p):
+    ab = b - a
+    den = float(ab @ ab)
+    t = np.clip(((p - a) @ ab) / den, 0.0, 1.0) if den > 0 else np.zeros(len(p))
+    return np.sqrt(np.sum((p - (a + t[:, None] * ab)) ** 2, axis=1))
+
+
+def _box_min_distance(a, b, lo, size: float, iterations: int = 16) -> np.ndarray:
+    """A lower bound, within 0.002 of the segment's length, of the distance from segment ab to
+    each box [lo, lo + size]: the distance to a box is convex along the segment, so a ternary
+    search brackets its minimum; less the most the bracket can still hide (the length times
+    the bracket's half-width)."""
+    hi = lo + size
+
+    def dist(t):
+        p = a + t[:, None] * (b - a)
+        q = np.maximum(np.maximum(lo - p, p - hi), 0.0)
+        return np.sqrt(np.sum(q * q, axis=1))
+
+    length = float(np.linalg.norm(b - a))
+    if length == 0.0:
+        return dist(np.zeros(len(lo)))
+    t0, t1 = np.zeros(len(lo)), np.ones(len(lo))
+    for _ in range(iterations):
+        m0, m1 = t0 + (t1 - t0) / 3.0, t1 - (t1 - t0) / 3.0
+        left = dist(m0) < dist(m1)
+        t1 = np.where(left, m1, t1)
+        t0 = np.where(left, t0, m0)
+    return dist(0.5 * (t0 + t1)) - length * 0.5 * (t1 - t0)
+
+
+def _box_max_distance(a, b, lo, size: float) -> np.ndarray:
+    """The largest distance from segment ab of a point of each box [lo, lo + size]: at a corner
+    (the distance is convex)."""
+    out = np.zeros(len(lo))
+    for corner in np.ndindex(2, 2, 2):
+        out = np.maximum(out, _segment_point_distance(a, b, lo + size * np.asarray(corner, np.float64)))
+    return out
 
 
 def _edge_keys(lo: np.ndarray, axis: np.ndarray) -> np.ndarray:
@@ -208,40 +281,67 @@ def _extract_region(renderer, sd, blocks, blob: int, voxel: float, state: dict, 
     k = renderer.kernels
     B = int(k.MESH_BLOCK)
     t = time.perf_counter()
-    blocks = blocks.union() if blob < 0 else blocks.of_blob(blob)
+    blocks, neighbours = blocks.union() if blob < 0 else blocks.of_blob(blob)
     t = _timed(state, "blocks", t)
     state["blocks"] += len(blocks)
+    if len(blocks) > state["max_blocks"]:
+        raise SceneError(f"mesh: the lattice needs {len(blocks):,} blocks of 8^3 cells at voxel {voxel:g} (at most "
+                         f"{state['max_blocks']:,} for this triangle budget); use a larger voxel (about "
+                         f"{voxel * np.sqrt(len(blocks) / state['max_blocks']):.3g} or more)")
     capacity = max(1, state["max_triangles"] // 2 - state["cells"])
-    count = wp.zeros(1, dtype=int, device=dev)
-    cells = wp.empty(0, dtype=wp.vec3i, device=dev)
-    corners = wp.empty(0, dtype=float, device=dev)
-    found = 0
-    values = wp.empty(min(len(blocks), CHUNK_BLOCKS) * k.MESH_BLOCK_POINTS, dtype=float, device=dev)
-    for start in range(0, len(blocks), CHUNK_BLOCKS):
-        chunk = wp.array(blocks[start:start + CHUNK_BLOCKS], dtype=wp.vec3i, device=dev)
-        renderer.launcher.launch_split(k.mesh_lattice_kernel, chunk.shape[0] * k.MESH_BLOCK_POINTS,
-                                       [sd, int(blob), chunk, wp.vec3(0.0, 0.0, 0.0), float(voxel)], [values])
-        if cells.shape[0] == 0:  # the first chunk shows the capacity needed (at most the budget's)
-            cells = wp.empty(capacity, dtype=wp.vec3i, device=dev)
-            corners = wp.empty(8 * capacity, dtype=float, device=dev)
-        wp.launch(k.mesh_cells_kernel, dim=chunk.shape[0] * B ** 3, device=dev,
-                  inputs=[values, chunk, float(far), capacity, count, cells, corners])
+    # on the CPU, whose launches are serial, the cells are found in parts, one per thread, each
+    # with its own count and slots (Warp's CPU atomics assume one launch at a time)
+    n_parts = renderer.launcher.threads if dev == "cpu" and len(blocks) >= 2 * renderer.launcher.threads else 1
+    counts = [wp.zeros(1, dtype=int, device=dev) for _ in range(n_parts)]
+    P = int(k.MESH_BLOCK_POINTS)
+    # every block's own points, then each block's cells with its neighbours' faces
+    values = wp.empty(max(1, len(blocks)) * P, dtype=float, device=dev)
     if len(blocks):
-        found = int(count.numpy()[0])
+        blocks_d = wp.array(blocks, dtype=wp.vec3i, device=dev)
+        renderer.launcher.launch_split(k.mesh_lattice_kernel, len(blocks) * P,
+                                       [sd, int(blob), blocks_d, wp.vec3(0.0, 0.0, 0.0), float(voxel)], [values])
+        neighbours_d = wp.array(neighbours.ravel(), dtype=int, device=dev)
+        slots = [(wp.empty(capacity, dtype=wp.vec3i, device=dev), wp.empty(8 * capacity, dtype=float, device=dev))
+                 for _ in range(n_parts)]
+        bounds = np.linspace(0, len(blocks), n_parts + 1).astype(int)
+
+        def find_cells(part):
+            k0, k1 = int(bounds[part]), int(bounds[part + 1])
+            wp.launch(k.mesh_cells_kernel, dim=(k1 - k0) * B ** 3, device=dev,
+                      inputs=[values, neighbours_d, blocks_d, k0, float(far), capacity, counts[part], *slots[part]])
+
+        if n_parts == 1:
+            find_cells(0)
+        else:
+            with ThreadPoolExecutor(n_parts) as pool:
+                for fut in [pool.submit(find_cells, i) for i in range(n_parts)]:
+                    fut.result()
+    found_parts = [int(c.numpy()[0]) for c in counts] if len(blocks) else [0]
+    found = sum(found_parts)
     t = _timed(state, "lattice and cells", t)
     state["cells"] += found
-    if found > capacity or 2 * state["cells"] > state["max_triangles"]:
+    if max(found_parts) > capacity or 2 * state["cells"] > state["max_triangles"]:
         raise SceneError(f"mesh: more than {state['max_triangles']:,} triangles at voxel {voxel:g}; "
                          f"use a larger voxel (about {voxel * np.sqrt(2 * state['cells'] / state['max_triangles']):.3g}"
                          " or more), or raise the triangle budget")
     if found == 0:
         return np.zeros((0, 3), np.float32), np.zeros((0, 3), np.int32)
-    if dev == "cpu" and renderer.launcher.threads > 1 and found >= SPLIT_MIN_CELLS:
-        result = _polygonise_halves(wp, cells.numpy()[:found], corners.numpy()[:8 * found], voxel)
+    del values  # (its memory, and the slots', back for marching cubes)
+    if n_parts > 1:  # part by part: the blocks' order, as one launch would have them
+        cells_np = np.concatenate([c.numpy()[:f] for (c, _), f in zip(slots, found_parts)])
+        corners_np = np.concatenate([v.numpy()[:8 * f] for (_, v), f in zip(slots, found_parts)])
+        del slots
+        if found >= SPLIT_MIN_CELLS:
+            result = _polygonise_halves(wp, cells_np, corners_np, voxel)
+            _timed(state, "marching cubes", t)
+            return result
+        cells = wp.array(cells_np, dtype=wp.vec3i, device=dev)
+        corners = wp.array(corners_np, dtype=float, device=dev)
     else:
-        verts, idx = wpg.sparse_marching_cubes_from_cells(cells[:found], corners[:8 * found], origin=(0.0, 0.0, 0.0),
-                                                          cell_width=float(voxel), threshold=0.0, device=dev)
-        result = verts.numpy().reshape(-1, 3).astype(np.float32), idx.numpy().reshape(-1, 3).astype(np.int32)
+        cells, corners = slots[0][0][:found], slots[0][1][:8 * found]
+    verts, idx = wpg.sparse_marching_cubes_from_cells(cells, corners, origin=(0.0, 0.0, 0.0),
+                                                      cell_width=float(voxel), threshold=0.0, device=dev)
+    result = verts.numpy().reshape(-1, 3).astype(np.float32), idx.numpy().reshape(-1, 3).astype(np.int32)
     _timed(state, "marching cubes", t)
     return result
 
@@ -252,7 +352,6 @@ def _polygonise_halves(wp, cells: np.ndarray, corners: np.ndarray, voxel: float)
     both halves interpolate them from the same corner values, so they are the same float32
     points."""
     import warp.geometry as wpg
-    from concurrent.futures import ThreadPoolExecutor
 
     split = int(np.median(cells[:, 0]))
     low = cells[:, 0] < split
@@ -323,7 +422,8 @@ def extract(renderer, scene, voxel: float | None = None, separate: bool = False,
     else:
         frame = renderer.prepare(scene)
         sd = renderer.upload(frame)
-    state = {"cells": 0, "blocks": 0, "max_triangles": int(max_triangles), "ms": {}}
+    state = {"cells": 0, "blocks": 0, "max_triangles": int(max_triangles), "ms": {},
+             "max_blocks": max(MIN_MAX_BLOCKS, int(max_triangles) // 8)}
     t0 = time.perf_counter()
     blocks = Blocks(frame, int(k.MESH_BLOCK) * voxel)
     _timed(state, "blocks", t0)
@@ -347,13 +447,10 @@ def extract(renderer, scene, voxel: float | None = None, separate: bool = False,
 
     # onto the surface, along each vertex's lattice edge; then the analytic normals and owners
     t = time.perf_counter()
-    lo, axis = _edges_of(vertices, voxel)
     pts = wp.array(vertices, dtype=wp.vec3, device=dev)
     blobs = wp.array(blob_of, dtype=int, device=dev)
     renderer.launcher.launch_split(k.mesh_refine_kernel, len(vertices),
-                                   [sd, blobs, wp.array(lo, dtype=wp.vec3i, device=dev),
-                                    wp.array(axis, dtype=int, device=dev), wp.vec3(0.0, 0.0, 0.0), float(voxel),
-                                    REFINE_STEPS], [pts])
+                                   [sd, blobs, wp.vec3(0.0, 0.0, 0.0), float(voxel), REFINE_STEPS], [pts])
     normals = wp.empty(len(vertices), dtype=wp.vec3, device=dev)
     owners = wp.empty(len(vertices), dtype=int, device=dev)
     pts.numpy()

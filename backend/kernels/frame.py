@@ -157,7 +157,10 @@ def volume_kernel(sd: SceneData, blobs: wp.array(dtype=int), lo: wp.array(dtype=
 
 # --- meshes (mesh.py, docs/math.md section 11) ----------------------------------------------------
 MESH_BLOCK = wp.constant(8)  # cells along each side of a block of the mesh lattice
-MESH_BLOCK_POINTS = (MESH_BLOCK + 1) ** 3  # lattice points a block evaluates (its cells' corners)
+MESH_BLOCK_POINTS = MESH_BLOCK ** 3  # lattice points a block evaluates: its cells' lower corners
+MESH_OUTSIDE = wp.constant(-1)  # a missing neighbour block (mesh_cells_kernel): beyond every bound reaching the region
+MESH_INSIDE = wp.constant(-2)  # a missing neighbour block wholly inside an undeformed blob
+REFINE_TOL = wp.constant(1.0 / 4096.0)  # the refinement stops on a bracket this much of its edge
 BOUND_CUT = wp.constant(1.0e-4)  # a vertex this close (relative) to its blob's bound lies where the bound cuts it
 
 
@@ -234,11 +237,12 @@ def lattice_point(origin: wp.vec3, h: float, c: wp.vec3i):
 @wp.kernel
 def mesh_lattice_kernel(sd: SceneData, blob: int, blocks: wp.array(dtype=wp.vec3i), origin: wp.vec3, h: float,
                         first: int, values: wp.array(dtype=float)):
-    """region_value at every lattice point of the blocks listed: block k's point (x, y, z), each
-    0..MESH_BLOCK, is values[k * MESH_BLOCK_POINTS + (z * (B + 1) + y) * (B + 1) + x]. Thread
-    first + wp.tid() (launch.launch_split)."""
+    """region_value at every lattice point a block owns, its cells' lower corners: block k's
+    point (x, y, z), each 0..MESH_BLOCK - 1, is values[k * MESH_BLOCK_POINTS + (z * B + y) * B + x]
+    (the points on its upper faces are its neighbours'). Thread first + wp.tid()
+    (launch.launch_split)."""
     tid = wp.tid() + first
-    n = MESH_BLOCK + 1
+    n = MESH_BLOCK
     k = tid / (n * n * n)
     local = tid - k * n * n * n
     z = local / (n * n)
@@ -249,35 +253,48 @@ def mesh_lattice_kernel(sd: SceneData, blob: int, blocks: wp.array(dtype=wp.vec3
 
 
 @wp.func
-def lattice_value(values: wp.array(dtype=float), base: int, x: int, y: int, z: int):
-    n = MESH_BLOCK + 1
-    return values[base + (z * n + y) * n + x]
+def lattice_value(values: wp.array(dtype=float), neighbours: wp.array(dtype=int), k: int, x: int, y: int, z: int):
+    """The value at block k's point (x, y, z), each 0..MESH_BLOCK: on an upper face, the point of
+    the neighbour block across it (neighbours[7 k + (bits - 1)], bit 1 across x, 2 across y, 4
+    across z), or where that block is missing, NO_HIT beyond every bound or +1 inside an
+    undeformed blob."""
+    n = MESH_BLOCK
+    bits = wp.where(x == n, 1, 0) + wp.where(y == n, 2, 0) + wp.where(z == n, 4, 0)
+    if bits == 0:
+        return values[k * n * n * n + (z * n + y) * n + x]
+    j = neighbours[7 * k + bits - 1]
+    if j == MESH_OUTSIDE:
+        return float(NO_HIT)
+    if j == MESH_INSIDE:
+        return 1.0
+    return values[j * n * n * n + ((z % n) * n + (y % n)) * n + (x % n)]
 
 
 @wp.kernel
-def mesh_cells_kernel(values: wp.array(dtype=float), blocks: wp.array(dtype=wp.vec3i), far: float, capacity: int,
-                      count: wp.array(dtype=int), cells: wp.array(dtype=wp.vec3i), corners: wp.array(dtype=float)):
-    """The cells of evaluated blocks (mesh_lattice_kernel) with corners on both sides of the
-    surface: each gets a slot (count[0] counts them all, slots up to `capacity` are written), its
-    global cell coordinates and its 8 corner values negated for Warp's marching cubes (inside is
-    below 0 there), in its corner order, (0,0,0) (1,0,0) (1,1,0) (0,1,0) and the same at z + 1.
-    A corner beyond every bound (NO_HIT) takes the value -far, and values are kept at least
-    far / 1000 from 0, so that every interpolated vertex lies inside its edge, not on a corner,
-    and names that edge (the refinement then finds the surface on it); the values depend on the
-    point alone, so neighbouring cells agree on them."""
-    tid = wp.tid()
+def mesh_cells_kernel(values: wp.array(dtype=float), neighbours: wp.array(dtype=int), blocks: wp.array(dtype=wp.vec3i),
+                      first: int, far: float, capacity: int, count: wp.array(dtype=int), cells: wp.array(dtype=wp.vec3i),
+                      corners: wp.array(dtype=float)):
+    """The cells of blocks first + (wp.tid() / MESH_BLOCK^3) (evaluated by mesh_lattice_kernel,
+    with their neighbours) with corners on both sides of the surface: each gets a slot (count[0]
+    counts them all, slots up to `capacity` are written), its global cell coordinates and its 8
+    corner values negated for Warp's marching cubes (inside is below 0 there), in its corner
+    order, (0,0,0) (1,0,0) (1,1,0) (0,1,0) and the same at z + 1. A corner beyond every bound
+    (NO_HIT) takes the value -far, and values are kept at least far / 1000 from 0, so that every
+    interpolated vertex lies inside its edge, not on a corner, and names that edge (the
+    refinement then finds the surface on it); the values depend on the point alone, so
+    neighbouring cells agree on them."""
     B = MESH_BLOCK
+    tid = wp.tid() + first * B * B * B
     k = tid / (B * B * B)
     local = tid - k * B * B * B
     z = local / (B * B)
     y = (local - z * B * B) / B
     x = local - z * B * B - y * B
-    base = k * (B + 1) * (B + 1) * (B + 1)
-    v = wp.vector(lattice_value(values, base, x, y, z), lattice_value(values, base, x + 1, y, z),
-                  lattice_value(values, base, x + 1, y + 1, z), lattice_value(values, base, x, y + 1, z),
-                  lattice_value(values, base, x, y, z + 1), lattice_value(values, base, x + 1, y, z + 1),
-                  lattice_value(values, base, x + 1, y + 1, z + 1), lattice_value(values, base, x, y + 1, z + 1),
-                  length=8, dtype=float)
+    v = wp.vector(lattice_value(values, neighbours, k, x, y, z), lattice_value(values, neighbours, k, x + 1, y, z),
+                  lattice_value(values, neighbours, k, x + 1, y + 1, z), lattice_value(values, neighbours, k, x, y + 1, z),
+                  lattice_value(values, neighbours, k, x, y, z + 1), lattice_value(values, neighbours, k, x + 1, y, z + 1),
+                  lattice_value(values, neighbours, k, x + 1, y + 1, z + 1),
+                  lattice_value(values, neighbours, k, x, y + 1, z + 1), length=8, dtype=float)
     inside = int(0)
     for c in range(8):
         if v[c] > 0.0:
@@ -299,42 +316,73 @@ def mesh_cells_kernel(values: wp.array(dtype=float), blocks: wp.array(dtype=wp.v
         corners[8 * slot + c] = -value
 
 
+@wp.func
+def lattice_edge(origin: wp.vec3, h: float, p: wp.vec3):
+    """(lower end, axis) of the lattice edge p lies inside: the axis along which p is farthest
+    from a lattice plane (in float64, as mesh._edges_of)."""
+    lo = wp.vec3i(0)
+    axis = int(0)
+    far_off = wp.float64(-1.0)
+    for a in range(3):
+        u = wp.float64(p[a] - origin[a]) / wp.float64(h)
+        r = wp.round(u)
+        lo[a] = int(r)
+        off = wp.abs(u - r)
+        if off > far_off:
+            far_off = off
+            axis = a
+    u = wp.float64(p[axis] - origin[axis]) / wp.float64(h)
+    lo[axis] = int(wp.floor(u))
+    return lo, axis
+
+
 @wp.kernel
-def mesh_refine_kernel(sd: SceneData, blobs: wp.array(dtype=int), lo: wp.array(dtype=wp.vec3i), axis: wp.array(dtype=int),
-                       origin: wp.vec3, h: float, steps: int, first: int, points: wp.array(dtype=wp.vec3)):
-    """Moves each vertex onto the surface along its lattice edge, from the point lo along `axis`,
-    when the edge's ends are on both sides (else the vertex stays): regula falsi, Illinois' way
-    (the end that stays twice has its value halved), with a bisection after any step that did not
-    halve the bracket and where an end is beyond every bound (NO_HIT): within h / 2^(steps / 2)
-    of the surface at worst, much closer where the field is smooth."""
+def mesh_refine_kernel(sd: SceneData, blobs: wp.array(dtype=int), origin: wp.vec3, h: float, steps: int, first: int,
+                       points: wp.array(dtype=wp.vec3)):
+    """Moves each vertex onto the surface along its lattice edge (lattice_edge: marching cubes put
+    it inside one), when the edge's ends are on both sides (else the vertex stays): regula falsi, Illinois' way
+    (the end that stays twice has its value halved), with a bisection where three steps did not
+    halve the bracket and where an end is beyond every bound (NO_HIT): within h / 2^(steps / 3)
+    of the surface at worst, much closer where the field is smooth. It stops early once the
+    bracket or the last step is within REFINE_TOL of the edge, or a step lands on the root."""
     tid = wp.tid() + first
     b = blobs[tid]
-    c0 = lo[tid]
-    ax = axis[tid]
+    c0, ax = lattice_edge(origin, h, points[tid])
     c1 = c0 + wp.vec3i(wp.where(ax == 0, 1, 0), wp.where(ax == 1, 1, 0), wp.where(ax == 2, 1, 0))
     a = lattice_point(origin, h, c0)
     e = lattice_point(origin, h, c1)
     contact = int(0)
-    if b >= 0:
+    fa = float(0.0)
+    fe = float(0.0)
+    if b >= 0:  # the ends' values as refine_value has them, from one evaluation each
         Ga, da, ja = blob_region(sd, b, a)
         Ge, de, je = blob_region(sd, b, e)
         if Ga > 0.0 and Ge > 0.0:
             contact = 1
-    fa = refine_value(sd, b, a, contact)
-    fe = refine_value(sd, b, e, contact)
+            fa = da
+            fe = de
+        else:
+            fa = wp.min(Ga, da)
+            fe = wp.min(Ge, de)
+    else:
+        fa = region_value(sd, b, a)
+        fe = region_value(sd, b, e)
     inside_a = fa > 0.0
     if inside_a == (fe > 0.0):
         return
     best = (a + e) * 0.5
     side = int(0)
     width = wp.length_sq(e - a)
+    back2 = float(FAR)  # the bracket's squared width two steps back (none yet)
     bisect = int(0)
+    tol2 = width * REFINE_TOL * REFINE_TOL
     for step in range(steps):
         t = float(0.5)
         if bisect == 0 and fa > float(NO_HIT) * 0.1 and fe > float(NO_HIT) * 0.1:
             t = wp.clamp(fa / (fa - fe), 0.01, 0.99)
         m = a + (e - a) * t
         fm = refine_value(sd, b, m, contact)
+        moved = wp.length_sq(m - best)
         best = m
         if (fm > 0.0) == inside_a:
             a = m
@@ -348,10 +396,15 @@ def mesh_refine_kernel(sd: SceneData, blobs: wp.array(dtype=int), lo: wp.array(d
             if side == 1:
                 fa = fa * 0.5
             side = 1
-        # a step that did not halve the bracket is followed by a bisection
+        # three steps that did not halve the bracket are followed by a bisection
         shrunk = wp.length_sq(e - a)
-        bisect = wp.where(shrunk > 0.25 * width, 1, 0)
+        bisect = wp.where(shrunk > 0.25 * back2, 1, 0)
+        back2 = width
         width = shrunk
+        # converged: the bracket, or (regula falsi closing in from one side) the step, is within
+        # REFINE_TOL of the edge, or the step landed on the root
+        if shrunk <= tol2 or (step > 0 and moved <= tol2) or fm == 0.0:
+            break
     points[tid] = best
 
 
