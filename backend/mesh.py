@@ -107,21 +107,21 @@ KEY_HALF = 1 << (KEY_BITS - 1)
 
 class Blocks:
     """The lattice blocks each blob's bound rho+ reaches, and which of them lie wholly inside its
-    undeformed blob (r < rho), each decided by the block's box. Inside an undeformed blob the union is inside (the seam rule,
-    docs/math.md 5), so such a block holds no surface of the union, nor of that blob's own part
-    when no other bound reaches it: neither is evaluated."""
+    undeformed blob (r < rho), each decided by the block's box. Inside an undeformed blob the
+    union is inside (the seam rule, docs/math.md 5), so such a block holds no surface of the
+    union, nor of that blob's own part when no other bound reaches it: neither is evaluated."""
 
     def __init__(self, frame, block_size: float):
-        keys, objs, inner = [], [], []
         half_diag = 0.5 * np.sqrt(3.0) * block_size
+        bound = frame.obj_bound.astype(np.float64) * 1.001  # (a margin for the kernels' float32 distances)
+        rho_in = frame.obj_par[:, 3].astype(np.float64) * (1.0 - 1e-4)
+        seg_a, seg_b = frame.seg_a.astype(np.float64), frame.seg_b.astype(np.float64)
+        grids, dists, segs, objs = [], [], [], []
         for i in range(frame.num_objects):
             first, count = (int(v) for v in frame.obj_seg[i])
-            bound = float(frame.obj_bound[i]) * 1.001  # (a margin for the kernels' float32 distances)
-            reach = bound + half_diag
-            rho_in = float(frame.obj_par[i, 3]) * (1.0 - 1e-4)
+            reach = bound[i] + half_diag
             for s in range(first, first + count):
-                a = frame.seg_a[s].astype(np.float64)
-                b = frame.seg_b[s].astype(np.float64)
+                a, b = seg_a[s], seg_b[s]
                 lo = np.floor((np.minimum(a, b) - reach) / block_size).astype(np.int64)
                 hi = np.floor((np.maximum(a, b) + reach) / block_size).astype(np.int64)
                 if np.any(np.abs(lo) >= KEY_HALF - 1) or np.any(np.abs(hi) >= KEY_HALF - 1):
@@ -130,23 +130,26 @@ class Blocks:
                 axes = [np.arange(lo[k], hi[k] + 1) for k in range(3)]
                 grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
                 d = _segment_point_distance(a, b, (grid + 0.5) * block_size)
-                # the centre's distance decides most blocks; the box's own nearest and farthest
-                # points decide those whose sphere straddles the bound or rho
                 near = d <= reach
-                edge = near & (d > bound - half_diag)
-                if edge.any():
-                    near[edge] = _box_min_distance(a, b, grid[edge] * block_size, block_size) <= bound
-                grid, d = grid[near], d[near]
-                inside = d + half_diag < rho_in
-                edge = ~inside & (d - half_diag < rho_in)
-                if edge.any():
-                    inside[edge] = _box_max_distance(a, b, grid[edge] * block_size, block_size) < rho_in
-                keys.append(self.pack(grid))
-                objs.append(np.full(len(grid), i, np.int32))
-                inner.append(inside)
-        keys = np.concatenate(keys) if keys else np.zeros(0, np.int64)
+                grids.append(grid[near])
+                dists.append(d[near])
+                segs.append(np.full(int(near.sum()), s, np.int32))
+                objs.append(np.full(int(near.sum()), i, np.int32))
+        grid = np.concatenate(grids) if grids else np.zeros((0, 3), np.int64)
+        d = np.concatenate(dists) if dists else np.zeros(0)
+        seg = np.concatenate(segs) if segs else np.zeros(0, np.int32)
         objs = np.concatenate(objs) if objs else np.zeros(0, np.int32)
-        inner = np.concatenate(inner) if inner else np.zeros(0, bool)
+        # each (block, segment) row: the centre's distance decides most; the box's own nearest
+        # and farthest points decide those whose sphere straddles the bound or rho
+        a, b = seg_a[seg], seg_b[seg]
+        near = np.ones(len(grid), bool)
+        edge = np.flatnonzero(d > bound[objs] - half_diag)
+        near[edge] = _box_min_distance(a[edge], b[edge], grid[edge] * block_size, block_size) <= bound[objs[edge]]
+        grid, a, b, d, objs = grid[near], a[near], b[near], d[near], objs[near]
+        inner = d + half_diag < rho_in[objs]
+        edge = np.flatnonzero(~inner & (d - half_diag < rho_in[objs]))
+        inner[edge] = _box_max_distance(a[edge], b[edge], grid[edge] * block_size, block_size) < rho_in[objs[edge]]
+        keys = self.pack(grid)
         # one entry per (block, blob): inside the blob if any of its segments says so
         order = np.lexsort((~inner, objs, keys))  # per (key, obj), an inner entry first
         keys, objs, inner = keys[order], objs[order], inner[order]
@@ -207,39 +210,48 @@ class Blocks:
 
 
 def _segment_point_distance(a, b, p):
+    """Distances from points p (N, 3) to the segment ab, or to the segments a[k] b[k] (N, 3)."""
     ab = b - a
-    den = float(ab @ ab)
-    t = np.clip(((p - a) @ ab) / den, 0.0, 1.0) if den > 0 else np.zeros(len(p))
-    return np.sqrt(np.sum((p - (a + t[:, None] * ab)) ** 2, axis=1))
+    if ab.ndim == 1:  # one segment
+        den = float(ab @ ab)
+        t = np.clip(((p - a) @ ab) / den, 0.0, 1.0) if den > 0 else np.zeros(len(p))
+    else:
+        den = np.einsum("ij,ij->i", ab, ab)
+        t = np.clip(np.einsum("ij,ij->i", p - a, ab) / np.where(den > 0, den, 1.0), 0.0, 1.0) * (den > 0)
+    q = p - (a + t[:, None] * ab)
+    return np.sqrt(np.einsum("ij,ij->i", q, q))
 
 
-def _box_min_distance(a, b, lo, size: float, iterations: int = 16) -> np.ndarray:
-    """A lower bound, within 0.002 of the segment's length, of the distance from segment ab to
-    each box [lo, lo + size]: the distance to a box is convex along the segment, so a ternary
-    search brackets its minimum; less the most the bracket can still hide (the length times
-    the bracket's half-width)."""
+def _box_min_distance(a, b, lo, size: float, iterations: int = 24) -> np.ndarray:
+    """A lower bound, within 1e-4 of the segment's length, of the distance from each segment
+    a[k] b[k] to the box [lo[k], lo[k] + size]: the distance to a box is convex along the
+    segment, so a ternary search brackets its minimum; less the most the bracket can still hide
+    (the length times the bracket's half-width)."""
     hi = lo + size
 
     def dist(t):
         p = a + t[:, None] * (b - a)
         q = np.maximum(np.maximum(lo - p, p - hi), 0.0)
-        return np.sqrt(np.sum(q * q, axis=1))
+        return np.sqrt(np.einsum("ij,ij->i", q, q))
 
-    length = float(np.linalg.norm(b - a))
-    if length == 0.0:
-        return dist(np.zeros(len(lo)))
-    t0, t1 = np.zeros(len(lo)), np.ones(len(lo))
-    for _ in range(iterations):
-        m0, m1 = t0 + (t1 - t0) / 3.0, t1 - (t1 - t0) / 3.0
-        left = dist(m0) < dist(m1)
-        t1 = np.where(left, m1, t1)
-        t0 = np.where(left, t0, m0)
-    return dist(0.5 * (t0 + t1)) - length * 0.5 * (t1 - t0)
+    length = np.linalg.norm(b - a, axis=1)
+    out = dist(np.zeros(len(lo)))  # a point's: exact
+    rows = np.flatnonzero(length > 0)
+    if len(rows):
+        a, b, lo, hi = a[rows], b[rows], lo[rows], hi[rows]
+        t0, t1 = np.zeros(len(rows)), np.ones(len(rows))
+        for _ in range(iterations):
+            m0, m1 = t0 + (t1 - t0) / 3.0, t1 - (t1 - t0) / 3.0
+            left = dist(m0) < dist(m1)
+            t1 = np.where(left, m1, t1)
+            t0 = np.where(left, t0, m0)
+        out[rows] = dist(0.5 * (t0 + t1)) - length[rows] * 0.5 * (t1 - t0)
+    return out
 
 
 def _box_max_distance(a, b, lo, size: float) -> np.ndarray:
-    """The largest distance from segment ab of a point of each box [lo, lo + size]: at a corner
-    (the distance is convex)."""
+    """The largest distance from each segment a[k] b[k] of a point of the box [lo[k], lo[k] +
+    size]: at a corner (the distance is convex)."""
     out = np.zeros(len(lo))
     for corner in np.ndindex(2, 2, 2):
         out = np.maximum(out, _segment_point_distance(a, b, lo + size * np.asarray(corner, np.float64)))
@@ -298,23 +310,23 @@ def _extract_region(renderer, sd, blocks, blob: int, voxel: float, state: dict, 
     values = wp.empty(max(1, len(blocks)) * P, dtype=float, device=dev)
     if len(blocks):
         blocks_d = wp.array(blocks, dtype=wp.vec3i, device=dev)
-        renderer.launcher.launch_split(k.mesh_lattice_kernel, len(blocks) * P,
+        renderer.launcher.launch_split(k.mesh_lattice_kernel, len(blocks) * int(k.MESH_LATTICE_THREADS),
                                        [sd, int(blob), blocks_d, wp.vec3(0.0, 0.0, 0.0), float(voxel)], [values])
         neighbours_d = wp.array(neighbours.ravel(), dtype=int, device=dev)
         slots = [(wp.empty(capacity, dtype=wp.vec3i, device=dev), wp.empty(8 * capacity, dtype=float, device=dev))
                  for _ in range(n_parts)]
         bounds = np.linspace(0, len(blocks), n_parts + 1).astype(int)
 
-        def find_cells(part):
+        def find_cells(part, values):
             k0, k1 = int(bounds[part]), int(bounds[part + 1])
             wp.launch(k.mesh_cells_kernel, dim=(k1 - k0) * B ** 3, device=dev,
                       inputs=[values, neighbours_d, blocks_d, k0, float(far), capacity, counts[part], *slots[part]])
 
         if n_parts == 1:
-            find_cells(0)
+            find_cells(0, values)
         else:
             with ThreadPoolExecutor(n_parts) as pool:
-                for fut in [pool.submit(find_cells, i) for i in range(n_parts)]:
+                for fut in [pool.submit(find_cells, i, values) for i in range(n_parts)]:
                     fut.result()
     found_parts = [int(c.numpy()[0]) for c in counts] if len(blocks) else [0]
     found = sum(found_parts)

@@ -6,7 +6,7 @@ import warp as wp
 from .data import FAR, MODULE_OPTIONS, NO_HIT, SEAM, ZERO_GRADIENT, CameraData, SceneData
 from .fields import deformed_field_gradient, deformed_fields, object_dist2, owner_field, segments_dist2, skeleton_nearest
 from .shade import sample_ray, pixel_jitter, shade, surface_normal
-from .trace import cell_coords, cell_id, eval_scene, scene_value, trace
+from .trace import cell_coords, cell_id, eval_cell, eval_scene, scene_value, trace
 
 wp.set_module_options(MODULE_OPTIONS)
 
@@ -234,22 +234,42 @@ def lattice_point(origin: wp.vec3, h: float, c: wp.vec3i):
     return wp.vec3(origin[0] + h * float(c[0]), origin[1] + h * float(c[1]), origin[2] + h * float(c[2]))
 
 
+MESH_RUN = wp.constant(3)  # lattice points along x one thread of mesh_lattice_kernel evaluates together
+MESH_RUNS = wp.constant((MESH_BLOCK + MESH_RUN - 1) // MESH_RUN)  # such runs per row of a block
+MESH_LATTICE_THREADS = wp.constant(MESH_BLOCK * MESH_BLOCK * MESH_RUNS)  # mesh_lattice_kernel's threads per block
+
+
 @wp.kernel
 def mesh_lattice_kernel(sd: SceneData, blob: int, blocks: wp.array(dtype=wp.vec3i), origin: wp.vec3, h: float,
                         first: int, values: wp.array(dtype=float)):
     """region_value at every lattice point a block owns, its cells' lower corners: block k's
     point (x, y, z), each 0..MESH_BLOCK - 1, is values[k * MESH_BLOCK_POINTS + (z * B + y) * B + x]
     (the points on its upper faces are its neighbours'). Thread first + wp.tid()
-    (launch.launch_split)."""
+    (launch.launch_split) takes a run of up to MESH_RUN points along x; for the union, when they
+    lie in one grid cell, in one evaluation (eval_cell loads each object once for them all; each
+    point's value is the one it has alone)."""
     tid = wp.tid() + first
     n = MESH_BLOCK
-    k = tid / (n * n * n)
-    local = tid - k * n * n * n
-    z = local / (n * n)
-    y = (local - z * n * n) / n
-    x = local - z * n * n - y * n
-    c = blocks[k] * MESH_BLOCK + wp.vec3i(x, y, z)
-    values[tid] = region_value(sd, blob, lattice_point(origin, h, c))
+    k = tid / MESH_LATTICE_THREADS
+    local = tid - k * MESH_LATTICE_THREADS
+    row = local / MESH_RUNS  # z * n + y
+    x0 = (local - row * MESH_RUNS) * MESH_RUN
+    count = wp.min(MESH_RUN, n - x0)
+    z = row / n
+    y = row - z * n
+    c = blocks[k] * n + wp.vec3i(x0, y, z)
+    base = k * n * n * n + row * n + x0
+    p0 = lattice_point(origin, h, c)
+    p1 = lattice_point(origin, h, c + wp.vec3i(wp.min(1, count - 1), 0, 0))
+    p2 = lattice_point(origin, h, c + wp.vec3i(count - 1, 0, 0))
+    cell = cell_id(sd, cell_coords(sd, p0))
+    if blob < 0 and cell == cell_id(sd, cell_coords(sd, p2)):  # (the cells are boxes: p1 lies in it too)
+        g, owner = eval_cell(sd, cell, p0, p1, p2, count, 0)
+        for i in range(count):
+            values[base + i] = g[i]
+    else:
+        for i in range(count):
+            values[base + i] = region_value(sd, blob, lattice_point(origin, h, c + wp.vec3i(i, 0, 0)))
 
 
 @wp.func
