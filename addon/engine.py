@@ -105,10 +105,8 @@ def unhonoured(scene, depsgraph, cam_ob):
     """The settings of this render that the engine does not honour yet, one phrase each."""
     out = []
     cam = cam_ob.data
-    if cam.type == "PANO":
-        out.append("panoramic cameras (rendered as perspective)")
-    if cam.dof.use_dof:
-        out.append("depth of field")
+    if cam.type not in ("PERSP", "ORTHO", "PANO"):
+        out.append("custom (OSL) cameras (rendered as perspective)")
     r = scene.render
     if r.use_motion_blur:
         out.append("motion blur")

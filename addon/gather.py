@@ -12,8 +12,8 @@ import numpy as np
 
 import bpy
 
-from ..backend.scene import (MAX_MAGNITUDE, MIN_LENGTH, BlobObject, Camera, Deformation, RenderSettings, Scene,
-                             dual_stiffness_limit, printable, surface_radius_params)
+from ..backend.scene import (MAX_MAGNITUDE, MIN_LENGTH, PANORAMA_TYPES, BlobObject, Camera, Deformation, DepthOfField,
+                             Panorama, RenderSettings, Scene, dual_stiffness_limit, printable, surface_radius_params)
 from .properties import model_name
 
 
@@ -271,13 +271,44 @@ def gather_objects(depsgraph, model: str, dfm: Deformation, report=None, for_ren
     return objects
 
 
+def _panorama(cam) -> Panorama:
+    """A Blender camera's panoramic projection (properties a Blender version lacks keep Cycles' defaults)."""
+    pano = Panorama(type=cam.panorama_type if cam.panorama_type in PANORAMA_TYPES else "FISHEYE_EQUISOLID")
+    for name in Panorama.__dataclass_fields__:
+        if name != "type" and hasattr(cam, name):
+            setattr(pano, name, float(getattr(cam, name)))
+    return pano
+
+
+def _depth_of_field(cam_ob, cam) -> DepthOfField | None:
+    """A camera's thin lens when its Depth of Field is on; the focus object's distance along the
+    camera's axis, as Cycles measures it."""
+    dof = cam.dof
+    if not dof.use_dof:
+        return None
+    distance = dof.focus_distance
+    target = dof.focus_object
+    if target is not None:
+        m = _mat(target.matrix_world)
+        if target.pose is not None and dof.focus_subtarget and dof.focus_subtarget in target.pose.bones:
+            m = m @ _mat(target.pose.bones[dof.focus_subtarget].matrix)
+        c = _mat(cam_ob.matrix_world)
+        axis = c[:3, 2] / max(np.linalg.norm(c[:3, 2]), 1e-30)
+        distance = abs(float(np.dot(axis, c[:3, 3] - m[:3, 3])))
+    return DepthOfField(focus_distance=distance, aperture_fstop=dof.aperture_fstop,
+                        aperture_blades=dof.aperture_blades, aperture_rotation=dof.aperture_rotation,
+                        aperture_ratio=dof.aperture_ratio)
+
+
 def camera_from_object(cam_ob) -> Camera:
-    """Backend camera of an (evaluated) Blender camera object."""
+    """Backend camera of an (evaluated) Blender camera object: perspective, orthographic or
+    panoramic, with its depth of field (a custom OSL camera renders as perspective)."""
     cam = cam_ob.data
-    kind = "ORTHO" if cam.type == "ORTHO" else "PERSP"  # panoramic cameras render as perspective
+    kind = cam.type if cam.type in ("ORTHO", "PANO") else "PERSP"
     return Camera(type=kind, matrix_world=_mat(cam_ob.matrix_world), lens=cam.lens, sensor_width=cam.sensor_width,
                   sensor_height=cam.sensor_height, sensor_fit=cam.sensor_fit, shift_x=cam.shift_x,
-                  shift_y=cam.shift_y, ortho_scale=cam.ortho_scale, clip_start=cam.clip_start, clip_end=cam.clip_end)
+                  shift_y=cam.shift_y, ortho_scale=cam.ortho_scale, clip_start=cam.clip_start, clip_end=cam.clip_end,
+                  panorama=_panorama(cam) if kind == "PANO" else None, dof=_depth_of_field(cam_ob, cam))
 
 
 def render_size(scene):

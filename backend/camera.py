@@ -2,7 +2,9 @@
 
 Every camera becomes a view matrix (world -> camera, rigid) and an OpenGL-style projection
 matrix (camera -> clip space), exactly what a 3D viewport supplies as `region_3d.view_matrix`
-and `window_matrix`. The kernels unproject pixel centres through their inverses.
+and `window_matrix`. The kernels unproject pixel centres through their inverses. A panoramic
+camera keeps its view matrix and hands the kernels its projection's parameters instead (the
+kernels map each pixel to a direction as Cycles does); a thin lens is its aperture and focus.
 
 The image window follows Blender's `BKE_camera_params_compute_viewplane`: the sensor (or
 ortho scale) spans the sensor-fit dimension, and the shift is measured in that same
@@ -15,16 +17,29 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .scene import Camera, orthonormalize
+from .scene import Camera, Panorama, orthonormalize
 
 
 @dataclass
 class CameraMatrices:
     view: np.ndarray  # world -> camera (rigid)
-    projection: np.ndarray  # camera -> clip
+    projection: np.ndarray  # camera -> clip (the identity for a panorama)
     is_ortho: bool
     clip_start: float
     clip_end: float
+    # a panoramic camera: its projection, the image's window in its [0, 1]^2 coordinates (left,
+    # right, bottom, top: the camera's shift moves it) and the sensor as Cycles fits it to the
+    # image (millimetres: the equisolid and polynomial fisheyes read it)
+    panorama: Panorama | None = None
+    viewplane: tuple = (0.0, 1.0, 0.0, 1.0)
+    sensor: tuple = (36.0, 24.0)
+    # a thin lens: the aperture's radius in scene units (0: a pinhole), the distance in focus,
+    # blades (0: a disc), their rotation and the anamorphic ratio
+    aperture: float = 0.0
+    focus_distance: float = 10.0
+    blades: int = 0
+    blade_rotation: float = 0.0
+    aperture_ratio: float = 1.0
 
     @property
     def inv_view(self) -> np.ndarray:
@@ -35,7 +50,8 @@ class CameraMatrices:
         return np.linalg.inv(self.projection)
 
     def world_to_ndc(self, points: np.ndarray) -> np.ndarray:
-        """World points (n, 3) -> NDC (n, 3): x right, y up, both in [-1, 1] inside the image."""
+        """World points (n, 3) -> NDC (n, 3): x right, y up, both in [-1, 1] inside the image
+        (perspective and orthographic cameras)."""
         p = np.c_[np.asarray(points, np.float64), np.ones(len(points))]
         clip = (self.projection @ self.view @ p.T).T
         return clip[:, :3] / clip[:, 3:4]
@@ -121,13 +137,28 @@ def camera_matrices(cam: Camera, width: int, height: int) -> CameraMatrices:
         return CameraMatrices(np.linalg.inv(inv), proj, is_ortho, cam.clip_start, cam.clip_end)
     world = orthonormalize(np.array(cam.matrix_world, np.float64))
     view = np.linalg.inv(world)
-    xmin, xmax, ymin, ymax = _window(cam, width, height)
     n, f = cam.clip_start, cam.clip_end
+    lens = {}
+    if cam.dof is not None:
+        d = cam.dof
+        lens = dict(aperture=d.aperture_radius(cam.type, cam.lens), focus_distance=max(d.focus_distance, 1e-5),
+                    blades=d.aperture_blades if d.aperture_blades >= 3 else 0, blade_rotation=d.aperture_rotation,
+                    aperture_ratio=d.aperture_ratio)
+    if cam.type == "PANO":
+        # Cycles' panoramic window is [0, 1]^2, moved by the shift; its fisheye sensor keeps the
+        # fitted dimension and takes the image's aspect for the other
+        sx = width > height if cam.sensor_fit == "AUTO" else cam.sensor_fit == "HORIZONTAL"
+        size = cam.sensor_height if cam.sensor_fit == "VERTICAL" else cam.sensor_width
+        sensor = (size, size * height / width) if sx else (size * width / height, size)
+        viewplane = (cam.shift_x, 1.0 + cam.shift_x, cam.shift_y, 1.0 + cam.shift_y)
+        return CameraMatrices(view, np.eye(4), False, n, f, panorama=cam.panorama, viewplane=viewplane,
+                              sensor=sensor, **lens)
+    xmin, xmax, ymin, ymax = _window(cam, width, height)
     if cam.type == "ORTHO":
         proj = ortho(xmin, xmax, ymin, ymax, n, f)
     else:
         proj = frustum(xmin * n, xmax * n, ymin * n, ymax * n, n, f)
-    return CameraMatrices(view, proj, cam.type == "ORTHO", n, f)
+    return CameraMatrices(view, proj, cam.type == "ORTHO", n, f, **lens)
 
 
 def look_at(eye, target, up=(0.0, 0.0, 1.0)) -> np.ndarray:

@@ -20,8 +20,11 @@ import numpy as np
 # DUAL_LAYER, SINGLE_LAYER, SCALED_SINGLE_LAYER) and in prepared frames.
 MODELS = ("dual_layer", "single_layer", "single_layer_scaled")
 MODEL_ID = {name: i for i, name in enumerate(MODELS)}
-CAMERA_TYPES = ("PERSP", "ORTHO", "MATRIX")
+CAMERA_TYPES = ("PERSP", "ORTHO", "PANO", "MATRIX")
 SENSOR_FITS = ("AUTO", "HORIZONTAL", "VERTICAL")
+# Blender's panoramic projections (Camera.panorama_type); a type's index is its id in the kernels
+PANORAMA_TYPES = ("EQUIRECTANGULAR", "EQUIANGULAR_CUBEMAP_FACE", "MIRRORBALL", "FISHEYE_EQUIDISTANT",
+                  "FISHEYE_EQUISOLID", "FISHEYE_LENS_POLYNOMIAL", "CENTRAL_CYLINDRICAL")
 
 
 @dataclass(frozen=True)
@@ -237,6 +240,68 @@ def orthonormalize(m: np.ndarray, path: str = "camera.matrix_world") -> np.ndarr
 
 
 @dataclass
+class Panorama:
+    """A panoramic camera's projection, with Blender's names, units (radians, millimetres) and
+    defaults (docs/math.md section 9.1)."""
+
+    type: str = "FISHEYE_EQUISOLID"
+    fisheye_fov: float = math.pi
+    fisheye_lens: float = 10.5
+    latitude_min: float = -0.5 * math.pi
+    latitude_max: float = 0.5 * math.pi
+    longitude_min: float = -math.pi
+    longitude_max: float = math.pi
+    fisheye_polynomial_k0: float = -1.1735143712967577e-05
+    fisheye_polynomial_k1: float = -0.019988736426830292
+    fisheye_polynomial_k2: float = -3.3769246634172345e-06
+    fisheye_polynomial_k3: float = 3.099018106350757e-08
+    fisheye_polynomial_k4: float = -2.6077341170797503e-11
+    central_cylindrical_range_u_min: float = -math.pi
+    central_cylindrical_range_u_max: float = math.pi
+    central_cylindrical_range_v_min: float = -1.0
+    central_cylindrical_range_v_max: float = 1.0
+    central_cylindrical_radius: float = 1.0
+
+    def validate(self, path: str) -> None:
+        _choice(f"{path}.type", self.type, PANORAMA_TYPES)
+        for name in self.__dataclass_fields__:
+            if name != "type":
+                setattr(self, name, _finite(f"{path}.{name}", getattr(self, name)))
+        for name in ("fisheye_fov", "fisheye_lens", "central_cylindrical_radius"):
+            _positive(f"{path}.{name}", getattr(self, name))
+        if self.type == "FISHEYE_LENS_POLYNOMIAL" and self.fisheye_polynomial_k1 == 0.0:
+            raise SceneError(f"{path}.fisheye_polynomial_k1: must not be 0 (the lens maps no radius to an angle)")
+
+
+@dataclass
+class DepthOfField:
+    """A thin lens as Cycles has it: the aperture's f-stop (with the camera's lens; an
+    orthographic camera's aperture is 1 / (2 fstop) scene units across), the distance in focus,
+    and the aperture's blades (fewer than 3: a disc), their rotation (radians) and the
+    anamorphic ratio (docs/math.md section 9.2)."""
+
+    focus_distance: float = 10.0
+    aperture_fstop: float = 2.8
+    aperture_blades: int = 0
+    aperture_rotation: float = 0.0
+    aperture_ratio: float = 1.0
+
+    def validate(self, path: str) -> None:
+        self.focus_distance = _finite(f"{path}.focus_distance", self.focus_distance)
+        if self.focus_distance < 0.0:
+            raise SceneError(f"{path}.focus_distance: must be >= 0, got {_fmt(self.focus_distance)}")
+        self.aperture_fstop = _positive(f"{path}.aperture_fstop", self.aperture_fstop)
+        self.aperture_blades = _int_in(f"{path}.aperture_blades", self.aperture_blades, 0, 16)
+        self.aperture_rotation = _finite(f"{path}.aperture_rotation", self.aperture_rotation)
+        self.aperture_ratio = _positive(f"{path}.aperture_ratio", self.aperture_ratio)
+
+    def aperture_radius(self, camera_type: str, lens: float) -> float:
+        """The aperture's radius in scene units, as Cycles computes it (lens in millimetres)."""
+        fstop = max(self.aperture_fstop, 1e-5)
+        return 1.0 / (2.0 * fstop) if camera_type == "ORTHO" else lens * 1e-3 / (2.0 * fstop)
+
+
+@dataclass
 class Camera:
     """Blender's camera conventions (docs/math.md section 9)."""
 
@@ -254,12 +319,18 @@ class Camera:
     # type MATRIX: a 3D viewport's region_3d.view_matrix and window_matrix.
     view_matrix: np.ndarray | None = None
     projection_matrix: np.ndarray | None = None
+    # type PANO: the projection (a default Panorama when None)
+    panorama: Panorama | None = None
+    # depth of field (None: a pinhole); not for type MATRIX
+    dof: DepthOfField | None = None
 
     def copy(self) -> "Camera":
-        """A copy that shares no array with this camera."""
+        """A copy that shares no array or part with this camera."""
         own = lambda m: None if m is None else np.array(m, dtype=np.float64)  # noqa: E731
         return replace(self, matrix_world=own(self.matrix_world), view_matrix=own(self.view_matrix),
-                       projection_matrix=own(self.projection_matrix))
+                       projection_matrix=own(self.projection_matrix),
+                       panorama=None if self.panorama is None else replace(self.panorama),
+                       dof=None if self.dof is None else replace(self.dof))
 
     def validate(self, path: str = "camera") -> None:
         _choice(f"{path}.type", self.type, CAMERA_TYPES)
@@ -290,12 +361,22 @@ class Camera:
         _choice(f"{path}.sensor_fit", self.sensor_fit, SENSOR_FITS)
         self.shift_x = _finite(f"{path}.shift_x", self.shift_x)
         self.shift_y = _finite(f"{path}.shift_y", self.shift_y)
-        if self.type == "PERSP":
+        if self.type in ("PERSP", "PANO"):  # (a panorama's aperture follows the lens, as in Cycles)
             self.lens = _positive(f"{path}.lens", self.lens)
             self.sensor_width = _positive(f"{path}.sensor_width", self.sensor_width)
             self.sensor_height = _positive(f"{path}.sensor_height", self.sensor_height)
         else:
             self.ortho_scale = _positive(f"{path}.ortho_scale", self.ortho_scale)
+        if self.type == "PANO":
+            if self.panorama is None:
+                self.panorama = Panorama()
+            if not isinstance(self.panorama, Panorama):
+                raise SceneError(f"{path}.panorama: expected a panorama, got {_fmt(self.panorama)}")
+            self.panorama.validate(f"{path}.panorama")
+        if self.dof is not None:
+            if not isinstance(self.dof, DepthOfField):
+                raise SceneError(f"{path}.dof: expected a depth of field, got {_fmt(self.dof)}")
+            self.dof.validate(f"{path}.dof")
 
 
 @dataclass

@@ -1,4 +1,4 @@
-"""JSON scene files, version 1 (docs/scene-format.md)."""
+"""JSON scene files, version 2; version 1 files are read too (docs/scene-format.md)."""
 
 from __future__ import annotations
 
@@ -7,12 +7,14 @@ import json
 import numpy as np
 
 from .files import atomic_write
-from .scene import DEFAULT_COLOR, BlobObject, printable, Camera, Deformation, RenderSettings, Scene, SceneError, ValidScene
+from .scene import (DEFAULT_COLOR, BlobObject, Camera, Deformation, DepthOfField, Panorama, RenderSettings, Scene,
+                    SceneError, ValidScene, printable)
 
-VERSION = 1
+VERSION = 2  # 2: panoramic cameras and depth of field (camera.panorama, camera.dof)
 _TOP_KEYS = {"version", "model", "deformation", "camera", "render", "objects"}
 _CAMERA_KEYS = {"type", "matrix_world", "lens", "sensor_width", "sensor_height", "sensor_fit", "shift_x",
                 "shift_y", "ortho_scale", "clip_start", "clip_end", "view_matrix", "projection_matrix"}
+_CAMERA_KEYS_2 = _CAMERA_KEYS | {"panorama", "dof"}
 _RENDER_KEYS = {"width", "height", "samples", "step", "tol"}
 _OBJECT_KEYS = {"name", "points", "cyclic", "params", "color", "pass_index", "holdout"}
 
@@ -31,14 +33,14 @@ def scene_from_dict(data) -> ValidScene:
     _check_keys("scene", data, _TOP_KEYS)
     version = data.get("version")
     if version is None:
-        raise SceneError("version: missing (this is scene format version 1)")
+        raise SceneError(f"version: missing (this is scene format version {VERSION})")
     if not isinstance(version, int) or isinstance(version, bool):
         raise SceneError(f"version: expected a whole number, got {printable(repr(version))}")
     if version > VERSION:
         raise SceneError(f"version: the file is scene format {version}, newer than this Skeleton Blobs reads "
                          f"({VERSION}); update the add-on")
     if version < 1:
-        raise SceneError(f"version: must be 1, got {version!r}")
+        raise SceneError(f"version: must be 1 to {VERSION}, got {version!r}")
 
     scene = Scene()
     if "model" in data:
@@ -49,7 +51,14 @@ def scene_from_dict(data) -> ValidScene:
 
     cam = data.get("camera")
     if cam is not None:
-        _check_keys("camera", cam, _CAMERA_KEYS)
+        _check_keys("camera", cam, _CAMERA_KEYS_2 if version >= 2 else _CAMERA_KEYS)
+        cam = dict(cam)
+        if "panorama" in cam:
+            _check_keys("camera.panorama", cam["panorama"], set(Panorama.__dataclass_fields__))
+            cam["panorama"] = Panorama(**cam["panorama"])
+        if "dof" in cam:
+            _check_keys("camera.dof", cam["dof"], set(DepthOfField.__dataclass_fields__))
+            cam["dof"] = DepthOfField(**cam["dof"])
         scene.camera = Camera(**cam)
     render = data.get("render", {})
     _check_keys("render", render, _RENDER_KEYS)
@@ -82,7 +91,7 @@ def _reject_constant(name):
 
 
 def load_scene(path: str) -> ValidScene:
-    """Read and validate a version-1 JSON scene file (SceneError on any problem)."""
+    """Read and validate a JSON scene file, version 1 or 2 (SceneError on any problem)."""
     try:
         with open(path, "r", encoding="utf-8") as fh:
             text = fh.read()
@@ -114,7 +123,7 @@ def _json_params(model: str, k: float, r0: float, support: float) -> dict:
 
 
 def scene_to_dict(scene: Scene | ValidScene) -> dict:
-    """A scene as version-1 JSON data (a Scene is validated first). Object parameters are written
+    """A scene as JSON data of the current version (a Scene is validated first). Object parameters are written
     as resolved, so the file renders the same whatever defaults a later version has."""
     if not isinstance(scene, ValidScene):
         scene = scene.validate()
@@ -126,10 +135,14 @@ def scene_to_dict(scene: Scene | ValidScene) -> dict:
     else:
         camd.update(matrix_world=np.asarray(cam.matrix_world, float).tolist(), sensor_fit=cam.sensor_fit,
                     shift_x=cam.shift_x, shift_y=cam.shift_y)
-        if cam.type == "PERSP":
+        if cam.type in ("PERSP", "PANO"):
             camd.update(lens=cam.lens, sensor_width=cam.sensor_width, sensor_height=cam.sensor_height)
         else:
             camd["ortho_scale"] = cam.ortho_scale
+        if cam.type == "PANO":
+            camd["panorama"] = dict(vars(cam.panorama))
+        if cam.dof is not None:
+            camd["dof"] = dict(vars(cam.dof))
     d = scene.deformation
     dfm = {"c": d.c, "m": d.m, "h": d.h, "iso": d.iso, "kappa": d.kappa, "a": d.a, "w_ratio": d.w_ratio}
     if d.w is not None:

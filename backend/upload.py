@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from .camera import CameraMatrices
+from .scene import PANORAMA_TYPES
 from .kernels import CameraData, SceneData
 from .prepare import Frame
 
@@ -77,4 +78,28 @@ def camera_data(wp, mats: CameraMatrices, width: int, height: int, window=None, 
     cd.x0 = x0
     cd.y0 = y0
     cd.background = wp.vec4(*(float(c) for c in background))
+    pano = mats.panorama
+    cd.pano = -1 if pano is None else PANORAMA_TYPES.index(pano.type)
+    cd.pano_range = wp.vec4(0.0, 0.0, 0.0, 0.0)
+    cd.pano_poly = wp.vec4(0.0, 0.0, 0.0, 0.0)
+    cd.pano_fov, cd.pano_lens, cd.pano_poly0 = 0.0, 0.0, 0.0
+    if pano is not None:
+        if pano.type == "EQUIRECTANGULAR":  # Cycles' equirectangular_range
+            cd.pano_range = wp.vec4(pano.longitude_min - pano.longitude_max, -pano.longitude_min,
+                                    pano.latitude_min - pano.latitude_max, -pano.latitude_min + 0.5 * np.pi)
+        elif pano.type == "CENTRAL_CYLINDRICAL":  # Cycles' central_cylindrical_range
+            r = pano.central_cylindrical_radius
+            cd.pano_range = wp.vec4(-pano.central_cylindrical_range_u_min, -pano.central_cylindrical_range_u_max,
+                                    pano.central_cylindrical_range_v_min / r, pano.central_cylindrical_range_v_max / r)
+        cd.pano_fov, cd.pano_lens = pano.fisheye_fov, pano.fisheye_lens
+        cd.pano_poly0 = pano.fisheye_polynomial_k0
+        cd.pano_poly = wp.vec4(pano.fisheye_polynomial_k1, pano.fisheye_polynomial_k2, pano.fisheye_polynomial_k3,
+                               pano.fisheye_polynomial_k4)
+    cd.pano_sensor = wp.vec2(*(float(v) for v in mats.sensor))
+    cd.viewplane = wp.vec4(*(float(v) for v in mats.viewplane))
+    cd.aperture = float(mats.aperture)
+    cd.focus = float(mats.focus_distance)
+    cd.blades = float(mats.blades)
+    cd.blade_rotation = float(mats.blade_rotation)
+    cd.inv_aperture_ratio = 1.0 / float(mats.aperture_ratio)
     return cd

@@ -171,10 +171,12 @@ def test_settings_not_honoured_are_named_once_each(addon, tmp_path):
 
     dg = bpy.context.evaluated_depsgraph_get()
     said = engine.unhonoured(scene, dg, scene.camera.evaluated_get(dg))
-    assert said == ["depth of field", "motion blur",
-                    "the scene's lights (a key and a fill light fixed to the camera shade the blobs)"]
-    scene.camera.data.type = "PANO"
-    assert engine.unhonoured(scene, dg, scene.camera)[0] == "panoramic cameras (rendered as perspective)"
+    assert said == ["motion blur", "the scene's lights (a key and a fill light fixed to the camera shade the blobs)"]
+    scene.camera.data.type = "PANO"  # honoured, as depth of field is
+    assert engine.unhonoured(scene, dg, scene.camera)[0] == "motion blur"
+    if "CUSTOM" in {i.identifier for i in scene.camera.data.bl_rna.properties["type"].enum_items}:
+        scene.camera.data.type = "CUSTOM"
+        assert engine.unhonoured(scene, dg, scene.camera)[0] == "custom (OSL) cameras (rendered as perspective)"
     assert gather  # the warnings go through the engine's report (rendered below without error)
     scene.camera.data.type = "PERSP"
     render_to(tmp_path, "warned")

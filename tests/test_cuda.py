@@ -50,6 +50,26 @@ def test_cpu_and_cuda_agree(renderer, gpu, model, seed):
 
 
 @needs_gpu
+@pytest.mark.parametrize("kind", ["EQUIRECTANGULAR", "FISHEYE_EQUISOLID", "MIRRORBALL", "CENTRAL_CYLINDRICAL", None])
+def test_cpu_and_cuda_agree_through_panoramas_and_a_lens(renderer, gpu, kind):
+    from skeleton_blobs.backend.camera import look_at
+    from skeleton_blobs.backend.scene import Camera, DepthOfField, Panorama
+
+    if kind is None:
+        cam = persp_camera(eye=(4, -9, 3), lens=40)
+    else:
+        cam = Camera(type="PANO", matrix_world=look_at((0, -4, 0), (0, 0, 0)), clip_start=0.01, clip_end=60.0,
+                     panorama=Panorama(type=kind))
+    cam.dof = DepthOfField(focus_distance=5.0, aperture_fstop=0.3, aperture_blades=6)
+    scene = make_scene("single_layer_scaled", random_blobs(41, n=12, box=1.8), camera=cam, width=128, height=64,
+                       samples=8)
+    a, b = renderer.render(scene), gpu.render(scene)
+    iou, owner, depth = agreement(b, a)
+    assert iou >= 0.999 and owner >= 0.999 and depth <= 1e-4, (iou, owner, depth)
+    assert np.median(np.abs(a.rgba - b.rgba)) < 1e-3 and np.abs(a.rgba[..., 3] - b.rgba[..., 3]).mean() < 2e-3
+
+
+@needs_gpu
 @pytest.mark.parametrize("n", [200, 3000])
 def test_cuda_prepare_agrees_with_numpy(gpu, n):
     """The pair search and grid build on CUDA (atomics, LBVH, radix sort) give numpy's frame."""

@@ -24,6 +24,15 @@ DUAL_LAYER = wp.constant(MODEL_ID["dual_layer"])
 SINGLE_LAYER = wp.constant(MODEL_ID["single_layer"])
 SCALED_SINGLE_LAYER = wp.constant(MODEL_ID["single_layer_scaled"])
 
+# panoramic projections, as scene.PANORAMA_TYPES numbers them
+PANO_EQUIRECTANGULAR = wp.constant(0)
+PANO_CUBEMAP_FACE = wp.constant(1)
+PANO_MIRRORBALL = wp.constant(2)
+PANO_FISHEYE_EQUIDISTANT = wp.constant(3)
+PANO_FISHEYE_EQUISOLID = wp.constant(4)
+PANO_FISHEYE_POLYNOMIAL = wp.constant(5)
+PANO_CENTRAL_CYLINDRICAL = wp.constant(6)
+
 FAR = wp.constant(1.0e10)  # background depth, as Blender's Depth pass
 NO_HIT = wp.constant(-1.0e30)  # G where no object's bound reaches the point
 SEAM = wp.constant(_reference.SEAM)  # G, at least, inside an undeformed blob: the contact surface is inside
@@ -86,3 +95,16 @@ class CameraData:
     x0: int  # the window's first column and row in the image (rows from the top)
     y0: int
     background: wp.vec4  # premultiplied colour and alpha a sample that hits nothing adds (0: transparent film)
+    pano: int  # -1, or a panoramic projection (scene.PANORAMA_TYPES' index)
+    pano_range: wp.vec4  # equirectangular: Cycles' range; central cylindrical: u and v ranges
+    pano_fov: float  # fisheye field of view (radians)
+    pano_lens: float  # equisolid fisheye's lens (mm)
+    pano_sensor: wp.vec2  # the sensor, fitted to the image (mm)
+    pano_poly: wp.vec4  # lens polynomial k1..k4 (k0: pano_poly0)
+    pano_poly0: float
+    viewplane: wp.vec4  # a panorama's window: left, right, bottom, top
+    aperture: float  # the thin lens's radius (0: a pinhole)
+    focus: float  # the distance in focus
+    blades: float  # the aperture's polygon (0: a disc)
+    blade_rotation: float
+    inv_aperture_ratio: float

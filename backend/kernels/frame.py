@@ -5,7 +5,7 @@ import warp as wp
 
 from .data import FAR, MODULE_OPTIONS, NO_HIT, SEAM, ZERO_GRADIENT, CameraData, SceneData
 from .fields import deformed_field_gradient, deformed_fields, object_dist2, owner_field, segments_dist2, skeleton_nearest
-from .shade import sample_ray, pixel_jitter, shade, surface_normal
+from .shade import camera_ray, lens_jitter, sample_ray, pixel_jitter, shade, surface_normal
 from .trace import cell_coords, cell_id, eval_cell, eval_scene, scene_value, trace
 
 wp.set_module_options(MODULE_OPTIONS)
@@ -68,6 +68,10 @@ def render_kernel(
     px = wx + cam.x0
     py = wy + cam.y0
     rx, ry = pixel_jitter(seed, py * cam.image_width + px)
+    lx = float(0.0)
+    ly = float(0.0)
+    if cam.aperture > 0.0:
+        lx, ly = lens_jitter(seed, py * cam.image_width + px)
     out = wy * cam.width + wx
     if bottom_up != 0:  # Blender's row order: the output row of window row wy
         out = (cam.height - 1 - wy) * cam.width + wx
@@ -77,7 +81,10 @@ def render_kernel(
     normal[out] = wp.vec3(0.0, 0.0, 0.0)
     object_id[out] = 0
     for s in range(samples):
-        o, d, t0, t1, cosv = sample_ray(cam, px, py, s, rx, ry)
+        o, d, t0, t1, cosv = sample_ray(cam, px, py, s, rx, ry, lx, ly)
+        if t0 > t1:  # no ray leaves there (a fisheye's corner): opaque black, as in Cycles
+            cover += 1.0
+            continue
         t, owner = trace(sd, o, d, t0, t1)
         if owner >= 0:
             p = o + d * t
@@ -85,13 +92,21 @@ def render_kernel(
             if sd.obj_holdout[owner] == 0:
                 color += shade(n, -d, sd.obj_color[owner], cam.inv_view)
                 cover += 1.0
-            if s == 0:
+            if s == 0 and cam.aperture == 0.0:
                 depth[out] = t * cosv
                 normal[out] = n
                 object_id[out] = owner + 1
         else:
             color += wp.vec3(cam.background[0], cam.background[1], cam.background[2])
             cover += cam.background[3]
+    if cam.aperture > 0.0:  # through a lens the data passes are the pinhole's, at the pixel's centre
+        o, d, t0, t1, cosv = camera_ray(cam, float(px) + 0.5, float(py) + 0.5)
+        if t0 <= t1:
+            t, owner = trace(sd, o, d, t0, t1)
+            if owner >= 0:
+                depth[out] = t * cosv
+                normal[out] = surface_normal(sd, owner, o + d * t)
+                object_id[out] = owner + 1
     inv = 1.0 / float(samples)
     rgba[out] = wp.vec4(color[0] * inv, color[1] * inv, color[2] * inv, cover * inv)
 

@@ -1,0 +1,139 @@
+"""Cameras as Blender defines them, against Cycles (bpy, CPU, small sizes): each panoramic
+projection's silhouette of a point blob and a line blob, and the blur depth of field gives an
+out-of-focus blob. Cycles renders the blobs converted to a mesh (addon/mesh.py)."""
+
+import math
+
+import numpy as np
+import pytest
+
+bpy = pytest.importorskip("bpy")
+
+from test_blender_addon import add_camera, addon, new_curve, new_empty  # noqa: E402,F401 (addon: a fixture)
+
+pytestmark = pytest.mark.blender
+
+
+def render_alpha(scene, engine, path, samples):
+    scene.render.engine = engine
+    scene.render.film_transparent = True
+    scene.render.image_settings.file_format = "OPEN_EXR"
+    scene.render.image_settings.color_depth = "32"
+    scene.render.filepath = str(path)
+    if engine == "CYCLES":
+        scene.cycles.samples = samples
+        scene.cycles.device = "CPU"
+        scene.cycles.use_denoising = False
+        scene.cycles.pixel_filter_type = "BOX"
+        scene.cycles.filter_width = 1.0  # a pixel's area, as the engine samples it
+        scene.cycles.use_adaptive_sampling = False
+    else:
+        scene.skeleton_blobs.samples = samples
+    bpy.ops.render.render(write_still=True)
+    img = bpy.data.images.load(str(path))
+    w, h = img.size
+    px = np.zeros(w * h * 4, np.float32)
+    img.pixels.foreach_get(px)
+    bpy.data.images.remove(img)
+    return px.reshape(h, w, 4)[::-1, :, 3]  # rows from the top
+
+
+def blobs_and_mesh():
+    """A point blob and a line blob around the origin, where the panoramic cameras stand, and
+    their mesh for Cycles (hidden from the engine, which renders blobs only)."""
+    new_empty("Ball", (2.2, 0.9, 0.4), 1.0)
+    new_curve("Line", "POLY", [(1.6, -1.8, -1.0), (2.4, -1.2, 0.9)], 0.45)
+    scene = bpy.context.scene
+    scene.skeleton_blobs.device = "CPU"
+    assert bpy.ops.skeleton_blobs.convert_to_mesh() == {"FINISHED"}
+    return scene, bpy.context.active_object
+
+
+def iou(a, b):
+    return (a & b).sum() / max((a | b).sum(), 1)
+
+
+PANORAMAS = [  # type, resolution, the camera's settings
+    ("EQUIRECTANGULAR", (192, 96), {}),
+    ("EQUIRECTANGULAR", (128, 96), {"latitude_min": -0.6, "latitude_max": 1.0, "longitude_min": -1.3,
+                                    "longitude_max": 1.1}),
+    ("FISHEYE_EQUIDISTANT", (112, 112), {"fisheye_fov": math.radians(200)}),
+    ("FISHEYE_EQUISOLID", (128, 96), {"fisheye_lens": 8.0, "fisheye_fov": math.radians(180)}),
+    ("MIRRORBALL", (112, 112), {}),
+    ("EQUIANGULAR_CUBEMAP_FACE", (112, 112), {}),
+    ("CENTRAL_CYLINDRICAL", (160, 80), {"central_cylindrical_range_u_min": -2.0,
+                                        "central_cylindrical_range_u_max": 1.5,
+                                        "central_cylindrical_range_v_min": -1.2, "central_cylindrical_range_v_max": 0.8}),
+    ("FISHEYE_LENS_POLYNOMIAL", (128, 96), {}),
+]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("kind, size, settings", PANORAMAS, ids=[f"{p[0]}-{i}" for i, p in enumerate(PANORAMAS)])
+def test_panoramic_cameras_see_what_cycles_sees(addon, tmp_path, kind, size, settings):
+    scene, mesh = blobs_and_mesh()
+    # at the origin looking along +X, a little tilted so that nothing is symmetric
+    cam = add_camera(loc=(0, 0, 0), rot=(math.radians(80), math.radians(4), math.radians(-100)))
+    cam.data.type = "PANO"
+    if not hasattr(cam.data, "panorama_type"):
+        pytest.skip("this Blender keeps panoramic settings in Cycles")
+    if kind not in {i.identifier for i in cam.data.bl_rna.properties["panorama_type"].enum_items}:
+        pytest.skip(f"this Blender has no {kind} projection")
+    cam.data.panorama_type = kind
+    for name, value in settings.items():
+        setattr(cam.data, name, value)
+    cam.data.shift_x = 0.03
+    scene.render.resolution_x, scene.render.resolution_y = size
+    scene.render.resolution_percentage = 100
+    mesh.hide_render = True
+    ours = render_alpha(scene, "SKELETON_BLOBS", tmp_path / "ours.exr", 16) > 0.5
+    mesh.hide_render = False
+    for ob in scene.objects:  # Cycles sees the mesh alone
+        if ob.skeleton_blob.enabled:
+            ob.hide_render = True
+    cycles = render_alpha(scene, "CYCLES", tmp_path / "cycles.exr", 16) > 0.5
+    assert ours.sum() > 300 and cycles.sum() > 300
+    assert iou(ours, cycles) >= 0.97, iou(ours, cycles)
+
+
+def edge_width(alpha):
+    """Pixels between alpha 0.1 and 0.9 along the middle row's right edge (sub-pixel, linear)."""
+    row = alpha[alpha.shape[0] // 2]
+    centre = int(np.argmax(row))
+    right = row[centre:]
+
+    def crossing(level):
+        k = int(np.argmax(right < level))
+        return k - 1 + (right[k - 1] - level) / (right[k - 1] - right[k])
+
+    return crossing(0.1) - crossing(0.9)
+
+
+@pytest.mark.slow
+def test_depth_of_field_blurs_as_in_cycles(addon, tmp_path):
+    new_empty("Ball", (0.0, 0.0, 0.0), 1.0)
+    scene = bpy.context.scene
+    scene.skeleton_blobs.device = "CPU"
+    assert bpy.ops.skeleton_blobs.convert_to_mesh() == {"FINISHED"}
+    mesh = bpy.context.active_object
+    cam = add_camera(loc=(0, -8, 0))
+    target = bpy.data.objects.new("Focus", None)
+    scene.collection.objects.link(target)
+    target.location = (0.4, 12.0, 3.0)  # 20 along the view axis, wherever it is across it
+    cam.data.dof.use_dof = True
+    cam.data.dof.focus_object = target
+    cam.data.dof.aperture_fstop = 0.05
+    scene.render.resolution_x, scene.render.resolution_y, scene.render.resolution_percentage = 128, 96, 100
+    mesh.hide_render = True
+    sharp_cam = cam.data.copy()
+    sharp_cam.dof.use_dof = False
+    cam.data, blurred_cam = sharp_cam, cam.data
+    sharp = render_alpha(scene, "SKELETON_BLOBS", tmp_path / "sharp.exr", 4)
+    cam.data = blurred_cam
+    ours = render_alpha(scene, "SKELETON_BLOBS", tmp_path / "ours.exr", 256)
+    mesh.hide_render = False
+    bpy.data.objects["Ball"].hide_render = True
+    cycles = render_alpha(scene, "CYCLES", tmp_path / "cycles.exr", 256)
+    w_ours, w_cycles, w_sharp = edge_width(ours), edge_width(cycles), edge_width(sharp)
+    assert w_sharp < 1.5 and w_cycles > 6, (w_sharp, w_cycles)
+    assert abs(w_ours - w_cycles) <= 0.1 * w_cycles, (w_ours, w_cycles, w_sharp)
