@@ -1,7 +1,7 @@
 """The project's benchmark: python -m skeleton_blobs bench [--device ...] [--quick].
 
 Cases: the paper's table (256x256 and 512x512, its five skeleton mixes), 1920x1080 with 50
-points and 10 lines, and a scale series at 1920x1080 (100, 1 000, 10 000, 100 000 skeletons, and 1 000 000
+points and 10 lines (through a pinhole, and through a lens with depth of field), and a scale series at 1920x1080 (100, 1 000, 10 000, 100 000 skeletons, and 1 000 000
 point skeletons). Scenes
 come from a seeded generator: skeletons in a box sized so that each blob touches about two
 others, a fifth of them 3-point polylines unless the case fixes the mix, a camera framing the
@@ -135,12 +135,25 @@ def _device_memory_mb(renderer):
     return wp.get_mempool_used_mem_current(renderer.device) / 2**20
 
 
-def run_case(renderer, name, n_points, n_lines, width, height, frames, repeats, naive_budget_s, log):
+def with_depth_of_field(scene: ValidScene, fstop: float = 0.5) -> ValidScene:
+    """The scene through a thin lens focused on the middle of its blobs."""
+    from .scene import DepthOfField
+
+    cam = scene.camera.copy()
+    m = np.asarray(cam.matrix_world, np.float64)
+    focus = float(np.dot(scene.points.mean(axis=0) - m[:3, 3], -m[:3, 2] / np.linalg.norm(m[:3, 2])))
+    cam.dof = DepthOfField(focus_distance=max(focus, 1e-3), aperture_fstop=fstop)
+    return scene.with_camera(cam)
+
+
+def run_case(renderer, name, n_points, n_lines, width, height, frames, repeats, naive_budget_s, log, lens=False):
     wp = renderer.wp
     prep_ms, kern_ms, read_ms, rgba_ms = [], [], [], []
     result = None
     scenes = [generate_scene(n_points, n_lines, width, height, seed=n_points * 131 + n_lines, frame=f)
               for f in range(frames)]
+    if lens:
+        scenes = [with_depth_of_field(s) for s in scenes]
     cd = renderer.camera_data(camera_matrices(scenes[0].camera, width, height), width, height)
     # read-backs land in buffers of ours (pinned on CUDA), as the Image and the overlay have them
     host = renderer.host_buffers(width, height)
@@ -204,6 +217,7 @@ def cases(quick: bool):
     for res in (256, 512):
         out += [(f"paper {p}p+{l}l @{res}", p, l, res, res) for p, l in PAPER_MIXES]
     out.append(("1080p 50p+10l", 50, 10, 1920, 1080))
+    out.append(("1080p 50p+10l, depth of field", 50, 10, 1920, 1080, True))
     out.append(("viewport 480x270 50p+10l", 50, 10, 480, 270))  # what an artist drags blobs around in
     for n in (100, 1000, 10000, 100000):
         out.append((f"1080p scale {n}", n - n // 5, n // 5, 1920, 1080))
@@ -429,7 +443,13 @@ def main(device="auto", quick=False, out=None, plot_path=None, plot=None, log=No
     repeats = repeats or (3 if quick else 5)
     budget = naive_budget or (20.0 if quick else (60.0 if renderer.device.startswith("cuda") else 120.0))
     selected = [c for c in cases(quick) if not only or any(o in c[0] for o in only)]
-    rows = [run_case(renderer, name, p, l, w, h, frames, repeats, budget, log) for name, p, l, w, h in selected]
+    rows = [run_case(renderer, *case[:5], frames, repeats, budget, log, *case[5:]) for case in selected]
+    plain = {r["case"]: r for r in rows}
+    for r in rows:  # what a lens costs against the same frame through a pinhole
+        base = plain.get(r["case"].split(",")[0]) if "," in r["case"] else None
+        if base is not None:
+            r["kernel_vs_plain"] = r["kernel_ms"] / base["kernel_ms"]
+            print(f"{r['case']}: kernel x{r['kernel_vs_plain']:.2f} the plain frame's", flush=True)
     speedups = [r["speedup"] for r in rows if "speedup" in r]
     geo = math.exp(sum(math.log(s) for s in speedups) / len(speedups)) if speedups else float("nan")
     if out:
