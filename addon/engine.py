@@ -13,7 +13,7 @@ import math
 import bpy
 import numpy as np
 
-from ..backend.scene import SceneError, printable
+from ..backend.scene import MAX_MOTION_STEPS, MotionStep, SceneError, printable, shutter_times
 from . import gather, messages, runtime
 
 
@@ -108,8 +108,6 @@ def unhonoured(scene, depsgraph, cam_ob):
     if cam.type not in ("PERSP", "ORTHO", "PANO"):
         out.append("custom (OSL) cameras (rendered as perspective)")
     r = scene.render
-    if r.use_motion_blur:
-        out.append("motion blur")
     if r.use_multiview:
         out.append("stereoscopy and multiview")
     if any(inst.object.type == "LIGHT" for inst in depsgraph.object_instances):
@@ -188,6 +186,38 @@ class SkeletonBlobsRenderEngine(bpy.types.RenderEngine):
         finally:
             self.end_result(result, cancel=cancel)
 
+    def _motion_steps(self, depsgraph, cam_ob, snap, width, height, samples):
+        """The skeletons (and the camera) at the shutter's time samples, one per pixel sample up
+        to MAX_MOTION_STEPS, gathered from the depsgraph evaluated at each sub-frame (motion
+        blur, docs/math.md 9.3); then the frame again. An object whose skeleton another time
+        gives other points (a curve's resolution changed) or none keeps the frame's."""
+        scene = depsgraph.scene
+        r = scene.render
+        curve = None
+        try:
+            mapping = r.motion_blur_shutter_curve
+            mapping.initialize()
+            curve = [mapping.evaluate(mapping.curves[0], x) for x in np.linspace(0.0, 1.0, 65)]
+        except (AttributeError, IndexError, RuntimeError):
+            pass
+        times = shutter_times(r.motion_blur_shutter, r.motion_blur_position, curve,
+                              min(samples, MAX_MOTION_STEPS))
+        frame, subframe = scene.frame_current, scene.frame_subframe
+        steps = []
+        try:
+            for t in times:
+                f = frame + subframe + t
+                self.frame_set(int(math.floor(f)), f - math.floor(f))
+                there = gather.build_scene(depsgraph, snap.camera, width, height, samples)
+                moved = {o.name: o.points for o in there.objects}  # (names are unique: instances are numbered)
+                points = [moved[o.name] if moved.get(o.name, o.points).shape == o.points.shape else o.points
+                          for o in snap.objects]
+                steps.append(MotionStep(time=t, points=np.concatenate(points),
+                                        camera_matrix=np.array(cam_ob.evaluated_get(depsgraph).matrix_world)))
+        finally:
+            self.frame_set(frame, subframe)
+        return steps
+
     def _fail(self, message: str):
         """The frame failed: the render window shows why (error_set), and the ERROR report stops
         an animation there (Blender then writes no further frame) and fails the render operator."""
@@ -202,7 +232,10 @@ class SkeletonBlobsRenderEngine(bpy.types.RenderEngine):
             raise ValueError("the scene has no camera")
         cam_ob = cam_ob.evaluated_get(depsgraph)
         camera = gather.camera_from_object(cam_ob)
-        snap = gather.build_scene(depsgraph, camera, width, height, settings.samples, report=self.report).validate()
+        snap = gather.build_scene(depsgraph, camera, width, height, settings.samples, report=self.report)
+        if scene.render.use_motion_blur and settings.samples > 1 and snap.objects:
+            snap.motion = self._motion_steps(depsgraph, cam_ob.original, snap, width, height, settings.samples)
+        snap = snap.validate()
         renderer = runtime.get_renderer(settings.device)
         for msg in runtime.take_notices():
             self.report({"WARNING"}, msg)

@@ -117,6 +117,11 @@ class Renderer:
         window = _check_window(window, width, height)
         background = _check_background(background)
         t0 = time.perf_counter()
+        if scene.motion:
+            result = self._render_motion(scene, samples, progress, seed, bottom_up, rgba_only, into, window,
+                                         background)
+            result.timings = {"render_ms": (time.perf_counter() - t0) * 1e3}
+            return result
         with self._render_lock:
             sd = self._prepared(scene)
             t1 = time.perf_counter()
@@ -126,6 +131,47 @@ class Renderer:
         t2 = time.perf_counter()
         result.timings = {"prepare_ms": (t1 - t0) * 1e3, "render_ms": (t2 - t1) * 1e3}
         return result
+
+    def _render_motion(self, scene: ValidScene, samples, progress, seed, bottom_up, rgba_only, into, window,
+                       background) -> RenderResult:
+        """Motion blur (docs/math.md 9.3): the pixel's samples shared out over the time steps,
+        each step its own collision state (prepared and launched on its own) and camera; the
+        colour the mean of all samples. The data passes are sample 0's, which the step nearest
+        the frame's own time takes."""
+        steps = sorted(range(len(scene.motion)), key=lambda k: abs(scene.motion[k].time))
+        steps = steps[:samples]  # more steps than samples: the nearest the frame's time
+        share = [samples // len(steps) + (1 if i < samples % len(steps) else 0) for i in range(len(steps))]
+        width, height = scene.render.width, scene.render.height
+        total = None
+        first = 0
+        for i, (k, n) in enumerate(zip(steps, share)):
+            at = scene.at_step(k)
+
+            def part(fraction, i=i):  # the whole frame's progress over the steps
+                if progress is not None:
+                    progress((i + fraction) / len(steps))
+
+            with self._render_lock:
+                sd = self._prepared(at)
+                cd = self.camera_data(camera_matrices(at.camera, width, height), width, height, window, background)
+                out = self.launch(sd, cd, n, seed, progress=part if progress is not None else None,
+                                  bottom_up=bottom_up, first_sample=first)
+                res = self.read_back(out, cd.width, cd.height, rgba_only=rgba_only or i > 0)
+            if i == 0:
+                total = res
+                total.rgba = res.rgba.astype(np.float64) * n
+            else:
+                total.rgba += res.rgba * n
+            first += n
+        total.rgba = (total.rgba / samples).astype(np.float32)
+        if into is not None:  # the caller's buffers: the result views them, as without motion
+            names = ("rgba",) if rgba_only else ("rgba", "depth", "normal", "object_id")
+            for name, view in zip(names, into.views):
+                a = getattr(total, name)
+                flat = view.view(np.int32) if name == "object_id" else view
+                flat.reshape(a.shape)[...] = a
+                setattr(total, name, flat.reshape(a.shape))
+        return total
 
     def prepare(self, scene: Scene | ValidScene, amplitude=None) -> Frame:
         """prepare() of a scene (validated first if it is a Scene); from DEVICE_PREPARE_MIN_OBJECTS
@@ -228,12 +274,13 @@ class Renderer:
         return frame, sd
 
     def launch(self, sd, cd, samples: int, seed: int = 0, progress=None, bands: int | None = None,
-               bottom_up: bool = False):
-        """One fused launch (or row bands of it on the CPU / with progress). Asynchronous on CUDA."""
+               bottom_up: bool = False, first_sample: int = 0):
+        """One fused launch (or row bands of it on the CPU / with progress) of samples
+        first_sample .. first_sample + samples - 1. Asynchronous on CUDA."""
         out = self.outputs.get(cd.width, cd.height)
         sd.march_points = int(min(max(self.march_points, 1), 3))
         sd.bisect_split = int(bool(self.bisect_split))
-        self.launch_rows(self.render_kernel, [sd, cd, samples, seed, int(bottom_up)],
+        self.launch_rows(self.render_kernel, [sd, cd, samples, int(first_sample), seed, int(bottom_up)],
                          list(out), cd.width, cd.height, progress=progress, bands=bands)
         return out
 

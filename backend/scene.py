@@ -552,6 +552,41 @@ class RenderSettings:
             self.tol = _positive(f"{path}.tol", self.tol)
 
 
+SHUTTER_POSITIONS = ("START", "CENTER", "END")
+MAX_MOTION_STEPS = 64  # time samples of one frame's motion blur (each its own collision state)
+
+
+def shutter_times(shutter: float, position: str = "CENTER", curve=None, steps: int = 1) -> list:
+    """The times, in frames from the frame's own, at which `steps` samples of the shutter are
+    taken (docs/math.md 9.3): stratified over the shutter's opening, which Blender's shutter curve
+    (values over the shutter's [0, 1], evenly spaced; None: open all along) weights, and where
+    the shutter opens at the frame (START), around it (CENTER) or up to it (END)."""
+    _choice("render.motion_blur_position", position, SHUTTER_POSITIONS)
+    shutter = _positive("render.motion_blur_shutter", shutter)
+    n = max(1, int(steps))
+    u = (np.arange(n) + 0.5) / n
+    if curve is not None and len(curve) >= 2:
+        w = np.clip(np.asarray(curve, np.float64), 0.0, None)
+        x = np.linspace(0.0, 1.0, len(w))
+        cdf = np.concatenate([[0.0], np.cumsum(0.5 * (w[1:] + w[:-1]) * np.diff(x))])
+        if cdf[-1] > 0:
+            # the inverse of the piecewise-linear weight's integral (linear between the knots)
+            u = np.interp(u * cdf[-1], cdf, x)
+    start = {"START": 0.0, "CENTER": -0.5 * shutter, "END": -shutter}[position]
+    return (start + shutter * u).tolist()
+
+
+@dataclass
+class MotionStep:
+    """The skeletons at one time sample of the shutter (motion blur, docs/math.md 9.3): every
+    object's points there, in the scene's layout (object after object, as many points each), and
+    the camera's matrix_world then (None: the frame's)."""
+
+    time: float
+    points: np.ndarray
+    camera_matrix: np.ndarray | None = None
+
+
 @dataclass
 class Scene:
     model: str = "single_layer_scaled"
@@ -559,6 +594,9 @@ class Scene:
     camera: Camera = field(default_factory=Camera)
     render: RenderSettings = field(default_factory=RenderSettings)
     objects: list = field(default_factory=list)
+    # motion blur: the skeletons at the shutter's time samples, each sample of a pixel taking one
+    # (empty: no motion blur)
+    motion: list = field(default_factory=list)
 
     def validate(self) -> "ValidScene":
         """Check every value (SceneError names the first bad one) and return the snapshot the
@@ -581,7 +619,8 @@ class Scene:
         names = tuple(o.name for o in self.objects)
         columns = _rows((itemgetter(*PARAM_COLUMNS)(p) for p in params), len(PARAM_COLUMNS), n)
         _check_step(self.render, columns[:, 3], names)
-        return ValidScene(
+        motion = _valid_motion(self.motion, points, self.camera)
+        return ValidScene(motion=motion,
             model=self.model, deformation=replace(self.deformation), camera=self.camera.copy(),
             render=replace(self.render), names=names, points=_frozen(points),
             point_counts=_frozen(np.fromiter(map(len, (o.points for o in self.objects)), np.int64, n)),
@@ -590,6 +629,39 @@ class Scene:
             pass_index=_frozen(np.fromiter((o.pass_index for o in self.objects), np.int64, n)),
             holdout=_frozen(np.fromiter((o.holdout for o in self.objects), bool, n)),
             params=_frozen(columns))
+
+
+def _valid_motion(steps, points: np.ndarray, camera: Camera) -> tuple:
+    """The motion steps checked against the frame's points: as many, finite, and the camera's
+    matrices rigid enough to orthonormalise."""
+    if not isinstance(steps, (list, tuple)):
+        raise SceneError(f"motion: expected a list of time steps, got {_fmt(steps)}")
+    if len(steps) > MAX_MOTION_STEPS:
+        raise SceneError(f"motion: at most {MAX_MOTION_STEPS} time steps, got {len(steps)}")
+    out = []
+    for k, step in enumerate(steps):
+        path = f"motion[{k}]"
+        if not isinstance(step, MotionStep):
+            raise SceneError(f"{path}: expected a time step, got {_fmt(step)}")
+        time = _finite(f"{path}.time", step.time)
+        try:
+            p = np.array(step.points, dtype=np.float64) if _numbers(step.points) else None
+        except (TypeError, ValueError, OverflowError):
+            p = None
+        if p is None or p.shape != points.shape:
+            raise SceneError(f"{path}.points: expected every object's points ({len(points)} rows of x, y, z), "
+                             f"got shape {getattr(p, 'shape', None)}")
+        if not np.all(np.isfinite(p)) or (len(p) and np.abs(p).max() > MAX_MAGNITUDE):
+            raise SceneError(f"{path}.points: must be finite numbers of at most {MAX_MAGNITUDE:g} in magnitude")
+        cam = None
+        if step.camera_matrix is not None:
+            if camera.type == "MATRIX":
+                raise SceneError(f"{path}.camera_matrix: a MATRIX camera does not move")
+            cam = _matrix4(f"{path}.camera_matrix", step.camera_matrix)
+            orthonormalize(cam, f"{path}.camera_matrix")
+            cam = _frozen(cam)
+        out.append(MotionStep(time, _frozen(p), cam))
+    return tuple(out)
 
 
 def _check_camera_precision(camera: Camera, width: int, height: int) -> None:
@@ -663,6 +735,7 @@ class ValidScene:
     pass_index: np.ndarray  # (N,) int64
     holdout: np.ndarray  # (N,) bool
     params: np.ndarray  # (N, 4) float64: PARAM_COLUMNS, the object parameters resolved
+    motion: tuple = ()  # MotionStep: the shutter's time samples (motion blur), validated
 
     @property
     def num_objects(self) -> int:
@@ -685,6 +758,16 @@ class ValidScene:
     def with_camera(self, camera: Camera) -> "ValidScene":
         camera.validate()
         return replace(self, camera=camera.copy())
+
+    def at_step(self, k: int) -> "ValidScene":
+        """The scene at motion step k: its points there, and its camera there if it moves; no
+        motion of its own."""
+        step = self.motion[k]
+        camera = self.camera
+        if step.camera_matrix is not None:
+            camera = self.camera.copy()
+            camera.matrix_world = np.array(step.camera_matrix)
+        return replace(self, points=step.points, camera=camera, motion=())
 
     def with_render(self, width: int | None = None, height: int | None = None,
                     samples: int | None = None) -> "ValidScene":

@@ -7,11 +7,13 @@ import json
 import numpy as np
 
 from .files import atomic_write
-from .scene import (DEFAULT_COLOR, BlobObject, Camera, Deformation, DepthOfField, Panorama, RenderSettings, Scene,
-                    SceneError, ValidScene, printable)
+from .scene import (DEFAULT_COLOR, BlobObject, Camera, Deformation, DepthOfField, MotionStep, Panorama, RenderSettings,
+                    Scene, SceneError, ValidScene, printable)
 
-VERSION = 2  # 2: panoramic cameras and depth of field (camera.panorama, camera.dof)
+VERSION = 2  # 2: panoramic cameras, depth of field and motion blur (camera.panorama, camera.dof, motion)
 _TOP_KEYS = {"version", "model", "deformation", "camera", "render", "objects"}
+_TOP_KEYS_2 = _TOP_KEYS | {"motion"}
+_MOTION_KEYS = {"time", "points", "camera_matrix"}
 _CAMERA_KEYS = {"type", "matrix_world", "lens", "sensor_width", "sensor_height", "sensor_fit", "shift_x",
                 "shift_y", "ortho_scale", "clip_start", "clip_end", "view_matrix", "projection_matrix"}
 _CAMERA_KEYS_2 = _CAMERA_KEYS | {"panorama", "dof"}
@@ -30,7 +32,7 @@ def _check_keys(path: str, data, allowed: set):
 def scene_from_dict(data) -> ValidScene:
     """Build and validate a scene from parsed JSON; omitted values take the defaults of
     docs/math.md section 8, and an omitted camera frames the objects."""
-    _check_keys("scene", data, _TOP_KEYS)
+    _check_keys("scene", data, _TOP_KEYS_2)
     version = data.get("version")
     if version is None:
         raise SceneError(f"version: missing (this is scene format version {VERSION})")
@@ -41,6 +43,8 @@ def scene_from_dict(data) -> ValidScene:
                          f"({VERSION}); update the add-on")
     if version < 1:
         raise SceneError(f"version: must be 1 to {VERSION}, got {version!r}")
+    if version < 2 and "motion" in data:
+        _check_keys("scene", data, _TOP_KEYS)  # (names the key version 1 lacks)
 
     scene = Scene()
     if "model" in data:
@@ -76,6 +80,16 @@ def scene_from_dict(data) -> ValidScene:
             params=o.get("params", {}), color=o.get("color", DEFAULT_COLOR), pass_index=o.get("pass_index", 0),
             holdout=o.get("holdout", False),
         ))
+    motion = data.get("motion", [])
+    if not isinstance(motion, list):
+        raise SceneError(f"motion: expected a list of time steps, got {type(motion).__name__}")
+    for k, step in enumerate(motion):
+        _check_keys(f"motion[{k}]", step, _MOTION_KEYS)
+        for key in ("time", "points"):
+            if key not in step:
+                raise SceneError(f"motion[{k}].{key}: missing")
+        scene.motion.append(MotionStep(time=step["time"], points=step["points"],
+                                       camera_matrix=step.get("camera_matrix")))
     valid = scene.validate()
     if cam is None and valid.num_objects:
         from .camera import frame_bounds  # an omitted camera frames the objects
@@ -159,8 +173,13 @@ def scene_to_dict(scene: Scene | ValidScene) -> dict:
                 "color": scene.color[i].tolist(), "pass_index": int(scene.pass_index[i]),
                 **({"holdout": True} if scene.holdout[i] else {})}
                for i, pts in enumerate(scene.object_points())]
-    return {"version": VERSION, "model": scene.model, "deformation": dfm, "camera": camd, "render": render,
-            "objects": objects}
+    out = {"version": VERSION, "model": scene.model, "deformation": dfm, "camera": camd, "render": render,
+           "objects": objects}
+    if scene.motion:
+        out["motion"] = [{"time": m.time, "points": m.points.tolist(),
+                          **({} if m.camera_matrix is None else {"camera_matrix": m.camera_matrix.tolist()})}
+                         for m in scene.motion]
+    return out
 
 
 def save_scene(scene: Scene | ValidScene, path: str) -> None:

@@ -1,6 +1,7 @@
 """Cameras as Blender defines them, against Cycles (bpy, CPU, small sizes): each panoramic
-projection's silhouette of a point blob and a line blob, and the blur depth of field gives an
-out-of-focus blob. Cycles renders the blobs converted to a mesh (addon/mesh.py)."""
+projection's silhouette of a point blob and a line blob, the blur depth of field gives an
+out-of-focus blob, and the smear motion blur gives a moving one. Cycles renders the blobs
+converted to a mesh (addon/mesh.py)."""
 
 import math
 
@@ -137,3 +138,48 @@ def test_depth_of_field_blurs_as_in_cycles(addon, tmp_path):
     w_ours, w_cycles, w_sharp = edge_width(ours), edge_width(cycles), edge_width(sharp)
     assert w_sharp < 1.5 and w_cycles > 6, (w_sharp, w_cycles)
     assert abs(w_ours - w_cycles) <= 0.1 * w_cycles, (w_ours, w_cycles, w_sharp)
+
+
+def linear_keys(ob, frames_and_x):
+    bpy.context.preferences.edit.keyframe_new_interpolation_type = "LINEAR"
+    for f, x in frames_and_x:
+        ob.location.x = x
+        ob.keyframe_insert("location", index=0, frame=f)
+
+
+@pytest.mark.slow
+def test_motion_blur_smears_as_in_cycles_and_leaves_a_still_blob_alone(addon, tmp_path):
+    scene = bpy.context.scene
+    scene.skeleton_blobs.device = "CPU"
+    moving = new_empty("Moving", (0.0, 0.0, 1.2), 0.8)
+    new_empty("Still", (0.0, 0.0, -1.4), 0.8)
+    scene.frame_set(2)
+    assert bpy.ops.skeleton_blobs.convert_to_mesh(separate=True) == {"FINISHED"}
+    mesh = bpy.data.objects["Moving (mesh)"]
+    still_mesh = bpy.data.objects["Still (mesh)"]
+    keys = [(1, -1.2), (3, 1.2)]  # 1.2 units a frame, through x = 0 at frame 2
+    linear_keys(moving, keys)
+    linear_keys(mesh, keys)
+    scene.frame_set(2)
+    add_camera(loc=(0, -8, 0))
+    scene.render.resolution_x, scene.render.resolution_y, scene.render.resolution_percentage = 128, 96, 100
+    scene.render.motion_blur_shutter = 0.8
+    for ob in (mesh, still_mesh):
+        ob.hide_render = True
+    scene.render.use_motion_blur = False
+    sharp = render_alpha(scene, "SKELETON_BLOBS", tmp_path / "sharp.exr", 64)
+    scene.render.use_motion_blur = True
+    ours = render_alpha(scene, "SKELETON_BLOBS", tmp_path / "ours.exr", 64)
+    assert scene.frame_current == 2 and scene.frame_subframe == 0.0  # the frame is back
+    for ob in (mesh, still_mesh):
+        ob.hide_render = False
+    for name in ("Moving", "Still"):
+        bpy.data.objects[name].hide_render = True
+    cycles = render_alpha(scene, "CYCLES", tmp_path / "cycles.exr", 64)
+    top, bottom = slice(10, 46), slice(58, 90)  # the moving blob's rows and the still one's
+    assert np.abs(ours[bottom] - sharp[bottom]).max() < 1e-5  # the still blob as without motion blur
+    smear = lambda a: ((a[top] > 0.04) & (a[top] < 0.96)).sum()  # noqa: E731
+    assert smear(ours) > 3 * smear(sharp)
+    assert smear(ours) == pytest.approx(smear(cycles), rel=0.1)
+    row = slice(26, 30)
+    assert np.abs(ours[row].mean(axis=0) - cycles[row].mean(axis=0)).mean() < 0.03

@@ -171,9 +171,9 @@ def test_settings_not_honoured_are_named_once_each(addon, tmp_path):
 
     dg = bpy.context.evaluated_depsgraph_get()
     said = engine.unhonoured(scene, dg, scene.camera.evaluated_get(dg))
-    assert said == ["motion blur", "the scene's lights (a key and a fill light fixed to the camera shade the blobs)"]
-    scene.camera.data.type = "PANO"  # honoured, as depth of field is
-    assert engine.unhonoured(scene, dg, scene.camera)[0] == "motion blur"
+    assert said == ["the scene's lights (a key and a fill light fixed to the camera shade the blobs)"]
+    scene.camera.data.type = "PANO"  # honoured, as depth of field and motion blur are
+    assert engine.unhonoured(scene, dg, scene.camera) == said
     if "CUSTOM" in {i.identifier for i in scene.camera.data.bl_rna.properties["type"].enum_items}:
         scene.camera.data.type = "CUSTOM"
         assert engine.unhonoured(scene, dg, scene.camera)[0] == "custom (OSL) cameras (rendered as perspective)"

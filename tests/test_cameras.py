@@ -181,3 +181,67 @@ def test_bad_lens_settings_name_the_field(bad, message):
     cam = Camera(type="PANO", matrix_world=np.eye(4), **bad)
     with pytest.raises(SceneError, match=message):
         make_scene(blobs=[([0, 0, -4], 0.5)], camera=cam)
+
+
+def test_shutter_times_follow_blenders_shutter():
+    from skeleton_blobs.backend.scene import shutter_times
+
+    assert shutter_times(0.5, "CENTER", None, 4) == pytest.approx([-0.1875, -0.0625, 0.0625, 0.1875])
+    assert min(shutter_times(1.0, "START", None, 8)) > 0 and max(shutter_times(1.0, "END", None, 8)) < 0
+    # a shutter closed for its first quarter, opening linearly to halfway (the curve's samples
+    # are evenly spaced): no sample before a quarter, and the open half takes most of them
+    late = np.array(shutter_times(1.0, "START", [0.0, 0.0, 1.0, 1.0, 1.0], 16))
+    assert late.min() >= 0.25 and late.max() < 1.0 and (late > 0.5).sum() >= 12
+    with pytest.raises(SceneError, match="motion_blur_position"):
+        shutter_times(0.5, "MIDDLE")
+    with pytest.raises(SceneError, match="motion_blur_shutter"):
+        shutter_times(0.0)
+
+
+def moving_scene(samples=16, speed=2.0):
+    from skeleton_blobs.backend.scene import MotionStep, shutter_times
+
+    scene = make_scene(blobs=[([-1.5, 0, 0], 0.5), ([1.5, 0, 0], 0.5)], camera=ortho_camera(scale=6.0), width=96,
+                       height=64, samples=samples)
+    points = scene.validate().points
+    scene.motion = [MotionStep(t, points + np.array([[speed * t, 0, 0], [0, 0, 0]]))
+                    for t in shutter_times(0.5, "CENTER", None, samples)]
+    return scene
+
+
+def test_motion_blur_smears_a_moving_blob_and_leaves_a_still_one(renderer):
+    scene = moving_scene()
+    blurred = renderer.render(scene)
+    scene.motion = []
+    sharp = renderer.render(scene)
+    right, left = (slice(None), slice(48, None)), (slice(None), slice(None, 48))
+    assert np.abs(blurred.rgba[right] - sharp.rgba[right]).max() < 1e-6  # the still blob
+    partial = lambda r: ((r.rgba[left][..., 3] > 0.02) & (r.rgba[left][..., 3] < 0.98)).sum()  # noqa: E731
+    assert partial(blurred) > 5 * partial(sharp)
+    # the smear is the distance moved over the shutter: 2 units a frame for 0.5 frames, 16 px a unit
+    row = blurred.rgba[32, :48, 3]
+    assert (row > 0.02).sum() - (sharp.rgba[32, :48, 3] > 0.02).sum() == pytest.approx(16, abs=2)
+    assert blurred.rgba[..., 3].sum() == pytest.approx(sharp.rgba[..., 3].sum(), rel=0.01)
+    # into the caller's buffers, the same
+    buffers = renderer.host_buffers(96, 64)
+    again = renderer.render(moving_scene(), into=buffers)
+    assert np.array_equal(again.rgba, blurred.rgba) and buffers.holds(again.rgba) and buffers.holds(again.depth)
+
+
+def test_scene_files_carry_the_motion_steps(renderer, tmp_path):
+    scene = moving_scene(samples=4)
+    scene.motion[1].camera_matrix = look_at((0, -10, 0.2), (0, 0, 0))
+    data = json.loads(json.dumps(scene_to_dict(scene)))
+    assert len(data["motion"]) == 4 and "camera_matrix" in data["motion"][1]
+    again = scene_from_dict(data)
+    assert np.array_equal(renderer.render(again).rgba, renderer.render(scene).rgba)
+    with pytest.raises(SceneError, match="unknown key 'motion'"):
+        scene_from_dict(dict(data, version=1))
+    bad = dict(data, motion=[dict(data["motion"][0], points=[[0, 0, 0]])])
+    with pytest.raises(SceneError, match=r"motion\[0\]\.points"):
+        scene_from_dict(bad)
+    bad = dict(data, motion=[dict(data["motion"][0], points=[[float("nan")] * 3] * 2)])
+    with pytest.raises(SceneError, match=r"motion\[0\]\.points"):
+        scene_from_dict(bad)
+    with pytest.raises(SceneError, match=r"motion\[0\]\.time"):
+        scene_from_dict(dict(data, motion=[{"points": data["motion"][0]["points"]}]))

@@ -52,6 +52,7 @@ def render_kernel(
     sd: SceneData,
     cam: CameraData,
     samples: int,
+    first_sample: int,
     seed: int,
     bottom_up: int,
     first_thread: int,
@@ -60,8 +61,10 @@ def render_kernel(
     normal: wp.array(dtype=wp.vec3),
     object_id: wp.array(dtype=int),
 ):
-    """The frame (or the window of it that cam names): every pixel's samples traced and shaded,
-    into the four outputs. A pixel's rays and jitter are those of the whole image's pixel."""
+    """The frame (or the window of it that cam names): every pixel's samples first_sample ..
+    first_sample + samples - 1 traced and shaded, into the four outputs (the colour their mean;
+    the data passes are sample 0's, or with a lens the pinhole's, written by the launch that has
+    sample 0). A pixel's rays and jitter are those of the whole image's pixel."""
     wx, wy = tile_pixel(first_thread + wp.tid(), cam.width)
     if wx >= cam.width or wy >= cam.height:
         return
@@ -80,7 +83,7 @@ def render_kernel(
     depth[out] = FAR
     normal[out] = wp.vec3(0.0, 0.0, 0.0)
     object_id[out] = 0
-    for s in range(samples):
+    for s in range(first_sample, first_sample + samples):
         o, d, t0, t1, cosv = sample_ray(cam, px, py, s, rx, ry, lx, ly)
         if t0 > t1:  # no ray leaves there (a fisheye's corner): opaque black, as in Cycles
             cover += 1.0
@@ -99,7 +102,7 @@ def render_kernel(
         else:
             color += wp.vec3(cam.background[0], cam.background[1], cam.background[2])
             cover += cam.background[3]
-    if cam.aperture > 0.0:  # through a lens the data passes are the pinhole's, at the pixel's centre
+    if cam.aperture > 0.0 and first_sample == 0:  # through a lens the data passes are the pinhole's
         o, d, t0, t1, cosv = camera_ray(cam, float(px) + 0.5, float(py) + 0.5)
         if t0 <= t1:
             t, owner = trace(sd, o, d, t0, t1)
