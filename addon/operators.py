@@ -5,7 +5,7 @@ import os
 
 import bpy
 import numpy as np
-from bpy.props import FloatProperty, IntProperty, StringProperty
+from bpy.props import EnumProperty, FloatProperty, IntProperty, StringProperty
 from bpy_extras.io_utils import ExportHelper
 
 from ..backend.scene import SceneError
@@ -150,11 +150,18 @@ def blob_bounds(snap):
     return (snap.points - pad).min(0), (snap.points + pad).max(0)
 
 
-def turntable_camera(lo, hi, angle, elevation, lens, width, height):
+def turntable_camera(lo, hi, angle, elevation, lens, width, height, projection="PERSP"):
+    """The orbit's camera at `angle`: a perspective camera framing the bounds, or a panoramic
+    one (EQUIRECTANGULAR: a 360 degree view) in the same place, looking at them."""
     from ..backend.camera import frame_bounds
+    from ..backend.scene import Panorama
 
     d = np.array([math.cos(angle) * math.cos(elevation), math.sin(angle) * math.cos(elevation), -math.sin(elevation)])
-    return frame_bounds(lo, hi, direction=d, lens=lens, width=width, height=height)
+    cam = frame_bounds(lo, hi, direction=d, lens=lens, width=width, height=height)
+    if projection != "PERSP":
+        cam.type, cam.panorama = "PANO", Panorama(type=projection)
+        cam.clip_start = min(cam.clip_start, 1e-3)
+    return cam
 
 
 class SKELETON_BLOBS_OT_turntable(bpy.types.Operator):
@@ -169,6 +176,13 @@ class SKELETON_BLOBS_OT_turntable(bpy.types.Operator):
     elevation: FloatProperty(name="Elevation", default=math.radians(20), subtype="ANGLE",
                              description="Camera height angle above the blobs' centre")
     lens: FloatProperty(name="Focal Length", default=50.0, min=1.0, description="Lens of the orbiting camera (mm)")
+    projection: EnumProperty(name="Projection", default="PERSP", description="What the orbiting camera sees",
+                             items=[("PERSP", "Perspective", "The blobs framed through the focal length"),
+                                    ("EQUIRECTANGULAR", "360° Equirectangular",
+                                     "All around the orbit's point, the blobs in the middle (for VR and "
+                                     "environment maps; use a 2:1 resolution)"),
+                                    ("FISHEYE_EQUIDISTANT", "Fisheye (Dome)",
+                                     "A 180 degree circular fisheye looking at the blobs")])
 
     _timer = None
 
@@ -217,7 +231,7 @@ class SKELETON_BLOBS_OT_turntable(bpy.types.Operator):
         i = self._index
         angle = 2 * math.pi * i / self.frames - math.pi / 2
         snap = self._snap.with_camera(turntable_camera(self._lo, self._hi, angle, self.elevation, self.lens,
-                                                       self._w, self._h))
+                                                       self._w, self._h, self.projection))
         renderer = runtime.get_renderer(context.scene.skeleton_blobs.device)
         self._buffers = renderer.host_buffers(self._w, self._h, rgba_only=True, reuse=self._buffers)
         res = renderer.render(snap, bottom_up=True, rgba_only=True, into=self._buffers)

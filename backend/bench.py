@@ -1,7 +1,8 @@
 """The project's benchmark: python -m skeleton_blobs bench [--device ...] [--quick].
 
 Cases: the paper's table (256x256 and 512x512, its five skeleton mixes), 1920x1080 with 50
-points and 10 lines (through a pinhole, and through a lens with depth of field), and a scale series at 1920x1080 (100, 1 000, 10 000, 100 000 skeletons, and 1 000 000
+points and 10 lines (through a pinhole, and through a lens with depth of field; and whole
+frames with 8 samples through a pinhole, a lens and with motion blur, each against the first), and a scale series at 1920x1080 (100, 1 000, 10 000, 100 000 skeletons, and 1 000 000
 point skeletons). Scenes
 come from a seeded generator: skeletons in a box sized so that each blob touches about two
 others, a fifth of them 3-point polylines unless the case fixes the mix, a camera framing the
@@ -223,6 +224,43 @@ def cases(quick: bool):
         out.append((f"1080p scale {n}", n - n // 5, n // 5, 1920, 1080))
     out.append(("1080p scale 1000000 points", 1000000, 0, 1920, 1080))
     return out
+
+
+OPTICS = (50, 10, 1920, 1080, 8)  # points, lines, width, height, samples
+
+
+def optics_cases(renderer, repeats: int = 3, log=print) -> list:
+    """A changed 1080p frame of 60 skeletons with 8 samples, rendered whole (preparation,
+    launches, read-back): through a pinhole, through a lens (depth of field), and with motion
+    blur (8 time steps over a 0.5-frame shutter, each prepared on its own); medians, and each
+    against the pinhole."""
+    from .scene import MotionStep, shutter_times
+
+    p, l, w, h, samples = OPTICS
+    scene = generate_scene(p, l, w, h, seed=p * 131 + l).with_render(samples=samples)
+    steps = [MotionStep(t, generate_scene(p, l, w, h, seed=p * 131 + l, frame=t).points)
+             for t in shutter_times(0.5, "CENTER", None, samples)]
+    from dataclasses import replace
+
+    variants = [("pinhole", scene), ("depth of field", with_depth_of_field(scene)),
+                ("motion blur", replace(scene, motion=tuple(steps)))]
+    rows = []
+    for label, sc in variants:
+        times = []
+        for _ in range(repeats + 1):
+            renderer._frame_cache = (None, None)  # a changed frame: prepared again
+            t0 = time.perf_counter()
+            renderer.render(sc)
+            times.append((time.perf_counter() - t0) * 1e3)
+        row = {"case": f"optics {w}x{h} {p}p+{l}l {samples} samples, {label}", "ms": statistics.median(times[1:])}
+        row["vs_pinhole"] = row["ms"] / rows[0]["ms"] if rows else 1.0
+        rows.append(row)
+        log(row)
+    return rows
+
+
+def _fmt_optics(r) -> str:
+    return f"{r['case']:<56} {r['ms']:9.1f} ms  x{r['vs_pinhole']:.2f} the pinhole's"
 
 
 def _fmt_row(r):
@@ -450,11 +488,14 @@ def main(device="auto", quick=False, out=None, plot_path=None, plot=None, log=No
         if base is not None:
             r["kernel_vs_plain"] = r["kernel_ms"] / base["kernel_ms"]
             print(f"{r['case']}: kernel x{r['kernel_vs_plain']:.2f} the plain frame's", flush=True)
+    optics = []
+    if not quick and (not only or any(o in "optics" for o in only)):
+        optics = optics_cases(renderer, log=lambda r: print(_fmt_optics(r), flush=True))
     speedups = [r["speedup"] for r in rows if "speedup" in r]
     geo = math.exp(sum(math.log(s) for s in speedups) / len(speedups)) if speedups else float("nan")
     if out:
         with open(out, "w") as fh:
-            json.dump({"hardware": hardware(renderer), "quick": quick, "rows": rows,
+            json.dump({"hardware": hardware(renderer), "quick": quick, "rows": rows, "optics": optics,
                        "speedup_vs_naive": geo if math.isfinite(geo) else None}, fh, indent=1)
     if plot_path:
         plot_frame_times(rows, plot_path)

@@ -376,6 +376,14 @@ def test_turntable_writes_its_files(addon, tmp_path):
     alpha = next(v for k, v in ch.items() if k.endswith("A"))
     assert 0.05 < (alpha > 0.5).mean() < 0.95
     assert "__skeleton_blobs_turntable__" not in bpy.data.images
+    # a 360 degree turntable: the blobs in the middle of an equirectangular view
+    res = bpy.ops.skeleton_blobs.turntable(directory=str(tmp_path / "360"), frames=2, projection="EQUIRECTANGULAR")
+    assert res == {"FINISHED"}
+    ch = read_exr(str(tmp_path / "360" / "turntable_0000.exr"))
+    pano = next(v for k, v in ch.items() if k.endswith("A")) > 0.5
+    ys, xs = np.nonzero(pano)
+    h, w = pano.shape
+    assert 0 < pano.mean() < (alpha > 0.5).mean() and abs(xs.mean() - w / 2) < w / 8
 
 
 def test_export_json_roundtrip(addon, tmp_path):
