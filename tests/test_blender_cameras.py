@@ -11,6 +11,7 @@ import pytest
 bpy = pytest.importorskip("bpy")
 
 from test_blender_addon import add_camera, addon, new_curve, new_empty  # noqa: E402,F401 (addon: a fixture)
+from test_blender_mesh import load_alpha  # noqa: E402
 
 pytestmark = pytest.mark.blender
 
@@ -31,12 +32,7 @@ def render_alpha(scene, engine, path, samples):
     else:
         scene.skeleton_blobs.samples = samples
     bpy.ops.render.render(write_still=True)
-    img = bpy.data.images.load(str(path))
-    w, h = img.size
-    px = np.zeros(w * h * 4, np.float32)
-    img.pixels.foreach_get(px)
-    bpy.data.images.remove(img)
-    return px.reshape(h, w, 4)[::-1, :, 3]  # rows from the top
+    return load_alpha(path)[::-1]  # rows from the top
 
 
 def blobs_and_mesh():

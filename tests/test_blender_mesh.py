@@ -122,12 +122,17 @@ def render_silhouette(scene, engine, path):
     scene.render.image_settings.color_mode = "RGBA"
     scene.render.filepath = str(path)
     bpy.ops.render.render(write_still=True)
+    return load_alpha(path) > 0.5
+
+
+def load_alpha(path):
+    """The alpha of an image file, through Blender (rows bottom to top, as Blender has them)."""
     img = bpy.data.images.load(str(path))
     w, h = img.size
     px = np.zeros(w * h * 4, np.float32)
     img.pixels.foreach_get(px)
     bpy.data.images.remove(img)
-    return px.reshape(h, w, 4)[..., 3] > 0.5
+    return px.reshape(h, w, 4)[..., 3]
 
 
 @pytest.mark.slow
