@@ -206,6 +206,8 @@ class SkeletonBlobsRenderEngine(bpy.types.RenderEngine):
         steps = []
         try:
             for t in times:
+                if self.test_break():
+                    raise Cancelled()
                 f = frame + subframe + t
                 self.frame_set(int(math.floor(f)), f - math.floor(f))
                 there = gather.build_scene(depsgraph, snap.camera, width, height, samples)

@@ -344,6 +344,8 @@ class Camera:
                 f"{path}.clip_end: must be greater than clip_start ({self.clip_start!r}), got {self.clip_end!r}"
             )
         if self.type == "MATRIX":
+            if self.dof is not None:
+                raise SceneError(f"{path}.dof: a MATRIX camera (a viewport's matrices) has no lens")
             if self.view_matrix is None or self.projection_matrix is None:
                 raise SceneError(f"{path}: type MATRIX needs view_matrix and projection_matrix")
             self.view_matrix = _matrix4(f"{path}.view_matrix", self.view_matrix)
