@@ -116,8 +116,9 @@ def unhonoured(scene, depsgraph, cam_ob):
         ob = inst.object
         if ob.type == "CURVE" and getattr(ob, "skeleton_blob", None) is not None and ob.skeleton_blob.enabled:
             cu = ob.data
-            if cu.bevel_depth > 0 or cu.extrude > 0 or cu.taper_object is not None or cu.bevel_object is not None:
-                out.append("a curve's bevel, extrude and taper (a line blob's thickness is its Radius)")
+            if cu.extrude > 0 or (cu.bevel_mode == "OBJECT" and cu.bevel_object is not None) or cu.bevel_mode == "PROFILE":
+                out.append("a curve's extrude and bevel profile (a line blob is round: Bevel Depth, the points' "
+                           "radii and the taper give its thickness)")
                 break
     return out
 

@@ -154,6 +154,55 @@ def closest_points_skeletons(seg_a_i, seg_b_i, seg_a_j, seg_b_j):
     return c1[ii, jj], c2[ii, jj], float(d[ii, jj])
 
 
+def tapered_overlap(a1, b1, w1, a2, b2, w2, rho1, rho2, iterations=60):
+    """The largest overlap of two tapered segments' undeformed tubes (docs/math.md 3): the max over
+    t, u in [0, 1] of rho1 w1(t) + rho2 w2(u) - |P1(t) - P2(u)|, w linear from w[..., 0] to
+    w[..., 1]. It is concave in (t, u): for each t the best u has a closed form (the tube's
+    slope against the distance's), and a golden-section search over t finds the rest. Returns
+    (overlap, w1(t), w2(u)) at the maximum; with constant widths the overlap is
+    rho1 w1 + rho2 w2 - D, D the segments' distance. Broadcasts over leading axes."""
+    a1, b1, a2, b2 = (np.asarray(v, np.float64) for v in (a1, b1, a2, b2))
+    w1, w2 = np.asarray(w1, np.float64), np.asarray(w2, np.float64)
+    U, V = b1 - a1, b2 - a2
+    L = np.sqrt(_dot(V, V))
+    vhat = V / np.where(L > 0, L, 1.0)[..., None]
+    slope2 = rho2 * (w2[..., 1] - w2[..., 0])  # d(rho2 w2)/du
+    beta = np.where(L > 0, slope2 / np.where(L > 0, L, 1.0), 0.0)
+
+    def best(t):
+        c = a1 + U * t[..., None] - a2  # P1(t) - a2
+        along = _dot(c, vhat)
+        perp = np.sqrt(np.maximum(_dot(c, c) - along * along, 0.0))
+        # the stationary point: the tube's rise along u matches the distance's
+        x = np.where(np.abs(beta) < 1.0, -beta * perp / np.sqrt(np.maximum(1.0 - beta * beta, 1e-300)), 0.0)
+        u = np.where(np.abs(beta) < 1.0, (along - x) / np.where(L > 0, L, 1.0), np.where(beta > 0, 1.0, 0.0))
+        u = np.where(L > 0, np.clip(u, 0.0, 1.0), 0.0)
+        d = np.sqrt(_dot(c - V * u[..., None], c - V * u[..., None]))
+        ww1 = w1[..., 0] + (w1[..., 1] - w1[..., 0]) * t
+        ww2 = w2[..., 0] + (w2[..., 1] - w2[..., 0]) * u
+        return rho1 * ww1 + rho2 * ww2 - d, ww1, ww2
+
+    g = 0.5 * (np.sqrt(5.0) - 1.0)
+    lo, hi = np.zeros(np.shape(L)), np.ones(np.shape(L))
+    x1, x2 = hi - g * (hi - lo), lo + g * (hi - lo)
+    f1, f2 = best(x1)[0], best(x2)[0]
+    for _ in range(iterations):
+        left = f1 >= f2  # the maximum is in [lo, x2]
+        hi, lo = np.where(left, x2, hi), np.where(left, lo, x1)
+        x2n, x1n = np.where(left, x1, lo + g * (hi - lo)), np.where(left, hi - g * (hi - lo), x2)
+        f2n = np.where(left, f1, np.nan)
+        f1n = np.where(left, np.nan, f2)
+        x1, x2 = x1n, x2n
+        e1, e2 = best(x1)[0], best(x2)[0]
+        f1, f2 = np.where(np.isnan(f1n), e1, f1n), np.where(np.isnan(f2n), e2, f2n)
+    # the ends, where the maximum of a concave function may lie
+    cands = [best(lo), best(hi), best(0.5 * (lo + hi)), best(np.zeros_like(lo)), best(np.ones_like(lo))]
+    e = np.stack([c[0] for c in cands])
+    k = np.argmax(e, axis=0)
+    pick = lambda n: np.take_along_axis(np.stack([c[n] for c in cands]), k[None], 0)[0]  # noqa: E731
+    return pick(0), pick(1), pick(2)
+
+
 def compressions(model, e, rho_i, rho_j, k_i, k_j):
     """delta_i, delta_j for overlap e > 0 (docs/math.md 3.3), each clamped to [0, rho]."""
     if model == "dual_layer":

@@ -83,11 +83,11 @@ def warp_modules() -> list:
 
 
 def default_voxel(scene: ValidScene) -> float:
-    """The smallest blob radius (rho, its distance surface at rest) over 16."""
+    """The smallest blob radius (rho, its distance surface at rest; a tapered line's thinnest) over 16."""
     scene = valid_scene(scene)
     if scene.num_objects == 0:
         raise SceneError("mesh: the scene has no blobs")
-    return float(np.min(scene.params[:, 3])) * VOXEL_FRACTION
+    return float(np.min(scene.radius_range()[0])) * VOXEL_FRACTION
 
 
 def check_voxel(voxel) -> float:
@@ -113,14 +113,19 @@ class Blocks:
 
     def __init__(self, frame, block_size: float):
         half_diag = 0.5 * np.sqrt(3.0) * block_size
-        bound = frame.obj_bound.astype(np.float64) * 1.001  # (a margin for the kernels' float32 distances)
-        rho_in = frame.obj_par[:, 3].astype(np.float64) * (1.0 - 1e-4)
+        # per segment, in world units: the bound tube of its widest end (a margin for the kernels'
+        # float32 distances), and the undeformed tube of its thinnest
+        owner = np.repeat(np.arange(frame.num_objects), frame.obj_seg[:, 1].astype(np.int64))
+        w0 = frame.seg_w[:, 0].astype(np.float64)
+        w1 = w0 + frame.seg_w[:, 1].astype(np.float64)
+        bound = frame.obj_bound.astype(np.float64)[owner] * 1.001 * np.maximum(w0, w1)
+        rho_in = frame.obj_par[:, 3].astype(np.float64)[owner] * (1.0 - 1e-4) * np.minimum(w0, w1)
         seg_a, seg_b = frame.seg_a.astype(np.float64), frame.seg_b.astype(np.float64)
         grids, dists, segs, objs = [], [], [], []
         for i in range(frame.num_objects):
             first, count = (int(v) for v in frame.obj_seg[i])
-            reach = bound[i] + half_diag
             for s in range(first, first + count):
+                reach = bound[s] + half_diag
                 a, b = seg_a[s], seg_b[s]
                 lo = np.floor((np.minimum(a, b) - reach) / block_size).astype(np.int64)
                 hi = np.floor((np.maximum(a, b) + reach) / block_size).astype(np.int64)
@@ -143,12 +148,12 @@ class Blocks:
         # and farthest points decide those whose sphere straddles the bound or rho
         a, b = seg_a[seg], seg_b[seg]
         near = np.ones(len(grid), bool)
-        edge = np.flatnonzero(d > bound[objs] - half_diag)
-        near[edge] = _box_min_distance(a[edge], b[edge], grid[edge] * block_size, block_size) <= bound[objs[edge]]
-        grid, a, b, d, objs = grid[near], a[near], b[near], d[near], objs[near]
-        inner = d + half_diag < rho_in[objs]
-        edge = np.flatnonzero(~inner & (d - half_diag < rho_in[objs]))
-        inner[edge] = _box_max_distance(a[edge], b[edge], grid[edge] * block_size, block_size) < rho_in[objs[edge]]
+        edge = np.flatnonzero(d > bound[seg] - half_diag)
+        near[edge] = _box_min_distance(a[edge], b[edge], grid[edge] * block_size, block_size) <= bound[seg[edge]]
+        grid, a, b, d, objs, seg = grid[near], a[near], b[near], d[near], objs[near], seg[near]
+        inner = d + half_diag < rho_in[seg]
+        edge = np.flatnonzero(~inner & (d - half_diag < rho_in[seg]))
+        inner[edge] = _box_max_distance(a[edge], b[edge], grid[edge] * block_size, block_size) < rho_in[seg[edge]]
         keys = self.pack(grid)
         # one entry per (block, blob): inside the blob if any of its segments says so
         order = np.lexsort((~inner, objs, keys))  # per (key, obj), an inner entry first

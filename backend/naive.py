@@ -10,7 +10,7 @@ import numpy as np
 import warp as wp
 
 from .kernels import (FAR, NO_HIT, CameraData, bisection_done, camera_ray, field_sq, lattice_index, scene_value,
-                      segment_dist2, term_sq, tile_pixel)
+                      segment_dist2, segment_ndist2, term_sq, tile_pixel)
 from .kernels.data import FAR_DIST2, MODULE_OPTIONS
 
 wp.set_module_options(MODULE_OPTIONS)
@@ -26,6 +26,8 @@ class NaiveData:
     tol: float
     seg_a: wp.array(dtype=wp.vec3)
     seg_d: wp.array(dtype=wp.vec4)  # as SceneData's
+    seg_w: wp.array(dtype=wp.vec2)
+    tapered: int
     obj_seg: wp.array(dtype=wp.vec2i)
     obj_par: wp.array(dtype=wp.vec4)
     collides: wp.array(dtype=int)  # [i * n + j]: 1 if i and j collide
@@ -37,7 +39,10 @@ def naive_dist2(nd: NaiveData, i: int, p: wp.vec3):
     rng = nd.obj_seg[i]
     d2 = float(FAR_DIST2)
     for s in range(rng[0], rng[0] + rng[1]):
-        d2 = wp.min(d2, segment_dist2(p, nd.seg_a[s], nd.seg_d[s]))
+        if nd.tapered != 0:
+            d2 = wp.min(d2, segment_ndist2(p, nd.seg_a[s], nd.seg_d[s], nd.seg_w[s]))
+        else:
+            d2 = wp.min(d2, segment_dist2(p, nd.seg_a[s], nd.seg_d[s]))
     return d2
 
 
@@ -111,6 +116,8 @@ def naive_data(frame, device):
     pad = lambda a, w: a if len(a) else np.zeros((1, w), a.dtype)  # noqa: E731
     nd.seg_a = wp.array(pad(frame.seg_a, 3), dtype=wp.vec3, device=device)
     nd.seg_d = wp.array(pad(frame.seg_d, 4), dtype=wp.vec4, device=device)
+    nd.seg_w = wp.array(pad(frame.seg_w, 2), dtype=wp.vec2, device=device)
+    nd.tapered = int(bool(frame.tapered))
     nd.obj_seg = wp.array(pad(frame.obj_seg, 2), dtype=wp.vec2i, device=device)
     nd.obj_par = wp.array(pad(frame.obj_par, 4), dtype=wp.vec4, device=device)
     nd.collides = wp.array(collides, dtype=int, device=device)

@@ -45,6 +45,8 @@ class Frame:
     seg_a: np.ndarray  # (S, 3) float32
     seg_b: np.ndarray
     seg_d: np.ndarray  # (S, 4) float32: b - a, 1 / |b - a|^2 (segment_directions)
+    seg_w: np.ndarray  # (S, 2) float32: the width factor at a, and its change to b (1, 0: not tapered)
+    tapered: bool  # whether any seg_w is not (1, 0)
     obj_seg: np.ndarray  # (N, 2) int32: first segment, count
     obj_par: np.ndarray  # (N, 4) float32: k, r0, support radius, rho
     obj_bound: np.ndarray  # (N,) float32: rho+
@@ -275,11 +277,19 @@ def skeleton_segment_arrays(points, point_counts, cyclic):
     segment and count of each object.
     """
     npts = np.asarray(point_counts, np.int64)
-    n = len(npts)
-    if n == 0:
+    if len(npts) == 0:
         return np.zeros((0, 3)), np.zeros((0, 3)), np.zeros((0, 2), np.int64)
-    cyclic = np.asarray(cyclic, bool) & (npts > 2)
+    a_idx, b_idx, starts, counts = _segment_point_indices(point_counts, cyclic, with_counts=True)
     allp = np.asarray(points, np.float64)
+    return allp[a_idx], allp[b_idx], np.stack([starts, counts], axis=1)
+
+
+def _segment_point_indices(point_counts, cyclic, with_counts=False):
+    """Each segment's start and end point (indices into the scene's points), and per object the
+    first segment and their count."""
+    npts = np.asarray(point_counts, np.int64)
+    n = len(npts)
+    cyclic = np.asarray(cyclic, bool) & (npts > 2)
     first_pt = np.cumsum(npts) - npts
     counts = np.where(npts == 1, 1, npts - 1 + cyclic)
     starts = np.cumsum(counts) - counts
@@ -290,7 +300,39 @@ def skeleton_segment_arrays(points, point_counts, cyclic):
     nxt = local + 1
     b_local = np.where(npts[owner] == 1, 0, np.where(nxt >= npts[owner], 0, nxt))
     b_idx = first_pt[owner] + b_local
-    return allp[a_idx], allp[b_idx], np.stack([starts, counts], axis=1)
+    return (a_idx, b_idx, starts, counts) if with_counts else (a_idx, b_idx)
+
+
+def segment_widths(widths, point_counts, cyclic) -> np.ndarray:
+    """(S, 2) each segment's width factor at its start and end, in skeleton_segment_arrays'
+    order (ones without widths)."""
+    a_idx, b_idx = _segment_point_indices(point_counts, cyclic)
+    if widths is None:
+        return np.ones((len(a_idx), 2))
+    w = np.asarray(widths, np.float64)
+    return np.stack([w[a_idx], w[b_idx]], axis=1)
+
+
+def tapered_pairs(cand, seg_a, seg_b, seg_w, obj_seg, rho):
+    """For candidate object pairs of a scene with tapered lines: the overlap e (world units) of
+    each pair's undeformed blobs, the largest over their segment pairs (fields.tapered_overlap),
+    and both blobs' width factors where it is largest (docs/math.md 3)."""
+    if len(cand) == 0:
+        return np.zeros(0), np.zeros(0), np.zeros(0)
+    ni, nj = obj_seg[cand[:, 0], 1], obj_seg[cand[:, 1], 1]
+    counts = ni * nj
+    pidx = np.repeat(np.arange(len(cand)), counts)
+    local = np.arange(counts.sum()) - np.repeat(np.cumsum(counts) - counts, counts)
+    si = obj_seg[cand[pidx, 0], 0] + local // nj[pidx]
+    sj = obj_seg[cand[pidx, 1], 0] + local % nj[pidx]
+    e, wi, wj = fields.tapered_overlap(seg_a[si], seg_b[si], seg_w[si], seg_a[sj], seg_b[sj], seg_w[sj],
+                                       rho[cand[pidx, 0]], rho[cand[pidx, 1]])
+    starts = np.cumsum(counts) - counts
+    best = np.maximum.reduceat(e, starts)
+    # the first segment pair reaching each pair's largest overlap
+    hit = np.flatnonzero(e == np.repeat(best, counts))
+    first = hit[np.searchsorted(pidx[hit], np.arange(len(cand)))]
+    return best, wi[first], wj[first]
 
 
 def scene_fingerprint(scene: ValidScene) -> bytes:
@@ -301,6 +343,8 @@ def scene_fingerprint(scene: ValidScene) -> bytes:
                    scene.render.step, scene.render.tol, scene.num_objects)).encode())
     for a in (scene.points, scene.point_counts, scene.cyclic, scene.color, scene.holdout, scene.params):
         h.update(a.tobytes())
+    if scene.widths is not None:
+        h.update(b"widths" + scene.widths.tobytes())
     return h.digest()
 
 
@@ -336,18 +380,30 @@ def prepare(scene: ValidScene, ops=NumpyOps, amplitude=None) -> Frame:
     seg_owner = np.repeat(np.arange(n), counts)
 
     k, r0, support, rho = scene.params.T
+    seg_w = segment_widths(scene.widths, scene.point_counts, scene.cyclic)
+    tapered = scene.widths is not None
+    seg_wmax = seg_w.max(axis=1)
 
     # --- collision detection (docs/math.md section 3) ---
     seg_lo, seg_hi = np.minimum(seg_a, seg_b), np.maximum(seg_a, seg_b)
-    if n > 1:
+    if n > 1 and not tapered:
         cand, dist = ops.pairs(seg_a, seg_b, seg_owner, rho)
+        e = rho[cand[:, 0]] + rho[cand[:, 1]] - dist if len(cand) else np.zeros(0)
+        wi = wj = np.ones(len(cand))
+    elif n > 1:  # tapered lines: the boxes grown by each segment's widest tube, the overlap of tubes
+        grow = (rho[seg_owner] * seg_wmax)[:, None]
+        cand = candidate_pairs(seg_lo - grow, seg_hi + grow, seg_owner)
+        e, wi, wj = tapered_pairs(cand, seg_a, seg_b, seg_w, obj_seg, rho)
     else:  # one skeleton collides with nothing, however many segments it has
-        cand, dist = np.zeros((0, 2), np.int64), np.zeros(0)
-    e = rho[cand[:, 0]] + rho[cand[:, 1]] - dist if len(cand) else np.zeros(0)
+        cand, e, wi, wj = np.zeros((0, 2), np.int64), np.zeros(0), np.zeros(0), np.zeros(0)
     hit = e > 0
-    pairs, e = cand[hit], e[hit]
+    pairs, e, wi, wj = cand[hit], e[hit], wi[hit], wj[hit]
     i, j = pairs[:, 0], pairs[:, 1]
-    di, dj = fields.compressions(model, e, rho[i], rho[j], k[i], k[j])
+    # compressions of the tubes where they overlap most (radii rho w), then in each blob's own
+    # units (divided by its width there): with no tapering, section 3 as it stands
+    di, dj = fields.compressions(model, e, rho[i] * wi, rho[j] * wj, k[i], k[j])
+    if tapered:
+        di, dj = di / wi, dj / wj
 
     # --- neighbour entries: (owner, other, compression of owner) in both directions ---
     own = np.concatenate([i, j])
@@ -386,13 +442,13 @@ def prepare(scene: ValidScene, ops=NumpyOps, amplitude=None) -> Frame:
     bound = np.minimum(bound * (1.0 + BOUND_GROWTH) + BOUND_GROWTH_RHO * rho, support) if n else bound
 
     # --- marching step and tolerance (docs/math.md section 6) ---
-    rmin = float(rho.min()) if n else 1.0
+    rmin = float(scene.radius_range()[0].min()) if n else 1.0  # the thinnest tube
     dt = scene.render.marching_step(rmin)
     tol = scene.render.bisection_tol(rmin)
 
     # --- acceleration grid over rho+ capsules: per cell, runs of nearby segments per object ---
     if n:
-        gb = bound[seg_owner][:, None]
+        gb = (bound[seg_owner] * seg_wmax)[:, None]  # each segment's widest bound tube
         blo, bhi = seg_lo - gb, seg_hi + gb
         cell_hint = CELL_BOUNDS * float(np.median(bound))
         core_lo, core_hi, out = _core_box(blo, bhi, cell_hint)
@@ -415,6 +471,8 @@ def prepare(scene: ValidScene, ops=NumpyOps, amplitude=None) -> Frame:
     return Frame(
         model=MODEL_ID[model], iso=float(iso), c=float(dfm.c), dt=float(dt), tol=float(tol),
         seg_a=seg_a.astype(f32), seg_b=seg_b.astype(f32), seg_d=segment_directions(seg_a, seg_b),
+        seg_w=np.stack([seg_w[:, 0], seg_w[:, 1] - seg_w[:, 0]], axis=1).astype(f32) if len(seg_w) else np.zeros((0, 2), f32),
+        tapered=bool(tapered),
         obj_seg=obj_seg.astype(np.int32),
         obj_par=np.stack([k, r0, support, rho], axis=1).astype(f32) if n else np.zeros((0, 4), f32),
         obj_bound=bound.astype(f32),

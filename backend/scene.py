@@ -398,12 +398,17 @@ class BlobObject:
     color: tuple = DEFAULT_COLOR
     pass_index: int = 0
     holdout: bool = False  # hides what is behind it, and adds no colour or alpha (Blender's holdout)
+    # a factor on the surface radius at each point, linear along each segment (a tapered line,
+    # docs/math.md 1.1); None: 1 everywhere
+    widths: np.ndarray | None = None
 
     def validate(self, path: str) -> None:
         pts = self.points
         if not (type(pts) is np.ndarray and pts.dtype == np.float64 and pts.ndim == 2 and pts.shape[1] == 3
                 and len(pts) >= 1):  # else: what validate() has not yet made of them
             self._validate_points(path)
+        if self.widths is not None:
+            self._validate_widths(path)
         col = self.color
         if not (type(col) is tuple and len(col) == 3 and type(col[0]) is float and type(col[1]) is float
                 and type(col[2]) is float and 0.0 <= col[0] <= MAX_MAGNITUDE and 0.0 <= col[1] <= MAX_MAGNITUDE
@@ -431,6 +436,19 @@ class BlobObject:
         if pts.ndim != 2 or pts.shape[0] < 1 or pts.shape[1] != 3:
             raise SceneError(f"{path}.points: every point needs exactly 3 coordinates, got shape {pts.shape}")
         self.points = pts  # finiteness: checked for all objects at once by Scene.validate
+
+    def _validate_widths(self, path) -> None:
+        try:
+            w = np.array(self.widths, dtype=np.float64) if _numbers(self.widths) else None
+        except (TypeError, ValueError, OverflowError):
+            w = None
+        if w is None or w.shape != (len(self.points),):
+            raise SceneError(f"{path}.widths: expected one number per point ({len(self.points)}), "
+                             f"got {_fmt(self.widths)}")
+        if not np.all(np.isfinite(w)) or w.min() < MIN_WIDTH or w.max() > MAX_WIDTH:
+            bad = w[~(np.isfinite(w) & (w >= MIN_WIDTH) & (w <= MAX_WIDTH))][0]
+            raise SceneError(f"{path}.widths: each must be between {MIN_WIDTH:g} and {MAX_WIDTH:g}, got {_fmt(float(bad))}")
+        self.widths = w
 
     def _validate_color(self, path) -> None:
         try:
@@ -554,6 +572,7 @@ class RenderSettings:
             self.tol = _positive(f"{path}.tol", self.tol)
 
 
+MIN_WIDTH, MAX_WIDTH = 1e-3, 1e3  # a tapered line's width factors (BlobObject.widths)
 SHUTTER_POSITIONS = ("START", "CENTER", "END")
 MAX_MOTION_STEPS = 64  # time samples of one frame's motion blur (each its own collision state)
 
@@ -620,9 +639,14 @@ class Scene:
         _check_camera_precision(self.camera, self.render.width, self.render.height)
         names = tuple(o.name for o in self.objects)
         columns = _rows((itemgetter(*PARAM_COLUMNS)(p) for p in params), len(PARAM_COLUMNS), n)
-        _check_step(self.render, columns[:, 3], names)
         motion = _valid_motion(self.motion, points, self.camera)
-        return ValidScene(motion=motion,
+        widths = None
+        if any(o.widths is not None for o in self.objects):
+            widths = np.concatenate([o.widths if o.widths is not None else np.ones(len(o.points)) for o in self.objects])
+            widths = None if np.all(widths == 1.0) else _frozen(widths)
+        thin, thick = _radius_range(columns[:, 3], widths, self.objects)
+        _check_step(self.render, thin, thick, names)
+        return ValidScene(motion=motion, widths=widths,
             model=self.model, deformation=replace(self.deformation), camera=self.camera.copy(),
             render=replace(self.render), names=names, points=_frozen(points),
             point_counts=_frozen(np.fromiter(map(len, (o.points for o in self.objects)), np.int64, n)),
@@ -699,20 +723,31 @@ def _object_name(i: int, names) -> str:
     return f"objects[{i}]" + (f" ({printable(names[i])})" if names[i] else "")
 
 
-def _check_step(render: "RenderSettings", rho: np.ndarray, names) -> None:
+def _radius_range(rho: np.ndarray, widths, objects=None, point_counts=None):
+    """Each object's thinnest and thickest surface radius: rho times its smallest and largest
+    width factor (rho itself without widths)."""
+    if widths is None:
+        return rho, rho
+    counts = point_counts if point_counts is not None else np.fromiter((len(o.points) for o in objects), np.int64)
+    starts = np.cumsum(counts) - counts
+    return rho * np.minimum.reduceat(widths, starts), rho * np.maximum.reduceat(widths, starts)
+
+
+def _check_step(render: "RenderSettings", thin: np.ndarray, thick: np.ndarray, names) -> None:
     """The marching step must not be absurdly fine for the largest blob: a ray through it
-    takes 2 rho_max / dt lattice samples, and past MAX_STEPS_PER_BLOB a frame never ends."""
-    if not len(rho):
+    takes 2 rho_max / dt lattice samples, and past MAX_STEPS_PER_BLOB a frame never ends
+    (thin, thick: each object's smallest and largest surface radius)."""
+    if not len(thin):
         return
-    big, small = int(np.argmax(rho)), int(np.argmin(rho))
-    dt = render.marching_step(float(rho[small]))
-    steps = 2.0 * rho[big] / dt
+    big, small = int(np.argmax(thick)), int(np.argmin(thin))
+    dt = render.marching_step(float(thin[small]))
+    steps = 2.0 * thick[big] / dt
     if steps > MAX_STEPS_PER_BLOB:
         big_name, small_name = _object_name(big, names), _object_name(small, names)
         cause = (f"render.step = {_fmt(float(dt))}" if render.step is not None else
                  f"the default step (the smallest radius / 8), set by {small_name} of radius "
-                 f"{_fmt(float(rho[small]))}")
-        raise SceneError(f"{cause} takes {steps:.3g} steps across {big_name} of radius {_fmt(float(rho[big]))}; "
+                 f"{_fmt(float(thin[small]))}")
+        raise SceneError(f"{cause} takes {steps:.3g} steps across {big_name} of radius {_fmt(float(thick[big]))}; "
                          f"at most {MAX_STEPS_PER_BLOB:.0e} are allowed: "
                          + ("set render.step larger (in Blender: Step Scale)" if render.step is not None
                             else f"enlarge or hide {small_name}, or set render.step"))
@@ -738,6 +773,7 @@ class ValidScene:
     holdout: np.ndarray  # (N,) bool
     params: np.ndarray  # (N, 4) float64: PARAM_COLUMNS, the object parameters resolved
     motion: tuple = ()  # MotionStep: the shutter's time samples (motion blur), validated
+    widths: np.ndarray | None = None  # (P,) float64: each point's width factor; None: all 1
 
     @property
     def num_objects(self) -> int:
@@ -752,6 +788,10 @@ class ValidScene:
     def iso(self) -> float:
         """The surface's field value: 1 for the dual layer, `deformation.iso` for the single layers."""
         return 1.0 if self.model == "dual_layer" else self.deformation.iso
+
+    def radius_range(self):
+        """(N,) each object's thinnest and thickest surface radius (rho times its width factors)."""
+        return _radius_range(self.rho, self.widths, point_counts=self.point_counts)
 
     def object_points(self) -> list:
         """Each object's points, (k, 3) views of `points`."""
@@ -777,7 +817,7 @@ class ValidScene:
         r = self.render
         render = RenderSettings(width or r.width, height or r.height, samples or r.samples, r.step, r.tol)
         render.validate()
-        _check_step(render, self.rho, self.names)
+        _check_step(render, *self.radius_range(), self.names)
         return replace(self, render=render)
 
 

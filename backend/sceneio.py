@@ -10,7 +10,8 @@ from .files import atomic_write
 from .scene import (DEFAULT_COLOR, BlobObject, Camera, Deformation, DepthOfField, MotionStep, Panorama, RenderSettings,
                     Scene, SceneError, ValidScene, printable)
 
-VERSION = 2  # 2: panoramic cameras, depth of field and motion blur (camera.panorama, camera.dof, motion)
+VERSION = 2  # 2: panoramic cameras, depth of field, motion blur, tapered lines (camera.panorama, camera.dof,
+#                motion, objects[].widths)
 _TOP_KEYS = {"version", "model", "deformation", "camera", "render", "objects"}
 _TOP_KEYS_2 = _TOP_KEYS | {"motion"}
 _MOTION_KEYS = {"time", "points", "camera_matrix"}
@@ -19,6 +20,7 @@ _CAMERA_KEYS = {"type", "matrix_world", "lens", "sensor_width", "sensor_height",
 _CAMERA_KEYS_2 = _CAMERA_KEYS | {"panorama", "dof"}
 _RENDER_KEYS = {"width", "height", "samples", "step", "tol"}
 _OBJECT_KEYS = {"name", "points", "cyclic", "params", "color", "pass_index", "holdout"}
+_OBJECT_KEYS_2 = _OBJECT_KEYS | {"widths"}
 
 
 def _check_keys(path: str, data, allowed: set):
@@ -72,13 +74,13 @@ def scene_from_dict(data) -> ValidScene:
     if not isinstance(objects, list):
         raise SceneError(f"objects: expected a list, got {type(objects).__name__}")
     for i, o in enumerate(objects):
-        _check_keys(f"objects[{i}]", o, _OBJECT_KEYS)
+        _check_keys(f"objects[{i}]", o, _OBJECT_KEYS_2 if version >= 2 else _OBJECT_KEYS)
         if "points" not in o:
             raise SceneError(f"objects[{i}].points: missing")
         scene.objects.append(BlobObject(
             name=str(o.get("name", f"object{i}")), points=o["points"], cyclic=o.get("cyclic", False),
             params=o.get("params", {}), color=o.get("color", DEFAULT_COLOR), pass_index=o.get("pass_index", 0),
-            holdout=o.get("holdout", False),
+            holdout=o.get("holdout", False), widths=o.get("widths"),
         ))
     motion = data.get("motion", [])
     if not isinstance(motion, list):
@@ -168,10 +170,13 @@ def scene_to_dict(scene: Scene | ValidScene) -> dict:
         render["step"] = scene.render.step
     if scene.render.tol is not None:
         render["tol"] = scene.render.tol
+    widths = (np.split(scene.widths, np.cumsum(scene.point_counts)[:-1]) if scene.widths is not None
+              else [None] * scene.num_objects)
     objects = [{"name": scene.names[i], "points": pts.tolist(), "cyclic": bool(scene.cyclic[i]),
                 "params": _json_params(scene.model, *scene.params[i, :3].tolist()),
                 "color": scene.color[i].tolist(), "pass_index": int(scene.pass_index[i]),
-                **({"holdout": True} if scene.holdout[i] else {})}
+                **({"holdout": True} if scene.holdout[i] else {}),
+                **({"widths": widths[i].tolist()} if widths[i] is not None and np.any(widths[i] != 1.0) else {})}
                for i, pts in enumerate(scene.object_points())]
     out = {"version": VERSION, "model": scene.model, "deformation": dfm, "camera": camd, "render": render,
            "objects": objects}

@@ -53,6 +53,8 @@ def upload(wp, device: str, frame: Frame):
     sd.scene_lo = wp.vec3(*(np.minimum(frame.grid_origin, frame.bounds_lo - pad) if has_far
                             else frame.grid_origin).tolist())
     sd.scene_hi = wp.vec3(*(np.maximum(grid_hi, frame.bounds_hi + pad) if has_far else grid_hi).tolist())
+    sd.seg_w = wp.array(_padded(frame.seg_w, np.float32, 2), dtype=wp.vec2, device=dev)
+    sd.tapered = int(bool(frame.tapered))
     sd.cell_start = wp.array(frame.cell_start.astype(np.int32), dtype=int, device=dev)
     # an empty item list marks an empty scene for the kernel
     sd.cell_items = wp.array(np.ascontiguousarray(frame.cell_items, np.int32).reshape(-1, 3), dtype=wp.vec3i,

@@ -21,7 +21,10 @@ def blob_boxes(frame):
     hi = np.full((n, 3), -np.inf)
     np.minimum.at(lo, owner, np.minimum(a, b))
     np.maximum.at(hi, owner, np.maximum(a, b))
-    grow = frame.obj_bound.astype(np.float64)[:, None] * 1.001
+    w = np.abs(frame.seg_w.astype(np.float64)[:, :1]) + np.maximum(frame.seg_w.astype(np.float64)[:, 1:], 0.0)
+    wmax = np.zeros(n)
+    np.maximum.at(wmax, owner, w[:, 0])  # a tapered line's widest end (1 otherwise)
+    grow = (frame.obj_bound.astype(np.float64) * wmax)[:, None] * 1.001
     return lo - grow, (hi - lo) + 2 * grow
 
 

@@ -1,7 +1,8 @@
-"""Cameras as Blender defines them, against Cycles (bpy, CPU, small sizes): each panoramic
-projection's silhouette of a point blob and a line blob, the blur depth of field gives an
-out-of-focus blob, and the smear motion blur gives a moving one. Cycles renders the blobs
-converted to a mesh (addon/mesh.py)."""
+"""Cameras, optics, motion and curve shape as Blender defines them, against Cycles (bpy, CPU, small
+sizes): each panoramic projection's silhouette of a point blob and a line blob, the blur depth of
+field gives an out-of-focus blob, the smear motion blur gives a moving one, and the tube a
+beveled, tapered, scaled curve is. Cycles renders the blobs converted to a mesh (addon/mesh.py),
+or the curve as Blender meshes it."""
 
 import math
 
@@ -179,3 +180,58 @@ def test_motion_blur_smears_as_in_cycles_and_leaves_a_still_blob_alone(addon, tm
     assert smear(ours) == pytest.approx(smear(cycles), rel=0.1)
     row = slice(26, 30)
     assert np.abs(ours[row].mean(axis=0) - cycles[row].mean(axis=0)).mean() < 0.03
+
+
+def tapered_curve(taper=False):
+    """A Bezier curve with a bevel, per-point radii (or a taper object) and a scaled object."""
+    cu = bpy.data.curves.new("Tube", "CURVE")
+    cu.dimensions = "3D"
+    cu.resolution_u = 16
+    cu.bevel_depth, cu.bevel_resolution, cu.use_fill_caps = 0.35, 32, True  # (a round tube, not a polygon)
+    sp = cu.splines.new("BEZIER")
+    sp.bezier_points.add(2)
+    for bp, co, r in zip(sp.bezier_points, [(-2.2, 0, -0.6), (0.0, 0, 0.7), (2.1, 0, -0.3)], [0.05, 1.6, 0.05]):
+        bp.co, bp.radius = co, r
+        bp.handle_left_type = bp.handle_right_type = "AUTO"
+    ob = bpy.data.objects.new("Tube", cu)
+    bpy.context.scene.collection.objects.link(ob)
+    ob.scale = (1.3, 1.3, 1.3)
+    ob.rotation_euler = (0.2, 0.3, 0.1)
+    if taper:
+        tc = bpy.data.curves.new("Taper", "CURVE")
+        tsp = tc.splines.new("BEZIER")
+        tsp.bezier_points.add(2)
+        for bp, co in zip(tsp.bezier_points, [(0.0, 0.05, 0), (0.4, 1.2, 0), (1.0, 0.1, 0)]):
+            bp.co = co
+            bp.handle_left_type = bp.handle_right_type = "AUTO"
+        tob = bpy.data.objects.new("Taper", tc)
+        bpy.context.scene.collection.objects.link(tob)
+        cu.taper_object = tob
+        cu.taper_radius_mode = "MULTIPLY"
+        tob.hide_render = True
+        for bp in sp.bezier_points:
+            bp.radius = 1.0
+    return ob
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("taper", [False, True], ids=["radii", "taper"])
+def test_a_tapered_beveled_scaled_curve_is_the_tube_cycles_renders(addon, tmp_path, taper):
+    scene = bpy.context.scene
+    scene.skeleton_blobs.device = "CPU"
+    ob = tapered_curve(taper)
+    # Blender's own mesh of the curve, for Cycles
+    mesh_ob = bpy.data.objects.new("TubeMesh", bpy.data.meshes.new_from_object(ob.evaluated_get(
+        bpy.context.evaluated_depsgraph_get())))
+    mesh_ob.matrix_world = ob.matrix_world
+    scene.collection.objects.link(mesh_ob)
+    ob.skeleton_blob.enabled = True
+    add_camera(loc=(0, -9, 0))
+    scene.render.resolution_x, scene.render.resolution_y, scene.render.resolution_percentage = 160, 96, 100
+    mesh_ob.hide_render = True
+    ours = render_alpha(scene, "SKELETON_BLOBS", tmp_path / "ours.exr", 16) > 0.5
+    mesh_ob.hide_render = False
+    ob.hide_render = True
+    cycles = render_alpha(scene, "CYCLES", tmp_path / "cycles.exr", 16) > 0.5
+    assert cycles.sum() > 1500
+    assert iou(ours, cycles) >= 0.97, iou(ours, cycles)

@@ -70,6 +70,18 @@ def test_cpu_and_cuda_agree_through_panoramas_and_a_lens(renderer, gpu, kind):
 
 
 @needs_gpu
+@pytest.mark.parametrize("model", ["dual_layer", "single_layer", "single_layer_scaled"])
+def test_cpu_and_cuda_agree_on_tapered_lines(renderer, gpu, model):
+    line = [[-2.2, 0, -0.4], [0.1, 0, 0.6], [2.0, 0, -0.2]]
+    blobs = [(line, 0.5, {"widths": [0.3, 1.5, 0.6]}), ([0.3, 0, 1.2], 0.6),
+             ([[-1, 0.2, -1.3], [1.5, -0.1, -1.0]], 0.4, {"widths": [1.6, 0.5]})]
+    scene = make_scene(model, blobs, camera=persp_camera(eye=(1, -9, 2), lens=40), width=128, height=96, samples=2)
+    a, b = renderer.render(scene), gpu.render(scene)
+    iou, owner, depth = agreement(b, a)
+    assert iou >= 0.999 and owner >= 0.999 and depth <= 1e-4, (iou, owner, depth)
+
+
+@needs_gpu
 @pytest.mark.parametrize("n", [200, 3000])
 def test_cuda_prepare_agrees_with_numpy(gpu, n):
     """The pair search and grid build on CUDA (atomics, LBVH, radix sort) give numpy's frame."""

@@ -60,6 +60,8 @@ class SceneData:
     bisect_split: int  # 1: two bisection steps per evaluation (Renderer.bisect_split)
     seg_a: wp.array(dtype=wp.vec3)  # a segment's first end
     seg_d: wp.array(dtype=wp.vec4)  # b - a, and 1 / |b - a|^2 (0 for a point): no division per distance
+    seg_w: wp.array(dtype=wp.vec2)  # tapered lines: the width factor at a and its change to b
+    tapered: int  # 1: distances are divided by the segments' widths (docs/math.md 1.1)
     obj_seg: wp.array(dtype=wp.vec2i)  # first segment, count
     obj_par: wp.array(dtype=wp.vec4)  # k, r0, support radius, rho
     obj_bound: wp.array(dtype=float)  # rho+

@@ -29,6 +29,17 @@ def segment_dist2(p: wp.vec3, a: wp.vec3, d: wp.vec4):
     return wp.dot(q, q)
 
 
+@wp.func
+def segment_ndist2(p: wp.vec3, a: wp.vec3, d: wp.vec4, w: wp.vec2):
+    """The squared distance from p to the segment over the square of the segment's width factor
+    at p's nearest point (a tapered line's normalised distance, docs/math.md 1.1)."""
+    ab = seg_dir(d)
+    t = wp.clamp(wp.dot(p - a, ab) * d[3], 0.0, 1.0)
+    q = p - (a + ab * t)
+    ww = w[0] + w[1] * t
+    return wp.dot(q, q) / (ww * ww)
+
+
 @wp.func_native("""
 #if defined(__CUDA_ARCH__)
     return rsqrtf(x);
@@ -48,6 +59,17 @@ def segments_dist2(sd: SceneData, first: int, count: int, p0: wp.vec3, p1: wp.ve
     d0 = float(FAR_DIST2)
     d1 = float(FAR_DIST2)
     d2 = float(FAR_DIST2)
+    if sd.tapered != 0:  # normalised by the widths (tapered lines)
+        for s in range(first, first + count):
+            a = sd.seg_a[s]
+            sdir = sd.seg_d[s]
+            w = sd.seg_w[s]
+            d0 = wp.min(d0, segment_ndist2(p0, a, sdir, w))
+            if n > 1:
+                d1 = wp.min(d1, segment_ndist2(p1, a, sdir, w))
+                if n > 2:
+                    d2 = wp.min(d2, segment_ndist2(p2, a, sdir, w))
+        return wp.vec3(d0, d1, d2)
     for s in range(first, first + count):
         a = sd.seg_a[s]
         sdir = sd.seg_d[s]
@@ -61,8 +83,33 @@ def segments_dist2(sd: SceneData, first: int, count: int, p0: wp.vec3, p1: wp.ve
 
 @wp.func
 def skeleton_nearest(sd: SceneData, rng: wp.vec2i, p: wp.vec3):
-    """Distance to the skeleton of segments rng (first, count) and the unit vector from its
-    nearest point to p (the distance's gradient)."""
+    """Distance to the skeleton of segments rng (first, count) and its gradient: the unit vector
+    from its nearest point to p. Tapered lines: the normalised distance d / w(t) and its
+    gradient, (p - q) / (d w) - d w' (b - a) / (|b - a|^2 w^2) where the nearest point q is
+    inside its segment (docs/math.md 1.1)."""
+    if sd.tapered != 0:
+        best_n = float(FAR_DIST2)
+        grad = wp.vec3(0.0, 0.0, 0.0)
+        for s in range(rng[0], rng[0] + rng[1]):
+            a = sd.seg_a[s]
+            sdir = sd.seg_d[s]
+            w = sd.seg_w[s]
+            ab = seg_dir(sdir)
+            raw = wp.dot(p - a, ab) * sdir[3]
+            t = wp.clamp(raw, 0.0, 1.0)
+            q = p - (a + ab * t)
+            ww = w[0] + w[1] * t
+            d = wp.length(q)
+            rn = d / ww
+            if rn < best_n:
+                best_n = rn
+                g = wp.vec3(0.0, 0.0, 0.0)
+                if d > 0.0:
+                    g = q / (d * ww)
+                if raw > 0.0 and raw < 1.0:
+                    g = g - ab * (sdir[3] * d * w[1] / (ww * ww))
+                grad = g
+        return best_n, grad
     best = float(FAR_DIST2)
     q_best = p
     for s in range(rng[0], rng[0] + rng[1]):

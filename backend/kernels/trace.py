@@ -163,7 +163,8 @@ def capsule_interval(o: wp.vec3, d: wp.vec3, a: wp.vec3, sdir: wp.vec4, r: float
 def cell_runs(sd: SceneData, cell: int, p: wp.vec3, d: wp.vec3, span: float):
     """The runs listed in `cell` against the stretch of ray from p (t' = 0) to t' = span, through
     their bound capsules rho+ (the spheres and capsules of docs/math.md section 6 give exact
-    intervals; they are taken from p, near the cell, to keep float32 exact): the first t' in
+    intervals, or for a tapered segment its widest end's capsule, which holds it; they are
+    taken from p, near the cell, to keep float32 exact): the first t' in
     [0, span) where the ray is inside one (span if it enters none), and bit j set for each of the
     cell's first 32 runs whose capsules miss the stretch, with a little slack (RUN_SLACK_SPAN of the
     stretch and RUN_SLACK_BOUND of the bound, for points that round into the cell): no point of it is inside their objects, so an evaluation
@@ -177,7 +178,11 @@ def cell_runs(sd: SceneData, cell: int, p: wp.vec3, d: wp.vec3, span: float):
         slack = span * RUN_SLACK_SPAN + r * RUN_SLACK_BOUND
         meets = int(0)
         for s in range(item[1], item[1] + item[2]):
-            t0, t1 = capsule_interval(p, d, sd.seg_a[s], sd.seg_d[s], r)
+            rs = r
+            if sd.tapered != 0:  # a tapered segment's bound lies in the capsule of its widest end
+                w = sd.seg_w[s]
+                rs = r * wp.max(w[0], w[0] + w[1])
+            t0, t1 = capsule_interval(p, d, sd.seg_a[s], sd.seg_d[s], rs)
             if t1 >= 0.0 and t0 < best:
                 best = wp.max(t0, 0.0)
             if t1 >= -slack and t0 <= span + slack:
