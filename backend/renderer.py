@@ -211,11 +211,13 @@ class Renderer:
         these blobs (NaN for the others)."""
         out = np.full(scene.num_objects, np.nan)
         wanted = None if which is None else set(np.asarray(which).tolist())
+        first = np.cumsum(scene.point_counts) - scene.point_counts
         for i, pts in enumerate(scene.object_points()):
             if wanted is not None and i not in wanted:
                 continue
+            widths = b"" if scene.widths is None else scene.widths[first[i]:first[i] + len(pts)].tobytes()
             key = (scene.model, scene.deformation.iso, samples, scene.params[i].tobytes(),
-                   (pts - pts[0]).tobytes(), bool(scene.cyclic[i]))
+                   (pts - pts[0]).tobytes(), bool(scene.cyclic[i]), widths)
             if key not in self._rest_cache:
                 one = volume.alone(scene, i)
                 frame = self.prepare(one)

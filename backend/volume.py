@@ -55,6 +55,9 @@ def alone(scene, i: int):
     first = int(scene.point_counts[:i].sum())
     pts = scene.points[first:first + int(scene.point_counts[i])]
     one = slice(i, i + 1)
+    widths = None if scene.widths is None else scene.widths[first:first + int(scene.point_counts[i])]
+    if widths is not None and np.all(widths == 1.0):
+        widths = None
     return replace(scene, names=scene.names[one], points=pts, point_counts=scene.point_counts[one],
                    cyclic=scene.cyclic[one], color=scene.color[one], pass_index=scene.pass_index[one],
-                   holdout=scene.holdout[one], params=scene.params[one])
+                   holdout=scene.holdout[one], params=scene.params[one], widths=widths, motion=())

@@ -117,3 +117,11 @@ def test_scene_files_carry_widths_and_bad_ones_are_named(renderer):
         broken["objects"][0]["widths"] = bad
         with pytest.raises(SceneError, match=r"objects\[0\].*widths"):
             scene_from_dict(broken)
+
+
+def test_a_tapered_lines_rest_volume_is_its_tubes(renderer):
+    """A straight line tapering from 0.25 to 0.75: a conical frustum with its round ends."""
+    scene = make_scene(blobs=[([[-2, 0, 0], [2, 0, 0]], 0.5, {"widths": [0.5, 1.5]})]).validate()
+    r1, r2 = 0.25, 0.75
+    want = np.pi * 4 / 3 * (r1 * r1 + r1 * r2 + r2 * r2) + 2 / 3 * np.pi * (r1 ** 3 + r2 ** 3)
+    assert renderer.rest_volumes(scene)[0] == pytest.approx(want, rel=0.01)
