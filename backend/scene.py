@@ -723,14 +723,20 @@ def _object_name(i: int, names) -> str:
     return f"objects[{i}]" + (f" ({printable(names[i])})" if names[i] else "")
 
 
+TAPER_STEP_FLOOR = 1.0 / 16.0  # a tapered line's step follows its thinnest part, down to this of its widest
+
+
 def _radius_range(rho: np.ndarray, widths, objects=None, point_counts=None):
-    """Each object's thinnest and thickest surface radius: rho times its smallest and largest
-    width factor (rho itself without widths)."""
+    """Each object's thinnest and thickest surface radius, as the marching step and the mesh's
+    voxel take them: rho times its smallest and largest width factor (rho itself without
+    widths), the smallest no less than TAPER_STEP_FLOOR of the largest (a line tapered to a
+    point would otherwise make every ray crawl; its last sliver may be missed)."""
     if widths is None:
         return rho, rho
     counts = point_counts if point_counts is not None else np.fromiter((len(o.points) for o in objects), np.int64)
     starts = np.cumsum(counts) - counts
-    return rho * np.minimum.reduceat(widths, starts), rho * np.maximum.reduceat(widths, starts)
+    wmin, wmax = np.minimum.reduceat(widths, starts), np.maximum.reduceat(widths, starts)
+    return rho * np.maximum(wmin, TAPER_STEP_FLOOR * wmax), rho * wmax
 
 
 def _check_step(render: "RenderSettings", thin: np.ndarray, thick: np.ndarray, names) -> None:

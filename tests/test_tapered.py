@@ -125,3 +125,12 @@ def test_a_tapered_lines_rest_volume_is_its_tubes(renderer):
     r1, r2 = 0.25, 0.75
     want = np.pi * 4 / 3 * (r1 * r1 + r1 * r2 + r2 * r2) + 2 / 3 * np.pi * (r1 ** 3 + r2 ** 3)
     assert renderer.rest_volumes(scene)[0] == pytest.approx(want, rel=0.01)
+
+
+def test_a_line_tapered_to_a_point_keeps_a_usable_step(renderer):
+    """Blender curves often taper to 0: the step follows the line down to a sixteenth of its
+    widest part, not to the vanishing tip (which would make every ray crawl)."""
+    tip = make_scene(blobs=[(LINE, 0.5, {"widths": [0.001, 1.5, 0.001]})], width=48, height=32).validate()
+    frame = renderer.prepare(tip)
+    assert frame.dt == pytest.approx(tip.render.marching_step(0.5 * 1.5 / 16))
+    assert renderer.render(tip).object_id.any()
