@@ -138,12 +138,13 @@ class SkeletonBlobsRenderEngine(bpy.types.RenderEngine):
 
     def view_draw(self, context, depsgraph):
         """Rendered shading: the blobs as F12 renders them (the film's background, the scene's
-        display transform), through the overlay's drawing and its worker thread."""
+        display transform, in camera view the camera's panorama or lens), through the overlay's
+        drawing and its worker thread."""
         from . import overlay
 
         scene = depsgraph.scene
         background = (0.0, 0.0, 0.0, 0.0) if scene.render.film_transparent else film_background(scene)
-        overlay.draw_view(context, 1.0, background)
+        overlay.draw_view(context, 1.0, background, rendered=True)
 
     def update_render_passes(self, scene=None, renderlayer=None):
         self.register_pass(scene, renderlayer, "Combined", 4, "RGBA", "COLOR")

@@ -36,14 +36,60 @@ def local_view_filter(space):
     return lambda ob: bool(ob.local_view_get(space))
 
 
-def view_scene(depsgraph, view_matrix, projection_matrix, width, height, samples=1, include=None):
+def view_scene(depsgraph, view_matrix, projection_matrix, width, height, samples=1, include=None, camera=None):
     """Backend snapshot of the evaluated scene seen through a viewport's matrices (not yet
-    validated); include: a test of the objects shown (local_view_filter)."""
+    validated), or through `camera` (camera_view); include: a test of the objects shown
+    (local_view_filter)."""
+    cam = camera if camera is not None else matrix_camera(view_matrix, projection_matrix)
+    return gather.build_scene(depsgraph, cam, width, height, samples, include=include)
+
+
+def matrix_camera(view_matrix, projection_matrix) -> Camera:
     v = np.array(view_matrix, np.float64)
     p = np.array(projection_matrix, np.float64)
     near, far = clip_from_projection(p)
-    cam = Camera(type="MATRIX", view_matrix=v, projection_matrix=p, clip_start=float(near), clip_end=float(far))
-    return gather.build_scene(depsgraph, cam, width, height, samples, include=include)
+    return Camera(type="MATRIX", view_matrix=v, projection_matrix=p, clip_start=float(near), clip_end=float(far))
+
+
+def camera_view(depsgraph, view_matrix, projection_matrix, region_size, frame):
+    """Rendered shading through the scene's camera (a viewport in camera view) sees the camera's
+    optics as F12 does: a panoramic camera over the part of its frame the region shows (frame:
+    the camera's frame in region pixels, x0, y0, x1, y1 from the bottom left), as Cycles' viewport
+    maps it; a lens's depth of field on the viewport's own matrices. None: nothing more than
+    the viewport's matrices."""
+    scene = depsgraph.scene
+    if scene.camera is None or frame is None:
+        return None
+    cam = gather.camera_from_object(scene.camera.evaluated_get(depsgraph))
+    x0, y0, x1, y1 = frame
+    if cam.type == "PANO" and x1 > x0 and y1 > y0:
+        w, h = region_size
+        cam.view_window = (-x0 / (x1 - x0), (w - x0) / (x1 - x0), -y0 / (y1 - y0), (h - y0) / (y1 - y0))
+        return cam
+    if cam.dof is None:
+        return None
+    view = matrix_camera(view_matrix, projection_matrix)
+    view.lens, view.dof = cam.lens, cam.dof
+    return view
+
+
+def camera_frame(context):
+    """The scene camera's frame in the region's pixels (x0, y0, x1, y1 from the bottom left)
+    when the viewport looks through it, else None."""
+    from bpy_extras.view3d_utils import location_3d_to_region_2d
+
+    rv3d, region, scene = context.region_data, context.region, context.scene
+    if rv3d is None or region is None or rv3d.view_perspective != "CAMERA" or scene.camera is None:
+        return None
+    cam_ob = scene.camera
+    if cam_ob.type != "CAMERA":
+        return None
+    corners = [location_3d_to_region_2d(region, rv3d, cam_ob.matrix_world @ v)
+               for v in cam_ob.data.view_frame(scene=scene)]
+    if any(c is None for c in corners):
+        return None
+    xs, ys = [c.x for c in corners], [c.y for c in corners]
+    return min(xs), min(ys), max(xs), max(ys)
 
 
 _VERTEX = """
@@ -140,9 +186,11 @@ def draw_overlay():
     draw_view(context, factor(settings.overlay_opacity, 0.0))
 
 
-def draw_view(context, opacity: float = 1.0, background=(0.0, 0.0, 0.0, 0.0)):
+def draw_view(context, opacity: float = 1.0, background=(0.0, 0.0, 0.0, 0.0), rendered: bool = False):
     """Draw the blobs as this viewport region sees them: the newest finished render, and a new
-    one asked for when the view or the scene changed (lower resolution while they change)."""
+    one asked for when the view or the scene changed (lower resolution while they change).
+    rendered: Rendered shading (the engine's view_draw), which looks through the camera's
+    optics in camera view (camera_view)."""
     settings = context.scene.skeleton_blobs
     region, rv3d = context.region, context.region_data
     if region is None or rv3d is None:
@@ -151,15 +199,16 @@ def draw_view(context, opacity: float = 1.0, background=(0.0, 0.0, 0.0, 0.0)):
     view_m = np.array(rv3d.view_matrix, np.float64)
     proj_m = np.array(rv3d.window_matrix, np.float64)
     local = bool(getattr(context.space_data, "local_view", None))
+    frame = camera_frame(context) if rendered else None
     key = (region.width, region.height, view_m.round(6).tobytes(), proj_m.round(6).tobytes(), LIVE.version, local,
-           factor(settings.overlay_scale), settings.viewport_samples, tuple(background))
+           factor(settings.overlay_scale), settings.viewport_samples, tuple(background), frame)
     now = time.perf_counter()
     if key != view.key:
         view.key, view.changed_at = key, now
     view.scale_full, view.scale_moving = factor(settings.overlay_scale), factor(settings.moving_scale, 0.35)
     scale = view.wanted_scale(now, view.scale_full, view.scale_moving)
     if scale is not None:
-        _request(view, context, key, scale, view_m, proj_m, settings, background)
+        _request(view, context, key, scale, view_m, proj_m, settings, background, frame)
     elif view.pending:
         from .handlers import ensure_timer
 
@@ -184,11 +233,13 @@ def scaled_size(width: int, height: int, scale: float):
     return max(1, int(width * scale)), max(1, int(height * scale))
 
 
-def _request(view, context, key, scale, view_m, proj_m, settings, background):
+def _request(view, context, key, scale, view_m, proj_m, settings, background, frame=None):
     w, h = scaled_size(context.region.width, context.region.height, scale)
     try:
-        snap = view_scene(context.evaluated_depsgraph_get(), view_m, proj_m, w, h, settings.viewport_samples,
-                          include=local_view_filter(context.space_data)).validate()
+        depsgraph = context.evaluated_depsgraph_get()
+        camera = camera_view(depsgraph, view_m, proj_m, (context.region.width, context.region.height), frame)
+        snap = view_scene(depsgraph, view_m, proj_m, w, h, settings.viewport_samples,
+                          include=local_view_filter(context.space_data), camera=camera).validate()
     except (SceneError, ValueError) as exc:
         LIVE.error = str(exc)  # shown in the Blobs sidebar panel
         view.shown = (key, scale, None)  # nothing to draw for this key; do not ask again until it changes

@@ -129,36 +129,39 @@ def ortho(l, r, b, t, n, f) -> np.ndarray:
 
 def camera_matrices(cam: Camera, width: int, height: int) -> CameraMatrices:
     """View and projection matrices of a validated camera for a width x height image."""
-    if cam.type == "MATRIX":
+    def lens(kind):
+        if cam.dof is None:
+            return {}
+        d = cam.dof
+        return dict(aperture=d.aperture_radius(kind, cam.lens), focus_distance=max(d.focus_distance, 1e-5),
+                    blades=d.aperture_blades if d.aperture_blades >= 3 else 0, blade_rotation=d.aperture_rotation,
+                    aperture_ratio=d.aperture_ratio)
+
+    if cam.type == "MATRIX":  # (a viewport looking through a camera with a lens: its lens and f-stop)
         proj = np.array(cam.projection_matrix, np.float64)
         # A rigid view: a viewport's view matrix is one; strip any scale defensively.
         inv = orthonormalize(np.linalg.inv(np.array(cam.view_matrix, np.float64)), "camera.view_matrix")
         is_ortho = abs(proj[3, 3] - 1.0) < 1e-9 and abs(proj[3, 2]) < 1e-9
-        return CameraMatrices(np.linalg.inv(inv), proj, is_ortho, cam.clip_start, cam.clip_end)
+        return CameraMatrices(np.linalg.inv(inv), proj, is_ortho, cam.clip_start, cam.clip_end,
+                              **lens("ORTHO" if is_ortho else "PERSP"))
     world = orthonormalize(np.array(cam.matrix_world, np.float64))
     view = np.linalg.inv(world)
     n, f = cam.clip_start, cam.clip_end
-    lens = {}
-    if cam.dof is not None:
-        d = cam.dof
-        lens = dict(aperture=d.aperture_radius(cam.type, cam.lens), focus_distance=max(d.focus_distance, 1e-5),
-                    blades=d.aperture_blades if d.aperture_blades >= 3 else 0, blade_rotation=d.aperture_rotation,
-                    aperture_ratio=d.aperture_ratio)
     if cam.type == "PANO":
         # Cycles' panoramic window is [0, 1]^2, moved by the shift; its fisheye sensor keeps the
         # fitted dimension and takes the image's aspect for the other
         sx = width > height if cam.sensor_fit == "AUTO" else cam.sensor_fit == "HORIZONTAL"
         size = cam.sensor_height if cam.sensor_fit == "VERTICAL" else cam.sensor_width
         sensor = (size, size * height / width) if sx else (size * width / height, size)
-        viewplane = (cam.shift_x, 1.0 + cam.shift_x, cam.shift_y, 1.0 + cam.shift_y)
+        viewplane = cam.view_window or (cam.shift_x, 1.0 + cam.shift_x, cam.shift_y, 1.0 + cam.shift_y)
         return CameraMatrices(view, np.eye(4), False, n, f, panorama=cam.panorama, viewplane=viewplane,
-                              sensor=sensor, **lens)
+                              sensor=sensor, **lens(cam.type))
     xmin, xmax, ymin, ymax = _window(cam, width, height)
     if cam.type == "ORTHO":
         proj = ortho(xmin, xmax, ymin, ymax, n, f)
     else:
         proj = frustum(xmin * n, xmax * n, ymin * n, ymax * n, n, f)
-    return CameraMatrices(view, proj, cam.type == "ORTHO", n, f, **lens)
+    return CameraMatrices(view, proj, cam.type == "ORTHO", n, f, **lens(cam.type))
 
 
 def look_at(eye, target, up=(0.0, 0.0, 1.0)) -> np.ndarray:

@@ -321,8 +321,11 @@ class Camera:
     projection_matrix: np.ndarray | None = None
     # type PANO: the projection (a default Panorama when None)
     panorama: Panorama | None = None
-    # depth of field (None: a pinhole); not for type MATRIX
+    # depth of field (None: a pinhole)
     dof: DepthOfField | None = None
+    # type PANO: the image's window in the panorama's [0, 1]^2 (left, right, bottom, top) in place
+    # of the shift's: a 3D viewport looking through the camera sees this part of its frame
+    view_window: tuple | None = None
 
     def copy(self) -> "Camera":
         """A copy that shares no array or part with this camera."""
@@ -343,9 +346,11 @@ class Camera:
             raise SceneError(
                 f"{path}.clip_end: must be greater than clip_start ({self.clip_start!r}), got {self.clip_end!r}"
             )
+        if self.dof is not None:
+            if not isinstance(self.dof, DepthOfField):
+                raise SceneError(f"{path}.dof: expected a depth of field, got {_fmt(self.dof)}")
+            self.dof.validate(f"{path}.dof")
         if self.type == "MATRIX":
-            if self.dof is not None:
-                raise SceneError(f"{path}.dof: a MATRIX camera (a viewport's matrices) has no lens")
             if self.view_matrix is None or self.projection_matrix is None:
                 raise SceneError(f"{path}: type MATRIX needs view_matrix and projection_matrix")
             self.view_matrix = _matrix4(f"{path}.view_matrix", self.view_matrix)
@@ -375,10 +380,15 @@ class Camera:
             if not isinstance(self.panorama, Panorama):
                 raise SceneError(f"{path}.panorama: expected a panorama, got {_fmt(self.panorama)}")
             self.panorama.validate(f"{path}.panorama")
-        if self.dof is not None:
-            if not isinstance(self.dof, DepthOfField):
-                raise SceneError(f"{path}.dof: expected a depth of field, got {_fmt(self.dof)}")
-            self.dof.validate(f"{path}.dof")
+            if self.view_window is not None:
+                try:
+                    win = tuple(_finite(f"{path}.view_window", v) for v in self.view_window)
+                except TypeError:
+                    win = ()
+                if len(win) != 4 or not (win[0] < win[1] and win[2] < win[3]):
+                    raise SceneError(f"{path}.view_window: expected left < right and bottom < top, "
+                                     f"got {_fmt(self.view_window)}")
+                self.view_window = win
 
 
 @dataclass

@@ -17,7 +17,7 @@ _TOP_KEYS_2 = _TOP_KEYS | {"motion"}
 _MOTION_KEYS = {"time", "points", "camera_matrix"}
 _CAMERA_KEYS = {"type", "matrix_world", "lens", "sensor_width", "sensor_height", "sensor_fit", "shift_x",
                 "shift_y", "ortho_scale", "clip_start", "clip_end", "view_matrix", "projection_matrix"}
-_CAMERA_KEYS_2 = _CAMERA_KEYS | {"panorama", "dof"}
+_CAMERA_KEYS_2 = _CAMERA_KEYS | {"panorama", "dof", "view_window"}
 _RENDER_KEYS = {"width", "height", "samples", "step", "tol"}
 _OBJECT_KEYS = {"name", "points", "cyclic", "params", "color", "pass_index", "holdout"}
 _OBJECT_KEYS_2 = _OBJECT_KEYS | {"widths"}
@@ -157,8 +157,12 @@ def scene_to_dict(scene: Scene | ValidScene) -> dict:
             camd["ortho_scale"] = cam.ortho_scale
         if cam.type == "PANO":
             camd["panorama"] = dict(vars(cam.panorama))
-        if cam.dof is not None:
-            camd["dof"] = dict(vars(cam.dof))
+            if cam.view_window is not None:
+                camd["view_window"] = list(cam.view_window)
+    if cam.dof is not None:
+        camd["dof"] = dict(vars(cam.dof))
+        if cam.type == "MATRIX":  # (its aperture follows the lens)
+            camd["lens"] = cam.lens
     d = scene.deformation
     dfm = {"c": d.c, "m": d.m, "h": d.h, "iso": d.iso, "kappa": d.kappa, "a": d.a, "w_ratio": d.w_ratio}
     if d.w is not None:

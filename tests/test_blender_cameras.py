@@ -235,3 +235,47 @@ def test_a_tapered_beveled_scaled_curve_is_the_tube_cycles_renders(addon, tmp_pa
     cycles = render_alpha(scene, "CYCLES", tmp_path / "cycles.exr", 16) > 0.5
     assert cycles.sum() > 1500
     assert iou(ours, cycles) >= 0.97, iou(ours, cycles)
+
+
+def test_rendered_shading_in_camera_view_sees_the_cameras_panorama_and_lens(addon):
+    from skeleton_blobs.addon import gather, overlay
+    from skeleton_blobs.addon.runtime import get_renderer
+
+    blobs_and_mesh()
+    scene = bpy.context.scene
+    cam = add_camera(loc=(0, 0, 0), rot=(math.radians(80), math.radians(4), math.radians(-100)))
+    cam.data.type, cam.data.panorama_type = "PANO", "EQUIRECTANGULAR"
+    w, h = 96, 48
+    scene.render.resolution_x, scene.render.resolution_y, scene.render.resolution_percentage = w, h, 100
+    dg = bpy.context.evaluated_depsgraph_get()
+    view = cam.matrix_world.inverted()
+    proj = cam.calc_matrix_camera(dg, x=w, y=h)
+    renderer = get_renderer("CPU")
+    f12 = renderer.render(gather.build_scene(dg, gather.scene_camera(dg), w, h, 1).validate())
+    # the region is the camera's frame: the viewport sees what F12 renders
+    camera = overlay.camera_view(dg, view, proj, (w, h), (0.0, 0.0, float(w), float(h)))
+    assert camera.type == "PANO" and camera.view_window == (0.0, 1.0, 0.0, 1.0)
+    seen = renderer.render(overlay.view_scene(dg, view, proj, w, h, camera=camera).validate())
+    assert np.array_equal(seen.object_id, f12.object_id)
+    # a region twice the frame's size around it: the frame's part of the view is F12's picture
+    camera = overlay.camera_view(dg, view, proj, (2 * w, 2 * h), (w / 2, h / 2, 1.5 * w, 1.5 * h))
+    wide = renderer.render(overlay.view_scene(dg, view, proj, 2 * w, 2 * h, camera=camera).validate())
+    middle = wide.object_id[h // 2:h // 2 + h, w // 2:w // 2 + w]
+    assert iou(middle > 0, f12.object_id > 0) >= 0.97
+    # a perspective camera with depth of field: the viewport's matrices, the camera's lens
+    cam.data.type = "PERSP"
+    cam.data.dof.use_dof, cam.data.dof.focus_distance, cam.data.dof.aperture_fstop = True, 20.0, 0.05
+    dg = bpy.context.evaluated_depsgraph_get()
+    proj = cam.calc_matrix_camera(dg, x=w, y=h)
+    camera = overlay.camera_view(dg, view, proj, (w, h), (0.0, 0.0, float(w), float(h)))
+    assert camera.type == "MATRIX" and camera.dof.aperture_fstop == pytest.approx(0.05)
+    lens = renderer.render(overlay.view_scene(dg, view, proj, w, h, 32, camera=camera).validate())
+    sharp = renderer.render(overlay.view_scene(dg, view, proj, w, h, 32).validate())
+    f12 = renderer.render(gather.build_scene(dg, gather.scene_camera(dg), w, h, 32).validate())
+    partial = lambda r: ((r.rgba[..., 3] > 0.02) & (r.rgba[..., 3] < 0.98)).sum()  # noqa: E731
+    assert partial(lens) > 2 * partial(sharp)
+    assert np.abs(lens.rgba[..., 3] - f12.rgba[..., 3]).mean() < 0.02
+    # no camera view, or a camera without a lens: the viewport's matrices alone
+    cam.data.dof.use_dof = False
+    assert overlay.camera_view(bpy.context.evaluated_depsgraph_get(), view, proj, (w, h), (0, 0, w, h)) is None
+    assert overlay.camera_view(dg, view, proj, (w, h), None) is None

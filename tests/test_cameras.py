@@ -176,7 +176,7 @@ def test_scene_files_carry_the_panorama_and_the_lens_and_read_version_1(renderer
     (dict(dof=DepthOfField(aperture_blades=2.5)), "camera.dof.aperture_blades"),
     (dict(dof=DepthOfField(aperture_ratio=-2.0)), "camera.dof.aperture_ratio"),
     (dict(dof="wide open"), "camera.dof"),
-    (dict(type="MATRIX", view_matrix=np.eye(4), projection_matrix=np.eye(4), dof=DepthOfField()), "has no lens"),
+    (dict(view_window=(0.5, 0.2, 0.0, 1.0)), "camera.view_window"),
 ])
 def test_bad_lens_settings_name_the_field(bad, message):
     cam = Camera(**{"type": "PANO", "matrix_world": np.eye(4), **bad})
