@@ -216,19 +216,27 @@ def candidate_pairs(lo, hi, owner):
     return np.stack([key // n, key % n], axis=1)
 
 
+def _segment_pairs(pairs, obj_seg):
+    """Every segment pair of each object pair: (pair index, segment of i, segment of j) per row,
+    and each pair's first row and row count."""
+    ni, nj = obj_seg[pairs[:, 0], 1], obj_seg[pairs[:, 1], 1]
+    counts = ni * nj
+    starts = np.cumsum(counts) - counts
+    pidx = np.repeat(np.arange(len(pairs)), counts)
+    local = np.arange(counts.sum()) - np.repeat(starts, counts)
+    si = obj_seg[pairs[pidx, 0], 0] + local // nj[pidx]
+    sj = obj_seg[pairs[pidx, 1], 0] + local % nj[pidx]
+    return pidx, si, sj, starts, counts
+
+
 def _narrow_phase(pairs, seg_a, seg_b, obj_seg):
     """Distance D between the skeletons of each candidate pair (min over segment pairs)."""
     if len(pairs) == 0:
         return np.zeros(0)
-    ni, nj = obj_seg[pairs[:, 0], 1], obj_seg[pairs[:, 1], 1]
-    counts = ni * nj
-    pidx = np.repeat(np.arange(len(pairs)), counts)
-    local = np.arange(counts.sum()) - np.repeat(np.cumsum(counts) - counts, counts)
-    si = obj_seg[pairs[pidx, 0], 0] + local // nj[pidx]
-    sj = obj_seg[pairs[pidx, 1], 0] + local % nj[pidx]
+    _, si, sj, starts, _ = _segment_pairs(pairs, obj_seg)
     c1, c2, _, _ = fields.closest_points_segments(seg_a[si], seg_b[si], seg_a[sj], seg_b[sj])
     d = np.linalg.norm(c2 - c1, axis=-1)
-    return np.minimum.reduceat(d, np.cumsum(counts) - counts)
+    return np.minimum.reduceat(d, starts)
 
 
 def collide_numpy(seg_a, seg_b, seg_owner, rho):
@@ -319,15 +327,9 @@ def tapered_pairs(cand, seg_a, seg_b, seg_w, obj_seg, rho):
     and both blobs' width factors where it is largest (docs/math.md 3)."""
     if len(cand) == 0:
         return np.zeros(0), np.zeros(0), np.zeros(0)
-    ni, nj = obj_seg[cand[:, 0], 1], obj_seg[cand[:, 1], 1]
-    counts = ni * nj
-    pidx = np.repeat(np.arange(len(cand)), counts)
-    local = np.arange(counts.sum()) - np.repeat(np.cumsum(counts) - counts, counts)
-    si = obj_seg[cand[pidx, 0], 0] + local // nj[pidx]
-    sj = obj_seg[cand[pidx, 1], 0] + local % nj[pidx]
+    pidx, si, sj, starts, counts = _segment_pairs(cand, obj_seg)
     e, wi, wj = fields.tapered_overlap(seg_a[si], seg_b[si], seg_w[si], seg_a[sj], seg_b[sj], seg_w[sj],
                                        rho[cand[pidx, 0]], rho[cand[pidx, 1]])
-    starts = np.cumsum(counts) - counts
     best = np.maximum.reduceat(e, starts)
     # the first segment pair reaching each pair's largest overlap
     hit = np.flatnonzero(e == np.repeat(best, counts))
