@@ -25,6 +25,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from . import fields
 from .scene import SceneError, ValidScene, valid_scene
 
 VOXEL_FRACTION = 1.0 / 16.0  # the default voxel: the smallest blob radius over 16
@@ -134,7 +135,7 @@ class Blocks:
                                      "blocks from the origin); use a larger voxel")
                 axes = [np.arange(lo[k], hi[k] + 1) for k in range(3)]
                 grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
-                d = _segment_point_distance(a, b, (grid + 0.5) * block_size)
+                d = fields.point_segment_distance((grid + 0.5) * block_size, a, b)
                 near = d <= reach
                 grids.append(grid[near])
                 dists.append(d[near])
@@ -214,19 +215,6 @@ class Blocks:
         return out
 
 
-def _segment_point_distance(a, b, p):
-    """Distances from points p (N, 3) to the segment ab, or to the segments a[k] b[k] (N, 3)."""
-    ab = b - a
-    if ab.ndim == 1:  # one segment
-        den = float(ab @ ab)
-        t = np.clip(((p - a) @ ab) / den, 0.0, 1.0) if den > 0 else np.zeros(len(p))
-    else:
-        den = np.einsum("ij,ij->i", ab, ab)
-        t = np.clip(np.einsum("ij,ij->i", p - a, ab) / np.where(den > 0, den, 1.0), 0.0, 1.0) * (den > 0)
-    q = p - (a + t[:, None] * ab)
-    return np.sqrt(np.einsum("ij,ij->i", q, q))
-
-
 def _box_min_distance(a, b, lo, size: float, iterations: int = 24) -> np.ndarray:
     """A lower bound, within 1e-4 of the segment's length, of the distance from each segment
     a[k] b[k] to the box [lo[k], lo[k] + size]: the distance to a box is convex along the
@@ -259,7 +247,7 @@ def _box_max_distance(a, b, lo, size: float) -> np.ndarray:
     size]: at a corner (the distance is convex)."""
     out = np.zeros(len(lo))
     for corner in np.ndindex(2, 2, 2):
-        out = np.maximum(out, _segment_point_distance(a, b, lo + size * np.asarray(corner, np.float64)))
+        out = np.maximum(out, fields.point_segment_distance(lo + size * np.asarray(corner, np.float64), a, b))
     return out
 
 

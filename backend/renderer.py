@@ -148,8 +148,7 @@ class Renderer:
             at = scene.at_step(k)
 
             def part(fraction, i=i):  # the whole frame's progress over the steps
-                if progress is not None:
-                    progress((i + fraction) / len(steps))
+                progress((i + fraction) / len(steps))
 
             with self._render_lock:
                 sd = self._prepared(at)
@@ -211,13 +210,11 @@ class Renderer:
         these blobs (NaN for the others)."""
         out = np.full(scene.num_objects, np.nan)
         wanted = None if which is None else set(np.asarray(which).tolist())
-        first = np.cumsum(scene.point_counts) - scene.point_counts
-        for i, pts in enumerate(scene.object_points()):
+        for i, (pts, widths) in enumerate(zip(scene.object_points(), scene.object_widths())):
             if wanted is not None and i not in wanted:
                 continue
-            widths = b"" if scene.widths is None else scene.widths[first[i]:first[i] + len(pts)].tobytes()
             key = (scene.model, scene.deformation.iso, samples, scene.params[i].tobytes(),
-                   (pts - pts[0]).tobytes(), bool(scene.cyclic[i]), widths)
+                   (pts - pts[0]).tobytes(), bool(scene.cyclic[i]), b"" if widths is None else widths.tobytes())
             if key not in self._rest_cache:
                 one = volume.alone(scene, i)
                 frame = self.prepare(one)

@@ -813,6 +813,12 @@ class ValidScene:
         """Each object's points, (k, 3) views of `points`."""
         return np.split(self.points, np.cumsum(self.point_counts)[:-1]) if self.num_objects else []
 
+    def object_widths(self) -> list:
+        """Each object's width factors, (k,) views of `widths`; None for every object without them."""
+        if self.widths is None:
+            return [None] * self.num_objects
+        return np.split(self.widths, np.cumsum(self.point_counts)[:-1])
+
     def with_camera(self, camera: Camera) -> "ValidScene":
         camera.validate()
         return replace(self, camera=camera.copy())

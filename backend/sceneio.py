@@ -174,8 +174,7 @@ def scene_to_dict(scene: Scene | ValidScene) -> dict:
         render["step"] = scene.render.step
     if scene.render.tol is not None:
         render["tol"] = scene.render.tol
-    widths = (np.split(scene.widths, np.cumsum(scene.point_counts)[:-1]) if scene.widths is not None
-              else [None] * scene.num_objects)
+    widths = scene.object_widths()
     objects = [{"name": scene.names[i], "points": pts.tolist(), "cyclic": bool(scene.cyclic[i]),
                 "params": _json_params(scene.model, *scene.params[i, :3].tolist()),
                 "color": scene.color[i].tolist(), "pass_index": int(scene.pass_index[i]),

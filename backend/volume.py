@@ -55,7 +55,7 @@ def alone(scene, i: int):
     first = int(scene.point_counts[:i].sum())
     pts = scene.points[first:first + int(scene.point_counts[i])]
     one = slice(i, i + 1)
-    widths = None if scene.widths is None else scene.widths[first:first + int(scene.point_counts[i])]
+    widths = scene.object_widths()[i]
     if widths is not None and np.all(widths == 1.0):
         widths = None
     return replace(scene, names=scene.names[one], points=pts, point_counts=scene.point_counts[one],
