@@ -142,6 +142,19 @@ def test_cuda_fast_math_build_keeps_the_picture(gpu):
     assert np.median(rel) <= 1e-6 and np.quantile(rel, 0.9999) <= 1e-4
 
 
+def _vertices_by_edge(m):
+    """(the lattice edge of each vertex as (lower corner, axis), its place along that edge in
+    voxels), sorted by edge: the lattice's origin is 0 and its spacing m.voxel (mesh.py)."""
+    u = m.vertices.astype(np.float64) / m.voxel
+    lo = np.round(u)
+    axis = np.argmax(np.abs(u - lo), axis=1)
+    rows = np.arange(len(u))
+    lo[rows, axis] = np.floor(u[rows, axis])
+    edges = np.column_stack([lo, axis])
+    order = np.lexsort(edges.T)
+    return edges[order], u[rows, axis][order]
+
+
 @needs_gpu
 @pytest.mark.parametrize("separate", [False, True])
 def test_cuda_mesh_matches_the_cpu_mesh(renderer, gpu, separate):
@@ -151,9 +164,14 @@ def test_cuda_mesh_matches_the_cpu_mesh(renderer, gpu, separate):
     cpu = M.extract(renderer, scene, separate=separate)
     cuda = M.extract(gpu, scene, separate=separate)
     assert len(cuda.triangles) == len(cpu.triangles) and len(cuda.vertices) == len(cpu.vertices)
-    # the same points, in another order (the device's surface cells come in any order)
-    order = lambda m: m.vertices[np.lexsort(m.vertices.T)]  # noqa: E731
-    assert np.abs(order(cuda) - order(cpu)).max() < 1e-4 * cpu.voxel
+    # the same lattice edges, in another order (the device's surface cells come in any order),
+    # each vertex refined to the same point along its edge up to the refinement's tolerance
+    # (kernels.REFINE_TOL; fast math steps differently): H200, median 1.6e-6 voxel, worst 3.6e-3
+    edges_cpu, along_cpu = _vertices_by_edge(cpu)
+    edges_cuda, along_cuda = _vertices_by_edge(cuda)
+    assert np.array_equal(edges_cpu, edges_cuda)
+    diff = np.abs(along_cuda - along_cpu)
+    assert np.median(diff) < 1e-5 and diff.max() < 0.02
     _, counts = np.unique(np.sort(np.concatenate([cuda.triangles[:, [0, 1]], cuda.triangles[:, [1, 2]],
                                                   cuda.triangles[:, [2, 0]]]), axis=1), axis=0, return_counts=True)
     assert np.all(counts == 2) or separate
