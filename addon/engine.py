@@ -75,27 +75,9 @@ def border_window(render, width: int, height: int):
     return x0, height - y1, x1 - x0, y1 - y0
 
 
-def world_color(scene):
-    """The world's colour times its strength (a uniform environment), scene linear."""
-    world = scene.world
-    if world is None:
-        return (0.0, 0.0, 0.0)
-    tree = getattr(world, "node_tree", None)
-    uses_nodes = world.use_nodes if bpy.app.version < (5, 0, 0) else True  # 5.0: always nodes (use_nodes deprecated)
-    if tree is not None and uses_nodes:
-        output = next((n for n in tree.nodes if n.bl_idname == "ShaderNodeOutputWorld" and n.is_active_output), None)
-        link = output.inputs["Surface"].links[0] if output is not None and output.inputs["Surface"].links else None
-        node = link.from_node if link is not None else None
-        if node is not None and node.bl_idname == "ShaderNodeBackground":
-            color, strength = node.inputs["Color"], node.inputs["Strength"]
-            if not color.is_linked and not strength.is_linked:
-                return tuple(float(c) * float(strength.default_value) for c in color.default_value[:3])
-    return tuple(float(c) for c in world.color)
-
-
 def film_background(scene):
     """The opaque film's background: the world's colour with alpha 1 (black for a broken world)."""
-    background = (*world_color(scene), 1.0)
+    background = (*gather.world_color(scene), 1.0)
     if not all(math.isfinite(c) and c >= 0 for c in background):
         return (0.0, 0.0, 0.0, 1.0)
     return background
@@ -110,8 +92,14 @@ def unhonoured(scene, depsgraph, cam_ob):
     r = scene.render
     if r.use_multiview:
         out.append("stereoscopy and multiview")
-    if any(inst.object.type == "LIGHT" for inst in depsgraph.object_instances):
-        out.append("the scene's lights (a key and a fill light fixed to the camera shade the blobs)")
+    if scene.skeleton_blobs.lighting != "STUDIO":
+        lights = [inst.object.data for inst in depsgraph.object_instances if inst.object.type == "LIGHT"]
+        if any(gather.light_emission(li)[1] for li in lights):
+            out.append("a light's shader nodes beyond an Emission colour and strength (its colour and power light the blobs)")
+        if any(li.type == "AREA" and getattr(li, "spread", math.pi) < math.pi - 1e-6 for li in lights):
+            out.append("an area light's spread (it lights as a full 180 degrees)")
+        if gather.world_is_textured(scene):
+            out.append("the world's texture (its viewport colour lights the blobs)")
     for inst in depsgraph.object_instances:
         ob = inst.object
         if ob.type == "CURVE" and getattr(ob, "skeleton_blob", None) is not None and ob.skeleton_blob.enabled:

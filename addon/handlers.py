@@ -71,16 +71,36 @@ def on_frame_change(scene=None, depsgraph=None):
             image.update_image(depsgraph, quiet=True)
 
 
-_NOT_BLOB_DATA = (bpy.types.Image, bpy.types.NodeTree, bpy.types.Material, bpy.types.Texture, bpy.types.Text)
+_NOT_BLOB_DATA = (bpy.types.Image, bpy.types.NodeTree, bpy.types.Texture, bpy.types.Text)
+
+
+def _blob_materials() -> set:
+    """The names of the materials blobs take their looks from (gather._blob_material)."""
+    names = set()
+    for ob in bpy.data.objects:
+        s = getattr(ob, "skeleton_blob", None)
+        if s is None or not s.enabled:
+            continue
+        if s.material is not None:
+            names.add(s.material.name)
+        names.update(slot.material.name for slot in ob.material_slots if slot.material is not None)
+    return names
+
+
+def _changes_no_blob(ids) -> bool:
+    """Our own Image update (and a compositor tree or material that uses it) cannot change a
+    blob; reacting to it would re-render the Image forever. A material changes the picture only
+    when a blob wears it (its node tree's edits come with the material)."""
+    if not ids or not all(isinstance(i, (*_NOT_BLOB_DATA, bpy.types.Material)) for i in ids):
+        return False
+    materials = [i for i in ids if isinstance(i, bpy.types.Material)]
+    return not materials or not (_blob_materials() & {m.name for m in materials})
 
 
 @bpy.app.handlers.persistent
 def on_change(scene=None, depsgraph=None):
     if depsgraph is not None and hasattr(depsgraph, "updates"):
-        ids = [u.id for u in depsgraph.updates]
-        # Our own Image update (and a compositor tree or material that uses it) cannot change a
-        # blob; reacting to it would re-render the Image forever.
-        if ids and all(isinstance(i, _NOT_BLOB_DATA) for i in ids):
+        if _changes_no_blob([u.id for u in depsgraph.updates]):
             return
     if depsgraph is None and not isinstance(scene, bpy.types.Scene):
         LIVE.forget_views()  # load_post (a file path) or undo: regions and data are new

@@ -43,6 +43,13 @@ DEVICE_ITEMS = [
 ]
 
 
+LIGHTING_ITEMS = [
+    ("AUTO", "Automatic", "The scene's lights and world when it has lights, else the studio light"),
+    ("SCENE", "Scene", "The scene's lights and world, with shadows"),
+    ("STUDIO", "Studio", "A fixed key and fill light that follow the view, whatever the scene's lights"),
+]
+
+
 class SkeletonBlobObjectSettings(bpy.types.PropertyGroup):
     enabled: BoolProperty(name="Skeleton Blob", default=False,
                           description="Make this empty (point skeleton) or curve (line skeleton) a skeleton blob")
@@ -56,6 +63,9 @@ class SkeletonBlobObjectSettings(bpy.types.PropertyGroup):
                                          "The stiffer blob gives way less; at most 3 / (Influence - 1)")
     influence: FloatProperty(name="Influence", **_ranged("influence"),
                              description="Dual layer: influence radius as a multiple of the surface radius (R / r0)")
+    material: PointerProperty(name="Material", type=bpy.types.Material,
+                              description="The blob's material when the object has no material slot of its own "
+                                          "(an empty): its Principled BSDF, else its viewport display colour")
 
 
 class SkeletonBlobMeshSettings(bpy.types.PropertyGroup):
@@ -96,6 +106,11 @@ class SkeletonBlobSceneSettings(bpy.types.PropertyGroup):
                                   description="Scale each blob's bulges so that it keeps its volume at rest however "
                                               "hard it is pressed (squash and stretch); costs a few volume integrals "
                                               "per changed frame")
+    lighting: EnumProperty(name="Lighting", items=LIGHTING_ITEMS, default="AUTO",
+                           description="What lights the blobs")
+    world_occlusion: BoolProperty(name="World Occlusion", default=True,
+                                  description="The blobs shadow the world's light (one ambient occlusion ray per "
+                                              "sample); off is faster")
     device: EnumProperty(name="Device", items=DEVICE_ITEMS, default="AUTO",
                          description="Where the ray casting runs")
     samples: IntProperty(name="Render Samples", default=8, min=1, max=MAX_SAMPLES,

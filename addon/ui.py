@@ -5,9 +5,9 @@ import bpy
 
 ENGINE = "SKELETON_BLOBS"
 
-# Blender's own panels whose settings the engine honours (or names in a warning when it does not
-# yet: depth of field, lights), as external engines list themselves in their COMPAT_ENGINES.
-# Names missing from a Blender version are skipped.
+# Blender's own panels whose settings the engine honours, as external engines list themselves in
+# their COMPAT_ENGINES: cameras, lights (Cycles' light panels), materials and the world. Names
+# missing from a Blender version (or without Cycles) are skipped.
 COMPAT_PANELS = (
     "RENDER_PT_format", "RENDER_PT_format_presets", "RENDER_PT_frame_range", "RENDER_PT_time_stretching",
     "RENDER_PT_output", "RENDER_PT_output_color_management", "RENDER_PT_encoding", "RENDER_PT_encoding_video",
@@ -18,7 +18,9 @@ COMPAT_PANELS = (
     "VIEWLAYER_PT_layer", "VIEWLAYER_PT_layer_passes",
     "DATA_PT_context_camera", "DATA_PT_lens", "DATA_PT_camera", "DATA_PT_camera_dof", "DATA_PT_camera_dof_aperture",
     "DATA_PT_camera_display", "DATA_PT_camera_safe_areas", "DATA_PT_camera_background_image",
-    "DATA_PT_context_light", "DATA_PT_light", "DATA_PT_spot",
+    "DATA_PT_context_light", "DATA_PT_light", "DATA_PT_spot", "CYCLES_LIGHT_PT_light", "CYCLES_LIGHT_PT_beam_shape",
+    "CYCLES_LIGHT_PT_settings", "EEVEE_MATERIAL_PT_context_material", "CYCLES_MATERIAL_PT_surface",
+    "WORLD_PT_context_world", "CYCLES_WORLD_PT_surface",
 )
 _added = []  # the panels this registration added the engine to (unregister takes it out of these)
 
@@ -53,6 +55,8 @@ def draw_object_settings(layout, ob, scene):
     col.active = s.enabled
     col.prop(s, "radius")
     col.prop(s, "color")
+    if ob.type == "EMPTY" or not ob.material_slots:
+        col.prop(s, "material")
     if scene.skeleton_blobs.model == "DUAL_LAYER":
         col.prop(s, "stiffness")
         col.prop(s, "influence")
@@ -76,6 +80,10 @@ def draw_scene_settings(layout, scene):
         if s.model == "SINGLE_LAYER_SCALED":
             col.prop(s, "kappa")
     layout.prop(s, "preserve_volume")
+    layout.prop(s, "lighting")
+    row = layout.row()
+    row.active = s.lighting != "STUDIO"
+    row.prop(s, "world_occlusion")
 
 
 def draw_quality(layout, scene):

@@ -147,14 +147,41 @@ def with_depth_of_field(scene: ValidScene, fstop: float = 0.5) -> ValidScene:
     return scene.with_camera(cam)
 
 
-def run_case(renderer, name, n_points, n_lines, width, height, frames, repeats, naive_budget_s, log, lens=False):
+def with_two_lights(scene: ValidScene) -> ValidScene:
+    """The scene lit by the scene's lighting: a soft point light over the camera's left and a sun
+    from its right, both casting shadows (no world light)."""
+    from dataclasses import replace
+
+    from .scene import Light, World
+
+    lo, hi = scene.points.min(axis=0), scene.points.max(axis=0)
+    centre, size = (lo + hi) / 2, float(np.max(hi - lo)) + 1e-3
+    cam = np.asarray(scene.camera.matrix_world, np.float64)
+    right, up, back = (cam[:3, k] / np.linalg.norm(cam[:3, k]) for k in range(3))
+    key = np.eye(4)
+    key[:3, 3] = centre + size * (-0.8 * right + 1.0 * up + 1.2 * back)
+    sun = np.eye(4)
+    z = 0.7 * right + 0.5 * up + 0.5 * back
+    z /= np.linalg.norm(z)
+    x = np.cross(up, z)
+    x /= np.linalg.norm(x)
+    sun[:3, 0], sun[:3, 1], sun[:3, 2] = x, np.cross(z, x), z
+    lights = (Light(name="key", type="POINT", matrix_world=key, energy=150.0 * size * size, radius=0.05 * size),
+              Light(name="sun", type="SUN", matrix_world=sun, energy=1.5, angle=0.05))
+    return replace(scene, lighting="SCENE", lights=lights, world=World())
+
+
+VARIANTS = {"dof": with_depth_of_field, "lit": with_two_lights}  # a case's variant of its scene
+
+
+def run_case(renderer, name, n_points, n_lines, width, height, frames, repeats, naive_budget_s, log, variant=None):
     wp = renderer.wp
     prep_ms, kern_ms, read_ms, rgba_ms = [], [], [], []
     result = None
     scenes = [generate_scene(n_points, n_lines, width, height, seed=n_points * 131 + n_lines, frame=f)
               for f in range(frames)]
-    if lens:
-        scenes = [with_depth_of_field(s) for s in scenes]
+    if variant:
+        scenes = [VARIANTS[variant](s) for s in scenes]
     cd = renderer.camera_data(camera_matrices(scenes[0].camera, width, height), width, height)
     # read-backs land in buffers of ours (pinned on CUDA), as the Image and the overlay have them
     host = renderer.host_buffers(width, height)
@@ -163,12 +190,13 @@ def run_case(renderer, name, n_points, n_lines, width, height, frames, repeats, 
         t0 = time.perf_counter()
         frame = renderer.prepare(scene)
         sd = renderer.upload(frame)
+        shading = renderer.shade_data(scene, sd)  # (None: the studio look)
         prep_ms.append((time.perf_counter() - t0) * 1e3)
-        renderer.launch(sd, cd, 1)  # warm
+        renderer.launch(sd, cd, 1, shading=shading)  # warm
         wp.synchronize_device(renderer.device)
         for _ in range(repeats):
             t0 = time.perf_counter()
-            out = renderer.launch(sd, cd, 1)
+            out = renderer.launch(sd, cd, 1, shading=shading)
             wp.synchronize_device(renderer.device)
             t1 = time.perf_counter()
             res = renderer.read_back(out, width, height, into=host)
@@ -177,8 +205,8 @@ def run_case(renderer, name, n_points, n_lines, width, height, frames, repeats, 
             read_ms.append((t2 - t0) * 1e3)
             # what the Blender Image / overlay path costs: Blender's row order, colour only
             t3 = time.perf_counter()
-            renderer.read_back(renderer.launch(sd, cd, 1, bottom_up=True), width, height, rgba_only=True,
-                               into=host_rgba)
+            renderer.read_back(renderer.launch(sd, cd, 1, bottom_up=True, shading=shading), width, height,
+                               rgba_only=True, into=host_rgba)
             rgba_ms.append((time.perf_counter() - t3) * 1e3)
         device_memory_mb = _device_memory_mb(renderer)  # the frame's data and outputs, still alive
         if result is None:  # the first frame's picture, for the agreement with the naive reference
@@ -218,7 +246,10 @@ def cases(quick: bool):
     for res in (256, 512):
         out += [(f"paper {p}p+{l}l @{res}", p, l, res, res) for p, l in PAPER_MIXES]
     out.append(("1080p 50p+10l", 50, 10, 1920, 1080))
-    out.append(("1080p 50p+10l, depth of field", 50, 10, 1920, 1080, True))
+    out.append(("1080p 50p+10l, depth of field", 50, 10, 1920, 1080, "dof"))
+    out.append(("1080p 50p+10l, two lights and shadows", 50, 10, 1920, 1080, "lit"))
+    out.append(("paper 50p+0l @512, two lights and shadows", 50, 0, 512, 512, "lit"))
+    out.append(("paper 10p+0l @256, two lights and shadows", 10, 0, 256, 256, "lit"))
     out.append(("viewport 480x270 50p+10l", 50, 10, 480, 270))  # what an artist drags blobs around in
     for n in (100, 1000, 10000, 100000):
         out.append((f"1080p scale {n}", n - n // 5, n // 5, 1920, 1080))
@@ -483,11 +514,13 @@ def main(device="auto", quick=False, out=None, plot_path=None, plot=None, log=No
     selected = [c for c in cases(quick) if not only or any(o in c[0] for o in only)]
     rows = [run_case(renderer, *case[:5], frames, repeats, budget, log, *case[5:]) for case in selected]
     plain = {r["case"]: r for r in rows}
-    for r in rows:  # what a lens costs against the same frame through a pinhole
+    for r in rows:  # what a lens, or lights and shadows, cost against the same plain frame
         base = plain.get(r["case"].split(",")[0]) if "," in r["case"] else None
         if base is not None:
             r["kernel_vs_plain"] = r["kernel_ms"] / base["kernel_ms"]
-            print(f"{r['case']}: kernel x{r['kernel_vs_plain']:.2f} the plain frame's", flush=True)
+            r["end_to_end_vs_plain"] = r["end_to_end_ms"] / base["end_to_end_ms"]
+            print(f"{r['case']}: kernel x{r['kernel_vs_plain']:.2f}, end to end x{r['end_to_end_vs_plain']:.2f} "
+                  "the plain frame's", flush=True)
     optics = []
     if not quick and (not only or any(o in "optics" for o in only)):
         optics = optics_cases(renderer, log=lambda r: print(_fmt_optics(r), flush=True))

@@ -16,6 +16,7 @@ import time
 
 import numpy as np
 
+from . import lighting as _lighting
 from . import upload as _upload
 from . import volume
 from .buffers import DeviceOutputs, HostBuffers, RenderResult
@@ -48,20 +49,22 @@ def _check_background(background):
     return tuple(c.tolist())
 
 
-def frame_kernel(device: str):
-    """The frame kernel a Renderer on `device` launches: on CUDA its tuned build
-    (kernels.CUDA_RENDER_BUILD; `bench --build` swaps in others), on the CPU as written."""
+def frame_kernel(device: str, lit: bool = False):
+    """The frame kernel a Renderer on `device` launches, studio or lit by the scene's lights: on
+    CUDA its tuned build (kernels.CUDA_RENDER_BUILD; `bench --build` swaps in others), on the CPU
+    as written."""
     from . import kernels
 
-    return kernels.render_kernel if device == "cpu" else kernels.render_kernel_build(kernels.CUDA_RENDER_BUILD)
+    return kernels.render_kernel_build("built" if device == "cpu" else kernels.CUDA_RENDER_BUILD, lit)
 
 
-def kernel_modules(wp, device: str) -> list:
-    """The Warp modules a Renderer on `device` loads, in order (prebuilt.py ships these)."""
+def kernel_modules(wp, device: str, lit: bool = True) -> list:
+    """The Warp modules a Renderer on `device` loads, in order (prebuilt.py ships these): the lit
+    frame kernel's last (a Renderer loads it at its first lit frame)."""
     from . import kernels, prepare_kernels
 
     return [wp.get_module(kernels.frame.__name__), wp.get_module(prepare_kernels.__name__),
-            frame_kernel(device).module]
+            frame_kernel(device).module] + ([frame_kernel(device, lit=True).module] if lit else [])
 
 
 class Renderer:
@@ -82,8 +85,9 @@ class Renderer:
         self.kernels = kernels
         with _init_lock:  # compile/load once, before any threaded launch
             self.render_kernel = frame_kernel(self.device)
-            for module in kernel_modules(self.wp, self.device):
+            for module in kernel_modules(self.wp, self.device, lit=False):
                 self.wp.load_module(module, device=self.device)
+        self._lit_kernel = None  # the lit frame kernel, loaded at the first lit frame (lit_kernel)
         self.prepare_ops = prepare_kernels.DeviceOps(self.device)  # prepare()'s pair search and grid, here
         self.launcher = Launcher(self.wp, self.device, threads)
         # points per evaluation (kernels.trace): lattice points marched together (1-3), and two
@@ -126,7 +130,8 @@ class Renderer:
             sd = self._prepared(scene)
             t1 = time.perf_counter()
             cd = self.camera_data(camera_matrices(scene.camera, width, height), width, height, window, background)
-            out = self.launch(sd, cd, samples, seed, progress=progress, bottom_up=bottom_up)
+            out = self.launch(sd, cd, samples, seed, progress=progress, bottom_up=bottom_up,
+                              shading=self.shade_data(scene, sd))
             result = self.read_back(out, cd.width, cd.height, rgba_only=rgba_only, into=into)
         t2 = time.perf_counter()
         result.timings = {"prepare_ms": (t1 - t0) * 1e3, "render_ms": (t2 - t1) * 1e3}
@@ -154,7 +159,7 @@ class Renderer:
                 sd = self._prepared(at)
                 cd = self.camera_data(camera_matrices(at.camera, width, height), width, height, window, background)
                 out = self.launch(sd, cd, n, seed, progress=part if progress is not None else None,
-                                  bottom_up=bottom_up, first_sample=first)
+                                  bottom_up=bottom_up, first_sample=first, shading=self.shade_data(at, sd))
                 res = self.read_back(out, cd.width, cd.height, rgba_only=rgba_only or i > 0)
             if i == 0:
                 total = res
@@ -273,15 +278,42 @@ class Renderer:
         return frame, sd
 
     def launch(self, sd, cd, samples: int, seed: int = 0, progress=None, bands: int | None = None,
-               bottom_up: bool = False, first_sample: int = 0):
+               bottom_up: bool = False, first_sample: int = 0, shading=None):
         """One fused launch (or row bands of it on the CPU / with progress) of samples
-        first_sample .. first_sample + samples - 1. Asynchronous on CUDA."""
+        first_sample .. first_sample + samples - 1. shading: the scene's lights, world and
+        materials (shade_data) for the lit frame kernel; None: the studio look. Asynchronous on CUDA."""
         out = self.outputs.get(cd.width, cd.height)
         sd.march_points = int(min(max(self.march_points, 1), 3))
         sd.bisect_split = int(bool(self.bisect_split))
-        self.launch_rows(self.render_kernel, [sd, cd, samples, int(first_sample), seed, int(bottom_up)],
+        kernel = self.render_kernel
+        if shading is None:
+            shading = self._studio_shade()
+        else:
+            kernel = self.lit_kernel()
+        self.launch_rows(kernel, [sd, cd, shading, samples, int(first_sample), seed, int(bottom_up)],
                          list(out), cd.width, cd.height, progress=progress, bands=bands)
         return out
+
+    def shade_data(self, scene: ValidScene, sd):
+        """The lit kernel's ShadeData of a scene lit by its lights and world (None for the studio
+        look), with the uploaded frame's bisection tolerance for its shadow rays."""
+        if not scene.lit:
+            return None
+        return _lighting.shade_data(self.wp, self.device, scene, float(sd.tol))
+
+    def _studio_shade(self):
+        if getattr(self, "_studio", None) is None:
+            self._studio = _lighting.shade_data(self.wp, self.device, None)
+        return self._studio
+
+    def lit_kernel(self):
+        """The lit frame kernel (loaded, compiled if need be, at the first call)."""
+        if self._lit_kernel is None:
+            with _init_lock:
+                kernel = frame_kernel(self.device, lit=True)
+                self.wp.load_module(kernel.module, device=self.device)
+                self._lit_kernel = kernel
+        return self._lit_kernel
 
     # --- the steps, for the benchmark and the tests -----------------------------------------------
     def upload(self, frame: Frame):

@@ -26,6 +26,11 @@ SENSOR_FITS = ("AUTO", "HORIZONTAL", "VERTICAL")
 PANORAMA_TYPES = ("EQUIRECTANGULAR", "EQUIANGULAR_CUBEMAP_FACE", "MIRRORBALL", "FISHEYE_EQUIDISTANT",
                   "FISHEYE_EQUISOLID", "FISHEYE_LENS_POLYNOMIAL", "CENTRAL_CYLINDRICAL")
 
+LIGHT_TYPES = ("POINT", "SPOT", "SUN", "AREA")  # Blender's, numbered so for the kernels
+AREA_SHAPES = ("SQUARE", "RECTANGLE", "DISK", "ELLIPSE")
+LIGHTING_MODES = ("STUDIO", "SCENE")  # the fixed key and fill light, or the scene's lights and world
+MAX_LIGHTS = 256  # each pixel sample evaluates every light
+
 
 @dataclass(frozen=True)
 class Parameter:
@@ -152,6 +157,33 @@ def _positive(path: str, value) -> float:
     if v <= 0.0:
         raise SceneError(f"{path}: must be > 0, got {_fmt(v)}")
     return v
+
+
+def _unit(path: str, value) -> float:
+    """A number in [0, 1]."""
+    v = _finite(path, value)
+    if not 0.0 <= v <= 1.0:
+        raise SceneError(f"{path}: must be between 0 and 1, got {_fmt(v)}")
+    return v
+
+
+def _flag(path: str, value) -> bool:
+    if not isinstance(value, (bool, np.bool_)):
+        raise SceneError(f"{path}: expected true or false, got {_fmt(value)}")
+    return bool(value)
+
+
+def _rgb(path: str, value) -> tuple:
+    """Three non-negative numbers (a linear colour, unbounded)."""
+    try:
+        if isinstance(value, (str, bytes)) or not all(_is_number(c) for c in value):
+            raise TypeError
+        col = tuple(float(c) for c in value)
+    except (TypeError, ValueError, OverflowError):
+        raise SceneError(f"{path}: expected [r, g, b], got {_fmt(value)}") from None
+    if len(col) != 3 or not all(math.isfinite(c) and 0.0 <= c <= MAX_MAGNITUDE for c in col):
+        raise SceneError(f"{path}: expected 3 non-negative numbers of at most {MAX_MAGNITUDE:g}, got {_fmt(col)}")
+    return col
 
 
 def _length(path: str, value) -> float:
@@ -411,6 +443,13 @@ class BlobObject:
     # a factor on the surface radius at each point, linear along each segment (a tapered line,
     # docs/math.md 1.1); None: 1 everywhere
     widths: np.ndarray | None = None
+    # the surface's material (lit by the scene's lights, docs/math.md 10): `color` is its base
+    # colour; Blender's Principled BSDF roughness, metallic, IOR and Specular IOR Level (0: no
+    # specular layer, 0.5: the IOR's own reflectance)
+    roughness: float = 0.5
+    metallic: float = 0.0
+    ior: float = 1.5
+    specular: float = 0.5
 
     def validate(self, path: str) -> None:
         pts = self.points
@@ -429,6 +468,19 @@ class BlobObject:
             raise SceneError(f"{path}.holdout: expected true or false, got {_fmt(self.holdout)}")
         if self.pass_index != 0:
             self.pass_index = _int_in(f"{path}.pass_index", self.pass_index, 0, 2**31 - 1)
+        if not (type(self.roughness) is float and 0.0 <= self.roughness <= 1.0 and type(self.metallic) is float
+                and 0.0 <= self.metallic <= 1.0 and self.ior == 1.5 and self.specular == 0.5):
+            self._validate_material(path)
+
+    def _validate_material(self, path) -> None:
+        self.roughness = _unit(f"{path}.roughness", self.roughness)
+        self.metallic = _unit(f"{path}.metallic", self.metallic)
+        self.ior = _finite(f"{path}.ior", self.ior)
+        if not 1.0 <= self.ior <= 1000.0:
+            raise SceneError(f"{path}.ior: must be between 1 and 1000, got {_fmt(self.ior)}")
+        self.specular = _finite(f"{path}.specular", self.specular)
+        if not 0.0 <= self.specular <= MAX_MAGNITUDE:
+            raise SceneError(f"{path}.specular: must be >= 0, got {_fmt(self.specular)}")
 
     def _validate_points(self, path) -> None:
         if isinstance(self.points, (list, tuple)):
@@ -555,6 +607,81 @@ class Deformation:
 
 
 @dataclass
+class Light:
+    """A Blender light as Cycles lights with it (docs/math.md 10.1): its type, where it is and
+    which way it faces (matrix_world: position, emission along -Z, an area light's size along X
+    and Y times the object's scale), and its power: `color` times `energy`, in watts (a sun: its
+    strength, irradiance in W/m^2). A point or spot light is a sphere of `radius` (seen as a disc
+    facing the lit point with Blender's Soft Falloff), a spot a cone of `spot_size` (full angle)
+    softened over `spot_blend`, a sun a cone of directions `angle` across, an area light a one-sided
+    square, rectangle, disc or ellipse of `size` (and `size_y`) whose power `normalize` spreads
+    over its area (else `energy` is per square metre). `cast_shadow`: Blender's Cast Shadow;
+    `diffuse`, `specular`: the light object's Diffuse and Glossy ray visibility."""
+
+    name: str = "Light"
+    type: str = "POINT"
+    matrix_world: np.ndarray = field(default_factory=lambda: np.eye(4))
+    color: tuple = (1.0, 1.0, 1.0)
+    energy: float = 10.0
+    radius: float = 0.1
+    soft_falloff: bool = True
+    spot_size: float = math.radians(45.0)
+    spot_blend: float = 0.15
+    angle: float = math.radians(0.526)
+    shape: str = "SQUARE"
+    size: float = 0.25
+    size_y: float = 0.25
+    normalize: bool = True
+    cast_shadow: bool = True
+    diffuse: bool = True
+    specular: bool = True
+
+    def validate(self, path: str) -> None:
+        if not isinstance(self.name, str):
+            raise SceneError(f"{path}.name: expected a string, got {_fmt(self.name)}")
+        _choice(f"{path}.type", self.type, LIGHT_TYPES)
+        self.matrix_world = _matrix4(f"{path}.matrix_world", self.matrix_world)
+        self.color = _rgb(f"{path}.color", self.color)
+        self.energy = _finite(f"{path}.energy", self.energy)
+        if self.energy < 0.0:
+            raise SceneError(f"{path}.energy: must be >= 0, got {_fmt(self.energy)}")
+        self.radius = _finite(f"{path}.radius", self.radius)
+        if self.radius < 0.0:
+            raise SceneError(f"{path}.radius: must be >= 0, got {_fmt(self.radius)}")
+        self.spot_size = _finite(f"{path}.spot_size", self.spot_size)
+        if not 0.0 < self.spot_size <= math.pi:
+            raise SceneError(f"{path}.spot_size: must be more than 0 and at most pi (180 degrees), got {_fmt(self.spot_size)}")
+        self.spot_blend = _unit(f"{path}.spot_blend", self.spot_blend)
+        self.angle = _finite(f"{path}.angle", self.angle)
+        if not 0.0 <= self.angle <= math.pi:
+            raise SceneError(f"{path}.angle: must be between 0 and pi (180 degrees), got {_fmt(self.angle)}")
+        _choice(f"{path}.shape", self.shape, AREA_SHAPES)
+        self.size = _finite(f"{path}.size", self.size)
+        self.size_y = _finite(f"{path}.size_y", self.size_y)
+        if self.size < 0.0 or self.size_y < 0.0:
+            raise SceneError(f"{path}.size: must be >= 0, got {_fmt(min(self.size, self.size_y))}")
+        for name in ("soft_falloff", "normalize", "cast_shadow", "diffuse", "specular"):
+            setattr(self, name, _flag(f"{path}.{name}", getattr(self, name)))
+
+    def copy(self) -> "Light":
+        return replace(self, matrix_world=np.array(self.matrix_world))
+
+
+@dataclass
+class World:
+    """The world as a uniform environment (docs/math.md 10.3): its colour times its strength,
+    lighting the blobs from every direction, shadowed by the blobs when `occlusion` is on (one
+    ambient occlusion ray per sample)."""
+
+    color: tuple = (0.0, 0.0, 0.0)
+    occlusion: bool = True
+
+    def validate(self, path: str = "world") -> None:
+        self.color = _rgb(f"{path}.color", self.color)
+        self.occlusion = _flag(f"{path}.occlusion", self.occlusion)
+
+
+@dataclass
 class RenderSettings:
     width: int = 256
     height: int = 256
@@ -628,6 +755,10 @@ class Scene:
     # motion blur: the skeletons at the shutter's time samples, each sample of a pixel taking one
     # (empty: no motion blur)
     motion: list = field(default_factory=list)
+    # STUDIO: the fixed key and fill light; SCENE: `lights` and `world` (docs/math.md 10)
+    lighting: str = "STUDIO"
+    lights: list = field(default_factory=list)
+    world: World = field(default_factory=World)
 
     def validate(self) -> "ValidScene":
         """Check every value (SceneError names the first bad one) and return the snapshot the
@@ -656,7 +787,21 @@ class Scene:
             widths = None if np.all(widths == 1.0) else _frozen(widths)
         thin, thick = _radius_range(columns[:, 3], widths, self.objects)
         _check_step(self.render, thin, thick, names)
-        return ValidScene(motion=motion, widths=widths,
+        _choice("lighting", self.lighting, LIGHTING_MODES)
+        if not isinstance(self.lights, (list, tuple)):
+            raise SceneError(f"lights: expected a list, got {_fmt(self.lights)}")
+        if len(self.lights) > MAX_LIGHTS:
+            raise SceneError(f"lights: at most {MAX_LIGHTS} lights, got {len(self.lights)}")
+        for i, light in enumerate(self.lights):
+            if not isinstance(light, Light):
+                raise SceneError(f"lights[{i}]: expected a light, got {_fmt(light)}")
+            light.validate(f"lights[{i}]")
+        if not isinstance(self.world, World):
+            raise SceneError(f"world: expected a world, got {_fmt(self.world)}")
+        self.world.validate()
+        material = _rows(((o.roughness, o.metallic, o.ior, o.specular) for o in self.objects), 4, n)
+        return ValidScene(motion=motion, widths=widths, lighting=self.lighting,
+            lights=tuple(light.copy() for light in self.lights), world=replace(self.world), material=_frozen(material),
             model=self.model, deformation=replace(self.deformation), camera=self.camera.copy(),
             render=replace(self.render), names=names, points=_frozen(points),
             point_counts=_frozen(np.fromiter(map(len, (o.points for o in self.objects)), np.int64, n)),
@@ -790,6 +935,15 @@ class ValidScene:
     params: np.ndarray  # (N, 4) float64: PARAM_COLUMNS, the object parameters resolved
     motion: tuple = ()  # MotionStep: the shutter's time samples (motion blur), validated
     widths: np.ndarray | None = None  # (P,) float64: each point's width factor; None: all 1
+    lighting: str = "STUDIO"
+    lights: tuple = ()  # Light, validated
+    world: World = field(default_factory=World)
+    material: np.ndarray | None = None  # (N, 4) float64: roughness, metallic, IOR, Specular IOR Level
+
+    @property
+    def lit(self) -> bool:
+        """Whether the scene's lights and world light it (else the studio key and fill)."""
+        return self.lighting == "SCENE"
 
     @property
     def num_objects(self) -> int:

@@ -1,4 +1,4 @@
-"""JSON scene files, version 2; version 1 files are read too (docs/scene-format.md)."""
+"""JSON scene files, version 3; versions 1 and 2 are read too (docs/scene-format.md)."""
 
 from __future__ import annotations
 
@@ -7,13 +7,15 @@ import json
 import numpy as np
 
 from .files import atomic_write
-from .scene import (DEFAULT_COLOR, BlobObject, Camera, Deformation, DepthOfField, MotionStep, Panorama, RenderSettings,
-                    Scene, SceneError, ValidScene, printable)
+from .scene import (DEFAULT_COLOR, BlobObject, Camera, Deformation, DepthOfField, Light, MotionStep, Panorama,
+                    RenderSettings, Scene, SceneError, ValidScene, World, printable)
 
-VERSION = 2  # 2: panoramic cameras, depth of field, motion blur, tapered lines (camera.panorama, camera.dof,
-#                motion, objects[].widths)
+VERSION = 3  # 2: panoramic cameras, depth of field, motion blur, tapered lines (camera.panorama, camera.dof,
+#                motion, objects[].widths); 3: lights, world and materials (lighting, lights, world,
+#                objects[].roughness, metallic, ior, specular)
 _TOP_KEYS = {"version", "model", "deformation", "camera", "render", "objects"}
 _TOP_KEYS_2 = _TOP_KEYS | {"motion"}
+_TOP_KEYS_3 = _TOP_KEYS_2 | {"lighting", "lights", "world"}
 _MOTION_KEYS = {"time", "points", "camera_matrix"}
 _CAMERA_KEYS = {"type", "matrix_world", "lens", "sensor_width", "sensor_height", "sensor_fit", "shift_x",
                 "shift_y", "ortho_scale", "clip_start", "clip_end", "view_matrix", "projection_matrix"}
@@ -21,6 +23,10 @@ _CAMERA_KEYS_2 = _CAMERA_KEYS | {"panorama", "dof", "view_window"}
 _RENDER_KEYS = {"width", "height", "samples", "step", "tol"}
 _OBJECT_KEYS = {"name", "points", "cyclic", "params", "color", "pass_index", "holdout"}
 _OBJECT_KEYS_2 = _OBJECT_KEYS | {"widths"}
+_OBJECT_KEYS_3 = _OBJECT_KEYS_2 | {"roughness", "metallic", "ior", "specular"}
+_MATERIAL_KEYS = ("roughness", "metallic", "ior", "specular")
+_LIGHT_KEYS = set(Light.__dataclass_fields__)
+_WORLD_KEYS = set(World.__dataclass_fields__)
 
 
 def _check_keys(path: str, data, allowed: set):
@@ -34,7 +40,7 @@ def _check_keys(path: str, data, allowed: set):
 def scene_from_dict(data) -> ValidScene:
     """Build and validate a scene from parsed JSON; omitted values take the defaults of
     docs/math.md section 8, and an omitted camera frames the objects."""
-    _check_keys("scene", data, _TOP_KEYS_2)
+    _check_keys("scene", data, _TOP_KEYS_3)
     version = data.get("version")
     if version is None:
         raise SceneError(f"version: missing (this is scene format version {VERSION})")
@@ -45,8 +51,8 @@ def scene_from_dict(data) -> ValidScene:
                          f"({VERSION}); update the add-on")
     if version < 1:
         raise SceneError(f"version: must be 1 to {VERSION}, got {version!r}")
-    if version < 2 and "motion" in data:
-        _check_keys("scene", data, _TOP_KEYS)  # (names the key version 1 lacks)
+    if version < 3:
+        _check_keys("scene", data, _TOP_KEYS_2 if version == 2 else _TOP_KEYS)  # (names the key the version lacks)
 
     scene = Scene()
     if "model" in data:
@@ -74,14 +80,25 @@ def scene_from_dict(data) -> ValidScene:
     if not isinstance(objects, list):
         raise SceneError(f"objects: expected a list, got {type(objects).__name__}")
     for i, o in enumerate(objects):
-        _check_keys(f"objects[{i}]", o, _OBJECT_KEYS_2 if version >= 2 else _OBJECT_KEYS)
+        _check_keys(f"objects[{i}]", o, _OBJECT_KEYS_3 if version >= 3 else _OBJECT_KEYS_2 if version == 2 else _OBJECT_KEYS)
         if "points" not in o:
             raise SceneError(f"objects[{i}].points: missing")
         scene.objects.append(BlobObject(
             name=str(o.get("name", f"object{i}")), points=o["points"], cyclic=o.get("cyclic", False),
             params=o.get("params", {}), color=o.get("color", DEFAULT_COLOR), pass_index=o.get("pass_index", 0),
-            holdout=o.get("holdout", False), widths=o.get("widths"),
+            holdout=o.get("holdout", False), widths=o.get("widths"), **{k: o[k] for k in _MATERIAL_KEYS if k in o},
         ))
+    if "lighting" in data:
+        scene.lighting = data["lighting"]
+    lights = data.get("lights", [])
+    if not isinstance(lights, list):
+        raise SceneError(f"lights: expected a list, got {type(lights).__name__}")
+    for i, li in enumerate(lights):
+        _check_keys(f"lights[{i}]", li, _LIGHT_KEYS)
+        scene.lights.append(Light(**li))
+    if "world" in data:
+        _check_keys("world", data["world"], _WORLD_KEYS)
+        scene.world = World(**data["world"])
     motion = data.get("motion", [])
     if not isinstance(motion, list):
         raise SceneError(f"motion: expected a list of time steps, got {type(motion).__name__}")
@@ -107,7 +124,7 @@ def _reject_constant(name):
 
 
 def load_scene(path: str) -> ValidScene:
-    """Read and validate a JSON scene file, version 1 or 2 (SceneError on any problem)."""
+    """Read and validate a JSON scene file, version 1 to 3 (SceneError on any problem)."""
     try:
         with open(path, "r", encoding="utf-8") as fh:
             text = fh.read()
@@ -136,6 +153,16 @@ def _json_params(model: str, k: float, r0: float, support: float) -> dict:
     if model == "dual_layer":
         return {"rigid_radius": r0, "stiffness": k, "influence_radius": support}
     return {"width": k}
+
+
+_MATERIAL_DEFAULTS = tuple(BlobObject.__dataclass_fields__[k].default for k in _MATERIAL_KEYS)
+
+
+def _json_material(scene: ValidScene, i: int) -> dict:
+    """Object i's material keys, when it is not the default material."""
+    if scene.material is None or tuple(scene.material[i].tolist()) == _MATERIAL_DEFAULTS:
+        return {}
+    return dict(zip(_MATERIAL_KEYS, scene.material[i].tolist()))
 
 
 def scene_to_dict(scene: Scene | ValidScene) -> dict:
@@ -179,10 +206,16 @@ def scene_to_dict(scene: Scene | ValidScene) -> dict:
                 "params": _json_params(scene.model, *scene.params[i, :3].tolist()),
                 "color": scene.color[i].tolist(), "pass_index": int(scene.pass_index[i]),
                 **({"holdout": True} if scene.holdout[i] else {}),
-                **({"widths": widths[i].tolist()} if widths[i] is not None and np.any(widths[i] != 1.0) else {})}
+                **({"widths": widths[i].tolist()} if widths[i] is not None and np.any(widths[i] != 1.0) else {}),
+                **_json_material(scene, i)}
                for i, pts in enumerate(scene.object_points())]
     out = {"version": VERSION, "model": scene.model, "deformation": dfm, "camera": camd, "render": render,
            "objects": objects}
+    if scene.lit:
+        out["lighting"] = scene.lighting
+        out["lights"] = [{**vars(li), "matrix_world": np.asarray(li.matrix_world, float).tolist(),
+                          "color": list(li.color)} for li in scene.lights]
+        out["world"] = {"color": list(scene.world.color), "occlusion": scene.world.occlusion}
     if scene.motion:
         out["motion"] = [{"time": m.time, "points": m.points.tolist(),
                           **({} if m.camera_matrix is None else {"camera_matrix": m.camera_matrix.tolist()})}

@@ -165,13 +165,16 @@ def test_settings_not_honoured_are_named_once_each(addon, tmp_path):
     scene = setup_two_blobs()
     scene.camera.data.dof.use_dof = True
     scene.render.use_motion_blur = True
-    light = bpy.data.objects.new("sun", bpy.data.lights.new("sun", "SUN"))
-    scene.collection.objects.link(light)
+    sun = bpy.data.objects.new("sun", bpy.data.lights.new("sun", "SUN"))  # honoured
+    area = bpy.data.objects.new("area", bpy.data.lights.new("area", "AREA"))
+    area.data.spread = 1.0  # not yet
+    scene.collection.objects.link(sun)
+    scene.collection.objects.link(area)
     from skeleton_blobs.addon import engine, gather
 
     dg = bpy.context.evaluated_depsgraph_get()
     said = engine.unhonoured(scene, dg, scene.camera.evaluated_get(dg))
-    assert said == ["the scene's lights (a key and a fill light fixed to the camera shade the blobs)"]
+    assert said == ["an area light's spread (it lights as a full 180 degrees)"]
     scene.camera.data.type = "PANO"  # honoured, as depth of field and motion blur are
     assert engine.unhonoured(scene, dg, scene.camera) == said
     if "CUSTOM" in {i.identifier for i in scene.camera.data.bl_rna.properties["type"].enum_items}:

@@ -153,7 +153,7 @@ def test_scene_files_carry_the_panorama_and_the_lens_and_read_version_1(renderer
                            aperture_ratio=1.3)
     scene = make_scene(blobs=[([4, 0, 0], 0.6)], camera=cam, width=48, height=24, samples=2)
     data = scene_to_dict(scene)
-    assert data["version"] == VERSION == 2
+    assert data["version"] == VERSION >= 2
     assert data["camera"]["panorama"]["latitude_min"] == -0.4 and data["camera"]["dof"]["aperture_blades"] == 6
     again = scene_from_dict(json.loads(json.dumps(data)))
     assert again.camera.panorama == scene.validate().camera.panorama and again.camera.dof == cam.dof

@@ -93,7 +93,7 @@ BAD = {
     "zero_resolution": (mutate(lambda d: d["render"].update(width=0)), "render.width"),
     "absurd_resolution": (mutate(lambda d: d["render"].update(width=10**7)), "render.width"),
     "iso_below_m": (mutate(lambda d: d["deformation"].update(iso=1.2)), "deformation.iso"),
-    "future_version": (mutate(lambda d: d.update(version=3)), "version"),
+    "future_version": (mutate(lambda d: d.update(version=99)), "version"),
     "missing_version": (mutate(lambda d: d.pop("version")), "version"),
     "unknown_key": (mutate(lambda d: d["objects"][0].update(radius=1)), "radius"),
     "dual_too_stiff": (mutate(lambda d: d.update(model="dual_layer") or d["objects"][0].update(

@@ -175,3 +175,23 @@ def test_cuda_mesh_matches_the_cpu_mesh(renderer, gpu, separate):
     _, counts = np.unique(np.sort(np.concatenate([cuda.triangles[:, [0, 1]], cuda.triangles[:, [1, 2]],
                                                   cuda.triangles[:, [2, 0]]]), axis=1), axis=0, return_counts=True)
     assert np.all(counts == 2) or separate
+
+
+@needs_gpu
+def test_cuda_lights_shadows_and_materials_match_the_cpu(renderer, gpu):
+    """The lit kernel (two lights with shadows, a world with occlusion, materials) on both
+    devices: the same objects, and the same colour but at a few shadow and grazing edges."""
+    from dataclasses import replace
+
+    from skeleton_blobs.backend.bench import generate_scene, with_two_lights
+    from skeleton_blobs.backend.scene import World
+
+    scene = with_two_lights(generate_scene(40, 10, 320, 180, seed=5).with_render(samples=4))
+    scene = replace(scene, world=World(color=(0.05, 0.06, 0.08)),
+                    material=np.column_stack([np.linspace(0.1, 1.0, scene.num_objects),
+                                              np.linspace(0.0, 1.0, scene.num_objects) % 1.0,
+                                              np.full(scene.num_objects, 1.5), np.full(scene.num_objects, 0.5)]))
+    cpu, cuda = renderer.render(scene), gpu.render(scene)
+    assert (cpu.object_id != cuda.object_id).mean() <= 1e-4
+    diff = np.abs(cpu.rgba[..., :3] - cuda.rgba[..., :3])
+    assert diff.mean() <= 0.005 * cpu.rgba[..., :3].mean() and np.median(diff) <= 1e-4

@@ -15,21 +15,22 @@ or two bisection steps), sharing their loads, which changes no bit of the pictur
 
 Modules, each a Warp module: `data` (the structs, model ids and named constants), `fields`
 (distances, fields, deformation terms, g_i and its gradient), `trace` (the grid, the bounds'
-ray intervals, the marcher), `shade` (normals, shading, camera rays, samples), `frame` (the
+ray intervals, the marcher), `shade` (normals, the studio shading, camera rays, samples), `light`
+(the scene's lights, shadow rays and materials), `frame` (the
 frame kernel and its builds, the point queries). The names below are the package's interface.
 """
 
 from . import frame
-from .data import (DUAL_LAYER, FAR, NO_HIT, SCALED_SINGLE_LAYER, SINGLE_LAYER, CameraData, SceneData)
+from .data import (DUAL_LAYER, FAR, NO_HIT, SCALED_SINGLE_LAYER, SINGLE_LAYER, CameraData, SceneData, ShadeData)
 from .fields import field_sq, segment_dist2, segment_ndist2, term_sq
 from .frame import (CUDA_RENDER_BUILD, MESH_BLOCK, MESH_BLOCK_POINTS, MESH_LATTICE_THREADS, RENDER_MAX_REGISTERS, TILE_H, TILE_W, build_options,
                     field_kernel, gradient_kernel, mesh_cells_kernel, mesh_lattice_kernel, mesh_normal_kernel, mesh_refine_kernel,
-                    object_field_kernel, render_kernel, render_kernel_build, tile_pixel, volume_kernel)
+                    object_field_kernel, render_kernel, render_kernel_build, render_lit_kernel, tile_pixel, volume_kernel)
 from .shade import camera_ray
 from .trace import bisection_done, cell_runs, lattice_index, scene_value
 
-__all__ = ["frame", "DUAL_LAYER", "FAR", "NO_HIT", "SCALED_SINGLE_LAYER", "SINGLE_LAYER", "CameraData", "SceneData",
+__all__ = ["frame", "DUAL_LAYER", "FAR", "NO_HIT", "SCALED_SINGLE_LAYER", "SINGLE_LAYER", "CameraData", "SceneData", "ShadeData",
            "field_sq", "segment_dist2", "segment_ndist2", "term_sq", "CUDA_RENDER_BUILD", "RENDER_MAX_REGISTERS", "TILE_H", "TILE_W",
-           "build_options", "field_kernel", "gradient_kernel", "object_field_kernel", "render_kernel",
+           "build_options", "field_kernel", "gradient_kernel", "object_field_kernel", "render_kernel", "render_lit_kernel",
            "render_kernel_build", "tile_pixel", "volume_kernel", "MESH_BLOCK", "MESH_BLOCK_POINTS", "MESH_LATTICE_THREADS",
            "mesh_cells_kernel", "mesh_lattice_kernel", "mesh_normal_kernel", "mesh_refine_kernel", "camera_ray", "bisection_done", "cell_runs", "lattice_index", "scene_value"]

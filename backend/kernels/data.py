@@ -110,3 +110,42 @@ class CameraData:
     blades: float  # the aperture's polygon (0: a disc)
     blade_rotation: float
     inv_aperture_ratio: float
+
+
+# light types and area shapes, as scene.LIGHT_TYPES and scene.AREA_SHAPES number them
+LIGHT_POINT = wp.constant(0)
+LIGHT_SPOT = wp.constant(1)
+LIGHT_SUN = wp.constant(2)
+LIGHT_AREA = wp.constant(3)
+BRDF_TABLE = wp.constant(16)  # ShadeData.brdf's samples along n.v and along roughness, each over [0, 1]
+# ShadeData.light_flags' bits
+LIGHT_SHADOW = wp.constant(1)  # casts shadows
+LIGHT_DIFFUSE = wp.constant(2)  # lights the diffuse layer
+LIGHT_SPECULAR = wp.constant(4)  # lights the specular layer
+
+
+@wp.struct
+class ShadeData:
+    """The scene's lights, world and materials (docs/math.md 10); the studio look reads none of it."""
+
+    count: int  # lights
+    light_kind: wp.array(dtype=int)  # LIGHT_POINT .. LIGHT_AREA
+    light_flags: wp.array(dtype=int)  # LIGHT_SHADOW | LIGHT_DIFFUSE | LIGHT_SPECULAR
+    light_pos: wp.array(dtype=wp.vec3)
+    light_axis: wp.array(dtype=wp.vec3)  # the unit direction it shines along (the light's -Z)
+    light_u: wp.array(dtype=wp.vec3)  # an area light's half extent along its X and Y (scaled)
+    light_v: wp.array(dtype=wp.vec3)
+    # point and spot: intensity (W/sr); sun: irradiance (W/m^2); area: radiance times area (W/sr
+    # along its normal)
+    light_power: wp.array(dtype=wp.vec3)
+    # point and spot: radius, 1 for a disc facing the lit point (Soft Falloff), the cosine of half
+    # the cone, 1 / ((1 - that cosine) blend) (0: a hard edge); sun: the cosine of half its angle;
+    # area: 1 for a disc or an ellipse
+    light_par: wp.array(dtype=wp.vec4)
+    world: wp.vec3  # the uniform environment's radiance
+    world_occlusion: int  # 1: one ambient occlusion ray per sample shadows the world
+    shadow_eps: float  # a shadow ray leaves the surface this far along the normal
+    obj_mat: wp.array(dtype=wp.vec3)  # per blob: roughness, metallic, dielectric reflectance
+    # GGX's directional albedo as f0 scale + bias (lighting.specular_albedo_table), at
+    # [n.v index * BRDF_TABLE + roughness index]
+    brdf: wp.array(dtype=wp.vec2)

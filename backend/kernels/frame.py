@@ -3,8 +3,9 @@ queries the tests use."""
 
 import warp as wp
 
-from .data import FAR, MODULE_OPTIONS, NO_HIT, SEAM, ZERO_GRADIENT, CameraData, SceneData
+from .data import FAR, MODULE_OPTIONS, NO_HIT, SEAM, ZERO_GRADIENT, CameraData, SceneData, ShadeData
 from .fields import deformed_field_gradient, deformed_fields, object_dist2, owner_field, segments_dist2, skeleton_nearest
+from .light import shade_lit
 from .shade import camera_ray, lens_jitter, sample_ray, pixel_jitter, shade, surface_normal
 from .trace import cell_coords, cell_id, eval_cell, eval_scene, scene_value, trace
 
@@ -47,85 +48,99 @@ def build_options(spec: str) -> dict:
 
 
 
-@wp.kernel(**build_options(str(RENDER_MAX_REGISTERS)))
-def render_kernel(
-    sd: SceneData,
-    cam: CameraData,
-    samples: int,
-    first_sample: int,
-    seed: int,
-    bottom_up: int,
-    first_thread: int,
-    rgba: wp.array(dtype=wp.vec4),
-    depth: wp.array(dtype=float),
-    normal: wp.array(dtype=wp.vec3),
-    object_id: wp.array(dtype=int),
-):
-    """The frame (or the window of it that cam names): every pixel's samples first_sample ..
-    first_sample + samples - 1 traced and shaded, into the four outputs (the colour their mean;
-    the data passes are sample 0's, or with a lens the pinhole's, written by the launch that has
-    sample 0). A pixel's rays and jitter are those of the whole image's pixel."""
-    wx, wy = tile_pixel(first_thread + wp.tid(), cam.width)
-    if wx >= cam.width or wy >= cam.height:
-        return
-    px = wx + cam.x0
-    py = wy + cam.y0
-    rx, ry = pixel_jitter(seed, py * cam.image_width + px)
-    lx = float(0.0)
-    ly = float(0.0)
-    if cam.aperture > 0.0:
-        lx, ly = lens_jitter(seed, py * cam.image_width + px)
-    out = wy * cam.width + wx
-    if bottom_up != 0:  # Blender's row order: the output row of window row wy
-        out = (cam.height - 1 - wy) * cam.width + wx
-    color = wp.vec3(0.0, 0.0, 0.0)
-    cover = float(0.0)
-    depth[out] = FAR
-    normal[out] = wp.vec3(0.0, 0.0, 0.0)
-    object_id[out] = 0
-    for s in range(first_sample, first_sample + samples):
-        o, d, t0, t1, cosv = sample_ray(cam, px, py, s, rx, ry, lx, ly)
-        if t0 > t1:  # no ray leaves there (a fisheye's corner): opaque black, as in Cycles
-            cover += 1.0
-            continue
-        t, owner = trace(sd, o, d, t0, t1)
-        if owner >= 0:
-            p = o + d * t
-            n = surface_normal(sd, owner, p)
-            if sd.obj_holdout[owner] == 0:
-                color += shade(n, -d, sd.obj_color[owner], cam.inv_view)
+def _frame_function(lit: bool):
+    """The frame kernel's function: lit by the scene's lights and world (`lit`, shade_lit) or by
+    the studio key and fill (shade). Each is its own code: the studio frame carries none of the
+    lit one's (wp.static)."""
+
+    def render_kernel(
+        sd: SceneData,
+        cam: CameraData,
+        sh: ShadeData,
+        samples: int,
+        first_sample: int,
+        seed: int,
+        bottom_up: int,
+        first_thread: int,
+        rgba: wp.array(dtype=wp.vec4),
+        depth: wp.array(dtype=float),
+        normal: wp.array(dtype=wp.vec3),
+        object_id: wp.array(dtype=int),
+    ):
+        """The frame (or the window of it that cam names): every pixel's samples first_sample ..
+        first_sample + samples - 1 traced and shaded, into the four outputs (the colour their mean;
+        the data passes are sample 0's, or with a lens the pinhole's, written by the launch that has
+        sample 0). A pixel's rays and jitter are those of the whole image's pixel."""
+        wx, wy = tile_pixel(first_thread + wp.tid(), cam.width)
+        if wx >= cam.width or wy >= cam.height:
+            return
+        px = wx + cam.x0
+        py = wy + cam.y0
+        rx, ry = pixel_jitter(seed, py * cam.image_width + px)
+        lx = float(0.0)
+        ly = float(0.0)
+        if cam.aperture > 0.0:
+            lx, ly = lens_jitter(seed, py * cam.image_width + px)
+        out = wy * cam.width + wx
+        if bottom_up != 0:  # Blender's row order: the output row of window row wy
+            out = (cam.height - 1 - wy) * cam.width + wx
+        color = wp.vec3(0.0, 0.0, 0.0)
+        cover = float(0.0)
+        depth[out] = FAR
+        normal[out] = wp.vec3(0.0, 0.0, 0.0)
+        object_id[out] = 0
+        for s in range(first_sample, first_sample + samples):
+            o, d, t0, t1, cosv = sample_ray(cam, px, py, s, rx, ry, lx, ly)
+            if t0 > t1:  # no ray leaves there (a fisheye's corner): opaque black, as in Cycles
                 cover += 1.0
-            if s == 0 and cam.aperture == 0.0:
-                depth[out] = t * cosv
-                normal[out] = n
-                object_id[out] = owner + 1
-        else:
-            color += wp.vec3(cam.background[0], cam.background[1], cam.background[2])
-            cover += cam.background[3]
-    if cam.aperture > 0.0 and first_sample == 0:  # through a lens the data passes are the pinhole's
-        o, d, t0, t1, cosv = camera_ray(cam, float(px) + 0.5, float(py) + 0.5)
-        if t0 <= t1:
+                continue
             t, owner = trace(sd, o, d, t0, t1)
             if owner >= 0:
-                depth[out] = t * cosv
-                normal[out] = surface_normal(sd, owner, o + d * t)
-                object_id[out] = owner + 1
-    inv = 1.0 / float(samples)
-    rgba[out] = wp.vec4(color[0] * inv, color[1] * inv, color[2] * inv, cover * inv)
+                p = o + d * t
+                n = surface_normal(sd, owner, p)
+                if sd.obj_holdout[owner] == 0:
+                    if wp.static(lit):
+                        color += shade_lit(sd, sh, owner, p, n, -d, s, seed, py * cam.image_width + px)
+                    else:
+                        color += shade(n, -d, sd.obj_color[owner], cam.inv_view)
+                    cover += 1.0
+                if s == 0 and cam.aperture == 0.0:
+                    depth[out] = t * cosv
+                    normal[out] = n
+                    object_id[out] = owner + 1
+            else:
+                color += wp.vec3(cam.background[0], cam.background[1], cam.background[2])
+                cover += cam.background[3]
+        if cam.aperture > 0.0 and first_sample == 0:  # through a lens the data passes are the pinhole's
+            o, d, t0, t1, cosv = camera_ray(cam, float(px) + 0.5, float(py) + 0.5)
+            if t0 <= t1:
+                t, owner = trace(sd, o, d, t0, t1)
+                if owner >= 0:
+                    depth[out] = t * cosv
+                    normal[out] = surface_normal(sd, owner, o + d * t)
+                    object_id[out] = owner + 1
+        inv = 1.0 / float(samples)
+        rgba[out] = wp.vec4(color[0] * inv, color[1] * inv, color[2] * inv, cover * inv)
 
+    return render_kernel
+
+
+render_kernel = wp.kernel(_frame_function(False), **build_options(str(RENDER_MAX_REGISTERS)))
+render_lit_kernel = wp.kernel(_frame_function(True), **build_options(str(RENDER_MAX_REGISTERS)))
 
 _builds = {}
 
 
-def render_kernel_build(spec: str):
-    """The frame kernel a build spec names (build_options): "built" for render_kernel as
-    decorated (the CPU's, and the IEEE build with the default cap), else a build of the same
-    function. One kernel (and module) per spec and process."""
+def render_kernel_build(spec: str, lit: bool = False):
+    """The frame kernel a build spec names (build_options), studio or lit: "built" for
+    render_kernel or render_lit_kernel as built here (the CPU's, and the IEEE build with the
+    default cap), else a build of the same function. One kernel (and module) per spec and process."""
+    built = render_lit_kernel if lit else render_kernel
     if spec in ("", "built", "none"):
-        return render_kernel
-    if spec not in _builds:
-        _builds[spec] = wp.kernel(render_kernel.func, **build_options(spec))
-    return _builds[spec]
+        return built
+    if (spec, lit) not in _builds:
+        _builds[spec, lit] = wp.kernel(built.func, **build_options(spec))
+    return _builds[spec, lit]
 
 
 @wp.kernel

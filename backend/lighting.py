@@ -1,0 +1,146 @@
+"""The scene's lights, world and materials as the lit frame kernel reads them
+(kernels.data.ShadeData; docs/math.md 10): Blender's light units turned into what each light
+sends, host side, once a frame."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .scene import LIGHT_TYPES, Light, ValidScene
+
+SHADOW_EPS_TOL = 4.0  # a shadow ray starts this many bisection tolerances off the surface ...
+SHADOW_EPS_EXTENT = 4e-6  # ... plus this much of the scene's extent (float32's spacing there)
+
+
+def light_rows(light: Light) -> dict:
+    """One light's row of ShadeData: kind, flags, position, axis, half extents, power, parameters."""
+    m = np.asarray(light.matrix_world, np.float64)
+    pos = m[:3, 3]
+    z = m[:3, 2]
+    nz = np.linalg.norm(z)
+    axis = -z / nz if nz > 0 else np.array([0.0, 0.0, -1.0])
+    color = np.asarray(light.color, np.float64) * light.energy
+    u = np.zeros(3)
+    v = np.zeros(3)
+    par = np.zeros(4)
+    if light.type in ("POINT", "SPOT"):
+        power = color / (4.0 * math.pi)
+        par[0] = light.radius
+        par[1] = 1.0 if light.soft_falloff else 0.0
+        if light.type == "SPOT":
+            cos_half = math.cos(0.5 * light.spot_size)
+            par[2] = cos_half
+            par[3] = 1.0 / ((1.0 - cos_half) * light.spot_blend) if light.spot_blend > 0 and cos_half < 1 else 0.0
+    elif light.type == "SUN":
+        power = color
+        par[0] = math.cos(0.5 * light.angle)
+    else:
+        round_shape = light.shape in ("DISK", "ELLIPSE")
+        size_y = light.size_y if light.shape in ("RECTANGLE", "ELLIPSE") else light.size
+        u = m[:3, 0] * (0.5 * light.size)
+        v = m[:3, 1] * (0.5 * size_y)
+        area = float(np.linalg.norm(np.cross(u, v))) * (math.pi if round_shape else 4.0)
+        par[0] = 1.0 if round_shape else 0.0
+        # radiance times area: power / pi (normalized: the power spread over the area), or
+        # power / pi per square metre
+        power = color / math.pi * (1.0 if light.normalize else area) if area > 0 else np.zeros(3)
+        if light.normalize and area <= 0:
+            power = np.zeros(3)
+    flags = (1 if light.cast_shadow else 0) | (2 if light.diffuse else 0) | (4 if light.specular else 0)
+    return {"kind": LIGHT_TYPES.index(light.type), "flags": flags, "pos": pos, "axis": axis, "u": u, "v": v,
+            "power": power, "par": par}
+
+
+def reflectance(ior, specular):
+    """The dielectric layer's reflectance at normal incidence: the IOR's ((n - 1) / (n + 1))^2
+    scaled by 2 x Specular IOR Level, as the Principled BSDF scales it (at most 1)."""
+    ior = np.asarray(ior, np.float64)
+    return np.minimum(((ior - 1.0) / (ior + 1.0)) ** 2 * 2.0 * np.asarray(specular, np.float64), 1.0)
+
+
+BRDF_TABLE = 16  # kernels.data.BRDF_TABLE
+_brdf_table = None
+
+
+def specular_albedo_table(samples: int = 48) -> np.ndarray:
+    """(BRDF_TABLE^2, 2) float32: the directional albedo of the GGX layer (Smith's
+    height-correlated masking-shadowing, alpha = roughness^2) as f0 scale + bias, with
+    Schlick's Fresnel, at n.v and roughness each on BRDF_TABLE points of [0, 1] (n.v 0 taken
+    at 0.001): the split-sum terms, integrated over samples^2 stratified half-vectors drawn from
+    the GGX distribution. Computed once (some 20 ms)."""
+    global _brdf_table
+    if _brdf_table is not None and samples == 48:
+        return _brdf_table
+    n = BRDF_TABLE
+    mu = np.linspace(0.0, 1.0, n)
+    mu[0] = 1e-3
+    g = (np.arange(samples) + 0.5) / samples
+    u1, u2 = (a.ravel() for a in np.meshgrid(g, g, indexing="ij"))
+    out = np.zeros((n, n, 2))
+    for j, rough in enumerate(np.linspace(0.0, 1.0, n)):
+        a2 = max(rough * rough, 1e-3) ** 2
+        cos_h = 1.0 / np.sqrt(1.0 + a2 * u1 / (1.0 - u1))
+        sin_h = np.sqrt(1.0 - cos_h * cos_h)
+        h = np.stack([sin_h * np.cos(2 * np.pi * u2), sin_h * np.sin(2 * np.pi * u2), cos_h], axis=1)
+
+        def smith(c):
+            c2 = np.maximum(c * c, 1e-12)
+            return 0.5 * (np.sqrt(1.0 + a2 * (1.0 - c2) / c2) - 1.0)
+
+        for i, nv in enumerate(mu):
+            v = np.array([math.sqrt(1.0 - nv * nv), 0.0, nv])
+            vh = h @ v
+            nl = 2.0 * vh * h[:, 2] - nv
+            ok = (nl > 0) & (vh > 0)
+            weight = np.where(ok, vh / (nv * cos_h) / (1.0 + smith(nv) + smith(np.clip(nl, 1e-6, 1.0))), 0.0)
+            fresnel = (1.0 - np.clip(vh, 0.0, 1.0)) ** 5
+            out[i, j] = (np.mean(weight * (1.0 - fresnel)), np.mean(weight * fresnel))
+    table = out.reshape(n * n, 2).astype(np.float32)
+    if samples == 48:
+        _brdf_table = table
+    return table
+
+
+def shadow_eps(scene: ValidScene, tol: float) -> float:
+    extent = float(np.abs(scene.points).max()) if len(scene.points) else 1.0
+    return SHADOW_EPS_TOL * tol + SHADOW_EPS_EXTENT * extent
+
+
+def shade_data(wp, device: str, scene: ValidScene | None, tol: float = 0.0):
+    """ShadeData of a scene's lights, world and materials on `device`; None (or a studio scene):
+    an empty one, which the studio kernel does not read."""
+    from .kernels import ShadeData
+
+    sh = ShadeData()
+    lights = [light_rows(li) for li in scene.lights] if scene is not None and scene.lit else []
+    n = max(len(lights), 1)
+
+    def column(key, width, dtype):
+        a = np.zeros((n, width) if width else n, dtype)
+        for i, row in enumerate(lights):
+            a[i] = row[key]
+        return a
+
+    sh.count = len(lights)
+    sh.light_kind = wp.array(column("kind", 0, np.int32), dtype=int, device=device)
+    sh.light_flags = wp.array(column("flags", 0, np.int32), dtype=int, device=device)
+    for key, width, attr in (("pos", 3, "light_pos"), ("axis", 3, "light_axis"), ("u", 3, "light_u"),
+                             ("v", 3, "light_v"), ("power", 3, "light_power"), ("par", 4, "light_par")):
+        setattr(sh, attr, wp.array(column(key, width, np.float32), dtype=wp.vec4 if width == 4 else wp.vec3,
+                                   device=device))
+    lit = scene is not None and scene.lit
+    sh.world = wp.vec3(*(scene.world.color if lit else (0.0, 0.0, 0.0)))
+    sh.world_occlusion = int(bool(lit and scene.world.occlusion))
+    sh.shadow_eps = float(shadow_eps(scene, tol)) if lit else 0.0
+    mat = np.zeros((1, 3))
+    if lit and scene.material is not None and len(scene.material):
+        m = scene.material
+        mat = np.column_stack([m[:, 0], m[:, 1], reflectance(m[:, 2], m[:, 3])])
+    sh.obj_mat = wp.array(np.ascontiguousarray(mat, np.float32), dtype=wp.vec3, device=device)
+    sh.brdf = wp.array(specular_albedo_table() if lit else np.zeros((1, 2), np.float32), dtype=wp.vec2, device=device)
+    return sh
+
+
+__all__ = ["light_rows", "reflectance", "shade_data", "shadow_eps", "specular_albedo_table"]

@@ -1,0 +1,335 @@
+"""Blender's lights, shadows, materials and world in the engine's render, against Cycles (bpy, CPU,
+small sizes): a point blob and a line blob lit by each light type as Cycles lights a UV sphere
+and a capsule mesh of the same shapes (both with a Diffuse BSDF); the shadow one blob casts on
+another; how roughness spreads a highlight; the world as ambient light and background."""
+
+import math
+
+import numpy as np
+import pytest
+
+bpy = pytest.importorskip("bpy")
+
+from test_blender_addon import add_camera, addon, new_curve, new_empty  # noqa: E402,F401 (addon: a fixture)
+
+pytestmark = pytest.mark.blender
+
+BALL = ((0.0, 0.0, 0.0), 1.0)  # centre, radius
+TUBE = ((1.9, -0.4, -0.7), (2.3, 0.5, 0.9), 0.55)  # ends, radius
+
+
+def load_rgba(path):
+    """An image file's pixels through Blender, rows from the top."""
+    img = bpy.data.images.load(str(path))
+    w, h = img.size
+    px = np.zeros(w * h * 4, np.float32)
+    img.pixels.foreach_get(px)
+    bpy.data.images.remove(img)
+    return px.reshape(h, w, 4)[::-1]
+
+
+def render(scene, engine, path, samples, transparent=True):
+    scene.render.engine = engine
+    scene.render.film_transparent = transparent
+    scene.render.image_settings.file_format = "OPEN_EXR"
+    scene.render.image_settings.color_depth = "32"
+    scene.render.filepath = str(path)
+    scene.view_settings.view_transform = "Standard"
+    if engine == "CYCLES":
+        scene.cycles.samples = samples
+        scene.cycles.device = "CPU"
+        scene.cycles.use_denoising = False
+        scene.cycles.use_adaptive_sampling = False
+        scene.cycles.max_bounces = 0  # direct light only, as the engine lights
+        scene.cycles.pixel_filter_type = "BOX"
+        scene.cycles.filter_width = 1.0
+        scene.cycles.seed = 3
+    else:
+        scene.skeleton_blobs.samples = samples
+    bpy.ops.render.render(write_still=True)
+    return load_rgba(path)
+
+
+def material(name, color=(0.8, 0.8, 0.8), principled=None):
+    """A Diffuse BSDF material, or a Principled BSDF one with these inputs."""
+    mat = bpy.data.materials.new(name)
+    if bpy.app.version < (5, 0, 0):
+        mat.use_nodes = True
+    tree = mat.node_tree
+    tree.nodes.clear()
+    out = tree.nodes.new("ShaderNodeOutputMaterial")
+    if principled is None:
+        node = tree.nodes.new("ShaderNodeBsdfDiffuse")
+        node.inputs["Color"].default_value = (*color, 1.0)
+    else:
+        node = tree.nodes.new("ShaderNodeBsdfPrincipled")
+        node.inputs["Base Color"].default_value = (*color, 1.0)
+        for key, value in principled.items():
+            node.inputs[key].default_value = value
+    tree.links.new(node.outputs[0], out.inputs["Surface"])
+    return mat
+
+
+def lathe(name, profile, poles, segments=96):
+    """A closed mesh of revolution about Z from (radius, z, normal radial, normal z) rings and the
+    poles' heights, with the exact normals as custom normals, smooth."""
+    verts, normals = [], []
+    for r, z, nr, nz in profile:
+        for k in range(segments):
+            a = 2 * math.pi * k / segments
+            verts.append((r * math.cos(a), r * math.sin(a), z))
+            normals.append((nr * math.cos(a), nr * math.sin(a), nz))
+    bottom, top = len(verts), len(verts) + 1
+    verts += [(0.0, 0.0, poles[0]), (0.0, 0.0, poles[1])]
+    normals += [(0, 0, -1), (0, 0, 1)]
+    faces = []
+    rings = len(profile)
+    for i in range(rings - 1):
+        for k in range(segments):
+            a, b = i * segments + k, i * segments + (k + 1) % segments
+            faces.append((a, b, b + segments, a + segments))
+    for k in range(segments):
+        faces.append((bottom, (k + 1) % segments, k))
+        last = (rings - 1) * segments
+        faces.append((top, last + k, last + (k + 1) % segments))
+    me = bpy.data.meshes.new(name)
+    me.from_pydata(verts, [], faces)
+    me.shade_smooth()
+    me.normals_split_custom_set_from_vertices(normals)
+    ob = bpy.data.objects.new(name, me)
+    bpy.context.scene.collection.objects.link(ob)
+    return ob
+
+
+def sphere_mesh(name, centre, radius, rings=64):
+    prof = []
+    for i in range(1, rings):
+        t = -math.pi / 2 + math.pi * i / rings
+        prof.append((radius * math.cos(t), radius * math.sin(t), math.cos(t), math.sin(t)))
+    ob = lathe(name, prof, (-radius, radius))
+    ob.location = centre
+    return ob
+
+
+def capsule_mesh(name, a, b, radius, rings=32):
+    """A capsule from a to b: two hemispheres and the cylinder between them."""
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    length = float(np.linalg.norm(b - a))
+    prof = []
+    for i in range(1, rings + 1):
+        t = -math.pi / 2 + (math.pi / 2) * i / rings
+        prof.append((radius * math.cos(t), radius * math.sin(t), math.cos(t), math.sin(t)))
+    for i in range(0, rings):
+        t = (math.pi / 2) * i / rings
+        prof.append((radius * math.cos(t), length + radius * math.sin(t), math.cos(t), math.sin(t)))
+    ob = lathe(name, prof, (-radius, length + radius))
+    from mathutils import Vector
+
+    ob.rotation_mode = "QUATERNION"
+    ob.rotation_quaternion = Vector(tuple(b - a)).to_track_quat("Z", "Y")
+    ob.location = tuple(a)
+    return ob
+
+
+def aim(ob, target):
+    from mathutils import Vector
+
+    ob.rotation_mode = "QUATERNION"
+    ob.rotation_quaternion = (Vector(target) - ob.location).to_track_quat("-Z", "Y")
+
+
+def add_light(kind, loc, target=(0.8, 0.0, 0.0), **settings):
+    light = bpy.data.lights.new(kind.lower(), kind)
+    for key, value in settings.items():
+        setattr(light, key, value)
+    ob = bpy.data.objects.new(kind.lower(), light)
+    bpy.context.scene.collection.objects.link(ob)
+    ob.location = loc
+    aim(ob, target)
+    return ob
+
+
+def black_world(scene, color=(0.0, 0.0, 0.0), strength=1.0):
+    world = bpy.data.worlds.new("world")
+    if bpy.app.version < (5, 0, 0):
+        world.use_nodes = True
+    world.color = color
+    bg = next(n for n in world.node_tree.nodes if n.bl_idname == "ShaderNodeBackground")
+    bg.inputs["Color"].default_value = (*color, 1.0)
+    bg.inputs["Strength"].default_value = strength
+    scene.world = world
+
+
+def blobs_and_meshes(mat):
+    """The ball and the tube as blobs (an empty, a curve) and as meshes (which the engine does not
+    draw), all wearing `mat`."""
+    scene = bpy.context.scene
+    scene.skeleton_blobs.device = "CPU"
+    ball = new_empty("Ball", BALL[0], BALL[1])
+    ball.skeleton_blob.material = mat
+    tube = new_curve("Tube", "POLY", [TUBE[0], TUBE[1]], TUBE[2])
+    tube.data.materials.append(mat)
+    for ob in (sphere_mesh("BallMesh", *BALL), capsule_mesh("TubeMesh", *TUBE)):
+        ob.data.materials.append(mat)
+    add_camera(loc=(1.2, -7.0, 1.0), rot=(math.radians(84), 0, math.radians(4)))
+    scene.render.resolution_x, scene.render.resolution_y, scene.render.resolution_percentage = 96, 64, 100
+    black_world(scene)
+    return scene
+
+
+def lit_error(ours, cycles):
+    """Mean absolute error of the colour over the pixels both cover fully and Cycles lights
+    directly, relative to their mean; and how many such pixels there are."""
+    both = (ours[..., 3] > 0.999) & (cycles[..., 3] > 0.999)
+    lum = cycles[..., :3].mean(-1)
+    lit = both & (lum > 0.05 * np.quantile(lum[both], 0.9))  # (not the highlight's peak)
+    err = np.abs(ours[..., :3] - cycles[..., :3])[lit].mean() / cycles[..., :3][lit].mean()
+    return float(err), int(lit.sum())
+
+
+LIGHTS = {
+    "POINT": dict(loc=(-2.5, -4.0, 3.0), energy=900.0, shadow_soft_size=0.2),
+    "SPOT": dict(loc=(-1.5, -5.0, 2.5), energy=1500.0, shadow_soft_size=0.1, spot_size=math.radians(38),
+                 spot_blend=0.4),
+    "SUN": dict(loc=(-3.0, -3.0, 4.0), energy=4.0, angle=math.radians(6)),
+    "AREA": dict(loc=(-2.0, -4.5, 2.0), energy=700.0, shape="RECTANGLE", size=1.5, size_y=0.6),
+}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("kind", list(LIGHTS))
+def test_each_light_type_lights_the_blobs_as_cycles_lights_the_meshes(addon, tmp_path, kind):
+    scene = blobs_and_meshes(material("grey"))
+    settings = dict(LIGHTS[kind])
+    add_light(kind, settings.pop("loc"), **settings)
+    ours = render(scene, "SKELETON_BLOBS", tmp_path / "ours.exr", 32)
+    cycles = render(scene, "CYCLES", tmp_path / "cycles.exr", 256)
+    err, count = lit_error(ours, cycles)
+    assert count > 1200, count  # both shapes, most of their lit sides
+    print(f"{kind}: mean absolute error {err:.4f} of the mean over {count} directly lit pixels")
+    assert err <= 0.05, (kind, err)
+
+
+@pytest.mark.slow
+def test_a_blob_casts_the_shadow_cycles_casts(addon, tmp_path):
+    """A small ball between a sun and the big ball: the shadow on the big ball, as the pixels that
+    lose more than half their light when the light casts shadows."""
+    scene = blobs_and_meshes(material("grey"))
+    small = new_empty("Small", (-0.75, -1.2, 0.95), 0.5)
+    small.skeleton_blob.material = bpy.data.materials["grey"]
+    sphere_mesh("SmallMesh", (-0.75, -1.2, 0.95), 0.5).data.materials.append(bpy.data.materials["grey"])
+    sun = add_light("SUN", (-3.0, -4.0, 4.0), target=(0.0, 0.0, 0.0), energy=4.0, angle=math.radians(3))
+    masks = []
+    for engine, samples in (("SKELETON_BLOBS", 16), ("CYCLES", 128)):
+        sun.data.use_shadow = True
+        lit = render(scene, engine, tmp_path / f"{engine}-shadow.exr", samples)
+        sun.data.use_shadow = False
+        unlit = render(scene, engine, tmp_path / f"{engine}-none.exr", samples)
+        both = (lit[..., 3] > 0.999) & (unlit[..., 3] > 0.999)
+        lum, ref = lit[..., :3].mean(-1), unlit[..., :3].mean(-1)
+        masks.append(both & (ref > 0.05) & (lum < 0.5 * ref))
+    ours, cycles = masks
+    assert cycles.sum() > 150, cycles.sum()
+    iou = (ours & cycles).sum() / (ours | cycles).sum()
+    print(f"shadow: IoU {iou:.3f}, {ours.sum()} and {cycles.sum()} pixels")
+    assert iou >= 0.9, iou
+
+
+def highlight_size(img):
+    """Pixels over half the picture's brightest: the highlight of a purely specular (metallic) ball."""
+    lum = img[..., :3].mean(-1) * (img[..., 3] > 0.999)
+    return int((lum > 0.5 * lum.max()).sum())
+
+
+@pytest.mark.slow
+def test_roughness_and_base_colour_change_the_picture_as_in_cycles(addon, tmp_path):
+    """A metallic ball under a point light: the highlight grows with roughness, in the same order
+    and nearly the same sizes as Cycles'; a red base colour tints it as it tints Cycles'."""
+    scene = blobs_and_meshes(material("metal", (0.9, 0.3, 0.2), {"Metallic": 1.0, "Roughness": 0.2}))
+    bpy.data.objects["Tube"].skeleton_blob.enabled = False
+    bpy.data.objects["TubeMesh"].hide_render = True
+    add_light("POINT", (-2.0, -5.0, 2.5), target=(0.0, 0.0, 0.0), energy=2000.0, shadow_soft_size=0.05)
+    node = bpy.data.materials["metal"].node_tree.nodes["Principled BSDF"]
+    sizes = {"ours": [], "cycles": []}
+    for rough in (0.3, 0.5, 0.8):
+        node.inputs["Roughness"].default_value = rough
+        ours = render(scene, "SKELETON_BLOBS", tmp_path / "ours.exr", 16)
+        cycles = render(scene, "CYCLES", tmp_path / "cycles.exr", 128)
+        sizes["ours"].append(highlight_size(ours))
+        sizes["cycles"].append(highlight_size(cycles))
+        tint = lambda img: img[..., 0].sum() / img[..., 1].sum()  # noqa: E731
+        assert tint(ours) == pytest.approx(tint(cycles), rel=0.1)
+    print("highlight sizes", sizes)
+    assert sizes["ours"] == sorted(sizes["ours"]) and sizes["cycles"] == sorted(sizes["cycles"]), sizes
+    assert sizes["ours"][0] < sizes["ours"][-1] / 2
+    for o, c in zip(sizes["ours"], sizes["cycles"]):
+        assert o == pytest.approx(c, rel=0.35), sizes
+
+
+@pytest.mark.slow
+def test_the_world_lights_the_blobs_and_is_seen_behind_them(addon, tmp_path):
+    """A uniform world and no light: the blobs lit by it as Cycles lights the meshes (the tube's
+    shadow on the ball included), and seen behind them on an opaque film."""
+    scene = blobs_and_meshes(material("grey"))
+    black_world(scene, (0.3, 0.4, 0.5), 2.0)
+    scene.skeleton_blobs.lighting = "SCENE"  # no light: Automatic would take the studio light
+    ours = render(scene, "SKELETON_BLOBS", tmp_path / "ours.exr", 64)
+    cycles = render(scene, "CYCLES", tmp_path / "cycles.exr", 256)
+    err, count = lit_error(ours, cycles)
+    print(f"world: mean absolute error {err:.4f} over {count} pixels")
+    assert count > 1500 and err <= 0.05, (err, count)
+    opaque = render(scene, "SKELETON_BLOBS", tmp_path / "opaque.exr", 1, transparent=False)
+    assert np.allclose(opaque[0, 0], (0.6, 0.8, 1.0, 1.0), atol=1e-5)
+
+
+def test_lights_materials_and_world_are_gathered(addon):
+    from skeleton_blobs.addon import gather
+
+    scene = bpy.context.scene
+    mat = material("shiny", (0.2, 0.5, 0.9), {"Roughness": 0.3, "Metallic": 0.25, "IOR": 1.45})
+    ball = new_empty("Ball", (0, 0, 0), 1.0)
+    ball.skeleton_blob.material = mat
+    new_empty("Plain", (3, 0, 0), 0.5)
+    add_camera()
+    spot = add_light("SPOT", (0, -4, 3), energy=250.0, spot_size=math.radians(50), spot_blend=0.2)
+    spot.data.color = (1.0, 0.5, 0.25)
+    if hasattr(spot.data, "exposure"):
+        spot.data.exposure = 1.0
+    hidden = add_light("POINT", (1, 1, 1), energy=1000.0)
+    hidden.hide_render = True
+    black_world(scene, (0.1, 0.2, 0.3), 0.5)
+    dg = bpy.context.evaluated_depsgraph_get()
+    snap = gather.build_scene(dg, gather.scene_camera(dg), 32, 32, 1, for_render=True).validate()
+    assert snap.lighting == "SCENE" and [li.name for li in snap.lights] == ["spot"]
+    li = snap.lights[0]
+    assert li.type == "SPOT" and li.spot_size == pytest.approx(math.radians(50)) and li.spot_blend == pytest.approx(0.2)
+    assert li.energy == pytest.approx(500.0 if hasattr(spot.data, "exposure") else 250.0)
+    assert li.color == pytest.approx((1.0, 0.5, 0.25))
+    assert np.allclose(li.matrix_world, np.array(spot.matrix_world))
+    assert snap.world.color == pytest.approx((0.05, 0.1, 0.15))
+    i = snap.names.index("Ball")
+    assert snap.color[i] == pytest.approx((0.2, 0.5, 0.9))
+    assert snap.material[i] == pytest.approx((0.3, 0.25, 1.45, 0.5))
+    j = snap.names.index("Plain")  # no material: the blob's own colour
+    assert snap.color[j] == pytest.approx(tuple(bpy.data.objects["Plain"].skeleton_blob.color))
+    scene.skeleton_blobs.lighting = "STUDIO"
+    assert not gather.build_scene(dg, gather.scene_camera(dg), 32, 32, 1).validate().lit
+    scene.skeleton_blobs.lighting = "AUTO"
+    bpy.data.objects.remove(spot)
+    dg = bpy.context.evaluated_depsgraph_get()
+    assert not gather.build_scene(dg, gather.scene_camera(dg), 32, 32, 1, for_render=True).validate().lit
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("settings", [{"Roughness": 0.5}, {"Roughness": 0.25, "Metallic": 0.6}],
+                         ids=["dielectric", "part-metal"])
+def test_a_principled_material_shades_as_in_cycles(addon, tmp_path, settings):
+    """The Principled BSDF's diffuse and specular layers under a point and an area light."""
+    scene = blobs_and_meshes(material("principled", (0.7, 0.5, 0.3), settings))
+    add_light("POINT", (-2.5, -4.0, 3.0), energy=600.0, shadow_soft_size=0.2)
+    add_light("AREA", (3.5, -3.0, 1.0), energy=400.0, shape="DISK", size=1.0)
+    ours = render(scene, "SKELETON_BLOBS", tmp_path / "ours.exr", 32)
+    cycles = render(scene, "CYCLES", tmp_path / "cycles.exr", 256)
+    err, count = lit_error(ours, cycles)
+    print(f"principled {settings}: mean absolute error {err:.4f} over {count} pixels")
+    assert count > 1500 and err <= 0.05, (err, count)
