@@ -5,7 +5,7 @@ axis scale); enabled curves become one polyline per spline: the evaluated centre
 shape keys, animation) in world space, sampled at the curve's resolution; bevel and extrude
 are ignored. Instances (collection instances, particles) count; hidden objects don't.
 Each blob's colour and material come from its Blender material; with the scene's lighting
-(Lighting: Auto with lights, or Scene) the lights and the world come along (docs/math.md 10).
+(Lighting: Auto with lights, or Scene) the lights and the world come along (docs/math.md 12).
 """
 
 import math
@@ -192,7 +192,7 @@ def curve_radii(curve, radii: np.ndarray, blob_radius: float):
     return base, np.clip(np.abs(r), MIN_WIDTH, MAX_WIDTH)
 
 
-# --- looks: materials, lights, world (docs/math.md 10) -----------------------------------------
+# --- looks: materials, lights, world (docs/math.md 12) -----------------------------------------
 
 def _blob_material(ob, settings):
     """A blob's material: its first material slot's (a curve's), else the blob's own Material

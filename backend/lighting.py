@@ -1,5 +1,5 @@
 """The scene's lights, world and materials as the lit frame kernel reads them
-(kernels.data.ShadeData; docs/math.md 10): Blender's light units turned into what each light
+(kernels.data.ShadeData; docs/math.md 12): Blender's light units turned into what each light
 sends, host side, once a frame."""
 
 from __future__ import annotations

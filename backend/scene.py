@@ -443,7 +443,7 @@ class BlobObject:
     # a factor on the surface radius at each point, linear along each segment (a tapered line,
     # docs/math.md 1.1); None: 1 everywhere
     widths: np.ndarray | None = None
-    # the surface's material (lit by the scene's lights, docs/math.md 10): `color` is its base
+    # the surface's material (lit by the scene's lights, docs/math.md 12): `color` is its base
     # colour; Blender's Principled BSDF roughness, metallic, IOR and Specular IOR Level (0: no
     # specular layer, 0.5: the IOR's own reflectance)
     roughness: float = 0.5
@@ -608,7 +608,7 @@ class Deformation:
 
 @dataclass
 class Light:
-    """A Blender light as Cycles lights with it (docs/math.md 10.1): its type, where it is and
+    """A Blender light as Cycles lights with it (docs/math.md 12.1): its type, where it is and
     which way it faces (matrix_world: position, emission along -Z, an area light's size along X
     and Y times the object's scale), and its power: `color` times `energy`, in watts (a sun: its
     strength, irradiance in W/m^2). A point or spot light is a sphere of `radius` (seen as a disc
@@ -669,7 +669,7 @@ class Light:
 
 @dataclass
 class World:
-    """The world as a uniform environment (docs/math.md 10.3): its colour times its strength,
+    """The world as a uniform environment (docs/math.md 12.3): its colour times its strength,
     lighting the blobs from every direction, shadowed by the blobs when `occlusion` is on (one
     ambient occlusion ray per sample)."""
 
@@ -755,7 +755,7 @@ class Scene:
     # motion blur: the skeletons at the shutter's time samples, each sample of a pixel taking one
     # (empty: no motion blur)
     motion: list = field(default_factory=list)
-    # STUDIO: the fixed key and fill light; SCENE: `lights` and `world` (docs/math.md 10)
+    # STUDIO: the fixed key and fill light; SCENE: `lights` and `world` (docs/math.md 12)
     lighting: str = "STUDIO"
     lights: list = field(default_factory=list)
     world: World = field(default_factory=World)

@@ -1,4 +1,4 @@
-"""The scene's lights, shadows, materials and world (docs/math.md 10), without bpy: each light
+"""The scene's lights, shadows, materials and world (docs/math.md 12), without bpy: each light
 type against its closed form on a ball seen from above, shadows, the materials' layers, the world
 as a furnace, validation and the scene file (Cycles' own pictures: test_blender_lights.py)."""
 

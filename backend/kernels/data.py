@@ -126,7 +126,7 @@ LIGHT_SPECULAR = wp.constant(4)  # lights the specular layer
 
 @wp.struct
 class ShadeData:
-    """The scene's lights, world and materials (docs/math.md 10); the studio look reads none of it."""
+    """The scene's lights, world and materials (docs/math.md 12); the studio look reads none of it."""
 
     count: int  # lights
     light_kind: wp.array(dtype=int)  # LIGHT_POINT .. LIGHT_AREA

@@ -1,4 +1,4 @@
-"""Lighting by the scene's lights and world (docs/math.md 10): light samples in Cycles' units,
+"""Lighting by the scene's lights and world (docs/math.md 12): light samples in Cycles' units,
 shadow rays through the marcher, and the Principled BSDF's diffuse and GGX specular layers."""
 
 import warp as wp
@@ -69,7 +69,7 @@ def cosine_direction(n: wp.vec3, u: float, v: float):
 def light_sample(sh: ShadeData, i: int, p: wp.vec3, u: float, v: float):
     """(unit direction towards light i's sample (u, v), distance to it (T_NEVER for a sun), the
     light it sends to p along that direction: what a surface facing it receives, W/m^2, before
-    the cosine at p). An estimate whose mean over (u, v) is Cycles' direct light (docs/math.md 10.1)."""
+    the cosine at p). An estimate whose mean over (u, v) is Cycles' direct light (docs/math.md 12.1)."""
     kind = sh.light_kind[i]
     pos = sh.light_pos[i]
     axis = sh.light_axis[i]
@@ -166,7 +166,7 @@ def sample_pair(seed: int, idx: int, stream: int, s: int, du: float, dv: float):
 def shade_lit(sd: SceneData, sh: ShadeData, owner: int, p: wp.vec3, n: wp.vec3, v: wp.vec3, s: int, seed: int,
               idx: int):
     """The light that leaves p towards the camera (along v) for sample s of pixel idx: every
-    light's direct light through its shadow ray, and the world's (docs/math.md 10)."""
+    light's direct light through its shadow ray, and the world's (docs/math.md 12)."""
     base = sd.obj_color[owner]
     mat = sh.obj_mat[owner]
     rough = wp.clamp(mat[0], 0.0, 1.0)
