@@ -15,7 +15,7 @@ import numpy as np
 import bpy
 
 from ..backend.scene import (AREA_SHAPES, LIGHT_TYPES, MAX_MAGNITUDE, MAX_WIDTH, MIN_LENGTH, MIN_WIDTH, PANORAMA_TYPES, BlobObject,
-                             Camera, Deformation, DepthOfField, Light, Panorama, RenderSettings, Scene, World,
+                             Camera, Deformation, DepthOfField, Light, Panorama, PointBlobs, RenderSettings, Scene, World,
                              dual_stiffness_limit, printable, surface_radius_params)
 from .properties import model_name
 
@@ -318,12 +318,12 @@ def light_from_object(ob, matrix) -> Light | None:
     return out
 
 
-def gather_lights(depsgraph, report=None, for_render: bool = False, include=None) -> list:
+def gather_lights(depsgraph, report=None, for_render: bool = False, include=None, instances=None) -> list:
     """Every light the render sees (instances too): not hidden from render (for_render), in the
-    `include` test when one is given."""
+    `include` test when one is given. instances: what to look through (depsgraph.object_instances)."""
     lights = []
     hidden = _render_hidden(depsgraph.scene) if for_render else None
-    for inst in depsgraph.object_instances:
+    for inst in depsgraph.object_instances if instances is None else instances:
         ob = inst.object
         if ob is None or ob.type != "LIGHT":
             continue
@@ -463,16 +463,131 @@ def _holdouts(depsgraph):
     return names
 
 
+class _Real:
+    """An evaluated object as depsgraph.object_instances gives a real (not instanced) one."""
+
+    __slots__ = ("object", "matrix_world")
+    is_instance = False
+    parent = None
+    particle_system = None
+
+    def __init__(self, ob):
+        self.object = ob
+        self.matrix_world = ob.matrix_world
+
+
+# Particle.alive_state's values (bpy.types.Particle.alive_state)
+_DEAD, _UNBORN, _ALIVE, _DYING = 1, 2, 3, 4
+
+
+def _particle_blobs(depsgraph, model: str, dfm: Deformation, hidden, include, held, report):
+    """The point blobs particle systems instance, read in bulk (foreach_get): (PointBlobs, the
+    (emitter, system) names they cover, whether they are all the depsgraph's instances). An
+    emitter particle system whose render type is Object, with a point blob (an enabled empty) as
+    its object and no children, instances one blob per shown particle: at its location, of
+    radius blob radius x particle size (x the object's scale with Object Scale), which are the
+    instances' matrices exactly. Everything else (children, hair, collections, global
+    coordinates, geometry nodes, vertex instancing) is left to depsgraph.object_instances."""
+    groups, handled, complete = [], set(), True
+    for ob in depsgraph.objects:
+        if not ob.is_instancer:
+            continue
+        systems = list(getattr(ob, "particle_systems", ()))
+        if ob.instance_type != "NONE" or not systems or any(m.type == "NODES" for m in ob.modifiers):
+            complete = False
+            continue
+        for psys in systems:
+            ps = psys.settings
+            if ps.render_type not in {"OBJECT", "COLLECTION"}:
+                continue  # no instances
+            proto = ps.instance_object if ps.render_type == "OBJECT" else None
+            if (proto is None or proto.type != "EMPTY" or ps.type != "EMITTER" or ps.child_type != "NONE"
+                    or getattr(ps, "use_global_instance", False)):
+                complete = False
+                continue
+            key = (ob.name, psys.name)
+            handled.add(key)
+            settings = getattr(proto, "skeleton_blob", None)
+            if settings is None or not settings.enabled:
+                continue
+            if (hidden is not None and (hidden(ob) or proto.original.hide_render)) or (
+                    include is not None and not include(ob.original)):
+                continue
+            parts = psys.particles
+            n = len(parts)
+            loc = np.empty(n * 3, np.float32)
+            size = np.empty(n, np.float32)
+            shown = np.empty(n, bool)
+            state = np.empty(n, np.int32)
+            parts.foreach_get("location", loc)
+            parts.foreach_get("size", size)
+            parts.foreach_get("is_visible", shown)
+            parts.foreach_get("alive_state", state)
+            alive = (state == _ALIVE) | (state == _DYING)
+            if ps.show_unborn:
+                alive |= state == _UNBORN
+            if ps.use_dead:
+                alive |= state == _DEAD
+            keep = shown & alive
+            scale = float(np.abs(np.asarray(proto.scale)).max()) if ps.use_scale_instance else 1.0
+            centres = loc.reshape(-1, 3)[keep].astype(np.float64)
+            radii = float(settings.radius) * scale * size[keep].astype(np.float64)
+            good = np.isfinite(centres).all(axis=1) & (radii >= MIN_LENGTH) & (radii <= MAX_MAGNITUDE)
+            name = f"{proto.name} ({ob.name})"
+            if not good.all():
+                if report:
+                    report({"WARNING"}, f"Skeleton Blobs: {printable(name)}: {int((~good).sum())} particles with a "
+                                        "non-finite place or an extreme size are skipped")
+                centres, radii = centres[good], radii[good]
+            if not len(radii):
+                continue
+            look = material_look(_blob_material(proto, settings), tuple(settings.color))
+            holdout = bool(getattr(proto.original, "is_holdout", False)) or proto.original.name in held or (
+                ob.original.name in held)
+            stiffness = settings.stiffness
+            if model == "dual_layer":
+                stiffness = min(stiffness, dual_stiffness_limit(settings.influence))
+            groups.append(PointBlobs(name=name, centres=centres, radii=radii, pass_index=int(proto.pass_index),
+                                     holdout=holdout, stiffness=stiffness, influence=settings.influence, **look))
+    return groups, handled, complete
+
+
+def gather_blobs(depsgraph, model: str, dfm: Deformation, report=None, for_render: bool = False, include=None):
+    """(BlobObjects, PointBlobs, complete): every enabled, visible blob in the depsgraph, as
+    gather_objects, with the particles that instance point blobs read in bulk. When those are
+    all the depsgraph's instances (complete), the real objects are read from depsgraph.objects
+    and the instances are never iterated one by one."""
+    hidden = _render_hidden(depsgraph.scene) if for_render else None
+    held = _holdouts(depsgraph)
+    groups, handled, complete = _particle_blobs(depsgraph, model, dfm, hidden, include, held, report)
+    objects = _gather_instances(_instances(depsgraph, complete), model, dfm, report, hidden, include, held, handled)
+    return objects, groups, complete
+
+
+def _instances(depsgraph, real_only: bool):
+    """depsgraph.object_instances, or only its real objects (from depsgraph.objects) when the bulk
+    particles are all its instances."""
+    return [_Real(ob) for ob in depsgraph.objects] if real_only else depsgraph.object_instances
+
+
 def gather_objects(depsgraph, model: str, dfm: Deformation, report=None, for_render: bool = False, include=None):
     """BlobObjects for every enabled, visible empty and curve instance in the depsgraph.
     for_render: leave out what a render leaves out (hide_render, collections hidden from render),
     for the Image, the JSON export and the turntable, which read the viewport's depsgraph.
     include: a test of the original object (or instancer) an instance comes from, such as a
     viewport's local view."""
-    objects = []
     hidden = _render_hidden(depsgraph.scene) if for_render else None
-    held = _holdouts(depsgraph)
-    for inst in depsgraph.object_instances:
+    return _gather_instances(depsgraph.object_instances, model, dfm, report, hidden, include, _holdouts(depsgraph))
+
+
+def _gather_instances(instances, model, dfm, report, hidden, include, held, skip=()):
+    """gather_objects over these instances, leaving out the particles of the (emitter, system)
+    names in skip."""
+    objects = []
+    for inst in instances:
+        if skip and inst.particle_system is not None and inst.parent is not None and (
+                (inst.parent.name, inst.particle_system.name) in skip):
+            continue
         ob = inst.object
         if ob is None or ob.type not in {"EMPTY", "CURVE"}:
             continue
@@ -592,15 +707,17 @@ def build_scene(depsgraph, camera: Camera, width: int, height: int, samples: int
     scene = depsgraph.scene
     s = scene.skeleton_blobs
     model, dfm = scene_settings_snapshot(scene)
-    objects = gather_objects(depsgraph, model, dfm, report, for_render=for_render, include=include)
+    objects, point_blobs, complete = gather_blobs(depsgraph, model, dfm, report, for_render=for_render, include=include)
     snap = Scene(model=model, deformation=dfm, camera=camera, render=RenderSettings(width, height, samples),
-                 objects=objects)
+                 objects=objects, point_blobs=point_blobs)
     if s.lighting != "STUDIO":  # AUTO: the scene's lights when it has any
-        lights = gather_lights(depsgraph, report, for_render=for_render, include=include)
+        lights = gather_lights(depsgraph, report, for_render=for_render, include=include,
+                               instances=_instances(depsgraph, complete) if complete else None)
         if lights or s.lighting == "SCENE":
             snap.lighting, snap.lights, snap.world = "SCENE", lights, world_from(scene)
-    if objects and abs(s.step_scale - 1.0) > 1e-9:  # a multiple of the default step, smallest radius / 8
-        rho = min(o.field_params(model, dfm.iso)["rho"] for o in objects)
+    if (objects or point_blobs) and abs(s.step_scale - 1.0) > 1e-9:  # a multiple of the default step, smallest radius / 8
+        rho = min([o.field_params(model, dfm.iso)["rho"] for o in objects]
+                  + [float(g.columns(model, dfm.iso)[:, 3].min()) for g in point_blobs])
         snap.render.step = snap.render.marching_step(rho) * s.step_scale
     return snap
 
@@ -612,5 +729,5 @@ def scene_camera(depsgraph) -> Camera:
     return camera_from_object(scene.camera.evaluated_get(depsgraph))
 
 
-__all__ = ["build_scene", "scene_camera", "camera_from_object", "render_size", "gather_objects", "gather_lights",
+__all__ = ["build_scene", "scene_camera", "camera_from_object", "render_size", "gather_blobs", "gather_objects", "gather_lights",
            "light_from_object", "material_look", "spline_polylines", "world_color"]

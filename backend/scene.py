@@ -569,6 +569,70 @@ class BlobObject:
 
 
 @dataclass
+class PointBlobs:
+    """Many point skeletons as arrays (a particle system's blobs): blob k at `centres[k]` with
+    surface radius `radii[k]`, named "name [k]", all alike otherwise: one colour, material, pass
+    index and holdout, and for the dual layer one stiffness (k r0) and influence (R / r0). The
+    scene takes them after its `objects`, as if each were a BlobObject of one point."""
+
+    name: str
+    centres: np.ndarray
+    radii: np.ndarray
+    color: tuple = DEFAULT_COLOR
+    pass_index: int = 0
+    holdout: bool = False
+    roughness: float = 0.5
+    metallic: float = 0.0
+    ior: float = 1.5
+    specular: float = 0.5
+    stiffness: float = PARAMETERS["stiffness"].default
+    influence: float = PARAMETERS["influence"].default
+
+    def validate(self, path: str, model: str) -> None:
+        try:
+            c = np.array(self.centres, dtype=np.float64) if _numbers(self.centres) else None
+            r = np.array(self.radii, dtype=np.float64).ravel() if _numbers(self.radii) else None
+        except (TypeError, ValueError, OverflowError):
+            c = r = None
+        if c is None or c.ndim != 2 or c.shape[1] != 3:
+            raise SceneError(f"{path}.centres: expected rows of x, y, z")
+        if r is None or len(r) != len(c):
+            raise SceneError(f"{path}.radii: expected one radius per centre ({len(c)})")
+        if not np.all(np.isfinite(c)) or (len(c) and np.abs(c).max() > MAX_MAGNITUDE):
+            k = int(np.flatnonzero(~(np.isfinite(c) & (np.abs(c) <= MAX_MAGNITUDE)).any(axis=1))[0])
+            raise SceneError(f"{path}.centres[{k}]: must be finite numbers of at most {MAX_MAGNITUDE:g} in magnitude")
+        bad = ~(np.isfinite(r) & (r >= MIN_LENGTH) & (r <= MAX_MAGNITUDE))
+        if bad.any():
+            k = int(np.flatnonzero(bad)[0])
+            raise SceneError(f"{path}.radii[{k}]: must be between {MIN_LENGTH:g} and {MAX_MAGNITUDE:g}, "
+                             f"got {_fmt(float(r[k]))}")
+        self.centres, self.radii = c, r
+        one = BlobObject(self.name, c[:1] if len(c) else np.zeros((1, 3)), color=self.color,
+                         pass_index=self.pass_index, holdout=self.holdout, roughness=self.roughness,
+                         metallic=self.metallic, ior=self.ior, specular=self.specular)
+        one.validate(path)  # the shared settings, as an object's
+        self.color, self.pass_index, self.holdout = one.color, one.pass_index, bool(one.holdout)
+        self.roughness, self.metallic, self.ior, self.specular = one.roughness, one.metallic, one.ior, one.specular
+        if model == "dual_layer":
+            self.stiffness = _positive(f"{path}.stiffness", self.stiffness)
+            self.influence = _finite(f"{path}.influence", self.influence)
+            if not self.influence > 1.0:
+                raise SceneError(f"{path}.influence: must be greater than 1, got {_fmt(self.influence)}")
+            if self.stiffness * (self.influence - 1.0) > DUAL_SLOPE_LIMIT + 1e-9:
+                raise SceneError(f"{path}.stiffness: stiffness * (influence - 1) must be <= {DUAL_SLOPE_LIMIT:g}, "
+                                 f"got {_fmt(self.stiffness)}")
+
+    def columns(self, model: str, iso: float) -> np.ndarray:
+        """(K, 4) the objects' PARAM_COLUMNS, as BlobObject.field_params resolves a blob of
+        surface radius r (surface_radius_params)."""
+        r = self.radii
+        if model == "dual_layer":
+            return np.column_stack([self.stiffness / r, r, self.influence * r, r])
+        k = r * (iso + 1.0)
+        return np.column_stack([k, np.zeros_like(k), k, k / (iso + 1.0)])
+
+
+@dataclass
 class Deformation:
     c: float = PARAMETERS["c"].default
     m: float = PARAMETERS["m"].default
@@ -759,6 +823,8 @@ class Scene:
     lighting: str = "STUDIO"
     lights: list = field(default_factory=list)
     world: World = field(default_factory=World)
+    # point skeletons in bulk (particles), after `objects`
+    point_blobs: list = field(default_factory=list)
 
     def validate(self) -> "ValidScene":
         """Check every value (SceneError names the first bad one) and return the snapshot the
@@ -800,16 +866,46 @@ class Scene:
             raise SceneError(f"world: expected a world, got {_fmt(self.world)}")
         self.world.validate()
         material = _rows(((o.roughness, o.metallic, o.ior, o.specular) for o in self.objects), 4, n)
+        arrays = {"point_counts": np.fromiter(map(len, (o.points for o in self.objects)), np.int64, n),
+                  "cyclic": np.fromiter((o.cyclic for o in self.objects), bool, n),
+                  "color": _rows((o.color for o in self.objects), 3, n),
+                  "pass_index": np.fromiter((o.pass_index for o in self.objects), np.int64, n),
+                  "holdout": np.fromiter((o.holdout for o in self.objects), bool, n),
+                  "material": material, "params": columns, "points": points}
+        if self.point_blobs:
+            names, widths, arrays = self._with_point_blobs(names, widths, arrays, thin, thick, motion)
         return ValidScene(motion=motion, widths=widths, lighting=self.lighting,
-            lights=tuple(light.copy() for light in self.lights), world=replace(self.world), material=_frozen(material),
+            lights=tuple(light.copy() for light in self.lights), world=replace(self.world),
             model=self.model, deformation=replace(self.deformation), camera=self.camera.copy(),
-            render=replace(self.render), names=names, points=_frozen(points),
-            point_counts=_frozen(np.fromiter(map(len, (o.points for o in self.objects)), np.int64, n)),
-            cyclic=_frozen(np.fromiter((o.cyclic for o in self.objects), bool, n)),
-            color=_frozen(_rows((o.color for o in self.objects), 3, n)),
-            pass_index=_frozen(np.fromiter((o.pass_index for o in self.objects), np.int64, n)),
-            holdout=_frozen(np.fromiter((o.holdout for o in self.objects), bool, n)),
-            params=_frozen(columns))
+            render=replace(self.render), names=names, **{k: _frozen(v) for k, v in arrays.items()})
+
+    def _with_point_blobs(self, names, widths, arrays, thin, thick, motion):
+        """The scene's arrays with its point_blobs after its objects, checked as the objects are."""
+        if not isinstance(self.point_blobs, (list, tuple)) or not all(isinstance(g, PointBlobs) for g in self.point_blobs):
+            raise SceneError("point_blobs: expected a list of point blobs")
+        if motion:
+            raise SceneError("point_blobs: motion blur takes objects only")
+        parts = {k: [v] for k, v in arrays.items()}
+        names = list(names)
+        iso = self.deformation.iso
+        for i, g in enumerate(self.point_blobs):
+            g.validate(f"point_blobs[{i}] ({printable(g.name)})", self.model)
+            k = len(g.centres)
+            names += [f"{g.name} [{j}]" for j in range(k)]
+            cols = g.columns(self.model, iso)
+            for key, value in (("point_counts", np.ones(k, np.int64)), ("cyclic", np.zeros(k, bool)),
+                               ("color", np.tile(np.asarray(g.color, np.float64), (k, 1))),
+                               ("pass_index", np.full(k, g.pass_index, np.int64)), ("holdout", np.full(k, g.holdout)),
+                               ("material", np.tile([g.roughness, g.metallic, g.ior, g.specular], (k, 1))),
+                               ("params", cols), ("points", g.centres)):
+                parts[key].append(value)
+            thin = np.r_[thin, cols[:, 3]]
+            thick = np.r_[thick, cols[:, 3]]
+        names = tuple(names)
+        _check_step(self.render, thin, thick, names)
+        if widths is not None:
+            widths = np.r_[widths, np.ones(len(names) - len(self.objects))]
+        return names, widths, {k: np.concatenate(v) for k, v in parts.items()}
 
 
 def _valid_motion(steps, points: np.ndarray, camera: Camera) -> tuple:

@@ -1,6 +1,8 @@
 """Blender's share of a 1920x1080 frame, measured in bpy (CPU side; no GPU needed):
 
 - gather: evaluated depsgraph -> backend Scene (50 empties + 10 curves), validation, preparation;
+- gather of 10 000 particle instances of a point blob: in bulk (gather.build_scene), and one
+  instance at a time (gather.gather_objects, depsgraph.object_instances) for comparison;
 - image: the result handed to the "Skeleton Blobs" Image (flip + pixels.foreach_set + update);
 - overlay: the result converted to display space and uploaded as a GPU texture.
 
@@ -51,6 +53,30 @@ def build(n_points=50, n_lines=10, seed=0):
     return scene
 
 
+def add_particles(count=10000):
+    """A grid emitter whose particle system instances a point blob `count` times."""
+    import bmesh
+
+    scene = bpy.context.scene
+    grain = bpy.data.objects.new("grain", None)
+    scene.collection.objects.link(grain)
+    grain.location = (0, 0, 40)
+    grain.skeleton_blob.enabled = True
+    grain.skeleton_blob.radius = 0.1
+    me = bpy.data.meshes.new("emitter")
+    bm = bmesh.new()
+    bmesh.ops.create_grid(bm, x_segments=1, y_segments=1, size=6.0)
+    bm.to_mesh(me)
+    bm.free()
+    em = bpy.data.objects.new("emitter", me)
+    scene.collection.objects.link(em)
+    ps = em.modifiers.new("particles", "PARTICLE_SYSTEM").particle_system.settings
+    ps.count, ps.frame_start, ps.frame_end, ps.lifetime, ps.physics_type = count, 1, 1, 1000, "NO"
+    ps.render_type, ps.instance_object, ps.display_percentage = "OBJECT", grain, 100
+    ps.use_emit_random = True
+    scene.frame_set(2)
+
+
 def median_ms(fn, repeats):
     fn()
     times = []
@@ -92,7 +118,20 @@ def main():
     print(f"prepare (collision, bounds, grid)       {t_prep:8.2f} ms")
     print(f"image (foreach_set + update)            {t_image:8.2f} ms")
     print(f"overlay: GPU texture upload (Mesa)      {t_upload:8.2f} ms   (sRGB in the fragment shader)")
+    add_particles()
+    dg = bpy.context.evaluated_depsgraph_get()
+    model, dfm = gather.scene_settings_snapshot(scene)
+    cam = gather.camera_from_object(scene.camera.evaluated_get(dg))
+    n = gather.build_scene(dg, cam, w, h, 1).validate().num_objects
+    t_bulk = median_ms(lambda: gather.build_scene(dg, cam, w, h, 1).validate(), args.repeats)
+    t_loop = median_ms(lambda: gather.Scene(model=model, deformation=dfm,
+                                            objects=gather.gather_objects(dg, model, dfm)).validate(),
+                       max(3, args.repeats // 4))
+    print(f"gather, {n} skeletons of which 10 000 particle instances:")
+    print(f"  in bulk (foreach_get, array scene)     {t_bulk:8.2f} ms")
+    print(f"  one instance at a time                 {t_loop:8.2f} ms   (x{t_loop / t_bulk:.1f})")
     print(f"blender_share_image_ms: {t_gather + t_prep + t_image:.2f}")
+    print(f"gather_particles_ms: {t_bulk:.2f}")
     print(f"blender_share_overlay_ms: {t_gather + t_prep + t_upload:.2f}")
 
 

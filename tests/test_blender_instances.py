@@ -1,0 +1,127 @@
+"""Particles that instance point blobs, gathered in bulk (gather.gather_blobs: foreach_get on the
+particle systems, an array scene) against the one-instance-at-a-time gather (gather_objects,
+depsgraph.object_instances): the same blobs, whatever the particles' life, display percentage,
+size and the instanced object's scale, and with other instancers in the scene."""
+
+import numpy as np
+import pytest
+
+bpy = pytest.importorskip("bpy")
+
+from test_blender_addon import add_camera, addon, new_empty  # noqa: E402,F401 (addon: a fixture)
+
+pytestmark = pytest.mark.blender
+
+
+def emitter(name, count, proto, size=4.0, **settings):
+    bpy.ops.mesh.primitive_plane_add(size=size)
+    ob = bpy.context.active_object
+    ob.name = name
+    ps = ob.modifiers.new("Particles", "PARTICLE_SYSTEM").particle_system.settings
+    ps.count, ps.render_type, ps.instance_object = count, "OBJECT", proto
+    for key, value in settings.items():
+        setattr(ps, key, value)
+    return ob
+
+
+def both(for_render=False):
+    """(bulk, one at a time): each gather's validated scene."""
+    from skeleton_blobs.addon import gather
+    from skeleton_blobs.backend.scene import Scene
+
+    dg = bpy.context.evaluated_depsgraph_get()
+    model, dfm = gather.scene_settings_snapshot(bpy.context.scene)
+    objects, groups, _ = gather.gather_blobs(dg, model, dfm, for_render=for_render)
+    bulk = Scene(model=model, deformation=dfm, objects=objects, point_blobs=groups).validate()
+    loop = Scene(model=model, deformation=dfm,
+                 objects=gather.gather_objects(dg, model, dfm, for_render=for_render)).validate()
+    return bulk, loop, groups
+
+
+def same_blobs(a, b):
+    """The same blobs, in any order: points, radii and colours."""
+    def rows(s):
+        t = np.column_stack([s.points, s.params, s.color, s.material])
+        return t[np.lexsort(t.T[::-1])]
+    assert a.num_objects == b.num_objects
+    assert np.allclose(rows(a), rows(b), rtol=1e-6, atol=1e-6)
+
+
+@pytest.mark.parametrize("model", ["SINGLE_LAYER_SCALED", "DUAL_LAYER"])
+def test_particles_in_bulk_are_the_instances(addon, model):
+    scene = bpy.context.scene
+    scene.skeleton_blobs.model = model
+    grain = new_empty("Grain", (0, 0, 30), 0.2)
+    grain.scale = (0.5, 0.7, 0.5)
+    grain.skeleton_blob.color = (0.1, 0.9, 0.3)
+    new_empty("Loner", (5, 0, 0), 1.0)
+    emitter("Emitter", 400, grain, frame_start=1, frame_end=40, lifetime=25, particle_size=0.8, size_random=0.6,
+            display_percentage=70, use_scale_instance=True)
+    for frame, settings in ((12, {}), (30, {"show_unborn": True}), (50, {"use_dead": True}),
+                            (30, {"use_scale_instance": False})):
+        for key, value in settings.items():
+            setattr(bpy.data.particles[0], key, value)
+        scene.frame_set(frame)
+        bulk, loop, groups = both()
+        assert len(groups) == 1 and bulk.num_objects > 50, (frame, bulk.num_objects)
+        same_blobs(bulk, loop)
+        render_bulk, render_loop, _ = both(for_render=True)  # (all particles: no display percentage)
+        same_blobs(render_bulk, render_loop)
+        assert render_bulk.num_objects >= bulk.num_objects
+
+
+def test_other_instancers_are_gathered_one_at_a_time(addon):
+    grain = new_empty("Grain", (0, 0, 30), 0.2)
+    emitter("Emitter", 50, grain, frame_start=1, frame_end=1, lifetime=100)
+    coll = bpy.data.collections.new("Pair")
+    for x in (0.0, 2.0):
+        ob = bpy.data.objects.new(f"m{x}", None)
+        coll.objects.link(ob)
+        ob.location = (x, 9, 0)
+        ob.skeleton_blob.enabled = True
+    holder = bpy.data.objects.new("Holder", None)
+    bpy.context.scene.collection.objects.link(holder)
+    holder.instance_type, holder.instance_collection = "COLLECTION", coll
+    holder.location = (0, 0, 5)
+    hair = emitter("Hairy", 20, grain, type="HAIR", hair_length=1.0)  # hair: one at a time too
+    hair.location = (0, -9, 0)
+    bpy.context.scene.frame_set(3)
+    bulk, loop, groups = both()
+    assert [g.name for g in groups] == ["Grain (Emitter)"]
+    same_blobs(bulk, loop)
+    assert sum("(Holder)" in n for n in loop.names) == 2
+
+
+def test_hidden_emitters_and_prototypes_follow_the_render(addon):
+    grain = new_empty("Grain", (0, 0, 30), 0.2)
+    em = emitter("Emitter", 60, grain, frame_start=1, frame_end=1, lifetime=100)
+    bpy.context.scene.frame_set(3)
+    em.hide_render = True
+    bulk, loop, groups = both(for_render=True)
+    same_blobs(bulk, loop)
+    assert bulk.num_objects == 1  # the prototype itself
+    em.hide_render = False
+    grain.hide_render = True
+    bulk, loop, _ = both(for_render=True)
+    same_blobs(bulk, loop)
+    assert bulk.num_objects == 0
+
+
+def test_a_scene_of_particles_keeps_its_lights_and_renders(addon, tmp_path):
+    from skeleton_blobs.addon import gather
+
+    grain = new_empty("Grain", (0, 0, 30), 0.2)
+    emitter("Emitter", 200, grain, frame_start=1, frame_end=1, lifetime=100)
+    sun = bpy.data.objects.new("Sun", bpy.data.lights.new("Sun", "SUN"))
+    bpy.context.scene.collection.objects.link(sun)
+    add_camera(loc=(0, -12, 6), rot=(1.1, 0, 0))
+    bpy.context.scene.frame_set(3)
+    dg = bpy.context.evaluated_depsgraph_get()
+    snap = gather.build_scene(dg, gather.scene_camera(dg), 48, 32, 1).validate()
+    assert snap.lit and [li.name for li in snap.lights] == ["Sun"] and snap.num_objects == 201
+    scene = bpy.context.scene
+    scene.render.engine, scene.render.resolution_x, scene.render.resolution_y = "SKELETON_BLOBS", 48, 32
+    scene.skeleton_blobs.device = "CPU"
+    scene.render.filepath = str(tmp_path / "particles.png")
+    bpy.ops.render.render(write_still=True)
+    assert (tmp_path / "particles.png").exists()
