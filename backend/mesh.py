@@ -393,17 +393,23 @@ def _polygonise_halves(wp, cells: np.ndarray, corners: np.ndarray, voxel: float)
 
 def _fill_flat_normals(vertices, triangles, normals):
     """Where the gradient gives no direction (zero), the area-weighted normal of the faces around."""
-    flat = ~np.any(normals != 0, axis=1)
-    if not flat.any():
-        return
-    tri = triangles[flat[triangles].any(axis=1)]
-    face = np.cross(vertices[tri[:, 1]] - vertices[tri[:, 0]], vertices[tri[:, 2]] - vertices[tri[:, 0]]).astype(np.float64)
-    acc = np.zeros((len(vertices), 3))
-    for k in range(3):
-        np.add.at(acc, tri[:, k], face)
+    flat = (normals[:, 0] == 0) & (normals[:, 1] == 0) & (normals[:, 2] == 0)
     rows = np.flatnonzero(flat)
-    length = np.linalg.norm(acc[rows], axis=1, keepdims=True)
-    normals[rows] = np.where(length > 0, acc[rows] / np.maximum(length, 1e-30), 0.0).astype(np.float32)
+    if not len(rows):
+        return
+    slot = np.full(len(vertices), -1, np.int64)  # each flat vertex's row in the sums
+    slot[rows] = np.arange(len(rows))
+    near = slot[triangles]
+    tri = triangles[(near >= 0).any(axis=1)]
+    near = slot[tri]
+    face = np.cross(vertices[tri[:, 1]] - vertices[tri[:, 0]], vertices[tri[:, 2]] - vertices[tri[:, 0]]).astype(np.float64)
+    acc = np.zeros((len(rows), 3))
+    for k in range(3):  # each face's area-weighted normal onto its flat corners
+        mine = near[:, k] >= 0
+        for c in range(3):
+            acc[:, c] += np.bincount(near[mine, k], weights=face[mine, c], minlength=len(rows))
+    length = np.linalg.norm(acc, axis=1, keepdims=True)
+    normals[rows] = np.where(length > 0, acc / np.maximum(length, 1e-30), 0.0).astype(np.float32)
 
 
 def extract(renderer, scene, voxel: float | None = None, separate: bool = False,

@@ -147,27 +147,28 @@ class Renderer:
         steps = steps[:samples]  # more steps than samples: the nearest the frame's time
         share = [samples // len(steps) + (1 if i < samples % len(steps) else 0) for i in range(len(steps))]
         width, height = scene.render.width, scene.render.height
+        wp = self.wp
         total = None
         first = 0
-        for i, (k, n) in enumerate(zip(steps, share)):
-            at = scene.at_step(k)
+        with self._render_lock:
+            for i, (k, n) in enumerate(zip(steps, share)):
+                at = scene.at_step(k)
 
-            def part(fraction, i=i):  # the whole frame's progress over the steps
-                progress((i + fraction) / len(steps))
+                def part(fraction, i=i):  # the whole frame's progress over the steps
+                    progress((i + fraction) / len(steps))
 
-            with self._render_lock:
                 sd = self._prepared(at)
                 cd = self.camera_data(camera_matrices(at.camera, width, height), width, height, window, background)
                 out = self.launch(sd, cd, n, seed, progress=part if progress is not None else None,
                                   bottom_up=bottom_up, first_sample=first, shading=self.shade_data(at, sd))
-                res = self.read_back(out, cd.width, cd.height, rgba_only=rgba_only or i > 0)
-            if i == 0:
-                total = res
-                total.rgba = res.rgba.astype(np.float64) * n
-            else:
-                total.rgba += res.rgba * n
-            first += n
-        total.rgba = (total.rgba / samples).astype(np.float32)
+                if i == 0:  # the data passes are this step's (it has sample 0)
+                    total = self.read_back(out, cd.width, cd.height, rgba_only=rgba_only)
+                    acc = wp.empty(cd.width * cd.height, dtype=wp.vec4, device=self.device)
+                # the colour, weighted by the step's samples, summed on the device
+                wp.launch(self.kernels.accumulate_kernel, dim=cd.width * cd.height,
+                          inputs=[acc, out[0], float(n) / samples, int(i == 0)], device=self.device)
+                first += n
+            total.rgba = self.read_back((acc,), cd.width, cd.height, rgba_only=True).rgba
         if into is not None:  # the caller's buffers: the result views them, as without motion
             names = ("rgba",) if rgba_only else ("rgba", "depth", "normal", "object_id")
             for name, view in zip(names, into.views):

@@ -128,6 +128,16 @@ def _frame_function(lit: bool):
 render_kernel = wp.kernel(_frame_function(False), **build_options(str(RENDER_MAX_REGISTERS)))
 render_lit_kernel = wp.kernel(_frame_function(True), **build_options(str(RENDER_MAX_REGISTERS)))
 
+@wp.kernel
+def accumulate_kernel(acc: wp.array(dtype=wp.vec4), add: wp.array(dtype=wp.vec4), weight: float, first: int):
+    """acc = (acc if not first) + weight add: a motion blurred frame's steps summed on the device."""
+    i = wp.tid()
+    if first != 0:
+        acc[i] = add[i] * weight
+    else:
+        acc[i] = acc[i] + add[i] * weight
+
+
 _builds = {}
 
 
