@@ -6,6 +6,8 @@ two_points    two point blobs colliding, animated (scaled single layer)
 point_line    a point blob pressing into a Bezier line blob, animated
 paper_mixed   the paper's mixed scene: 5 point blobs and 2 line blobs, animated
 dual_layer    Gascuel's dual layer: a stiff blob pushing into a soft one, animated
+lit_shot      blobs in Principled materials under an area key light, a sun and the world,
+              casting shadows on each other and on a line blob floor, animated
 """
 
 import math
@@ -147,7 +149,65 @@ def dual_layer():
     return scene
 
 
-SCENES = {"two_points": two_points, "point_line": point_line, "paper_mixed": paper_mixed, "dual_layer": dual_layer}
+def principled(name, color, roughness, metallic=0.0):
+    mat = bpy.data.materials.new(name)
+    if bpy.app.version < (5, 0, 0):
+        mat.use_nodes = True
+    node = next(n for n in mat.node_tree.nodes if n.bl_idname == "ShaderNodeBsdfPrincipled")
+    node.inputs["Base Color"].default_value = (*color, 1.0)
+    node.inputs["Roughness"].default_value = roughness
+    node.inputs["Metallic"].default_value = metallic
+    mat.diffuse_color = (*color, 1.0)  # the viewport's Solid shading
+    return mat
+
+
+def light(scene, kind, name, location, target, **settings):
+    data = bpy.data.lights.new(name, kind)
+    for key, value in settings.items():
+        setattr(data, key, value)
+    ob = bpy.data.objects.new(name, data)
+    ob.location = location
+    scene.collection.objects.link(ob)
+    track = ob.constraints.new("TRACK_TO")
+    aim = bpy.data.objects.new(f"{name} Target", None)
+    aim.location = target
+    scene.collection.objects.link(aim)
+    track.target = aim
+    track.track_axis, track.up_axis = "TRACK_NEGATIVE_Z", "UP_Y"
+    return ob
+
+
+def lit_shot():
+    scene = new_scene()
+    scene.skeleton_blobs.samples = 24  # soft shadows and the world's occlusion converge with the samples
+    scene.render.film_transparent = False
+    world = bpy.data.worlds.new("World")
+    if bpy.app.version < (5, 0, 0):
+        world.use_nodes = True
+    bg = next(n for n in world.node_tree.nodes if n.bl_idname == "ShaderNodeBackground")
+    bg.inputs["Color"].default_value = (0.42, 0.5, 0.62, 1.0)
+    bg.inputs["Strength"].default_value = 0.25
+    world.color = (0.42, 0.5, 0.62)
+    scene.world = world
+    floor = line_blob(scene, "Floor", [(-6, 0.5, -1.6), (6, 0.5, -1.6)], 1.0, (0.8, 0.8, 0.8), kind="POLY",
+                      pass_index=1)
+    floor.data.materials.append(principled("Clay", (0.75, 0.72, 0.68), 0.8))
+    blobs = [("Copper", (-1.5, 0, 0.05), 1.0, principled("Copper", (0.95, 0.55, 0.35), 0.3, 1.0)),
+             ("Glossy Red", (0.4, 0.2, 0.0), 0.9, principled("Glossy Red", (0.8, 0.12, 0.08), 0.15)),
+             ("Matte Blue", (2.0, -0.2, 0.15), 0.8, principled("Matte Blue", (0.15, 0.3, 0.8), 0.9))]
+    for i, (name, loc, r, mat) in enumerate(blobs):
+        ob = point_blob(scene, name, loc, r, mat.diffuse_color[:3], i + 2)
+        ob.skeleton_blob.material = mat
+        x, y, z = loc
+        keys(ob, "location", [(1, (x * 1.2, y, z + 0.4)), (24, (x * 0.85, y, z)), (48, (x * 1.2, y, z + 0.4))])
+    light(scene, "AREA", "Key", (-4.0, -5.0, 5.0), (0, 0, 0), energy=1000.0, shape="DISK", size=2.5)
+    light(scene, "SUN", "Rim", (4.0, 6.0, 4.0), (0, 0, 0), energy=2.0, angle=math.radians(3))
+    camera(scene, (3.5, -9.5, 3.2), target=(0.2, 0, -0.3), lens=45)
+    return scene
+
+
+SCENES = {"two_points": two_points, "point_line": point_line, "paper_mixed": paper_mixed, "dual_layer": dual_layer,
+          "lit_shot": lit_shot}
 
 
 def main(names):

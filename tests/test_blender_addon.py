@@ -214,7 +214,7 @@ def test_sample_scenes_render(tmp_path):
     from skeleton_blobs.addon.headless import render_blend
 
     try:
-        for name in ("two_points", "point_line", "paper_mixed", "dual_layer"):
+        for name in ("two_points", "point_line", "paper_mixed", "dual_layer", "lit_shot"):
             out = tmp_path / name
             render_blend(str(REPO / "sample_scenes" / f"{name}.blend"), str(out), frames="24", device="cpu",
                          width=64, height=36, log=lambda m: None)

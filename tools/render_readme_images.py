@@ -10,7 +10,7 @@ import tempfile
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-SCENES = {"two_points": 24, "point_line": 24, "paper_mixed": 24, "dual_layer": 24}
+SCENES = {"two_points": 24, "point_line": 24, "paper_mixed": 24, "dual_layer": 24, "lit_shot": 24}
 
 
 def main():
