@@ -20,6 +20,8 @@ sort orders the entries by cell (segments stay in order within a cell), and runs
 consecutive segments of one object become the cell's items.
 """
 
+from concurrent.futures import ThreadPoolExecutor
+
 import numpy as np
 import warp as wp
 
@@ -72,8 +74,8 @@ def segment_pairs_kernel(bvh: wp.uint64, lo: wp.array(dtype=wp.vec3), hi: wp.arr
                          seg_a: wp.array(dtype=wp.vec3d), seg_b: wp.array(dtype=wp.vec3d),
                          owner: wp.array(dtype=wp.int32), rho: wp.array(dtype=wp.float64),
                          count: wp.array(dtype=wp.int32), out_seg: wp.array(dtype=wp.vec2i),
-                         out_dist: wp.array(dtype=wp.float64), limit: int):
-    i = wp.tid()
+                         out_dist: wp.array(dtype=wp.float64), limit: int, first: int):
+    i = wp.tid() + first  # (a CPU thread's share starts at first, with outputs of its own)
     oi = owner[i]
     query = wp.bvh_query_aabb(bvh, lo[i], hi[i])
     j = int(0)
@@ -153,6 +155,22 @@ def run_write_kernel(keys: wp.array(dtype=wp.int32), vals: wp.array(dtype=wp.int
 
 
 @wp.kernel
+def cell_start_scatter_kernel(run_cell: wp.array(dtype=wp.int32), n_runs: int, n_cells: int,
+                              cell_start: wp.array(dtype=wp.int32)):
+    """cell_start_kernel's result, thread r writing r into the cells after run r - 1's up to its
+    own (every cell once): one pass on the CPU instead of a search per cell."""
+    r = wp.tid()
+    prev = int(-1)
+    if r > 0:
+        prev = run_cell[r - 1]
+    cur = n_cells
+    if r < n_runs:
+        cur = run_cell[r]
+    for c in range(prev + 1, cur + 1):
+        cell_start[c] = r
+
+
+@wp.kernel
 def cell_start_kernel(run_cell: wp.array(dtype=wp.int32), n_runs: int, cell_start: wp.array(dtype=wp.int32)):
     """cell_start[c]: the first run of a cell >= c (numpy's searchsorted, side left)."""
     c = wp.tid()
@@ -170,10 +188,33 @@ def cell_start_kernel(run_cell: wp.array(dtype=wp.int32), n_runs: int, cell_star
 class DeviceOps:
     """`prepare`'s pair search and grid build on one Warp device (`prepare.NumpyOps` in numpy)."""
 
+    REFITS = 32  # the tree of the segments' boxes is refitted this many frames, then built afresh
+    CPU_PARTS = 2  # the CPU's pair search runs in this many launches at once (each on a core)
+
     def __init__(self, device):
         self.device = device
         self.capacity = 0  # segment pairs the pair search's output holds; grows when exceeded
         self.last_hits = 0  # segment pairs found by the last pair search (tests, tools)
+        self._tree = None  # (segment count, lowers, uppers, wp.Bvh, refits): kept from frame to frame
+
+    def _boxes_tree(self, lo, hi):
+        """The BVH of these boxes (float32 arrays on the device): the last frame's refitted to them
+        when the segment count is the same (an animation), else built; both find the same pairs."""
+        dev = self.device
+        n = len(lo)
+        tree = self._tree
+        if tree is not None and tree[0] == n and tree[4] < self.REFITS:
+            _, lo_w, hi_w, bvh, refits = tree
+            lo_w.assign(lo)
+            hi_w.assign(hi)
+            bvh.refit()
+            self._tree = (n, lo_w, hi_w, bvh, refits + 1)
+        else:
+            lo_w = wp.array(lo, dtype=wp.vec3, device=dev)
+            hi_w = wp.array(hi, dtype=wp.vec3, device=dev)
+            bvh = wp.Bvh(lo_w, hi_w)
+            self._tree = (n, lo_w, hi_w, bvh, 0)
+        return lo_w, hi_w, bvh
 
     def pairs(self, seg_a, seg_b, seg_owner, rho):
         """Object pairs (i < j, sorted) with D < rho_i + rho_j among them, and D of each.
@@ -190,32 +231,43 @@ class DeviceOps:
         hi = np.maximum(seg_a, seg_b) + grow
         # float32 boxes for the tree, rounded outwards by far more than float32's spacing
         pad = 1e-6 * max(float(np.abs(lo).max()), float(np.abs(hi).max())) + 1e-30
-        lo_w = wp.array((lo - pad).astype(np.float32), dtype=wp.vec3, device=dev)
-        hi_w = wp.array((hi + pad).astype(np.float32), dtype=wp.vec3, device=dev)
-        bvh = wp.Bvh(lo_w, hi_w)
+        lo_w, hi_w, bvh = self._boxes_tree((lo - pad).astype(np.float32), (hi + pad).astype(np.float32))
         inputs = [bvh.id, lo_w, hi_w, wp.array(seg_a, dtype=wp.vec3d, device=dev),
                   wp.array(seg_b, dtype=wp.vec3d, device=dev),
                   wp.array(seg_owner.astype(np.int32), dtype=wp.int32, device=dev),
                   wp.array(rho, dtype=wp.float64, device=dev)]
+        # on the CPU, parts of the segments at once, each with its own counter and outputs
+        # (Warp's CPU atomics are not shared between launches)
+        parts = self.CPU_PARTS if dev == "cpu" and n_seg >= 4096 else 1
+        bounds = np.linspace(0, n_seg, parts + 1).astype(int)
         self.capacity = max(self.capacity, 4 * n_seg, 1024)
         while True:
-            count = wp.zeros(1, dtype=wp.int32, device=dev)
-            out_seg = wp.empty(self.capacity, dtype=wp.vec2i, device=dev)
-            out_dist = wp.empty(self.capacity, dtype=wp.float64, device=dev)
-            wp.launch(segment_pairs_kernel, dim=n_seg, inputs=[*inputs, count, out_seg, out_dist, MAX_SEGMENT_PAIRS],
-                      device=dev)
-            hits = int(count.numpy()[0])
+            outs = [(wp.zeros(1, dtype=wp.int32, device=dev), wp.empty(self.capacity, dtype=wp.vec2i, device=dev),
+                     wp.empty(self.capacity, dtype=wp.float64, device=dev)) for _ in range(parts)]
+
+            def search(k):
+                count, out_seg, out_dist = outs[k]
+                wp.launch(segment_pairs_kernel, dim=int(bounds[k + 1] - bounds[k]), device=dev,
+                          inputs=[*inputs, count, out_seg, out_dist, MAX_SEGMENT_PAIRS, int(bounds[k])])
+
+            if parts > 1:
+                with ThreadPoolExecutor(parts) as pool:
+                    list(pool.map(search, range(parts)))
+            else:
+                search(0)
+            counts = [int(o[0].numpy()[0]) for o in outs]
+            hits = sum(counts)
             if hits > MAX_SEGMENT_PAIRS:
                 raise SceneError(f"the blobs overlap too much: more than {MAX_SEGMENT_PAIRS} pairs of skeleton "
                                  "segments collide; spread them out or make them smaller")
-            if hits <= self.capacity:
+            if max(counts) <= self.capacity:
                 break
-            self.capacity = min(2 * hits, MAX_SEGMENT_PAIRS + 1)
+            self.capacity = min(2 * max(counts), MAX_SEGMENT_PAIRS + 1)
         self.last_hits = hits
         if hits == 0:
             return np.zeros((0, 2), np.int64), np.zeros(0)
-        seg = out_seg.numpy()[:hits]
-        dist = out_dist.numpy()[:hits]
+        seg = np.concatenate([o[1].numpy()[:c] for o, c in zip(outs, counts)])
+        dist = np.concatenate([o[2].numpy()[:c] for o, c in zip(outs, counts)])
         return _min_per_pair(seg_owner[seg[:, 0]], seg_owner[seg[:, 1]], dist, len(rho))
 
     def grid(self, lo, hi, seg_owner, origin, cell, dims):
@@ -250,7 +302,11 @@ class DeviceOps:
         wp.launch(run_write_kernel, dim=total, inputs=[keys, vals, owner, new_run, run_id, total, items, run_cell],
                   device=dev)
         cell_start = wp.empty(n_cells + 1, dtype=wp.int32, device=dev)
-        wp.launch(cell_start_kernel, dim=n_cells + 1, inputs=[run_cell, n_runs, cell_start], device=dev)
+        if dev == "cpu":  # one pass over the cells; a GPU's threads each search instead (no long loops)
+            wp.launch(cell_start_scatter_kernel, dim=n_runs + 1, inputs=[run_cell, n_runs, n_cells, cell_start],
+                      device=dev)
+        else:
+            wp.launch(cell_start_kernel, dim=n_cells + 1, inputs=[run_cell, n_runs, cell_start], device=dev)
         return cell_start.numpy(), items.numpy()
 
 

@@ -222,6 +222,26 @@ def test_device_pair_search_grows_its_output():
     assert np.array_equal(got, want) and np.allclose(d, want_d, rtol=0, atol=1e-12)
 
 
+def test_device_pair_search_in_parts_and_refitted_matches_numpy():
+    """From 4096 segments the CPU searches in parts at once; a frame with as many segments refits
+    the last frame's tree instead of building one: both find collide_numpy's pairs."""
+    from skeleton_blobs.backend.prepare import collide_numpy
+    from skeleton_blobs.backend.prepare_kernels import DeviceOps
+
+    finder = DeviceOps("cpu")
+    r = np.random.default_rng(11)
+    a, b, owner, rho = _random_segments(r, 2400, 14.0)
+    assert len(a) >= 4096
+    for frame in range(3):  # built, then refitted to moved segments
+        move = r.normal(scale=0.3, size=(owner.max() + 1, 3))[owner]
+        fa, fb = a + move * frame, b + move * frame
+        want, want_d = _colliding(*collide_numpy(fa, fb, owner, rho), rho)
+        got, got_d = _colliding(*finder.pairs(fa, fb, owner, rho), rho)
+        assert finder._tree[4] == frame and len(want) > 500
+        assert np.array_equal(got, want)
+        np.testing.assert_allclose(got_d, want_d, rtol=0, atol=1e-12)
+
+
 def test_renderer_prepare_matches_reference_frame(renderer):
     """The renderer's prepare (pair search and grid on its device) builds the numpy reference's frame."""
     from skeleton_blobs.backend.bench import generate_scene
