@@ -333,3 +333,23 @@ def test_a_principled_material_shades_as_in_cycles(addon, tmp_path, settings):
     err, count = lit_error(ours, cycles)
     print(f"principled {settings}: mean absolute error {err:.4f} over {count} pixels")
     assert count > 1500 and err <= 0.05, (err, count)
+
+
+@pytest.mark.slow
+def test_the_exported_scene_renders_the_lit_picture_f12_renders(addon, tmp_path):
+    """File > Export > Skeleton Blobs Scene carries the lights, world and materials: the command
+    line's picture of it is F12's."""
+    from skeleton_blobs.backend.renderer import Renderer
+    from skeleton_blobs.backend.sceneio import load_scene
+
+    scene = blobs_and_meshes(material("principled", (0.7, 0.5, 0.3), {"Roughness": 0.4, "Metallic": 0.3}))
+    black_world(scene, (0.2, 0.3, 0.4), 0.5)
+    add_light("AREA", (-2.0, -4.5, 2.0), energy=500.0, shape="ELLIPSE", size=1.2, size_y=0.5)
+    add_light("SPOT", (2.5, -4.0, 3.0), energy=900.0, spot_size=math.radians(40), spot_blend=0.3)
+    f12 = render(scene, "SKELETON_BLOBS", tmp_path / "f12.exr", 8)
+    path = str(tmp_path / "scene.json")
+    assert bpy.ops.skeleton_blobs.export_json(filepath=path) == {"FINISHED"}
+    exported = load_scene(path)
+    assert exported.lit and len(exported.lights) == 2 and exported.world.color == pytest.approx((0.1, 0.15, 0.2))
+    ours = Renderer("cpu").render(exported).rgba
+    assert np.abs(ours - f12).max() < 1e-4
