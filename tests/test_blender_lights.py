@@ -11,6 +11,7 @@ import pytest
 bpy = pytest.importorskip("bpy")
 
 from test_blender_addon import add_camera, addon, new_curve, new_empty  # noqa: E402,F401 (addon: a fixture)
+from test_blender_mesh import load_pixels  # noqa: E402
 
 pytestmark = pytest.mark.blender
 
@@ -20,12 +21,7 @@ TUBE = ((1.9, -0.4, -0.7), (2.3, 0.5, 0.9), 0.55)  # ends, radius
 
 def load_rgba(path):
     """An image file's pixels through Blender, rows from the top."""
-    img = bpy.data.images.load(str(path))
-    w, h = img.size
-    px = np.zeros(w * h * 4, np.float32)
-    img.pixels.foreach_get(px)
-    bpy.data.images.remove(img)
-    return px.reshape(h, w, 4)[::-1]
+    return load_pixels(path)[::-1]
 
 
 def render(scene, engine, path, samples, transparent=True):

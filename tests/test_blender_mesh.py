@@ -125,14 +125,19 @@ def render_silhouette(scene, engine, path):
     return load_alpha(path) > 0.5
 
 
-def load_alpha(path):
-    """The alpha of an image file, through Blender (rows bottom to top, as Blender has them)."""
+def load_pixels(path):
+    """An image file's RGBA, through Blender (rows bottom to top, as Blender has them)."""
     img = bpy.data.images.load(str(path))
     w, h = img.size
     px = np.zeros(w * h * 4, np.float32)
     img.pixels.foreach_get(px)
     bpy.data.images.remove(img)
-    return px.reshape(h, w, 4)[..., 3]
+    return px.reshape(h, w, 4)
+
+
+def load_alpha(path):
+    """The alpha of an image file, through Blender (rows bottom to top)."""
+    return load_pixels(path)[..., 3]
 
 
 @pytest.mark.slow
