@@ -349,3 +349,14 @@ def test_the_exported_scene_renders_the_lit_picture_f12_renders(addon, tmp_path)
     assert exported.lit and len(exported.lights) == 2 and exported.world.color == pytest.approx((0.1, 0.15, 0.2))
     ours = Renderer("cpu").render(exported).rgba
     assert np.abs(ours - f12).max() < 1e-4
+
+
+def test_editing_a_blobs_material_updates_the_picture_and_other_materials_do_not(addon):
+    from skeleton_blobs.addon import handlers
+
+    worn, other = material("worn"), material("other")
+    new_empty("Ball", (0, 0, 0), 1.0).skeleton_blob.material = worn
+    image = bpy.data.images.new("unrelated", 4, 4)
+    assert not handlers._changes_no_blob([worn])
+    assert handlers._changes_no_blob([other, image])
+    assert not handlers._changes_no_blob([bpy.data.objects["Ball"]])
