@@ -47,10 +47,11 @@ def tick():
         for view in list(LIVE.views.values()):
             if view.collect():
                 _tag_viewports()
-            if view.wanted_scale(now, view.scale_full, view.scale_moving) is not None:
+            refine = view.wanted_refinement(now, view.scale_full) is not None
+            if view.wanted_scale(now, view.scale_full, view.scale_moving) is not None or refine:
                 _tag_viewports()  # the draw callback asks for it (it has the region and matrices)
             recent = now - view.changed_at < 10.0  # a closed viewport stops asking after that
-            busy |= view.pending or (recent and (view.shown is None or view.shown[0] != view.key or (
+            busy |= view.pending or (recent and (view.shown is None or view.shown[0] != view.key or refine or (
                 view.shown[1] < view.scale_full and view.shown[2] is not None)))
         if busy or LIVE.image_dirty:
             return 0.03

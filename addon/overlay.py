@@ -207,8 +207,11 @@ def draw_view(context, opacity: float = 1.0, background=(0.0, 0.0, 0.0, 0.0), re
         view.key, view.changed_at = key, now
     view.scale_full, view.scale_moving = factor(settings.overlay_scale), factor(settings.moving_scale, 0.35)
     scale = view.wanted_scale(now, view.scale_full, view.scale_moving)
+    refine = view.wanted_refinement(now, view.scale_full) if scale is None else None
     if scale is not None:
         _request(view, context, key, scale, view_m, proj_m, settings, background, frame)
+    elif refine is not None:
+        _request(view, context, key, view.scale_full, view_m, proj_m, settings, background, frame, refine)
     elif view.pending:
         from .handlers import ensure_timer
 
@@ -233,16 +236,21 @@ def scaled_size(width: int, height: int, scale: float):
     return max(1, int(width * scale)), max(1, int(height * scale))
 
 
-def _request(view, context, key, scale, view_m, proj_m, settings, background, frame=None):
+def _request(view, context, key, scale, view_m, proj_m, settings, background, frame=None, refine=None):
+    """Ask the worker for this view's picture at `scale`, or with refine (first sample, samples)
+    for more samples of the shown one."""
     w, h = scaled_size(context.region.width, context.region.height, scale)
+    first, samples = refine if refine is not None else (0, settings.viewport_samples)
     try:
         depsgraph = context.evaluated_depsgraph_get()
         camera = camera_view(depsgraph, view_m, proj_m, (context.region.width, context.region.height), frame)
-        snap = view_scene(depsgraph, view_m, proj_m, w, h, settings.viewport_samples,
+        snap = view_scene(depsgraph, view_m, proj_m, w, h, samples,
                           include=local_view_filter(context.space_data), camera=camera).validate()
     except (SceneError, ValueError) as exc:
         LIVE.error = str(exc)  # shown in the Blobs sidebar panel
         view.shown = (key, scale, None)  # nothing to draw for this key; do not ask again until it changes
         return
     LIVE.error = None
-    submit(view, key, scale, snap, settings.device, background)
+    if refine is None:  # a lit picture is noisy at a sample or two: it is refined once settled
+        view.samples_target = max(LIT_VIEWPORT_SAMPLES, samples) if snap.lit else samples
+    submit(view, key, scale, snap, settings.device, background, first)

@@ -5,6 +5,9 @@ import queue
 import threading
 
 SETTLE_SECONDS = 0.25  # a view unchanged this long gets its full-resolution render
+# a settled view lit by the scene's lights (noisy at a sample or two: soft shadows, the world's
+# occlusion) keeps adding samples to its picture, in doubling batches, up to this many
+LIT_VIEWPORT_SAMPLES = 32
 
 
 class ViewState:
@@ -15,6 +18,9 @@ class ViewState:
         self.changed_at = 0.0
         self.pending = False
         self.shown = None  # (key, scale, scene-linear rgba)
+        self.shown_samples = 0  # the pixels' samples in the shown picture
+        self.samples_target = 0  # how many it should have (more than its render's when lit)
+        self.result_samples = 0
         self.texture = None  # (the shown tuple it was made from, GPUTexture)
         self.result = None
         self.scale_full = 1.0
@@ -38,6 +44,7 @@ class ViewState:
             if self.result is None:
                 return False
             self.shown, self.result = self.result, None
+            self.shown_samples = self.result_samples
             return True
 
     def wanted_scale(self, now: float, full: float, moving: float):
@@ -56,6 +63,15 @@ class ViewState:
         if self.shown[1] < full and settled and self.shown[2] is not None:
             return full
         return None
+
+    def wanted_refinement(self, now: float, full: float):
+        """(first sample, samples) of the next batch that refines the shown picture, or None: a
+        settled view shown at full resolution with fewer samples than its target."""
+        if (self.pending or self.shown is None or self.shown[0] != self.key or self.shown[2] is None
+                or self.shown[1] < full or now - self.changed_at < SETTLE_SECONDS
+                or not 0 < self.shown_samples < self.samples_target):
+            return None
+        return self.shown_samples, min(self.shown_samples, self.samples_target - self.shown_samples)
 
 
 class LiveState:

@@ -26,27 +26,39 @@ def _loop(jobs: "queue.Queue"):
             if j is None:
                 return
             latest[id(j[0])] = j
-        for view, key, scale, snap, device, background in latest.values():
+        for view, key, scale, snap, device, background, first in latest.values():
+            samples = first + snap.render.samples
             try:
                 r = runtime.get_renderer(device, "overlay")
                 into = view.target_buffers(r, snap.render.width, snap.render.height)
-                res = r.render(snap, bottom_up=True, rgba_only=True, into=into, background=background)
-                out = (key, scale, res.rgba)
+                res = r.render(snap, bottom_up=True, rgba_only=True, into=into, background=background,
+                               first_sample=first)
+                rgba = res.rgba
+                shown = view.shown  # (it stays while this view is pending)
+                if first > 0 and shown is not None and shown[0] == key and shown[2] is not None:
+                    # more samples of the shown picture: the mean of all (into the other buffer)
+                    rgba *= snap.render.samples / samples
+                    rgba += shown[2] * (first / samples)
+                elif first > 0:
+                    samples = 0  # the view moved on: nothing to refine
+                out = (key, scale, rgba)
             except Exception as exc:  # never let the worker die; show nothing for this key
                 print(f"Skeleton Blobs overlay: {exc}")
                 out = (key, scale, None)
             with view.lock:
                 view.result = out
+                view.result_samples = samples
                 view.pending = False
 
 
-def submit(view, key, scale, snap, device: str, background=(0.0, 0.0, 0.0, 0.0)):
-    """Render `snap` (a ValidScene) for `view` on the worker thread, over `background`."""
+def submit(view, key, scale, snap, device: str, background=(0.0, 0.0, 0.0, 0.0), first_sample: int = 0):
+    """Render `snap` (a ValidScene) for `view` on the worker thread, over `background`; from
+    first_sample on, its samples are added to the shown picture's."""
     from .handlers import ensure_timer
 
     if LIVE.worker is None or not LIVE.worker.is_alive():
         LIVE.worker = threading.Thread(target=_loop, args=(LIVE.jobs,), name="skeleton-blobs-overlay", daemon=True)
         LIVE.worker.start()
     view.pending = True
-    LIVE.jobs.put((view, key, scale, snap, device, background))
+    LIVE.jobs.put((view, key, scale, snap, device, background, int(first_sample)))
     ensure_timer()

@@ -105,7 +105,7 @@ class Renderer:
     def render(self, scene: Scene | ValidScene, width: int | None = None, height: int | None = None,
                samples: int | None = None, progress=None, seed: int = 0, bottom_up: bool = False,
                rgba_only: bool = False, into: HostBuffers | None = None, window=None,
-               background=(0.0, 0.0, 0.0, 0.0)) -> RenderResult:
+               background=(0.0, 0.0, 0.0, 0.0), first_sample: int = 0) -> RenderResult:
         """Validate (a Scene; a ValidScene is taken as it is), prepare, launch and read back one frame.
 
         width, height, samples: override the scene's; bottom_up: rows bottom to top (Blender's
@@ -113,6 +113,9 @@ class Renderer:
         `host_buffers` (the result views them) instead of new arrays. window: (x0, y0, w, h), a part
         of the image (rows from the top) rendered alone, pixel for pixel as in the whole image (a
         border render); the result is w x h. background: the premultiplied RGBA behind the blobs.
+        first_sample: render the pixels' samples first_sample .. first_sample + samples - 1, more
+        of the same picture's (a progressive refinement averages them in); the data passes come
+        only with sample 0.
         """
         scene = _valid(scene)
         if (width, height, samples) != (None, None, None):
@@ -123,7 +126,7 @@ class Renderer:
         t0 = time.perf_counter()
         if scene.motion:
             result = self._render_motion(scene, samples, progress, seed, bottom_up, rgba_only, into, window,
-                                         background)
+                                         background, int(first_sample))
             result.timings = {"render_ms": (time.perf_counter() - t0) * 1e3}
             return result
         with self._render_lock:
@@ -131,14 +134,14 @@ class Renderer:
             t1 = time.perf_counter()
             cd = self.camera_data(camera_matrices(scene.camera, width, height), width, height, window, background)
             out = self.launch(sd, cd, samples, seed, progress=progress, bottom_up=bottom_up,
-                              shading=self.shade_data(scene, sd))
+                              first_sample=int(first_sample), shading=self.shade_data(scene, sd))
             result = self.read_back(out, cd.width, cd.height, rgba_only=rgba_only, into=into)
         t2 = time.perf_counter()
         result.timings = {"prepare_ms": (t1 - t0) * 1e3, "render_ms": (t2 - t1) * 1e3}
         return result
 
     def _render_motion(self, scene: ValidScene, samples, progress, seed, bottom_up, rgba_only, into, window,
-                       background) -> RenderResult:
+                       background, first_sample: int = 0) -> RenderResult:
         """Motion blur (docs/math.md 9.3): the pixel's samples shared out over the time steps,
         each step its own collision state (prepared and launched on its own) and camera; the
         colour the mean of all samples. The data passes are sample 0's, which the step nearest
@@ -149,7 +152,7 @@ class Renderer:
         width, height = scene.render.width, scene.render.height
         wp = self.wp
         total = None
-        first = 0
+        first = first_sample
         with self._render_lock:
             for i, (k, n) in enumerate(zip(steps, share)):
                 at = scene.at_step(k)

@@ -360,3 +360,52 @@ def test_editing_a_blobs_material_updates_the_picture_and_other_materials_do_not
     assert not handlers._changes_no_blob([worn])
     assert handlers._changes_no_blob([other, image])
     assert not handlers._changes_no_blob([bpy.data.objects["Ball"]])
+
+
+def test_a_settled_lit_viewport_refines_its_picture_in_doubling_batches():
+    from skeleton_blobs.addon.state import LIT_VIEWPORT_SAMPLES, SETTLE_SECONDS, ViewState
+
+    v = ViewState()
+    v.key, v.changed_at, v.samples_target = "k", 0.0, LIT_VIEWPORT_SAMPLES
+    v.shown, v.shown_samples = ("k", 1.0, "img"), 1
+    assert v.wanted_refinement(SETTLE_SECONDS / 2, 1.0) is None  # not settled yet
+    batches = []
+    while (batch := v.wanted_refinement(1.0, 1.0)) is not None:
+        batches.append(batch)
+        v.shown_samples += batch[1]
+    assert batches == [(1, 1), (2, 2), (4, 4), (8, 8), (16, 16)] and v.shown_samples == LIT_VIEWPORT_SAMPLES
+    v.shown_samples, v.shown = 1, ("k", 0.35, "img")  # a low-resolution picture gets its full one first
+    assert v.wanted_refinement(1.0, 1.0) is None
+    v.shown, v.key = ("k", 1.0, "img"), "moved"
+    assert v.wanted_refinement(1.0, 1.0) is None
+    v.key, v.samples_target = "k", 1  # a studio-lit view stops at its render's samples
+    assert v.wanted_refinement(1.0, 1.0) is None
+
+
+def test_the_overlay_refines_a_lit_view_to_the_picture_of_all_its_samples(addon, tmp_path):
+    """The worker's batches, averaged into the shown picture, make the picture all those samples
+    make in one render."""
+    import time
+
+    from skeleton_blobs.addon import runtime, worker
+    from skeleton_blobs.addon.state import ViewState
+
+    scene = blobs_and_meshes(material("grey"))
+    add_light("AREA", (-2.0, -4.5, 2.0), energy=700.0, shape="RECTANGLE", size=1.5, size_y=0.6)
+    dg = bpy.context.evaluated_depsgraph_get()
+    from skeleton_blobs.addon import gather
+
+    def snap(samples):
+        return gather.build_scene(dg, gather.scene_camera(dg), 48, 32, samples).validate()
+
+    view = ViewState()
+    view.key = "k"
+    for first, samples in ((0, 1), (1, 1), (2, 2)):
+        worker.submit(view, "k", 1.0, snap(samples), "CPU", first_sample=first)
+        for _ in range(400):
+            if view.collect():
+                break
+            time.sleep(0.01)
+        assert view.shown_samples == first + samples
+    whole = runtime.get_renderer("CPU", "overlay").render(snap(4), bottom_up=True, rgba_only=True).rgba
+    assert np.abs(view.shown[2] - whole).max() < 1e-5

@@ -235,3 +235,15 @@ def test_scene_files_carry_lights_world_and_materials(renderer, tmp_path):
     assert not scene_from_dict(v2).lit  # the studio look, as version 2 rendered it
     with pytest.raises(SceneError, match="unknown key 'lights'"):
         scene_from_dict({**v2, "lights": data["lights"]})
+
+
+def test_more_samples_of_a_picture_average_into_the_whole_picture(renderer):
+    """render(first_sample=k) renders samples k.. of the same picture: batches averaged by their
+    sample counts make the picture of all of them (the viewport's progressive refinement)."""
+    light = Light(type="AREA", matrix_world=at([2.0, 1.0, 5.0], [0, 0, 0]), energy=500.0, size=2.0)
+    scene = ball_scene([light], world=(0.2, 0.2, 0.2), extra=[("lid", (0.6, 0.0, 1.7), 0.5)], samples=8)
+    whole = renderer.render(scene).rgba
+    parts = [(renderer.render(scene, samples=n, first_sample=k).rgba, n) for k, n in ((0, 2), (2, 2), (4, 4))]
+    mean = sum(p * n for p, n in parts) / 8.0
+    assert np.abs(mean - whole).max() < 1e-5
+    assert np.abs(parts[0][0] - whole).max() > 1e-3  # (the batches differ: soft shadows, occlusion)
