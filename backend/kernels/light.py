@@ -5,7 +5,7 @@ import warp as wp
 
 from .data import (BRDF_TABLE, LIGHT_AREA, LIGHT_DIFFUSE, LIGHT_SHADOW, LIGHT_SPECULAR, LIGHT_SPOT, LIGHT_SUN, MODULE_OPTIONS,
                    T_NEVER, SceneData, ShadeData)
-from .trace import trace
+from .trace import trace_any
 
 wp.set_module_options(MODULE_OPTIONS)
 
@@ -194,7 +194,7 @@ def shade_lit(sd: SceneData, sh: ShadeData, owner: int, p: wp.vec3, n: wp.vec3, 
             continue
         flags = sh.light_flags[i]
         if (flags & LIGHT_SHADOW) != 0:
-            t, hit = trace(sd, origin, l, 0.0, dist * SHADOW_SHORTEN)
+            t, hit = trace_any(sd, origin, l, 0.0, dist * SHADOW_SHORTEN)
             if hit >= 0:
                 continue
         f = wp.vec3(0.0, 0.0, 0.0)
@@ -218,7 +218,7 @@ def shade_lit(sd: SceneData, sh: ShadeData, owner: int, p: wp.vec3, n: wp.vec3, 
         seen = float(1.0)
         if sh.world_occlusion != 0:
             u, w = sample_pair(seed, idx, -1, s, AMBIENT_SEQUENCE_U, AMBIENT_SEQUENCE_V)
-            t, hit = trace(sd, origin, cosine_direction(n, u, w), 0.0, float(T_NEVER))
+            t, hit = trace_any(sd, origin, cosine_direction(n, u, w), 0.0, float(T_NEVER))
             if hit >= 0:
                 seen = 0.0
         spec = (base * scale + wp.vec3(bias, bias, bias)) * metal + wp.vec3(dielectric, dielectric, dielectric) * (1.0 - metal)

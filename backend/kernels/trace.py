@@ -271,148 +271,159 @@ def pick_int(j: int, v: wp.vec3i):
     return wp.where(j == 0, v[0], wp.where(j == 1, v[1], v[2]))
 
 
-@wp.func
-def trace(sd: SceneData, o: wp.vec3, d: wp.vec3, t_start: float, t_end: float):
-    """First hit (t, owner) of the ray on [t_start, t_end]; owner -1 for no hit.
+def _trace_function(any_hit: bool):
+    """trace's function, or with any_hit (shadow rays) one that stops at the first lattice point
+    inside a blob instead of bisecting to the surface (its t is that point's). The camera's
+    trace carries none of the shadow one's code (wp.static)."""
 
-    One loop, one evaluation site (it keeps the CUDA kernel's registers down): marching the
-    lattice t_k = t_start + k dt, then bisecting the first outside->inside bracket to tol. Runs
-    whose bounds miss the rest of the ray in a grid cell are skipped while marching there, and
-    those that miss the bracket while bisecting inside one cell (cell_runs).
+    def trace(sd: SceneData, o: wp.vec3, d: wp.vec3, t_start: float, t_end: float):
+        """First hit (t, owner) of the ray on [t_start, t_end]; owner -1 for no hit.
 
-    Each evaluation takes up to three points of one cell at once, sharing their loads: while
-    marching, lattice points k .. k + march_points - 1; while bisecting (bisect_split), the
-    midpoint and the midpoints of both its halves, which is two bisection steps. The points and
-    the decisions are those of one point at a time, so the hit is the same.
+        One loop, one evaluation site (it keeps the CUDA kernel's registers down): marching the
+        lattice t_k = t_start + k dt, then bisecting the first outside->inside bracket to tol. Runs
+        whose bounds miss the rest of the ray in a grid cell are skipped while marching there, and
+        those that miss the bracket while bisecting inside one cell (cell_runs).
 
-    The loop has one exit: a finished ray sets `live` to 0 and leaves at the next turn, instead of
-    returning from inside the loop. With CUDA's fast-math build that is 1.3-1.4x faster on an H100
-    (BENCHMARKS.md), with IEEE arithmetic the same.
-    """
-    tb0, tb1 = ray_box(o, d, sd.scene_lo, sd.scene_hi)
-    ta = wp.max(t_start, tb0)
-    tz = wp.min(t_end, tb1)
-    live = int(1)
-    hit_t = float(0.0)
-    hit_owner = int(-1)
-    if ta > tz or sd.cell_items.shape[0] == 0:
-        live = 0
-    grid_in, grid_out = ray_box(o, d, sd.grid_origin, sd.grid_hi)  # the far list ends where the grid starts
-    if grid_in > grid_out:  # the ray misses the grid
-        grid_in = float(T_NEVER)
-        grid_out = float(-T_NEVER)
-    dt = sd.dt
-    k = wp.max(lattice_index(wp.ceil((ta - t_start) / dt)), 0)
-    k_end = lattice_index(wp.floor((tz - t_start) / dt))
-    last_cell = int(-1)
-    bisecting = int(0)
-    lo = float(0.0)
-    hi = float(0.0)
-    owner_hi = int(-1)
-    skip_cell = int(-1)  # the cell whose runs with a bit set in `skip` are left out (cell_runs)
-    skip = int(0)
-    while live != 0:
-        t = float(0.0)
-        if bisecting == 0:
-            if k > k_end:
-                live = 0  # no hit
-                continue
-            t = t_start + float(k) * dt
-        else:
-            if bisection_done(lo, hi, sd.tol):
-                hit_t = 0.5 * (lo + hi)
-                hit_owner = owner_hi
-                live = 0
-                continue
-            t = 0.5 * (lo + hi)
-        p = o + d * t
-        c = cell_coords(sd, p)
-        cell = cell_id(sd, c)
-        if bisecting == 0:
-            if sd.cell_start[cell] == sd.cell_start[cell + 1]:  # empty: on to the cell's exit
-                last_cell = cell
-                k = next_lattice(t_start, dt, cell_exit(sd, cell, c, o, d, t, grid_in, grid_out), k)
-                continue
-            if cell != last_cell:  # a new cell: straight to where the ray first enters a bound
-                # (a ray meets a cell once, but the far list again past the grid: last_cell tracks
-                # empty cells too, so that the far list's runs are looked at afresh there)
-                last_cell = cell
-                entry, skip = cell_runs(sd, cell, p, d, cell_exit(sd, cell, c, o, d, t, grid_in, grid_out) - t)
-                skip_cell = wp.where(cell == sd.far_cell, -1, cell)  # the runs that miss the rest of
-                # the ray in this cell are skipped (not in the far list, which is not one convex cell)
-                t_in = t + entry
-                if t_in > t:
-                    k = next_lattice(t_start, dt, t_in, k)
+        Each evaluation takes up to three points of one cell at once, sharing their loads: while
+        marching, lattice points k .. k + march_points - 1; while bisecting (bisect_split), the
+        midpoint and the midpoints of both its halves, which is two bisection steps. The points and
+        the decisions are those of one point at a time, so the hit is the same.
+
+        The loop has one exit: a finished ray sets `live` to 0 and leaves at the next turn, instead of
+        returning from inside the loop. With CUDA's fast-math build that is 1.3-1.4x faster on an H100
+        (BENCHMARKS.md), with IEEE arithmetic the same.
+        """
+        tb0, tb1 = ray_box(o, d, sd.scene_lo, sd.scene_hi)
+        ta = wp.max(t_start, tb0)
+        tz = wp.min(t_end, tb1)
+        live = int(1)
+        hit_t = float(0.0)
+        hit_owner = int(-1)
+        if ta > tz or sd.cell_items.shape[0] == 0:
+            live = 0
+        grid_in, grid_out = ray_box(o, d, sd.grid_origin, sd.grid_hi)  # the far list ends where the grid starts
+        if grid_in > grid_out:  # the ray misses the grid
+            grid_in = float(T_NEVER)
+            grid_out = float(-T_NEVER)
+        dt = sd.dt
+        k = wp.max(lattice_index(wp.ceil((ta - t_start) / dt)), 0)
+        k_end = lattice_index(wp.floor((tz - t_start) / dt))
+        last_cell = int(-1)
+        bisecting = int(0)
+        lo = float(0.0)
+        hi = float(0.0)
+        owner_hi = int(-1)
+        skip_cell = int(-1)  # the cell whose runs with a bit set in `skip` are left out (cell_runs)
+        skip = int(0)
+        while live != 0:
+            t = float(0.0)
+            if bisecting == 0:
+                if k > k_end:
+                    live = 0  # no hit
                     continue
-        # the evaluation's other points, if they lie in this cell
-        n = int(1)
-        t1 = t
-        t2 = t
-        if bisecting == 0:
-            want = wp.min(sd.march_points, k_end - k + 1)
-            if want > 1:
-                t1 = t_start + float(k + 1) * dt
-                if cell_id(sd, cell_coords(sd, o + d * t1)) == cell:
-                    n = 2
-                    if want > 2:
-                        t2 = t_start + float(k + 2) * dt
-                        if cell_id(sd, cell_coords(sd, o + d * t2)) == cell:
-                            n = 3
-        elif sd.bisect_split != 0:
-            t1 = 0.5 * (lo + t)
-            t2 = 0.5 * (t + hi)
-            if not bisection_done(lo, t, sd.tol) and not bisection_done(t, hi, sd.tol):
-                if cell_id(sd, cell_coords(sd, o + d * t1)) == cell and cell_id(sd, cell_coords(sd, o + d * t2)) == cell:
-                    n = 3
-        cell_skip = int(0)
-        if cell == skip_cell:
-            cell_skip = skip
-        g, owner = eval_cell(sd, cell, p, o + d * t1, o + d * t2, n, cell_skip)
-        if bisecting == 0:
-            j = n  # the first point inside, or outside every bound; n if none is
-            for q in range(3):
-                if j == n and q < n:
-                    if g[q] > 0.0 or g[q] == NO_HIT:
-                        j = q
-            if j == n:
-                k += n
+                t = t_start + float(k) * dt
             else:
-                tj = pick(j, wp.vec3(t, t1, t2))
-                pj = o + d * tj
-                if pick(j, g) > 0.0:
-                    if k + j == 0:  # the ray starts inside
-                        hit_t = tj
-                        hit_owner = pick_int(j, owner)
-                        live = 0
+                if bisection_done(lo, hi, sd.tol):
+                    hit_t = 0.5 * (lo + hi)
+                    hit_owner = owner_hi
+                    live = 0
+                    continue
+                t = 0.5 * (lo + hi)
+            p = o + d * t
+            c = cell_coords(sd, p)
+            cell = cell_id(sd, c)
+            if bisecting == 0:
+                if sd.cell_start[cell] == sd.cell_start[cell + 1]:  # empty: on to the cell's exit
+                    last_cell = cell
+                    k = next_lattice(t_start, dt, cell_exit(sd, cell, c, o, d, t, grid_in, grid_out), k)
+                    continue
+                if cell != last_cell:  # a new cell: straight to where the ray first enters a bound
+                    # (a ray meets a cell once, but the far list again past the grid: last_cell tracks
+                    # empty cells too, so that the far list's runs are looked at afresh there)
+                    last_cell = cell
+                    entry, skip = cell_runs(sd, cell, p, d, cell_exit(sd, cell, c, o, d, t, grid_in, grid_out) - t)
+                    skip_cell = wp.where(cell == sd.far_cell, -1, cell)  # the runs that miss the rest of
+                    # the ray in this cell are skipped (not in the far list, which is not one convex cell)
+                    t_in = t + entry
+                    if t_in > t:
+                        k = next_lattice(t_start, dt, t_in, k)
                         continue
-                    bisecting = 1
-                    lo = tj - dt
-                    hi = tj
-                    owner_hi = pick_int(j, owner)
-                    skip_cell = -1  # while bisecting, runs are skipped only where they miss the bracket
-                    if cell_id(sd, cell_coords(sd, pj - d * dt)) == cell:
-                        skip_cell = cell
-                        entry, skip = cell_runs(sd, cell, o + d * lo, d, hi - lo)
-                else:  # outside every bound here: on to where the ray enters one, or the next cell
-                    entry, skip = cell_runs(sd, cell, pj, d, cell_exit(sd, cell, c, o, d, tj, grid_in, grid_out) - tj)
-                    skip_cell = wp.where(cell == sd.far_cell, -1, cell)
-                    k = next_lattice(t_start, dt, tj + entry, k + j)
-        else:
-            if g[0] > 0.0:
-                hi = t
-                owner_hi = owner[0]
-                if n == 3:  # the second step, in [lo, t]
-                    if g[1] > 0.0:
-                        hi = t1
-                        owner_hi = owner[1]
-                    else:
-                        lo = t1
+            # the evaluation's other points, if they lie in this cell
+            n = int(1)
+            t1 = t
+            t2 = t
+            if bisecting == 0:
+                want = wp.min(sd.march_points, k_end - k + 1)
+                if want > 1:
+                    t1 = t_start + float(k + 1) * dt
+                    if cell_id(sd, cell_coords(sd, o + d * t1)) == cell:
+                        n = 2
+                        if want > 2:
+                            t2 = t_start + float(k + 2) * dt
+                            if cell_id(sd, cell_coords(sd, o + d * t2)) == cell:
+                                n = 3
+            elif sd.bisect_split != 0:
+                t1 = 0.5 * (lo + t)
+                t2 = 0.5 * (t + hi)
+                if not bisection_done(lo, t, sd.tol) and not bisection_done(t, hi, sd.tol):
+                    if cell_id(sd, cell_coords(sd, o + d * t1)) == cell and cell_id(sd, cell_coords(sd, o + d * t2)) == cell:
+                        n = 3
+            cell_skip = int(0)
+            if cell == skip_cell:
+                cell_skip = skip
+            g, owner = eval_cell(sd, cell, p, o + d * t1, o + d * t2, n, cell_skip)
+            if bisecting == 0:
+                j = n  # the first point inside, or outside every bound; n if none is
+                for q in range(3):
+                    if j == n and q < n:
+                        if g[q] > 0.0 or g[q] == NO_HIT:
+                            j = q
+                if j == n:
+                    k += n
+                else:
+                    tj = pick(j, wp.vec3(t, t1, t2))
+                    pj = o + d * tj
+                    if pick(j, g) > 0.0:
+                        if k + j == 0 or wp.static(any_hit):  # the ray starts inside (or any hit will do)
+                            hit_t = tj
+                            hit_owner = pick_int(j, owner)
+                            live = 0
+                            continue
+                        bisecting = 1
+                        lo = tj - dt
+                        hi = tj
+                        owner_hi = pick_int(j, owner)
+                        skip_cell = -1  # while bisecting, runs are skipped only where they miss the bracket
+                        if cell_id(sd, cell_coords(sd, pj - d * dt)) == cell:
+                            skip_cell = cell
+                            entry, skip = cell_runs(sd, cell, o + d * lo, d, hi - lo)
+                    else:  # outside every bound here: on to where the ray enters one, or the next cell
+                        entry, skip = cell_runs(sd, cell, pj, d, cell_exit(sd, cell, c, o, d, tj, grid_in, grid_out) - tj)
+                        skip_cell = wp.where(cell == sd.far_cell, -1, cell)
+                        k = next_lattice(t_start, dt, tj + entry, k + j)
             else:
-                lo = t
-                if n == 3:  # in [t, hi]
-                    if g[2] > 0.0:
-                        hi = t2
-                        owner_hi = owner[2]
-                    else:
-                        lo = t2
-    return hit_t, hit_owner
+                if g[0] > 0.0:
+                    hi = t
+                    owner_hi = owner[0]
+                    if n == 3:  # the second step, in [lo, t]
+                        if g[1] > 0.0:
+                            hi = t1
+                            owner_hi = owner[1]
+                        else:
+                            lo = t1
+                else:
+                    lo = t
+                    if n == 3:  # in [t, hi]
+                        if g[2] > 0.0:
+                            hi = t2
+                            owner_hi = owner[2]
+                        else:
+                            lo = t2
+        return hit_t, hit_owner
+
+    return trace
+
+
+trace = wp.func(_trace_function(False))
+trace_any = wp.func(_trace_function(True))  # shadow rays: whether, not where
+
