@@ -486,14 +486,24 @@ def _particle_blobs(depsgraph, model: str, dfm: Deformation, hidden, include, he
     emitter particle system whose render type is Object, with a point blob (an enabled empty) as
     its object and no children, instances one blob per shown particle: at its location, of
     radius blob radius x particle size (x the object's scale with Object Scale), which are the
-    instances' matrices exactly. Everything else (children, hair, collections, global
-    coordinates, geometry nodes, vertex instancing) is left to depsgraph.object_instances."""
+    instances' matrices exactly; a geometry nodes instancer's point blobs come from its evaluated
+    geometry (_node_instance_blobs). Everything else (children, hair, collections, global
+    coordinates, vertex instancing) is left to depsgraph.object_instances."""
     groups, handled, complete = [], set(), True
     for ob in depsgraph.objects:
-        if not ob.is_instancer:
+        nodes = any(m.type == "NODES" for m in ob.modifiers)  # (instances without is_instancer)
+        if not ob.is_instancer and not nodes:
             continue
         systems = list(getattr(ob, "particle_systems", ()))
-        if ob.instance_type != "NONE" or not systems or any(m.type == "NODES" for m in ob.modifiers):
+        if ob.instance_type == "NONE" and nodes and not systems:
+            found = _node_instance_blobs(ob, model, hidden, include, held, report)
+            if found is None:
+                complete = False
+            else:
+                groups += found
+                handled.add((ob.name, None))
+            continue
+        if ob.instance_type != "NONE" or not systems or nodes:
             complete = False
             continue
         for psys in systems:
@@ -552,6 +562,96 @@ def _particle_blobs(depsgraph, model: str, dfm: Deformation, hidden, include, he
     return groups, handled, complete
 
 
+NESTED_INSTANCES = 4  # how deep geometry instances inside geometry instances are read in bulk
+
+
+def _object_instances(geometry, depth: int = NESTED_INSTANCES):
+    """[(matrices (K, 4, 4) float64 in the geometry's space, object)] of every object a geometry
+    instances, through geometry instances nested inside it (an Object Info node's instance
+    inside Instance on Points); None where a reference is a collection or nested too deep (then
+    depsgraph.object_instances has to read it)."""
+    refs = list(geometry.instance_references())
+    if not refs:
+        return []
+    points = geometry.instances_pointcloud()
+    n = len(points.points)
+    flat = np.empty(n * 16, np.float32)
+    points.attributes["instance_transform"].data.foreach_get("value", flat)
+    index = np.zeros(n, np.int32)
+    if ".reference_index" in points.attributes:
+        points.attributes[".reference_index"].data.foreach_get("value", index)
+    matrices = flat.reshape(n, 4, 4).transpose(0, 2, 1).astype(np.float64)
+    out = []
+    for k, ref in enumerate(refs):
+        rows = matrices[index == k]
+        if not len(rows):
+            continue
+        if isinstance(ref, bpy.types.Object):
+            if ref.is_instancer:
+                return None
+            out.append((rows, ref))
+        elif hasattr(ref, "instance_references") and depth > 0:  # a geometry: its own instances, inside
+            inner = _object_instances(ref, depth - 1)
+            if inner is None:
+                return None
+            out += [((rows[:, None] @ m[None]).reshape(-1, 4, 4), obj) for m, obj in inner]
+        elif not hasattr(ref, "instance_references"):  # a collection
+            return None
+    return out
+
+
+def _node_instance_blobs(ob, model: str, hidden, include, held, report):
+    """The point blobs a geometry nodes object instances, read in bulk from its evaluated
+    geometry (instance_transform and .reference_index by foreach_get, _object_instances): each
+    at the object's matrix times its instance transforms, of radius blob radius x that matrix's
+    largest axis scale, which are the instances' matrices. None (depsgraph.object_instances
+    reads it) where its instances cannot be read so, where one is a line blob, and before
+    Blender 4.3 (no Object.evaluated_geometry)."""
+    evaluated = getattr(ob, "evaluated_geometry", None)
+    if evaluated is None:
+        return None
+    found = _object_instances(evaluated())
+    if found is None:
+        return None
+    world = _mat(ob.matrix_world)
+    by_proto = {}
+    for m, proto in found:
+        settings = getattr(proto, "skeleton_blob", None)
+        if proto.type not in {"EMPTY", "CURVE"} or settings is None or not settings.enabled:
+            continue
+        if proto.type == "CURVE":
+            return None
+        by_proto.setdefault(proto.name, (proto, []))[1].append(world @ m)
+    if not by_proto or (hidden is not None and hidden(ob)) or (include is not None and not include(ob.original)):
+        return []
+    groups = []
+    for proto, parts in by_proto.values():
+        if hidden is not None and proto.original.hide_render:
+            continue
+        settings = proto.skeleton_blob
+        m = np.concatenate(parts)
+        centres = m[:, :3, 3]
+        radii = float(settings.radius) * np.linalg.norm(m[:, :3, :3], axis=1).max(axis=1)
+        name = f"{proto.name} ({ob.name})"
+        good = np.isfinite(m).all(axis=(1, 2)) & (radii >= MIN_LENGTH) & (radii <= MAX_MAGNITUDE)
+        if not good.all():
+            if report:
+                report({"WARNING"}, f"Skeleton Blobs: {printable(name)}: {int((~good).sum())} instances with a "
+                                    "non-finite transform or an extreme scale are skipped")
+            centres, radii = centres[good], radii[good]
+        if not len(radii):
+            continue
+        stiffness = settings.stiffness
+        if model == "dual_layer":
+            stiffness = min(stiffness, dual_stiffness_limit(settings.influence))
+        holdout = bool(getattr(proto.original, "is_holdout", False)) or proto.original.name in held or (
+            ob.original.name in held)
+        groups.append(PointBlobs(name=name, centres=centres, radii=radii, pass_index=int(proto.pass_index),
+                                 holdout=holdout, stiffness=stiffness, influence=settings.influence,
+                                 **material_look(_blob_material(proto, settings), tuple(settings.color))))
+    return groups
+
+
 def gather_blobs(depsgraph, model: str, dfm: Deformation, report=None, for_render: bool = False, include=None):
     """(BlobObjects, PointBlobs, complete): every enabled, visible blob in the depsgraph, as
     gather_objects, with the particles that instance point blobs read in bulk. When those are
@@ -585,8 +685,8 @@ def _gather_instances(instances, model, dfm, report, hidden, include, held, skip
     names in skip."""
     objects = []
     for inst in instances:
-        if skip and inst.particle_system is not None and inst.parent is not None and (
-                (inst.parent.name, inst.particle_system.name) in skip):
+        if skip and inst.is_instance and inst.parent is not None and (
+                (inst.parent.name, inst.particle_system.name if inst.particle_system is not None else None) in skip):
             continue
         ob = inst.object
         if ob is None or ob.type not in {"EMPTY", "CURVE"}:

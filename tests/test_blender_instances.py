@@ -125,3 +125,53 @@ def test_a_scene_of_particles_keeps_its_lights_and_renders(addon, tmp_path):
     scene.render.filepath = str(tmp_path / "particles.png")
     bpy.ops.render.render(write_still=True)
     assert (tmp_path / "particles.png").exists()
+
+
+def node_instancer(name, proto, subdivisions=30, collection=False, scale_random=True):
+    """A grid whose geometry nodes put an instance of `proto` (an object, or with collection its
+    collection) on every point, at a random scale."""
+    bpy.ops.mesh.primitive_grid_add(x_subdivisions=subdivisions, y_subdivisions=subdivisions, size=8)
+    ob = bpy.context.active_object
+    ob.name = name
+    ob.rotation_euler = (0.3, 0.0, 0.5)
+    tree = bpy.data.node_groups.new(name, "GeometryNodeTree")
+    tree.interface.new_socket("Geometry", in_out="INPUT", socket_type="NodeSocketGeometry")
+    tree.interface.new_socket("Geometry", in_out="OUTPUT", socket_type="NodeSocketGeometry")
+    gi, go = tree.nodes.new("NodeGroupInput"), tree.nodes.new("NodeGroupOutput")
+    place = tree.nodes.new("GeometryNodeInstanceOnPoints")
+    if collection:
+        info = tree.nodes.new("GeometryNodeCollectionInfo")
+        info.inputs["Collection"].default_value = proto
+    else:
+        info = tree.nodes.new("GeometryNodeObjectInfo")
+        info.inputs["Object"].default_value = proto
+        info.inputs["As Instance"].default_value = True
+    tree.links.new(gi.outputs[0], place.inputs["Points"])
+    tree.links.new(info.outputs[-1] if collection else info.outputs["Geometry"], place.inputs["Instance"])
+    if scale_random:
+        rnd = tree.nodes.new("FunctionNodeRandomValue")
+        rnd.inputs["Min"].default_value = 0.4
+        tree.links.new(rnd.outputs["Value"], place.inputs["Scale"])
+    tree.links.new(place.outputs[0], go.inputs[0])
+    ob.modifiers.new("Instances", "NODES").node_group = tree
+    return ob
+
+
+def test_geometry_node_instances_in_bulk_are_the_instances(addon):
+    if not hasattr(bpy.types.Object, "evaluated_geometry"):
+        pytest.skip("this Blender has no Object.evaluated_geometry (4.3+)")
+    grain = new_empty("Grain", (0, 0, 30), 0.15)
+    grain.scale = (0.5, 0.8, 0.5)
+    node_instancer("Field", grain)
+    bulk, loop, groups = both()
+    assert [g.name for g in groups] == ["Grain (Field)"] and bulk.num_objects == 31 * 31 + 1
+    same_blobs(bulk, loop)
+    coll = bpy.data.collections.new("Pebbles")  # a collection's instances: one at a time
+    pebble = bpy.data.objects.new("Pebble", None)
+    coll.objects.link(pebble)
+    pebble.skeleton_blob.enabled = True
+    node_instancer("Beach", coll, subdivisions=4, collection=True)
+    bulk, loop, groups = both()
+    assert [g.name for g in groups] == ["Grain (Field)"]
+    same_blobs(bulk, loop)
+    assert sum("(Beach)" in n for n in loop.names) == 25

@@ -1,8 +1,9 @@
 """Blender's share of a 1920x1080 frame, measured in bpy (CPU side; no GPU needed):
 
 - gather: evaluated depsgraph -> backend Scene (50 empties + 10 curves), validation, preparation;
-- gather of 10 000 particle instances of a point blob: in bulk (gather.build_scene), and one
-  instance at a time (gather.gather_objects, depsgraph.object_instances) for comparison;
+- gather of 10 000 particle instances of a point blob, and of 10 000 geometry nodes instances:
+  in bulk (gather.build_scene), and one instance at a time (gather.gather_objects,
+  depsgraph.object_instances) for comparison;
 - image: the result handed to the "Skeleton Blobs" Image (flip + pixels.foreach_set + update);
 - overlay: the result converted to display space and uploaded as a GPU texture.
 
@@ -77,6 +78,23 @@ def add_particles(count=10000):
     scene.frame_set(2)
 
 
+def add_node_instances(side=100):
+    """A grid whose geometry nodes instance the point blob "grain" on each of its side^2 points."""
+    bpy.ops.mesh.primitive_grid_add(x_subdivisions=side - 1, y_subdivisions=side - 1, size=12)
+    grid = bpy.context.active_object
+    tree = bpy.data.node_groups.new("instances", "GeometryNodeTree")
+    tree.interface.new_socket("Geometry", in_out="INPUT", socket_type="NodeSocketGeometry")
+    tree.interface.new_socket("Geometry", in_out="OUTPUT", socket_type="NodeSocketGeometry")
+    gi, go = tree.nodes.new("NodeGroupInput"), tree.nodes.new("NodeGroupOutput")
+    place, info = tree.nodes.new("GeometryNodeInstanceOnPoints"), tree.nodes.new("GeometryNodeObjectInfo")
+    info.inputs["Object"].default_value = bpy.data.objects["grain"]
+    info.inputs["As Instance"].default_value = True
+    tree.links.new(gi.outputs[0], place.inputs["Points"])
+    tree.links.new(info.outputs["Geometry"], place.inputs["Instance"])
+    tree.links.new(place.outputs[0], go.inputs[0])
+    grid.modifiers.new("instances", "NODES").node_group = tree
+
+
 def median_ms(fn, repeats):
     fn()
     times = []
@@ -130,8 +148,22 @@ def main():
     print(f"gather, {n} skeletons of which 10 000 particle instances:")
     print(f"  in bulk (foreach_get, array scene)     {t_bulk:8.2f} ms")
     print(f"  one instance at a time                 {t_loop:8.2f} ms   (x{t_loop / t_bulk:.1f})")
+    t_nodes = None
+    if hasattr(bpy.types.Object, "evaluated_geometry"):  # Blender 4.3+: geometry nodes instances in bulk
+        bpy.data.objects.remove(bpy.data.objects["emitter"])
+        add_node_instances()
+        dg = bpy.context.evaluated_depsgraph_get()
+        t_nodes = median_ms(lambda: gather.build_scene(dg, cam, w, h, 1).validate(), args.repeats)
+        t_nodes_loop = median_ms(lambda: gather.Scene(model=model, deformation=dfm,
+                                                      objects=gather.gather_objects(dg, model, dfm)).validate(),
+                                 max(3, args.repeats // 4))
+        print("gather, 10 000 geometry nodes instances (Instance on Points) of a point blob:")
+        print(f"  in bulk (evaluated geometry)           {t_nodes:8.2f} ms")
+        print(f"  one instance at a time                 {t_nodes_loop:8.2f} ms   (x{t_nodes_loop / t_nodes:.1f})")
     print(f"blender_share_image_ms: {t_gather + t_prep + t_image:.2f}")
     print(f"gather_particles_ms: {t_bulk:.2f}")
+    if t_nodes is not None:
+        print(f"gather_node_instances_ms: {t_nodes:.2f}")
     print(f"blender_share_overlay_ms: {t_gather + t_prep + t_upload:.2f}")
 
 
