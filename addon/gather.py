@@ -542,24 +542,34 @@ def _particle_blobs(depsgraph, model: str, dfm: Deformation, hidden, include, he
             scale = float(np.abs(np.asarray(proto.scale)).max()) if ps.use_scale_instance else 1.0
             centres = loc.reshape(-1, 3)[keep].astype(np.float64)
             radii = float(settings.radius) * scale * size[keep].astype(np.float64)
-            good = np.isfinite(centres).all(axis=1) & (radii >= MIN_LENGTH) & (radii <= MAX_MAGNITUDE)
-            name = f"{proto.name} ({ob.name})"
-            if not good.all():
-                if report:
-                    report({"WARNING"}, f"Skeleton Blobs: {printable(name)}: {int((~good).sum())} particles with a "
-                                        "non-finite place or an extreme size are skipped")
-                centres, radii = centres[good], radii[good]
-            if not len(radii):
-                continue
-            look = material_look(_blob_material(proto, settings), tuple(settings.color))
-            holdout = bool(getattr(proto.original, "is_holdout", False)) or proto.original.name in held or (
-                ob.original.name in held)
-            stiffness = settings.stiffness
-            if model == "dual_layer":
-                stiffness = min(stiffness, dual_stiffness_limit(settings.influence))
-            groups.append(PointBlobs(name=name, centres=centres, radii=radii, pass_index=int(proto.pass_index),
-                                     holdout=holdout, stiffness=stiffness, influence=settings.influence, **look))
+            group = _point_group(proto, ob, centres, radii, model, held, report, "particles")
+            if group is not None:
+                groups.append(group)
     return groups, handled, complete
+
+
+def _point_group(proto, instancer, centres, radii, model: str, held, report, what: str) -> PointBlobs | None:
+    """PointBlobs of the point blob `proto` at these centres with these radii, as `instancer`
+    instances it: the blob's look, holdout and (dual layer) clamped stiffness; the rows with a
+    non-finite place or an extreme radius left out with a warning. None when no row is left."""
+    settings = proto.skeleton_blob
+    name = f"{proto.name} ({instancer.name})"
+    good = np.isfinite(centres).all(axis=1) & (radii >= MIN_LENGTH) & (radii <= MAX_MAGNITUDE)
+    if not good.all():
+        if report:
+            report({"WARNING"}, f"Skeleton Blobs: {printable(name)}: {int((~good).sum())} {what} with a non-finite "
+                                "place or an extreme size are skipped")
+        centres, radii = centres[good], radii[good]
+    if not len(radii):
+        return None
+    stiffness = settings.stiffness
+    if model == "dual_layer":
+        stiffness = min(stiffness, dual_stiffness_limit(settings.influence))
+    holdout = bool(getattr(proto.original, "is_holdout", False)) or proto.original.name in held or (
+        instancer.original.name in held)
+    return PointBlobs(name=name, centres=centres, radii=radii, pass_index=int(proto.pass_index), holdout=holdout,
+                      stiffness=stiffness, influence=settings.influence,
+                      **material_look(_blob_material(proto, settings), tuple(settings.color)))
 
 
 NESTED_INSTANCES = 4  # how deep geometry instances inside geometry instances are read in bulk
@@ -628,27 +638,11 @@ def _node_instance_blobs(ob, model: str, hidden, include, held, report):
     for proto, parts in by_proto.values():
         if hidden is not None and proto.original.hide_render:
             continue
-        settings = proto.skeleton_blob
         m = np.concatenate(parts)
-        centres = m[:, :3, 3]
-        radii = float(settings.radius) * np.linalg.norm(m[:, :3, :3], axis=1).max(axis=1)
-        name = f"{proto.name} ({ob.name})"
-        good = np.isfinite(m).all(axis=(1, 2)) & (radii >= MIN_LENGTH) & (radii <= MAX_MAGNITUDE)
-        if not good.all():
-            if report:
-                report({"WARNING"}, f"Skeleton Blobs: {printable(name)}: {int((~good).sum())} instances with a "
-                                    "non-finite transform or an extreme scale are skipped")
-            centres, radii = centres[good], radii[good]
-        if not len(radii):
-            continue
-        stiffness = settings.stiffness
-        if model == "dual_layer":
-            stiffness = min(stiffness, dual_stiffness_limit(settings.influence))
-        holdout = bool(getattr(proto.original, "is_holdout", False)) or proto.original.name in held or (
-            ob.original.name in held)
-        groups.append(PointBlobs(name=name, centres=centres, radii=radii, pass_index=int(proto.pass_index),
-                                 holdout=holdout, stiffness=stiffness, influence=settings.influence,
-                                 **material_look(_blob_material(proto, settings), tuple(settings.color))))
+        radii = float(proto.skeleton_blob.radius) * np.linalg.norm(m[:, :3, :3], axis=1).max(axis=1)
+        group = _point_group(proto, ob, m[:, :3, 3], radii, model, held, report, "instances")
+        if group is not None:
+            groups.append(group)
     return groups
 
 
