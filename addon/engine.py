@@ -204,6 +204,9 @@ class SkeletonBlobsRenderEngine(bpy.types.RenderEngine):
                 moved = {o.name: o.points for o in there.objects}  # (names are unique: instances are numbered)
                 points = [moved[o.name] if moved.get(o.name, o.points).shape == o.points.shape else o.points
                           for o in snap.objects]
+                # particles in bulk: each blob where the same particle is then
+                bulk = {g.name: g for g in there.point_blobs}
+                points += [gather.moved_centres(g, bulk.get(g.name)) for g in snap.point_blobs]
                 steps.append(MotionStep(time=t, points=np.concatenate(points),
                                         camera_matrix=np.array(cam_ob.evaluated_get(depsgraph).matrix_world)))
         finally:

@@ -542,24 +542,28 @@ def _particle_blobs(depsgraph, model: str, dfm: Deformation, hidden, include, he
             scale = float(np.abs(np.asarray(proto.scale)).max()) if ps.use_scale_instance else 1.0
             centres = loc.reshape(-1, 3)[keep].astype(np.float64)
             radii = float(settings.radius) * scale * size[keep].astype(np.float64)
-            group = _point_group(proto, ob, centres, radii, model, held, report, "particles")
+            group = _point_group(proto, ob, centres, radii, model, held, report, "particles",
+                                 ids=np.flatnonzero(keep))
             if group is not None:
                 groups.append(group)
     return groups, handled, complete
 
 
-def _point_group(proto, instancer, centres, radii, model: str, held, report, what: str) -> PointBlobs | None:
+def _point_group(proto, instancer, centres, radii, model: str, held, report, what: str,
+                 ids=None) -> PointBlobs | None:
     """PointBlobs of the point blob `proto` at these centres with these radii, as `instancer`
     instances it: the blob's look, holdout and (dual layer) clamped stiffness; the rows with a
-    non-finite place or an extreme radius left out with a warning. None when no row is left."""
+    non-finite place or an extreme radius left out with a warning. None when no row is left.
+    ids: each row's identity in its source (PointBlobs.ids)."""
     settings = proto.skeleton_blob
     name = f"{proto.name} ({instancer.name})"
+    ids = np.arange(len(radii)) if ids is None else np.asarray(ids)
     good = np.isfinite(centres).all(axis=1) & (radii >= MIN_LENGTH) & (radii <= MAX_MAGNITUDE)
     if not good.all():
         if report:
             report({"WARNING"}, f"Skeleton Blobs: {printable(name)}: {int((~good).sum())} {what} with a non-finite "
                                 "place or an extreme size are skipped")
-        centres, radii = centres[good], radii[good]
+        centres, radii, ids = centres[good], radii[good], ids[good]
     if not len(radii):
         return None
     stiffness = settings.stiffness
@@ -568,7 +572,7 @@ def _point_group(proto, instancer, centres, radii, model: str, held, report, wha
     holdout = bool(getattr(proto.original, "is_holdout", False)) or proto.original.name in held or (
         instancer.original.name in held)
     return PointBlobs(name=name, centres=centres, radii=radii, pass_index=int(proto.pass_index), holdout=holdout,
-                      stiffness=stiffness, influence=settings.influence,
+                      stiffness=stiffness, influence=settings.influence, ids=ids,
                       **material_look(_blob_material(proto, settings), tuple(settings.color)))
 
 
@@ -644,6 +648,23 @@ def _node_instance_blobs(ob, model: str, hidden, include, held, report):
         if group is not None:
             groups.append(group)
     return groups
+
+
+def moved_centres(group: PointBlobs, there: PointBlobs | None) -> np.ndarray:
+    """The centres of a frame's PointBlobs at another time: each blob's place in `there` (the same
+    group gathered then), found by its id, or the frame's own where it is not there (a particle
+    born or dead in between)."""
+    centres = np.asarray(group.centres, np.float64)
+    if there is None or not len(there.radii):
+        return centres
+    ids = np.arange(len(centres)) if group.ids is None else np.asarray(group.ids)
+    then = np.arange(len(there.radii)) if there.ids is None else np.asarray(there.ids)
+    order = np.argsort(then, kind="stable")
+    pos = np.minimum(np.searchsorted(then[order], ids), len(then) - 1)
+    found = then[order][pos] == ids
+    out = centres.copy()
+    out[found] = np.asarray(there.centres, np.float64)[order[pos[found]]]
+    return out
 
 
 def gather_blobs(depsgraph, model: str, dfm: Deformation, report=None, for_render: bool = False, include=None):
@@ -824,4 +845,5 @@ def scene_camera(depsgraph) -> Camera:
 
 
 __all__ = ["build_scene", "scene_camera", "camera_from_object", "render_size", "gather_blobs", "gather_objects", "gather_lights",
+           "moved_centres",
            "light_from_object", "material_look", "spline_polylines", "world_color"]

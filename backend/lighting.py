@@ -46,8 +46,6 @@ def light_rows(light: Light) -> dict:
         # radiance times area: power / pi (normalized: the power spread over the area), or
         # power / pi per square metre
         power = color / math.pi * (1.0 if light.normalize else area) if area > 0 else np.zeros(3)
-        if light.normalize and area <= 0:
-            power = np.zeros(3)
     flags = (1 if light.cast_shadow else 0) | (2 if light.diffuse else 0) | (4 if light.specular else 0)
     return {"kind": LIGHT_TYPES.index(light.type), "flags": flags, "pos": pos, "axis": axis, "u": u, "v": v,
             "power": power, "par": par}

@@ -587,6 +587,9 @@ class PointBlobs:
     specular: float = 0.5
     stiffness: float = PARAMETERS["stiffness"].default
     influence: float = PARAMETERS["influence"].default
+    # what each blob is in its source (a particle's index), so that a motion blur step finds the
+    # same blob among its own; None: the rows themselves
+    ids: np.ndarray | None = None
 
     def validate(self, path: str, model: str) -> None:
         try:
@@ -846,13 +849,11 @@ class Scene:
         _check_camera_precision(self.camera, self.render.width, self.render.height)
         names = tuple(o.name for o in self.objects)
         columns = _rows((itemgetter(*PARAM_COLUMNS)(p) for p in params), len(PARAM_COLUMNS), n)
-        motion = _valid_motion(self.motion, points, self.camera)
         widths = None
         if any(o.widths is not None for o in self.objects):
             widths = np.concatenate([o.widths if o.widths is not None else np.ones(len(o.points)) for o in self.objects])
             widths = None if np.all(widths == 1.0) else _frozen(widths)
         thin, thick = _radius_range(columns[:, 3], widths, self.objects)
-        _check_step(self.render, thin, thick, names)
         _choice("lighting", self.lighting, LIGHTING_MODES)
         if not isinstance(self.lights, (list, tuple)):
             raise SceneError(f"lights: expected a list, got {_fmt(self.lights)}")
@@ -873,18 +874,19 @@ class Scene:
                   "holdout": np.fromiter((o.holdout for o in self.objects), bool, n),
                   "material": material, "params": columns, "points": points}
         if self.point_blobs:
-            names, widths, arrays = self._with_point_blobs(names, widths, arrays, thin, thick, motion)
+            names, widths, arrays, thin, thick = self._with_point_blobs(names, widths, arrays, thin, thick)
+        _check_step(self.render, thin, thick, names)
+        motion = _valid_motion(self.motion, arrays["points"], self.camera)
         return ValidScene(motion=motion, widths=widths, lighting=self.lighting,
             lights=tuple(light.copy() for light in self.lights), world=replace(self.world),
             model=self.model, deformation=replace(self.deformation), camera=self.camera.copy(),
             render=replace(self.render), names=names, **{k: _frozen(v) for k, v in arrays.items()})
 
-    def _with_point_blobs(self, names, widths, arrays, thin, thick, motion):
-        """The scene's arrays with its point_blobs after its objects, checked as the objects are."""
+    def _with_point_blobs(self, names, widths, arrays, thin, thick):
+        """The scene's arrays, names and radius ranges with its point_blobs after its objects,
+        checked as the objects are."""
         if not isinstance(self.point_blobs, (list, tuple)) or not all(isinstance(g, PointBlobs) for g in self.point_blobs):
             raise SceneError("point_blobs: expected a list of point blobs")
-        if motion:
-            raise SceneError("point_blobs: motion blur takes objects only")
         parts = {k: [v] for k, v in arrays.items()}
         names = list(names)
         iso = self.deformation.iso
@@ -902,10 +904,9 @@ class Scene:
             thin = np.r_[thin, cols[:, 3]]
             thick = np.r_[thick, cols[:, 3]]
         names = tuple(names)
-        _check_step(self.render, thin, thick, names)
         if widths is not None:
             widths = np.r_[widths, np.ones(len(names) - len(self.objects))]
-        return names, widths, {k: np.concatenate(v) for k, v in parts.items()}
+        return names, widths, {k: np.concatenate(v) for k, v in parts.items()}, thin, thick
 
 
 def _valid_motion(steps, points: np.ndarray, camera: Camera) -> tuple:

@@ -175,3 +175,34 @@ def test_geometry_node_instances_in_bulk_are_the_instances(addon):
     assert [g.name for g in groups] == ["Grain (Field)"]
     same_blobs(bulk, loop)
     assert sum("(Beach)" in n for n in loop.names) == 25
+
+
+def test_particles_in_bulk_are_motion_blurred_particle_by_particle(addon, tmp_path):
+    """Motion blur with bulk particles: each step finds each particle by its index (born and dead
+    ones keep the frame's place), and F12 renders the smear."""
+    from skeleton_blobs.addon import gather
+    from skeleton_blobs.backend.scene import PointBlobs
+
+    frame = PointBlobs("g", np.array([[0.0, 0, 0], [1, 0, 0], [2, 0, 0]]), np.ones(3), ids=np.array([3, 5, 9]))
+    then = PointBlobs("g", np.array([[5.0, 0, 0], [0.5, 0, 0]]), np.ones(2), ids=np.array([9, 3]))
+    assert np.array_equal(gather.moved_centres(frame, then), [[0.5, 0, 0], [1, 0, 0], [5, 0, 0]])
+    assert np.array_equal(gather.moved_centres(frame, None), frame.centres)
+
+    grain = new_empty("Grain", (0, 0, 30), 0.3)
+    emitter("Emitter", 40, grain, frame_start=1, frame_end=1, lifetime=100, normal_factor=6.0)
+    scene = bpy.context.scene
+    add_camera(loc=(0, -25, 8), rot=(1.25, 0, 0))
+    scene.frame_set(5)
+    scene.render.engine, scene.render.resolution_x, scene.render.resolution_y = "SKELETON_BLOBS", 64, 40
+    scene.render.use_motion_blur, scene.render.motion_blur_shutter = True, 1.0
+    scene.skeleton_blobs.device, scene.skeleton_blobs.samples = "CPU", 4
+    scene.render.filepath = str(tmp_path / "blurred.png")
+    bpy.ops.render.render(write_still=True)
+    assert (tmp_path / "blurred.png").exists()
+    from skeleton_blobs.addon.engine import SkeletonBlobsRenderEngine  # noqa: F401 (registered)
+    dg = bpy.context.evaluated_depsgraph_get()
+    snap = gather.build_scene(dg, gather.scene_camera(dg), 64, 40, 4)
+    scene.frame_set(5, subframe=0.5)
+    later = gather.build_scene(bpy.context.evaluated_depsgraph_get(), snap.camera, 64, 40, 4)
+    moved = gather.moved_centres(snap.point_blobs[0], later.point_blobs[0])
+    assert np.abs(moved - snap.point_blobs[0].centres).max() > 0.05  # the particles fly
