@@ -228,7 +228,7 @@ class SkeletonBlobsRenderEngine(bpy.types.RenderEngine):
         cam_ob = cam_ob.evaluated_get(depsgraph)
         camera = gather.camera_from_object(cam_ob)
         snap = gather.build_scene(depsgraph, camera, width, height, settings.samples, report=self.report)
-        if scene.render.use_motion_blur and settings.samples > 1 and snap.objects:
+        if scene.render.use_motion_blur and settings.samples > 1 and (snap.objects or snap.point_blobs):
             snap.motion = self._motion_steps(depsgraph, cam_ob.original, snap, width, height, settings.samples)
         snap = snap.validate()
         renderer = runtime.get_renderer(settings.device)

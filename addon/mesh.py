@@ -36,7 +36,7 @@ LIVE_MODIFIER = "Skeleton Blobs (live)"  # a pass-through Geometry Nodes modifie
 def blob_scene(depsgraph, for_render: bool = False):
     """The validated backend scene of the evaluated blobs (no camera needed: a default one)."""
     snap = gather.build_scene(depsgraph, Camera(), 64, 64, 1, for_render=for_render)
-    if not snap.objects:
+    if not snap.objects and not snap.point_blobs:
         raise SceneError("no enabled blobs in the scene")
     return snap.validate()
 

@@ -571,7 +571,7 @@ class BlobObject:
 @dataclass
 class PointBlobs:
     """Many point skeletons as arrays (a particle system's blobs): blob k at `centres[k]` with
-    surface radius `radii[k]`, named "name [k]", all alike otherwise: one colour, material, pass
+    surface radius `radii[k]`, named "name [id]" (its id, else k), all alike otherwise: one colour, material, pass
     index and holdout, and for the dual layer one stiffness (k r0) and influence (R / r0). The
     scene takes them after its `objects`, as if each were a BlobObject of one point."""
 
@@ -610,6 +610,11 @@ class PointBlobs:
             raise SceneError(f"{path}.radii[{k}]: must be between {MIN_LENGTH:g} and {MAX_MAGNITUDE:g}, "
                              f"got {_fmt(float(r[k]))}")
         self.centres, self.radii = c, r
+        if self.ids is not None:
+            ids = np.asarray(self.ids)
+            if ids.shape != (len(c),) or ids.dtype.kind not in "iu":
+                raise SceneError(f"{path}.ids: expected one whole number per centre ({len(c)})")
+            self.ids = ids
         one = BlobObject(self.name, c[:1] if len(c) else np.zeros((1, 3)), color=self.color,
                          pass_index=self.pass_index, holdout=self.holdout, roughness=self.roughness,
                          metallic=self.metallic, ior=self.ior, specular=self.specular)
@@ -893,7 +898,7 @@ class Scene:
         for i, g in enumerate(self.point_blobs):
             g.validate(f"point_blobs[{i}] ({printable(g.name)})", self.model)
             k = len(g.centres)
-            names += [f"{g.name} [{j}]" for j in range(k)]
+            names += [f"{g.name} [{j}]" for j in (range(k) if g.ids is None else g.ids.tolist())]
             cols = g.columns(self.model, iso)
             for key, value in (("point_counts", np.ones(k, np.int64)), ("cyclic", np.zeros(k, bool)),
                                ("color", np.tile(np.asarray(g.color, np.float64), (k, 1))),
