@@ -582,8 +582,10 @@ NESTED_INSTANCES = 4  # how deep geometry instances inside geometry instances ar
 def _object_instances(geometry, depth: int = NESTED_INSTANCES):
     """[(matrices (K, 4, 4) float64 in the geometry's space, object)] of every object a geometry
     instances, through geometry instances nested inside it (an Object Info node's instance
-    inside Instance on Points); None where a reference is a collection or nested too deep (then
-    depsgraph.object_instances has to read it)."""
+    inside Instance on Points) and the collections it instances; None where an instanced object
+    instances more itself or the nesting is too deep (then
+    depsgraph.object_instances has to read it). A collection's objects are where a collection
+    instance puts them: its instance offset at the instance's origin."""
     refs = list(geometry.instance_references())
     if not refs:
         return []
@@ -609,7 +611,14 @@ def _object_instances(geometry, depth: int = NESTED_INSTANCES):
             if inner is None:
                 return None
             out += [((rows[:, None] @ m[None]).reshape(-1, 4, 4), obj) for m, obj in inner]
-        elif not hasattr(ref, "instance_references"):  # a collection
+        elif isinstance(ref, bpy.types.Collection):  # its objects, as a collection instance places them
+            offset = np.eye(4)
+            offset[:3, 3] = -np.asarray(ref.instance_offset, np.float64)
+            for obj in ref.all_objects:
+                if obj.is_instancer:
+                    return None
+                out.append((rows @ (offset @ _mat(obj.matrix_world)), obj))
+        else:
             return None
     return out
 

@@ -166,15 +166,26 @@ def test_geometry_node_instances_in_bulk_are_the_instances(addon):
     bulk, loop, groups = both()
     assert [g.name for g in groups] == ["Grain (Field)"] and bulk.num_objects == 31 * 31 + 1
     same_blobs(bulk, loop)
-    coll = bpy.data.collections.new("Pebbles")  # a collection's instances: one at a time
-    pebble = bpy.data.objects.new("Pebble", None)
-    coll.objects.link(pebble)
-    pebble.skeleton_blob.enabled = True
-    node_instancer("Beach", coll, subdivisions=4, collection=True)
-    bulk, loop, groups = both()
-    assert [g.name for g in groups] == ["Grain (Field)"]
+    coll = bpy.data.collections.new("Pebbles")  # a collection's objects, whole or separate children
+    for i in range(2):
+        pebble = bpy.data.objects.new(f"Pebble{i}", None)
+        coll.objects.link(pebble)
+        pebble.location, pebble.scale = (3.0 * i, 1.0, 0.5), (1.0, 1.0 + i, 1.0)
+        pebble.skeleton_blob.enabled = True
+    coll.instance_offset = (0.5, 0.0, 0.2)
+    beach = node_instancer("Beach", coll, subdivisions=4, collection=True)
+    info = next(n for n in beach.modifiers[0].node_group.nodes if n.bl_idname == "GeometryNodeCollectionInfo")
+    for separate in (False, True):
+        info.inputs["Separate Children"].default_value = separate
+        bulk, loop, groups = both()
+        assert sorted(g.name for g in groups) == ["Grain (Field)", "Pebble0 (Beach)", "Pebble1 (Beach)"]
+        same_blobs(bulk, loop)
+        assert sum("(Beach)" in n for n in loop.names) == 50
+    holder = bpy.data.objects.new("Holder", None)  # a collection instance of an empty: one at a time
+    bpy.context.scene.collection.objects.link(holder)
+    holder.instance_type, holder.instance_collection = "COLLECTION", coll
+    bulk, loop, _ = both()
     same_blobs(bulk, loop)
-    assert sum("(Beach)" in n for n in loop.names) == 25
 
 
 def test_particles_in_bulk_are_motion_blurred_particle_by_particle(addon, tmp_path):
