@@ -308,6 +308,11 @@ def test_lights_materials_and_world_are_gathered(addon):
     assert snap.material[i] == pytest.approx((0.3, 0.25, 1.45, 0.5))
     j = snap.names.index("Plain")  # no material: the blob's own colour
     assert snap.color[j] == pytest.approx(tuple(bpy.data.objects["Plain"].skeleton_blob.color))
+    spot.visible_glossy = False  # Glossy ray visibility off: the light leaves the specular layer alone
+    spot.data.use_shadow = False
+    dg = bpy.context.evaluated_depsgraph_get()
+    li = gather.build_scene(dg, gather.scene_camera(dg), 32, 32, 1).validate().lights[0]
+    assert li.diffuse and not li.specular and not li.cast_shadow
     scene.skeleton_blobs.lighting = "STUDIO"
     assert not gather.build_scene(dg, gather.scene_camera(dg), 32, 32, 1).validate().lit
     scene.skeleton_blobs.lighting = "AUTO"

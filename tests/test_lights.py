@@ -247,3 +247,14 @@ def test_more_samples_of_a_picture_average_into_the_whole_picture(renderer):
     mean = sum(p * n for p, n in parts) / 8.0
     assert np.abs(mean - whole).max() < 1e-5
     assert np.abs(parts[0][0] - whole).max() > 1e-3  # (the batches differ: soft shadows, occlusion)
+
+
+def test_a_lights_diffuse_and_glossy_visibility_pick_the_layers_it_lights(renderer):
+    sun = Light(type="SUN", matrix_world=at([0.0, 0.0, 5.0], [0, 0, 0]), energy=3.0, angle=0.0)
+    shiny = dict(roughness=0.3, specular=0.5)
+    both = renderer.render(ball_scene([sun], **shiny)).rgba
+    diffuse = renderer.render(ball_scene([Light(**{**vars(sun), "specular": False})], **shiny)).rgba
+    glossy = renderer.render(ball_scene([Light(**{**vars(sun), "diffuse": False})], **shiny)).rgba
+    _, inside = ball_points()
+    assert np.allclose(diffuse[inside] + glossy[inside] - [0, 0, 0, 1], both[inside], atol=1e-5)
+    assert glossy[inside, 0].max() > 0.5 and np.median(glossy[inside, 0]) < 0.05  # a highlight only
