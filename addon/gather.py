@@ -483,11 +483,13 @@ _DEAD, _UNBORN, _ALIVE, _DYING = 1, 2, 3, 4
 def _particle_blobs(depsgraph, model: str, dfm: Deformation, hidden, include, held, report):
     """The point blobs particle systems instance, read in bulk (foreach_get): (PointBlobs, the
     (emitter, system) names they cover, whether they are all the depsgraph's instances). An
-    emitter particle system whose render type is Object, with a point blob (an enabled empty) as
-    its object and no children, instances one blob per shown particle: at its location, of
-    radius blob radius x particle size (x the object's scale with Object Scale), which are the
-    instances' matrices exactly; a geometry nodes instancer's point blobs come from its evaluated
-    geometry (_node_instance_blobs). Everything else (children, hair, collections, global
+    emitter particle system without children whose render type is Object, with a point blob (an
+    enabled empty) as its object, instances one blob per shown particle: at its location, of
+    radius blob radius x particle size (x the object's scale with Object Scale); one instancing a
+    whole collection puts each of its objects where the particle's location, rotation and size
+    take it (_particle_prototypes). Those are the instances' matrices exactly. A geometry nodes
+    instancer's point blobs come from its evaluated geometry (_node_instance_blobs). Everything
+    else (children, hair, a collection's objects picked per particle, line blobs, global
     coordinates, vertex instancing) is left to depsgraph.object_instances."""
     groups, handled, complete = [], set(), True
     for ob in depsgraph.objects:
@@ -510,43 +512,93 @@ def _particle_blobs(depsgraph, model: str, dfm: Deformation, hidden, include, he
             ps = psys.settings
             if ps.render_type not in {"OBJECT", "COLLECTION"}:
                 continue  # no instances
-            proto = ps.instance_object if ps.render_type == "OBJECT" else None
-            if (proto is None or proto.type != "EMPTY" or ps.type != "EMITTER" or ps.child_type != "NONE"
-                    or getattr(ps, "use_global_instance", False)):
+            protos = _particle_prototypes(ps)
+            if protos is None or ps.type != "EMITTER" or ps.child_type != "NONE" or getattr(ps, "use_global_instance", False):
                 complete = False
                 continue
-            key = (ob.name, psys.name)
-            handled.add(key)
-            settings = getattr(proto, "skeleton_blob", None)
-            if settings is None or not settings.enabled:
+            handled.add((ob.name, psys.name))
+            protos = [(proto, m) for proto, m in protos if proto.type == "EMPTY" and proto.skeleton_blob.enabled
+                      and not (hidden is not None and proto.original.hide_render)]
+            if not protos or (hidden is not None and hidden(ob)) or (include is not None and not include(ob.original)):
                 continue
-            if (hidden is not None and (hidden(ob) or proto.original.hide_render)) or (
-                    include is not None and not include(ob.original)):
-                continue
-            parts = psys.particles
-            n = len(parts)
-            loc = np.empty(n * 3, np.float32)
-            size = np.empty(n, np.float32)
-            shown = np.empty(n, bool)
-            state = np.empty(n, np.int32)
-            parts.foreach_get("location", loc)
-            parts.foreach_get("size", size)
-            parts.foreach_get("is_visible", shown)
-            parts.foreach_get("alive_state", state)
-            alive = (state == _ALIVE) | (state == _DYING)
-            if ps.show_unborn:
-                alive |= state == _UNBORN
-            if ps.use_dead:
-                alive |= state == _DEAD
-            keep = shown & alive
-            scale = float(np.abs(np.asarray(proto.scale)).max()) if ps.use_scale_instance else 1.0
-            centres = loc.reshape(-1, 3)[keep].astype(np.float64)
-            radii = float(settings.radius) * scale * size[keep].astype(np.float64)
-            group = _point_group(proto, ob, centres, radii, model, held, report, "particles",
-                                 ids=np.flatnonzero(keep))
-            if group is not None:
-                groups.append(group)
+            loc, size, rot, keep = _shown_particles(psys, ps, rotations=ps.render_type == "COLLECTION")
+            for proto, m in protos:
+                settings = proto.skeleton_blob
+                if m is None:  # the object itself, at each particle, scaled by its size (and Object Scale)
+                    scale = float(np.abs(np.asarray(proto.scale)).max()) if ps.use_scale_instance else 1.0
+                    centres = loc[keep]
+                    radii = float(settings.radius) * scale * size[keep]
+                else:  # a collection's object: where the particle's matrix puts it (offset, rotation, size)
+                    r = _quaternion_matrices(rot[keep])
+                    centres = loc[keep] + size[keep, None] * np.einsum("kij,j->ki", r, m[:3, 3])
+                    radii = float(settings.radius) * size[keep] * float(np.linalg.norm(m[:3, :3], axis=0).max())
+                group = _point_group(proto, ob, centres, radii, model, held, report, "particles",
+                                     ids=np.flatnonzero(keep))
+                if group is not None:
+                    groups.append(group)
     return groups, handled, complete
+
+
+def _particle_prototypes(ps):
+    """[(object, None)] for a particle system instancing one object; [(object, its matrix in the
+    collection's instance space)] for one instancing a whole collection (the matrix: the object's
+    own, less the collection's instance offset); None for what is read one instance at a time
+    (a collection's objects picked per particle, an object instancing more)."""
+    def line_blob(ob):
+        return ob.type == "CURVE" and getattr(ob, "skeleton_blob", None) is not None and ob.skeleton_blob.enabled
+
+    if ps.render_type == "OBJECT":
+        proto = ps.instance_object
+        return None if proto is None or proto.is_instancer or line_blob(proto) else [(proto, None)]
+    coll = ps.instance_collection
+    if coll is None or not ps.use_whole_collection or getattr(ps, "use_rotation_instance", False) or (
+            not ps.use_scale_instance):
+        return None
+    offset = np.eye(4)
+    offset[:3, 3] = -np.asarray(coll.instance_offset, np.float64)
+    found = []
+    for proto in coll.all_objects:
+        if proto.is_instancer or line_blob(proto):
+            return None
+        if getattr(proto, "skeleton_blob", None) is not None:
+            found.append((proto, offset @ _mat(proto.matrix_world)))
+    return found
+
+
+def _shown_particles(psys, ps, rotations: bool = False):
+    """(locations (n, 3), sizes (n,), rotations (n, 4) or None, which are shown) of a particle
+    system's particles, by foreach_get: visible (display percentage) and alive, or unborn and
+    dead ones where the system shows them."""
+    parts = psys.particles
+    n = len(parts)
+    loc = np.empty(n * 3, np.float32)
+    size = np.empty(n, np.float32)
+    shown = np.empty(n, bool)
+    state = np.empty(n, np.int32)
+    parts.foreach_get("location", loc)
+    parts.foreach_get("size", size)
+    parts.foreach_get("is_visible", shown)
+    parts.foreach_get("alive_state", state)
+    rot = None
+    if rotations:
+        rot = np.empty(n * 4, np.float32)
+        parts.foreach_get("rotation", rot)
+        rot = rot.reshape(-1, 4).astype(np.float64)
+    alive = (state == _ALIVE) | (state == _DYING)
+    if ps.show_unborn:
+        alive |= state == _UNBORN
+    if ps.use_dead:
+        alive |= state == _DEAD
+    return loc.reshape(-1, 3).astype(np.float64), size.astype(np.float64), rot, shown & alive
+
+
+def _quaternion_matrices(q):
+    """(n, 3, 3) rotation matrices of (n, 4) quaternions w, x, y, z (normalised here)."""
+    q = q / np.maximum(np.linalg.norm(q, axis=1, keepdims=True), 1e-30)
+    w, x, y, z = q.T
+    return np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
+                     2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
+                     2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], axis=1).reshape(-1, 3, 3)
 
 
 def _point_group(proto, instancer, centres, radii, model: str, held, report, what: str,

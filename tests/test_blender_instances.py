@@ -217,3 +217,29 @@ def test_particles_in_bulk_are_motion_blurred_particle_by_particle(addon, tmp_pa
     later = gather.build_scene(bpy.context.evaluated_depsgraph_get(), snap.camera, 64, 40, 4)
     moved = gather.moved_centres(snap.point_blobs[0], later.point_blobs[0])
     assert np.abs(moved - snap.point_blobs[0].centres).max() > 0.05  # the particles fly
+
+
+def test_particles_instancing_a_whole_collection_in_bulk_are_the_instances(addon):
+    """Each particle puts each of the collection's objects where its location, rotation and size
+    take it; a collection picked object by object is read one instance at a time."""
+    coll = bpy.data.collections.new("Pebbles")
+    for i in range(2):
+        pebble = bpy.data.objects.new(f"Pebble{i}", None)
+        coll.objects.link(pebble)
+        pebble.location, pebble.scale = (1.5 * i, 0.5, 0.2), (1.0, 1.0 + i, 1.0)
+        pebble.skeleton_blob.enabled = True
+    coll.instance_offset = (0.3, 0.0, 0.1)
+    em = emitter("Emitter", 60, None, frame_start=1, frame_end=20, lifetime=50, particle_size=0.7,
+                 size_random=0.4, use_rotations=True, rotation_mode="GLOB_X", phase_factor_random=1.0,
+                 rotation_factor_random=0.5)
+    ps = em.particle_systems[0].settings
+    ps.render_type, ps.instance_collection, ps.use_whole_collection = "COLLECTION", coll, True
+    bpy.context.scene.frame_set(12)
+    bulk, loop, groups = both()
+    assert sorted(g.name for g in groups) == ["Pebble0 (Emitter)", "Pebble1 (Emitter)"]
+    assert bulk.num_objects > 40
+    same_blobs(bulk, loop)
+    ps.use_whole_collection = False  # one object per particle: one instance at a time
+    bulk, loop, groups = both()
+    assert groups == [] and bulk.num_objects == loop.num_objects > 20
+    same_blobs(bulk, loop)
