@@ -157,6 +157,18 @@ def node_instancer(name, proto, subdivisions=30, collection=False, scale_random=
     return ob
 
 
+def pebbles(spacing, offset):
+    """A collection (in no scene) of two point blobs, the second stretched, with an instance offset."""
+    coll = bpy.data.collections.new("Pebbles")
+    for i in range(2):
+        pebble = bpy.data.objects.new(f"Pebble{i}", None)
+        coll.objects.link(pebble)
+        pebble.location, pebble.scale = (spacing * i, 0.5, 0.2), (1.0, 1.0 + i, 1.0)
+        pebble.skeleton_blob.enabled = True
+    coll.instance_offset = offset
+    return coll
+
+
 def test_geometry_node_instances_in_bulk_are_the_instances(addon):
     if not hasattr(bpy.types.Object, "evaluated_geometry"):
         pytest.skip("this Blender has no Object.evaluated_geometry (4.3+)")
@@ -166,13 +178,7 @@ def test_geometry_node_instances_in_bulk_are_the_instances(addon):
     bulk, loop, groups = both()
     assert [g.name for g in groups] == ["Grain (Field)"] and bulk.num_objects == 31 * 31 + 1
     same_blobs(bulk, loop)
-    coll = bpy.data.collections.new("Pebbles")  # a collection's objects, whole or separate children
-    for i in range(2):
-        pebble = bpy.data.objects.new(f"Pebble{i}", None)
-        coll.objects.link(pebble)
-        pebble.location, pebble.scale = (3.0 * i, 1.0, 0.5), (1.0, 1.0 + i, 1.0)
-        pebble.skeleton_blob.enabled = True
-    coll.instance_offset = (0.5, 0.0, 0.2)
+    coll = pebbles(spacing=3.0, offset=(0.5, 0.0, 0.2))  # a collection's objects, whole or separate children
     beach = node_instancer("Beach", coll, subdivisions=4, collection=True)
     info = next(n for n in beach.modifiers[0].node_group.nodes if n.bl_idname == "GeometryNodeCollectionInfo")
     for separate in (False, True):
@@ -222,13 +228,7 @@ def test_particles_in_bulk_are_motion_blurred_particle_by_particle(addon, tmp_pa
 def test_particles_instancing_a_whole_collection_in_bulk_are_the_instances(addon):
     """Each particle puts each of the collection's objects where its location, rotation and size
     take it; a collection picked object by object is read one instance at a time."""
-    coll = bpy.data.collections.new("Pebbles")
-    for i in range(2):
-        pebble = bpy.data.objects.new(f"Pebble{i}", None)
-        coll.objects.link(pebble)
-        pebble.location, pebble.scale = (1.5 * i, 0.5, 0.2), (1.0, 1.0 + i, 1.0)
-        pebble.skeleton_blob.enabled = True
-    coll.instance_offset = (0.3, 0.0, 0.1)
+    coll = pebbles(spacing=1.5, offset=(0.3, 0.0, 0.1))
     em = emitter("Emitter", 60, None, frame_start=1, frame_end=20, lifetime=50, particle_size=0.7,
                  size_random=0.4, use_rotations=True, rotation_mode="GLOB_X", phase_factor_random=1.0,
                  rotation_factor_random=0.5)
