@@ -394,14 +394,17 @@ def _fmt_mesh(r) -> str:
 FIRST_RENDER = (640, 360, 5, 2)  # width, height, points, lines: the paper's mixed scene
 
 
-def first_render_child(device: str = "cpu"):
-    """What the timed process does: import, start Warp, render one frame, read it back."""
+def first_render_child(device: str = "cpu", lit: bool = False):
+    """What the timed process does: import, start Warp, render one frame (lit: by two lights
+    with shadows), read it back."""
     width, height, n_points, n_lines = FIRST_RENDER
-    result = Renderer(device).render(generate_scene(n_points, n_lines, width, height))
+    scene = generate_scene(n_points, n_lines, width, height)
+    result = Renderer(device).render(with_two_lights(scene) if lit else scene)
     assert result.rgba.shape == (height, width, 4)
 
 
-def _timed_first_render(cache: str, prebuilt_dir: str | None, device: str = "cpu") -> tuple[float, int]:
+def _timed_first_render(cache: str, prebuilt_dir: str | None, device: str = "cpu",
+                        lit: bool = False) -> tuple[float, int]:
     """(seconds, modules compiled) of a fresh process's first render with an empty kernel cache."""
     import os
     import subprocess
@@ -411,7 +414,7 @@ def _timed_first_render(cache: str, prebuilt_dir: str | None, device: str = "cpu
     env = dict(os.environ, SKELETON_BLOBS_KERNEL_CACHE=cache, SKELETON_BLOBS_PREBUILT=prebuilt_dir or "none")
     env.pop("WARP_CACHE_PATH", None)
     code = (f"import sys; sys.path[:0] = {sys.path!r}; "
-            f"from {package_name()}.backend.bench import first_render_child; first_render_child({device!r})")
+            f"from {package_name()}.backend.bench import first_render_child; first_render_child({device!r}, {lit!r})")
     t0 = time.perf_counter()
     done = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True)
     seconds = time.perf_counter() - t0
