@@ -729,21 +729,18 @@ def moved_centres(group: PointBlobs, there: PointBlobs | None) -> np.ndarray:
 
 
 def gather_blobs(depsgraph, model: str, dfm: Deformation, report=None, for_render: bool = False, include=None):
-    """(BlobObjects, PointBlobs, complete): every enabled, visible blob in the depsgraph, as
+    """(BlobObjects, PointBlobs, real objects): every enabled, visible blob in the depsgraph, as
     gather_objects, with the particles that instance point blobs read in bulk. When those are
-    all the depsgraph's instances (complete), the real objects are read from depsgraph.objects
-    and the instances are never iterated one by one."""
+    all the depsgraph's instances, the real objects are read from depsgraph.objects (and
+    returned, for what else looks through them) and the instances are never iterated one by
+    one; else the third is None."""
     hidden = _render_hidden(depsgraph.scene) if for_render else None
     held = _holdouts(depsgraph)
     groups, handled, complete = _particle_blobs(depsgraph, model, dfm, hidden, include, held, report)
-    objects = _gather_instances(_instances(depsgraph, complete), model, dfm, report, hidden, include, held, handled)
-    return objects, groups, complete
-
-
-def _instances(depsgraph, real_only: bool):
-    """depsgraph.object_instances, or only its real objects (from depsgraph.objects) when the bulk
-    particles are all its instances."""
-    return [_Real(ob) for ob in depsgraph.objects] if real_only else depsgraph.object_instances
+    real = [_Real(ob) for ob in depsgraph.objects] if complete else None
+    objects = _gather_instances(depsgraph.object_instances if real is None else real, model, dfm, report, hidden,
+                                include, held, handled)
+    return objects, groups, real
 
 
 def gather_objects(depsgraph, model: str, dfm: Deformation, report=None, for_render: bool = False, include=None):
@@ -883,12 +880,11 @@ def build_scene(depsgraph, camera: Camera, width: int, height: int, samples: int
     scene = depsgraph.scene
     s = scene.skeleton_blobs
     model, dfm = scene_settings_snapshot(scene)
-    objects, point_blobs, complete = gather_blobs(depsgraph, model, dfm, report, for_render=for_render, include=include)
+    objects, point_blobs, real = gather_blobs(depsgraph, model, dfm, report, for_render=for_render, include=include)
     snap = Scene(model=model, deformation=dfm, camera=camera, render=RenderSettings(width, height, samples),
                  objects=objects, point_blobs=point_blobs)
     if s.lighting != "STUDIO":  # AUTO: the scene's lights when it has any
-        lights = gather_lights(depsgraph, report, for_render=for_render, include=include,
-                               instances=_instances(depsgraph, complete) if complete else None)
+        lights = gather_lights(depsgraph, report, for_render=for_render, include=include, instances=real)
         if lights or s.lighting == "SCENE":
             snap.lighting, snap.lights, snap.world = "SCENE", lights, world_from(scene)
     if (objects or point_blobs) and abs(s.step_scale - 1.0) > 1e-9:  # a multiple of the default step, smallest radius / 8

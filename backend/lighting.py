@@ -58,20 +58,21 @@ def reflectance(ior, specular):
     return np.minimum(((ior - 1.0) / (ior + 1.0)) ** 2 * 2.0 * np.asarray(specular, np.float64), 1.0)
 
 
-BRDF_TABLE = 16  # kernels.data.BRDF_TABLE
 _brdf_table = None
 
 
 def specular_albedo_table(samples: int = 48) -> np.ndarray:
-    """(BRDF_TABLE^2, 2) float32: the directional albedo of the GGX layer (Smith's
+    """(kernels.data.BRDF_TABLE^2, 2) float32: the directional albedo of the GGX layer (Smith's
     height-correlated masking-shadowing, alpha = roughness^2) as f0 scale + bias, with
     Schlick's Fresnel, at n.v and roughness each on BRDF_TABLE points of [0, 1] (n.v 0 taken
     at 0.001): the split-sum terms, integrated over samples^2 stratified half-vectors drawn from
     the GGX distribution. Computed once (some 20 ms)."""
+    from .kernels.data import BRDF_TABLE
+
     global _brdf_table
     if _brdf_table is not None and samples == 48:
         return _brdf_table
-    n = BRDF_TABLE
+    n = int(BRDF_TABLE)
     mu = np.linspace(0.0, 1.0, n)
     mu[0] = 1e-3
     g = (np.arange(samples) + 0.5) / samples
@@ -112,7 +113,8 @@ def shade_data(wp, device: str, scene: ValidScene | None, tol: float = 0.0):
     from .kernels import ShadeData
 
     sh = ShadeData()
-    lights = [light_rows(li) for li in scene.lights] if scene is not None and scene.lit else []
+    lit = scene is not None and scene.lit
+    lights = [light_rows(li) for li in scene.lights] if lit else []
     n = max(len(lights), 1)
 
     def column(key, width, dtype):
@@ -128,7 +130,6 @@ def shade_data(wp, device: str, scene: ValidScene | None, tol: float = 0.0):
                              ("v", 3, "light_v"), ("power", 3, "light_power"), ("par", 4, "light_par")):
         setattr(sh, attr, wp.array(column(key, width, np.float32), dtype=wp.vec4 if width == 4 else wp.vec3,
                                    device=device))
-    lit = scene is not None and scene.lit
     sh.world = wp.vec3(*(scene.world.color if lit else (0.0, 0.0, 0.0)))
     sh.world_occlusion = int(bool(lit and scene.world.occlusion))
     sh.shadow_eps = float(shadow_eps(scene, tol)) if lit else 0.0

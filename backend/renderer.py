@@ -88,6 +88,7 @@ class Renderer:
             for module in kernel_modules(self.wp, self.device, lit=False):
                 self.wp.load_module(module, device=self.device)
         self._lit_kernel = None  # the lit frame kernel, loaded at the first lit frame (lit_kernel)
+        self._studio = None  # the studio kernel's (unread) ShadeData, made at its first launch
         self.prepare_ops = prepare_kernels.DeviceOps(self.device)  # prepare()'s pair search and grid, here
         self.launcher = Launcher(self.wp, self.device, threads)
         # points per evaluation (kernels.trace): lattice points marched together (1-3), and two
@@ -306,7 +307,7 @@ class Renderer:
         return _lighting.shade_data(self.wp, self.device, scene, float(sd.tol))
 
     def _studio_shade(self):
-        if getattr(self, "_studio", None) is None:
+        if self._studio is None:
             self._studio = _lighting.shade_data(self.wp, self.device, None)
         return self._studio
 
