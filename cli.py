@@ -230,7 +230,7 @@ def cmd_bench(args) -> int:
 
     return bench_main(device=args.device, quick=args.quick, out=args.json, plot=args.plot, only=args.only,
                       frames=args.frames, repeats=args.repeats, naive_budget=args.naive_budget, build=args.build,
-                      first=args.first_render, meshes=args.mesh)
+                      first=args.first_render, meshes=args.mesh, prepare=args.prepare)
 
 
 def cmd_kernels(args) -> int:
@@ -327,6 +327,9 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--repeats", type=int, help="timed launches per frame (default 5, quick 3)")
     b.add_argument("--build", help="another build of the render kernel: a CUDA register cap, with s for shared-memory "
                                    "spilling and f for fast math (128f)")
+    b.add_argument("--prepare", choices=("auto", "device", "host"), default="auto",
+                   help="where a frame is prepared: auto (default: the renderer's choice), device (all of it on the "
+                        "render device) or host (numpy, with the pair search and grid on the device)")
     b.add_argument("--mesh", action="store_true", help="only the mesh cases (the deformed blobs as triangles, "
                    "60 and 1 000 skeletons at the default voxel)")
     b.add_argument("--first-render", action="store_true", help="only the first render of a fresh process "

@@ -188,9 +188,9 @@ def run_case(renderer, name, n_points, n_lines, width, height, frames, repeats, 
     host_rgba = renderer.host_buffers(width, height, rgba_only=True)
     for scene in scenes:
         t0 = time.perf_counter()
-        frame = renderer.prepare(scene)
-        sd = renderer.upload(frame)
+        sd = renderer.scene_data(scene)  # prepared and uploaded, as a changed frame's render does it
         shading = renderer.shade_data(scene, sd)  # (None: the studio look)
+        wp.synchronize_device(renderer.device)
         prep_ms.append((time.perf_counter() - t0) * 1e3)
         renderer.launch(sd, cd, 1, shading=shading)  # warm
         wp.synchronize_device(renderer.device)
@@ -476,7 +476,7 @@ def _fmt_first(r) -> str:
 
 
 def main(device="auto", quick=False, out=None, plot_path=None, plot=None, log=None, only=None, frames=None,
-         repeats=None, naive_budget=None, build=None, first=False, meshes=False) -> int:
+         repeats=None, naive_budget=None, build=None, first=False, meshes=False, prepare="auto") -> int:
     plot_path = plot_path or plot
     if meshes:  # only the mesh cases
         renderer = Renderer(device)
@@ -501,6 +501,7 @@ def main(device="auto", quick=False, out=None, plot_path=None, plot=None, log=No
                 json.dump({"hardware": where, "rows": rows}, fh, indent=1)
         return 0
     renderer = Renderer(device)
+    renderer.device_frames = {"auto": None, "device": True, "host": False}[prepare or "auto"]
     from . import kernels
 
     if build:  # another build of the render kernel (kernels.render_kernel_build), for tuning on a GPU
@@ -510,7 +511,8 @@ def main(device="auto", quick=False, out=None, plot_path=None, plot=None, log=No
         build = kernels.CUDA_RENDER_BUILD
     log = log or (lambda r: print(_fmt_row(r), flush=True))
     print(f"# skeleton_blobs bench on {hardware(renderer)}, {'quick' if quick else 'full'} set"
-          + (f", render kernel build {build}" if build else ""), flush=True)
+          + (f", render kernel build {build}" if build else "")
+          + (f", preparation on the {prepare}" if prepare not in (None, "auto") else ""), flush=True)
     frames = frames or 3
     repeats = repeats or (3 if quick else 5)
     budget = naive_budget or (20.0 if quick else (60.0 if renderer.device.startswith("cuda") else 120.0))

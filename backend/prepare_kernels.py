@@ -185,8 +185,20 @@ def cell_start_kernel(run_cell: wp.array(dtype=wp.int32), n_runs: int, cell_star
     cell_start[c] = lo
 
 
+@wp.kernel
+def box_entries_kernel(lo: wp.array(dtype=wp.vec3d), hi: wp.array(dtype=wp.vec3d), origin: wp.vec3d,
+                       cell: wp.float64, out: wp.array(dtype=wp.int64)):
+    """The cells a box spans, unclipped, as prepare._grid_for counts them."""
+    s = wp.tid()
+    n = wp.int64(1)
+    for k in range(3):
+        n *= wp.int64(wp.floor((hi[s][k] - origin[k]) / cell) - wp.floor((lo[s][k] - origin[k]) / cell)) + wp.int64(1)
+    out[s] = n
+
+
 class DeviceOps:
-    """`prepare`'s pair search and grid build on one Warp device (`prepare.NumpyOps` in numpy)."""
+    """`prepare`'s pair search and grid build on one Warp device (`prepare.NumpyOps` in numpy);
+    `prepare_device.DevicePrepare` builds on the device-side steps (the methods on Warp arrays)."""
 
     REFITS = 32  # the tree of the segments' boxes is refitted this many frames, then built afresh
     CPU_PARTS = 2  # the CPU's pair search runs in this many launches at once (each on a core)
@@ -196,25 +208,78 @@ class DeviceOps:
         self.capacity = 0  # segment pairs the pair search's output holds; grows when exceeded
         self.last_hits = 0  # segment pairs found by the last pair search (tests, tools)
         self._tree = None  # (segment count, lowers, uppers, wp.Bvh, refits): kept from frame to frame
+        self._next = None  # tree_boxes' arrays for tree(): None to refit the kept tree
 
-    def _boxes_tree(self, lo, hi):
-        """The BVH of these boxes (float32 arrays on the device): the last frame's refitted to them
-        when the segment count is the same (an animation), else built; both find the same pairs."""
-        dev = self.device
-        n = len(lo)
+    # --- the segments' tree ------------------------------------------------------------------------
+    def tree_boxes(self, n: int):
+        """(lowers, uppers): float32 box arrays on the device for the next tree() to hold, which the
+        caller fills: the kept tree's own when it has n boxes (an animation: it is refitted)."""
         tree = self._tree
         if tree is not None and tree[0] == n and tree[4] < self.REFITS:
-            _, lo_w, hi_w, bvh, refits = tree
-            lo_w.assign(lo)
-            hi_w.assign(hi)
+            self._next = None
+            return tree[1], tree[2]
+        self._next = (wp.empty(n, dtype=wp.vec3, device=self.device), wp.empty(n, dtype=wp.vec3, device=self.device))
+        return self._next
+
+    def tree(self):
+        """The wp.Bvh of the boxes tree_boxes gave: the last frame's refitted, or one built; both
+        find the same pairs."""
+        if self._next is None:
+            n, lo_w, hi_w, bvh, refits = self._tree
             bvh.refit()
             self._tree = (n, lo_w, hi_w, bvh, refits + 1)
         else:
-            lo_w = wp.array(lo, dtype=wp.vec3, device=dev)
-            hi_w = wp.array(hi, dtype=wp.vec3, device=dev)
-            bvh = wp.Bvh(lo_w, hi_w)
-            self._tree = (n, lo_w, hi_w, bvh, 0)
-        return lo_w, hi_w, bvh
+            lo_w, hi_w = self._next
+            self._tree = (len(lo_w), lo_w, hi_w, wp.Bvh(lo_w, hi_w), 0)
+            self._next = None
+        return self._tree[3]
+
+    def segment_hits(self, bvh, lo_w, hi_w, seg_a, seg_b, owner, rho, n_seg: int):
+        """Segment pairs (i < j, of two objects) closer than rho_i + rho_j, on the device: (pairs
+        (H,) vec2i, distances (H,) float64, H). seg_a, seg_b: vec3d; owner: int32; rho: float64."""
+        dev = self.device
+        inputs = [bvh.id, lo_w, hi_w, seg_a, seg_b, owner, rho]
+        # on the CPU, parts of the segments at once, each with its own counter and outputs
+        # (Warp's CPU atomics are not shared between launches)
+        parts = self.CPU_PARTS if dev == "cpu" and n_seg >= 4096 else 1
+        bounds = np.linspace(0, n_seg, parts + 1).astype(int)
+        self.capacity = max(self.capacity, 4 * n_seg, 1024)
+        while True:
+            cap = self.capacity
+            count = wp.zeros(parts, dtype=wp.int32, device=dev)
+            out_seg = wp.empty(parts * cap, dtype=wp.vec2i, device=dev)
+            out_dist = wp.empty(parts * cap, dtype=wp.float64, device=dev)
+
+            def search(k):
+                wp.launch(segment_pairs_kernel, dim=int(bounds[k + 1] - bounds[k]), device=dev,
+                          inputs=[*inputs, count[k:k + 1], out_seg[k * cap:(k + 1) * cap],
+                                  out_dist[k * cap:(k + 1) * cap], MAX_SEGMENT_PAIRS, int(bounds[k])])
+
+            if parts > 1:
+                with ThreadPoolExecutor(parts) as pool:
+                    list(pool.map(search, range(parts)))
+            else:
+                search(0)
+            counts = [int(c) for c in count.numpy()]
+            hits = sum(counts)
+            if hits > MAX_SEGMENT_PAIRS:
+                raise SceneError(f"the blobs overlap too much: more than {MAX_SEGMENT_PAIRS} pairs of skeleton "
+                                 "segments collide; spread them out or make them smaller")
+            if max(counts) <= cap:
+                break
+            self.capacity = min(2 * max(counts), MAX_SEGMENT_PAIRS + 1)
+        self.last_hits = hits
+        if parts > 1:  # the parts' hits, one after another
+            seg = wp.empty(max(hits, 1), dtype=wp.vec2i, device=dev)
+            dist = wp.empty(max(hits, 1), dtype=wp.float64, device=dev)
+            at = 0
+            for k, c in enumerate(counts):
+                if c:
+                    wp.copy(seg, out_seg, at, k * cap, c)
+                    wp.copy(dist, out_dist, at, k * cap, c)
+                at += c
+            return seg, dist, hits
+        return out_seg, out_dist, hits
 
     def pairs(self, seg_a, seg_b, seg_owner, rho):
         """Object pairs (i < j, sorted) with D < rho_i + rho_j among them, and D of each.
@@ -231,59 +296,44 @@ class DeviceOps:
         hi = np.maximum(seg_a, seg_b) + grow
         # float32 boxes for the tree, rounded outwards by far more than float32's spacing
         pad = 1e-6 * max(float(np.abs(lo).max()), float(np.abs(hi).max())) + 1e-30
-        lo_w, hi_w, bvh = self._boxes_tree((lo - pad).astype(np.float32), (hi + pad).astype(np.float32))
-        inputs = [bvh.id, lo_w, hi_w, wp.array(seg_a, dtype=wp.vec3d, device=dev),
-                  wp.array(seg_b, dtype=wp.vec3d, device=dev),
-                  wp.array(seg_owner.astype(np.int32), dtype=wp.int32, device=dev),
-                  wp.array(rho, dtype=wp.float64, device=dev)]
-        # on the CPU, parts of the segments at once, each with its own counter and outputs
-        # (Warp's CPU atomics are not shared between launches)
-        parts = self.CPU_PARTS if dev == "cpu" and n_seg >= 4096 else 1
-        bounds = np.linspace(0, n_seg, parts + 1).astype(int)
-        self.capacity = max(self.capacity, 4 * n_seg, 1024)
-        while True:
-            outs = [(wp.zeros(1, dtype=wp.int32, device=dev), wp.empty(self.capacity, dtype=wp.vec2i, device=dev),
-                     wp.empty(self.capacity, dtype=wp.float64, device=dev)) for _ in range(parts)]
-
-            def search(k):
-                count, out_seg, out_dist = outs[k]
-                wp.launch(segment_pairs_kernel, dim=int(bounds[k + 1] - bounds[k]), device=dev,
-                          inputs=[*inputs, count, out_seg, out_dist, MAX_SEGMENT_PAIRS, int(bounds[k])])
-
-            if parts > 1:
-                with ThreadPoolExecutor(parts) as pool:
-                    list(pool.map(search, range(parts)))
-            else:
-                search(0)
-            counts = [int(o[0].numpy()[0]) for o in outs]
-            hits = sum(counts)
-            if hits > MAX_SEGMENT_PAIRS:
-                raise SceneError(f"the blobs overlap too much: more than {MAX_SEGMENT_PAIRS} pairs of skeleton "
-                                 "segments collide; spread them out or make them smaller")
-            if max(counts) <= self.capacity:
-                break
-            self.capacity = min(2 * max(counts), MAX_SEGMENT_PAIRS + 1)
-        self.last_hits = hits
+        lo_w, hi_w = self.tree_boxes(n_seg)
+        lo_w.assign((lo - pad).astype(np.float32))
+        hi_w.assign((hi + pad).astype(np.float32))
+        seg, dist, hits = self.segment_hits(
+            self.tree(), lo_w, hi_w, wp.array(seg_a, dtype=wp.vec3d, device=dev),
+            wp.array(seg_b, dtype=wp.vec3d, device=dev), wp.array(seg_owner.astype(np.int32), dtype=wp.int32, device=dev),
+            wp.array(rho, dtype=wp.float64, device=dev), n_seg)
         if hits == 0:
             return np.zeros((0, 2), np.int64), np.zeros(0)
-        seg = np.concatenate([o[1].numpy()[:c] for o, c in zip(outs, counts)])
-        dist = np.concatenate([o[2].numpy()[:c] for o, c in zip(outs, counts)])
+        seg, dist = seg.numpy()[:hits], dist.numpy()[:hits]
         return _min_per_pair(seg_owner[seg[:, 0]], seg_owner[seg[:, 1]], dist, len(rho))
 
-    def grid(self, lo, hi, seg_owner, origin, cell, dims):
-        """cell_start (C + 1,) int32 and items (K, 3) int32 exactly as `prepare.grid_runs_numpy`."""
+    # --- the grid ----------------------------------------------------------------------------------
+    def box_entries(self, lo, hi, origin, cell: float) -> int:
+        """How many (cell, box) entries boxes lo, hi (vec3d arrays) make in a grid of cells `cell`
+        wide from `origin`, unclipped (prepare._grid_for's count)."""
+        dev = self.device
+        n = len(lo)
+        per = wp.empty(n, dtype=wp.int64, device=dev)
+        wp.launch(box_entries_kernel, dim=n, device=dev,
+                  inputs=[lo, hi, wp.vec3d(*(float(o) for o in origin)), wp.float64(cell), per])
+        total = wp.empty(n, dtype=wp.int64, device=dev)
+        wp.utils.array_scan(per, total, inclusive=True)
+        return int(total[n - 1:].numpy()[0])
+
+    def grid_device(self, lo, hi, owner, origin, cell: float, dims, far_cell: bool = False):
+        """The grid of boxes lo, hi (vec3d arrays; owner int32) on the device: cell_start (C + 1
+        ints, C + 2 with far_cell: an empty far list after the cells), items (K vec3i) and K."""
         dev = self.device
         n_seg = len(lo)
         n_cells = int(np.prod(dims))
         dims_v = wp.vec3i(*(int(d) for d in dims))
         origin_v = wp.vec3d(*(float(o) for o in origin))
-        owner = wp.array(np.asarray(seg_owner, np.int32), dtype=wp.int32, device=dev)
         i0 = wp.empty(n_seg, dtype=wp.vec3i, device=dev)
         span = wp.empty(n_seg, dtype=wp.vec3i, device=dev)
         count = wp.empty(n_seg, dtype=wp.int32, device=dev)
         wp.launch(grid_span_kernel, dim=n_seg, device=dev,
-                  inputs=[wp.array(lo, dtype=wp.vec3d, device=dev), wp.array(hi, dtype=wp.vec3d, device=dev),
-                          origin_v, wp.float64(cell), dims_v, i0, span, count])
+                  inputs=[lo, hi, origin_v, wp.float64(cell), dims_v, i0, span, count])
         offset = wp.empty(n_seg, dtype=wp.int32, device=dev)
         wp.utils.array_scan(count, offset, inclusive=False)
         last = np.concatenate([offset[n_seg - 1:].numpy(), count[n_seg - 1:].numpy()])
@@ -297,17 +347,26 @@ class DeviceOps:
         run_id = wp.empty(total, dtype=wp.int32, device=dev)
         wp.utils.array_scan(new_run, run_id, inclusive=True)
         n_runs = int(run_id[total - 1:].numpy()[0])
-        items = wp.empty(n_runs, dtype=wp.vec3i, device=dev)
-        run_cell = wp.empty(n_runs, dtype=wp.int32, device=dev)
+        items = wp.empty(max(n_runs, 1), dtype=wp.vec3i, device=dev)
+        run_cell = wp.empty(max(n_runs, 1), dtype=wp.int32, device=dev)
         wp.launch(run_write_kernel, dim=total, inputs=[keys, vals, owner, new_run, run_id, total, items, run_cell],
                   device=dev)
-        cell_start = wp.empty(n_cells + 1, dtype=wp.int32, device=dev)
+        slots = n_cells + int(far_cell)  # cells whose start is written, the far list's included
+        cell_start = wp.empty(slots + 1, dtype=wp.int32, device=dev)
         if dev == "cpu":  # one pass over the cells; a GPU's threads each search instead (no long loops)
-            wp.launch(cell_start_scatter_kernel, dim=n_runs + 1, inputs=[run_cell, n_runs, n_cells, cell_start],
+            wp.launch(cell_start_scatter_kernel, dim=n_runs + 1, inputs=[run_cell, n_runs, slots, cell_start],
                       device=dev)
         else:
-            wp.launch(cell_start_kernel, dim=n_cells + 1, inputs=[run_cell, n_runs, cell_start], device=dev)
-        return cell_start.numpy(), items.numpy()
+            wp.launch(cell_start_kernel, dim=slots + 1, inputs=[run_cell, n_runs, cell_start], device=dev)
+        return cell_start, items, n_runs
+
+    def grid(self, lo, hi, seg_owner, origin, cell, dims):
+        """cell_start (C + 1,) int32 and items (K, 3) int32 exactly as `prepare.grid_runs_numpy`."""
+        dev = self.device
+        cell_start, items, n_runs = self.grid_device(
+            wp.array(lo, dtype=wp.vec3d, device=dev), wp.array(hi, dtype=wp.vec3d, device=dev),
+            wp.array(np.asarray(seg_owner, np.int32), dtype=wp.int32, device=dev), origin, cell, dims)
+        return cell_start.numpy(), items.numpy()[:n_runs].reshape(-1, 3)
 
 
 def _min_per_pair(a, b, dist, n):

@@ -24,6 +24,7 @@ from .camera import CameraMatrices, camera_matrices
 from .device import _init_lock, cuda_available, resolve_device, warp
 from .launch import Launcher, tile_threads
 from .prepare import Frame, NumpyOps, prepare, scene_fingerprint
+from .prepare_device import DevicePrepare
 from .scene import Scene, SceneError, ValidScene, valid_scene as _valid
 
 __all__ = ["Renderer", "RenderResult", "HostBuffers", "cuda_available", "resolve_device", "warp"]
@@ -61,10 +62,10 @@ def frame_kernel(device: str, lit: bool = False):
 def kernel_modules(wp, device: str, lit: bool = True) -> list:
     """The Warp modules a Renderer on `device` loads, in order (prebuilt.py ships these): the lit
     frame kernel's last (a Renderer loads it at its first lit frame)."""
-    from . import kernels, prepare_kernels
+    from . import kernels, prepare_device, prepare_kernels
 
     return [wp.get_module(kernels.frame.__name__), wp.get_module(prepare_kernels.__name__),
-            frame_kernel(device).module] + ([frame_kernel(device, lit=True).module] if lit else [])
+            wp.get_module(prepare_device.__name__), frame_kernel(device).module] + ([frame_kernel(device, lit=True).module] if lit else [])
 
 
 class Renderer:
@@ -90,6 +91,10 @@ class Renderer:
         self._lit_kernel = None  # the lit frame kernel, loaded at the first lit frame (lit_kernel)
         self._studio = None  # the studio kernel's (unread) ShadeData, made at its first launch
         self.prepare_ops = prepare_kernels.DeviceOps(self.device)  # prepare()'s pair search and grid, here
+        self.device_prepare = DevicePrepare(self.prepare_ops)  # ... or the whole preparation, for a frame's render
+        # whether frames are prepared wholly on the device (scene_data): None decides by device and
+        # size, True / False force it (the benchmark's --prepare)
+        self.device_frames = None
         self.launcher = Launcher(self.wp, self.device, threads)
         # points per evaluation (kernels.trace): lattice points marched together (1-3), and two
         # bisection steps per evaluation; the picture is the same for every setting. 3 and 1 were
@@ -182,14 +187,33 @@ class Renderer:
                 setattr(total, name, flat.reshape(a.shape))
         return total
 
+    def _big(self, scene: ValidScene) -> bool:
+        return (scene.num_objects >= self.DEVICE_PREPARE_MIN_OBJECTS
+                or int(scene.point_counts.sum()) >= self.DEVICE_PREPARE_MIN_SEGMENTS)
+
     def prepare(self, scene: Scene | ValidScene, amplitude=None) -> Frame:
-        """prepare() of a scene (validated first if it is a Scene); from DEVICE_PREPARE_MIN_OBJECTS
-        skeletons on, its pair search and grid build run on this renderer's device (the same frame
-        either way). amplitude: prepare's factor on each blob's bulges."""
+        """prepare() of a scene (validated first if it is a Scene), a host Frame; from
+        DEVICE_PREPARE_MIN_OBJECTS skeletons on, its pair search and grid build run on this
+        renderer's device (the same frame either way). amplitude: prepare's factor on each blob's
+        bulges."""
         scene = _valid(scene)
-        big = (scene.num_objects >= self.DEVICE_PREPARE_MIN_OBJECTS
-               or int(scene.point_counts.sum()) >= self.DEVICE_PREPARE_MIN_SEGMENTS)
-        return prepare(scene, self.prepare_ops if big else NumpyOps, amplitude=amplitude)
+        return prepare(scene, self.prepare_ops if self._big(scene) else NumpyOps, amplitude=amplitude)
+
+    def scene_data(self, scene: Scene | ValidScene):
+        """The scene prepared and on the device, as a frame's render takes it (kernels.SceneData).
+
+        On CUDA, and on the CPU from DEVICE_PREPARE_MIN_OBJECTS skeletons, the whole preparation
+        runs on the device (prepare_device: only the scene's arrays go up); the other scenes, and
+        those that path hands back, go through prepare() and upload(). The same frame either way."""
+        scene = _valid(scene)
+        wanted = self.device_frames
+        if wanted is None:
+            wanted = self.device != "cpu" or self._big(scene)
+        if wanted and self.device_prepare.takes(scene):
+            frame = self.device_prepare.frame(scene)
+            if frame is not None:
+                return frame.scene_data
+        return self.upload(self.prepare(scene))
 
     def _prepared(self, scene: ValidScene):
         """The uploaded frame of `scene`, reused when only the camera or the image changed.
@@ -204,7 +228,7 @@ class Renderer:
         if scene.deformation.preserve_volume:
             _frame, sd = self.preserving_volume(scene, self.PRESERVE_SAMPLES)
         else:
-            sd = self.upload(self.prepare(scene))
+            sd = self.scene_data(scene)
         self._frame_cache = (key, sd)
         self.prepared_frames += 1
         return sd

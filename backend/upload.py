@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import warp as wp
 
 from .camera import CameraMatrices
 from .scene import PANORAMA_TYPES
@@ -40,19 +41,8 @@ def upload(wp, device: str, frame: Frame):
     nbr = np.asarray(frame.nbr_obj, np.int64)
     sd.nbr_seg = wp.array(_padded(np.asarray(frame.obj_seg)[nbr], np.int32, 2), dtype=wp.vec2i, device=dev)
     sd.nbr_opar = wp.array(_padded(np.asarray(frame.obj_par)[nbr], np.float32, 4), dtype=wp.vec4, device=dev)
-    sd.grid_origin = wp.vec3(*frame.grid_origin.tolist())
-    sd.cell = frame.grid_cell
-    sd.inv_cell = 1.0 / frame.grid_cell
-    sd.grid_dims = wp.vec3i(*[int(v) for v in frame.grid_dims])
-    grid_hi = frame.grid_origin + frame.grid_dims * frame.grid_cell
-    sd.grid_hi = wp.vec3(*grid_hi.tolist())
-    sd.far_cell = int(np.prod(frame.grid_dims))
-    # rays are clipped to the grid, or with a far list to the box of all bounds, rounded outwards
-    pad = 1e-5 * float(np.abs(np.r_[frame.bounds_lo, frame.bounds_hi]).max()) + 1e-3 * frame.grid_cell
     has_far = frame.cell_start[-1] > frame.cell_start[-2]
-    sd.scene_lo = wp.vec3(*(np.minimum(frame.grid_origin, frame.bounds_lo - pad) if has_far
-                            else frame.grid_origin).tolist())
-    sd.scene_hi = wp.vec3(*(np.maximum(grid_hi, frame.bounds_hi + pad) if has_far else grid_hi).tolist())
+    grid_scalars(sd, frame.grid_origin, frame.grid_cell, frame.grid_dims, frame.bounds_lo, frame.bounds_hi, has_far)
     sd.seg_w = wp.array(_padded(frame.seg_w, np.float32, 2), dtype=wp.vec2, device=dev)
     sd.tapered = int(bool(frame.tapered))
     sd.cell_start = wp.array(frame.cell_start.astype(np.int32), dtype=int, device=dev)
@@ -60,6 +50,28 @@ def upload(wp, device: str, frame: Frame):
     sd.cell_items = wp.array(np.ascontiguousarray(frame.cell_items, np.int32).reshape(-1, 3), dtype=wp.vec3i,
                              device=dev)
     return sd
+
+
+def _vec3(v):
+    return wp.vec3(*np.asarray(v).tolist())
+
+
+def grid_scalars(sd, origin, cell: float, dims, bounds_lo, bounds_hi, has_far: bool) -> None:
+    """The grid's and the scene box's scalars of SceneData: origin (float32, as the frame holds it),
+    cell and dims, and the box of every bound (bounds_lo, bounds_hi) which rays are clipped to,
+    rounded outwards, where there is a far list (else to the grid)."""
+    origin = np.asarray(origin, np.float32)
+    dims = np.asarray(dims)
+    sd.grid_origin = _vec3(origin)
+    sd.cell = float(cell)
+    sd.inv_cell = 1.0 / float(cell)
+    sd.grid_dims = wp.vec3i(*[int(v) for v in dims])
+    grid_hi = origin + dims * cell
+    sd.grid_hi = _vec3(grid_hi)
+    sd.far_cell = int(np.prod(dims))
+    pad = 1e-5 * float(np.abs(np.r_[bounds_lo, bounds_hi]).max()) + 1e-3 * cell
+    sd.scene_lo = _vec3(np.minimum(origin, bounds_lo - pad) if has_far else origin)
+    sd.scene_hi = _vec3(np.maximum(grid_hi, bounds_hi + pad) if has_far else grid_hi)
 
 
 def camera_data(wp, mats: CameraMatrices, width: int, height: int, window=None, background=(0.0, 0.0, 0.0, 0.0)):

@@ -16,11 +16,11 @@ pytestmark = [pytest.mark.cuda]
 @pytest.mark.parametrize("arch", [90, 86])  # Hopper (H100/H200) and Ampere
 def test_kernels_compile_for_cuda_without_a_gpu(arch, tmp_path):
     """Warp's NVRTC compiles the CUDA code ahead of time even where no GPU is present."""
-    from skeleton_blobs.backend import kernels, naive, prepare_kernels
+    from skeleton_blobs.backend import kernels, naive, prepare_device, prepare_kernels
     from skeleton_blobs.backend.renderer import warp
 
     wp = warp()
-    for module in (kernels.frame, kernels.render_kernel.module, naive, prepare_kernels):
+    for module in (kernels.frame, kernels.render_kernel.module, naive, prepare_kernels, prepare_device):
         try:
             out = wp.compile_aot_module(module, arch=arch, module_dir=str(tmp_path), use_ptx=False)
         except RuntimeError as exc:
@@ -94,6 +94,25 @@ def test_cuda_prepare_agrees_with_numpy(gpu, n):
     assert np.array_equal(got.pairs, ref.pairs)
     np.testing.assert_allclose(got.pair_delta, ref.pair_delta, rtol=0, atol=1e-12)
     assert np.array_equal(got.cell_start, ref.cell_start) and np.array_equal(got.cell_items, ref.cell_items)
+
+
+@needs_gpu
+@pytest.mark.parametrize("model", ["dual_layer", "single_layer_scaled"])
+def test_cuda_device_frame_agrees_with_numpy_and_draws_the_cpu_picture(renderer, gpu, model):
+    """The whole preparation on CUDA (prepare_device): numpy's pairs, neighbours and grid, its
+    values to float64 rounding (CUDA contracts multiply-adds), and the CPU's picture."""
+    from skeleton_blobs.backend.bench import generate_scene
+    from skeleton_blobs.backend.prepare import prepare
+
+    scene = generate_scene(2400, 600, 160, 90, seed=5, model=model)
+    ref, got = prepare(scene), gpu.device_prepare.frame(scene).host()
+    for name in ("pairs", "obj_seg", "obj_nbr", "nbr_obj", "grid_dims", "cell_start", "cell_items"):
+        assert np.array_equal(getattr(got, name), getattr(ref, name)), name
+    for name in ("pair_delta", "obj_bound", "nbr_par", "nbr_coef", "seg_d"):
+        np.testing.assert_allclose(getattr(got, name), getattr(ref, name), rtol=1e-6, atol=1e-12, err_msg=name)
+    gpu._frame_cache = (None, None)
+    iou, owner, depth = agreement(gpu.render(scene), renderer.render(scene))
+    assert iou > 0.999 and owner > 0.999 and depth < 1e-5
 
 
 @needs_gpu
