@@ -224,13 +224,21 @@ def cmd_bench(args) -> int:
     if not m or (m.group(2) is not None and not 1 <= int(m.group(2)) <= 255):
         raise UsageError(f"--build: expected a register cap from 1 to 255 with optional s and f (128f), "
                          f"got {args.build!r}")
+    dilation = None
+    if args.dilation not in (None, "auto"):
+        try:
+            dilation = tuple(int(v) for v in args.dilation.lower().split("x"))
+            if len(dilation) != 2 or not all(1 <= v <= 64 for v in dilation):
+                raise ValueError
+        except ValueError:
+            raise UsageError(f"--dilation: expected DXxDY with each from 1 to 64 (16x4), or auto; got {args.dilation!r}") from None
     for name in ("frames", "repeats"):
         if getattr(args, name) is not None and getattr(args, name) < 1:
             raise UsageError(f"--{name}: must be at least 1, got {getattr(args, name)}")
 
     return bench_main(device=args.device, quick=args.quick, out=args.json, plot=args.plot, only=args.only,
                       frames=args.frames, repeats=args.repeats, naive_budget=args.naive_budget, build=args.build,
-                      first=args.first_render, meshes=args.mesh, prepare=args.prepare)
+                      first=args.first_render, meshes=args.mesh, prepare=args.prepare, dilation=dilation)
 
 
 def cmd_kernels(args) -> int:
@@ -327,6 +335,8 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--repeats", type=int, help="timed launches per frame (default 5, quick 3)")
     b.add_argument("--build", help="another build of the render kernel: a CUDA register cap, with s for shared-memory "
                                    "spilling and f for fast math (128f)")
+    b.add_argument("--dilation", help="the frame kernel's tile dilation, DXxDY (1x1: plain 8x4 tiles), or auto "
+                   "(default: the renderer's)")
     b.add_argument("--prepare", choices=("auto", "device", "host"), default="auto",
                    help="where a frame is prepared: auto (default: the renderer's choice), device (all of it on the "
                         "render device) or host (numpy, with the pair search and grid on the device)")

@@ -220,6 +220,7 @@ def run_case(renderer, name, n_points, n_lines, width, height, frames, repeats, 
         "fps": 1e3 / k, "mrays_s": width * height / k / 1e3,
         "coverage": float((result.object_id > 0).mean()),
         "device_memory_mb": device_memory_mb,
+        "prepared_on": renderer.last_prepared_on, "tile_dilation": list(renderer.dilation(width, height)),
     }
     # a changed frame for the viewport: preparation, then the colour in Blender's row order
     row["end_to_end_ms"] = row["prepare_ms"] + row["kernel_readback_rgba_ms"]
@@ -476,7 +477,8 @@ def _fmt_first(r) -> str:
 
 
 def main(device="auto", quick=False, out=None, plot_path=None, plot=None, log=None, only=None, frames=None,
-         repeats=None, naive_budget=None, build=None, first=False, meshes=False, prepare="auto") -> int:
+         repeats=None, naive_budget=None, build=None, first=False, meshes=False, prepare="auto",
+         dilation=None) -> int:
     plot_path = plot_path or plot
     if meshes:  # only the mesh cases
         renderer = Renderer(device)
@@ -502,6 +504,7 @@ def main(device="auto", quick=False, out=None, plot_path=None, plot=None, log=No
         return 0
     renderer = Renderer(device)
     renderer.device_frames = {"auto": None, "device": True, "host": False}[prepare or "auto"]
+    renderer.tile_dilation = dilation
     from . import kernels
 
     if build:  # another build of the render kernel (kernels.render_kernel_build), for tuning on a GPU
@@ -512,7 +515,8 @@ def main(device="auto", quick=False, out=None, plot_path=None, plot=None, log=No
     log = log or (lambda r: print(_fmt_row(r), flush=True))
     print(f"# skeleton_blobs bench on {hardware(renderer)}, {'quick' if quick else 'full'} set"
           + (f", render kernel build {build}" if build else "")
-          + (f", preparation on the {prepare}" if prepare not in (None, "auto") else ""), flush=True)
+          + (f", preparation on the {prepare}" if prepare not in (None, "auto") else "")
+          + (f", tile dilation {dilation[0]}x{dilation[1]}" if dilation else ""), flush=True)
     frames = frames or 3
     repeats = repeats or (3 if quick else 5)
     budget = naive_budget or (20.0 if quick else (60.0 if renderer.device.startswith("cuda") else 120.0))
@@ -533,7 +537,7 @@ def main(device="auto", quick=False, out=None, plot_path=None, plot=None, log=No
     geo = math.exp(sum(math.log(s) for s in speedups) / len(speedups)) if speedups else float("nan")
     if out:
         with open(out, "w") as fh:
-            json.dump({"hardware": hardware(renderer), "quick": quick, "rows": rows, "optics": optics,
+            json.dump({"hardware": hardware(renderer), "quick": quick, "prepare": prepare, "rows": rows, "optics": optics,
                        "speedup_vs_naive": geo if math.isfinite(geo) else None}, fh, indent=1)
     if plot_path:
         plot_frame_times(rows, plot_path)

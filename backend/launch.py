@@ -1,7 +1,7 @@
 """Launching a kernel over an image: tiles of pixels, row bands, and recorded CUDA launches.
 
-Threads go in tiles of kernels.TILE_W x TILE_H pixels (one warp each on CUDA), tiles row by row;
-a band is a run of tile rows. On the CPU the bands run on a thread pool (each Warp CPU launch is
+Threads go in tiles of kernels.TILE_W x TILE_H pixels (one warp each on CUDA), in blocks of dx x dy
+tiles with a tile dilation (kernels.tile_pixel), blocks row by row; a band is a run of block rows. On the CPU the bands run on a thread pool (each Warp CPU launch is
 serial and releases the GIL); on CUDA one launch, or bands in sequence when progress is wanted.
 """
 
@@ -15,9 +15,11 @@ from .kernels import TILE_H, TILE_W
 RECORDED_LAUNCHES = 6  # CUDA launches kept for replay (a viewport and the Image each keep a couple)
 
 
-def tile_threads(width: int, height: int) -> int:
-    """Threads over a width x height image in whole tiles of TILE_W x TILE_H pixels."""
-    return -(-width // TILE_W) * -(-height // TILE_H) * TILE_W * TILE_H
+def tile_threads(width: int, height: int, dilation=(1, 1)) -> int:
+    """Threads over a width x height image in whole blocks of TILE_W x TILE_H tiles, dilated by
+    dilation = (dx, dy) (kernels.tile_pixel)."""
+    bw, bh = TILE_W * dilation[0], TILE_H * dilation[1]
+    return -(-width // bw) * -(-height // bh) * bw * bh
 
 
 class Launcher:
@@ -46,13 +48,14 @@ class Launcher:
         self._recorded[key] = hit  # most recent last
         hit[1].launch()
 
-    def launch_rows(self, kernel, inputs, outputs, width, height, progress=None, bands=None):
-        """Launch `kernel(*inputs, first_thread, *outputs)` over the image, in bands of tile rows.
+    def launch_rows(self, kernel, inputs, outputs, width, height, progress=None, bands=None, dilation=(1, 1)):
+        """Launch `kernel(*inputs, first_thread, *outputs)` over the image, in bands of block rows
+        (blocks of tiles dilated by `dilation`, as the camera data in `inputs` says).
 
         progress(fraction) is called on the calling thread; raising from it cancels the rest.
         """
-        tile_rows = -(-height // TILE_H)
-        row_threads = tile_threads(width, TILE_H)  # one row of tiles
+        tile_rows = -(-height // (TILE_H * dilation[1]))  # rows of blocks
+        row_threads = tile_threads(width, 1, dilation)  # one row of blocks
 
         def run(first: int, count: int):
             self.launch(kernel, count, [*inputs, first, *outputs])

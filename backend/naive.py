@@ -69,7 +69,7 @@ def naive_eval(nd: NaiveData, p: wp.vec3):
 @wp.kernel
 def naive_kernel(nd: NaiveData, cam: CameraData, first_thread: int, depth: wp.array(dtype=float),
                  object_id: wp.array(dtype=int)):
-    px, py = tile_pixel(first_thread + wp.tid(), cam.width)  # the fast path's launch layout (a whole image)
+    px, py = tile_pixel(first_thread + wp.tid(), cam.width, cam.tile_dx, cam.tile_dy)  # the fast path's layout (a whole image)
     if px >= cam.width or py >= cam.height:
         return
     idx = py * cam.width + px

@@ -95,12 +95,16 @@ class Renderer:
         # whether frames are prepared wholly on the device (scene_data): None decides by device and
         # size, True / False force it (the benchmark's --prepare)
         self.device_frames = None
+        self.last_prepared_on = None  # where scene_data prepared the last frame: "device" or "host"
         self.launcher = Launcher(self.wp, self.device, threads)
         # points per evaluation (kernels.trace): lattice points marched together (1-3), and two
         # bisection steps per evaluation; the picture is the same for every setting. 3 and 1 were
         # fastest of 1x0 .. 3x1 in all four target cases on an H100 (BENCHMARKS.md)
         self.march_points = 3
         self.bisect_split = 1
+        # tile dilation of the frame kernel's threads (dilation(), kernels.tile_pixel): (dx, dy), or
+        # None for the default; the picture is the same for every setting
+        self.tile_dilation = None
         self._render_lock = threading.Lock()  # one frame at a time: the output buffers are shared
         self._frame_cache = (None, None)  # (fingerprint, SceneData) of the last scene
         self.prepared_frames = 0  # how many times the skeleton data had to be prepared
@@ -212,7 +216,9 @@ class Renderer:
         if wanted and self.device_prepare.takes(scene):
             frame = self.device_prepare.frame(scene)
             if frame is not None:
+                self.last_prepared_on = "device"
                 return frame.scene_data
+        self.last_prepared_on = "host"
         return self.upload(self.prepare(scene))
 
     def _prepared(self, scene: ValidScene):
@@ -319,9 +325,28 @@ class Renderer:
             shading = self._studio_shade()
         else:
             kernel = self.lit_kernel()
+        cd.tile_dx, cd.tile_dy = dilation = self.dilation(cd.width, cd.height)
         self.launch_rows(kernel, [sd, cd, shading, samples, int(first_sample), seed, int(bottom_up)],
-                         list(out), cd.width, cd.height, progress=progress, bands=bands)
+                         list(out), cd.width, cd.height, progress=progress, bands=bands, dilation=dilation)
         return out
+
+    # auto tile dilation (tile_dilation None): on CUDA, images of at most this many pixels have
+    # tiles dilated by AUTO_DILATION. A small image lasts as long as its slowest warp, which
+    # spreading a contact's slow rays over many warps shortens; a large one as long as all its
+    # work, which dilation (less coherent warps) adds to
+    DILATE_MAX_PIXELS = 1 << 19
+    AUTO_DILATION = (16, 4)
+
+    def dilation(self, width: int, height: int) -> tuple:
+        """(dx, dy): the frame kernel's tile dilation at width x height (kernels.tile_pixel), as
+        tile_dilation says, or by default AUTO_DILATION for small images on CUDA, else 1 x 1."""
+        if self.tile_dilation is not None:
+            dx, dy = self.tile_dilation
+        elif self.device != "cpu" and width * height <= self.DILATE_MAX_PIXELS:
+            dx, dy = self.AUTO_DILATION
+        else:
+            dx, dy = 1, 1
+        return int(min(max(dx, 1), 64)), int(min(max(dy, 1), 64))
 
     def shade_data(self, scene: ValidScene, sd):
         """The lit kernel's ShadeData of a scene lit by its lights and world (None for the studio
@@ -353,12 +378,13 @@ class Renderer:
                     background=(0.0, 0.0, 0.0, 0.0)):
         return _upload.camera_data(self.wp, mats, width, height, window, background)
 
-    def launch_rows(self, kernel, inputs, outputs, width, height, progress=None, bands=None):
-        self.launcher.launch_rows(kernel, inputs, outputs, width, height, progress=progress, bands=bands)
+    def launch_rows(self, kernel, inputs, outputs, width, height, progress=None, bands=None, dilation=(1, 1)):
+        self.launcher.launch_rows(kernel, inputs, outputs, width, height, progress=progress, bands=bands,
+                                  dilation=dilation)
 
     @staticmethod
-    def tile_threads(width: int, height: int) -> int:
-        return tile_threads(width, height)
+    def tile_threads(width: int, height: int, dilation=(1, 1)) -> int:
+        return tile_threads(width, height, dilation)
 
     @property
     def threads(self) -> int:

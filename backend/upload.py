@@ -116,4 +116,5 @@ def camera_data(wp, mats: CameraMatrices, width: int, height: int, window=None, 
     cd.blades = float(mats.blades)
     cd.blade_rotation = float(mats.blade_rotation)
     cd.inv_aperture_ratio = 1.0 / float(mats.aperture_ratio)
+    cd.tile_dx, cd.tile_dy = 1, 1  # plain tiles: the renderer's launch sets its dilation
     return cd

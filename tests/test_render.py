@@ -187,6 +187,56 @@ def test_points_per_evaluation_do_not_change_the_picture(model):
             np.testing.assert_array_equal(a, b)
 
 
+@pytest.mark.parametrize("size", [(96, 64), (157, 117)])
+def test_tile_dilation_does_not_change_the_picture(size):
+    """Dilated tiles (Renderer.tile_dilation) move pixels between threads, not what a pixel
+    computes: the same bits for every dilation, in row bands on the CPU and in Blender's row
+    order, also where the blocks pass the image's edges."""
+    from skeleton_blobs.backend.bench import generate_scene
+    from skeleton_blobs.backend.renderer import Renderer
+
+    w, h = size
+    r = Renderer("cpu")
+    scene = generate_scene(40, 8, w, h, seed=7)
+    assert r.tile_dilation is None and r.dilation(w, h) == (1, 1)  # the default on the CPU: plain tiles
+    pictures = {}
+    for dilation in [(1, 1), (2, 1), (1, 3), (4, 2), (16, 4), (64, 1)]:
+        r.tile_dilation = dilation
+        for bottom_up in (False, True):
+            res = r.render(scene, bottom_up=bottom_up)
+            pictures[dilation, bottom_up] = (res.depth, res.object_id, res.rgba, res.normal)
+    assert (pictures[(1, 1), False][1] > 0).sum() > w * h // 20  # enough hits to mean something
+    for (dilation, bottom_up), pic in pictures.items():
+        for a, b in zip(pictures[(1, 1), bottom_up], pic):
+            np.testing.assert_array_equal(a, b, err_msg=f"dilation {dilation}, bottom_up {bottom_up}")
+
+
+def test_tile_pixel_covers_every_pixel_once():
+    """kernels.tile_pixel over tile_threads' threads, for dilations that do and do not divide the
+    image: every pixel exactly once, and each warp's 32 lanes dx and dy pixels apart."""
+    import warp as wp
+
+    from skeleton_blobs.backend import kernels
+    from skeleton_blobs.backend.launch import tile_threads
+
+    @wp.kernel
+    def pixels(width: int, dx: int, dy: int, out: wp.array(dtype=wp.vec2i)):
+        t = wp.tid()
+        x, y = kernels.tile_pixel(t, width, dx, dy)
+        out[t] = wp.vec2i(x, y)
+
+    for w, h, (dx, dy) in [(37, 23, (1, 1)), (37, 23, (4, 2)), (64, 48, (2, 3)), (130, 9, (16, 4))]:
+        n = tile_threads(w, h, (dx, dy))
+        out = wp.zeros(n, dtype=wp.vec2i, device="cpu")
+        wp.launch(pixels, dim=n, inputs=[w, dx, dy, out], device="cpu")
+        xy = out.numpy()
+        inside = xy[(xy[:, 0] < w) & (xy[:, 1] < h)]
+        assert len(inside) == w * h and len({tuple(p) for p in inside}) == w * h
+        lanes = xy.reshape(-1, 32, 2)  # a warp: 8 x 4 lanes
+        assert np.all(np.diff(lanes.reshape(-1, 4, 8, 2)[..., 0], axis=2) == dx)
+        assert np.all(np.diff(lanes.reshape(-1, 4, 8, 2)[..., 1], axis=1) == dy)
+
+
 def test_outputs(renderer):
     scene = make_scene("single_layer_scaled", [([-0.7, 0, 0], 1.0, {"color": (1, 0, 0)}), ([0.7, 0, 0.3], 0.8)],
                        width=64, height=48, samples=4, camera=persp_camera(eye=(0, -8, 0)))

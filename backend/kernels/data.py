@@ -110,6 +110,8 @@ class CameraData:
     blades: float  # the aperture's polygon (0: a disc)
     blade_rotation: float
     inv_aperture_ratio: float
+    tile_dx: int  # tile dilation (frame.tile_pixel): a warp's lanes tile_dx x tile_dy pixels apart,
+    tile_dy: int  # 1 x 1 for plain 8x4 tiles (Renderer.tile_dilation)
 
 
 # light types and area shapes, as scene.LIGHT_TYPES and scene.AREA_SHAPES number them

@@ -17,12 +17,21 @@ TILE_H = 4
 
 
 @wp.func
-def tile_pixel(t: int, width: int):
-    """Pixel (x, y) of thread t: threads go tile by tile, tiles row by row (x may pass the width)."""
-    tiles_x = (width + TILE_W - 1) / TILE_W
-    tile = t / (TILE_W * TILE_H)
-    lane = t - tile * (TILE_W * TILE_H)
-    return (tile % tiles_x) * TILE_W + lane % TILE_W, (tile / tiles_x) * TILE_H + lane / TILE_W
+def tile_pixel(t: int, width: int, dx: int, dy: int):
+    """Pixel (x, y) of thread t (x or y may pass the image). Threads go in blocks of
+    (TILE_W dx) x (TILE_H dy) pixels, blocks row by row, dx x dy the tile dilation: warp (wx, wy)
+    of a block takes the block's pixels whose offsets are wx mod dx and wy mod dy, its lanes dx
+    and dy pixels apart. With 1 x 1 that is a plain 8x4 tile; a dilated tile spreads a cluster
+    of slow rays (a contact seam) over dx dy warps instead of keeping it in one."""
+    per_block = TILE_W * TILE_H * dx * dy
+    blocks_x = (width + TILE_W * dx - 1) / (TILE_W * dx)
+    block = t / per_block
+    r = t - block * per_block
+    warp = r / (TILE_W * TILE_H)
+    lane = r - warp * (TILE_W * TILE_H)
+    x = (block % blocks_x) * (TILE_W * dx) + (lane % TILE_W) * dx + warp % dx
+    y = (block / blocks_x) * (TILE_H * dy) + (lane / TILE_W) * dy + warp / dx
+    return x, y
 
 
 # --- the fused frame kernel -----------------------------------------------------------------
@@ -71,7 +80,7 @@ def _frame_function(lit: bool):
         first_sample + samples - 1 traced and shaded, into the four outputs (the colour their mean;
         the data passes are sample 0's, or with a lens the pinhole's, written by the launch that has
         sample 0). A pixel's rays and jitter are those of the whole image's pixel."""
-        wx, wy = tile_pixel(first_thread + wp.tid(), cam.width)
+        wx, wy = tile_pixel(first_thread + wp.tid(), cam.width, cam.tile_dx, cam.tile_dy)
         if wx >= cam.width or wy >= cam.height:
             return
         px = wx + cam.x0
