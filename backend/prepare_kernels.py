@@ -17,7 +17,8 @@ search over every segment pair.
 
 Grid build: every segment box writes (cell, segment) for each cell it overlaps, a stable radix
 sort orders the entries by cell (segments stay in order within a cell), and runs of
-consecutive segments of one object become the cell's items.
+consecutive segments of one object become the cell's items. On the CPU, whose launches run on
+one thread, one serial kernel does the same as a counting sort and one pass over the cells.
 """
 
 from concurrent.futures import ThreadPoolExecutor
@@ -155,19 +156,51 @@ def run_write_kernel(keys: wp.array(dtype=wp.int32), vals: wp.array(dtype=wp.int
 
 
 @wp.kernel
-def cell_start_scatter_kernel(run_cell: wp.array(dtype=wp.int32), n_runs: int, n_cells: int,
-                              cell_start: wp.array(dtype=wp.int32)):
-    """cell_start_kernel's result, thread r writing r into the cells after run r - 1's up to its
-    own (every cell once): one pass on the CPU instead of a search per cell."""
-    r = wp.tid()
-    prev = int(-1)
-    if r > 0:
-        prev = run_cell[r - 1]
-    cur = n_cells
-    if r < n_runs:
-        cur = run_cell[r]
-    for c in range(prev + 1, cur + 1):
+def grid_serial_kernel(i0: wp.array(dtype=wp.vec3i), span: wp.array(dtype=wp.vec3i), owner: wp.array(dtype=wp.int32),
+                       n_seg: int, dims: wp.vec3i, slots: int, fill: wp.array(dtype=wp.int32),
+                       entry_seg: wp.array(dtype=wp.int32), cell_start: wp.array(dtype=wp.int32),
+                       items: wp.array(dtype=wp.vec3i), n_runs: wp.array(dtype=wp.int32)):
+    """The whole grid build in one CPU thread (launched with dim 1), what the sort and run passes
+    do on a GPU: entries counted per cell, placed by cell with segments in order (a counting
+    sort, stable), then each cell's runs of consecutive segments of one object. fill: zeros, one
+    per cell and one more."""
+    n_cells = dims[0] * dims[1] * dims[2]
+    for s in range(n_seg):
+        a = i0[s]
+        n = span[s]
+        for z in range(n[2]):
+            for y in range(n[1]):
+                for x in range(n[0]):
+                    fill[(a[0] + x) + dims[0] * ((a[1] + y) + dims[1] * (a[2] + z)) + 1] += 1
+    for c in range(n_cells):  # fill[c]: the cell's first entry
+        fill[c + 1] += fill[c]
+    for s in range(n_seg):
+        a = i0[s]
+        n = span[s]
+        for z in range(n[2]):
+            for y in range(n[1]):
+                for x in range(n[0]):
+                    c = (a[0] + x) + dims[0] * ((a[1] + y) + dims[1] * (a[2] + z))
+                    entry_seg[fill[c]] = s
+                    fill[c] += 1
+    # fill[c] is now the cell's end, the next cell's first entry
+    r = int(0)
+    e = int(0)
+    for c in range(n_cells):
         cell_start[c] = r
+        prev = int(-2)
+        while e < fill[c]:
+            s = entry_seg[e]
+            if s == prev + 1 and owner[s] == owner[prev]:
+                items[r - 1] = wp.vec3i(items[r - 1][0], items[r - 1][1], items[r - 1][2] + 1)
+            else:
+                items[r] = wp.vec3i(owner[s], s, 1)
+                r += 1
+            prev = s
+            e += 1
+    for c in range(n_cells, slots + 1):
+        cell_start[c] = r
+    n_runs[0] = r
 
 
 @wp.kernel
@@ -338,6 +371,16 @@ class DeviceOps:
         wp.utils.array_scan(count, offset, inclusive=False)
         last = np.concatenate([offset[n_seg - 1:].numpy(), count[n_seg - 1:].numpy()])
         total = int(last.sum())  # entries: at most prepare.MAX_GRID_ENTRIES (see _grid_for)
+        slots = n_cells + int(far_cell)  # cells whose start is written, the far list's included
+        if dev == "cpu":  # one serial pass: the CPU runs a launch on one thread anyway
+            cell_start = wp.empty(slots + 1, dtype=wp.int32, device=dev)
+            items = wp.empty(max(total, 1), dtype=wp.vec3i, device=dev)
+            n_runs = wp.zeros(1, dtype=wp.int32, device=dev)
+            wp.launch(grid_serial_kernel, dim=1, device=dev,
+                      inputs=[i0, span, owner, n_seg, dims_v, slots, wp.zeros(n_cells + 1, dtype=wp.int32, device=dev),
+                              wp.empty(max(total, 1), dtype=wp.int32, device=dev), cell_start, items, n_runs])
+            n_runs = int(n_runs.numpy()[0])
+            return cell_start, items[:max(n_runs, 1)], n_runs
         keys = wp.empty(2 * total, dtype=wp.int32, device=dev)  # radix sort's room: twice the count
         vals = wp.empty(2 * total, dtype=wp.int32, device=dev)
         wp.launch(grid_fill_kernel, dim=n_seg, inputs=[i0, span, offset, dims_v, keys, vals], device=dev)
@@ -351,13 +394,8 @@ class DeviceOps:
         run_cell = wp.empty(max(n_runs, 1), dtype=wp.int32, device=dev)
         wp.launch(run_write_kernel, dim=total, inputs=[keys, vals, owner, new_run, run_id, total, items, run_cell],
                   device=dev)
-        slots = n_cells + int(far_cell)  # cells whose start is written, the far list's included
         cell_start = wp.empty(slots + 1, dtype=wp.int32, device=dev)
-        if dev == "cpu":  # one pass over the cells; a GPU's threads each search instead (no long loops)
-            wp.launch(cell_start_scatter_kernel, dim=n_runs + 1, inputs=[run_cell, n_runs, slots, cell_start],
-                      device=dev)
-        else:
-            wp.launch(cell_start_kernel, dim=slots + 1, inputs=[run_cell, n_runs, cell_start], device=dev)
+        wp.launch(cell_start_kernel, dim=slots + 1, inputs=[run_cell, n_runs, cell_start], device=dev)
         return cell_start, items, n_runs
 
     def grid(self, lo, hi, seg_owner, origin, cell, dims):
