@@ -400,6 +400,21 @@ def stats_kernel(part_lo: wp.array(dtype=wp.vec3d), part_hi: wp.array(dtype=wp.v
 
 
 @wp.kernel
+def centre_axis_kernel(lo: wp.array(dtype=wp.vec3d), hi: wp.array(dtype=wp.vec3d), axis: int,
+                       keys: wp.array(dtype=wp.float64)):
+    s = wp.tid()
+    keys[s] = wp.float64(0.5) * (lo[s][axis] + hi[s][axis])
+
+
+@wp.kernel
+def gap_count_kernel(keys: wp.array(dtype=wp.float64), gap: wp.float64, axis: int, count: wp.array(dtype=int)):
+    """Gaps wider than `gap` between consecutive sorted box centres (prepare._core_box's cuts)."""
+    s = wp.tid()
+    if keys[s + 1] - keys[s] > gap:
+        wp.atomic_add(count, axis, 1)
+
+
+@wp.kernel
 def copy_float64_kernel(src: wp.array(dtype=wp.float64), dst: wp.array(dtype=wp.float64)):
     i = wp.tid()
     dst[i] = src[i]
@@ -570,8 +585,8 @@ class DevicePrepare:
         if st[7] > _host.MAX_NEIGHBOURS or st[8] != 0:
             return None  # prepare words the error
         cell_hint = _host.CELL_BOUNDS * median
-        if not _host._fits(hi_all - lo_all, cell_hint):
-            return None  # a far list: prepare._core_box
+        if not _host._fits(hi_all - lo_all, cell_hint) and self._gaps(blo, bhi, n_seg, cell_hint):
+            return None  # a blob far from the rest: prepare._core_box may make a far list
         origin, cell, dims = self._grid_for(lo_all, hi_all, cell_hint, blo, bhi)
         cell_start, items, n_items = self.ops.grid_device(blo, bhi, owner, origin, cell, dims, far_cell=True)
 
@@ -599,6 +614,20 @@ class DevicePrepare:
         sd.cell_start, sd.cell_items = cell_start, items
         grid_scalars(sd, scalars["grid_origin"], cell, dims, lo_all, hi_all, has_far=False)
         return DeviceFrame(sd, arrays, scalars)
+
+    def _gaps(self, blo, bhi, n_seg: int, cell_hint: float) -> bool:
+        """Whether the boxes' centres have an empty stretch wider than FAR_GAP_CELLS cells along
+        some axis, where prepare._core_box looks for a far list (without one it covers them all)."""
+        dev = self.device
+        keys = wp.empty(2 * n_seg, dtype=wp.float64, device=dev)
+        vals = wp.empty(2 * n_seg, dtype=int, device=dev)
+        count = wp.zeros(3, dtype=int, device=dev)
+        for axis in range(3):
+            wp.launch(centre_axis_kernel, dim=n_seg, inputs=[blo, bhi, axis, keys], device=dev)
+            wp.utils.radix_sort_pairs(keys, vals, n_seg)
+            wp.launch(gap_count_kernel, dim=n_seg - 1, device=dev,
+                      inputs=[keys, float(_host.FAR_GAP_CELLS * cell_hint), axis, count])
+        return bool(count.numpy().any())
 
     def _grid_for(self, lo_all, hi_all, cell_hint, blo, bhi):
         """prepare._grid_for's origin, cell and dims, its count of entries taken on the device."""

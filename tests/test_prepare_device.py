@@ -62,6 +62,20 @@ def test_the_device_frame_agrees_with_numpys_pair_search():
         np.testing.assert_allclose(getattr(got, name), getattr(want, name), rtol=1e-6, atol=1e-12, err_msg=name)
 
 
+def test_a_wide_sparse_scene_gets_the_coarser_grid_prepare_gives():
+    """Blobs spread so thin that cells of 1.5 median bounds would be too many, with no empty
+    stretch to cut off as a far list: the device path coarsens the cells as prepare does (the
+    million-point benchmark case)."""
+    rng = np.random.default_rng(3)
+    scene = make_scene(blobs=[(rng.uniform(-60, 60, 3), 0.12) for _ in range(1500)]
+                       + [([[0, 0, 0], [0.2, 0, 0]], 0.12), ([[0.1, 0.1, 0]], 0.12)], width=8, height=8).validate()
+    got = DevicePrepare(DeviceOps("cpu")).frame(scene)
+    assert got is not None
+    want = prepare(scene, DeviceOps("cpu"))
+    assert want.grid_cell > 1.5 * 1.25 * np.median(want.obj_bound) and len(want.pairs) >= 1
+    assert _frames_equal(want, got.host()) is None
+
+
 def test_an_animation_refits_the_tree_and_keeps_the_frames():
     """Frame after frame of the same skeletons the segments' BVH is refitted, not rebuilt: each
     frame is still the one a fresh preparation gives."""
