@@ -8,8 +8,9 @@ come from a seeded generator: skeletons in a box sized so that each blob touches
 others, a fifth of them 3-point polylines unless the case fixes the mix, a camera framing the
 box, one sample per pixel, a few frames of motion so that collisions change.
 
-For each case it reports the median over frames and repeats of: host preparation (collision
-detection, bounds, grid), kernel time (launch to synchronise), kernel plus read-back to host
+For each case it reports the median over frames and repeats of: preparation (collision
+detection, bounds, grid and upload, where the renderer does it: on the device, or with
+--prepare host in numpy), kernel time (launch to synchronise), kernel plus read-back to host
 memory, FPS and Mrays/s from the kernel time, and against the naive reference (the paper's
 algorithm ported literally, see naive.py) its time, the speed-up and the agreement of the two
 pictures (coverage IoU, owner agreement, median relative depth error).
@@ -335,7 +336,7 @@ def plot_frame_times(rows, path):
     n = [r["points"] + r["lines"] for r in series]
     fig, ax = plt.subplots(figsize=(6, 4), dpi=120)
     ax.loglog(n, [r["kernel_ms"] for r in series], "o-", label="fast path (kernel)")
-    ax.loglog(n, [r["prepare_ms"] for r in series], "s--", label="fast path (host preparation)")
+    ax.loglog(n, [r["prepare_ms"] for r in series], "s--", label="fast path (preparation)")
     nv = [(a, r["naive_ms"]) for a, r in zip(n, series) if "naive_ms" in r]
     ne = [(a, r["naive_estimate_ms"]) for a, r in zip(n, series)
           if "naive_ms" not in r and r["naive_estimate_ms"] is not None]
