@@ -330,7 +330,7 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--quick", action="store_true", help="small CPU-friendly set (under two minutes)")
     b.add_argument("--json", help="write the results as JSON here")
     b.add_argument("--plot", help="write the frame-time plot (PNG) here")
-    b.add_argument("--only", action="append", help="run only the cases whose name contains this (repeatable)")
+    b.add_argument("--only", action="append", help="run only the cases whose name contains this, or ends with it followed by $ (repeatable)")
     b.add_argument("--frames", type=int, help="frames of motion per case (default 3)")
     b.add_argument("--repeats", type=int, help="timed launches per frame (default 5, quick 3)")
     b.add_argument("--build", help="another build of the render kernel: a CUDA register cap, with s for shared-memory "

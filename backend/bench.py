@@ -241,6 +241,11 @@ def run_case(renderer, name, n_points, n_lines, width, height, frames, repeats, 
     return row
 
 
+def _matches(pattern: str, name: str) -> bool:
+    """--only: the case's name contains the pattern, or with a final $ ends with it."""
+    return name.endswith(pattern[:-1]) if pattern.endswith("$") else pattern in name
+
+
 def cases(quick: bool):
     if quick:
         return [(f"paper {p}p+{l}l @128", p, l, 128, 128) for p, l in PAPER_MIXES]
@@ -366,7 +371,7 @@ def mesh_cases(renderer, repeats: int = 3, log=print, only=None) -> list:
 
     rows = []
     for name, p, l, scale in MESH_CASES:
-        if only and not any(o in name for o in only):
+        if only and not any(_matches(o, name) for o in only):
             continue
         scene = generate_scene(p, l, 256, 256)
         voxel = mesh.default_voxel(scene) * scale
@@ -521,7 +526,7 @@ def main(device="auto", quick=False, out=None, plot_path=None, plot=None, log=No
     frames = frames or 3
     repeats = repeats or (3 if quick else 5)
     budget = naive_budget or (20.0 if quick else (60.0 if renderer.device.startswith("cuda") else 120.0))
-    selected = [c for c in cases(quick) if not only or any(o in c[0] for o in only)]
+    selected = [c for c in cases(quick) if not only or any(_matches(o, c[0]) for o in only)]
     rows = [run_case(renderer, *case[:5], frames, repeats, budget, log, *case[5:]) for case in selected]
     plain = {r["case"]: r for r in rows}
     for r in rows:  # what a lens, or lights and shadows, cost against the same plain frame
@@ -532,7 +537,7 @@ def main(device="auto", quick=False, out=None, plot_path=None, plot=None, log=No
             print(f"{r['case']}: kernel x{r['kernel_vs_plain']:.2f}, end to end x{r['end_to_end_vs_plain']:.2f} "
                   "the plain frame's", flush=True)
     optics = []
-    if not quick and (not only or any(o in "optics" for o in only)):
+    if not quick and (not only or any(_matches(o, "optics") for o in only)):
         optics = optics_cases(renderer, log=lambda r: print(_fmt_optics(r), flush=True))
     speedups = [r["speedup"] for r in rows if "speedup" in r]
     geo = math.exp(sum(math.log(s) for s in speedups) / len(speedups)) if speedups else float("nan")
