@@ -113,6 +113,12 @@ def grid_span_kernel(lo: wp.array(dtype=wp.vec3d), hi: wp.array(dtype=wp.vec3d),
     count[s] = n[0] * n[1] * n[2]
 
 
+@wp.func
+def grid_cell(a: wp.vec3i, x: int, y: int, z: int, dims: wp.vec3i):
+    """The index of the cell (x, y, z) cells on from cell a."""
+    return (a[0] + x) + dims[0] * ((a[1] + y) + dims[1] * (a[2] + z))
+
+
 @wp.kernel
 def grid_fill_kernel(i0: wp.array(dtype=wp.vec3i), span: wp.array(dtype=wp.vec3i), offset: wp.array(dtype=wp.int32),
                      dims: wp.vec3i, keys: wp.array(dtype=wp.int32), vals: wp.array(dtype=wp.int32)):
@@ -123,7 +129,7 @@ def grid_fill_kernel(i0: wp.array(dtype=wp.vec3i), span: wp.array(dtype=wp.vec3i
     for z in range(n[2]):
         for y in range(n[1]):
             for x in range(n[0]):
-                keys[k] = (a[0] + x) + dims[0] * ((a[1] + y) + dims[1] * (a[2] + z))
+                keys[k] = grid_cell(a, x, y, z, dims)
                 vals[k] = s
                 k += 1
 
@@ -171,7 +177,7 @@ def grid_serial_kernel(i0: wp.array(dtype=wp.vec3i), span: wp.array(dtype=wp.vec
         for z in range(n[2]):
             for y in range(n[1]):
                 for x in range(n[0]):
-                    fill[(a[0] + x) + dims[0] * ((a[1] + y) + dims[1] * (a[2] + z)) + 1] += 1
+                    fill[grid_cell(a, x, y, z, dims) + 1] += 1
     for c in range(n_cells):  # fill[c]: the cell's first entry
         fill[c + 1] += fill[c]
     for s in range(n_seg):
@@ -180,7 +186,7 @@ def grid_serial_kernel(i0: wp.array(dtype=wp.vec3i), span: wp.array(dtype=wp.vec
         for z in range(n[2]):
             for y in range(n[1]):
                 for x in range(n[0]):
-                    c = (a[0] + x) + dims[0] * ((a[1] + y) + dims[1] * (a[2] + z))
+                    c = grid_cell(a, x, y, z, dims)
                     entry_seg[fill[c]] = s
                     fill[c] += 1
     # fill[c] is now the cell's end, the next cell's first entry

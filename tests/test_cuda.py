@@ -115,49 +115,45 @@ def test_cuda_device_frame_agrees_with_numpy_and_draws_the_cpu_picture(renderer,
     assert iou > 0.999 and owner > 0.999 and depth < 1e-5
 
 
-@needs_gpu
-def test_cuda_tile_dilation_gives_the_same_bits(gpu):
-    """On CUDA too, dilated tiles change nothing (nor the default, which dilates small images),
-    also where the blocks pass the image's edges."""
+def _same_bits_for_each(gpu, settings, apply):
+    """The CUDA renderer's pictures with each of `settings` applied (apply(setting)) are the
+    first's, bit for bit, also on an image whose edge tiles are partly outside it."""
     from skeleton_blobs.backend.bench import generate_scene
 
+    for w, h in [(160, 120), (157, 117)]:
+        scene = generate_scene(40, 8, w, h, seed=7)
+        pictures = []
+        for setting in settings:
+            apply(setting)
+            res = gpu.render(scene)
+            pictures.append((res.depth, res.object_id, res.rgba))
+        assert (pictures[0][1] > 0).sum() > 500
+        for other in pictures[1:]:
+            for a, b in zip(pictures[0], other):
+                np.testing.assert_array_equal(a, b)
+
+
+@needs_gpu
+def test_cuda_tile_dilation_gives_the_same_bits(gpu):
+    """On CUDA too, dilated tiles change nothing (nor the default, which dilates small images)."""
     saved = gpu.tile_dilation
     try:
-        for w, h in [(160, 120), (157, 117)]:
-            scene = generate_scene(40, 8, w, h, seed=7)
-            pictures = []
-            assert gpu.dilation(w, h) == gpu.AUTO_DILATION  # small images dilate by default
-            for dilation in [(1, 1), (4, 2), (16, 4), (64, 1), None]:
-                gpu.tile_dilation = dilation
-                res = gpu.render(scene)
-                pictures.append((res.depth, res.object_id, res.rgba))
-            assert (pictures[0][1] > 0).sum() > 500
-            for other in pictures[1:]:
-                for a, b in zip(pictures[0], other):
-                    np.testing.assert_array_equal(a, b)
+        assert gpu.dilation(160, 120) == gpu.AUTO_DILATION  # small images dilate by default
+        _same_bits_for_each(gpu, [(1, 1), (4, 2), (16, 4), (64, 1), None],
+                            lambda d: setattr(gpu, "tile_dilation", d))
     finally:
         gpu.tile_dilation = saved
 
 
 @needs_gpu
 def test_cuda_points_per_evaluation_give_the_same_bits(gpu):
-    """On CUDA too (the renderer's fast-math build), several points per evaluation change
-    nothing, also on an image whose edge tiles are partly outside it."""
-    from skeleton_blobs.backend.bench import generate_scene
+    """On CUDA too (the renderer's fast-math build), several points per evaluation change nothing."""
+    def points(setting):
+        gpu.march_points, gpu.bisect_split = setting
 
     saved = gpu.march_points, gpu.bisect_split
     try:
-        for w, h in [(160, 120), (157, 117)]:
-            scene = generate_scene(40, 8, w, h, seed=7)
-            pictures = []
-            for march, split in [(1, 0), (2, 1), (3, 1), (3, 0)]:
-                gpu.march_points, gpu.bisect_split = march, split
-                res = gpu.render(scene)
-                pictures.append((res.depth, res.object_id, res.rgba))
-            assert (pictures[0][1] > 0).sum() > 500
-            for other in pictures[1:]:
-                for a, b in zip(pictures[0], other):
-                    np.testing.assert_array_equal(a, b)
+        _same_bits_for_each(gpu, [(1, 0), (2, 1), (3, 1), (3, 0)], points)
     finally:
         gpu.march_points, gpu.bisect_split = saved
 
