@@ -95,7 +95,10 @@ def term_coefficients(model: int, iso: float, c: float, nbr_par: np.ndarray, k_j
     else:
         big_l = iso - b
         cols = [a, b, 1.0 / (b - c), np.divide(1.0, big_l, out=np.zeros_like(big_l), where=big_l > 0)]
-    return np.stack(cols, axis=1).astype(np.float32) if len(par) else np.zeros((0, 4), np.float32)
+    if not len(par):
+        return np.zeros((0, 4), np.float32)
+    with np.errstate(over="ignore", invalid="ignore"):  # what float32 cannot hold: _check_single_precision words it
+        return np.stack(cols, axis=1).astype(np.float32)
 
 
 def _bin_boxes(lo, hi, origin, cell, dims):

@@ -103,8 +103,8 @@ def test_the_renderer_draws_the_same_picture_from_either_preparation(renderer):
 
 
 def test_scenes_the_device_path_hands_back_are_prepared_on_the_host(renderer):
-    """A far list, a blob with too many neighbours and tapered lines go through prepare(): the
-    same picture, the same error."""
+    """A far list, a blob with too many neighbours, values float32 cannot hold and tapered lines
+    go through prepare(): the same picture, the same errors."""
     from test_render import _cluster
 
     cam = persp_camera(eye=(0, -12, 2), lens=35)
@@ -127,5 +127,10 @@ def test_scenes_the_device_path_hands_back_are_prepared_on_the_host(renderer):
         renderer.device_frames = True
         with pytest.raises(SceneError, match="collides with 1099 other blobs"):
             renderer.scene_data(crowd)
+        narrow = make_scene(model="dual_layer", blobs=[(np.array([0.5 * k, 0, 0]), 0.4) for k in range(200)],
+                            w=1e-14).validate()  # bulges float32 cannot hold
+        assert dev.frame(narrow) is None
+        with pytest.raises(SceneError, match="single precision cannot hold"):
+            renderer.scene_data(narrow)
     finally:
         renderer.device_frames = None
