@@ -103,7 +103,7 @@ class Renderer:
         self.march_points = 3
         self.bisect_split = 1
         # tile dilation of the frame kernel's threads (dilation(), kernels.tile_pixel): (dx, dy), or
-        # None for the default; the picture is the same for every setting
+        # None for the default (plain tiles); the picture is the same for every setting
         self.tile_dilation = None
         self._render_lock = threading.Lock()  # one frame at a time: the output buffers are shared
         self._frame_cache = (None, None)  # (fingerprint, SceneData) of the last scene
@@ -330,22 +330,12 @@ class Renderer:
                          list(out), cd.width, cd.height, progress=progress, bands=bands, dilation=dilation)
         return out
 
-    # auto tile dilation (tile_dilation None): on CUDA, images of at most this many pixels have
-    # tiles dilated by AUTO_DILATION. A small image lasts as long as its slowest warp, which
-    # spreading a contact's slow rays over many warps shortens; a large one as long as all its
-    # work, which dilation (less coherent warps) adds to
-    DILATE_MAX_PIXELS = 1 << 19
-    AUTO_DILATION = (16, 4)
-
     def dilation(self, width: int, height: int) -> tuple:
         """(dx, dy): the frame kernel's tile dilation at width x height (kernels.tile_pixel), as
-        tile_dilation says, or by default AUTO_DILATION for small images on CUDA, else 1 x 1."""
-        if self.tile_dilation is not None:
-            dx, dy = self.tile_dilation
-        elif self.device != "cpu" and width * height <= self.DILATE_MAX_PIXELS:
-            dx, dy = self.AUTO_DILATION
-        else:
-            dx, dy = 1, 1
+        tile_dilation says; plain tiles (1 x 1) by default. A small image on a GPU lasts as long
+        as its slowest warp, which spreading a contact's slow rays over many warps may shorten,
+        and less coherent warps may lengthen: a default waits for it to be timed there."""
+        dx, dy = self.tile_dilation if self.tile_dilation is not None else (1, 1)
         return int(min(max(dx, 1), 64)), int(min(max(dy, 1), 64))
 
     def shade_data(self, scene: ValidScene, sd):

@@ -135,10 +135,9 @@ def _same_bits_for_each(gpu, settings, apply):
 
 @needs_gpu
 def test_cuda_tile_dilation_gives_the_same_bits(gpu):
-    """On CUDA too, dilated tiles change nothing (nor the default, which dilates small images)."""
+    """On CUDA too, dilated tiles change nothing."""
     saved = gpu.tile_dilation
     try:
-        assert gpu.dilation(160, 120) == gpu.AUTO_DILATION  # small images dilate by default
         _same_bits_for_each(gpu, [(1, 1), (4, 2), (16, 4), (64, 1), None],
                             lambda d: setattr(gpu, "tile_dilation", d))
     finally:

@@ -198,7 +198,7 @@ def test_tile_dilation_does_not_change_the_picture(size):
     w, h = size
     r = Renderer("cpu")
     scene = generate_scene(40, 8, w, h, seed=7)
-    assert r.tile_dilation is None and r.dilation(w, h) == (1, 1)  # the default on the CPU: plain tiles
+    assert r.tile_dilation is None and r.dilation(w, h) == (1, 1)  # the default: plain tiles
     pictures = {}
     for dilation in [(1, 1), (2, 1), (1, 3), (4, 2), (16, 4), (64, 1)]:
         r.tile_dilation = dilation
