@@ -69,17 +69,18 @@ def segment_count_kernel(point_counts: wp.array(dtype=int), cyclic: wp.array(dty
 @wp.kernel
 def segments_kernel(points: wp.array(dtype=wp.vec3d), point_counts: wp.array(dtype=int),
                     first_point: wp.array(dtype=int), seg_start: wp.array(dtype=int),
-                    seg_count: wp.array(dtype=int), rho: wp.array(dtype=wp.float64),
+                    seg_count: wp.array(dtype=int), rho: wp.array(dtype=wp.float64), obj_seg: wp.array(dtype=wp.vec2i),
                     seg_a: wp.array(dtype=wp.vec3d), seg_b: wp.array(dtype=wp.vec3d), owner: wp.array(dtype=int),
                     box_lo: wp.array(dtype=wp.vec3), box_hi: wp.array(dtype=wp.vec3),
                     seg_a32: wp.array(dtype=wp.vec3), seg_d: wp.array(dtype=wp.vec4), seg_w: wp.array(dtype=wp.vec2)):
     """Object i's segments (a to the next point, the last of a closed line back to the first, a
     point to itself), their float32 forms (prepare.segment_directions) and their boxes grown by
-    rho_i, in float32 rounded outwards for the BVH."""
+    rho_i, in float32 rounded outwards for the BVH; its first segment and their count."""
     i = wp.tid()
     n = point_counts[i]
     p0 = first_point[i]
     s0 = seg_start[i]
+    obj_seg[i] = wp.vec2i(s0, seg_count[i])
     r = rho[i]
     grow = wp.vec3d(r, r, r)
     for k in range(seg_count[i]):
@@ -414,12 +415,6 @@ def gap_count_kernel(keys: wp.array(dtype=wp.float64), gap: wp.float64, axis: in
         wp.atomic_add(count, axis, 1)
 
 
-@wp.kernel
-def copy_float64_kernel(src: wp.array(dtype=wp.float64), dst: wp.array(dtype=wp.float64)):
-    i = wp.tid()
-    dst[i] = src[i]
-
-
 # --- the frame --------------------------------------------------------------------------------
 
 @dataclass
@@ -435,8 +430,7 @@ class DeviceFrame:
         """The same frame on the host, as prepare.prepare returns it (tests, tools)."""
         a = {k: v.numpy() for k, v in self.arrays.items()}
         f32 = np.float32
-        m = len(a["nbr_obj"]) if self.scalars["neighbours"] else 0
-        p = self.scalars["pairs"]
+        m, p = self.scalars["neighbours"], self.scalars["pairs"]
         return _host.Frame(
             **{k: v for k, v in self.scalars.items() if k not in ("neighbours", "pairs")},
             seg_a=a["seg_a"].astype(f32), seg_b=a["seg_b"].astype(f32), seg_d=a["seg_d"], seg_w=a["seg_w"],
@@ -497,21 +491,20 @@ class DevicePrepare:
         seg_a32 = wp.empty(n_seg, dtype=wp.vec3, device=dev)
         seg_d = wp.empty(n_seg, dtype=wp.vec4, device=dev)
         seg_w = wp.empty(n_seg, dtype=wp.vec2, device=dev)
+        obj_seg = wp.empty(n, dtype=wp.vec2i, device=dev)
         wp.launch(segments_kernel, dim=n, device=dev,
                   inputs=[up(scene.points, wp.vec3d, np.float64), point_counts, first_point, seg_start, seg_count, rho,
-                          seg_a, seg_b, owner, box_lo, box_hi, seg_a32, seg_d, seg_w])
-        obj_seg = wp.empty(n, dtype=wp.vec2i, device=dev)
-        wp.launch(_pack_kernel, dim=n, inputs=[seg_start, seg_count, obj_seg], device=dev)
+                          obj_seg, seg_a, seg_b, owner, box_lo, box_hi, seg_a32, seg_d, seg_w])
 
         # --- 2. object pairs with their smallest distance ---
         hits, dist, n_hits = self.ops.segment_hits(self.ops.tree(), box_lo, box_hi, seg_a, seg_b, owner, rho, n_seg)
         n64 = wp.int64(n)
+        key_bits = max(1, (n * n - 1).bit_length())  # of the keys i N + j
         n_pairs = 0
         if n_hits:
             keys = wp.empty(2 * n_hits, dtype=wp.int64, device=dev)
             vals = wp.empty(2 * n_hits, dtype=int, device=dev)
             wp.launch(hit_keys_kernel, dim=n_hits, inputs=[hits, owner, n64, keys, vals], device=dev)
-            key_bits = max(1, (n * n - 1).bit_length())
             wp.utils.radix_sort_pairs(keys, vals, n_hits, end_bit=key_bits)
             flag = wp.empty(n_hits, dtype=int, device=dev)
             wp.launch(key_starts_kernel, dim=n_hits, inputs=[keys, flag], device=dev)
@@ -532,19 +525,19 @@ class DevicePrepare:
         if n_pairs:
             wp.launch(compressions_kernel, dim=n_pairs, device=dev,
                       inputs=[pair, pair_d, params, model, n64, n_pairs, delta, ekeys, evals, nbr_count])
-            wp.utils.radix_sort_pairs(ekeys, evals, m, end_bit=max(1, (n * n - 1).bit_length()))
+            wp.utils.radix_sort_pairs(ekeys, evals, m, end_bit=key_bits)
         df = Deform()
         df.model = model
         df.iso, df.dfm_iso, df.c, df.m, df.h = iso, float(dfm.iso), float(dfm.c), float(dfm.m), float(dfm.h)
         df.kappa, df.a, df.w_ratio = float(dfm.kappa), float(dfm.a), float(dfm.w_ratio)
         df.w = float(dfm.w) if dfm.w is not None else 0.0
-        rows = max(m, 1)
-        nbr_obj = wp.zeros(rows, dtype=int, device=dev)
-        nbr_par = wp.zeros(rows, dtype=wp.vec2, device=dev)
-        nbr_sup = wp.zeros(rows, dtype=wp.float64, device=dev)
-        nbr_coef = wp.zeros(rows, dtype=wp.vec4, device=dev)
-        nbr_seg = wp.zeros(rows, dtype=wp.vec2i, device=dev)
-        nbr_opar = wp.zeros(rows, dtype=wp.vec4, device=dev)
+        rows, alloc = max(m, 1), wp.empty if m else wp.zeros  # (one zero row where there are none)
+        nbr_obj = alloc(rows, dtype=int, device=dev)
+        nbr_par = alloc(rows, dtype=wp.vec2, device=dev)
+        nbr_sup = alloc(rows, dtype=wp.float64, device=dev)
+        nbr_coef = alloc(rows, dtype=wp.vec4, device=dev)
+        nbr_seg = alloc(rows, dtype=wp.vec2i, device=dev)
+        nbr_opar = alloc(rows, dtype=wp.vec4, device=dev)
         bad = wp.zeros(1, dtype=int, device=dev)
         if m:
             wp.launch(entries_kernel, dim=m, device=dev,
@@ -575,7 +568,7 @@ class DevicePrepare:
                   device=dev)
         wp.launch(count_partial_kernel, dim=count_parts, inputs=[nbr_count, n, obj_chunk, part_count], device=dev)
         sorted_bound = wp.empty(2 * n, dtype=wp.float64, device=dev)
-        wp.launch(copy_float64_kernel, dim=n, inputs=[bound, sorted_bound], device=dev)
+        wp.copy(sorted_bound, bound, count=n)
         wp.utils.radix_sort_pairs(sorted_bound, wp.empty(2 * n, dtype=int, device=dev), n)
         stats = wp.empty(9, dtype=wp.float64, device=dev)
         wp.launch(stats_kernel, dim=1, device=dev,
@@ -639,9 +632,3 @@ class DevicePrepare:
                     self.ops.box_entries(blo, bhi, lo_all, cell) <= _host.MAX_GRID_ENTRIES:
                 return lo_all, cell, dims
             cell *= 1.25
-
-
-@wp.kernel
-def _pack_kernel(start: wp.array(dtype=int), count: wp.array(dtype=int), out: wp.array(dtype=wp.vec2i)):
-    i = wp.tid()
-    out[i] = wp.vec2i(start[i], count[i])
