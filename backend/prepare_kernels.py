@@ -162,33 +162,22 @@ def run_write_kernel(keys: wp.array(dtype=wp.int32), vals: wp.array(dtype=wp.int
 
 
 @wp.kernel
-def grid_serial_kernel(i0: wp.array(dtype=wp.vec3i), span: wp.array(dtype=wp.vec3i), owner: wp.array(dtype=wp.int32),
-                       n_seg: int, dims: wp.vec3i, slots: int, fill: wp.array(dtype=wp.int32),
+def grid_serial_kernel(keys: wp.array(dtype=wp.int32), vals: wp.array(dtype=wp.int32), total: int,
+                       owner: wp.array(dtype=wp.int32), n_cells: int, slots: int, fill: wp.array(dtype=wp.int32),
                        entry_seg: wp.array(dtype=wp.int32), cell_start: wp.array(dtype=wp.int32),
                        items: wp.array(dtype=wp.vec3i), n_runs: wp.array(dtype=wp.int32)):
-    """The whole grid build in one CPU thread (launched with dim 1), what the sort and run passes
-    do on a GPU: entries counted per cell, placed by cell with segments in order (a counting
-    sort, stable), then each cell's runs of consecutive segments of one object. fill: zeros, one
+    """What the sort and run passes do on a GPU, in one CPU thread (launched with dim 1): the
+    entries (cell, segment) of grid_fill_kernel, in segment order, counting-sorted by cell (a
+    stable sort), then each cell's runs of consecutive segments of one object. fill: zeros, one
     per cell and one more."""
-    n_cells = dims[0] * dims[1] * dims[2]
-    for s in range(n_seg):
-        a = i0[s]
-        n = span[s]
-        for z in range(n[2]):
-            for y in range(n[1]):
-                for x in range(n[0]):
-                    fill[grid_cell(a, x, y, z, dims) + 1] += 1
+    for e in range(total):
+        fill[keys[e] + 1] += 1
     for c in range(n_cells):  # fill[c]: the cell's first entry
         fill[c + 1] += fill[c]
-    for s in range(n_seg):
-        a = i0[s]
-        n = span[s]
-        for z in range(n[2]):
-            for y in range(n[1]):
-                for x in range(n[0]):
-                    c = grid_cell(a, x, y, z, dims)
-                    entry_seg[fill[c]] = s
-                    fill[c] += 1
+    for e in range(total):
+        c = keys[e]
+        entry_seg[fill[c]] = vals[e]
+        fill[c] += 1
     # fill[c] is now the cell's end, the next cell's first entry
     r = int(0)
     e = int(0)
@@ -378,18 +367,19 @@ class DeviceOps:
         last = np.concatenate([offset[n_seg - 1:].numpy(), count[n_seg - 1:].numpy()])
         total = int(last.sum())  # entries: at most prepare.MAX_GRID_ENTRIES (see _grid_for)
         slots = n_cells + int(far_cell)  # cells whose start is written, the far list's included
-        if dev == "cpu":  # one serial pass: the CPU runs a launch on one thread anyway
+        cpu = dev == "cpu"  # one serial pass for the sort and the runs: a CPU launch runs on one thread anyway
+        keys = wp.empty(total if cpu else 2 * total, dtype=wp.int32, device=dev)  # radix sort's room: twice
+        vals = wp.empty(total if cpu else 2 * total, dtype=wp.int32, device=dev)
+        wp.launch(grid_fill_kernel, dim=n_seg, inputs=[i0, span, offset, dims_v, keys, vals], device=dev)
+        if cpu:
             cell_start = wp.empty(slots + 1, dtype=wp.int32, device=dev)
             items = wp.empty(max(total, 1), dtype=wp.vec3i, device=dev)
             n_runs = wp.zeros(1, dtype=wp.int32, device=dev)
             wp.launch(grid_serial_kernel, dim=1, device=dev,
-                      inputs=[i0, span, owner, n_seg, dims_v, slots, wp.zeros(n_cells + 1, dtype=wp.int32, device=dev),
+                      inputs=[keys, vals, total, owner, n_cells, slots, wp.zeros(n_cells + 1, dtype=wp.int32, device=dev),
                               wp.empty(max(total, 1), dtype=wp.int32, device=dev), cell_start, items, n_runs])
             n_runs = int(n_runs.numpy()[0])
             return cell_start, items[:max(n_runs, 1)], n_runs
-        keys = wp.empty(2 * total, dtype=wp.int32, device=dev)  # radix sort's room: twice the count
-        vals = wp.empty(2 * total, dtype=wp.int32, device=dev)
-        wp.launch(grid_fill_kernel, dim=n_seg, inputs=[i0, span, offset, dims_v, keys, vals], device=dev)
         wp.utils.radix_sort_pairs(keys, vals, total, end_bit=max(1, int(n_cells - 1).bit_length()))
         new_run = wp.empty(total, dtype=wp.int32, device=dev)
         wp.launch(run_start_kernel, dim=total, inputs=[keys, vals, owner, new_run], device=dev)
