@@ -1,8 +1,9 @@
 """Launching a kernel over an image: tiles of pixels, row bands, and recorded CUDA launches.
 
 Threads go in tiles of kernels.TILE_W x TILE_H pixels (one warp each on CUDA), in blocks of dx x dy
-tiles with a tile dilation (kernels.tile_pixel), blocks row by row; a band is a run of block rows. On the CPU the bands run on a thread pool (each Warp CPU launch is
-serial and releases the GIL); on CUDA one launch, or bands in sequence when progress is wanted.
+tiles with a tile dilation (kernels.tile_pixel), blocks row by row; a band is a run of block rows.
+On the CPU the bands run on a thread pool (each Warp CPU launch is serial and releases the GIL);
+on CUDA one launch, or bands in sequence when progress is wanted.
 """
 
 from __future__ import annotations
