@@ -105,7 +105,8 @@ def _render_json(args) -> int:
     write_outputs([(args.out, exr_writer(result, scene.pass_index))]
                   + ([(args.png, png_writer(result.rgba))] if args.png else []))
     print(f"{args.out}: {w}x{h}, {scene.num_objects} objects, {scene.render.samples} samples, "
-          f"{result.timings['render_ms']:.1f} ms on {result.device}" + (f"; {args.png}: {PNG_TRANSFORM}" if args.png else ""))
+          f"{result.timings['render_ms']:.1f} ms on {result.device}"
+          + (f"; {args.png}: {PNG_TRANSFORM}" if args.png else ""))
     return 0
 
 
@@ -231,7 +232,8 @@ def cmd_bench(args) -> int:
             if len(dilation) != 2 or not all(1 <= v <= 64 for v in dilation):
                 raise ValueError
         except ValueError:
-            raise UsageError(f"--dilation: expected DXxDY with each from 1 to 64 (16x4), or auto; got {args.dilation!r}") from None
+            raise UsageError("--dilation: expected DXxDY with each from 1 to 64 (16x4), or auto; "
+                             f"got {args.dilation!r}") from None
     for name in ("frames", "repeats"):
         if getattr(args, name) is not None and getattr(args, name) < 1:
             raise UsageError(f"--{name}: must be at least 1, got {getattr(args, name)}")
@@ -248,7 +250,8 @@ def cmd_kernels(args) -> int:
 
     wp = warp()
     if args.build:
-        out = prebuilt.build(prebuilt.default_folder() if args.build == "default" else args.build, cpu=not args.no_cpu, ptx_arch=None if args.no_cuda else prebuilt.PTX_ARCH,
+        out = prebuilt.build(prebuilt.default_folder() if args.build == "default" else args.build, cpu=not args.no_cpu,
+                             ptx_arch=None if args.no_cuda else prebuilt.PTX_ARCH,
                              cubin_archs=() if args.no_cuda else prebuilt.CUBIN_ARCHS,
                              log=lambda m: print(m, file=sys.stderr, flush=True))
         _, files = prebuilt.describe_folder(out, wp.__version__)
@@ -330,7 +333,8 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--quick", action="store_true", help="small CPU-friendly set (under two minutes)")
     b.add_argument("--json", help="write the results as JSON here")
     b.add_argument("--plot", help="write the frame-time plot (PNG) here")
-    b.add_argument("--only", action="append", help="run only the cases whose name contains this, or ends with it followed by $ (repeatable)")
+    b.add_argument("--only", action="append",
+                   help="run only the cases whose name contains this, or ends with it followed by $ (repeatable)")
     b.add_argument("--frames", type=int, help="frames of motion per case (default 3)")
     b.add_argument("--repeats", type=int, help="timed launches per frame (default 5, quick 3)")
     b.add_argument("--build", help="another build of the render kernel: a CUDA register cap, with s for shared-memory "

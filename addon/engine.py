@@ -95,7 +95,8 @@ def unhonoured(scene, depsgraph, cam_ob):
     if scene.skeleton_blobs.lighting != "STUDIO":
         lights = [inst.object.data for inst in depsgraph.object_instances if inst.object.type == "LIGHT"]
         if any(gather.light_emission(li)[1] for li in lights):
-            out.append("a light's shader nodes beyond an Emission colour and strength (its colour and power light the blobs)")
+            out.append("a light's shader nodes beyond an Emission colour and strength "
+                       "(its colour and power light the blobs)")
         if any(li.type == "AREA" and getattr(li, "spread", math.pi) < math.pi - 1e-6 for li in lights):
             out.append("an area light's spread (it lights as a full 180 degrees)")
         if gather.world_is_textured(scene):
@@ -104,7 +105,8 @@ def unhonoured(scene, depsgraph, cam_ob):
         ob = inst.object
         if ob.type == "CURVE" and getattr(ob, "skeleton_blob", None) is not None and ob.skeleton_blob.enabled:
             cu = ob.data
-            if cu.extrude > 0 or (cu.bevel_mode == "OBJECT" and cu.bevel_object is not None) or cu.bevel_mode == "PROFILE":
+            beveled_by_object = cu.bevel_mode == "OBJECT" and cu.bevel_object is not None
+            if cu.extrude > 0 or beveled_by_object or cu.bevel_mode == "PROFILE":
                 out.append("a curve's extrude and bevel profile (a line blob is round: Bevel Depth, the points' "
                            "radii and the taper give its thickness)")
                 break

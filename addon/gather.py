@@ -10,13 +10,31 @@ Each blob's colour and material come from its Blender material; with the scene's
 
 import math
 
+import bpy
 import numpy as np
 
-import bpy
-
-from ..backend.scene import (AREA_SHAPES, LIGHT_TYPES, MAX_MAGNITUDE, MAX_WIDTH, MIN_LENGTH, MIN_WIDTH, PANORAMA_TYPES, BlobObject,
-                             Camera, Deformation, DepthOfField, Light, Panorama, PointBlobs, RenderSettings, Scene, World,
-                             dual_stiffness_limit, printable, surface_radius_params)
+from ..backend.scene import (
+    AREA_SHAPES,
+    LIGHT_TYPES,
+    MAX_MAGNITUDE,
+    MAX_WIDTH,
+    MIN_LENGTH,
+    MIN_WIDTH,
+    PANORAMA_TYPES,
+    BlobObject,
+    Camera,
+    Deformation,
+    DepthOfField,
+    Light,
+    Panorama,
+    PointBlobs,
+    RenderSettings,
+    Scene,
+    World,
+    dual_stiffness_limit,
+    printable,
+    surface_radius_params,
+)
 from .properties import model_name
 
 
@@ -248,7 +266,8 @@ def material_look(mat, own_color) -> dict:
         metal = _value(node, ("Metallic",), 0.0)
         ior = _value(node, ("IOR",), 1.5)
         level = _value(node, ("Specular IOR Level", "Specular"), 0.5)
-        look["color"] = tuple(_clamped(c, 0.0, MAX_MAGNITUDE) for c in (base if base is not None else mat.diffuse_color)[:3])
+        color = base if base is not None else mat.diffuse_color
+        look["color"] = tuple(_clamped(c, 0.0, MAX_MAGNITUDE) for c in color[:3])
         look.update(roughness=_clamped(rough if rough is not None else mat.roughness),
                     metallic=_clamped(metal if metal is not None else mat.metallic),
                     ior=_clamped(ior if ior is not None else 1.5, 1.0, 1000.0),
@@ -256,7 +275,8 @@ def material_look(mat, own_color) -> dict:
         return look
     if kind == "ShaderNodeBsdfDiffuse":
         base = _value(node, ("Color",), None)
-        look["color"] = tuple(_clamped(c, 0.0, MAX_MAGNITUDE) for c in (base if base is not None else mat.diffuse_color)[:3])
+        color = base if base is not None else mat.diffuse_color
+        look["color"] = tuple(_clamped(c, 0.0, MAX_MAGNITUDE) for c in color[:3])
         look.update(roughness=1.0, metallic=0.0, specular=0.0)
         return look
     look["color"] = tuple(_clamped(c, 0.0, MAX_MAGNITUDE) for c in mat.diffuse_color[:3])
@@ -413,7 +433,8 @@ def current_depsgraph(context):
     changes otherwise (F12 evaluates afresh and sees it); the operators that read the scene on
     demand (Update Image, Export, Turntable) tag the blobs first."""
     for ob in bpy.data.objects:
-        if ob.type in {"EMPTY", "CURVE"} and getattr(ob, "skeleton_blob", None) is not None and ob.skeleton_blob.enabled:
+        blob = getattr(ob, "skeleton_blob", None)
+        if ob.type in {"EMPTY", "CURVE"} and blob is not None and blob.enabled:
             ob.update_tag()
     return context.evaluated_depsgraph_get()
 
@@ -513,7 +534,8 @@ def _particle_blobs(depsgraph, model: str, dfm: Deformation, hidden, include, he
             if ps.render_type not in {"OBJECT", "COLLECTION"}:
                 continue  # no instances
             protos = _particle_prototypes(ps)
-            if protos is None or ps.type != "EMITTER" or ps.child_type != "NONE" or getattr(ps, "use_global_instance", False):
+            if (protos is None or ps.type != "EMITTER" or ps.child_type != "NONE"
+                    or getattr(ps, "use_global_instance", False)):
                 complete = False
                 continue
             handled.add((ob.name, psys.name))
@@ -887,7 +909,8 @@ def build_scene(depsgraph, camera: Camera, width: int, height: int, samples: int
         lights = gather_lights(depsgraph, report, for_render=for_render, include=include, instances=real)
         if lights or s.lighting == "SCENE":
             snap.lighting, snap.lights, snap.world = "SCENE", lights, world_from(scene)
-    if (objects or point_blobs) and abs(s.step_scale - 1.0) > 1e-9:  # a multiple of the default step, smallest radius / 8
+    # a multiple of the default step, smallest radius / 8
+    if (objects or point_blobs) and abs(s.step_scale - 1.0) > 1e-9:
         rho = min([o.field_params(model, dfm.iso)["rho"] for o in objects]
                   + [float(g.columns(model, dfm.iso)[:, 3].min()) for g in point_blobs])
         snap.render.step = snap.render.marching_step(rho) * s.step_scale
@@ -901,6 +924,5 @@ def scene_camera(depsgraph) -> Camera:
     return camera_from_object(scene.camera.evaluated_get(depsgraph))
 
 
-__all__ = ["build_scene", "scene_camera", "camera_from_object", "render_size", "gather_blobs", "gather_objects", "gather_lights",
-           "moved_centres",
-           "light_from_object", "material_look", "spline_polylines", "world_color"]
+__all__ = ["build_scene", "scene_camera", "camera_from_object", "render_size", "gather_blobs", "gather_objects",
+           "gather_lights", "moved_centres", "light_from_object", "material_look", "spline_polylines", "world_color"]

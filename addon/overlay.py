@@ -13,7 +13,7 @@ from gpu_extras.batch import batch_for_shader
 
 from ..backend.scene import Camera, SceneError
 from . import display, gather
-from .state import LIVE, ViewState
+from .state import LIT_VIEWPORT_SAMPLES, LIVE, ViewState
 from .worker import submit
 
 

@@ -1,11 +1,17 @@
 """Object.skeleton_blob and Scene.skeleton_blobs. Every float is animatable."""
 
 import bpy
-from bpy.props import (BoolProperty, EnumProperty, FloatProperty, FloatVectorProperty, IntProperty, PointerProperty,
-                       StringProperty)
+from bpy.props import (
+    BoolProperty,
+    EnumProperty,
+    FloatProperty,
+    FloatVectorProperty,
+    IntProperty,
+    PointerProperty,
+    StringProperty,
+)
 
 from ..backend.scene import MAX_SAMPLES, PARAMETERS
-
 
 # No update= callbacks: a property edit tags its ID, which reaches handlers.on_change through
 # depsgraph_update_post. (bpy 4.2 as a Python module also segfaults at exit once a property

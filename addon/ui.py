@@ -3,6 +3,8 @@ the render engine's Film and pass panels, and Blender's own panels that the engi
 
 import bpy
 
+from .operators import SKELETON_BLOBS_OT_turntable, SKELETON_BLOBS_OT_update_image
+
 ENGINE = "SKELETON_BLOBS"
 
 # Blender's own panels whose settings the engine honours, as external engines list themselves in
@@ -38,7 +40,6 @@ def remove_from_compat_panels():
     while _added:
         _added.pop().COMPAT_ENGINES.discard(ENGINE)
 
-from .operators import SKELETON_BLOBS_OT_turntable, SKELETON_BLOBS_OT_update_image
 
 
 def _wrap(text, width):

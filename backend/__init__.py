@@ -1,8 +1,21 @@
 """Skeleton Blobs backend: scene model, fields, collision, deformation, Warp ray casting,
 shading and image output. No bpy: it runs wherever Python, numpy and Warp run."""
 
-from .scene import (BlobObject, Camera, Deformation, DepthOfField, Light, MODELS, Panorama, PointBlobs, RenderSettings,
-                    Scene, SceneError, World, surface_radius_params)
+from .scene import (
+    MODELS,
+    BlobObject,
+    Camera,
+    Deformation,
+    DepthOfField,
+    Light,
+    Panorama,
+    PointBlobs,
+    RenderSettings,
+    Scene,
+    SceneError,
+    World,
+    surface_radius_params,
+)
 
 __all__ = ["BlobObject", "Camera", "Deformation", "DepthOfField", "Light", "MODELS", "Panorama", "PointBlobs",
            "RenderSettings", "Scene", "SceneError", "World",

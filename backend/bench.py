@@ -2,8 +2,9 @@
 
 Cases: the paper's table (256x256 and 512x512, its five skeleton mixes), 1920x1080 with 50
 points and 10 lines (through a pinhole, and through a lens with depth of field; and whole
-frames with 8 samples through a pinhole, a lens and with motion blur, each against the first), and a scale series at 1920x1080 (100, 1 000, 10 000, 100 000 skeletons, and 1 000 000
-point skeletons). Scenes
+frames with 8 samples through a pinhole, a lens and with motion blur, each against the first),
+and a scale series at 1920x1080 (100, 1 000, 10 000, 100 000 skeletons, and 1 000 000 point
+skeletons). Scenes
 come from a seeded generator: skeletons in a box sized so that each blob touches about two
 others, a fifth of them 3-point polylines unless the case fixes the mix, a camera framing the
 box, one sample per pixel, a few frames of motion so that collisions change.
@@ -32,7 +33,7 @@ import time
 import numpy as np
 
 from .camera import camera_matrices, frame_bounds
-from .renderer import RenderResult, Renderer
+from .renderer import Renderer, RenderResult
 from .scene import BlobObject, Deformation, RenderSettings, Scene, ValidScene, surface_radius_params, valid_scene
 
 PAPER_MIXES = [(10, 0), (5, 2), (40, 0), (50, 0), (4, 3)]
@@ -109,7 +110,8 @@ def agreement(fast: RenderResult, ref: RenderResult):
     both = ca & cb
     iou = float((ca & cb).sum() / union) if union else 1.0
     owner = float((fast.object_id[both] == ref.object_id[both]).mean()) if both.any() else 1.0
-    depth = float(np.median(np.abs(fast.depth[both] - ref.depth[both]) / np.abs(ref.depth[both]))) if both.any() else 0.0
+    rel = np.abs(fast.depth[both] - ref.depth[both]) / np.abs(ref.depth[both])
+    depth = float(np.median(rel)) if both.any() else 0.0
     return iou, owner, depth
 
 
@@ -248,10 +250,10 @@ def _matches(pattern: str, name: str) -> bool:
 
 def cases(quick: bool):
     if quick:
-        return [(f"paper {p}p+{l}l @128", p, l, 128, 128) for p, l in PAPER_MIXES]
+        return [(f"paper {p}p+{ln}l @128", p, ln, 128, 128) for p, ln in PAPER_MIXES]
     out = []
     for res in (256, 512):
-        out += [(f"paper {p}p+{l}l @{res}", p, l, res, res) for p, l in PAPER_MIXES]
+        out += [(f"paper {p}p+{ln}l @{res}", p, ln, res, res) for p, ln in PAPER_MIXES]
     out.append(("1080p 50p+10l", 50, 10, 1920, 1080))
     out.append(("1080p 50p+10l, depth of field", 50, 10, 1920, 1080, "dof"))
     out.append(("1080p 50p+10l, two lights and shadows", 50, 10, 1920, 1080, "lit"))
@@ -274,9 +276,9 @@ def optics_cases(renderer, repeats: int = 3, log=print) -> list:
     against the pinhole."""
     from .scene import MotionStep, shutter_times
 
-    p, l, w, h, samples = OPTICS
-    scene = generate_scene(p, l, w, h, seed=p * 131 + l).with_render(samples=samples)
-    steps = [MotionStep(t, generate_scene(p, l, w, h, seed=p * 131 + l, frame=t).points)
+    p, ln, w, h, samples = OPTICS
+    scene = generate_scene(p, ln, w, h, seed=p * 131 + ln).with_render(samples=samples)
+    steps = [MotionStep(t, generate_scene(p, ln, w, h, seed=p * 131 + ln, frame=t).points)
              for t in shutter_times(0.5, "CENTER", None, samples)]
     from dataclasses import replace
 
@@ -290,7 +292,7 @@ def optics_cases(renderer, repeats: int = 3, log=print) -> list:
             t0 = time.perf_counter()
             renderer.render(sc)
             times.append((time.perf_counter() - t0) * 1e3)
-        row = {"case": f"optics {w}x{h} {p}p+{l}l {samples} samples, {label}", "ms": statistics.median(times[1:])}
+        row = {"case": f"optics {w}x{h} {p}p+{ln}l {samples} samples, {label}", "ms": statistics.median(times[1:])}
         row["vs_pinhole"] = row["ms"] / rows[0]["ms"] if rows else 1.0
         rows.append(row)
         log(row)
@@ -303,11 +305,16 @@ def _fmt_optics(r) -> str:
 
 def _fmt_row(r):
     mem = f"device memory {r['device_memory_mb']:.0f} MB  " if r.get("device_memory_mb") is not None else ""
-    naive = (f"naive {r['naive_ms']:9.1f} ms  x{r['speedup']:7.1f}  IoU {r['iou']:.4f} owner {r['owner']:.4f} "
-             f"depth {r['depth_err']:.1e}") if "naive_ms" in r else (f"naive skipped (est. {r['naive_estimate_ms'] / 1e3:.0f} s)" if r["naive_estimate_ms"] is not None
-        else "naive not attempted (N^2 pairs per sample)")
+    if "naive_ms" in r:
+        naive = (f"naive {r['naive_ms']:9.1f} ms  x{r['speedup']:7.1f}  IoU {r['iou']:.4f} owner {r['owner']:.4f} "
+                 f"depth {r['depth_err']:.1e}")
+    elif r["naive_estimate_ms"] is not None:
+        naive = f"naive skipped (est. {r['naive_estimate_ms'] / 1e3:.0f} s)"
+    else:
+        naive = "naive not attempted (N^2 pairs per sample)"
     return (f"{r['case']:<24} prep {r['prepare_ms']:7.2f} ms  kernel {r['kernel_ms']:8.3f} ms  +readback "
-            f"{r['kernel_readback_ms']:8.3f} ms (rgba {r['kernel_readback_rgba_ms']:7.3f})  {r['fps']:8.1f} FPS  {r['mrays_s']:8.1f} Mrays/s  "
+            f"{r['kernel_readback_ms']:8.3f} ms (rgba {r['kernel_readback_rgba_ms']:7.3f})  {r['fps']:8.1f} FPS  "
+            f"{r['mrays_s']:8.1f} Mrays/s  "
             f"end to end {r['end_to_end_fps']:7.1f} FPS  {mem}{naive}")
 
 
@@ -370,10 +377,10 @@ def mesh_cases(renderer, repeats: int = 3, log=print, only=None) -> list:
     from . import mesh
 
     rows = []
-    for name, p, l, scale in MESH_CASES:
+    for name, p, ln, scale in MESH_CASES:
         if only and not any(_matches(o, name) for o in only):
             continue
-        scene = generate_scene(p, l, 256, 256)
+        scene = generate_scene(p, ln, 256, 256)
         voxel = mesh.default_voxel(scene) * scale
         for separate in (False, True):
             m = mesh.extract(renderer, scene, voxel=voxel, separate=separate)  # warm-up (and kernel load)
@@ -383,7 +390,7 @@ def mesh_cases(renderer, repeats: int = 3, log=print, only=None) -> list:
                 t0 = time.perf_counter()
                 mesh.extract(renderer, scene, voxel=voxel, separate=separate, stats=stats)
                 times.append(time.perf_counter() - t0)
-            row = {"case": f"{name}{' separate' if separate else ''}", "points": p, "lines": l,
+            row = {"case": f"{name}{' separate' if separate else ''}", "points": p, "lines": ln,
                    "seconds": statistics.median(times), "triangles": int(len(m.triangles)),
                    "vertices": int(len(m.vertices)), "voxel": m.voxel, **stats}
             rows.append(row)
@@ -462,9 +469,9 @@ def first_render(repeats: int = 3, log=print, device: str = "cpu") -> list:
                 cache = os.path.join(work, f"cache-{label[0]}{i}")
                 runs.append(_timed_first_render(cache, pdir, device))
                 shutil.rmtree(cache, ignore_errors=True)
-            width, height, p, l = FIRST_RENDER
+            width, height, p, ln = FIRST_RENDER
             row = {"case": f"first render {width}x{height} {device} ({label})", "width": width, "height": height,
-                   "points": p, "lines": l, "seconds": statistics.median(r[0] for r in runs),
+                   "points": p, "lines": ln, "seconds": statistics.median(r[0] for r in runs),
                    "runs_s": [round(r[0], 3) for r in runs], "modules_compiled": max(r[1] for r in runs)}
             if pdir:
                 row["kernels"] = source
@@ -543,7 +550,8 @@ def main(device="auto", quick=False, out=None, plot_path=None, plot=None, log=No
     geo = math.exp(sum(math.log(s) for s in speedups) / len(speedups)) if speedups else float("nan")
     if out:
         with open(out, "w") as fh:
-            json.dump({"hardware": hardware(renderer), "quick": quick, "prepare": prepare, "rows": rows, "optics": optics,
+            json.dump({"hardware": hardware(renderer), "quick": quick, "prepare": prepare, "rows": rows,
+                       "optics": optics,
                        "speedup_vs_naive": geo if math.isfinite(geo) else None}, fh, indent=1)
     if plot_path:
         plot_frame_times(rows, plot_path)

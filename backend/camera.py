@@ -109,18 +109,18 @@ def _window(cam: Camera, width: int, height: int):
             (-0.5 * height + dy) * pix, (0.5 * height + dy) * pix)
 
 
-def frustum(l, r, b, t, n, f) -> np.ndarray:
+def frustum(left, r, b, t, n, f) -> np.ndarray:
     return np.array([
-        [2 * n / (r - l), 0, (r + l) / (r - l), 0],
+        [2 * n / (r - left), 0, (r + left) / (r - left), 0],
         [0, 2 * n / (t - b), (t + b) / (t - b), 0],
         [0, 0, -(f + n) / (f - n), -2 * f * n / (f - n)],
         [0, 0, -1, 0],
     ], dtype=np.float64)
 
 
-def ortho(l, r, b, t, n, f) -> np.ndarray:
+def ortho(left, r, b, t, n, f) -> np.ndarray:
     return np.array([
-        [2 / (r - l), 0, 0, -(r + l) / (r - l)],
+        [2 / (r - left), 0, 0, -(r + left) / (r - left)],
         [0, 2 / (t - b), 0, -(t + b) / (t - b)],
         [0, 0, -2 / (f - n), -(f + n) / (f - n)],
         [0, 0, 0, 1],

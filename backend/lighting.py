@@ -84,7 +84,7 @@ def specular_albedo_table(samples: int = 48) -> np.ndarray:
         sin_h = np.sqrt(1.0 - cos_h * cos_h)
         h = np.stack([sin_h * np.cos(2 * np.pi * u2), sin_h * np.sin(2 * np.pi * u2), cos_h], axis=1)
 
-        def smith(c):
+        def smith(c, a2=a2):
             c2 = np.maximum(c * c, 1e-12)
             return 0.5 * (np.sqrt(1.0 + a2 * (1.0 - c2) / c2) - 1.0)
 

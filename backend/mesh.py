@@ -367,7 +367,8 @@ def _polygonise_halves(wp, cells: np.ndarray, corners: np.ndarray, voxel: float)
         if not len(c):
             return np.zeros((0, 3), np.float32), np.zeros((0, 3), np.int32)
         verts, idx = wpg.sparse_marching_cubes_from_cells(wp.array(c, dtype=wp.vec3i, device="cpu"),
-                                                          wp.array(v, dtype=float, device="cpu"), origin=(0.0, 0.0, 0.0),
+                                                          wp.array(v, dtype=float, device="cpu"),
+                                                          origin=(0.0, 0.0, 0.0),
                                                           cell_width=float(voxel), threshold=0.0, device="cpu")
         return verts.numpy().reshape(-1, 3).astype(np.float32), idx.numpy().reshape(-1, 3).astype(np.int32)
 
@@ -402,7 +403,8 @@ def _fill_flat_normals(vertices, triangles, normals):
     near = slot[triangles]
     tri = triangles[(near >= 0).any(axis=1)]
     near = slot[tri]
-    face = np.cross(vertices[tri[:, 1]] - vertices[tri[:, 0]], vertices[tri[:, 2]] - vertices[tri[:, 0]]).astype(np.float64)
+    v0 = vertices[tri[:, 0]]
+    face = np.cross(vertices[tri[:, 1]] - v0, vertices[tri[:, 2]] - v0).astype(np.float64)
     acc = np.zeros((len(rows), 3))
     for k in range(3):  # each face's area-weighted normal onto its flat corners
         mine = near[:, k] >= 0

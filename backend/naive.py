@@ -9,8 +9,20 @@ owner only: the benchmark compares coverage, ownership and depth.
 import numpy as np
 import warp as wp
 
-from .kernels import (FAR, NO_HIT, CameraData, bisection_done, camera_ray, field_sq, lattice_index, scene_value,
-                      segment_dist2, segment_ndist2, term_sq, tile_pixel)
+from .kernels import (
+    FAR,
+    NO_HIT,
+    CameraData,
+    bisection_done,
+    camera_ray,
+    field_sq,
+    lattice_index,
+    scene_value,
+    segment_dist2,
+    segment_ndist2,
+    term_sq,
+    tile_pixel,
+)
 from .kernels.data import FAR_DIST2, MODULE_OPTIONS
 
 wp.set_module_options(MODULE_OPTIONS)
@@ -69,7 +81,8 @@ def naive_eval(nd: NaiveData, p: wp.vec3):
 @wp.kernel
 def naive_kernel(nd: NaiveData, cam: CameraData, first_thread: int, depth: wp.array(dtype=float),
                  object_id: wp.array(dtype=int)):
-    px, py = tile_pixel(first_thread + wp.tid(), cam.width, cam.tile_dx, cam.tile_dy)  # the fast path's layout (a whole image)
+    px, py = tile_pixel(first_thread + wp.tid(), cam.width, cam.tile_dx,
+                        cam.tile_dy)  # the fast path's layout (a whole image)
     if px >= cam.width or py >= cam.height:
         return
     idx = py * cam.width + px

@@ -476,7 +476,8 @@ def prepare(scene: ValidScene, ops=NumpyOps, amplitude=None) -> Frame:
     return Frame(
         model=MODEL_ID[model], iso=float(iso), c=float(dfm.c), dt=float(dt), tol=float(tol),
         seg_a=seg_a.astype(f32), seg_b=seg_b.astype(f32), seg_d=segment_directions(seg_a, seg_b),
-        seg_w=np.stack([seg_w[:, 0], seg_w[:, 1] - seg_w[:, 0]], axis=1).astype(f32) if len(seg_w) else np.zeros((0, 2), f32),
+        seg_w=(np.stack([seg_w[:, 0], seg_w[:, 1] - seg_w[:, 0]], axis=1).astype(f32) if len(seg_w)
+               else np.zeros((0, 2), f32)),
         tapered=bool(tapered),
         obj_seg=obj_seg.astype(np.int32),
         obj_par=np.stack([k, r0, support, rho], axis=1).astype(f32) if n else np.zeros((0, 4), f32),

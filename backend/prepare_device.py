@@ -203,7 +203,8 @@ class Deform:
 def entries_kernel(vals: wp.array(dtype=int), pair: wp.array(dtype=wp.vec2i), delta: wp.array(dtype=wp.vec2d),
                    params: wp.array(dtype=wp.vec4d), obj_seg: wp.array(dtype=wp.vec2i), df: Deform, n_pairs: int,
                    nbr_obj: wp.array(dtype=int), nbr_par: wp.array(dtype=wp.vec2), nbr_sup: wp.array(dtype=wp.float64),
-                   nbr_coef: wp.array(dtype=wp.vec4), nbr_seg: wp.array(dtype=wp.vec2i), nbr_opar: wp.array(dtype=wp.vec4),
+                   nbr_coef: wp.array(dtype=wp.vec4), nbr_seg: wp.array(dtype=wp.vec2i),
+                   nbr_opar: wp.array(dtype=wp.vec4),
                    bad: wp.array(dtype=int)):
     """Entry e of the sorted neighbour list: the other object, the deformation parameters of the
     owner's bulge (dual a0, w; single layers h', m'), sup d_ij, the kernels' coefficients
@@ -602,7 +603,8 @@ class DevicePrepare:
         sd = SceneData()
         sd.model, sd.iso, sd.c, sd.dt, sd.tol = model, iso, scalars["c"], scalars["dt"], scalars["tol"]
         sd.seg_a, sd.seg_d, sd.seg_w, sd.tapered = seg_a32, seg_d, seg_w, 0
-        sd.obj_seg, sd.obj_par, sd.obj_bound, sd.obj_color, sd.obj_holdout = obj_seg, obj_par, bound32, obj_color, obj_holdout
+        sd.obj_seg, sd.obj_par, sd.obj_bound = obj_seg, obj_par, bound32
+        sd.obj_color, sd.obj_holdout = obj_color, obj_holdout
         sd.obj_nbr, sd.nbr_coef, sd.nbr_seg, sd.nbr_opar = obj_nbr, nbr_coef, nbr_seg, nbr_opar
         sd.cell_start, sd.cell_items = cell_start, items
         grid_scalars(sd, scalars["grid_origin"], cell, dims, lo_all, hi_all, has_far=False)

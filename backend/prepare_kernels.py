@@ -278,7 +278,7 @@ class DeviceOps:
             out_seg = wp.empty(parts * cap, dtype=wp.vec2i, device=dev)
             out_dist = wp.empty(parts * cap, dtype=wp.float64, device=dev)
 
-            def search(k):
+            def search(k, cap=cap, count=count, out_seg=out_seg, out_dist=out_dist):
                 wp.launch(segment_pairs_kernel, dim=int(bounds[k + 1] - bounds[k]), device=dev,
                           inputs=[*inputs, count[k:k + 1], out_seg[k * cap:(k + 1) * cap],
                                   out_dist[k * cap:(k + 1) * cap], MAX_SEGMENT_PAIRS, int(bounds[k])])
@@ -329,7 +329,8 @@ class DeviceOps:
         hi_w.assign((hi + pad).astype(np.float32))
         seg, dist, hits = self.segment_hits(
             self.tree(), lo_w, hi_w, wp.array(seg_a, dtype=wp.vec3d, device=dev),
-            wp.array(seg_b, dtype=wp.vec3d, device=dev), wp.array(seg_owner.astype(np.int32), dtype=wp.int32, device=dev),
+            wp.array(seg_b, dtype=wp.vec3d, device=dev),
+            wp.array(seg_owner.astype(np.int32), dtype=wp.int32, device=dev),
             wp.array(rho, dtype=wp.float64, device=dev), n_seg)
         if hits == 0:
             return np.zeros((0, 2), np.int64), np.zeros(0)
@@ -376,7 +377,8 @@ class DeviceOps:
             items = wp.empty(max(total, 1), dtype=wp.vec3i, device=dev)
             n_runs = wp.zeros(1, dtype=wp.int32, device=dev)
             wp.launch(grid_serial_kernel, dim=1, device=dev,
-                      inputs=[keys, vals, total, owner, n_cells, slots, wp.zeros(n_cells + 1, dtype=wp.int32, device=dev),
+                      inputs=[keys, vals, total, owner, n_cells, slots,
+                              wp.zeros(n_cells + 1, dtype=wp.int32, device=dev),
                               wp.empty(max(total, 1), dtype=wp.int32, device=dev), cell_start, items, n_runs])
             n_runs = int(n_runs.numpy()[0])
             return cell_start, items[:max(n_runs, 1)], n_runs

@@ -25,7 +25,8 @@ from .device import _init_lock, cuda_available, resolve_device, warp
 from .launch import Launcher, tile_threads
 from .prepare import Frame, NumpyOps, prepare, scene_fingerprint
 from .prepare_device import DevicePrepare
-from .scene import Scene, SceneError, ValidScene, valid_scene as _valid
+from .scene import Scene, SceneError, ValidScene
+from .scene import valid_scene as _valid
 
 __all__ = ["Renderer", "RenderResult", "HostBuffers", "cuda_available", "resolve_device", "warp"]
 
@@ -65,7 +66,8 @@ def kernel_modules(wp, device: str, lit: bool = True) -> list:
     from . import kernels, prepare_device, prepare_kernels
 
     return [wp.get_module(kernels.frame.__name__), wp.get_module(prepare_kernels.__name__),
-            wp.get_module(prepare_device.__name__), frame_kernel(device).module] + ([frame_kernel(device, lit=True).module] if lit else [])
+            wp.get_module(prepare_device.__name__), frame_kernel(device).module,
+            *([frame_kernel(device, lit=True).module] if lit else [])]
 
 
 class Renderer:

@@ -10,9 +10,9 @@ input, a snapshot in plain arrays that later edits of the `Scene` do not reach.
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass, field, replace
 from itertools import chain
 from operator import itemgetter
-from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -509,7 +509,8 @@ class BlobObject:
                              f"got {_fmt(self.widths)}")
         if not np.all(np.isfinite(w)) or w.min() < MIN_WIDTH or w.max() > MAX_WIDTH:
             bad = w[~(np.isfinite(w) & (w >= MIN_WIDTH) & (w <= MAX_WIDTH))][0]
-            raise SceneError(f"{path}.widths: each must be between {MIN_WIDTH:g} and {MAX_WIDTH:g}, got {_fmt(float(bad))}")
+            raise SceneError(f"{path}.widths: each must be between {MIN_WIDTH:g} and {MAX_WIDTH:g}, "
+                             f"got {_fmt(float(bad))}")
         self.widths = w
 
     def _validate_color(self, path) -> None:
@@ -552,10 +553,12 @@ class BlobObject:
             k = _param(path, "stiffness", p.get("stiffness", PARAMETERS["stiffness"].default / r0))
             big_r = _param(path, "influence_radius", p.get("influence_radius", PARAMETERS["influence"].default * r0))
             if big_r <= r0:
-                raise SceneError(f"{path}.params.influence_radius: must be greater than rigid_radius ({r0!r}), got {big_r!r}")
+                raise SceneError(f"{path}.params.influence_radius: must be greater than rigid_radius ({r0!r}), "
+                                 f"got {big_r!r}")
             if k * (big_r - r0) > DUAL_SLOPE_LIMIT + 1e-9:
                 raise SceneError(
-                    f"{path}.params.stiffness: stiffness * (influence_radius - rigid_radius) must be <= {DUAL_SLOPE_LIMIT:g} "
+                    f"{path}.params.stiffness: stiffness * (influence_radius - rigid_radius) "
+                    f"must be <= {DUAL_SLOPE_LIMIT:g} "
                     f"(the field would dip below 0), got {k!r} * ({big_r!r} - {r0!r}) = {k * (big_r - r0)!r}"
                 )
             return {"k": k, "r0": r0, "R": big_r, "rho": r0, "support": big_r}
@@ -722,7 +725,8 @@ class Light:
             raise SceneError(f"{path}.radius: must be >= 0, got {_fmt(self.radius)}")
         self.spot_size = _finite(f"{path}.spot_size", self.spot_size)
         if not 0.0 < self.spot_size <= math.pi:
-            raise SceneError(f"{path}.spot_size: must be more than 0 and at most pi (180 degrees), got {_fmt(self.spot_size)}")
+            raise SceneError(f"{path}.spot_size: must be more than 0 and at most pi (180 degrees), "
+                             f"got {_fmt(self.spot_size)}")
         self.spot_blend = _unit(f"{path}.spot_blend", self.spot_blend)
         self.angle = _finite(f"{path}.angle", self.angle)
         if not 0.0 <= self.angle <= math.pi:
@@ -856,7 +860,8 @@ class Scene:
         columns = _rows((itemgetter(*PARAM_COLUMNS)(p) for p in params), len(PARAM_COLUMNS), n)
         widths = None
         if any(o.widths is not None for o in self.objects):
-            widths = np.concatenate([o.widths if o.widths is not None else np.ones(len(o.points)) for o in self.objects])
+            widths = np.concatenate([o.widths if o.widths is not None else np.ones(len(o.points))
+                                     for o in self.objects])
             widths = None if np.all(widths == 1.0) else _frozen(widths)
         thin, thick = _radius_range(columns[:, 3], widths, self.objects)
         _choice("lighting", self.lighting, LIGHTING_MODES)
@@ -890,7 +895,8 @@ class Scene:
     def _with_point_blobs(self, names, widths, arrays, thin, thick):
         """The scene's arrays, names and radius ranges with its point_blobs after its objects,
         checked as the objects are."""
-        if not isinstance(self.point_blobs, (list, tuple)) or not all(isinstance(g, PointBlobs) for g in self.point_blobs):
+        groups = self.point_blobs
+        if not isinstance(groups, (list, tuple)) or not all(isinstance(g, PointBlobs) for g in groups):
             raise SceneError("point_blobs: expected a list of point blobs")
         parts = {k: [v] for k, v in arrays.items()}
         names = list(names)

@@ -7,8 +7,22 @@ import json
 import numpy as np
 
 from .files import atomic_write
-from .scene import (DEFAULT_COLOR, BlobObject, Camera, Deformation, DepthOfField, Light, MotionStep, Panorama,
-                    RenderSettings, Scene, SceneError, ValidScene, World, printable)
+from .scene import (
+    DEFAULT_COLOR,
+    BlobObject,
+    Camera,
+    Deformation,
+    DepthOfField,
+    Light,
+    MotionStep,
+    Panorama,
+    RenderSettings,
+    Scene,
+    SceneError,
+    ValidScene,
+    World,
+    printable,
+)
 
 VERSION = 3  # 2: panoramic cameras, depth of field, motion blur, tapered lines (camera.panorama, camera.dof,
 #                motion, objects[].widths); 3: lights, world and materials (lighting, lights, world,
@@ -80,7 +94,8 @@ def scene_from_dict(data) -> ValidScene:
     if not isinstance(objects, list):
         raise SceneError(f"objects: expected a list, got {type(objects).__name__}")
     for i, o in enumerate(objects):
-        _check_keys(f"objects[{i}]", o, _OBJECT_KEYS_3 if version >= 3 else _OBJECT_KEYS_2 if version == 2 else _OBJECT_KEYS)
+        _check_keys(f"objects[{i}]", o, _OBJECT_KEYS_3 if version >= 3 else _OBJECT_KEYS_2 if version == 2
+                    else _OBJECT_KEYS)
         if "points" not in o:
             raise SceneError(f"objects[{i}].points: missing")
         scene.objects.append(BlobObject(

@@ -6,9 +6,9 @@ import numpy as np
 import warp as wp
 
 from .camera import CameraMatrices
-from .scene import PANORAMA_TYPES
 from .kernels import CameraData, SceneData
 from .prepare import Frame
+from .scene import PANORAMA_TYPES
 
 
 def _padded(a: np.ndarray, dtype, width: int | None = None) -> np.ndarray:

@@ -50,6 +50,18 @@ def renderer():
     return Renderer("cpu", notice=lambda m: None)
 
 
+@pytest.fixture
+def addon():
+    """The package registered directly in bpy (not through the extension system), on factory settings."""
+    bpy = pytest.importorskip("bpy")
+    import skeleton_blobs
+
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    skeleton_blobs.register()
+    yield
+    skeleton_blobs.unregister()
+
+
 def pytest_configure(config):
     config.addinivalue_line("markers", "blender: needs bpy (from PyPI)")
     config.addinivalue_line("markers", "cuda: needs a CUDA device")

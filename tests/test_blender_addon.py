@@ -15,6 +15,8 @@ bpy = pytest.importorskip("bpy")
 import skeleton_blobs  # noqa: E402
 from skeleton_blobs.backend.output import read_exr  # noqa: E402
 
+from helpers_blender import new_curve, new_empty, offscreen, setup_two_blobs  # noqa: E402
+
 pytestmark = pytest.mark.blender
 REPO = Path(__file__).resolve().parents[1]
 
@@ -30,60 +32,6 @@ def our_handlers():
 
 def our_classes():
     return [n for n in dir(bpy.types) if n.startswith("SKELETON_BLOBS")]
-
-
-@pytest.fixture
-def addon():
-    """The package registered directly (not through the extension system)."""
-    bpy.ops.wm.read_factory_settings(use_empty=True)
-    skeleton_blobs.register()
-    yield
-    skeleton_blobs.unregister()
-
-
-def new_empty(name, loc, radius, scale=1.0):
-    ob = bpy.data.objects.new(name, None)
-    bpy.context.scene.collection.objects.link(ob)
-    ob.location = loc
-    ob.scale = (scale, scale, scale)
-    ob.skeleton_blob.enabled = True
-    ob.skeleton_blob.radius = radius
-    return ob
-
-
-def new_curve(name, kind, points, radius, cyclic=False):
-    cu = bpy.data.curves.new(name, "CURVE")
-    cu.dimensions = "3D"
-    cu.resolution_u = 4
-    sp = cu.splines.new(kind)
-    if kind == "BEZIER":
-        sp.bezier_points.add(len(points) - 1)
-        for bp, p in zip(sp.bezier_points, points):
-            bp.co = p
-            bp.handle_left_type = bp.handle_right_type = "VECTOR"
-    else:
-        sp.points.add(len(points) - 1)
-        for pt, p in zip(sp.points, points):
-            pt.co = (*p, 1.0)
-        sp.use_endpoint_u = True
-        sp.order_u = 3
-    sp.use_cyclic_u = cyclic
-    ob = bpy.data.objects.new(name, cu)
-    bpy.context.scene.collection.objects.link(ob)
-    ob.skeleton_blob.enabled = True
-    ob.skeleton_blob.radius = radius
-    return ob
-
-
-def add_camera(loc=(0, -8, 0), rot=(math.pi / 2, 0, 0), ortho=None):
-    cam = bpy.data.cameras.new("cam")
-    if ortho:
-        cam.type, cam.ortho_scale = "ORTHO", ortho
-    ob = bpy.data.objects.new("cam", cam)
-    bpy.context.scene.collection.objects.link(ob)
-    ob.location, ob.rotation_euler = loc, rot
-    bpy.context.scene.camera = ob
-    return ob
 
 
 def gathered(radius_of=None):
@@ -236,38 +184,6 @@ def test_bad_transform_is_skipped_with_a_message(addon):
 
 
 # --- render engine, image, turntable ----------------------------------------------------------
-
-def offscreen(w, h, draw):
-    """What draw() draws into a cleared w x h framebuffer in pixel coordinates, read back (rows
-    top-down), as a draw handler of a region that size would."""
-    import gpu
-    from mathutils import Matrix
-
-    buffer = gpu.types.GPUOffScreen(w, h)
-    with buffer.bind():
-        fb = gpu.state.active_framebuffer_get()
-        fb.clear(color=(0.0, 0.0, 0.0, 0.0))
-        with gpu.matrix.push_pop():
-            gpu.matrix.load_matrix(Matrix.Identity(4))
-            gpu.matrix.load_projection_matrix(Matrix.Identity(4))
-            gpu.matrix.translate((-1.0, -1.0, 0.0))
-            gpu.matrix.scale((2.0 / w, 2.0 / h))
-            draw()
-        pixels = np.array(fb.read_color(0, 0, w, h, 4, 0, "FLOAT").to_list(), np.float32).reshape(h, w, 4)
-    buffer.free()
-    return pixels[::-1]
-
-
-def setup_two_blobs():
-    a = new_empty("A", (-0.8, 0, 0), 1.0)
-    b = new_empty("B", (0.8, 0, 0.0), 1.0)
-    a.pass_index, b.pass_index = 7, 9
-    add_camera()
-    scene = bpy.context.scene
-    scene.render.resolution_x, scene.render.resolution_y, scene.render.resolution_percentage = 64, 40, 100
-    scene.skeleton_blobs.device = "CPU"
-    scene.skeleton_blobs.samples = 2
-    return scene
 
 
 def test_f12_in_background_produces_the_passes(addon, tmp_path):
@@ -574,7 +490,8 @@ def test_extension_builds_installs_enables_and_renders(built_zip, tmp_path):
 @pytest.mark.slow
 def test_headless_blend_render_cli(tmp_path):
     out = tmp_path / "frames"
-    p = subprocess.run([sys.executable, "-m", "skeleton_blobs", "render", str(REPO / "sample_scenes" / "two_points.blend"),
+    p = subprocess.run([sys.executable, "-m", "skeleton_blobs", "render",
+                        str(REPO / "sample_scenes" / "two_points.blend"),
                         "--out", str(out), "--frames", "12-13", "--device", "cpu", "--width", "64", "--height", "36"],
                        capture_output=True, text=True, cwd=tmp_path)
     assert p.returncode == 0, p.stderr[-2000:]

@@ -9,6 +9,7 @@ from mathutils import Vector  # noqa: E402
 
 from skeleton_blobs.backend.camera import camera_matrices, look_at  # noqa: E402
 from skeleton_blobs.backend.output import read_exr  # noqa: E402
+
 from conftest import make_scene  # noqa: E402
 
 pytestmark = pytest.mark.blender

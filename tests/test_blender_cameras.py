@@ -11,8 +11,7 @@ import pytest
 
 bpy = pytest.importorskip("bpy")
 
-from test_blender_addon import add_camera, addon, new_curve, new_empty  # noqa: E402,F401 (addon: a fixture)
-from test_blender_mesh import load_alpha  # noqa: E402
+from helpers_blender import add_camera, load_alpha, new_curve, new_empty  # noqa: E402
 
 pytestmark = pytest.mark.blender
 
@@ -61,7 +60,8 @@ PANORAMAS = [  # type, resolution, the camera's settings
     ("EQUIANGULAR_CUBEMAP_FACE", (112, 112), {}),
     ("CENTRAL_CYLINDRICAL", (160, 80), {"central_cylindrical_range_u_min": -2.0,
                                         "central_cylindrical_range_u_max": 1.5,
-                                        "central_cylindrical_range_v_min": -1.2, "central_cylindrical_range_v_max": 0.8}),
+                                        "central_cylindrical_range_v_min": -1.2,
+                                        "central_cylindrical_range_v_max": 0.8}),
     ("FISHEYE_LENS_POLYNOMIAL", (128, 96), {}),
 ]
 

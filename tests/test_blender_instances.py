@@ -8,7 +8,7 @@ import pytest
 
 bpy = pytest.importorskip("bpy")
 
-from test_blender_addon import add_camera, addon, new_empty  # noqa: E402,F401 (addon: a fixture)
+from helpers_blender import add_camera, new_empty  # noqa: E402
 
 pytestmark = pytest.mark.blender
 

@@ -10,8 +10,7 @@ import pytest
 
 bpy = pytest.importorskip("bpy")
 
-from test_blender_addon import add_camera, addon, new_curve, new_empty  # noqa: E402,F401 (addon: a fixture)
-from test_blender_mesh import load_pixels  # noqa: E402
+from helpers_blender import add_camera, load_pixels, new_curve, new_empty  # noqa: E402
 
 pytestmark = pytest.mark.blender
 
@@ -395,7 +394,7 @@ def test_the_overlay_refines_a_lit_view_to_the_picture_of_all_its_samples(addon,
     from skeleton_blobs.addon import runtime, worker
     from skeleton_blobs.addon.state import ViewState
 
-    scene = blobs_and_meshes(material("grey"))
+    blobs_and_meshes(material("grey"))
     add_light("AREA", (-2.0, -4.5, 2.0), energy=700.0, shape="RECTANGLE", size=1.5, size_y=0.6)
     dg = bpy.context.evaluated_depsgraph_get()
     from skeleton_blobs.addon import gather

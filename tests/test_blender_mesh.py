@@ -12,7 +12,8 @@ import pytest
 bpy = pytest.importorskip("bpy")
 import bmesh  # noqa: E402
 
-from test_blender_addon import REPO, add_camera, addon, new_empty  # noqa: E402,F401 (addon: a fixture)
+from conftest import REPO  # noqa: E402
+from helpers_blender import add_camera, load_alpha, new_curve, new_empty  # noqa: E402
 
 pytestmark = pytest.mark.blender
 
@@ -125,21 +126,6 @@ def render_silhouette(scene, engine, path):
     return load_alpha(path) > 0.5
 
 
-def load_pixels(path):
-    """An image file's RGBA, through Blender (rows bottom to top, as Blender has them)."""
-    img = bpy.data.images.load(str(path))
-    w, h = img.size
-    px = np.zeros(w * h * 4, np.float32)
-    img.pixels.foreach_get(px)
-    bpy.data.images.remove(img)
-    return px.reshape(h, w, 4)
-
-
-def load_alpha(path):
-    """The alpha of an image file, through Blender (rows bottom to top)."""
-    return load_pixels(path)[..., 3]
-
-
 @pytest.mark.slow
 def test_the_mesh_renders_like_the_engine_in_workbench_and_with_cycles(addon, tmp_path):
     scene, a, b = two_blobs()
@@ -199,7 +185,8 @@ def test_bake_a_frame_range_and_export_it_with_alembic(addon, tmp_path):
 @pytest.mark.slow
 def test_mesh_command_on_a_blend(tmp_path):
     out = tmp_path / "two.glb"
-    p = subprocess.run([sys.executable, "-m", "skeleton_blobs", "mesh", str(REPO / "sample_scenes" / "two_points.blend"),
+    p = subprocess.run([sys.executable, "-m", "skeleton_blobs", "mesh",
+                        str(REPO / "sample_scenes" / "two_points.blend"),
                         "--out", str(out), "--frame", "12", "--device", "cpu", "--separate"],
                        capture_output=True, text=True, cwd=tmp_path)
     assert p.returncode == 0, p.stderr[-2000:]
@@ -219,7 +206,6 @@ def test_mesh_settings_are_keyframable(addon):
 def test_random_blobs_convert_to_closed_manifold_meshes(addon, model):
     """Point and line blobs in contact, every model: bmesh finds no boundary or non-manifold edge,
     in the union and in every per-blob shell."""
-    from test_blender_addon import new_curve
 
     rng = np.random.default_rng(7)
     scene = bpy.context.scene

@@ -8,7 +8,8 @@ bpy = pytest.importorskip("bpy")
 
 import skeleton_blobs  # noqa: E402
 from skeleton_blobs.backend.output import read_exr  # noqa: E402
-from test_blender_addon import addon, offscreen, setup_two_blobs  # noqa: E402,F401 (addon: a fixture)
+
+from helpers_blender import offscreen, setup_two_blobs  # noqa: E402
 
 pytestmark = pytest.mark.blender
 
@@ -139,7 +140,8 @@ def test_film_opaque_gives_the_world_behind_the_blobs_with_alpha_1(addon, tmp_pa
     miss = channel(clear, "BlobID.X") == 0
     assert miss.sum() > 100 and np.all(channel(clear, "Combined.A")[miss] == 0)
     assert np.allclose(channel(opaque, "Combined.A"), 1.0)
-    assert np.allclose(channel(opaque, "Combined.R")[miss], 0.2) and np.allclose(channel(opaque, "Combined.B")[miss], 0.05)
+    assert np.allclose(channel(opaque, "Combined.R")[miss], 0.2)
+    assert np.allclose(channel(opaque, "Combined.B")[miss], 0.05)
 
 
 def test_holdout_collections_and_objects_cut_alpha(addon, tmp_path):

@@ -13,8 +13,8 @@ import pytest
 
 bpy = pytest.importorskip("bpy")
 
-import skeleton_blobs  # noqa: E402
-from test_blender_addon import REPO, add_camera, addon, new_empty, setup_two_blobs  # noqa: E402,F401
+from conftest import REPO  # noqa: E402
+from helpers_blender import new_empty, setup_two_blobs  # noqa: E402
 
 pytestmark = pytest.mark.blender
 

@@ -42,12 +42,13 @@ def test_the_extension_installs_and_renders_in(tmp_path, zip_path, variable, ver
     env.update(BLENDER_USER_RESOURCES=str(tmp_path / "user"), PYTHONPATH="")
     p = subprocess.run([python, str(REPO / "tests" / "blender_version_check.py"), str(zip_path), str(tmp_path)],
                        capture_output=True, text=True, env=env, timeout=600)
-    lines = [l for l in p.stdout.splitlines() if l.startswith("RESULT ")]
+    lines = [line for line in p.stdout.splitlines() if line.startswith("RESULT ")]
     assert p.returncode == 0 and lines, p.stdout[-3000:] + p.stderr[-3000:]
     info = json.loads(lines[-1][7:])
     assert info["blender"].startswith(version)
     assert info["install"] == ["FINISHED"] and info["enabled"] and info["written"]
-    assert info["compiled"] == 0 and info["seeded"] >= 3  # the shipped kernels (the renderer's three modules and more), no compile
+    # the shipped kernels (the renderer's three modules and more), no compile
+    assert info["compiled"] == 0 and info["seeded"] >= 3
     ch = read_exr(str(tmp_path / "f12.exr"))
     ids = next(v for k, v in ch.items() if k.endswith("BlobID.X"))
     assert set(np.unique(ids)) == {0.0, 1.0, 2.0}

@@ -8,10 +8,11 @@ import math
 import numpy as np
 import pytest
 
-from conftest import make_scene, ortho_camera, persp_camera
 from skeleton_blobs.backend.camera import look_at
 from skeleton_blobs.backend.scene import Camera, DepthOfField, Panorama, SceneError
 from skeleton_blobs.backend.sceneio import VERSION, scene_from_dict, scene_to_dict
+
+from conftest import make_scene, ortho_camera, persp_camera
 
 
 def pano_camera(kind, **settings):

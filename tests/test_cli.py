@@ -11,34 +11,10 @@ import numpy as np
 import pytest
 
 from skeleton_blobs.backend.output import EXR_CHANNELS, read_exr
-from skeleton_blobs.cli import main
+
+from helpers import GOOD, mutate, run_cli, write
 
 REPO = Path(__file__).resolve().parents[1]
-
-GOOD = {
-    "version": 1,
-    "model": "single_layer_scaled",
-    "deformation": {"c": 0.4, "m": 1.3, "h": 0.5, "iso": 2.3, "kappa": 0.5},
-    "camera": {"type": "ORTHO", "matrix_world": [[1, 0, 0, 0], [0, 0, -1, -10], [0, 1, 0, 0], [0, 0, 0, 1]],
-               "ortho_scale": 6, "clip_start": 0.1, "clip_end": 100},
-    "render": {"width": 40, "height": 24, "samples": 2},
-    "objects": [
-        {"name": "top", "points": [[0, 0, 1.6]], "params": {"width": 2.31}, "color": [0.8, 0.3, 0.2]},
-        {"name": "low", "points": [[-1, 0, -1], [1, 0, -1]], "params": {"width": 1.6}, "color": [0.2, 0.3, 0.8]},
-    ],
-}
-
-
-def write(tmp_path, data, name="scene.json"):
-    p = tmp_path / name
-    p.write_text(data if isinstance(data, str) else json.dumps(data))
-    return str(p)
-
-
-def run_cli(args, capsys):
-    code = main(args)
-    out, err = capsys.readouterr()
-    return code, out, err
 
 
 def test_render_writes_exr_and_png(tmp_path, capsys):
@@ -66,15 +42,10 @@ def test_render_writes_exr_and_png(tmp_path, capsys):
 def test_width_height_override(tmp_path, capsys):
     scene = write(tmp_path, GOOD)
     exr = str(tmp_path / "o.exr")
-    code, _, err = run_cli(["render", scene, "--out", exr, "--width", "20", "--height", "10", "--device", "cpu"], capsys)
+    code, _, err = run_cli(["render", scene, "--out", exr, "--width", "20", "--height", "10", "--device", "cpu"],
+                           capsys)
     assert code == 0, err
     assert read_exr(exr)["ViewLayer.Combined.R"].shape == (10, 20)
-
-
-def mutate(fn):
-    d = copy.deepcopy(GOOD)
-    fn(d)
-    return d
 
 
 BAD = {
@@ -86,10 +57,13 @@ BAD = {
     "negative_width": (mutate(lambda d: d["objects"][0]["params"].update(width=-1)), "objects[0] (top).params.width"),
     "negative_colour": (mutate(lambda d: d["objects"][1].update(color=[0.5, -1, 0])), "objects[1] (low).color"),
     "zero_radius": (mutate(lambda d: d["objects"][1].update(params={"radius": 0.0})), "objects[1] (low).params.radius"),
-    "params_not_object": (mutate(lambda d: d["objects"][1].update(params=["width"])), "objects[1] (low).params: expected an object"),
+    "params_not_object": (mutate(lambda d: d["objects"][1].update(params=["width"])),
+                          "objects[1] (low).params: expected an object"),
     "negative_ortho": (mutate(lambda d: d["camera"].update(ortho_scale=-2)), "camera.ortho_scale"),
-    "two_coords": (mutate(lambda d: d["objects"][1].update(points=[[0, 0], [1, 0, 0]])), "objects[1] (low).points[0]: every point needs exactly 3 coordinates"),
-    "singular_camera": (mutate(lambda d: d["camera"].update(matrix_world=[[0, 0, 0, 0]] * 3 + [[0, 0, 0, 1]])), "singular"),
+    "two_coords": (mutate(lambda d: d["objects"][1].update(points=[[0, 0], [1, 0, 0]])),
+                   "objects[1] (low).points[0]: every point needs exactly 3 coordinates"),
+    "singular_camera": (mutate(lambda d: d["camera"].update(matrix_world=[[0, 0, 0, 0]] * 3 + [[0, 0, 0, 1]])),
+                        "singular"),
     "zero_resolution": (mutate(lambda d: d["render"].update(width=0)), "render.width"),
     "absurd_resolution": (mutate(lambda d: d["render"].update(width=10**7)), "render.width"),
     "iso_below_m": (mutate(lambda d: d["deformation"].update(iso=1.2)), "deformation.iso"),

@@ -5,6 +5,7 @@ import pytest
 
 from skeleton_blobs.backend import fields as F
 from skeleton_blobs.backend.prepare import prepare
+
 from conftest import make_scene
 
 rng = np.random.default_rng(7)

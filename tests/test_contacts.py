@@ -6,6 +6,7 @@ import pytest
 
 from skeleton_blobs.backend import fields as F
 from skeleton_blobs.backend.prepare import prepare
+
 from conftest import make_scene
 
 MODELS = ["dual_layer", "single_layer", "single_layer_scaled"]

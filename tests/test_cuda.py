@@ -3,10 +3,11 @@
 import numpy as np
 import pytest
 
-from skeleton_blobs.backend.renderer import Renderer, cuda_available
-from conftest import make_scene, ortho_camera, persp_camera
 from skeleton_blobs.backend.bench import agreement
-from test_render import random_blobs
+from skeleton_blobs.backend.renderer import Renderer, cuda_available
+
+from conftest import make_scene, ortho_camera, persp_camera
+from helpers import random_blobs
 
 needs_gpu = pytest.mark.skipif(not cuda_available(), reason="no CUDA device")
 pytestmark = [pytest.mark.cuda]

@@ -26,7 +26,8 @@ def test_a_working_set_up_is_ready():
 
 @pytest.mark.slow
 def test_a_file_saved_with_another_engine_would_not_be_ours(tmp_path):
-    script = ("import bpy; bpy.ops.wm.open_mainfile(filepath=%r); bpy.context.scene.render.engine = 'BLENDER_WORKBENCH'; "
+    script = ("import bpy; bpy.ops.wm.open_mainfile(filepath=%r); "
+              "bpy.context.scene.render.engine = 'BLENDER_WORKBENCH'; "
               "bpy.ops.wm.save_as_mainfile(filepath=%r)" % (str(REPO / "sample_scenes" / "two_points.blend"),
                                                               str(tmp_path / "other.blend")))
     subprocess.run([sys.executable, "-c", script], check=True, capture_output=True, timeout=300)

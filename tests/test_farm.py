@@ -12,8 +12,9 @@ import time
 import numpy as np
 import pytest
 
-from conftest import REPO
 from skeleton_blobs.backend.output import read_exr
+
+from conftest import REPO
 
 pytestmark = pytest.mark.slow
 NODE = shutil.which("node")
@@ -28,7 +29,8 @@ def compile_job(tmp_path, **settings):
                         "add_path_components": 0, "render_output_path": "/render/shot/{timestamp}/frame_######",
                         "blendfile": str(SCENE), **settings}, "created": "2026-12-19T10:00:00Z"}
     (tmp_path / "job.json").write_text(json.dumps(job))
-    p = subprocess.run([NODE, str(REPO / "tests" / "flamenco" / "harness.js"), str(JOB_TYPE), str(tmp_path / "job.json")],
+    p = subprocess.run([NODE, str(REPO / "tests" / "flamenco" / "harness.js"), str(JOB_TYPE),
+                        str(tmp_path / "job.json")],
                        capture_output=True, text=True)
     assert p.returncode == 0, p.stderr
     return json.loads(p.stdout)

@@ -149,7 +149,8 @@ def test_scaled_single_layer():
         assert d.max() >= prev_max - 1e-12  # grows with the overlap
         prev_max = d.max()
         if sig > 0:
-            assert slope(lambda x: float(F.single_propagation(x, c, mp, hp, iso)), iso, -1) == pytest.approx(-1, rel=1e-3)
+            assert slope(lambda x, mp=mp, hp=hp: float(F.single_propagation(x, c, mp, hp, iso)), iso,
+                         -1) == pytest.approx(-1, rel=1e-3)
     assert F.sigma(0.0, rho, kappa) == 0.0
     hp0, mp0 = F.scaled_parameters(0.0, m, h, iso)  # no overlap: h' = 0, m' = iso
     assert (hp0, mp0) == (0.0, iso)

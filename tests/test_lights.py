@@ -8,9 +8,10 @@ import math
 import numpy as np
 import pytest
 
-from conftest import make_scene
 from skeleton_blobs.backend.scene import BlobObject, Camera, Light, Scene, SceneError, World, surface_radius_params
 from skeleton_blobs.backend.sceneio import scene_from_dict, scene_to_dict
+
+from conftest import make_scene
 
 ALBEDO = 0.8
 SIZE = 64
@@ -77,7 +78,8 @@ def test_a_sun_gives_its_strength_and_a_sphere_light_its_power(renderer):
     # disc facing the point: d^2 / (d^2 + r^2) of it straight below (Cycles, measured)
     d = 4.0
     point, sphere, disc = (renderer.render(ball_scene([Light(type="POINT", matrix_world=at([0, 0, d + 1]), energy=500.0,
-                                                             radius=r, soft_falloff=soft)], samples=64)).rgba[31:33, 31:33, 0].mean()
+                                                             radius=r, soft_falloff=soft)],
+                                                      samples=64)).rgba[31:33, 31:33, 0].mean()
                            for r, soft in ((0.0, True), (0.8, False), (0.8, True)))
     assert sphere == pytest.approx(point, rel=0.01)
     assert disc == pytest.approx(point * d * d / (d * d + 0.64), rel=0.01)

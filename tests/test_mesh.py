@@ -11,71 +11,14 @@ import sys
 import numpy as np
 import pytest
 
-from conftest import REPO, make_scene
 from skeleton_blobs.backend import mesh as M
 from skeleton_blobs.backend import meshio
 from skeleton_blobs.backend.scene import SceneError
-from test_render import random_blobs
+
+from conftest import REPO, make_scene
+from helpers import assert_closed_and_wound, nearest, random_blobs, signed_volume, surface_distance
 
 MODELS = ["single_layer_scaled", "single_layer", "dual_layer"]
-
-
-def edges_of(tri):
-    return np.concatenate([tri[:, [0, 1]], tri[:, [1, 2]], tri[:, [2, 0]]])
-
-
-def assert_closed_and_wound(mesh):
-    """Every edge of every shell is used by two triangles, in opposite directions."""
-    for b in mesh.blobs() if mesh.separate else [None]:
-        tri = mesh.triangles if b is None else mesh.triangles[mesh.triangle_blob == b]
-        directed = edges_of(tri)
-        _, counts = np.unique(np.sort(directed, axis=1), axis=0, return_counts=True)
-        assert np.all(counts == 2), f"{int((counts != 2).sum())} edges not shared by exactly two triangles"
-        _, dcounts = np.unique(directed, axis=0, return_counts=True)
-        assert np.all(dcounts == 1), "triangles disagree on the winding"
-
-
-def surface_distance(renderer, scene, points):
-    """How far each point is from the surface the ray caster finds: |G| over the gradient of the
-    blob that owns it, or, where a bound rho+ cuts the surface, the distance to that bound."""
-    g, owner = renderer.evaluate(scene, points)
-    dist = np.full(len(g), np.inf)
-    for b in np.unique(owner[owner >= 0]):
-        rows = owner == b
-        grad = renderer.object_gradient(scene, int(b), points[rows])
-        dist[rows] = np.abs(g[rows]) / np.maximum(np.linalg.norm(grad, axis=1), 1e-12)
-    frame = renderer.prepare(scene)
-    for b in range(frame.num_objects):
-        dist = np.minimum(dist, np.abs(skeleton_distance(frame, b, points) - frame.obj_bound[b]))
-    return dist
-
-
-def skeleton_distance(frame, b, points):
-    first, count = frame.obj_seg[b]
-    best = np.full(len(points), np.inf)
-    for s in range(first, first + count):
-        a, ab = frame.seg_a[s].astype(np.float64), (frame.seg_b[s] - frame.seg_a[s]).astype(np.float64)
-        den = ab @ ab
-        t = np.clip((points - a) @ ab / den, 0, 1) if den > 0 else np.zeros(len(points))
-        best = np.minimum(best, np.linalg.norm(points - (a + t[:, None] * ab), axis=1))
-    return best
-
-
-def nearest(a, b, chunk=512):
-    """Each point of a's distance to the nearest point of b."""
-    out = np.empty(len(a))
-    bb = (b.astype(np.float64) ** 2).sum(axis=1)
-    for i in range(0, len(a), chunk):
-        q = a[i:i + chunk].astype(np.float64)
-        d2 = (q ** 2).sum(axis=1)[:, None] - 2 * q @ b.T.astype(np.float64) + bb[None, :]
-        out[i:i + chunk] = np.sqrt(np.maximum(d2.min(axis=1), 0))
-    return out
-
-
-def signed_volume(mesh, tri=None):
-    tri = mesh.triangles if tri is None else tri
-    v = mesh.vertices.astype(np.float64)
-    return np.einsum("ij,ij->i", v[tri[:, 0]], np.cross(v[tri[:, 1]], v[tri[:, 2]])).sum() / 6.0
 
 
 @pytest.mark.parametrize("model", MODELS)
@@ -223,5 +166,5 @@ def test_two_halves_on_the_cpu_give_the_same_mesh(renderer, monkeypatch, separat
     assert_closed_and_wound(halves)
     assert len(halves.vertices) == len(whole.vertices) and len(halves.triangles) == len(whole.triangles)
     for b in (whole.blobs() if separate else [None]):
-        pick = (lambda m: m.triangles) if b is None else (lambda m: m.triangles[m.triangle_blob == b])  # noqa: E731
+        pick = (lambda m: m.triangles) if b is None else (lambda m, b=b: m.triangles[m.triangle_blob == b])  # noqa: E731
         assert signed_volume(halves, pick(halves)) == pytest.approx(signed_volume(whole, pick(whole)), rel=1e-6)

@@ -126,7 +126,8 @@ def test_kernels_command_says_when_nothing_is_shipped(tmp_path):
 def test_a_fresh_process_loads_the_shipped_kernels_instead_of_compiling(tmp_path):
     where = prebuilt.build(tmp_path / "shipped", cpu=True, ptx_arch=None, cubin_archs=(), log=lambda m: None)
     files = json.loads((where / prebuilt.INDEX).read_text())["files"]
-    assert len({rel.split("/")[0] for rel in files}) == 6  # renderer.kernel_modules on the CPU (the lit frame kernel too), and Warp's marching cubes
+    # renderer.kernel_modules on the CPU (the lit frame kernel too), and Warp's marching cubes
+    assert len({rel.split("/")[0] for rel in files}) == 6
     assert not [rel for rel in files if rel.endswith((".cpp", ".cu"))]
     seconds, compiled = bench._timed_first_render(str(tmp_path / "cache1"), str(where.parent))
     assert compiled == 0
@@ -154,7 +155,8 @@ def test_the_cuda_build_writes_the_files_warp_looks_up(tmp_path):
     from skeleton_blobs.backend.mesh import warp_modules
 
     for module in kernel_modules(wp, "cuda") + warp_modules():
-        ident = module.get_module_identifier().replace(PKG, prebuilt.PACKAGE_MARK)  # CUDA loads: the module's block size
+        # CUDA loads: the module's block size
+        ident = module.get_module_identifier().replace(PKG, prebuilt.PACKAGE_MARK)
         want |= {f"{ident}/{ident}.meta", f"{ident}/{ident}.sm75.ptx", f"{ident}/{ident}.sm86.cubin"}
     assert set(files) == want
     for rel, digest in files.items():

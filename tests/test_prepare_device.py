@@ -9,6 +9,7 @@ from skeleton_blobs.backend.prepare import NumpyOps, prepare
 from skeleton_blobs.backend.prepare_device import DevicePrepare
 from skeleton_blobs.backend.prepare_kernels import DeviceOps
 from skeleton_blobs.backend.scene import SceneError
+
 from conftest import make_scene, persp_camera
 
 MODELS = ["single_layer_scaled", "single_layer", "dual_layer"]
@@ -105,10 +106,10 @@ def test_the_renderer_draws_the_same_picture_from_either_preparation(renderer):
 def test_scenes_the_device_path_hands_back_are_prepared_on_the_host(renderer):
     """A far list, a blob with too many neighbours, values float32 cannot hold and tapered lines
     go through prepare(): the same picture, the same errors."""
-    from test_render import _cluster
+    from helpers import cluster_blobs
 
     cam = persp_camera(eye=(0, -12, 2), lens=35)
-    parked = make_scene(blobs=_cluster(far=[(1e5, 0, 0)]), camera=cam, width=32, height=24).validate()
+    parked = make_scene(blobs=cluster_blobs(far=[(1e5, 0, 0)]), camera=cam, width=32, height=24).validate()
     dev = DevicePrepare(DeviceOps("cpu"))
     assert dev.frame(parked) is None  # the grid cannot span it: prepare's far list
     renderer.device_frames = True

@@ -9,22 +9,11 @@ from skeleton_blobs.backend import fields as F
 from skeleton_blobs.backend.camera import camera_matrices, look_at
 from skeleton_blobs.backend.prepare import prepare
 from skeleton_blobs.backend.scene import Camera
+
 from conftest import make_scene, ortho_camera, persp_camera
+from helpers import cluster_blobs, random_blobs
 
 MODELS = ["dual_layer", "single_layer", "single_layer_scaled"]
-
-
-def random_blobs(seed, n=12, lines=0.3, box=2.0):
-    r = np.random.default_rng(seed)
-    blobs = []
-    for _ in range(n):
-        p = r.uniform(-box, box, 3)
-        if r.random() < lines:
-            pts = np.array([p, p + r.normal(scale=0.8, size=3), p + r.normal(scale=0.8, size=3)])
-            blobs.append((pts, r.uniform(0.25, 0.5), {"cyclic": bool(r.random() < 0.3)}))
-        else:
-            blobs.append((p, r.uniform(0.3, 0.8)))
-    return blobs
 
 
 @pytest.mark.parametrize("model", MODELS)
@@ -58,7 +47,7 @@ def test_bounds_contain_every_object(model):
     fr = prepare(scene.validate())
     ref = F.ReferenceScene(scene)
     r = np.random.default_rng(2)
-    for i, o in enumerate(scene.objects):
+    for i in range(len(scene.objects)):
         segs = ref.segs[i]
         pts = r.uniform(-4, 4, (6000, 3))
         dist = F.skeleton_distance(pts, *segs)
@@ -141,7 +130,8 @@ def test_scaled_bulge_starts_from_zero_and_grows():
     for gap in (2.0, 1.999, 1.98, 1.9, 1.7, 1.5):
         scene = make_scene("single_layer_scaled", [([-gap / 2, 0, 0], 1.0), ([gap / 2, 0, 0], 1.0)])
         # the bulge: beyond radius 1 of the left blob, off the contact, about 55 degrees from the axis
-        bulges.append(max(surface_radius(scene, 0, [np.cos(a), np.sin(a), 0]) for a in np.radians([40, 50, 60, 70])) - 1.0)
+        bulges.append(max(surface_radius(scene, 0, [np.cos(a), np.sin(a), 0]) for a in np.radians([40, 50, 60, 70]))
+                      - 1.0)
     assert abs(bulges[0]) < 1e-9  # touching: no deformation
     assert bulges[1] < 2e-3  # barely overlapping: barely bulging
     assert all(b1 > b0 for b0, b1 in zip(bulges[1:], bulges[2:]))
@@ -163,7 +153,6 @@ def test_fast_path_draws_the_naive_picture(renderer, model, seed):
     naive = naive_render(renderer, scene)
     iou, owner, depth = agreement(fast, naive)
     assert iou >= 0.999 and owner >= 0.999 and depth <= 1e-4, (iou, owner, depth)
-
 
 
 @pytest.mark.parametrize("model", MODELS)
@@ -299,26 +288,19 @@ def test_small_blob_far_from_the_origin_finishes_and_matches_naive(renderer):
     assert agreement(res, naive_render(renderer, scene)) == (1.0, 1.0, 0.0)
 
 
-def _cluster(n=60, seed=4, far=()):
-    """n blobs touching in a small box, plus one blob of the same size at each point of `far`."""
-    r = np.random.default_rng(seed)
-    blobs = [(r.uniform(-2.5, 2.5, 3), 0.5) for _ in range(n)]
-    return blobs + [(np.asarray(p, float), 0.5) for p in far]
-
-
 def test_a_blob_parked_far_away_does_not_coarsen_the_grid(renderer):
     """One blob 1e5 units off used to stretch the grid over it (cells of ~100 units, the whole
     cluster in one cell, every sample evaluating everything). It now goes to the far list and
     the cluster keeps its fine grid and its picture."""
     cam = persp_camera(eye=(0, -12, 2), lens=35)
-    near = renderer.prepare(make_scene(blobs=_cluster(), camera=cam, width=48, height=32))
-    scene = make_scene(blobs=_cluster(far=[(1e5, 0, 0)]), camera=cam, width=48, height=32)
+    near = renderer.prepare(make_scene(blobs=cluster_blobs(), camera=cam, width=48, height=32))
+    scene = make_scene(blobs=cluster_blobs(far=[(1e5, 0, 0)]), camera=cam, width=48, height=32)
     frame = renderer.prepare(scene)
     assert frame.grid_cell == pytest.approx(near.grid_cell, rel=0.01)  # cells of 2 median bounds, as before
     assert np.abs(frame.grid_dims - near.grid_dims).max() <= 1
     far_items = frame.cell_items[frame.cell_start[-2]:frame.cell_start[-1]]
     assert far_items[:, 0].tolist() == [60]
-    a = renderer.render(make_scene(blobs=_cluster(), camera=cam, width=48, height=32))
+    a = renderer.render(make_scene(blobs=cluster_blobs(), camera=cam, width=48, height=32))
     b = renderer.render(scene)
     assert np.array_equal(a.object_id, b.object_id) and np.array_equal(a.depth, b.depth)
 
@@ -336,7 +318,7 @@ def test_far_blobs_in_view_match_the_naive_picture(renderer, camera):
     else:  # from just beside the blobs at 2000, looking back at the cluster
         cam = Camera(type="PERSP", matrix_world=look_at((2005, -3, 0.4), (0, 0, 0), (0, 0, 1)), lens=30.0,
                      clip_start=0.1, clip_end=4000.0)
-    scene = make_scene(blobs=_cluster(n=20, far=far), camera=cam, width=24, height=16)
+    scene = make_scene(blobs=cluster_blobs(n=20, far=far), camera=cam, width=24, height=16)
     scene.render.step = 0.25  # the naive reference marches all 4000 units of every ray
     frame = renderer.prepare(scene)
     assert frame.cell_start[-1] - frame.cell_start[-2] == 3 and frame.grid_dims.max() < 64

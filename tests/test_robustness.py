@@ -13,7 +13,8 @@ import numpy as np
 import pytest
 
 from skeleton_blobs.backend.scene import SceneError
-from test_cli import GOOD, mutate, run_cli, write
+
+from helpers import GOOD, mutate, run_cli, write
 
 
 def assert_refused(tmp_path, capsys, args, needle, keep=("keep.exr",)):
@@ -45,7 +46,8 @@ def test_an_integer_of_5000_digits(tmp_path, capsys):
 
 
 @pytest.mark.parametrize("where,value,needle", [
-    (lambda d, v: d["objects"][0]["params"].update(width=v), "2.31", "objects[0] (top).params.width: expected a number"),
+    (lambda d, v: d["objects"][0]["params"].update(width=v), "2.31",
+     "objects[0] (top).params.width: expected a number"),
     (lambda d, v: d["objects"][0]["params"].update(width=v), True, "objects[0] (top).params.width: expected a number"),
     (lambda d, v: d["deformation"].update(h=v), "0.5", "deformation.h: expected a number"),
     (lambda d, v: d["objects"][0].update(color=v), ["1", 0, 0], "objects[0] (top).color: expected [r, g, b]"),
@@ -70,7 +72,8 @@ def test_numbers_must_be_numbers(tmp_path, capsys, where, value, needle):
     (lambda d: d["objects"][0].update(points=[[1e300, 0, 0]]), "objects[0] (top).points: has a coordinate beyond"),
     (lambda d: d["objects"][0]["params"].update(width=1e300), "objects[0] (top).params.width: must be at most"),
     (lambda d: d["objects"][0]["params"].update(width=1e-300), "objects[0] (top).params.width: must be at least"),
-    (lambda d: d["camera"].update(type="PERSP", lens=1e-308, sensor_width=36), "camera: its projection cannot be inverted"),
+    (lambda d: d["camera"].update(type="PERSP", lens=1e-308, sensor_width=36),
+     "camera: its projection cannot be inverted"),
     (lambda d: d["camera"]["matrix_world"][0].__setitem__(1, 1e308), "camera.matrix_world: has an entry beyond"),
 ])
 def test_values_are_checked_in_the_kernels_precision(tmp_path, capsys, change, needle):

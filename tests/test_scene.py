@@ -5,8 +5,17 @@ import dataclasses
 import numpy as np
 import pytest
 
-from skeleton_blobs.backend.scene import (MODEL_ID, MODELS, PARAMETERS, BlobObject, Deformation, Scene, SceneError,
-                                          surface_radius_params)
+from skeleton_blobs.backend.scene import (
+    MODEL_ID,
+    MODELS,
+    PARAMETERS,
+    BlobObject,
+    Deformation,
+    Scene,
+    SceneError,
+    surface_radius_params,
+)
+
 from conftest import make_scene
 
 

@@ -8,12 +8,13 @@ import json
 import numpy as np
 import pytest
 
-from conftest import make_scene, ortho_camera
+from skeleton_blobs.backend import mesh as M
 from skeleton_blobs.backend.bench import agreement, naive_render
 from skeleton_blobs.backend.scene import SceneError
 from skeleton_blobs.backend.sceneio import scene_from_dict, scene_to_dict
-from test_mesh import assert_closed_and_wound, nearest, signed_volume, surface_distance
-from skeleton_blobs.backend import mesh as M
+
+from conftest import make_scene, ortho_camera
+from helpers import assert_closed_and_wound, nearest, signed_volume, surface_distance
 
 MODELS = ["single_layer_scaled", "single_layer", "dual_layer"]
 LINE = [[-2.2, 0, -0.4], [0.1, 0, 0.6], [2.0, 0, -0.2]]

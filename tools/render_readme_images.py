@@ -18,7 +18,8 @@ def main():
     out.mkdir(parents=True, exist_ok=True)
     for name, frame in SCENES.items():
         with tempfile.TemporaryDirectory() as tmp:
-            subprocess.run([sys.executable, "-m", "skeleton_blobs", "render", str(ROOT / "sample_scenes" / f"{name}.blend"),
+            subprocess.run([sys.executable, "-m", "skeleton_blobs", "render",
+                            str(ROOT / "sample_scenes" / f"{name}.blend"),
                             "--out", tmp, "--frames", str(frame), "--png"], check=True)
             os.replace(Path(tmp) / f"frame_{frame:04d}.png", out / f"{name}.png")
         print(out / f"{name}.png")

@@ -12,7 +12,8 @@ from ..scene import MODEL_ID
 # on the benchmark's CPU cases it is as fast as -march=native (the tracer is scalar code). Spelled
 # out rather than derived from wp.config, so that another add-on's global setting cannot change
 # our modules' hashes (the flags are part of them).
-CPU_FLAGS = ("-mllvm=-inline-threshold=9000 -mllvm=-inline-cold-callsite-threshold=3000 -mllvm=-slp-recursion-max-depth=4"
+CPU_FLAGS = ("-mllvm=-inline-threshold=9000 -mllvm=-inline-cold-callsite-threshold=3000 "
+             "-mllvm=-slp-recursion-max-depth=4"
              + (" -mllvm=-undef-reg-clearance=4294967295" if platform.machine().lower() in ("x86_64", "amd64") else ""))
 # every kernel module's options (frame.build_options adds to them for the frame kernel's builds)
 MODULE_OPTIONS = {"enable_backward": False, "cpu_compiler_flags": CPU_FLAGS}

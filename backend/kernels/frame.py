@@ -4,9 +4,15 @@ queries the tests use."""
 import warp as wp
 
 from .data import FAR, MODULE_OPTIONS, NO_HIT, SEAM, ZERO_GRADIENT, CameraData, SceneData, ShadeData
-from .fields import deformed_field_gradient, deformed_fields, object_dist2, owner_field, segments_dist2, skeleton_nearest
+from .fields import (
+    deformed_field_gradient,
+    deformed_fields,
+    owner_field,
+    segments_dist2,
+    skeleton_nearest,
+)
 from .light import shade_lit
-from .shade import camera_ray, lens_jitter, sample_ray, pixel_jitter, shade, surface_normal
+from .shade import camera_ray, lens_jitter, pixel_jitter, sample_ray, shade, surface_normal
 from .trace import cell_coords, cell_id, eval_cell, eval_scene, scene_value, trace
 
 wp.set_module_options(MODULE_OPTIONS)
@@ -36,8 +42,8 @@ def tile_pixel(t: int, width: int, dx: int, dy: int):
 
 # --- the fused frame kernel -----------------------------------------------------------------
 
-# CUDA register cap of the render kernel: measured on an H200 and an H100 (BENCHMARKS.md); a cap lets more warps stay resident, which these latency-bound rays need more
-# than registers
+# CUDA register cap of the render kernel: measured on an H200 and an H100 (BENCHMARKS.md); a cap
+# lets more warps stay resident, which these latency-bound rays need more than registers
 RENDER_MAX_REGISTERS = 128
 # The build of render_kernel the Renderer launches on CUDA (render_kernel_build): the cap above
 # and fast math (approximate division and square root, denormals flushed), 1.4-2.1x faster on the
@@ -344,7 +350,8 @@ def lattice_value(values: wp.array(dtype=float), neighbours: wp.array(dtype=int)
 
 @wp.kernel
 def mesh_cells_kernel(values: wp.array(dtype=float), neighbours: wp.array(dtype=int), blocks: wp.array(dtype=wp.vec3i),
-                      first: int, far: float, capacity: int, count: wp.array(dtype=int), cells: wp.array(dtype=wp.vec3i),
+                      first: int, far: float, capacity: int, count: wp.array(dtype=int),
+                      cells: wp.array(dtype=wp.vec3i),
                       corners: wp.array(dtype=float)):
     """The cells of blocks first + (wp.tid() / MESH_BLOCK^3) (evaluated by mesh_lattice_kernel,
     with their neighbours) with corners on both sides of the surface: each gets a slot (count[0]
@@ -363,8 +370,10 @@ def mesh_cells_kernel(values: wp.array(dtype=float), neighbours: wp.array(dtype=
     y = (local - z * B * B) / B
     x = local - z * B * B - y * B
     v = wp.vector(lattice_value(values, neighbours, k, x, y, z), lattice_value(values, neighbours, k, x + 1, y, z),
-                  lattice_value(values, neighbours, k, x + 1, y + 1, z), lattice_value(values, neighbours, k, x, y + 1, z),
-                  lattice_value(values, neighbours, k, x, y, z + 1), lattice_value(values, neighbours, k, x + 1, y, z + 1),
+                  lattice_value(values, neighbours, k, x + 1, y + 1, z),
+                  lattice_value(values, neighbours, k, x, y + 1, z),
+                  lattice_value(values, neighbours, k, x, y, z + 1),
+                  lattice_value(values, neighbours, k, x + 1, y, z + 1),
                   lattice_value(values, neighbours, k, x + 1, y + 1, z + 1),
                   lattice_value(values, neighbours, k, x, y + 1, z + 1), length=8, dtype=float)
     inside = int(0)

@@ -3,8 +3,19 @@ shadow rays through the marcher, and the Principled BSDF's diffuse and GGX specu
 
 import warp as wp
 
-from .data import (BRDF_TABLE, LIGHT_AREA, LIGHT_DIFFUSE, LIGHT_SHADOW, LIGHT_SPECULAR, LIGHT_SPOT, LIGHT_SUN, MODULE_OPTIONS,
-                   T_NEVER, SceneData, ShadeData)
+from .data import (
+    BRDF_TABLE,
+    LIGHT_AREA,
+    LIGHT_DIFFUSE,
+    LIGHT_SHADOW,
+    LIGHT_SPECULAR,
+    LIGHT_SPOT,
+    LIGHT_SUN,
+    MODULE_OPTIONS,
+    T_NEVER,
+    SceneData,
+    ShadeData,
+)
 from .trace import trace_any
 
 wp.set_module_options(MODULE_OPTIONS)
@@ -188,20 +199,20 @@ def shade_lit(sd: SceneData, sh: ShadeData, owner: int, p: wp.vec3, n: wp.vec3, 
     color = wp.vec3(0.0, 0.0, 0.0)
     for i in range(sh.count):
         u, w = sample_pair(seed, idx, i, s, LIGHT_SEQUENCE_U, LIGHT_SEQUENCE_V)
-        l, dist, e = light_sample(sh, i, p, u, w)
-        nl = wp.dot(n, l)
+        wl, dist, e = light_sample(sh, i, p, u, w)
+        nl = wp.dot(n, wl)
         if nl <= 0.0 or (e[0] + e[1] + e[2]) <= 0.0:
             continue
         flags = sh.light_flags[i]
         if (flags & LIGHT_SHADOW) != 0:
-            t, hit = trace_any(sd, origin, l, 0.0, dist * SHADOW_SHORTEN)
+            t, hit = trace_any(sd, origin, wl, 0.0, dist * SHADOW_SHORTEN)
             if hit >= 0:
                 continue
         f = wp.vec3(0.0, 0.0, 0.0)
         if (flags & LIGHT_DIFFUSE) != 0:
             f = kd
         if (flags & LIGHT_SPECULAR) != 0:
-            h = wp.normalize(l + v)
+            h = wp.normalize(wl + v)
             nh = wp.max(wp.dot(n, h), 0.0)
             vh = wp.max(wp.dot(v, h), 0.0)
             q = nh * nh * (a2 - 1.0) + 1.0
@@ -221,6 +232,7 @@ def shade_lit(sd: SceneData, sh: ShadeData, owner: int, p: wp.vec3, n: wp.vec3, 
             t, hit = trace_any(sd, origin, cosine_direction(n, u, w), 0.0, float(T_NEVER))
             if hit >= 0:
                 seen = 0.0
-        spec = (base * scale + wp.vec3(bias, bias, bias)) * metal + wp.vec3(dielectric, dielectric, dielectric) * (1.0 - metal)
+        dielectric3 = wp.vec3(dielectric, dielectric, dielectric)
+        spec = (base * scale + wp.vec3(bias, bias, bias)) * metal + dielectric3 * (1.0 - metal)
         color += wp.cw_mul(base * ((1.0 - metal) * (1.0 - dielectric)) + wp.cw_mul(spec, multiple), sh.world) * seen
     return color

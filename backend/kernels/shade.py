@@ -2,9 +2,18 @@
 
 import warp as wp
 
-from .data import (MODULE_OPTIONS, PANO_CENTRAL_CYLINDRICAL, PANO_CUBEMAP_FACE, PANO_EQUIRECTANGULAR,
-                   PANO_FISHEYE_EQUIDISTANT, PANO_FISHEYE_POLYNOMIAL, PANO_MIRRORBALL, ZERO_GRADIENT, CameraData,
-                   SceneData)
+from .data import (
+    MODULE_OPTIONS,
+    PANO_CENTRAL_CYLINDRICAL,
+    PANO_CUBEMAP_FACE,
+    PANO_EQUIRECTANGULAR,
+    PANO_FISHEYE_EQUIDISTANT,
+    PANO_FISHEYE_POLYNOMIAL,
+    PANO_MIRRORBALL,
+    ZERO_GRADIENT,
+    CameraData,
+    SceneData,
+)
 from .fields import deformed_field_gradient
 
 wp.set_module_options(MODULE_OPTIONS)
@@ -154,10 +163,10 @@ def camera_lens_ray(cam: CameraData, x: float, y: float, lens: int, lu: float, l
         dc = wp.normalize(dc)
         pc = wp.vec3(0.0, 0.0, 0.0)
         if lens != 0 and cam.aperture > 0.0:
-            l = aperture_point(cam, lu, lv) * cam.aperture
+            ap = aperture_point(cam, lu, lv) * cam.aperture
             a = wp.normalize(wp.vec3(1.0, 0.0, 0.0) - dc[0] * dc)
             b = wp.normalize(wp.cross(dc, a))
-            pc = a * l[0] + b * l[1]
+            pc = a * ap[0] + b * ap[1]
             dc = wp.normalize(dc * cam.focus - pc)
         ov = panorama_to_local(cam.pano, pc)
         dv = panorama_to_local(cam.pano, dc)
@@ -172,8 +181,8 @@ def camera_lens_ray(cam: CameraData, x: float, y: float, lens: int, lu: float, l
             dv = wp.normalize(qv)
         cosv = -dv[2]
         if lens != 0 and cam.aperture > 0.0:
-            l = aperture_point(cam, lu, lv) * cam.aperture
-            lp = wp.vec3(l[0], l[1], 0.0)
+            ap = aperture_point(cam, lu, lv) * cam.aperture
+            lp = wp.vec3(ap[0], ap[1], 0.0)
             if cam.is_ortho != 0:
                 dv = wp.normalize(wp.vec3(0.0, 0.0, -cam.focus) - lp)
                 ov = ov + lp

@@ -4,9 +4,20 @@ sections 5 and 6)."""
 
 import warp as wp
 
-from .data import (AXIS_EPS2, DIR_EPS, MODULE_OPTIONS, LATTICE_SLACK, MAX_LATTICE, NO_HIT, RUN_SLACK_BOUND, RUN_SLACK_SPAN, SEAM,
-                   T_NEVER, SceneData)
-from .fields import deformed_fields, segments_dist2, seg_dir
+from .data import (
+    AXIS_EPS2,
+    DIR_EPS,
+    LATTICE_SLACK,
+    MAX_LATTICE,
+    MODULE_OPTIONS,
+    NO_HIT,
+    RUN_SLACK_BOUND,
+    RUN_SLACK_SPAN,
+    SEAM,
+    T_NEVER,
+    SceneData,
+)
+from .fields import deformed_fields, seg_dir, segments_dist2
 
 wp.set_module_options(MODULE_OPTIONS)
 
@@ -167,8 +178,8 @@ def cell_runs(sd: SceneData, cell: int, p: wp.vec3, d: wp.vec3, span: float):
     taken from p, near the cell, to keep float32 exact): the first t' in
     [0, span) where the ray is inside one (span if it enters none), and bit j set for each of the
     cell's first 32 runs whose capsules miss the stretch, with a little slack (RUN_SLACK_SPAN of the
-    stretch and RUN_SLACK_BOUND of the bound, for points that round into the cell): no point of it is inside their objects, so an evaluation
-    there may skip them (eval_cell)."""
+    stretch and RUN_SLACK_BOUND of the bound, for points that round into the cell): no point of it
+    is inside their objects, so an evaluation there may skip them (eval_cell)."""
     best = span
     first = sd.cell_start[cell]
     missing = int(0)
@@ -366,7 +377,8 @@ def _trace_function(any_hit: bool):
                 t1 = 0.5 * (lo + t)
                 t2 = 0.5 * (t + hi)
                 if not bisection_done(lo, t, sd.tol) and not bisection_done(t, hi, sd.tol):
-                    if cell_id(sd, cell_coords(sd, o + d * t1)) == cell and cell_id(sd, cell_coords(sd, o + d * t2)) == cell:
+                    in1 = cell_id(sd, cell_coords(sd, o + d * t1)) == cell
+                    if in1 and cell_id(sd, cell_coords(sd, o + d * t2)) == cell:
                         n = 3
             cell_skip = int(0)
             if cell == skip_cell:
@@ -398,7 +410,8 @@ def _trace_function(any_hit: bool):
                             skip_cell = cell
                             entry, skip = cell_runs(sd, cell, o + d * lo, d, hi - lo)
                     else:  # outside every bound here: on to where the ray enters one, or the next cell
-                        entry, skip = cell_runs(sd, cell, pj, d, cell_exit(sd, cell, c, o, d, tj, grid_in, grid_out) - tj)
+                        span = cell_exit(sd, cell, c, o, d, tj, grid_in, grid_out) - tj
+                        entry, skip = cell_runs(sd, cell, pj, d, span)
                         skip_cell = wp.where(cell == sd.far_cell, -1, cell)
                         k = next_lattice(t_start, dt, tj + entry, k + j)
             else:

@@ -1,0 +1,101 @@
+"""Helpers the bpy tests share: blobs, cameras, off-screen drawing and images read through Blender.
+Import only after `pytest.importorskip("bpy")`; the `addon` fixture is in conftest.py."""
+
+import math
+
+import bpy
+import numpy as np
+
+
+def new_empty(name, loc, radius, scale=1.0):
+    ob = bpy.data.objects.new(name, None)
+    bpy.context.scene.collection.objects.link(ob)
+    ob.location = loc
+    ob.scale = (scale, scale, scale)
+    ob.skeleton_blob.enabled = True
+    ob.skeleton_blob.radius = radius
+    return ob
+
+
+def new_curve(name, kind, points, radius, cyclic=False):
+    cu = bpy.data.curves.new(name, "CURVE")
+    cu.dimensions = "3D"
+    cu.resolution_u = 4
+    sp = cu.splines.new(kind)
+    if kind == "BEZIER":
+        sp.bezier_points.add(len(points) - 1)
+        for bp, p in zip(sp.bezier_points, points):
+            bp.co = p
+            bp.handle_left_type = bp.handle_right_type = "VECTOR"
+    else:
+        sp.points.add(len(points) - 1)
+        for pt, p in zip(sp.points, points):
+            pt.co = (*p, 1.0)
+        sp.use_endpoint_u = True
+        sp.order_u = 3
+    sp.use_cyclic_u = cyclic
+    ob = bpy.data.objects.new(name, cu)
+    bpy.context.scene.collection.objects.link(ob)
+    ob.skeleton_blob.enabled = True
+    ob.skeleton_blob.radius = radius
+    return ob
+
+
+def add_camera(loc=(0, -8, 0), rot=(math.pi / 2, 0, 0), ortho=None):
+    cam = bpy.data.cameras.new("cam")
+    if ortho:
+        cam.type, cam.ortho_scale = "ORTHO", ortho
+    ob = bpy.data.objects.new("cam", cam)
+    bpy.context.scene.collection.objects.link(ob)
+    ob.location, ob.rotation_euler = loc, rot
+    bpy.context.scene.camera = ob
+    return ob
+
+
+def offscreen(w, h, draw):
+    """What draw() draws into a cleared w x h framebuffer in pixel coordinates, read back (rows
+    top-down), as a draw handler of a region that size would."""
+    import gpu
+    from mathutils import Matrix
+
+    buffer = gpu.types.GPUOffScreen(w, h)
+    with buffer.bind():
+        fb = gpu.state.active_framebuffer_get()
+        fb.clear(color=(0.0, 0.0, 0.0, 0.0))
+        with gpu.matrix.push_pop():
+            gpu.matrix.load_matrix(Matrix.Identity(4))
+            gpu.matrix.load_projection_matrix(Matrix.Identity(4))
+            gpu.matrix.translate((-1.0, -1.0, 0.0))
+            gpu.matrix.scale((2.0 / w, 2.0 / h))
+            draw()
+        pixels = np.array(fb.read_color(0, 0, w, h, 4, 0, "FLOAT").to_list(), np.float32).reshape(h, w, 4)
+    buffer.free()
+    return pixels[::-1]
+
+
+def setup_two_blobs():
+    a = new_empty("A", (-0.8, 0, 0), 1.0)
+    b = new_empty("B", (0.8, 0, 0.0), 1.0)
+    a.pass_index, b.pass_index = 7, 9
+    add_camera()
+    scene = bpy.context.scene
+    scene.render.resolution_x, scene.render.resolution_y, scene.render.resolution_percentage = 64, 40, 100
+    scene.skeleton_blobs.device = "CPU"
+    scene.skeleton_blobs.samples = 2
+    return scene
+
+
+def load_pixels(path):
+    """An image file's RGBA, through Blender (rows bottom to top, as Blender has them)."""
+    img = bpy.data.images.load(str(path))
+    w, h = img.size
+    px = np.zeros(w * h * 4, np.float32)
+    img.pixels.foreach_get(px)
+    bpy.data.images.remove(img)
+    return px.reshape(h, w, 4)
+
+
+def load_alpha(path):
+    """The alpha of an image file, through Blender (rows bottom to top)."""
+    return load_pixels(path)[..., 3]
+
