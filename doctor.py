@@ -59,12 +59,15 @@ def check_environment(report: Report):
 
 def check_renderer(report: Report, device: str):
     """The kernel cache, the device and the kernels: returns the Renderer, or None."""
-    from .backend.device import kernel_cache_dir, warp
+    from warp import config as warp_config
+
+    from .backend import kernel_cache
+    from .backend.device import warp
     from .backend.scene import SceneError
 
     notices = []
     try:
-        cache = kernel_cache_dir(notices.append)
+        cache = kernel_cache.choose(notices.append, warp_config.version)
     except SceneError as exc:
         report.fail("kernel cache", str(exc))
         return None

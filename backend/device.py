@@ -6,6 +6,7 @@ import os
 import sys
 import threading
 
+from . import kernel_cache
 from .scene import SceneError
 
 _init_lock = threading.Lock()
@@ -17,41 +18,8 @@ def _stderr(msg: str):
     print(msg, file=sys.stderr)
 
 
-def _writable_folder(path: str) -> str | None:
-    """None if `path` is (or can be made) a folder we can write in, else why not."""
-    try:
-        os.makedirs(path, exist_ok=True)
-    except OSError as exc:
-        return exc.strerror or str(exc)
-    if not os.access(path, os.W_OK | os.X_OK):
-        return "no permission to write there"
-    return None
-
-
-def kernel_cache_dir(notice=None) -> str:
-    """Where Warp keeps the compiled kernels: SKELETON_BLOBS_KERNEL_CACHE, else WARP_CACHE_PATH,
-    else $XDG_CACHE_HOME/skeleton_blobs/warp (~/.cache/...). When that folder cannot be written (a
-    user without a writable home, a path under a file), a temporary folder, and notice() says so."""
-    path = os.environ.get("SKELETON_BLOBS_KERNEL_CACHE") or os.environ.get("WARP_CACHE_PATH")
-    if not path:
-        base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
-        path = os.path.join(base, "skeleton_blobs", "warp")
-    why = _writable_folder(path)
-    if why is None:
-        return path
-    import tempfile
-
-    fallback = os.path.join(tempfile.gettempdir(), f"skeleton_blobs-warp-{os.getuid() if hasattr(os, 'getuid') else 0}")
-    if _writable_folder(fallback) is not None:
-        raise SceneError(f"kernel cache: {path} cannot be written ({why}), nor {fallback}; "
-                         "set SKELETON_BLOBS_KERNEL_CACHE to a writable folder")
-    (notice or _stderr)(f"skeleton_blobs: the kernel cache {path} cannot be written ({why}); "
-                        f"using {fallback} (set SKELETON_BLOBS_KERNEL_CACHE to choose one)")
-    return fallback
-
-
 def warp(notice=None):
-    """Import and initialise Warp once (quietly), its kernel cache in kernel_cache_dir(), and
+    """Import and initialise Warp once (quietly), its kernel cache in kernel_cache.choose(), and
     seed the cache with the kernels the package ships (prebuilt.py)."""
     global _wp, seed_report
     with _init_lock:
@@ -61,7 +29,7 @@ def warp(notice=None):
             from . import prebuilt
 
             # read by wp.init() (versioned below it); ignored if Warp is already initialised
-            os.environ["WARP_CACHE_PATH"] = kernel_cache_dir(notice)
+            os.environ["WARP_CACHE_PATH"] = kernel_cache.choose(notice, wp.config.version)
             wp.config.log_level = getattr(wp, "LOG_WARNING", 30)
             _init_filtered(wp)
             seed_report = prebuilt.seed(wp.config.kernel_cache_dir, wp.__version__, notice or _stderr)

@@ -16,9 +16,9 @@ import time
 
 import numpy as np
 
+from . import kernel_cache, volume
 from . import lighting as _lighting
 from . import upload as _upload
-from . import volume
 from .buffers import DeviceOutputs, HostBuffers, RenderResult
 from .camera import CameraMatrices, camera_matrices
 from .device import _init_lock, cuda_available, resolve_device, warp
@@ -83,13 +83,14 @@ class Renderer:
     def __init__(self, device: str = "auto", notice=None, threads: int | None = None):
         self.wp = warp(notice)
         self.device = resolve_device(device, notice)
+        self.notice = notice  # one-line messages (a damaged kernel cache entry compiled again)
         from . import kernels, prepare_kernels
 
         self.kernels = kernels
         with _init_lock:  # compile/load once, before any threaded launch
             self.render_kernel = frame_kernel(self.device)
             for module in kernel_modules(self.wp, self.device, lit=False):
-                self.wp.load_module(module, device=self.device)
+                kernel_cache.load_module(self.wp, module, self.device, notice)
         self._lit_kernel = None  # the lit frame kernel, loaded at the first lit frame (lit_kernel)
         self._studio = None  # the studio kernel's (unread) ShadeData, made at its first launch
         self.prepare_ops = prepare_kernels.DeviceOps(self.device)  # prepare()'s pair search and grid, here
@@ -357,7 +358,7 @@ class Renderer:
         if self._lit_kernel is None:
             with _init_lock:
                 kernel = frame_kernel(self.device, lit=True)
-                self.wp.load_module(kernel.module, device=self.device)
+                kernel_cache.load_module(self.wp, kernel.module, self.device, self.notice)
                 self._lit_kernel = kernel
         return self._lit_kernel
 
