@@ -7,12 +7,14 @@ run, not a scheduler of our own.
 The driver splits the frames into chunks and keeps one Ray actor per worker busy. An actor is a
 process that loads bpy, the add-on and the .blend once, so its kernel cache stays loaded, and
 renders a chunk frame by frame: Blender writes each frame into the actor's staging folder inside
-DIR, and it is renamed into DIR (`frame_####.exr`, the names of a single-process render), so a
-frame is on disk whole or not at all. A frame already there is not rendered again. When a worker
-dies, its chunk goes back to the queue, less the frames it finished, and a new worker takes its
-place (up to MAX_REPLACEMENTS). With --resume, frames already in DIR are skipped from the start;
-without it they are rendered again and replaced. Without an address, a local Ray cluster is
-started with room for the workers.
+DIR, and it is renamed into the job's staging folder (`frame_####.exr`, the names of a
+single-process render), so a frame is there whole or not at all. When a worker dies, its chunk
+goes back to the queue, less the frames it finished, and a new worker takes its place (up to
+MAX_REPLACEMENTS). Once every frame is rendered they all move into DIR. A job that fails replaces
+no file of DIR: the frames it finished that DIR lacks are moved in (a later --resume skips them),
+the others are dropped. With --resume, frames already in DIR are skipped from the start; without
+it they are rendered again and replaced. Without an address, a local Ray cluster is started with
+room for the workers; an address that answers nothing fails within CONNECT_TIMEOUT_S.
 """
 
 from __future__ import annotations
@@ -25,24 +27,26 @@ from collections import deque
 from .backend.scene import SceneError
 
 MAX_REPLACEMENTS = 8  # workers started in place of dead ones, per job
+CONNECT_TIMEOUT_S = 20  # how long a cluster address may take to answer
 CHUNKS_PER_WORKER = 4  # the default chunk size spreads the frames into this many chunks a worker
 
 
 class FrameWorker:
     """One worker process: bpy with the .blend open, rendering chunks of frames (a Ray actor)."""
 
-    def __init__(self, package: str, blend: str, out_dir: str, device: str, width, height, png: bool):
+    def __init__(self, package: str, blend: str, out_dir: str, job_dir: str, device: str, width, height,
+                 png: bool):
         import importlib
-        import tempfile
 
         self.error = None
         try:
             headless = importlib.import_module(f"{package}.addon.headless")
+            files = importlib.import_module(f"{package}.backend.files")
             self.headless = headless
             self.scene = headless.open_for_render(blend, device, width, height)
-            self.out_dir = out_dir
+            self.job_dir = job_dir
             self.png = png
-            self.staging = tempfile.mkdtemp(prefix=f"{headless.STAGING}{os.getpid()}-", dir=out_dir)
+            self.staging = files.make_staging(out_dir, headless.STAGING)
             headless.configure_output(self.scene, self.staging)
         except Exception as exc:  # reported by ready(): the driver stops with this message
             self.error = str(exc) if isinstance(exc, SceneError) else f"{type(exc).__name__}: {exc}"
@@ -53,16 +57,16 @@ class FrameWorker:
             return os.getpid(), self.error, None, None
         return os.getpid(), None, (self.scene.frame_start, self.scene.frame_end), self.staging
 
-    def render(self, frames: list, since: float) -> list:
-        """Render the frames, less those in the output folder written at `since` (epoch seconds)
-        or later (by this job: a worker that died had finished them); returns those it rendered."""
+    def render(self, frames: list) -> list:
+        """Render the frames into the job's folder, less those already there (a worker that died
+        had finished them); returns those it rendered."""
         import bpy
 
         done = []
         scene = self.scene
         for f in frames:
-            final = os.path.join(self.out_dir, f"frame_{f:04d}.exr")
-            if _written_since(final, since):
+            final = os.path.join(self.job_dir, frame_name(f))
+            if os.path.exists(final):
                 continue
             scene.frame_start = scene.frame_end = f
             bpy.ops.render.render(animation=True)
@@ -78,11 +82,44 @@ class FrameWorker:
         return done
 
 
-def _written_since(path: str, since: float) -> bool:
+def frame_name(frame: int) -> str:
+    return f"frame_{frame:04d}.exr"
+
+
+def _move_in(job_dir: str, out_dir: str, replace: bool) -> int:
+    """Move the frames (and their previews) from the job's folder into out_dir: all of them, or
+    with replace=False only those whose EXR replaces nothing. Returns the frames moved."""
+    moved = 0
+    for name in sorted(os.listdir(job_dir)):
+        stem, ext = os.path.splitext(name)
+        if ext != ".exr":
+            continue
+        if not replace and os.path.exists(os.path.join(out_dir, name)):
+            continue
+        for part in (name, stem + ".png"):
+            if os.path.exists(os.path.join(job_dir, part)):
+                os.replace(os.path.join(job_dir, part), os.path.join(out_dir, part))
+        moved += 1
+    return moved
+
+
+def _connect(ray, address: str):
+    """ray.init(address) that fails in one line when nothing answers within CONNECT_TIMEOUT_S,
+    instead of Ray's minutes of retries."""
+    import socket
+
+    host, _, port = address.rpartition(":")
+    if host and port.isdigit() and "://" not in address:
+        try:
+            with socket.create_connection((host.strip("[]"), int(port)), timeout=CONNECT_TIMEOUT_S):
+                pass
+        except OSError as exc:
+            raise SceneError(f"--ray {address}: no Ray cluster answers there ({exc.strerror or exc})") from None
     try:
-        return os.stat(path).st_mtime >= since
-    except OSError:
-        return False
+        ray.init(address=address, log_to_driver=False, configure_logging=False)
+    except (ConnectionError, RuntimeError, ValueError) as exc:
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise SceneError(f"--ray {address}: cannot connect ({first})") from None
 
 
 def _chunks(frames: list, size: int) -> list:
@@ -95,7 +132,8 @@ def render_on_ray(path, out_dir, frames=None, device="auto", width=None, height=
     given, receives the seconds to start the workers and to render the frames."""
     import shutil
 
-    from .addon.headless import check_arguments, parse_frames, remove_stale_staging
+    from .addon.headless import STAGING, check_arguments, parse_frames, remove_stale_staging
+    from .backend.files import make_staging
 
     check_arguments(path, out_dir, frames, device, width, height)
     try:
@@ -117,13 +155,14 @@ def render_on_ray(path, out_dir, frames=None, device="auto", width=None, height=
         ray.init(num_cpus=max(n, os.cpu_count() or 1), include_dashboard=False, log_to_driver=False,
                  configure_logging=False)
     else:
-        ray.init(address=address, log_to_driver=False, configure_logging=False)
+        _connect(ray, address)
     package = __name__.rsplit(".", 1)[0]
     actor_cls = ray.remote(num_cpus=1, max_restarts=0)(FrameWorker)
-    args = (package, path, out_dir, device or "auto", width, height, bool(png))
-    staging_dirs = set()
+    job_dir = make_staging(out_dir, STAGING)  # every frame of this job, until all are rendered
+    args = (package, path, out_dir, job_dir, device or "auto", width, height, bool(png))
+    staging_dirs = {job_dir}
     t0 = time.perf_counter()
-    since = 0.0 if resume else time.time() - 1.0  # mtime resolution: a second's margin (a frame takes longer)
+    succeeded = False
     try:
         def start():
             actor = actor_cls.remote(*args)
@@ -141,9 +180,9 @@ def render_on_ray(path, out_dir, frames=None, device="auto", width=None, height=
         else:
             a, b = pool[0][2]
         wanted = list(range(a, b + 1))
-        final = lambda f: os.path.join(out_dir, f"frame_{f:04d}.exr")  # noqa: E731
+        staged = lambda f: os.path.exists(os.path.join(job_dir, frame_name(f)))  # noqa: E731
         # without --resume every frame is rendered again, an old one replaced only by its new one
-        to_render = [f for f in wanted if not (resume and os.path.exists(final(f)))]
+        to_render = [f for f in wanted if not (resume and os.path.exists(os.path.join(out_dir, frame_name(f))))]
         if len(to_render) < len(wanted):
             log(f"skipping {len(wanted) - len(to_render)} frame(s) already in {out_dir}")
         t_ready = time.perf_counter()
@@ -156,7 +195,7 @@ def render_on_ray(path, out_dir, frames=None, device="auto", width=None, height=
         def submit(actor, pid):
             if queue:
                 part = queue.popleft()
-                running[actor.render.remote(part, since)] = (actor, pid, part)
+                running[actor.render.remote(part)] = (actor, pid, part)
 
         for actor, pid, _ in pool:
             submit(actor, pid)
@@ -166,7 +205,7 @@ def render_on_ray(path, out_dir, frames=None, device="auto", width=None, height=
             try:
                 done = ray.get(ready[0])
             except RayActorError:
-                left = [f for f in part if not _written_since(final(f), since)]
+                left = [f for f in part if not staged(f)]
                 log(f"worker {pid} died; {len(left)} frame(s) of its chunk go to another")
                 if left:
                     queue.appendleft(left)
@@ -181,20 +220,28 @@ def render_on_ray(path, out_dir, frames=None, device="auto", width=None, height=
                 continue
             except RayTaskError as exc:
                 cause = getattr(exc, "cause", None) or exc
-                raise SceneError(f"{path}: {str(cause).strip().splitlines()[-1]}") from None
+                lines = [ln.strip() for ln in str(cause).splitlines() if ln.strip()]
+                text = (lines[-1] if lines else type(cause).__name__).removeprefix("Error: ")
+                raise SceneError(text if text.startswith(f"{path}:") else f"{path}: {text}") from None
             finished += len(done)
             span = f"frame {part[0]}" if len(part) == 1 else f"frames {part[0]}-{part[-1]}"
             log(f"{span} done on worker {pid} ({finished}/{len(wanted)}, "
                 f"{time.perf_counter() - t0:.1f} s)")
             sys.stdout.flush()
             submit(actor, pid)
-        missing = [f for f in wanted if not _written_since(final(f), since)]
+        missing = [f for f in to_render if not staged(f)]
         if missing:
             raise SceneError(f"{path}: frame {missing[0]} was not written")
+        _move_in(job_dir, out_dir, replace=True)
+        succeeded = True
         if stats is not None:
             stats.update(start_s=t_ready - t0, render_s=time.perf_counter() - t_ready, frames=len(to_render), workers=n)
     finally:
         ray.shutdown()
+        if not succeeded and os.path.isdir(job_dir):
+            kept = _move_in(job_dir, out_dir, replace=False)
+            if kept:
+                log(f"kept {kept} finished frame(s) that replace nothing in {out_dir} (--resume skips them)")
         for d in staging_dirs:
             shutil.rmtree(d, ignore_errors=True)
     log(f"{out_dir}: {len(wanted)} frame(s) {wanted[0]}-{wanted[-1]} of {os.path.basename(path)} on {n} Ray "

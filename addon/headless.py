@@ -14,14 +14,13 @@ import re
 import shutil
 import signal
 import sys
-import tempfile
 
-from ..backend.files import check_output
+from ..backend.files import check_output, make_staging
 from ..backend.scene import MAX_RESOLUTION, SceneError, printable
 
 BLENDER_MIN_RESOLUTION = 4  # Blender clamps a smaller resolution up to this
 BLENDER_FRAMES = (0, 1048574)  # Blender's range for a scene's start and end frame
-STAGING = ".skeleton_blobs-staging-"
+STAGING = ".skeleton_blobs-staging."
 
 
 def _import_bpy():
@@ -110,13 +109,10 @@ def combined_to_png(exr_path: str, png_path: str, scene) -> None:
 
 
 def remove_stale_staging(out_dir):
-    """Staging folders of runs that were killed (their process is gone)."""
-    from ..backend.files import pid_alive
+    """Staging folders of runs that are gone (backend.files.stale: killed here, or a day old)."""
+    from ..backend.files import remove_stale
 
-    for name in os.listdir(out_dir):
-        m = re.fullmatch(re.escape(STAGING) + r"(\d+)-.*", name)
-        if m and not pid_alive(int(m.group(1))):
-            shutil.rmtree(os.path.join(out_dir, name), ignore_errors=True)
+    remove_stale(out_dir, STAGING)
 
 
 def _warn_outputs_outside(scene, out_dir):
@@ -206,7 +202,7 @@ def render_blend(path, out_dir, frames=None, device="auto", width=None, height=N
     os.makedirs(out_dir, exist_ok=True)
     remove_stale_staging(out_dir)
     _warn_outputs_outside(scene, out_dir)
-    staging = tempfile.mkdtemp(prefix=f"{STAGING}{os.getpid()}-", dir=out_dir)
+    staging = make_staging(out_dir, STAGING)
     previous = _catch_ctrl_c(runtime)
     try:
         configure_output(scene, staging)

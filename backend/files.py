@@ -1,8 +1,11 @@
 """Writing files so that a failed or interrupted run never replaces an existing output.
 
-Every output is written to a temporary file beside it, `.NAME.PID.XXXX.partial.EXT`, and renamed
-over the output only once every output of the run is written (`write_all`). A temporary that a
-killed run left behind (its process gone) is removed by the next run that writes there. Written
+Every output is written to a temporary file beside it and renamed over the output only once every
+output of the run is written (`write_all`). Temporaries, and the staging folders of headless and
+farm renders, carry a mark only this tool makes: `~sb+HOST+NS+PID+` (the host name, the PID
+namespace and the process), as in `.NAME.~sb+HOST+NS+PID+XXXX.partial.EXT`. A later run removes
+only names of that form: of this host and namespace when their process is gone, of another host
+or namespace (a farm node writing into the same folder) only once untouched for a day. Written
 files get the mode the umask gives a new file, like any tool's output.
 """
 
@@ -11,9 +14,15 @@ from __future__ import annotations
 import errno
 import os
 import re
+import shutil
+import socket
 import tempfile
+import time
 
 PARTIAL = ".partial"
+RUN_MARK = "~sb"  # what only this tool puts in a temporary's name
+STALE_ELSEWHERE_S = 24 * 3600  # a temporary of another host or namespace, untouched this long, is dead
+_RUN_TAG = re.compile(re.escape(RUN_MARK) + r"\+(?P<host>[A-Za-z0-9-]+)\+(?P<ns>\d+)\+(?P<pid>\d+)\+")
 
 
 class OutputError(OSError):
@@ -53,7 +62,7 @@ def check_output(path: str, what: str = "output") -> str:
 
 
 def pid_alive(pid: int) -> bool:
-    """Whether the process pid still runs (a temporary of a run that is gone can be removed)."""
+    """Whether the process pid of this host and namespace still runs."""
     if pid == os.getpid():
         return True
     try:
@@ -65,6 +74,65 @@ def pid_alive(pid: int) -> bool:
     return True
 
 
+def _pid_namespace() -> int:
+    """The PID namespace's inode on Linux (two containers may share a host name), else 0."""
+    try:
+        return os.stat("/proc/self/ns/pid").st_ino
+    except OSError:
+        return 0
+
+
+def _host() -> str:
+    return re.sub(r"[^A-Za-z0-9-]+", "-", socket.gethostname())[:60].strip("-") or "host"
+
+
+def run_tag() -> str:
+    """This process's mark for the temporaries it makes: `~sb+HOST+NS+PID+`."""
+    return f"{RUN_MARK}+{_host()}+{_pid_namespace()}+{os.getpid()}+"
+
+
+def stale(path: str, tag: re.Match) -> bool:
+    """Whether the temporary at `path`, whose name carries `tag` (a _RUN_TAG match), belongs to a
+    run that is gone: of this host and namespace, its process ended; elsewhere, untouched a day."""
+    if tag["host"] == _host() and int(tag["ns"]) == _pid_namespace():
+        return not pid_alive(int(tag["pid"]))
+    try:
+        return time.time() - os.lstat(path).st_mtime > STALE_ELSEWHERE_S
+    except OSError:
+        return False
+
+
+def remove_stale(folder: str, prefix: str, suffix: str = "") -> list[str]:
+    """Remove the entries of `folder` named `prefix` + run_tag() + ... + `suffix` (suffix may be
+    followed by an extension) that belong to runs that are gone (`stale`). Files and folders;
+    nothing of another name is ever touched. Returns the names removed."""
+    removed = []
+    try:
+        names = os.listdir(folder)
+    except OSError:
+        return removed
+    pattern = re.compile(re.escape(prefix) + _RUN_TAG.pattern + r"[A-Za-z0-9_]+" + re.escape(suffix)
+                         + (r"(\.[^.]*)?" if suffix else ""))
+    for name in names:
+        m = pattern.fullmatch(name)
+        path = os.path.join(folder, name)
+        if m is None or not stale(path, m):
+            continue
+        try:
+            if os.path.isdir(path) and not os.path.islink(path):
+                shutil.rmtree(path)
+            else:
+                os.unlink(path)
+            removed.append(name)
+        except OSError:
+            pass
+    return removed
+
+
+def _partial_prefix(base: str) -> str:
+    return f".{base}."
+
+
 def remove_stale_partials(folder: str) -> list[str]:
     """Remove the temporaries of runs that are gone (killed mid-write). Returns their names."""
     removed = []
@@ -72,21 +140,21 @@ def remove_stale_partials(folder: str) -> list[str]:
         names = os.listdir(folder)
     except OSError:
         return removed
-    for name in names:
-        m = re.fullmatch(r"\..+\.(\d+)\.[^.]+" + re.escape(PARTIAL) + r"(\.[^.]*)?", name)
-        if m and not pid_alive(int(m.group(1))):
-            try:
-                os.unlink(os.path.join(folder, name))
-                removed.append(name)
-            except OSError:
-                pass
+    bases = {m.group(1) for m in (re.fullmatch(r"\.(.+?)\." + re.escape(RUN_MARK) + r"\+.*", n) for n in names) if m}
+    for base in bases:
+        removed += remove_stale(folder, _partial_prefix(base), PARTIAL)
     return removed
+
+
+def make_staging(folder: str, prefix: str) -> str:
+    """A new staging folder in `folder` named `prefix` + run_tag() + XXXX (mkdtemp: private)."""
+    return tempfile.mkdtemp(prefix=prefix + run_tag(), dir=folder)
 
 
 def _temporary(path: str) -> str:
     folder = os.path.dirname(path)
     base, ext = os.path.splitext(os.path.basename(path))
-    fd, tmp = tempfile.mkstemp(prefix=f".{base}.{os.getpid()}.", suffix=f"{PARTIAL}{ext}", dir=folder)
+    fd, tmp = tempfile.mkstemp(prefix=_partial_prefix(base) + run_tag(), suffix=f"{PARTIAL}{ext}", dir=folder)
     os.close(fd)
     return tmp
 

@@ -11,6 +11,8 @@
 // frames as multilayer EXR (every pass) in the job's folder; and a last task that fails the job
 // when any frame is missing.
 
+const DEVICES = ["SCENE", "AUTO", "CPU", "CUDA"];
+
 const JOB_TYPE = {
     label: "Skeleton Blobs Render",
     description: "Render frames with the Skeleton Blobs engine: a preflight first, multilayer EXR, every frame checked",
@@ -22,7 +24,7 @@ const JOB_TYPE = {
           description: "Frame range to render. Examples: '47', '1-30', '3, 5-10, 47-327'" },
         { key: "chunk_size", type: "int32", default: 24, propargs: { min: 1, max: 10000 }, visible: "submission",
           description: "Frames per task. Each task starts Blender and loads the kernels (a few seconds), so make a chunk take much longer" },
-        { key: "device", type: "string", default: "SCENE", choices: ["SCENE", "AUTO", "CPU", "CUDA"], visible: "submission",
+        { key: "device", type: "string", default: "SCENE", choices: DEVICES, visible: "submission",
           description: "Where the Workers render: the scene's setting, CUDA when present, the CPU, or CUDA (the CPU without a GPU)" },
 
         // render_output_root + add_path_components determine the value of render_output_path.
@@ -55,10 +57,39 @@ function setupPython(settings) {
         "for vl in s.view_layers: vl.use_pass_z = vl.use_pass_normal = vl.use_pass_object_index = True",
     ];
     if (settings.device && settings.device != "SCENE") {
-        lines.push(`s.skeleton_blobs.device = '${settings.device}'`);
+        lines.push(`s.skeleton_blobs.device = ${JSON.stringify(settings.device)}`);
     }
     lines.push("bpy.ops.skeleton_blobs.doctor()");
     return lines.join("\n");
+}
+
+// A chunk ("1-4", "9-10,20", "-5--1") as the render commands' arguments: Blender's --render-frame
+// list ("9..10,20") for frames from 0 up; Blender reads a leading '-' there as "from the end", so a
+// range with a negative frame is set as the scene's range in Python and rendered with
+// --render-anim, one command each.
+function renderArgs(chunk) {
+    const listed = [];
+    const ranges = [];
+    for (const part of chunk.split(",")) {
+        const m = part.trim().match(/^(-?\d+)(?:\s*-\s*(-?\d+))?$/);
+        if (!m) {
+            throw `invalid frame range ${JSON.stringify(part)}`;
+        }
+        const a = parseInt(m[1], 10), b = m[2] === undefined ? a : parseInt(m[2], 10);
+        if (a >= 0 && b >= 0) {
+            listed.push(a == b ? `${a}` : `${a}..${b}`);
+        } else {
+            ranges.push([Math.min(a, b), Math.max(a, b)]);
+        }
+    }
+    const commands = [];
+    if (listed.length) {
+        commands.push({ python: "", render: ["--render-frame", listed.join(",")] });
+    }
+    for (const [a, b] of ranges) {
+        commands.push({ python: `\ns.frame_start, s.frame_end = ${a}, ${b}`, render: ["--render-anim"] });
+    }
+    return commands;
 }
 
 function compileJob(job) {
@@ -66,6 +97,9 @@ function compileJob(job) {
     const settings = job.settings;
     if (!(settings.chunk_size >= 1)) {
         throw `chunk_size must be at least 1, not ${settings.chunk_size}`;
+    }
+    if (settings.device !== undefined && !DEVICES.includes(settings.device)) {
+        throw `device must be one of ${DEVICES.join(", ")}, not ${JSON.stringify(settings.device)}`;
     }
     const renderOutput = renderOutputPath(job);
     settings.render_output_path = renderOutput;  // the job shows the path it used
@@ -84,18 +118,20 @@ function compileJob(job) {
     const renderTasks = [];
     for (const chunk of frameChunker(settings.frames, settings.chunk_size)) {
         const task = author.Task(`render-${chunk}`, "blender");
-        task.addCommand(author.Command("blender-render", {
-            exe: "{blender}",
-            exeArgs: "{blenderArgs}",
-            argsBefore: [],
-            blendfile: settings.blendfile,
-            args: [
-                "--python-exit-code", "2",
-                "--python-expr", setupPython(settings),
-                "--render-output", renderOutput,
-                "--render-frame", chunk.replaceAll("-", ".."),  // Blender's frame range notation
-            ],
-        }));
+        for (const command of renderArgs(chunk)) {
+            task.addCommand(author.Command("blender-render", {
+                exe: "{blender}",
+                exeArgs: "{blenderArgs}",
+                argsBefore: [],
+                blendfile: settings.blendfile,
+                args: [
+                    "--python-exit-code", "2",
+                    "--python-expr", setupPython(settings) + command.python,
+                    "--render-output", renderOutput,
+                    ...command.render,
+                ],
+            }));
+        }
         task.addDependency(preflight);
         job.addTask(task);
         renderTasks.push(task);
@@ -105,7 +141,7 @@ function compileJob(job) {
     check.addCommand(author.Command("exec", {
         exe: "{blender}",
         args: ["-b", "--factory-startup", "--python-exit-code", "2", "--python-expr",
-               checkPython(expectedFrames(settings.frames, renderOutput))],
+               checkPython(settings.frames, renderOutput)],
     }));
     for (const task of renderTasks) {
         check.addDependency(task);
@@ -129,26 +165,26 @@ function renderOutputPath(job) {
     });
 }
 
-// The file Blender writes for each frame: the run of '#' in the output path replaced by the frame
-// number padded to its length, and the extension of multilayer EXR.
-function expectedFrames(frames, renderOutput) {
-    const hashes = renderOutput.match(/#+/);
-    const width = hashes ? hashes[0].length : 4;
-    const files = [];
-    for (const chunk of frameChunker(frames, 1)) {
-        const frame = parseInt(chunk, 10);
-        const number = (frame < 0 ? "-" : "") + String(Math.abs(frame)).padStart(width, "0");
-        const name = hashes ? renderOutput.replace(/#+/, number) : renderOutput + number;
-        files.push(name + ".exr");
-    }
-    return files;
-}
-
-// Python that raises when any of the files is missing (Blender then exits 2 and the task fails).
-function checkPython(files) {
+// Python that lists the file Blender writes for each frame (the run of '#' in the output path
+// replaced by the frame number, zero-padded to its length after the sign, and the extension of
+// multilayer EXR) and raises when any is missing: Blender then exits 2 and the task fails. The
+// frames go in as their range text, so the command stays short however long the shot.
+function checkPython(frames, renderOutput) {
     return [
-        "import os",
-        `files = ${JSON.stringify(files)}`,
+        "import os, re",
+        `frames, output = ${JSON.stringify(String(frames))}, ${JSON.stringify(renderOutput)}`,
+        "wanted = set()",
+        "for part in filter(None, (p.strip() for p in frames.split(','))):",
+        "    m = re.fullmatch(r'(-?\\d+)(?:\\s*-\\s*(-?\\d+))?', part)",
+        "    if not m: raise RuntimeError(f'invalid frame range {part!r}')",
+        "    a = int(m[1]); b = int(m[2]) if m[2] else a",
+        "    wanted.update(range(min(a, b), max(a, b) + 1))",
+        "hashes = re.search('#+', output)",
+        "width = len(hashes[0]) if hashes else 4",
+        "def name(f):",
+        "    number = ('-' if f < 0 else '') + str(abs(f)).zfill(width)",
+        "    return (output[:hashes.start()] + number + output[hashes.end():] if hashes else output + number) + '.exr'",
+        "files = [name(f) for f in sorted(wanted)]",
         "missing = [f for f in files if not os.path.isfile(f) or os.path.getsize(f) == 0]",
         "print(f'Skeleton Blobs: {len(files) - len(missing)} of {len(files)} frames present')",
         "if missing: raise RuntimeError(f'{len(missing)} frame(s) missing: ' + ', '.join(missing[:10]))",

@@ -13,6 +13,8 @@ import pytest
 
 bpy = pytest.importorskip("bpy")
 
+from skeleton_blobs.addon.headless import STAGING  # noqa: E402
+
 from conftest import REPO  # noqa: E402
 from helpers_blender import new_empty, setup_two_blobs  # noqa: E402
 
@@ -140,7 +142,7 @@ def test_ctrl_c_during_an_animation_keeps_every_old_frame(addon, tmp_path):
     staged = []
     while time.time() < deadline and not staged:  # wait until a frame is written (into the staging folder)
         time.sleep(0.2)
-        staged = [f for d in os.listdir(out) if d.startswith(".skeleton_blobs-staging-")
+        staged = [f for d in os.listdir(out) if d.startswith(STAGING)
                   for f in os.listdir(out / d)] if out.exists() else []
     assert staged, "no frame was rendered"
     p.send_signal(signal.SIGINT)

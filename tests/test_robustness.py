@@ -180,16 +180,60 @@ def test_written_files_follow_the_umask(tmp_path, capsys):
 
 
 def test_a_killed_runs_temporaries_are_removed_by_the_next_run(tmp_path, capsys):
+    from skeleton_blobs.backend import files
+
     scene = write(tmp_path, GOOD)
     dead = subprocess.Popen([sys.executable, "-c", "pass"])
     dead.wait()
-    stale = tmp_path / f".o.{dead.pid}.abcd1234.partial.exr"
+    tag = files.run_tag()
+    stale = tmp_path / f".o.{tag.replace(f'+{os.getpid()}+', f'+{dead.pid}+')}abcd1234.partial.exr"
     stale.write_bytes(b"half")
-    alive = tmp_path / f".o.{os.getpid()}.efgh5678.partial.exr"  # a run still going: left alone
+    alive = tmp_path / f".o.{tag}efgh5678.partial.exr"  # a run still going: left alone
     alive.write_bytes(b"writing")
     code, _, err = run_cli(["render", scene, "--out", str(tmp_path / "o.exr"), "--device", "cpu"], capsys)
     assert code == 0, err
     assert not stale.exists() and alive.exists()
+
+
+def test_user_files_with_temporary_like_names_survive(tmp_path, capsys):
+    """Only names this tool makes are ever removed: none of these, whatever their process ids."""
+    scene = write(tmp_path, GOOD)
+    dead = subprocess.Popen([sys.executable, "-c", "pass"])
+    dead.wait()
+    keep = [".notes.2024.backup.partial", ".thesis.1999.draft.partial.tex", f".o.{dead.pid}.abcd1234.partial.exr",
+            f".o.{dead.pid}.x.partial", ".o.~sb.partial.exr", f".o.~sb+{dead.pid}+abcd.partial.exr",
+            f".skeleton_blobs-staging-{dead.pid}-abcd"]
+    for name in keep:
+        (tmp_path / name).write_text("mine")
+    code, _, err = run_cli(["render", scene, "--out", str(tmp_path / "o.exr"), "--device", "cpu"], capsys)
+    assert code == 0, err
+    assert all((tmp_path / name).read_text() == "mine" for name in keep)
+
+
+def test_another_hosts_or_namespaces_temporaries_wait_a_day(tmp_path):
+    """A farm node writing into the same folder: its temporaries and staging folders are not
+    judged by this host's process ids; only a day untouched makes them stale."""
+    from skeleton_blobs.addon.headless import STAGING
+    from skeleton_blobs.backend import files
+
+    dead = subprocess.Popen([sys.executable, "-c", "pass"])
+    dead.wait()
+    here = files.run_tag().split("+")
+    other_host = f"~sb+othernode-7+{here[2]}+{dead.pid}+"
+    other_ns = f"~sb+{here[1]}+{int(here[2]) + 1}+{dead.pid}+"
+    names = {"host": f".o.{other_host}abcd.partial.exr", "ns": f".o.{other_ns}abcd.partial.exr",
+             "staging": f"{STAGING}{other_host}abcd", "old": f".o.{other_host}old1.partial.exr"}
+    for key, name in names.items():
+        if key == "staging":
+            (tmp_path / name).mkdir()
+            (tmp_path / name / "frame_0001.exr").write_bytes(b"a live node's frame")
+        else:
+            (tmp_path / name).write_bytes(b"x")
+    day_ago = time.time() - files.STALE_ELSEWHERE_S - 60
+    os.utime(tmp_path / names["old"], (day_ago, day_ago))
+    removed = files.remove_stale_partials(str(tmp_path)) + files.remove_stale(str(tmp_path), STAGING)
+    assert removed == [names["old"]]
+    assert all((tmp_path / names[k]).exists() for k in ("host", "ns", "staging"))
 
 
 def test_sigterm_or_kill_mid_render_keeps_the_old_output(tmp_path):
