@@ -59,18 +59,23 @@ def _check_device(device: str) -> None:
         raise UsageError(f"--device: expected auto, cpu, cuda or cuda:N, got {device!r}")
 
 
-def _progress_printer(label: str):
-    """A progress callback for terminals (None when stderr is not a TTY)."""
-    if not sys.stderr.isatty():
+def _progress_printer(label: str, lines: bool = False):
+    """A progress callback: a bar redrawn in place on a terminal; with lines=True (--progress), a
+    line per step also where stderr is a log or a pipe; otherwise None."""
+    tty = sys.stderr.isatty()
+    if not (tty or lines):
         return None
     start = time.perf_counter()
 
     def show(fraction: float):
-        bar = int(fraction * 30)
-        sys.stderr.write(f"\r{label} [{'#' * bar}{'.' * (30 - bar)}] {fraction * 100:5.1f}%  "
-                         f"{time.perf_counter() - start:6.1f}s")
-        if fraction >= 1.0:
-            sys.stderr.write("\n")
+        elapsed = time.perf_counter() - start
+        if tty:
+            bar = int(fraction * 30)
+            sys.stderr.write(f"\r{label} [{'#' * bar}{'.' * (30 - bar)}] {fraction * 100:5.1f}%  {elapsed:6.1f}s")
+            if fraction >= 1.0:
+                sys.stderr.write("\n")
+        else:
+            sys.stderr.write(f"{label}: {fraction * 100:5.1f}% {elapsed:6.1f}s\n")
         sys.stderr.flush()
 
     return show
@@ -98,8 +103,9 @@ def _render_json(args) -> int:
         scene = scene.with_render(args.width, args.height, args.samples)
     renderer = Renderer(args.device)
     w, h = scene.render.width, scene.render.height
-    # progress only for renders that take a while
-    progress = _progress_printer(f"rendering {w}x{h}") if w * h * scene.render.samples >= 1 << 20 else None
+    # progress for renders that take a while, or whenever --progress asks
+    long = w * h * scene.render.samples >= 1 << 20
+    progress = _progress_printer(f"rendering {w}x{h}", args.progress) if long or args.progress else None
     result = renderer.render(scene, progress=progress)
     # both files or neither: a failure writing the PNG leaves the old EXR too
     write_outputs([(args.out, exr_writer(result, scene.pass_index))]
@@ -287,6 +293,8 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--height", type=int, help="override the scene's height")
     r.add_argument("--samples", type=int, help="override the samples per pixel")
     r.add_argument("--frames", help="A-B or A: frame range of a .blend (default: the scene's)")
+    r.add_argument("--progress", action="store_true",
+                   help="a JSON scene: print progress lines even when stderr is not a terminal (logs, farms)")
     r.add_argument("--ray", nargs="?", const="local", metavar="ADDRESS",
                    help="spread a .blend's frames over a Ray cluster (a local one without ADDRESS)")
     r.add_argument("--workers", type=int, help="with --ray: worker processes (default: one per CPU)")
@@ -371,10 +379,10 @@ def _os_error(exc: OSError) -> str:
 
 
 def main(argv=None) -> int:
-    from .backend.scene import SceneError
-
     debug = "--debug" in (sys.argv[1:] if argv is None else argv)
     try:
+        from .backend.scene import SceneError  # inside the try: Ctrl-C may come while it loads
+
         args = build_parser().parse_args(argv)
         return int(args.func(args) or 0)
     except (SceneError, UsageError) as exc:

@@ -25,6 +25,7 @@ from bpy.props import BoolProperty, EnumProperty, FloatProperty, IntProperty, St
 
 from ..backend.scene import Camera, SceneError
 from . import gather, runtime
+from .headless import BLENDER_FRAMES
 from .operators import end_modal, start_modal
 
 LIVE_NAME = "Skeleton Blobs Mesh"
@@ -336,8 +337,10 @@ class SKELETON_BLOBS_OT_bake_mesh(_MeshOptions, bpy.types.Operator):
         ("PLY", "PLY", "Binary PLY with normals, colours and the blob index"),
         ("OBJ", "OBJ", "Wavefront OBJ, an object group per blob"),
         ("GLB", "glTF Binary", "glTF 2.0 (.glb), a mesh per blob")])
-    frame_start: IntProperty(name="Start", default=-1, description="First frame (-1: the scene's)")
-    frame_end: IntProperty(name="End", default=-1, description="Last frame (-1: the scene's)")
+    frame_start: IntProperty(name="Start", default=-1, min=-1, soft_max=BLENDER_FRAMES[1],
+                             description="First frame (-1: the scene's)")
+    frame_end: IntProperty(name="End", default=-1, min=-1, soft_max=BLENDER_FRAMES[1],
+                           description="Last frame (-1: the scene's)")
 
     _timer = None
 
@@ -348,25 +351,32 @@ class SKELETON_BLOBS_OT_bake_mesh(_MeshOptions, bpy.types.Operator):
         from ..backend.files import check_output
 
         scene = context.scene
-        self._frames = list(range(self.frame_start if self.frame_start >= 0 else scene.frame_start,
-                                  (self.frame_end if self.frame_end >= 0 else scene.frame_end) + 1))
-        if not self._frames:
+        lo, hi = BLENDER_FRAMES
+        for label, value in (("Start", self.frame_start), ("End", self.frame_end)):
+            if value != -1 and not lo <= value <= hi:
+                self.report({"ERROR"}, f"Skeleton Blobs: {label} must be -1 (the scene's) or a frame from {lo} to "
+                                       f"{hi}, not {value}")
+                return {"CANCELLED"}
+        # the range, walked frame by frame (never a list: a range can hold a million frames)
+        self._first = self.frame_start if self.frame_start >= 0 else scene.frame_start
+        self._count = (self.frame_end if self.frame_end >= 0 else scene.frame_end) - self._first + 1
+        if self._count <= 0:
             self.report({"ERROR"}, "Skeleton Blobs: the frame range is empty")
             return {"CANCELLED"}
         self._dir = bpy.path.abspath(self.directory)
         self._ext = {"PLY": ".ply", "OBJ": ".obj", "GLB": ".glb"}[self.file_format]
         try:
-            check_output(self._path(self._frames[0]), "mesh")
+            check_output(self._path(self._first), "mesh")
         except OSError as exc:
             self.report({"ERROR"}, f"Skeleton Blobs: {exc}")
             return {"CANCELLED"}
-        self._index, self._written, self._frame0 = 0, [], scene.frame_current
+        self._index, self._written, self._frame0 = 0, 0, scene.frame_current
         if bpy.app.background or not context.window_manager.windows:
-            while self._index < len(self._frames):
+            while self._index < self._count:
                 if not self._step(context):
                     return self._finish(context, cancelled=True)
             return self._finish(context)
-        return start_modal(self, context, len(self._frames))
+        return start_modal(self, context, self._count)
 
     def _path(self, frame):
         return os.path.join(self._dir, f"blobs_{frame:04d}{self._ext}")
@@ -374,7 +384,7 @@ class SKELETON_BLOBS_OT_bake_mesh(_MeshOptions, bpy.types.Operator):
     def _step(self, context) -> bool:
         from ..backend.meshio import write_mesh
 
-        frame = self._frames[self._index]
+        frame = self._first + self._index
         context.scene.frame_set(frame)
         try:
             mesh, _ = extract(context.evaluated_depsgraph_get(), self.voxel, self.separate, for_render=True)
@@ -382,7 +392,7 @@ class SKELETON_BLOBS_OT_bake_mesh(_MeshOptions, bpy.types.Operator):
         except (SceneError, OSError) as exc:
             self.report({"ERROR"}, f"Skeleton Blobs: frame {frame}: {exc}")
             return False
-        self._written.append(self._path(frame))
+        self._written += 1
         self._index += 1
         return True
 
@@ -393,15 +403,15 @@ class SKELETON_BLOBS_OT_bake_mesh(_MeshOptions, bpy.types.Operator):
             if not self._step(context):
                 return self._finish(context, cancelled=True)
             context.window_manager.progress_update(self._index)
-            context.workspace.status_text_set(f"Bake Mesh Sequence {self._index}/{len(self._frames)} (Esc to cancel)")
-            if self._index >= len(self._frames):
+            context.workspace.status_text_set(f"Bake Mesh Sequence {self._index}/{self._count} (Esc to cancel)")
+            if self._index >= self._count:
                 return self._finish(context)
         return {"RUNNING_MODAL"}
 
     def _finish(self, context, cancelled=False):
         end_modal(self, context)
         context.scene.frame_set(self._frame0)
-        done = f"{len(self._written)} of {len(self._frames)} frames to {self._dir}"
+        done = f"{self._written} of {self._count} frames to {self._dir}"
         self.report({"WARNING"} if cancelled else {"INFO"}, f"Skeleton Blobs: {'stopped: ' if cancelled else ''}{done}")
         return {"CANCELLED"} if cancelled else {"FINISHED"}
 

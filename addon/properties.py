@@ -13,9 +13,26 @@ from bpy.props import (
 
 from ..backend.scene import MAX_SAMPLES, PARAMETERS
 
-# No update= callbacks: a property edit tags its ID, which reaches handlers.on_change through
-# depsgraph_update_post. (bpy 4.2 as a Python module also segfaults at exit once a property
-# group with an update callback was registered.)
+
+def _tag_owner(self, context):
+    """A blob setting changed: tag its object (or scene), so that the evaluated depsgraph, and
+    through depsgraph_update_post the overlay, the Image and the Live Mesh, see the new value. A
+    UI edit tags the ID itself; a Python edit (ob.skeleton_blob.radius = 0.3) tags nothing
+    without this."""
+    owner = self.id_data
+    if owner is not None:
+        owner.update_tag()
+
+
+def _update_callbacks_safe() -> bool:
+    """bpy 4.x as a Python module (no Blender binary) segfaults at exit once a property with an
+    update callback was registered, even after unregistering at exit: there, Python edits reach
+    the operators through gather.current_depsgraph (which tags the blobs) and renders through a
+    fresh evaluation, and the callbacks are left out."""
+    return bpy.app.version >= (5, 0, 0) or bool(bpy.app.binary_path)
+
+
+TAG = {"update": _tag_owner} if _update_callbacks_safe() else {}
 
 
 # The Blender enum of the backend's models (scene.MODELS): identifier = the model's name in
@@ -57,21 +74,21 @@ LIGHTING_ITEMS = [
 
 
 class SkeletonBlobObjectSettings(bpy.types.PropertyGroup):
-    enabled: BoolProperty(name="Skeleton Blob", default=False,
+    enabled: BoolProperty(name="Skeleton Blob", **TAG, default=False,
                           description="Make this empty (point skeleton) or curve (line skeleton) a skeleton blob")
     radius: FloatProperty(name="Radius", **_ranged("radius"), unit="LENGTH",
                           description="Surface radius around the skeleton in scene units, before object scale "
-                                      "(empties use their largest axis scale)")
+                                      "(empties use their largest axis scale)", **TAG)
     color: FloatVectorProperty(name="Color", subtype="COLOR", size=3, default=(0.8, 0.3, 0.2), min=0.0, soft_max=1.0,
-                               description="Surface colour (scene linear)")
+                               description="Surface colour (scene linear)", **TAG)
     stiffness: FloatProperty(name="Stiffness", **_ranged("stiffness"),
                              description="Dual layer: stiffness of the rigid layer times its radius (k r0). "
-                                         "The stiffer blob gives way less; at most 3 / (Influence - 1)")
-    influence: FloatProperty(name="Influence", **_ranged("influence"),
+                                         "The stiffer blob gives way less; at most 3 / (Influence - 1)", **TAG)
+    influence: FloatProperty(name="Influence", **TAG, **_ranged("influence"),
                              description="Dual layer: influence radius as a multiple of the surface radius (R / r0)")
     material: PointerProperty(name="Material", type=bpy.types.Material,
                               description="The blob's material when the object has no material slot of its own "
-                                          "(an empty): its Principled BSDF, else its viewport display colour")
+                                          "(an empty): its Principled BSDF, else its viewport display colour", **TAG)
 
 
 class SkeletonBlobMeshSettings(bpy.types.PropertyGroup):
@@ -91,52 +108,52 @@ class SkeletonBlobMeshSettings(bpy.types.PropertyGroup):
 
 class SkeletonBlobSceneSettings(bpy.types.PropertyGroup):
     model: EnumProperty(name="Model", items=MODEL_ITEMS, default="SINGLE_LAYER_SCALED",
-                        description="How colliding blobs deform")
+                        description="How colliding blobs deform", **TAG)
     c: FloatProperty(name="Start (c)", **_ranged("c"),
                      description="Single layers: the other blob's field value where the bulge begins; "
-                                 "lower is wider")
-    m: FloatProperty(name="Peak (m)", **_ranged("m"),
+                                 "lower is wider", **TAG)
+    m: FloatProperty(name="Peak (m)", **TAG, **_ranged("m"),
                      description="Single layers: the other blob's field value at the top of the bulge (c < m < iso)")
     h: FloatProperty(name="Height (h)", **_ranged("h"),
-                     description="Single layers: height of the bulge in field units")
+                     description="Single layers: height of the bulge in field units", **TAG)
     iso: FloatProperty(name="Iso Value", **_ranged("iso"),
-                       description="Single layers: the field value of the surface (greater than m)")
+                       description="Single layers: the field value of the surface (greater than m)", **TAG)
     kappa: FloatProperty(name="Full Compression", **_ranged("kappa"),
                          description="Scaled single layer: compression (fraction of the radius) at which the "
-                                     "bulge reaches full size")
+                                     "bulge reaches full size", **TAG)
     a: FloatProperty(name="Bulge Amplitude (a)", **_ranged("a"),
-                     description="Dual layer: bulge height as a fraction of the compression")
+                     description="Dual layer: bulge height as a fraction of the compression", **TAG)
     w_ratio: FloatProperty(name="Bulge Width", **_ranged("w_ratio"),
-                           description="Dual layer: bulge width as a multiple of the deformed blob's radius")
+                           description="Dual layer: bulge width as a multiple of the deformed blob's radius", **TAG)
     preserve_volume: BoolProperty(name="Preserve Volume", default=False,
                                   description="Scale each blob's bulges so that it keeps its volume at rest however "
                                               "hard it is pressed (squash and stretch); costs a few volume integrals "
-                                              "per changed frame")
+                                              "per changed frame", **TAG)
     lighting: EnumProperty(name="Lighting", items=LIGHTING_ITEMS, default="AUTO",
-                           description="What lights the blobs")
+                           description="What lights the blobs", **TAG)
     world_occlusion: BoolProperty(name="World Occlusion", default=True,
                                   description="The blobs shadow the world's light (one ambient occlusion ray per "
-                                              "sample); off is faster")
+                                              "sample); off is faster", **TAG)
     device: EnumProperty(name="Device", items=DEVICE_ITEMS, default="AUTO",
-                         description="Where the ray casting runs")
+                         description="Where the ray casting runs", **TAG)
     samples: IntProperty(name="Render Samples", default=8, min=1, max=MAX_SAMPLES,
-                         description="Antialiasing samples per pixel for F12 and animation renders")
-    viewport_samples: IntProperty(name="Viewport Samples", default=1, min=1, max=16,
+                         description="Antialiasing samples per pixel for F12 and animation renders", **TAG)
+    viewport_samples: IntProperty(name="Viewport Samples", **TAG, default=1, min=1, max=16,
                                   description="Antialiasing samples per pixel in the viewport overlay and the Image")
     step_scale: FloatProperty(name="Step Scale", default=1.0, min=0.05, max=4.0,
                               description="Marching step as a multiple of the default (smallest radius / 8); "
-                                          "smaller finds thinner features, larger is faster")
+                                          "smaller finds thinner features, larger is faster", **TAG)
     show_overlay: BoolProperty(name="Show Blobs Overlay", default=True,
-                               description="Draw the blobs over every 3D viewport")
+                               description="Draw the blobs over every 3D viewport", **TAG)
     overlay_scale: FloatProperty(name="Overlay Resolution", default=1.0, min=0.1, max=1.0, subtype="FACTOR",
-                                 description="Resolution of the viewport overlay when the view settles")
-    moving_scale: FloatProperty(name="Moving Resolution", default=0.35, min=0.05, max=1.0, subtype="FACTOR",
+                                 description="Resolution of the viewport overlay when the view settles", **TAG)
+    moving_scale: FloatProperty(name="Moving Resolution", **TAG, default=0.35, min=0.05, max=1.0, subtype="FACTOR",
                                 description="Resolution of the viewport overlay while the view or the scene changes")
     overlay_opacity: FloatProperty(name="Overlay Opacity", default=1.0, min=0.0, max=1.0, subtype="FACTOR",
-                                   description="Opacity of the viewport overlay")
-    update_image: BoolProperty(name="Update Image", default=True,
+                                   description="Opacity of the viewport overlay", **TAG)
+    update_image: BoolProperty(name="Update Image", **TAG, default=True,
                                description="Keep the 'Skeleton Blobs' image up to date on frame changes and edits")
-    image_width: IntProperty(name="Image Width", default=512, min=8, max=8192,
+    image_width: IntProperty(name="Image Width", **TAG, default=512, min=8, max=8192,
                              description="Width of the 'Skeleton Blobs' image (the height follows the render aspect)")
 
 

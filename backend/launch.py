@@ -14,6 +14,9 @@ from concurrent.futures import ThreadPoolExecutor, as_completed
 from .kernels import TILE_H, TILE_W
 
 RECORDED_LAUNCHES = 6  # CUDA launches kept for replay (a viewport and the Image each keep a couple)
+# at most this many pixel samples in one CPU band (about half a second of one core for the paper's
+# scenes): Ctrl-C, Esc and a progress bar wait for a running band, never for a large slice of a frame
+CPU_BAND_SAMPLES = 1 << 19
 
 
 def tile_threads(width: int, height: int, dilation=(1, 1)) -> int:
@@ -49,11 +52,14 @@ class Launcher:
         self._recorded[key] = hit  # most recent last
         hit[1].launch()
 
-    def launch_rows(self, kernel, inputs, outputs, width, height, progress=None, bands=None, dilation=(1, 1)):
+    def launch_rows(self, kernel, inputs, outputs, width, height, progress=None, bands=None, dilation=(1, 1),
+                    samples: int = 1):
         """Launch `kernel(*inputs, first_thread, *outputs)` over the image, in bands of block rows
-        (blocks of tiles dilated by `dilation`, as the camera data in `inputs` says).
+        (blocks of tiles dilated by `dilation`, as the camera data in `inputs` says). On the CPU
+        a band holds at most CPU_BAND_SAMPLES pixel samples (`samples` a pixel).
 
-        progress(fraction) is called on the calling thread; raising from it cancels the rest.
+        progress(fraction) is called on the calling thread; raising from it (or Ctrl-C) cancels
+        the bands not yet started.
         """
         tile_rows = -(-height // (TILE_H * dilation[1]))  # rows of blocks
         row_threads = tile_threads(width, 1, dilation)  # one row of blocks
@@ -62,7 +68,10 @@ class Launcher:
             self.launch(kernel, count, [*inputs, first, *outputs])
 
         if bands is None:
-            bands = self.threads * 4 if self.device == "cpu" else 1
+            bands = 1
+            if self.device == "cpu":
+                work = tile_rows * row_threads * max(int(samples), 1)
+                bands = max(self.threads * 4, -(-work // CPU_BAND_SAMPLES))
             if progress is not None:
                 bands = max(bands, 16)
         bands = max(1, min(bands, tile_rows))

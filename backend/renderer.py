@@ -330,7 +330,7 @@ class Renderer:
             kernel = self.lit_kernel()
         cd.tile_dx, cd.tile_dy = self.dilation(cd.width, cd.height)
         self.launch_rows(kernel, [sd, cd, shading, samples, int(first_sample), seed, int(bottom_up)],
-                         list(out), cd.width, cd.height, progress=progress, bands=bands)
+                         list(out), cd.width, cd.height, progress=progress, bands=bands, samples=samples)
         return out
 
     def dilation(self, width: int, height: int) -> tuple:
@@ -371,11 +371,11 @@ class Renderer:
                     background=(0.0, 0.0, 0.0, 0.0)):
         return _upload.camera_data(self.wp, mats, width, height, window, background)
 
-    def launch_rows(self, kernel, inputs, outputs, width, height, progress=None, bands=None):
+    def launch_rows(self, kernel, inputs, outputs, width, height, progress=None, bands=None, samples: int = 1):
         """Launcher.launch_rows, its blocks dilated as the camera data among `inputs` says."""
         cd = next(a for a in inputs if hasattr(a, "tile_dx"))  # (a Warp struct is no Python class)
         self.launcher.launch_rows(kernel, inputs, outputs, width, height, progress=progress, bands=bands,
-                                  dilation=(cd.tile_dx, cd.tile_dy))
+                                  dilation=(cd.tile_dx, cd.tile_dy), samples=samples)
 
     @staticmethod
     def tile_threads(width: int, height: int, dilation=(1, 1)) -> int:

@@ -1,6 +1,7 @@
 """Shared fixtures. Every test process uses one Warp kernel cache, so kernels compile once."""
 
 import os
+import signal
 import sys
 from pathlib import Path
 
@@ -8,6 +9,10 @@ import numpy as np
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
+# a suite started as a background job of a non-interactive shell inherits SIGINT ignored, and so
+# would every command it starts: the signal tests need Ctrl-C at its default in the children
+if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+    signal.signal(signal.SIGINT, signal.default_int_handler)
 os.environ.setdefault("SKELETON_BLOBS_KERNEL_CACHE", str(REPO / ".cache" / "warp"))
 # bpy reads this once, at import: extension installs in the tests go to a throw-away folder
 if "BLENDER_USER_RESOURCES" not in os.environ:

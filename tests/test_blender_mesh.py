@@ -228,3 +228,33 @@ def test_random_blobs_convert_to_closed_manifold_meshes(addon, model):
             assert not [e for e in bm.edges if e.is_boundary or not e.is_manifold], ob.name
         finally:
             bm.free()
+
+
+BAKE_PROBE = """
+import resource, sys
+resource.setrlimit(resource.RLIMIT_AS, (6 << 30, 6 << 30))  # 6 GB: a frame list of 2**31 would not fit
+import bpy, skeleton_blobs
+skeleton_blobs.register()
+bpy.ops.wm.open_mainfile(filepath=sys.argv[1])
+for start, end in ((1, 2**31 - 1), (2**31 - 1, -1), (5, 3)):
+    try:
+        print("RESULT", bpy.ops.skeleton_blobs.bake_mesh(directory=sys.argv[2], frame_start=start, frame_end=end))
+    except RuntimeError as exc:
+        print("REFUSED", str(exc).strip().splitlines()[-1])
+"""
+
+
+@pytest.mark.slow
+def test_bake_mesh_refuses_a_range_beyond_blenders_frames(tmp_path):
+    """The operator's End at its RNA extreme: refused in one report, nothing built or written
+    (before, the frame list alone took more than 24 GB and Blender was killed)."""
+    p = subprocess.run([sys.executable, "-c", BAKE_PROBE, str(REPO / "sample_scenes" / "two_points.blend"),
+                        str(tmp_path / "bake")], capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0, p.stderr[-3000:]
+    said = [line for line in p.stdout.splitlines() if line.startswith(("RESULT", "REFUSED"))]
+    assert said == ["REFUSED Error: Skeleton Blobs: End must be -1 (the scene's) or a frame from 0 to 1048574, "
+                    "not 2147483647",
+                    "REFUSED Error: Skeleton Blobs: Start must be -1 (the scene's) or a frame from 0 to 1048574, "
+                    "not 2147483647",
+                    "REFUSED Error: Skeleton Blobs: the frame range is empty"], p.stdout[-3000:]
+    assert not (tmp_path / "bake").exists()

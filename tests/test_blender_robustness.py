@@ -16,7 +16,7 @@ bpy = pytest.importorskip("bpy")
 from skeleton_blobs.addon.headless import STAGING  # noqa: E402
 
 from conftest import REPO  # noqa: E402
-from helpers_blender import new_empty, setup_two_blobs  # noqa: E402
+from helpers_blender import add_camera, new_empty, setup_two_blobs  # noqa: E402
 
 pytestmark = pytest.mark.blender
 
@@ -289,3 +289,27 @@ def test_an_empty_of_extreme_scale_is_skipped_with_the_usual_warning(addon, scal
     objs = gather.gather_objects(dg, model, dfm, report=lambda t, m: msgs.append(m))
     assert [o.name for o in objs] == ["fine"]
     assert len(msgs) == 1 and msgs[0].startswith("Skeleton Blobs: odd ") and msgs[0].endswith(said), msgs
+
+
+def test_a_python_edit_of_a_blob_reaches_the_depsgraph_and_export(addon, tmp_path):
+    """ob.skeleton_blob.radius = 0.3 from a script: the evaluated object (what the overlay, the
+    Image and the Live Mesh read) and Export both see it, as F12 does."""
+    from skeleton_blobs.addon import gather
+    from skeleton_blobs.backend.scene import surface_radius_params
+
+    ob = new_empty("E", (0, 0, 0), 1.0)
+    add_camera()
+    scene = bpy.context.scene
+    dg = bpy.context.evaluated_depsgraph_get()
+    assert ob.evaluated_get(dg).skeleton_blob.radius == pytest.approx(1.0)
+    ob.skeleton_blob.radius = 0.3
+    dg = bpy.context.evaluated_depsgraph_get()
+    assert ob.evaluated_get(dg).skeleton_blob.radius == pytest.approx(0.3)
+    model, dfm = gather.scene_settings_snapshot(scene)
+    want = surface_radius_params(model, 0.3, dfm.iso)["width"]
+    assert gather.gather_objects(dg, model, dfm)[0].params["width"] == pytest.approx(want, rel=1e-6)
+    ob.skeleton_blob.radius = 0.5
+    path = tmp_path / "scene.json"
+    assert bpy.ops.skeleton_blobs.export_json(filepath=str(path)) == {"FINISHED"}
+    width = json.loads(path.read_text())["objects"][0]["params"]["width"]
+    assert width == pytest.approx(surface_radius_params(model, 0.5, dfm.iso)["width"], rel=1e-6)

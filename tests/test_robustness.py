@@ -236,21 +236,68 @@ def test_another_hosts_or_namespaces_temporaries_wait_a_day(tmp_path):
     assert all((tmp_path / names[k]).exists() for k in ("host", "ns", "staging"))
 
 
-def test_sigterm_or_kill_mid_render_keeps_the_old_output(tmp_path):
+def _big_render(tmp_path, *wrapper):
+    """A long CPU render of a JSON scene over keep.exr, with progress lines on stderr."""
     data = copy.deepcopy(GOOD)
-    data["render"].update(width=1600, height=1600, samples=64)  # half a minute: the signal comes first
+    data["render"].update(width=1600, height=1600, samples=64)  # many seconds: every signal comes first
     scene = write(tmp_path, data)
     out = tmp_path / "keep.exr"
     out.write_bytes(b"precious")
+    args = ["render", scene, "--out", str(out), "--device", "cpu", "--progress"]
+    cmd = [*wrapper, *args] if wrapper else [sys.executable, "-m", "skeleton_blobs", *args]
+    return subprocess.Popen(cmd, stderr=subprocess.PIPE, text=True), out
+
+
+def _wait_for(p, prefix):
+    """Read p's stderr up to its first line starting with prefix (the process is there now)."""
+    for line in p.stderr:
+        if line.startswith(prefix):
+            return
+    raise AssertionError(f"the command ended (exit {p.wait()}) before printing {prefix!r}")
+
+
+def test_sigint_and_sigterm_mid_frame_keep_the_old_output(tmp_path):
+    """Once the frame is under way (its first progress line), SIGINT stops it at the next band
+    with exit 130 and one line, SIGTERM ends it; neither replaces the output."""
+    assert signal.getsignal(signal.SIGINT) is not signal.SIG_IGN  # conftest: children can be interrupted
     for sig in (signal.SIGINT, signal.SIGTERM):
-        p = subprocess.Popen([sys.executable, "-m", "skeleton_blobs", "render", scene, "--out", str(out),
-                              "--device", "cpu"], stderr=subprocess.PIPE, text=True)
-        time.sleep(3.0)
+        p, out = _big_render(tmp_path)
+        _wait_for(p, "rendering 1600x1600")
         p.send_signal(sig)
         _, err = p.communicate(timeout=120)
         assert out.read_bytes() == b"precious", (sig, err)
         if sig == signal.SIGINT:
-            assert p.returncode == 130 and "Traceback" not in err and "no output was replaced" in err
+            assert p.returncode == 130 and "Traceback" not in err, err[-3000:]
+            assert err.strip().splitlines()[-1] == "interrupted: no output was replaced"
+        else:
+            assert p.returncode == -signal.SIGTERM
+
+
+# python -m skeleton_blobs, with a line on stderr when __main__ starts importing the command line
+# (an audit hook, so the marker is written from inside the product's import)
+LOADING = """
+import runpy, sys
+def hook(event, args):
+    if event == "import" and args[0] == "skeleton_blobs.cli":
+        sys.stderr.write("loading\\n")
+        sys.stderr.flush()
+sys.addaudithook(hook)
+sys.argv[0] = "skeleton_blobs"
+runpy.run_module("skeleton_blobs", run_name="__main__", alter_sys=True)
+"""
+
+
+def test_sigint_while_the_command_loads_exits_130_without_a_traceback(tmp_path):
+    """Ctrl-C in the start-up window (the command line's imports: numpy, Warp, the kernels),
+    before main() runs: exit 130 and one line, as mid-frame."""
+    code = LOADING
+    p, out = _big_render(tmp_path, sys.executable, "-c", code)
+    _wait_for(p, "loading")
+    p.send_signal(signal.SIGINT)
+    _, err = p.communicate(timeout=120)
+    assert p.returncode == 130 and "Traceback" not in err, err[-3000:]
+    assert err.strip().splitlines()[-1] == "interrupted: no output was replaced"
+    assert out.read_bytes() == b"precious"
 
 
 # --- unbounded work --------------------------------------------------------------------------------
