@@ -251,8 +251,8 @@ def cmd_bench(args) -> int:
 
 def cmd_kernels(args) -> int:
     from .backend import prebuilt
+    from .backend.checks import SceneError
     from .backend.device import warp
-    from .backend.scene import SceneError
 
     wp = warp()
     if args.build:
@@ -367,7 +367,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _one_line(text) -> str:
-    from .backend.scene import printable
+    from .backend.checks import printable
 
     return printable(" ".join(ln.strip() for ln in str(text).splitlines() if ln.strip()), limit=400)
 
@@ -381,7 +381,7 @@ def _os_error(exc: OSError) -> str:
 def main(argv=None) -> int:
     debug = "--debug" in (sys.argv[1:] if argv is None else argv)
     try:
-        from .backend.scene import SceneError  # inside the try: Ctrl-C may come while it loads
+        from .backend.checks import SceneError
 
         args = build_parser().parse_args(argv)
         return int(args.func(args) or 0)

@@ -62,8 +62,8 @@ def check_renderer(report: Report, device: str):
     from warp import config as warp_config
 
     from .backend import kernel_cache
+    from .backend.checks import SceneError
     from .backend.device import warp
-    from .backend.scene import SceneError
 
     notices = []
     try:
@@ -111,7 +111,7 @@ def _compiled_modules(root: str) -> set:
 def check_scene(report: Report, scene, depsgraph, renderer):
     """A Blender scene renders with this engine, with a camera and valid settings."""
     from .addon import gather
-    from .backend.scene import SceneError
+    from .backend.checks import SceneError
 
     engine = scene.render.engine
     if engine != ENGINE:

@@ -24,7 +24,7 @@ import sys
 import time
 from collections import deque
 
-from .backend.scene import SceneError
+from .backend.checks import SceneError
 
 MAX_REPLACEMENTS = 8  # workers started in place of dead ones, per job
 CONNECT_TIMEOUT_S = 20  # how long a cluster address may take to answer

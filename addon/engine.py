@@ -13,7 +13,8 @@ import math
 import bpy
 import numpy as np
 
-from ..backend.scene import MAX_MOTION_STEPS, MotionStep, SceneError, printable, shutter_times
+from ..backend.checks import SceneError, printable
+from ..backend.scene import MAX_MOTION_STEPS, MotionStep, shutter_times
 from . import gather, messages, runtime
 
 

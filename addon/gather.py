@@ -13,28 +13,11 @@ import math
 import bpy
 import numpy as np
 
-from ..backend.scene import (
-    AREA_SHAPES,
-    LIGHT_TYPES,
-    MAX_MAGNITUDE,
-    MAX_WIDTH,
-    MIN_LENGTH,
-    MIN_WIDTH,
-    PANORAMA_TYPES,
-    BlobObject,
-    Camera,
-    Deformation,
-    DepthOfField,
-    Light,
-    Panorama,
-    PointBlobs,
-    RenderSettings,
-    Scene,
-    World,
-    dual_stiffness_limit,
-    printable,
-    surface_radius_params,
-)
+from ..backend.blobs import MAX_WIDTH, MIN_WIDTH, BlobObject, PointBlobs
+from ..backend.camera import PANORAMA_TYPES, Camera, DepthOfField, Panorama
+from ..backend.checks import MAX_MAGNITUDE, MIN_LENGTH, printable
+from ..backend.parameters import dual_stiffness_limit, surface_radius_params
+from ..backend.scene import AREA_SHAPES, LIGHT_TYPES, Deformation, Light, RenderSettings, Scene, World
 from .properties import model_name
 
 
@@ -909,11 +892,7 @@ def build_scene(depsgraph, camera: Camera, width: int, height: int, samples: int
         lights = gather_lights(depsgraph, report, for_render=for_render, include=include, instances=real)
         if lights or s.lighting == "SCENE":
             snap.lighting, snap.lights, snap.world = "SCENE", lights, world_from(scene)
-    # a multiple of the default step, smallest radius / 8
-    if (objects or point_blobs) and abs(s.step_scale - 1.0) > 1e-9:
-        rho = min([o.field_params(model, dfm.iso)["rho"] for o in objects]
-                  + [float(g.columns(model, dfm.iso)[:, 3].min()) for g in point_blobs])
-        snap.render.step = snap.render.marching_step(rho) * s.step_scale
+    snap.render.step_scale = s.step_scale  # of the default step (ValidScene.marching_step)
     return snap
 
 

@@ -15,8 +15,9 @@ import shutil
 import signal
 import sys
 
+from ..backend.checks import SceneError, printable
 from ..backend.files import check_output, make_staging
-from ..backend.scene import MAX_RESOLUTION, SceneError, printable
+from ..backend.scene import MAX_RESOLUTION
 
 BLENDER_MIN_RESOLUTION = 4  # Blender clamps a smaller resolution up to this
 BLENDER_FRAMES = (0, 1048574)  # Blender's range for a scene's start and end frame

@@ -4,7 +4,7 @@
 import bpy
 import numpy as np
 
-from ..backend.scene import SceneError
+from ..backend.checks import SceneError
 from . import gather, runtime
 from .state import LIVE
 from .worker import submit

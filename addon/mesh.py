@@ -23,7 +23,8 @@ import bpy
 import numpy as np
 from bpy.props import BoolProperty, EnumProperty, FloatProperty, IntProperty, StringProperty
 
-from ..backend.scene import Camera, SceneError
+from ..backend.camera import Camera
+from ..backend.checks import SceneError
 from . import gather, runtime
 from .headless import BLENDER_FRAMES
 from .operators import end_modal, start_modal

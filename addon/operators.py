@@ -8,7 +8,7 @@ import numpy as np
 from bpy.props import EnumProperty, FloatProperty, IntProperty, StringProperty
 from bpy_extras.io_utils import ExportHelper
 
-from ..backend.scene import SceneError
+from ..backend.checks import SceneError
 from . import gather, image, runtime
 
 
@@ -153,8 +153,7 @@ def blob_bounds(snap):
 def turntable_camera(lo, hi, angle, elevation, lens, width, height, projection="PERSP"):
     """The orbit's camera at `angle`: a perspective camera framing the bounds, or a panoramic
     one (EQUIRECTANGULAR: a 360 degree view) in the same place, looking at them."""
-    from ..backend.camera import frame_bounds
-    from ..backend.scene import Panorama
+    from ..backend.camera import Panorama, frame_bounds
 
     d = np.array([math.cos(angle) * math.cos(elevation), math.sin(angle) * math.cos(elevation), -math.sin(elevation)])
     cam = frame_bounds(lo, hi, direction=d, lens=lens, width=width, height=height)

@@ -11,7 +11,8 @@ import gpu
 import numpy as np
 from gpu_extras.batch import batch_for_shader
 
-from ..backend.scene import Camera, SceneError
+from ..backend.camera import Camera
+from ..backend.checks import SceneError
 from . import display, gather
 from .state import LIT_VIEWPORT_SAMPLES, LIVE, ViewState
 from .worker import submit

@@ -11,7 +11,8 @@ from bpy.props import (
     StringProperty,
 )
 
-from ..backend.scene import MAX_SAMPLES, PARAMETERS
+from ..backend.parameters import PARAMETERS
+from ..backend.scene import MAX_SAMPLES
 
 
 def _tag_owner(self, context):

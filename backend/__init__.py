@@ -1,21 +1,11 @@
 """Skeleton Blobs backend: scene model, fields, collision, deformation, Warp ray casting,
 shading and image output. No bpy: it runs wherever Python, numpy and Warp run."""
 
-from .scene import (
-    MODELS,
-    BlobObject,
-    Camera,
-    Deformation,
-    DepthOfField,
-    Light,
-    Panorama,
-    PointBlobs,
-    RenderSettings,
-    Scene,
-    SceneError,
-    World,
-    surface_radius_params,
-)
+from .blobs import BlobObject, PointBlobs
+from .camera import Camera, DepthOfField, Panorama
+from .checks import SceneError
+from .parameters import MODELS, surface_radius_params
+from .scene import Deformation, Light, RenderSettings, Scene, World
 
 __all__ = ["BlobObject", "Camera", "Deformation", "DepthOfField", "Light", "MODELS", "Panorama", "PointBlobs",
            "RenderSettings", "Scene", "SceneError", "World",

@@ -32,9 +32,11 @@ import time
 
 import numpy as np
 
+from .blobs import BlobObject
 from .camera import camera_matrices, frame_bounds
+from .parameters import surface_radius_params
 from .renderer import Renderer, RenderResult
-from .scene import BlobObject, Deformation, RenderSettings, Scene, ValidScene, surface_radius_params, valid_scene
+from .scene import Deformation, RenderSettings, Scene, ValidScene, valid_scene
 
 PAPER_MIXES = [(10, 0), (5, 2), (40, 0), (50, 0), (4, 3)]
 PAPER_FPS = {(256, 10, 0): 47, (256, 5, 2): 23, (256, 40, 0): 17, (256, 50, 0): 16, (256, 4, 3): 17,
@@ -141,7 +143,7 @@ def _device_memory_mb(renderer):
 
 def with_depth_of_field(scene: ValidScene, fstop: float = 0.5) -> ValidScene:
     """The scene through a thin lens focused on the middle of its blobs."""
-    from .scene import DepthOfField
+    from .camera import DepthOfField
 
     cam = scene.camera.copy()
     m = np.asarray(cam.matrix_world, np.float64)

@@ -1,4 +1,5 @@
-"""Camera maths with Blender's conventions (docs/math.md section 9).
+"""Cameras with Blender's conventions (docs/math.md section 9): the camera, its panorama and its
+depth of field as plain data, and the matrices the kernels take.
 
 Every camera becomes a view matrix (world -> camera, rigid) and an OpenGL-style projection
 matrix (camera -> clip space), exactly what a 3D viewport supplies as `region_3d.view_matrix`
@@ -13,11 +14,181 @@ dimension (for AUTO fit, the larger one).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import math
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from .scene import Camera, Panorama, orthonormalize
+from .checks import (
+    SceneError,
+    check_choice,
+    check_int,
+    check_matrix4,
+    check_number,
+    check_positive,
+    fmt_value,
+    orthonormalize,
+)
+
+CAMERA_TYPES = ("PERSP", "ORTHO", "PANO", "MATRIX")
+SENSOR_FITS = ("AUTO", "HORIZONTAL", "VERTICAL")
+
+
+# Blender's panoramic projections (Camera.panorama_type); a type's index is its id in the kernels
+PANORAMA_TYPES = ("EQUIRECTANGULAR", "EQUIANGULAR_CUBEMAP_FACE", "MIRRORBALL", "FISHEYE_EQUIDISTANT",
+                  "FISHEYE_EQUISOLID", "FISHEYE_LENS_POLYNOMIAL", "CENTRAL_CYLINDRICAL")
+
+
+@dataclass
+class Panorama:
+    """A panoramic camera's projection, with Blender's names, units (radians, millimetres) and
+    defaults (docs/math.md section 9.1)."""
+
+    type: str = "FISHEYE_EQUISOLID"
+    fisheye_fov: float = math.pi
+    fisheye_lens: float = 10.5
+    latitude_min: float = -0.5 * math.pi
+    latitude_max: float = 0.5 * math.pi
+    longitude_min: float = -math.pi
+    longitude_max: float = math.pi
+    fisheye_polynomial_k0: float = -1.1735143712967577e-05
+    fisheye_polynomial_k1: float = -0.019988736426830292
+    fisheye_polynomial_k2: float = -3.3769246634172345e-06
+    fisheye_polynomial_k3: float = 3.099018106350757e-08
+    fisheye_polynomial_k4: float = -2.6077341170797503e-11
+    central_cylindrical_range_u_min: float = -math.pi
+    central_cylindrical_range_u_max: float = math.pi
+    central_cylindrical_range_v_min: float = -1.0
+    central_cylindrical_range_v_max: float = 1.0
+    central_cylindrical_radius: float = 1.0
+
+    def validate(self, path: str) -> None:
+        check_choice(f"{path}.type", self.type, PANORAMA_TYPES)
+        for name in self.__dataclass_fields__:
+            if name != "type":
+                setattr(self, name, check_number(f"{path}.{name}", getattr(self, name)))
+        for name in ("fisheye_fov", "fisheye_lens", "central_cylindrical_radius"):
+            check_positive(f"{path}.{name}", getattr(self, name))
+        if self.type == "FISHEYE_LENS_POLYNOMIAL" and self.fisheye_polynomial_k1 == 0.0:
+            raise SceneError(f"{path}.fisheye_polynomial_k1: must not be 0 (the lens maps no radius to an angle)")
+
+
+@dataclass
+class DepthOfField:
+    """A thin lens as Cycles has it: the aperture's f-stop (with the camera's lens; an
+    orthographic camera's aperture is 1 / (2 fstop) scene units across), the distance in focus,
+    and the aperture's blades (fewer than 3: a disc), their rotation (radians) and the
+    anamorphic ratio (docs/math.md section 9.2)."""
+
+    focus_distance: float = 10.0
+    aperture_fstop: float = 2.8
+    aperture_blades: int = 0
+    aperture_rotation: float = 0.0
+    aperture_ratio: float = 1.0
+
+    def validate(self, path: str) -> None:
+        self.focus_distance = check_number(f"{path}.focus_distance", self.focus_distance)
+        if self.focus_distance < 0.0:
+            raise SceneError(f"{path}.focus_distance: must be >= 0, got {fmt_value(self.focus_distance)}")
+        self.aperture_fstop = check_positive(f"{path}.aperture_fstop", self.aperture_fstop)
+        self.aperture_blades = check_int(f"{path}.aperture_blades", self.aperture_blades, 0, 16)
+        self.aperture_rotation = check_number(f"{path}.aperture_rotation", self.aperture_rotation)
+        self.aperture_ratio = check_positive(f"{path}.aperture_ratio", self.aperture_ratio)
+
+    def aperture_radius(self, camera_type: str, lens: float) -> float:
+        """The aperture's radius in scene units, as Cycles computes it (lens in millimetres)."""
+        fstop = max(self.aperture_fstop, 1e-5)
+        return 1.0 / (2.0 * fstop) if camera_type == "ORTHO" else lens * 1e-3 / (2.0 * fstop)
+
+
+@dataclass
+class Camera:
+    """Blender's camera conventions (docs/math.md section 9)."""
+
+    type: str = "PERSP"
+    matrix_world: np.ndarray = field(default_factory=lambda: np.eye(4))
+    lens: float = 50.0
+    sensor_width: float = 36.0
+    sensor_height: float = 24.0
+    sensor_fit: str = "AUTO"
+    shift_x: float = 0.0
+    shift_y: float = 0.0
+    ortho_scale: float = 6.0
+    clip_start: float = 0.1
+    clip_end: float = 100.0
+    # type MATRIX: a 3D viewport's region_3d.view_matrix and window_matrix.
+    view_matrix: np.ndarray | None = None
+    projection_matrix: np.ndarray | None = None
+    # type PANO: the projection (a default Panorama when None)
+    panorama: Panorama | None = None
+    # depth of field (None: a pinhole)
+    dof: DepthOfField | None = None
+    # type PANO: the image's window in the panorama's [0, 1]^2 (left, right, bottom, top) in place
+    # of the shift's: a 3D viewport looking through the camera sees this part of its frame
+    view_window: tuple | None = None
+
+    def copy(self) -> "Camera":
+        """A copy that shares no array or part with this camera."""
+        own = lambda m: None if m is None else np.array(m, dtype=np.float64)  # noqa: E731
+        return replace(self, matrix_world=own(self.matrix_world), view_matrix=own(self.view_matrix),
+                       projection_matrix=own(self.projection_matrix),
+                       panorama=None if self.panorama is None else replace(self.panorama),
+                       dof=None if self.dof is None else replace(self.dof))
+
+    def validate(self, path: str = "camera") -> None:
+        check_choice(f"{path}.type", self.type, CAMERA_TYPES)
+        if self.type == "MATRIX":  # an orthographic viewport clips from behind the view origin
+            self.clip_start = check_number(f"{path}.clip_start", self.clip_start)
+        else:
+            self.clip_start = check_positive(f"{path}.clip_start", self.clip_start)
+        self.clip_end = check_number(f"{path}.clip_end", self.clip_end)
+        if self.clip_end <= self.clip_start:
+            raise SceneError(
+                f"{path}.clip_end: must be greater than clip_start ({self.clip_start!r}), got {self.clip_end!r}"
+            )
+        if self.dof is not None:
+            if not isinstance(self.dof, DepthOfField):
+                raise SceneError(f"{path}.dof: expected a depth of field, got {fmt_value(self.dof)}")
+            self.dof.validate(f"{path}.dof")
+        if self.type == "MATRIX":
+            if self.view_matrix is None or self.projection_matrix is None:
+                raise SceneError(f"{path}: type MATRIX needs view_matrix and projection_matrix")
+            self.view_matrix = check_matrix4(f"{path}.view_matrix", self.view_matrix)
+            self.projection_matrix = check_matrix4(f"{path}.projection_matrix", self.projection_matrix)
+            if abs(np.linalg.det(self.view_matrix[:3, :3])) < 1e-12:
+                raise SceneError(f"{path}.view_matrix: is singular")
+            if abs(np.linalg.det(self.projection_matrix)) < 1e-12:
+                raise SceneError(f"{path}.projection_matrix: is singular")
+            persp = abs(self.projection_matrix[3, 2]) > 1e-9
+            if persp and self.clip_start <= 0:
+                raise SceneError(f"{path}.clip_start: must be > 0 for a perspective view, got {self.clip_start!r}")
+            return
+        self.matrix_world = check_matrix4(f"{path}.matrix_world", self.matrix_world)
+        orthonormalize(self.matrix_world, f"{path}.matrix_world")
+        check_choice(f"{path}.sensor_fit", self.sensor_fit, SENSOR_FITS)
+        self.shift_x = check_number(f"{path}.shift_x", self.shift_x)
+        self.shift_y = check_number(f"{path}.shift_y", self.shift_y)
+        if self.type in ("PERSP", "PANO"):  # (a panorama's aperture follows the lens, as in Cycles)
+            self.lens = check_positive(f"{path}.lens", self.lens)
+            self.sensor_width = check_positive(f"{path}.sensor_width", self.sensor_width)
+            self.sensor_height = check_positive(f"{path}.sensor_height", self.sensor_height)
+        else:
+            self.ortho_scale = check_positive(f"{path}.ortho_scale", self.ortho_scale)
+        if self.type == "PANO":
+            if self.panorama is None:
+                self.panorama = Panorama()
+            if not isinstance(self.panorama, Panorama):
+                raise SceneError(f"{path}.panorama: expected a panorama, got {fmt_value(self.panorama)}")
+            self.panorama.validate(f"{path}.panorama")
+            if self.view_window is not None:
+                try:
+                    win = tuple(check_number(f"{path}.view_window", v) for v in self.view_window)
+                except TypeError:
+                    win = ()
+                if len(win) != 4 or not (win[0] < win[1] and win[2] < win[3]):
+                    raise SceneError(f"{path}.view_window: expected left < right and bottom < top, "
+                                     f"got {fmt_value(self.view_window)}")
+                self.view_window = win
 
 
 @dataclass

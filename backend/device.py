@@ -7,7 +7,7 @@ import sys
 import threading
 
 from . import kernel_cache
-from .scene import SceneError
+from .checks import SceneError
 
 _init_lock = threading.Lock()
 _wp = None

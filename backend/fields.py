@@ -218,7 +218,8 @@ class ReferenceScene:
     """Brute-force float64 evaluation of docs/math.md sections 3-5 for a scene (tests)."""
 
     def __init__(self, scene):
-        from .scene import PARAM_COLUMNS, valid_scene
+        from .parameters import PARAM_COLUMNS
+        from .scene import valid_scene
 
         scene = valid_scene(scene)
         self.scene = scene

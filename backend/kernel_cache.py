@@ -18,7 +18,7 @@ import stat
 import sys
 import tempfile
 
-from .scene import SceneError
+from .checks import SceneError
 
 POSIX = os.name == "posix"
 

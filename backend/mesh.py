@@ -26,7 +26,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import fields
-from .scene import SceneError, ValidScene, valid_scene
+from .checks import SceneError
+from .scene import ValidScene, valid_scene
 
 VOXEL_FRACTION = 1.0 / 16.0  # the default voxel: the smallest blob radius over 16
 DEFAULT_MAX_TRIANGLES = 4_000_000
@@ -88,7 +89,7 @@ def default_voxel(scene: ValidScene) -> float:
     scene = valid_scene(scene)
     if scene.num_objects == 0:
         raise SceneError("mesh: the scene has no blobs")
-    return float(np.min(scene.radius_range()[0])) * VOXEL_FRACTION
+    return scene.thinnest * VOXEL_FRACTION
 
 
 def check_voxel(voxel) -> float:

@@ -15,8 +15,8 @@ import struct
 
 import numpy as np
 
+from .checks import SceneError
 from .files import write_all
-from .scene import SceneError
 
 FORMATS = (".ply", ".obj", ".glb")
 

@@ -21,7 +21,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import fields
-from .scene import MODEL_ID, SceneError, ValidScene, printable
+from .checks import SceneError, printable
+from .parameters import MODEL_ID
+from .scene import ValidScene
 
 MAX_GRID_CELLS = 1 << 21
 MAX_GRID_ENTRIES = 1 << 24
@@ -345,7 +347,7 @@ def scene_fingerprint(scene: ValidScene) -> bytes:
     h = hashlib.blake2b(digest_size=20)
     d = scene.deformation
     h.update(repr((scene.model, d.c, d.m, d.h, d.iso, d.kappa, d.w, d.a, d.w_ratio, d.preserve_volume,
-                   scene.render.step, scene.render.tol, scene.num_objects)).encode())
+                   scene.marching_step, scene.bisection_tol, scene.num_objects)).encode())
     for a in (scene.points, scene.point_counts, scene.cyclic, scene.color, scene.holdout, scene.params):
         h.update(a.tobytes())
     if scene.widths is not None:
@@ -447,9 +449,7 @@ def prepare(scene: ValidScene, ops=NumpyOps, amplitude=None) -> Frame:
     bound = np.minimum(bound * (1.0 + BOUND_GROWTH) + BOUND_GROWTH_RHO * rho, support) if n else bound
 
     # --- marching step and tolerance (docs/math.md section 6) ---
-    rmin = float(scene.radius_range()[0].min()) if n else 1.0  # the thinnest tube
-    dt = scene.render.marching_step(rmin)
-    tol = scene.render.bisection_tol(rmin)
+    dt, tol = scene.marching_step, scene.bisection_tol
 
     # --- acceleration grid over rho+ capsules: per cell, runs of nearby segments per object ---
     if n:

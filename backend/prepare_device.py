@@ -32,8 +32,9 @@ import warp as wp
 
 from . import prepare as _host
 from .kernels.data import MODULE_OPTIONS, SceneData
+from .parameters import MODEL_ID
 from .prepare_kernels import DeviceOps
-from .scene import MODEL_ID, ValidScene
+from .scene import ValidScene
 from .upload import grid_scalars
 
 wp.set_module_options(MODULE_OPTIONS)
@@ -585,10 +586,9 @@ class DevicePrepare:
         cell_start, items, n_items = self.ops.grid_device(blo, bhi, owner, origin, cell, dims, far_cell=True)
 
         # --- the frame ---
-        rmin = float(scene.rho.min())
         f32 = np.float32
-        scalars = dict(model=model, iso=iso, c=float(dfm.c), dt=float(scene.render.marching_step(rmin)),
-                       tol=float(scene.render.bisection_tol(rmin)),
+        scalars = dict(model=model, iso=iso, c=float(dfm.c), dt=float(scene.marching_step),
+                       tol=float(scene.bisection_tol),
                        grid_origin=np.asarray(origin, f32), grid_cell=float(cell), grid_dims=np.asarray(dims, np.int32),
                        bounds_lo=np.asarray(lo_all, np.float64), bounds_hi=np.asarray(hi_all, np.float64),
                        neighbours=m, pairs=n_pairs)

@@ -26,8 +26,8 @@ from concurrent.futures import ThreadPoolExecutor
 import numpy as np
 import warp as wp
 
+from .checks import SceneError
 from .kernels.data import MODULE_OPTIONS
-from .scene import SceneError
 
 wp.set_module_options(MODULE_OPTIONS)
 

@@ -21,11 +21,12 @@ from . import lighting as _lighting
 from . import upload as _upload
 from .buffers import DeviceOutputs, HostBuffers, RenderResult
 from .camera import CameraMatrices, camera_matrices
+from .checks import SceneError
 from .device import _init_lock, cuda_available, resolve_device, warp
 from .launch import Launcher, tile_threads
 from .prepare import Frame, NumpyOps, prepare, scene_fingerprint
 from .prepare_device import DevicePrepare
-from .scene import Scene, SceneError, ValidScene
+from .scene import Scene, ValidScene
 from .scene import valid_scene as _valid
 
 __all__ = ["Renderer", "RenderResult", "HostBuffers", "cuda_available", "resolve_device", "warp"]

@@ -6,23 +6,12 @@ import json
 
 import numpy as np
 
+from .blobs import BlobObject
+from .camera import Camera, DepthOfField, Panorama
+from .checks import SceneError, printable
 from .files import atomic_write
-from .scene import (
-    DEFAULT_COLOR,
-    BlobObject,
-    Camera,
-    Deformation,
-    DepthOfField,
-    Light,
-    MotionStep,
-    Panorama,
-    RenderSettings,
-    Scene,
-    SceneError,
-    ValidScene,
-    World,
-    printable,
-)
+from .parameters import DEFAULT_COLOR
+from .scene import Deformation, Light, MotionStep, RenderSettings, Scene, ValidScene, World
 
 VERSION = 3  # 2: panoramic cameras, depth of field, motion blur, tapered lines (camera.panorama, camera.dof,
 #                motion, objects[].widths); 3: lights, world and materials (lighting, lights, world,
@@ -34,7 +23,7 @@ _MOTION_KEYS = {"time", "points", "camera_matrix"}
 _CAMERA_KEYS = {"type", "matrix_world", "lens", "sensor_width", "sensor_height", "sensor_fit", "shift_x",
                 "shift_y", "ortho_scale", "clip_start", "clip_end", "view_matrix", "projection_matrix"}
 _CAMERA_KEYS_2 = _CAMERA_KEYS | {"panorama", "dof", "view_window"}
-_RENDER_KEYS = {"width", "height", "samples", "step", "tol"}
+_RENDER_KEYS = {"width", "height", "samples", "step", "tol", "step_scale"}
 _OBJECT_KEYS = {"name", "points", "cyclic", "params", "color", "pass_index", "holdout"}
 _OBJECT_KEYS_2 = _OBJECT_KEYS | {"widths"}
 _OBJECT_KEYS_3 = _OBJECT_KEYS_2 | {"roughness", "metallic", "ior", "specular"}
@@ -216,6 +205,8 @@ def scene_to_dict(scene: Scene | ValidScene) -> dict:
         render["step"] = scene.render.step
     if scene.render.tol is not None:
         render["tol"] = scene.render.tol
+    if scene.render.step_scale != 1.0:
+        render["step_scale"] = scene.render.step_scale
     widths = scene.object_widths()
     objects = [{"name": scene.names[i], "points": pts.tolist(), "cyclic": bool(scene.cyclic[i]),
                 "params": _json_params(scene.model, *scene.params[i, :3].tolist()),

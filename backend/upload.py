@@ -5,10 +5,9 @@ from __future__ import annotations
 import numpy as np
 import warp as wp
 
-from .camera import CameraMatrices
+from .camera import PANORAMA_TYPES, CameraMatrices
 from .kernels import CameraData, SceneData
 from .prepare import Frame
-from .scene import PANORAMA_TYPES
 
 
 def _padded(a: np.ndarray, dtype, width: int | None = None) -> np.ndarray:

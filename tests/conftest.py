@@ -22,7 +22,7 @@ if "BLENDER_USER_RESOURCES" not in os.environ:
 
 from skeleton_blobs.backend import BlobObject, Camera, Deformation, RenderSettings, Scene  # noqa: E402
 from skeleton_blobs.backend.camera import look_at  # noqa: E402
-from skeleton_blobs.backend.scene import surface_radius_params  # noqa: E402
+from skeleton_blobs.backend.parameters import surface_radius_params  # noqa: E402
 
 
 def make_scene(model="single_layer_scaled", blobs=(), camera=None, width=64, height=64, samples=1, **dfm):

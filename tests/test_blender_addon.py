@@ -15,7 +15,7 @@ bpy = pytest.importorskip("bpy")
 import skeleton_blobs  # noqa: E402
 from skeleton_blobs.backend.output import read_exr  # noqa: E402
 
-from helpers_blender import new_curve, new_empty, offscreen, setup_two_blobs  # noqa: E402
+from helpers_blender import add_camera, new_curve, new_empty, offscreen, setup_two_blobs  # noqa: E402
 
 pytestmark = pytest.mark.blender
 REPO = Path(__file__).resolve().parents[1]
@@ -406,7 +406,7 @@ def test_undo_and_reload_keep_no_stale_references(addon, tmp_path):
 
 def test_properties_take_the_backends_defaults_and_models(addon):
     from skeleton_blobs.addon.properties import model_name
-    from skeleton_blobs.backend.scene import MODELS, PARAMETERS
+    from skeleton_blobs.backend.parameters import MODELS, PARAMETERS
 
     rna = {**bpy.types.Scene.bl_rna.properties["skeleton_blobs"].fixed_type.properties,
            **bpy.types.Object.bl_rna.properties["skeleton_blob"].fixed_type.properties}
@@ -509,3 +509,27 @@ def test_headless_bad_blend_exits_2(tmp_path):
                        capture_output=True, text=True, cwd=tmp_path)
     assert p.returncode == 2
     assert p.stderr.strip().splitlines()[-1].startswith("error: ")
+
+
+def test_step_scale_is_a_multiple_of_the_scenes_own_default_step(addon):
+    """The add-on hands Step Scale over as it is and computes no step of its own: a line of
+    point radius 0.25 at Step Scale 1.01 gets 1.01 times the default step (it got 4.04)."""
+    from skeleton_blobs.addon import gather
+
+    ob = new_curve("L", "POLY", [(-1, 0, 0), (1, 0, 0)], 0.5)
+    for p in ob.data.splines[0].points:
+        p.radius = 0.25
+    add_camera()
+    scene = bpy.context.scene
+    dg = bpy.context.evaluated_depsgraph_get()
+
+    def snapshot():
+        return gather.build_scene(dg, gather.scene_camera(dg), 32, 32, 1).validate()
+
+    default = snapshot()
+    scene.skeleton_blobs.step_scale = 1.01
+    dg = bpy.context.evaluated_depsgraph_get()
+    scaled = snapshot()
+    assert scaled.render.step is None and scaled.render.step_scale == pytest.approx(1.01)
+    assert scaled.marching_step / default.marching_step == pytest.approx(1.01, rel=1e-6)
+    assert default.marching_step == pytest.approx(default.thinnest / 8.0)

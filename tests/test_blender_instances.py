@@ -198,7 +198,7 @@ def test_particles_in_bulk_are_motion_blurred_particle_by_particle(addon, tmp_pa
     """Motion blur with bulk particles: each step finds each particle by its index (born and dead
     ones keep the frame's place), and F12 renders the smear."""
     from skeleton_blobs.addon import gather
-    from skeleton_blobs.backend.scene import PointBlobs
+    from skeleton_blobs.backend.blobs import PointBlobs
 
     frame = PointBlobs("g", np.array([[0.0, 0, 0], [1, 0, 0], [2, 0, 0]]), np.ones(3), ids=np.array([3, 5, 9]))
     then = PointBlobs("g", np.array([[5.0, 0, 0], [0.5, 0, 0]]), np.ones(2), ids=np.array([9, 3]))

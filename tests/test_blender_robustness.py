@@ -295,7 +295,7 @@ def test_a_python_edit_of_a_blob_reaches_the_depsgraph_and_export(addon, tmp_pat
     """ob.skeleton_blob.radius = 0.3 from a script: the evaluated object (what the overlay, the
     Image and the Live Mesh read) and Export both see it, as F12 does."""
     from skeleton_blobs.addon import gather
-    from skeleton_blobs.backend.scene import surface_radius_params
+    from skeleton_blobs.backend.parameters import surface_radius_params
 
     ob = new_empty("E", (0, 0, 0), 1.0)
     add_camera()

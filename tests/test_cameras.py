@@ -8,8 +8,8 @@ import math
 import numpy as np
 import pytest
 
-from skeleton_blobs.backend.camera import look_at
-from skeleton_blobs.backend.scene import Camera, DepthOfField, Panorama, SceneError
+from skeleton_blobs.backend.camera import Camera, DepthOfField, Panorama, look_at
+from skeleton_blobs.backend.checks import SceneError
 from skeleton_blobs.backend.sceneio import VERSION, scene_from_dict, scene_to_dict
 
 from conftest import make_scene, ortho_camera, persp_camera

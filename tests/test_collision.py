@@ -157,8 +157,8 @@ def _flat(objs):
 
 
 def test_flat_segment_arrays_match_per_object_segments():
+    from skeleton_blobs.backend.blobs import BlobObject
     from skeleton_blobs.backend.prepare import skeleton_segment_arrays
-    from skeleton_blobs.backend.scene import BlobObject
 
     r = np.random.default_rng(3)
     objs = [BlobObject(name=str(i), points=r.normal(size=(int(r.integers(1, 6)), 3)), cyclic=bool(r.random() < 0.5))
@@ -171,8 +171,8 @@ def test_flat_segment_arrays_match_per_object_segments():
 
 def _random_segments(r, n_obj, spread, outliers=False):
     """Flat segment arrays of n_obj skeletons: points, open and closed polylines, some degenerate."""
+    from skeleton_blobs.backend.blobs import BlobObject
     from skeleton_blobs.backend.prepare import skeleton_segment_arrays
-    from skeleton_blobs.backend.scene import BlobObject
 
     objs = []
     for i in range(n_obj):

@@ -53,8 +53,7 @@ def test_cpu_and_cuda_agree(renderer, gpu, model, seed):
 @needs_gpu
 @pytest.mark.parametrize("kind", ["EQUIRECTANGULAR", "FISHEYE_EQUISOLID", "MIRRORBALL", "CENTRAL_CYLINDRICAL", None])
 def test_cpu_and_cuda_agree_through_panoramas_and_a_lens(renderer, gpu, kind):
-    from skeleton_blobs.backend.camera import look_at
-    from skeleton_blobs.backend.scene import Camera, DepthOfField, Panorama
+    from skeleton_blobs.backend.camera import Camera, DepthOfField, Panorama, look_at
 
     if kind is None:
         cam = persp_camera(eye=(4, -9, 3), lens=40)

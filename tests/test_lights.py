@@ -8,7 +8,11 @@ import math
 import numpy as np
 import pytest
 
-from skeleton_blobs.backend.scene import BlobObject, Camera, Light, Scene, SceneError, World, surface_radius_params
+from skeleton_blobs.backend.blobs import BlobObject
+from skeleton_blobs.backend.camera import Camera
+from skeleton_blobs.backend.checks import SceneError
+from skeleton_blobs.backend.parameters import surface_radius_params
+from skeleton_blobs.backend.scene import Light, Scene, World
 from skeleton_blobs.backend.sceneio import scene_from_dict, scene_to_dict
 
 from conftest import make_scene

@@ -13,7 +13,7 @@ import pytest
 
 from skeleton_blobs.backend import mesh as M
 from skeleton_blobs.backend import meshio
-from skeleton_blobs.backend.scene import SceneError
+from skeleton_blobs.backend.checks import SceneError
 
 from conftest import REPO, make_scene
 from helpers import assert_closed_and_wound, nearest, random_blobs, signed_volume, surface_distance

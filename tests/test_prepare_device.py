@@ -5,10 +5,10 @@ import numpy as np
 import pytest
 
 from skeleton_blobs.backend.bench import generate_scene
+from skeleton_blobs.backend.checks import SceneError
 from skeleton_blobs.backend.prepare import NumpyOps, prepare
 from skeleton_blobs.backend.prepare_device import DevicePrepare
 from skeleton_blobs.backend.prepare_kernels import DeviceOps
-from skeleton_blobs.backend.scene import SceneError
 
 from conftest import make_scene, persp_camera
 

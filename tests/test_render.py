@@ -6,9 +6,8 @@ import numpy as np
 import pytest
 
 from skeleton_blobs.backend import fields as F
-from skeleton_blobs.backend.camera import camera_matrices, look_at
+from skeleton_blobs.backend.camera import Camera, camera_matrices, look_at
 from skeleton_blobs.backend.prepare import prepare
-from skeleton_blobs.backend.scene import Camera
 
 from conftest import make_scene, ortho_camera, persp_camera
 from helpers import cluster_blobs, random_blobs
@@ -364,7 +363,7 @@ def test_empty_scene_renders_background(renderer):
 
 
 def test_nan_point_names_the_object():
-    from skeleton_blobs.backend.scene import SceneError
+    from skeleton_blobs.backend.checks import SceneError
 
     with pytest.raises(SceneError, match=r"objects\[1\] \(b1\)\.points: contains NaN"):
         make_scene("single_layer", [([0, 0, 0], 1.0), ([[0, 0, 0], [np.nan, 1, 0]], 0.5)])
@@ -431,7 +430,7 @@ def test_camera_only_changes_reuse_the_prepared_frame():
 
 def test_absurdly_fine_step_is_refused_with_a_clear_message():
     """A step that would take more than 1e5 samples across a blob would never finish a frame."""
-    from skeleton_blobs.backend.scene import SceneError
+    from skeleton_blobs.backend.checks import SceneError
 
     with pytest.raises(SceneError, match=r"the default step .* set by objects\[1\] \(b1\) of radius 1e-06 .*"
                                          r"enlarge or hide objects\[1\] \(b1\)"):
@@ -567,7 +566,7 @@ def test_a_window_renders_the_same_pixels_as_the_whole_image(renderer, window):
 
 
 def test_a_window_outside_the_image_is_refused(renderer):
-    from skeleton_blobs.backend.scene import SceneError
+    from skeleton_blobs.backend.checks import SceneError
 
     scene = make_scene(blobs=[([0, 0, 0], 1.0)], width=20, height=10)
     with pytest.raises(SceneError, match=r"window: \(15, 0, 10, 5\) is not inside the 20x10 image"):

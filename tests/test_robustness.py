@@ -12,7 +12,7 @@ import time
 import numpy as np
 import pytest
 
-from skeleton_blobs.backend.scene import SceneError
+from skeleton_blobs.backend.checks import SceneError
 
 from helpers import GOOD, mutate, run_cli, write
 

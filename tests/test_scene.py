@@ -5,16 +5,10 @@ import dataclasses
 import numpy as np
 import pytest
 
-from skeleton_blobs.backend.scene import (
-    MODEL_ID,
-    MODELS,
-    PARAMETERS,
-    BlobObject,
-    Deformation,
-    Scene,
-    SceneError,
-    surface_radius_params,
-)
+from skeleton_blobs.backend.blobs import BlobObject
+from skeleton_blobs.backend.checks import SceneError
+from skeleton_blobs.backend.parameters import MODEL_ID, MODELS, PARAMETERS, surface_radius_params
+from skeleton_blobs.backend.scene import Deformation, Scene
 
 from conftest import make_scene
 
@@ -81,3 +75,30 @@ def test_model_ids_number_the_model_names():
     assert [MODEL_ID[m] for m in MODELS] == [0, 1, 2]
     assert (kernels.DUAL_LAYER, kernels.SINGLE_LAYER, kernels.SCALED_SINGLE_LAYER) == \
         (MODEL_ID["dual_layer"], MODEL_ID["single_layer"], MODEL_ID["single_layer_scaled"])
+
+
+def test_the_step_rule_is_one_property_of_the_valid_scene(renderer):
+    """render.step, else the thinnest tube / 8 times render.step_scale: what the preparation on
+    the host and on the device, the mesh's voxel and the JSON format all read. A line thinned to
+    a quarter by its width factors keeps step_scale's multiple of its own default step."""
+    from skeleton_blobs.backend import mesh as M
+    from skeleton_blobs.backend.prepare import prepare
+    from skeleton_blobs.backend.sceneio import scene_from_dict, scene_to_dict
+
+    line = ([[-1.0, 0.0, 0.0], [1.0, 0.0, 0.0]], 1.0, {"widths": np.array([0.25, 0.25])})
+    base = make_scene(blobs=[line, ([0.0, 0.0, 1.5], 1.0)])
+    scene = make_scene(blobs=[line, ([0.0, 0.0, 1.5], 1.0)])
+    scene.render.step_scale = 1.01
+    valid, default = scene.validate(), base.validate()
+    assert valid.thinnest == pytest.approx(0.25 * valid.rho[0])
+    assert valid.marching_step == pytest.approx(valid.thinnest / 8.0 * 1.01)
+    assert valid.marching_step / default.marching_step == pytest.approx(1.01)  # not 4.04
+    assert prepare(valid).dt == pytest.approx(valid.marching_step)
+    assert M.default_voxel(valid) == pytest.approx(valid.thinnest / 16.0)
+    again = scene_from_dict(scene_to_dict(valid))
+    assert again.render.step_scale == 1.01 and again.marching_step == valid.marching_step
+    scene.render.step = 0.05  # an explicit step wins
+    assert scene.validate().marching_step == 0.05
+    scene.render.step, scene.render.step_scale = None, 9.0
+    with pytest.raises(SceneError, match=r"render.step_scale: must be between 0.05 and 4"):
+        scene.validate()

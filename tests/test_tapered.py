@@ -10,7 +10,7 @@ import pytest
 
 from skeleton_blobs.backend import mesh as M
 from skeleton_blobs.backend.bench import agreement, naive_render
-from skeleton_blobs.backend.scene import SceneError
+from skeleton_blobs.backend.checks import SceneError
 from skeleton_blobs.backend.sceneio import scene_from_dict, scene_to_dict
 
 from conftest import make_scene, ortho_camera

@@ -5,7 +5,7 @@ import platform
 import warp as wp
 
 from .. import fields as _reference
-from ..scene import MODEL_ID
+from ..parameters import MODEL_ID
 
 # CPU code for the platform's baseline CPU (Warp's tuning flags without -march=native): one object
 # runs on every CPU of the platform, so the kernels the extension ships load anywhere (prebuilt.py);
