@@ -3,7 +3,7 @@
     renderer = Renderer("auto")            # CUDA when present, else CPU (one-line notice)
     result = renderer.render(scene)        # RenderResult: rgba, depth, normal, object_id
 
-Data flows one way: Scene -> validate (a ValidScene) -> prepare() (host arrays, `prepare.py`)
+Data flows one way: Scene -> validate (a ValidScene) -> prepare() (host arrays, `prepare/host.py`)
 -> device arrays (`upload.py`) -> one fused kernel launch (`launch.py`, `kernels/`) ->
 read-back (`buffers.py`). A frame whose skeletons did not change since the last one (the
 camera or the image did) reuses the last prepared and uploaded frame.
@@ -25,7 +25,8 @@ from .checks import SceneError
 from .device import _init_lock, cuda_available, resolve_device, warp
 from .launch import Launcher, tile_threads
 from .prepare import Frame, NumpyOps, prepare, scene_fingerprint
-from .prepare_device import DevicePrepare
+from .prepare.device import DevicePrepare
+from .prepare.ops import DeviceOps
 from .scene import Scene, ValidScene
 from .scene import valid_scene as _valid
 
@@ -64,10 +65,12 @@ def frame_kernel(device: str, lit: bool = False):
 def kernel_modules(wp, device: str, lit: bool = True) -> list:
     """The Warp modules a Renderer on `device` loads, in order (prebuilt.py ships these): the lit
     frame kernel's last (a Renderer loads it at its first lit frame)."""
-    from . import kernels, prepare_device, prepare_kernels
+    from . import kernels
+    from .prepare import kernels as prepare_kernels
+    from .prepare import ops
 
-    return [wp.get_module(kernels.frame.__name__), wp.get_module(prepare_kernels.__name__),
-            wp.get_module(prepare_device.__name__), frame_kernel(device).module,
+    return [wp.get_module(kernels.frame.__name__), wp.get_module(ops.__name__),
+            wp.get_module(prepare_kernels.__name__), frame_kernel(device).module,
             *([frame_kernel(device, lit=True).module] if lit else [])]
 
 
@@ -85,7 +88,7 @@ class Renderer:
         self.wp = warp(notice)
         self.device = resolve_device(device, notice)
         self.notice = notice  # one-line messages (a damaged kernel cache entry compiled again)
-        from . import kernels, prepare_kernels
+        from . import kernels
 
         self.kernels = kernels
         with _init_lock:  # compile/load once, before any threaded launch
@@ -94,7 +97,7 @@ class Renderer:
                 kernel_cache.load_module(self.wp, module, self.device, notice)
         self._lit_kernel = None  # the lit frame kernel, loaded at the first lit frame (lit_kernel)
         self._studio = None  # the studio kernel's (unread) ShadeData, made at its first launch
-        self.prepare_ops = prepare_kernels.DeviceOps(self.device)  # prepare()'s pair search and grid, here
+        self.prepare_ops = DeviceOps(self.device)  # prepare()'s pair search and grid, here
         self.device_prepare = DevicePrepare(self.prepare_ops)  # ... or the whole preparation, for a frame's render
         # whether frames are prepared wholly on the device (scene_data): None decides by device and
         # size, True / False force it (the benchmark's --prepare)
@@ -211,7 +214,7 @@ class Renderer:
         """The scene prepared and on the device, as a frame's render takes it (kernels.SceneData).
 
         On CUDA, and on the CPU from DEVICE_PREPARE_MIN_OBJECTS skeletons, the whole preparation
-        runs on the device (prepare_device: only the scene's arrays go up); the other scenes, and
+        runs on the device (prepare.device: only the scene's arrays go up); the other scenes, and
         those that path hands back, go through prepare() and upload(). The same frame either way."""
         scene = _valid(scene)
         wanted = self.device_frames

@@ -7,7 +7,7 @@ import warp as wp
 
 from .camera import PANORAMA_TYPES, CameraMatrices
 from .kernels import CameraData, SceneData
-from .prepare import Frame
+from .prepare.host import Frame
 
 
 def _padded(a: np.ndarray, dtype, width: int | None = None) -> np.ndarray:

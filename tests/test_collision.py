@@ -210,7 +210,7 @@ def test_device_pair_search_matches_numpy(renderer, seed, n_obj, spread, outlier
 def test_device_pair_search_grows_its_output():
     """More touching segment pairs than the first buffer holds: counted, then searched again larger."""
     from skeleton_blobs.backend.prepare import collide_numpy
-    from skeleton_blobs.backend.prepare_kernels import DeviceOps
+    from skeleton_blobs.backend.prepare.ops import DeviceOps
 
     finder = DeviceOps("cpu")
     r = np.random.default_rng(5)
@@ -227,7 +227,7 @@ def test_device_pair_search_in_parts_and_refitted_matches_numpy():
     """From 4096 segments the CPU searches in parts at once; a frame with as many segments refits
     the last frame's tree instead of building one: both find collide_numpy's pairs."""
     from skeleton_blobs.backend.prepare import collide_numpy
-    from skeleton_blobs.backend.prepare_kernels import DeviceOps
+    from skeleton_blobs.backend.prepare.ops import DeviceOps
 
     finder = DeviceOps("cpu")
     r = np.random.default_rng(11)
@@ -260,12 +260,12 @@ def test_renderer_prepare_matches_reference_frame(renderer):
 @pytest.mark.parametrize("seed,n_obj,spread,outliers", [(0, 60, 3.0, False), (1, 400, 8.0, True), (2, 1, 0.5, False)])
 def test_device_grid_matches_numpy(renderer, seed, n_obj, spread, outliers):
     """DeviceOps.grid builds grid_runs_numpy's cell runs, item for item, for boxes of any size."""
-    from skeleton_blobs.backend.prepare import _grid_for, grid_runs_numpy
+    from skeleton_blobs.backend.prepare import grid_over, grid_runs_numpy
 
     a, b, owner, rho = _random_segments(np.random.default_rng(seed), n_obj, spread, outliers)
     lo, hi = np.minimum(a, b) - rho[owner][:, None], np.maximum(a, b) + rho[owner][:, None]
     for hint in (2.0 * np.median(rho), 0.05, 1e3):  # typical, many small cells (clamped), one cell
-        origin, cell, dims = _grid_for(lo, hi, hint)
+        origin, cell, dims = grid_over(lo, hi, hint)
         want_start, want_items = grid_runs_numpy(lo, hi, owner, origin, cell, dims)
         got_start, got_items = renderer.prepare_ops.grid(lo, hi, owner, origin, cell, dims)
         assert np.array_equal(got_start, want_start) and np.array_equal(got_items, want_items)

@@ -17,11 +17,13 @@ pytestmark = [pytest.mark.cuda]
 @pytest.mark.parametrize("arch", [90, 86])  # Hopper (H100/H200) and Ampere
 def test_kernels_compile_for_cuda_without_a_gpu(arch, tmp_path):
     """Warp's NVRTC compiles the CUDA code ahead of time even where no GPU is present."""
-    from skeleton_blobs.backend import kernels, naive, prepare_device, prepare_kernels
+    from skeleton_blobs.backend import kernels, naive
+    from skeleton_blobs.backend.prepare import kernels as prepare_kernels
+    from skeleton_blobs.backend.prepare import ops as prepare_ops
     from skeleton_blobs.backend.renderer import warp
 
     wp = warp()
-    for module in (kernels.frame, kernels.render_kernel.module, naive, prepare_kernels, prepare_device):
+    for module in (kernels.frame, kernels.render_kernel.module, naive, prepare_ops, prepare_kernels):
         try:
             out = wp.compile_aot_module(module, arch=arch, module_dir=str(tmp_path), use_ptx=False)
         except RuntimeError as exc:
@@ -99,7 +101,7 @@ def test_cuda_prepare_agrees_with_numpy(gpu, n):
 @needs_gpu
 @pytest.mark.parametrize("model", ["dual_layer", "single_layer_scaled"])
 def test_cuda_device_frame_agrees_with_numpy_and_draws_the_cpu_picture(renderer, gpu, model):
-    """The whole preparation on CUDA (prepare_device): numpy's pairs, neighbours and grid, its
+    """The whole preparation on CUDA (prepare.device): numpy's pairs, neighbours and grid, its
     values to float64 rounding (CUDA contracts multiply-adds), and the CPU's picture."""
     from skeleton_blobs.backend.bench import generate_scene
     from skeleton_blobs.backend.prepare import prepare

@@ -170,7 +170,7 @@ def test_a_damaged_entry_is_dropped_and_compiled_again(small_module, damage, tmp
         open(obj, "wb").close()
     elif damage == "swapped":  # a valid object of another module, named as this one
         other = next(os.path.join(root, f) for root, _, files in os.walk(REPO / ".cache" / "warp")
-                     for f in files if f.endswith(".o") and "prepare_kernels" in f)
+                     for f in files if f.endswith(".o") and "prepare.ops" in f)
         shutil.copyfile(other, obj)
     elif damage == "bad meta":
         open(meta, "w").write("{not json")
@@ -200,8 +200,8 @@ def test_a_render_rebuilds_a_damaged_entry(tmp_path):
     version = next(p.name for p in (REPO / ".cache" / "warp").iterdir() if p.is_dir())
     cache = tmp_path / "cache"
     shutil.copytree(REPO / ".cache" / "warp", cache)
-    objects = [p for p in (cache / version).glob("wp_skeleton_blobs.backend.prepare_kernels_*/*.o")]
-    assert objects, "the suite's cache has no prepare_kernels module"
+    objects = [p for p in (cache / version).glob("wp_skeleton_blobs.backend.prepare.ops_*/*.o")]
+    assert objects, "the suite's cache has no prepare.ops module"
     for obj in objects:
         obj.write_bytes(os.urandom(2048))
     scene = write(tmp_path, GOOD)

@@ -1,4 +1,4 @@
-"""prepare_device: the whole preparation on the device gives prepare()'s frame, bit for bit on the
+"""prepare.device: the whole preparation on the device gives prepare()'s frame, bit for bit on the
 CPU, and the same pictures; the scenes it hands back to prepare() are prepared there."""
 
 import numpy as np
@@ -7,8 +7,8 @@ import pytest
 from skeleton_blobs.backend.bench import generate_scene
 from skeleton_blobs.backend.checks import SceneError
 from skeleton_blobs.backend.prepare import NumpyOps, prepare
-from skeleton_blobs.backend.prepare_device import DevicePrepare
-from skeleton_blobs.backend.prepare_kernels import DeviceOps
+from skeleton_blobs.backend.prepare.device import DevicePrepare
+from skeleton_blobs.backend.prepare.ops import DeviceOps
 
 from conftest import make_scene, persp_camera
 

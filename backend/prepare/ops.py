@@ -26,8 +26,8 @@ from concurrent.futures import ThreadPoolExecutor
 import numpy as np
 import warp as wp
 
-from .checks import SceneError
-from .kernels.data import MODULE_OPTIONS
+from ..checks import SceneError
+from ..kernels.data import MODULE_OPTIONS
 
 wp.set_module_options(MODULE_OPTIONS)
 
@@ -226,7 +226,7 @@ def box_entries_kernel(lo: wp.array(dtype=wp.vec3d), hi: wp.array(dtype=wp.vec3d
 
 class DeviceOps:
     """`prepare`'s pair search and grid build on one Warp device (`prepare.NumpyOps` in numpy);
-    `prepare_device.DevicePrepare` builds on the device-side steps (the methods on Warp arrays)."""
+    `device.DevicePrepare` builds on the device-side steps (the methods on Warp arrays)."""
 
     REFITS = 32  # the tree of the segments' boxes is refitted this many frames, then built afresh
     CPU_PARTS = 2  # the CPU's pair search runs in this many launches at once (each on a core)

@@ -2,7 +2,7 @@
 
 - skeletons as flat segment arrays (a point is one zero-length segment);
 - collision detection (docs/math.md section 3): a broad phase on the segments' boxes grown by rho, then exact
-  closest points between segment pairs (`collide_numpy` here, `prepare_kernels.DeviceOps` on the
+  closest points between segment pairs (`collide_numpy` here, `ops.DeviceOps` on the
   renderer's Warp device);
 - per-object neighbour lists of colliding objects with the deformation parameters of the
   pair (dual: a0 and w; single layers: h' and m');
@@ -20,21 +20,21 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import fields
-from .checks import SceneError, printable
-from .parameters import MODEL_ID
-from .scene import ValidScene
-
-MAX_GRID_CELLS = 1 << 21
-MAX_GRID_ENTRIES = 1 << 24
-# rho+ is grown by this much of itself, and of rho, against rounding (docs/math.md 6.2)
-BOUND_GROWTH = 1e-5
-BOUND_GROWTH_RHO = 1e-6
-MIN_EXTENT = 1e-6  # a grid spans at least this much along each axis (a lone point skeleton has none)
-MAX_NEIGHBOURS = 1024  # colliding neighbours of one blob: each sample near it evaluates them all
-AMPLITUDE_MIN = 1e-3  # the dual layer's bulge width is scaled by at least this (w must stay > 0)
-CELL_BOUNDS = 1.5  # grid cells are this many median bounds rho+ wide (H100: 1.5 best of 1-3, BENCHMARKS.md)
-FAR_GAP_CELLS = 64  # an empty stretch this many cells wide splits a far-off group from the grid
+from .. import fields
+from ..checks import SceneError, printable
+from ..parameters import MODEL_ID
+from ..scene import ValidScene
+from .policy import (
+    AMPLITUDE_MIN,
+    BOUND_GROWTH,
+    BOUND_GROWTH_RHO,
+    FAR_GAP_CELLS,
+    MAX_NEIGHBOURS,
+    MIN_EXTENT,
+    first_cell,
+    grid_fits,
+    grid_for,
+)
 
 
 @dataclass
@@ -119,12 +119,6 @@ def _bin_boxes(lo, hi, origin, cell, dims):
     return ix + dims[0] * (iy + dims[1] * iz), box
 
 
-def _fits(extent, cell):
-    """A grid of cells `cell` wide over `extent` stays within _grid_for's limits."""
-    dims = np.ceil(np.maximum(extent, MIN_EXTENT) / cell)
-    return dims.max() <= 1024 and dims.prod() <= MAX_GRID_CELLS
-
-
 def _core_box(lo, hi, cell_hint):
     """The box the acceleration grid covers (lo, hi (3,)), and the mask of the boxes that stick
     out of it: those go to the far list, which the marcher searches outside the grid.
@@ -137,7 +131,7 @@ def _core_box(lo, hi, cell_hint):
     """
     glo, ghi = lo.min(axis=0), hi.max(axis=0)
     none_out = np.zeros(len(lo), bool)
-    if _fits(ghi - glo, cell_hint):
+    if grid_fits(ghi - glo, cell_hint):
         return glo, ghi, none_out
     centre = 0.5 * (lo + hi)
     keep = np.ones(len(lo), bool)
@@ -173,18 +167,14 @@ def _far_runs(out, seg_owner):
     return _segment_runs(np.flatnonzero(out), seg_owner)[1]
 
 
-def _grid_for(lo, hi, cell_hint):
-    """Origin, cell size and dims covering [min lo, max hi] with cells about `cell_hint` wide."""
-    glo, ghi = lo.min(axis=0), hi.max(axis=0)
-    extent = np.maximum(ghi - glo, MIN_EXTENT)
-    cell = max(float(cell_hint), float(extent.max()) / 1024.0)
-    while True:
-        dims = np.maximum(np.ceil(extent / cell).astype(np.int64), 1)
-        if dims.prod() <= MAX_GRID_CELLS:
-            spans = np.floor((hi - glo) / cell) - np.floor((lo - glo) / cell) + 1
-            if spans.prod(axis=1).sum() <= MAX_GRID_ENTRIES:
-                return glo, cell, dims
-        cell *= 1.25
+def grid_over(lo, hi, hint):
+    """Origin, cell size and dims covering [min lo, max hi] of the boxes (policy.grid_for), the
+    boxes' entries counted here."""
+    def entries(origin, cell):
+        spans = np.floor((hi - origin) / cell) - np.floor((lo - origin) / cell) + 1
+        return spans.prod(axis=1).sum()
+
+    return grid_for(lo.min(axis=0), hi.max(axis=0), hint, entries)
 
 
 def candidate_pairs(lo, hi, owner):
@@ -193,7 +183,7 @@ def candidate_pairs(lo, hi, owner):
     if n < 2:
         return np.zeros((0, 2), np.int64)
     size = np.median((hi - lo).max(axis=1))
-    origin, cell, dims = _grid_for(lo, hi, max(size, MIN_EXTENT))
+    origin, cell, dims = grid_over(lo, hi, max(size, MIN_EXTENT))
     cells, box = _bin_boxes(lo, hi, origin, cell, dims)
     order = np.lexsort((box, cells))
     cells, box = cells[order], box[order]
@@ -249,7 +239,7 @@ def collide_numpy(seg_a, seg_b, seg_owner, rho):
 
     The reference `pairs` of `prepare`, in numpy: a uniform-grid broad phase on the segments'
     boxes grown by rho, then every segment pair of each candidate pair.
-    `prepare_kernels.DeviceOps.pairs` does the same on a Warp device. Pairs with D >= rho_i + rho_j may be among them.
+    `ops.DeviceOps.pairs` does the same on a Warp device. Pairs with D >= rho_i + rho_j may be among them.
     """
     if len(seg_a) == 0:
         return np.zeros((0, 2), np.int64), np.zeros(0)
@@ -266,7 +256,7 @@ def grid_runs_numpy(lo, hi, seg_owner, origin, cell, dims):
 
     Returns cell_start (C + 1,) int32 and items (K, 3): object, first segment, segment count, the
     items of cell c being items[cell_start[c]:cell_start[c + 1]], in segment order. The reference
-    `grid` of `prepare`; `prepare_kernels.DeviceOps.grid` builds the same on a Warp device.
+    `grid` of `prepare`; `ops.DeviceOps.grid` builds the same on a Warp device.
     """
     cells, seg = _bin_boxes(lo, hi, origin, cell, dims)
     order = np.argsort(cells, kind="stable")  # by cell, then segment (segments of one object are contiguous)
@@ -276,7 +266,7 @@ def grid_runs_numpy(lo, hi, seg_owner, origin, cell, dims):
 
 
 class NumpyOps:
-    """`prepare`'s pair search and grid build in numpy (`prepare_kernels.DeviceOps`: on a Warp device)."""
+    """`prepare`'s pair search and grid build in numpy (`ops.DeviceOps`: on a Warp device)."""
 
     pairs = staticmethod(collide_numpy)
     grid = staticmethod(grid_runs_numpy)
@@ -373,7 +363,7 @@ def prepare(scene: ValidScene, ops=NumpyOps, amplitude=None) -> Frame:
 
     ops: where the two big steps run, the pair search `ops.pairs` (as `collide_numpy`) and the
     grid build `ops.grid` (as `grid_runs_numpy`): `NumpyOps`, or the renderer's
-    `prepare_kernels.DeviceOps` on its Warp device. Both give the same frame.
+    `ops.DeviceOps` on its Warp device. Both give the same frame.
     amplitude: (N,) a factor on each blob's bulges (docs/math.md 4.6, preserved volume): the
     single layers' sigma (h' = s sigma h, L' = s sigma L), the dual layer's a0 and w.
     """
@@ -455,10 +445,10 @@ def prepare(scene: ValidScene, ops=NumpyOps, amplitude=None) -> Frame:
     if n:
         gb = (bound[seg_owner] * seg_wmax)[:, None]  # each segment's widest bound tube
         blo, bhi = seg_lo - gb, seg_hi + gb
-        cell_hint = CELL_BOUNDS * float(np.median(bound))
+        cell_hint = first_cell(float(np.median(bound)))
         core_lo, core_hi, out = _core_box(blo, bhi, cell_hint)
         clo, chi = np.clip(blo, core_lo, core_hi), np.clip(bhi, core_lo, core_hi)
-        origin, cell, dims = _grid_for(clo, chi, cell_hint)
+        origin, cell, dims = grid_over(clo, chi, cell_hint)
         cell_start, items = ops.grid(clo, chi, seg_owner, origin, cell, dims)
         far = _far_runs(out, seg_owner)  # the last "cell": boxes that stick out of the grid
         cell_start = np.append(cell_start, cell_start[-1] + len(far)).astype(np.int32)
