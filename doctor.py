@@ -71,8 +71,7 @@ def check_renderer(report: Report, device: str):
     except SceneError as exc:
         report.fail("kernel cache", str(exc))
         return None
-    os.environ["SKELETON_BLOBS_KERNEL_CACHE"] = cache  # the folder chosen (a fallback, maybe)
-    wp = warp(notices.append)
+    wp = warp(notices.append, cache)  # the folder chosen (a fallback, maybe)
     root = wp.config.kernel_cache_dir or cache
     before = _compiled_modules(root)
     t0 = time.perf_counter()

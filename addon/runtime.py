@@ -65,11 +65,11 @@ def get_renderer(device: str = "AUTO", purpose: str = "main"):
     with _lock:
         r = _renderers.get(key)
         if r is None:
+            # the preference, else the extension's user folder; SKELETON_BLOBS_KERNEL_CACHE wins over both
             folder = (bpy.path.abspath(prefs.kernel_cache) if prefs is not None and prefs.kernel_cache
                       else kernel_cache_dir())
-            if folder:
-                os.environ.setdefault("SKELETON_BLOBS_KERNEL_CACHE", folder)
-            r = Renderer(key[0], notice=_notices.append)
+            folder = os.environ.get("SKELETON_BLOBS_KERNEL_CACHE") or folder
+            r = Renderer(key[0], notice=_notices.append, cache_dir=folder)
             _renderers[key] = r
         return r
 

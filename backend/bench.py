@@ -35,7 +35,7 @@ import numpy as np
 from .blobs import BlobObject
 from .camera import camera_matrices, frame_bounds
 from .parameters import surface_radius_params
-from .renderer import Renderer, RenderResult
+from .renderer import Renderer, RenderResult, RenderTuning
 from .scene import Deformation, RenderSettings, Scene, ValidScene, valid_scene
 
 PAPER_MIXES = [(10, 0), (5, 2), (40, 0), (50, 0), (4, 3)]
@@ -290,7 +290,7 @@ def optics_cases(renderer, repeats: int = 3, log=print) -> list:
     for label, sc in variants:
         times = []
         for _ in range(repeats + 1):
-            renderer._frame_cache = (None, None)  # a changed frame: prepared again
+            renderer.forget_frame()  # a changed frame: prepared again
             t0 = time.perf_counter()
             renderer.render(sc)
             times.append((time.perf_counter() - t0) * 1e3)
@@ -517,9 +517,9 @@ def main(device="auto", quick=False, out=None, plot_path=None, plot=None, log=No
             with open(out, "w") as fh:
                 json.dump({"hardware": where, "rows": rows}, fh, indent=1)
         return 0
-    renderer = Renderer(device)
-    renderer.device_frames = {"auto": None, "device": True, "host": False}[prepare or "auto"]
-    renderer.tile_dilation = dilation
+    renderer = Renderer(device, tuning=RenderTuning(tile_dilation=dilation,
+                                                    device_frames={"auto": None, "device": True,
+                                                                   "host": False}[prepare or "auto"]))
     from . import kernels
 
     if build:  # another build of the render kernel (kernels.render_kernel_build), for tuning on a GPU

@@ -9,7 +9,7 @@ import threading
 from . import kernel_cache
 from .checks import SceneError
 
-_init_lock = threading.Lock()
+init_lock = threading.Lock()
 _wp = None
 seed_report = None  # what prebuilt.seed did at start-up (the doctor reports it)
 
@@ -18,18 +18,19 @@ def _stderr(msg: str):
     print(msg, file=sys.stderr)
 
 
-def warp(notice=None):
-    """Import and initialise Warp once (quietly), its kernel cache in kernel_cache.choose(), and
+def warp(notice=None, cache: str | None = None):
+    """Import and initialise Warp once (quietly), its kernel cache in kernel_cache.choose(cache)
+    (`cache`: the folder asked for; the first call of the process decides), and
     seed the cache with the kernels the package ships (prebuilt.py)."""
     global _wp, seed_report
-    with _init_lock:
+    with init_lock:
         if _wp is None:
             import warp as wp
 
             from . import prebuilt
 
             # read by wp.init() (versioned below it); ignored if Warp is already initialised
-            os.environ["WARP_CACHE_PATH"] = kernel_cache.choose(notice, wp.config.version)
+            os.environ["WARP_CACHE_PATH"] = kernel_cache.choose(notice, wp.config.version, cache)
             wp.config.log_level = getattr(wp, "LOG_WARNING", 30)
             _init_filtered(wp)
             seed_report = prebuilt.seed(wp.config.kernel_cache_dir, wp.__version__, notice or _stderr)

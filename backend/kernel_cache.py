@@ -89,12 +89,12 @@ def private_fallback() -> str:
     return tempfile.mkdtemp(prefix=f"skeleton_blobs-warp-{uid}-")
 
 
-def choose(notice=None, version: str | None = None) -> str:
-    """The kernel cache folder to give Warp: the configured one (default_folder()) when it is
-    usable, else a private fallback, and notice() says why in one line. `version` is Warp's (its
+def choose(notice=None, version: str | None = None, folder: str | None = None) -> str:
+    """The kernel cache folder to give Warp: `folder`, else default_folder(), when it is usable,
+    else a private fallback, and notice() says why in one line. `version` is Warp's (its
     subfolder is checked too). Raises SceneError when no folder can be written at all."""
     notice = notice or _stderr
-    path = default_folder()
+    path = folder or default_folder()
     why = _usable(path, version)
     if why is None:
         return path

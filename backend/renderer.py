@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import threading
 import time
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -22,7 +23,7 @@ from . import upload as _upload
 from .buffers import DeviceOutputs, HostBuffers, RenderResult
 from .camera import CameraMatrices, camera_matrices
 from .checks import SceneError
-from .device import _init_lock, cuda_available, resolve_device, warp
+from .device import cuda_available, init_lock, resolve_device, warp
 from .launch import Launcher, tile_threads
 from .prepare import Frame, NumpyOps, prepare, scene_fingerprint
 from .prepare.device import DevicePrepare
@@ -74,8 +75,32 @@ def kernel_modules(wp, device: str, lit: bool = True) -> list:
             *([frame_kernel(device, lit=True).module] if lit else [])]
 
 
+@dataclass
+class RenderTuning:
+    """How a Renderer works, never what it draws: every setting gives the same picture (the
+    benchmark's options; tests/test_render.py checks the bits)."""
+
+    # points per evaluation (kernels.trace): lattice points marched together (1-3), and two
+    # bisection steps per evaluation. 3 and 1 were fastest of 1x0 .. 3x1 in all four target
+    # cases on an H100 (BENCHMARKS.md)
+    march_points: int = 3
+    bisect_split: int = 1
+    # tile dilation of the frame kernel's threads (Renderer.dilation, kernels.tile_pixel): (dx, dy),
+    # or None for the default (plain tiles)
+    tile_dilation: tuple | None = None
+    # whether frames are prepared wholly on the device (Renderer.scene_data): None decides by
+    # device and size, True / False force it (the benchmark's --prepare)
+    device_frames: bool | None = None
+
+
 class Renderer:
-    """Renders scenes on one Warp device, reusing device buffers between frames."""
+    """Renders scenes on one Warp device, reusing device buffers between frames.
+
+    Renderer(device, notice, threads, tuning, cache_dir): `notice(line)` receives one-line
+    messages (the CPU fallback, a damaged kernel cache entry); `tuning` a RenderTuning;
+    `cache_dir` the folder Warp compiles into when this process starts Warp (kernel_cache.py
+    checks it; SKELETON_BLOBS_KERNEL_CACHE or the user's cache folder otherwise).
+    """
 
     # below this many skeletons numpy's pair search and grid build are quicker than the ten or so
     # launches of DeviceOps (Warp CPU device, 2 cores: 10 skeletons 0.75 vs 1.06 ms, 250: 2.5 vs 2.0)
@@ -84,14 +109,16 @@ class Renderer:
     # segment pairs per object pair, the device's BVH does not
     DEVICE_PREPARE_MIN_SEGMENTS = 1024
 
-    def __init__(self, device: str = "auto", notice=None, threads: int | None = None):
-        self.wp = warp(notice)
+    def __init__(self, device: str = "auto", notice=None, threads: int | None = None,
+                 tuning: RenderTuning | None = None, cache_dir: str | None = None):
+        self.wp = warp(notice, cache_dir)
+        self.tuning = tuning if tuning is not None else RenderTuning()
         self.device = resolve_device(device, notice)
         self.notice = notice  # one-line messages (a damaged kernel cache entry compiled again)
         from . import kernels
 
         self.kernels = kernels
-        with _init_lock:  # compile/load once, before any threaded launch
+        with init_lock:  # compile/load once, before any threaded launch
             self.render_kernel = frame_kernel(self.device)
             for module in kernel_modules(self.wp, self.device, lit=False):
                 kernel_cache.load_module(self.wp, module, self.device, notice)
@@ -99,19 +126,8 @@ class Renderer:
         self._studio = None  # the studio kernel's (unread) ShadeData, made at its first launch
         self.prepare_ops = DeviceOps(self.device)  # prepare()'s pair search and grid, here
         self.device_prepare = DevicePrepare(self.prepare_ops)  # ... or the whole preparation, for a frame's render
-        # whether frames are prepared wholly on the device (scene_data): None decides by device and
-        # size, True / False force it (the benchmark's --prepare)
-        self.device_frames = None
         self.last_prepared_on = None  # where scene_data prepared the last frame: "device" or "host"
         self.launcher = Launcher(self.wp, self.device, threads)
-        # points per evaluation (kernels.trace): lattice points marched together (1-3), and two
-        # bisection steps per evaluation; the picture is the same for every setting. 3 and 1 were
-        # fastest of 1x0 .. 3x1 in all four target cases on an H100 (BENCHMARKS.md)
-        self.march_points = 3
-        self.bisect_split = 1
-        # tile dilation of the frame kernel's threads (dilation(), kernels.tile_pixel): (dx, dy), or
-        # None for the default (plain tiles); the picture is the same for every setting
-        self.tile_dilation = None
         self._render_lock = threading.Lock()  # one frame at a time: the output buffers are shared
         self._frame_cache = (None, None)  # (fingerprint, SceneData) of the last scene
         self.prepared_frames = 0  # how many times the skeleton data had to be prepared
@@ -202,6 +218,11 @@ class Renderer:
         return (scene.num_objects >= self.DEVICE_PREPARE_MIN_OBJECTS
                 or int(scene.point_counts.sum()) >= self.DEVICE_PREPARE_MIN_SEGMENTS)
 
+    def forget_frame(self):
+        """Prepare the next frame afresh, even when its scene is the last one's (the benchmark
+        times the preparation so)."""
+        self._frame_cache = (None, None)
+
     def prepare(self, scene: Scene | ValidScene, amplitude=None) -> Frame:
         """prepare() of a scene (validated first if it is a Scene), a host Frame; from
         DEVICE_PREPARE_MIN_OBJECTS skeletons on, its pair search and grid build run on this
@@ -217,7 +238,7 @@ class Renderer:
         runs on the device (prepare.device: only the scene's arrays go up); the other scenes, and
         those that path hands back, go through prepare() and upload(). The same frame either way."""
         scene = _valid(scene)
-        wanted = self.device_frames
+        wanted = self.tuning.device_frames
         if wanted is None:
             wanted = self.device != "cpu" or self._big(scene)
         if wanted and self.device_prepare.takes(scene):
@@ -325,8 +346,8 @@ class Renderer:
         first_sample .. first_sample + samples - 1. shading: the scene's lights, world and
         materials (shade_data) for the lit frame kernel; None: the studio look. Asynchronous on CUDA."""
         out = self.outputs.get(cd.width, cd.height)
-        sd.march_points = int(min(max(self.march_points, 1), 3))
-        sd.bisect_split = int(bool(self.bisect_split))
+        sd.march_points = int(min(max(self.tuning.march_points, 1), 3))
+        sd.bisect_split = int(bool(self.tuning.bisect_split))
         kernel = self.render_kernel
         if shading is None:
             shading = self._studio_shade()
@@ -342,7 +363,8 @@ class Renderer:
         tile_dilation says; plain tiles (1 x 1) by default. A small image on a GPU lasts as long
         as its slowest warp, which spreading a contact's slow rays over many warps may shorten,
         and less coherent warps may lengthen: a default waits for it to be timed there."""
-        dx, dy = self.tile_dilation if self.tile_dilation is not None else (1, 1)
+        dilation = self.tuning.tile_dilation
+        dx, dy = dilation if dilation is not None else (1, 1)
         return int(min(max(dx, 1), 64)), int(min(max(dy, 1), 64))
 
     def shade_data(self, scene: ValidScene, sd):
@@ -360,7 +382,7 @@ class Renderer:
     def lit_kernel(self):
         """The lit frame kernel (loaded, compiled if need be, at the first call)."""
         if self._lit_kernel is None:
-            with _init_lock:
+            with init_lock:
                 kernel = frame_kernel(self.device, lit=True)
                 kernel_cache.load_module(self.wp, kernel.module, self.device, self.notice)
                 self._lit_kernel = kernel

@@ -112,7 +112,7 @@ def test_cuda_device_frame_agrees_with_numpy_and_draws_the_cpu_picture(renderer,
         assert np.array_equal(getattr(got, name), getattr(ref, name)), name
     for name in ("pair_delta", "obj_bound", "nbr_par", "nbr_coef", "seg_d"):
         np.testing.assert_allclose(getattr(got, name), getattr(ref, name), rtol=1e-6, atol=1e-12, err_msg=name)
-    gpu._frame_cache = (None, None)
+    gpu.forget_frame()
     iou, owner, depth = agreement(gpu.render(scene), renderer.render(scene))
     assert iou > 0.999 and owner > 0.999 and depth < 1e-5
 
@@ -138,25 +138,25 @@ def _same_bits_for_each(gpu, settings, apply):
 @needs_gpu
 def test_cuda_tile_dilation_gives_the_same_bits(gpu):
     """On CUDA too, dilated tiles change nothing."""
-    saved = gpu.tile_dilation
+    saved = gpu.tuning.tile_dilation
     try:
         _same_bits_for_each(gpu, [(1, 1), (4, 2), (16, 4), (64, 1), None],
                             lambda d: setattr(gpu, "tile_dilation", d))
     finally:
-        gpu.tile_dilation = saved
+        gpu.tuning.tile_dilation = saved
 
 
 @needs_gpu
 def test_cuda_points_per_evaluation_give_the_same_bits(gpu):
     """On CUDA too (the renderer's fast-math build), several points per evaluation change nothing."""
     def points(setting):
-        gpu.march_points, gpu.bisect_split = setting
+        gpu.tuning.march_points, gpu.tuning.bisect_split = setting
 
-    saved = gpu.march_points, gpu.bisect_split
+    saved = gpu.tuning.march_points, gpu.tuning.bisect_split
     try:
         _same_bits_for_each(gpu, [(1, 0), (2, 1), (3, 1), (3, 0)], points)
     finally:
-        gpu.march_points, gpu.bisect_split = saved
+        gpu.tuning.march_points, gpu.tuning.bisect_split = saved
 
 
 @needs_gpu

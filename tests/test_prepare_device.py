@@ -93,10 +93,10 @@ def test_the_renderer_draws_the_same_picture_from_either_preparation(renderer):
     scene = generate_scene(300, 60, 96, 54, seed=6)
     pictures = []
     for device_frames in (True, False):
-        renderer.device_frames = device_frames
-        renderer._frame_cache = (None, None)
+        renderer.tuning.device_frames = device_frames
+        renderer.forget_frame()
         pictures.append(renderer.render(scene))
-    renderer.device_frames = None
+    renderer.tuning.device_frames = None
     a, b = pictures
     assert (a.object_id > 0).mean() > 0.1
     for name in ("rgba", "depth", "normal", "object_id"):
@@ -112,12 +112,12 @@ def test_scenes_the_device_path_hands_back_are_prepared_on_the_host(renderer):
     parked = make_scene(blobs=cluster_blobs(far=[(1e5, 0, 0)]), camera=cam, width=32, height=24).validate()
     dev = DevicePrepare(DeviceOps("cpu"))
     assert dev.frame(parked) is None  # the grid cannot span it: prepare's far list
-    renderer.device_frames = True
+    renderer.tuning.device_frames = True
     try:
-        renderer._frame_cache = (None, None)
+        renderer.forget_frame()
         a = renderer.render(parked)
-        renderer.device_frames = False
-        renderer._frame_cache = (None, None)
+        renderer.tuning.device_frames = False
+        renderer.forget_frame()
         b = renderer.render(parked)
         assert np.array_equal(a.object_id, b.object_id) and np.array_equal(a.depth, b.depth)
         tapered = make_scene(blobs=[([[0, 0, 0], [1, 0, 0]], 0.4, {"widths": np.array([1.0, 0.5])}),
@@ -125,7 +125,7 @@ def test_scenes_the_device_path_hands_back_are_prepared_on_the_host(renderer):
         assert not DevicePrepare.takes(tapered)
         crowd = make_scene(blobs=[(np.zeros(3) + 1e-3 * k, 0.5) for k in range(1100)], width=8, height=8).validate()
         assert dev.frame(crowd) is None
-        renderer.device_frames = True
+        renderer.tuning.device_frames = True
         with pytest.raises(SceneError, match="collides with 1099 other blobs"):
             renderer.scene_data(crowd)
         narrow = make_scene(model="dual_layer", blobs=[(np.array([0.5 * k, 0, 0]), 0.4) for k in range(200)],
@@ -134,4 +134,4 @@ def test_scenes_the_device_path_hands_back_are_prepared_on_the_host(renderer):
         with pytest.raises(SceneError, match="single precision cannot hold"):
             renderer.scene_data(narrow)
     finally:
-        renderer.device_frames = None
+        renderer.tuning.device_frames = None

@@ -166,7 +166,7 @@ def test_points_per_evaluation_do_not_change_the_picture(model):
     scene.render.samples = 2
     pictures = []
     for march, split in [(1, 0), (2, 0), (3, 0), (1, 1), (2, 1), (3, 1)]:
-        r.march_points, r.bisect_split = march, split
+        r.tuning.march_points, r.tuning.bisect_split = march, split
         res = r.render(scene)
         pictures.append((res.depth, res.object_id, res.rgba, res.normal))
     assert (pictures[0][1] > 0).sum() > 150  # enough hits to mean something
@@ -186,10 +186,10 @@ def test_tile_dilation_does_not_change_the_picture(size):
     w, h = size
     r = Renderer("cpu")
     scene = generate_scene(40, 8, w, h, seed=7)
-    assert r.tile_dilation is None and r.dilation(w, h) == (1, 1)  # the default: plain tiles
+    assert r.tuning.tile_dilation is None and r.dilation(w, h) == (1, 1)  # the default: plain tiles
     pictures = {}
     for dilation in [(1, 1), (2, 1), (1, 3), (4, 2), (16, 4), (64, 1)]:
-        r.tile_dilation = dilation
+        r.tuning.tile_dilation = dilation
         for bottom_up in (False, True):
             res = r.render(scene, bottom_up=bottom_up)
             pictures[dilation, bottom_up] = (res.depth, res.object_id, res.rgba, res.normal)
