@@ -250,16 +250,16 @@ def cmd_bench(args) -> int:
 
 
 def cmd_kernels(args) -> int:
-    from .backend import prebuilt
+    from .backend import prebuilt, prebuilt_build
     from .backend.checks import SceneError
     from .backend.device import warp
 
     wp = warp()
     if args.build:
-        out = prebuilt.build(prebuilt.default_folder() if args.build == "default" else args.build, cpu=not args.no_cpu,
-                             ptx_arch=None if args.no_cuda else prebuilt.PTX_ARCH,
-                             cubin_archs=() if args.no_cuda else prebuilt.CUBIN_ARCHS,
-                             log=lambda m: print(m, file=sys.stderr, flush=True))
+        target = prebuilt.default_folder() if args.build == "default" else args.build
+        out = prebuilt_build.build(target, cpu=not args.no_cpu, ptx_arch=None if args.no_cuda else prebuilt.PTX_ARCH,
+                                   cubin_archs=() if args.no_cuda else prebuilt.CUBIN_ARCHS,
+                                   log=lambda m: print(m, file=sys.stderr, flush=True))
         _, files = prebuilt.describe_folder(out, wp.__version__)
         size = sum((out / rel).stat().st_size for rel in files)
         print(f"{out}: {len(files)} files, {size / 1e6:.1f} MB")

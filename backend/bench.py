@@ -449,7 +449,7 @@ def first_render(repeats: int = 3, log=print, device: str = "cpu") -> list:
     import shutil
     import tempfile
 
-    from . import prebuilt
+    from . import prebuilt, prebuilt_build
     from .device import warp
 
     wp = warp()
@@ -460,7 +460,7 @@ def first_render(repeats: int = 3, log=print, device: str = "cpu") -> list:
         if not files:
             if device != "cpu":
                 raise RuntimeError("no shipped kernels to time on CUDA: python -m skeleton_blobs kernels --build")
-            where = prebuilt.build(os.path.join(work, "prebuilt"), cpu=True, ptx_arch=None, cubin_archs=(),
+            where = prebuilt_build.build(os.path.join(work, "prebuilt"), cpu=True, ptx_arch=None, cubin_archs=(),
                                    log=lambda m: None)
             source = "the CPU kernels, built for this measurement"
         shipped_dir = str(where.parent)

@@ -31,6 +31,7 @@ from .scene import ValidScene, valid_scene
 
 VOXEL_FRACTION = 1.0 / 16.0  # the default voxel: the smallest blob radius over 16
 DEFAULT_MAX_TRIANGLES = 4_000_000
+SPARSE_MARCHING_CUBES = "warp.geometry.sparse_marching_cubes"  # the Warp module of its sparse marching cubes
 REFINE_STEPS = 8  # regula falsi steps along a lattice edge (the tests: within voxel / 1000 at the median)
 SPLIT_MIN_CELLS = 200_000  # from this many surface cells the CPU polygonises two halves at once
 MIN_MAX_BLOCKS = 65536  # lattice blocks a mesh may take at least (2 KB each); else max_triangles / 8
@@ -75,13 +76,14 @@ class Mesh:
 def warp_modules() -> list:
     """Warp's own modules that a mesh loads (its sparse marching cubes), which prebuilt.py ships
     beside ours; [] if this Warp does not lay them out so."""
-    try:
-        import warp.geometry  # noqa: F401  (registers the module)
-        from warp._src.geometry import sparse_marching_cubes as smc
+    import warp as wp
 
-        return [smc._mark_active_edges_kernel.module]
-    except (ImportError, AttributeError):
+    try:
+        import warp.geometry  # noqa: F401  (registers Warp's geometry modules)
+    except ImportError:
         return []
+    module = wp.get_module(SPARSE_MARCHING_CUBES)  # by its public name: Warp's kernels live there
+    return [module] if module.kernels else []
 
 
 def default_voxel(scene: ValidScene) -> float:

@@ -19,7 +19,7 @@ cache, and a cache file already there is never replaced.
 Layout: `<package>/kernels_prebuilt/<warp version>/` holds Warp's folders and files, with the
 package's import name (which Blender's extension system prefixes, `bl_ext.user_default.`)
 written as PACKAGE_MARK, and `index.json` ({"warp": version, "files": {path: sha256}}).
-`python -m skeleton_blobs kernels --build [DIR]` (which tools/build_extension.py runs) writes it.
+`python -m skeleton_blobs kernels --build [DIR]` (prebuilt_build.py; tools/build_extension.py runs it) writes it.
 SKELETON_BLOBS_PREBUILT names another folder of that layout, or "none" to ship nothing.
 """
 
@@ -29,7 +29,6 @@ import hashlib
 import json
 import os
 import shutil
-import sys
 import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -83,7 +82,7 @@ class SeedReport:
         return text
 
 
-def _sha256(path: Path) -> str:
+def sha256_file(path: Path) -> str:
     h = hashlib.sha256()
     with open(path, "rb") as f:
         for block in iter(lambda: f.read(1 << 20), b""):
@@ -137,7 +136,7 @@ def seed(cache_dir: str, warp_version: str, notice=None) -> SeedReport:
             fd, tmp = tempfile.mkstemp(prefix=f".{dst.name}.", suffix=".partial", dir=dst.parent)
             with os.fdopen(fd, "wb") as out, open(src, "rb") as f:
                 shutil.copyfileobj(f, out)
-            if _sha256(Path(tmp)) != digest:
+            if sha256_file(Path(tmp)) != digest:
                 report.rejected.append(rel)
                 continue
             os.replace(tmp, dst)
@@ -155,75 +154,6 @@ def seed(cache_dir: str, warp_version: str, notice=None) -> SeedReport:
     if notice and (report.error or report.rejected):
         notice(f"skeleton_blobs: {report.summary()}")
     return report
-
-
-# --- building ------------------------------------------------------------------------------------
-def _compile_cpu(cache: Path):
-    """Compile the CPU modules into the kernel cache `cache`, exactly as a Renderer on the CPU
-    loads them, the lit frame kernel included (a fresh process: this one may have them loaded
-    already, and Warp's CPU launches take their own block size, so the loader's choices are the
-    ones to ship)."""
-    import subprocess
-
-    code = (f"import sys; sys.path[:0] = {sys.path!r}; "
-            f"from {package_name()}.backend.renderer import Renderer; from {package_name()}.backend import mesh; "
-            "r = Renderer('cpu'); r.lit_kernel(); [r.wp.load_module(m, device='cpu') for m in mesh.warp_modules()]")
-    env = dict(os.environ, SKELETON_BLOBS_KERNEL_CACHE=str(cache), SKELETON_BLOBS_PREBUILT="none")
-    env.pop("WARP_CACHE_PATH", None)
-    done = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True)
-    if done.returncode != 0:
-        raise RuntimeError(f"compiling the CPU kernels failed:\n{done.stderr.strip()}")
-
-
-def build(out: str | os.PathLike, cpu: bool = True, ptx_arch: int | None = PTX_ARCH,
-          cubin_archs=CUBIN_ARCHS, log=print) -> Path:
-    """Compile the Renderer's modules and write them, with their index, to
-    out/<warp version>/ (replacing what was there). CPU objects are for this platform; CUDA
-    targets compile through NVRTC and need no GPU. Returns that folder."""
-    from . import mesh
-    from .device import warp
-    from .renderer import kernel_modules
-
-    wp = warp()
-    pkg = package_name()
-    version_dir = Path(out) / wp.__version__
-    work = Path(tempfile.mkdtemp(prefix="skeleton_blobs_kernels_"))
-    try:
-        compiled = work / "cache" / wp.__version__  # Warp versions the folder it is given
-        if cpu:
-            log("compiling the CPU kernels")
-            _compile_cpu(work / "cache")
-        if ptx_arch or cubin_archs:
-            for module in kernel_modules(wp, "cuda") + mesh.warp_modules():
-                mdir = compiled / module.get_module_identifier()
-                if ptx_arch:
-                    log(f"compiling {module.name} to PTX (sm_{ptx_arch})")
-                    wp.compile_aot_module(module, arch=ptx_arch, module_dir=mdir, use_ptx=True)
-                for arch in cubin_archs or ():
-                    log(f"compiling {module.name} to CUBIN (sm_{arch})")
-                    wp.compile_aot_module(module, arch=arch, module_dir=mdir, use_ptx=False)
-        staged = work / "out"
-        staged.mkdir()
-        files = {}
-        for mdir in sorted(p for p in compiled.iterdir() if p.is_dir()) if compiled.is_dir() else ():
-            name = mdir.name.replace(pkg, PACKAGE_MARK)
-            for f in sorted(mdir.iterdir()):
-                if f.suffix in SOURCE_SUFFIXES or not f.is_file():
-                    continue
-                rel = f"{name}/{f.name.replace(pkg, PACKAGE_MARK)}"
-                (staged / name).mkdir(exist_ok=True)
-                shutil.copy2(f, staged / rel)
-                files[rel] = _sha256(f)
-        with open(staged / INDEX, "w", encoding="utf-8") as f:
-            json.dump({"warp": wp.__version__, "files": files}, f, indent=1, sort_keys=True)
-            f.write("\n")
-        if version_dir.exists():
-            shutil.rmtree(version_dir)
-        version_dir.parent.mkdir(parents=True, exist_ok=True)
-        shutil.move(str(staged), str(version_dir))
-    finally:
-        shutil.rmtree(work, ignore_errors=True)
-    return version_dir
 
 
 def describe_folder(version_dir: Path, warp_version: str) -> tuple[Path, dict]:

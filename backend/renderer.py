@@ -17,7 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import kernel_cache, volume
+from . import kernel_cache, queries, volume
 from . import lighting as _lighting
 from . import upload as _upload
 from .buffers import DeviceOutputs, HostBuffers, RenderResult
@@ -132,7 +132,7 @@ class Renderer:
         self._frame_cache = (None, None)  # (fingerprint, SceneData) of the last scene
         self.prepared_frames = 0  # how many times the skeleton data had to be prepared
         self.outputs = DeviceOutputs(self.wp, self.device)
-        self._rest_cache = {}  # rest volumes by blob shape (rest_volumes)
+        self.volumes = volume.VolumeSolver(self)  # blob volumes on this device, rest volumes cached
 
     # --- the render flow ----------------------------------------------------------------------
     def render(self, scene: Scene | ValidScene, width: int | None = None, height: int | None = None,
@@ -260,7 +260,7 @@ class Renderer:
         if cached_key is not None and cached_key == key:
             return cached_sd
         if scene.deformation.preserve_volume:
-            _frame, sd = self.preserving_volume(scene, self.PRESERVE_SAMPLES)
+            _frame, sd = self.preserving_volume(scene, volume.VolumeSolver.PRESERVE_SAMPLES)
         else:
             sd = self.scene_data(scene)
         self._frame_cache = (key, sd)
@@ -268,77 +268,19 @@ class Renderer:
         return sd
 
     # --- volumes (docs/math.md 4.6) ---------------------------------------------------------------
-    PRESERVE_TOLERANCE = 0.004  # relative: the solve stops when every touched blob is this close
-    PRESERVE_STEPS = 16
-    PRESERVE_SAMPLES = 32  # cells along each axis of a blob's box while rendering (blob_volumes: its samples)
-    PRESERVE_MAX_AMPLITUDE = 8.0
-
     def rest_volumes(self, scene: ValidScene, samples: int = volume.DEFAULT_SAMPLES, which=None) -> np.ndarray:
-        """Each blob's volume with no contact, cached by its shape (not its place); which: only
-        these blobs (NaN for the others)."""
-        out = np.full(scene.num_objects, np.nan)
-        wanted = None if which is None else set(np.asarray(which).tolist())
-        for i, (pts, widths) in enumerate(zip(scene.object_points(), scene.object_widths())):
-            if wanted is not None and i not in wanted:
-                continue
-            key = (scene.model, scene.deformation.iso, samples, scene.params[i].tobytes(),
-                   (pts - pts[0]).tobytes(), bool(scene.cyclic[i]), b"" if widths is None else widths.tobytes())
-            if key not in self._rest_cache:
-                one = volume.alone(scene, i)
-                frame = self.prepare(one)
-                self._rest_cache[key] = float(volume.frame_volumes(self, frame, self.upload(frame), samples)[0])
-            out[i] = self._rest_cache[key]
-        return out
+        """Each blob's volume with no contact (volume.VolumeSolver.rest_volumes)."""
+        return self.volumes.rest_volumes(scene, samples, which)
 
     def blob_volumes(self, scene: Scene | ValidScene, samples: int = volume.DEFAULT_SAMPLES):
-        """(volume, rest volume) of every blob: the part of the union it owns (docs/math.md 5.1),
-        integrated on this renderer's device, and the same with no contact."""
-        scene = _valid(scene)
-        if scene.deformation.preserve_volume:
-            frame, sd = self.preserving_volume(scene, samples)
-        else:
-            frame = self.prepare(scene)
-            sd = self.upload(frame)
-        return volume.frame_volumes(self, frame, sd, samples, seed=1), self.rest_volumes(scene, samples)
+        """(volume, rest volume) of every blob, integrated on this renderer's device
+        (volume.VolumeSolver.blob_volumes)."""
+        return self.volumes.blob_volumes(_valid(scene), samples)
 
     def preserving_volume(self, scene: ValidScene, samples: int = volume.DEFAULT_SAMPLES):
-        """The frame whose bulges keep every touched blob at its rest volume: a factor per blob on
-        its bulges (prepare's amplitude), found by regula falsi (Illinois) on the volumes
-        integrated on this device. Returns (frame, uploaded frame)."""
-        n = scene.num_objects
-        frame = self.prepare(scene)
-        touched = np.zeros(n, bool)
-        touched[np.asarray(frame.pairs, np.int64).ravel()] = True
-        sd = self.upload(frame)
-        which = np.flatnonzero(touched)
-        if not touched.any():  # no contact, nothing to keep
-            return frame, sd
-        v = volume.frame_volumes(self, frame, sd, samples, which=which)
-        rest = self.rest_volumes(scene, samples, which)
-        s = np.ones(n)
-        lo, hi = np.zeros(n), np.full(n, self.PRESERVE_MAX_AMPLITUDE)
-        e_lo, e_hi = np.full(n, np.nan), np.full(n, np.nan)
-        side = np.zeros(n)  # Illinois: which end moved last
-        for _ in range(self.PRESERVE_STEPS):
-            err = np.where(touched, v / rest - 1.0, 0.0)
-            if np.all(np.abs(err) <= self.PRESERVE_TOLERANCE):
-                break
-            over = err > 0
-            hi, e_hi = np.where(over, s, hi), np.where(over, err, e_hi)
-            lo, e_lo = np.where(over, lo, s), np.where(over, e_lo, err)
-            e_lo = np.where(over & (side > 0), e_lo * 0.5, e_lo)  # the end that stayed twice is halved
-            e_hi = np.where(~over & (side < 0), e_hi * 0.5, e_hi)
-            side = np.where(over, 1.0, -1.0)
-            both = np.isfinite(e_lo) & np.isfinite(e_hi)
-            falsi = lo + (hi - lo) * np.divide(e_lo, e_lo - e_hi, out=np.full(n, 0.5), where=both & (e_lo != e_hi))
-            # unbracketed: too much volume tries no bulge at all (lo is 0 until an undershoot), too
-            # little doubles the bulge
-            guess = np.where(over, lo, np.minimum(2.0 * s, self.PRESERVE_MAX_AMPLITUDE))
-            s = np.where(touched, np.where(both, falsi, guess), 1.0)
-            frame = self.prepare(scene, amplitude=s)
-            sd = self.upload(frame)
-            v = volume.frame_volumes(self, frame, sd, samples, which=which)
-        return frame, sd
+        """(frame, uploaded frame) whose bulges keep every touched blob at its rest volume
+        (volume.VolumeSolver.preserving)."""
+        return self.volumes.preserving(scene, samples)
 
     def launch(self, sd, cd, samples: int, seed: int = 0, progress=None, bands: int | None = None,
                bottom_up: bool = False, first_sample: int = 0, shading=None):
@@ -423,25 +365,15 @@ class Renderer:
                   into: HostBuffers | None = None) -> RenderResult:
         return self.outputs.read_back(out, width, height, rgba_only=rgba_only, into=into)
 
-    # --- field queries (tests) ---------------------------------------------------------
-    def _point_query(self, kernel, scene: Scene, points: np.ndarray, extra: list, out_dtypes: list):
-        """Launch `kernel(sd, *extra, points, *outputs)` over points; the outputs as numpy arrays."""
-        wp = self.wp
-        sd = self.upload(self.prepare(_valid(scene)))
-        pts = wp.array(np.asarray(points, np.float32).reshape(-1, 3), dtype=wp.vec3, device=self.device)
-        outs = [wp.empty(len(pts), dtype=dt, device=self.device) for dt in out_dtypes]
-        wp.launch(kernel, dim=len(pts), inputs=[sd, *extra, pts, *outs], device=self.device)
-        return [o.numpy() for o in outs]
-
+    # --- field queries (queries.py) -----------------------------------------------------
     def evaluate(self, scene: Scene, points: np.ndarray):
         """G(p) and owner (-1 outside all bounds) at points, with the kernels' own code."""
-        g, owner = self._point_query(self.kernels.field_kernel, scene, points, [], [float, int])
-        return g, owner
+        return queries.evaluate(self, scene, points)
 
     def object_field(self, scene: Scene, obj: int, points: np.ndarray) -> np.ndarray:
         """The deformed field g_obj at points, with the kernels' own code."""
-        return self._point_query(self.kernels.object_field_kernel, scene, points, [obj], [float])[0]
+        return queries.object_field(self, scene, obj, points)
 
     def object_gradient(self, scene: Scene, obj: int, points: np.ndarray) -> np.ndarray:
         """The analytic gradient of g_obj at points, with the kernels' own code."""
-        return self._point_query(self.kernels.gradient_kernel, scene, points, [obj], [self.wp.vec3])[0]
+        return queries.object_gradient(self, scene, obj, points)

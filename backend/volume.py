@@ -1,13 +1,15 @@
 """Each blob's volume: the part of the union it owns (docs/math.md 5.1), integrated on the
 renderer's Warp device by stratified sampling of the blob's bound box, and its rest volume (the
 same integral with no contact). Used by the `preserve_volume` deformation setting and reported
-by `Renderer.blob_volumes`."""
+by `Renderer.blob_volumes` (VolumeSolver)."""
 
 from __future__ import annotations
 
 from dataclasses import replace
 
 import numpy as np
+
+from .scene import ValidScene
 
 DEFAULT_SAMPLES = 48  # cells along each axis of a blob's box (48^3 = 110 592 points)
 
@@ -62,3 +64,83 @@ def alone(scene, i: int):
                    cyclic=scene.cyclic[one], color=scene.color[one], pass_index=scene.pass_index[one],
                    holdout=scene.holdout[one], params=scene.params[one], widths=widths, motion=(),
                    material=None if scene.material is None else scene.material[one])
+
+
+class VolumeSolver:
+    """Blob volumes on one renderer's device: the volumes under contact, the rest volumes
+    (cached by a blob's shape, not its place) and the frame whose bulges preserve them."""
+
+    PRESERVE_TOLERANCE = 0.004  # relative: the solve stops when every touched blob is this close
+    PRESERVE_STEPS = 16
+    PRESERVE_SAMPLES = 32  # cells along each axis of a blob's box while rendering (blob_volumes: its samples)
+    PRESERVE_MAX_AMPLITUDE = 8.0
+
+    def __init__(self, renderer):
+        self.renderer = renderer
+        self._rest = {}  # rest volumes by blob shape
+
+    def rest_volumes(self, scene: ValidScene, samples: int = DEFAULT_SAMPLES, which=None) -> np.ndarray:
+        """Each blob's volume with no contact, cached by its shape (not its place); which: only
+        these blobs (NaN for the others)."""
+        out = np.full(scene.num_objects, np.nan)
+        wanted = None if which is None else set(np.asarray(which).tolist())
+        for i, (pts, widths) in enumerate(zip(scene.object_points(), scene.object_widths())):
+            if wanted is not None and i not in wanted:
+                continue
+            key = (scene.model, scene.deformation.iso, samples, scene.params[i].tobytes(),
+                   (pts - pts[0]).tobytes(), bool(scene.cyclic[i]), b"" if widths is None else widths.tobytes())
+            if key not in self._rest:
+                one = alone(scene, i)
+                frame = self.renderer.prepare(one)
+                self._rest[key] = float(frame_volumes(self.renderer, frame, self.renderer.upload(frame), samples)[0])
+            out[i] = self._rest[key]
+        return out
+
+    def blob_volumes(self, scene: ValidScene, samples: int = DEFAULT_SAMPLES):
+        """(volume, rest volume) of every blob: the part of the union it owns (docs/math.md 5.1),
+        integrated on this renderer's device, and the same with no contact."""
+        if scene.deformation.preserve_volume:
+            frame, sd = self.preserving(scene, samples)
+        else:
+            frame = self.renderer.prepare(scene)
+            sd = self.renderer.upload(frame)
+        return frame_volumes(self.renderer, frame, sd, samples, seed=1), self.rest_volumes(scene, samples)
+
+    def preserving(self, scene: ValidScene, samples: int = DEFAULT_SAMPLES):
+        """The frame whose bulges keep every touched blob at its rest volume: a factor per blob on
+        its bulges (prepare's amplitude), found by regula falsi (Illinois) on the volumes
+        integrated on this device. Returns (frame, uploaded frame)."""
+        n = scene.num_objects
+        frame = self.renderer.prepare(scene)
+        touched = np.zeros(n, bool)
+        touched[np.asarray(frame.pairs, np.int64).ravel()] = True
+        sd = self.renderer.upload(frame)
+        which = np.flatnonzero(touched)
+        if not touched.any():  # no contact, nothing to keep
+            return frame, sd
+        v = frame_volumes(self.renderer, frame, sd, samples, which=which)
+        rest = self.rest_volumes(scene, samples, which)
+        s = np.ones(n)
+        lo, hi = np.zeros(n), np.full(n, self.PRESERVE_MAX_AMPLITUDE)
+        e_lo, e_hi = np.full(n, np.nan), np.full(n, np.nan)
+        side = np.zeros(n)  # Illinois: which end moved last
+        for _ in range(self.PRESERVE_STEPS):
+            err = np.where(touched, v / rest - 1.0, 0.0)
+            if np.all(np.abs(err) <= self.PRESERVE_TOLERANCE):
+                break
+            over = err > 0
+            hi, e_hi = np.where(over, s, hi), np.where(over, err, e_hi)
+            lo, e_lo = np.where(over, lo, s), np.where(over, e_lo, err)
+            e_lo = np.where(over & (side > 0), e_lo * 0.5, e_lo)  # the end that stayed twice is halved
+            e_hi = np.where(~over & (side < 0), e_hi * 0.5, e_hi)
+            side = np.where(over, 1.0, -1.0)
+            both = np.isfinite(e_lo) & np.isfinite(e_hi)
+            falsi = lo + (hi - lo) * np.divide(e_lo, e_lo - e_hi, out=np.full(n, 0.5), where=both & (e_lo != e_hi))
+            # unbracketed: too much volume tries no bulge at all (lo is 0 until an undershoot), too
+            # little doubles the bulge
+            guess = np.where(over, lo, np.minimum(2.0 * s, self.PRESERVE_MAX_AMPLITUDE))
+            s = np.where(touched, np.where(both, falsi, guess), 1.0)
+            frame = self.renderer.prepare(scene, amplitude=s)
+            sd = self.renderer.upload(frame)
+            v = frame_volumes(self.renderer, frame, sd, samples, which=which)
+        return frame, sd

@@ -9,7 +9,7 @@ import sys
 
 import pytest
 
-from skeleton_blobs.backend import bench, prebuilt
+from skeleton_blobs.backend import bench, prebuilt, prebuilt_build
 from skeleton_blobs.backend.device import warp
 
 VERSION = "9.9.9"  # a Warp version of our own: these tests never touch the real cache entries
@@ -124,7 +124,7 @@ def test_kernels_command_says_when_nothing_is_shipped(tmp_path):
 
 @pytest.mark.slow
 def test_a_fresh_process_loads_the_shipped_kernels_instead_of_compiling(tmp_path):
-    where = prebuilt.build(tmp_path / "shipped", cpu=True, ptx_arch=None, cubin_archs=(), log=lambda m: None)
+    where = prebuilt_build.build(tmp_path / "shipped", cpu=True, ptx_arch=None, cubin_archs=(), log=lambda m: None)
     files = json.loads((where / prebuilt.INDEX).read_text())["files"]
     # renderer.kernel_modules on the CPU (the lit frame kernel too), and Warp's marching cubes
     assert len({rel.split("/")[0] for rel in files}) == 6
@@ -149,7 +149,7 @@ def test_the_cuda_build_writes_the_files_warp_looks_up(tmp_path):
     from skeleton_blobs.backend.renderer import kernel_modules
 
     wp = warp()
-    where = prebuilt.build(tmp_path / "shipped", cpu=False, ptx_arch=75, cubin_archs=(86,), log=lambda m: None)
+    where = prebuilt_build.build(tmp_path / "shipped", cpu=False, ptx_arch=75, cubin_archs=(86,), log=lambda m: None)
     files = json.loads((where / prebuilt.INDEX).read_text())["files"]
     want = set()
     from skeleton_blobs.backend.mesh import warp_modules
