@@ -17,8 +17,6 @@ import platform
 import sys
 import time
 
-ENGINE = "SKELETON_BLOBS"
-
 
 class Report:
     """Lines of a check, and whether any of them failed."""
@@ -107,35 +105,6 @@ def _compiled_modules(root: str) -> set:
     return {dirpath for dirpath, _, names in os.walk(root) if any(n.endswith((".cpp", ".cu")) for n in names)}
 
 
-def check_scene(report: Report, scene, depsgraph, renderer):
-    """A Blender scene renders with this engine, with a camera and valid settings."""
-    from .addon import gather
-    from .backend.checks import SceneError
-
-    engine = scene.render.engine
-    if engine != ENGINE:
-        report.fail("engine", f"the scene '{scene.name}' renders with {engine}, not Skeleton Blobs: "
-                              f"set Render Engine to Skeleton Blobs before saving")
-    else:
-        report.ok("engine", "Skeleton Blobs")
-    if scene.camera is None:
-        report.fail("camera", f"the scene '{scene.name}' has no camera")
-        return
-    report.ok("camera", scene.camera.name)
-    device = scene.skeleton_blobs.device
-    if renderer is not None and device == "CUDA" and renderer.device == "cpu":
-        report.note("device", "the file asks for CUDA; there is none here, so the CPU renders")
-    try:
-        w, h = gather.render_size(scene)
-        snap = gather.build_scene(depsgraph, gather.camera_from_object(scene.camera.evaluated_get(depsgraph)), w, h,
-                                  scene.skeleton_blobs.samples).validate()
-    except (SceneError, ValueError) as exc:
-        report.fail("scene", str(exc))
-        return
-    report.ok("scene", f"'{scene.name}': {snap.num_objects} blobs at frame {scene.frame_current}, {w}x{h}, "
-                       f"frames {scene.frame_start}-{scene.frame_end}")
-
-
 def run(blend: str | None = None, device: str = "auto", out=print) -> int:
     report = Report(out)
     out("Skeleton Blobs doctor")
@@ -160,6 +129,8 @@ def run(blend: str | None = None, device: str = "auto", out=print) -> int:
         except RuntimeError as exc:
             report.fail("file", f"{blend}: cannot open it ({str(exc).strip().splitlines()[-1]})")
         else:
+            from .addon.preflight import check_scene
+
             check_scene(report, bpy.context.scene, bpy.context.evaluated_depsgraph_get(), renderer)
     if report.failed:
         out(f"result: a render here would not be Skeleton Blobs' ({len(report.failed)} problem(s))")

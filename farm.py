@@ -132,7 +132,8 @@ def render_on_ray(path, out_dir, frames=None, device="auto", width=None, height=
     given, receives the seconds to start the workers and to render the frames."""
     import shutil
 
-    from .addon.headless import STAGING, check_arguments, parse_frames, remove_stale_staging
+    from .addon.frames import parse_frames
+    from .addon.headless import STAGING, check_arguments, remove_stale_staging
     from .backend.files import make_staging
 
     check_arguments(path, out_dir, frames, device, width, height)

@@ -14,8 +14,9 @@ import bpy
 import numpy as np
 
 from ..backend.checks import SceneError, printable
-from ..backend.scene import MAX_MOTION_STEPS, MotionStep, shutter_times
 from . import gather, messages, runtime
+
+ENGINE = "SKELETON_BLOBS"  # the render engine's identifier (scene.render.engine)
 
 
 def object_index_pass() -> str:
@@ -115,7 +116,7 @@ def unhonoured(scene, depsgraph, cam_ob):
 
 
 class SkeletonBlobsRenderEngine(bpy.types.RenderEngine):
-    bl_idname = "SKELETON_BLOBS"
+    bl_idname = ENGINE
     bl_label = "Skeleton Blobs"
     bl_use_preview = False
     bl_use_postprocess = True
@@ -123,7 +124,7 @@ class SkeletonBlobsRenderEngine(bpy.types.RenderEngine):
     # --- the 3D viewport's Rendered shading ---------------------------------------------------------
     def view_update(self, context, depsgraph):
         """The scene changed: the live results (overlay, Image, this view) render again."""
-        from .handlers import request_update
+        from .live.timer import request_update
 
         request_update()
 
@@ -131,7 +132,7 @@ class SkeletonBlobsRenderEngine(bpy.types.RenderEngine):
         """Rendered shading: the blobs as F12 renders them (the film's background, the scene's
         display transform, in camera view the camera's panorama or lens), through the overlay's
         drawing and its worker thread."""
-        from . import overlay
+        from .live import overlay
 
         scene = depsgraph.scene
         background = (0.0, 0.0, 0.0, 0.0) if scene.render.film_transparent else film_background(scene)
@@ -179,42 +180,9 @@ class SkeletonBlobsRenderEngine(bpy.types.RenderEngine):
         finally:
             self.end_result(result, cancel=cancel)
 
-    def _motion_steps(self, depsgraph, cam_ob, snap, width, height, samples):
-        """The skeletons (and the camera) at the shutter's time samples, one per pixel sample up
-        to MAX_MOTION_STEPS, gathered from the depsgraph evaluated at each sub-frame (motion
-        blur, docs/math.md 9.3); then the frame again. An object whose skeleton another time
-        gives other points (a curve's resolution changed) or none keeps the frame's."""
-        scene = depsgraph.scene
-        r = scene.render
-        curve = None
-        try:
-            mapping = r.motion_blur_shutter_curve
-            mapping.initialize()
-            curve = [mapping.evaluate(mapping.curves[0], x) for x in np.linspace(0.0, 1.0, 65)]
-        except (AttributeError, IndexError, RuntimeError):
-            pass
-        times = shutter_times(r.motion_blur_shutter, r.motion_blur_position, curve,
-                              min(samples, MAX_MOTION_STEPS))
-        frame, subframe = scene.frame_current, scene.frame_subframe
-        steps = []
-        try:
-            for t in times:
-                if self.test_break():
-                    raise Cancelled()
-                f = frame + subframe + t
-                self.frame_set(int(math.floor(f)), f - math.floor(f))
-                there = gather.build_scene(depsgraph, snap.camera, width, height, samples)
-                moved = {o.name: o.points for o in there.objects}  # (names are unique: instances are numbered)
-                points = [moved[o.name] if moved.get(o.name, o.points).shape == o.points.shape else o.points
-                          for o in snap.objects]
-                # particles in bulk: each blob where the same particle is then
-                bulk = {g.name: g for g in there.point_blobs}
-                points += [gather.moved_centres(g, bulk.get(g.name)) for g in snap.point_blobs]
-                steps.append(MotionStep(time=t, points=np.concatenate(points),
-                                        camera_matrix=np.array(cam_ob.evaluated_get(depsgraph).matrix_world)))
-        finally:
-            self.frame_set(frame, subframe)
-        return steps
+    def _stop_if_cancelled(self):
+        if self.test_break():
+            raise Cancelled()
 
     def _fail(self, message: str):
         """The frame failed: the render window shows why (error_set), and the ERROR report stops
@@ -232,7 +200,8 @@ class SkeletonBlobsRenderEngine(bpy.types.RenderEngine):
         camera = gather.camera_from_object(cam_ob)
         snap = gather.build_scene(depsgraph, camera, width, height, settings.samples, report=self.report)
         if scene.render.use_motion_blur and settings.samples > 1 and (snap.objects or snap.point_blobs):
-            snap.motion = self._motion_steps(depsgraph, cam_ob.original, snap, width, height, settings.samples)
+            snap.motion = gather.motion_steps(depsgraph, cam_ob.original, snap, width, height, settings.samples,
+                                              self.frame_set, self._stop_if_cancelled)
         snap = snap.validate()
         renderer = runtime.get_renderer(settings.device)
         for msg in runtime.take_notices():

@@ -10,7 +10,6 @@ failed or interrupted range leaves every earlier output as it was.
 """
 
 import os
-import re
 import shutil
 import signal
 import sys
@@ -18,9 +17,9 @@ import sys
 from ..backend.checks import SceneError, printable
 from ..backend.files import check_output, make_staging
 from ..backend.scene import MAX_RESOLUTION
+from .frames import BLENDER_FRAMES, parse_frames
 
 BLENDER_MIN_RESOLUTION = 4  # Blender clamps a smaller resolution up to this
-BLENDER_FRAMES = (0, 1048574)  # Blender's range for a scene's start and end frame
 STAGING = ".skeleton_blobs-staging."
 
 
@@ -40,24 +39,6 @@ def ensure_registered():
 
     if not hasattr(bpy.types.Scene, "skeleton_blobs"):
         register()
-
-
-def parse_frames(text, scene=None):
-    """(first, last) of --frames A-B or A (the scene's range without it), within Blender's."""
-    if not text:
-        return scene.frame_start, scene.frame_end
-    m = re.fullmatch(r"\s*(-?\d{1,12})\s*(?:[-:]\s*(-?\d{1,12}))?\s*", text)
-    if not m:
-        raise SceneError(f"--frames: expected A-B or A with frames from {BLENDER_FRAMES[0]} to "
-                         f"{BLENDER_FRAMES[1]}, got {printable(repr(text))}")
-    a = int(m.group(1))
-    b = int(m.group(2)) if m.group(2) is not None else a
-    lo, hi = BLENDER_FRAMES
-    if not (lo <= a <= hi and lo <= b <= hi):
-        raise SceneError(f"--frames: Blender's frames go from {lo} to {hi}, got {text.strip()}")
-    if b < a:
-        raise SceneError(f"--frames: the end ({b}) is before the start ({a})")
-    return a, b
 
 
 def check_arguments(path, out_dir, frames, device, width, height):
@@ -102,7 +83,7 @@ def combined_to_png(exr_path: str, png_path: str, scene) -> None:
     import numpy as np
 
     from ..backend.output import read_exr
-    from .image import save_with_blender
+    from .live.image import save_with_blender
 
     ch = read_exr(exr_path)
     get = lambda c: next(v for k, v in ch.items() if k.endswith(f"Combined.{c}"))  # noqa: E731
@@ -167,7 +148,7 @@ def blend_scene(path, frame=None):
         if not BLENDER_FRAMES[0] <= frame <= BLENDER_FRAMES[1]:
             raise SceneError(f"--frame: must be between {BLENDER_FRAMES[0]} and {BLENDER_FRAMES[1]}, got {frame}")
         scene.frame_set(frame)
-    from .mesh import blob_scene
+    from .meshdata import blob_scene
 
     return blob_scene(bpy.context.evaluated_depsgraph_get(), for_render=True)
 

@@ -17,233 +17,17 @@ among the scene's blobs, and the colour attribute `Blob Color` (points, scene li
 
 
 import os
-import time
 
 import bpy
 import numpy as np
 from bpy.props import BoolProperty, EnumProperty, FloatProperty, IntProperty, StringProperty
 
-from ..backend.camera import Camera
 from ..backend.checks import SceneError
-from . import gather, runtime
-from .headless import BLENDER_FRAMES
-from .operators import end_modal, start_modal
-
-LIVE_NAME = "Skeleton Blobs Mesh"
-SLOTS_KEY = "skeleton_blobs_slots"  # the live object's blob names, in material slot order
-LIVE_INTERVAL = 0.1  # seconds between rebuilds while blobs are being edited
-LIVE_MODIFIER = "Skeleton Blobs (live)"  # a pass-through Geometry Nodes modifier: see _mark_animated
-
-
-def blob_scene(depsgraph, for_render: bool = False):
-    """The validated backend scene of the evaluated blobs (no camera needed: a default one)."""
-    snap = gather.build_scene(depsgraph, Camera(), 64, 64, 1, for_render=for_render)
-    if not snap.objects and not snap.point_blobs:
-        raise SceneError("no enabled blobs in the scene")
-    return snap.validate()
-
-
-def extract(depsgraph, voxel: float = 0.0, separate: bool = False, for_render: bool = False):
-    """(backend Mesh, ValidScene) of the current frame, on the scene's device."""
-    from ..backend import mesh as backend_mesh
-
-    snap = blob_scene(depsgraph, for_render=for_render)
-    renderer = runtime.get_renderer(depsgraph.scene.skeleton_blobs.device)
-    return backend_mesh.extract(renderer, snap, voxel=voxel or None, separate=separate), snap
-
-
-def _blob_material(name: str, color) -> bpy.types.Material:
-    mat = bpy.data.materials.get(name)
-    if mat is None:
-        mat = bpy.data.materials.new(name)
-        mat.diffuse_color = (*[float(c) for c in color], 1.0)
-        if bpy.app.version < (5, 0, 0) and not mat.use_nodes:  # 5.0+: always nodes
-            mat.use_nodes = True
-        bsdf = mat.node_tree.nodes.get("Principled BSDF") if mat.node_tree else None
-        if bsdf is not None:
-            bsdf.inputs["Base Color"].default_value = (*[float(c) for c in color], 1.0)
-    return mat
-
-
-def fill_mesh(me: bpy.types.Mesh, mesh, material_index=None, velocity=None):
-    """Replace me's geometry with the backend Mesh: positions, triangles, smooth shading with the
-    analytic normals, and the attributes `blob` and `Blob Color` (and `velocity`, when given)."""
-    me.clear_geometry()
-    v, t = mesh.vertices, mesh.triangles
-    nv, nt = len(v), len(t)
-    if nv:
-        me.vertices.add(nv)
-        me.vertices.foreach_set("co", np.ascontiguousarray(v, np.float32).ravel())
-        me.loops.add(3 * nt)
-        me.loops.foreach_set("vertex_index", np.ascontiguousarray(t, np.int32).ravel())
-        me.polygons.add(nt)
-        me.polygons.foreach_set("loop_start", np.arange(0, 3 * nt, 3, dtype=np.int32))
-        me.polygons.foreach_set("use_smooth", np.ones(nt, bool))
-        if material_index is not None:
-            me.polygons.foreach_set("material_index", np.asarray(material_index, np.int32))
-    me.update(calc_edges=True)
-    _set_attribute(me, "blob", "INT", "POINT", mesh.vertex_blob, "value")
-    _set_attribute(me, "blob_face", "INT", "FACE", mesh.triangle_blob, "value")
-    rgba = np.concatenate([mesh.vertex_colors, np.ones((nv, 1), np.float32)], axis=1)
-    _set_attribute(me, "Blob Color", "FLOAT_COLOR", "POINT", rgba, "color")
-    if velocity is not None:
-        _set_attribute(me, "velocity", "FLOAT_VECTOR", "POINT", velocity, "vector")
-    elif me.attributes.get("velocity") is not None:
-        me.attributes.remove(me.attributes["velocity"])
-    if nv and hasattr(me, "normals_split_custom_set_from_vertices"):
-        me.normals_split_custom_set_from_vertices(np.asarray(mesh.normals, np.float32).reshape(-1, 3).tolist())
-    me.update()
-
-
-def _set_attribute(me, name, kind, domain, values, field):
-    attr = me.attributes.get(name)
-    if attr is not None and (attr.data_type != kind or attr.domain != domain):
-        me.attributes.remove(attr)
-        attr = None
-    if attr is None:
-        attr = me.attributes.new(name, kind, domain)
-    if len(attr.data):
-        attr.data.foreach_set(field, np.ascontiguousarray(values).ravel())
-
-
-def _materials_for(ob, mesh) -> np.ndarray:
-    """The live object's slot per blob name (new blobs get a new slot and material); returns the
-    material index of each triangle."""
-    names = list(ob.get(SLOTS_KEY, []))
-    me = ob.data
-    for b in mesh.blobs():
-        name = mesh.names[b]
-        if name not in names:
-            names.append(name)
-            me.materials.append(_blob_material(f"{name} (blob)", mesh.colors[b]))
-    ob[SLOTS_KEY] = names
-    slot = {name: i for i, name in enumerate(names)}
-    lookup = np.array([slot.get(n, 0) for n in mesh.names], np.int32)
-    return lookup[mesh.triangle_blob] if len(mesh.triangle_blob) else np.zeros(0, np.int32)
-
-
-# --- velocity -----------------------------------------------------------------------------------
-_previous = {}  # live object name -> (frame, {blob name: skeleton points})
-
-
-def _skeletons(snap) -> dict:
-    ends = np.cumsum(snap.point_counts)
-    return {name: snap.points[e - c:e].copy() for name, e, c in zip(snap.names, ends, snap.point_counts)}
-
-
-def vertex_velocity(mesh, snap, before, fps: float) -> np.ndarray:
-    """Each vertex's velocity (units per second): its blob's skeleton motion since `before`
-    (points by blob name, one frame earlier), at the skeleton point nearest the vertex; zero for
-    blobs that were not there or changed their point count."""
-    vel = np.zeros((len(mesh.vertices), 3), np.float32)
-    if before is None:
-        return vel
-    now = _skeletons(snap)
-    for b in mesh.blobs():
-        name = mesh.names[b]
-        p1, p0 = now.get(name), before.get(name)
-        if p1 is None or p0 is None or p0.shape != p1.shape:
-            continue
-        rows = np.flatnonzero(mesh.vertex_blob == b)
-        if not len(rows):
-            continue
-        d2 = ((mesh.vertices[rows, None, :].astype(np.float64) - p1[None, :, :]) ** 2).sum(axis=2)
-        nearest = np.argmin(d2, axis=1)
-        vel[rows] = ((p1 - p0)[nearest] * fps).astype(np.float32)
-    return vel
-
-
-def _mark_animated(ob) -> None:
-    """Give the live object a pass-through Geometry Nodes modifier. Blender's Alembic and USD
-    exporters write a mesh once unless something animates it; with a modifier they evaluate it
-    on every frame, after the frame-change handler has rebuilt it."""
-    if ob.modifiers.get(LIVE_MODIFIER) is not None:
-        return
-    group = bpy.data.node_groups.get(LIVE_MODIFIER)
-    if group is None or group.bl_idname != "GeometryNodeTree":
-        group = bpy.data.node_groups.new(LIVE_MODIFIER, "GeometryNodeTree")
-        group.interface.new_socket("Geometry", in_out="INPUT", socket_type="NodeSocketGeometry")
-        group.interface.new_socket("Geometry", in_out="OUTPUT", socket_type="NodeSocketGeometry")
-        src = group.nodes.new("NodeGroupInput")
-        dst = group.nodes.new("NodeGroupOutput")
-        dst.location = (300, 0)
-        group.links.new(src.outputs[0], dst.inputs[0])
-    mod = ob.modifiers.new(LIVE_MODIFIER, "NODES")
-    mod.node_group = group
-
-
-def update_live(ob, depsgraph) -> None:
-    """Rebuild one live mesh object from the blobs of `depsgraph`'s frame."""
-    settings = ob.skeleton_blobs_mesh
-    scene = depsgraph.scene
-    mesh, snap = extract(depsgraph, settings.voxel, settings.separate, for_render=bpy.app.background)
-    frame = scene.frame_current
-    prev = _previous.get(ob.name)
-    fps = scene.render.fps / max(scene.render.fps_base, 1e-9)
-    velocity = None
-    if settings.velocity:
-        velocity = vertex_velocity(mesh, snap, prev[1] if prev and prev[0] == frame - 1 else None, fps)
-    _previous[ob.name] = (frame, _skeletons(snap))
-    fill_mesh(ob.data, mesh, _materials_for(ob, mesh), velocity)
-
-
-def live_objects(scene):
-    return [ob for ob in scene.objects if ob.type == "MESH" and ob.skeleton_blobs_mesh.live]
-
-
-_state = {"busy": False, "last": 0.0, "pending": False}
-
-
-def update_all(scene, depsgraph, force: bool) -> None:
-    """Rebuild the scene's live meshes: on a frame change always (force), on edits at most every
-    LIVE_INTERVAL seconds (a timer catches the last edit)."""
-    if _state["busy"] or scene is None:
-        return
-    obs = live_objects(scene)
-    if not obs:
-        return
-    now = time.perf_counter()
-    if not force and now - _state["last"] < LIVE_INTERVAL:
-        if not _state["pending"] and not bpy.app.background:
-            _state["pending"] = True
-            bpy.app.timers.register(_deferred, first_interval=LIVE_INTERVAL)
-        return
-    _state["busy"] = True
-    try:
-        for ob in obs:
-            try:
-                update_live(ob, depsgraph)
-            except SceneError as exc:
-                print(f"Skeleton Blobs: live mesh {ob.name!r} not updated: {exc}")
-    finally:
-        _state["busy"] = False
-        _state["last"] = time.perf_counter()
-
-
-def _deferred():
-    _state["pending"] = False
-    try:
-        update_all(bpy.context.scene, bpy.context.evaluated_depsgraph_get(), force=True)
-    except ReferenceError:
-        pass
-    return None
-
-
-def on_frame_change(scene, depsgraph):
-    update_all(scene, depsgraph, force=True)
-
-
-def on_change(scene, depsgraph):
-    if _state["busy"] or depsgraph is None:
-        return
-    # our own mesh updates (and its materials) cannot move a blob
-    ids = [u.id for u in depsgraph.updates]
-    live = {ob.data.name for ob in live_objects(scene)} | {ob.name for ob in live_objects(scene)}
-    if ids and all(isinstance(i, (bpy.types.Mesh, bpy.types.Material)) or getattr(i, "name", None) in live
-                   for i in ids):
-        return
-    update_all(scene, depsgraph, force=False)
-
+from . import gather
+from .frames import BLENDER_FRAMES
+from .live.mesh import LIVE_NAME, mark_animated, update_live
+from .meshdata import blob_material, extract, fill_mesh
+from .modal import end_modal, start_modal
 
 # --- operators ----------------------------------------------------------------------------------
 
@@ -285,7 +69,7 @@ class SKELETON_BLOBS_OT_convert_to_mesh(_MeshOptions, bpy.types.Operator):
             me = bpy.data.meshes.new(name)
             blobs = part.blobs()
             for k in blobs:
-                me.materials.append(_blob_material(f"{mesh.names[k]} (blob)", mesh.colors[k]))
+                me.materials.append(blob_material(f"{mesh.names[k]} (blob)", mesh.colors[k]))
             index = {k: i for i, k in enumerate(blobs)}
             fill_mesh(me, part, np.array([index[k] for k in part.triangle_blob], np.int32))
             made.append(_new_object(context, name, me))
@@ -318,7 +102,7 @@ class SKELETON_BLOBS_OT_add_live_mesh(_MeshOptions, bpy.types.Operator):
             self.report({"ERROR"}, f"Skeleton Blobs: {exc}")
             return {"CANCELLED"}
         ob.skeleton_blobs_mesh.live = True
-        _mark_animated(ob)
+        mark_animated(ob)
         for other in context.selected_objects:
             other.select_set(False)
         ob.select_set(True)
@@ -343,7 +127,7 @@ class SKELETON_BLOBS_OT_bake_mesh(_MeshOptions, bpy.types.Operator):
     frame_end: IntProperty(name="End", default=-1, min=-1, soft_max=BLENDER_FRAMES[1],
                            description="Last frame (-1: the scene's)")
 
-    _timer = None
+    modal_timer = None  # modal.start_modal sets it
 
     def invoke(self, context, event):
         return context.window_manager.invoke_props_dialog(self)
@@ -424,39 +208,14 @@ def menu_convert(self, context):
 CLASSES = (SKELETON_BLOBS_OT_convert_to_mesh, SKELETON_BLOBS_OT_add_live_mesh, SKELETON_BLOBS_OT_bake_mesh)
 
 
-@bpy.app.handlers.persistent
-def _frame_handler(scene, depsgraph=None):
-    on_frame_change(scene, depsgraph if depsgraph is not None else bpy.context.evaluated_depsgraph_get())
-
-
-@bpy.app.handlers.persistent
-def _change_handler(scene, depsgraph=None):
-    on_change(scene, depsgraph)
-
-
-def _handler_lists():
-    h = bpy.app.handlers
-    return ((h.frame_change_post, _frame_handler), (h.depsgraph_update_post, _change_handler))
-
-
 def register():
     for cls in CLASSES:
         bpy.utils.register_class(cls)
     bpy.types.VIEW3D_MT_object_convert.append(menu_convert)
-    for handlers, fn in _handler_lists():
-        if fn not in handlers:
-            handlers.append(fn)
 
 
 def unregister():
-    for handlers, fn in _handler_lists():
-        while fn in handlers:
-            handlers.remove(fn)
     bpy.types.VIEW3D_MT_object_convert.remove(menu_convert)
-    if bpy.app.timers.is_registered(_deferred):
-        bpy.app.timers.unregister(_deferred)
-    _state.update(busy=False, pending=False)
-    _previous.clear()
     for cls in reversed(CLASSES):
         if cls.is_registered:
             bpy.utils.unregister_class(cls)

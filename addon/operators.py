@@ -8,8 +8,11 @@ import numpy as np
 from bpy.props import EnumProperty, FloatProperty, IntProperty, StringProperty
 from bpy_extras.io_utils import ExportHelper
 
+from ..backend.camera import Camera
 from ..backend.checks import SceneError
-from . import gather, image, runtime
+from . import gather, runtime
+from .live import image
+from .modal import end_modal, start_modal
 
 
 class SKELETON_BLOBS_OT_add_point_blob(bpy.types.Operator):
@@ -120,28 +123,6 @@ def export_scene(depsgraph):
     return snap.validate()
 
 
-# --- frame jobs: a modal operator that does one frame per timer event -------------------------
-
-def start_modal(op, context, total: int):
-    """Run `op` modal, one step per timer event, with the window manager's progress over `total`."""
-    wm = context.window_manager
-    op._timer = wm.event_timer_add(0.001, window=context.window)
-    wm.progress_begin(0, total)
-    wm.modal_handler_add(op)
-    return {"RUNNING_MODAL"}
-
-
-def end_modal(op, context):
-    """Undo start_modal: the timer, the progress and the status text (nothing if it never ran)."""
-    if op._timer is None:
-        return
-    wm = context.window_manager
-    wm.event_timer_remove(op._timer)
-    op._timer = None
-    wm.progress_end()
-    context.workspace.status_text_set(None)
-
-
 # --- turntable ----------------------------------------------------------------------------------
 
 def blob_bounds(snap):
@@ -183,7 +164,7 @@ class SKELETON_BLOBS_OT_turntable(bpy.types.Operator):
                                     ("FISHEYE_EQUIDISTANT", "Fisheye (Dome)",
                                      "A 180 degree circular fisheye looking at the blobs")])
 
-    _timer = None
+    modal_timer = None  # modal.start_modal sets it
 
     def invoke(self, context, event):
         return context.window_manager.invoke_props_dialog(self)
@@ -208,7 +189,7 @@ class SKELETON_BLOBS_OT_turntable(bpy.types.Operator):
         scene = context.scene
         self._w, self._h = gather.render_size(scene)
         try:
-            probe = gather.build_scene(depsgraph, gather.Camera(), self._w, self._h,
+            probe = gather.build_scene(depsgraph, Camera(), self._w, self._h,
                                        scene.skeleton_blobs.samples, for_render=True).validate()
             if not probe.num_objects:
                 self.report({"ERROR"}, "Skeleton Blobs: no enabled blobs to orbit")
@@ -274,13 +255,14 @@ class SKELETON_BLOBS_OT_doctor(bpy.types.Operator):
 
     def execute(self, context):
         from .. import doctor
+        from .preflight import check_scene
 
         lines = []
         report = doctor.Report(out=lines.append)
         doctor.check_environment(report)
         renderer = doctor.check_renderer(report, context.scene.skeleton_blobs.device.lower())
         report.ok("Blender", bpy.app.version_string)
-        doctor.check_scene(report, context.scene, context.evaluated_depsgraph_get(), renderer)
+        check_scene(report, context.scene, context.evaluated_depsgraph_get(), renderer)
         for line in lines:
             print(line)
         if report.failed:

@@ -3,9 +3,8 @@ the render engine's Film and pass panels, and Blender's own panels that the engi
 
 import bpy
 
+from .engine import ENGINE
 from .operators import SKELETON_BLOBS_OT_turntable, SKELETON_BLOBS_OT_update_image
-
-ENGINE = "SKELETON_BLOBS"
 
 # Blender's own panels whose settings the engine honours, as external engines list themselves in
 # their COMPAT_ENGINES: cameras, lights (Cycles' light panels), materials and the world. Names
@@ -215,7 +214,7 @@ class SKELETON_BLOBS_PT_sidebar(bpy.types.Panel):
 
     def draw(self, context):
         layout = self.layout
-        from . import overlay
+        from .live import overlay
 
         error = overlay.last_error()
         if error:

@@ -262,8 +262,8 @@ def test_image_follows_frames_in_background_when_used(addon):
 def test_image_renders_on_the_worker_thread(addon):
     import time
 
-    from skeleton_blobs.addon import image
-    from skeleton_blobs.addon.state import LIVE
+    from skeleton_blobs.addon.live import image
+    from skeleton_blobs.addon.live.state import LIVE
 
     scene = setup_two_blobs()
     scene.skeleton_blobs.image_width = 40
@@ -315,7 +315,7 @@ def test_export_json_roundtrip(addon, tmp_path):
 # --- overlay ----------------------------------------------------------------------------------
 
 def test_overlay_draws_into_an_offscreen(addon, tmp_path):
-    from skeleton_blobs.addon import overlay
+    from skeleton_blobs.addon.live import overlay
 
     scene = setup_two_blobs()
     # a GPU context exists in background mode after one Workbench render
@@ -339,7 +339,7 @@ def test_overlay_draws_into_an_offscreen(addon, tmp_path):
     cov = res.object_id > 0
     assert ((drawn[..., 3] > 0.5) == cov).mean() > 0.99
     # what is drawn is the render through the scene's display transform (display.apply, the shader's twin)
-    from skeleton_blobs.addon import display
+    from skeleton_blobs.addon.live import display
 
     expect = display.apply(display.lut_for(scene, {}), res.rgba)
     assert np.abs(drawn[cov] - expect[cov]).max() < 0.02
@@ -353,7 +353,7 @@ def test_overlay_draws_into_an_offscreen(addon, tmp_path):
 
 
 def test_overlay_asks_for_the_right_resolution():
-    from skeleton_blobs.addon.state import SETTLE_SECONDS, ViewState
+    from skeleton_blobs.addon.live.state import SETTLE_SECONDS, ViewState
 
     v = ViewState()
     full, moving = 1.0, 0.35
@@ -383,7 +383,7 @@ def test_overlay_asks_for_the_right_resolution():
 # --- undo, reload, registration ---------------------------------------------------------------
 
 def test_undo_and_reload_keep_no_stale_references(addon, tmp_path):
-    from skeleton_blobs.addon.state import LIVE
+    from skeleton_blobs.addon.live.state import LIVE
 
     scene = setup_two_blobs()
     bpy.ops.ed.undo_push(message="start")
@@ -424,7 +424,7 @@ def test_properties_take_the_backends_defaults_and_models(addon):
 def test_registration_is_clean_twice():
     bpy.ops.wm.read_factory_settings(use_empty=True)
     before_handlers, before_classes = our_handlers(), our_classes()
-    from skeleton_blobs.addon.state import LIVE
+    from skeleton_blobs.addon.live.state import LIVE
 
     for _ in range(2):
         skeleton_blobs.register()

@@ -238,7 +238,8 @@ def test_a_tapered_beveled_scaled_curve_is_the_tube_cycles_renders(addon, tmp_pa
 
 
 def test_rendered_shading_in_camera_view_sees_the_cameras_panorama_and_lens(addon):
-    from skeleton_blobs.addon import gather, overlay
+    from skeleton_blobs.addon import gather
+    from skeleton_blobs.addon.live import overlay
     from skeleton_blobs.addon.runtime import get_renderer
 
     blobs_and_mesh()

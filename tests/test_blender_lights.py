@@ -356,18 +356,18 @@ def test_the_exported_scene_renders_the_lit_picture_f12_renders(addon, tmp_path)
 
 
 def test_editing_a_blobs_material_updates_the_picture_and_other_materials_do_not(addon):
-    from skeleton_blobs.addon import handlers
+    from skeleton_blobs.addon.live import timer
 
     worn, other = material("worn"), material("other")
     new_empty("Ball", (0, 0, 0), 1.0).skeleton_blob.material = worn
     image = bpy.data.images.new("unrelated", 4, 4)
-    assert not handlers._changes_no_blob([worn])
-    assert handlers._changes_no_blob([other, image])
-    assert not handlers._changes_no_blob([bpy.data.objects["Ball"]])
+    assert not timer.changes_no_blob([worn])
+    assert timer.changes_no_blob([other, image])
+    assert not timer.changes_no_blob([bpy.data.objects["Ball"]])
 
 
 def test_a_settled_lit_viewport_refines_its_picture_in_doubling_batches():
-    from skeleton_blobs.addon.state import LIT_VIEWPORT_SAMPLES, SETTLE_SECONDS, ViewState
+    from skeleton_blobs.addon.live.state import LIT_VIEWPORT_SAMPLES, SETTLE_SECONDS, ViewState
 
     v = ViewState()
     v.key, v.changed_at, v.samples_target = "k", 0.0, LIT_VIEWPORT_SAMPLES
@@ -391,8 +391,9 @@ def test_the_overlay_refines_a_lit_view_to_the_picture_of_all_its_samples(addon,
     make in one render."""
     import time
 
-    from skeleton_blobs.addon import runtime, worker
-    from skeleton_blobs.addon.state import ViewState
+    from skeleton_blobs.addon import runtime
+    from skeleton_blobs.addon.live import worker
+    from skeleton_blobs.addon.live.state import ViewState
 
     blobs_and_meshes(material("grey"))
     add_light("AREA", (-2.0, -4.5, 2.0), energy=700.0, shape="RECTANGLE", size=1.5, size_y=0.6)

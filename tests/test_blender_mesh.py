@@ -110,9 +110,9 @@ def test_live_mesh_follows_the_keyframes_with_velocity(addon):
     right = positions(live.data)[:, 0].max()
     b.location.x = 1.5
     bpy.context.view_layer.update()
-    from skeleton_blobs.addon import mesh as addon_mesh
+    from skeleton_blobs.addon.live import mesh as live_mesh
 
-    addon_mesh.update_all(scene, bpy.context.evaluated_depsgraph_get(), force=True)
+    live_mesh.update_all(scene, bpy.context.evaluated_depsgraph_get(), force=True)
     assert positions(live.data)[:, 0].max() > right + 0.5
 
 

@@ -272,7 +272,8 @@ def test_png_previews_go_through_the_scenes_colour_management(addon, tmp_path, v
 
 
 def test_the_overlay_shows_only_what_a_local_view_shows(addon):
-    from skeleton_blobs.addon import gather, overlay
+    from skeleton_blobs.addon import gather
+    from skeleton_blobs.addon.live import overlay
 
     setup_two_blobs()
 
@@ -314,7 +315,8 @@ def f12_png(scene, tmp_path):
 def test_the_viewport_shows_what_f12_shows(addon, tmp_path, view, exposure):
     """The overlay (and the rendered viewport, which draws the same way) against the F12 PNG
     under the scene's view transform: within 1/255 where the blobs cover a pixel."""
-    from skeleton_blobs.addon import overlay, runtime
+    from skeleton_blobs.addon import runtime
+    from skeleton_blobs.addon.live import overlay
 
     scene = setup_two_blobs()
     scene.skeleton_blobs.samples = 1
@@ -343,8 +345,9 @@ def test_rendered_shading_draws_what_f12_renders_with_the_film(addon, tmp_path):
     (the camera's matrices) asks the worker for a render, then draws it like F12's PNG."""
     import time
 
-    from skeleton_blobs.addon import engine, handlers, overlay
-    from skeleton_blobs.addon.state import LIVE
+    from skeleton_blobs.addon import engine
+    from skeleton_blobs.addon.live import overlay, timer
+    from skeleton_blobs.addon.live.state import LIVE
 
     scene = setup_two_blobs()
     scene.skeleton_blobs.samples = scene.skeleton_blobs.viewport_samples = 1
@@ -396,7 +399,7 @@ def test_rendered_shading_draws_what_f12_renders_with_the_film(addon, tmp_path):
             drawn = pixels
             break
         time.sleep(0.05)
-        handlers.tick()
+        timer.tick()
     assert drawn is not None, "the worker's render never arrived"
     assert np.allclose(drawn[..., 3], 1.0)  # an opaque film: the world behind the blobs
     assert np.abs(drawn[..., :3] - f12[..., :3]).max() <= 1.0 / 255 + 1e-6

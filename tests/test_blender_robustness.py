@@ -256,7 +256,7 @@ def test_export_and_image_leave_out_what_a_render_leaves_out(addon, tmp_path):
     path = tmp_path / "a.json"
     assert bpy.ops.skeleton_blobs.export_json(filepath=str(path)) == {"FINISHED"}
     assert json.loads(path.read_text())["objects"][0]["name"] == "A" and load_scene(str(path)).num_objects == 1
-    from skeleton_blobs.addon import image
+    from skeleton_blobs.addon.live import image
 
     assert image.image_scene(bpy.context.evaluated_depsgraph_get()).names == ("A",)
     # the viewport still shows every visible blob
@@ -268,7 +268,7 @@ def test_export_and_image_leave_out_what_a_render_leaves_out(addon, tmp_path):
 
 
 def test_a_nan_overlay_resolution_is_drawn_at_full(addon):
-    from skeleton_blobs.addon import overlay
+    from skeleton_blobs.addon.live import overlay
 
     assert overlay.scaled_size(200, 100, float("nan")) == (200, 100)
     assert overlay.scaled_size(200, 100, float("inf")) == (200, 100)

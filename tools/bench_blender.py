@@ -109,8 +109,10 @@ def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--repeats", type=int, default=20)
     args = ap.parse_args()
-    from skeleton_blobs.addon import gather, image, overlay
+    from skeleton_blobs.addon import gather
+    from skeleton_blobs.addon.live import image, overlay
     from skeleton_blobs.backend.prepare import prepare
+    from skeleton_blobs.backend.scene import Scene
 
     scene = build()
     w, h = 1920, 1080
@@ -142,7 +144,7 @@ def main():
     cam = gather.camera_from_object(scene.camera.evaluated_get(dg))
     n = gather.build_scene(dg, cam, w, h, 1).validate().num_objects
     t_bulk = median_ms(lambda: gather.build_scene(dg, cam, w, h, 1).validate(), args.repeats)
-    t_loop = median_ms(lambda: gather.Scene(model=model, deformation=dfm,
+    t_loop = median_ms(lambda: Scene(model=model, deformation=dfm,
                                             objects=gather.gather_objects(dg, model, dfm)).validate(),
                        max(3, args.repeats // 4))
     print(f"gather, {n} skeletons of which 10 000 particle instances:")
@@ -154,7 +156,7 @@ def main():
         add_node_instances()
         dg = bpy.context.evaluated_depsgraph_get()
         t_nodes = median_ms(lambda: gather.build_scene(dg, cam, w, h, 1).validate(), args.repeats)
-        t_nodes_loop = median_ms(lambda: gather.Scene(model=model, deformation=dfm,
+        t_nodes_loop = median_ms(lambda: Scene(model=model, deformation=dfm,
                                                       objects=gather.gather_objects(dg, model, dfm)).validate(),
                                  max(3, args.repeats // 4))
         print("gather, 10 000 geometry nodes instances (Instance on Points) of a point blob:")

@@ -4,8 +4,8 @@
 import bpy
 import numpy as np
 
-from ..backend.checks import SceneError
-from . import gather, runtime
+from ...backend.checks import SceneError
+from .. import gather, runtime
 from .state import LIVE
 from .worker import submit
 
@@ -93,7 +93,7 @@ def save_with_blender(rgba_bottom_up: np.ndarray, path: str, file_format: str, s
     """Write premultiplied scene-linear RGBA (rows bottom-up) through Blender's own image writer,
     with the scene's colour management for display formats (view transform, look, exposure,
     gamma), as Blender saves a render; all or nothing (backend.files)."""
-    from ..backend.files import atomic_write
+    from ...backend.files import atomic_write
 
     h, w = rgba_bottom_up.shape[:2]
     img = bpy.data.images.get(SCRATCH)

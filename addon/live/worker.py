@@ -8,7 +8,7 @@ to collect (handlers.tick, the draw callback).
 import queue
 import threading
 
-from . import runtime
+from .. import runtime
 from .state import LIVE
 
 
@@ -54,7 +54,7 @@ def _loop(jobs: "queue.Queue"):
 def submit(view, key, scale, snap, device: str, background=(0.0, 0.0, 0.0, 0.0), first_sample: int = 0):
     """Render `snap` (a ValidScene) for `view` on the worker thread, over `background`; from
     first_sample on, its samples are added to the shown picture's."""
-    from .handlers import ensure_timer
+    from .timer import ensure_timer
 
     if LIVE.worker is None or not LIVE.worker.is_alive():
         LIVE.worker = threading.Thread(target=_loop, args=(LIVE.jobs,), name="skeleton-blobs-overlay", daemon=True)

@@ -11,9 +11,10 @@ import gpu
 import numpy as np
 from gpu_extras.batch import batch_for_shader
 
-from ..backend.camera import Camera
-from ..backend.checks import SceneError
-from . import display, gather
+from ...backend.camera import Camera
+from ...backend.checks import SceneError
+from .. import gather
+from . import display
 from .state import LIT_VIEWPORT_SAMPLES, LIVE, ViewState
 from .worker import submit
 
@@ -214,7 +215,7 @@ def draw_view(context, opacity: float = 1.0, background=(0.0, 0.0, 0.0, 0.0), re
     elif refine is not None:
         _request(view, context, key, view.scale_full, view_m, proj_m, settings, background, frame, refine)
     elif view.pending:
-        from .handlers import ensure_timer
+        from .timer import ensure_timer
 
         ensure_timer()
     if view.shown is not None and view.shown[2] is not None:

@@ -1,0 +1,32 @@
+"""The backend Scene of an evaluated depsgraph for one camera: the scene's model and settings,
+its blobs (objects.py), its lights and world (looks.py), handed over as plain arrays."""
+from ...backend.camera import Camera
+from ...backend.scene import RenderSettings, Scene
+from ..properties import model_name
+from .common import deformation_from
+from .looks import gather_lights, world_from
+from .objects import gather_blobs
+
+
+def scene_settings_snapshot(scene):
+    s = scene.skeleton_blobs
+    model = model_name(s.model)
+    return model, deformation_from(s, model)
+
+
+def build_scene(depsgraph, camera: Camera, width: int, height: int, samples: int, report=None,
+                for_render: bool = False, include=None) -> Scene:
+    """The backend snapshot of the evaluated scene for one camera (not yet validated);
+    for_render and include as gather_objects."""
+    scene = depsgraph.scene
+    s = scene.skeleton_blobs
+    model, dfm = scene_settings_snapshot(scene)
+    objects, point_blobs, real = gather_blobs(depsgraph, model, dfm, report, for_render=for_render, include=include)
+    snap = Scene(model=model, deformation=dfm, camera=camera, render=RenderSettings(width, height, samples),
+                 objects=objects, point_blobs=point_blobs)
+    if s.lighting != "STUDIO":  # AUTO: the scene's lights when it has any
+        lights = gather_lights(depsgraph, report, for_render=for_render, include=include, instances=real)
+        if lights or s.lighting == "SCENE":
+            snap.lighting, snap.lights, snap.world = "SCENE", lights, world_from(scene)
+    snap.render.step_scale = s.step_scale  # of the default step (ValidScene.marching_step)
+    return snap

@@ -1,0 +1,102 @@
+"""The deformed blobs as Blender mesh data (backend/mesh.py makes the triangles): the backend
+scene of the evaluated blobs, its mesh, the mesh datablock's vertices, faces, normals and
+attributes (`blob`, `blob_face`, `Blob Color`, `velocity`) set by foreach_set, and a material
+slot per blob."""
+
+from __future__ import annotations
+
+import bpy
+import numpy as np
+
+from ..backend.camera import Camera
+from ..backend.checks import SceneError
+from . import gather, runtime
+
+SLOTS_KEY = "skeleton_blobs_slots"  # the live object's blob names, in material slot order
+
+
+def blob_scene(depsgraph, for_render: bool = False):
+    """The validated backend scene of the evaluated blobs (no camera needed: a default one)."""
+    snap = gather.build_scene(depsgraph, Camera(), 64, 64, 1, for_render=for_render)
+    if not snap.objects and not snap.point_blobs:
+        raise SceneError("no enabled blobs in the scene")
+    return snap.validate()
+
+
+def extract(depsgraph, voxel: float = 0.0, separate: bool = False, for_render: bool = False):
+    """(backend Mesh, ValidScene) of the current frame, on the scene's device."""
+    from ..backend import mesh as backend_mesh
+
+    snap = blob_scene(depsgraph, for_render=for_render)
+    renderer = runtime.get_renderer(depsgraph.scene.skeleton_blobs.device)
+    return backend_mesh.extract(renderer, snap, voxel=voxel or None, separate=separate), snap
+
+
+def blob_material(name: str, color) -> bpy.types.Material:
+    mat = bpy.data.materials.get(name)
+    if mat is None:
+        mat = bpy.data.materials.new(name)
+        mat.diffuse_color = (*[float(c) for c in color], 1.0)
+        if bpy.app.version < (5, 0, 0) and not mat.use_nodes:  # 5.0+: always nodes
+            mat.use_nodes = True
+        bsdf = mat.node_tree.nodes.get("Principled BSDF") if mat.node_tree else None
+        if bsdf is not None:
+            bsdf.inputs["Base Color"].default_value = (*[float(c) for c in color], 1.0)
+    return mat
+
+
+def fill_mesh(me: bpy.types.Mesh, mesh, material_index=None, velocity=None):
+    """Replace me's geometry with the backend Mesh: positions, triangles, smooth shading with the
+    analytic normals, and the attributes `blob` and `Blob Color` (and `velocity`, when given)."""
+    me.clear_geometry()
+    v, t = mesh.vertices, mesh.triangles
+    nv, nt = len(v), len(t)
+    if nv:
+        me.vertices.add(nv)
+        me.vertices.foreach_set("co", np.ascontiguousarray(v, np.float32).ravel())
+        me.loops.add(3 * nt)
+        me.loops.foreach_set("vertex_index", np.ascontiguousarray(t, np.int32).ravel())
+        me.polygons.add(nt)
+        me.polygons.foreach_set("loop_start", np.arange(0, 3 * nt, 3, dtype=np.int32))
+        me.polygons.foreach_set("use_smooth", np.ones(nt, bool))
+        if material_index is not None:
+            me.polygons.foreach_set("material_index", np.asarray(material_index, np.int32))
+    me.update(calc_edges=True)
+    _set_attribute(me, "blob", "INT", "POINT", mesh.vertex_blob, "value")
+    _set_attribute(me, "blob_face", "INT", "FACE", mesh.triangle_blob, "value")
+    rgba = np.concatenate([mesh.vertex_colors, np.ones((nv, 1), np.float32)], axis=1)
+    _set_attribute(me, "Blob Color", "FLOAT_COLOR", "POINT", rgba, "color")
+    if velocity is not None:
+        _set_attribute(me, "velocity", "FLOAT_VECTOR", "POINT", velocity, "vector")
+    elif me.attributes.get("velocity") is not None:
+        me.attributes.remove(me.attributes["velocity"])
+    if nv and hasattr(me, "normals_split_custom_set_from_vertices"):
+        me.normals_split_custom_set_from_vertices(np.asarray(mesh.normals, np.float32).reshape(-1, 3).tolist())
+    me.update()
+
+
+def _set_attribute(me, name, kind, domain, values, field):
+    attr = me.attributes.get(name)
+    if attr is not None and (attr.data_type != kind or attr.domain != domain):
+        me.attributes.remove(attr)
+        attr = None
+    if attr is None:
+        attr = me.attributes.new(name, kind, domain)
+    if len(attr.data):
+        attr.data.foreach_set(field, np.ascontiguousarray(values).ravel())
+
+
+def materials_for(ob, mesh) -> np.ndarray:
+    """The live object's slot per blob name (new blobs get a new slot and material); returns the
+    material index of each triangle."""
+    names = list(ob.get(SLOTS_KEY, []))
+    me = ob.data
+    for b in mesh.blobs():
+        name = mesh.names[b]
+        if name not in names:
+            names.append(name)
+            me.materials.append(blob_material(f"{name} (blob)", mesh.colors[b]))
+    ob[SLOTS_KEY] = names
+    slot = {name: i for i, name in enumerate(names)}
+    lookup = np.array([slot.get(n, 0) for n in mesh.names], np.int32)
+    return lookup[mesh.triangle_blob] if len(mesh.triangle_blob) else np.zeros(0, np.int32)
