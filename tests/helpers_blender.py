@@ -99,3 +99,40 @@ def load_alpha(path):
     """The alpha of an image file, through Blender (rows bottom to top)."""
     return load_pixels(path)[..., 3]
 
+
+def stand_in_viewport(scene, w, h, shading="SOLID", pointer=12345):
+    """A context as a 3D viewport's draw callback sees it, looking through the scene's camera
+    (its matrices), w x h, in `shading` ("SOLID": the overlay draws; "RENDERED": the engine's
+    view_draw does)."""
+    dg = bpy.context.evaluated_depsgraph_get()
+
+    class Region:
+        width, height = w, h
+
+        def as_pointer(self):
+            return pointer
+
+    class RegionData:
+        view_matrix = scene.camera.matrix_world.inverted()
+        window_matrix = scene.camera.calc_matrix_camera(dg, x=w, y=h)
+        view_perspective = "PERSP"  # the camera's matrices, not its view (which would add its frame)
+
+    class Shading:
+        type = shading
+
+    class Space:
+        local_view = None
+
+    Space.shading = Shading()
+
+    class Context:
+        engine = "SKELETON_BLOBS"
+        region, region_data, space_data = Region(), RegionData(), Space()
+
+        def __init__(self):
+            self.scene = scene
+
+        def evaluated_depsgraph_get(self):
+            return bpy.context.evaluated_depsgraph_get()
+
+    return Context()

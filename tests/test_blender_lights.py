@@ -10,7 +10,7 @@ import pytest
 
 bpy = pytest.importorskip("bpy")
 
-from helpers_blender import add_camera, load_pixels, new_curve, new_empty  # noqa: E402
+from helpers_blender import add_camera, load_pixels, new_curve, new_empty, offscreen, stand_in_viewport  # noqa: E402
 
 pytestmark = pytest.mark.blender
 
@@ -414,3 +414,61 @@ def test_the_overlay_refines_a_lit_view_to_the_picture_of_all_its_samples(addon,
         assert view.shown_samples == first + samples
     whole = runtime.get_renderer("CPU", "overlay").render(snap(4), bottom_up=True, rgba_only=True).rgba
     assert np.abs(view.shown[2] - whole).max() < 1e-5
+
+
+@pytest.mark.parametrize("shading", ["SOLID", "RENDERED"])
+def test_a_lit_viewport_draws_what_f12_renders(addon, tmp_path, shading):
+    """A scene lit by its lights, in the overlay (Solid shading) and in Rendered shading: the view
+    settles, its picture is refined to LIT_VIEWPORT_SAMPLES samples, and it is F12's picture of
+    that many samples (the PNG, through the scene's view transform), where F12 covers a pixel.
+    The overlay failed with a NameError for every lit scene before a test drew one."""
+    import time
+
+    from PIL import Image
+
+    from skeleton_blobs.addon import engine
+    from skeleton_blobs.addon.live import overlay, timer
+    from skeleton_blobs.addon.live.state import LIT_VIEWPORT_SAMPLES, LIVE
+
+    scene = blobs_and_meshes(material("grey"))
+    for ob in [o for o in bpy.data.objects if o.type == "MESH"]:
+        ob.hide_viewport = ob.hide_render = True  # the engine draws blobs only; keep the picture theirs
+    add_light("POINT", (0.5, -3.0, 3.0), energy=900.0, shadow_soft_size=0.4)
+    settings = scene.skeleton_blobs
+    settings.lighting, settings.viewport_samples, settings.samples = "SCENE", 1, LIT_VIEWPORT_SAMPLES
+    scene.render.resolution_x, scene.render.resolution_y = 48, 32
+    scene.render.film_transparent = shading == "SOLID"
+    scene.render.dither_intensity = 0.0
+    scene.render.engine = "BLENDER_WORKBENCH"  # background mode's GPU context for drawing
+    scene.render.filepath = str(tmp_path / "wb.png")
+    bpy.ops.render.render(write_still=True)
+    scene.render.engine = "SKELETON_BLOBS"
+    image_settings = scene.render.image_settings
+    if hasattr(image_settings, "media_type"):
+        image_settings.media_type = "IMAGE"
+    image_settings.file_format, image_settings.color_mode, image_settings.color_depth = "PNG", "RGBA", "8"
+    scene.render.filepath = str(tmp_path / "f12.png")
+    bpy.ops.render.render(write_still=True)
+    f12 = np.asarray(Image.open(tmp_path / "f12.png"), np.float32) / 255.0
+
+    w, h = scene.render.resolution_x, scene.render.resolution_y
+    ctx = stand_in_viewport(scene, w, h, shading)
+    assert overlay.rendered_by_engine(ctx) == (shading == "RENDERED")
+    background = engine.film_background(scene) if shading == "RENDERED" else (0.0, 0.0, 0.0, 0.0)
+    drawn = None
+    deadline = time.time() + 120
+    while time.time() < deadline:
+        pixels = offscreen(w, h, lambda: overlay.draw_view(ctx, 1.0, background, rendered=shading == "RENDERED"))
+        view = LIVE.views[12345]
+        view.collect()
+        if (view.shown is not None and view.shown_samples == LIT_VIEWPORT_SAMPLES and view.texture is not None
+                and view.texture[0] is view.shown and view.shown[1] == 1.0):
+            drawn = pixels
+            break
+        time.sleep(0.05)  # the view settles (SETTLE_SECONDS) before it is refined
+        timer.tick()
+    assert drawn is not None, "the viewport's picture never reached its samples"
+    covered = f12[..., 3] == 1.0
+    assert covered.sum() > 200
+    assert drawn[covered][:, :3].mean() > 0.05  # lit, not black
+    assert np.abs(drawn[covered][:, :3] - f12[covered][:, :3]).max() <= 2.0 / 255 + 1e-6

@@ -9,7 +9,7 @@ bpy = pytest.importorskip("bpy")
 import skeleton_blobs  # noqa: E402
 from skeleton_blobs.backend.output import read_exr  # noqa: E402
 
-from helpers_blender import offscreen, setup_two_blobs  # noqa: E402
+from helpers_blender import offscreen, setup_two_blobs, stand_in_viewport  # noqa: E402
 
 pytestmark = pytest.mark.blender
 
@@ -355,36 +355,8 @@ def test_rendered_shading_draws_what_f12_renders_with_the_film(addon, tmp_path):
     scene.world = bpy.data.worlds.new("w")
     f12 = f12_png(scene, tmp_path)
     w, h = scene.render.resolution_x, scene.render.resolution_y
-    dg = bpy.context.evaluated_depsgraph_get()
 
-    class Region:
-        width, height = w, h
-
-        def as_pointer(self):
-            return 12345
-
-    class RegionData:
-        view_matrix = scene.camera.matrix_world.inverted()
-        window_matrix = scene.camera.calc_matrix_camera(dg, x=w, y=h)
-
-    class Shading:
-        type = "RENDERED"
-
-    class Space:
-        local_view = None
-        shading = Shading()
-
-    class Context:
-        engine = "SKELETON_BLOBS"
-        region, region_data, space_data = Region(), RegionData(), Space()
-
-        def __init__(self):
-            self.scene = scene
-
-        def evaluated_depsgraph_get(self):
-            return bpy.context.evaluated_depsgraph_get()
-
-    ctx = Context()
+    ctx = stand_in_viewport(scene, w, h, "RENDERED")
     assert overlay.rendered_by_engine(ctx)  # the overlay stays out of the engine's way there
     background = engine.film_background(scene)
     view = None

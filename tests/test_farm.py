@@ -252,12 +252,12 @@ def test_a_failing_ray_job_replaces_nothing(reference, tmp_path):
 
 
 def test_ray_to_a_dead_address_fails_in_one_line(tmp_path):
+    """Nothing listens there: one line and exit 2 (farm.CONNECT_TIMEOUT_S bounds the wait; the
+    timeout below only keeps a hang from stalling the suite)."""
     pytest.importorskip("ray")
-    t0 = time.monotonic()
     p = subprocess.run([sys.executable, "-m", "skeleton_blobs", "render", str(SCENE), "--out", str(tmp_path / "o"),
                         "--frames", "1", "--device", "cpu", "--ray", "127.0.0.1:1"], capture_output=True, text=True,
                        timeout=120)
-    assert time.monotonic() - t0 < 60
     assert p.returncode == 2, p.stderr[-2000:]
     lines = p.stderr.strip().splitlines()
     assert len(lines) == 1 and "127.0.0.1:1" in lines[0] and "Traceback" not in p.stderr, p.stderr

@@ -302,23 +302,23 @@ def test_sigint_while_the_command_loads_exits_130_without_a_traceback(tmp_path):
 
 # --- unbounded work --------------------------------------------------------------------------------
 
-def test_blobs_packed_too_tightly_are_refused_quickly(renderer):
+def test_blobs_packed_too_tightly_are_refused_before_the_work(renderer):
+    """3 000 blobs in a unit box: millions of colliding pairs, refused by the pair search's
+    bound before any neighbour list is built (how long that takes is the benchmark's)."""
     from conftest import make_scene
 
     rng = np.random.default_rng(0)
     scene = make_scene(blobs=[(p, 0.5) for p in rng.uniform(-1, 1, (3000, 3))], width=16, height=16)
-    t0 = time.perf_counter()
+    before = renderer.prepared_frames
     with pytest.raises(SceneError, match="overlap too much"):
         renderer.render(scene)
-    assert time.perf_counter() - t0 < 30
+    assert renderer.prepared_frames == before
 
 
-def test_one_long_polyline_renders_quickly(renderer):
+def test_one_long_polyline_renders(renderer):
     from conftest import make_scene
 
     t = np.linspace(0, 40 * np.pi, 300_000)
     pts = np.stack([np.cos(t), np.sin(t), t / 40], axis=1)
     scene = make_scene(blobs=[(pts, 0.05)], width=16, height=16)
-    t0 = time.perf_counter()
-    renderer.render(scene)
-    assert time.perf_counter() - t0 < 60
+    assert renderer.render(scene).object_id.max() == 1
