@@ -33,7 +33,10 @@ def _update_callbacks_safe() -> bool:
     return bpy.app.version >= (5, 0, 0) or bool(bpy.app.binary_path)
 
 
-TAG = {"update": _tag_owner} if _update_callbacks_safe() else {}
+# every blob setting can be overridden in a library override (a linked character's blobs) and animated
+# there; blob and scene settings tag their owner when set
+OVERRIDE = {"override": {"LIBRARY_OVERRIDABLE"}}
+TAG = {**OVERRIDE, "update": _tag_owner} if _update_callbacks_safe() else dict(OVERRIDE)
 
 
 # The Blender enum of the backend's models (scene.MODELS): identifier = the model's name in
@@ -94,15 +97,15 @@ class SkeletonBlobObjectSettings(bpy.types.PropertyGroup):
 
 class SkeletonBlobMeshSettings(bpy.types.PropertyGroup):
     """A mesh object made of the blobs (addon/mesh.py): converted once, or live."""
-    live: BoolProperty(name="Live", default=False,
+    live: BoolProperty(name="Live", **OVERRIDE, default=False,
                        description="Rebuild this mesh from the blobs whenever the frame or a blob changes "
                                    "(renders with Cycles and EEVEE; exporters and Alembic/USD write it per frame)")
     voxel: FloatProperty(name="Voxel Size", default=0.0, min=0.0, soft_max=1.0, unit="LENGTH", precision=4,
-                         description="Lattice spacing of the mesh (0: the smallest blob radius / 16)")
+                         description="Lattice spacing of the mesh (0: the smallest blob radius / 16)", **OVERRIDE)
     separate: BoolProperty(name="Separate Blobs", default=False,
                            description="Each blob a closed shell of its own, meeting the others on the contact "
-                                       "surfaces (else one shell around the union)")
-    velocity: BoolProperty(name="Velocity", default=True,
+                                       "surfaces (else one shell around the union)", **OVERRIDE)
+    velocity: BoolProperty(name="Velocity", **OVERRIDE, default=True,
                            description="A 'velocity' attribute from the skeletons' motion since the previous "
                                        "frame, which Cycles' motion blur reads (the topology changes every frame)")
 
@@ -178,7 +181,7 @@ class SkeletonBlobsPreferences(bpy.types.AddonPreferences):
 
 
 class SkeletonBlobViewLayerSettings(bpy.types.PropertyGroup):
-    use_pass_blob_id: BoolProperty(name="Blob ID", default=True,
+    use_pass_blob_id: BoolProperty(name="Blob ID", **OVERRIDE, default=True,
                                    description="Render the BlobID pass: the 1-based index of the blob seen, 0 for none")
 
 
@@ -189,10 +192,10 @@ CLASSES = (SkeletonBlobObjectSettings, SkeletonBlobMeshSettings, SkeletonBlobSce
 def register():
     for cls in CLASSES:
         bpy.utils.register_class(cls)
-    bpy.types.Object.skeleton_blob = PointerProperty(type=SkeletonBlobObjectSettings)
-    bpy.types.Object.skeleton_blobs_mesh = PointerProperty(type=SkeletonBlobMeshSettings)
-    bpy.types.Scene.skeleton_blobs = PointerProperty(type=SkeletonBlobSceneSettings)
-    bpy.types.ViewLayer.skeleton_blobs = PointerProperty(type=SkeletonBlobViewLayerSettings)
+    bpy.types.Object.skeleton_blob = PointerProperty(type=SkeletonBlobObjectSettings, **OVERRIDE)
+    bpy.types.Object.skeleton_blobs_mesh = PointerProperty(type=SkeletonBlobMeshSettings, **OVERRIDE)
+    bpy.types.Scene.skeleton_blobs = PointerProperty(type=SkeletonBlobSceneSettings, **OVERRIDE)
+    bpy.types.ViewLayer.skeleton_blobs = PointerProperty(type=SkeletonBlobViewLayerSettings, **OVERRIDE)
 
 
 def unregister():

@@ -7,8 +7,9 @@ from .engine import ENGINE
 from .operators import SKELETON_BLOBS_OT_turntable, SKELETON_BLOBS_OT_update_image
 
 # Blender's own panels whose settings the engine honours, as external engines list themselves in
-# their COMPAT_ENGINES: cameras, lights (Cycles' light panels), materials and the world. Names
-# missing from a Blender version (or without Cycles) are skipped.
+# their COMPAT_ENGINES: cameras, lights, materials and the world. Names missing from a Blender
+# version are skipped; each panel of a (Cycles panel, EEVEE panel) pair of FALLBACK_PANELS is
+# taken from Cycles when the Cycles add-on is enabled, else from EEVEE.
 COMPAT_PANELS = (
     "RENDER_PT_format", "RENDER_PT_format_presets", "RENDER_PT_frame_range", "RENDER_PT_time_stretching",
     "RENDER_PT_output", "RENDER_PT_output_color_management", "RENDER_PT_encoding", "RENDER_PT_encoding_video",
@@ -19,25 +20,49 @@ COMPAT_PANELS = (
     "VIEWLAYER_PT_layer", "VIEWLAYER_PT_layer_passes",
     "DATA_PT_context_camera", "DATA_PT_lens", "DATA_PT_camera", "DATA_PT_camera_dof", "DATA_PT_camera_dof_aperture",
     "DATA_PT_camera_display", "DATA_PT_camera_safe_areas", "DATA_PT_camera_background_image",
-    "DATA_PT_context_light", "DATA_PT_light", "DATA_PT_spot", "CYCLES_LIGHT_PT_light", "CYCLES_LIGHT_PT_beam_shape",
-    "CYCLES_LIGHT_PT_settings", "EEVEE_MATERIAL_PT_context_material", "CYCLES_MATERIAL_PT_surface",
-    "WORLD_PT_context_world", "CYCLES_WORLD_PT_surface",
+    "DATA_PT_context_light", "DATA_PT_light", "DATA_PT_spot", "EEVEE_MATERIAL_PT_context_material",
+    "WORLD_PT_context_world",
 )
-_added = []  # the panels this registration added the engine to (unregister takes it out of these)
+FALLBACK_PANELS = (
+    (("CYCLES_LIGHT_PT_light", "CYCLES_LIGHT_PT_beam_shape", "CYCLES_LIGHT_PT_settings"), ("DATA_PT_EEVEE_light",)),
+    (("CYCLES_MATERIAL_PT_surface",), ("EEVEE_MATERIAL_PT_surface",)),
+    (("CYCLES_WORLD_PT_surface",), ("EEVEE_WORLD_PT_surface",)),
+)
+_MISSING = object()
+_added = []  # (panel, the COMPAT_ENGINES it had as its own, or _MISSING): what unregister restores
+
+
+def honoured_panels() -> list:
+    """The names of Blender's panels the engine is listed in (COMPAT_PANELS, and from each pair of
+    FALLBACK_PANELS the Cycles panels when Cycles is there, else EEVEE's)."""
+    names = [n for n in COMPAT_PANELS if hasattr(bpy.types, n)]
+    for cycles, eevee in FALLBACK_PANELS:
+        present = [n for n in cycles if hasattr(bpy.types, n)]
+        names += present or [n for n in eevee if hasattr(bpy.types, n)]
+    return names
 
 
 def add_to_compat_panels():
-    for name in COMPAT_PANELS:
-        panel = getattr(bpy.types, name, None)
+    """List the engine in each honoured panel's COMPAT_ENGINES, a set of that panel's own: Cycles
+    shares one set among all its panels, so adding to it would show Sampling, Light Paths and the
+    rest of Cycles' interface, none of which the engine reads."""
+    for name in honoured_panels():
+        panel = getattr(bpy.types, name)
         engines = getattr(panel, "COMPAT_ENGINES", None)
-        if isinstance(engines, set) and ENGINE not in engines:
-            engines.add(ENGINE)
-            _added.append(panel)
+        if not isinstance(engines, set) or ENGINE in engines:
+            continue
+        _added.append((panel, panel.__dict__.get("COMPAT_ENGINES", _MISSING)))
+        panel.COMPAT_ENGINES = set(engines) | {ENGINE}
 
 
 def remove_from_compat_panels():
     while _added:
-        _added.pop().COMPAT_ENGINES.discard(ENGINE)
+        panel, own = _added.pop()
+        if own is _MISSING:
+            if "COMPAT_ENGINES" in panel.__dict__:
+                delattr(panel, "COMPAT_ENGINES")
+        else:
+            panel.COMPAT_ENGINES = own
 
 
 
@@ -137,6 +162,39 @@ class SKELETON_BLOBS_PT_film(EnginePanel, bpy.types.Panel):
         layout.prop(context.scene.render, "film_transparent", text="Transparent")
         if not context.scene.render.film_transparent:
             layout.label(text="The world's colour is seen behind the blobs", icon="WORLD")
+
+
+class SKELETON_BLOBS_PT_motion_blur(EnginePanel, bpy.types.Panel):
+    """Render Properties > Motion Blur, as the engine reads it: the shutter, its position and its
+    curve (each time sample is its own collision)."""
+
+    bl_label = "Motion Blur"
+    bl_context = "render"
+    bl_options = {"DEFAULT_CLOSED"}
+
+    def draw_header(self, context):
+        self.layout.prop(context.scene.render, "use_motion_blur", text="")
+
+    def draw(self, context):
+        layout = self.layout
+        layout.use_property_split = True
+        rd = context.scene.render
+        layout.active = rd.use_motion_blur
+        layout.prop(rd, "motion_blur_position", text="Position")
+        layout.prop(rd, "motion_blur_shutter")
+        layout.label(text="Time samples: one per render sample, up to 64", icon="INFO")
+
+
+class SKELETON_BLOBS_PT_motion_blur_curve(EnginePanel, bpy.types.Panel):
+    bl_label = "Shutter Curve"
+    bl_context = "render"
+    bl_parent_id = "SKELETON_BLOBS_PT_motion_blur"
+    bl_options = {"DEFAULT_CLOSED"}
+
+    def draw(self, context):
+        rd = context.scene.render
+        self.layout.active = rd.use_motion_blur
+        self.layout.template_curve_mapping(rd, "motion_blur_shutter_curve")
 
 
 class SKELETON_BLOBS_PT_layer_passes(EnginePanel, bpy.types.Panel):
@@ -278,7 +336,8 @@ def header_toggle(self, context):
         self.layout.prop(s, "show_overlay", text="", icon="META_BALL")
 
 
-CLASSES = (SKELETON_BLOBS_PT_film, SKELETON_BLOBS_PT_layer_passes, SKELETON_BLOBS_PT_object, SKELETON_BLOBS_PT_scene,
+CLASSES = (SKELETON_BLOBS_PT_film, SKELETON_BLOBS_PT_motion_blur, SKELETON_BLOBS_PT_motion_blur_curve,
+           SKELETON_BLOBS_PT_layer_passes, SKELETON_BLOBS_PT_object, SKELETON_BLOBS_PT_scene,
            SKELETON_BLOBS_PT_scene_quality, SKELETON_BLOBS_PT_scene_output, SKELETON_BLOBS_PT_sidebar,
            SKELETON_BLOBS_PT_sidebar_output, SKELETON_BLOBS_PT_sidebar_mesh)
 

@@ -44,6 +44,62 @@ def test_blenders_panels_show_with_the_engine_and_go_with_it():
     assert not bpy.types.RENDER_PT_format.poll(_Context())
 
 
+# Cycles' panels of settings the engine does not read: with the engine selected they stay hidden
+CYCLES_ONLY = ("CYCLES_RENDER_PT_sampling", "CYCLES_RENDER_PT_light_paths", "CYCLES_RENDER_PT_volumes",
+               "CYCLES_RENDER_PT_performance", "CYCLES_RENDER_PT_passes_crypto", "CYCLES_RENDER_PT_passes_aov",
+               "CYCLES_RENDER_PT_passes_lightgroups", "CYCLES_RENDER_PT_film", "CYCLES_RENDER_PT_simplify",
+               "CYCLES_RENDER_PT_motion_blur", "CYCLES_OBJECT_PT_visibility", "CYCLES_WORLD_PT_settings",
+               "CYCLES_MATERIAL_PT_settings", "CYCLES_LIGHT_PT_nodes")
+HONOURED = ("CYCLES_LIGHT_PT_light", "CYCLES_MATERIAL_PT_surface", "CYCLES_WORLD_PT_surface",
+            "SKELETON_BLOBS_PT_motion_blur", "SKELETON_BLOBS_PT_film", "RENDER_PT_format", "DATA_PT_lens")
+
+
+def test_only_the_panels_the_engine_honours_show():
+    """Each honoured Cycles panel gets a COMPAT_ENGINES of its own: the set Cycles shares among
+    its 85 panels is left as it was, so Sampling, Light Paths and the rest stay hidden, and
+    unregistering gives every panel back its own set."""
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    cycles_set = bpy.types.CYCLES_RENDER_PT_sampling.COMPAT_ENGINES
+    before = {n: getattr(bpy.types, n).COMPAT_ENGINES for n in CYCLES_ONLY + HONOURED[:3] if hasattr(bpy.types, n)}
+    skeleton_blobs.register()
+    try:
+        for name in CYCLES_ONLY:  # their polls ask for context.engine in COMPAT_ENGINES first
+            panel = getattr(bpy.types, name, None)
+            if panel is not None:
+                assert "SKELETON_BLOBS" not in panel.COMPAT_ENGINES, name
+        for name in HONOURED:
+            assert "SKELETON_BLOBS" in getattr(bpy.types, name).COMPAT_ENGINES, name
+        for name in ("SKELETON_BLOBS_PT_motion_blur", "SKELETON_BLOBS_PT_film", "RENDER_PT_format"):
+            assert getattr(bpy.types, name).poll(_Context()), name
+        assert "SKELETON_BLOBS" not in cycles_set
+    finally:
+        skeleton_blobs.unregister()
+    assert {n: getattr(bpy.types, n).COMPAT_ENGINES for n in before} == before
+    assert all(getattr(bpy.types, n).COMPAT_ENGINES is engines for n, engines in before.items())
+    assert "SKELETON_BLOBS" not in bpy.types.CYCLES_LIGHT_PT_light.COMPAT_ENGINES
+
+
+def test_without_cycles_the_light_and_material_settings_come_from_eevee():
+    from skeleton_blobs.addon import ui
+
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    bpy.ops.preferences.addon_disable(module="cycles")
+    try:
+        assert not hasattr(bpy.types, "CYCLES_LIGHT_PT_light")
+        skeleton_blobs.register()
+        try:
+            assert {"DATA_PT_EEVEE_light", "EEVEE_MATERIAL_PT_surface", "EEVEE_WORLD_PT_surface"} <= \
+                set(ui.honoured_panels())
+            for name in ("DATA_PT_EEVEE_light", "EEVEE_MATERIAL_PT_surface", "EEVEE_WORLD_PT_surface"):
+                panel = getattr(bpy.types, name)
+                assert "SKELETON_BLOBS" in panel.COMPAT_ENGINES and "BLENDER_EEVEE" in panel.COMPAT_ENGINES, name
+        finally:
+            skeleton_blobs.unregister()
+        assert "SKELETON_BLOBS" not in bpy.types.DATA_PT_EEVEE_light.COMPAT_ENGINES
+    finally:
+        bpy.ops.preferences.addon_enable(module="cycles")
+
+
 def render_to(tmp_path, name, scene=None, layer=None):
     """F12 into a multilayer EXR; its channels as {name: array}."""
     from skeleton_blobs.addon.headless import configure_output

@@ -313,3 +313,34 @@ def test_a_python_edit_of_a_blob_reaches_the_depsgraph_and_export(addon, tmp_pat
     assert bpy.ops.skeleton_blobs.export_json(filepath=str(path)) == {"FINISHED"}
     width = json.loads(path.read_text())["objects"][0]["params"]["width"]
     assert width == pytest.approx(surface_radius_params(model, 0.5, dfm.iso)["width"], rel=1e-6)
+
+
+def test_a_library_overrides_blob_edit_survives_save_and_reload(addon, tmp_path):
+    """A character linked from a library and overridden: its blob's settings can be edited on
+    the override (and keyed there), and the edit is what the saved file reloads."""
+    lib = tmp_path / "character.blend"
+    col = bpy.data.collections.new("Character")
+    bpy.context.scene.collection.children.link(col)
+    ob = bpy.data.objects.new("Arm", None)
+    col.objects.link(ob)
+    ob.skeleton_blob.enabled, ob.skeleton_blob.radius = True, 0.5
+    bpy.ops.wm.save_as_mainfile(filepath=str(lib))
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    with bpy.data.libraries.load(str(lib), link=True) as (src, dst):
+        dst.collections = ["Character"]
+    linked = dst.collections[0]
+    scene = bpy.context.scene
+    instancer = bpy.data.objects.new("Character", None)
+    instancer.instance_type, instancer.instance_collection = "COLLECTION", linked
+    scene.collection.objects.link(instancer)
+    override = linked.override_hierarchy_create(scene, bpy.context.view_layer, reference=instancer)
+    arm = next(o for o in override.all_objects if o.name.startswith("Arm"))
+    assert arm.override_library is not None and arm.library is None
+    arm.skeleton_blob.radius = 0.8
+    arm.skeleton_blob.keyframe_insert("stiffness", frame=1)
+    path = tmp_path / "shot.blend"
+    bpy.ops.wm.save_as_mainfile(filepath=str(path))
+    bpy.ops.wm.open_mainfile(filepath=str(path))
+    arm = next(o for o in bpy.data.objects if o.name.startswith("Arm") and o.override_library is not None)
+    assert arm.skeleton_blob.radius == pytest.approx(0.8)
+    assert arm.skeleton_blob.enabled
