@@ -106,7 +106,7 @@ def _render_json(args) -> int:
     # progress for renders that take a while, or whenever --progress asks
     long = w * h * scene.render.samples >= 1 << 20
     progress = _progress_printer(f"rendering {w}x{h}", args.progress) if long or args.progress else None
-    result = renderer.render(scene, progress=progress)
+    result = renderer.render(scene, progress=progress, background=scene.render.background)
     # both files or neither: a failure writing the PNG leaves the old EXR too
     write_outputs([(args.out, exr_writer(result, scene.pass_index))]
                   + ([(args.png, png_writer(result.rgba))] if args.png else []))

@@ -78,11 +78,8 @@ def border_window(render, width: int, height: int):
 
 
 def film_background(scene):
-    """The opaque film's background: the world's colour with alpha 1 (black for a broken world)."""
-    background = (*gather.world_color(scene), 1.0)
-    if not all(math.isfinite(c) and c >= 0 for c in background):
-        return (0.0, 0.0, 0.0, 1.0)
-    return background
+    """The opaque film's background: the world's colour with alpha 1 (gather.film_color)."""
+    return (*gather.film_color(scene), 1.0)
 
 
 def unhonoured(scene, depsgraph, cam_ob):

@@ -116,10 +116,17 @@ class SKELETON_BLOBS_OT_export_json(bpy.types.Operator, ExportHelper):
 
 
 def export_scene(depsgraph):
+    """The current frame as F12 renders it: the film, and with motion blur on, the shutter's
+    time samples (the skeletons and the camera at each)."""
     scene = depsgraph.scene
     w, h = gather.render_size(scene)
     camera = gather.scene_camera(depsgraph)
-    snap = gather.build_scene(depsgraph, camera, w, h, scene.skeleton_blobs.samples, for_render=True)
+    samples = scene.skeleton_blobs.samples
+    snap = gather.build_scene(depsgraph, camera, w, h, samples, for_render=True)
+    if scene.render.use_motion_blur and samples > 1 and (snap.objects or snap.point_blobs):
+        snap.motion = gather.motion_steps(depsgraph, scene.camera, snap, w, h, samples,
+                                          lambda frame, subframe: scene.frame_set(frame, subframe=subframe),
+                                          lambda: None)
     return snap.validate()
 
 

@@ -181,6 +181,13 @@ class RenderSettings:
     step: float | None = None  # docs/math.md section 6: default min rho / 8
     tol: float | None = None  # docs/math.md section 6: default min rho * 1e-4
     step_scale: float = 1.0  # the default step's multiple (Blender's Step Scale); `step` overrides both
+    film_transparent: bool = True  # Blender's Film > Transparent; off: film_color behind the blobs
+    film_color: tuple = (0.0, 0.0, 0.0)  # the world's colour, scene linear, behind the blobs of an opaque film
+
+    @property
+    def background(self) -> tuple:
+        """The premultiplied RGBA behind the blobs (Renderer.render's background)."""
+        return (0.0, 0.0, 0.0, 0.0) if self.film_transparent else (*self.film_color, 1.0)
 
     def marching_step(self, rho_min: float) -> float:
         """dt: `step`, or the default of docs/math.md section 6 for a smallest radius rho_min,
@@ -203,6 +210,8 @@ class RenderSettings:
         if self.tol is not None:
             self.tol = check_positive(f"{path}.tol", self.tol)
         self.step_scale = check_positive(f"{path}.step_scale", self.step_scale)
+        self.film_transparent = check_flag(f"{path}.film_transparent", self.film_transparent)
+        self.film_color = check_rgb(f"{path}.film_color", self.film_color)
         if not STEP_SCALE_RANGE[0] <= self.step_scale <= STEP_SCALE_RANGE[1]:
             raise SceneError(f"{path}.step_scale: must be between {STEP_SCALE_RANGE[0]:g} and "
                              f"{STEP_SCALE_RANGE[1]:g}, got {fmt_value(self.step_scale)}")
@@ -539,8 +548,7 @@ class ValidScene:
                     samples: int | None = None) -> "ValidScene":
         """This scene with other image settings (None keeps a value), validated."""
         r = self.render
-        render = RenderSettings(width or r.width, height or r.height, samples or r.samples, r.step, r.tol,
-                                r.step_scale)
+        render = replace(r, width=width or r.width, height=height or r.height, samples=samples or r.samples)
         render.validate()
         _check_step(render, *self.radius_range(), self.names)
         return replace(self, render=render)

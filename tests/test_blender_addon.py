@@ -218,7 +218,7 @@ def test_engine_reports_bad_scene_instead_of_crashing(addon, tmp_path):
     scene.render.engine = "SKELETON_BLOBS"
     scene.render.filepath = str(tmp_path / "bad.png")
     # the engine reports the error (an operator error in Python) instead of crashing or writing a file
-    with pytest.raises(RuntimeError, match=r"Iso Value: must be greater than m"):  # the panel's name
+    with pytest.raises(RuntimeError, match=r"Iso Value: must be greater than Peak"):  # the panel's name
         bpy.ops.render.render(write_still=True)
     assert not (tmp_path / "bad.png").exists()
 
@@ -457,6 +457,13 @@ def test_extension_builds_installs_enables_and_renders(built_zip, tmp_path):
     assert "FINISHED" in res
     module = "bl_ext.user_default.skeleton_blobs"
     assert module in bpy.context.preferences.addons
+    import zipfile
+
+    names = zipfile.ZipFile(built_zip).namelist()
+    dev_ends = (".pyc", "requirements.txt", ".pre-commit-config.yaml", "pyproject.toml", "/README.md")
+    development = [n for n in names if n.split("/")[0] in ("tests", "tools", "docs", ".ci", "sample_scenes")
+                   or n.endswith(dev_ends) or "requirements-" in n]
+    assert not development, development[:10]  # the zip ships what Blender runs, no development files
     try:
         scene = setup_two_blobs()
         scene.render.engine = "SKELETON_BLOBS"
@@ -533,3 +540,45 @@ def test_step_scale_is_a_multiple_of_the_scenes_own_default_step(addon):
     assert scaled.render.step is None and scaled.render.step_scale == pytest.approx(1.01)
     assert scaled.marching_step / default.marching_step == pytest.approx(1.01, rel=1e-6)
     assert default.marching_step == pytest.approx(default.thinnest / 8.0)
+
+
+def test_export_keeps_the_film_and_the_motion_blur(addon, tmp_path, capsys):
+    """An opaque film and motion blur reach the JSON file, and the command line renders it with
+    the world behind the blobs and each time sample's collision."""
+    from skeleton_blobs.backend.output import read_exr
+    from skeleton_blobs.backend.sceneio import load_scene
+    from skeleton_blobs.cli import main
+
+    scene = setup_two_blobs()
+    scene.render.film_transparent = False
+    scene.world = bpy.data.worlds.new("w")
+    if bpy.app.version < (5, 0, 0):
+        scene.world.use_nodes = True
+    bg = next(n for n in scene.world.node_tree.nodes if n.bl_idname == "ShaderNodeBackground")
+    bg.inputs["Color"].default_value, bg.inputs["Strength"].default_value = (0.2, 0.1, 0.05, 1.0), 1.0
+    scene.render.use_motion_blur = True
+    scene.skeleton_blobs.samples = 4
+    a = bpy.data.objects["A"]
+    a.location = (-1.4, 0, 0)
+    a.keyframe_insert("location", frame=1)
+    a.location = (-0.4, 0, 0)
+    a.keyframe_insert("location", frame=2)
+    scene.frame_set(1)
+    path = tmp_path / "scene.json"
+    assert bpy.ops.skeleton_blobs.export_json(filepath=str(path)) == {"FINISHED"}
+    assert scene.frame_current == 1 and scene.frame_subframe == 0.0  # the export put the frame back
+    data = json.loads(path.read_text())
+    assert data["render"]["film_transparent"] is False
+    assert data["render"]["film_color"] == pytest.approx([0.2, 0.1, 0.05], abs=1e-6)
+    assert len(data["motion"]) == 4
+    xs = [step["points"][0][0] for step in data["motion"]]
+    assert max(xs) - min(xs) > 0.05  # A moves within the shutter
+    sc = load_scene(str(path))
+    assert not sc.render.film_transparent and len(sc.motion) == 4
+    out = tmp_path / "o.exr"
+    assert main(["render", str(path), "--out", str(out), "--device", "cpu"]) == 0, capsys.readouterr().err
+    ch = read_exr(str(out))
+    alpha = next(v for k, v in ch.items() if k.endswith("Combined.A"))
+    red = next(v for k, v in ch.items() if k.endswith("Combined.R"))
+    ids = next(v for k, v in ch.items() if k.endswith("BlobID.X"))
+    assert np.allclose(alpha, 1.0) and (ids == 0).any() and np.allclose(red[:3, :3], 0.2, atol=1e-6)

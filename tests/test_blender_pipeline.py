@@ -247,13 +247,16 @@ def test_reports_use_the_interfaces_names(addon, tmp_path):
     from skeleton_blobs.addon.messages import ui_names
 
     assert ui_names("deformation.iso: must be greater than m (1.3), got 1.2") == \
-        "Iso Value: must be greater than m (1.3), got 1.2"
+        "Iso Value: must be greater than Peak (1.3), got 1.2"
+    assert ui_names("deformation.iso: must be greater than m (0.8999999761581421), got 0.5") == \
+        "Iso Value: must be greater than Peak (0.9), got 0.5"
+    assert ui_names("render.step = 1.2345678e-07 takes") == "Step Scale = 1.235e-07 takes"
     assert ui_names("objects[1] (B).params.width: must be > 0") == "B: Radius: must be > 0"
     scene = setup_two_blobs()
     scene.skeleton_blobs.m = 5.0
     scene.render.engine = "SKELETON_BLOBS"
     scene.render.filepath = str(tmp_path / "bad.png")
-    with pytest.raises(RuntimeError, match=r"Skeleton Blobs: Iso Value: must be greater than m"):
+    with pytest.raises(RuntimeError, match=r"Skeleton Blobs: Iso Value: must be greater than Peak \(5.0\), got 2.3"):
         bpy.ops.render.render(write_still=True)
 
 

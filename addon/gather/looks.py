@@ -193,6 +193,15 @@ def world_color(scene):
     return tuple(float(c) for c in world.color)
 
 
+def film_color(scene) -> tuple:
+    """What an opaque film shows behind the blobs: the world's colour, black for a broken world
+    (a NaN, a negative strength)."""
+    color = world_color(scene)
+    if not all(math.isfinite(c) and 0.0 <= c <= MAX_MAGNITUDE for c in color):
+        return (0.0, 0.0, 0.0)
+    return color
+
+
 def world_from(scene) -> World:
     color = world_color(scene)
     if not all(math.isfinite(c) and 0.0 <= c <= MAX_MAGNITUDE for c in color):

@@ -4,7 +4,7 @@ from ...backend.camera import Camera
 from ...backend.scene import RenderSettings, Scene
 from ..properties import model_name
 from .common import deformation_from
-from .looks import gather_lights, world_from
+from .looks import film_color, gather_lights, world_from
 from .objects import gather_blobs
 
 
@@ -29,4 +29,6 @@ def build_scene(depsgraph, camera: Camera, width: int, height: int, samples: int
         if lights or s.lighting == "SCENE":
             snap.lighting, snap.lights, snap.world = "SCENE", lights, world_from(scene)
     snap.render.step_scale = s.step_scale  # of the default step (ValidScene.marching_step)
+    snap.render.film_transparent = bool(scene.render.film_transparent)
+    snap.render.film_color = film_color(scene)
     return snap
