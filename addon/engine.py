@@ -100,6 +100,7 @@ def unhonoured(scene, depsgraph, cam_ob):
             out.append("an area light's spread (it lights as a full 180 degrees)")
         if gather.world_is_textured(scene):
             out.append("the world's texture (its viewport colour lights the blobs)")
+    out += _unhonoured_objects(scene, depsgraph)
     for inst in depsgraph.object_instances:
         ob = inst.object
         if ob.type == "CURVE" and getattr(ob, "skeleton_blob", None) is not None and ob.skeleton_blob.enabled:
@@ -109,6 +110,46 @@ def unhonoured(scene, depsgraph, cam_ob):
                 out.append("a curve's extrude and bevel profile (a line blob is round: Bevel Depth, the points' "
                            "radii and the taper give its thickness)")
                 break
+    return out
+
+
+# the passes of a view layer the engine does not write
+UNWRITTEN_PASSES = (("use_pass_mist", "Mist"), ("use_pass_position", "Position"), ("use_pass_vector", "Vector"),
+                    ("use_pass_uv", "UV"))
+
+
+GEOMETRY = ("MESH", "CURVES", "POINTCLOUD", "VOLUME", "FONT", "SURFACE", "META", "GPENCIL", "GREASEPENCIL")
+
+
+def _unhonoured_objects(scene, depsgraph) -> list:
+    """What of the scene's objects, materials and passes the engine does not render yet."""
+    out, materials, meshes, catcher, visibility = [], [], False, False, False
+    seen = set()
+    for ob in depsgraph.objects:
+        blob = getattr(ob, "skeleton_blob", None)
+        if ob.type in ("EMPTY", "CURVE") and blob is not None and blob.enabled:
+            mat = gather.blob_material(ob, blob)
+            if mat is not None and mat.name not in seen:
+                seen.add(mat.name)
+                materials += gather.material_unread(mat)
+            if not (getattr(ob, "visible_camera", True) and getattr(ob, "visible_shadow", True)):
+                visibility = True
+        elif ob.type in GEOMETRY or (ob.type == "CURVE" and blob is not None and not blob.enabled):
+            live = getattr(getattr(ob, "skeleton_blobs_mesh", None), "live", False)
+            meshes |= not live
+            catcher |= bool(getattr(ob, "is_shadow_catcher", False))  # (lights report True)
+    out += materials
+    if visibility:
+        out.append("a blob's ray visibility (Camera, Shadow): every blob is seen and casts shadows")
+    if catcher:
+        out.append("shadow catchers")
+    passes = sorted({label for vl in scene.view_layers if vl.use for attr, label in UNWRITTEN_PASSES
+                     if getattr(vl, attr, False)})
+    if passes:
+        out.append(f"the {', '.join(passes)} pass{'es' if len(passes) > 1 else ''}")
+    if meshes:
+        out.append("the scene's meshes and other objects (F12 draws the blobs alone; a Live Mesh brings them to "
+                   "Cycles and EEVEE)")
     return out
 
 

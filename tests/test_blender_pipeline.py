@@ -444,3 +444,55 @@ def test_preserve_volume_reaches_the_render_from_the_scene_settings(addon):
     dg = bpy.context.evaluated_depsgraph_get()
     snap = gather.build_scene(dg, gather.camera_from_object(scene.camera), 32, 20, 1).validate()
     assert snap.deformation.preserve_volume is True
+
+
+def test_unhonoured_materials_passes_meshes_and_visibility_are_named(addon, tmp_path):
+    """Each thing the engine does not render yet is named once: a material's texture-driven
+    input, emission, alpha, transmission, a shader other than Principled or Diffuse, a blob's ray
+    visibility, shadow catchers, the Mist/Vector passes, and the scene's meshes."""
+    from skeleton_blobs.addon import engine
+
+    scene = setup_two_blobs()
+    a, b = bpy.data.objects["A"], bpy.data.objects["B"]
+    dg = bpy.context.evaluated_depsgraph_get()
+    assert engine.unhonoured(scene, dg, scene.camera.evaluated_get(dg)) == []
+
+    def principled(name):
+        mat = bpy.data.materials.new(name)
+        if bpy.app.version < (5, 0, 0):
+            mat.use_nodes = True
+        return mat, next(n for n in mat.node_tree.nodes if n.bl_idname == "ShaderNodeBsdfPrincipled")
+
+    skin, node = principled("Skin")
+    checker = skin.node_tree.nodes.new("ShaderNodeTexChecker")
+    skin.node_tree.links.new(checker.outputs["Color"], node.inputs["Base Color"])
+    node.inputs["Emission Strength"].default_value = 2.0
+    node.inputs["Emission Color"].default_value = (1.0, 0.5, 0.2, 1.0)
+    node.inputs["Alpha"].default_value = 0.5
+    node.inputs["Transmission Weight"].default_value = 1.0
+    a.skeleton_blob.material = skin
+    toon = bpy.data.materials.new("Toon")
+    if bpy.app.version < (5, 0, 0):
+        toon.use_nodes = True
+    tree = toon.node_tree
+    tree.nodes.remove(next(n for n in tree.nodes if n.bl_idname == "ShaderNodeBsdfPrincipled"))
+    mix = tree.nodes.new("ShaderNodeMixShader")
+    tree.links.new(mix.outputs[0], next(n for n in tree.nodes if n.bl_idname == "ShaderNodeOutputMaterial")
+                   .inputs["Surface"])
+    b.skeleton_blob.material = toon
+    b.visible_shadow = False
+    floor = bpy.data.objects.new("Floor", bpy.data.meshes.new("Floor"))
+    scene.collection.objects.link(floor)
+    floor.is_shadow_catcher = True
+    scene.view_layers[0].use_pass_mist = scene.view_layers[0].use_pass_vector = True
+    dg = bpy.context.evaluated_depsgraph_get()
+    said = engine.unhonoured(scene, dg, scene.camera.evaluated_get(dg))
+    assert said == ["texture-driven inputs of material 'Skin' (Base Color: their default values are used)",
+                    "the emission of material 'Skin'", "the alpha of material 'Skin' (it renders opaque)",
+                    "the transmission of material 'Skin'",
+                    "the Mix Shader shader of material 'Toon' (its viewport colour is used)",
+                    "a blob's ray visibility (Camera, Shadow): every blob is seen and casts shadows",
+                    "shadow catchers", "the Mist, Vector passes",
+                    "the scene's meshes and other objects (F12 draws the blobs alone; a Live Mesh brings them "
+                    "to Cycles and EEVEE)"], said
+    assert len(said) == len(set(said))

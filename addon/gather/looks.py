@@ -46,6 +46,40 @@ def _value(node, names, default):
     return default
 
 
+# the Principled BSDF's inputs the engine reads (material_look)
+READ_INPUTS = {"Base Color", "Roughness", "Metallic", "IOR", "Specular IOR Level", "Specular"}
+
+
+def material_unread(mat) -> list:
+    """What of a blob's material the engine does not evaluate yet, one phrase each (the material
+    falls back to what material_look reads)."""
+    node = _surface_node(mat)
+    if node is None:
+        return []
+    kind = node.bl_idname
+    name = printable(mat.name)
+    if kind not in ("ShaderNodeBsdfPrincipled", "ShaderNodeBsdfDiffuse"):
+        return [f"the {node.bl_label} shader of material '{name}' (its viewport colour is used)"]
+    out = []
+    linked = sorted(s.name for s in node.inputs
+                    if s.is_linked and (kind != "ShaderNodeBsdfDiffuse" or s.name == "Color"))
+    if linked:
+        out.append(f"texture-driven inputs of material '{name}' ({', '.join(linked)}: their default values are used)")
+    if kind == "ShaderNodeBsdfPrincipled":
+        def value(socket_name, default):
+            socket = node.inputs.get(socket_name)
+            return default if socket is None or socket.is_linked else socket.default_value
+        strength = value("Emission Strength", 0.0)
+        emission = value("Emission Color", (0.0, 0.0, 0.0, 1.0))
+        if strength and any(c > 0.0 for c in tuple(emission)[:3]):
+            out.append(f"the emission of material '{name}'")
+        if value("Alpha", 1.0) < 1.0:
+            out.append(f"the alpha of material '{name}' (it renders opaque)")
+        if value("Transmission Weight", value("Transmission", 0.0)) > 0.0:
+            out.append(f"the transmission of material '{name}'")
+    return out
+
+
 def material_look(mat, own_color) -> dict:
     """BlobObject's colour and material from a Blender material: the Principled BSDF's Base
     Color, Roughness, Metallic, IOR and Specular IOR Level, or a Diffuse BSDF's colour (no
