@@ -123,11 +123,13 @@ GEOMETRY = ("MESH", "CURVES", "POINTCLOUD", "VOLUME", "FONT", "SURFACE", "META",
 
 def _unhonoured_objects(scene, depsgraph) -> list:
     """What of the scene's objects, materials and passes the engine does not render yet."""
-    out, materials, meshes, catcher, visibility = [], [], False, False, False
+    out, materials, meshes, catcher, visibility, squashed = [], [], False, False, False, False
     seen = set()
     for ob in depsgraph.objects:
         blob = getattr(ob, "skeleton_blob", None)
         if ob.type in ("EMPTY", "CURVE") and blob is not None and blob.enabled:
+            axes = [v.length for v in ob.matrix_world.to_3x3().col]
+            squashed |= ob.type == "EMPTY" and max(axes) - min(axes) > 1e-6 * max(max(axes), 1e-30)
             mat = gather.blob_material(ob, blob)
             if mat is not None and mat.name not in seen:
                 seen.add(mat.name)
@@ -139,6 +141,8 @@ def _unhonoured_objects(scene, depsgraph) -> list:
             meshes |= not live
             catcher |= bool(getattr(ob, "is_shadow_catcher", False))  # (lights report True)
     out += materials
+    if squashed:
+        out.append("a point blob's non-uniform scale (it is a sphere of its largest axis' scale, not an ellipsoid)")
     if visibility:
         out.append("a blob's ray visibility (Camera, Shadow): every blob is seen and casts shadows")
     if catcher:

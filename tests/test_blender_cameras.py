@@ -182,8 +182,9 @@ def test_motion_blur_smears_as_in_cycles_and_leaves_a_still_blob_alone(addon, tm
     assert np.abs(ours[row].mean(axis=0) - cycles[row].mean(axis=0)).mean() < 0.03
 
 
-def tapered_curve(taper=False):
-    """A Bezier curve with a bevel, per-point radii (or a taper object) and a scaled object."""
+def tapered_curve(taper=False, taper_x=(0.0, 0.4, 1.0)):
+    """A Bezier curve with a bevel, per-point radii (or a taper object, its points at x =
+    taper_x) and a scaled object."""
     cu = bpy.data.curves.new("Tube", "CURVE")
     cu.dimensions = "3D"
     cu.resolution_u = 16
@@ -201,7 +202,7 @@ def tapered_curve(taper=False):
         tc = bpy.data.curves.new("Taper", "CURVE")
         tsp = tc.splines.new("BEZIER")
         tsp.bezier_points.add(2)
-        for bp, co in zip(tsp.bezier_points, [(0.0, 0.05, 0), (0.4, 1.2, 0), (1.0, 0.1, 0)]):
+        for bp, co in zip(tsp.bezier_points, [(taper_x[0], 0.05, 0), (taper_x[1], 1.2, 0), (taper_x[2], 0.1, 0)]):
             bp.co = co
             bp.handle_left_type = bp.handle_right_type = "AUTO"
         tob = bpy.data.objects.new("Taper", tc)
@@ -214,12 +215,34 @@ def tapered_curve(taper=False):
     return ob
 
 
+CURVE_CASES = {
+    "radii": {},
+    "taper": {"taper": True},
+    # Add > Curve > Bezier as the taper: its points from x = -1 to 1 map to the whole curve
+    "primitive taper": {"taper": True, "taper_x": (-1.0, -0.2, 1.0)},
+    # Bevel Start & End: the tube grows along the curve (the taper over the whole curve)
+    "bevel end": {"taper": True, "bevel": (0.1, 0.55, "RESOLUTION", False)},
+    "bevel by length": {"bevel": (0.0, 0.6, "SPLINE", False)},
+    # scaled along its length, a curve keeps its bevel's thickness
+    "scaled 2,1,1": {"scale": (2.0, 1.0, 1.0)},
+}
+
+
 @pytest.mark.slow
-@pytest.mark.parametrize("taper", [False, True], ids=["radii", "taper"])
-def test_a_tapered_beveled_scaled_curve_is_the_tube_cycles_renders(addon, tmp_path, taper):
+@pytest.mark.parametrize("case", list(CURVE_CASES))
+def test_a_tapered_beveled_scaled_curve_is_the_tube_cycles_renders(addon, tmp_path, case):
     scene = bpy.context.scene
     scene.skeleton_blobs.device = "CPU"
-    ob = tapered_curve(taper)
+    settings = dict(CURVE_CASES[case])
+    bevel, scale = settings.pop("bevel", None), settings.pop("scale", None)
+    ob = tapered_curve(**settings)
+    if bevel is not None:
+        cu = ob.data
+        cu.bevel_factor_start, cu.bevel_factor_end = bevel[0], bevel[1]
+        cu.bevel_factor_mapping_start = cu.bevel_factor_mapping_end = bevel[2]
+        cu.use_map_taper = bevel[3]
+    if scale is not None:
+        ob.scale, ob.rotation_euler = scale, (0.0, 0.0, 0.0)
     # Blender's own mesh of the curve, for Cycles
     mesh_ob = bpy.data.objects.new("TubeMesh", bpy.data.meshes.new_from_object(ob.evaluated_get(
         bpy.context.evaluated_depsgraph_get())))
@@ -233,8 +256,8 @@ def test_a_tapered_beveled_scaled_curve_is_the_tube_cycles_renders(addon, tmp_pa
     mesh_ob.hide_render = False
     ob.hide_render = True
     cycles = render_alpha(scene, "CYCLES", tmp_path / "cycles.exr", 16) > 0.5
-    assert cycles.sum() > 1500
-    assert iou(ours, cycles) >= 0.97, iou(ours, cycles)
+    assert cycles.sum() > 600
+    assert iou(ours, cycles) >= (0.97 if case in ("radii", "taper") else 0.9), iou(ours, cycles)
 
 
 def test_rendered_shading_in_camera_view_sees_the_cameras_panorama_and_lens(addon):

@@ -147,30 +147,157 @@ def spline_polylines(curve, with_radius: bool = False):
     return out
 
 
-def _taper(curve, radii_count: int) -> np.ndarray | None:
-    """The taper object's factor at each of a spline's `radii_count` points: the taper curve's
-    first spline as y against x (over 0..1), at the point's place in the spline (its index over
-    the count less one), as Blender's taper takes it; None without a taper object."""
+def taper_profile(curve):
+    """The taper object's first spline as Blender evaluates it, (x, y) in its own space in the
+    spline's order, or None without a taper object."""
     taper = getattr(curve, "taper_object", None)
     if taper is None or taper.type != "CURVE" or not taper.data.splines:
         return None
     found = spline_polylines(taper.data)
-    if not found:
-        return None
-    xy = found[0][0][:, :2]
-    order = np.argsort(xy[:, 0], kind="stable")
-    xs, ys = xy[order, 0], xy[order, 1]
-    at = np.linspace(0.0, 1.0, radii_count) if radii_count > 1 else np.zeros(1)
-    return np.interp(at, xs, ys)
+    return found[0][0][:, :2] if found else None
 
 
-def curve_radii(curve, radii: np.ndarray, blob_radius: float):
+def taper_at(profile: np.ndarray, fac: np.ndarray) -> np.ndarray:
+    """The taper's factor at places `fac` (0 at the spline's start, 1 at its end), as Blender's
+    displist_calc_taper reads a taper curve: x from its first point to its last maps to 0..1, in
+    the points' order (a curve whose last point is not right of its first gives 1), and y is the
+    factor, linear between points, the last point's beyond."""
+    fac = np.asarray(fac, np.float64)
+    x, y = profile[:, 0], profile[:, 1]
+    dx = x[-1] - x[0]
+    if not dx > 0.0:
+        return np.ones_like(fac)
+    u = (x - x[0]) / dx
+    out = np.full(fac.shape, y[-1])
+    for k in range(len(fac)):  # the first point at or past fac, with its predecessor
+        hit = np.flatnonzero(u >= fac[k])
+        if not len(hit):
+            continue
+        a = int(hit[0])
+        if a > 0 and u[a - 1] != u[a]:
+            f1, f2 = u[a - 1], u[a]
+            out[k] = y[a] * (f1 - fac[k]) / (f1 - f2) + y[a - 1] * (fac[k] - f2) / (f1 - f2)
+        else:
+            out[k] = y[a]
+    return out
+
+
+def control_segment_points(spline, n: int) -> int:
+    """How many of a spline's n evaluated points one control segment makes (its resolution for
+    a Bezier spline; evenly spread otherwise)."""
+    if spline is None:
+        return 1
+    count = len(spline.bezier_points) if spline.type == "BEZIER" else len(spline.points)
+    return max(1, (n - 1) // max(count - 1, 1)) if count > 1 else 1
+
+
+def _cumulative(pts: np.ndarray) -> np.ndarray:
+    seg = np.linalg.norm(np.diff(pts, axis=0), axis=1)
+    return np.concatenate([[0.0], np.cumsum(seg)])
+
+
+def bevel_places(curve, pts: np.ndarray, per_segment: int) -> np.ndarray:
+    """Each evaluated point's place along the spline in [0, 1] as Bevel Start & End map it:
+    RESOLUTION by the evaluated points, SPLINE by length, SEGMENTS by control segment (of
+    `per_segment` evaluated points each) and by length within one. Returns (start map, end map)."""
+    n = len(pts)
+    index = np.linspace(0.0, 1.0, n) if n > 1 else np.zeros(1)
+    length = _cumulative(pts)
+    by_length = length / length[-1] if n > 1 and length[-1] > 0 else index
+    seg = np.minimum(np.arange(n) // max(per_segment, 1), max((n - 2) // max(per_segment, 1), 0))
+    n_seg = max(int(seg.max()) + 1, 1) if n > 1 else 1
+    within = np.zeros(n)
+    for k in range(n_seg):
+        rows = np.flatnonzero(seg == k)
+        rows = np.append(rows, min(rows[-1] + 1, n - 1)) if len(rows) else rows
+        span = length[rows[-1]] - length[rows[0]] if len(rows) else 0.0
+        if len(rows) and span > 0:
+            within[rows[:-1]] = (length[rows[:-1]] - length[rows[0]]) / span
+    by_segment = np.where(np.arange(n) == n - 1, 1.0, (seg + within) / n_seg) if n > 1 else index
+    maps = {"RESOLUTION": index, "SPLINE": by_length, "SEGMENTS": by_segment}
+    return (maps.get(getattr(curve, "bevel_factor_mapping_start", "RESOLUTION"), index),
+            maps.get(getattr(curve, "bevel_factor_mapping_end", "RESOLUTION"), index))
+
+
+def _interp_rows(places: np.ndarray, at: float, values: np.ndarray) -> np.ndarray:
+    """values (n, k) linearly between the rows around place `at` (places increasing)."""
+    k = int(np.clip(np.searchsorted(places, at, side="right") - 1, 0, len(places) - 2))
+    span = places[k + 1] - places[k]
+    t = 0.0 if span <= 0 else (at - places[k]) / span
+    return values[k] * (1.0 - t) + values[k + 1] * t
+
+
+def bevel_range(curve, pts: np.ndarray, radii: np.ndarray, per_segment: int):
+    """The part of an open spline Bevel Start & End keep: (points, radii, each kept point's place
+    along the whole spline for the taper, each one's place along the kept part). Unchanged for a
+    closed spline or the whole range (start 0, end 1)."""
+    start = float(getattr(curve, "bevel_factor_start", 0.0))
+    end = float(getattr(curve, "bevel_factor_end", 1.0))
+    n = len(pts)
+    whole = np.linspace(0.0, 1.0, n) if n > 1 else np.zeros(1)
+    if n < 2 or (start <= 0.0 and end >= 1.0) or end <= start:
+        return pts, radii, whole, whole
+    smap, emap = bevel_places(curve, pts, per_segment)
+    values = np.column_stack([pts, radii, whole])
+    inside = np.flatnonzero((smap > start) & (emap < end))
+    rows = [_interp_rows(smap, start, values)] + [values[i] for i in inside] + [_interp_rows(emap, end, values)]
+    kept = np.array(rows)
+    kept_places = np.linspace(0.0, 1.0, len(kept))
+    return kept[:, :3], kept[:, 3], kept[:, 4], kept_places
+
+
+def pull_back(pts: np.ndarray, widths: np.ndarray, start: float, end: float):
+    """The polyline shortened by `start` at its first end and `end` at its last (lengths along
+    it): where Bevel Start & End cut Blender's tube flat, a blob's round end then reaches the cut
+    instead of passing it by its radius. (points, widths); a part shorter than both keeps its
+    middle."""
+    length = _cumulative(pts)
+    total = length[-1]
+    if len(pts) < 2 or total <= 0.0 or (start <= 0.0 and end <= 0.0):
+        return pts, widths
+    a, b = min(start, total / 2), max(total - end, total / 2)
+    if b - a <= 1e-9 * total:
+        mid = np.array([[np.interp(total / 2, length, pts[:, k]) for k in range(3)]])
+        return mid, np.array([np.interp(total / 2, length, widths)])
+    keep = np.flatnonzero((length > a) & (length < b))
+    at = np.concatenate([[a], length[keep], [b]])
+    out = np.column_stack([np.interp(at, length, pts[:, k]) for k in range(3)])
+    return out, np.interp(at, length, widths)
+
+
+def cross_scale(matrix: np.ndarray, pts: np.ndarray) -> np.ndarray:
+    """At each point of an object-space polyline, how much the object's matrix scales a circle
+    across the line there (the bevel's cross-section): the geometric mean of the two axes the
+    circle's plane becomes, exact where the scale across the line is uniform. A curve scaled
+    along its length keeps its thickness, as Blender bevels it before the object's transform."""
+    lin = np.asarray(matrix, np.float64)[:3, :3]
+    n = len(pts)
+    if n < 2:
+        return np.full(max(n, 1), float(np.linalg.norm(lin, axis=0).max()))
+    d = np.gradient(pts, axis=0)
+    norm = np.linalg.norm(d, axis=1, keepdims=True)
+    d = np.where(norm > 0, d / np.maximum(norm, 1e-300), [[1.0, 0.0, 0.0]])
+    helper = np.where(np.abs(d[:, :1]) < 0.9, [[1.0, 0.0, 0.0]], [[0.0, 1.0, 0.0]])
+    u = np.cross(d, helper)
+    u /= np.linalg.norm(u, axis=1, keepdims=True)
+    v = np.cross(d, u)
+    mu, mv = u @ lin.T, v @ lin.T
+    area = np.linalg.norm(np.cross(mu, mv), axis=1)  # the circle's area grows by this
+    return np.sqrt(area)
+
+
+def curve_radii(curve, radii: np.ndarray, blob_radius: float, places=None):
     """A line blob's surface radius along one spline, as Blender bevels the curve: the Bevel
     depth when set (else the blob's radius) times each point's radius, with the taper object in
-    its taper radius mode. Returns (base radius, each point's factor on it)."""
+    its taper radius mode, read at `places` (each point's place along the spline, 0..1; by index
+    when None). Returns (base radius, each point's factor on it)."""
     base = float(curve.bevel_depth) if getattr(curve, "bevel_depth", 0.0) > 0 else blob_radius
     r = np.asarray(radii, np.float64)
-    taper = _taper(curve, len(r))
+    profile = taper_profile(curve)
+    taper = None
+    if profile is not None:
+        at = places if places is not None else (np.linspace(0.0, 1.0, len(r)) if len(r) > 1 else np.zeros(1))
+        taper = taper_at(profile, at)
     if taper is not None:
         mode = getattr(curve, "taper_radius_mode", "OVERRIDE")
         r = r * taper if mode == "MULTIPLY" else r + taper if mode == "ADD" else taper

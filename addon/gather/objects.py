@@ -6,11 +6,18 @@ from __future__ import annotations
 import bpy
 import numpy as np
 
-from ...backend.blobs import BlobObject
+from ...backend.blobs import MAX_WIDTH, MIN_WIDTH, BlobObject
 from ...backend.checks import MAX_MAGNITUDE, MIN_LENGTH, printable
 from ...backend.scene import Deformation
 from .common import RealInstance, blob_params, holdouts, render_hidden, to_matrix
-from .curves import curve_radii, spline_polylines
+from .curves import (
+    bevel_range,
+    control_segment_points,
+    cross_scale,
+    curve_radii,
+    pull_back,
+    spline_polylines,
+)
 from .instances import particle_blobs
 from .looks import blob_material, material_look
 
@@ -101,12 +108,30 @@ def _gather_instances(instances, model, dfm, report, hidden, include, held, skip
             if report:
                 report({"WARNING"}, f"Skeleton Blobs: {name}: cannot read its splines ({exc})")
             continue
-        scale = float(np.linalg.norm(m[:3, :3], axis=0).max())  # the object's scale, as for point blobs
+        axes = np.linalg.norm(m[:3, :3], axis=0)
+        scale = float(axes.max())  # the object's scale, as for point blobs
+        uniform = bool(np.all(np.abs(axes - scale) <= 1e-9 * scale))
         for k, (pts, cyclic, radii) in enumerate(polylines):
+            places, cut = None, (False, False)
+            if not cyclic:  # Bevel Start & End keep a part of an open spline
+                sp = curve.splines[k] if k < len(curve.splines) else None
+                per_segment = control_segment_points(sp, len(pts))
+                cut = (getattr(curve, "bevel_factor_start", 0.0) > 0.0, getattr(curve, "bevel_factor_end", 1.0) < 1.0)
+                pts, radii, along, kept = bevel_range(curve, pts, radii, per_segment)
+                places = kept if getattr(curve, "use_map_taper", False) else along
+            if not np.all(np.isfinite(pts)):
+                continue
+            base, widths = curve_radii(curve, radii, radius, places)
+            if any(cut):
+                pts, widths = pull_back(pts, widths, base * widths[0] if cut[0] else 0.0,
+                                        base * widths[-1] if cut[1] else 0.0)
             world = pts @ m[:3, :3].T + m[:3, 3]
             if not np.all(np.isfinite(world)):
                 continue
-            base, widths = curve_radii(curve, radii, radius)
+            if not uniform:  # the thickness across the line, as Blender's bevel is transformed
+                cross = cross_scale(m, pts)
+                scale = float(cross.max())
+                widths = np.clip(widths * cross / max(scale, 1e-300), MIN_WIDTH, MAX_WIDTH)
             r = base * scale
             if not (MIN_LENGTH <= r <= MAX_MAGNITUDE):
                 if report:
