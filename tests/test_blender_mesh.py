@@ -97,8 +97,14 @@ def test_live_mesh_follows_the_keyframes_with_velocity(addon):
     assert_closed(live.data)
     assert first.shape != last.shape or not np.allclose(first, last)
     assert positions(live.data)[:, 0].min() < first[:, 0].min() - 1.0  # A moved 1.2 to the left
-    vel = attribute(live.data, "velocity", "vector", 3)
-    assert np.abs(vel).max() == 0  # frame 11 came after frame 2: no previous frame, no velocity
+    scene.frame_set(6)  # a jump from 11: the motion into frame 6 is evaluated, as after playback
+    jumped = attribute(live.data, "velocity", "vector", 3)
+    jumped_blob = attribute(live.data, "blob", "value")
+    scene.frame_set(5)
+    scene.frame_set(6)
+    played = attribute(live.data, "velocity", "vector", 3)
+    assert jumped[jumped_blob == 0, 0].min() < 0 and np.allclose(jumped, played)
+    assert scene.frame_current == 6
     scene.frame_set(10)
     scene.frame_set(11)
     vel = attribute(live.data, "velocity", "vector", 3)

@@ -12,7 +12,7 @@ import bpy
 import numpy as np
 
 from ...backend.checks import SceneError
-from ..meshdata import extract, fill_mesh, materials_for
+from ..meshdata import blob_scene, extract, fill_mesh, materials_for
 
 LIVE_NAME = "Skeleton Blobs Mesh"
 LIVE_INTERVAL = 0.1  # seconds between rebuilds while blobs are being edited
@@ -69,8 +69,10 @@ def mark_animated(ob) -> None:
     mod.node_group = group
 
 
-def update_live(ob, depsgraph) -> None:
-    """Rebuild one live mesh object from the blobs of `depsgraph`'s frame."""
+def update_live(ob, depsgraph, before=None) -> None:
+    """Rebuild one live mesh object from the blobs of `depsgraph`'s frame. `before`: the
+    skeletons one frame earlier, for its velocity where this object's last rebuild was not
+    that frame (a jump; _skeletons_at)."""
     settings = ob.skeleton_blobs_mesh
     scene = depsgraph.scene
     mesh, snap = extract(depsgraph, settings.voxel, settings.separate, for_render=bpy.app.background)
@@ -79,9 +81,23 @@ def update_live(ob, depsgraph) -> None:
     fps = scene.render.fps / max(scene.render.fps_base, 1e-9)
     velocity = None
     if settings.velocity:
-        velocity = vertex_velocity(mesh, snap, prev[1] if prev and prev[0] == frame - 1 else None, fps)
+        velocity = vertex_velocity(mesh, snap, prev[1] if prev and prev[0] == frame - 1 else before, fps)
     _previous[ob.name] = (frame, _skeletons(snap))
     fill_mesh(ob.data, mesh, materials_for(ob, mesh), velocity)
+
+
+def _skeletons_at(scene, frame: int):
+    """The blobs' skeletons at `frame`, the scene evaluated there and back: the previous frame
+    of a live mesh reached by a jump (frame_set(1); frame_set(3); F12), so that its velocity is
+    the motion into this frame, as after playback. None where there are no blobs then."""
+    current, subframe = scene.frame_current, scene.frame_subframe
+    scene.frame_set(frame)
+    try:
+        return _skeletons(blob_scene(bpy.context.evaluated_depsgraph_get(), for_render=bpy.app.background))
+    except SceneError:
+        return None
+    finally:
+        scene.frame_set(current, subframe=subframe)
 
 
 def live_objects(scene):
@@ -105,11 +121,18 @@ def update_all(scene, depsgraph, force: bool) -> None:
             _state["pending"] = True
             bpy.app.timers.register(_deferred, first_interval=LIVE_INTERVAL)
         return
-    _state["busy"] = True
+    _state["busy"] = True  # (frame_set below changes frames: these handlers ignore that)
     try:
+        frame = scene.frame_current
+        jumped = [ob for ob in obs if ob.skeleton_blobs_mesh.velocity
+                  and (_previous.get(ob.name) or (None,))[0] != frame - 1]
+        before = None
+        if force and jumped and not bpy.app.is_job_running("RENDER"):  # a render steps frames itself
+            before = _skeletons_at(scene, frame - 1)
+            depsgraph = bpy.context.evaluated_depsgraph_get()
         for ob in obs:
             try:
-                update_live(ob, depsgraph)
+                update_live(ob, depsgraph, before)
             except SceneError as exc:
                 print(f"Skeleton Blobs: live mesh {ob.name!r} not updated: {exc}")
     finally:
