@@ -123,7 +123,7 @@ GEOMETRY = ("MESH", "CURVES", "POINTCLOUD", "VOLUME", "FONT", "SURFACE", "META",
 
 def _unhonoured_objects(scene, depsgraph) -> list:
     """What of the scene's objects, materials and passes the engine does not render yet."""
-    out, materials, meshes, catcher, visibility, squashed = [], [], False, False, False, False
+    out, materials, meshes, catcher, squashed = [], [], False, False, False
     seen = set()
     for ob in depsgraph.objects:
         blob = getattr(ob, "skeleton_blob", None)
@@ -134,8 +134,6 @@ def _unhonoured_objects(scene, depsgraph) -> list:
             if mat is not None and mat.name not in seen:
                 seen.add(mat.name)
                 materials += gather.material_unread(mat)
-            if not (getattr(ob, "visible_camera", True) and getattr(ob, "visible_shadow", True)):
-                visibility = True
         elif ob.type in GEOMETRY or (ob.type == "CURVE" and blob is not None and not blob.enabled):
             live = getattr(getattr(ob, "skeleton_blobs_mesh", None), "live", False)
             meshes |= not live
@@ -143,8 +141,6 @@ def _unhonoured_objects(scene, depsgraph) -> list:
     out += materials
     if squashed:
         out.append("a point blob's non-uniform scale (it is a sphere of its largest axis' scale, not an ellipsoid)")
-    if visibility:
-        out.append("a blob's ray visibility (Camera, Shadow): every blob is seen and casts shadows")
     if catcher:
         out.append("shadow catchers")
     passes = sorted({label for vl in scene.view_layers if vl.use for attr, label in UNWRITTEN_PASSES

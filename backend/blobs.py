@@ -80,6 +80,10 @@ class BlobObject:
     color: tuple = DEFAULT_COLOR
     pass_index: int = 0
     holdout: bool = False  # hides what is behind it, and adds no colour or alpha (Blender's holdout)
+    # Blender's ray visibility: seen by camera rays, and casting shadows (it deforms its
+    # neighbours and is in the mesh either way)
+    visible_camera: bool = True
+    visible_shadow: bool = True
     # a factor on the surface radius at each point, linear along each segment (a tapered line,
     # docs/math.md 1.1); None: 1 everywhere
     widths: np.ndarray | None = None
@@ -104,8 +108,10 @@ class BlobObject:
                 and 0.0 <= col[2] <= MAX_MAGNITUDE):  # else: not yet three floats in range
             self._validate_color(path)
         self.cyclic = bool(self.cyclic)
-        if not isinstance(self.holdout, (bool, np.bool_)):
-            raise SceneError(f"{path}.holdout: expected true or false, got {fmt_value(self.holdout)}")
+        for key in ("holdout", "visible_camera", "visible_shadow"):
+            value = getattr(self, key)
+            if not isinstance(value, (bool, np.bool_)):
+                raise SceneError(f"{path}.{key}: expected true or false, got {fmt_value(value)}")
         if self.pass_index != 0:
             self.pass_index = check_int(f"{path}.pass_index", self.pass_index, 0, 2**31 - 1)
         if not (type(self.roughness) is float and 0.0 <= self.roughness <= 1.0 and type(self.metallic) is float
@@ -225,6 +231,8 @@ class PointBlobs:
     color: tuple = DEFAULT_COLOR
     pass_index: int = 0
     holdout: bool = False
+    visible_camera: bool = True
+    visible_shadow: bool = True
     roughness: float = 0.5
     metallic: float = 0.0
     ior: float = 1.5
@@ -261,9 +269,11 @@ class PointBlobs:
             self.ids = ids
         one = BlobObject(self.name, c[:1] if len(c) else np.zeros((1, 3)), color=self.color,
                          pass_index=self.pass_index, holdout=self.holdout, roughness=self.roughness,
-                         metallic=self.metallic, ior=self.ior, specular=self.specular)
+                         metallic=self.metallic, ior=self.ior, specular=self.specular,
+                         visible_camera=self.visible_camera, visible_shadow=self.visible_shadow)
         one.validate(path)  # the shared settings, as an object's
         self.color, self.pass_index, self.holdout = one.color, one.pass_index, bool(one.holdout)
+        self.visible_camera, self.visible_shadow = bool(one.visible_camera), bool(one.visible_shadow)
         self.roughness, self.metallic, self.ior, self.specular = one.roughness, one.metallic, one.ior, one.specular
         if model == "dual_layer":
             self.stiffness = check_positive(f"{path}.stiffness", self.stiffness)

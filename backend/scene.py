@@ -55,6 +55,10 @@ MAX_LIGHTS = 256  # each pixel sample evaluates every light
 MAX_RESOLUTION = 16384
 MAX_PIXELS = 16384 * 16384 // 4
 MAX_SAMPLES = 256
+# ValidScene.hidden's bits (Blender's ray visibility, BlobObject.visible_camera / visible_shadow);
+# prepared frames carry them in obj_flags beside the holdout bit (docs/math.md 6.4)
+HIDDEN_FROM_CAMERA = 1
+HIDDEN_FROM_SHADOWS = 2
 STEP_SCALE_RANGE = (0.05, 4.0)  # RenderSettings.step_scale, as Blender's Step Scale offers it
 MAX_STEPS_PER_BLOB = 1e5  # lattice samples across the largest blob's diameter (see _check_step)
 
@@ -313,6 +317,9 @@ class Scene:
                   "color": _rows((o.color for o in self.objects), 3, n),
                   "pass_index": np.fromiter((o.pass_index for o in self.objects), np.int64, n),
                   "holdout": np.fromiter((o.holdout for o in self.objects), bool, n),
+                  "hidden": np.fromiter((HIDDEN_FROM_CAMERA * (not o.visible_camera)
+                                         + HIDDEN_FROM_SHADOWS * (not o.visible_shadow) for o in self.objects),
+                                        np.int8, n),
                   "material": material, "params": columns, "points": points}
         if self.point_blobs:
             names, widths, arrays, thin, thick = self._with_point_blobs(names, widths, arrays, thin, thick)
@@ -340,6 +347,8 @@ class Scene:
             for key, value in (("point_counts", np.ones(k, np.int64)), ("cyclic", np.zeros(k, bool)),
                                ("color", np.tile(np.asarray(g.color, np.float64), (k, 1))),
                                ("pass_index", np.full(k, g.pass_index, np.int64)), ("holdout", np.full(k, g.holdout)),
+                               ("hidden", np.full(k, HIDDEN_FROM_CAMERA * (not g.visible_camera)
+                                                  + HIDDEN_FROM_SHADOWS * (not g.visible_shadow), np.int8)),
                                ("material", np.tile([g.roughness, g.metallic, g.ior, g.specular], (k, 1))),
                                ("params", cols), ("points", g.centres)):
                 parts[key].append(value)
@@ -472,6 +481,7 @@ class ValidScene:
     pass_index: np.ndarray  # (N,) int64
     holdout: np.ndarray  # (N,) bool
     params: np.ndarray  # (N, 4) float64: PARAM_COLUMNS, the object parameters resolved
+    hidden: np.ndarray | None = None  # (N,) int8: HIDDEN_FROM_CAMERA | HIDDEN_FROM_SHADOWS bits; None: none
     motion: tuple = ()  # MotionStep: the shutter's time samples (motion blur), validated
     widths: np.ndarray | None = None  # (P,) float64: each point's width factor; None: all 1
     lighting: str = "STUDIO"

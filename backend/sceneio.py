@@ -11,7 +11,17 @@ from .camera import Camera, DepthOfField, Panorama
 from .checks import SceneError, printable
 from .files import atomic_write
 from .parameters import DEFAULT_COLOR
-from .scene import Deformation, Light, MotionStep, RenderSettings, Scene, ValidScene, World
+from .scene import (
+    HIDDEN_FROM_CAMERA,
+    HIDDEN_FROM_SHADOWS,
+    Deformation,
+    Light,
+    MotionStep,
+    RenderSettings,
+    Scene,
+    ValidScene,
+    World,
+)
 
 VERSION = 3  # 2: panoramic cameras, depth of field, motion blur, tapered lines (camera.panorama, camera.dof,
 #                motion, objects[].widths); 3: lights, world and materials (lighting, lights, world,
@@ -26,7 +36,7 @@ _CAMERA_KEYS_2 = _CAMERA_KEYS | {"panorama", "dof", "view_window"}
 _RENDER_KEYS = {"width", "height", "samples", "step", "tol", "step_scale", "film_transparent", "film_color"}
 _OBJECT_KEYS = {"name", "points", "cyclic", "params", "color", "pass_index", "holdout"}
 _OBJECT_KEYS_2 = _OBJECT_KEYS | {"widths"}
-_OBJECT_KEYS_3 = _OBJECT_KEYS_2 | {"roughness", "metallic", "ior", "specular"}
+_OBJECT_KEYS_3 = _OBJECT_KEYS_2 | {"roughness", "metallic", "ior", "specular", "visible_camera", "visible_shadow"}
 _MATERIAL_KEYS = ("roughness", "metallic", "ior", "specular")
 _LIGHT_KEYS = set(Light.__dataclass_fields__)
 _WORLD_KEYS = set(World.__dataclass_fields__)
@@ -91,6 +101,7 @@ def scene_from_dict(data) -> ValidScene:
             name=str(o.get("name", f"object{i}")), points=o["points"], cyclic=o.get("cyclic", False),
             params=o.get("params", {}), color=o.get("color", DEFAULT_COLOR), pass_index=o.get("pass_index", 0),
             holdout=o.get("holdout", False), widths=o.get("widths"), **{k: o[k] for k in _MATERIAL_KEYS if k in o},
+            visible_camera=o.get("visible_camera", True), visible_shadow=o.get("visible_shadow", True),
         ))
     if "lighting" in data:
         scene.lighting = data["lighting"]
@@ -169,6 +180,13 @@ def _json_material(scene: ValidScene, i: int) -> dict:
     return dict(zip(_MATERIAL_KEYS, scene.material[i].tolist()))
 
 
+def _json_visibility(scene, i: int) -> dict:
+    """An object's ray visibility keys, where they are not the default (visible)."""
+    bits = 0 if scene.hidden is None else int(scene.hidden[i])
+    return {**({"visible_camera": False} if bits & HIDDEN_FROM_CAMERA else {}),
+            **({"visible_shadow": False} if bits & HIDDEN_FROM_SHADOWS else {})}
+
+
 def scene_to_dict(scene: Scene | ValidScene) -> dict:
     """A scene as JSON data of the current version (a Scene is validated first). Object parameters are written
     as resolved, so the file renders the same whatever defaults a later version has."""
@@ -215,6 +233,7 @@ def scene_to_dict(scene: Scene | ValidScene) -> dict:
                 "params": _json_params(scene.model, *scene.params[i, :3].tolist()),
                 "color": scene.color[i].tolist(), "pass_index": int(scene.pass_index[i]),
                 **({"holdout": True} if scene.holdout[i] else {}),
+                **_json_visibility(scene, i),
                 **({"widths": widths[i].tolist()} if widths[i] is not None and np.any(widths[i] != 1.0) else {}),
                 **_json_material(scene, i)}
                for i, pts in enumerate(scene.object_points())]

@@ -34,7 +34,7 @@ def upload(wp, device: str, frame: Frame):
     sd.obj_par = wp.array(_padded(frame.obj_par, np.float32, 4), dtype=wp.vec4, device=dev)
     sd.obj_bound = wp.array(_padded(frame.obj_bound, np.float32), dtype=float, device=dev)
     sd.obj_color = wp.array(_padded(frame.obj_color, np.float32, 3), dtype=wp.vec3, device=dev)
-    sd.obj_holdout = wp.array(_padded(frame.obj_holdout, np.int32), dtype=int, device=dev)
+    sd.obj_flags = wp.array(_padded(frame.obj_flags, np.int32), dtype=int, device=dev)
     sd.obj_nbr = wp.array(_padded(frame.obj_nbr, np.int32, 2), dtype=wp.vec2i, device=dev)
     sd.nbr_coef = wp.array(_padded(frame.nbr_coef, np.float32, 4), dtype=wp.vec4, device=dev)
     nbr = np.asarray(frame.nbr_obj, np.int64)

@@ -62,7 +62,8 @@ def alone(scene, i: int):
         widths = None
     return replace(scene, names=scene.names[one], points=pts, point_counts=scene.point_counts[one],
                    cyclic=scene.cyclic[one], color=scene.color[one], pass_index=scene.pass_index[one],
-                   holdout=scene.holdout[one], params=scene.params[one], widths=widths, motion=(),
+                   holdout=scene.holdout[one], params=scene.params[one],
+                   hidden=None if scene.hidden is None else scene.hidden[one], widths=widths, motion=(),
                    material=None if scene.material is None else scene.material[one])
 
 

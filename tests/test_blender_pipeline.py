@@ -448,8 +448,9 @@ def test_preserve_volume_reaches_the_render_from_the_scene_settings(addon):
 
 def test_unhonoured_materials_passes_meshes_and_visibility_are_named(addon, tmp_path):
     """Each thing the engine does not render yet is named once: a material's texture-driven
-    input, emission, alpha, transmission, a shader other than Principled or Diffuse, a blob's ray
-    visibility, shadow catchers, the Mist/Vector passes, and the scene's meshes."""
+    input, emission, alpha, transmission, a shader other than Principled or Diffuse, shadow
+    catchers, the Mist/Vector passes, and the scene's meshes (a blob's ray visibility is
+    honoured: no word)."""
     from skeleton_blobs.addon import engine
 
     scene = setup_two_blobs()
@@ -491,8 +492,15 @@ def test_unhonoured_materials_passes_meshes_and_visibility_are_named(addon, tmp_
                     "the emission of material 'Skin'", "the alpha of material 'Skin' (it renders opaque)",
                     "the transmission of material 'Skin'",
                     "the Mix Shader shader of material 'Toon' (its viewport colour is used)",
-                    "a blob's ray visibility (Camera, Shadow): every blob is seen and casts shadows",
                     "shadow catchers", "the Mist, Vector passes",
                     "the scene's meshes and other objects (F12 draws the blobs alone; a Live Mesh brings them "
                     "to Cycles and EEVEE)"], said
     assert len(said) == len(set(said))
+
+
+def test_an_objects_ray_visibility_reaches_f12(addon, tmp_path):
+    setup_two_blobs()
+    bpy.data.objects["B"].visible_camera = False
+    ch = render_to(tmp_path, "hidden")
+    ids = channel(ch, "BlobID.X")
+    assert (ids == 1).any() and not (ids == 2).any()

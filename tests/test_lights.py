@@ -264,3 +264,45 @@ def test_a_lights_diffuse_and_glossy_visibility_pick_the_layers_it_lights(render
     _, inside = ball_points()
     assert np.allclose(diffuse[inside] + glossy[inside] - [0, 0, 0, 1], both[inside], atol=1e-5)
     assert glossy[inside, 0].max() > 0.5 and np.median(glossy[inside, 0]) < 0.05  # a highlight only
+
+
+def test_ray_visibility_hides_a_blob_from_the_camera_or_from_shadows(renderer):
+    """Blender's ray visibility: a blob with visible_shadow off casts no shadow (as the light's
+    Cast Shadow off would); with visible_camera off it still shadows."""
+    light = np.array([-5.0, 0.0, 2.5])
+    centre, radius = (-2.33, 0.0, 1.165), 0.3
+    lights = [Light(type="POINT", matrix_world=at(light), energy=1000.0)]
+
+    def render(**visibility):
+        scene = ball_scene(lights, extra=[("small", centre, radius)], samples=8)
+        for key, value in visibility.items():
+            setattr(scene.objects[1], key, value)
+        return renderer.render(scene)
+
+    plain, no_shadow, no_camera = render(), render(visible_shadow=False), render(visible_camera=False)
+    cast_off = renderer.render(ball_scene([Light(type="POINT", matrix_world=at(light), energy=1000.0,
+                                                 cast_shadow=False)], extra=[("small", centre, radius)], samples=8))
+    assert np.array_equal(no_shadow.rgba, cast_off.rgba)
+    assert not np.array_equal(plain.rgba, no_shadow.rgba)
+    # the small ball is out of the camera's view: hidden from the camera, it still shadows the big one
+    assert np.array_equal(no_camera.rgba, plain.rgba)
+
+
+def test_a_blob_hidden_from_the_camera_still_deforms_its_neighbour(renderer):
+    """Hidden from camera rays, a blob is not drawn, its neighbour keeps the contact it gives
+    (the same pixels where both drew it), and scene files carry the setting."""
+    from skeleton_blobs.backend.sceneio import scene_from_dict, scene_to_dict
+
+    blobs = [([-0.5, 0.0, 0.0], 0.8), ([0.5, 0.0, 0.0], 0.8)]
+    both = renderer.render(make_scene(blobs=blobs, width=64, height=48, samples=1))
+    hidden_scene = make_scene(blobs=[blobs[0], (*blobs[1], {"visible_camera": False})], width=64, height=48,
+                              samples=1)
+    hidden = renderer.render(hidden_scene)
+    alone = renderer.render(make_scene(blobs=blobs[:1], width=64, height=48, samples=1))
+    assert not (hidden.object_id == 2).any()
+    first = both.object_id == 1
+    assert np.array_equal(hidden.depth[first], both.depth[first])  # A, deformed by B, as before
+    assert not np.array_equal(hidden.object_id == 1, alone.object_id == 1)  # not A alone: its bulge
+    again = scene_from_dict(scene_to_dict(hidden_scene.validate()))
+    assert again.hidden.tolist() == [0, 1]
+    assert np.array_equal(renderer.render(again).object_id, hidden.object_id)

@@ -70,6 +70,13 @@ def render_hidden(scene):
     return hidden
 
 
+def ray_visibility(ob) -> dict:
+    """A blob's ray visibility as Blender sets it (Object Properties > Visibility > Ray
+    Visibility): seen by the camera, casting shadows."""
+    return {"visible_camera": bool(getattr(ob, "visible_camera", True)),
+            "visible_shadow": bool(getattr(ob, "visible_shadow", True))}
+
+
 def holdouts(depsgraph):
     """The names of the objects the depsgraph's view layer holds out: an object's own Holdout,
     or a holdout collection of the view layer."""

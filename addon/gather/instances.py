@@ -10,7 +10,7 @@ from ...backend.blobs import PointBlobs
 from ...backend.checks import MAX_MAGNITUDE, MIN_LENGTH, printable
 from ...backend.parameters import dual_stiffness_limit
 from ...backend.scene import Deformation
-from .common import to_matrix
+from .common import ray_visibility, to_matrix
 from .looks import blob_material, material_look
 
 # Particle.alive_state's values (bpy.types.Particle.alive_state)
@@ -162,7 +162,7 @@ def _point_group(proto, instancer, centres, radii, model: str, held, report, wha
     holdout = bool(getattr(proto.original, "is_holdout", False)) or proto.original.name in held or (
         instancer.original.name in held)
     return PointBlobs(name=name, centres=centres, radii=radii, pass_index=int(proto.pass_index), holdout=holdout,
-                      stiffness=stiffness, influence=settings.influence, ids=ids,
+                      stiffness=stiffness, influence=settings.influence, ids=ids, **ray_visibility(proto),
                       **material_look(blob_material(proto, settings), tuple(settings.color)))
 
 

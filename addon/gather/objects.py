@@ -9,7 +9,7 @@ import numpy as np
 from ...backend.blobs import MAX_WIDTH, MIN_WIDTH, BlobObject
 from ...backend.checks import MAX_MAGNITUDE, MIN_LENGTH, printable
 from ...backend.scene import Deformation
-from .common import RealInstance, blob_params, holdouts, render_hidden, to_matrix
+from .common import RealInstance, blob_params, holdouts, ray_visibility, render_hidden, to_matrix
 from .curves import (
     bevel_range,
     control_segment_points,
@@ -99,7 +99,7 @@ def _gather_instances(instances, model, dfm, report, hidden, include, held, skip
                 continue
             objects.append(BlobObject(name=name, points=m[None, :3, 3].copy(),
                                       params=blob_params(model, settings, r, dfm, name, report),
-                                      pass_index=index, holdout=holdout, **look))
+                                      pass_index=index, holdout=holdout, **ray_visibility(ob), **look))
             continue
         curve = ob.data
         try:
@@ -140,6 +140,6 @@ def _gather_instances(instances, model, dfm, report, hidden, include, held, skip
                 continue
             objects.append(BlobObject(name=f"{name}[{k}]" if len(polylines) > 1 else name, points=world,
                                       cyclic=cyclic, params=blob_params(model, settings, r, dfm, name, report),
-                                      pass_index=index, holdout=holdout, **look,
+                                      pass_index=index, holdout=holdout, **ray_visibility(ob), **look,
                                       widths=None if np.all(widths == 1.0) else widths))
     return objects

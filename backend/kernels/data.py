@@ -36,6 +36,11 @@ PANO_CENTRAL_CYLINDRICAL = wp.constant(6)
 
 FAR = wp.constant(1.0e10)  # background depth, as Blender's Depth pass
 NO_HIT = wp.constant(-1.0e30)  # G where no object's bound reaches the point
+# SceneData.obj_flags' bits: a holdout; hidden from camera rays; casting no shadow (scene.HIDDEN_*
+# shifted by one)
+FLAG_HOLDOUT = wp.constant(1)
+FLAG_NO_CAMERA = wp.constant(2)
+FLAG_NO_SHADOW = wp.constant(4)
 SEAM = wp.constant(_reference.SEAM)  # G, at least, inside an undeformed blob: the contact surface is inside
 FAR_DIST2 = wp.constant(1.0e30)  # a squared distance beyond every skeleton
 T_NEVER = wp.constant(1.0e30)  # a ray parameter past every scene: empty intervals are [T_NEVER, -T_NEVER]
@@ -67,7 +72,8 @@ class SceneData:
     obj_par: wp.array(dtype=wp.vec4)  # k, r0, support radius, rho
     obj_bound: wp.array(dtype=float)  # rho+
     obj_color: wp.array(dtype=wp.vec3)
-    obj_holdout: wp.array(dtype=int)  # 1: a holdout, which hides what is behind it and adds no colour or alpha
+    obj_flags: wp.array(dtype=int)  # FLAG_* bits: a holdout (hides what is behind it, adds no colour or
+    # alpha), hidden from camera rays, casting no shadow
     obj_nbr: wp.array(dtype=wp.vec2i)  # first neighbour entry, count
     nbr_coef: wp.array(dtype=wp.vec4)  # the same terms as coefficients (prepare.term_coefficients)
     nbr_seg: wp.array(dtype=wp.vec2i)  # the neighbour's obj_seg and obj_par, copied per entry: one

@@ -3,7 +3,7 @@ queries the tests use."""
 
 import warp as wp
 
-from .data import FAR, MODULE_OPTIONS, NO_HIT, SEAM, ZERO_GRADIENT, CameraData, SceneData, ShadeData
+from .data import FAR, FLAG_HOLDOUT, MODULE_OPTIONS, NO_HIT, SEAM, ZERO_GRADIENT, CameraData, SceneData, ShadeData
 from .fields import (
     deformed_field_gradient,
     deformed_fields,
@@ -113,7 +113,7 @@ def _frame_function(lit: bool):
             if owner >= 0:
                 p = o + d * t
                 n = surface_normal(sd, owner, p)
-                if sd.obj_holdout[owner] == 0:
+                if (sd.obj_flags[owner] & FLAG_HOLDOUT) == 0:
                     if wp.static(lit):
                         color += shade_lit(sd, sh, owner, p, n, -d, s, seed, py * cam.image_width + px)
                     else:
@@ -322,7 +322,7 @@ def mesh_lattice_kernel(sd: SceneData, blob: int, blocks: wp.array(dtype=wp.vec3
     p2 = lattice_point(origin, h, c + wp.vec3i(count - 1, 0, 0))
     cell = cell_id(sd, cell_coords(sd, p0))
     if blob < 0 and cell == cell_id(sd, cell_coords(sd, p2)):  # (the cells are boxes: p1 lies in it too)
-        g, owner = eval_cell(sd, cell, p0, p1, p2, count, 0)
+        g, owner = eval_cell(sd, cell, p0, p1, p2, count, 0, 0)
         for i in range(count):
             values[base + i] = g[i]
     else:

@@ -58,11 +58,13 @@ def scene_value(g: float, iso: float, r2: float, rho: float):
 
 
 @wp.func
-def eval_cell(sd: SceneData, cell: int, p0: wp.vec3, p1: wp.vec3, p2: wp.vec3, n: int, skip: int):
+def eval_cell(sd: SceneData, cell: int, p0: wp.vec3, p1: wp.vec3, p2: wp.vec3, n: int, skip: int, hide: int):
     """(G, owner) at the first n of p0, p1, p2 (points in one cell, n <= 3: the marcher's next
     lattice points, or a midpoint and the midpoints of its two halves), over the runs listed in
     `cell`, less those whose bit is set in `skip` (bit j for the cell's j-th run, j < 32): a
-    caller skips runs it has shown cannot reach the points. Every run, object and neighbour is
+    caller skips runs it has shown cannot reach the points. Objects whose obj_flags share a bit
+    with `hide` are left out (a camera ray passes FLAG_NO_CAMERA, a shadow ray FLAG_NO_SHADOW:
+    Blender's ray visibility); their neighbours keep the deformation they give. Every run, object and neighbour is
     loaded once for all the points: on a GPU that shortens each ray's chain of dependent loads.
 
     Objects whose bound rho+ does not reach a point cannot be inside there (g_i < iso) and are
@@ -82,6 +84,9 @@ def eval_cell(sd: SceneData, cell: int, p0: wp.vec3, p1: wp.vec3, p2: wp.vec3, n
                 continue
         item = sd.cell_items[q]
         i = item[0]
+        if hide != 0:
+            if (sd.obj_flags[i] & hide) != 0:
+                continue
         b = sd.obj_bound[i]  # i's data, loaded while the distances are computed
         par_i = sd.obj_par[i]
         nb = sd.obj_nbr[i]
@@ -206,7 +211,7 @@ def cell_runs(sd: SceneData, cell: int, p: wp.vec3, d: wp.vec3, span: float):
 @wp.func
 def eval_scene(sd: SceneData, p: wp.vec3):
     """G(p) and its owner anywhere in space."""
-    g, owner = eval_cell(sd, cell_id(sd, cell_coords(sd, p)), p, p, p, 1, 0)
+    g, owner = eval_cell(sd, cell_id(sd, cell_coords(sd, p)), p, p, p, 1, 0, 0)
     return g[0], owner[0]
 
 
@@ -280,6 +285,9 @@ def pick(j: int, v: wp.vec3):
 @wp.func
 def pick_int(j: int, v: wp.vec3i):
     return wp.where(j == 0, v[0], wp.where(j == 1, v[1], v[2]))
+
+
+NO_CAMERA_BIT, NO_SHADOW_BIT = 2, 4  # data.FLAG_NO_CAMERA, FLAG_NO_SHADOW (a compile-time choice per trace)
 
 
 def _trace_function(any_hit: bool):
@@ -383,7 +391,8 @@ def _trace_function(any_hit: bool):
             cell_skip = int(0)
             if cell == skip_cell:
                 cell_skip = skip
-            g, owner = eval_cell(sd, cell, p, o + d * t1, o + d * t2, n, cell_skip)
+            g, owner = eval_cell(sd, cell, p, o + d * t1, o + d * t2, n, cell_skip,
+                                 wp.static(NO_SHADOW_BIT if any_hit else NO_CAMERA_BIT))
             if bisecting == 0:
                 j = n  # the first point inside, or outside every bound; n if none is
                 for q in range(3):

@@ -34,7 +34,7 @@ from ..kernels.data import SceneData
 from ..parameters import MODEL_ID
 from ..scene import ValidScene
 from ..upload import grid_scalars
-from .host import Frame
+from .host import Frame, object_flags
 from .kernels import (
     Deform,
     bound_boxes_kernel,
@@ -75,7 +75,7 @@ class DeviceFrame:
             **{k: v for k, v in self.scalars.items() if k not in ("neighbours", "pairs")},
             seg_a=a["seg_a"].astype(f32), seg_b=a["seg_b"].astype(f32), seg_d=a["seg_d"], seg_w=a["seg_w"],
             tapered=False, obj_seg=a["obj_seg"], obj_par=a["obj_par"], obj_bound=a["obj_bound"],
-            obj_color=a["obj_color"], obj_holdout=a["obj_holdout"], obj_nbr=a["obj_nbr"],
+            obj_color=a["obj_color"], obj_flags=a["obj_flags"], obj_nbr=a["obj_nbr"],
             nbr_obj=a["nbr_obj"][:m], nbr_par=a["nbr_par"][:m], nbr_coef=a["nbr_coef"][:m],
             pairs=a["pairs"][:p], pair_delta=a["pair_delta"][:p].astype(np.float64),
             cell_start=a["cell_start"], cell_items=a["cell_items"])
@@ -231,18 +231,18 @@ class DevicePrepare:
                        bounds_lo=np.asarray(lo_all, np.float64), bounds_hi=np.asarray(hi_all, np.float64),
                        neighbours=m, pairs=n_pairs)
         obj_color = up(scene.color, wp.vec3, f32)
-        obj_holdout = up(scene.holdout, int, np.int32)
+        obj_flags = up(object_flags(scene), int, np.int32)
         if n_items == 0:  # an empty item list marks an empty scene for the kernel
             items = wp.empty((0,), dtype=wp.vec3i, device=dev)
         arrays = dict(seg_a=seg_a, seg_b=seg_b, seg_d=seg_d, seg_w=seg_w, obj_seg=obj_seg, obj_par=obj_par,
-                      obj_bound=bound32, obj_color=obj_color, obj_holdout=obj_holdout, obj_nbr=obj_nbr,
+                      obj_bound=bound32, obj_color=obj_color, obj_flags=obj_flags, obj_nbr=obj_nbr,
                       nbr_obj=nbr_obj, nbr_par=nbr_par, nbr_coef=nbr_coef, pairs=pair, pair_delta=delta,
                       cell_start=cell_start, cell_items=items)
         sd = SceneData()
         sd.model, sd.iso, sd.c, sd.dt, sd.tol = model, iso, scalars["c"], scalars["dt"], scalars["tol"]
         sd.seg_a, sd.seg_d, sd.seg_w, sd.tapered = seg_a32, seg_d, seg_w, 0
         sd.obj_seg, sd.obj_par, sd.obj_bound = obj_seg, obj_par, bound32
-        sd.obj_color, sd.obj_holdout = obj_color, obj_holdout
+        sd.obj_color, sd.obj_flags = obj_color, obj_flags
         sd.obj_nbr, sd.nbr_coef, sd.nbr_seg, sd.nbr_opar = obj_nbr, nbr_coef, nbr_seg, nbr_opar
         sd.cell_start, sd.cell_items = cell_start, items
         grid_scalars(sd, scalars["grid_origin"], cell, dims, lo_all, hi_all, has_far=False)

@@ -53,7 +53,7 @@ class Frame:
     obj_par: np.ndarray  # (N, 4) float32: k, r0, support radius, rho
     obj_bound: np.ndarray  # (N,) float32: rho+
     obj_color: np.ndarray  # (N, 3) float32
-    obj_holdout: np.ndarray  # (N,) int32: 1 for a holdout
+    obj_flags: np.ndarray  # (N,) int32: kernels.data's FLAG_* bits (object_flags)
     obj_nbr: np.ndarray  # (N, 2) int32: first neighbour entry, count
     nbr_obj: np.ndarray  # (M,) int32
     nbr_par: np.ndarray  # (M, 2) float32
@@ -332,13 +332,21 @@ def tapered_pairs(cand, seg_a, seg_b, seg_w, obj_seg, rho):
     return best, wi[first], wj[first]
 
 
+def object_flags(scene: ValidScene) -> np.ndarray:
+    """(N,) int32: each object's kernels.data FLAG_* bits, its holdout and its ray visibility."""
+    flags = scene.holdout.astype(np.int32)
+    if scene.hidden is not None:
+        flags |= scene.hidden.astype(np.int32) << 1
+    return flags
+
+
 def scene_fingerprint(scene: ValidScene) -> bytes:
     """A digest of everything prepare() reads (not the camera nor the image settings)."""
     h = hashlib.blake2b(digest_size=20)
     d = scene.deformation
     h.update(repr((scene.model, d.c, d.m, d.h, d.iso, d.kappa, d.w, d.a, d.w_ratio, d.preserve_volume,
                    scene.marching_step, scene.bisection_tol, scene.num_objects)).encode())
-    for a in (scene.points, scene.point_counts, scene.cyclic, scene.color, scene.holdout, scene.params):
+    for a in (scene.points, scene.point_counts, scene.cyclic, scene.color, object_flags(scene), scene.params):
         h.update(a.tobytes())
     if scene.widths is not None:
         h.update(b"widths" + scene.widths.tobytes())
@@ -472,7 +480,7 @@ def prepare(scene: ValidScene, ops=NumpyOps, amplitude=None) -> Frame:
         obj_seg=obj_seg.astype(np.int32),
         obj_par=np.stack([k, r0, support, rho], axis=1).astype(f32) if n else np.zeros((0, 4), f32),
         obj_bound=bound.astype(f32),
-        obj_color=scene.color.astype(f32), obj_holdout=scene.holdout.astype(np.int32),
+        obj_color=scene.color.astype(f32), obj_flags=object_flags(scene),
         obj_nbr=obj_nbr.astype(np.int32), nbr_obj=oth.astype(np.int32),
         nbr_par=nbr_par, nbr_coef=nbr_coef,
         pairs=pairs.astype(np.int32), pair_delta=np.stack([di, dj], axis=1) if len(pairs) else np.zeros((0, 2)),
