@@ -61,7 +61,7 @@ def offscreen(w, h, draw):
     buffer = gpu.types.GPUOffScreen(w, h)
     with buffer.bind():
         fb = gpu.state.active_framebuffer_get()
-        fb.clear(color=(0.0, 0.0, 0.0, 0.0))
+        fb.clear(color=(0.0, 0.0, 0.0, 0.0), depth=1.0)
         with gpu.matrix.push_pop():
             gpu.matrix.load_matrix(Matrix.Identity(4))
             gpu.matrix.load_projection_matrix(Matrix.Identity(4))

@@ -504,3 +504,67 @@ def test_an_objects_ray_visibility_reaches_f12(addon, tmp_path):
     ch = render_to(tmp_path, "hidden")
     ids = channel(ch, "BlobID.X")
     assert (ids == 1).any() and not (ids == 2).any()
+
+
+@pytest.mark.parametrize("shading", ["SOLID", "RENDERED"])
+def test_a_wall_in_front_hides_the_blobs_in_the_viewport(addon, tmp_path, shading):
+    """The overlay and Rendered shading draw each pixel at its blob's depth against the
+    viewport's depth buffer: a wall between the camera and blob B (drawn first, as the viewport
+    draws its meshes) hides B, and A beside it shows as before."""
+    import time
+
+    import gpu
+    from gpu_extras.batch import batch_for_shader
+
+    from skeleton_blobs.addon import engine
+    from skeleton_blobs.addon.live import overlay, timer
+    from skeleton_blobs.addon.live.state import LIVE
+
+    scene = setup_two_blobs()
+    scene.skeleton_blobs.samples = scene.skeleton_blobs.viewport_samples = 1
+    scene.render.film_transparent = shading == "SOLID"
+    f12_png(scene, tmp_path)  # (background mode's GPU context for drawing)
+    w, h = scene.render.resolution_x, scene.render.resolution_y
+    ctx = stand_in_viewport(scene, w, h, shading)
+    background = engine.film_background(scene) if shading == "RENDERED" else (0.0, 0.0, 0.0, 0.0)
+    wall_color = (1.0, 0.0, 1.0, 1.0)
+
+    def draw(wall):
+        if wall:  # a wall at y = -3 over x >= 0.3, in front of B (the camera looks along +y from y = -8)
+            from mathutils import Matrix
+
+            shader = gpu.shader.from_builtin("UNIFORM_COLOR")
+            quad = batch_for_shader(shader, "TRI_STRIP", {"pos": ((0.3, -3, -3), (4, -3, -3), (0.3, -3, 3),
+                                                                  (4, -3, 3))})
+            with gpu.matrix.push_pop(), gpu.matrix.push_pop_projection():
+                gpu.matrix.load_matrix(Matrix(ctx.region_data.view_matrix))
+                gpu.matrix.load_projection_matrix(Matrix(ctx.region_data.window_matrix))
+                gpu.state.depth_test_set("LESS_EQUAL")
+                shader.bind()
+                shader.uniform_float("color", wall_color)
+                quad.draw(shader)
+                gpu.state.depth_test_set("NONE")
+        overlay.draw_view(ctx, 1.0, background)
+
+    pictures = {}
+    for wall in (False, True):
+        deadline = time.time() + 60
+        while time.time() < deadline:
+            pixels = offscreen(w, h, lambda wall=wall: draw(wall))
+            view = LIVE.views[12345]
+            view.collect()
+            if view.shown is not None and view.shown[1] == 1.0 and view.texture is not None and \
+                    view.texture[0] is view.shown:
+                pictures[wall] = pixels
+                break
+            time.sleep(0.05)
+            timer.tick()
+        assert wall in pictures, "the worker's render never arrived"
+    plain, walled = pictures[False], pictures[True]
+    is_wall = np.all(np.abs(walled - wall_color) < 1e-3, axis=-1)
+    right, left = np.zeros((h, w), bool), np.zeros((h, w), bool)
+    right[:, w // 2 + 8:], left[:, : w // 2 - 8] = True, True
+    blob = plain[..., 3] > 0.99 if shading == "SOLID" else np.any(np.abs(plain - plain[0, 0]) > 1e-3, axis=-1)
+    assert (blob & right).sum() > 50 and (blob & left).sum() > 50
+    assert is_wall[blob & right].all()  # B is behind the wall: the wall shows there
+    assert np.allclose(walled[blob & left], plain[blob & left], atol=1e-6)  # A is not behind it

@@ -108,10 +108,23 @@ void main()
   vec4 c = texture(image, uv);
   vec3 s = c.a > 1e-6 ? c.rgb / c.a : vec3(0.0);
   FragColor = vec4(display_transform(s) * c.a, c.a) * opacity;
+#ifdef WRITES_DEPTH
+  if (use_depth > 0.5) {
+    /* the Depth pass (distance along the view axis) through the viewport's projection */
+    float z = -texture(depth, uv).r;
+    gl_FragDepth = clamp((p22 * z + p23) / (p32 * z + p33) * 0.5 + 0.5, 0.0, 1.0);
+  }
+  else {
+    gl_FragDepth = gl_FragCoord.z;
+  }
+#endif
 }
 """
 
 _shader = {}
+# the overlay is depth tested where shaders may declare their depth writes (Blender 4.4 on; an
+# older Blender draws it over everything, as before)
+DEPTH_TESTED = hasattr(gpu.types.GPUShaderCreateInfo, "depth_write")
 
 
 def overlay_shader():
@@ -121,10 +134,16 @@ def overlay_shader():
         info = gpu.types.GPUShaderCreateInfo()
         info.push_constant("MAT4", "ModelViewProjectionMatrix")
         info.push_constant("FLOAT", "opacity")
+        for name in ("use_depth", "p22", "p23", "p32", "p33"):
+            info.push_constant("FLOAT", name)
         for name in display.shader_constants():
             info.push_constant("FLOAT", name)
         info.sampler(0, "FLOAT_2D", "image")
         info.sampler(1, "FLOAT_3D", "lut")
+        info.sampler(2, "FLOAT_2D", "depth")
+        if DEPTH_TESTED:
+            info.depth_write("ANY")
+            info.define("WRITES_DEPTH")
         info.vertex_in(0, "VEC2", "pos")
         info.vertex_in(1, "VEC2", "texCoord")
         iface = gpu.types.GPUStageInterfaceInfo("skeleton_blobs_overlay")
@@ -144,6 +163,22 @@ def upload_texture(rgba_bottom_up: np.ndarray):
     return gpu.types.GPUTexture((tw, th), format="RGBA32F", data=gpu.types.Buffer("FLOAT", data.size, data))
 
 
+def upload_depth(depth_bottom_up: np.ndarray):
+    """The Depth pass, rows bottom-up -> a one-channel GPUTexture."""
+    th, tw = depth_bottom_up.shape[:2]
+    data = np.ascontiguousarray(depth_bottom_up, np.float32).ravel()
+    return gpu.types.GPUTexture((tw, th), format="R32F", data=gpu.types.Buffer("FLOAT", data.size, data))
+
+
+_NO_DEPTH = {}
+
+
+def _no_depth_texture():
+    if "t" not in _NO_DEPTH:
+        _NO_DEPTH["t"] = upload_depth(np.zeros((1, 1), np.float32))
+    return _NO_DEPTH["t"]
+
+
 def display_lut(scene):
     """The scene's display table as a GPU texture, made again when its display settings change."""
     lut = display.lut_for(scene, LIVE.display)
@@ -153,22 +188,37 @@ def display_lut(scene):
     return LIVE.display["texture"]
 
 
-def draw_texture(texture, width: int, height: int, opacity: float = 1.0, scene=None):
+def draw_texture(texture, width: int, height: int, opacity: float = 1.0, scene=None, depth=None,
+                 projection=None):
     """Draw an uploaded result over the whole current region or framebuffer (premultiplied),
-    through the display transform of `scene` (the context's by default)."""
+    through the display transform of `scene` (the context's by default). With `depth` (its Depth
+    pass, upload_depth) and the view's `projection` (the region's window matrix), each pixel is
+    depth tested against what the viewport drew there: a wall in front hides the blobs."""
     lut = display_lut(scene or bpy.context.scene)
     shader = overlay_shader()
     batch = batch_for_shader(shader, "TRI_STRIP", {"pos": ((0, 0), (width, 0), (0, height), (width, height)),
                                                    "texCoord": ((0, 0), (1, 0), (0, 1), (1, 1))})
+    tested = DEPTH_TESTED and depth is not None and projection is not None
     gpu.state.blend_set("ALPHA_PREMULT")
+    if tested:
+        gpu.state.depth_test_set("LESS_EQUAL")
+        gpu.state.depth_mask_set(False)
     shader.bind()
     shader.uniform_float("opacity", opacity)
     for name, value in display.shader_constants().items():
         shader.uniform_float(name, value)
+    p = np.asarray(projection, np.float64) if tested else np.eye(4)
+    shader.uniform_float("use_depth", 1.0 if tested else 0.0)
+    for name, (i, j) in (("p22", (2, 2)), ("p23", (2, 3)), ("p32", (3, 2)), ("p33", (3, 3))):
+        shader.uniform_float(name, float(p[i, j]))
     shader.uniform_sampler("image", texture)
     shader.uniform_sampler("lut", lut)
+    shader.uniform_sampler("depth", depth if tested else _no_depth_texture())
     batch.draw(shader)
     gpu.state.blend_set("NONE")
+    if tested:
+        gpu.state.depth_test_set("NONE")
+        gpu.state.depth_mask_set(True)
 
 
 def rendered_by_engine(context) -> bool:
@@ -220,8 +270,13 @@ def draw_view(context, opacity: float = 1.0, background=(0.0, 0.0, 0.0, 0.0), re
         ensure_timer()
     if view.shown is not None and view.shown[2] is not None:
         if view.texture is None or view.texture[0] is not view.shown:
-            view.texture = (view.shown, upload_texture(view.shown[2]))
-        draw_texture(view.texture[1], region.width, region.height, opacity)
+            depth = view.shown[3] if len(view.shown) > 3 and view.shown[3] is not None else None
+            view.texture = (view.shown, upload_texture(view.shown[2]),
+                            None if depth is None else upload_depth(depth))
+        # in camera view through a panorama or a lens the picture is not the viewport's projection
+        tested = frame is None
+        draw_texture(view.texture[1], region.width, region.height, opacity,
+                     depth=view.texture[2] if tested else None, projection=proj_m if tested else None)
 
 
 def factor(value, default: float = 1.0) -> float:
@@ -250,7 +305,7 @@ def _request(view, context, key, scale, view_m, proj_m, settings, background, fr
                           include=local_view_filter(context.space_data), camera=camera).validate()
     except (SceneError, ValueError) as exc:
         LIVE.error = str(exc)  # shown in the Blobs sidebar panel
-        view.shown = (key, scale, None)  # nothing to draw for this key; do not ask again until it changes
+        view.shown = (key, scale, None, None)  # nothing to draw for this key; do not ask again until it changes
         return
     LIVE.error = None
     if refine is None:  # a lit picture is noisy at a sample or two: it is refined once settled

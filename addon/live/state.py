@@ -36,7 +36,8 @@ class ViewState:
         shown = self.shown[2] if self.shown is not None else None
         first = self._buffers[0]
         slot = 1 if first is not None and first.holds(shown) else 0
-        self._buffers[slot] = renderer.host_buffers(width, height, rgba_only=True, reuse=self._buffers[slot])
+        # every pass: the overlay draws against the viewport's depth (the Depth pass)
+        self._buffers[slot] = renderer.host_buffers(width, height, rgba_only=False, reuse=self._buffers[slot])
         return self._buffers[slot]
 
     def collect(self) -> bool:

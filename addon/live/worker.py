@@ -31,20 +31,22 @@ def _loop(jobs: "queue.Queue"):
             try:
                 r = runtime.get_renderer(device, "overlay")
                 into = view.target_buffers(r, snap.render.width, snap.render.height)
-                res = r.render(snap, bottom_up=True, rgba_only=True, into=into, background=background,
+                res = r.render(snap, bottom_up=True, rgba_only=False, into=into, background=background,
                                first_sample=first)
                 rgba = res.rgba
+                depth = res.depth.copy() if first == 0 else None  # (the data passes come with sample 0)
                 shown = view.shown  # (it stays while this view is pending)
                 if first > 0 and shown is not None and shown[0] == key and shown[2] is not None:
                     # more samples of the shown picture: the mean of all (into the other buffer)
                     rgba *= snap.render.samples / samples
                     rgba += shown[2] * (first / samples)
+                    depth = shown[3]
                 elif first > 0:
                     samples = 0  # the view moved on: nothing to refine
-                out = (key, scale, rgba)
+                out = (key, scale, rgba, depth)
             except Exception as exc:  # never let the worker die; show nothing for this key
                 print(f"Skeleton Blobs overlay: {exc}")
-                out = (key, scale, None)
+                out = (key, scale, None, None)
             with view.lock:
                 view.result = out
                 view.result_samples = samples
