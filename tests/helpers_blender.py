@@ -136,3 +136,22 @@ def stand_in_viewport(scene, w, h, shading="SOLID", pointer=12345):
             return bpy.context.evaluated_depsgraph_get()
 
     return Context()
+
+
+def f12_png(scene, tmp_path):
+    """The engine's F12 of `scene` saved by Blender as an 8-bit PNG (undithered), as floats; a
+    Workbench render first gives background mode the GPU context that drawing needs."""
+    from PIL import Image
+
+    scene.render.dither_intensity = 0.0
+    scene.render.engine = "BLENDER_WORKBENCH"
+    scene.render.filepath = str(tmp_path / "wb.png")
+    bpy.ops.render.render(write_still=True)
+    scene.render.engine = "SKELETON_BLOBS"
+    settings = scene.render.image_settings
+    if hasattr(settings, "media_type"):
+        settings.media_type = "IMAGE"
+    settings.file_format, settings.color_mode, settings.color_depth = "PNG", "RGBA", "8"
+    scene.render.filepath = str(tmp_path / "f12.png")
+    bpy.ops.render.render(write_still=True)
+    return np.asarray(Image.open(tmp_path / "f12.png"), np.float32) / 255.0

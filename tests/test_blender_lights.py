@@ -10,7 +10,15 @@ import pytest
 
 bpy = pytest.importorskip("bpy")
 
-from helpers_blender import add_camera, load_pixels, new_curve, new_empty, offscreen, stand_in_viewport  # noqa: E402
+from helpers_blender import (  # noqa: E402
+    add_camera,
+    f12_png,
+    load_pixels,
+    new_curve,
+    new_empty,
+    offscreen,
+    stand_in_viewport,
+)
 
 pytestmark = pytest.mark.blender
 
@@ -424,8 +432,6 @@ def test_a_lit_viewport_draws_what_f12_renders(addon, tmp_path, shading):
     The overlay failed with a NameError for every lit scene before a test drew one."""
     import time
 
-    from PIL import Image
-
     from skeleton_blobs.addon import engine
     from skeleton_blobs.addon.live import overlay, timer
     from skeleton_blobs.addon.live.state import LIT_VIEWPORT_SAMPLES, LIVE
@@ -438,18 +444,7 @@ def test_a_lit_viewport_draws_what_f12_renders(addon, tmp_path, shading):
     settings.lighting, settings.viewport_samples, settings.samples = "SCENE", 1, LIT_VIEWPORT_SAMPLES
     scene.render.resolution_x, scene.render.resolution_y = 48, 32
     scene.render.film_transparent = shading == "SOLID"
-    scene.render.dither_intensity = 0.0
-    scene.render.engine = "BLENDER_WORKBENCH"  # background mode's GPU context for drawing
-    scene.render.filepath = str(tmp_path / "wb.png")
-    bpy.ops.render.render(write_still=True)
-    scene.render.engine = "SKELETON_BLOBS"
-    image_settings = scene.render.image_settings
-    if hasattr(image_settings, "media_type"):
-        image_settings.media_type = "IMAGE"
-    image_settings.file_format, image_settings.color_mode, image_settings.color_depth = "PNG", "RGBA", "8"
-    scene.render.filepath = str(tmp_path / "f12.png")
-    bpy.ops.render.render(write_still=True)
-    f12 = np.asarray(Image.open(tmp_path / "f12.png"), np.float32) / 255.0
+    f12 = f12_png(scene, tmp_path)
 
     w, h = scene.render.resolution_x, scene.render.resolution_y
     ctx = stand_in_viewport(scene, w, h, shading)

@@ -9,7 +9,7 @@ bpy = pytest.importorskip("bpy")
 import skeleton_blobs  # noqa: E402
 from skeleton_blobs.backend.output import read_exr  # noqa: E402
 
-from helpers_blender import offscreen, setup_two_blobs, stand_in_viewport  # noqa: E402
+from helpers_blender import f12_png, offscreen, setup_two_blobs, stand_in_viewport  # noqa: E402
 
 pytestmark = pytest.mark.blender
 
@@ -349,25 +349,6 @@ def test_the_overlay_shows_only_what_a_local_view_shows(addon):
     model, dfm = gather.scene_settings_snapshot(bpy.context.scene)
     shown = gather.gather_objects(dg, model, dfm, include=lambda ob: ob.name == "A")
     assert [o.name for o in shown] == ["A"]
-
-
-def f12_png(scene, tmp_path):
-    """The engine's F12 of `scene` saved by Blender as an 8-bit PNG (undithered), as floats; a
-    Workbench render first gives background mode the GPU context that drawing needs."""
-    from PIL import Image
-
-    scene.render.dither_intensity = 0.0
-    scene.render.engine = "BLENDER_WORKBENCH"
-    scene.render.filepath = str(tmp_path / "wb.png")
-    bpy.ops.render.render(write_still=True)
-    scene.render.engine = "SKELETON_BLOBS"
-    settings = scene.render.image_settings
-    if hasattr(settings, "media_type"):
-        settings.media_type = "IMAGE"
-    settings.file_format, settings.color_mode, settings.color_depth = "PNG", "RGBA", "8"
-    scene.render.filepath = str(tmp_path / "f12.png")
-    bpy.ops.render.render(write_still=True)
-    return np.asarray(Image.open(tmp_path / "f12.png"), np.float32) / 255.0
 
 
 @pytest.mark.parametrize("view,exposure", [("AgX", 0.0), ("Standard", 0.0), ("AgX", 1.5)])
