@@ -335,11 +335,18 @@ def _extract_region(renderer, sd, blocks, blob: int, voxel: float, state: dict, 
     if found == 0:
         return np.zeros((0, 3), np.float32), np.zeros((0, 3), np.int32)
     del values  # (its memory, and the slots', back for marching cubes)
-    if n_parts > 1:  # part by part: the blocks' order, as one launch would have them
+    # on the host: the CPU's parts (in the blocks' order, as one launch would have them), and the
+    # union, whose micro voids are found there (small_voids)
+    if n_parts > 1 or blob < 0:
         cells_np = np.concatenate([c.numpy()[:f] for (c, _), f in zip(slots, found_parts)])
         corners_np = np.concatenate([v.numpy()[:8 * f] for (_, v), f in zip(slots, found_parts)])
         del slots
-        if found >= SPLIT_MIN_CELLS:
+        if blob < 0:  # a micro void's corners are taken as inside: its cells close over it
+            flip = small_voids(cells_np, corners_np)
+            if flip.any():
+                corners_np = corners_np.copy()
+                corners_np[flip] = -corners_np[flip]
+        if n_parts > 1 and found >= SPLIT_MIN_CELLS:  # the CPU's marching cubes in two threads
             result = _polygonise_halves(wp, cells_np, corners_np, voxel)
             _timed(state, "marching cubes", t)
             return result
@@ -352,6 +359,79 @@ def _extract_region(renderer, sd, blocks, blob: int, voxel: float, state: dict, 
     result = verts.numpy().reshape(-1, 3).astype(np.float32), idx.numpy().reshape(-1, 3).astype(np.int32)
     _timed(state, "marching cubes", t)
     return result
+
+
+# the cells' corner offsets, in mesh_cells_kernel's order
+CORNERS = np.array([(0, 0, 0), (1, 0, 0), (1, 1, 0), (0, 1, 0), (0, 0, 1), (1, 0, 1), (1, 1, 1), (0, 1, 1)], np.int64)
+VOID_MAX_POINTS = 8  # a pocket of at most this many lattice points outside the surface, wholly inside: a micro void
+
+
+def small_voids(cells: np.ndarray, corners: np.ndarray) -> np.ndarray:
+    """Which corners of the union's surface cells (cells (F, 3), their values (F * 8), inside below
+    0) lie in a micro void: a pocket of at most VOID_MAX_POINTS lattice points outside the surface,
+    joined along lattice edges, every cell around each of them on the surface (so the union
+    encloses it), as a contact's rim can leave between two blobs' bulges. Marching cubes would
+    close each in a tiny inward shell. Returns a mask over the corners: their values are to be
+    taken as inside, at every cell they belong to, so the field stays one field and the mesh
+    closed."""
+    f = len(cells)
+    v = np.asarray(corners, np.float32).reshape(f, 8)
+    flip = np.zeros((f, 8), bool)
+    out_corner = v > 0.0  # outside the surface (the stored values are negated: inside is below 0)
+    cell_of, corner_of = np.nonzero(out_corner)
+    if not len(cell_of):
+        return flip.ravel()
+    pts = np.asarray(cells, np.int64)[cell_of] + CORNERS[corner_of]
+    lo = pts.min(axis=0) - 1
+    span = pts.max(axis=0) - lo + 2
+
+    def key(q):
+        return ((q[..., 2] - lo[2]) * span[1] + (q[..., 1] - lo[1])) * span[0] + (q[..., 0] - lo[0])
+
+    uniq, inverse, counts = np.unique(key(pts), return_inverse=True, return_counts=True)
+    enclosed = np.flatnonzero(counts == 8)  # all 8 cells around the point are surface cells
+    if not len(enclosed):
+        return flip.ravel()
+    point = np.empty((len(uniq), 3), np.int64)
+    point[inverse] = pts
+    steps = np.array([(1, 0, 0), (-1, 0, 0), (0, 1, 0), (0, -1, 0), (0, 0, 1), (0, 0, -1)], np.int64)
+    near = key(point[enclosed][:, None, :] + steps[None, :, :])  # (E, 6) the axis neighbours
+    at = np.minimum(np.searchsorted(uniq, near), len(uniq) - 1)
+    is_outside = uniq[at] == near  # an outside corner (else inside: see the docstring's argument)
+    is_enclosed = np.zeros(len(uniq), bool)
+    is_enclosed[enclosed] = True
+    parent = {int(k): int(k) for k in enclosed}
+    opened = set()
+
+    def find(a):
+        while parent[a] != a:
+            parent[a] = parent[parent[a]]
+            a = parent[a]
+        return a
+
+    for row, k in enumerate(enclosed.tolist()):
+        for col in range(6):
+            if not is_outside[row, col]:
+                continue
+            other = int(at[row, col])
+            if not is_enclosed[other]:
+                opened.add(k)  # joined to the open outside
+            else:
+                ra, rb = find(k), find(other)
+                if ra != rb:
+                    parent[rb] = ra
+    size, open_roots = {}, set()
+    for k in parent:
+        root = find(k)
+        size[root] = size.get(root, 0) + 1
+        if k in opened:
+            open_roots.add(root)
+    void = np.zeros(len(uniq), bool)
+    for k in parent:
+        root = find(k)
+        void[k] = size[root] <= VOID_MAX_POINTS and root not in open_roots
+    flip[cell_of, corner_of] = void[inverse]
+    return flip.ravel()
 
 
 def _polygonise_halves(wp, cells: np.ndarray, corners: np.ndarray, voxel: float):

@@ -168,3 +168,34 @@ def test_two_halves_on_the_cpu_give_the_same_mesh(renderer, monkeypatch, separat
     for b in (whole.blobs() if separate else [None]):
         pick = (lambda m: m.triangles) if b is None else (lambda m, b=b: m.triangles[m.triangle_blob == b])  # noqa: E731
         assert signed_volume(halves, pick(halves)) == pytest.approx(signed_volume(whole, pick(whole)), rel=1e-6)
+
+
+def shells(mesh):
+    """The union mesh's connected pieces: (signed volume, triangle count) of each."""
+    parent = np.arange(len(mesh.vertices))
+
+    def find(x):
+        while parent[x] != x:
+            parent[x] = parent[parent[x]]
+            x = parent[x]
+        return x
+
+    for a, b, c in mesh.triangles.tolist():
+        ra, rb, rc = find(a), find(b), find(c)
+        parent[rb] = ra
+        parent[find(rc)] = ra
+    roots = np.array([find(v) for v in mesh.triangles[:, 0].tolist()])
+    return [(signed_volume(mesh, mesh.triangles[roots == r]), int((roots == r).sum())) for r in np.unique(roots)]
+
+
+@pytest.mark.parametrize("model", MODELS)
+@pytest.mark.parametrize("scale", [1.0, 0.6])
+def test_the_union_mesh_has_no_micro_shells_at_the_contact_rims(renderer, model, scale):
+    """Two points on a line: the contact rims leave pockets of a lattice point or a few between
+    the bulges, which marching cubes closed in tiny inward shells (4 to 36 of them). They are
+    filled (mesh.small_voids): one closed, outward shell."""
+    scene = make_scene(model, [([-0.6, 0, 0.3], 0.6), ([0.6, 0, 0.3], 0.6), ([[-1.2, 0, -0.5], [1.2, 0, -0.5]], 0.4)])
+    mesh = M.extract(renderer, scene, voxel=M.default_voxel(scene.validate()) * scale)
+    assert_closed_and_wound(mesh)
+    pieces = shells(mesh)
+    assert len(pieces) == 1 and pieces[0][0] > 0, pieces[:5]
