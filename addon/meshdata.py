@@ -58,7 +58,9 @@ def fill_mesh(me: bpy.types.Mesh, mesh, material_index=None, velocity=None):
         me.loops.foreach_set("vertex_index", np.ascontiguousarray(t, np.int32).ravel())
         me.polygons.add(nt)
         me.polygons.foreach_set("loop_start", np.arange(0, 3 * nt, 3, dtype=np.int32))
-        me.polygons.foreach_set("use_smooth", np.ones(nt, bool))
+        sharp = me.attributes.get("sharp_face")  # smooth shading: no sharp faces (Blender 4.1 on)
+        if sharp is not None:
+            me.attributes.remove(sharp)
         if material_index is not None:
             me.polygons.foreach_set("material_index", np.asarray(material_index, np.int32))
     me.update(calc_edges=True)
