@@ -123,13 +123,17 @@ GEOMETRY = ("MESH", "CURVES", "POINTCLOUD", "VOLUME", "FONT", "SURFACE", "META",
 
 def _unhonoured_objects(scene, depsgraph) -> list:
     """What of the scene's objects, materials and passes the engine does not render yet."""
-    out, materials, meshes, catcher, squashed = [], [], False, False, False
+    out, materials, meshes, catcher, squashed, elliptic = [], [], False, False, False, False
     seen = set()
     for ob in depsgraph.objects:
         blob = getattr(ob, "skeleton_blob", None)
         if ob.type in ("EMPTY", "CURVE") and blob is not None and blob.enabled:
             axes = [v.length for v in ob.matrix_world.to_3x3().col]
-            squashed |= ob.type == "EMPTY" and max(axes) - min(axes) > 1e-6 * max(max(axes), 1e-30)
+            uneven = max(axes) - min(axes) > 1e-6 * max(max(axes), 1e-30)
+            squashed |= ob.type == "EMPTY" and uneven
+            if ob.type == "CURVE" and uneven and not elliptic:
+                m = np.array(ob.matrix_world)
+                elliptic = any(gather.elliptic_cross_section(m, pts) for pts, _ in gather.spline_polylines(ob.data))
             mat = gather.blob_material(ob, blob)
             if mat is not None and mat.name not in seen:
                 seen.add(mat.name)
@@ -141,6 +145,9 @@ def _unhonoured_objects(scene, depsgraph) -> list:
     out += materials
     if squashed:
         out.append("a point blob's non-uniform scale (it is a sphere of its largest axis' scale, not an ellipsoid)")
+    if elliptic:
+        out.append("a line blob's scale that differs across the line (it is round, of the mean thickness, not "
+                   "elliptic)")
     if catcher:
         out.append("shadow catchers")
     passes = sorted({label for vl in scene.view_layers if vl.use for attr, label in UNWRITTEN_PASSES

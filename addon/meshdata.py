@@ -53,9 +53,9 @@ def fill_mesh(me: bpy.types.Mesh, mesh, material_index=None, velocity=None):
     nv, nt = len(v), len(t)
     if nv:
         me.vertices.add(nv)
-        me.vertices.foreach_set("co", np.ascontiguousarray(v, np.float32).ravel())
+        _set_builtin(me, "position", "vector", me.vertices, "co", np.ascontiguousarray(v, np.float32).ravel())
         me.loops.add(3 * nt)
-        me.loops.foreach_set("vertex_index", np.ascontiguousarray(t, np.int32).ravel())
+        _set_builtin(me, ".corner_vert", "value", me.loops, "vertex_index", np.ascontiguousarray(t, np.int32).ravel())
         me.polygons.add(nt)
         me.polygons.foreach_set("loop_start", np.arange(0, 3 * nt, 3, dtype=np.int32))
         sharp = me.attributes.get("sharp_face")  # smooth shading: no sharp faces (Blender 4.1 on)
@@ -75,6 +75,17 @@ def fill_mesh(me: bpy.types.Mesh, mesh, material_index=None, velocity=None):
     if nv and hasattr(me, "normals_split_custom_set_from_vertices"):
         me.normals_split_custom_set_from_vertices(np.asarray(mesh.normals, np.float32).reshape(-1, 3).tolist())
     me.update()
+
+
+def _set_builtin(me, attribute: str, field: str, collection, prop: str, values):
+    """Write a mesh's built-in array through its attribute (Blender 4.x: `position`,
+    `.corner_vert`), hundreds of times quicker than the collection's foreach_set for the corners;
+    through the collection where the attribute is missing."""
+    attr = me.attributes.get(attribute)
+    if attr is not None and len(attr.data) * (3 if field == "vector" else 1) == len(values):
+        attr.data.foreach_set(field, values)
+    else:
+        collection.foreach_set(prop, values)
 
 
 def _set_attribute(me, name, kind, domain, values, field):

@@ -9,7 +9,7 @@ bpy = pytest.importorskip("bpy")
 import skeleton_blobs  # noqa: E402
 from skeleton_blobs.backend.output import read_exr  # noqa: E402
 
-from helpers_blender import f12_png, offscreen, setup_two_blobs, stand_in_viewport  # noqa: E402
+from helpers_blender import f12_png, new_curve, offscreen, setup_two_blobs, stand_in_viewport  # noqa: E402
 
 pytestmark = pytest.mark.blender
 
@@ -549,3 +549,26 @@ def test_a_wall_in_front_hides_the_blobs_in_the_viewport(addon, tmp_path, shadin
     assert (blob & right).sum() > 50 and (blob & left).sum() > 50
     assert is_wall[blob & right].all()  # B is behind the wall: the wall shows there
     assert np.allclose(walled[blob & left], plain[blob & left], atol=1e-6)  # A is not behind it
+
+
+def test_scales_a_blob_cannot_follow_are_named(addon):
+    """A point blob scaled (1, 1, 2) stays a sphere, a curve scaled across its line stays round:
+    each is named; a curve scaled along its length is drawn as Blender bevels it, without a word."""
+    from skeleton_blobs.addon import engine
+
+    scene = setup_two_blobs()
+    line = new_curve("L", "POLY", [(-1, 0, -1), (1, 0, -1)], 0.3)
+
+    def said():
+        dg = bpy.context.evaluated_depsgraph_get()
+        return engine.unhonoured(scene, dg, scene.camera.evaluated_get(dg))
+
+    line.scale = (2.0, 1.0, 1.0)  # along its length (x)
+    assert said() == []
+    line.scale = (1.0, 1.0, 2.0)  # across it
+    assert said() == ["a line blob's scale that differs across the line (it is round, of the mean thickness, "
+                      "not elliptic)"]
+    line.scale = (1.0, 1.0, 1.0)
+    bpy.data.objects["A"].scale = (1.0, 1.0, 2.0)
+    assert said() == ["a point blob's non-uniform scale (it is a sphere of its largest axis' scale, not an "
+                      "ellipsoid)"]

@@ -11,7 +11,7 @@ or Scene) the lights and the world come along (docs/math.md 12).
 
 from .camera import camera_from_object, render_size, scene_camera
 from .common import deformation_from
-from .curves import curve_radii, spline_polylines
+from .curves import curve_radii, elliptic_cross_section, spline_polylines
 from .looks import (
     blob_material,
     film_color,
@@ -29,7 +29,7 @@ from .objects import current_depsgraph, gather_blobs, gather_objects
 from .scene import build_scene, scene_settings_snapshot
 
 __all__ = ["blob_material", "build_scene", "camera_from_object", "current_depsgraph", "curve_radii",
-           "deformation_from", "film_color", "gather_blobs", "gather_lights", "gather_objects", "light_emission",
-           "light_from_object", "material_look", "material_unread", "motion_steps", "moved_centres", "render_size",
-           "scene_camera", "scene_settings_snapshot", "spline_polylines", "world_color", "world_from",
-           "world_is_textured"]
+           "deformation_from", "elliptic_cross_section", "film_color", "gather_blobs", "gather_lights",
+           "gather_objects", "light_emission", "light_from_object", "material_look", "material_unread", "motion_steps",
+           "moved_centres", "render_size", "scene_camera", "scene_settings_snapshot", "spline_polylines",
+           "world_color", "world_from", "world_is_textured"]

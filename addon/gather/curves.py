@@ -265,6 +265,31 @@ def pull_back(pts: np.ndarray, widths: np.ndarray, start: float, end: float):
     return out, np.interp(at, length, widths)
 
 
+def _cross_axes(matrix: np.ndarray, pts: np.ndarray):
+    """At each point of an object-space polyline, the two axes a circle across the line becomes."""
+    lin = np.asarray(matrix, np.float64)[:3, :3]
+    d = np.gradient(pts, axis=0)
+    norm = np.linalg.norm(d, axis=1, keepdims=True)
+    d = np.where(norm > 0, d / np.maximum(norm, 1e-300), [[1.0, 0.0, 0.0]])
+    helper = np.where(np.abs(d[:, :1]) < 0.9, [[1.0, 0.0, 0.0]], [[0.0, 1.0, 0.0]])
+    u = np.cross(d, helper)
+    u /= np.linalg.norm(u, axis=1, keepdims=True)
+    v = np.cross(d, u)
+    return u @ lin.T, v @ lin.T
+
+
+def elliptic_cross_section(matrix: np.ndarray, pts: np.ndarray) -> bool:
+    """Whether the object's scale makes the round cross-section an ellipse somewhere (a scale
+    that differs across the line), which a line blob draws round (cross_scale)."""
+    if len(pts) < 2:
+        return False
+    mu, mv = _cross_axes(matrix, pts)
+    # an ellipse: the images of the circle's directions differ in length (u, v and their diagonal)
+    lu, lv, ld = (np.linalg.norm(x, axis=1) for x in (mu, mv, (mu + mv) / np.sqrt(2.0)))
+    ref = np.maximum(lu, 1e-300)
+    return bool(np.any(np.abs(lv - lu) > 1e-4 * ref) or np.any(np.abs(ld - lu) > 1e-4 * ref))
+
+
 def cross_scale(matrix: np.ndarray, pts: np.ndarray) -> np.ndarray:
     """At each point of an object-space polyline, how much the object's matrix scales a circle
     across the line there (the bevel's cross-section): the geometric mean of the two axes the
@@ -274,14 +299,7 @@ def cross_scale(matrix: np.ndarray, pts: np.ndarray) -> np.ndarray:
     n = len(pts)
     if n < 2:
         return np.full(max(n, 1), float(np.linalg.norm(lin, axis=0).max()))
-    d = np.gradient(pts, axis=0)
-    norm = np.linalg.norm(d, axis=1, keepdims=True)
-    d = np.where(norm > 0, d / np.maximum(norm, 1e-300), [[1.0, 0.0, 0.0]])
-    helper = np.where(np.abs(d[:, :1]) < 0.9, [[1.0, 0.0, 0.0]], [[0.0, 1.0, 0.0]])
-    u = np.cross(d, helper)
-    u /= np.linalg.norm(u, axis=1, keepdims=True)
-    v = np.cross(d, u)
-    mu, mv = u @ lin.T, v @ lin.T
+    mu, mv = _cross_axes(matrix, pts)
     area = np.linalg.norm(np.cross(mu, mv), axis=1)  # the circle's area grows by this
     return np.sqrt(area)
 
