@@ -442,27 +442,32 @@ def _timed_first_render(cache: str, prebuilt_dir: str | None, device: str = "cpu
 
 def first_render(repeats: int = 3, log=print, device: str = "cpu") -> list:
     """The first render at 640x360 on `device` (the CPU unless asked) in a fresh process with an
-    empty kernel cache: with the kernels the package ships (or, when it ships none, the CPU kernels
-    built here first) and without them (Warp compiles every module). Medians over `repeats`
-    processes of each."""
+    empty kernel cache: with the kernels the package ships (or, when it ships none, those built
+    here first: the CPU objects, or on CUDA a CUBIN for this GPU's architecture) and without them
+    (Warp compiles every module). Medians over `repeats` processes of each."""
     import os
     import shutil
     import tempfile
 
     from . import prebuilt, prebuilt_build
-    from .device import warp
+    from .device import resolve_device, warp
 
     wp = warp()
     work = tempfile.mkdtemp(prefix="skeleton_blobs_first_render_")
     try:
         where, files = prebuilt.describe(wp)
         source = "shipped with the package"
-        if not files:
-            if device != "cpu":
-                raise RuntimeError("no shipped kernels to time on CUDA: python -m skeleton_blobs kernels --build")
-            where = prebuilt_build.build(os.path.join(work, "prebuilt"), cpu=True, ptx_arch=None, cubin_archs=(),
-                                   log=lambda m: None)
-            source = "the CPU kernels, built for this measurement"
+        if not files:  # none shipped: build what this device loads, as the extension would ship it
+            if device == "cpu":
+                where = prebuilt_build.build(os.path.join(work, "prebuilt"), cpu=True, ptx_arch=None, cubin_archs=(),
+                                             log=lambda m: None)
+                source = "the CPU kernels, built for this measurement"
+            else:
+                arch = int(wp.get_device(resolve_device(device)).arch)
+                log({"note": f"no shipped kernels: compiling a CUBIN for sm_{arch} first (a minute or two)"})
+                where = prebuilt_build.build(os.path.join(work, "prebuilt"), cpu=False, ptx_arch=None,
+                                             cubin_archs=(arch,), log=lambda m: None)
+                source = f"a CUBIN for sm_{arch}, built for this measurement"
         shipped_dir = str(where.parent)
         rows = []
         for label, pdir in (("compile", None), ("shipped kernels", shipped_dir)):
@@ -486,6 +491,8 @@ def first_render(repeats: int = 3, log=print, device: str = "cpu") -> list:
 
 
 def _fmt_first(r) -> str:
+    if "note" in r:
+        return r["note"]
     extra = f", {r['kernels']}" if "kernels" in r else ""
     return (f"{r['case']:<40} {r['seconds']:6.2f} s median of {len(r['runs_s'])} "
             f"({', '.join(f'{s:.2f}' for s in r['runs_s'])}); modules compiled: {r['modules_compiled']}{extra}")
