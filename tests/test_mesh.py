@@ -199,3 +199,18 @@ def test_the_union_mesh_has_no_micro_shells_at_the_contact_rims(renderer, model,
     assert_closed_and_wound(mesh)
     pieces = shells(mesh)
     assert len(pieces) == 1 and pieces[0][0] > 0, pieces[:5]
+
+
+@pytest.mark.parametrize("model", MODELS)
+def test_separate_shells_hold_what_the_owner_rule_gives_each_blob(renderer, model):
+    """Four blobs pressed into one another, with cores where three overlap: each blob's shell
+    encloses the part of the union the ray caster's owner and the volume integral give it
+    (docs/math.md 5.1, the seam rule included), within the mesh's crease rounding. Comparing raw
+    deformed fields instead moved 3-4% of a blob's volume to its neighbour here."""
+    rng = np.random.default_rng(1)
+    scene = make_scene(model, [(rng.uniform(-0.6, 0.6, 3), rng.uniform(0.6, 0.9)) for _ in range(4)])
+    sep = M.extract(renderer, scene, separate=True, voxel=0.04)
+    assert_closed_and_wound(sep)
+    shells = np.array([signed_volume(sep, sep.triangles[sep.triangle_blob == b]) for b in range(4)])
+    owned, rest = renderer.blob_volumes(scene, samples=96)
+    assert np.all(np.abs(shells - owned) <= 0.015 * owned), (shells, owned)

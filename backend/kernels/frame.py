@@ -224,15 +224,18 @@ BOUND_CUT = wp.constant(1.0e-4)  # a vertex this close (relative) to its blob's 
 
 @wp.func
 def blob_region(sd: SceneData, b: int, p: wp.vec3):
-    """(G, g_b - g_j, j) at p: the union's value G, and how far blob b's deformed field exceeds
-    the largest of any other blob j (raw fields, without the seam rule, so that in the seam
-    between two flattened blobs the partition is their equal-field surface; an exact tie is
-    +-SEAM, the lower index's). Blobs whose bound does not reach p do not count (g_b there:
-    NO_HIT; no j: j = -1 and the difference is huge)."""
+    """(G, v_b - v_j, j) at p: the union's value G, and how far blob b's value v_b (scene_value:
+    g_b - iso, at least SEAM inside b's undeformed blob) exceeds the largest of any other blob j.
+    That is the owner rule of the ray caster and the volume (docs/math.md 5.1): b owns p where it
+    is positive. An exact tie is +-SEAM, the lower index's. Blobs whose bound does not reach p do
+    not count (v_b there: NO_HIT; no j: j = -1 and the difference is huge). The fourth value says
+    which of v_b (bit 1) and v_j (bit 2) is the floor SEAM rather than g - iso: its gradient is 0."""
     G = float(NO_HIT)
-    gb = float(NO_HIT)
-    gj = float(NO_HIT)
+    vb = float(NO_HIT)
+    vj = float(NO_HIT)
     j = int(-1)
+    floor_b = int(0)
+    floor_j = int(0)
     cell = cell_id(sd, cell_coords(sd, p))
     for q in range(sd.cell_start[cell], sd.cell_start[cell + 1]):
         item = sd.cell_items[q]
@@ -242,46 +245,51 @@ def blob_region(sd: SceneData, b: int, p: wp.vec3):
         if r2[0] < bound * bound:
             par_i = sd.obj_par[i]
             g = deformed_fields(sd, par_i, sd.obj_nbr[i], p, p, p, 1, r2, 1)[0]
-            G = wp.max(G, scene_value(g, sd.iso, r2[0], par_i[3]))
+            v = scene_value(g, sd.iso, r2[0], par_i[3])
+            G = wp.max(G, v)
+            floor = wp.where(v > g - sd.iso, 1, 0)
             if i == b:
-                gb = wp.max(gb, g)
-            elif g > gj:
-                gj = g
+                if v > vb:
+                    vb = v
+                    floor_b = floor
+            elif v > vj or (v == vj and i < j):
+                vj = v
                 j = i
+                floor_j = floor
     d = float(-NO_HIT)
-    if gb <= float(NO_HIT):
+    if vb <= float(NO_HIT):
         d = float(NO_HIT)
     elif j >= 0:
-        d = gb - gj
+        d = vb - vj
         if d == 0.0:  # equal fields: the lower index owns the point, for both blobs' meshes alike
             if b < j:
                 d = float(SEAM)
             else:
                 d = -float(SEAM)
-    return G, d, j
+    return G, d, j, floor_b | (floor_j << 1)
 
 
 @wp.func
 def region_value(sd: SceneData, b: int, p: wp.vec3):
-    """> 0 inside the part of the union that blob b owns (inside the union, where its deformed
-    field is larger than every other blob's, docs/math.md 11), < 0 outside it; b < 0: G, the whole
-    union. Across the contact surface of b and j it is g_b - g_j, the exact negative of j's value
+    """> 0 inside the part of the union that blob b owns (inside the union, where its value v_b is
+    larger than every other blob's, docs/math.md 5.1 and 11), < 0 outside it; b < 0: G, the whole
+    union. Across the contact surface of b and j it is v_b - v_j, the exact negative of j's value
     there, so both meshes cross each lattice edge at the same point."""
     if b < 0:
         g, owner = eval_scene(sd, p)
         return g
-    G, d, j = blob_region(sd, b, p)
+    G, d, j, flat = blob_region(sd, b, p)
     return wp.min(G, d)
 
 
 @wp.func
 def refine_value(sd: SceneData, b: int, p: wp.vec3, contact: int):
     """What the refinement brackets: region_value, or on a contact edge (both ends inside the
-    union, b >= 0) the partition term g_b - g_j alone, which is the exact negative of j's, so that
+    union, b >= 0) the partition term v_b - v_j alone, which is the exact negative of j's, so that
     both blobs' refinements take the same steps to the same point."""
     if contact == 0:
         return region_value(sd, b, p)
-    G, d, j = blob_region(sd, b, p)
+    G, d, j, flat = blob_region(sd, b, p)
     return d
 
 
@@ -436,8 +444,8 @@ def mesh_refine_kernel(sd: SceneData, blobs: wp.array(dtype=int), origin: wp.vec
     fa = float(0.0)
     fe = float(0.0)
     if b >= 0:  # the ends' values as refine_value has them, from one evaluation each
-        Ga, da, ja = blob_region(sd, b, a)
-        Ge, de, je = blob_region(sd, b, e)
+        Ga, da, ja, flat_a = blob_region(sd, b, a)
+        Ge, de, je, flat_e = blob_region(sd, b, e)
         if Ga > 0.0 and Ge > 0.0:
             contact = 1
             fa = da
@@ -521,6 +529,8 @@ def mesh_normal_kernel(sd: SceneData, blobs: wp.array(dtype=int), points: wp.arr
     owner = b
     j = int(-1)
     cut = int(-1)
+    grad_b = float(1.0)  # the weights of g_b's and g_j's gradients in the region's (0: the floor SEAM)
+    grad_j = float(1.0)
     if b < 0:
         g, o = eval_scene(sd, p)
         owner = o
@@ -530,9 +540,12 @@ def mesh_normal_kernel(sd: SceneData, blobs: wp.array(dtype=int), points: wp.arr
             if o < 0:
                 owner = i
     else:
-        G, d, rival = blob_region(sd, b, p)
+        G, d, rival, flat = blob_region(sd, b, p)
         if d < G:  # the contact with rival bounds b here
             j = rival
+            if flat == 1 or flat == 2:  # one side is the floor SEAM: the surface is the other's g = iso
+                grad_b = float(1 - (flat & 1))
+                grad_j = float(1 - (flat >> 1))
         rb, ub = skeleton_nearest(sd, sd.obj_seg[b], p)
         if wp.abs(rb - sd.obj_bound[b]) < BOUND_CUT * sd.obj_bound[b]:
             cut = b
@@ -541,9 +554,9 @@ def mesh_normal_kernel(sd: SceneData, blobs: wp.array(dtype=int), points: wp.arr
         r, u = skeleton_nearest(sd, sd.obj_seg[cut], p)
         n = u
     elif owner >= 0:
-        grad = deformed_field_gradient(sd, owner, p)
+        grad = deformed_field_gradient(sd, owner, p) * grad_b
         if j >= 0:
-            grad = grad - deformed_field_gradient(sd, j, p)
+            grad = grad - deformed_field_gradient(sd, j, p) * grad_j
         n = -grad
     length = wp.length(n)
     if length > ZERO_GRADIENT:
