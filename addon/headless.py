@@ -15,7 +15,7 @@ import signal
 import sys
 
 from ..backend.checks import SceneError, printable
-from ..backend.files import check_output, make_staging
+from ..backend.files import check_output, make_staging, remove_stale
 from ..backend.scene import MAX_RESOLUTION
 from .frames import BLENDER_FRAMES, parse_frames
 
@@ -92,8 +92,6 @@ def combined_to_png(exr_path: str, png_path: str, scene) -> None:
 
 def remove_stale_staging(out_dir):
     """Staging folders of runs that are gone (backend.files.stale: killed here, or a day old)."""
-    from ..backend.files import remove_stale
-
     remove_stale(out_dir, STAGING)
 
 

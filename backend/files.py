@@ -102,17 +102,16 @@ def stale(path: str, tag: re.Match) -> bool:
         return False
 
 
-def remove_stale(folder: str, prefix: str, suffix: str = "") -> list[str]:
-    """Remove the entries of `folder` named `prefix` + run_tag() + ... + `suffix` (suffix may be
-    followed by an extension) that belong to runs that are gone (`stale`). Files and folders;
-    nothing of another name is ever touched. Returns the names removed."""
+def _remove_stale_named(folder: str, head: str, tail: str) -> list[str]:
+    """Remove the entries of `folder` whose names are the regex `head`, run_tag()'s form, a
+    tempfile's random letters and the regex `tail`, and which belong to runs that are gone
+    (`stale`). Files and folders; nothing of another name is ever touched. Returns the names."""
     removed = []
     try:
         names = os.listdir(folder)
     except OSError:
         return removed
-    pattern = re.compile(re.escape(prefix) + _RUN_TAG.pattern + r"[A-Za-z0-9_]+" + re.escape(suffix)
-                         + (r"(\.[^.]*)?" if suffix else ""))
+    pattern = re.compile(head + _RUN_TAG.pattern + r"[A-Za-z0-9_]+" + tail)
     for name in names:
         m = pattern.fullmatch(name)
         path = os.path.join(folder, name)
@@ -129,21 +128,20 @@ def remove_stale(folder: str, prefix: str, suffix: str = "") -> list[str]:
     return removed
 
 
+def remove_stale(folder: str, prefix: str) -> list[str]:
+    """Remove the entries of `folder` named `prefix` + run_tag() + XXXX (make_staging's) that
+    belong to runs that are gone (`stale`). Returns the names removed."""
+    return _remove_stale_named(folder, re.escape(prefix), "")
+
+
 def _partial_prefix(base: str) -> str:
     return f".{base}."
 
 
 def remove_stale_partials(folder: str) -> list[str]:
-    """Remove the temporaries of runs that are gone (killed mid-write). Returns their names."""
-    removed = []
-    try:
-        names = os.listdir(folder)
-    except OSError:
-        return removed
-    bases = {m.group(1) for m in (re.fullmatch(r"\.(.+?)\." + re.escape(RUN_MARK) + r"\+.*", n) for n in names) if m}
-    for base in bases:
-        removed += remove_stale(folder, _partial_prefix(base), PARTIAL)
-    return removed
+    """Remove the temporaries of runs that are gone (killed mid-write), `_temporary`'s names
+    `.NAME.` + run_tag() + XXXX + `.partial` and the output's extension. Returns their names."""
+    return _remove_stale_named(folder, r"\..+?\.", re.escape(PARTIAL) + r"(\.[^.]*)?")
 
 
 def make_staging(folder: str, prefix: str) -> str:
