@@ -6,6 +6,7 @@ import warp as wp
 
 from .. import fields as _reference
 from ..parameters import MODEL_ID
+from ..scene import HIDDEN_FROM_CAMERA, HIDDEN_FROM_SHADOWS
 
 # CPU code for the platform's baseline CPU (Warp's tuning flags without -march=native): one object
 # runs on every CPU of the platform, so the kernels the extension ships load anywhere (prebuilt.py);
@@ -36,11 +37,11 @@ PANO_CENTRAL_CYLINDRICAL = wp.constant(6)
 
 FAR = wp.constant(1.0e10)  # background depth, as Blender's Depth pass
 NO_HIT = wp.constant(-1.0e30)  # G where no object's bound reaches the point
-# SceneData.obj_flags' bits: a holdout; hidden from camera rays; casting no shadow (scene.HIDDEN_*
-# shifted by one)
+# SceneData.obj_flags' bits (prepare.host.object_flags: holdout | hidden << 1): a holdout; hidden
+# from camera rays; casting no shadow
 FLAG_HOLDOUT = wp.constant(1)
-FLAG_NO_CAMERA = wp.constant(2)
-FLAG_NO_SHADOW = wp.constant(4)
+FLAG_NO_CAMERA = wp.constant(HIDDEN_FROM_CAMERA << 1)
+FLAG_NO_SHADOW = wp.constant(HIDDEN_FROM_SHADOWS << 1)
 SEAM = wp.constant(_reference.SEAM)  # G, at least, inside an undeformed blob: the contact surface is inside
 FAR_DIST2 = wp.constant(1.0e30)  # a squared distance beyond every skeleton
 T_NEVER = wp.constant(1.0e30)  # a ray parameter past every scene: empty intervals are [T_NEVER, -T_NEVER]

@@ -7,6 +7,8 @@ import warp as wp
 from .data import (
     AXIS_EPS2,
     DIR_EPS,
+    FLAG_NO_CAMERA,
+    FLAG_NO_SHADOW,
     LATTICE_SLACK,
     MAX_LATTICE,
     MODULE_OPTIONS,
@@ -287,9 +289,6 @@ def pick_int(j: int, v: wp.vec3i):
     return wp.where(j == 0, v[0], wp.where(j == 1, v[1], v[2]))
 
 
-NO_CAMERA_BIT, NO_SHADOW_BIT = 2, 4  # data.FLAG_NO_CAMERA, FLAG_NO_SHADOW (a compile-time choice per trace)
-
-
 def _trace_function(any_hit: bool):
     """trace's function, or with any_hit (shadow rays) one that stops at the first lattice point
     inside a blob instead of bisecting to the surface (its t is that point's). The camera's
@@ -392,7 +391,7 @@ def _trace_function(any_hit: bool):
             if cell == skip_cell:
                 cell_skip = skip
             g, owner = eval_cell(sd, cell, p, o + d * t1, o + d * t2, n, cell_skip,
-                                 wp.static(NO_SHADOW_BIT if any_hit else NO_CAMERA_BIT))
+                                 wp.static(FLAG_NO_SHADOW if any_hit else FLAG_NO_CAMERA))
             if bisecting == 0:
                 j = n  # the first point inside, or outside every bound; n if none is
                 for q in range(3):
