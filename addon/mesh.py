@@ -67,11 +67,10 @@ class SKELETON_BLOBS_OT_convert_to_mesh(_MeshOptions, bpy.types.Operator):
             part = mesh if b is None else mesh.part(b)
             name = "Skeleton Blobs" if b is None else f"{mesh.names[b]} (mesh)"
             me = bpy.data.meshes.new(name)
-            blobs = part.blobs()
-            for k in blobs:
+            blobs, slot = np.unique(part.triangle_blob, return_inverse=True)  # (part.blobs(), each triangle's)
+            for k in blobs.tolist():
                 me.materials.append(blob_material(f"{mesh.names[k]} (blob)", mesh.colors[k]))
-            index = {k: i for i, k in enumerate(blobs)}
-            fill_mesh(me, part, np.array([index[k] for k in part.triangle_blob], np.int32))
+            fill_mesh(me, part, slot.astype(np.int32))
             made.append(_new_object(context, name, me))
         for ob in context.selected_objects:
             ob.select_set(False)

@@ -24,8 +24,8 @@ _previous = {}  # live object name -> (frame, {blob name: skeleton points})
 
 
 def _skeletons(snap) -> dict:
-    ends = np.cumsum(snap.point_counts)
-    return {name: snap.points[e - c:e].copy() for name, e, c in zip(snap.names, ends, snap.point_counts)}
+    """Each blob's skeleton points by name (copies: they are kept for the next frame)."""
+    return {name: pts.copy() for name, pts in zip(snap.names, snap.object_points())}
 
 
 def vertex_velocity(mesh, snap, before, fps: float) -> np.ndarray:
