@@ -1,5 +1,5 @@
 """The "Skeleton Blobs" Image: the scene camera's view, kept current on frame changes and edits
-(through the worker, handlers.tick stores it), or rendered now (`update_image`)."""
+(through the worker; timer.tick stores it), or rendered now (`update_image`)."""
 
 import bpy
 import numpy as np
@@ -46,7 +46,7 @@ def image_scene(depsgraph, report=None):
 
 
 def request_image(depsgraph):
-    """Render the Image on the worker thread; handlers.tick stores it when it lands."""
+    """Render the Image on the worker thread; timer.tick stores it when it lands."""
     if depsgraph.scene.camera is None:
         return
     try:

@@ -80,7 +80,7 @@ class LiveState:
 
     def __init__(self):
         self.version = 0  # bumped by every change of the scene; part of every view's key
-        self.timer = False  # the main-thread timer (handlers.tick) is registered
+        self.timer = False  # the main-thread timer (timer.tick) is registered
         self.draw_handle = None  # the overlay's SpaceView3D draw handler
         self.image_dirty = True  # the Image waits for a render of the current version
         self.error = None  # why the overlay cannot render the current settings (the sidebar shows it)

@@ -2,7 +2,7 @@
 
 The main thread validates a snapshot and submits it for a view; the worker keeps only the
 newest request of each view, renders it and leaves the result in the view for the main thread
-to collect (handlers.tick, the draw callback).
+to collect (timer.tick, the draw callback).
 """
 
 import queue
