@@ -11,6 +11,7 @@ import numpy as np
 
 X_MIN = 1e-6  # single layer: x = r / k clamped away from 0 (the field is infinite there)
 SEAM = 1e-30  # G, at least, inside an undeformed blob (docs/math.md section 5)
+ENVELOPE = 0.5  # the bulges fade out where f_i falls below this fraction of iso (docs/math.md 4.7)
 
 
 # --- 2.1 dual layer -------------------------------------------------------------------------
@@ -68,6 +69,13 @@ def single_propagation(fj, c, m, h, iso):
     low = h * t * t * (3.0 - 2.0 * t)
     high = h + (big_l - 3.0 * h) * u * u + (2.0 * h - big_l) * u**3
     return np.where(fj < c, 0.0, np.where(fj <= m, low, high))
+
+
+def envelope(fi, iso):
+    """The factor e(f_i) on i's bulges (docs/math.md 4.7): 1 where f_i >= ENVELOPE iso, falling
+    C1-smoothly (a smoothstep in f_i) to 0 at f_i = 0, the edge of i's support."""
+    t = np.clip(np.asarray(fi, np.float64) / (ENVELOPE * iso), 0.0, 1.0)
+    return t * t * (3.0 - 2.0 * t)
 
 
 def sigma(delta_i, rho_i, kappa):
@@ -248,8 +256,8 @@ class ReferenceScene:
             return dual_layer_field(r, p["k"], p["r0"], p["R"])
         return single_layer_field(r, p["k"])
 
-    def term(self, i, j, fj, rj):
-        """d_ij at points where f_j = fj (r_j = rj)."""
+    def term(self, i, j, fj, rj, fi):
+        """d_ij at points where f_j = fj (r_j = rj) and f_i = fi (the bulge's envelope)."""
         iso = self.scene.iso
         inter = iso - fj
         pi, pj = self.params[i], self.params[j]
@@ -262,7 +270,7 @@ class ReferenceScene:
             if self.model == "single_layer_scaled":
                 h, m = scaled_parameters(sigma(self.delta[i, j], pi["rho"], self.dfm.kappa), m, h, self.dfm.iso)
             prop = single_propagation(fj, self.dfm.c, m, h, self.dfm.iso)
-        return np.where(fj > iso, inter, prop)
+        return np.where(fj > iso, inter, envelope(fi, iso) * prop)
 
     def iso(self):
         return self.scene.iso
@@ -273,7 +281,7 @@ class ReferenceScene:
         fi = self.field(i, r[i])
         total = fi.copy()
         for j in np.nonzero(self.collides[i])[0]:
-            total += self.term(i, j, self.field(j, r[j]), r[j])
+            total += self.term(i, j, self.field(j, r[j]), r[j], fi)
         return np.where(fi > 0.0, total, 0.0)
 
     def blob_of(self, points):

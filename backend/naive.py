@@ -14,6 +14,7 @@ from .kernels import (
     NO_HIT,
     CameraData,
     bisection_done,
+    bulge_envelope,
     camera_ray,
     field_sq,
     lattice_index,
@@ -68,9 +69,11 @@ def naive_eval(nd: NaiveData, p: wp.vec3):
         gi = float(0.0)
         if fi > 0.0:
             gi = fi
+            env = bulge_envelope(nd.iso, fi)
             for j in range(nd.n):
                 if j != i and nd.collides[i * nd.n + j] != 0:
-                    gi += term_sq(nd.model, nd.iso, nd.c, naive_dist2(nd, j, p), nd.obj_par[j], nd.pair[i * nd.n + j])
+                    gi += term_sq(nd.model, nd.iso, nd.c, naive_dist2(nd, j, p), nd.obj_par[j], nd.pair[i * nd.n + j],
+                                  env)
         vi = scene_value(gi, nd.iso, di2, nd.obj_par[i][3])
         if vi > best:
             best = vi

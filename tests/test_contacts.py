@@ -144,3 +144,82 @@ def test_the_volumes_command(tmp_path, capsys):
     assert main(["volumes", str(path), "--device", "cpu"]) == 0
     lines = capsys.readouterr().out.strip().splitlines()
     assert len(lines) == 2 and all("at rest" in ln and "%" in ln for ln in lines)
+
+
+def _top_view_hits(renderer, scene, width):
+    """Hit points, owners and normals of an orthographic top view (the camera at z = 10)."""
+    res = renderer.render(scene, width, width)
+    ys, xs = np.nonzero(res.object_id > 0)
+    size = scene.camera.ortho_scale / width
+    points = np.c_[(xs + 0.5) * size - scene.camera.ortho_scale / 2,
+                   scene.camera.ortho_scale / 2 - (ys + 0.5) * size, 10.0 - res.depth[ys, xs]]
+    return res, points, res.object_id[ys, xs] - 1
+
+
+def _normal_jumps_off_the_rims(res, margin=2):
+    """The largest angle (degrees) between the normals of neighbouring hit pixels, leaving out
+    those within `margin` pixels of a change of owner (contact rims and silhouettes, creases by
+    design)."""
+    oid, n = res.object_id, res.normal
+    near = np.zeros(oid.shape, bool)
+    for axis in (0, 1):
+        step = np.diff(oid, axis=axis) != 0
+        pad = [(0, 0), (0, 0)]
+        pad[axis] = (1, 0)
+        near |= np.pad(step, pad)
+        pad[axis] = (0, 1)
+        near |= np.pad(step, pad)
+    for _ in range(margin):
+        near = near | np.roll(near, 1, 0) | np.roll(near, -1, 0) | np.roll(near, 1, 1) | np.roll(near, -1, 1)
+    worst = 0.0
+    for a, b, ka, kb in ((n[:, 1:], n[:, :-1], near[:, 1:], near[:, :-1]), (n[1:], n[:-1], near[1:], near[:-1])):
+        ok = ~ka & ~kb & (oid[: a.shape[0], : a.shape[1]] > 0)
+        cos = np.clip(np.einsum("...i,...i->...", a, b), -1.0, 1.0)[ok]
+        worst = max(worst, float(np.degrees(np.arccos(cos.min()))))
+    return worst
+
+
+def _dual_packs():
+    top = dict(eye=(0, 0, 10), target=(0, 0, 0), up=(0, 1, 0), scale=7.0)
+    from conftest import ortho_camera
+
+    cam = ortho_camera(**top)
+    square = [([x, y, 0], 1.0) for x in (-0.6, 0.6) for y in (-0.6, 0.6)]
+    cube = [([x, y, z], 1.0) for x in (-0.45, 0.45) for y in (-0.45, 0.45) for z in (-0.45, 0.45)]
+    return {
+        "pair, a = 1": make_scene("dual_layer", [([-0.5, 0, 0], 1.0), ([0.5, 0, 0], 1.0)], camera=cam, a=1.0),
+        "square of 4": make_scene("dual_layer", square, camera=cam),
+        "square of 4, a = 0.8": make_scene("dual_layer", square, camera=cam, a=0.8),
+        "cube of 8": make_scene("dual_layer", cube, camera=cam),
+    }
+
+
+@pytest.mark.parametrize("name", list(_dual_packs()))
+def test_dual_layer_bulges_never_reach_their_support(renderer, name):
+    """docs/math.md 4.7: the bulges fade out before the support R, so the deformed surface is a
+    level set of g and never the sphere r_i = R, where g jumped from above iso to 0 (before, at the
+    paper's defaults but for a: 864 of 2,296 hit pixels of the pair, 44, 908 and 188 of the
+    squares and the cube). Checked against the float64
+    reference: every hit is on G = 0 inside the support, its normal is the reference's gradient,
+    and neighbouring normals turn smoothly off the contact rims."""
+    scene = _dual_packs()[name]
+    ref = F.ReferenceScene(scene)
+    res, points, owner = _top_view_hits(renderer, scene, 96)
+    assert len(points) > 1000
+    support = np.array([ref.params[o]["R"] for o in owner])
+    dist = np.array([F.skeleton_distance(points[k:k + 1], *ref.segs[o])[0] for k, o in enumerate(owner)])
+    assert np.all(dist < support * (1 - 1e-3)), int(np.sum(dist >= support * (1 - 1e-3)))
+    g, _ = ref.evaluate(points)
+    assert np.abs(g).max() < 0.02  # on the level set (the jump at the support was about 1)
+    h = 1e-5
+    grad = np.zeros_like(points)
+    for b in np.unique(owner):
+        sel = owner == b
+        for ax in range(3):
+            d = np.zeros(3)
+            d[ax] = h
+            grad[sel, ax] = (ref.g(b, points[sel] + d) - ref.g(b, points[sel] - d)) / (2 * h)
+    n_ref = -grad / np.linalg.norm(grad, axis=1, keepdims=True)
+    n = res.normal[res.object_id > 0]
+    assert np.percentile(np.degrees(np.arccos(np.clip(np.einsum("ij,ij->i", n, n_ref), -1, 1))), 99) < 1.0
+    assert _normal_jumps_off_the_rims(res) < 40.0

@@ -134,6 +134,19 @@ def test_g_is_C1_across_the_other_surface():
     assert slope(lambda s: float(F.dual_propagation(s, k, 0.3, 10.0)), 1e-9, +1) == pytest.approx(k, rel=1e-4)
 
 
+def test_the_bulge_envelope_is_one_above_its_knee_and_fades_C1_to_the_support():
+    """e(f_i) (docs/math.md 4.7): exactly 1 from ENVELOPE iso up, 0 at f_i = 0, slope 0 at both
+    ends, monotone between."""
+    iso = 1.0
+    knee = F.ENVELOPE * iso
+    f = np.linspace(0.0, 2.0 * iso, 2001)
+    e = F.envelope(f, iso)
+    assert np.all(e[f >= knee] == 1.0) and e[0] == 0.0
+    assert np.all(np.diff(e) >= 0.0)
+    assert slope(lambda x: float(F.envelope(x, iso)), 0.0, +1) == pytest.approx(0.0, abs=1e-4)
+    assert slope(lambda x: float(F.envelope(x, iso)), knee, -1) == pytest.approx(0.0, abs=1e-4)
+
+
 # --- 4.4 scaled single layer ------------------------------------------------------------------
 
 def test_scaled_single_layer():

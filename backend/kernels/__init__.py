@@ -22,7 +22,7 @@ frame kernel and its builds, the point queries). The names below are the package
 
 from . import frame
 from .data import DUAL_LAYER, FAR, NO_HIT, SCALED_SINGLE_LAYER, SINGLE_LAYER, CameraData, SceneData, ShadeData
-from .fields import field_sq, segment_dist2, segment_ndist2, term_sq
+from .fields import bulge_envelope, field_sq, segment_dist2, segment_ndist2, term_sq
 from .frame import (
     CUDA_RENDER_BUILD,
     MESH_BLOCK,
@@ -50,7 +50,8 @@ from .shade import camera_ray
 from .trace import bisection_done, cell_runs, lattice_index, scene_value
 
 __all__ = ["frame", "accumulate_kernel", "DUAL_LAYER", "FAR", "NO_HIT", "SCALED_SINGLE_LAYER", "SINGLE_LAYER",
-           "CameraData", "SceneData", "ShadeData", "field_sq", "segment_dist2", "segment_ndist2", "term_sq",
+           "CameraData", "SceneData", "ShadeData", "bulge_envelope", "field_sq", "segment_dist2", "segment_ndist2",
+           "term_sq",
            "CUDA_RENDER_BUILD", "RENDER_MAX_REGISTERS", "TILE_H", "TILE_W", "build_options", "field_kernel",
            "gradient_kernel", "object_field_kernel", "render_kernel", "render_lit_kernel", "render_kernel_build",
            "tile_pixel", "volume_kernel", "MESH_BLOCK", "MESH_BLOCK_POINTS", "MESH_LATTICE_THREADS",

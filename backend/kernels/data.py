@@ -48,6 +48,7 @@ T_NEVER = wp.constant(1.0e30)  # a ray parameter past every scene: empty interva
 DIR_EPS = wp.constant(1.0e-20)  # a direction component this small counts as zero (parallel to that axis)
 AXIS_EPS2 = wp.constant(1.0e-12)  # a ray whose squared component across a capsule's axis is this small runs along it
 ZERO_GRADIENT = wp.constant(1.0e-20)  # a gradient this short has no direction: the normal is 0
+ENVELOPE = wp.constant(_reference.ENVELOPE)  # bulges fade out below this fraction of iso in f_i (docs/math.md 4.7)
 X_MIN = wp.constant(_reference.X_MIN)  # single layer: x = r / k clamped away from 0 (the field is infinite there)
 F_MAX = wp.constant(1.0 / _reference.X_MIN)  # single layer: k / r capped where x = X_MIN
 MAX_LATTICE = wp.constant(1.0e9)  # lattice indices stay well inside int32, however small dt

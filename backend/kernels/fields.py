@@ -3,7 +3,7 @@ their analytic gradient (docs/math.md sections 1, 2 and 4), in float32."""
 
 import warp as wp
 
-from .data import DUAL_LAYER, F_MAX, FAR_DIST2, MODULE_OPTIONS, X_MIN, SceneData
+from .data import DUAL_LAYER, ENVELOPE, F_MAX, FAR_DIST2, MODULE_OPTIONS, X_MIN, SceneData
 
 wp.set_module_options(MODULE_OPTIONS)
 
@@ -189,8 +189,30 @@ def field_slope(model: int, r: float, par: wp.vec4):
 # --- deformation terms (docs/math.md section 4) ---------------------------------------------
 
 @wp.func
-def deformation_term(model: int, iso: float, c: float, fj: float, rj: float, par_j: wp.vec4, coef: wp.vec4):
-    """d_ij at a point where j's field is fj (distance rj, used by the dual layer only); coef are
+def bulge_envelope(iso: float, fi: float):
+    """e(f_i), the factor on i's bulges (docs/math.md 4.7): exactly 1 where f_i >= ENVELOPE iso,
+    a smoothstep in f_i down to 0 at the edge of i's support."""
+    t = fi / (ENVELOPE * iso)
+    if t >= 1.0:
+        return 1.0
+    t = wp.max(t, 0.0)
+    return t * t * (3.0 - 2.0 * t)
+
+
+@wp.func
+def bulge_envelope_slope(iso: float, fi: float):
+    """de/df_i."""
+    t = fi / (ENVELOPE * iso)
+    if t >= 1.0 or t <= 0.0:
+        return 0.0
+    return 6.0 * t * (1.0 - t) / (ENVELOPE * iso)
+
+
+@wp.func
+def deformation_term(model: int, iso: float, c: float, fj: float, rj: float, par_j: wp.vec4, coef: wp.vec4,
+                     env: float):
+    """d_ij at a point where j's field is fj (distance rj, used by the dual layer only), its bulge
+    times env, the envelope e(f_i) of bulge_envelope; coef are
     the pair's terms as prepare.term_coefficients writes them: dual A, B, C, w; single layers
     h', m', 1 / (m' - c), 1 / L' (0 when L' = 0). The single layers' branches are selects, so that
     a warp's lanes in different zones do not take turns."""
@@ -202,9 +224,9 @@ def deformation_term(model: int, iso: float, c: float, fj: float, rj: float, par
         if s <= 0.0 or s > w:
             return 0.0
         if s <= 0.5 * w:
-            return ((coef[0] * s + coef[1]) * s + par_j[0]) * s
+            return ((coef[0] * s + coef[1]) * s + par_j[0]) * s * env
         sw = s - w
-        return coef[2] * sw * sw * (4.0 * s - w)
+        return coef[2] * sw * sw * (4.0 * s - w) * env
     h = coef[0]  # 4.3 / 4.4 (h', m' already scaled)
     m = coef[1]
     t = (fj - c) * coef[2]
@@ -213,7 +235,7 @@ def deformation_term(model: int, iso: float, c: float, fj: float, rj: float, par
     u = (fj - m) * coef[3]
     high = h + (big_l - 3.0 * h) * u * u + (2.0 * h - big_l) * u * u * u
     d = wp.where(fj <= m, low, high)
-    d = wp.where(fj < c, 0.0, d)
+    d = wp.where(fj < c, 0.0, d * env)
     return wp.where(fj > iso, iso - fj, d)  # 4.1 interpenetration zone
 
 
@@ -247,20 +269,32 @@ def deformation_slope(model: int, iso: float, c: float, fj: float, rj: float, pa
 
 @wp.func
 def deformed_field_gradient(sd: SceneData, i: int, p: wp.vec3):
-    """The gradient of g_i at p (docs/math.md section 4), analytically: zero where f_i <= 0. It
+    """The gradient of g_i at p (docs/math.md section 4), analytically: zero where f_i <= 0, and
+    through the envelope, d(e(f_i) P)/dp = e grad P + e'(f_i) P grad f_i for the bulges' sum P. It
     reads the neighbour entries as deformed_fields does (nbr_seg, nbr_opar, nbr_coef)."""
     ri, ui = skeleton_nearest(sd, sd.obj_seg[i], p)
     par_i = sd.obj_par[i]
-    if field(sd.model, ri, par_i) <= 0.0:
+    fi = field(sd.model, ri, par_i)
+    if fi <= 0.0:
         return wp.vec3(0.0, 0.0, 0.0)
-    grad = ui * field_slope(sd.model, ri, par_i)
+    env = bulge_envelope(sd.iso, fi)
+    env_slope = bulge_envelope_slope(sd.iso, fi)
+    df = field_slope(sd.model, ri, par_i)
+    grad = ui * df
+    bulge_sum = float(0.0)
     nb = sd.obj_nbr[i]
     for e in range(nb[0], nb[0] + nb[1]):
         par_j = sd.nbr_opar[e]
+        coef = sd.nbr_coef[e]
         rj, uj = skeleton_nearest(sd, sd.nbr_seg[e], p)
         fj = field(sd.model, rj, par_j)
-        grad += uj * deformation_slope(sd.model, sd.iso, sd.c, fj, rj, par_j, sd.nbr_coef[e])
-    return grad
+        slope = deformation_slope(sd.model, sd.iso, sd.c, fj, rj, par_j, coef)
+        if fj <= sd.iso:  # a bulge: times e(f_i)
+            slope = slope * env
+            if env_slope != 0.0:
+                bulge_sum += deformation_term(sd.model, sd.iso, sd.c, fj, rj, par_j, coef, 1.0)
+        grad += uj * slope
+    return grad + ui * (df * env_slope * bulge_sum)
 
 
 @wp.func
@@ -274,19 +308,19 @@ def base_field(model: int, live: int, r2: float, par: wp.vec4):
 
 
 @wp.func
-def term_sq(model: int, iso: float, c: float, rj2: float, par_j: wp.vec4, coef: wp.vec4):
-    """d_ij at squared distance rj2 from j's skeleton (deformation_term; the distance itself is
-    taken only for the dual layer, the single layers need f_j alone)."""
+def term_sq(model: int, iso: float, c: float, rj2: float, par_j: wp.vec4, coef: wp.vec4, env: float):
+    """d_ij at squared distance rj2 from j's skeleton, its bulge times env (deformation_term; the
+    distance itself is taken only for the dual layer, the single layers need f_j alone)."""
     rj = float(0.0)
     if model == DUAL_LAYER:
         rj = wp.sqrt(rj2)
-    return deformation_term(model, iso, c, field_sq(model, rj2, par_j), rj, par_j, coef)
+    return deformation_term(model, iso, c, field_sq(model, rj2, par_j), rj, par_j, coef, env)
 
 
 @wp.func
-def add_term(sd: SceneData, grows: bool, total: float, rj2: float, par_j: wp.vec4, coef: wp.vec4):
+def add_term(sd: SceneData, grows: bool, total: float, env: float, rj2: float, par_j: wp.vec4, coef: wp.vec4):
     if grows:
-        return total + term_sq(sd.model, sd.iso, sd.c, rj2, par_j, coef)
+        return total + term_sq(sd.model, sd.iso, sd.c, rj2, par_j, coef, env)
     return total
 
 
@@ -295,20 +329,23 @@ def deformed_fields(sd: SceneData, par_i: wp.vec4, nb: wp.vec2i, p0: wp.vec3, p1
                     r2: wp.vec3, near: int):
     """g_i (docs/math.md section 4) at those of p0, p1, p2 whose bit is set in `near`, given i's parameters and
     neighbour entries and the points' squared distances r2 to i's skeleton: f_i plus the terms
-    of the colliding objects where f_i > 0, and 0 where f_i <= 0. The neighbours' data and
+    of the colliding objects where f_i > 0 (their bulges times e(f_i)), and 0 where f_i <= 0. The neighbours' data and
     segments are loaded once for all the points."""
     t0, g0 = base_field(sd.model, near & 1, r2[0], par_i)
     t1, g1 = base_field(sd.model, near & 2, r2[1], par_i)
     t2, g2 = base_field(sd.model, near & 4, r2[2], par_i)
     if g0 or g1 or g2:
+        e0 = bulge_envelope(sd.iso, t0)  # each point's f_i, before the terms
+        e1 = bulge_envelope(sd.iso, t1)
+        e2 = bulge_envelope(sd.iso, t2)
         for e in range(nb[0], nb[0] + nb[1]):
             rng = sd.nbr_seg[e]
             par_j = sd.nbr_opar[e]
             coef = sd.nbr_coef[e]
             rj2 = segments_dist2(sd, rng[0], rng[1], p0, p1, p2, n)
-            t0 = add_term(sd, g0, t0, rj2[0], par_j, coef)
-            t1 = add_term(sd, g1, t1, rj2[1], par_j, coef)
-            t2 = add_term(sd, g2, t2, rj2[2], par_j, coef)
+            t0 = add_term(sd, g0, t0, e0, rj2[0], par_j, coef)
+            t1 = add_term(sd, g1, t1, e1, rj2[1], par_j, coef)
+            t2 = add_term(sd, g2, t2, e2, rj2[2], par_j, coef)
     return wp.vec3(t0, t1, t2)
 
 
