@@ -9,6 +9,7 @@ _FIELDS = {
     "deformation.c": "Start (c)", "deformation.m": "Peak (m)", "deformation.h": "Height (h)",
     "deformation.iso": "Iso Value", "deformation.kappa": "Full Compression", "deformation.a": "Bulge Amplitude (a)",
     "deformation.w_ratio": "Bulge Width", "render.step": "Step Scale", "render.step_scale": "Step Scale",
+    "render.marching": "Marching",
     "render.samples": "Samples",
     "render.width": "Resolution X", "render.height": "Resolution Y",
 }

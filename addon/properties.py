@@ -147,6 +147,10 @@ class SkeletonBlobSceneSettings(bpy.types.PropertyGroup):
     step_scale: FloatProperty(name="Step Scale", default=1.0, min=0.05, max=4.0,
                               description="Marching step as a multiple of the default (smallest radius / 8); "
                                           "smaller finds thinner features, larger is faster", **TAG)
+    marching: EnumProperty(name="Marching", default="PAPER", items=(
+        ("PAPER", "Paper", "The paper's fixed step: fast, may miss features thinner than a step"),
+        ("EXACT", "Exact", "Steps a bound of the fields proves safe: no surface thicker than a thousandth of "
+                           "the smallest radius is missed, at 2-4 times the ray casting time")), **TAG)
     show_overlay: BoolProperty(name="Show Blobs Overlay", default=True,
                                description="Draw the blobs over every 3D viewport", **TAG)
     overlay_scale: FloatProperty(name="Overlay Resolution", default=1.0, min=0.1, max=1.0, subtype="FACTOR",

@@ -119,7 +119,10 @@ def draw_quality(layout, scene):
     col = layout.column(align=True)
     col.prop(s, "samples")
     col.prop(s, "viewport_samples")
-    layout.prop(s, "step_scale")
+    layout.prop(s, "marching")
+    row = layout.row()
+    row.active = s.marching == "PAPER"  # exact marching does not depend on the step
+    row.prop(s, "step_scale")
 
 
 def draw_output(layout, scene):

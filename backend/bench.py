@@ -176,7 +176,15 @@ def with_two_lights(scene: ValidScene) -> ValidScene:
     return replace(scene, lighting="SCENE", lights=lights, world=World())
 
 
-VARIANTS = {"dof": with_depth_of_field, "lit": with_two_lights}  # a case's variant of its scene
+def with_exact_marching(scene: ValidScene) -> ValidScene:
+    """The scene traced by exact marching (docs/math.md 6.5) instead of the paper's fixed step."""
+    from dataclasses import replace
+
+    return replace(scene, render=replace(scene.render, marching="EXACT"))
+
+
+VARIANTS = {"dof": with_depth_of_field, "lit": with_two_lights,  # a case's variant of its scene
+            "exact": with_exact_marching}
 
 
 def run_case(renderer, name, n_points, n_lines, width, height, frames, repeats, naive_budget_s, log, variant=None):
@@ -252,16 +260,20 @@ def _matches(pattern: str, name: str) -> bool:
 
 def cases(quick: bool):
     if quick:
-        return [(f"paper {p}p+{ln}l @128", p, ln, 128, 128) for p, ln in PAPER_MIXES]
+        return ([(f"paper {p}p+{ln}l @128", p, ln, 128, 128) for p, ln in PAPER_MIXES]
+                + [("paper 50p+0l @128, exact marching", 50, 0, 128, 128, "exact")])
     out = []
     for res in (256, 512):
         out += [(f"paper {p}p+{ln}l @{res}", p, ln, res, res) for p, ln in PAPER_MIXES]
+    out += [(f"paper {p}p+{ln}l @512, exact marching", p, ln, 512, 512, "exact") for p, ln in PAPER_MIXES]
     out.append(("1080p 50p+10l", 50, 10, 1920, 1080))
+    out.append(("1080p 50p+10l, exact marching", 50, 10, 1920, 1080, "exact"))
     out.append(("1080p 50p+10l, depth of field", 50, 10, 1920, 1080, "dof"))
     out.append(("1080p 50p+10l, two lights and shadows", 50, 10, 1920, 1080, "lit"))
     out.append(("paper 50p+0l @512, two lights and shadows", 50, 0, 512, 512, "lit"))
     out.append(("paper 10p+0l @256, two lights and shadows", 10, 0, 256, 256, "lit"))
     out.append(("viewport 480x270 50p+10l", 50, 10, 480, 270))  # what an artist drags blobs around in
+    out.append(("viewport 480x270 50p+10l, exact marching", 50, 10, 480, 270, "exact"))
     for n in (100, 1000, 10000, 100000):
         out.append((f"1080p scale {n}", n - n // 5, n // 5, 1920, 1080))
     out.append(("1080p scale 1000000 points", 1000000, 0, 1920, 1080))

@@ -64,15 +64,16 @@ def frame_kernel(device: str, lit: bool = False):
 
 
 def kernel_modules(wp, device: str, lit: bool = True) -> list:
-    """The Warp modules a Renderer on `device` loads, in order (prebuilt.py ships these): the lit
-    frame kernel's last (a Renderer loads it at its first lit frame)."""
+    """The Warp modules a Renderer on `device` loads, in order (prebuilt.py ships these); with `lit`
+    also those it loads when first needed, last: the lit frame kernel's (at its first lit frame)
+    and exact marching's bounds (at its first exactly marched frame)."""
     from . import kernels
     from .prepare import kernels as prepare_kernels
     from .prepare import ops
 
     return [wp.get_module(kernels.frame.__name__), wp.get_module(ops.__name__),
             wp.get_module(prepare_kernels.__name__), frame_kernel(device).module,
-            *([frame_kernel(device, lit=True).module] if lit else [])]
+            *([frame_kernel(device, lit=True).module, wp.get_module(kernels.march.__name__)] if lit else [])]
 
 
 @dataclass
@@ -123,6 +124,7 @@ class Renderer:
             for module in kernel_modules(self.wp, self.device, lit=False):
                 kernel_cache.load_module(self.wp, module, self.device, notice)
         self._lit_kernel = None  # the lit frame kernel, loaded at the first lit frame (lit_kernel)
+        self._exact_loaded = False  # exact marching's bounds kernel, loaded at its first frame (marching)
         self._studio = None  # the studio kernel's (unread) ShadeData, made at its first launch
         self.prepare_ops = DeviceOps(self.device)  # prepare()'s pair search and grid, here
         self.device_prepare = DevicePrepare(self.prepare_ops)  # ... or the whole preparation, for a frame's render
@@ -245,9 +247,28 @@ class Renderer:
             frame = self.device_prepare.frame(scene)
             if frame is not None:
                 self.last_prepared_on = "device"
-                return frame.scene_data
+                return self.marching(scene, frame.scene_data)
         self.last_prepared_on = "host"
-        return self.upload(self.prepare(scene))
+        return self.marching(scene, self.upload(self.prepare(scene)))
+
+    def marching(self, scene: ValidScene, sd):
+        """sd set for the scene's marching (render.marching): the paper's lattice, or exact marching
+        with each object's Lipschitz bound computed on the device once per prepared frame
+        (docs/math.md 6.5)."""
+        sd.exact = int(scene.render.marching == "EXACT")
+        sd.min_step = float(scene.exact_min_step)
+        n = sd.obj_par.shape[0]
+        if sd.exact and (sd.obj_lip is None or sd.obj_lip.shape[0] != n):
+            wp = self.wp
+            if not self._exact_loaded:
+                with init_lock:
+                    kernel_cache.load_module(wp, wp.get_module(self.kernels.march.__name__), self.device, self.notice)
+                self._exact_loaded = True
+            sd.obj_lip = wp.empty(n, dtype=wp.vec4, device=self.device)
+            sd.obj_taper = wp.empty(n, dtype=wp.vec2, device=self.device)
+            wp.launch(self.kernels.exact_bounds_kernel, dim=n, inputs=[sd], outputs=[sd.obj_lip, sd.obj_taper],
+                      device=self.device)
+        return sd
 
     def _prepared(self, scene: ValidScene):
         """The uploaded frame of `scene`, reused when only the camera or the image changed.
@@ -258,14 +279,14 @@ class Renderer:
         key = scene_fingerprint(scene)
         cached_key, cached_sd = self._frame_cache
         if cached_key is not None and cached_key == key:
-            return cached_sd
+            return self.marching(scene, cached_sd)
         if scene.deformation.preserve_volume:
             _frame, sd = self.preserving_volume(scene, volume.VolumeSolver.PRESERVE_SAMPLES)
         else:
             sd = self.scene_data(scene)
         self._frame_cache = (key, sd)
         self.prepared_frames += 1
-        return sd
+        return self.marching(scene, sd)
 
     # --- volumes (docs/math.md 4.6) ---------------------------------------------------------------
     def rest_volumes(self, scene: ValidScene, samples: int = volume.DEFAULT_SAMPLES, which=None) -> np.ndarray:

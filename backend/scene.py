@@ -185,6 +185,7 @@ class RenderSettings:
     step: float | None = None  # docs/math.md section 6: default min rho / 8
     tol: float | None = None  # docs/math.md section 6: default min rho * 1e-4
     step_scale: float = 1.0  # the default step's multiple (Blender's Step Scale); `step` overrides both
+    marching: str = "PAPER"  # MARCHING_MODES: the paper's fixed step, or exact steps (docs/math.md 6.5)
     film_transparent: bool = True  # Blender's Film > Transparent; off: film_color behind the blobs
     film_color: tuple = (0.0, 0.0, 0.0)  # the world's colour, scene linear, behind the blobs of an opaque film
 
@@ -214,6 +215,7 @@ class RenderSettings:
         if self.tol is not None:
             self.tol = check_positive(f"{path}.tol", self.tol)
         self.step_scale = check_positive(f"{path}.step_scale", self.step_scale)
+        self.marching = check_choice(f"{path}.marching", self.marching, MARCHING_MODES)
         self.film_transparent = check_flag(f"{path}.film_transparent", self.film_transparent)
         self.film_color = check_rgb(f"{path}.film_color", self.film_color)
         if not STEP_SCALE_RANGE[0] <= self.step_scale <= STEP_SCALE_RANGE[1]:
@@ -221,6 +223,8 @@ class RenderSettings:
                              f"{STEP_SCALE_RANGE[1]:g}, got {fmt_value(self.step_scale)}")
 
 
+MARCHING_MODES = ("PAPER", "EXACT")  # RenderSettings.marching
+EXACT_FEATURE = 1e-3  # exact marching steps over nothing thicker than this fraction of the thinnest radius
 SHUTTER_POSITIONS = ("START", "CENTER", "END")
 MAX_MOTION_STEPS = 64  # time samples of one frame's motion blur (each its own collision state)
 
@@ -524,6 +528,12 @@ class ValidScene:
         thinnest radius / 8 times render.step_scale. The host and device preparations, the mesh
         and the add-on read this, never a formula of their own."""
         return self.render.marching_step(self.thinnest)
+
+    @property
+    def exact_min_step(self) -> float:
+        """Exact marching's shortest step (docs/math.md 6.5): EXACT_FEATURE of the thinnest radius, so
+        that no stretch of blob thicker than that along a ray is stepped over."""
+        return EXACT_FEATURE * self.thinnest
 
     @property
     def bisection_tol(self) -> float:

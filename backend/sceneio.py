@@ -33,7 +33,7 @@ _MOTION_KEYS = {"time", "points", "camera_matrix"}
 _CAMERA_KEYS = {"type", "matrix_world", "lens", "sensor_width", "sensor_height", "sensor_fit", "shift_x",
                 "shift_y", "ortho_scale", "clip_start", "clip_end", "view_matrix", "projection_matrix"}
 _CAMERA_KEYS_2 = _CAMERA_KEYS | {"panorama", "dof", "view_window"}
-_RENDER_KEYS = {"width", "height", "samples", "step", "tol", "step_scale", "film_transparent", "film_color"}
+_RENDER_KEYS = {"width", "height", "samples", "step", "tol", "step_scale", "marching", "film_transparent", "film_color"}
 _OBJECT_KEYS = {"name", "points", "cyclic", "params", "color", "pass_index", "holdout"}
 _OBJECT_KEYS_2 = _OBJECT_KEYS | {"widths"}
 _OBJECT_KEYS_3 = _OBJECT_KEYS_2 | {"roughness", "metallic", "ior", "specular", "visible_camera", "visible_shadow"}
@@ -225,6 +225,8 @@ def scene_to_dict(scene: Scene | ValidScene) -> dict:
         render["tol"] = scene.render.tol
     if scene.render.step_scale != 1.0:
         render["step_scale"] = scene.render.step_scale
+    if scene.render.marching != "PAPER":
+        render["marching"] = scene.render.marching
     if not scene.render.film_transparent:
         render["film_transparent"] = False
         render["film_color"] = list(scene.render.film_color)

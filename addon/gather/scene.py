@@ -29,6 +29,7 @@ def build_scene(depsgraph, camera: Camera, width: int, height: int, samples: int
         if lights or s.lighting == "SCENE":
             snap.lighting, snap.lights, snap.world = "SCENE", lights, world_from(scene)
     snap.render.step_scale = s.step_scale  # of the default step (ValidScene.marching_step)
+    snap.render.marching = s.marching
     snap.render.film_transparent = bool(scene.render.film_transparent)
     snap.render.film_color = film_color(scene)
     return snap

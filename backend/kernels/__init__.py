@@ -2,8 +2,9 @@
 
 One fused launch per frame computes every output (`frame.render_kernel`). Each thread is one
 pixel (a warp takes an 8x4 tile): it casts `samples` rays (sample 0 at the pixel centre, the
-rest jittered), marches each on the fixed-step lattice t_k = t_start + k dt, refines the first
-outside->inside bracket by bisection and shades the hit.
+rest jittered), marches each on the fixed-step lattice t_k = t_start + k dt (or, with exact marching, by steps a
+Lipschitz bound proves safe: `march`), refines the first outside->inside bracket by bisection and
+shades the hit.
 
 The fast path samples the *same* lattice as fixed-step marching, so it finds the same first
 hit; it only skips lattice points that are provably outside: points in grid cells no object
@@ -15,12 +16,13 @@ or two bisection steps), sharing their loads, which changes no bit of the pictur
 
 Modules, each a Warp module: `data` (the structs, model ids and named constants), `fields`
 (distances, fields, deformation terms, g_i and its gradient), `trace` (the grid, the bounds'
-ray intervals, the marcher), `shade` (normals, the studio shading, camera rays, samples), `light`
+ray intervals, the paper's marcher), `march` (exact marching and the choice of marcher), `shade`
+(normals, the studio shading, camera rays, samples), `light`
 (the scene's lights, shadow rays and materials), `frame` (the
 frame kernel and its builds, the point queries). The names below are the package's interface.
 """
 
-from . import frame
+from . import frame, march
 from .data import DUAL_LAYER, FAR, NO_HIT, SCALED_SINGLE_LAYER, SINGLE_LAYER, CameraData, SceneData, ShadeData
 from .fields import bulge_envelope, field_sq, segment_dist2, segment_ndist2, term_sq
 from .frame import (
@@ -46,12 +48,13 @@ from .frame import (
     tile_pixel,
     volume_kernel,
 )
+from .march import exact_bounds_kernel
 from .shade import camera_ray
 from .trace import bisection_done, cell_runs, lattice_index, scene_value
 
-__all__ = ["frame", "accumulate_kernel", "DUAL_LAYER", "FAR", "NO_HIT", "SCALED_SINGLE_LAYER", "SINGLE_LAYER",
+__all__ = ["frame", "march", "accumulate_kernel", "DUAL_LAYER", "FAR", "NO_HIT", "SCALED_SINGLE_LAYER", "SINGLE_LAYER",
            "CameraData", "SceneData", "ShadeData", "bulge_envelope", "field_sq", "segment_dist2", "segment_ndist2",
-           "term_sq",
+           "term_sq", "exact_bounds_kernel",
            "CUDA_RENDER_BUILD", "RENDER_MAX_REGISTERS", "TILE_H", "TILE_W", "build_options", "field_kernel",
            "gradient_kernel", "object_field_kernel", "render_kernel", "render_lit_kernel", "render_kernel_build",
            "tile_pixel", "volume_kernel", "MESH_BLOCK", "MESH_BLOCK_POINTS", "MESH_LATTICE_THREADS",

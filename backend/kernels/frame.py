@@ -12,8 +12,9 @@ from .fields import (
     skeleton_nearest,
 )
 from .light import shade_lit
+from .march import trace
 from .shade import camera_ray, lens_jitter, pixel_jitter, sample_ray, shade, surface_normal
-from .trace import cell_coords, cell_id, eval_cell, eval_scene, scene_value, trace
+from .trace import cell_coords, cell_id, eval_cell, eval_scene, scene_value
 
 wp.set_module_options(MODULE_OPTIONS)
 

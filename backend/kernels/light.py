@@ -16,7 +16,7 @@ from .data import (
     SceneData,
     ShadeData,
 )
-from .trace import trace_any
+from .march import trace_any
 
 wp.set_module_options(MODULE_OPTIONS)
 

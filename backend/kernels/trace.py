@@ -290,12 +290,12 @@ def pick_int(j: int, v: wp.vec3i):
 
 
 def _trace_function(any_hit: bool):
-    """trace's function, or with any_hit (shadow rays) one that stops at the first lattice point
+    """trace_lattice's function, or with any_hit (shadow rays) one that stops at the first lattice point
     inside a blob instead of bisecting to the surface (its t is that point's). The camera's
     trace carries none of the shadow one's code (wp.static)."""
 
-    def trace(sd: SceneData, o: wp.vec3, d: wp.vec3, t_start: float, t_end: float):
-        """First hit (t, owner) of the ray on [t_start, t_end]; owner -1 for no hit.
+    def trace_lattice(sd: SceneData, o: wp.vec3, d: wp.vec3, t_start: float, t_end: float):
+        """First hit (t, owner) of the ray on [t_start, t_end] by the paper's marching; owner -1 for no hit.
 
         One loop, one evaluation site (it keeps the CUDA kernel's registers down): marching the
         lattice t_k = t_start + k dt, then bisecting the first outside->inside bracket to tol. Runs
@@ -442,9 +442,9 @@ def _trace_function(any_hit: bool):
                             lo = t2
         return hit_t, hit_owner
 
-    return trace
+    return trace_lattice
 
 
-trace = wp.func(_trace_function(False))
-trace_any = wp.func(_trace_function(True))  # shadow rays: whether, not where
+trace_lattice = wp.func(_trace_function(False))
+trace_lattice_any = wp.func(_trace_function(True))  # shadow rays: whether, not where
 
