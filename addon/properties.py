@@ -150,7 +150,7 @@ class SkeletonBlobSceneSettings(bpy.types.PropertyGroup):
     marching: EnumProperty(name="Marching", default="PAPER", items=(
         ("PAPER", "Paper", "The paper's fixed step: fast, may miss features thinner than a step"),
         ("EXACT", "Exact", "Steps a bound of the fields proves safe: no surface thicker than a thousandth of "
-                           "the smallest radius is missed, at 2-4 times the ray casting time")), **TAG)
+                           "the smallest radius is missed, at about twice the ray casting time")), **TAG)
     show_overlay: BoolProperty(name="Show Blobs Overlay", default=True,
                                description="Draw the blobs over every 3D viewport", **TAG)
     overlay_scale: FloatProperty(name="Overlay Resolution", default=1.0, min=0.1, max=1.0, subtype="FACTOR",

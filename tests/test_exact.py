@@ -92,19 +92,28 @@ def test_exact_marching_lands_on_the_same_surface_as_the_paper_where_both_hit(re
 
 
 def test_shadow_rays_march_exactly_too(renderer):
-    """A lit scene in exact mode: a blob's shadow on its neighbour, as the paper's mode casts it."""
+    """A lit scene in exact mode: the blobs' shadows on their neighbours, as the paper's mode casts
+    them, away from the contact creases (where a hit a little elsewhere on the crease moves the
+    shadow ray's start into the neighbour)."""
     from skeleton_blobs.backend.scene import Light
 
     scene = _scenes("single_layer_scaled")["diagonal cluster"]
     key = np.eye(4)
     key[:3, 3] = (2.0, -2.0, 4.0)
-    lit = replace(scene.validate(), lighting="SCENE", lights=(Light(name="key", type="POINT", matrix_world=key,
-                                                                   energy=400.0, radius=0.0),))
+    lit = replace(scene.validate(), lighting="SCENE", render=replace(scene.render, width=96, height=96),
+                  lights=(Light(name="key", type="POINT", matrix_world=key, energy=400.0, radius=0.0),))
     paper = renderer.render(lit)
     exact = renderer.render(_exact(lit))
-    both = (paper.object_id > 0) & (exact.object_id > 0)
+    oid = paper.object_id
+    crease = np.zeros(oid.shape, bool)
+    crease[:, 1:] |= oid[:, 1:] != oid[:, :-1]
+    crease[:, :-1] |= oid[:, 1:] != oid[:, :-1]
+    crease[1:] |= oid[1:] != oid[:-1]
+    crease[:-1] |= oid[1:] != oid[:-1]
+    both = (oid > 0) & (exact.object_id == oid) & ~crease
+    assert both.sum() > 300
     diff = np.abs(paper.rgba[both][:, :3] - exact.rgba[both][:, :3]).max(axis=1)
-    assert np.mean(diff < 1e-2) > 0.97
+    assert np.mean(diff < 1e-2) > 0.98
 
 
 def test_a_marching_mode_is_checked():

@@ -71,6 +71,9 @@ class SceneData:
     obj_lip: wp.array(dtype=wp.vec4)  # exact marching: 1 / L_i (L_i >= |grad g_i| outside the blobs), the sum of
     # sup |grad P_ij| and of sup P_ij over i's bulges, and sup |grad r_i| (march.exact_bounds_kernel)
     obj_taper: wp.array(dtype=wp.vec2)  # exact marching: the smallest width factor, the largest |w'|
+    nbr_exact: wp.array(dtype=wp.vec4)  # exact marching, per neighbour entry: its bulge's sup, sup |grad|, and
+    # the normalised distance from the neighbour's skeleton beyond which it is 0 (march.exact_entries_kernel)
+    nbr_taper: wp.array(dtype=wp.vec2)  # exact marching: the neighbour's taper, as obj_taper
     seg_a: wp.array(dtype=wp.vec3)  # a segment's first end
     seg_d: wp.array(dtype=wp.vec4)  # b - a, and 1 / |b - a|^2 (0 for a point): no division per distance
     seg_w: wp.array(dtype=wp.vec2)  # tapered lines: the width factor at a and its change to b

@@ -14,7 +14,7 @@ from .data import (
     T_NEVER,
     SceneData,
 )
-from .fields import bulge_envelope, deformed_fields, field, field_sq, segments_dist2
+from .fields import add_term, base_field, bulge_envelope, field, field_sq, segments_dist2
 from .trace import (
     bisection_done,
     cell_coords,
@@ -128,6 +128,24 @@ def exact_bounds_kernel(sd: SceneData, lip: wp.array(dtype=wp.vec4), taper: wp.a
     taper[i] = ti
 
 
+@wp.kernel
+def exact_entries_kernel(sd: SceneData, entry: wp.array(dtype=wp.vec4), entry_taper: wp.array(dtype=wp.vec2)):
+    """Per neighbour entry (docs/math.md 6.5): its bulge's sup and sup |grad| (through the neighbour's
+    lambda), the normalised distance from the neighbour's skeleton beyond which the bulge is 0 (dual:
+    r0_j + w; single layers: where f_j falls below c), and the neighbour's taper."""
+    e = wp.tid()
+    par_j = sd.nbr_opar[e]
+    coef = sd.nbr_coef[e]
+    tj = taper_of(sd, sd.nbr_seg[e])
+    sup, slope = bulge_sup(sd.model, sd.iso, par_j, coef)
+    zone = par_j[0] / (sd.c + 1.0)
+    if sd.model == DUAL_LAYER:
+        zone = par_j[1] + coef[3]
+    grow = 1.0001  # against float32 rounding
+    entry[e] = wp.vec4(sup * grow, slope * (1.0 + par_j[2] * tj[1]) / tj[0] * grow, zone * grow, 0.0)
+    entry_taper[e] = tj
+
+
 # --- marching ---------------------------------------------------------------------------------
 
 @wp.func
@@ -142,19 +160,50 @@ def bound_distance(taper: wp.vec2, r: float, bound: float):
 
 
 @wp.func
-def local_bound(sd: SceneData, model: int, par: wp.vec4, lip: wp.vec4, r: float, bulges: float, s: float):
+def reach_field(sd: SceneData, par_i: wp.vec4, nb: wp.vec2i, p: wp.vec3, r2: wp.vec3):
+    """g_i at p (deformed_fields' value, to the bit) and how its bulges can grow around p: the sum S of
+    sup |grad P_ij| over the neighbours whose bulge zone holds p, and for the others the sum B of
+    their sups and the least distance D from p to their zones (docs/math.md 6.5)."""
+    g, grows = base_field(sd.model, 1, r2[0], par_i)
+    s_in = float(0.0)
+    b_out = float(0.0)
+    d_out = float(T_NEVER)
+    if grows:
+        env = bulge_envelope(sd.iso, g)
+        for e in range(nb[0], nb[0] + nb[1]):
+            rng = sd.nbr_seg[e]
+            rj2 = segments_dist2(sd, rng[0], rng[1], p, p, p, 1)
+            g = add_term(sd, grows, g, env, rj2[0], sd.nbr_opar[e], sd.nbr_coef[e])
+            ex = sd.nbr_exact[e]
+            rj = wp.sqrt(rj2[0])
+            if rj < ex[2]:
+                s_in += ex[1]
+            else:
+                b_out += ex[0]
+                d_out = wp.min(d_out, bound_distance(sd.nbr_taper[e], rj, ex[2]))
+    return g, s_in, b_out, d_out
+
+
+@wp.func
+def local_bound(sd: SceneData, model: int, par: wp.vec4, lip: wp.vec4, r: float, bulges: float,
+                reach: wp.vec3, s: float):
     """An upper bound of g_i over the ball of radius s around a point at normalised distance r whose
-    bulges sum to `bulges` (docs/math.md 6.5): f_i(r - lambda s) + e(f_i(...)) min(B_i, P_i + S_i s),
-    or iso where the ball may reach i's undeformed blob."""
+    bulges sum to `bulges` (docs/math.md 6.5): f_i(r - lambda s) + e(f_i(...)) min(B_i, P_i + S s + B'),
+    B' the bulges whose zones the ball may reach (reach: reach_field's S, B, D), or iso where the
+    ball may reach i's undeformed blob."""
     rs = r - lip[3] * s
     if rs <= par[3]:
         return sd.iso
     fs = field(model, rs, par)
-    return fs + bulge_envelope(sd.iso, fs) * wp.min(lip[2], bulges + lip[1] * s)
+    grown = bulges + reach[0] * s
+    if s >= reach[2]:
+        grown += reach[1]
+    return fs + bulge_envelope(sd.iso, fs) * wp.min(lip[2], grown)
 
 
 @wp.func
-def local_safe(sd: SceneData, model: int, par: wp.vec4, lip: wp.vec4, r2: float, g: float, v: float):
+def local_safe(sd: SceneData, model: int, par: wp.vec4, lip: wp.vec4, r2: float, g: float, v: float,
+               reach: wp.vec3):
     """A distance from a point outside every blob (G < 0) within which g_i stays below iso, for an
     object whose bound reaches it (docs/math.md 6.5): the longest s found by bisection between the
     Lipschitz step -v / L_i and (r_i - rho_i) / lambda_i with local_bound(s) < iso, where P_i =
@@ -171,7 +220,7 @@ def local_safe(sd: SceneData, model: int, par: wp.vec4, lip: wp.vec4, r2: float,
         bulges = wp.min(bulges, wp.max(g - f, 0.0) / env)
     for _ in range(LOCAL_SAFE_STEPS):
         mid = 0.5 * (lo + hi)
-        if local_bound(sd, model, par, lip, r, bulges, mid) < sd.iso:
+        if local_bound(sd, model, par, lip, r, bulges, reach, mid) < sd.iso:
             lo = mid
         else:
             hi = mid
@@ -202,11 +251,12 @@ def eval_safe(sd: SceneData, cell: int, p: wp.vec3, skip: int, hide: int):
         r2 = segments_dist2(sd, item[1], item[2], p, p, p, 1)
         if r2[0] < b * b:
             par_i = sd.obj_par[i]
-            g = deformed_fields(sd, par_i, sd.obj_nbr[i], p, p, p, 1, r2, 1)[0]
+            g, s_in, b_out, d_out = reach_field(sd, par_i, sd.obj_nbr[i], p, r2)
             v = scene_value(g, sd.iso, r2[0], par_i[3])
             best, owner = keep_best(1, v, i, best, owner)
             if v < 0.0:
-                safe = wp.min(safe, local_safe(sd, sd.model, par_i, sd.obj_lip[i], r2[0], g, v))
+                reach = wp.vec3(s_in, b_out, d_out)
+                safe = wp.min(safe, local_safe(sd, sd.model, par_i, sd.obj_lip[i], r2[0], g, v, reach))
             else:  # on the surface (v = 0: G is not yet inside): the shortest step
                 safe = 0.0
         else:
@@ -220,10 +270,13 @@ def _exact_function(any_hit: bool):
 
     def trace_exact(sd: SceneData, o: wp.vec3, d: wp.vec3, t_start: float, t_end: float):
         """First hit (t, owner) of the ray on [t_start, t_end] (owner -1 for none) by exact marching
-        (docs/math.md 6.5): from each point outside every blob, a step of the distance no object can
-        reach the surface in (eval_safe), at least sd.min_step, never past the grid cell's exit but
-        by min_step; then bisection of the last step to tol. Only a stretch of blob shorter than
-        min_step along the ray can be stepped over."""
+        (docs/math.md 6.5). `reach` is how far the ray is proven free of surfaces: each point
+        outside every blob proves the distance no listed object can reach the surface in
+        (eval_safe), at least sd.min_step, within its grid cell. From a point that proves less than
+        a lattice step dt, a probe one step ahead (in the same cell): inside, the surface is
+        bracketed between reach and the probe; outside, what the probe proves around itself joins
+        reach if it touches it, else the ray walks on from reach until it does. Bisection ends the
+        bracket at tol. Only a stretch of blob shorter than min_step along the ray can be passed."""
         tb0, tb1 = ray_box(o, d, sd.scene_lo, sd.scene_hi)
         t = wp.max(t_start, tb0)
         tz = wp.min(t_end, tb1)
@@ -241,6 +294,12 @@ def _exact_function(any_hit: bool):
         bisecting = int(0)
         lo = float(0.0)
         hi = float(0.0)
+        reach = t  # no surface on [t_in, reach] but stretches shorter than min_step
+        cert = t  # ... and none at all on [prev, cert]: a bracket's outside end
+        prev = t  # the last point evaluated outside
+        probing = int(0)  # 1: t is a probe a step ahead of reach
+        ahead_lo = float(T_NEVER)  # a stretch a probe proved free, not yet joined to reach
+        ahead_hi = float(-T_NEVER)
         last_cell = int(-1)
         skip = int(0)  # the runs of last_cell that miss the rest of the ray in it (cell_runs)
         while live != 0:
@@ -249,14 +308,35 @@ def _exact_function(any_hit: bool):
                     hit_t = 0.5 * (lo + hi)
                     live = 0
                     continue
-                mid = 0.5 * (lo + hi)
+                mid = 0.5 * (lo + hi)  # and with bisect_split the midpoints of both halves: two steps
                 pm = o + d * mid
-                gm, om = eval_cell(sd, cell_id(sd, cell_coords(sd, pm)), pm, pm, pm, 1, 0, hide)
+                bcell = cell_id(sd, cell_coords(sd, pm))
+                n = int(1)
+                t1 = 0.5 * (lo + mid)
+                t2 = 0.5 * (mid + hi)
+                if sd.bisect_split != 0:
+                    if not bisection_done(lo, mid, sd.tol) and not bisection_done(mid, hi, sd.tol):
+                        if cell_id(sd, cell_coords(sd, o + d * t1)) == bcell:
+                            if cell_id(sd, cell_coords(sd, o + d * t2)) == bcell:
+                                n = 3
+                gm, om = eval_cell(sd, bcell, pm, o + d * t1, o + d * t2, n, 0, hide)
                 if gm[0] > 0.0:
                     hi = mid
                     hit_owner = om[0]
+                    if n == 3:  # the second step, in [lo, mid]
+                        if gm[1] > 0.0:
+                            hi = t1
+                            hit_owner = om[1]
+                        else:
+                            lo = t1
                 else:
                     lo = mid
+                    if n == 3:  # in [mid, hi]
+                        if gm[2] > 0.0:
+                            hi = t2
+                            hit_owner = om[2]
+                        else:
+                            lo = t2
                 continue
             if t > tz:
                 live = 0  # no hit
@@ -267,7 +347,9 @@ def _exact_function(any_hit: bool):
             exit_t = wp.max(cell_exit(sd, cell, c, o, d, t, grid_in, grid_out), t + sd.min_step)
             if sd.cell_start[cell] == sd.cell_start[cell + 1]:  # empty: on to the cell's exit
                 last_cell = cell
-                lo = t
+                prev = t
+                reach = exit_t
+                cert = exit_t
                 t = exit_t
                 continue
             if cell != last_cell:  # a new cell: straight to where the ray first enters a bound there
@@ -276,8 +358,10 @@ def _exact_function(any_hit: bool):
                 if cell == sd.far_cell:
                     skip = 0  # (the far list is not one convex cell)
                 if entry > 0.0:
-                    lo = t
-                    t = wp.min(t + entry, exit_t)
+                    prev = t
+                    reach = wp.min(t + entry, exit_t)
+                    cert = reach
+                    t = reach
                     continue
             g, owner, safe = eval_safe(sd, cell, p, skip, hide)
             if g > 0.0:
@@ -287,13 +371,39 @@ def _exact_function(any_hit: bool):
                     live = 0
                     continue
                 bisecting = 1
+                lo = wp.where(probing != 0, cert, prev)
                 hi = t
                 continue
-            lo = t
             if g == NO_HIT:  # outside every bound here: on to where the ray enters one
                 entry, _missing = cell_runs(sd, cell, p, d, exit_t - t)
                 safe = wp.max(safe, entry)
-            t = wp.min(t + wp.max(safe, sd.min_step), exit_t)
+            if probing != 0:
+                probing = 0
+                if t - safe <= reach:  # what the probe proves joins reach: probe on beyond it
+                    prev = t
+                    cert = wp.min(t + safe, exit_t)
+                    reach = wp.min(t + wp.max(safe, sd.min_step), exit_t)
+                    if reach + sd.dt < wp.min(exit_t, tz):
+                        probing = 1
+                        t = reach + sd.dt
+                        continue
+                else:  # walk on from reach towards what it proves
+                    ahead_lo = t - safe
+                    ahead_hi = wp.min(t + safe, exit_t)
+                t = reach
+                continue
+            prev = t
+            cert = wp.min(t + safe, exit_t)
+            reach = wp.min(t + wp.max(safe, sd.min_step), exit_t)
+            if reach >= ahead_lo:
+                reach = wp.max(reach, ahead_hi)
+                ahead_lo = float(T_NEVER)
+                ahead_hi = float(-T_NEVER)
+            if reach + sd.dt < wp.min(exit_t, tz) and ahead_lo == T_NEVER:  # probe a step beyond reach
+                probing = 1
+                t = reach + sd.dt
+            else:
+                t = reach
         return hit_t, hit_owner
 
     return trace_exact
