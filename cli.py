@@ -210,6 +210,21 @@ def cmd_mesh(args) -> int:
     return 0
 
 
+def cmd_simulate(args) -> int:
+    """Bake Dynamics of a .blend over its frame range (or --frames), saved as a new .blend."""
+    _check_scene_file(args.scene)
+    _check_device(args.device)
+    if not args.scene.lower().endswith(".blend"):
+        raise UsageError("simulate: the scene must be a .blend")
+    if not args.out.lower().endswith(".blend"):
+        raise UsageError(f"--out: a .blend file, got {args.out}")
+    if _same_file(args.out, args.scene):
+        raise UsageError(f"--out: {args.out} is the scene file itself")
+    from .addon.dynamics import simulate_blend
+
+    return simulate_blend(args.scene, args.out, frames=args.frames, device=args.device)
+
+
 def cmd_bench(args) -> int:
     from .backend.bench import main as bench_main
 
@@ -246,7 +261,8 @@ def cmd_bench(args) -> int:
 
     return bench_main(device=args.device, quick=args.quick, out=args.json, plot=args.plot, only=args.only,
                       frames=args.frames, repeats=args.repeats, naive_budget=args.naive_budget, build=args.build,
-                      first=args.first_render, meshes=args.mesh, prepare=args.prepare, dilation=dilation)
+                      first=args.first_render, meshes=args.mesh, prepare=args.prepare, dilation=dilation,
+                      dynamics=args.dynamics)
 
 
 def cmd_kernels(args) -> int:
@@ -328,6 +344,14 @@ def build_parser() -> argparse.ArgumentParser:
     m.add_argument("--debug", action="store_true", default=argparse.SUPPRESS, help=argparse.SUPPRESS)
     m.set_defaults(func=cmd_mesh)
 
+    s = sub.add_parser("simulate", help="Bake Dynamics of a .blend: the active blobs' keyframes, into a new .blend")
+    s.add_argument("scene", help="SCENE.blend")
+    s.add_argument("--out", required=True, help="BAKED.blend (a new file: the scene file is never overwritten)")
+    s.add_argument("--frames", help="A-B or A: the frame range (default: the scene's)")
+    s.add_argument("--device", default="cpu", help="cpu (default), auto, cuda or cuda:N")
+    s.add_argument("--debug", action="store_true", default=argparse.SUPPRESS, help=argparse.SUPPRESS)
+    s.set_defaults(func=cmd_simulate)
+
     k = sub.add_parser("kernels", help="list the kernels shipped compiled, or build them (--build)")
     k.add_argument("--build", nargs="?", const="default", metavar="DIR",
                    help="compile them into DIR (default: kernels_prebuilt/ in the package, which the extension ships)")
@@ -354,6 +378,8 @@ def build_parser() -> argparse.ArgumentParser:
                         "render device) or host (numpy, with the pair search and grid on the device)")
     b.add_argument("--mesh", action="store_true", help="only the mesh cases (the deformed blobs as triangles, "
                    "60 and 1 000 skeletons at the default voxel)")
+    b.add_argument("--dynamics", action="store_true", help="only the dynamics cases: a pile of blobs settling on "
+                   "the ground, frames simulated per second (500 blobs; 10 000 on CUDA)")
     b.add_argument("--first-render", action="store_true", help="only the first render of a fresh process "
                    "(640x360, CPU, empty kernel cache), with the shipped kernels and without")
     b.add_argument("--ray", metavar="SCENE.blend", help="only the farm case: the .blend's frames over 1, 2 and 4 "

@@ -4,9 +4,9 @@ import atexit
 
 import bpy
 
-from . import engine, handlers, mesh, operators, properties, runtime, ui
+from . import dynamics, engine, handlers, mesh, operators, properties, runtime, ui
 
-_MODULES = (properties, engine, operators, mesh, ui, handlers)
+_MODULES = (properties, engine, operators, mesh, dynamics, ui, handlers)
 _state = {"registered": False}
 
 

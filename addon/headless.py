@@ -124,7 +124,7 @@ def _catch_ctrl_c(runtime):
         return None
 
 
-def _open_blend(path):
+def open_blend(path):
     """Open a .blend with the add-on registered first, so that the file's engine and settings
     resolve: its scene."""
     bpy = _import_bpy()
@@ -141,7 +141,7 @@ def blend_scene(path, frame=None):
     """The validated backend scene of a .blend at `frame` (default: its current frame), as F12
     would gather it; a scene without a camera gets a default one (a mesh needs none)."""
     bpy = _import_bpy()
-    scene = _open_blend(path)
+    scene = open_blend(path)
     if frame is not None:
         if not BLENDER_FRAMES[0] <= frame <= BLENDER_FRAMES[1]:
             raise SceneError(f"--frame: must be between {BLENDER_FRAMES[0]} and {BLENDER_FRAMES[1]}, got {frame}")
@@ -154,7 +154,7 @@ def blend_scene(path, frame=None):
 def open_for_render(path, device="auto", width=None, height=None):
     """Open a .blend to render with this engine on `device` (the add-on registered first, so
     the file's engine and settings resolve), the resolution overridden when given: its scene."""
-    scene = _open_blend(path)
+    scene = open_blend(path)
     if scene.camera is None:
         raise SceneError(f"{path}: the scene '{printable(scene.name)}' has no camera")
     dev = (device or "auto").upper()

@@ -93,6 +93,29 @@ class SkeletonBlobObjectSettings(bpy.types.PropertyGroup):
     material: PointerProperty(name="Material", type=bpy.types.Material,
                               description="The blob's material when the object has no material slot of its own "
                                           "(an empty): its Principled BSDF, else its viewport display colour", **TAG)
+    # dynamics (docs/math.md section 13; Object > Skeleton Blobs > Bake Dynamics)
+    body: EnumProperty(name="Body", default="NONE", items=(
+        ("NONE", "None", "Not simulated, and no collider"),
+        ("PASSIVE", "Passive", "A collider that follows its own animation and is not pushed"),
+        ("ACTIVE", "Active", "Simulated: pushed by contacts, pulled by gravity")), **OVERRIDE)
+    mass: FloatProperty(name="Mass", default=0.0, min=0.0, soft_max=1e4, unit="MASS", **OVERRIDE,
+                        description="Mass in kg; 0: the blob's volume times 1000 kg per cubic unit")
+    restitution: FloatProperty(name="Restitution", default=0.5, min=0.0, max=1.0, subtype="FACTOR", **OVERRIDE,
+                               description="Bounciness: the share of the approaching speed a contact gives back "
+                                           "(a pair takes the geometric mean of its two)")
+    friction: FloatProperty(name="Friction", default=0.5, min=0.0, max=100.0, soft_max=2.0, **OVERRIDE,
+                            description="Coulomb friction (a pair takes the geometric mean of its two)")
+    initial_velocity: FloatVectorProperty(name="Initial Velocity", size=3, default=(0.0, 0.0, 0.0),
+                                          subtype="VELOCITY", unit="VELOCITY", **OVERRIDE,
+                                          description="Velocity at the first frame, in units per second")
+    jiggle: FloatProperty(name="Jiggle", default=0.0, min=0.0, max=1000.0, soft_max=20.0, unit="NONE", **OVERRIDE,
+                          description="Secondary motion: follow the object's own keyframes through a spring of "
+                                      "this frequency (Hz), overshooting and settling; 0: off")
+    jiggle_damping: FloatProperty(name="Jiggle Damping", default=0.3, min=0.0, max=100.0, soft_max=2.0, **OVERRIDE,
+                                  description="The jiggle spring's damping ratio (1: no overshoot)")
+    keyed_action: PointerProperty(name="Keyed Action", type=bpy.types.Action, **OVERRIDE,
+                                  description="A jiggling blob's own keyframes, kept by Bake Dynamics as the target "
+                                              "of its spring; Clear Dynamics puts them back")
 
 
 class SkeletonBlobMeshSettings(bpy.types.PropertyGroup):
@@ -151,6 +174,19 @@ class SkeletonBlobSceneSettings(bpy.types.PropertyGroup):
         ("PAPER", "Paper", "The paper's fixed step: fast, may miss features thinner than a step"),
         ("EXACT", "Exact", "Steps a bound of the fields proves safe: no surface thicker than a thousandth of "
                            "the smallest radius is missed, at about twice the ray casting time")), **TAG)
+    dynamics_substeps: IntProperty(name="Substeps", default=8, min=1, max=4096, **OVERRIDE,
+                                   description="Simulation steps per frame at least (stiff contacts take more)")
+    contact_stiffness: FloatProperty(name="Contact Stiffness", default=1.0e7, min=1.0, soft_max=1.0e9, **OVERRIDE,
+                                     description="How hard blobs push back, N per square unit (a Young's modulus: "
+                                                 "1e7 is a soft rubber)")
+    use_ground: BoolProperty(name="Ground", default=False, **OVERRIDE,
+                             description="A ground plane that active blobs rest on")
+    ground_height: FloatProperty(name="Ground Height", default=0.0, unit="LENGTH", **OVERRIDE,
+                                 description="The ground plane's height (z)")
+    ground_restitution: FloatProperty(name="Ground Restitution", default=0.5, min=0.0, max=1.0, subtype="FACTOR",
+                                      **OVERRIDE, description="The ground's bounciness")
+    ground_friction: FloatProperty(name="Ground Friction", default=0.5, min=0.0, max=100.0, soft_max=2.0,
+                                   **OVERRIDE, description="The ground's Coulomb friction")
     show_overlay: BoolProperty(name="Show Blobs Overlay", default=True,
                                description="Draw the blobs over every 3D viewport", **TAG)
     overlay_scale: FloatProperty(name="Overlay Resolution", default=1.0, min=0.1, max=1.0, subtype="FACTOR",

@@ -235,6 +235,61 @@ class SKELETON_BLOBS_PT_object(bpy.types.Panel):
         draw_object_settings(self.layout, context.object, context.scene)
 
 
+class SKELETON_BLOBS_PT_object_dynamics(bpy.types.Panel):
+    bl_label = "Dynamics"
+    bl_space_type = "PROPERTIES"
+    bl_region_type = "WINDOW"
+    bl_context = "object"
+    bl_parent_id = "SKELETON_BLOBS_PT_object"
+
+    def draw(self, context):
+        s = context.object.skeleton_blob
+        layout = self.layout
+        layout.use_property_split = True
+        layout.use_property_decorate = False
+        layout.active = s.enabled
+        layout.prop(s, "body")
+        col = layout.column()
+        col.active = s.body != "NONE"
+        col.prop(s, "restitution")
+        col.prop(s, "friction")
+        sub = col.column()
+        sub.active = s.body == "ACTIVE"
+        sub.prop(s, "mass")
+        sub.prop(s, "initial_velocity")
+        sub.prop(s, "jiggle")
+        row = sub.row()
+        row.active = s.jiggle > 0.0
+        row.prop(s, "jiggle_damping")
+        row = layout.row(align=True)
+        row.operator("skeleton_blobs.bake_dynamics")
+        row.operator("skeleton_blobs.clear_dynamics")
+
+
+class SKELETON_BLOBS_PT_scene_dynamics(bpy.types.Panel):
+    bl_label = "Dynamics"
+    bl_space_type = "PROPERTIES"
+    bl_region_type = "WINDOW"
+    bl_context = "scene"
+    bl_parent_id = "SKELETON_BLOBS_PT_scene"
+    bl_options = {"DEFAULT_CLOSED"}
+
+    def draw(self, context):
+        s = context.scene.skeleton_blobs
+        layout = self.layout
+        layout.use_property_split = True
+        layout.use_property_decorate = False
+        layout.prop(s, "dynamics_substeps")
+        layout.prop(s, "contact_stiffness")
+        layout.prop(s, "use_ground")
+        col = layout.column()
+        col.active = s.use_ground
+        col.prop(s, "ground_height")
+        col.prop(s, "ground_restitution")
+        col.prop(s, "ground_friction")
+        layout.operator("skeleton_blobs.bake_dynamics")
+
+
 class SKELETON_BLOBS_PT_scene(bpy.types.Panel):
     bl_label = "Skeleton Blobs"
     bl_space_type = "PROPERTIES"
@@ -340,9 +395,10 @@ def header_toggle(self, context):
 
 
 CLASSES = (SKELETON_BLOBS_PT_film, SKELETON_BLOBS_PT_motion_blur, SKELETON_BLOBS_PT_motion_blur_curve,
-           SKELETON_BLOBS_PT_layer_passes, SKELETON_BLOBS_PT_object, SKELETON_BLOBS_PT_scene,
-           SKELETON_BLOBS_PT_scene_quality, SKELETON_BLOBS_PT_scene_output, SKELETON_BLOBS_PT_sidebar,
-           SKELETON_BLOBS_PT_sidebar_output, SKELETON_BLOBS_PT_sidebar_mesh)
+           SKELETON_BLOBS_PT_layer_passes, SKELETON_BLOBS_PT_object, SKELETON_BLOBS_PT_object_dynamics,
+           SKELETON_BLOBS_PT_scene, SKELETON_BLOBS_PT_scene_quality, SKELETON_BLOBS_PT_scene_dynamics,
+           SKELETON_BLOBS_PT_scene_output, SKELETON_BLOBS_PT_sidebar, SKELETON_BLOBS_PT_sidebar_output,
+           SKELETON_BLOBS_PT_sidebar_mesh)
 
 
 def register():

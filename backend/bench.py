@@ -378,6 +378,67 @@ def plot_frame_times(rows, path):
     fig.savefig(path)
 
 
+# --- dynamics --------------------------------------------------------------------------------------
+DYNAMICS_CASES = [("dynamics 500 blobs", 500, "cpu"), ("dynamics 500 blobs", 500, "cuda"),
+                  ("dynamics 10 000 blobs", 10000, "cuda")]  # name, blobs, where
+
+
+def dynamics_scene(n: int, seed: int = 7):
+    """n point blobs (radius 0.2 to 0.4) in a loose cube above the ground, a line in every fifth, to
+    fall into a settling pile: the contacts a simulation steps through."""
+    from .dynamics import Body
+    from .scene import BlobObject, Scene, surface_radius_params
+
+    rng = np.random.default_rng(seed)
+    side = max(2.0, (n ** (1 / 3)) * 0.9)
+    scene = Scene(model="dual_layer")
+    for i in range(n):
+        c = rng.uniform(-side / 2, side / 2, 3) + (0.0, 0.0, side / 2 + 1.0)
+        r = float(rng.uniform(0.2, 0.4))
+        pts = c[None] if i % 5 else np.array([c - (0.3, 0, 0), c + (0.3, 0, 0)])
+        scene.objects.append(BlobObject(name=f"b{i}", points=pts, params=surface_radius_params("dual_layer", r, 1.0)))
+    return scene.validate(), [Body("ACTIVE", restitution=0.3) for _ in range(n)]
+
+
+def dynamics_cases(device: str, frames: int = 48, log=print, only=None) -> list:
+    """Seconds per frame of the simulation (its substeps included) once the pile has formed, and
+    frames per second against the scene's 24: >= 1 is real time."""
+    from .device import cuda_available
+    from .dynamics import DynamicsSettings, Simulation
+
+    rows = []
+    for name, n, where in DYNAMICS_CASES:
+        if where == "cuda" and not (device != "cpu" and cuda_available()):
+            continue
+        if where == "cpu" and device not in ("cpu", "auto"):
+            continue
+        if only and not any(_matches(o, name) for o in only):
+            continue
+        scene, bodies = dynamics_scene(n)
+        sim = Simulation(scene, bodies, DynamicsSettings(ground=True), device="cuda" if where == "cuda" else "cpu")
+        for _ in range(frames):  # falling and piling up
+            sim.step_frame()
+        sim.wp.synchronize_device(sim.device)
+        times = []
+        for _ in range(12):
+            t0 = time.perf_counter()
+            sim.step_frame()
+            sim.wp.synchronize_device(sim.device)
+            times.append(time.perf_counter() - t0)
+        ms = statistics.median(times) * 1e3
+        row = {"case": f"{name} ({where})", "blobs": n, "substeps": sim.substeps, "ms_per_frame": ms,
+               "frames_per_s": 1e3 / ms, "real_time": 1e3 / ms / sim.settings.fps,
+               "contacts": int(sim.pair_count)}
+        rows.append(row)
+        log(row)
+    return rows
+
+
+def _fmt_dynamics(r) -> str:
+    return (f"{r['case']:<32} {r['substeps']:4d} substeps  {r['ms_per_frame']:8.2f} ms a frame  "
+            f"{r['frames_per_s']:8.1f} frames/s  x{r['real_time']:.2f} real time  ({r['contacts']} candidate pairs)")
+
+
 # --- meshes ----------------------------------------------------------------------------------------
 # name, points, lines, voxel as a multiple of the default (1 000 skeletons at the default voxel
 # would pass the 4 000 000-triangle budget)
@@ -512,8 +573,16 @@ def _fmt_first(r) -> str:
 
 def main(device="auto", quick=False, out=None, plot_path=None, plot=None, log=None, only=None, frames=None,
          repeats=None, naive_budget=None, build=None, first=False, meshes=False, prepare="auto",
-         dilation=None) -> int:
+         dilation=None, dynamics=False) -> int:
     plot_path = plot_path or plot
+    if dynamics:  # only the dynamics cases
+        where = f"CPU {cpu_name()}" if device == "cpu" else hardware(Renderer(device))
+        print(f"# skeleton_blobs bench: dynamics on {where}", flush=True)
+        rows = dynamics_cases(device, log=lambda r: print(_fmt_dynamics(r), flush=True), only=only)
+        if out:
+            with open(out, "w") as fh:
+                json.dump({"hardware": where, "rows": rows}, fh, indent=1)
+        return 0
     if meshes:  # only the mesh cases
         renderer = Renderer(device)
         print(f"# skeleton_blobs bench: meshes on {hardware(renderer)}", flush=True)
