@@ -128,3 +128,24 @@ def test_the_headless_simulate_command_writes_the_same_animation(addon, tmp_path
                          cwd=str(REPO.parent), capture_output=True, text=True, timeout=120,
                          env={**os.environ, "PYTHONPATH": str(REPO.parent)})
     assert bad.returncode == 2 and "scene file itself" in bad.stderr
+
+
+def test_a_jiggling_blob_overshoots_its_own_keys_and_rebakes_against_them(addon):
+    scene = bpy.context.scene
+    scene.frame_start, scene.frame_end = 1, 48
+    blob = new_empty("Jelly", (0, 0, 0), 0.4)
+    blob.skeleton_blob.body = "ACTIVE"
+    blob.skeleton_blob.jiggle, blob.skeleton_blob.jiggle_damping = 2.0, 0.2
+    blob.keyframe_insert("location", frame=1)
+    blob.location.x = 2.0
+    blob.keyframe_insert("location", frame=6)  # a quick move the spring lags and overshoots
+    assert bpy.ops.skeleton_blobs.bake_dynamics() == {"FINISHED"}
+    x = keys(blob, index=0)
+    assert len(x) == 48 and x[:, 1].max() > 2.2 and x[-1, 1] == pytest.approx(2.0, abs=0.05)
+    assert keys(blob, index=2)[:, 1].min() > -1e-3  # the spring holds it up: no gravity sag
+    kept = blob.skeleton_blob.keyed_action
+    assert kept is not None and kept.use_fake_user
+    assert bpy.ops.skeleton_blobs.bake_dynamics() == {"FINISHED"}  # again: against its own keys
+    assert np.allclose(keys(blob, index=0), x, atol=1e-5)
+    assert bpy.ops.skeleton_blobs.clear_dynamics() == {"FINISHED"}
+    assert blob.skeleton_blob.keyed_action is None and len(keys(blob, index=0)) == 2
