@@ -384,17 +384,18 @@ DYNAMICS_CASES = [("dynamics 500 blobs", 500, "cpu"), ("dynamics 500 blobs", 500
 
 
 def dynamics_scene(n: int, seed: int = 7):
-    """n point blobs (radius 0.2 to 0.4) in a loose cube above the ground, a line in every fifth, to
+    """n point blobs (radius 0.2 to 0.35) on a jittered lattice above the ground, a line in every fifth, to
     fall into a settling pile: the contacts a simulation steps through."""
     from .dynamics import Body
     from .scene import BlobObject, Scene, surface_radius_params
 
     rng = np.random.default_rng(seed)
-    side = max(2.0, (n ** (1 / 3)) * 0.9)
+    side = math.ceil(n ** (1 / 3))  # a jittered lattice one unit apart: no blob starts in another
     scene = Scene(model="dual_layer")
     for i in range(n):
-        c = rng.uniform(-side / 2, side / 2, 3) + (0.0, 0.0, side / 2 + 1.0)
-        r = float(rng.uniform(0.2, 0.4))
+        cell = np.array([i % side, (i // side) % side, i // (side * side)], np.float64)
+        c = cell - (side - 1) / 2 + rng.uniform(-0.1, 0.1, 3) + (0.0, 0.0, side / 2 + 1.0)
+        r = float(rng.uniform(0.2, 0.35))
         pts = c[None] if i % 5 else np.array([c - (0.3, 0, 0), c + (0.3, 0, 0)])
         scene.objects.append(BlobObject(name=f"b{i}", points=pts, params=surface_radius_params("dual_layer", r, 1.0)))
     return scene.validate(), [Body("ACTIVE", restitution=0.3) for _ in range(n)]

@@ -10,28 +10,28 @@ from skeleton_blobs.backend.dynamics import Body, DynamicsSettings, Simulation
 from conftest import make_scene
 
 MODELS = ["single_layer_scaled", "single_layer", "dual_layer"]
-STILL = dict(gravity=(0.0, 0.0, 0.0))
+STILL = dict(gravity=(0.0, 0.0, 0.0), linear_damping=0.0, angular_damping=0.0)
 
 
-def _head_on(model, restitution, speed=2.0):
+def _head_on(model, restitution, speed=2.0, fps=24.0):
     scene = make_scene(model, [([-1.5, 0, 0], 0.5), ([1.5, 0, 0], 0.5)]).validate()
     bodies = [Body("ACTIVE", restitution=restitution, friction=0.0, initial_velocity=(speed, 0, 0)),
               Body("ACTIVE", restitution=restitution, friction=0.0, initial_velocity=(-speed, 0, 0))]
-    return Simulation(scene, bodies, DynamicsSettings(**STILL))
+    return Simulation(scene, bodies, DynamicsSettings(fps=fps, **STILL))
 
 
 @pytest.mark.parametrize("model", MODELS)
 def test_an_elastic_head_on_collision_keeps_momentum_and_energy(model):
-    sim = _head_on(model, 1.0)
+    sim = _head_on(model, 1.0, fps=480.0)  # frames short enough to see the contact's depth
     p0, e0 = sim.momentum(), sim.kinetic_energy()
     gaps = []
-    for _ in range(36):
+    for _ in range(720):
         sim.step_frame()
         x = sim.state()[0]
         gaps.append(float(np.linalg.norm(x[1] - x[0])))
         assert np.linalg.norm(sim.momentum() - p0) <= 0.01 * 2.0 * sim.mass[0] * 2.0
     assert min(gaps) >= 0.5 * 1.0  # never through each other (half the sum of radii)
-    assert min(gaps) < 1.0  # they did touch
+    assert min(gaps) < 0.999  # they did touch
     v = sim.state()[2]
     assert v[0, 0] < 0 < v[1, 0] and gaps[-1] > 1.0  # apart again, moving away
     assert sim.kinetic_energy() == pytest.approx(e0, rel=0.05)
@@ -119,6 +119,7 @@ def test_bad_dynamics_settings_are_refused():
         Simulation(scene, [Body("ACTIVE", mass=1e-9)], DynamicsSettings(stiffness=1e9))
 
 
+@pytest.mark.slow
 def test_the_benchmark_steps_a_pile_of_500_blobs(capsys):
     from skeleton_blobs.backend import bench
 

@@ -41,6 +41,8 @@ class Contact:
     ground_restitution: float
     ground_friction: float
     gravity: wp.vec3
+    linear_damping: float  # the share of the speed lost per second
+    angular_damping: float
 
 
 @wp.kernel
@@ -166,45 +168,6 @@ def pair_contacts_kernel(b: Bodies, cs: Contact, pts: wp.array(dtype=wp.vec3), r
     wp.atomic_add(b.torque, i, wp.cross(c - b.x[i], -f))
 
 
-@wp.kernel
-def ground_contacts_kernel(b: Bodies, cs: Contact, pts: wp.array(dtype=wp.vec3), radius: wp.array(dtype=float),
-                           owner: wp.array(dtype=int)):
-    """One skeleton point against the ground plane z = ground_z (a passive collider): the lowest
-    point of a ball or of a chain of capsules is at one of its skeleton's points."""
-    k = wp.tid()
-    i = owner[k]
-    if b.kind[i] != ACTIVE:
-        return
-    pen = cs.ground_z + radius[k] - pts[k][2]
-    if pen <= 0.0:
-        return
-    n = wp.vec3(0.0, 0.0, 1.0)
-    c = pts[k] - n * (radius[k] - 0.5 * pen)
-    stiffness = cs.young * b.slope[i] * b.rho[i] * b.rho[i]
-    restitution = wp.sqrt(b.restitution[i] * cs.ground_restitution)
-    friction = wp.sqrt(b.friction[i] * cs.ground_friction)
-    f = contact_force(n, pen, stiffness, b.mass[i], restitution, friction, point_velocity(b, i, c))
-    wp.atomic_add(b.force, i, f)
-    wp.atomic_add(b.torque, i, wp.cross(c - b.x[i], f))
-
-
-@wp.kernel
-def targets_kernel(b: Bodies, xa: wp.array(dtype=wp.vec3), qa: wp.array(dtype=wp.quat), xb: wp.array(dtype=wp.vec3),
-                   qb: wp.array(dtype=wp.quat), alpha: float, fps: float):
-    """The keyed pose at a fraction alpha of the frame, between this frame's (a) and the next's (b),
-    and its velocity."""
-    i = wp.tid()
-    a = qa[i]
-    c = qb[i]
-    if wp.dot(a, c) < 0.0:
-        c = wp.quat(-c[0], -c[1], -c[2], -c[3])
-    b.target_x[i] = xa[i] + (xb[i] - xa[i]) * alpha
-    b.target_q[i] = wp.normalize(wp.quat(a[0] + (c[0] - a[0]) * alpha, a[1] + (c[1] - a[1]) * alpha,
-                                         a[2] + (c[2] - a[2]) * alpha, a[3] + (c[3] - a[3]) * alpha))
-    b.target_v[i] = (xb[i] - xa[i]) * fps
-    b.target_w[i] = rotation_vector(c * wp.quat_inverse(a)) * fps
-
-
 @wp.func
 def rotation_vector(q: wp.quat):
     """The axis times the angle of a rotation (the shorter way round)."""
@@ -217,41 +180,95 @@ def rotation_vector(q: wp.quat):
     return wp.vec3(q[0], q[1], q[2]) * (angle / s)
 
 
+@wp.func
+def ground_force(b: Bodies, cs: Contact, i: int, p: wp.vec3, r: float):
+    """(force, torque) of the ground plane z = ground_z (a passive collider) on body i at one of
+    its skeleton points p of radius r: the lowest point of a ball or a chain of capsules is at one
+    of its skeleton's points."""
+    pen = cs.ground_z + r - p[2]
+    if pen <= 0.0:
+        return wp.vec3(0.0, 0.0, 0.0), wp.vec3(0.0, 0.0, 0.0)
+    n = wp.vec3(0.0, 0.0, 1.0)
+    c = p - n * (r - 0.5 * pen)
+    stiffness = cs.young * b.slope[i] * b.rho[i] * b.rho[i]
+    restitution = wp.sqrt(b.restitution[i] * cs.ground_restitution)
+    friction = wp.sqrt(b.friction[i] * cs.ground_friction)
+    f = contact_force(n, pen, stiffness, b.mass[i], restitution, friction, point_velocity(b, i, c))
+    return f, wp.cross(c - b.x[i], f)
+
+
+@wp.struct
+class Keyed:
+    """The keyed poses of this frame (a) and the next (b), for passive and jiggling bodies."""
+
+    on: int
+    fps: float
+    xa: wp.array(dtype=wp.vec3)
+    qa: wp.array(dtype=wp.quat)
+    xb: wp.array(dtype=wp.vec3)
+    qb: wp.array(dtype=wp.quat)
+
+
 @wp.kernel
-def integrate_kernel(b: Bodies, cs: Contact, dt: float):
-    """Semi-implicit Euler: velocities from the forces, then positions from the new velocities;
-    passive bodies take their keyed pose. Clears the forces for the next step."""
+def step_kernel(b: Bodies, cs: Contact, key: Keyed, alpha: float, dt: float, point_first: wp.array(dtype=int),
+                point_count: wp.array(dtype=int), local: wp.array(dtype=wp.vec3), radius: wp.array(dtype=float),
+                pts: wp.array(dtype=wp.vec3)):
+    """One body's step: its keyed pose at the step's end, the ground's forces on its points, then
+    semi-implicit Euler (velocities from the forces, then positions from the new velocities) or,
+    for a passive body, its keyed pose; and its skeleton points in the world for the next step's
+    contacts. Clears the forces."""
     i = wp.tid()
+    if key.on != 0:
+        a = key.qa[i]
+        c = key.qb[i]
+        if wp.dot(a, c) < 0.0:
+            c = wp.quat(-c[0], -c[1], -c[2], -c[3])
+        al = alpha  # where in the frame the step ends
+        b.target_x[i] = key.xa[i] + (key.xb[i] - key.xa[i]) * al
+        b.target_q[i] = wp.normalize(wp.quat(a[0] + (c[0] - a[0]) * al, a[1] + (c[1] - a[1]) * al,
+                                             a[2] + (c[2] - a[2]) * al, a[3] + (c[3] - a[3]) * al))
+        b.target_v[i] = (key.xb[i] - key.xa[i]) * key.fps
+        b.target_w[i] = rotation_vector(c * wp.quat_inverse(a)) * key.fps
     f = b.force[i]
     tau = b.torque[i]
     b.force[i] = wp.vec3(0.0, 0.0, 0.0)
     b.torque[i] = wp.vec3(0.0, 0.0, 0.0)
-    if b.kind[i] != ACTIVE:
-        if b.kind[i] == PASSIVE:
-            b.x[i] = b.target_x[i]
-            b.q[i] = b.target_q[i]
-            b.v[i] = b.target_v[i]
-            b.w[i] = b.target_w[i]
-        return
-    m = b.mass[i]
-    rot = wp.quat_to_matrix(b.q[i])
-    inertia = rot * b.inertia[i] * wp.transpose(rot)
-    jig = b.jiggle[i]
-    if jig[0] > 0.0:  # a spring-damper to the keyed pose, instead of gravity
-        omega = jig[0]
-        zeta = jig[1]
-        f += m * (omega * omega * (b.target_x[i] - b.x[i]) - 2.0 * zeta * omega * (b.v[i] - b.target_v[i]))
-        err = rotation_vector(b.target_q[i] * wp.quat_inverse(b.q[i]))
-        tau += inertia * (omega * omega * err - 2.0 * zeta * omega * (b.w[i] - b.target_w[i]))
-    else:
-        f += cs.gravity * m
-    v = b.v[i] + f * (dt / m)
-    w = b.w[i]
-    w = w + wp.inverse(inertia) * (tau - wp.cross(w, inertia * w)) * dt
-    b.v[i] = v
-    b.w[i] = w
-    b.x[i] = b.x[i] + v * dt
+    first = point_first[i]
+    count = point_count[i]
+    if b.kind[i] == ACTIVE:
+        if cs.ground != 0:
+            for k in range(first, first + count):
+                gf, gt = ground_force(b, cs, i, pts[k], radius[k])
+                f += gf
+                tau += gt
+        m = b.mass[i]
+        rot = wp.quat_to_matrix(b.q[i])
+        inertia = rot * b.inertia[i] * wp.transpose(rot)
+        jig = b.jiggle[i]
+        if jig[0] > 0.0:  # a spring-damper to the keyed pose, instead of gravity
+            omega = jig[0]
+            zeta = jig[1]
+            f += m * (omega * omega * (b.target_x[i] - b.x[i]) - 2.0 * zeta * omega * (b.v[i] - b.target_v[i]))
+            err = rotation_vector(b.target_q[i] * wp.quat_inverse(b.q[i]))
+            tau += inertia * (omega * omega * err - 2.0 * zeta * omega * (b.w[i] - b.target_w[i]))
+        else:
+            f += cs.gravity * m
+        v = (b.v[i] + f * (dt / m)) * wp.pow(1.0 - cs.linear_damping, dt)
+        w = b.w[i]
+        w = (w + wp.inverse(inertia) * (tau - wp.cross(w, inertia * w)) * dt) * wp.pow(1.0 - cs.angular_damping, dt)
+        b.v[i] = v
+        b.w[i] = w
+        b.x[i] = b.x[i] + v * dt
+        q = b.q[i]
+        dq = wp.quat(w[0], w[1], w[2], 0.0) * q
+        b.q[i] = wp.normalize(wp.quat(q[0] + 0.5 * dt * dq[0], q[1] + 0.5 * dt * dq[1], q[2] + 0.5 * dt * dq[2],
+                                      q[3] + 0.5 * dt * dq[3]))
+    elif b.kind[i] == PASSIVE:
+        b.x[i] = b.target_x[i]
+        b.q[i] = b.target_q[i]
+        b.v[i] = b.target_v[i]
+        b.w[i] = b.target_w[i]
+    x = b.x[i]
     q = b.q[i]
-    dq = wp.quat(w[0], w[1], w[2], 0.0) * q
-    b.q[i] = wp.normalize(wp.quat(q[0] + 0.5 * dt * dq[0], q[1] + 0.5 * dt * dq[1], q[2] + 0.5 * dt * dq[2],
-                                  q[3] + 0.5 * dt * dq[3]))
+    for k in range(first, first + count):
+        pts[k] = x + wp.quat_rotate(q, local[k])

@@ -14,7 +14,7 @@ from ..scene import ValidScene
 from .bodies import BODY_KINDS, Body, rigid_shapes
 
 MAX_SUBSTEPS = 4096  # per frame: a contact stiffer than this resolves is refused
-STEPS_PER_PERIOD = 40  # substeps per period of the stiffest contact's oscillation (20 per contact)
+STEPS_PER_PERIOD = 30  # substeps per period of the stiffest contact's oscillation (20 per contact)
 
 
 @dataclass
@@ -29,6 +29,8 @@ class DynamicsSettings:
     ground_height: float = 0.0
     ground_restitution: float = 0.5
     ground_friction: float = 0.5
+    linear_damping: float = 0.04  # the share of its speed a blob loses per second (Blender's rigid body default)
+    angular_damping: float = 0.1  # ... and of its turning speed (rolling has no friction of its own)
 
     def validate(self) -> None:
         self.fps = check_positive("dynamics.fps", self.fps)
@@ -40,6 +42,8 @@ class DynamicsSettings:
         self.ground_height = check_number("dynamics.ground_height", self.ground_height)
         self.ground_restitution = check_unit("dynamics.ground_restitution", self.ground_restitution)
         self.ground_friction = check_number("dynamics.ground_friction", self.ground_friction)
+        self.linear_damping = check_unit("dynamics.linear_damping", self.linear_damping)
+        self.angular_damping = check_unit("dynamics.angular_damping", self.angular_damping)
 
 
 def _surface_slope(scene: ValidScene) -> np.ndarray:
@@ -138,6 +142,11 @@ class Simulation:
         self.seg_owner = np.array(seg_owner, np.int32)
         self.frame = 0
         self.time = 0.0
+        lines = np.array([sum(len(p) for p in sh.local_points) > 1 for sh in self.shapes])
+        extent = np.array([max(np.linalg.norm(p, axis=1).max() + r.max() for p, r in zip(sh.local_points, sh.radii))
+                           for sh in self.shapes])
+        least = np.array([np.linalg.eigvalsh(sh.inertia).min() for sh in self.shapes])
+        self._compliance = 1.0 / self.mass + np.where(lines, extent ** 2 / np.maximum(least, 1e-300), 0.0)
         self.substeps = self._substeps()
         dev = device
         f32 = np.float32
@@ -174,10 +183,12 @@ class Simulation:
         self._c.ground_restitution = float(s.ground_restitution)
         self._c.ground_friction = float(s.ground_friction)
         self._c.gravity = wp.vec3(*[float(g) for g in s.gravity])
+        self._c.linear_damping = float(s.linear_damping)
+        self._c.angular_damping = float(s.angular_damping)
         self._local = wp.array(np.concatenate(local).astype(f32), dtype=wp.vec3, device=dev)
         self._owner = wp.array(self.point_owner, dtype=int, device=dev)
-        self._radius = wp.array(np.concatenate([r for sh in self.shapes for r in sh.radii]).astype(f32), dtype=float,
-                                device=dev)
+        self._radius_np = np.concatenate([r for sh in self.shapes for r in sh.radii])
+        self._radius = wp.array(self._radius_np.astype(f32), dtype=float, device=dev)
         self._pts = wp.empty(len(self.point_owner), dtype=wp.vec3, device=dev)
         self._seg = wp.array(self.segments, dtype=wp.vec2i, device=dev)
         self._seg_owner = wp.array(self.seg_owner, dtype=int, device=dev)
@@ -185,17 +196,43 @@ class Simulation:
         self._pairs = None
         self.pair_count = 0  # candidate segment pairs of the last frame
         self._targets = None
+        self._key = K.Keyed()
+        self._key.on = 0
+        empty3 = wp.zeros(1, dtype=wp.vec3, device=dev)
+        emptyq = wp.zeros(1, dtype=wp.quat, device=dev)
+        self._key.xa, self._key.qa, self._key.xb, self._key.qb = empty3, emptyq, empty3, emptyq
+        counts = np.bincount(self.point_owner, minlength=n).astype(np.int32)
+        self._point_count = wp.array(counts, dtype=int, device=dev)
+        self._point_first = wp.array((np.cumsum(counts) - counts).astype(np.int32), dtype=int, device=dev)
+        wp.launch(K.world_points_kernel, dim=len(self.point_owner), inputs=[self._b, self._owner, self._local],
+                  outputs=[self._pts], device=dev)
 
     # --- stability (docs/math.md 13) ---------------------------------------------------------------
-    def _substeps(self) -> int:
-        """Substeps per frame: the settings', or STEPS_PER_PERIOD per period of the stiffest contact,
-        whose angular frequency is at most sqrt(2 E max_i(|f_i'(rho_i)| rho_i^2 / m_i))."""
-        moving = self.kind > 0
+    def _substeps(self, pairs: np.ndarray | None = None, near_ground=None) -> int:
+        """Substeps for a frame: the settings', or more, STEPS_PER_PERIOD per period of the stiffest
+        mode of the frame's candidate contacts (docs/math.md 13.3). By Gershgorin's theorem its
+        angular frequency squared is at most max_i 2 (sum of K over i's candidate contacts) (1 / m_i +
+        [a line] e_i^2 / I_i), e_i its extent and I_i its least principal inertia; before the
+        first frame's pairs, one contact a body."""
+        moving = self.kind == 2
         if not moving.any():
             return self.settings.substeps
-        omega = math.sqrt(2.0 * self.settings.stiffness * float(np.max(
-            (self.slope * self.rho ** 2 / self.mass)[moving])))
-        need = math.ceil(omega / (2.0 * math.pi) * STEPS_PER_PERIOD / self.settings.fps)
+        young = self.settings.stiffness
+        if pairs is None:
+            load = young * self.slope * self.rho ** 2
+        else:
+            i, j = self.seg_owner[pairs[:, 0]], self.seg_owner[pairs[:, 1]]
+            si, sj = self.slope[i], self.slope[j]
+            r_eff = self.rho[i] * self.rho[j] / (self.rho[i] + self.rho[j])
+            k = young * si * sj / (si + sj) * r_eff ** 2
+            load = np.zeros(len(self.kind))
+            np.add.at(load, i, k)
+            np.add.at(load, j, k)
+            if near_ground is not None:
+                np.add.at(load, self.point_owner[near_ground], young * (self.slope * self.rho ** 2)[
+                    self.point_owner[near_ground]])
+        omega2 = float(np.max((2.0 * load * self._compliance)[moving]))
+        need = math.ceil(math.sqrt(omega2) / (2.0 * math.pi) * STEPS_PER_PERIOD / self.settings.fps)
         if need > MAX_SUBSTEPS:
             raise SceneError(f"dynamics: the contacts need {need} steps a frame (at most {MAX_SUBSTEPS}): lower "
                              "the contact stiffness or make the lightest blobs heavier")
@@ -220,15 +257,16 @@ class Simulation:
         dev = self.device
         self._targets = tuple(wp.array(a, dtype=t, device=dev) for a, t in
                               ((xa, wp.vec3), (qa, wp.quat), (xb, wp.vec3), (qb, wp.quat)))
+        key = self._key
+        key.on = 1
+        key.xa, key.qa, key.xb, key.qb = self._targets
 
     def _find_pairs(self):
         """Candidate segment pairs for this frame (the project's pair search on boxes grown by the
         distance any blob can move in a frame), of which one blob at least is active."""
-        K, wp = self.K, self.wp
-        wp.launch(K.world_points_kernel, dim=len(self.point_owner), inputs=[self._b, self._owner, self._local],
-                  outputs=[self._pts], device=self.device)
+        wp = self.wp
         pts = self._pts.numpy().astype(np.float64)
-        radius = self._radius.numpy().astype(np.float64)
+        radius = self._radius_np
         v = np.linalg.norm(self._b.v.numpy(), axis=1) if len(self.kind) else np.zeros(0)
         w = np.linalg.norm(self._b.w.numpy(), axis=1) if len(self.kind) else np.zeros(0)
         if self._targets is not None:
@@ -255,29 +293,34 @@ class Simulation:
         self._pairs = wp.array(pairs if len(pairs) else np.zeros((0, 2), np.int32), dtype=wp.vec2i,
                                device=self.device)
         self.pair_count = len(pairs)
+        near_ground = None
+        if self.settings.ground:
+            near_ground = np.flatnonzero(pts[:, 2] - radius <= self.settings.ground_height
+                                         + reach[self.point_owner])
+        self.substeps = self._substeps(pairs, near_ground)
 
     def step_frame(self) -> None:
         """Advance one frame: `substeps` semi-implicit Euler steps with the contacts of this frame's
-        candidate pairs."""
+        candidate pairs, two launches a step (recorded once a frame, then replayed)."""
         K, wp, dev = self.K, self.wp, self.device
         self._find_pairs()
         n_sub = self.substeps
         dt = 1.0 / self.settings.fps / n_sub
+        key = self._key
+        key.fps = float(self.settings.fps)
+        contacts = None
+        if self._pairs.shape[0]:
+            contacts = wp.launch(K.pair_contacts_kernel, dim=self._pairs.shape[0],
+                                 inputs=[self._b, self._c, self._pts, self._radius, self._seg, self._seg_owner,
+                                         self._seg_flags, self._pairs], device=dev, record_cmd=True)
+        step = wp.launch(K.step_kernel, dim=len(self.kind),
+                         inputs=[self._b, self._c, key, 0.0, float(dt), self._point_first, self._point_count,
+                                 self._local, self._radius, self._pts], device=dev, record_cmd=True)
         for k in range(n_sub):
-            if self._targets is not None:
-                wp.launch(K.targets_kernel, dim=len(self.kind),
-                          inputs=[self._b, *self._targets, float((k + 1) / n_sub), float(self.settings.fps)],
-                          device=dev)
-            wp.launch(K.world_points_kernel, dim=len(self.point_owner), inputs=[self._b, self._owner, self._local],
-                      outputs=[self._pts], device=dev)
-            if self._pairs.shape[0]:
-                wp.launch(K.pair_contacts_kernel, dim=self._pairs.shape[0],
-                          inputs=[self._b, self._c, self._pts, self._radius, self._seg, self._seg_owner,
-                                  self._seg_flags, self._pairs], device=dev)
-            if self._c.ground:
-                wp.launch(K.ground_contacts_kernel, dim=len(self.point_owner),
-                          inputs=[self._b, self._c, self._pts, self._radius, self._owner], device=dev)
-            wp.launch(K.integrate_kernel, dim=len(self.kind), inputs=[self._b, self._c, float(dt)], device=dev)
+            if contacts is not None:
+                contacts.launch()
+            step.set_param_at_index(3, float((k + 1) / n_sub))
+            step.launch()
         self.frame += 1
         self.time += 1.0 / self.settings.fps
 
