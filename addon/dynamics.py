@@ -33,7 +33,8 @@ def _settings(scene) -> DynamicsSettings:
     gravity = tuple(scene.gravity) if scene.use_gravity else (0.0, 0.0, 0.0)
     return DynamicsSettings(fps=fps, substeps=s.dynamics_substeps, stiffness=s.contact_stiffness, gravity=gravity,
                             ground=s.use_ground, ground_height=s.ground_height,
-                            ground_restitution=s.ground_restitution, ground_friction=s.ground_friction)
+                            ground_restitution=s.ground_restitution, ground_friction=s.ground_friction,
+                            linear_damping=s.linear_damping, angular_damping=s.angular_damping)
 
 
 def _body(ob) -> Body:

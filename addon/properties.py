@@ -187,6 +187,11 @@ class SkeletonBlobSceneSettings(bpy.types.PropertyGroup):
                                       **OVERRIDE, description="The ground's bounciness")
     ground_friction: FloatProperty(name="Ground Friction", default=0.5, min=0.0, max=100.0, soft_max=2.0,
                                    **OVERRIDE, description="The ground's Coulomb friction")
+    linear_damping: FloatProperty(name="Damping Translation", default=0.04, min=0.0, max=1.0, subtype="FACTOR",
+                                  **OVERRIDE, description="The share of its speed a blob loses per second")
+    angular_damping: FloatProperty(name="Damping Rotation", default=0.1, min=0.0, max=1.0, subtype="FACTOR",
+                                   **OVERRIDE, description="The share of its turning speed a blob loses per second "
+                                                           "(rolling has no friction of its own)")
     show_overlay: BoolProperty(name="Show Blobs Overlay", default=True,
                                description="Draw the blobs over every 3D viewport", **TAG)
     overlay_scale: FloatProperty(name="Overlay Resolution", default=1.0, min=0.1, max=1.0, subtype="FACTOR",

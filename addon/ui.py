@@ -281,6 +281,9 @@ class SKELETON_BLOBS_PT_scene_dynamics(bpy.types.Panel):
         layout.use_property_decorate = False
         layout.prop(s, "dynamics_substeps")
         layout.prop(s, "contact_stiffness")
+        col = layout.column(align=True)
+        col.prop(s, "linear_damping")
+        col.prop(s, "angular_damping")
         layout.prop(s, "use_ground")
         col = layout.column()
         col.active = s.use_ground
