@@ -17,14 +17,16 @@ from .prebuilt import CUBIN_ARCHS, INDEX, PACKAGE_MARK, PTX_ARCH, SOURCE_SUFFIXE
 
 def _compile_cpu(cache: Path):
     """Compile the CPU modules into the kernel cache `cache`, exactly as a Renderer on the CPU
-    loads them, the lit frame kernel included (a fresh process: this one may have them loaded
-    already, and Warp's CPU launches take their own block size, so the loader's choices are the
-    ones to ship)."""
+    loads them, those it loads when first needed included (a fresh process: this one may have them
+    loaded already, and Warp's CPU launches take their own block size, so the loader's choices are
+    the ones to ship)."""
     import subprocess
 
+    pkg = package_name()
     code = (f"import sys; sys.path[:0] = {sys.path!r}; "
-            f"from {package_name()}.backend.renderer import Renderer; from {package_name()}.backend import mesh; "
-            "r = Renderer('cpu'); r.lit_kernel(); [r.wp.load_module(m, device='cpu') for m in mesh.warp_modules()]")
+            f"from {pkg}.backend.renderer import Renderer, kernel_modules; from {pkg}.backend import mesh; "
+            "r = Renderer('cpu'); r.lit_kernel(); "
+            "[r.wp.load_module(m, device='cpu') for m in kernel_modules(r.wp, 'cpu') + mesh.warp_modules()]")
     env = dict(os.environ, SKELETON_BLOBS_KERNEL_CACHE=str(cache), SKELETON_BLOBS_PREBUILT="none")
     env.pop("WARP_CACHE_PATH", None)
     done = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True)

@@ -26,8 +26,6 @@ from .checks import SceneError
 from .device import cuda_available, init_lock, resolve_device, warp
 from .launch import Launcher, tile_threads
 from .prepare import Frame, NumpyOps, prepare, scene_fingerprint
-from .prepare.device import DevicePrepare
-from .prepare.ops import DeviceOps
 from .scene import Scene, ValidScene
 from .scene import valid_scene as _valid
 
@@ -65,15 +63,19 @@ def frame_kernel(device: str, lit: bool = False):
 
 def kernel_modules(wp, device: str, lit: bool = True) -> list:
     """The Warp modules a Renderer on `device` loads, in order (prebuilt.py ships these); with `lit`
-    also those it loads when first needed, last: the lit frame kernel's (at its first lit frame)
-    and exact marching's bounds (at its first exactly marched frame)."""
+    also those it loads when first needed, last: the lit frame kernel's (at its first lit frame),
+    exact marching's bounds (at its first exactly marched frame) and the preparation's on the
+    device (at the first frame that takes them: on CUDA, or a large scene)."""
     from . import kernels
-    from .prepare import kernels as prepare_kernels
-    from .prepare import ops
 
-    return [wp.get_module(kernels.frame.__name__), wp.get_module(ops.__name__),
-            wp.get_module(prepare_kernels.__name__), frame_kernel(device).module,
-            *([frame_kernel(device, lit=True).module, wp.get_module(kernels.march.__name__)] if lit else [])]
+    out = [wp.get_module(kernels.frame.__name__), frame_kernel(device).module]
+    if lit:
+        from .prepare import kernels as prepare_kernels
+        from .prepare import ops
+
+        out += [frame_kernel(device, lit=True).module, wp.get_module(kernels.march.__name__),
+                wp.get_module(ops.__name__), wp.get_module(prepare_kernels.__name__)]
+    return out
 
 
 @dataclass
@@ -126,8 +128,8 @@ class Renderer:
         self._lit_kernel = None  # the lit frame kernel, loaded at the first lit frame (lit_kernel)
         self._exact_loaded = False  # exact marching's bounds kernel, loaded at its first frame (marching)
         self._studio = None  # the studio kernel's (unread) ShadeData, made at its first launch
-        self.prepare_ops = DeviceOps(self.device)  # prepare()'s pair search and grid, here
-        self.device_prepare = DevicePrepare(self.prepare_ops)  # ... or the whole preparation, for a frame's render
+        self._prepare_ops = None  # prepare_ops and device_prepare: made (and their kernels loaded) when first used
+        self._device_prepare = None
         self.last_prepared_on = None  # where scene_data prepared the last frame: "device" or "host"
         self.launcher = Launcher(self.wp, self.device, threads)
         self._render_lock = threading.Lock()  # one frame at a time: the output buffers are shared
@@ -224,6 +226,31 @@ class Renderer:
         """Prepare the next frame afresh, even when its scene is the last one's (the benchmark
         times the preparation so)."""
         self._frame_cache = (None, None)
+
+    @property
+    def prepare_ops(self):
+        """prepare()'s pair search and grid on this renderer's device (prepare.ops.DeviceOps), made
+        at its first use: a small scene on the CPU never needs it, nor its kernels loaded."""
+        if self._prepare_ops is None:
+            from .prepare import kernels as prepare_kernels
+            from .prepare import ops
+            from .prepare.ops import DeviceOps
+
+            with init_lock:
+                for module in (ops, prepare_kernels):
+                    kernel_cache.load_module(self.wp, self.wp.get_module(module.__name__), self.device, self.notice)
+                self._prepare_ops = DeviceOps(self.device)
+        return self._prepare_ops
+
+    @property
+    def device_prepare(self):
+        """The whole preparation on this renderer's device (prepare.device.DevicePrepare), made at its
+        first use."""
+        if self._device_prepare is None:
+            from .prepare.device import DevicePrepare
+
+            self._device_prepare = DevicePrepare(self.prepare_ops)
+        return self._device_prepare
 
     def prepare(self, scene: Scene | ValidScene, amplitude=None) -> Frame:
         """prepare() of a scene (validated first if it is a Scene), a host Frame; from
