@@ -12,7 +12,7 @@ then moved onto the surface along its lattice edge (regula falsi with a bisectio
 its normal comes from the analytic gradient.
 
 With `separate`, blob b's mesh bounds the part of the union it owns: its value there is v_b less
-the largest other value (kernels.frame.region_value). Across a contact surface that is the exact
+the largest other value (kernels.regions.region_value). Across a contact surface that is the exact
 negative of the other blob's value, so the two meshes meet on the same vertices: no gap and no
 overlap.
 """
@@ -105,7 +105,7 @@ def check_voxel(voxel) -> float:
 
 
 KEY_BITS = 21  # bits per axis of a packed block coordinate
-MESH_OUTSIDE, MESH_INSIDE = -1, -2  # kernels.frame's: a missing neighbour block beyond the bounds, or inside
+MESH_OUTSIDE, MESH_INSIDE = -1, -2  # kernels.regions': a missing neighbour block beyond the bounds, or inside
 KEY_HALF = 1 << (KEY_BITS - 1)
 
 

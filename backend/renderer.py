@@ -64,8 +64,9 @@ def frame_kernel(device: str, lit: bool = False):
 def kernel_modules(wp, device: str, lit: bool = True) -> list:
     """The Warp modules a Renderer on `device` loads, in order (prebuilt.py ships these); with `lit`
     also those it loads when first needed, last: the lit frame kernel's (at its first lit frame),
-    exact marching's bounds (at its first exactly marched frame) and the preparation's on the
-    device (at the first frame that takes them: on CUDA, or a large scene)."""
+    exact marching's bounds (at its first exactly marched frame), the preparation's on the
+    device (at the first frame that takes them: on CUDA, or a large scene) and the point queries',
+    volumes' and meshes' (kernels.regions, at their first launch)."""
     from . import kernels
 
     out = [wp.get_module(kernels.frame.__name__), frame_kernel(device).module]
@@ -74,7 +75,8 @@ def kernel_modules(wp, device: str, lit: bool = True) -> list:
         from .prepare import ops
 
         out += [frame_kernel(device, lit=True).module, wp.get_module(kernels.march.__name__),
-                wp.get_module(ops.__name__), wp.get_module(prepare_kernels.__name__)]
+                wp.get_module(ops.__name__), wp.get_module(prepare_kernels.__name__),
+                wp.get_module(kernels.regions.__name__)]
     return out
 
 

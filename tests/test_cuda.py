@@ -23,7 +23,7 @@ def test_kernels_compile_for_cuda_without_a_gpu(arch, tmp_path):
     from skeleton_blobs.backend.renderer import warp
 
     wp = warp()
-    for module in (kernels.frame, kernels.render_kernel.module, naive, prepare_ops, prepare_kernels):
+    for module in (kernels.frame, kernels.regions, kernels.render_kernel.module, naive, prepare_ops, prepare_kernels):
         try:
             out = wp.compile_aot_module(module, arch=arch, module_dir=str(tmp_path), use_ptx=False)
         except RuntimeError as exc:

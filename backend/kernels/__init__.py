@@ -18,8 +18,9 @@ Modules, each a Warp module: `data` (the structs, model ids and named constants)
 (distances, fields, deformation terms, g_i and its gradient), `trace` (the grid, the bounds'
 ray intervals, the paper's marcher), `march` (exact marching and the choice of marcher), `shade`
 (normals, the studio shading, camera rays, samples), `light`
-(the scene's lights, shadow rays and materials), `frame` (the
-frame kernel and its builds, the point queries). The names below are the package's interface.
+(the scene's lights, shadow rays and materials), `frame` (the frame kernel and its builds),
+`regions` (point queries, volumes and meshes: defined and loaded at their first use, through the
+names below). The names below are the package's interface.
 """
 
 from . import frame, march
@@ -27,26 +28,15 @@ from .data import DUAL_LAYER, FAR, NO_HIT, SCALED_SINGLE_LAYER, SINGLE_LAYER, Ca
 from .fields import bulge_envelope, field_sq, segment_dist2, segment_ndist2, term_sq
 from .frame import (
     CUDA_RENDER_BUILD,
-    MESH_BLOCK,
-    MESH_BLOCK_POINTS,
-    MESH_LATTICE_THREADS,
     RENDER_MAX_REGISTERS,
     TILE_H,
     TILE_W,
     accumulate_kernel,
     build_options,
-    field_kernel,
-    gradient_kernel,
-    mesh_cells_kernel,
-    mesh_lattice_kernel,
-    mesh_normal_kernel,
-    mesh_refine_kernel,
-    object_field_kernel,
     render_kernel,
     render_kernel_build,
     render_lit_kernel,
     tile_pixel,
-    volume_kernel,
 )
 from .march import exact_bounds_kernel
 from .shade import camera_ray
@@ -60,3 +50,17 @@ __all__ = ["frame", "march", "accumulate_kernel", "DUAL_LAYER", "FAR", "NO_HIT",
            "tile_pixel", "volume_kernel", "MESH_BLOCK", "MESH_BLOCK_POINTS", "MESH_LATTICE_THREADS",
            "mesh_cells_kernel", "mesh_lattice_kernel", "mesh_normal_kernel", "mesh_refine_kernel", "camera_ray",
            "bisection_done", "cell_runs", "lattice_index", "scene_value"]
+
+_REGION_NAMES = ("MESH_BLOCK", "MESH_BLOCK_POINTS", "MESH_LATTICE_THREADS", "field_kernel", "gradient_kernel",
+                 "mesh_cells_kernel", "mesh_lattice_kernel", "mesh_normal_kernel", "mesh_refine_kernel",
+                 "object_field_kernel", "volume_kernel")
+
+
+def __getattr__(name):
+    """The regions module's names, imported (and its kernels defined) at the first that is asked for."""
+    if name in _REGION_NAMES or name == "regions":
+        import importlib
+
+        regions = importlib.import_module(f"{__name__}.regions")  # (not `from .`: that asks this hook again)
+        return regions if name == "regions" else getattr(regions, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -1,0 +1,411 @@
+"""The kernels of point queries, volumes and meshes (queries.py, volume.py, mesh.py): G and the
+deformed fields at arbitrary points, the blobs' volumes by sampling, and the mesh lattice, cells,
+refinement and normals (docs/math.md sections 4.6, 5.1 and 11). A Warp module of their own,
+defined and loaded when first used: a render needs none of them."""
+
+import warp as wp
+
+from .data import FAR, MODULE_OPTIONS, NO_HIT, SEAM, ZERO_GRADIENT, SceneData
+from .fields import deformed_field_gradient, deformed_fields, owner_field, segments_dist2, skeleton_nearest
+from .trace import cell_coords, cell_id, eval_cell, eval_scene, scene_value
+
+wp.set_module_options(MODULE_OPTIONS)
+
+
+@wp.kernel
+def field_kernel(sd: SceneData, points: wp.array(dtype=wp.vec3), g_out: wp.array(dtype=float),
+                 owner_out: wp.array(dtype=int)):
+    """G and its owner at arbitrary points (tests and tools)."""
+    tid = wp.tid()
+    g, owner = eval_scene(sd, points[tid])
+    g_out[tid] = g
+    owner_out[tid] = owner
+
+
+@wp.kernel
+def object_field_kernel(sd: SceneData, obj: int, points: wp.array(dtype=wp.vec3), g_out: wp.array(dtype=float)):
+    """g_obj (deformed field of one object) at arbitrary points."""
+    tid = wp.tid()
+    g_out[tid] = owner_field(sd, obj, points[tid])
+
+
+@wp.kernel
+def gradient_kernel(sd: SceneData, obj: int, points: wp.array(dtype=wp.vec3), g_out: wp.array(dtype=wp.vec3)):
+    """The analytic gradient of g_obj at arbitrary points."""
+    tid = wp.tid()
+    g_out[tid] = deformed_field_gradient(sd, obj, points[tid])
+
+
+@wp.kernel
+def volume_kernel(sd: SceneData, blobs: wp.array(dtype=int), lo: wp.array(dtype=wp.vec3), size: wp.array(dtype=wp.vec3),
+                  n: int, seed: int, counts: wp.array(dtype=int)):
+    """Stratified samples of the boxes of the blobs listed (n^3 cells, one jittered point each):
+    counts[b] is how many lie in blob blobs[b], the part of the union it owns (docs/math.md 5.1)."""
+    tid = wp.tid()
+    per = n * n * n
+    b = tid / per
+    c = tid - b * per
+    iz = c / (n * n)
+    iy = (c - iz * n * n) / n
+    ix = c - iz * n * n - iy * n
+    state = wp.rand_init(seed, tid)
+    q = wp.vec3(float(ix) + wp.randf(state), float(iy) + wp.randf(state), float(iz) + wp.randf(state)) / float(n)
+    s = size[b]
+    p = lo[b] + wp.vec3(q[0] * s[0], q[1] * s[1], q[2] * s[2])
+    g, owner = eval_scene(sd, p)
+    if g > 0.0 and owner == blobs[b]:
+        wp.atomic_add(counts, b, 1)
+
+
+# --- meshes (mesh.py, docs/math.md section 11) ----------------------------------------------------
+MESH_BLOCK = wp.constant(8)  # cells along each side of a block of the mesh lattice
+MESH_BLOCK_POINTS = MESH_BLOCK ** 3  # lattice points a block evaluates: its cells' lower corners
+MESH_OUTSIDE = wp.constant(-1)  # a missing neighbour block (mesh_cells_kernel): beyond every bound reaching the region
+MESH_INSIDE = wp.constant(-2)  # a missing neighbour block wholly inside an undeformed blob
+REFINE_TOL = wp.constant(1.0 / 4096.0)  # the refinement stops on a bracket this much of its edge
+BOUND_CUT = wp.constant(1.0e-4)  # a vertex this close (relative) to its blob's bound lies where the bound cuts it
+
+
+@wp.func
+def blob_region(sd: SceneData, b: int, p: wp.vec3):
+    """(G, v_b - v_j, j) at p: the union's value G, and how far blob b's value v_b (scene_value:
+    g_b - iso, at least SEAM inside b's undeformed blob) exceeds the largest of any other blob j.
+    That is the owner rule of the ray caster and the volume (docs/math.md 5.1): b owns p where it
+    is positive. An exact tie is +-SEAM, the lower index's. Blobs whose bound does not reach p do
+    not count (v_b there: NO_HIT; no j: j = -1 and the difference is huge). The fourth value says
+    which of v_b (bit 1) and v_j (bit 2) is the floor SEAM rather than g - iso: its gradient is 0."""
+    G = float(NO_HIT)
+    vb = float(NO_HIT)
+    vj = float(NO_HIT)
+    j = int(-1)
+    floor_b = int(0)
+    floor_j = int(0)
+    cell = cell_id(sd, cell_coords(sd, p))
+    for q in range(sd.cell_start[cell], sd.cell_start[cell + 1]):
+        item = sd.cell_items[q]
+        i = item[0]
+        bound = sd.obj_bound[i]
+        r2 = segments_dist2(sd, item[1], item[2], p, p, p, 1)
+        if r2[0] < bound * bound:
+            par_i = sd.obj_par[i]
+            g = deformed_fields(sd, par_i, sd.obj_nbr[i], p, p, p, 1, r2, 1)[0]
+            v = scene_value(g, sd.iso, r2[0], par_i[3])
+            G = wp.max(G, v)
+            floor = wp.where(v > g - sd.iso, 1, 0)
+            if i == b:
+                if v > vb:
+                    vb = v
+                    floor_b = floor
+            elif v > vj or (v == vj and i < j):
+                vj = v
+                j = i
+                floor_j = floor
+    d = float(-NO_HIT)
+    if vb <= float(NO_HIT):
+        d = float(NO_HIT)
+    elif j >= 0:
+        d = vb - vj
+        if d == 0.0:  # equal fields: the lower index owns the point, for both blobs' meshes alike
+            if b < j:
+                d = float(SEAM)
+            else:
+                d = -float(SEAM)
+    return G, d, j, floor_b | (floor_j << 1)
+
+
+@wp.func
+def region_value(sd: SceneData, b: int, p: wp.vec3):
+    """> 0 inside the part of the union that blob b owns (inside the union, where its value v_b is
+    larger than every other blob's, docs/math.md 5.1 and 11), < 0 outside it; b < 0: G, the whole
+    union. Across the contact surface of b and j it is v_b - v_j, the exact negative of j's value
+    there, so both meshes cross each lattice edge at the same point."""
+    if b < 0:
+        g, owner = eval_scene(sd, p)
+        return g
+    G, d, j, flat = blob_region(sd, b, p)
+    return wp.min(G, d)
+
+
+@wp.func
+def refine_value(sd: SceneData, b: int, p: wp.vec3, contact: int):
+    """What the refinement brackets: region_value, or on a contact edge (both ends inside the
+    union, b >= 0) the partition term v_b - v_j alone, which is the exact negative of j's, so that
+    both blobs' refinements take the same steps to the same point."""
+    if contact == 0:
+        return region_value(sd, b, p)
+    G, d, j, flat = blob_region(sd, b, p)
+    return d
+
+
+@wp.func
+def lattice_point(origin: wp.vec3, h: float, c: wp.vec3i):
+    """The mesh lattice's point c: computed from its integer coordinates alone, so that every block
+    sharing it gets the same float32 point, and the same value."""
+    return wp.vec3(origin[0] + h * float(c[0]), origin[1] + h * float(c[1]), origin[2] + h * float(c[2]))
+
+
+MESH_RUN = wp.constant(3)  # lattice points along x one thread of mesh_lattice_kernel evaluates together
+MESH_RUNS = wp.constant((MESH_BLOCK + MESH_RUN - 1) // MESH_RUN)  # such runs per row of a block
+MESH_LATTICE_THREADS = wp.constant(MESH_BLOCK * MESH_BLOCK * MESH_RUNS)  # mesh_lattice_kernel's threads per block
+
+
+@wp.kernel
+def mesh_lattice_kernel(sd: SceneData, blob: int, blocks: wp.array(dtype=wp.vec3i), origin: wp.vec3, h: float,
+                        first: int, values: wp.array(dtype=float)):
+    """region_value at every lattice point a block owns, its cells' lower corners: block k's
+    point (x, y, z), each 0..MESH_BLOCK - 1, is values[k * MESH_BLOCK_POINTS + (z * B + y) * B + x]
+    (the points on its upper faces are its neighbours'). Thread first + wp.tid()
+    (launch.launch_split) takes a run of up to MESH_RUN points along x; for the union, when they
+    lie in one grid cell, in one evaluation (eval_cell loads each object once for them all; each
+    point's value is the one it has alone)."""
+    tid = wp.tid() + first
+    n = MESH_BLOCK
+    k = tid / MESH_LATTICE_THREADS
+    local = tid - k * MESH_LATTICE_THREADS
+    row = local / MESH_RUNS  # z * n + y
+    x0 = (local - row * MESH_RUNS) * MESH_RUN
+    count = wp.min(MESH_RUN, n - x0)
+    z = row / n
+    y = row - z * n
+    c = blocks[k] * n + wp.vec3i(x0, y, z)
+    base = k * n * n * n + row * n + x0
+    p0 = lattice_point(origin, h, c)
+    p1 = lattice_point(origin, h, c + wp.vec3i(wp.min(1, count - 1), 0, 0))
+    p2 = lattice_point(origin, h, c + wp.vec3i(count - 1, 0, 0))
+    cell = cell_id(sd, cell_coords(sd, p0))
+    if blob < 0 and cell == cell_id(sd, cell_coords(sd, p2)):  # (the cells are boxes: p1 lies in it too)
+        g, owner = eval_cell(sd, cell, p0, p1, p2, count, 0, 0)
+        for i in range(count):
+            values[base + i] = g[i]
+    else:
+        for i in range(count):
+            values[base + i] = region_value(sd, blob, lattice_point(origin, h, c + wp.vec3i(i, 0, 0)))
+
+
+@wp.func
+def lattice_value(values: wp.array(dtype=float), neighbours: wp.array(dtype=int), k: int, x: int, y: int, z: int):
+    """The value at block k's point (x, y, z), each 0..MESH_BLOCK: on an upper face, the point of
+    the neighbour block across it (neighbours[7 k + (bits - 1)], bit 1 across x, 2 across y, 4
+    across z), or where that block is missing, NO_HIT beyond every bound or +1 inside an
+    undeformed blob."""
+    n = MESH_BLOCK
+    bits = wp.where(x == n, 1, 0) + wp.where(y == n, 2, 0) + wp.where(z == n, 4, 0)
+    if bits == 0:
+        return values[k * n * n * n + (z * n + y) * n + x]
+    j = neighbours[7 * k + bits - 1]
+    if j == MESH_OUTSIDE:
+        return float(NO_HIT)
+    if j == MESH_INSIDE:
+        return 1.0
+    return values[j * n * n * n + ((z % n) * n + (y % n)) * n + (x % n)]
+
+
+@wp.kernel
+def mesh_cells_kernel(values: wp.array(dtype=float), neighbours: wp.array(dtype=int), blocks: wp.array(dtype=wp.vec3i),
+                      first: int, far: float, capacity: int, count: wp.array(dtype=int),
+                      cells: wp.array(dtype=wp.vec3i),
+                      corners: wp.array(dtype=float)):
+    """The cells of blocks first + (wp.tid() / MESH_BLOCK^3) (evaluated by mesh_lattice_kernel,
+    with their neighbours) with corners on both sides of the surface: each gets a slot (count[0]
+    counts them all, slots up to `capacity` are written), its global cell coordinates and its 8
+    corner values negated for Warp's marching cubes (inside is below 0 there), in its corner
+    order, (0,0,0) (1,0,0) (1,1,0) (0,1,0) and the same at z + 1. A corner beyond every bound
+    (NO_HIT) takes the value -far, and values are kept at least far / 1000 from 0, so that every
+    interpolated vertex lies inside its edge, not on a corner, and names that edge (the
+    refinement then finds the surface on it); the values depend on the point alone, so
+    neighbouring cells agree on them."""
+    B = MESH_BLOCK
+    tid = wp.tid() + first * B * B * B
+    k = tid / (B * B * B)
+    local = tid - k * B * B * B
+    z = local / (B * B)
+    y = (local - z * B * B) / B
+    x = local - z * B * B - y * B
+    v = wp.vector(lattice_value(values, neighbours, k, x, y, z), lattice_value(values, neighbours, k, x + 1, y, z),
+                  lattice_value(values, neighbours, k, x + 1, y + 1, z),
+                  lattice_value(values, neighbours, k, x, y + 1, z),
+                  lattice_value(values, neighbours, k, x, y, z + 1),
+                  lattice_value(values, neighbours, k, x + 1, y, z + 1),
+                  lattice_value(values, neighbours, k, x + 1, y + 1, z + 1),
+                  lattice_value(values, neighbours, k, x, y + 1, z + 1), length=8, dtype=float)
+    inside = int(0)
+    for c in range(8):
+        if v[c] > 0.0:
+            inside += 1
+    if inside == 0 or inside == 8:
+        return
+    slot = wp.atomic_add(count, 0, 1)
+    if slot >= capacity:
+        return
+    cells[slot] = blocks[k] * B + wp.vec3i(x, y, z)
+    for c in range(8):
+        value = v[c]
+        if value <= float(NO_HIT) * 0.1:
+            value = -far
+        elif value > 0.0:  # kept a thousandth of `far` from 0, so that no vertex lands on a corner
+            value = wp.max(value, 1.0e-3 * far)
+        else:
+            value = wp.min(value, -1.0e-3 * far)
+        corners[8 * slot + c] = -value
+
+
+@wp.func
+def lattice_edge(origin: wp.vec3, h: float, p: wp.vec3):
+    """(lower end, axis) of the lattice edge p lies inside: the axis along which p is farthest
+    from a lattice plane (in float64, as mesh._edges_of)."""
+    lo = wp.vec3i(0)
+    axis = int(0)
+    far_off = wp.float64(-1.0)
+    for a in range(3):
+        u = wp.float64(p[a] - origin[a]) / wp.float64(h)
+        r = wp.round(u)
+        lo[a] = int(r)
+        off = wp.abs(u - r)
+        if off > far_off:
+            far_off = off
+            axis = a
+    u = wp.float64(p[axis] - origin[axis]) / wp.float64(h)
+    lo[axis] = int(wp.floor(u))
+    return lo, axis
+
+
+@wp.kernel
+def mesh_refine_kernel(sd: SceneData, blobs: wp.array(dtype=int), origin: wp.vec3, h: float, steps: int, first: int,
+                       points: wp.array(dtype=wp.vec3)):
+    """Moves each vertex onto the surface along its lattice edge (lattice_edge: marching cubes put
+    it inside one), when the edge's ends are on both sides (else the vertex stays): regula falsi, Illinois' way
+    (the end that stays twice has its value halved), with a bisection where three steps did not
+    halve the bracket and where an end is beyond every bound (NO_HIT): within h / 2^(steps / 3)
+    of the surface at worst, much closer where the field is smooth. It stops early once the
+    bracket or the last step is within REFINE_TOL of the edge, or a step lands on the root."""
+    tid = wp.tid() + first
+    b = blobs[tid]
+    c0, ax = lattice_edge(origin, h, points[tid])
+    c1 = c0 + wp.vec3i(wp.where(ax == 0, 1, 0), wp.where(ax == 1, 1, 0), wp.where(ax == 2, 1, 0))
+    a = lattice_point(origin, h, c0)
+    e = lattice_point(origin, h, c1)
+    contact = int(0)
+    fa = float(0.0)
+    fe = float(0.0)
+    if b >= 0:  # the ends' values as refine_value has them, from one evaluation each
+        Ga, da, ja, flat_a = blob_region(sd, b, a)
+        Ge, de, je, flat_e = blob_region(sd, b, e)
+        if Ga > 0.0 and Ge > 0.0:
+            contact = 1
+            fa = da
+            fe = de
+        else:
+            fa = wp.min(Ga, da)
+            fe = wp.min(Ge, de)
+    else:
+        fa = region_value(sd, b, a)
+        fe = region_value(sd, b, e)
+    inside_a = fa > 0.0
+    if inside_a == (fe > 0.0):
+        return
+    best = (a + e) * 0.5
+    side = int(0)
+    width = wp.length_sq(e - a)
+    back2 = float(FAR)  # the bracket's squared width two steps back (none yet)
+    bisect = int(0)
+    tol2 = width * REFINE_TOL * REFINE_TOL
+    for step in range(steps):
+        t = float(0.5)
+        if bisect == 0 and fa > float(NO_HIT) * 0.1 and fe > float(NO_HIT) * 0.1:
+            t = wp.clamp(fa / (fa - fe), 0.01, 0.99)
+        m = a + (e - a) * t
+        fm = refine_value(sd, b, m, contact)
+        moved = wp.length_sq(m - best)
+        best = m
+        if (fm > 0.0) == inside_a:
+            a = m
+            fa = fm
+            if side == -1:
+                fe = fe * 0.5
+            side = -1
+        else:
+            e = m
+            fe = fm
+            if side == 1:
+                fa = fa * 0.5
+            side = 1
+        # three steps that did not halve the bracket are followed by a bisection
+        shrunk = wp.length_sq(e - a)
+        bisect = wp.where(shrunk > 0.25 * back2, 1, 0)
+        back2 = width
+        width = shrunk
+        # converged: the bracket, or (regula falsi closing in from one side) the step, is within
+        # REFINE_TOL of the edge, or the step landed on the root
+        if shrunk <= tol2 or (step > 0 and moved <= tol2) or fm == 0.0:
+            break
+    points[tid] = best
+
+
+@wp.func
+def nearest_bound(sd: SceneData, p: wp.vec3):
+    """(relative gap, object) of the bound rho+ nearest p among the objects listed in p's grid
+    cell (every bound through p is): |r_i - rho+_i| / rho+_i."""
+    best = float(FAR)
+    obj = int(-1)
+    cell = cell_id(sd, cell_coords(sd, p))
+    for q in range(sd.cell_start[cell], sd.cell_start[cell + 1]):
+        item = sd.cell_items[q]
+        i = item[0]
+        bound = sd.obj_bound[i]
+        gap = wp.abs(wp.sqrt(segments_dist2(sd, item[1], item[2], p, p, p, 1)[0]) - bound) / bound
+        if gap < best:
+            best = gap
+            obj = i
+    return best, obj
+
+
+@wp.kernel
+def mesh_normal_kernel(sd: SceneData, blobs: wp.array(dtype=int), points: wp.array(dtype=wp.vec3), first: int,
+                       normals: wp.array(dtype=wp.vec3), owners: wp.array(dtype=int)):
+    """The outward unit normal at each vertex from the analytic gradient of the region's value:
+    -grad g_o for the union (o its owner there), and for blob b -grad g_b, or -(grad g_b - grad g_j)
+    where the contact with j bounds it. Where a bound rho+ cuts the surface (the region's value
+    jumps there, for the marcher too), the bound's own normal. The owner: o (or the blob whose
+    bound cuts there), or b."""
+    tid = wp.tid() + first
+    p = points[tid]
+    b = blobs[tid]
+    owner = b
+    j = int(-1)
+    cut = int(-1)
+    grad_b = float(1.0)  # the weights of g_b's and g_j's gradients in the region's (0: the floor SEAM)
+    grad_j = float(1.0)
+    if b < 0:
+        g, o = eval_scene(sd, p)
+        owner = o
+        gap, i = nearest_bound(sd, p)
+        if gap < BOUND_CUT:
+            cut = i
+            if o < 0:
+                owner = i
+    else:
+        G, d, rival, flat = blob_region(sd, b, p)
+        if d < G:  # the contact with rival bounds b here
+            j = rival
+            if flat == 1 or flat == 2:  # one side is the floor SEAM: the surface is the other's g = iso
+                grad_b = float(1 - (flat & 1))
+                grad_j = float(1 - (flat >> 1))
+        rb, ub = skeleton_nearest(sd, sd.obj_seg[b], p)
+        if wp.abs(rb - sd.obj_bound[b]) < BOUND_CUT * sd.obj_bound[b]:
+            cut = b
+    n = wp.vec3(0.0)
+    if cut >= 0:
+        r, u = skeleton_nearest(sd, sd.obj_seg[cut], p)
+        n = u
+    elif owner >= 0:
+        grad = deformed_field_gradient(sd, owner, p) * grad_b
+        if j >= 0:
+            grad = grad - deformed_field_gradient(sd, j, p) * grad_j
+        n = -grad
+    length = wp.length(n)
+    if length > ZERO_GRADIENT:
+        n = n / length
+    else:
+        n = wp.vec3(0.0)
+    normals[tid] = n
+    owners[tid] = owner
