@@ -29,6 +29,7 @@ def register():
     for m in _MODULES:
         m.register()
     _state["registered"] = True
+    runtime.warm_up()
     if _is_python_module_build():
         atexit.register(_unregister_at_exit)
 

@@ -50,6 +50,33 @@ def preferences():
     return addon.preferences if addon is not None else None
 
 
+def cache_folder(prefs):
+    """The kernel cache folder the renderers use: the preference, else the extension's user folder;
+    SKELETON_BLOBS_KERNEL_CACHE wins over both (None: backend.device decides)."""
+    folder = (bpy.path.abspath(prefs.kernel_cache) if prefs is not None and prefs.kernel_cache
+              else kernel_cache_dir())
+    return os.environ.get("SKELETON_BLOBS_KERNEL_CACHE") or folder
+
+
+def warm_up():
+    """Import Warp and define the render kernels on a background thread (register() calls it),
+    so that the first F12 need not: the import lock makes a render that comes sooner wait for it,
+    and nothing here touches bpy. The kernel cache folder is chosen here, on the main thread, as
+    get_renderer would."""
+    folder = cache_folder(preferences())
+
+    def work():
+        try:
+            from ..backend import kernels  # noqa: F401  (the kernels' definitions)
+            from ..backend.device import warp
+
+            warp(None, folder)
+        except Exception:  # a broken install shows at the first render, with its message
+            pass
+
+    threading.Thread(target=work, name="skeleton_blobs warm-up", daemon=True).start()
+
+
 def get_renderer(device: str = "AUTO", purpose: str = "main"):
     """One backend Renderer per device and purpose, created on first use.
 
@@ -65,11 +92,7 @@ def get_renderer(device: str = "AUTO", purpose: str = "main"):
     with _lock:
         r = _renderers.get(key)
         if r is None:
-            # the preference, else the extension's user folder; SKELETON_BLOBS_KERNEL_CACHE wins over both
-            folder = (bpy.path.abspath(prefs.kernel_cache) if prefs is not None and prefs.kernel_cache
-                      else kernel_cache_dir())
-            folder = os.environ.get("SKELETON_BLOBS_KERNEL_CACHE") or folder
-            r = Renderer(key[0], notice=_notices.append, cache_dir=folder)
+            r = Renderer(key[0], notice=_notices.append, cache_dir=cache_folder(prefs))
             _renderers[key] = r
         return r
 
