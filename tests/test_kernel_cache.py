@@ -200,8 +200,9 @@ def test_a_render_rebuilds_a_damaged_entry(tmp_path):
     version = next(p.name for p in (REPO / ".cache" / "warp").iterdir() if p.is_dir())
     cache = tmp_path / "cache"
     shutil.copytree(REPO / ".cache" / "warp", cache)
-    objects = [p for p in (cache / version).glob("wp_skeleton_blobs.backend.prepare.ops_*/*.o")]
-    assert objects, "the suite's cache has no prepare.ops module"
+    # a module every render loads at start (the device preparation's load only for large scenes)
+    objects = [p for p in (cache / version).glob("wp_skeleton_blobs.backend.kernels.frame_*/*.o")]
+    assert objects, "the suite's cache has no kernels.frame module"
     for obj in objects:
         obj.write_bytes(os.urandom(2048))
     scene = write(tmp_path, GOOD)
