@@ -33,9 +33,9 @@ from .frame import (
     TILE_W,
     accumulate_kernel,
     build_options,
+    lit_render_kernel,
     render_kernel,
     render_kernel_build,
-    render_lit_kernel,
     tile_pixel,
 )
 from .march import exact_bounds_kernel
@@ -46,7 +46,7 @@ __all__ = ["frame", "march", "accumulate_kernel", "DUAL_LAYER", "FAR", "NO_HIT",
            "CameraData", "SceneData", "ShadeData", "bulge_envelope", "field_sq", "segment_dist2", "segment_ndist2",
            "term_sq", "exact_bounds_kernel",
            "CUDA_RENDER_BUILD", "RENDER_MAX_REGISTERS", "TILE_H", "TILE_W", "build_options", "field_kernel",
-           "gradient_kernel", "object_field_kernel", "render_kernel", "render_lit_kernel", "render_kernel_build",
+           "gradient_kernel", "object_field_kernel", "render_kernel", "lit_render_kernel", "render_kernel_build",
            "tile_pixel", "volume_kernel", "MESH_BLOCK", "MESH_BLOCK_POINTS", "MESH_LATTICE_THREADS",
            "mesh_cells_kernel", "mesh_lattice_kernel", "mesh_normal_kernel", "mesh_refine_kernel", "camera_ray",
            "bisection_done", "cell_runs", "lattice_index", "scene_value"]

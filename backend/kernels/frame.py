@@ -3,7 +3,6 @@
 import warp as wp
 
 from .data import FAR, FLAG_HOLDOUT, MODULE_OPTIONS, CameraData, SceneData, ShadeData
-from .light import shade_lit
 from .march import trace
 from .shade import camera_ray, lens_jitter, pixel_jitter, sample_ray, shade, surface_normal
 
@@ -58,7 +57,10 @@ def build_options(spec: str) -> dict:
 def _frame_function(lit: bool):
     """The frame kernel's function: lit by the scene's lights and world (`lit`, shade_lit) or by
     the studio key and fill (shade). Each is its own code: the studio frame carries none of the
-    lit one's (wp.static)."""
+    lit one's (wp.static). The lights' functions are imported (and defined) only for the lit one."""
+    shade_lit = None
+    if lit:
+        from .light import shade_lit
 
     def render_kernel(
         sd: SceneData,
@@ -133,7 +135,15 @@ def _frame_function(lit: bool):
 
 
 render_kernel = wp.kernel(_frame_function(False), **build_options(str(RENDER_MAX_REGISTERS)))
-render_lit_kernel = wp.kernel(_frame_function(True), **build_options(str(RENDER_MAX_REGISTERS)))
+_lit = []  # the lit frame kernel, made at its first use (lit_render_kernel)
+
+
+def lit_render_kernel():
+    """The frame kernel lit by the scene's lights (its build as render_kernel's), defined at its
+    first use: a studio frame never imports the lights' code."""
+    if not _lit:
+        _lit.append(wp.kernel(_frame_function(True), **build_options(str(RENDER_MAX_REGISTERS))))
+    return _lit[0]
 
 @wp.kernel
 def accumulate_kernel(acc: wp.array(dtype=wp.vec4), add: wp.array(dtype=wp.vec4), weight: float, first: int):
@@ -150,9 +160,9 @@ _builds = {}
 
 def render_kernel_build(spec: str, lit: bool = False):
     """The frame kernel a build spec names (build_options), studio or lit: "built" for
-    render_kernel or render_lit_kernel as built here (the CPU's, and the IEEE build with the
+    render_kernel or lit_render_kernel() as built here (the CPU's, and the IEEE build with the
     default cap), else a build of the same function. One kernel (and module) per spec and process."""
-    built = render_lit_kernel if lit else render_kernel
+    built = lit_render_kernel() if lit else render_kernel
     if spec in ("", "built", "none"):
         return built
     if (spec, lit) not in _builds:
