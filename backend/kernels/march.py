@@ -16,6 +16,8 @@ from .data import (
 )
 from .fields import add_term, base_field, bulge_envelope, field, field_sq, segments_dist2
 from .trace import (
+    bisect_points,
+    bisect_step,
     bisection_done,
     cell_coords,
     cell_exit,
@@ -311,32 +313,9 @@ def _exact_function(any_hit: bool):
                 mid = 0.5 * (lo + hi)  # and with bisect_split the midpoints of both halves: two steps
                 pm = o + d * mid
                 bcell = cell_id(sd, cell_coords(sd, pm))
-                n = int(1)
-                t1 = 0.5 * (lo + mid)
-                t2 = 0.5 * (mid + hi)
-                if sd.bisect_split != 0:
-                    if not bisection_done(lo, mid, sd.tol) and not bisection_done(mid, hi, sd.tol):
-                        if cell_id(sd, cell_coords(sd, o + d * t1)) == bcell:
-                            if cell_id(sd, cell_coords(sd, o + d * t2)) == bcell:
-                                n = 3
+                t1, t2, n = bisect_points(sd, o, d, bcell, lo, mid, hi)
                 gm, om = eval_cell(sd, bcell, pm, o + d * t1, o + d * t2, n, 0, hide)
-                if gm[0] > 0.0:
-                    hi = mid
-                    hit_owner = om[0]
-                    if n == 3:  # the second step, in [lo, mid]
-                        if gm[1] > 0.0:
-                            hi = t1
-                            hit_owner = om[1]
-                        else:
-                            lo = t1
-                else:
-                    lo = mid
-                    if n == 3:  # in [mid, hi]
-                        if gm[2] > 0.0:
-                            hi = t2
-                            hit_owner = om[2]
-                        else:
-                            lo = t2
+                lo, hi, hit_owner = bisect_step(lo, hi, hit_owner, mid, t1, t2, n, gm, om)
                 continue
             if t > tz:
                 live = 0  # no hit

@@ -279,6 +279,53 @@ def bisection_done(lo: float, hi: float, tol: float):
 
 
 @wp.func
+def bisect_points(sd: SceneData, o: wp.vec3, d: wp.vec3, cell: int, lo: float, t: float, hi: float):
+    """(t1, t2, n): what a bisection's evaluation at t, the middle of [lo, hi] in `cell`, takes
+    with it. With bisect_split, the midpoints of both halves too (n = 3: two steps in one
+    evaluation) where neither half is done and both lie in the cell; else t alone (n = 1)."""
+    t1 = t
+    t2 = t
+    n = int(1)
+    if sd.bisect_split != 0:
+        m1 = 0.5 * (lo + t)
+        m2 = 0.5 * (t + hi)
+        if not bisection_done(lo, t, sd.tol) and not bisection_done(t, hi, sd.tol):
+            if cell_id(sd, cell_coords(sd, o + d * m1)) == cell and cell_id(sd, cell_coords(sd, o + d * m2)) == cell:
+                t1 = m1
+                t2 = m2
+                n = 3
+    return t1, t2, n
+
+
+@wp.func
+def bisect_step(lo: float, hi: float, owner_hi: int, t: float, t1: float, t2: float, n: int, g: wp.vec3,
+                owner: wp.vec3i):
+    """The bracket (lo, hi, the owner at hi) after an evaluation of bisect_points' points: the
+    step at t, and with n = 3 the second, at t1 in [lo, t] or at t2 in [t, hi]."""
+    a = lo
+    b = hi
+    o = owner_hi
+    if g[0] > 0.0:
+        b = t
+        o = owner[0]
+        if n == 3:
+            if g[1] > 0.0:
+                b = t1
+                o = owner[1]
+            else:
+                a = t1
+    else:
+        a = t
+        if n == 3:
+            if g[2] > 0.0:
+                b = t2
+                o = owner[2]
+            else:
+                a = t2
+    return a, b, o
+
+
+@wp.func
 def pick(j: int, v: wp.vec3):
     """v[j] for j in 0..2 (a select, so that v stays in registers)."""
     return wp.where(j == 0, v[0], wp.where(j == 1, v[1], v[2]))
@@ -380,13 +427,8 @@ def _trace_function(any_hit: bool):
                             t2 = t_start + float(k + 2) * dt
                             if cell_id(sd, cell_coords(sd, o + d * t2)) == cell:
                                 n = 3
-            elif sd.bisect_split != 0:
-                t1 = 0.5 * (lo + t)
-                t2 = 0.5 * (t + hi)
-                if not bisection_done(lo, t, sd.tol) and not bisection_done(t, hi, sd.tol):
-                    in1 = cell_id(sd, cell_coords(sd, o + d * t1)) == cell
-                    if in1 and cell_id(sd, cell_coords(sd, o + d * t2)) == cell:
-                        n = 3
+            else:
+                t1, t2, n = bisect_points(sd, o, d, cell, lo, t, hi)
             cell_skip = int(0)
             if cell == skip_cell:
                 cell_skip = skip
@@ -423,23 +465,7 @@ def _trace_function(any_hit: bool):
                         skip_cell = wp.where(cell == sd.far_cell, -1, cell)
                         k = next_lattice(t_start, dt, tj + entry, k + j)
             else:
-                if g[0] > 0.0:
-                    hi = t
-                    owner_hi = owner[0]
-                    if n == 3:  # the second step, in [lo, t]
-                        if g[1] > 0.0:
-                            hi = t1
-                            owner_hi = owner[1]
-                        else:
-                            lo = t1
-                else:
-                    lo = t
-                    if n == 3:  # in [t, hi]
-                        if g[2] > 0.0:
-                            hi = t2
-                            owner_hi = owner[2]
-                        else:
-                            lo = t2
+                lo, hi, owner_hi = bisect_step(lo, hi, owner_hi, t, t1, t2, n, g, owner)
         return hit_t, hit_owner
 
     return trace_lattice
