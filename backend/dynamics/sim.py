@@ -140,13 +140,14 @@ class Simulation:
         self.point_owner = np.array(owner, np.int32)
         self.segments = np.array(segs, np.int32).reshape(-1, 2)
         self.seg_owner = np.array(seg_owner, np.int32)
-        self.frame = 0
-        self.time = 0.0
+        self.frame = 0  # frames stepped
         lines = np.array([sum(len(p) for p in sh.local_points) > 1 for sh in self.shapes])
-        extent = np.array([max(np.linalg.norm(p, axis=1).max() + r.max() for p, r in zip(sh.local_points, sh.radii))
-                           for sh in self.shapes])
+        # how far each body reaches from its centre of mass: its bound for moving points and lever arms
+        self._extent = np.array([max(np.linalg.norm(p, axis=1).max() + r.max() for p, r in zip(sh.local_points,
+                                                                                              sh.radii))
+                                 for sh in self.shapes])
         least = np.array([np.linalg.eigvalsh(sh.inertia).min() for sh in self.shapes])
-        self._compliance = 1.0 / self.mass + np.where(lines, extent ** 2 / np.maximum(least, 1e-300), 0.0)
+        self._compliance = 1.0 / self.mass + np.where(lines, self._extent ** 2 / np.maximum(least, 1e-300), 0.0)
         self.substeps = self._substeps()
         dev = device
         f32 = np.float32
@@ -274,9 +275,7 @@ class Simulation:
             v = np.maximum(v, np.linalg.norm(xb - xa, axis=1) * self.settings.fps)
             turn = 2.0 * np.arccos(np.clip(np.abs(np.einsum("ij,ij->i", qa, qb)), 0.0, 1.0))
             w = np.maximum(w, turn * self.settings.fps)
-        extent = np.array([max(np.linalg.norm(p, axis=1).max() + r.max() for p, r in zip(s.local_points, s.radii))
-                           for s in self.shapes])
-        reach = 2.0 * (v + w * extent) / self.settings.fps + 0.05 * self.rho
+        reach = 2.0 * (v + w * self._extent) / self.settings.fps + 0.05 * self.rho
         a, b = pts[self.segments[:, 0]], pts[self.segments[:, 1]]
         ra, rb = radius[self.segments[:, 0]], radius[self.segments[:, 1]]
         grow = (np.maximum(ra, rb) + reach[self.seg_owner])[:, None]
@@ -322,7 +321,6 @@ class Simulation:
             step.set_param_at_index(3, float((k + 1) / n_sub))
             step.launch()
         self.frame += 1
-        self.time += 1.0 / self.settings.fps
 
     # --- results ----------------------------------------------------------------------------------------
     def state(self):
@@ -354,17 +352,6 @@ class Simulation:
             inertia = r @ self.shapes[i].inertia @ r.T
             e += 0.5 * self.mass[i] * float(v[i] @ v[i]) + 0.5 * float(w[i] @ inertia @ w[i])
         return e
-
-
-def _quat_mul(a, b):
-    ax, ay, az, aw = a
-    bx, by, bz, bw = b
-    return np.array([aw * bx + ax * bw + ay * bz - az * by, aw * by - ax * bz + ay * bw + az * bx,
-                     aw * bz + ax * by - ay * bx + az * bw, aw * bw - ax * bx - ay * by - az * bz])
-
-
-def _quat_conj(q):
-    return np.array([-q[0], -q[1], -q[2], q[3]])
 
 
 __all__ = ["Body", "DynamicsSettings", "Simulation", "MAX_SUBSTEPS"]
