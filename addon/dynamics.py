@@ -18,6 +18,7 @@ from ..backend.camera import Camera
 from ..backend.checks import SceneError, printable
 from ..backend.dynamics import Body, DynamicsSettings, Simulation
 from ..backend.scene import Scene
+from .frames import BLENDER_FRAMES, operator_range
 from .gather.common import to_matrix
 from .gather.objects import current_depsgraph, gather_objects
 from .gather.scene import scene_settings_snapshot
@@ -262,15 +263,28 @@ class Bake:
         self.result.append(self.sim.poses())
         return True
 
-    def restore(self) -> None:
+    def run(self) -> None:
+        """Every frame's targets read and simulated, in one go; on a failure the scene as it was."""
+        try:
+            while self.read_targets():
+                pass
+            while self.simulate():
+                pass
+        except BaseException:
+            self.restore()
+            raise
+
+    def restore(self, frame: bool = True) -> None:
+        """The jiggling blobs' actions back, and (frame) the frame the bake started on."""
         for ob, action in self.swapped:
             ob.animation_data.action = action
         self.swapped = []
-        self.scene.frame_set(self.frame0)
+        if frame:
+            self.scene.frame_set(self.frame0)
 
     def write(self) -> int:
         """The active blobs' keys from the simulated poses; the number of blobs keyed."""
-        self.restore()
+        self.restore(frame=False)  # (the frame is set once the keys are in)
         poses = np.array(self.result)  # (frames, bodies, 4, 4)
         n = 0
         for b, (ob, body) in enumerate(zip(self.objects, self.bodies)):
@@ -285,14 +299,7 @@ class Bake:
 def bake(context, first: int, last: int, report=None, device="cpu") -> int:
     """Bake Dynamics in one go (headless, tests): the number of blobs keyed."""
     job = Bake(context, first, last, report, device)
-    try:
-        while job.read_targets():
-            pass
-        while job.simulate():
-            pass
-    except BaseException:
-        job.restore()
-        raise
+    job.run()
     return job.write()
 
 
@@ -304,31 +311,23 @@ class SKELETON_BLOBS_OT_bake_dynamics(bpy.types.Operator):
     bl_label = "Bake Dynamics"
     bl_options = {"REGISTER", "UNDO"}
 
-    frame_start: bpy.props.IntProperty(name="Start", default=-1, min=-1, description="First frame (-1: the scene's)")
-    frame_end: bpy.props.IntProperty(name="End", default=-1, min=-1, description="Last frame (-1: the scene's)")
+    frame_start: bpy.props.IntProperty(name="Start", default=-1, min=-1, soft_max=BLENDER_FRAMES[1],
+                                       description="First frame (-1: the scene's)")
+    frame_end: bpy.props.IntProperty(name="End", default=-1, min=-1, soft_max=BLENDER_FRAMES[1],
+                                     description="Last frame (-1: the scene's)")
 
     modal_timer = None  # modal.start_modal sets it
 
     def execute(self, context):
-        scene = context.scene
-        first = self.frame_start if self.frame_start >= 0 else scene.frame_start
-        last = self.frame_end if self.frame_end >= 0 else scene.frame_end
         try:
+            first, last = operator_range(self.frame_start, self.frame_end, context.scene)
             self._job = Bake(context, first, last, self.report)
+            if bpy.app.background or not context.window_manager.windows:
+                self._job.run()
+                return self._finish(context)
         except SceneError as exc:
             self.report({"ERROR"}, f"Skeleton Blobs: {exc}")
             return {"CANCELLED"}
-        if bpy.app.background or not context.window_manager.windows:
-            try:
-                while self._job.read_targets():
-                    pass
-                while self._job.simulate():
-                    pass
-            except SceneError as exc:
-                self._job.restore()
-                self.report({"ERROR"}, f"Skeleton Blobs: {exc}")
-                return {"CANCELLED"}
-            return self._finish(context)
         return start_modal(self, context, 2 * self._job.count)
 
     def modal(self, context, event):

@@ -10,6 +10,20 @@ from ..backend.checks import SceneError, printable
 BLENDER_FRAMES = (0, 1048574)  # Blender's range for a scene's start and end frame
 
 
+def operator_range(start: int, end: int, scene) -> tuple[int, int]:
+    """(first, last) of an operator's Start and End, -1 standing for the scene's, within Blender's
+    frames; SceneError when one is out of range or the range is empty."""
+    lo, hi = BLENDER_FRAMES
+    for label, value in (("Start", start), ("End", end)):
+        if value != -1 and not lo <= value <= hi:
+            raise SceneError(f"{label} must be -1 (the scene's) or a frame from {lo} to {hi}, not {value}")
+    first = start if start >= 0 else scene.frame_start
+    last = end if end >= 0 else scene.frame_end
+    if last < first:
+        raise SceneError("the frame range is empty")
+    return first, last
+
+
 def parse_frames(text, scene=None):
     """(first, last) of --frames A-B or A (the scene's range without it), within Blender's."""
     if not text:

@@ -24,7 +24,7 @@ from bpy.props import BoolProperty, EnumProperty, FloatProperty, IntProperty, St
 
 from ..backend.checks import SceneError
 from . import gather
-from .frames import BLENDER_FRAMES
+from .frames import BLENDER_FRAMES, operator_range
 from .live.mesh import LIVE_NAME, mark_animated, update_live
 from .meshdata import blob_material, extract, fill_mesh
 from .modal import end_modal, start_modal
@@ -135,18 +135,13 @@ class SKELETON_BLOBS_OT_bake_mesh(_MeshOptions, bpy.types.Operator):
         from ..backend.files import check_output
 
         scene = context.scene
-        lo, hi = BLENDER_FRAMES
-        for label, value in (("Start", self.frame_start), ("End", self.frame_end)):
-            if value != -1 and not lo <= value <= hi:
-                self.report({"ERROR"}, f"Skeleton Blobs: {label} must be -1 (the scene's) or a frame from {lo} to "
-                                       f"{hi}, not {value}")
-                return {"CANCELLED"}
-        # the range, walked frame by frame (never a list: a range can hold a million frames)
-        self._first = self.frame_start if self.frame_start >= 0 else scene.frame_start
-        self._count = (self.frame_end if self.frame_end >= 0 else scene.frame_end) - self._first + 1
-        if self._count <= 0:
-            self.report({"ERROR"}, "Skeleton Blobs: the frame range is empty")
+        try:
+            self._first, last = operator_range(self.frame_start, self.frame_end, scene)
+        except SceneError as exc:
+            self.report({"ERROR"}, f"Skeleton Blobs: {exc}")
             return {"CANCELLED"}
+        # the range, walked frame by frame (never a list: a range can hold a million frames)
+        self._count = last - self._first + 1
         self._dir = bpy.path.abspath(self.directory)
         self._ext = {"PLY": ".ply", "OBJ": ".obj", "GLB": ".glb"}[self.file_format]
         try:
