@@ -295,13 +295,13 @@ class Renderer:
                 self._exact_loaded = True
             sd.obj_lip = wp.empty(n, dtype=wp.vec4, device=self.device)
             sd.obj_taper = wp.empty(n, dtype=wp.vec2, device=self.device)
-            wp.launch(self.kernels.exact_bounds_kernel, dim=n, inputs=[sd], outputs=[sd.obj_lip, sd.obj_taper],
-                      device=self.device)
             m = sd.nbr_coef.shape[0]
             sd.nbr_exact = wp.empty(m, dtype=wp.vec4, device=self.device)
             sd.nbr_taper = wp.empty(m, dtype=wp.vec2, device=self.device)
             wp.launch(self.kernels.march.exact_entries_kernel, dim=m, inputs=[sd],
                       outputs=[sd.nbr_exact, sd.nbr_taper], device=self.device)
+            wp.launch(self.kernels.exact_bounds_kernel, dim=n, inputs=[sd], outputs=[sd.obj_lip, sd.obj_taper],
+                      device=self.device)
         return sd
 
     def _prepared(self, scene: ValidScene):

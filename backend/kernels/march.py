@@ -33,6 +33,7 @@ from .trace import (
 
 wp.set_module_options(MODULE_OPTIONS)
 
+EXACT_GROW = wp.constant(1.0001)  # the bounds' growth against float32 rounding
 LOCAL_SAFE_STEPS = wp.constant(4)  # bisection steps of local_safe: within 1/16 of the longest safe step
 
 
@@ -106,35 +107,11 @@ def bulge_sup(model: int, iso: float, par_j: wp.vec4, coef: wp.vec4):
 
 
 @wp.kernel
-def exact_bounds_kernel(sd: SceneData, lip: wp.array(dtype=wp.vec4), taper: wp.array(dtype=wp.vec2)):
-    """Per object i (docs/math.md 6.5): 1 / L_i, L_i >= |grad g_i| wherever no undeformed blob is; S_i
-    >= |grad P_i| and B_i >= P_i for the sum P_i of its bulges; lambda_i >= |grad r_i|; and its taper
-    (w_min, c), which bounds how fast its normalised distance changes."""
-    i = wp.tid()
-    par = sd.obj_par[i]
-    ti = taper_of(sd, sd.obj_seg[i])
-    lam_i = (1.0 + par[2] * ti[1]) / ti[0]  # |grad r^| within the support: (1 + R c) / w_min
-    bulges = float(0.0)
-    slopes = float(0.0)
-    nb = sd.obj_nbr[i]
-    for e in range(nb[0], nb[0] + nb[1]):
-        par_j = sd.nbr_opar[e]
-        tj = taper_of(sd, sd.nbr_seg[e])
-        sup, slope = bulge_sup(sd.model, sd.iso, par_j, sd.nbr_coef[e])
-        bulges += sup
-        slopes += slope * (1.0 + par_j[2] * tj[1]) / tj[0]
-    # |grad g_i| <= |f_i'| |grad r_i| (1 + e' sum P) + e sum |P'| |grad r_j|, e <= 1, e' <= 1.5 / f_e
-    big_l = field_slope_sup(sd.model, par) * lam_i * (1.0 + 1.5 / (ENVELOPE * sd.iso) * bulges) + slopes
-    grow = 1.0001  # against float32 rounding
-    lip[i] = wp.vec4(1.0 / (big_l * grow), slopes * grow, bulges * grow, lam_i * grow)
-    taper[i] = ti
-
-
-@wp.kernel
 def exact_entries_kernel(sd: SceneData, entry: wp.array(dtype=wp.vec4), entry_taper: wp.array(dtype=wp.vec2)):
     """Per neighbour entry (docs/math.md 6.5): its bulge's sup and sup |grad| (through the neighbour's
-    lambda), the normalised distance from the neighbour's skeleton beyond which the bulge is 0 (dual:
-    r0_j + w; single layers: where f_j falls below c), and the neighbour's taper."""
+    lambda; both as computed, a reader grows them by EXACT_GROW), the normalised distance from the
+    neighbour's skeleton beyond which the bulge is 0 (dual: r0_j + w; single layers: where f_j falls
+    below c; grown), and the neighbour's taper. exact_bounds_kernel sums these."""
     e = wp.tid()
     par_j = sd.nbr_opar[e]
     coef = sd.nbr_coef[e]
@@ -143,9 +120,32 @@ def exact_entries_kernel(sd: SceneData, entry: wp.array(dtype=wp.vec4), entry_ta
     zone = par_j[0] / (sd.c + 1.0)
     if sd.model == DUAL_LAYER:
         zone = par_j[1] + coef[3]
-    grow = 1.0001  # against float32 rounding
-    entry[e] = wp.vec4(sup * grow, slope * (1.0 + par_j[2] * tj[1]) / tj[0] * grow, zone * grow, 0.0)
+    entry[e] = wp.vec4(sup, slope * (1.0 + par_j[2] * tj[1]) / tj[0], zone * EXACT_GROW, 0.0)
     entry_taper[e] = tj
+
+
+@wp.kernel
+def exact_bounds_kernel(sd: SceneData, lip: wp.array(dtype=wp.vec4), taper: wp.array(dtype=wp.vec2)):
+    """Per object i (docs/math.md 6.5): 1 / L_i, L_i >= |grad g_i| wherever no undeformed blob is; S_i
+    >= |grad P_i| and B_i >= P_i for the sum P_i of its bulges; lambda_i >= |grad r_i|; and its taper
+    (w_min, c), which bounds how fast its normalised distance changes. It sums its entries'
+    exact_entries_kernel values, which must be there first."""
+    i = wp.tid()
+    par = sd.obj_par[i]
+    ti = taper_of(sd, sd.obj_seg[i])
+    lam_i = (1.0 + par[2] * ti[1]) / ti[0]  # |grad r^| within the support: (1 + R c) / w_min
+    bulges = float(0.0)
+    slopes = float(0.0)
+    nb = sd.obj_nbr[i]
+    for e in range(nb[0], nb[0] + nb[1]):
+        ex = sd.nbr_exact[e]
+        bulges += ex[0]
+        slopes += ex[1]
+    # |grad g_i| <= |f_i'| |grad r_i| (1 + e' sum P) + e sum |P'| |grad r_j|, e <= 1, e' <= 1.5 / f_e
+    big_l = field_slope_sup(sd.model, par) * lam_i * (1.0 + 1.5 / (ENVELOPE * sd.iso) * bulges) + slopes
+    grow = EXACT_GROW
+    lip[i] = wp.vec4(1.0 / (big_l * grow), slopes * grow, bulges * grow, lam_i * grow)
+    taper[i] = ti
 
 
 # --- marching ---------------------------------------------------------------------------------
@@ -179,9 +179,9 @@ def reach_field(sd: SceneData, par_i: wp.vec4, nb: wp.vec2i, p: wp.vec3, r2: wp.
             ex = sd.nbr_exact[e]
             rj = wp.sqrt(rj2[0])
             if rj < ex[2]:
-                s_in += ex[1]
+                s_in += ex[1] * EXACT_GROW
             else:
-                b_out += ex[0]
+                b_out += ex[0] * EXACT_GROW
                 d_out = wp.min(d_out, bound_distance(sd.nbr_taper[e], rj, ex[2]))
     return g, s_in, b_out, d_out
 
