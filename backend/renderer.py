@@ -108,7 +108,9 @@ class Renderer:
     """
 
     # below this many skeletons numpy's pair search and grid build are quicker than the ten or so
-    # launches of DeviceOps (Warp CPU device, 2 cores: 10 skeletons 0.75 vs 1.06 ms, 250: 2.5 vs 2.0)
+    # launches of DeviceOps (Warp CPU device, 2 cores: 10 skeletons 0.75 vs 1.06 ms, 250: 2.5 vs 2.0),
+    # and on CUDA than the device path's launches and read-backs of sizes (H200, 10 to 60
+    # skeletons: 3.7-5.0 ms on the host, 6.0-8.9 ms on the device; BENCHMARKS.md)
     DEVICE_PREPARE_MIN_OBJECTS = 128
     # ... or this many segments: numpy's broad and narrow phases grow with segments per cell and
     # segment pairs per object pair, the device's BVH does not
@@ -138,6 +140,7 @@ class Renderer:
         self._frame_cache = (None, None)  # (fingerprint, SceneData) of the last scene
         self.prepared_frames = 0  # how many times the skeleton data had to be prepared
         self.outputs = DeviceOutputs(self.wp, self.device)
+        self.uploader = _upload.Uploader(self.wp, self.device)  # frames' arrays to the device, one copy each
         self.volumes = volume.VolumeSolver(self)  # blob volumes on this device, rest volumes cached
 
     # --- the render flow ----------------------------------------------------------------------
@@ -265,13 +268,13 @@ class Renderer:
     def scene_data(self, scene: Scene | ValidScene):
         """The scene prepared and on the device, as a frame's render takes it (kernels.SceneData).
 
-        On CUDA, and on the CPU from DEVICE_PREPARE_MIN_OBJECTS skeletons, the whole preparation
-        runs on the device (prepare.device: only the scene's arrays go up); the other scenes, and
-        those that path hands back, go through prepare() and upload(). The same frame either way."""
+        From DEVICE_PREPARE_MIN_OBJECTS skeletons (or segments) on, the whole preparation runs on
+        the device (prepare.device: only the scene's arrays go up); smaller scenes, and those that
+        path hands back, go through prepare() and upload(). The same frame either way."""
         scene = _valid(scene)
         wanted = self.tuning.device_frames
         if wanted is None:
-            wanted = self.device != "cpu" or self._big(scene)
+            wanted = self._big(scene)
         if wanted and self.device_prepare.takes(scene):
             frame = self.device_prepare.frame(scene)
             if frame is not None:
@@ -388,7 +391,7 @@ class Renderer:
     # --- the steps, for the benchmark and the tests -----------------------------------------------
     def upload(self, frame: Frame):
         """Frame (host arrays) -> kernels.SceneData on this device."""
-        return _upload.upload(self.wp, self.device, frame)
+        return _upload.upload(self.wp, self.device, frame, self.uploader)
 
     def camera_data(self, mats: CameraMatrices, width: int, height: int, window=None,
                     background=(0.0, 0.0, 0.0, 0.0)):

@@ -18,36 +18,94 @@ def _padded(a: np.ndarray, dtype, width: int | None = None) -> np.ndarray:
     return a
 
 
-def upload(wp, device: str, frame: Frame):
-    """Frame (host arrays) -> kernels.SceneData on `device`. The tracer's points per evaluation
-    (march_points, bisect_split) are the renderer's to set, at each launch."""
-    dev = device
+_ALIGN = 4  # words (16 bytes) between the packed arrays: a vec4 starts on its own alignment
+
+
+class Uploader:
+    """Host arrays to one device buffer: the frame's arrays packed into one staging buffer
+    (pinned on CUDA, reused), copied up in one asynchronous copy, and handed to the kernels as
+    views of that buffer. A changed frame's upload is then one allocation and one copy, not one
+    per array (each a synchronous transfer of a few bytes)."""
+
+    def __init__(self, wp, device: str):
+        self.wp = wp
+        self.device = device
+        self._staging = None  # the pinned host buffer (CUDA), grown when a frame needs more
+        self._copied = None  # the event after the last copy out of it: written again once it is done
+
+    def _host(self, words: int) -> np.ndarray:
+        wp = self.wp
+        if self.device == "cpu":  # the device is this memory: a fresh buffer per frame, no copy
+            return np.empty(words, np.float32)
+        if self._staging is None or self._staging.shape[0] < words:
+            self._staging = wp.empty(max(words, 1024), dtype=float, device="cpu", pinned=True)
+            self._copied = None
+        elif self._copied is not None:
+            wp.synchronize_event(self._copied)  # the previous frame's copy has left the buffer
+        return self._staging.numpy()
+
+    def arrays(self, parts: list) -> list:
+        """parts: (host array of float32 or int32 with n rows, Warp dtype) -> Warp arrays of that
+        dtype on the device, n long, all in one allocation."""
+        wp = self.wp
+        offsets, words = [], 0
+        for a, _ in parts:
+            offsets.append(words)
+            words += -(-a.size // _ALIGN) * _ALIGN
+        host = self._host(words)
+        for (a, _), o in zip(parts, offsets):
+            host[o:o + a.size].view(a.dtype)[:] = a.ravel()
+        if self.device == "cpu":
+            buf = wp.array(host, dtype=float, device="cpu", copy=False)
+        else:
+            buf = wp.empty(words, dtype=float, device=self.device)
+            wp.copy(buf, self._staging, count=words)
+            self._copied = wp.get_stream(self.device).record_event()
+        out = []
+        for (a, dtype), o in zip(parts, offsets):
+            if a.size == 0:
+                out.append(wp.empty((0,), dtype=dtype, device=self.device))
+                continue
+            view = buf[o:o + a.size]
+            if a.dtype == np.int32:
+                view = view.view(wp.int32)
+            if a.ndim == 2:
+                view = view.reshape(a.shape).view(dtype)
+            out.append(view)
+        return out
+
+
+def upload(wp, device: str, frame: Frame, uploader: Uploader | None = None):
+    """Frame (host arrays) -> kernels.SceneData on `device`, its arrays in one device buffer
+    (Uploader). The tracer's points per evaluation (march_points, bisect_split) are the
+    renderer's to set, at each launch."""
+    uploader = uploader if uploader is not None else Uploader(wp, device)
     sd = SceneData()
     sd.model = frame.model
     sd.iso = frame.iso
     sd.c = frame.c
     sd.dt = frame.dt
     sd.tol = frame.tol
-    sd.seg_a = wp.array(_padded(frame.seg_a, np.float32, 3), dtype=wp.vec3, device=dev)
-    sd.seg_d = wp.array(_padded(frame.seg_d, np.float32, 4), dtype=wp.vec4, device=dev)
-    sd.obj_seg = wp.array(_padded(frame.obj_seg, np.int32, 2), dtype=wp.vec2i, device=dev)
-    sd.obj_par = wp.array(_padded(frame.obj_par, np.float32, 4), dtype=wp.vec4, device=dev)
-    sd.obj_bound = wp.array(_padded(frame.obj_bound, np.float32), dtype=float, device=dev)
-    sd.obj_color = wp.array(_padded(frame.obj_color, np.float32, 3), dtype=wp.vec3, device=dev)
-    sd.obj_flags = wp.array(_padded(frame.obj_flags, np.int32), dtype=int, device=dev)
-    sd.obj_nbr = wp.array(_padded(frame.obj_nbr, np.int32, 2), dtype=wp.vec2i, device=dev)
-    sd.nbr_coef = wp.array(_padded(frame.nbr_coef, np.float32, 4), dtype=wp.vec4, device=dev)
     nbr = np.asarray(frame.nbr_obj, np.int64)
-    sd.nbr_seg = wp.array(_padded(np.asarray(frame.obj_seg)[nbr], np.int32, 2), dtype=wp.vec2i, device=dev)
-    sd.nbr_opar = wp.array(_padded(np.asarray(frame.obj_par)[nbr], np.float32, 4), dtype=wp.vec4, device=dev)
+    f32, i32 = np.float32, np.int32
+    # an empty item list marks an empty scene for the kernel
+    items = np.ascontiguousarray(frame.cell_items, i32).reshape(-1, 3)
+    names = ["seg_a", "seg_d", "obj_seg", "obj_par", "obj_bound", "obj_color", "obj_flags", "obj_nbr", "nbr_coef",
+             "nbr_seg", "nbr_opar", "seg_w", "cell_start", "cell_items"]
+    parts = [(_padded(frame.seg_a, f32, 3), wp.vec3), (_padded(frame.seg_d, f32, 4), wp.vec4),
+             (_padded(frame.obj_seg, i32, 2), wp.vec2i), (_padded(frame.obj_par, f32, 4), wp.vec4),
+             (_padded(frame.obj_bound, f32), float), (_padded(frame.obj_color, f32, 3), wp.vec3),
+             (_padded(frame.obj_flags, i32), int), (_padded(frame.obj_nbr, i32, 2), wp.vec2i),
+             (_padded(frame.nbr_coef, f32, 4), wp.vec4),
+             (_padded(np.asarray(frame.obj_seg)[nbr], i32, 2), wp.vec2i),
+             (_padded(np.asarray(frame.obj_par)[nbr], f32, 4), wp.vec4),
+             (_padded(frame.seg_w, f32, 2), wp.vec2), (np.ascontiguousarray(frame.cell_start, i32), int),
+             (items, wp.vec3i)]
+    for name, arr in zip(names, uploader.arrays(parts)):
+        setattr(sd, name, arr)
     has_far = frame.cell_start[-1] > frame.cell_start[-2]
     grid_scalars(sd, frame.grid_origin, frame.grid_cell, frame.grid_dims, frame.bounds_lo, frame.bounds_hi, has_far)
-    sd.seg_w = wp.array(_padded(frame.seg_w, np.float32, 2), dtype=wp.vec2, device=dev)
     sd.tapered = int(bool(frame.tapered))
-    sd.cell_start = wp.array(frame.cell_start.astype(np.int32), dtype=int, device=dev)
-    # an empty item list marks an empty scene for the kernel
-    sd.cell_items = wp.array(np.ascontiguousarray(frame.cell_items, np.int32).reshape(-1, 3), dtype=wp.vec3i,
-                             device=dev)
     return sd
 
 
