@@ -420,16 +420,17 @@ def dynamics_cases(device: str, frames: int = 48, log=print, only=None) -> list:
         for _ in range(frames):  # falling and piling up
             sim.step_frame()
         sim.wp.synchronize_device(sim.device)
-        times = []
+        times, search = [], []
         for _ in range(12):
             t0 = time.perf_counter()
             sim.step_frame()
             sim.wp.synchronize_device(sim.device)
             times.append(time.perf_counter() - t0)
+            search.append(sim.pair_search_s)
         ms = statistics.median(times) * 1e3
         row = {"case": f"{name} ({where})", "blobs": n, "substeps": sim.substeps, "ms_per_frame": ms,
                "frames_per_s": 1e3 / ms, "real_time": 1e3 / ms / sim.settings.fps,
-               "contacts": int(sim.pair_count)}
+               "contacts": int(sim.pair_count), "pair_search_ms": statistics.median(search) * 1e3}
         rows.append(row)
         log(row)
     return rows
@@ -437,7 +438,8 @@ def dynamics_cases(device: str, frames: int = 48, log=print, only=None) -> list:
 
 def _fmt_dynamics(r) -> str:
     return (f"{r['case']:<32} {r['substeps']:4d} substeps  {r['ms_per_frame']:8.2f} ms a frame  "
-            f"{r['frames_per_s']:8.1f} frames/s  x{r['real_time']:.2f} real time  ({r['contacts']} candidate pairs)")
+            f"{r['frames_per_s']:8.1f} frames/s  x{r['real_time']:.2f} real time  ({r['contacts']} candidate pairs, "
+            f"found in {r['pair_search_ms']:.1f} ms)")
 
 
 # --- meshes ----------------------------------------------------------------------------------------

@@ -235,3 +235,28 @@ def test_cuda_lights_shadows_and_materials_match_the_cpu(renderer, gpu):
     assert (cpu.object_id != cuda.object_id).mean() <= 1e-4
     diff = np.abs(cpu.rgba[..., :3] - cuda.rgba[..., :3])
     assert diff.mean() <= 0.005 * cpu.rgba[..., :3].mean() and np.median(diff) <= 1e-4
+
+
+@needs_gpu
+def test_cuda_dynamics_follow_the_cpu():
+    """The same pile stepped on both devices: the bodies fall, touch and settle alike (contacts
+    in float32 sums of another order drift apart slowly, so the trajectories are compared early
+    and the pile's height late)."""
+    from skeleton_blobs.backend.bench import dynamics_scene
+    from skeleton_blobs.backend.dynamics import DynamicsSettings, Simulation
+
+    runs = {}
+    for device in ("cpu", "cuda"):
+        scene, bodies = dynamics_scene(64)
+        sim = Simulation(scene, bodies, DynamicsSettings(ground=True), device=device)
+        early = None
+        for frame in range(60):
+            sim.step_frame()
+            if frame == 11:
+                early = sim.state()[0].copy()
+        runs[device] = (early, sim.state()[0], sim.pair_count)
+    (e_cpu, x_cpu, _), (e_gpu, x_gpu, pairs_gpu) = runs["cpu"], runs["cuda"]
+    assert np.abs(e_cpu - e_gpu).max() < 1e-3  # free fall: the same to float32 rounding
+    assert np.isfinite(x_gpu).all() and pairs_gpu > 0
+    assert abs(np.median(x_cpu[:, 2]) - np.median(x_gpu[:, 2])) < 0.05  # the pile settles to one height
+    assert x_gpu[:, 2].min() > 0.1  # on the ground, not through it

@@ -4,6 +4,7 @@ section 13), frame after frame, on the CPU or CUDA."""
 from __future__ import annotations
 
 import math
+import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -196,6 +197,7 @@ class Simulation:
         self._seg_flags = wp.array(np.array(flags, np.int32), dtype=int, device=dev)
         self._pairs = None
         self.pair_count = 0  # candidate segment pairs of the last frame
+        self.pair_search_s = 0.0  # seconds the last frame's pair search took on the host
         self._targets = None
         self._key = K.Keyed()
         self._key.on = 0
@@ -302,7 +304,9 @@ class Simulation:
         """Advance one frame: `substeps` semi-implicit Euler steps with the contacts of this frame's
         candidate pairs, two launches a step (recorded once a frame, then replayed)."""
         K, wp, dev = self.K, self.wp, self.device
+        t0 = time.perf_counter()
         self._find_pairs()
+        self.pair_search_s = time.perf_counter() - t0  # the host's share of the frame (the benchmark's)
         n_sub = self.substeps
         dt = 1.0 / self.settings.fps / n_sub
         key = self._key
