@@ -16,14 +16,23 @@ EXR_CHANNELS = tuple(f"{LAYER}.{c}" for c in (
     f"{OBJECT_INDEX_PASS}.X", "BlobID.X"))
 
 
-def exr_channels(result, pass_index=None) -> dict:
-    """float32 planes (rows top to bottom) under the EXR channel names; pass_index: each blob's
-    object index (0 for all without it)."""
-    f = np.float32
-    ids = result.object_id
+def index_planes(object_id: np.ndarray, pass_index=None, mesh_pass_index=None):
+    """(object index, blob id) planes of a result's object_id (1-based blob, -1-based mesh
+    instance, 0 for none): each blob's and mesh instance's pass index (0 for all without
+    them), and the blob's 1-based index (0 for a mesh or nothing)."""
+    ids = object_id
     index = np.zeros_like(ids)
     if pass_index is not None and len(pass_index):
-        index = np.where(ids > 0, np.asarray(pass_index)[np.maximum(ids - 1, 0)], 0)
+        index = np.where(ids > 0, np.asarray(pass_index)[np.clip(ids - 1, 0, len(pass_index) - 1)], 0)
+    if mesh_pass_index is not None and len(mesh_pass_index):
+        index = np.where(ids < 0, np.asarray(mesh_pass_index)[np.clip(-ids - 1, 0, len(mesh_pass_index) - 1)], index)
+    return index, np.maximum(ids, 0)
+
+
+def exr_channels(result, pass_index=None, mesh_pass_index=None) -> dict:
+    """float32 planes (rows top to bottom) under the EXR channel names (index_planes)."""
+    f = np.float32
+    index, ids = index_planes(result.object_id, pass_index, mesh_pass_index)
     planes = (result.rgba[..., 0], result.rgba[..., 1], result.rgba[..., 2], result.rgba[..., 3], result.depth,
               result.normal[..., 0], result.normal[..., 1], result.normal[..., 2], index, ids)
     return {name: p.astype(f) for name, p in zip(EXR_CHANNELS, planes)}

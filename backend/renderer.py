@@ -25,6 +25,7 @@ from .camera import CameraMatrices, camera_matrices
 from .checks import SceneError
 from .device import cuda_available, init_lock, resolve_device, warp
 from .launch import Launcher, tile_threads
+from .meshtrace import MeshTracer
 from .prepare import Frame, NumpyOps, prepare, scene_fingerprint
 from .scene import Scene, ValidScene
 from .scene import valid_scene as _valid
@@ -141,6 +142,7 @@ class Renderer:
         self.prepared_frames = 0  # how many times the skeleton data had to be prepared
         self.outputs = DeviceOutputs(self.wp, self.device)
         self.uploader = _upload.Uploader(self.wp, self.device)  # frames' arrays to the device, one copy each
+        self.scene_meshes = MeshTracer(self.wp, self.device)  # the scene's meshes' BVHs, kept between frames
         self.volumes = volume.VolumeSolver(self)  # blob volumes on this device, rest volumes cached
 
     # --- the render flow ----------------------------------------------------------------------
@@ -176,7 +178,8 @@ class Renderer:
             t1 = time.perf_counter()
             cd = self.camera_data(camera_matrices(scene.camera, width, height), width, height, window, background)
             out = self.launch(sd, cd, samples, seed, progress=progress, bottom_up=bottom_up,
-                              first_sample=int(first_sample), shading=self.shade_data(scene, sd))
+                              first_sample=int(first_sample), shading=self.shade_data(scene, sd),
+                              meshes=self.scene_meshes.data(scene.meshes))
             result = self.read_back(out, cd.width, cd.height, rgba_only=rgba_only, into=into)
         t2 = time.perf_counter()
         result.timings = {"prepare_ms": (t1 - t0) * 1e3, "render_ms": (t2 - t1) * 1e3}
@@ -205,7 +208,8 @@ class Renderer:
                 sd = self._prepared(at)
                 cd = self.camera_data(camera_matrices(at.camera, width, height), width, height, window, background)
                 out = self.launch(sd, cd, n, seed, progress=part if progress is not None else None,
-                                  bottom_up=bottom_up, first_sample=first, shading=self.shade_data(at, sd))
+                                  bottom_up=bottom_up, first_sample=first, shading=self.shade_data(at, sd),
+                                  meshes=self.scene_meshes.data(at.meshes))
                 if i == 0:  # the data passes are this step's (it has sample 0)
                     total = self.read_back(out, cd.width, cd.height, rgba_only=rgba_only)
                     acc = wp.empty(cd.width * cd.height, dtype=wp.vec4, device=self.device)
@@ -341,10 +345,11 @@ class Renderer:
         return self.volumes.preserving(scene, samples)
 
     def launch(self, sd, cd, samples: int, seed: int = 0, progress=None, bands: int | None = None,
-               bottom_up: bool = False, first_sample: int = 0, shading=None):
+               bottom_up: bool = False, first_sample: int = 0, shading=None, meshes=None):
         """One fused launch (or row bands of it on the CPU / with progress) of samples
         first_sample .. first_sample + samples - 1. shading: the scene's lights, world and
-        materials (shade_data) for the lit frame kernel; None: the studio look. Asynchronous on CUDA."""
+        materials (shade_data) for the lit frame kernel; None: the studio look. meshes: the
+        scene's meshes (scene_meshes.data); None: none. Asynchronous on CUDA."""
         out = self.outputs.get(cd.width, cd.height)
         sd.march_points = int(min(max(self.tuning.march_points, 1), 3))
         sd.bisect_split = int(bool(self.tuning.bisect_split))
@@ -354,7 +359,9 @@ class Renderer:
         else:
             kernel = self.lit_kernel()
         cd.tile_dx, cd.tile_dy = self.dilation(cd.width, cd.height)
-        self.launch_rows(kernel, [sd, cd, shading, samples, int(first_sample), seed, int(bottom_up)],
+        if meshes is None:
+            meshes = self.scene_meshes.empty()
+        self.launch_rows(kernel, [sd, cd, shading, meshes, samples, int(first_sample), seed, int(bottom_up)],
                          list(out), cd.width, cd.height, progress=progress, bands=bands, samples=samples)
         return out
 

@@ -39,6 +39,7 @@ from .checks import (
     printable,
 )
 from .parameters import MODEL_ID, MODELS, PARAM_COLUMNS, PARAMETERS, surface_radius_params
+from .scenemeshes import ValidMeshes, validate_meshes
 
 __all__ = ["AREA_SHAPES", "LIGHT_TYPES", "LIGHTING_MODES", "MAX_LIGHTS", "MAX_MOTION_STEPS", "MAX_PIXELS",
            "MAX_RESOLUTION", "MAX_SAMPLES", "MODEL_ID", "MODELS", "PARAMETERS", "SHUTTER_POSITIONS", "BlobObject",
@@ -252,12 +253,14 @@ def shutter_times(shutter: float, position: str = "CENTER", curve=None, steps: i
 @dataclass
 class MotionStep:
     """The skeletons at one time sample of the shutter (motion blur, docs/math.md 9.3): every
-    object's points there, in the scene's layout (object after object, as many points each), and
-    the camera's matrix_world then (None: the frame's)."""
+    object's points there, in the scene's layout (object after object, as many points each), the
+    camera's matrix_world then (None: the frame's), and the scene's meshes then (a pair of
+    lists as Scene.meshes and Scene.mesh_instances; None: the frame's)."""
 
     time: float
     points: np.ndarray
     camera_matrix: np.ndarray | None = None
+    meshes: tuple | None = None
 
 
 @dataclass
@@ -276,6 +279,10 @@ class Scene:
     world: World = field(default_factory=World)
     # point skeletons in bulk (particles), after `objects`
     point_blobs: list = field(default_factory=list)
+    # the scene's meshes beside the blobs (scenemeshes.SceneMesh) and their instances
+    # (scenemeshes.MeshInstance, each placing one with its looks; docs/math.md 14)
+    meshes: list = field(default_factory=list)
+    mesh_instances: list = field(default_factory=list)
 
     def validate(self) -> "ValidScene":
         """Check every value (SceneError names the first bad one) and return the snapshot the
@@ -329,7 +336,8 @@ class Scene:
             names, widths, arrays, thin, thick = self._with_point_blobs(names, widths, arrays, thin, thick)
         _check_step(self.render, thin, thick, names)
         motion = _valid_motion(self.motion, arrays["points"], self.camera)
-        return ValidScene(motion=motion, widths=widths, lighting=self.lighting,
+        meshes = validate_meshes(self.meshes, self.mesh_instances)
+        return ValidScene(motion=motion, widths=widths, lighting=self.lighting, meshes=meshes,
             lights=tuple(light.copy() for light in self.lights), world=replace(self.world),
             model=self.model, deformation=replace(self.deformation), camera=self.camera.copy(),
             render=replace(self.render), names=names, **{k: _frozen(v) for k, v in arrays.items()})
@@ -393,7 +401,12 @@ def _valid_motion(steps, points: np.ndarray, camera: Camera) -> tuple:
             cam = check_matrix4(f"{path}.camera_matrix", step.camera_matrix)
             orthonormalize(cam, f"{path}.camera_matrix")
             cam = _frozen(cam)
-        out.append(MotionStep(time, _frozen(p), cam))
+        meshes = None
+        if step.meshes is not None:
+            if not isinstance(step.meshes, (list, tuple)) or len(step.meshes) != 2:
+                raise SceneError(f"{path}.meshes: expected (meshes, mesh instances)")
+            meshes = validate_meshes(*step.meshes)
+        out.append(MotionStep(time, _frozen(p), cam, meshes))
     return tuple(out)
 
 
@@ -492,6 +505,7 @@ class ValidScene:
     lights: tuple = ()  # Light, validated
     world: World = field(default_factory=World)
     material: np.ndarray | None = None  # (N, 4) float64: roughness, metallic, IOR, Specular IOR Level
+    meshes: ValidMeshes | None = None  # the scene's meshes and their instances; None: none
 
     @property
     def lit(self) -> bool:
@@ -562,7 +576,8 @@ class ValidScene:
         if step.camera_matrix is not None:
             camera = self.camera.copy()
             camera.matrix_world = np.array(step.camera_matrix)
-        return replace(self, points=step.points, camera=camera, motion=())
+        meshes = self.meshes if step.meshes is None else step.meshes
+        return replace(self, points=step.points, camera=camera, motion=(), meshes=meshes)
 
     def with_render(self, width: int | None = None, height: int | None = None,
                     samples: int | None = None) -> "ValidScene":

@@ -7,6 +7,9 @@ import warp as wp
 from .. import fields as _reference
 from ..parameters import MODEL_ID
 from ..scene import HIDDEN_FROM_CAMERA, HIDDEN_FROM_SHADOWS
+from ..scenemeshes import HOLDOUT as _MESH_HOLDOUT
+from ..scenemeshes import NO_CAMERA as _MESH_NO_CAMERA
+from ..scenemeshes import NO_SHADOW as _MESH_NO_SHADOW
 
 # CPU code for the platform's baseline CPU (Warp's tuning flags without -march=native): one object
 # runs on every CPU of the platform, so the kernels the extension ships load anywhere (prebuilt.py);
@@ -168,3 +171,30 @@ class ShadeData:
     # GGX's directional albedo as f0 scale + bias (lighting.specular_albedo_table), at
     # [n.v index * BRDF_TABLE + roughness index]
     brdf: wp.array(dtype=wp.vec2)
+
+
+# MeshData.inst_flags' bits (scenemeshes.ValidMeshes.flags)
+MESH_HOLDOUT = wp.constant(_MESH_HOLDOUT)
+MESH_NO_CAMERA = wp.constant(_MESH_NO_CAMERA)
+MESH_NO_SHADOW = wp.constant(_MESH_NO_SHADOW)
+
+
+@wp.struct
+class MeshData:
+    """The scene's meshes (docs/math.md 14): instances of BVH-indexed triangle meshes, found
+    through a BVH over the instances' world boxes; count 0 for none (nothing else is read)."""
+
+    count: int  # instances
+    tlas: wp.uint64  # wp.Bvh over the instances' world boxes
+    inst_mesh: wp.array(dtype=wp.uint64)  # the instance's wp.Mesh (in the mesh's own space)
+    inst_to_local: wp.array(dtype=wp.mat44)  # world -> the mesh's space
+    inst_normal: wp.array(dtype=wp.mat33)  # the mesh's normals -> world (the inverse transpose)
+    inst_flags: wp.array(dtype=int)  # MESH_HOLDOUT | MESH_NO_CAMERA | MESH_NO_SHADOW
+    inst_index: wp.array(dtype=int)  # its index among the scene's instances (object_id: -1 - it)
+    inst_tri: wp.array(dtype=int)  # the mesh's first triangle in tri_slot and corner_normal
+    inst_look: wp.array(dtype=wp.vec2i)  # the instance's first look, looks
+    tri_slot: wp.array(dtype=int)  # every mesh's triangles' material slots, mesh after mesh
+    tri_smooth: wp.array(dtype=int)  # 1: the triangle's corner normals are interpolated, 0: flat
+    corner_normal: wp.array(dtype=wp.vec3)  # three per triangle, in the mesh's space
+    look_color: wp.array(dtype=wp.vec3)
+    look_mat: wp.array(dtype=wp.vec3)  # roughness, metallic, dielectric reflectance (as ShadeData.obj_mat)

@@ -2,8 +2,19 @@
 
 import warp as wp
 
-from .data import FAR, FLAG_HOLDOUT, MODULE_OPTIONS, CameraData, SceneData, ShadeData
+from .data import (
+    FAR,
+    FLAG_HOLDOUT,
+    MESH_HOLDOUT,
+    MESH_NO_CAMERA,
+    MODULE_OPTIONS,
+    CameraData,
+    MeshData,
+    SceneData,
+    ShadeData,
+)
 from .march import trace
+from .meshes import mesh_hit, mesh_look, trace_meshes
 from .shade import camera_ray, lens_jitter, pixel_jitter, sample_ray, shade, surface_normal
 
 wp.set_module_options(MODULE_OPTIONS)
@@ -54,18 +65,33 @@ def build_options(spec: str) -> dict:
 
 
 
+@wp.func
+def trace_before(sd: SceneData, o: wp.vec3, d: wp.vec3, t0: float, t1: float, tm: float, inst: int):
+    """The blobs' first hit (t, owner) on [t0, t1] in front of a mesh hit at tm (instance inst;
+    -1 for none): marched one step past tm, so that a blob surface between the last lattice point
+    before the triangle and the triangle is still found (owner -1 where the mesh is nearer)."""
+    if inst < 0:
+        return trace(sd, o, d, t0, t1)
+    t, owner = trace(sd, o, d, t0, wp.min(t1, tm + sd.dt))
+    if owner >= 0 and t > tm:
+        owner = -1
+    return t, owner
+
+
 def _frame_function(lit: bool):
     """The frame kernel's function: lit by the scene's lights and world (`lit`, shade_lit) or by
     the studio key and fill (shade). Each is its own code: the studio frame carries none of the
     lit one's (wp.static). The lights' functions are imported (and defined) only for the lit one."""
     shade_lit = None
+    mesh_eps = None
     if lit:
-        from .light import shade_lit
+        from .light import mesh_eps, shade_lit
 
     def render_kernel(
         sd: SceneData,
         cam: CameraData,
         sh: ShadeData,
+        ms: MeshData,
         samples: int,
         first_sample: int,
         seed: int,
@@ -103,13 +129,16 @@ def _frame_function(lit: bool):
             if t0 > t1:  # no ray leaves there (a fisheye's corner): opaque black, as in Cycles
                 cover += 1.0
                 continue
-            t, owner = trace(sd, o, d, t0, t1)
+            # the scene's meshes first: the blobs are marched only up to the nearest triangle
+            tm, inst, face, fu, fv = trace_meshes(ms, o, d, t0, t1, MESH_NO_CAMERA)
+            t, owner = trace_before(sd, o, d, t0, t1, tm, inst)
             if owner >= 0:
                 p = o + d * t
                 n = surface_normal(sd, owner, p)
                 if (sd.obj_flags[owner] & FLAG_HOLDOUT) == 0:
                     if wp.static(lit):
-                        color += shade_lit(sd, sh, owner, p, n, -d, s, seed, py * cam.image_width + px)
+                        color += shade_lit(sd, ms, sh, sd.obj_color[owner], sh.obj_mat[owner], p, n,
+                                           p + n * sh.shadow_eps, -d, s, seed, py * cam.image_width + px)
                     else:
                         color += shade(n, -d, sd.obj_color[owner], cam.inv_view)
                     cover += 1.0
@@ -117,17 +146,38 @@ def _frame_function(lit: bool):
                     depth[out] = t * cosv
                     normal[out] = n
                     object_id[out] = owner + 1
+            elif inst >= 0:
+                p = o + d * tm
+                n, ng = mesh_hit(ms, inst, face, fu, fv, d)
+                if (ms.inst_flags[inst] & MESH_HOLDOUT) == 0:
+                    look = mesh_look(ms, inst, face)
+                    if wp.static(lit):
+                        color += shade_lit(sd, ms, sh, ms.look_color[look], ms.look_mat[look], p, n,
+                                           p + ng * mesh_eps(sh, p), -d, s, seed, py * cam.image_width + px)
+                    else:
+                        color += shade(n, -d, ms.look_color[look], cam.inv_view)
+                    cover += 1.0
+                if s == 0 and cam.aperture == 0.0:
+                    depth[out] = tm * cosv
+                    normal[out] = n
+                    object_id[out] = -(ms.inst_index[inst] + 1)
             else:
                 color += wp.vec3(cam.background[0], cam.background[1], cam.background[2])
                 cover += cam.background[3]
         if cam.aperture > 0.0 and first_sample == 0:  # through a lens the data passes are the pinhole's
             o, d, t0, t1, cosv = camera_ray(cam, float(px) + 0.5, float(py) + 0.5)
             if t0 <= t1:
-                t, owner = trace(sd, o, d, t0, t1)
+                tm, inst, face, fu, fv = trace_meshes(ms, o, d, t0, t1, MESH_NO_CAMERA)
+                t, owner = trace_before(sd, o, d, t0, t1, tm, inst)
                 if owner >= 0:
                     depth[out] = t * cosv
                     normal[out] = surface_normal(sd, owner, o + d * t)
                     object_id[out] = owner + 1
+                elif inst >= 0:
+                    n, ng = mesh_hit(ms, inst, face, fu, fv, d)
+                    depth[out] = tm * cosv
+                    normal[out] = n
+                    object_id[out] = -(ms.inst_index[inst] + 1)
         inv = 1.0 / float(samples)
         rgba[out] = wp.vec4(color[0] * inv, color[1] * inv, color[2] * inv, cover * inv)
 

@@ -13,10 +13,12 @@ from .data import (
     LIGHT_SUN,
     MODULE_OPTIONS,
     T_NEVER,
+    MeshData,
     SceneData,
     ShadeData,
 )
 from .march import trace_any
+from .meshes import meshes_occlude
 
 wp.set_module_options(MODULE_OPTIONS)
 
@@ -174,12 +176,27 @@ def sample_pair(seed: int, idx: int, stream: int, s: int, du: float, dv: float):
 
 
 @wp.func
-def shade_lit(sd: SceneData, sh: ShadeData, owner: int, p: wp.vec3, n: wp.vec3, v: wp.vec3, s: int, seed: int,
-              idx: int):
-    """The light that leaves p towards the camera (along v) for sample s of pixel idx: every
-    light's direct light through its shadow ray, and the world's (docs/math.md 12)."""
-    base = sd.obj_color[owner]
-    mat = sh.obj_mat[owner]
+def occluded(sd: SceneData, ms: MeshData, o: wp.vec3, d: wp.vec3, t1: float):
+    """Whether a shadow-casting blob or mesh lies along the shadow ray o + t d, 0 < t < t1."""
+    t, hit = trace_any(sd, o, d, 0.0, t1)
+    if hit >= 0:
+        return True
+    return meshes_occlude(ms, o, d, t1)
+
+
+@wp.func
+def mesh_eps(sh: ShadeData, p: wp.vec3):
+    """How far off a mesh's surface at p its shadow rays start: the blobs' offset, or float32's
+    spacing at p's distance from the origin where that is more."""
+    return wp.max(sh.shadow_eps, 4.0e-6 * wp.max(wp.max(wp.abs(p[0]), wp.abs(p[1])), wp.abs(p[2])))
+
+
+@wp.func
+def shade_lit(sd: SceneData, ms: MeshData, sh: ShadeData, base: wp.vec3, mat: wp.vec3, p: wp.vec3, n: wp.vec3,
+              origin: wp.vec3, v: wp.vec3, s: int, seed: int, idx: int):
+    """The light that leaves p (colour base, material mat: a row of ShadeData.obj_mat) towards
+    the camera (along v) for sample s of pixel idx: every light's direct light through its
+    shadow ray from `origin` (p just off the surface), and the world's (docs/math.md 12)."""
     rough = wp.clamp(mat[0], 0.0, 1.0)
     alpha = wp.max(rough * rough, MIN_ALPHA)
     a2 = alpha * alpha
@@ -195,7 +212,6 @@ def shade_lit(sd: SceneData, sh: ShadeData, owner: int, p: wp.vec3, n: wp.vec3, 
     f0 = base * metal + wp.vec3(f0d, f0d, f0d) * (1.0 - metal)
     lost = 1.0 / wp.max(scale + bias, 1.0e-3) - 1.0
     multiple = wp.vec3(1.0, 1.0, 1.0) + f0 * lost
-    origin = p + n * sh.shadow_eps
     color = wp.vec3(0.0, 0.0, 0.0)
     for i in range(sh.count):
         u, w = sample_pair(seed, idx, i, s, LIGHT_SEQUENCE_U, LIGHT_SEQUENCE_V)
@@ -205,8 +221,7 @@ def shade_lit(sd: SceneData, sh: ShadeData, owner: int, p: wp.vec3, n: wp.vec3, 
             continue
         flags = sh.light_flags[i]
         if (flags & LIGHT_SHADOW) != 0:
-            t, hit = trace_any(sd, origin, wl, 0.0, dist * SHADOW_SHORTEN)
-            if hit >= 0:
+            if occluded(sd, ms, origin, wl, dist * SHADOW_SHORTEN):
                 continue
         f = wp.vec3(0.0, 0.0, 0.0)
         if (flags & LIGHT_DIFFUSE) != 0:
@@ -229,8 +244,7 @@ def shade_lit(sd: SceneData, sh: ShadeData, owner: int, p: wp.vec3, n: wp.vec3, 
         seen = float(1.0)
         if sh.world_occlusion != 0:
             u, w = sample_pair(seed, idx, -1, s, AMBIENT_SEQUENCE_U, AMBIENT_SEQUENCE_V)
-            t, hit = trace_any(sd, origin, cosine_direction(n, u, w), 0.0, float(T_NEVER))
-            if hit >= 0:
+            if occluded(sd, ms, origin, cosine_direction(n, u, w), float(T_NEVER)):
                 seen = 0.0
         dielectric3 = wp.vec3(dielectric, dielectric, dielectric)
         spec = (base * scale + wp.vec3(bias, bias, bias)) * metal + dielectric3 * (1.0 - metal)
