@@ -14,6 +14,7 @@ import bpy
 import numpy as np
 
 from ..backend.checks import SceneError, printable
+from ..backend.output import index_planes
 from . import gather, messages, runtime
 
 ENGINE = "SKELETON_BLOBS"  # the render engine's identifier (scene.render.engine)
@@ -51,11 +52,10 @@ class Interrupted(Exception):
 INTERRUPTED = "interrupted"
 
 
-def result_planes(result, pass_index: np.ndarray):
+def result_planes(result, pass_index: np.ndarray, mesh_pass_index=None):
     """Backend result (rows top-down) -> {pass name: (H*W, channels) float32, rows bottom-up}."""
     flip = lambda a: np.ascontiguousarray(a[::-1]).reshape(result.height * result.width, -1)  # noqa: E731
-    ids = result.object_id
-    index = np.where(ids > 0, pass_index[np.maximum(ids - 1, 0)] if len(pass_index) else 0, 0)
+    index, ids = index_planes(result.object_id, pass_index, mesh_pass_index)
     return {
         "Combined": flip(result.rgba.astype(np.float32)),
         "Depth": flip(result.depth.astype(np.float32)),
@@ -123,8 +123,9 @@ GEOMETRY = ("MESH", "CURVES", "POINTCLOUD", "VOLUME", "FONT", "SURFACE", "META",
 
 def _unhonoured_objects(scene, depsgraph) -> list:
     """What of the scene's objects, materials and passes the engine does not render yet."""
-    out, materials, meshes, catcher, squashed, elliptic = [], [], False, False, False, False
+    out, materials, undrawn, catcher, squashed, elliptic = [], [], False, False, False, False
     seen = set()
+    drawn = scene.skeleton_blobs.use_scene_meshes
     for ob in depsgraph.objects:
         blob = getattr(ob, "skeleton_blob", None)
         if ob.type in ("EMPTY", "CURVE") and blob is not None and blob.enabled:
@@ -139,9 +140,13 @@ def _unhonoured_objects(scene, depsgraph) -> list:
                 seen.add(mat.name)
                 materials += gather.material_unread(mat)
         elif ob.type in GEOMETRY or (ob.type == "CURVE" and blob is not None and not blob.enabled):
-            live = getattr(getattr(ob, "skeleton_blobs_mesh", None), "live", False)
-            meshes |= not live
+            undrawn |= ob.type not in gather.MESH_TYPES  # hair curves, point clouds, volumes, grease pencil
             catcher |= bool(getattr(ob, "is_shadow_catcher", False))  # (lights report True)
+            if drawn and gather.is_scene_mesh(ob):  # a scene mesh's materials, read as a blob's
+                for slot in ob.material_slots:
+                    if slot.material is not None and slot.material.name not in seen:
+                        seen.add(slot.material.name)
+                        materials += gather.material_unread(slot.material)
     out += materials
     if squashed:
         out.append("a point blob's non-uniform scale (it is a sphere of its largest axis' scale, not an ellipsoid)")
@@ -154,9 +159,9 @@ def _unhonoured_objects(scene, depsgraph) -> list:
                      if getattr(vl, attr, False)})
     if passes:
         out.append(f"the {', '.join(passes)} pass{'es' if len(passes) > 1 else ''}")
-    if meshes:
-        out.append("the scene's meshes and other objects (F12 draws the blobs alone; a Live Mesh brings them to "
-                   "Cycles and EEVEE)")
+    if undrawn and drawn:
+        out.append("hair curves, point clouds, volumes and grease pencil (the scene's meshes, curves and text "
+                   "are drawn)")
     return out
 
 
@@ -243,7 +248,8 @@ class SkeletonBlobsRenderEngine(bpy.types.RenderEngine):
             raise ValueError("the scene has no camera")
         cam_ob = cam_ob.evaluated_get(depsgraph)
         camera = gather.camera_from_object(cam_ob)
-        snap = gather.build_scene(depsgraph, camera, width, height, settings.samples, report=self.report)
+        snap = gather.build_scene(depsgraph, camera, width, height, settings.samples, report=self.report,
+                                  with_meshes=True)
         if scene.render.use_motion_blur and settings.samples > 1 and (snap.objects or snap.point_blobs):
             snap.motion = gather.motion_steps(depsgraph, cam_ob.original, snap, width, height, settings.samples,
                                               self.frame_set, self._stop_if_cancelled)
@@ -268,7 +274,9 @@ class SkeletonBlobsRenderEngine(bpy.types.RenderEngine):
                               background=background)
         if runtime.interrupted():  # Ctrl-C while this frame rendered: it is not written
             raise Interrupted()
-        return result_planes(res, snap.pass_index.astype(np.float32))
+        meshes = snap.meshes
+        return result_planes(res, snap.pass_index.astype(np.float32),
+                             None if meshes is None else meshes.pass_index.astype(np.float32))
 
 
 def register():

@@ -111,7 +111,13 @@ class SKELETON_BLOBS_OT_export_json(bpy.types.Operator, ExportHelper):
         except (SceneError, ValueError, OSError) as exc:
             self.report({"ERROR"}, f"Skeleton Blobs: {exc}")
             return {"CANCELLED"}
-        self.report({"INFO"}, f"Skeleton Blobs: wrote {self.filepath} ({snap.num_objects} blobs)")
+        meshes = depsgraph.scene.skeleton_blobs.use_scene_meshes and any(
+            inst.object is not None and gather.is_scene_mesh(inst.object) for inst in depsgraph.object_instances)
+        if meshes:  # the scene file holds blobs, lights and the camera only
+            self.report({"WARNING"}, f"Skeleton Blobs: wrote {self.filepath} ({snap.num_objects} blobs); the scene's "
+                                     "meshes are not in scene files (render the .blend to have them)")
+        else:
+            self.report({"INFO"}, f"Skeleton Blobs: wrote {self.filepath} ({snap.num_objects} blobs)")
         return {"FINISHED"}
 
 

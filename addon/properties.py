@@ -156,6 +156,10 @@ class SkeletonBlobSceneSettings(bpy.types.PropertyGroup):
                                   description="Scale each blob's bulges so that it keeps its volume at rest however "
                                               "hard it is pressed (squash and stretch); costs a few volume integrals "
                                               "per changed frame", **TAG)
+    use_scene_meshes: BoolProperty(name="Scene Meshes", default=True,
+                                   description="Draw the scene's meshes (and curves, text, instances) beside the "
+                                               "blobs, hiding and shadowing them; off: the blobs alone, for "
+                                               "compositing over another engine's render", **TAG)
     lighting: EnumProperty(name="Lighting", items=LIGHTING_ITEMS, default="AUTO",
                            description="What lights the blobs", **TAG)
     world_occlusion: BoolProperty(name="World Occlusion", default=True,

@@ -109,6 +109,7 @@ def draw_scene_settings(layout, scene):
     row = layout.row()
     row.active = s.lighting != "STUDIO"
     row.prop(s, "world_occlusion")
+    layout.prop(s, "use_scene_meshes")
 
 
 def draw_quality(layout, scene):

@@ -49,6 +49,7 @@ def render(scene, engine, path, samples, transparent=True):
         scene.cycles.seed = 3
     else:
         scene.skeleton_blobs.samples = samples
+        scene.skeleton_blobs.use_scene_meshes = False  # the meshes are Cycles' stand-ins for the blobs
     bpy.ops.render.render(write_still=True)
     return load_rgba(path)
 
@@ -164,8 +165,8 @@ def black_world(scene, color=(0.0, 0.0, 0.0), strength=1.0):
 
 
 def blobs_and_meshes(mat):
-    """The ball and the tube as blobs (an empty, a curve) and as meshes (which the engine does not
-    draw), all wearing `mat`."""
+    """The ball and the tube as blobs (an empty, a curve) and as meshes (Cycles' stand-ins, which
+    render() keeps out of the engine's picture), all wearing `mat`."""
     scene = bpy.context.scene
     scene.skeleton_blobs.device = "CPU"
     ball = new_empty("Ball", BALL[0], BALL[1])

@@ -466,6 +466,8 @@ def test_unhonoured_materials_passes_meshes_and_visibility_are_named(addon, tmp_
     floor = bpy.data.objects.new("Floor", bpy.data.meshes.new("Floor"))
     scene.collection.objects.link(floor)
     floor.is_shadow_catcher = True
+    hair = bpy.data.objects.new("Hair", bpy.data.hair_curves.new("Hair"))
+    scene.collection.objects.link(hair)
     scene.view_layers[0].use_pass_mist = scene.view_layers[0].use_pass_vector = True
     dg = bpy.context.evaluated_depsgraph_get()
     said = engine.unhonoured(scene, dg, scene.camera.evaluated_get(dg))
@@ -474,8 +476,8 @@ def test_unhonoured_materials_passes_meshes_and_visibility_are_named(addon, tmp_
                     "the transmission of material 'Skin'",
                     "the Mix Shader shader of material 'Toon' (its viewport colour is used)",
                     "shadow catchers", "the Mist, Vector passes",
-                    "the scene's meshes and other objects (F12 draws the blobs alone; a Live Mesh brings them "
-                    "to Cycles and EEVEE)"], said
+                    "hair curves, point clouds, volumes and grease pencil (the scene's meshes, curves and text "
+                    "are drawn)"], said
     assert len(said) == len(set(said))
 
 

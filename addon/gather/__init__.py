@@ -6,7 +6,8 @@ scale); enabled curves become one polyline per spline: the evaluated centre line
 keys, animation) in world space, sampled at the curve's resolution. Instances (collection
 instances, particles, geometry nodes) count; hidden objects don't. Each blob's colour and
 material come from its Blender material; with the scene's lighting (Lighting: Auto with lights,
-or Scene) the lights and the world come along (docs/math.md 12).
+or Scene) the lights and the world come along (docs/math.md 12). The engine's pictures also take
+the scene's meshes: every other visible object with geometry (docs/math.md 14).
 """
 
 from .camera import camera_from_object, render_size, scene_camera
@@ -24,11 +25,13 @@ from .looks import (
     world_from,
     world_is_textured,
 )
+from .meshes import MESH_TYPES, gather_meshes, is_scene_mesh
 from .motion import motion_steps, moved_centres
 from .objects import current_depsgraph, gather_blobs, gather_objects
 from .scene import build_scene, scene_settings_snapshot
 
-__all__ = ["blob_material", "build_scene", "camera_from_object", "current_depsgraph", "curve_radii",
+__all__ = ["MESH_TYPES", "gather_meshes", "is_scene_mesh",
+           "blob_material", "build_scene", "camera_from_object", "current_depsgraph", "curve_radii",
            "deformation_from", "elliptic_cross_section", "film_color", "gather_blobs", "gather_lights",
            "gather_objects", "light_emission", "light_from_object", "material_look", "material_unread", "motion_steps",
            "moved_centres", "render_size", "scene_camera", "scene_settings_snapshot", "spline_polylines",

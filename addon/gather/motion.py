@@ -30,10 +30,11 @@ def moved_centres(group: PointBlobs, there: PointBlobs | None) -> np.ndarray:
 
 
 def motion_steps(depsgraph, cam_ob, snap, width: int, height: int, samples: int, frame_set, check):
-    """The skeletons (and the camera) at the shutter's time samples, one per pixel sample up
-    to MAX_MOTION_STEPS, gathered from the depsgraph evaluated at each sub-frame (motion
-    blur, docs/math.md 9.3); then the frame again. An object whose skeleton another time
-    gives other points (a curve's resolution changed) or none keeps the frame's. frame_set(frame,
+    """The skeletons (and the camera, and the scene's meshes where the frame has them) at the
+    shutter's time samples, one per pixel sample up to MAX_MOTION_STEPS, gathered from the
+    depsgraph evaluated at each sub-frame (motion blur, docs/math.md 9.3); then the frame again.
+    An object whose skeleton another time gives other points (a curve's resolution changed) or
+    none keeps the frame's. frame_set(frame,
     subframe) moves the scene (the RenderEngine's); check() runs before each sample, and raises to
     stop."""
     scene = depsgraph.scene
@@ -54,7 +55,8 @@ def motion_steps(depsgraph, cam_ob, snap, width: int, height: int, samples: int,
             check()
             f = frame + subframe + t
             frame_set(int(math.floor(f)), f - math.floor(f))
-            there = build_scene(depsgraph, snap.camera, width, height, samples)
+            there = build_scene(depsgraph, snap.camera, width, height, samples,
+                                with_meshes=bool(snap.mesh_instances))
             moved = {o.name: o.points for o in there.objects}  # (names are unique: instances are numbered)
             points = [moved[o.name] if moved.get(o.name, o.points).shape == o.points.shape else o.points
                       for o in snap.objects]
@@ -62,7 +64,8 @@ def motion_steps(depsgraph, cam_ob, snap, width: int, height: int, samples: int,
             bulk = {g.name: g for g in there.point_blobs}
             points += [moved_centres(g, bulk.get(g.name)) for g in snap.point_blobs]
             steps.append(MotionStep(time=t, points=np.concatenate(points),
-                                    camera_matrix=np.array(cam_ob.evaluated_get(depsgraph).matrix_world)))
+                                    camera_matrix=np.array(cam_ob.evaluated_get(depsgraph).matrix_world),
+                                    meshes=(there.meshes, there.mesh_instances) if snap.mesh_instances else None))
     finally:
         frame_set(frame, subframe)
     return steps

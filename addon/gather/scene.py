@@ -1,10 +1,12 @@
 """The backend Scene of an evaluated depsgraph for one camera: the scene's model and settings,
-its blobs (objects.py), its lights and world (looks.py), handed over as plain arrays."""
+its blobs (objects.py), its lights and world (looks.py), its meshes (meshes.py), handed over as
+plain arrays."""
 from ...backend.camera import Camera
 from ...backend.scene import RenderSettings, Scene
 from ..properties import model_name
 from .common import deformation_from
 from .looks import film_color, gather_lights, world_from
+from .meshes import gather_meshes
 from .objects import gather_blobs
 
 
@@ -15,9 +17,11 @@ def scene_settings_snapshot(scene):
 
 
 def build_scene(depsgraph, camera: Camera, width: int, height: int, samples: int, report=None,
-                for_render: bool = False, include=None) -> Scene:
+                for_render: bool = False, include=None, with_meshes: bool = False) -> Scene:
     """The backend snapshot of the evaluated scene for one camera (not yet validated);
-    for_render and include as gather_objects."""
+    for_render and include as gather_objects. with_meshes: the scene's meshes too, unless the
+    scene's Scene Meshes option is off (the engine's pictures; the overlay sits on Blender's own
+    drawing of them)."""
     scene = depsgraph.scene
     s = scene.skeleton_blobs
     model, dfm = scene_settings_snapshot(scene)
@@ -28,6 +32,8 @@ def build_scene(depsgraph, camera: Camera, width: int, height: int, samples: int
         lights = gather_lights(depsgraph, report, for_render=for_render, include=include, instances=real)
         if lights or s.lighting == "SCENE":
             snap.lighting, snap.lights, snap.world = "SCENE", lights, world_from(scene)
+    if with_meshes and s.use_scene_meshes:
+        snap.meshes, snap.mesh_instances = gather_meshes(depsgraph, report, for_render=for_render, include=include)
     snap.render.step_scale = s.step_scale  # of the default step (ValidScene.marching_step)
     snap.render.marching = s.marching
     snap.render.film_transparent = bool(scene.render.film_transparent)

@@ -38,12 +38,13 @@ def local_view_filter(space):
     return lambda ob: bool(ob.local_view_get(space))
 
 
-def view_scene(depsgraph, view_matrix, projection_matrix, width, height, samples=1, include=None, camera=None):
+def view_scene(depsgraph, view_matrix, projection_matrix, width, height, samples=1, include=None, camera=None,
+               with_meshes: bool = False):
     """Backend snapshot of the evaluated scene seen through a viewport's matrices (not yet
     validated), or through `camera` (camera_view); include: a test of the objects shown
-    (local_view_filter)."""
+    (local_view_filter); with_meshes: the scene's meshes too (Rendered shading)."""
     cam = camera if camera is not None else matrix_camera(view_matrix, projection_matrix)
-    return gather.build_scene(depsgraph, cam, width, height, samples, include=include)
+    return gather.build_scene(depsgraph, cam, width, height, samples, include=include, with_meshes=with_meshes)
 
 
 def matrix_camera(view_matrix, projection_matrix) -> Camera:
@@ -253,7 +254,7 @@ def draw_view(context, opacity: float = 1.0, background=(0.0, 0.0, 0.0, 0.0), re
     local = bool(getattr(context.space_data, "local_view", None))
     frame = camera_frame(context) if rendered else None
     key = (region.width, region.height, view_m.round(6).tobytes(), proj_m.round(6).tobytes(), LIVE.version, local,
-           factor(settings.overlay_scale), settings.viewport_samples, tuple(background), frame)
+           factor(settings.overlay_scale), settings.viewport_samples, tuple(background), frame, rendered)
     now = time.perf_counter()
     if key != view.key:
         view.key, view.changed_at = key, now
@@ -261,9 +262,10 @@ def draw_view(context, opacity: float = 1.0, background=(0.0, 0.0, 0.0, 0.0), re
     scale = view.wanted_scale(now, view.scale_full, view.scale_moving)
     refine = view.wanted_refinement(now, view.scale_full) if scale is None else None
     if scale is not None:
-        _request(view, context, key, scale, view_m, proj_m, settings, background, frame)
+        _request(view, context, key, scale, view_m, proj_m, settings, background, frame, rendered=rendered)
     elif refine is not None:
-        _request(view, context, key, view.scale_full, view_m, proj_m, settings, background, frame, refine)
+        _request(view, context, key, view.scale_full, view_m, proj_m, settings, background, frame, refine,
+                 rendered=rendered)
     elif view.pending:
         from .timer import ensure_timer
 
@@ -293,16 +295,17 @@ def scaled_size(width: int, height: int, scale: float):
     return max(1, int(width * scale)), max(1, int(height * scale))
 
 
-def _request(view, context, key, scale, view_m, proj_m, settings, background, frame=None, refine=None):
+def _request(view, context, key, scale, view_m, proj_m, settings, background, frame=None, refine=None,
+             rendered: bool = False):
     """Ask the worker for this view's picture at `scale`, or with refine (first sample, samples)
-    for more samples of the shown one."""
+    for more samples of the shown one; rendered: Rendered shading's, with the scene's meshes."""
     w, h = scaled_size(context.region.width, context.region.height, scale)
     first, samples = refine if refine is not None else (0, settings.viewport_samples)
     try:
         depsgraph = context.evaluated_depsgraph_get()
         camera = camera_view(depsgraph, view_m, proj_m, (context.region.width, context.region.height), frame)
-        snap = view_scene(depsgraph, view_m, proj_m, w, h, samples,
-                          include=local_view_filter(context.space_data), camera=camera).validate()
+        snap = view_scene(depsgraph, view_m, proj_m, w, h, samples, include=local_view_filter(context.space_data),
+                          camera=camera, with_meshes=rendered).validate()
     except (SceneError, ValueError) as exc:
         LIVE.error = str(exc)  # shown in the Blobs sidebar panel
         view.shown = (key, scale, None, None)  # nothing to draw for this key; do not ask again until it changes

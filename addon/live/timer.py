@@ -7,6 +7,7 @@ import time
 
 import bpy
 
+from .. import gather
 from . import image
 from .state import LIVE
 
@@ -77,11 +78,14 @@ _NOT_BLOB_DATA = (bpy.types.Image, bpy.types.NodeTree, bpy.types.Texture, bpy.ty
 
 
 def _blob_materials() -> set:
-    """The names of the materials blobs take their looks from (gather.blob_material)."""
+    """The names of the materials the engine's pictures read: those blobs take their looks from
+    (gather.blob_material), and the scene meshes' (Rendered shading draws them)."""
     names = set()
     for ob in bpy.data.objects:
         s = getattr(ob, "skeleton_blob", None)
         if s is None or not s.enabled:
+            if ob.type in gather.MESH_TYPES:
+                names.update(slot.material.name for slot in ob.material_slots if slot.material is not None)
             continue
         if s.material is not None:
             names.add(s.material.name)
