@@ -183,8 +183,51 @@ def with_exact_marching(scene: ValidScene) -> ValidScene:
     return replace(scene, render=replace(scene.render, marching="EXACT"))
 
 
+SET_TRIANGLES = 1_000_000  # the mesh set's triangles (floor and back wall, half each)
+_sets = {}  # (triangles, box) -> the set's SceneMeshes: one set for every frame of a case
+
+
+def mesh_set(lo: np.ndarray, hi: np.ndarray, camera: np.ndarray, triangles: int = SET_TRIANGLES):
+    """(meshes, instances): a bumpy floor under the box lo..hi (below it as the camera, a
+    matrix_world, sees it) and a bumpy wall behind it, each an instance of one grid of
+    triangles/2 triangles: the scene's meshes beside the blobs."""
+    from .scenemeshes import Look, MeshInstance, SceneMesh
+
+    if triangles not in _sets:
+        n = int(math.sqrt(triangles / 4)) + 1  # n x n vertices: 2 (n - 1)^2 triangles
+        u, v = np.meshgrid(np.linspace(-1.0, 1.0, n), np.linspace(-1.0, 1.0, n), indexing="ij")
+        i = np.arange(n - 1)[:, None] * n + np.arange(n - 1)[None, :]
+        quads = np.stack([i, i + n, i + n + 1, i + 1], -1).reshape(-1, 4)
+        tris = np.concatenate([quads[:, [0, 1, 2]], quads[:, [0, 2, 3]]]).astype(np.int32)
+        bumps = 0.02 * np.sin(23.0 * u) * np.cos(19.0 * v)
+        _sets[triangles] = SceneMesh("set grid", np.column_stack([u.ravel(), v.ravel(), bumps.ravel()]), tris)
+    size = float(np.max(hi - lo))
+    centre = (lo + hi) / 2
+    right, up, back = (camera[:3, k] / np.linalg.norm(camera[:3, k]) for k in range(3))
+
+    def placed(x, y, z, at):
+        m = np.eye(4)
+        m[:3, 0], m[:3, 1], m[:3, 2], m[:3, 3] = 1.5 * size * x, 1.5 * size * y, size * z, at
+        return m
+
+    looks = [Look(color=(0.55, 0.5, 0.45))]
+    return [_sets[triangles]], [MeshInstance("floor", 0, placed(right, -back, up, centre - 0.55 * size * up), looks),
+                                MeshInstance("wall", 0, placed(right, up, back, centre - 0.6 * size * back), looks)]
+
+
+def with_mesh_set(scene: ValidScene) -> ValidScene:
+    """The scene with a SET_TRIANGLES set of meshes around its blobs (mesh_set)."""
+    from dataclasses import replace
+
+    from .scenemeshes import validate_meshes
+
+    lo, hi = scene.points.min(axis=0), scene.points.max(axis=0)
+    meshes, instances = mesh_set(lo - 1.0, hi + 1.0, np.asarray(scene.camera.matrix_world, np.float64))
+    return replace(scene, meshes=validate_meshes(meshes, instances))
+
+
 VARIANTS = {"dof": with_depth_of_field, "lit": with_two_lights,  # a case's variant of its scene
-            "exact": with_exact_marching}
+            "exact": with_exact_marching, "set": with_mesh_set}
 
 
 def run_case(renderer, name, n_points, n_lines, width, height, frames, repeats, naive_budget_s, log, variant=None):
@@ -199,17 +242,20 @@ def run_case(renderer, name, n_points, n_lines, width, height, frames, repeats, 
     # read-backs land in buffers of ours (pinned on CUDA), as the Image and the overlay have them
     host = renderer.host_buffers(width, height)
     host_rgba = renderer.host_buffers(width, height, rgba_only=True)
+    if scenes[0].meshes is not None:  # the set's BVH, built once (as a mesh datablock's is)
+        renderer.scene_meshes.data(scenes[0].meshes)
     for scene in scenes:
         t0 = time.perf_counter()
         sd = renderer.scene_data(scene)  # prepared and uploaded, as a changed frame's render does it
         shading = renderer.shade_data(scene, sd)  # (None: the studio look)
+        meshes = renderer.scene_meshes.data(scene.meshes)  # (the set's instances; its BVH refitted if moved)
         wp.synchronize_device(renderer.device)
         prep_ms.append((time.perf_counter() - t0) * 1e3)
-        renderer.launch(sd, cd, 1, shading=shading)  # warm
+        renderer.launch(sd, cd, 1, shading=shading, meshes=meshes)  # warm
         wp.synchronize_device(renderer.device)
         for _ in range(repeats):
             t0 = time.perf_counter()
-            out = renderer.launch(sd, cd, 1, shading=shading)
+            out = renderer.launch(sd, cd, 1, shading=shading, meshes=meshes)
             wp.synchronize_device(renderer.device)
             t1 = time.perf_counter()
             res = renderer.read_back(out, width, height, into=host)
@@ -218,8 +264,8 @@ def run_case(renderer, name, n_points, n_lines, width, height, frames, repeats, 
             read_ms.append((t2 - t0) * 1e3)
             # what the Blender Image / overlay path costs: Blender's row order, colour only
             t3 = time.perf_counter()
-            renderer.read_back(renderer.launch(sd, cd, 1, bottom_up=True, shading=shading), width, height,
-                               rgba_only=True, into=host_rgba)
+            renderer.read_back(renderer.launch(sd, cd, 1, bottom_up=True, shading=shading, meshes=meshes), width,
+                               height, rgba_only=True, into=host_rgba)
             rgba_ms.append((time.perf_counter() - t3) * 1e3)
         device_memory_mb = _device_memory_mb(renderer)  # the frame's data and outputs, still alive
         if result is None:  # the first frame's picture, for the agreement with the naive reference
@@ -244,7 +290,7 @@ def run_case(renderer, name, n_points, n_lines, width, height, frames, repeats, 
     # naive reference, on the first frame, if it can finish within the budget
     est = _naive_estimate_ms(renderer, scenes[0])
     row["naive_estimate_ms"] = est if math.isfinite(est) else None
-    if est <= naive_budget_s * 1e3:
+    if est <= naive_budget_s * 1e3 and variant != "set":  # (the naive port has no meshes)
         times: list = []
         ref = naive_render(renderer, scenes[0], times)
         iou, owner, depth = agreement(result, ref)  # result: the fast path's picture of frame 0
@@ -274,6 +320,8 @@ def cases(quick: bool):
     out.append(("paper 10p+0l @256, two lights and shadows", 10, 0, 256, 256, "lit"))
     out.append(("viewport 480x270 50p+10l", 50, 10, 480, 270))  # what an artist drags blobs around in
     out.append(("viewport 480x270 50p+10l, exact marching", 50, 10, 480, 270, "exact"))
+    out.append(("1080p 50p+10l, 1M-triangle set", 50, 10, 1920, 1080, "set"))
+    out.append(("viewport 480x270 50p+10l, 1M-triangle set", 50, 10, 480, 270, "set"))
     for n in (100, 1000, 10000, 100000):
         out.append((f"1080p scale {n}", n - n // 5, n // 5, 1920, 1080))
     out.append(("1080p scale 1000000 points", 1000000, 0, 1920, 1080))

@@ -4,6 +4,8 @@ placing them, a BVH over the instances' world boxes, and the frame kernel's Mesh
 
 from __future__ import annotations
 
+import itertools
+
 import numpy as np
 
 from .lighting import reflectance
@@ -15,7 +17,7 @@ BOX_PAD = 1e-6  # an instance's world box grows by this fraction of its size (fl
 class _Built:
     """One mesh on the device: its BVH and what its triangles carry."""
 
-    __slots__ = ("triangles", "vertices", "mesh", "points", "lo", "hi", "slots", "smooth", "normals")
+    __slots__ = ("triangles", "vertices", "mesh", "points", "lo", "hi", "source", "version")
 
 
 def _tri_arrays(m: SceneMesh):
@@ -31,6 +33,10 @@ def _tri_arrays(m: SceneMesh):
     return slots.astype(np.int32), smooth, normals
 
 
+def _same(a, b) -> bool:
+    return a is b or (a is not None and b is not None and np.array_equal(a, b))
+
+
 class MeshTracer:
     """The meshes of the frames a renderer draws, on its device: `data(meshes)` is the frame
     kernel's MeshData. A mesh's BVH stays from frame to frame under its key: refitted when its
@@ -43,6 +49,8 @@ class MeshTracer:
         self._built: dict = {}  # key -> _Built
         self._empty = None
         self._frame = None  # (the ValidMeshes last drawn, its MeshData): a frame drawn again reuses it
+        self._tris = None  # (signature, the triangles' device arrays) of the last frame (_triangle_data)
+        self._serial = itertools.count()  # each built or changed mesh's version
         self.builds = 0  # BVHs built (a new mesh or new triangles)
         self.refits = 0  # BVHs refitted (the same triangles, moved vertices)
 
@@ -67,26 +75,47 @@ class MeshTracer:
         return self._empty[0]
 
     def _mesh(self, key: str, m: SceneMesh) -> _Built:
+        """The BVH of mesh m under key: kept (the very arrays of last time, or equal ones),
+        refitted (the same triangles, other vertices) or built."""
         wp, dev = self.wp, self.device
         b = self._built.get(key)
+        if b is not None and b.source is m:  # a validated mesh's arrays are read-only: unchanged
+            return b
         if b is not None and np.array_equal(b.triangles, m.triangles):
             if not np.array_equal(b.vertices, m.vertices):
-                b.vertices = m.vertices.copy()
+                b.vertices = m.vertices
                 b.points.assign(wp.array(m.vertices.astype(np.float32), dtype=wp.vec3, device=dev))
                 b.mesh.refit()
                 b.lo, b.hi = m.vertices.min(axis=0), m.vertices.max(axis=0)
                 self.refits += 1
+                b.version = next(self._serial)
+            elif not (_same(b.source.normals, m.normals) and _same(b.source.slots, m.slots)
+                      and _same(b.source.smooth, m.smooth)):
+                b.version = next(self._serial)  # the same shape, other normals or slots
         else:
             b = _Built()
-            b.triangles = m.triangles.copy()
-            b.vertices = m.vertices.copy()
+            b.triangles = m.triangles
+            b.vertices = m.vertices
             b.points = wp.array(m.vertices.astype(np.float32), dtype=wp.vec3, device=dev)
             b.mesh = wp.Mesh(points=b.points, indices=wp.array(m.triangles.ravel(), dtype=wp.int32, device=dev))
             b.lo, b.hi = m.vertices.min(axis=0), m.vertices.max(axis=0)
+            b.version = next(self._serial)
             self.builds += 1
-        b.slots, b.smooth, b.normals = _tri_arrays(m)
+        b.source = m
         self._built[key] = b
         return b
+
+    def _triangle_data(self, meshes: list, built: list):
+        """The device arrays of every mesh's triangles (slots, smooth flags, corner normals), mesh
+        after mesh: uploaded again only when a mesh changed."""
+        sig = tuple(b.version for b in built)  # (a serial number per state of a BVH)
+        if self._tris is None or self._tris[0] != sig:
+            wp, dev = self.wp, self.device
+            parts = [_tri_arrays(m) for m in meshes]
+            self._tris = (sig, wp.array(np.concatenate([p[0] for p in parts]), dtype=int, device=dev),
+                          wp.array(np.concatenate([p[1] for p in parts]), dtype=int, device=dev),
+                          wp.array(np.concatenate([p[2] for p in parts]), dtype=wp.vec3, device=dev))
+        return self._tris[1:]
 
     def data(self, vm: ValidMeshes | None):
         """The frame kernel's MeshData of these meshes (None or no triangles: empty())."""
@@ -139,9 +168,8 @@ class MeshTracer:
         ms.inst_tri = wp.array(np.array([first_tri[int(vm.mesh[i])] for i in live], np.int32), dtype=int, device=dev)
         ms.inst_look = wp.array(np.column_stack([vm.look_start[idx], vm.look_count[idx]]).astype(np.int32),
                                 dtype=wp.vec2i, device=dev)
-        ms.tri_slot = wp.array(np.concatenate([built[k].slots for k in used]), dtype=int, device=dev)
-        ms.tri_smooth = wp.array(np.concatenate([built[k].smooth for k in used]), dtype=int, device=dev)
-        ms.corner_normal = wp.array(np.concatenate([built[k].normals for k in used]), dtype=wp.vec3, device=dev)
+        ms.tri_slot, ms.tri_smooth, ms.corner_normal = self._triangle_data([vm.meshes[k] for k in used],
+                                                                           [built[k] for k in used])
         ms.look_color = wp.array(vm.color.astype(np.float32), dtype=wp.vec3, device=dev)
         mat = vm.material
         ms.look_mat = wp.array(np.column_stack([mat[:, 0], mat[:, 1], reflectance(mat[:, 2], mat[:, 3])])

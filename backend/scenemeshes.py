@@ -14,6 +14,13 @@ MAX_TRIANGLES = 50_000_000  # a scene's triangles, all meshes together (each ins
 MAX_INSTANCES = 10_000_000
 
 
+def _frozen(a: np.ndarray) -> np.ndarray:
+    """A read-only copy (a validated mesh's arrays are its own: the renderer may keep them)."""
+    a = np.array(a)
+    a.setflags(write=False)
+    return a
+
+
 @dataclass
 class Look:
     """A material slot as the engine reads it: Blender's Principled BSDF colour, roughness,
@@ -66,23 +73,23 @@ class SceneMesh:
             raise SceneError(f"{path}.triangles: a vertex index is outside 0..{len(v) - 1}")
         if not (np.all(np.isfinite(v)) and (not len(v) or np.abs(v).max() <= MAX_MAGNITUDE)):
             raise SceneError(f"{path}.vertices: a vertex is not finite or beyond {MAX_MAGNITUDE:g}")
-        self.vertices = v
-        self.triangles = np.ascontiguousarray(t, np.int32)
+        self.vertices = _frozen(v)
+        self.triangles = _frozen(np.ascontiguousarray(t, np.int32))
         if self.normals is not None:
             n = np.asarray(self.normals, np.float64)
             if n.shape != (len(t), 3, 3):
                 raise SceneError(f"{path}.normals: expected (T, 3, 3) corner normals, got shape {n.shape}")
-            self.normals = np.where(np.isfinite(n), n, 0.0)  # a broken normal shades as the face's (kernel)
+            self.normals = _frozen(np.where(np.isfinite(n), n, 0.0))  # a broken normal: the face's (kernel)
         if self.smooth is not None:
             sm = np.asarray(self.smooth)
             if sm.shape != (len(t),):
                 raise SceneError(f"{path}.smooth: expected one flag per triangle")
-            self.smooth = np.ascontiguousarray(sm.astype(bool))
+            self.smooth = _frozen(sm.astype(bool))
         if self.slots is not None:
             s = np.asarray(self.slots)
             if s.shape != (len(t),) or not np.issubdtype(s.dtype, np.integer):
                 raise SceneError(f"{path}.slots: expected one material slot per triangle")
-            self.slots = np.ascontiguousarray(np.maximum(s, 0), np.int32)
+            self.slots = _frozen(np.maximum(s, 0).astype(np.int32))
 
 
 @dataclass

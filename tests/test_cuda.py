@@ -260,3 +260,17 @@ def test_cuda_dynamics_follow_the_cpu():
     assert np.isfinite(x_gpu).all() and pairs_gpu > 0
     assert abs(np.median(x_cpu[:, 2]) - np.median(x_gpu[:, 2])) < 0.05  # the pile settles to one height
     assert x_gpu[:, 2].min() > 0.1  # on the ground, not through it
+
+
+@needs_gpu
+def test_cuda_draws_the_scenes_meshes_as_the_cpu(renderer, gpu):
+    """The benchmark's 1M-triangle set around lit blobs: the same objects on both devices, the
+    same colour but at a few shadow and grazing edges."""
+    from skeleton_blobs.backend.bench import generate_scene, with_mesh_set, with_two_lights
+
+    scene = with_two_lights(with_mesh_set(generate_scene(50, 10, 320, 180, seed=7))).with_render(samples=2)
+    cpu, cuda = renderer.render(scene), gpu.render(scene)
+    assert (cpu.object_id < 0).mean() > 0.5 and (cpu.object_id > 0).mean() > 0.05
+    assert (cpu.object_id != cuda.object_id).mean() <= 1e-3
+    diff = np.abs(cpu.rgba[..., :3] - cuda.rgba[..., :3])
+    assert diff.mean() <= 0.01 * cpu.rgba[..., :3].mean() and np.median(diff) <= 1e-3
