@@ -1,9 +1,10 @@
 """Every bpy.app handler of the add-on, registered in one place: each only hands over to the
 rooms that do the work (live/timer.py: the overlays and the Image; live/mesh.py: the live
-meshes), and the 3D viewport's draw handler of the overlay."""
+meshes; gather's viewport mesh cache), and the 3D viewport's draw handler of the overlay."""
 
 import bpy
 
+from . import gather
 from .live import mesh as live_mesh
 from .live import overlay, timer
 from .live.state import LIVE
@@ -11,6 +12,7 @@ from .live.state import LIVE
 
 @bpy.app.handlers.persistent
 def on_frame_change(scene=None, depsgraph=None):
+    gather.VIEWPORT_MESHES.clear()  # (an animated mesh: its geometry is the new frame's)
     timer.on_frame_change(scene, depsgraph)
     if scene is not None:
         live_mesh.on_frame_change(scene, depsgraph if depsgraph is not None else bpy.context.evaluated_depsgraph_get())
@@ -18,6 +20,7 @@ def on_frame_change(scene=None, depsgraph=None):
 
 @bpy.app.handlers.persistent
 def on_depsgraph_update(scene=None, depsgraph=None):
+    gather.VIEWPORT_MESHES.forget_changed(depsgraph)
     timer.on_change(scene, depsgraph)
     if scene is not None:
         live_mesh.on_change(scene, depsgraph)
@@ -25,6 +28,7 @@ def on_depsgraph_update(scene=None, depsgraph=None):
 
 @bpy.app.handlers.persistent
 def on_load_or_undo(scene=None, depsgraph=None):
+    gather.VIEWPORT_MESHES.clear()
     timer.on_change(scene, depsgraph)
 
 

@@ -59,8 +59,16 @@ class SceneMesh:
     normals: np.ndarray | None = None
     smooth: np.ndarray | None = None
     slots: np.ndarray | None = None
+    _checked: tuple | None = field(default=None, init=False, repr=False, compare=False)
+
+    def _arrays(self) -> tuple:
+        return self.vertices, self.triangles, self.normals, self.smooth, self.slots
 
     def validate(self, path: str) -> None:
+        """Check and freeze the arrays (read-only copies); a mesh validated before whose arrays
+        are still those copies is not checked again (a viewport's mesh kept from frame to frame)."""
+        if self._checked is not None and all(a is b for a, b in zip(self._checked, self._arrays())):
+            return
         if not isinstance(self.key, str):
             raise SceneError(f"{path}.key: expected a string")
         v = np.asarray(self.vertices, np.float64)
@@ -90,6 +98,7 @@ class SceneMesh:
             if s.shape != (len(t),) or not np.issubdtype(s.dtype, np.integer):
                 raise SceneError(f"{path}.slots: expected one material slot per triangle")
             self.slots = _frozen(np.maximum(s, 0).astype(np.int32))
+        self._checked = self._arrays()
 
 
 @dataclass

@@ -279,3 +279,31 @@ def test_what_is_gathered_as_scene_meshes(addon):
     assert len(snap.meshes) == 2  # the rock's mesh once, for its three instances; the text's
     assert len(snap.objects) == 2  # the blobs are blobs
     assert gather.build_scene(dg, Camera(), 8, 8, 1).mesh_instances == []
+
+
+def test_the_viewport_reads_a_mesh_again_only_when_its_geometry_changes(addon):
+    """Rendered shading keeps each mesh as read (gather.VIEWPORT_MESHES) while only transforms
+    change, so the renderer keeps its BVH untouched; an edit of the mesh reads it again."""
+    from skeleton_blobs.addon import gather
+    from skeleton_blobs.backend.camera import Camera
+
+    bpy.ops.mesh.primitive_grid_add(x_subdivisions=40, y_subdivisions=40, size=4)
+    ob = bpy.context.object
+
+    def gathered():
+        dg = bpy.context.evaluated_depsgraph_get()
+        return gather.build_scene(dg, Camera(), 8, 8, 1, with_meshes=True, mesh_cache=gather.VIEWPORT_MESHES)
+
+    first = gathered()
+    ob.location.x += 1.0
+    bpy.context.view_layer.update()
+    moved = gathered()
+    assert moved.meshes[0] is first.meshes[0]
+    assert moved.mesh_instances[0].matrix_world[0, 3] == pytest.approx(1.0)
+    ob.data.vertices[0].co.z += 0.5
+    ob.data.update()
+    bpy.context.view_layer.update()
+    edited = gathered()
+    assert edited.meshes[0] is not first.meshes[0] and edited.meshes[0].vertices[:, 2].max() == pytest.approx(0.5)
+    bpy.context.scene.frame_set(2)  # a frame change reads every mesh again (an animated one moves)
+    assert gathered().meshes[0] is not edited.meshes[0]

@@ -255,3 +255,27 @@ def test_material_slots_colour_each_triangle_and_a_mesh_without_triangles_is_ski
     red = hit & (res.rgba[..., 0] > res.rgba[..., 2] + 0.3)  # (the studio look adds a white highlight)
     blue = hit & (res.rgba[..., 2] > res.rgba[..., 0] + 0.3)
     assert hit.all() and red.sum() > 600 and blue.sum() > 600 and red.sum() + blue.sum() == hit.sum()
+
+
+def test_a_moving_mesh_is_blurred_by_the_shutter(renderer):
+    """Motion steps carry the meshes of their time: a wall sliding sideways leaves a band of
+    fractional alpha as wide as its travel, where the still wall's edge is sharp."""
+    from skeleton_blobs.backend.scene import MotionStep
+
+    turn = np.array([[1, 0, 0, 0], [0, 0, -1, 0], [0, 1, 0, 0], [0, 0, 0, 1]], float)
+    scene = make_scene("single_layer_scaled", [([5.0, 5.0, 5.0], 0.1)], camera=ortho_camera(scale=4.0),
+                       width=80, height=20, samples=8)
+    wall = quad("wall", half=1.0)
+
+    def at(x):
+        m = turn.copy()
+        m[0, 3] = x
+        return [wall], [MeshInstance("Wall", 0, matrix_world=m)]
+
+    still = renderer.render(with_meshes(scene, *at(0.0)))
+    scene.motion = [MotionStep(t, scene.objects[0].points.copy(), meshes=at(0.4 * t)) for t in
+                    np.linspace(-0.5, 0.5, 8)]
+    moving = renderer.render(with_meshes(scene, *at(0.0)))
+    row = 10
+    partial = lambda res: ((res.rgba[row, :, 3] > 0.02) & (res.rgba[row, :, 3] < 0.98)).sum()  # noqa: E731
+    assert partial(still) <= 2 and partial(moving) >= 6  # 0.4 units of travel: 8 pixels at 20 per unit

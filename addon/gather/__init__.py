@@ -25,12 +25,12 @@ from .looks import (
     world_from,
     world_is_textured,
 )
-from .meshes import MESH_TYPES, gather_meshes, is_scene_mesh
+from .meshes import MESH_TYPES, VIEWPORT_MESHES, MeshCache, gather_meshes, is_scene_mesh
 from .motion import motion_steps, moved_centres
 from .objects import current_depsgraph, gather_blobs, gather_objects
 from .scene import build_scene, scene_settings_snapshot
 
-__all__ = ["MESH_TYPES", "gather_meshes", "is_scene_mesh",
+__all__ = ["MESH_TYPES", "VIEWPORT_MESHES", "MeshCache", "gather_meshes", "is_scene_mesh",
            "blob_material", "build_scene", "camera_from_object", "current_depsgraph", "curve_radii",
            "deformation_from", "elliptic_cross_section", "film_color", "gather_blobs", "gather_lights",
            "gather_objects", "light_emission", "light_from_object", "material_look", "material_unread", "motion_steps",

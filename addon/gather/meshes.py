@@ -8,7 +8,7 @@ from __future__ import annotations
 import bpy
 import numpy as np
 
-from ...backend.checks import printable
+from ...backend.checks import SceneError, printable
 from ...backend.scenemeshes import Look, MeshInstance, SceneMesh
 from .common import holdouts, ray_visibility, render_hidden, to_matrix
 from .looks import material_look
@@ -63,16 +63,78 @@ def _read(me, key: str) -> SceneMesh | None:
                      smooth=smooth_faces[polygon], slots=slots)
 
 
+def _read_object(ob, data, key: str, name: str, report):
+    """The object's mesh (its data, or through to_mesh) as a SceneMesh, validated (the
+    renderer keeps validated meshes as they are); None without triangles or where it cannot be
+    read (said in a warning)."""
+    try:
+        if isinstance(data, bpy.types.Mesh):
+            mesh = _read(data, key)
+        else:
+            me = ob.to_mesh()
+            try:
+                mesh = _read(me, key) if me is not None else None
+            finally:
+                ob.to_mesh_clear()
+        if mesh is not None:
+            mesh.validate(f"the mesh of {printable(name)}")
+        return mesh
+    except (RuntimeError, AttributeError, SceneError) as exc:  # a broken object must not break the frame
+        if report:
+            report({"WARNING"}, f"Skeleton Blobs: cannot read the geometry of {printable(name)} ({exc})")
+        return None
+
+
 def _looks(ob) -> list:
     """A Look per material slot of the object (Cycles' grey for an empty slot or none)."""
     slots = [s.material for s in getattr(ob, "material_slots", ())]
     return [Look(**material_look(mat, DEFAULT_LOOK)) for mat in slots] or [Look(color=DEFAULT_LOOK)]
 
 
-def gather_meshes(depsgraph, report=None, for_render: bool = False, include=None):
+class MeshCache:
+    """The viewport's scene meshes as last read, kept until their geometry changes (the
+    depsgraph says so, or the frame or the file changes): Rendered shading then reads only what
+    changed, and the renderer finds the same SceneMesh and keeps its BVH as it is. F12 reads
+    afresh (its depsgraph evaluates render settings)."""
+
+    def __init__(self):
+        self._meshes = {}  # (object name, data name, data pointer) -> SceneMesh or None (no triangles)
+
+    def get(self, ident):
+        return self._meshes.get(ident, False)
+
+    def put(self, ident, mesh) -> None:
+        self._meshes[ident] = mesh
+
+    def clear(self) -> None:
+        self._meshes.clear()
+
+    def keep(self, idents) -> None:
+        """Forget every mesh but these (a frame's: an object gone, or re-evaluated elsewhere)."""
+        for ident in set(self._meshes) - set(idents):
+            del self._meshes[ident]
+
+    def forget_changed(self, depsgraph) -> None:
+        """Drop the meshes whose object or data the depsgraph updated in geometry (a modifier,
+        an edit, a shape key, a material's slots)."""
+        if not self._meshes or depsgraph is None:
+            return
+        names = set()
+        for u in depsgraph.updates:
+            if u.is_updated_geometry or isinstance(u.id, (bpy.types.Mesh, bpy.types.Curve, bpy.types.MetaBall)):
+                names.add(u.id.original.name if hasattr(u.id, "original") else u.id.name)
+        if names:
+            for ident in [i for i in self._meshes if i[0] in names or i[1] in names]:
+                del self._meshes[ident]
+
+
+VIEWPORT_MESHES = MeshCache()
+
+
+def gather_meshes(depsgraph, report=None, for_render: bool = False, include=None, cache: MeshCache | None = None):
     """(meshes, instances) of every visible scene mesh in the depsgraph (is_scene_mesh). An
-    object's geometry is read once, however many instances show it; `for_render` and `include`
-    as gather_objects'."""
+    object's geometry is read once, however many instances show it (and with `cache`, once
+    until it changes); `for_render` and `include` as gather_objects'."""
     hidden = render_hidden(depsgraph.scene) if for_render else None
     held = holdouts(depsgraph)
     meshes, instances, index = [], [], {}
@@ -99,19 +161,11 @@ def gather_meshes(depsgraph, report=None, for_render: bool = False, include=None
         k = index.get(ident)
         if k is None:
             key = f"{ob.name}/{getattr(data, 'name', '')}"
-            mesh = None
-            try:
-                if isinstance(data, bpy.types.Mesh):
-                    mesh = _read(data, key)
-                else:
-                    me = ob.to_mesh()
-                    try:
-                        mesh = _read(me, key) if me is not None else None
-                    finally:
-                        ob.to_mesh_clear()
-            except (RuntimeError, AttributeError) as exc:  # a broken object must not break the frame
-                if report:
-                    report({"WARNING"}, f"Skeleton Blobs: cannot read the geometry of {printable(name)} ({exc})")
+            mesh = cache.get(ident) if cache is not None else False
+            if mesh is False:
+                mesh = _read_object(ob, data, key, name, report)
+                if cache is not None:
+                    cache.put(ident, mesh)
             k = index[ident] = len(meshes) if mesh is not None else -1
             if mesh is not None:
                 meshes.append(mesh)
@@ -122,4 +176,6 @@ def gather_meshes(depsgraph, report=None, for_render: bool = False, include=None
         instances.append(MeshInstance(name=name, mesh=k, matrix_world=m, looks=_looks(ob),
                                       pass_index=int(getattr(ob, "pass_index", 0)), holdout=holdout,
                                       **ray_visibility(ob)))
+    if cache is not None:
+        cache.keep(index)
     return meshes, instances

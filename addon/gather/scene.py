@@ -17,11 +17,11 @@ def scene_settings_snapshot(scene):
 
 
 def build_scene(depsgraph, camera: Camera, width: int, height: int, samples: int, report=None,
-                for_render: bool = False, include=None, with_meshes: bool = False) -> Scene:
+                for_render: bool = False, include=None, with_meshes: bool = False, mesh_cache=None) -> Scene:
     """The backend snapshot of the evaluated scene for one camera (not yet validated);
     for_render and include as gather_objects. with_meshes: the scene's meshes too, unless the
     scene's Scene Meshes option is off (the engine's pictures; the overlay sits on Blender's own
-    drawing of them)."""
+    drawing of them); mesh_cache: a gather.MeshCache the meshes are kept in (the viewport's)."""
     scene = depsgraph.scene
     s = scene.skeleton_blobs
     model, dfm = scene_settings_snapshot(scene)
@@ -33,7 +33,8 @@ def build_scene(depsgraph, camera: Camera, width: int, height: int, samples: int
         if lights or s.lighting == "SCENE":
             snap.lighting, snap.lights, snap.world = "SCENE", lights, world_from(scene)
     if with_meshes and s.use_scene_meshes:
-        snap.meshes, snap.mesh_instances = gather_meshes(depsgraph, report, for_render=for_render, include=include)
+        snap.meshes, snap.mesh_instances = gather_meshes(depsgraph, report, for_render=for_render, include=include,
+                                                         cache=mesh_cache)
     snap.render.step_scale = s.step_scale  # of the default step (ValidScene.marching_step)
     snap.render.marching = s.marching
     snap.render.film_transparent = bool(scene.render.film_transparent)

@@ -44,7 +44,8 @@ def view_scene(depsgraph, view_matrix, projection_matrix, width, height, samples
     validated), or through `camera` (camera_view); include: a test of the objects shown
     (local_view_filter); with_meshes: the scene's meshes too (Rendered shading)."""
     cam = camera if camera is not None else matrix_camera(view_matrix, projection_matrix)
-    return gather.build_scene(depsgraph, cam, width, height, samples, include=include, with_meshes=with_meshes)
+    return gather.build_scene(depsgraph, cam, width, height, samples, include=include, with_meshes=with_meshes,
+                              mesh_cache=gather.VIEWPORT_MESHES)
 
 
 def matrix_camera(view_matrix, projection_matrix) -> Camera:
