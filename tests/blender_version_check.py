@@ -46,4 +46,19 @@ info["written"] = os.path.exists(scene.render.filepath)
 cache = bpy.utils.extension_path_user(module, path="warp_cache")
 info["compiled"] = sum(1 for _, _, names in os.walk(cache) for n in names if n.endswith((".cpp", ".cu")))
 info["seeded"] = sum(1 for _, _, names in os.walk(cache) for n in names if n.endswith(".o"))
+# the scene's meshes: a smooth sphere with a custom-normal-free flat cube, and a text, behind the blobs
+bpy.ops.mesh.primitive_uv_sphere_add(radius=1.5, location=(0, 3, 0))
+sphere = bpy.context.object
+sphere.data.shade_smooth()
+sphere.pass_index = 5
+bpy.ops.mesh.primitive_cube_add(size=1.0, location=(2.5, 2, 0))
+bpy.context.object.pass_index = 6
+text = bpy.data.objects.new("Title", bpy.data.curves.new("Title", "FONT"))
+text.data.body = "Blobs"
+text.location = (-3, 2, -1)
+text.pass_index = 7
+scene.collection.objects.link(text)
+scene.render.filepath = os.path.join(out, "f12_meshes.exr")
+bpy.ops.render.render(write_still=True)
+info["written_meshes"] = os.path.exists(scene.render.filepath)
 print("RESULT " + json.dumps(info))
