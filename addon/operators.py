@@ -113,9 +113,11 @@ class SKELETON_BLOBS_OT_export_json(bpy.types.Operator, ExportHelper):
             return {"CANCELLED"}
         meshes = depsgraph.scene.skeleton_blobs.use_scene_meshes and any(
             inst.object is not None and gather.is_scene_mesh(inst.object) for inst in depsgraph.object_instances)
-        if meshes:  # the scene file holds blobs, lights and the camera only
+        left = [what for what, there in (("meshes", meshes), ("textured materials", snap.programs is not None))
+                if there]
+        if left:  # the scene file holds blobs, lights and the camera only
             self.report({"WARNING"}, f"Skeleton Blobs: wrote {self.filepath} ({snap.num_objects} blobs); the scene's "
-                                     "meshes are not in scene files (render the .blend to have them)")
+                                     f"{' and '.join(left)} are not in scene files (render the .blend to have them)")
         else:
             self.report({"INFO"}, f"Skeleton Blobs: wrote {self.filepath} ({snap.num_objects} blobs)")
         return {"FINISHED"}

@@ -226,8 +226,48 @@ def with_mesh_set(scene: ValidScene) -> ValidScene:
     return replace(scene, meshes=validate_meshes(meshes, instances))
 
 
+def three_textures():
+    """A material of three textures (docs/math.md 15): a noise's colour over a checker, lit up by
+    a spherical gradient, all of the Generated coordinates."""
+    from .shaders import GRADIENTS, MIX_BLENDS, Instruction, Program
+
+    mix = MIX_BLENDS.index("MIX")
+    return Program("three textures", [
+        Instruction("TEXCOORD", 4, mode=0),
+        Instruction("CONST", 5, params=(0.8, 0.3, 0.1, 0.0)),
+        Instruction("CONST", 6, params=(0.1, 0.3, 0.7, 0.0)),
+        Instruction("CONST", 7, params=(4.0, 4.0, 4.0, 0.0)),
+        Instruction("CHECKER", 8, (4, 5, 6, 7)),
+        Instruction("CONST", 9, params=(3.0, 2.0, 0.5, 2.0)),  # scale, detail, roughness, lacunarity
+        Instruction("CONST", 10, params=(0.3, 1.0, 0.0, 0.0)),  # distortion, normalize
+        Instruction("NOISE", 11, (4, 9, 10), mode=1),
+        Instruction("CONST", 12, params=(0.5, 0.5, 0.5, 0.0)),
+        Instruction("MIX", 13, (12, 8, 11), mix, (1.0, 0.0, 0.0, 0.0)),
+        Instruction("GRADIENT", 14, (4,), GRADIENTS.index("SPHERICAL")),
+        Instruction("MIX", 0, (14, 13, 5), MIX_BLENDS.index("SCREEN"), (1.0, 0.0, 0.0, 0.0)),
+    ])
+
+
+def with_textures(scene: ValidScene) -> ValidScene:
+    """Every blob of the scene in three_textures, its texture space its own bounds."""
+    from dataclasses import replace
+
+    from .shaders import validate_programs
+
+    n = scene.num_objects
+    starts = np.cumsum(scene.point_counts) - scene.point_counts
+    texspace = np.zeros((n, 2, 3))
+    for i in range(n):
+        pts = scene.points[starts[i]:starts[i] + scene.point_counts[i]]
+        r = scene.rho[i]
+        texspace[i] = pts.min(axis=0) - r, np.ptp(pts, axis=0) + 2 * r
+    return replace(scene, programs=validate_programs([three_textures()]), program=np.zeros(n, np.int32),
+                   to_local=np.tile(np.eye(4), (n, 1, 1)), texspace=texspace)
+
+
 VARIANTS = {"dof": with_depth_of_field, "lit": with_two_lights,  # a case's variant of its scene
-            "exact": with_exact_marching, "set": with_mesh_set}
+            "exact": with_exact_marching, "set": with_mesh_set, "textured": with_textures,
+            "lit textured": lambda s: with_two_lights(with_textures(s))}
 
 
 def run_case(renderer, name, n_points, n_lines, width, height, frames, repeats, naive_budget_s, log, variant=None):
@@ -321,6 +361,11 @@ def cases(quick: bool):
     out.append(("viewport 480x270 50p+10l", 50, 10, 480, 270))  # what an artist drags blobs around in
     out.append(("viewport 480x270 50p+10l, exact marching", 50, 10, 480, 270, "exact"))
     out.append(("1080p 50p+10l, 1M-triangle set", 50, 10, 1920, 1080, "set"))
+    out.append(("1080p 50p+10l, three textures", 50, 10, 1920, 1080, "textured"))
+    out.append(("viewport 480x270 50p+10l, three textures", 50, 10, 480, 270, "textured"))
+    out.append(("viewport 480x270 50p+10l, two lights and shadows", 50, 10, 480, 270, "lit"))
+    out.append(("viewport 480x270 50p+10l, two lights and shadows, three textures", 50, 10, 480, 270,
+                "lit textured"))
     out.append(("viewport 480x270 50p+10l, 1M-triangle set", 50, 10, 480, 270, "set"))
     for n in (100, 1000, 10000, 100000):
         out.append((f"1080p scale {n}", n - n // 5, n // 5, 1920, 1080))
@@ -678,7 +723,9 @@ def main(device="auto", quick=False, out=None, plot_path=None, plot=None, log=No
     rows = [run_case(renderer, *case[:5], frames, repeats, budget, log, *case[5:]) for case in selected]
     plain = {r["case"]: r for r in rows}
     for r in rows:  # what a lens, or lights and shadows, cost against the same plain frame
-        base = plain.get(r["case"].split(",")[0]) if "," in r["case"] else None
+        # against the case one variant less (the lit frame for a lit textured one), else the plain one
+        base = (plain.get(r["case"].rsplit(",", 1)[0]) or plain.get(r["case"].split(",")[0])) if "," in r["case"] \
+            else None
         if base is not None:
             r["kernel_vs_plain"] = r["kernel_ms"] / base["kernel_ms"]
             r["end_to_end_vs_plain"] = r["end_to_end_ms"] / base["end_to_end_ms"]

@@ -94,6 +94,12 @@ class BlobObject:
     metallic: float = 0.0
     ior: float = 1.5
     specular: float = 0.5
+    # a textured material (docs/math.md 15): an index into Scene.programs (-1: none), the object's
+    # world matrix whose space is its Object coordinates (None: the world's), and its texture
+    # space in that space, (lo, size) for Generated coordinates (None: its bounds there)
+    program: int = -1
+    matrix_world: np.ndarray | None = None
+    texspace: tuple | None = None
 
     def validate(self, path: str) -> None:
         pts = self.points

@@ -109,7 +109,7 @@ def shadow_eps(scene: ValidScene, tol: float) -> float:
 
 def shade_data(wp, device: str, scene: ValidScene | None, tol: float = 0.0):
     """ShadeData of a scene's lights, world and materials on `device`; None (or a studio scene):
-    an empty one, which the studio kernel does not read."""
+    no lights (the studio kernel reads only the textured materials, `programs`)."""
     from .kernels import ShadeData
 
     sh = ShadeData()
@@ -139,7 +139,37 @@ def shade_data(wp, device: str, scene: ValidScene | None, tol: float = 0.0):
         mat = np.column_stack([m[:, 0], m[:, 1], reflectance(m[:, 2], m[:, 3])])
     sh.obj_mat = wp.array(np.ascontiguousarray(mat, np.float32), dtype=wp.vec3, device=device)
     sh.brdf = wp.array(specular_albedo_table() if lit else np.zeros((1, 2), np.float32), dtype=wp.vec2, device=device)
+    sh.lit = int(lit)
+    programs(wp, device, sh, scene)
     return sh
 
 
-__all__ = ["light_rows", "reflectance", "shade_data", "shadow_eps", "specular_albedo_table"]
+def programs(wp, device: str, sh, scene: ValidScene | None) -> None:
+    """ShadeData's textured materials (backend/shaders.py): the scene's programs and each blob's
+    program, object space and texture space; empty (textured 0) without programs."""
+    progs = None if scene is None else scene.programs
+    n = 1 if scene is None or scene.program is None else len(scene.program)
+    sh.textured = int(progs is not None)
+    f32, i32 = np.float32, np.int32
+    if progs is None:
+        ranges, code, par, table = np.zeros((1, 2), i32), np.zeros((1, 8), i32), np.zeros((1, 4), f32), np.zeros((1, 4))
+    else:
+        ranges, code, par, table = progs.ranges, progs.code, progs.params, progs.table
+    sh.prog_range = wp.array(ranges, dtype=wp.vec2i, device=device)
+    sh.prog_code_a = wp.array(np.ascontiguousarray(code[:, :4]), dtype=wp.vec4i, device=device)
+    sh.prog_code_b = wp.array(np.ascontiguousarray(code[:, 4:]), dtype=wp.vec4i, device=device)
+    sh.prog_par = wp.array(par.astype(f32), dtype=wp.vec4, device=device)
+    sh.prog_table = wp.array(table.astype(f32), dtype=wp.vec4, device=device)
+    has = scene is not None and scene.program is not None
+    sh.obj_prog = wp.array(scene.program if has else np.full(n, -1, i32), dtype=int, device=device)
+    to_local = scene.to_local if has else np.tile(np.eye(4), (n, 1, 1))
+    sh.obj_to_local = wp.array(to_local.astype(f32), dtype=wp.mat44, device=device)
+    # a normal to object space: the transpose of the object's matrix (the inverse of to_local's)
+    nrm = np.transpose(np.linalg.inv(to_local[:, :3, :3]), (0, 2, 1)) if has else np.tile(np.eye(3), (n, 1, 1))
+    sh.obj_nrm = wp.array(np.ascontiguousarray(nrm).astype(f32), dtype=wp.mat33, device=device)
+    tex = scene.texspace if has else np.tile([[0.0, 0.0, 0.0], [1.0, 1.0, 1.0]], (n, 1, 1))
+    sh.obj_tex_lo = wp.array(tex[:, 0].astype(f32), dtype=wp.vec3, device=device)
+    sh.obj_tex_inv = wp.array((1.0 / tex[:, 1]).astype(f32), dtype=wp.vec3, device=device)
+
+
+__all__ = ["light_rows", "programs", "reflectance", "shade_data", "shadow_eps", "specular_albedo_table"]

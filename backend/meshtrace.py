@@ -21,7 +21,7 @@ class _Built:
 
 
 def _tri_arrays(m: SceneMesh):
-    """(slots, smooth, corner normals) of a mesh's triangles, as MeshData holds them."""
+    """(slots, smooth, corner normals, corner UVs) of a mesh's triangles, as MeshData holds them."""
     t = len(m.triangles)
     slots = m.slots if m.slots is not None else np.zeros(t, np.int32)
     if m.normals is None:
@@ -30,7 +30,8 @@ def _tri_arrays(m: SceneMesh):
     else:
         smooth = (m.smooth if m.smooth is not None else np.ones(t, bool)).astype(np.int32)
         normals = np.asarray(m.normals, np.float32).reshape(-1, 3)
-    return slots.astype(np.int32), smooth, normals
+    uvs = np.zeros((t * 3, 2), np.float32) if m.uvs is None else np.asarray(m.uvs, np.float32).reshape(-1, 2)
+    return slots.astype(np.int32), smooth, normals, uvs
 
 
 def _same(a, b) -> bool:
@@ -69,8 +70,11 @@ class MeshTracer:
             for name in ("inst_flags", "inst_index", "inst_tri", "tri_slot", "tri_smooth"):
                 setattr(ms, name, wp.zeros(1, dtype=int, device=dev))
             ms.inst_look = wp.zeros(1, dtype=wp.vec2i, device=dev)
-            for name in ("corner_normal", "look_color", "look_mat"):
+            for name in ("corner_normal", "look_color", "look_mat", "inst_tex_lo", "inst_tex_inv"):
                 setattr(ms, name, wp.zeros(1, dtype=wp.vec3, device=dev))
+            ms.look_prog = wp.full(1, -1, dtype=int, device=dev)
+            ms.inst_nrm = wp.zeros(1, dtype=wp.mat33, device=dev)
+            ms.corner_uv = wp.zeros(1, dtype=wp.vec2, device=dev)
             self._empty = (ms,)
         return self._empty[0]
 
@@ -90,8 +94,8 @@ class MeshTracer:
                 self.refits += 1
                 b.version = next(self._serial)
             elif not (_same(b.source.normals, m.normals) and _same(b.source.slots, m.slots)
-                      and _same(b.source.smooth, m.smooth)):
-                b.version = next(self._serial)  # the same shape, other normals or slots
+                      and _same(b.source.smooth, m.smooth) and _same(b.source.uvs, m.uvs)):
+                b.version = next(self._serial)  # the same shape, other normals, slots or UVs
         else:
             b = _Built()
             b.triangles = m.triangles
@@ -106,15 +110,16 @@ class MeshTracer:
         return b
 
     def _triangle_data(self, meshes: list, built: list):
-        """The device arrays of every mesh's triangles (slots, smooth flags, corner normals), mesh
-        after mesh: uploaded again only when a mesh changed."""
+        """The device arrays of every mesh's triangles (slots, smooth flags, corner normals and
+        UVs), mesh after mesh: uploaded again only when a mesh changed."""
         sig = tuple(b.version for b in built)  # (a serial number per state of a BVH)
         if self._tris is None or self._tris[0] != sig:
             wp, dev = self.wp, self.device
             parts = [_tri_arrays(m) for m in meshes]
             self._tris = (sig, wp.array(np.concatenate([p[0] for p in parts]), dtype=int, device=dev),
                           wp.array(np.concatenate([p[1] for p in parts]), dtype=int, device=dev),
-                          wp.array(np.concatenate([p[2] for p in parts]), dtype=wp.vec3, device=dev))
+                          wp.array(np.concatenate([p[2] for p in parts]), dtype=wp.vec3, device=dev),
+                          wp.array(np.concatenate([p[3] for p in parts]), dtype=wp.vec2, device=dev))
         return self._tris[1:]
 
     def data(self, vm: ValidMeshes | None):
@@ -168,8 +173,16 @@ class MeshTracer:
         ms.inst_tri = wp.array(np.array([first_tri[int(vm.mesh[i])] for i in live], np.int32), dtype=int, device=dev)
         ms.inst_look = wp.array(np.column_stack([vm.look_start[idx], vm.look_count[idx]]).astype(np.int32),
                                 dtype=wp.vec2i, device=dev)
-        ms.tri_slot, ms.tri_smooth, ms.corner_normal = self._triangle_data([vm.meshes[k] for k in used],
-                                                                           [built[k] for k in used])
+        ms.tri_slot, ms.tri_smooth, ms.corner_normal, ms.corner_uv = self._triangle_data(
+            [vm.meshes[k] for k in used], [built[k] for k in used])
+        ms.look_prog = wp.array(vm.program, dtype=int, device=dev)
+        ms.inst_nrm = wp.array(np.ascontiguousarray(np.transpose(m[:, :3, :3], (0, 2, 1))).astype(np.float32),
+                               dtype=wp.mat33, device=dev)
+        tex_lo = np.array([built[int(vm.mesh[i])].lo for i in live])
+        tex_size = np.array([built[int(vm.mesh[i])].hi for i in live]) - tex_lo
+        ms.inst_tex_lo = wp.array(tex_lo.astype(np.float32), dtype=wp.vec3, device=dev)
+        ms.inst_tex_inv = wp.array((1.0 / np.where(tex_size > 1e-12, tex_size, 1.0)).astype(np.float32),
+                                   dtype=wp.vec3, device=dev)
         ms.look_color = wp.array(vm.color.astype(np.float32), dtype=wp.vec3, device=dev)
         mat = vm.material
         ms.look_mat = wp.array(np.column_stack([mat[:, 0], mat[:, 1], reflectance(mat[:, 2], mat[:, 3])])

@@ -348,7 +348,7 @@ class Renderer:
                bottom_up: bool = False, first_sample: int = 0, shading=None, meshes=None):
         """One fused launch (or row bands of it on the CPU / with progress) of samples
         first_sample .. first_sample + samples - 1. shading: the scene's lights, world and
-        materials (shade_data) for the lit frame kernel; None: the studio look. meshes: the
+        materials (shade_data), for the lit frame kernel where it is lit; None: the studio look. meshes: the
         scene's meshes (scene_meshes.data); None: none. Asynchronous on CUDA."""
         out = self.outputs.get(cd.width, cd.height)
         sd.march_points = int(min(max(self.tuning.march_points, 1), 3))
@@ -356,7 +356,7 @@ class Renderer:
         kernel = self.render_kernel
         if shading is None:
             shading = self._studio_shade()
-        else:
+        elif shading.lit:
             kernel = self.lit_kernel()
         cd.tile_dx, cd.tile_dy = self.dilation(cd.width, cd.height)
         if meshes is None:
@@ -375,9 +375,10 @@ class Renderer:
         return int(min(max(dx, 1), 64)), int(min(max(dy, 1), 64))
 
     def shade_data(self, scene: ValidScene, sd):
-        """The lit kernel's ShadeData of a scene lit by its lights and world (None for the studio
-        look), with the uploaded frame's bisection tolerance for its shadow rays."""
-        if not scene.lit:
+        """The ShadeData of a scene lit by its lights and world (the lit kernel's), with the
+        uploaded frame's bisection tolerance for its shadow rays; of a studio scene with textured
+        materials (the studio kernel's); None for a plain studio scene."""
+        if not scene.lit and scene.programs is None:
             return None
         return _lighting.shade_data(self.wp, self.device, scene, float(sd.tol))
 

@@ -40,6 +40,7 @@ from .checks import (
 )
 from .parameters import MODEL_ID, MODELS, PARAM_COLUMNS, PARAMETERS, surface_radius_params
 from .scenemeshes import ValidMeshes, validate_meshes
+from .shaders import ValidPrograms, validate_programs
 
 __all__ = ["AREA_SHAPES", "LIGHT_TYPES", "LIGHTING_MODES", "MAX_LIGHTS", "MAX_MOTION_STEPS", "MAX_PIXELS",
            "MAX_RESOLUTION", "MAX_SAMPLES", "MODEL_ID", "MODELS", "PARAMETERS", "SHUTTER_POSITIONS", "BlobObject",
@@ -283,6 +284,8 @@ class Scene:
     # (scenemeshes.MeshInstance, each placing one with its looks; docs/math.md 14)
     meshes: list = field(default_factory=list)
     mesh_instances: list = field(default_factory=list)
+    # textured materials (shaders.Program), which objects and mesh looks name by index
+    programs: list = field(default_factory=list)
 
     def validate(self) -> "ValidScene":
         """Check every value (SceneError names the first bad one) and return the snapshot the
@@ -337,7 +340,10 @@ class Scene:
         _check_step(self.render, thin, thick, names)
         motion = _valid_motion(self.motion, arrays["points"], self.camera)
         meshes = validate_meshes(self.meshes, self.mesh_instances)
-        return ValidScene(motion=motion, widths=widths, lighting=self.lighting, meshes=meshes,
+        programs = validate_programs(self.programs)
+        textures = _textures(self.objects, programs, len(names), meshes, columns[:, 3])
+        return ValidScene(motion=motion, widths=widths, lighting=self.lighting, meshes=meshes, programs=programs,
+                          **textures,
             lights=tuple(light.copy() for light in self.lights), world=replace(self.world),
             model=self.model, deformation=replace(self.deformation), camera=self.camera.copy(),
             render=replace(self.render), names=names, **{k: _frozen(v) for k, v in arrays.items()})
@@ -370,6 +376,42 @@ class Scene:
         if widths is not None:
             widths = np.r_[widths, np.ones(len(names) - len(self.objects))]
         return names, widths, {k: np.concatenate(v) for k, v in parts.items()}, thin, thick
+
+
+def _textures(objects, programs, n: int, meshes, rho: np.ndarray) -> dict:
+    """ValidScene's program, to_local and texspace of the blobs (docs/math.md 15), or nothing
+    where no blob has a program; each program index checked, the meshes' looks' too."""
+    count = 0 if programs is None else programs.count
+    if meshes is not None and len(meshes.program) and (meshes.program.max() >= count):
+        raise SceneError(f"mesh_instances: a look's program is beyond the scene's {count} programs")
+    if not any(o.program >= 0 for o in objects):
+        return {}
+    program = np.full(n, -1, np.int32)
+    to_local = np.tile(np.eye(4), (n, 1, 1))
+    texspace = np.zeros((n, 2, 3))
+    texspace[:, 1] = 1.0
+    for i, o in enumerate(objects):
+        if not isinstance(o.program, (int, np.integer)) or not -1 <= o.program < count:
+            raise SceneError(f"objects[{i}].program: expected -1 or one of the scene's {count} programs, "
+                             f"got {o.program!r}")
+        program[i] = o.program
+        if o.program < 0:
+            continue
+        m = np.eye(4) if o.matrix_world is None else check_matrix4(f"objects[{i}].matrix_world", o.matrix_world)
+        if abs(np.linalg.det(m[:3, :3])) < 1e-30:
+            raise SceneError(f"objects[{i}].matrix_world: zero scale")
+        inv = np.linalg.inv(m)
+        to_local[i] = inv
+        if o.texspace is not None:
+            lo, size = (np.asarray(v, np.float64) for v in o.texspace)
+            if lo.shape != (3,) or size.shape != (3,) or not np.all(np.isfinite(np.r_[lo, size])):
+                raise SceneError(f"objects[{i}].texspace: expected (lo, size), three numbers each")
+        else:  # the skeleton's bounds grown by its radius, in its object space
+            local = o.points @ inv[:3, :3].T + inv[:3, 3]
+            grow = rho[i] * float(np.linalg.norm(inv[:3, :3], 2))  # (the radius in object units, at most)
+            lo, size = local.min(axis=0) - grow, np.ptp(local, axis=0) + 2.0 * grow
+        texspace[i] = lo, np.where(np.abs(size) > 1e-12, size, 1.0)
+    return {"program": _frozen(program), "to_local": _frozen(to_local), "texspace": _frozen(texspace)}
 
 
 def _valid_motion(steps, points: np.ndarray, camera: Camera) -> tuple:
@@ -506,6 +548,10 @@ class ValidScene:
     world: World = field(default_factory=World)
     material: np.ndarray | None = None  # (N, 4) float64: roughness, metallic, IOR, Specular IOR Level
     meshes: ValidMeshes | None = None  # the scene's meshes and their instances; None: none
+    programs: ValidPrograms | None = None  # textured materials (docs/math.md 15); None: none
+    program: np.ndarray | None = None  # (N,) int32: each blob's program, -1 for none (None: no blob has one)
+    to_local: np.ndarray | None = None  # (N, 4, 4) float64: world -> each blob's object space
+    texspace: np.ndarray | None = None  # (N, 2, 3) float64: lo and size of each blob's texture space
 
     @property
     def lit(self) -> bool:

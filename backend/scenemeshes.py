@@ -31,6 +31,7 @@ class Look:
     metallic: float = 0.0
     ior: float = 1.5
     specular: float = 0.5
+    program: int = -1  # a textured material: an index into Scene.programs (-1: none)
 
     def validate(self, path: str) -> None:
         self.color = check_rgb(f"{path}.color", self.color)
@@ -42,6 +43,7 @@ class Look:
         self.specular = float(self.specular)
         if not 0.0 <= self.specular <= MAX_MAGNITUDE:
             raise SceneError(f"{path}.specular: expected a number >= 0, got {self.specular:g}")
+        self.program = check_int(f"{path}.program", self.program, -1, 2 ** 31 - 1)
 
 
 @dataclass
@@ -59,10 +61,11 @@ class SceneMesh:
     normals: np.ndarray | None = None
     smooth: np.ndarray | None = None
     slots: np.ndarray | None = None
+    uvs: np.ndarray | None = None  # (T, 3, 2): each corner's UV (the active render UV map), for UV coordinates
     _checked: tuple | None = field(default=None, init=False, repr=False, compare=False)
 
     def _arrays(self) -> tuple:
-        return self.vertices, self.triangles, self.normals, self.smooth, self.slots
+        return self.vertices, self.triangles, self.normals, self.smooth, self.slots, self.uvs
 
     def validate(self, path: str) -> None:
         """Check and freeze the arrays (read-only copies); a mesh validated before whose arrays
@@ -98,6 +101,11 @@ class SceneMesh:
             if s.shape != (len(t),) or not np.issubdtype(s.dtype, np.integer):
                 raise SceneError(f"{path}.slots: expected one material slot per triangle")
             self.slots = _frozen(np.maximum(s, 0).astype(np.int32))
+        if self.uvs is not None:
+            uv = np.asarray(self.uvs, np.float64)
+            if uv.shape != (len(t), 3, 2):
+                raise SceneError(f"{path}.uvs: expected (T, 3, 2) corner UVs, got shape {uv.shape}")
+            self.uvs = _frozen(np.where(np.isfinite(uv), uv, 0.0))
         self._checked = self._arrays()
 
 
@@ -155,6 +163,7 @@ class ValidMeshes:
     look_count: np.ndarray  # (I,) int32
     color: np.ndarray  # (L, 3) float64: every look's colour
     material: np.ndarray  # (L, 4) float64: roughness, metallic, IOR, Specular IOR Level
+    program: np.ndarray  # (L,) int32: every look's program (-1: none)
 
     @property
     def count(self) -> int:
@@ -197,4 +206,5 @@ def validate_meshes(meshes, instances) -> ValidMeshes | None:
         look_start=(np.cumsum(counts) - counts).astype(np.int32), look_count=counts,
         color=np.array([look.color for look in looks], np.float64).reshape(-1, 3),
         material=np.array([(look.roughness, look.metallic, look.ior, look.specular) for look in looks],
-                          np.float64).reshape(-1, 4))
+                          np.float64).reshape(-1, 4),
+        program=np.array([look.program for look in looks], np.int32))

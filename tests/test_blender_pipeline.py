@@ -428,10 +428,9 @@ def test_preserve_volume_reaches_the_render_from_the_scene_settings(addon):
 
 
 def test_unhonoured_materials_passes_meshes_and_visibility_are_named(addon, tmp_path):
-    """Each thing the engine does not render yet is named once: a material's texture-driven
-    input, emission, alpha, transmission, a shader other than Principled or Diffuse, shadow
-    catchers, the Mist/Vector passes, and the scene's meshes (a blob's ray visibility is
-    honoured: no word)."""
+    """Each thing the engine does not render yet is named once: a material's alpha and
+    transmission, a shader its programs do not evaluate, shadow catchers, the Mist/Vector passes,
+    and hair curves (a texture, an emission and a blob's ray visibility are honoured: no word)."""
     from skeleton_blobs.addon import engine
 
     scene = setup_two_blobs()
@@ -461,6 +460,7 @@ def test_unhonoured_materials_passes_meshes_and_visibility_are_named(addon, tmp_
     mix = tree.nodes.new("ShaderNodeMixShader")
     tree.links.new(mix.outputs[0], next(n for n in tree.nodes if n.bl_idname == "ShaderNodeOutputMaterial")
                    .inputs["Surface"])
+    tree.links.new(tree.nodes.new("ShaderNodeBsdfToon").outputs[0], mix.inputs[1])
     b.skeleton_blob.material = toon
     b.visible_shadow = False
     floor = bpy.data.objects.new("Floor", bpy.data.meshes.new("Floor"))
@@ -471,10 +471,8 @@ def test_unhonoured_materials_passes_meshes_and_visibility_are_named(addon, tmp_
     scene.view_layers[0].use_pass_mist = scene.view_layers[0].use_pass_vector = True
     dg = bpy.context.evaluated_depsgraph_get()
     said = engine.unhonoured(scene, dg, scene.camera.evaluated_get(dg))
-    assert said == ["texture-driven inputs of material 'Skin' (Base Color: their default values are used)",
-                    "the emission of material 'Skin'", "the alpha of material 'Skin' (it renders opaque)",
-                    "the transmission of material 'Skin'",
-                    "the Mix Shader shader of material 'Toon' (its viewport colour is used)",
+    assert said == ["the alpha of material 'Skin' (it renders opaque)", "the transmission of material 'Skin'",
+                    "the Toon BSDF shader in material 'Toon' (its viewport colour is used)",
                     "shadow catchers", "the Mist, Vector passes",
                     "hair curves, point clouds, volumes and grease pencil (the scene's meshes, curves and text "
                     "are drawn)"], said

@@ -274,3 +274,16 @@ def test_cuda_draws_the_scenes_meshes_as_the_cpu(renderer, gpu):
     assert (cpu.object_id != cuda.object_id).mean() <= 1e-3
     diff = np.abs(cpu.rgba[..., :3] - cuda.rgba[..., :3])
     assert diff.mean() <= 0.01 * cpu.rgba[..., :3].mean() and np.median(diff) <= 1e-3
+
+
+@needs_gpu
+def test_cuda_textured_materials_match_the_cpu(renderer, gpu):
+    """The benchmark's three-texture material on every blob, lit: the same picture on both devices
+    (Perlin noise's integer hash and floors alike; fast math moves a few grazing pixels)."""
+    from skeleton_blobs.backend.bench import generate_scene, with_textures, with_two_lights
+
+    scene = with_two_lights(with_textures(generate_scene(40, 10, 240, 160, seed=9))).with_render(samples=2)
+    cpu, cuda = renderer.render(scene), gpu.render(scene)
+    assert (cpu.object_id != cuda.object_id).mean() <= 1e-3
+    diff = np.abs(cpu.rgba[..., :3] - cuda.rgba[..., :3])
+    assert diff.mean() <= 0.01 * cpu.rgba[..., :3].mean() and np.median(diff) <= 1e-3

@@ -51,32 +51,34 @@ READ_INPUTS = {"Base Color", "Roughness", "Metallic", "IOR", "Specular IOR Level
 
 
 def material_unread(mat) -> list:
-    """What of a blob's material the engine does not evaluate yet, one phrase each (the material
-    falls back to what material_look reads)."""
+    """What of a material the engine does not evaluate, one phrase each: a node its program cannot
+    run (the material then falls back to what material_look reads), or a Principled BSDF's layer
+    the engine does not model (it renders without it)."""
+    from .nodes import compile_material
+
+    _program, unread = compile_material(mat)
+    if unread:
+        return unread
     node = _surface_node(mat)
-    if node is None:
+    if node is None or node.bl_idname != "ShaderNodeBsdfPrincipled":
         return []
-    kind = node.bl_idname
     name = printable(mat.name)
-    if kind not in ("ShaderNodeBsdfPrincipled", "ShaderNodeBsdfDiffuse"):
-        return [f"the {node.bl_label} shader of material '{name}' (its viewport colour is used)"]
+
+    def value(socket_name, default):
+        socket = node.inputs.get(socket_name)
+        if socket is None:
+            return default
+        return None if socket.is_linked else socket.default_value
+
     out = []
-    linked = sorted(s.name for s in node.inputs
-                    if s.is_linked and (kind != "ShaderNodeBsdfDiffuse" or s.name == "Color"))
-    if linked:
-        out.append(f"texture-driven inputs of material '{name}' ({', '.join(linked)}: their default values are used)")
-    if kind == "ShaderNodeBsdfPrincipled":
-        def value(socket_name, default):
-            socket = node.inputs.get(socket_name)
-            return default if socket is None or socket.is_linked else socket.default_value
-        strength = value("Emission Strength", 0.0)
-        emission = value("Emission Color", (0.0, 0.0, 0.0, 1.0))
-        if strength and any(c > 0.0 for c in tuple(emission)[:3]):
-            out.append(f"the emission of material '{name}'")
-        if value("Alpha", 1.0) < 1.0:
-            out.append(f"the alpha of material '{name}' (it renders opaque)")
-        if value("Transmission Weight", value("Transmission", 0.0)) > 0.0:
-            out.append(f"the transmission of material '{name}'")
+    alpha = value("Alpha", 1.0)
+    if alpha is None or alpha < 1.0:
+        out.append(f"the alpha of material '{name}' (it renders opaque)")
+    for label, sockets in (("transmission", ("Transmission Weight", "Transmission")), ("coat", ("Coat Weight",)),
+                           ("sheen", ("Sheen Weight",)), ("subsurface", ("Subsurface Weight",))):
+        weight = next((value(n, 0.0) for n in sockets if node.inputs.get(n) is not None), 0.0)
+        if weight is None or weight > 0.0:
+            out.append(f"the {label} of material '{name}'")
     return out
 
 

@@ -85,10 +85,12 @@ def _read_object(ob, data, key: str, name: str, report):
         return None
 
 
-def _looks(ob) -> list:
-    """A Look per material slot of the object (Cycles' grey for an empty slot or none)."""
+def _looks(ob, programs=None) -> list:
+    """A Look per material slot of the object (Cycles' grey for an empty slot or none), with its
+    textured material's program (programs: a nodes.Programs)."""
     slots = [s.material for s in getattr(ob, "material_slots", ())]
-    return [Look(**material_look(mat, DEFAULT_LOOK)) for mat in slots] or [Look(color=DEFAULT_LOOK)]
+    return ([Look(**material_look(mat, DEFAULT_LOOK), program=programs.index(mat) if programs else -1)
+             for mat in slots] or [Look(color=DEFAULT_LOOK)])
 
 
 class MeshCache:
@@ -131,10 +133,11 @@ class MeshCache:
 VIEWPORT_MESHES = MeshCache()
 
 
-def gather_meshes(depsgraph, report=None, for_render: bool = False, include=None, cache: MeshCache | None = None):
+def gather_meshes(depsgraph, report=None, for_render: bool = False, include=None, cache: MeshCache | None = None,
+                  programs=None):
     """(meshes, instances) of every visible scene mesh in the depsgraph (is_scene_mesh). An
     object's geometry is read once, however many instances show it (and with `cache`, once
-    until it changes); `for_render` and `include` as gather_objects'."""
+    until it changes); `for_render` and `include` as gather_objects', programs as gather_blobs'."""
     hidden = render_hidden(depsgraph.scene) if for_render else None
     held = holdouts(depsgraph)
     meshes, instances, index = [], [], {}
@@ -173,7 +176,7 @@ def gather_meshes(depsgraph, report=None, for_render: bool = False, include=None
             continue
         holdout = bool(getattr(ob.original, "is_holdout", False)) or ob.original.name in held or (
             inst.is_instance and inst.parent is not None and inst.parent.original.name in held)
-        instances.append(MeshInstance(name=name, mesh=k, matrix_world=m, looks=_looks(ob),
+        instances.append(MeshInstance(name=name, mesh=k, matrix_world=m, looks=_looks(ob, programs),
                                       pass_index=int(getattr(ob, "pass_index", 0)), holdout=holdout,
                                       **ray_visibility(ob)))
     if cache is not None:

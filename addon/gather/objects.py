@@ -34,7 +34,8 @@ def current_depsgraph(context):
     return context.evaluated_depsgraph_get()
 
 
-def gather_blobs(depsgraph, model: str, dfm: Deformation, report=None, for_render: bool = False, include=None):
+def gather_blobs(depsgraph, model: str, dfm: Deformation, report=None, for_render: bool = False, include=None,
+                 programs=None):
     """(BlobObjects, PointBlobs, real objects): every enabled, visible blob in the depsgraph, as
     gather_objects, with the particles that instance point blobs read in bulk. When those are
     all the depsgraph's instances, the real objects are read from depsgraph.objects (and
@@ -45,7 +46,7 @@ def gather_blobs(depsgraph, model: str, dfm: Deformation, report=None, for_rende
     groups, handled, complete = particle_blobs(depsgraph, model, dfm, hidden, include, held, report)
     real = [RealInstance(ob) for ob in depsgraph.objects] if complete else None
     objects = _gather_instances(depsgraph.object_instances if real is None else real, model, dfm, report, hidden,
-                                include, held, handled)
+                                include, held, handled, programs)
     return objects, groups, real
 
 
@@ -59,9 +60,9 @@ def gather_objects(depsgraph, model: str, dfm: Deformation, report=None, for_ren
     return _gather_instances(depsgraph.object_instances, model, dfm, report, hidden, include, holdouts(depsgraph))
 
 
-def _gather_instances(instances, model, dfm, report, hidden, include, held, skip=()):
+def _gather_instances(instances, model, dfm, report, hidden, include, held, skip=(), programs=None):
     """gather_objects over these instances, leaving out the particles of the (emitter, system)
-    names in skip."""
+    names in skip; programs as gather_blobs'."""
     objects = []
     for inst in instances:
         if skip and inst.is_instance and inst.parent is not None and (
@@ -85,7 +86,10 @@ def _gather_instances(instances, model, dfm, report, hidden, include, held, skip
                 report({"WARNING"}, f"Skeleton Blobs: {printable(name)} has a non-finite transform and is skipped")
             continue
         radius = float(settings.radius)
-        look = material_look(blob_material(ob, settings), tuple(settings.color))
+        mat = blob_material(ob, settings)
+        look = material_look(mat, tuple(settings.color))
+        if programs is not None:  # a textured material: its program, in the object's own space
+            look.update(program=programs.index(mat), matrix_world=m)
         index = int(getattr(ob, "pass_index", 0))
         holdout = bool(getattr(ob.original, "is_holdout", False)) or ob.original.name in held or (
             inst.is_instance and inst.parent is not None and inst.parent.original.name in held)
@@ -97,9 +101,11 @@ def _gather_instances(instances, model, dfm, report, hidden, include, held, skip
                     kind = "zero" if not r > 0 else "too small a" if r < MIN_LENGTH else "too large a"
                     report({"WARNING"}, f"Skeleton Blobs: {printable(name)} has {kind} scale and is skipped")
                 continue
+            space = ((-radius, -radius, -radius), (2 * radius, 2 * radius, 2 * radius))  # a sphere's, as Cycles'
             objects.append(BlobObject(name=name, points=m[None, :3, 3].copy(),
                                       params=blob_params(model, settings, r, dfm, name, report),
-                                      pass_index=index, holdout=holdout, **ray_visibility(ob), **look))
+                                      pass_index=index, holdout=holdout, **ray_visibility(ob), **look,
+                                      texspace=space if look.get("program", -1) >= 0 else None))
             continue
         curve = ob.data
         try:

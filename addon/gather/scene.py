@@ -7,6 +7,7 @@ from ..properties import model_name
 from .common import deformation_from
 from .looks import film_color, gather_lights, world_from
 from .meshes import gather_meshes
+from .nodes import Programs
 from .objects import gather_blobs
 
 
@@ -25,7 +26,9 @@ def build_scene(depsgraph, camera: Camera, width: int, height: int, samples: int
     scene = depsgraph.scene
     s = scene.skeleton_blobs
     model, dfm = scene_settings_snapshot(scene)
-    objects, point_blobs, real = gather_blobs(depsgraph, model, dfm, report, for_render=for_render, include=include)
+    programs = Programs()
+    objects, point_blobs, real = gather_blobs(depsgraph, model, dfm, report, for_render=for_render, include=include,
+                                              programs=programs)
     snap = Scene(model=model, deformation=dfm, camera=camera, render=RenderSettings(width, height, samples),
                  objects=objects, point_blobs=point_blobs)
     if s.lighting != "STUDIO":  # AUTO: the scene's lights when it has any
@@ -34,7 +37,8 @@ def build_scene(depsgraph, camera: Camera, width: int, height: int, samples: int
             snap.lighting, snap.lights, snap.world = "SCENE", lights, world_from(scene)
     if with_meshes and s.use_scene_meshes:
         snap.meshes, snap.mesh_instances = gather_meshes(depsgraph, report, for_render=for_render, include=include,
-                                                         cache=mesh_cache)
+                                                         cache=mesh_cache, programs=programs)
+    snap.programs = programs.programs
     snap.render.step_scale = s.step_scale  # of the default step (ValidScene.marching_step)
     snap.render.marching = s.marching
     snap.render.film_transparent = bool(scene.render.film_transparent)

@@ -171,6 +171,19 @@ class ShadeData:
     # GGX's directional albedo as f0 scale + bias (lighting.specular_albedo_table), at
     # [n.v index * BRDF_TABLE + roughness index]
     brdf: wp.array(dtype=wp.vec2)
+    lit: int  # 1: the lit frame kernel's (the lights and world above); 0: the studio look's (only what follows)
+    # textured materials (backend/shaders.py, docs/math.md 15); textured 0: none, nothing below is read
+    textured: int
+    prog_range: wp.array(dtype=wp.vec2i)  # per program: first instruction, count
+    prog_code_a: wp.array(dtype=wp.vec4i)  # per instruction: op, out, a, b
+    prog_code_b: wp.array(dtype=wp.vec4i)  # c, d, mode, -
+    prog_par: wp.array(dtype=wp.vec4)
+    prog_table: wp.array(dtype=wp.vec4)  # the colour ramps' rows
+    obj_prog: wp.array(dtype=int)  # per blob: its program, -1 for none
+    obj_to_local: wp.array(dtype=wp.mat44)  # world -> the blob's object space (its Object coordinates)
+    obj_nrm: wp.array(dtype=wp.mat33)  # world normals -> object space
+    obj_tex_lo: wp.array(dtype=wp.vec3)  # its texture space: Generated = (object - lo) * inv
+    obj_tex_inv: wp.array(dtype=wp.vec3)
 
 
 # MeshData.inst_flags' bits (scenemeshes.ValidMeshes.flags)
@@ -198,3 +211,8 @@ class MeshData:
     corner_normal: wp.array(dtype=wp.vec3)  # three per triangle, in the mesh's space
     look_color: wp.array(dtype=wp.vec3)
     look_mat: wp.array(dtype=wp.vec3)  # roughness, metallic, dielectric reflectance (as ShadeData.obj_mat)
+    look_prog: wp.array(dtype=int)  # the look's material program (ShadeData's), -1 for none
+    inst_nrm: wp.array(dtype=wp.mat33)  # world normals -> the mesh's space
+    inst_tex_lo: wp.array(dtype=wp.vec3)  # the mesh's texture space (its bounds): Generated = (local - lo) * inv
+    inst_tex_inv: wp.array(dtype=wp.vec3)
+    corner_uv: wp.array(dtype=wp.vec2)  # three per triangle, as corner_normal (zeros for a mesh without UVs)

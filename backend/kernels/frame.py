@@ -16,6 +16,7 @@ from .data import (
 from .march import trace
 from .meshes import mesh_hit, mesh_look, trace_meshes
 from .shade import camera_ray, lens_jitter, pixel_jitter, sample_ray, shade, surface_normal
+from .shaders import blob_material, mesh_material
 
 wp.set_module_options(MODULE_OPTIONS)
 
@@ -136,11 +137,16 @@ def _frame_function(lit: bool):
                 p = o + d * t
                 n = surface_normal(sd, owner, p)
                 if (sd.obj_flags[owner] & FLAG_HOLDOUT) == 0:
+                    surface = wp.vec3(0.0, 0.0, 0.0)
                     if wp.static(lit):
-                        color += shade_lit(sd, ms, sh, sd.obj_color[owner], sh.obj_mat[owner], p, n,
-                                           p + n * sh.shadow_eps, -d, s, seed, py * cam.image_width + px)
+                        surface = sh.obj_mat[owner]
+                    base, surface, emit = blob_material(sh, owner, p, n, sd.obj_color[owner], surface)
+                    if wp.static(lit):
+                        color += shade_lit(sd, ms, sh, base, surface, p, n, p + n * sh.shadow_eps, -d, s, seed,
+                                           py * cam.image_width + px)
                     else:
-                        color += shade(n, -d, sd.obj_color[owner], cam.inv_view)
+                        color += shade(n, -d, base, cam.inv_view)
+                    color += emit
                     cover += 1.0
                 if s == 0 and cam.aperture == 0.0:
                     depth[out] = t * cosv
@@ -151,11 +157,14 @@ def _frame_function(lit: bool):
                 n, ng = mesh_hit(ms, inst, face, fu, fv, d)
                 if (ms.inst_flags[inst] & MESH_HOLDOUT) == 0:
                     look = mesh_look(ms, inst, face)
+                    base, surface, emit = mesh_material(sh, ms, inst, face, fu, fv, look, p, n, ms.look_color[look],
+                                                        ms.look_mat[look])
                     if wp.static(lit):
-                        color += shade_lit(sd, ms, sh, ms.look_color[look], ms.look_mat[look], p, n,
-                                           p + ng * mesh_eps(sh, p), -d, s, seed, py * cam.image_width + px)
+                        color += shade_lit(sd, ms, sh, base, surface, p, n, p + ng * mesh_eps(sh, p), -d, s, seed,
+                                           py * cam.image_width + px)
                     else:
-                        color += shade(n, -d, ms.look_color[look], cam.inv_view)
+                        color += shade(n, -d, base, cam.inv_view)
+                    color += emit
                     cover += 1.0
                 if s == 0 and cam.aperture == 0.0:
                     depth[out] = tm * cosv

@@ -1,0 +1,376 @@
+"""Blender materials as material programs (backend/shaders.py, docs/math.md 15): a material's
+Surface node tree compiled once per frame into register instructions, node groups flattened,
+each node as Cycles defines it. What cannot be evaluated is named (`Programs.unread`), and such a
+material falls back to its viewport colour (looks.material_look)."""
+
+from __future__ import annotations
+
+import bpy
+import numpy as np
+
+from ...backend.checks import printable
+from ...backend.lighting import reflectance
+from ...backend.shaders import (
+    GRADIENTS,
+    MAPPINGS,
+    MATH_OPS,
+    MIX_BLENDS,
+    OUT_BASE,
+    OUT_EMISSION,
+    OUT_SURFACE,
+    RAMP_TABLE,
+    REGISTERS,
+    VMATH_OPS,
+    Instruction,
+    Program,
+)
+
+TEXCOORD_OUTPUTS = {"Generated": 0, "Object": 1, "Normal": 2, "UV": 3}
+
+
+class Unsupported(Exception):
+    """A node or setting the programs cannot evaluate (its message names it)."""
+
+
+class _Compiler:
+    """One material's compilation: registers from 4 (0-3 are the outputs), a memo per socket."""
+
+    def __init__(self, name: str):
+        self.name = name
+        self.code: list = []
+        self.table: list = []
+        self.memo: dict = {}
+        self.next = 4
+        self.textured = False  # a texture, a link or an emission: worth a program
+
+    def reg(self) -> int:
+        if self.next >= REGISTERS:
+            raise Unsupported(f"more nodes than {REGISTERS - 4} values")
+        self.next += 1
+        return self.next - 1
+
+    def emit(self, op, args=(), mode=0, params=(0.0, 0.0, 0.0, 0.0)) -> int:
+        out = self.reg()
+        self.code.append(Instruction(op, out, tuple(args), int(mode), tuple(float(p) for p in params)))
+        return out
+
+    def const(self, value) -> int:
+        v = list(value) if hasattr(value, "__len__") else [float(value)] * 3
+        v = (v + [0.0, 0.0, 0.0, 0.0])[:4] if len(v) >= 3 else [v[0]] * 3 + [0.0]
+        return self.emit("CONST", params=v)
+
+    # --- values ---------------------------------------------------------------------------------
+    def value(self, socket, ctx, want: str) -> int:
+        """The register of an input socket's value as `want` (FLOAT, VECTOR, RGBA): its link's,
+        converted as Cycles converts, or its own default."""
+        link = _link(socket)
+        if link is None:
+            if not hasattr(socket, "default_value"):
+                return self.const((0.0, 0.0, 0.0))
+            return self.const(tuple(socket.default_value) if hasattr(socket.default_value, "__len__")
+                              else socket.default_value)
+        from_node, from_socket, ctx = _follow(link, ctx)
+        if from_node is None:  # an unlinked group input: the group node's own socket
+            return self.value(from_socket, ctx, want)
+        self.textured = True
+        key = (ctx, from_node.name, from_socket.identifier)
+        if key not in self.memo:
+            self.memo[key] = self.node(from_node, from_socket, ctx)
+        r = self.memo[key]
+        got = from_socket.type
+        if want == "FLOAT" and got == "RGBA":
+            return self.emit("LUMINANCE", (r,))
+        if want == "FLOAT" and got == "VECTOR":
+            return self.emit("AVERAGE", (r,))
+        if got == "SHADER":
+            raise Unsupported("a shader linked into a value")
+        return r
+
+    def vector_or_generated(self, node, ctx, name="Vector") -> int:
+        socket = node.inputs.get(name)
+        if socket is None or _link(socket) is None:  # a texture's default: Generated coordinates
+            self.textured = True
+            return self.emit("TEXCOORD", mode=0)
+        return self.value(socket, ctx, "VECTOR")
+
+    def node(self, node, socket, ctx) -> int:
+        kind = node.bl_idname
+        out = socket.name
+        inp = node.inputs
+        if node.mute:
+            raise Unsupported(f"the muted node '{node.name}'")
+        if kind == "ShaderNodeTexCoord":
+            if out not in TEXCOORD_OUTPUTS:
+                raise Unsupported(f"the {out} output of Texture Coordinate")
+            return self.emit("TEXCOORD", mode=TEXCOORD_OUTPUTS[out])
+        if kind == "ShaderNodeUVMap":
+            return self.emit("TEXCOORD", mode=3)
+        if kind == "ShaderNodeValue":
+            return self.const(node.outputs[0].default_value)
+        if kind == "ShaderNodeRGB":
+            return self.const(tuple(node.outputs[0].default_value))
+        if kind == "ShaderNodeMapping":
+            vtype = node.vector_type
+            args = [self.value(inp["Vector"], ctx, "VECTOR")]
+            for name in ("Location", "Rotation", "Scale"):
+                s = inp.get(name)
+                args.append(self.value(s, ctx, "VECTOR") if s is not None and s.enabled else self.const((0, 0, 0)))
+            return self.emit("MAPPING", args, MAPPINGS.index(vtype))
+        if kind == "ShaderNodeTexChecker":
+            args = (self.vector_or_generated(node, ctx), self.value(inp["Color1"], ctx, "RGBA"),
+                    self.value(inp["Color2"], ctx, "RGBA"), self.value(inp["Scale"], ctx, "FLOAT"))
+            return self.emit("CHECKER", args, 0 if out == "Color" else 1)
+        if kind == "ShaderNodeTexGradient":
+            return self.emit("GRADIENT", (self.vector_or_generated(node, ctx),), GRADIENTS.index(node.gradient_type))
+        if kind == "ShaderNodeTexNoise":
+            if getattr(node, "noise_dimensions", "3D") != "3D":
+                raise Unsupported(f"a {node.noise_dimensions} Noise Texture")
+            if getattr(node, "noise_type", "FBM") != "FBM":
+                raise Unsupported(f"the {node.noise_type} type of a Noise Texture")
+            lac = inp.get("Lacunarity")
+            opts = self.emit("PACK", (self.value(inp["Scale"], ctx, "FLOAT"), self.value(inp["Detail"], ctx, "FLOAT"),
+                                      self.value(inp["Roughness"], ctx, "FLOAT"),
+                                      self.value(lac, ctx, "FLOAT") if lac is not None else self.const(2.0)))
+            extra = self.emit("PACK", (self.value(inp["Distortion"], ctx, "FLOAT"),
+                                       self.const(1.0 if getattr(node, "normalize", True) else 0.0),
+                                       self.const(0.0), self.const(0.0)))
+            return self.emit("NOISE", (self.vector_or_generated(node, ctx), opts, extra), 0 if out == "Fac" else 1)
+        if kind == "ShaderNodeMath":
+            if node.operation not in MATH_OPS:
+                raise Unsupported(f"the {node.operation} operation of a Math node")
+            args = [self.value(s, ctx, "FLOAT") for s in list(inp)[:3]]
+            return self.emit("MATH", args, MATH_OPS.index(node.operation), (1.0 if node.use_clamp else 0.0, 0, 0, 0))
+        if kind == "ShaderNodeVectorMath":
+            if node.operation not in VMATH_OPS:
+                raise Unsupported(f"the {node.operation} operation of a Vector Math node")
+            vecs = [s for s in inp if s.type == "VECTOR"][:3]
+            args = [self.value(s, ctx, "VECTOR") for s in vecs]
+            while len(args) < 3:
+                args.append(self.const((0, 0, 0)))
+            if node.operation == "SCALE":
+                args[2] = self.value(inp["Scale"], ctx, "FLOAT")
+            return self.emit("VMATH", args, VMATH_OPS.index(node.operation))
+        if kind in ("ShaderNodeMix", "ShaderNodeMixRGB"):
+            return self.mix(node, ctx)
+        if kind == "ShaderNodeValToRGB":
+            if out != "Color":
+                raise Unsupported("the Alpha output of a Color Ramp")
+            ramp = node.color_ramp
+            rows = np.array([tuple(ramp.evaluate(i / (RAMP_TABLE - 1))) for i in range(RAMP_TABLE)], np.float64)
+            first = sum(len(t) for t in self.table)
+            self.table.append(rows)
+            interpolate = 0.0 if ramp.interpolation == "CONSTANT" else 1.0
+            return self.emit("RAMP", (self.value(inp["Fac"], ctx, "FLOAT"),), 0, (first, RAMP_TABLE, interpolate, 0.0))
+        if kind == "ShaderNodeInvert":
+            return self.emit("INVERT", (self.value(inp["Fac"], ctx, "FLOAT"), self.value(inp["Color"], ctx, "RGBA")))
+        if kind in ("ShaderNodeSeparateXYZ", "ShaderNodeSeparateColor", "ShaderNodeSeparateRGB"):
+            if getattr(node, "mode", "RGB") != "RGB":
+                raise Unsupported(f"the {node.mode} mode of Separate Color")
+            names = ("X", "Y", "Z") if kind == "ShaderNodeSeparateXYZ" else ("Red", "Green", "Blue")
+            src = self.value(inp[0], ctx, "VECTOR" if kind == "ShaderNodeSeparateXYZ" else "RGBA")
+            return self.emit("SEPARATE", (src,), ("R", "G", "B").index(out[0]) if out[0] in "RGB" else names.index(out))
+        if kind in ("ShaderNodeCombineXYZ", "ShaderNodeCombineColor", "ShaderNodeCombineRGB"):
+            if getattr(node, "mode", "RGB") != "RGB":
+                raise Unsupported(f"the {node.mode} mode of Combine Color")
+            return self.emit("COMBINE", [self.value(s, ctx, "FLOAT") for s in list(inp)[:3]])
+        if kind == "ShaderNodeBrightContrast":
+            return self.emit("BRIGHT", (self.value(inp["Color"], ctx, "RGBA"), self.value(inp["Bright"], ctx, "FLOAT"),
+                                        self.value(inp["Contrast"], ctx, "FLOAT")))
+        if kind == "ShaderNodeHueSaturation":
+            hsv = self.emit("PACK", (self.value(inp["Hue"], ctx, "FLOAT"), self.value(inp["Saturation"], ctx, "FLOAT"),
+                                     self.value(inp["Value"], ctx, "FLOAT"), self.const(0.0)))
+            return self.emit("HSV", (self.value(inp["Color"], ctx, "RGBA"), hsv, self.value(inp["Fac"], ctx, "FLOAT")))
+        if kind == "ShaderNodeRGBToBW":
+            return self.emit("LUMINANCE", (self.value(inp["Color"], ctx, "RGBA"),))
+        raise Unsupported(f"the {node.bl_label} node")
+
+    def mix(self, node, ctx) -> int:
+        legacy = node.bl_idname == "ShaderNodeMixRGB"
+        kind = "RGBA" if legacy else node.data_type
+        blend = node.blend_type if (legacy or kind == "RGBA") else "MIX"
+        if blend not in MIX_BLENDS:
+            raise Unsupported(f"the {blend} blend of a Mix node")
+        if not legacy and kind == "VECTOR" and node.factor_mode != "UNIFORM":
+            raise Unsupported("a non-uniform factor of a Mix node")
+        if kind not in ("FLOAT", "VECTOR", "RGBA"):
+            raise Unsupported(f"a {kind} Mix node")
+        live = [s for s in node.inputs if s.enabled]
+        fac, a, b = live[0], live[1], live[2]
+        want = "RGBA" if kind == "RGBA" else ("FLOAT" if kind == "FLOAT" else "VECTOR")
+        clamp_factor = True if legacy else bool(node.clamp_factor)
+        clamp_result = bool(node.use_clamp) if legacy else bool(getattr(node, "clamp_result", False))
+        return self.emit("MIX", (self.value(fac, ctx, "FLOAT"), self.value(a, ctx, want), self.value(b, ctx, want)),
+                         MIX_BLENDS.index(blend), (float(clamp_factor), float(clamp_result), 0.0, 0.0))
+
+    # --- closures -------------------------------------------------------------------------------
+    def closure(self, socket, ctx):
+        """(base, surface, emission) registers of a shader socket's closure."""
+        link = _link(socket)
+        node = None
+        if link is not None:
+            node, _, ctx = _follow(link, ctx)
+        if node is None:  # no closure: it adds nothing, as in Cycles (black)
+            return self.const((0.0, 0.0, 0.0)), self.const((1.0, 0.0, 0.0)), self.const((0.0, 0.0, 0.0))
+        kind = node.bl_idname
+        inp = node.inputs
+        if node.mute:
+            raise Unsupported(f"the muted node '{node.name}'")
+        if kind == "ShaderNodeBsdfPrincipled":
+            for name in ("IOR", "Specular IOR Level", "Specular"):
+                s = inp.get(name)
+                if s is not None and _link(s) is not None:
+                    raise Unsupported(f"a linked {name} of the Principled BSDF")
+            ior = inp["IOR"].default_value if inp.get("IOR") is not None else 1.5
+            level_socket = inp.get("Specular IOR Level") or inp.get("Specular")
+            level = level_socket.default_value if level_socket is not None else 0.5
+            f0 = self.const(float(reflectance(ior, level)))
+            surface = self.emit("PACK", (self.value(inp["Roughness"], ctx, "FLOAT"),
+                                         self.value(inp["Metallic"], ctx, "FLOAT"), f0, self.const(0.0)))
+            color = inp.get("Emission Color") or inp.get("Emission")
+            strength = inp.get("Emission Strength")
+            emission = self.emit("VMATH", (self.value(color, ctx, "RGBA"), self.const(0.0),
+                                           self.value(strength, ctx, "FLOAT") if strength is not None
+                                           else self.const(1.0)), VMATH_OPS.index("SCALE"))
+            if _link(color) is not None or (strength is not None and (_link(strength) is not None
+                                                                      or strength.default_value != 0.0)):
+                self.textured = True
+            return self.value(inp["Base Color"], ctx, "RGBA"), surface, emission
+        if kind == "ShaderNodeBsdfDiffuse":
+            return self.value(inp["Color"], ctx, "RGBA"), self.const((1.0, 0.0, 0.0)), self.const((0.0, 0.0, 0.0))
+        if kind in ("ShaderNodeBsdfGlossy", "ShaderNodeBsdfAnisotropic"):
+            self.textured = True  # (the viewport colour would lose the metal)
+            surface = self.emit("PACK", (self.value(inp["Roughness"], ctx, "FLOAT"), self.const(1.0),
+                                         self.const(0.0), self.const(0.0)))
+            return self.value(inp["Color"], ctx, "RGBA"), surface, self.const((0.0, 0.0, 0.0))
+        if kind == "ShaderNodeEmission":
+            self.textured = True
+            emission = self.emit("VMATH", (self.value(inp["Color"], ctx, "RGBA"), self.const(0.0),
+                                           self.value(inp["Strength"], ctx, "FLOAT")), VMATH_OPS.index("SCALE"))
+            return self.const((0.0, 0.0, 0.0)), self.const((1.0, 0.0, 0.0)), emission
+        if kind == "ShaderNodeMixShader":
+            self.textured = True
+            fac = self.value(inp[0], ctx, "FLOAT")
+            a, b = self.closure(inp[1], ctx), self.closure(inp[2], ctx)
+            mix = MIX_BLENDS.index("MIX")
+            return tuple(self.emit("MIX", (fac, x, y), mix, (1.0, 0.0, 0.0, 0.0)) for x, y in zip(a, b))
+        if kind == "ShaderNodeAddShader":
+            self.textured = True
+            a, b = self.closure(inp[0], ctx), self.closure(inp[1], ctx)
+            add = VMATH_OPS.index("ADD")
+            return (self.emit("VMATH", (a[0], b[0], a[0]), add), a[1],
+                    self.emit("VMATH", (a[2], b[2], a[2]), add))
+        raise Unsupported(f"the {node.bl_label} shader")
+
+
+def _link(socket):
+    """The socket's enabled, unmuted link (through reroutes), or None."""
+    if socket is None or not socket.is_linked:
+        return None
+    link = socket.links[0]
+    if not link.is_valid or getattr(link, "is_muted", False):
+        return None
+    return link
+
+
+def _follow(link, ctx):
+    """(node, output socket, context) a link comes from, through reroutes and into node groups;
+    node None (and the group node's input socket) for a group input left unlinked outside."""
+    node, socket = link.from_node, link.from_socket
+    while True:
+        if node.bl_idname == "NodeReroute":
+            inner = _link(node.inputs[0])
+            if inner is None:
+                return None, node.inputs[0], ctx
+            node, socket = inner.from_node, inner.from_socket
+            continue
+        if node.bl_idname == "ShaderNodeGroup" and node.node_tree is not None:
+            out = next((n for n in node.node_tree.nodes if n.bl_idname == "NodeGroupOutput" and n.is_active_output),
+                       None) or next((n for n in node.node_tree.nodes if n.bl_idname == "NodeGroupOutput"), None)
+            if out is None:
+                raise Unsupported(f"the node group '{node.node_tree.name}' without an output")
+            target = next((s for s in out.inputs if s.identifier == socket.identifier), None)
+            inner = _link(target)
+            ctx = (ctx, node.name)
+            if inner is None:
+                return None, target, ctx
+            node, socket = inner.from_node, inner.from_socket
+            continue
+        if node.bl_idname == "NodeGroupInput":
+            if ctx is None:
+                raise Unsupported("a Group Input outside a node group")
+            parent_ctx, group_name = ctx
+            outer = _group_node(parent_ctx, group_name)
+            target = next((s for s in outer.inputs if s.identifier == socket.identifier), None)
+            inner = _link(target)
+            if inner is None:
+                return None, target, parent_ctx
+            node, socket, ctx = inner.from_node, inner.from_socket, parent_ctx
+            continue
+        return node, socket, ctx
+
+
+_GROUPS: list = []  # the trees being compiled, outermost first (_group_node finds a group node there)
+
+
+def _group_node(ctx, name):
+    """The group node `name` of the tree at context ctx (the material's tree, or a group's)."""
+    tree = _GROUPS[0]
+    path = []
+    while ctx is not None:
+        ctx, node = ctx
+        path.append(node)
+    for step in reversed(path):
+        tree = tree.nodes[step].node_tree
+    return tree.nodes[name]
+
+
+def _output_node(tree):
+    outputs = [n for n in tree.nodes if n.bl_idname == "ShaderNodeOutputMaterial" and n.target in ("ALL", "CYCLES")]
+    return next((n for n in outputs if n.is_active_output), outputs[0] if outputs else None)
+
+
+def compile_material(mat):
+    """(Program or None, phrases of what is not evaluated): None where the material needs no
+    program (no links, no emission: material_look reads it exactly) or cannot have one."""
+    tree = getattr(mat, "node_tree", None)
+    if tree is None or (bpy.app.version < (5, 0, 0) and not mat.use_nodes):
+        return None, []
+    out = _output_node(tree)
+    if out is None or _link(out.inputs["Surface"]) is None:
+        return None, []
+    comp = _Compiler(mat.name)
+    _GROUPS[:] = [tree]
+    try:
+        base, surface, emission = comp.closure(out.inputs["Surface"], None)
+        for reg, target in ((base, OUT_BASE), (surface, OUT_SURFACE), (emission, OUT_EMISSION)):
+            comp.code.append(Instruction("COPY", target, (reg,)))
+    except Unsupported as exc:
+        return None, [f"{exc} in material '{printable(mat.name)}' (its viewport colour is used)"]
+    finally:
+        _GROUPS.clear()
+    if not comp.textured:
+        return None, []
+    table = np.concatenate(comp.table) if comp.table else None
+    return Program(mat.name, comp.code, table), []
+
+
+class Programs:
+    """The materials of one gathering as programs: each compiled once, in first-use order."""
+
+    def __init__(self):
+        self.programs: list = []
+        self.unread: list = []
+        self._index: dict = {}
+
+    def index(self, mat) -> int:
+        """The program of material `mat` (-1 for none: a plain look, or one it cannot have)."""
+        if mat is None:
+            return -1
+        key = mat.name
+        if key not in self._index:
+            program, unread = compile_material(mat)
+            self.unread += unread
+            self._index[key] = -1 if program is None else len(self.programs)
+            if program is not None:
+                self.programs.append(program)
+        return self._index[key]

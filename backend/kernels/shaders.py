@@ -1,0 +1,605 @@
+"""Material programs (backend/shaders.py, docs/math.md 15) run at a hit point: one function for
+every material, its nodes as Cycles defines them (intern/cycles/kernel/svm: Perlin noise with
+the Jenkins hash, the fBm, checker, gradient, mapping, math, mix, ramp, colour operations)."""
+
+import warp as wp
+
+from ..shaders import random_float3_offset
+from .data import MODULE_OPTIONS, MeshData, ShadeData
+
+wp.set_module_options(MODULE_OPTIONS)
+
+# the noise texture's seeds (Cycles' random_float3_offset(0 .. 4)): distortion x, y, z, colour g, b
+NOISE_OFFSET_0 = wp.constant(wp.vec3(*random_float3_offset(0.0).tolist()))
+NOISE_OFFSET_1 = wp.constant(wp.vec3(*random_float3_offset(1.0).tolist()))
+NOISE_OFFSET_2 = wp.constant(wp.vec3(*random_float3_offset(2.0).tolist()))
+NOISE_OFFSET_3 = wp.constant(wp.vec3(*random_float3_offset(3.0).tolist()))
+NOISE_OFFSET_4 = wp.constant(wp.vec3(*random_float3_offset(4.0).tolist()))
+
+Registers = wp.types.matrix(shape=(32, 4), dtype=wp.float32)  # shaders.REGISTERS rows
+TWO_PI = wp.constant(6.283185307179586)
+
+
+# --- Cycles' hash and Perlin noise (util/hash.h, svm/noise.h) ------------------------------------
+
+@wp.func
+def rot(x: wp.uint32, k: wp.uint32):
+    return (x << k) | (x >> (wp.uint32(32) - k))
+
+
+@wp.func
+def hash_uint3(kx: wp.uint32, ky: wp.uint32, kz: wp.uint32):
+    """Bob Jenkins' lookup3 of three words (Cycles' hash_uint3)."""
+    a = wp.uint32(3735928559) + wp.uint32(25)  # 0xdeadbeef + (3 << 2) + 13
+    b = a
+    c = a
+    c = c + kz
+    b = b + ky
+    a = a + kx
+    c = c ^ b
+    c = c - rot(b, wp.uint32(14))
+    a = a ^ c
+    a = a - rot(c, wp.uint32(11))
+    b = b ^ a
+    b = b - rot(a, wp.uint32(25))
+    c = c ^ b
+    c = c - rot(b, wp.uint32(16))
+    a = a ^ c
+    a = a - rot(c, wp.uint32(4))
+    b = b ^ a
+    b = b - rot(a, wp.uint32(14))
+    c = c ^ b
+    c = c - rot(b, wp.uint32(24))
+    return c
+
+
+@wp.func
+def fade(t: float):
+    return t * t * t * (t * (t * 6.0 - 15.0) + 10.0)
+
+
+@wp.func
+def grad3(hash: wp.uint32, x: float, y: float, z: float):
+    h = int(hash & wp.uint32(15))
+    u = wp.where(h < 8, x, y)
+    vt = wp.where(h == 12 or h == 14, x, z)
+    v = wp.where(h < 4, y, vt)
+    return wp.where((h & 1) != 0, -u, u) + wp.where((h & 2) != 0, -v, v)
+
+
+@wp.func
+def corner(ix: int, iy: int, iz: int, x: float, y: float, z: float):
+    return grad3(hash_uint3(wp.uint32(ix), wp.uint32(iy), wp.uint32(iz)), x, y, z)
+
+
+@wp.func
+def perlin_3d(x: float, y: float, z: float):
+    fx0 = wp.floor(x)
+    fy0 = wp.floor(y)
+    fz0 = wp.floor(z)
+    X = int(fx0)
+    Y = int(fy0)
+    Z = int(fz0)
+    fx = x - fx0
+    fy = y - fy0
+    fz = z - fz0
+    u = fade(fx)
+    v = fade(fy)
+    w = fade(fz)
+    x1 = 1.0 - u
+    y1 = 1.0 - v
+    z1 = 1.0 - w
+    v0 = corner(X, Y, Z, fx, fy, fz)
+    v1 = corner(X + 1, Y, Z, fx - 1.0, fy, fz)
+    v2 = corner(X, Y + 1, Z, fx, fy - 1.0, fz)
+    v3 = corner(X + 1, Y + 1, Z, fx - 1.0, fy - 1.0, fz)
+    v4 = corner(X, Y, Z + 1, fx, fy, fz - 1.0)
+    v5 = corner(X + 1, Y, Z + 1, fx - 1.0, fy, fz - 1.0)
+    v6 = corner(X, Y + 1, Z + 1, fx, fy - 1.0, fz - 1.0)
+    v7 = corner(X + 1, Y + 1, Z + 1, fx - 1.0, fy - 1.0, fz - 1.0)
+    return (z1 * (y1 * (v0 * x1 + v1 * u) + v * (v2 * x1 + v3 * u))
+            + w * (y1 * (v4 * x1 + v5 * u) + v * (v6 * x1 + v7 * u)))
+
+
+@wp.func
+def snoise_3d(p: wp.vec3):
+    """Signed Perlin noise, repeated every 100 000 (Cycles' snoise_3d)."""
+    q = wp.vec3(wp.mod(p[0], 100000.0), wp.mod(p[1], 100000.0), wp.mod(p[2], 100000.0))
+    return 0.982 * perlin_3d(q[0], q[1], q[2])
+
+
+@wp.func
+def noise_fbm(p: wp.vec3, detail: float, roughness: float, lacunarity: float, normalize: int):
+    fscale = float(1.0)
+    amp = float(1.0)
+    maxamp = float(0.0)
+    total = float(0.0)
+    for _ in range(int(detail) + 1):
+        t = snoise_3d(p * fscale)
+        total += t * amp
+        maxamp += amp
+        amp *= roughness
+        fscale *= lacunarity
+    rmd = detail - wp.floor(detail)
+    if rmd != 0.0:
+        t = snoise_3d(p * fscale)
+        total2 = total + t * amp
+        if normalize != 0:
+            return wp.lerp(0.5 * total / maxamp + 0.5, 0.5 * total2 / (maxamp + amp) + 0.5, rmd)
+        return wp.lerp(total, total2, rmd)
+    if normalize != 0:
+        return 0.5 * total / maxamp + 0.5
+    return total
+
+
+@wp.func
+def noise_texture(co: wp.vec4, opt: wp.vec4, extra: wp.vec4, color: int):
+    """Cycles' Noise Texture, 3-D fBm: opt (scale, detail, roughness, lacunarity), extra
+    (distortion, normalize); the value (color 0) or the colour."""
+    p = wp.vec3(co[0], co[1], co[2]) * opt[0]
+    detail = wp.clamp(opt[1], 0.0, 15.0)
+    rough = wp.max(opt[2], 0.0)
+    distortion = extra[0]
+    normalize = int(extra[1])
+    if distortion != 0.0:
+        p = p + wp.vec3(snoise_3d(p + NOISE_OFFSET_0) * distortion, snoise_3d(p + NOISE_OFFSET_1) * distortion,
+                        snoise_3d(p + NOISE_OFFSET_2) * distortion)
+    value = noise_fbm(p, detail, rough, opt[3], normalize)
+    if color == 0:
+        return wp.vec3(value, value, value)
+    return wp.vec3(value, noise_fbm(p + NOISE_OFFSET_3, detail, rough, opt[3], normalize),
+                   noise_fbm(p + NOISE_OFFSET_4, detail, rough, opt[3], normalize))
+
+
+# --- the other nodes ---------------------------------------------------------------------------------
+
+@wp.func
+def euler_matrix(e: wp.vec3):
+    """Cycles' euler_to_transform (XYZ Euler angles), as a 3x3 matrix."""
+    cx = wp.cos(e[0])
+    cy = wp.cos(e[1])
+    cz = wp.cos(e[2])
+    sx = wp.sin(e[0])
+    sy = wp.sin(e[1])
+    sz = wp.sin(e[2])
+    return wp.mat33(cy * cz, sy * sx * cz - cx * sz, sy * cx * cz + sx * sz,
+                    cy * sz, sy * sx * sz + cx * cz, sy * cx * sz - sx * cz,
+                    -sy, cy * sx, cy * cx)
+
+
+@wp.func
+def safe_div3(a: wp.vec3, b: wp.vec3):
+    return wp.vec3(wp.where(b[0] != 0.0, a[0] / b[0], 0.0), wp.where(b[1] != 0.0, a[1] / b[1], 0.0),
+                   wp.where(b[2] != 0.0, a[2] / b[2], 0.0))
+
+
+@wp.func
+def mapping(v: wp.vec3, loc: wp.vec3, rot_e: wp.vec3, scale: wp.vec3, kind: int):
+    m = euler_matrix(rot_e)
+    if kind == 0:  # point
+        return m * wp.cw_mul(v, scale) + loc
+    if kind == 1:  # texture
+        return safe_div3(wp.transpose(m) * (v - loc), scale)
+    if kind == 2:  # vector
+        return m * wp.cw_mul(v, scale)
+    n = m * safe_div3(v, scale)  # normal
+    ln = wp.length(n)
+    return wp.where(ln > 0.0, n / ln, wp.vec3(0.0, 0.0, 0.0))
+
+
+@wp.func
+def checker(p: wp.vec3):
+    x = (p[0] + 0.000001) * 0.999999
+    y = (p[1] + 0.000001) * 0.999999
+    z = (p[2] + 0.000001) * 0.999999
+    xi = wp.abs(int(wp.floor(x))) % 2
+    yi = wp.abs(int(wp.floor(y))) % 2
+    zi = wp.abs(int(wp.floor(z))) % 2
+    return wp.where((xi == yi) == (zi == 1), 1.0, 0.0)
+
+
+@wp.func
+def gradient(p: wp.vec3, kind: int):
+    x = p[0]
+    y = p[1]
+    f = float(0.0)
+    if kind == 0:
+        f = x
+    elif kind == 1:
+        r = wp.max(x, 0.0)
+        f = r * r
+    elif kind == 2:
+        r = wp.min(wp.max(x, 0.0), 1.0)
+        t = r * r
+        f = 3.0 * t - 2.0 * t * r
+    elif kind == 3:
+        f = (x + y) * 0.5
+    elif kind == 4:
+        f = wp.atan2(y, x) / TWO_PI + 0.5
+    else:
+        r = wp.max(0.999999 - wp.length(p), 0.0)
+        f = wp.where(kind == 5, r * r, r)
+    return wp.clamp(f, 0.0, 1.0)
+
+
+@wp.func
+def math_op(op: int, a: float, b: float, c: float):
+    """Cycles' svm_math, MATH_OPS[op]."""
+    r = float(0.0)
+    if op == 0:
+        r = a + b
+    elif op == 1:
+        r = a - b
+    elif op == 2:
+        r = a * b
+    elif op == 3:
+        r = wp.where(b != 0.0, a / b, 0.0)
+    elif op == 4:
+        if a < 0.0 and b != wp.floor(b):
+            r = 0.0
+        elif a == 0.0:
+            r = wp.where(b > 0.0, 0.0, wp.where(b == 0.0, 1.0, 0.0))
+        elif a < 0.0:
+            r = wp.pow(-a, b) * wp.where(int(b) % 2 == 0, 1.0, -1.0)
+        else:
+            r = wp.pow(a, b)
+    elif op == 5:
+        r = wp.where(a > 0.0 and b > 0.0, wp.log(wp.max(a, 1.0e-30)) / wp.log(wp.max(b, 1.0e-30)), 0.0)
+    elif op == 6:
+        r = wp.sqrt(wp.max(a, 0.0))
+    elif op == 7:
+        r = wp.where(a > 0.0, 1.0 / wp.sqrt(wp.max(a, 1.0e-30)), 0.0)
+    elif op == 8:
+        r = wp.abs(a)
+    elif op == 9:
+        r = wp.exp(a)
+    elif op == 10:
+        r = wp.min(a, b)
+    elif op == 11:
+        r = wp.max(a, b)
+    elif op == 12:
+        r = wp.where(a < b, 1.0, 0.0)
+    elif op == 13:
+        r = wp.where(a > b, 1.0, 0.0)
+    elif op == 14:
+        r = wp.where(a == 0.0, 0.0, wp.where(a > 0.0, 1.0, -1.0))
+    elif op == 15:
+        r = wp.floor(a + 0.5)
+    elif op == 16:
+        r = wp.floor(a)
+    elif op == 17:
+        r = wp.ceil(a)
+    elif op == 18:
+        r = wp.where(a >= 0.0, wp.floor(a), wp.ceil(a))
+    elif op == 19:
+        r = a - wp.floor(a)
+    elif op == 20:
+        r = wp.where(b != 0.0, wp.mod(a, wp.where(b != 0.0, b, 1.0)), 0.0)
+    elif op == 21:
+        bb = wp.where(b != 0.0, b, 1.0)
+        r = wp.where(b != 0.0, a - wp.floor(a / bb) * bb, 0.0)
+    elif op == 22:  # wrap(a, max b, min c)
+        span = b - c
+        r = wp.where(span != 0.0, a - span * wp.floor((a - c) / wp.where(span != 0.0, span, 1.0)), c)
+    elif op == 23:
+        r = wp.where(b != 0.0, wp.floor(a / wp.where(b != 0.0, b, 1.0)) * b, 0.0)
+    elif op == 24:
+        bb = wp.where(b != 0.0, b, 1.0)
+        q = (a - bb) / (bb * 2.0)
+        r = wp.where(b != 0.0, wp.abs((q - wp.floor(q)) * bb * 2.0 - bb), 0.0)
+    elif op == 25:
+        r = wp.sin(a)
+    elif op == 26:
+        r = wp.cos(a)
+    elif op == 27:
+        r = wp.tan(a)
+    elif op == 28:
+        r = wp.asin(wp.clamp(a, -1.0, 1.0))
+    elif op == 29:
+        r = wp.acos(wp.clamp(a, -1.0, 1.0))
+    elif op == 30:
+        r = wp.atan(a)
+    elif op == 31:
+        r = wp.atan2(a, b)
+    elif op == 32:
+        r = wp.sinh(a)
+    elif op == 33:
+        r = wp.cosh(a)
+    elif op == 34:
+        r = wp.tanh(a)
+    elif op == 35:
+        r = a * 0.017453292519943295
+    elif op == 36:
+        r = a * 57.29577951308232
+    elif op == 37:
+        r = a * b + c
+    else:
+        r = wp.where(wp.abs(a - b) <= wp.max(c, 1.0e-5), 1.0, 0.0)
+    return r
+
+
+@wp.func
+def blend(mode: int, t: float, c1: wp.vec3, c2: wp.vec3):
+    """Cycles' svm_mix, MIX_BLENDS[mode], of c1 and c2 by t."""
+    one = wp.vec3(1.0, 1.0, 1.0)
+    tm = 1.0 - t
+    r = c1
+    if mode == 0:
+        r = c1 * tm + c2 * t
+    elif mode == 1:
+        r = c1 + c2 * t
+    elif mode == 2:
+        r = c1 * tm + wp.cw_mul(c1, c2) * t
+    elif mode == 3:
+        r = c1 - c2 * t
+    elif mode == 4:
+        r = one - wp.cw_mul(one * tm + (one - c2) * t, one - c1)
+    elif mode == 5:
+        r = wp.vec3(wp.where(c2[0] != 0.0, tm * c1[0] + t * c1[0] / wp.where(c2[0] != 0.0, c2[0], 1.0), c1[0]),
+                    wp.where(c2[1] != 0.0, tm * c1[1] + t * c1[1] / wp.where(c2[1] != 0.0, c2[1], 1.0), c1[1]),
+                    wp.where(c2[2] != 0.0, tm * c1[2] + t * c1[2] / wp.where(c2[2] != 0.0, c2[2], 1.0), c1[2]))
+    elif mode == 6:
+        d = c1 - c2
+        r = c1 * tm + wp.vec3(wp.abs(d[0]), wp.abs(d[1]), wp.abs(d[2])) * t
+    elif mode == 7:
+        r = c1 * tm + wp.vec3(wp.min(c1[0], c2[0]), wp.min(c1[1], c2[1]), wp.min(c1[2], c2[2])) * t
+    elif mode == 8:
+        r = c1 * tm + wp.vec3(wp.max(c1[0], c2[0]), wp.max(c1[1], c2[1]), wp.max(c1[2], c2[2])) * t
+    elif mode == 9:
+        r = wp.vec3(0.0, 0.0, 0.0)
+        for k in range(3):
+            if c1[k] < 0.5:
+                r[k] = c1[k] * (tm + 2.0 * t * c2[k])
+            else:
+                r[k] = 1.0 - (tm + 2.0 * t * (1.0 - c2[k])) * (1.0 - c1[k])
+    elif mode == 10:
+        e = c1 * tm + (c1 + c2 - 2.0 * wp.cw_mul(c1, c2)) * t
+        r = wp.vec3(wp.max(e[0], 0.0), wp.max(e[1], 0.0), wp.max(e[2], 0.0))
+    elif mode == 11:
+        scr = one - wp.cw_mul(one - c2, one - c1)
+        r = c1 * tm + (wp.cw_mul(wp.cw_mul(one - c1, c2), c1) + wp.cw_mul(c1, scr)) * t
+    else:
+        r = c1 + (c2 * 2.0 - one) * t
+    return r
+
+
+@wp.func
+def rgb_to_hsv(rgb: wp.vec3):
+    cmax = wp.max(rgb[0], wp.max(rgb[1], rgb[2]))
+    cmin = wp.min(rgb[0], wp.min(rgb[1], rgb[2]))
+    cdelta = cmax - cmin
+    v = cmax
+    h = float(0.0)
+    s = float(0.0)
+    if cmax != 0.0:
+        s = cdelta / cmax
+    if s != 0.0:
+        c = (wp.vec3(cmax, cmax, cmax) - rgb) / cdelta
+        if rgb[0] == cmax:
+            h = c[2] - c[1]
+        elif rgb[1] == cmax:
+            h = 2.0 + c[0] - c[2]
+        else:
+            h = 4.0 + c[1] - c[0]
+        h = h / 6.0
+        if h < 0.0:
+            h = h + 1.0
+    return wp.vec3(h, s, v)
+
+
+@wp.func
+def hsv_to_rgb(hsv: wp.vec3):
+    h = hsv[0]
+    s = hsv[1]
+    v = hsv[2]
+    if s == 0.0:
+        return wp.vec3(v, v, v)
+    if h == 1.0:
+        h = 0.0
+    h = h * 6.0
+    i = wp.floor(h)
+    f = h - i
+    p = v * (1.0 - s)
+    q = v * (1.0 - s * f)
+    t = v * (1.0 - s * (1.0 - f))
+    k = int(i)
+    if k == 0:
+        return wp.vec3(v, t, p)
+    if k == 1:
+        return wp.vec3(q, v, p)
+    if k == 2:
+        return wp.vec3(p, v, t)
+    if k == 3:
+        return wp.vec3(p, q, v)
+    if k == 4:
+        return wp.vec3(t, p, v)
+    return wp.vec3(v, p, q)
+
+
+@wp.func
+def vmath(op: int, a: wp.vec3, b: wp.vec3, c: wp.vec3):
+    """Cycles' svm_vector_math, VMATH_OPS[op] (a value result in every component)."""
+    if op == 0:
+        return a + b
+    if op == 1:
+        return a - b
+    if op == 2:
+        return wp.cw_mul(a, b)
+    if op == 3:
+        return safe_div3(a, b)
+    if op == 4:
+        return a * c[0]
+    if op == 5:
+        v = wp.length(a)
+        return wp.vec3(v, v, v)
+    if op == 6:
+        v = wp.length(a - b)
+        return wp.vec3(v, v, v)
+    if op == 7:
+        v = wp.dot(a, b)
+        return wp.vec3(v, v, v)
+    if op == 8:
+        return wp.cross(a, b)
+    if op == 9:
+        ln = wp.length(a)
+        return wp.where(ln > 0.0, a / ln, wp.vec3(0.0, 0.0, 0.0))
+    if op == 10:
+        return wp.vec3(wp.abs(a[0]), wp.abs(a[1]), wp.abs(a[2]))
+    if op == 11:
+        return wp.vec3(wp.min(a[0], b[0]), wp.min(a[1], b[1]), wp.min(a[2], b[2]))
+    if op == 12:
+        return wp.vec3(wp.max(a[0], b[0]), wp.max(a[1], b[1]), wp.max(a[2], b[2]))
+    if op == 13:
+        return wp.vec3(wp.floor(a[0]), wp.floor(a[1]), wp.floor(a[2]))
+    if op == 14:
+        return wp.vec3(wp.ceil(a[0]), wp.ceil(a[1]), wp.ceil(a[2]))
+    if op == 15:
+        return a - wp.vec3(wp.floor(a[0]), wp.floor(a[1]), wp.floor(a[2]))
+    if op == 16:
+        return wp.cw_mul(a, b) + c
+    return -a
+
+
+@wp.func
+def v3(r: Registers, k: int):
+    return wp.vec3(r[k, 0], r[k, 1], r[k, 2])
+
+
+@wp.func
+def run_program(sh: ShadeData, prog: int, base: wp.vec3, surface: wp.vec3, gen: wp.vec3, obj: wp.vec3,
+                nrm: wp.vec3, uv: wp.vec3):
+    """(base colour, (roughness, metallic, reflectance), emission) of material program `prog` at
+    a hit whose coordinates are gen (generated), obj (object), nrm (object-space normal) and uv;
+    base and surface are the outputs' values before the program (the material's own)."""
+    r = Registers()
+    r[0] = wp.vec4(base[0], base[1], base[2], 0.0)
+    r[1] = wp.vec4(surface[0], surface[1], surface[2], 0.0)
+    rng = sh.prog_range[prog]
+    for i in range(rng[0], rng[0] + rng[1]):
+        ca = sh.prog_code_a[i]
+        cb = sh.prog_code_b[i]
+        par = sh.prog_par[i]
+        op = ca[0]
+        out = ca[1]
+        ia = wp.max(ca[2], 0)
+        ib = wp.max(ca[3], 0)
+        ic = wp.max(cb[0], 0)
+        idd = wp.max(cb[1], 0)
+        mode = cb[2]
+        res = wp.vec3(0.0, 0.0, 0.0)
+        whole = wp.vec4(0.0, 0.0, 0.0, 0.0)
+        four = int(0)  # 1: the op wrote all four floats (whole)
+        if op == 0:
+            whole = par
+            four = 1
+        elif op == 17:
+            whole = wp.vec4(r[ia, 0], r[ib, 0], r[ic, 0], r[idd, 0])
+            four = 1
+        elif op == 18:
+            whole = r[ia]
+            four = 1
+        elif op == 1:
+            if mode == 0:
+                res = gen
+            elif mode == 1:
+                res = obj
+            elif mode == 2:
+                res = nrm
+            else:
+                res = uv
+        elif op == 2:
+            res = mapping(v3(r, ia), v3(r, ib), v3(r, ic), v3(r, idd), mode)
+        elif op == 3:
+            f = checker(v3(r, ia) * r[idd, 0])
+            if mode == 0:
+                res = wp.where(f == 1.0, v3(r, ib), v3(r, ic))
+            else:
+                res = wp.vec3(f, f, f)
+        elif op == 4:
+            f = gradient(v3(r, ia), mode)
+            res = wp.vec3(f, f, f)
+        elif op == 5:
+            res = noise_texture(r[ia], r[ib], r[ic], mode)
+        elif op == 6:
+            f = math_op(mode, r[ia, 0], r[ib, 0], r[ic, 0])
+            if par[0] > 0.0:
+                f = wp.clamp(f, 0.0, 1.0)
+            res = wp.vec3(f, f, f)
+        elif op == 7:
+            t = r[ia, 0]
+            if par[0] > 0.0:
+                t = wp.clamp(t, 0.0, 1.0)
+            res = blend(mode, t, v3(r, ib), v3(r, ic))
+            if par[1] > 0.0:
+                res = wp.vec3(wp.clamp(res[0], 0.0, 1.0), wp.clamp(res[1], 0.0, 1.0), wp.clamp(res[2], 0.0, 1.0))
+        elif op == 8:  # Cycles' rgb_ramp_lookup over the baked table, not extrapolated
+            rows = int(par[1])
+            f = wp.clamp(r[ia, 0], 0.0, 1.0) * float(rows - 1)
+            k = wp.clamp(int(f), 0, rows - 1)
+            t = f - float(k)
+            row = sh.prog_table[int(par[0]) + k]
+            if par[2] > 0.0 and t > 0.0:
+                row = row * (1.0 - t) + sh.prog_table[int(par[0]) + wp.min(k + 1, rows - 1)] * t
+            res = wp.vec3(row[0], row[1], row[2])
+        elif op == 9:
+            col = v3(r, ib)
+            res = col * (1.0 - r[ia, 0]) + (wp.vec3(1.0, 1.0, 1.0) - col) * r[ia, 0]
+        elif op == 10:
+            f = r[ia, wp.clamp(mode, 0, 2)]
+            res = wp.vec3(f, f, f)
+        elif op == 11:
+            res = wp.vec3(r[ia, 0], r[ib, 0], r[ic, 0])
+        elif op == 12:
+            res = vmath(mode, v3(r, ia), v3(r, ib), v3(r, ic))
+        elif op == 13:
+            f = 0.2126 * r[ia, 0] + 0.7152 * r[ia, 1] + 0.0722 * r[ia, 2]
+            res = wp.vec3(f, f, f)
+        elif op == 14:
+            f = (r[ia, 0] + r[ia, 1] + r[ia, 2]) / 3.0
+            res = wp.vec3(f, f, f)
+        elif op == 15:
+            gain = 1.0 + r[ic, 0]
+            lift = r[ib, 0] - r[ic, 0] * 0.5
+            bc = v3(r, ia) * gain + wp.vec3(lift, lift, lift)
+            res = wp.vec3(wp.max(bc[0], 0.0), wp.max(bc[1], 0.0), wp.max(bc[2], 0.0))
+        elif op == 16:
+            src = v3(r, ia)
+            hsv = rgb_to_hsv(src)
+            h = hsv[0] + r[ib, 0] + 0.5
+            hsv = wp.vec3(h - wp.floor(h), wp.clamp(hsv[1] * r[ib, 1], 0.0, 1.0), hsv[2] * r[ib, 2])
+            mixed = hsv_to_rgb(hsv) * r[ic, 0] + src * (1.0 - r[ic, 0])
+            res = wp.vec3(wp.max(mixed[0], 0.0), wp.max(mixed[1], 0.0), wp.max(mixed[2], 0.0))
+        if four == 0:
+            whole = wp.vec4(res[0], res[1], res[2], 0.0)
+        r[out] = whole
+    return v3(r, 0), v3(r, 1), v3(r, 2)
+
+
+@wp.func
+def blob_material(sh: ShadeData, owner: int, p: wp.vec3, n: wp.vec3, base: wp.vec3, surface: wp.vec3):
+    """(base, surface, emission) of blob `owner` at p (normal n): its program's, with its Object
+    and Generated coordinates in its own space (the texture moves with it); UV is Generated."""
+    prog = sh.obj_prog[owner]
+    if sh.textured == 0 or prog < 0:
+        return base, surface, wp.vec3(0.0, 0.0, 0.0)
+    obj = wp.transform_point(sh.obj_to_local[owner], p)
+    gen = wp.cw_mul(obj - sh.obj_tex_lo[owner], sh.obj_tex_inv[owner])
+    nrm = wp.normalize(sh.obj_nrm[owner] * n)
+    return run_program(sh, prog, base, surface, gen, obj, nrm, gen)
+
+
+@wp.func
+def mesh_material(sh: ShadeData, ms: MeshData, inst: int, face: int, u: float, v: float, look: int, p: wp.vec3,
+                  n: wp.vec3, base: wp.vec3, surface: wp.vec3):
+    """(base, surface, emission) of a mesh hit (instance inst, triangle face at barycentrics u, v)
+    with look `look`: its program's, with Object and Generated coordinates in the mesh's space
+    and the corners' UVs interpolated."""
+    prog = ms.look_prog[look]
+    if sh.textured == 0 or prog < 0:
+        return base, surface, wp.vec3(0.0, 0.0, 0.0)
+    obj = wp.transform_point(ms.inst_to_local[inst], p)
+    gen = wp.cw_mul(obj - ms.inst_tex_lo[inst], ms.inst_tex_inv[inst])
+    nrm = wp.normalize(ms.inst_nrm[inst] * n)
+    k = 3 * (ms.inst_tri[inst] + face)
+    uv2 = ms.corner_uv[k] * u + ms.corner_uv[k + 1] * v + ms.corner_uv[k + 2] * (1.0 - u - v)
+    return run_program(sh, prog, base, surface, gen, obj, nrm, wp.vec3(uv2[0], uv2[1], 0.0))

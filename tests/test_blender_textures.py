@@ -1,0 +1,200 @@
+"""Textured materials on blobs and meshes against Cycles (bpy, CPU, small sizes): each node of a
+material's surface evaluated in the engine (docs/math.md 15) as Cycles evaluates it on a UV sphere
+of the blob's shape, at zero bounces: the pictures within 15% mean absolute error, and the albedo
+(the picture over a flat material's) correlated >= 0.85."""
+
+import math
+
+import numpy as np
+import pytest
+
+bpy = pytest.importorskip("bpy")
+
+from test_blender_lights import add_light, black_world, load_rgba, sphere_mesh  # noqa: E402
+
+from helpers_blender import add_camera, new_empty  # noqa: E402
+
+pytestmark = pytest.mark.blender
+
+
+def render(scene, engine, path, samples, meshes=False):
+    scene.render.engine = engine
+    scene.render.film_transparent = True
+    scene.render.image_settings.file_format = "OPEN_EXR"
+    scene.render.image_settings.color_depth = "32"
+    scene.render.filepath = str(path)
+    scene.view_settings.view_transform = "Standard"
+    if engine == "CYCLES":
+        scene.cycles.samples = samples
+        scene.cycles.device = "CPU"
+        scene.cycles.use_denoising = False
+        scene.cycles.use_adaptive_sampling = False
+        scene.cycles.max_bounces = 0
+        scene.cycles.pixel_filter_type = "BOX"
+        scene.cycles.filter_width = 1.0
+        scene.cycles.seed = 3
+    else:
+        scene.skeleton_blobs.samples = samples
+        scene.skeleton_blobs.use_scene_meshes = meshes
+    bpy.ops.render.render(write_still=True)
+    return load_rgba(path)
+
+
+def principled(name):
+    mat = bpy.data.materials.new(name)
+    if bpy.app.version < (5, 0, 0):
+        mat.use_nodes = True
+    tree = mat.node_tree
+    bsdf = next(n for n in tree.nodes if n.bl_idname == "ShaderNodeBsdfPrincipled")
+    bsdf.inputs["Roughness"].default_value = 1.0
+    bsdf.inputs["Specular IOR Level"].default_value = 0.0
+    return mat, tree, bsdf
+
+
+def link(tree, a, b):
+    tree.links.new(a, b)
+
+
+def checker(tree, bsdf):
+    node = tree.nodes.new("ShaderNodeTexChecker")
+    node.inputs["Scale"].default_value = 4.0
+    node.inputs["Color1"].default_value = (0.9, 0.2, 0.1, 1.0)
+    node.inputs["Color2"].default_value = (0.1, 0.3, 0.8, 1.0)
+    link(tree, node.outputs["Color"], bsdf.inputs["Base Color"])
+
+
+def noise_ramp(tree, bsdf):
+    noise = tree.nodes.new("ShaderNodeTexNoise")
+    noise.inputs["Scale"].default_value = 3.0
+    noise.inputs["Detail"].default_value = 2.5
+    noise.inputs["Distortion"].default_value = 0.4
+    ramp = tree.nodes.new("ShaderNodeValToRGB")
+    ramp.color_ramp.elements[0].position, ramp.color_ramp.elements[0].color = 0.35, (0.05, 0.1, 0.6, 1.0)
+    ramp.color_ramp.elements[1].position, ramp.color_ramp.elements[1].color = 0.65, (0.95, 0.8, 0.2, 1.0)
+    link(tree, noise.outputs["Fac"], ramp.inputs["Fac"])
+    link(tree, ramp.outputs["Color"], bsdf.inputs["Base Color"])
+
+
+def noise_color(tree, bsdf):
+    noise = tree.nodes.new("ShaderNodeTexNoise")
+    noise.inputs["Scale"].default_value = 2.0
+    noise.inputs["Detail"].default_value = 1.0
+    link(tree, noise.outputs["Color"], bsdf.inputs["Base Color"])
+
+
+def object_gradient(tree, bsdf):
+    coord = tree.nodes.new("ShaderNodeTexCoord")
+    mapping = tree.nodes.new("ShaderNodeMapping")
+    mapping.inputs["Rotation"].default_value = (0.0, 0.0, math.radians(30))
+    mapping.inputs["Scale"].default_value = (0.5, 0.5, 0.5)
+    grad = tree.nodes.new("ShaderNodeTexGradient")
+    mix = tree.nodes.new("ShaderNodeMix")
+    mix.data_type, mix.blend_type = "RGBA", "MULTIPLY"
+    mix.inputs[0].default_value = 1.0
+    link(tree, coord.outputs["Object"], mapping.inputs["Vector"])
+    link(tree, mapping.outputs["Vector"], grad.inputs["Vector"])
+    mix.inputs[6].default_value = (0.2, 0.9, 0.4, 1.0)
+    link(tree, grad.outputs["Color"], mix.inputs[7])
+    link(tree, mix.outputs[2], bsdf.inputs["Base Color"])
+
+
+def math_separate(tree, bsdf):
+    coord = tree.nodes.new("ShaderNodeTexCoord")
+    sep = tree.nodes.new("ShaderNodeSeparateXYZ")
+    m = tree.nodes.new("ShaderNodeMath")
+    m.operation, m.use_clamp = "MULTIPLY_ADD", True
+    m.inputs[1].default_value, m.inputs[2].default_value = 0.5, 0.5
+    comb = tree.nodes.new("ShaderNodeCombineXYZ")
+    comb.inputs["Y"].default_value, comb.inputs["Z"].default_value = 0.3, 0.6
+    link(tree, coord.outputs["Normal"], sep.inputs[0])
+    link(tree, sep.outputs["Z"], m.inputs[0])
+    link(tree, m.outputs[0], comb.inputs["X"])
+    link(tree, comb.outputs[0], bsdf.inputs["Base Color"])
+
+
+def group_hsv(tree, bsdf):
+    group = bpy.data.node_groups.new("Stripes", "ShaderNodeTree")
+    group.interface.new_socket("Color", in_out="OUTPUT", socket_type="NodeSocketColor")
+    group.interface.new_socket("Scale", in_out="INPUT", socket_type="NodeSocketFloat")
+    gin, gout = group.nodes.new("NodeGroupInput"), group.nodes.new("NodeGroupOutput")
+    tex = group.nodes.new("ShaderNodeTexChecker")
+    group.links.new(gin.outputs[0], tex.inputs["Scale"])
+    group.links.new(tex.outputs["Color"], gout.inputs[0])
+    node = tree.nodes.new("ShaderNodeGroup")
+    node.node_tree = group
+    node.inputs[0].default_value = 3.0
+    hsv = tree.nodes.new("ShaderNodeHueSaturation")
+    hsv.inputs["Hue"].default_value = 0.3
+    bc = tree.nodes.new("ShaderNodeBrightContrast")
+    bc.inputs["Contrast"].default_value = 0.4
+    link(tree, node.outputs[0], hsv.inputs["Color"])
+    link(tree, hsv.outputs[0], bc.inputs["Color"])
+    link(tree, bc.outputs[0], bsdf.inputs["Base Color"])
+
+
+def mix_shader(tree, bsdf):
+    out = next(n for n in tree.nodes if n.bl_idname == "ShaderNodeOutputMaterial")
+    red, blue = tree.nodes.new("ShaderNodeBsdfDiffuse"), tree.nodes.new("ShaderNodeBsdfDiffuse")
+    red.inputs["Color"].default_value, blue.inputs["Color"].default_value = (0.8, 0.1, 0.1, 1), (0.1, 0.2, 0.8, 1)
+    tex = tree.nodes.new("ShaderNodeTexChecker")
+    tex.inputs["Scale"].default_value = 3.0
+    mix = tree.nodes.new("ShaderNodeMixShader")
+    link(tree, tex.outputs["Fac"], mix.inputs["Fac"])
+    link(tree, red.outputs[0], mix.inputs[1])
+    link(tree, blue.outputs[0], mix.inputs[2])
+    link(tree, mix.outputs[0], out.inputs["Surface"])
+
+
+MATERIALS = {"checker": checker, "noise_ramp": noise_ramp, "noise_color": noise_color,
+             "object_gradient": object_gradient, "math_separate": math_separate, "group_hsv": group_hsv,
+             "mix_shader": mix_shader}
+
+
+def ball_scene(textured, on_mesh):
+    scene = bpy.context.scene
+    mat, tree, bsdf = principled("tex")
+    if textured is not None:
+        MATERIALS[textured](tree, bsdf)
+    ball = new_empty("Ball", (0.0, 0.0, 0.0), 1.0)
+    ball.rotation_euler = (0.3, 0.2, 0.5)  # Object coordinates turn with the blob
+    ball.skeleton_blob.material = mat
+    mesh = sphere_mesh("BallMesh", (0.0, 0.0, 0.0), 1.0)
+    mesh.rotation_euler = ball.rotation_euler
+    mesh.data.materials.append(mat)
+    ball.hide_render = on_mesh  # the engine draws the mesh instead of the blob
+    add_light("SUN", (-2.0, -3.0, 4.0), target=(0.0, 0.0, 0.0), energy=3.0, angle=math.radians(3))
+    black_world(scene, (0.05, 0.05, 0.05))
+    scene.skeleton_blobs.lighting = "SCENE"
+    scene.skeleton_blobs.device = "CPU"
+    add_camera(loc=(0.0, -5.0, 0.0))
+    scene.render.resolution_x, scene.render.resolution_y, scene.render.resolution_percentage = 80, 80, 100
+    return scene
+
+
+@pytest.mark.parametrize("on_mesh", [False, True], ids=["blob", "mesh"])
+@pytest.mark.parametrize("textured", list(MATERIALS))
+def test_a_textured_material_matches_cycles(addon, tmp_path, textured, on_mesh):
+    scene = ball_scene(textured, on_mesh)
+    ours = render(scene, "SKELETON_BLOBS", tmp_path / "ours.exr", 16, meshes=on_mesh)
+    cycles = render(scene, "CYCLES", tmp_path / "cycles.exr", 64)
+    both = (ours[..., 3] > 0.999) & (cycles[..., 3] > 0.999)
+    assert both.sum() > 1200
+    err = np.abs(ours[..., :3] - cycles[..., :3])[both].mean() / cycles[..., :3][both].mean()
+    # the albedo: the picture over the same scene's with a flat white material
+    bsdf = next(n for n in bpy.data.materials["tex"].node_tree.nodes if n.bl_idname == "ShaderNodeBsdfPrincipled")
+    out = next(n for n in bpy.data.materials["tex"].node_tree.nodes if n.bl_idname == "ShaderNodeOutputMaterial")
+    tree = bpy.data.materials["tex"].node_tree
+    for lk in list(bsdf.inputs["Base Color"].links) + list(out.inputs["Surface"].links):
+        tree.links.remove(lk)
+    tree.links.new(bsdf.outputs[0], out.inputs["Surface"])
+    bsdf.inputs["Base Color"].default_value = (1.0, 1.0, 1.0, 1.0)
+    flat_ours = render(scene, "SKELETON_BLOBS", tmp_path / "flat_ours.exr", 16, meshes=on_mesh)
+    flat_cycles = render(scene, "CYCLES", tmp_path / "flat_cycles.exr", 64)
+    lit = both & (flat_cycles[..., :3].mean(-1) > 0.05) & (flat_ours[..., :3].mean(-1) > 0.05)
+    a_ours = (ours[..., :3] / np.maximum(flat_ours[..., :3], 1e-6))[lit]
+    a_cyc = (cycles[..., :3] / np.maximum(flat_cycles[..., :3], 1e-6))[lit]
+    corr = np.corrcoef(a_ours.ravel(), a_cyc.ravel())[0, 1]
+    print(f"{textured} on a {'mesh' if on_mesh else 'blob'}: relative MAE {err:.3f}, albedo correlation {corr:.3f} "
+          f"(albedo spread {a_cyc.std():.3f})")
+    assert a_cyc.std() > 0.05  # a pattern, not a flat colour
+    assert err <= 0.15 and corr >= 0.85, (err, corr)

@@ -1,0 +1,113 @@
+"""Material programs (backend/shaders.py, kernels/shaders.py, docs/math.md 15): validation, the
+noise seeds, and textures that stick to their blob (the picture follows the blob and its camera,
+and the pattern stays on the blob through a contact)."""
+
+import numpy as np
+import pytest
+
+from skeleton_blobs.backend.camera import look_at
+from skeleton_blobs.backend.checks import SceneError
+from skeleton_blobs.backend.shaders import Instruction, Program, hash_uint2, random_float3_offset
+
+from conftest import make_scene, persp_camera
+
+
+def checker_program(scale=3.0, coords=1):
+    """Base colour = a red/blue checker of the Object (1) or Generated (0) coordinates."""
+    return Program("checker", [
+        Instruction("TEXCOORD", 4, mode=coords),
+        Instruction("CONST", 5, params=(0.9, 0.1, 0.1, 0.0)),
+        Instruction("CONST", 6, params=(0.1, 0.2, 0.9, 0.0)),
+        Instruction("CONST", 7, params=(scale, scale, scale, 0.0)),
+        Instruction("CHECKER", 8, (4, 5, 6, 7)),
+        Instruction("COPY", 0, (8,)),
+    ])
+
+
+def rigid(angle, shift):
+    c, s = np.cos(angle), np.sin(angle)
+    m = np.eye(4)
+    m[:3, :3] = [[c, -s, 0], [s, c, 0], [0, 0, 1]]
+    m[:3, 3] = shift
+    return m
+
+
+def textured_scene(m, camera, others=()):
+    scene = make_scene("single_layer_scaled", [(m[:3, 3], 1.0)] + list(others), camera=camera, width=96, height=96,
+                       samples=1)
+    scene.programs = [checker_program()]
+    scene.objects[0].program = 0
+    scene.objects[0].matrix_world = m
+    return scene
+
+
+def test_the_noise_seeds_are_cycles():
+    """The offsets are lookup3 hashes of the seeds' float bits: in [100, 200], distinct (the noise
+    texture's pictures against Cycles' are in test_blender_textures.py)."""
+    assert 0 <= hash_uint2(0, 0) < 2 ** 32 and hash_uint2(1, 0) != hash_uint2(0, 1)
+    off = random_float3_offset(0.0)
+    assert off.dtype == np.float32 and np.all((off >= 100.0) & (off <= 200.0))
+    assert len({tuple(random_float3_offset(float(k))) for k in range(5)}) == 5
+
+
+def test_a_texture_moves_with_its_blob_and_its_camera(renderer):
+    cam = look_at((0.3, -6.0, 1.0), (0.0, 0.0, 0.0), (0, 0, 1))
+    base = textured_scene(rigid(0.4, (0.0, 0.0, 0.0)), persp_camera(eye=(0.3, -6.0, 1.0)))
+    a = renderer.render(base)
+    t = rigid(0.9, (2.0, -1.0, 0.5))  # the blob and the camera moved together
+    cam_moved = persp_camera()
+    cam_moved.matrix_world = t @ cam
+    b = renderer.render(textured_scene(t @ rigid(0.4, (0.0, 0.0, 0.0)), cam_moved))
+    both = (a.object_id == 1) & (b.object_id == 1)
+    assert both.sum() > 1200
+    corr = np.corrcoef(a.rgba[..., 0][both], b.rgba[..., 0][both])[0, 1]
+    assert corr >= 0.97, corr
+    # turning the blob alone turns its pattern
+    c = renderer.render(textured_scene(rigid(1.2, (0.0, 0.0, 0.0)), persp_camera(eye=(0.3, -6.0, 1.0))))
+    assert np.corrcoef(a.rgba[..., 0][both], c.rgba[..., 0][both])[0, 1] < 0.9
+
+
+def test_the_pattern_stays_on_the_blob_through_a_contact(renderer):
+    cam = persp_camera(eye=(0.0, -7.0, 0.0))
+    alone = renderer.render(textured_scene(rigid(0.3, (0.0, 0.0, 0.0)), cam))
+    pressed = renderer.render(textured_scene(rigid(0.3, (0.0, 0.0, 0.0)), cam, [([1.7, 0.0, 0.0], 1.0)]))
+    left = np.zeros_like(alone.object_id, bool)
+    left[:, :46] = True  # the half away from the contact (x < 0 on the screen)
+    both = left & (alone.object_id == 1) & (pressed.object_id == 1)
+    assert both.sum() > 250
+    assert np.corrcoef(alone.rgba[..., 0][both], pressed.rgba[..., 0][both])[0, 1] >= 0.97
+    # and the pattern is there: both colours of the checker
+    red = alone.rgba[..., 0][both] > 2 * alone.rgba[..., 2][both]
+    assert 0.2 < red.mean() < 0.8
+
+
+def test_generated_coordinates_span_the_blobs_texture_space(renderer):
+    scene = textured_scene(rigid(0.0, (0.0, 0.0, 0.0)), persp_camera(eye=(0.0, -7.0, 0.0)))
+    scene.programs = [Program("gen", [Instruction("TEXCOORD", 4, mode=0), Instruction("COPY", 0, (4,))])]
+    scene.objects[0].texspace = ((-1.0, -1.0, -1.0), (2.0, 2.0, 2.0))
+    res = renderer.render(scene)
+    hit = res.object_id == 1
+    assert hit.sum() > 1000
+    # the studio look scales the albedo; its ratio red / blue is the generated x / z there
+    assert res.rgba[..., 0][hit].max() > 4 * res.rgba[..., 0][hit].min()
+
+
+@pytest.mark.parametrize("bad, message", [
+    (Program("p", []), "one instruction"),
+    (Program("p", [Instruction("SPARKLE", 4)]), "op of"),
+    (Program("p", [Instruction("CONST", 40)]), "registers"),
+    (Program("p", [Instruction("CONST", 4, params=(np.nan, 0, 0, 0))]), "finite"),
+    (Program("p", [Instruction("RAMP", 4, (5,), params=(0, 256, 1, 0))]), "table"),
+])
+def test_a_broken_program_is_named(bad, message):
+    scene = make_scene("single_layer_scaled", [([0.0, 0.0, 0.0], 1.0)])
+    scene.programs = [bad]
+    with pytest.raises(SceneError, match=message):
+        scene.validate()
+
+
+def test_a_program_index_out_of_range_is_named():
+    scene = textured_scene(np.eye(4), persp_camera())
+    scene.objects[0].program = 3
+    with pytest.raises(SceneError, match="programs"):
+        scene.validate()
