@@ -148,7 +148,7 @@ def programs(wp, device: str, sh, scene: ValidScene | None) -> None:
     """ShadeData's textured materials (backend/shaders.py): the scene's programs and each blob's
     program, object space and texture space; empty (textured 0) without programs."""
     progs = None if scene is None else scene.programs
-    n = 1 if scene is None or scene.program is None else len(scene.program)
+    n = 1 if scene is None else max(scene.num_objects, 1)  # (obj_prog is read for every blob hit)
     sh.textured = int(progs is not None)
     f32, i32 = np.float32, np.int32
     if progs is None:

@@ -15,7 +15,7 @@ import numpy as np
 
 from .checks import MAX_MAGNITUDE, SceneError
 
-REGISTERS = 32  # per program; the first four are its outputs
+REGISTERS = 64  # per program; the first four are its outputs
 OUT_BASE, OUT_SURFACE, OUT_EMISSION, OUT_ALPHA = 0, 1, 2, 3
 MAX_INSTRUCTIONS = 512
 MAX_TABLE = 65536  # rows of a scene's lookup tables (colour ramps: RAMP_TABLE rows each)

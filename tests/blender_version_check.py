@@ -58,6 +58,25 @@ text.data.body = "Blobs"
 text.location = (-3, 2, -1)
 text.pass_index = 7
 scene.collection.objects.link(text)
+# a textured material on the sphere: this Blender's node API compiled into a program
+mat = bpy.data.materials.new("tex")
+if bpy.app.version < (5, 0, 0):
+    mat.use_nodes = True
+tree = mat.node_tree
+bsdf = next(n for n in tree.nodes if n.bl_idname == "ShaderNodeBsdfPrincipled")
+noise = tree.nodes.new("ShaderNodeTexNoise")
+ramp = tree.nodes.new("ShaderNodeValToRGB")
+mix = tree.nodes.new("ShaderNodeMix")
+mix.data_type = "RGBA"
+tree.links.new(noise.outputs["Fac"], ramp.inputs["Fac"])
+tree.links.new(ramp.outputs["Color"], mix.inputs[6])
+tree.links.new(tree.nodes.new("ShaderNodeTexChecker").outputs["Color"], mix.inputs[7])
+tree.links.new(mix.outputs[2], bsdf.inputs["Base Color"])
+sphere.data.materials.append(mat)
+gather = sys.modules["bl_ext.user_default.skeleton_blobs.addon.gather"]
+programs = gather.nodes.Programs()
+info["program"] = programs.index(mat)
+info["unread"] = programs.unread
 scene.render.filepath = os.path.join(out, "f12_meshes.exr")
 bpy.ops.render.render(write_still=True)
 info["written_meshes"] = os.path.exists(scene.render.filepath)

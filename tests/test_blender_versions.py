@@ -52,8 +52,8 @@ def test_the_extension_installs_and_renders_in(tmp_path, zip_path, variable, ver
     ch = read_exr(str(tmp_path / "f12.exr"))
     ids = next(v for k, v in ch.items() if k.endswith("BlobID.X"))
     assert set(np.unique(ids)) == {0.0, 1.0, 2.0}
-    # the scene's meshes beside the blobs, read through this Blender's mesh API
-    assert info["written_meshes"]
+    # the scene's meshes beside the blobs, read through this Blender's mesh API, one of them textured
+    assert info["written_meshes"] and info["program"] == 0 and info["unread"] == [], info
     ch = read_exr(str(tmp_path / "f12_meshes.exr"))
     index = next(v for k, v in ch.items() if k.endswith(("IndexOB.X", "Object Index.X")))
     assert {5.0, 6.0, 7.0} <= set(np.unique(index).tolist())

@@ -95,7 +95,7 @@ def test_generated_coordinates_span_the_blobs_texture_space(renderer):
 @pytest.mark.parametrize("bad, message", [
     (Program("p", []), "one instruction"),
     (Program("p", [Instruction("SPARKLE", 4)]), "op of"),
-    (Program("p", [Instruction("CONST", 40)]), "registers"),
+    (Program("p", [Instruction("CONST", 70)]), "registers"),
     (Program("p", [Instruction("CONST", 4, params=(np.nan, 0, 0, 0))]), "finite"),
     (Program("p", [Instruction("RAMP", 4, (5,), params=(0, 256, 1, 0))]), "table"),
 ])
@@ -111,3 +111,20 @@ def test_a_program_index_out_of_range_is_named():
     scene.objects[0].program = 3
     with pytest.raises(SceneError, match="programs"):
         scene.validate()
+
+
+def test_a_mesh_textured_beside_untextured_blobs(renderer):
+    """Programs on a mesh's look only: every blob reads 'no program' (arrays of all the blobs)."""
+    from skeleton_blobs.backend.scenemeshes import Look, MeshInstance, SceneMesh
+
+    scene = make_scene("single_layer_scaled", [([-1.0, 0.0, 0.0], 0.5), ([1.0, 0.0, 0.0], 0.5), ([0.0, 0.0, 1.0], 0.4)],
+                       camera=persp_camera(eye=(0.0, -8.0, 0.5)), width=64, height=48)
+    scene.programs = [checker_program(coords=0)]
+    quad = SceneMesh("wall", np.array([[-3, 2, -2], [3, 2, -2], [3, 2, 3], [-3, 2, 3]], float),
+                     np.array([[0, 1, 2], [0, 2, 3]]))
+    scene.meshes, scene.mesh_instances = [quad], [MeshInstance("Wall", 0, looks=[Look(program=0)])]
+    res = renderer.render(scene)
+    wall = res.object_id == -1
+    assert (res.object_id > 0).sum() > 200 and wall.sum() > 500
+    red = res.rgba[..., 0][wall] > 2 * res.rgba[..., 2][wall]
+    assert 0.2 < red.mean() < 0.8  # the checker on the wall

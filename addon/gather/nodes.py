@@ -40,6 +40,7 @@ class _Compiler:
         self.code: list = []
         self.table: list = []
         self.memo: dict = {}
+        self.consts: dict = {}
         self.next = 4
         self.textured = False  # a texture, a link or an emission: worth a program
 
@@ -55,9 +56,12 @@ class _Compiler:
         return out
 
     def const(self, value) -> int:
-        v = list(value) if hasattr(value, "__len__") else [float(value)] * 3
-        v = (v + [0.0, 0.0, 0.0, 0.0])[:4] if len(v) >= 3 else [v[0]] * 3 + [0.0]
-        return self.emit("CONST", params=v)
+        """A constant's register (one per distinct value)."""
+        v = [float(c) for c in value] if hasattr(value, "__len__") else [float(value)] * 3
+        v = tuple((v + [0.0, 0.0, 0.0, 0.0])[:4] if len(v) >= 3 else [v[0]] * 3 + [0.0])
+        if v not in self.consts:
+            self.consts[v] = self.emit("CONST", params=v)
+        return self.consts[v]
 
     # --- values ---------------------------------------------------------------------------------
     def value(self, socket, ctx, want: str) -> int:

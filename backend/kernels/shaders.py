@@ -4,7 +4,7 @@ the Jenkins hash, the fBm, checker, gradient, mapping, math, mix, ramp, colour o
 
 import warp as wp
 
-from ..shaders import random_float3_offset
+from ..shaders import REGISTERS, random_float3_offset
 from .data import MODULE_OPTIONS, MeshData, ShadeData
 
 wp.set_module_options(MODULE_OPTIONS)
@@ -16,7 +16,7 @@ NOISE_OFFSET_2 = wp.constant(wp.vec3(*random_float3_offset(2.0).tolist()))
 NOISE_OFFSET_3 = wp.constant(wp.vec3(*random_float3_offset(3.0).tolist()))
 NOISE_OFFSET_4 = wp.constant(wp.vec3(*random_float3_offset(4.0).tolist()))
 
-Registers = wp.types.matrix(shape=(32, 4), dtype=wp.float32)  # shaders.REGISTERS rows
+Registers = wp.types.matrix(shape=(REGISTERS, 4), dtype=wp.float32)
 TWO_PI = wp.constant(6.283185307179586)
 
 
