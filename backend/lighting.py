@@ -144,6 +144,27 @@ def shade_data(wp, device: str, scene: ValidScene | None, tol: float = 0.0):
     return sh
 
 
+_uploaded = {}  # device -> (the image arrays, their descriptors and texels on it): unchanged images go up once
+
+
+def _images(wp, device: str, images: tuple):
+    """(descriptors, texels) of a scene's images on the device; the last upload again when the
+    images are the very arrays of last time (the add-on keeps an unchanged image's array)."""
+    key = tuple(id(img) for img in images)
+    last = _uploaded.get(device)
+    if last is not None and last[0] == key:
+        return last[2], last[3]
+    desc = np.zeros((max(len(images), 1), 4), np.int32)
+    first = 0
+    for k, img in enumerate(images):
+        desc[k] = first, img.shape[1], img.shape[0], 0
+        first += img.shape[0] * img.shape[1]
+    data = (np.concatenate([img.reshape(-1, 4) for img in images]) if images else np.zeros((1, 4), np.float32))
+    arrays = (wp.array(desc, dtype=wp.vec4i, device=device), wp.array(data, dtype=wp.vec4, device=device))
+    _uploaded[device] = (key, images, *arrays)  # (the images kept: their ids stay theirs)
+    return arrays
+
+
 def programs(wp, device: str, sh, scene: ValidScene | None) -> None:
     """ShadeData's textured materials (backend/shaders.py): the scene's programs and each blob's
     program, object space and texture space; empty (textured 0) without programs."""
@@ -160,6 +181,7 @@ def programs(wp, device: str, sh, scene: ValidScene | None) -> None:
     sh.prog_code_b = wp.array(np.ascontiguousarray(code[:, 4:]), dtype=wp.vec4i, device=device)
     sh.prog_par = wp.array(par.astype(f32), dtype=wp.vec4, device=device)
     sh.prog_table = wp.array(table.astype(f32), dtype=wp.vec4, device=device)
+    sh.img_desc, sh.img_data = _images(wp, device, () if progs is None else progs.images)
     has = scene is not None and scene.program is not None
     sh.obj_prog = wp.array(scene.program if has else np.full(n, -1, i32), dtype=int, device=device)
     to_local = scene.to_local if has else np.tile(np.eye(4), (n, 1, 1))

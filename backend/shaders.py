@@ -44,7 +44,11 @@ OPS = {
     "HSV": 16,       # Hue/Saturation/Value: a colour, b (hue, saturation, value), c fac (x)
     "PACK": 17,      # out = (a.x, b.x, c.x, d.x)
     "COPY": 18,      # out = a
+    "IMAGE": 19,     # out = image params[0] at a's (x, y): the colour, or with mode & 8 its alpha; mode & 1: closest
+    #                  (else linear), (mode >> 1) & 3: extension IMAGE_EXTENSIONS' index
 }
+IMAGE_EXTENSIONS = ("REPEAT", "EXTEND", "CLIP", "MIRROR")
+MAX_IMAGE_TEXELS = 64 * 1024 * 1024  # a scene's images together (texels)
 MATH_OPS = ("ADD", "SUBTRACT", "MULTIPLY", "DIVIDE", "POWER", "LOGARITHM", "SQRT", "INVERSE_SQRT", "ABSOLUTE",
             "EXPONENT", "MINIMUM", "MAXIMUM", "LESS_THAN", "GREATER_THAN", "SIGN", "ROUND", "FLOOR", "CEIL",
             "TRUNC", "FRACT", "MODULO", "FLOORED_MODULO", "WRAP", "SNAP", "PINGPONG", "SINE", "COSINE", "TANGENT",
@@ -75,11 +79,14 @@ class Instruction:
 @dataclass
 class Program:
     """A material's surface as instructions, run in order; `table` holds its colour ramps'
-    rows (RGBA, RAMP_TABLE each), which RAMP instructions address from 0."""
+    rows (RGBA, RAMP_TABLE each), which RAMP instructions address from 0; `images` its image
+    textures' texels ((H, W, 4) float32, scene linear, rows from the bottom as Blender's), which
+    IMAGE instructions name by index."""
 
     name: str
     instructions: list = field(default_factory=list)
     table: np.ndarray | None = None
+    images: list = field(default_factory=list)
 
     def validate(self, path: str) -> None:
         if not isinstance(self.instructions, (list, tuple)) or not self.instructions:
@@ -104,6 +111,12 @@ class Program:
                 raise SceneError(f"{where}.params: expected four finite numbers")
             if ins.op == "RAMP" and not (0 <= p[0] and p[0] + p[1] <= rows and p[1] >= 2):
                 raise SceneError(f"{where}: its ramp is not in the program's table")
+            if ins.op == "IMAGE" and not (0 <= p[0] < len(self.images) and p[0] == int(p[0])):
+                raise SceneError(f"{where}: its image is not among the program's {len(self.images)}")
+        for k, img in enumerate(self.images):
+            if not (isinstance(img, np.ndarray) and img.ndim == 3 and img.shape[2] == 4 and img.shape[0] >= 1
+                    and img.shape[1] >= 1 and img.dtype == np.float32):
+                raise SceneError(f"{path}.images[{k}]: expected (H, W, 4) float32 texels")
 
 
 @dataclass(frozen=True, eq=False)
@@ -116,6 +129,7 @@ class ValidPrograms:
     code: np.ndarray  # (I, 8) int32: op, out, a, b, c, d, mode, -
     params: np.ndarray  # (I, 4) float32
     table: np.ndarray  # (R, 4) float32, at least one row
+    images: tuple = ()  # every program's images, in order (IMAGE's params[0] shifted to it)
 
     @property
     def count(self) -> int:
@@ -128,7 +142,7 @@ def validate_programs(programs) -> ValidPrograms | None:
         raise SceneError("programs: expected a list")
     if not programs:
         return None
-    code, params, ranges, tables, rows = [], [], [], [], 0
+    code, params, ranges, tables, rows, images = [], [], [], [], 0, []
     for k, prog in enumerate(programs):
         if not isinstance(prog, Program):
             raise SceneError(f"programs[{k}]: expected a program")
@@ -140,16 +154,21 @@ def validate_programs(programs) -> ValidPrograms | None:
             p = list(ins.params)
             if ins.op == "RAMP":
                 p[0] += rows
+            if ins.op == "IMAGE":
+                p[0] += len(images)
             params.append(p)
+        images += list(prog.images)
         if prog.table is not None:
             tables.append(prog.table)
             rows += len(prog.table)
     if rows > MAX_TABLE:
         raise SceneError(f"programs: more than {MAX_TABLE} table rows")
+    if sum(img.shape[0] * img.shape[1] for img in images) > MAX_IMAGE_TEXELS:
+        raise SceneError(f"programs: images of more than {MAX_IMAGE_TEXELS:,} texels together")
     table = np.concatenate(tables) if tables else np.zeros((1, 4))
     return ValidPrograms(names=tuple(p.name for p in programs), ranges=np.array(ranges, np.int32),
                          code=np.array(code, np.int32), params=np.array(params, np.float32),
-                         table=table.astype(np.float32))
+                         table=table.astype(np.float32), images=tuple(images))
 
 
 # --- Cycles' hash (util/hash.h), for the noise texture's constant seeds -----------------------------

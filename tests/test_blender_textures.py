@@ -145,9 +145,28 @@ def mix_shader(tree, bsdf):
     link(tree, mix.outputs[0], out.inputs["Surface"])
 
 
+def image_uv(tree, bsdf):
+    img = bpy.data.images.get("grid") or bpy.data.images.new("grid", 64, 32)
+    img.generated_type = "COLOR_GRID"
+    tex = tree.nodes.new("ShaderNodeTexImage")
+    tex.image = img
+    link(tree, tex.outputs["Color"], bsdf.inputs["Base Color"])
+
+
+def image_generated_closest(tree, bsdf):
+    img = bpy.data.images.get("grid") or bpy.data.images.new("grid", 64, 32)
+    img.generated_type = "COLOR_GRID"
+    coord = tree.nodes.new("ShaderNodeTexCoord")
+    tex = tree.nodes.new("ShaderNodeTexImage")
+    tex.image, tex.interpolation, tex.extension = img, "Closest", "MIRROR"
+    link(tree, coord.outputs["Generated"], tex.inputs["Vector"])
+    link(tree, tex.outputs["Color"], bsdf.inputs["Base Color"])
+
+
 MATERIALS = {"checker": checker, "noise_ramp": noise_ramp, "noise_color": noise_color,
              "object_gradient": object_gradient, "math_separate": math_separate, "group_hsv": group_hsv,
-             "mix_shader": mix_shader}
+             "mix_shader": mix_shader, "image_uv": image_uv, "image_generated_closest": image_generated_closest}
+ON_MESH_ONLY = {"image_uv"}  # (a blob's UV is its Generated coordinates: a UV sphere's map is not that)
 
 
 def ball_scene(textured, on_mesh):
@@ -158,7 +177,12 @@ def ball_scene(textured, on_mesh):
     ball = new_empty("Ball", (0.0, 0.0, 0.0), 1.0)
     ball.rotation_euler = (0.3, 0.2, 0.5)  # Object coordinates turn with the blob
     ball.skeleton_blob.material = mat
-    mesh = sphere_mesh("BallMesh", (0.0, 0.0, 0.0), 1.0)
+    if textured in ON_MESH_ONLY:  # a UV sphere with its UV map
+        bpy.ops.mesh.primitive_uv_sphere_add(segments=96, ring_count=48, radius=1.0)
+        mesh = bpy.context.object
+        mesh.data.shade_smooth()
+    else:
+        mesh = sphere_mesh("BallMesh", (0.0, 0.0, 0.0), 1.0)
     mesh.rotation_euler = ball.rotation_euler
     mesh.data.materials.append(mat)
     ball.hide_render = on_mesh  # the engine draws the mesh instead of the blob
@@ -174,6 +198,8 @@ def ball_scene(textured, on_mesh):
 @pytest.mark.parametrize("on_mesh", [False, True], ids=["blob", "mesh"])
 @pytest.mark.parametrize("textured", list(MATERIALS))
 def test_a_textured_material_matches_cycles(addon, tmp_path, textured, on_mesh):
+    if textured in ON_MESH_ONLY and not on_mesh:
+        pytest.skip("a mesh's UV map")
     scene = ball_scene(textured, on_mesh)
     ours = render(scene, "SKELETON_BLOBS", tmp_path / "ours.exr", 16, meshes=on_mesh)
     cycles = render(scene, "CYCLES", tmp_path / "cycles.exr", 64)
@@ -198,3 +224,26 @@ def test_a_textured_material_matches_cycles(addon, tmp_path, textured, on_mesh):
           f"(albedo spread {a_cyc.std():.3f})")
     assert a_cyc.std() > 0.05  # a pattern, not a flat colour
     assert err <= 0.15 and corr >= 0.85, (err, corr)
+
+
+def test_images_are_read_from_disk_packed_or_missing(addon, tmp_path):
+    """An image on disk and packed reads as the generated one it was saved from (linearised from
+    sRGB); a missing file is magenta, as Cycles shows it, and named; an unchanged image keeps its
+    texels' array (the renderer uploads it once)."""
+    from skeleton_blobs.addon.gather.nodes import MISSING, image_texels
+
+    grid = bpy.data.images.new("grid", 16, 8)
+    grid.generated_type = "COLOR_GRID"
+    first, note = image_texels(grid)
+    assert note is None and first.shape == (8, 16, 4) and image_texels(grid)[0] is first
+    path = str(tmp_path / "grid.png")
+    grid.save(filepath=path)
+    disk = bpy.data.images.load(path)
+    texels, _ = image_texels(disk)
+    assert np.abs(texels - first).max() < 2e-3
+    disk.pack()
+    assert np.abs(image_texels(disk)[0] - first).max() < 2e-3
+    gone = bpy.data.images.new("gone", 4, 4)
+    gone.source, gone.filepath = "FILE", str(tmp_path / "nowhere.png")
+    texels, note = image_texels(gone)
+    assert texels is MISSING and "cannot be read" in note

@@ -56,12 +56,12 @@ def material_unread(mat) -> list:
     the engine does not model (it renders without it)."""
     from .nodes import compile_material
 
-    _program, unread = compile_material(mat)
-    if unread:
+    program, unread = compile_material(mat)
+    if program is None and unread:
         return unread
     node = _surface_node(mat)
     if node is None or node.bl_idname != "ShaderNodeBsdfPrincipled":
-        return []
+        return unread
     name = printable(mat.name)
 
     def value(socket_name, default):
@@ -79,7 +79,7 @@ def material_unread(mat) -> list:
         weight = next((value(n, 0.0) for n in sockets if node.inputs.get(n) is not None), 0.0)
         if weight is None or weight > 0.0:
             out.append(f"the {label} of material '{name}'")
-    return out
+    return unread + out
 
 
 def material_look(mat, own_color) -> dict:

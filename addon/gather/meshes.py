@@ -38,7 +38,7 @@ def is_scene_mesh(ob) -> bool:
 
 def _read(me, key: str) -> SceneMesh | None:
     """A Blender mesh as a SceneMesh: its loop triangles, vertices, corner normals (custom
-    normals included), smooth faces and material indices; None without triangles."""
+    normals included), smooth faces, material indices and render UV map; None without triangles."""
     tris = me.loop_triangles
     nt = len(tris)
     if nt == 0:
@@ -58,9 +58,15 @@ def _read(me, key: str) -> SceneMesh | None:
     me.polygons.foreach_get("use_smooth", smooth_faces)
     normals = np.empty(len(me.loops) * 3, np.float32)
     me.corner_normals.foreach_get("vector", normals)
+    uvs = None
+    layer = me.uv_layers.active_render or me.uv_layers.active
+    if layer is not None:  # the UV map Cycles renders with
+        uv = np.empty(len(me.loops) * 2, np.float32)
+        layer.data.foreach_get("uv", uv)
+        uvs = uv.reshape(-1, 2)[loops].reshape(-1, 3, 2)
     return SceneMesh(key=key, vertices=vertices.reshape(-1, 3).astype(np.float64),
                      triangles=corners.reshape(-1, 3), normals=normals.reshape(-1, 3)[loops].reshape(-1, 3, 3),
-                     smooth=smooth_faces[polygon], slots=slots)
+                     smooth=smooth_faces[polygon], slots=slots, uvs=uvs)
 
 
 def _read_object(ob, data, key: str, name: str, report):

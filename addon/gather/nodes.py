@@ -12,6 +12,7 @@ from ...backend.checks import printable
 from ...backend.lighting import reflectance
 from ...backend.shaders import (
     GRADIENTS,
+    IMAGE_EXTENSIONS,
     MAPPINGS,
     MATH_OPS,
     MIX_BLENDS,
@@ -41,6 +42,8 @@ class _Compiler:
         self.table: list = []
         self.memo: dict = {}
         self.consts: dict = {}
+        self.images: list = []
+        self.notes: list = []  # what is approximated (the program still runs): named, as unread
         self.next = 4
         self.textured = False  # a texture, a link or an emission: worth a program
 
@@ -186,7 +189,30 @@ class _Compiler:
             return self.emit("HSV", (self.value(inp["Color"], ctx, "RGBA"), hsv, self.value(inp["Fac"], ctx, "FLOAT")))
         if kind == "ShaderNodeRGBToBW":
             return self.emit("LUMINANCE", (self.value(inp["Color"], ctx, "RGBA"),))
+        if kind == "ShaderNodeTexImage":
+            return self.image(node, out, ctx)
         raise Unsupported(f"the {node.bl_label} node")
+
+    def image(self, node, out: str, ctx) -> int:
+        if node.projection != "FLAT":
+            raise Unsupported(f"the {node.projection} projection of an Image Texture")
+        if node.extension not in IMAGE_EXTENSIONS:
+            raise Unsupported(f"the {node.extension} extension of an Image Texture")
+        mode = 2 * IMAGE_EXTENSIONS.index(node.extension) + (8 if out == "Alpha" else 0)
+        if node.interpolation == "Closest":
+            mode += 1
+        elif node.interpolation != "Linear":
+            self.notes.append(f"the {node.interpolation} interpolation of image texture '{printable(node.name)}' "
+                              "(linear is used)")
+        texels, note = image_texels(node.image)
+        if note:
+            self.notes.append(note)
+        self.images.append(texels)
+        socket = node.inputs.get("Vector")
+        vector = (self.value(socket, ctx, "VECTOR") if socket is not None and _link(socket) is not None
+                  else self.emit("TEXCOORD", mode=3))  # an image's default: UV
+        self.textured = True
+        return self.emit("IMAGE", (vector,), mode, (len(self.images) - 1, 0.0, 0.0, 0.0))
 
     def mix(self, node, ctx) -> int:
         legacy = node.bl_idname == "ShaderNodeMixRGB"
@@ -266,6 +292,45 @@ class _Compiler:
         raise Unsupported(f"the {node.bl_label} shader")
 
 
+_TEXELS = {}  # an image's state -> its texels: an unchanged image keeps its array (the renderer uploads it once)
+LINEAR_SPACES = ("Linear Rec.709", "Linear", "Non-Color", "Linear CIE-XYZ E", "Linear Rec.2020", "Raw", "Utility - Raw")
+MISSING = np.array([[[1.0, 0.0, 1.0, 1.0]]], np.float32)  # Cycles' colour of a missing image
+
+
+def image_texels(image):
+    """(texels (H, W, 4) float32 in scene linear, rows from the bottom; a phrase naming what is
+    approximated, or None) of a Blender image, packed or on disk: sRGB images linearised as
+    Cycles reads them; a missing one magenta, as Cycles shows it."""
+    if image is None:
+        return MISSING, None
+    space = image.colorspace_settings.name
+    key = (image.name, image.filepath_raw, tuple(image.size), space, image.is_dirty, image.packed_file is not None,
+           getattr(image, "generated_type", ""))
+    if key in _TEXELS:
+        return _TEXELS[key]
+    try:
+        w, h = image.size
+        if w * h == 0:
+            raise RuntimeError("no pixels")
+        texels = np.empty(w * h * 4, np.float32)
+        image.pixels.foreach_get(texels)
+        texels = texels.reshape(h, w, 4)
+    except (RuntimeError, ValueError):
+        result = (MISSING, f"the image '{printable(image.name)}', which cannot be read (magenta, as Cycles)")
+        _TEXELS[key] = result
+        return result
+    note = None
+    if space == "sRGB":
+        rgb = texels[..., :3]
+        texels[..., :3] = np.where(rgb <= 0.04045, rgb / 12.92, ((rgb + 0.055) / 1.055) ** 2.4)
+    elif space not in LINEAR_SPACES:
+        note = f"the colour space {space} of image '{printable(image.name)}' (read as linear)"
+    if len(_TEXELS) > 64:
+        _TEXELS.clear()
+    _TEXELS[key] = (texels, note)
+    return texels, note
+
+
 def _link(socket):
     """The socket's enabled, unmuted link (through reroutes), or None."""
     if socket is None or not socket.is_linked:
@@ -335,7 +400,8 @@ def _output_node(tree):
 
 def compile_material(mat):
     """(Program or None, phrases of what is not evaluated): None where the material needs no
-    program (no links, no emission: material_look reads it exactly) or cannot have one."""
+    program (no links, no emission: material_look reads it exactly) or cannot have one (the
+    phrases say why); with a program, what it approximates."""
     tree = getattr(mat, "node_tree", None)
     if tree is None or (bpy.app.version < (5, 0, 0) and not mat.use_nodes):
         return None, []
@@ -355,7 +421,8 @@ def compile_material(mat):
     if not comp.textured:
         return None, []
     table = np.concatenate(comp.table) if comp.table else None
-    return Program(mat.name, comp.code, table), []
+    return Program(mat.name, comp.code, table, comp.images), [f"{n} in material '{printable(mat.name)}'"
+                                                               for n in comp.notes]
 
 
 class Programs:

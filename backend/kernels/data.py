@@ -179,6 +179,8 @@ class ShadeData:
     prog_code_b: wp.array(dtype=wp.vec4i)  # c, d, mode, -
     prog_par: wp.array(dtype=wp.vec4)
     prog_table: wp.array(dtype=wp.vec4)  # the colour ramps' rows
+    img_desc: wp.array(dtype=wp.vec4i)  # per image: first texel in img_data, width, height, -
+    img_data: wp.array(dtype=wp.vec4)  # every image's texels, rows from the bottom, image after image
     obj_prog: wp.array(dtype=int)  # per blob: its program, -1 for none
     obj_to_local: wp.array(dtype=wp.mat44)  # world -> the blob's object space (its Object coordinates)
     obj_nrm: wp.array(dtype=wp.mat33)  # world normals -> object space

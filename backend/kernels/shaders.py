@@ -461,6 +461,60 @@ def vmath(op: int, a: wp.vec3, b: wp.vec3, c: wp.vec3):
 
 
 @wp.func
+def wrap_index(i: int, n: int):
+    return ((i % n) + n) % n
+
+
+@wp.func
+def texel(sh: ShadeData, desc: wp.vec4i, ix: int, iy: int, ext: int):
+    """Texel (ix, iy) of an image (desc: first texel, width, height) under its extension: repeat,
+    extend, clip (0 outside) or mirror, as Cycles reads it."""
+    w = desc[1]
+    h = desc[2]
+    x = ix
+    y = iy
+    if ext == 0:
+        x = wrap_index(ix, w)
+        y = wrap_index(iy, h)
+    elif ext == 1:
+        x = wp.clamp(ix, 0, w - 1)
+        y = wp.clamp(iy, 0, h - 1)
+    elif ext == 2:
+        if ix < 0 or iy < 0 or ix >= w or iy >= h:
+            return wp.vec4(0.0, 0.0, 0.0, 0.0)
+    else:
+        mx = wrap_index(ix, 2 * w)
+        my = wrap_index(iy, 2 * h)
+        x = wp.where(mx < w, mx, 2 * w - 1 - mx)
+        y = wp.where(my < h, my, 2 * h - 1 - my)
+    return sh.img_data[desc[0] + y * w + x]
+
+
+@wp.func
+def image_lookup(sh: ShadeData, index: int, x: float, y: float, mode: int):
+    """Cycles' image lookup at (x, y) (0-1 over the image, from its bottom left): closest or
+    bilinear between texel centres, with the extension of mode (shaders.OPS' IMAGE)."""
+    desc = sh.img_desc[index]
+    ext = (mode >> 1) & 3
+    if ext == 2 and (x < 0.0 or y < 0.0 or x > 1.0 or y > 1.0):
+        return wp.vec4(0.0, 0.0, 0.0, 0.0)
+    w = float(desc[1])
+    h = float(desc[2])
+    if (mode & 1) != 0:
+        return texel(sh, desc, int(wp.floor(x * w)), int(wp.floor(y * h)), ext)
+    fx = x * w - 0.5
+    fy = y * h - 0.5
+    x0 = wp.floor(fx)
+    y0 = wp.floor(fy)
+    tx = fx - x0
+    ty = fy - y0
+    ix = int(x0)
+    iy = int(y0)
+    return ((texel(sh, desc, ix, iy, ext) * (1.0 - tx) + texel(sh, desc, ix + 1, iy, ext) * tx) * (1.0 - ty)
+            + (texel(sh, desc, ix, iy + 1, ext) * (1.0 - tx) + texel(sh, desc, ix + 1, iy + 1, ext) * tx) * ty)
+
+
+@wp.func
 def v3(r: Registers, k: int):
     return wp.vec3(r[k, 0], r[k, 1], r[k, 2])
 
@@ -562,6 +616,12 @@ def run_program(sh: ShadeData, prog: int, base: wp.vec3, surface: wp.vec3, gen: 
             lift = r[ib, 0] - r[ic, 0] * 0.5
             bc = v3(r, ia) * gain + wp.vec3(lift, lift, lift)
             res = wp.vec3(wp.max(bc[0], 0.0), wp.max(bc[1], 0.0), wp.max(bc[2], 0.0))
+        elif op == 19:
+            tex = image_lookup(sh, int(par[0]), r[ia, 0], r[ia, 1], mode)
+            if (mode & 8) != 0:
+                res = wp.vec3(tex[3], tex[3], tex[3])
+            else:
+                res = wp.vec3(tex[0], tex[1], tex[2])
         elif op == 16:
             src = v3(r, ia)
             hsv = rgb_to_hsv(src)
