@@ -46,6 +46,10 @@ OPS = {
     "COPY": 18,      # out = a
     "IMAGE": 19,     # out = image params[0] at a's (x, y): the colour, or with mode & 8 its alpha; mode & 1: closest
     #                  (else linear), (mode >> 1) & 3: extension IMAGE_EXTENSIONS' index
+    "WAVE": 20,      # a vector, b (scale, distortion, detail, detail scale), c (detail roughness, phase): out
+    #                  (f, f, f); mode = 16 type (bands, rings) + 4 direction (X, Y, Z, diagonal or spherical)
+    #                  + profile (sine, saw, triangle)
+    "MAGIC": 21,     # a vector, b scale (x), c distortion (x); mode the depth: out the colour
 }
 IMAGE_EXTENSIONS = ("REPEAT", "EXTEND", "CLIP", "MIRROR")
 MAX_IMAGE_TEXELS = 64 * 1024 * 1024  # a scene's images together (texels)

@@ -163,9 +163,24 @@ def image_generated_closest(tree, bsdf):
     link(tree, tex.outputs["Color"], bsdf.inputs["Base Color"])
 
 
+def wave_magic(tree, bsdf):
+    wave = tree.nodes.new("ShaderNodeTexWave")
+    wave.wave_type, wave.rings_direction, wave.wave_profile = "RINGS", "SPHERICAL", "SAW"
+    wave.inputs["Scale"].default_value, wave.inputs["Distortion"].default_value = 1.5, 2.0
+    magic = tree.nodes.new("ShaderNodeTexMagic")
+    magic.turbulence_depth = 3
+    mix = tree.nodes.new("ShaderNodeMix")
+    mix.data_type = "RGBA"
+    link(tree, wave.outputs["Fac"], mix.inputs[0])
+    mix.inputs[6].default_value = (0.9, 0.6, 0.2, 1.0)
+    link(tree, magic.outputs["Color"], mix.inputs[7])
+    link(tree, mix.outputs[2], bsdf.inputs["Base Color"])
+
+
 MATERIALS = {"checker": checker, "noise_ramp": noise_ramp, "noise_color": noise_color,
              "object_gradient": object_gradient, "math_separate": math_separate, "group_hsv": group_hsv,
-             "mix_shader": mix_shader, "image_uv": image_uv, "image_generated_closest": image_generated_closest}
+             "mix_shader": mix_shader, "image_uv": image_uv, "image_generated_closest": image_generated_closest,
+             "wave_magic": wave_magic}
 ON_MESH_ONLY = {"image_uv"}  # (a blob's UV is its Generated coordinates: a UV sphere's map is not that)
 
 

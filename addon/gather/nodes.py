@@ -191,6 +191,20 @@ class _Compiler:
             return self.emit("LUMINANCE", (self.value(inp["Color"], ctx, "RGBA"),))
         if kind == "ShaderNodeTexImage":
             return self.image(node, out, ctx)
+        if kind == "ShaderNodeTexWave":
+            kind_index = ("BANDS", "RINGS").index(node.wave_type)
+            direction = (("X", "Y", "Z", "DIAGONAL").index(node.bands_direction) if kind_index == 0
+                         else ("X", "Y", "Z", "SPHERICAL").index(node.rings_direction))
+            mode = 16 * kind_index + 4 * direction + ("SIN", "SAW", "TRI").index(node.wave_profile)
+            opt = self.emit("PACK", [self.value(inp[name], ctx, "FLOAT")
+                                     for name in ("Scale", "Distortion", "Detail", "Detail Scale")])
+            extra = self.emit("PACK", (self.value(inp["Detail Roughness"], ctx, "FLOAT"),
+                                       self.value(inp["Phase Offset"], ctx, "FLOAT"), self.const(0.0), self.const(0.0)))
+            return self.emit("WAVE", (self.vector_or_generated(node, ctx), opt, extra), mode)
+        if kind == "ShaderNodeTexMagic":
+            color = self.emit("MAGIC", (self.vector_or_generated(node, ctx), self.value(inp["Scale"], ctx, "FLOAT"),
+                                        self.value(inp["Distortion"], ctx, "FLOAT")), node.turbulence_depth)
+            return color if out == "Color" else self.emit("AVERAGE", (color,))
         raise Unsupported(f"the {node.bl_label} node")
 
     def image(self, node, out: str, ctx) -> int:

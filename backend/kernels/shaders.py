@@ -461,6 +461,85 @@ def vmath(op: int, a: wp.vec3, b: wp.vec3, c: wp.vec3):
 
 
 @wp.func
+def wave(p: wp.vec3, mode: int, opt: wp.vec4, extra: wp.vec4):
+    """Cycles' svm_wave of p (already scaled): opt (scale, distortion, detail, detail scale),
+    extra (detail roughness, phase); mode as shaders.OPS' WAVE."""
+    q = (p + wp.vec3(0.000001, 0.000001, 0.000001)) * 0.999999
+    kind = mode / 16
+    direction = (mode / 4) % 4
+    profile = mode % 4
+    n = float(0.0)
+    if kind == 0:
+        if direction == 0:
+            n = q[0] * 20.0
+        elif direction == 1:
+            n = q[1] * 20.0
+        elif direction == 2:
+            n = q[2] * 20.0
+        else:
+            n = (q[0] + q[1] + q[2]) * 10.0
+    else:
+        rp = q
+        if direction == 0:
+            rp = wp.vec3(0.0, q[1], q[2])
+        elif direction == 1:
+            rp = wp.vec3(q[0], 0.0, q[2])
+        elif direction == 2:
+            rp = wp.vec3(q[0], q[1], 0.0)
+        n = wp.length(rp) * 20.0
+    n = n + extra[1]
+    if opt[1] != 0.0:
+        n = n + opt[1] * (noise_fbm(q * opt[3], wp.clamp(opt[2], 0.0, 15.0), wp.max(extra[0], 0.0), 2.0, 1) * 2.0
+                          - 1.0)
+    if profile == 0:
+        return 0.5 + 0.5 * wp.sin(n - 1.5707963267948966)
+    n = n / TWO_PI
+    if profile == 1:
+        return n - wp.floor(n)
+    return wp.abs(n - wp.floor(n + 0.5)) * 2.0
+
+
+@wp.func
+def magic(p: wp.vec3, scale: float, depth: int, distortion: float):
+    """Cycles' svm_magic."""
+    px = wp.mod(p[0], TWO_PI)
+    py = wp.mod(p[1], TWO_PI)
+    pz = wp.mod(p[2], TWO_PI)
+    x = wp.sin((px + py + pz) * 5.0 * scale)
+    y = wp.cos((-px + py - pz) * 5.0 * scale)
+    z = -wp.cos((-px - py + pz) * 5.0 * scale)
+    d = distortion
+    if depth > 0:
+        x *= d
+        y *= d
+        z *= d
+        y = -wp.cos(x - y + z) * d
+        if depth > 1:
+            x = wp.cos(x - y - z) * d
+            if depth > 2:
+                z = wp.sin(-x - y - z) * d
+                if depth > 3:
+                    x = -wp.cos(-x + y - z) * d
+                    if depth > 4:
+                        y = -wp.sin(-x + y + z) * d
+                        if depth > 5:
+                            y = -wp.cos(-x + y + z) * d
+                            if depth > 6:
+                                x = wp.cos(x + y + z) * d
+                                if depth > 7:
+                                    z = wp.sin(x + y - z) * d
+                                    if depth > 8:
+                                        x = -wp.cos(-x - y + z) * d
+                                        if depth > 9:
+                                            y = -wp.sin(x - y + z) * d
+    if d != 0.0:
+        x = x / (2.0 * d)
+        y = y / (2.0 * d)
+        z = z / (2.0 * d)
+    return wp.vec3(0.5 - x, 0.5 - y, 0.5 - z)
+
+
+@wp.func
 def wrap_index(i: int, n: int):
     return ((i % n) + n) % n
 
@@ -622,6 +701,11 @@ def run_program(sh: ShadeData, prog: int, base: wp.vec3, surface: wp.vec3, gen: 
                 res = wp.vec3(tex[3], tex[3], tex[3])
             else:
                 res = wp.vec3(tex[0], tex[1], tex[2])
+        elif op == 20:
+            f = wave(v3(r, ia) * r[ib, 0], mode, r[ib], r[ic])
+            res = wp.vec3(f, f, f)
+        elif op == 21:
+            res = magic(v3(r, ia), r[ib, 0], mode, r[ic, 0])
         elif op == 16:
             src = v3(r, ia)
             hsv = rgb_to_hsv(src)
