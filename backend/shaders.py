@@ -50,6 +50,9 @@ OPS = {
     #                  (f, f, f); mode = 16 type (bands, rings) + 4 direction (X, Y, Z, diagonal or spherical)
     #                  + profile (sine, saw, triangle)
     "MAGIC": 21,     # a vector, b scale (x), c distortion (x); mode the depth: out the colour
+    "VORONOI": 22,   # 3-D: a vector, b (scale, detail, roughness, lacunarity), c (exponent, randomness, normalize):
+    #                  mode = 16 output (distance, colour, position) + 4 metric (Euclidean, Manhattan, Chebychev,
+    #                  Minkowski) + feature (F1, F2)
 }
 IMAGE_EXTENSIONS = ("REPEAT", "EXTEND", "CLIP", "MIRROR")
 MAX_IMAGE_TEXELS = 64 * 1024 * 1024  # a scene's images together (texels)

@@ -177,10 +177,25 @@ def wave_magic(tree, bsdf):
     link(tree, mix.outputs[2], bsdf.inputs["Base Color"])
 
 
+def voronoi(tree, bsdf):
+    cells = tree.nodes.new("ShaderNodeTexVoronoi")
+    cells.inputs["Scale"].default_value = 3.0
+    edges = tree.nodes.new("ShaderNodeTexVoronoi")
+    edges.feature, edges.distance = "F2", "MANHATTAN"
+    edges.inputs["Scale"].default_value, edges.inputs["Detail"].default_value = 2.0, 1.5
+    edges.inputs["Randomness"].default_value = 0.7
+    mix = tree.nodes.new("ShaderNodeMix")
+    mix.data_type, mix.blend_type = "RGBA", "MULTIPLY"
+    link(tree, cells.outputs["Color"], mix.inputs[6])
+    link(tree, edges.outputs["Distance"], mix.inputs[7])
+    mix.inputs[0].default_value = 0.6
+    link(tree, mix.outputs[2], bsdf.inputs["Base Color"])
+
+
 MATERIALS = {"checker": checker, "noise_ramp": noise_ramp, "noise_color": noise_color,
              "object_gradient": object_gradient, "math_separate": math_separate, "group_hsv": group_hsv,
              "mix_shader": mix_shader, "image_uv": image_uv, "image_generated_closest": image_generated_closest,
-             "wave_magic": wave_magic}
+             "wave_magic": wave_magic, "voronoi": voronoi}
 ON_MESH_ONLY = {"image_uv"}  # (a blob's UV is its Generated coordinates: a UV sphere's map is not that)
 
 

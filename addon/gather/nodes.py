@@ -201,6 +201,21 @@ class _Compiler:
             extra = self.emit("PACK", (self.value(inp["Detail Roughness"], ctx, "FLOAT"),
                                        self.value(inp["Phase Offset"], ctx, "FLOAT"), self.const(0.0), self.const(0.0)))
             return self.emit("WAVE", (self.vector_or_generated(node, ctx), opt, extra), mode)
+        if kind == "ShaderNodeTexVoronoi":
+            if node.voronoi_dimensions != "3D" or node.feature not in ("F1", "F2"):
+                raise Unsupported(f"a {node.voronoi_dimensions} {node.feature} Voronoi Texture")
+            if out not in ("Distance", "Color", "Position"):
+                raise Unsupported(f"the {out} output of a Voronoi Texture")
+            metrics = ("EUCLIDEAN", "MANHATTAN", "CHEBYCHEV", "MINKOWSKI")
+            mode = (16 * ("Distance", "Color", "Position").index(out) + 4 * metrics.index(node.distance)
+                    + ("F1", "F2").index(node.feature))
+            get = lambda name, default: (self.value(inp[name], ctx, "FLOAT") if inp.get(name) is not None  # noqa: E731
+                                         else self.const(default))
+            opt = self.emit("PACK", (get("Scale", 5.0), get("Detail", 0.0), get("Roughness", 0.5),
+                                     get("Lacunarity", 2.0)))
+            extra = self.emit("PACK", (get("Exponent", 0.5), get("Randomness", 1.0),
+                                       self.const(1.0 if getattr(node, "normalize", False) else 0.0), self.const(0.0)))
+            return self.emit("VORONOI", (self.vector_or_generated(node, ctx), opt, extra), mode)
         if kind == "ShaderNodeTexMagic":
             color = self.emit("MAGIC", (self.vector_or_generated(node, ctx), self.value(inp["Scale"], ctx, "FLOAT"),
                                         self.value(inp["Distortion"], ctx, "FLOAT")), node.turbulence_depth)

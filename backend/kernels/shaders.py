@@ -54,6 +54,198 @@ def hash_uint3(kx: wp.uint32, ky: wp.uint32, kz: wp.uint32):
 
 
 @wp.func
+def final_mix(a0: wp.uint32, b0: wp.uint32, c0: wp.uint32):
+    """lookup3's final(a, b, c): c."""
+    a = a0
+    b = b0
+    c = c0
+    c = c ^ b
+    c = c - rot(b, wp.uint32(14))
+    a = a ^ c
+    a = a - rot(c, wp.uint32(11))
+    b = b ^ a
+    b = b - rot(a, wp.uint32(25))
+    c = c ^ b
+    c = c - rot(b, wp.uint32(16))
+    a = a ^ c
+    a = a - rot(c, wp.uint32(4))
+    b = b ^ a
+    b = b - rot(a, wp.uint32(14))
+    c = c ^ b
+    c = c - rot(b, wp.uint32(24))
+    return c
+
+
+@wp.func
+def hash_uint4(kx: wp.uint32, ky: wp.uint32, kz: wp.uint32, kw: wp.uint32):
+    """Bob Jenkins' lookup3 of four words (Cycles' hash_uint4)."""
+    a = wp.uint32(3735928559) + wp.uint32(29)  # 0xdeadbeef + (4 << 2) + 13
+    b = a + ky
+    c = a + kz
+    a = a + kx
+    a = a - c
+    a = a ^ rot(c, wp.uint32(4))
+    c = c + b
+    b = b - a
+    b = b ^ rot(a, wp.uint32(6))
+    a = a + c
+    c = c - b
+    c = c ^ rot(b, wp.uint32(8))
+    b = b + a
+    a = a - c
+    a = a ^ rot(c, wp.uint32(16))
+    c = c + b
+    b = b - a
+    b = b ^ rot(a, wp.uint32(19))
+    a = a + c
+    c = c - b
+    c = c ^ rot(b, wp.uint32(4))
+    b = b + a
+    a = a + kw
+    return final_mix(a, b, c)
+
+
+@wp.func
+def signed_shift16(v: wp.uint32):
+    """v ^ (v >> 16) with the shift arithmetic, as on a signed int."""
+    shifted = v >> wp.uint32(16)
+    if (v & wp.uint32(2147483648)) != wp.uint32(0):
+        shifted = shifted | wp.uint32(4294901760)
+    return v ^ shifted
+
+
+@wp.func
+def cell_hash3(ix: int, iy: int, iz: int):
+    """Cycles' hash_int3_to_float3 of a Voronoi cell: the PCG 3-D hash on signed ints
+    (hash_pcg3d_i), each component's 31 bits over 2^31 - 1."""
+    x = wp.uint32(ix) * wp.uint32(1664525) + wp.uint32(1013904223)
+    y = wp.uint32(iy) * wp.uint32(1664525) + wp.uint32(1013904223)
+    z = wp.uint32(iz) * wp.uint32(1664525) + wp.uint32(1013904223)
+    x = x + y * z
+    y = y + z * x
+    z = z + x * y
+    x = signed_shift16(x)
+    y = signed_shift16(y)
+    z = signed_shift16(z)
+    x = x + y * z
+    y = y + z * x
+    z = z + x * y
+    m = wp.uint32(2147483647)
+    scale = 1.0 / 2147483647.0
+    return wp.vec3(float(x & m) * scale, float(y & m) * scale, float(z & m) * scale)
+
+
+@wp.func
+def voronoi_distance(a: wp.vec3, b: wp.vec3, metric: int, exponent: float):
+    d = a - b
+    if metric == 0:
+        return wp.length(d)
+    ad = wp.vec3(wp.abs(d[0]), wp.abs(d[1]), wp.abs(d[2]))
+    if metric == 1:
+        return ad[0] + ad[1] + ad[2]
+    if metric == 2:
+        return wp.max(ad[0], wp.max(ad[1], ad[2]))
+    return wp.pow(wp.pow(ad[0], exponent) + wp.pow(ad[1], exponent) + wp.pow(ad[2], exponent), 1.0 / exponent)
+
+
+@wp.func
+def voronoi_octave(coord: wp.vec3, f2: int, metric: int, exponent: float, randomness: float):
+    """(distance, colour, position) of Cycles' 3-D voronoi_f1 (f2 0) or voronoi_f2 (f2 1)."""
+    cell = wp.vec3(wp.floor(coord[0]), wp.floor(coord[1]), wp.floor(coord[2]))
+    cx = int(cell[0])
+    cy = int(cell[1])
+    cz = int(cell[2])
+    local = coord - cell
+    d1 = float(3.0e38)
+    d2 = float(3.0e38)
+    o1 = wp.vec3i(0, 0, 0)
+    o2 = wp.vec3i(0, 0, 0)
+    p1 = wp.vec3(0.0, 0.0, 0.0)
+    p2 = wp.vec3(0.0, 0.0, 0.0)
+    for k in range(-1, 2):
+        for j in range(-1, 2):
+            for i in range(-1, 2):
+                point = wp.vec3(float(i), float(j), float(k)) + cell_hash3(cx + i, cy + j, cz + k) * randomness
+                dist = voronoi_distance(point, local, metric, exponent)
+                if dist < d1:
+                    d2 = d1
+                    o2 = o1
+                    p2 = p1
+                    d1 = dist
+                    o1 = wp.vec3i(i, j, k)
+                    p1 = point
+                elif dist < d2:
+                    d2 = dist
+                    o2 = wp.vec3i(i, j, k)
+                    p2 = point
+    if f2 == 0:
+        return d1, cell_hash3(cx + o1[0], cy + o1[1], cz + o1[2]), p1 + cell
+    return d2, cell_hash3(cx + o2[0], cy + o2[1], cz + o2[2]), p2 + cell
+
+
+@wp.func
+def voronoi(co: wp.vec3, opt: wp.vec4, extra: wp.vec4, mode: int):
+    """Cycles' fractal_voronoi_x_fx in 3-D: opt (scale, detail, roughness, lacunarity), extra
+    (exponent, randomness, normalize); mode = 4 metric + feature (F1, F2); out distance, colour,
+    position (the output of mode >> 4: 0 distance, 1 colour, 2 position)."""
+    feature = mode % 4
+    metric = (mode / 4) % 4
+    which = mode / 16
+    scale0 = opt[0]
+    detail = wp.clamp(opt[1], 0.0, 15.0)
+    rough = wp.clamp(opt[2], 0.0, 1.0)
+    lac = opt[3]
+    exponent = extra[0]
+    randomness = wp.clamp(extra[1], 0.0, 1.0)
+    coord = co * scale0
+    amplitude = float(1.0)
+    max_amplitude = float(0.0)
+    scale = float(1.0)
+    dist = float(0.0)
+    color = wp.vec3(0.0, 0.0, 0.0)
+    position = wp.vec3(0.0, 0.0, 0.0)
+    zero_input = detail == 0.0 or rough == 0.0 or lac == 0.0
+    for i in range(int(wp.ceil(detail)) + 1):
+        od, oc, op = voronoi_octave(coord * scale, feature, metric, exponent, randomness)
+        if zero_input:
+            max_amplitude = 1.0
+            dist = od
+            color = oc
+            position = op
+            break
+        if float(i) <= detail:
+            max_amplitude += amplitude
+            dist += od * amplitude
+            color += oc * amplitude
+            position = wp.lerp(position, op / scale, amplitude)
+            scale *= lac
+            amplitude *= rough
+        else:
+            rmd = detail - wp.floor(detail)
+            if rmd != 0.0:
+                max_amplitude = wp.lerp(max_amplitude, max_amplitude + amplitude, rmd)
+                dist = wp.lerp(dist, dist + od * amplitude, rmd)
+                color = wp.lerp(color, color + oc * amplitude, rmd)
+                position = wp.lerp(position, wp.lerp(position, op / scale, amplitude), rmd)
+    if extra[2] > 0.0:
+        half = 0.5 + 0.5 * randomness
+        max_distance = voronoi_distance(wp.vec3(0.0, 0.0, 0.0), wp.vec3(half, half, half), metric, exponent)
+        if feature == 1:
+            max_distance = max_distance * 2.0
+        dist = dist / (max_amplitude * max_distance)
+        color = color / max_amplitude
+    if scale0 != 0.0:
+        position = position / scale0
+    else:
+        position = wp.vec3(0.0, 0.0, 0.0)
+    if which == 0:
+        return wp.vec3(dist, dist, dist)
+    if which == 1:
+        return color
+    return position
+
+
+@wp.func
 def fade(t: float):
     return t * t * t * (t * (t * 6.0 - 15.0) + 10.0)
 
@@ -706,6 +898,8 @@ def run_program(sh: ShadeData, prog: int, base: wp.vec3, surface: wp.vec3, gen: 
             res = wp.vec3(f, f, f)
         elif op == 21:
             res = magic(v3(r, ia), r[ib, 0], mode, r[ic, 0])
+        elif op == 22:
+            res = voronoi(v3(r, ia), r[ib], r[ic], mode)
         elif op == 16:
             src = v3(r, ia)
             hsv = rgb_to_hsv(src)
