@@ -59,7 +59,7 @@ def _read(me, key: str) -> SceneMesh | None:
     normals = np.empty(len(me.loops) * 3, np.float32)
     me.corner_normals.foreach_get("vector", normals)
     uvs = None
-    layer = me.uv_layers.active_render or me.uv_layers.active
+    layer = next((uv for uv in me.uv_layers if uv.active_render), None) or me.uv_layers.active
     if layer is not None:  # the UV map Cycles renders with
         uv = np.empty(len(me.loops) * 2, np.float32)
         layer.data.foreach_get("uv", uv)

@@ -28,9 +28,15 @@ def rot(x: wp.uint32, k: wp.uint32):
 
 
 @wp.func
+def deadbeef():
+    """lookup3's 0xdeadbeef, built from halves (a literal past int32 would be one in the C++)."""
+    return (wp.uint32(57005) << wp.uint32(16)) | wp.uint32(48879)
+
+
+@wp.func
 def hash_uint3(kx: wp.uint32, ky: wp.uint32, kz: wp.uint32):
     """Bob Jenkins' lookup3 of three words (Cycles' hash_uint3)."""
-    a = wp.uint32(3735928559) + wp.uint32(25)  # 0xdeadbeef + (3 << 2) + 13
+    a = deadbeef() + wp.uint32(25)  # 0xdeadbeef + (3 << 2) + 13
     b = a
     c = a
     c = c + kz
@@ -79,7 +85,7 @@ def final_mix(a0: wp.uint32, b0: wp.uint32, c0: wp.uint32):
 @wp.func
 def hash_uint4(kx: wp.uint32, ky: wp.uint32, kz: wp.uint32, kw: wp.uint32):
     """Bob Jenkins' lookup3 of four words (Cycles' hash_uint4)."""
-    a = wp.uint32(3735928559) + wp.uint32(29)  # 0xdeadbeef + (4 << 2) + 13
+    a = deadbeef() + wp.uint32(29)  # 0xdeadbeef + (4 << 2) + 13
     b = a + ky
     c = a + kz
     a = a + kx
@@ -109,8 +115,8 @@ def hash_uint4(kx: wp.uint32, ky: wp.uint32, kz: wp.uint32, kw: wp.uint32):
 def signed_shift16(v: wp.uint32):
     """v ^ (v >> 16) with the shift arithmetic, as on a signed int."""
     shifted = v >> wp.uint32(16)
-    if (v & wp.uint32(2147483648)) != wp.uint32(0):
-        shifted = shifted | wp.uint32(4294901760)
+    if (v >> wp.uint32(31)) != wp.uint32(0):
+        shifted = shifted | (wp.uint32(65535) << wp.uint32(16))
     return v ^ shifted
 
 
