@@ -50,6 +50,8 @@ OPS = {
     #                  (f, f, f); mode = 16 type (bands, rings) + 4 direction (X, Y, Z, diagonal or spherical)
     #                  + profile (sine, saw, triangle)
     "MAGIC": 21,     # a vector, b scale (x), c distortion (x); mode the depth: out the colour
+    "BRICK": 23,     # a vector, b (scale, mortar size, mortar smooth, bias), c (brick width, row height, offset
+    #                  amount, squash amount); mode = offset frequency + 256 squash frequency: out (tint, mortar, 0)
     "VORONOI": 22,   # 3-D: a vector, b (scale, detail, roughness, lacunarity), c (exponent, randomness, normalize):
     #                  mode = 16 output (distance, colour, position) + 4 metric (Euclidean, Manhattan, Chebychev,
     #                  Minkowski) + feature (F1, F2)

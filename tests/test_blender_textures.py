@@ -192,10 +192,18 @@ def voronoi(tree, bsdf):
     link(tree, mix.outputs[2], bsdf.inputs["Base Color"])
 
 
+def bricks(tree, bsdf):
+    node = tree.nodes.new("ShaderNodeTexBrick")
+    node.inputs["Scale"].default_value, node.inputs["Mortar Smooth"].default_value = 3.0, 0.3
+    node.inputs["Color1"].default_value, node.inputs["Color2"].default_value = (0.7, 0.2, 0.1, 1), (0.4, 0.3, 0.2, 1)
+    node.offset, node.squash, node.squash_frequency = 0.4, 0.8, 3
+    link(tree, node.outputs["Color"], bsdf.inputs["Base Color"])
+
+
 MATERIALS = {"checker": checker, "noise_ramp": noise_ramp, "noise_color": noise_color,
              "object_gradient": object_gradient, "math_separate": math_separate, "group_hsv": group_hsv,
              "mix_shader": mix_shader, "image_uv": image_uv, "image_generated_closest": image_generated_closest,
-             "wave_magic": wave_magic, "voronoi": voronoi}
+             "wave_magic": wave_magic, "voronoi": voronoi, "bricks": bricks}
 ON_MESH_ONLY = {"image_uv"}  # (a blob's UV is its Generated coordinates: a UV sphere's map is not that)
 
 

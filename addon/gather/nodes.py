@@ -216,6 +216,21 @@ class _Compiler:
             extra = self.emit("PACK", (get("Exponent", 0.5), get("Randomness", 1.0),
                                        self.const(1.0 if getattr(node, "normalize", False) else 0.0), self.const(0.0)))
             return self.emit("VORONOI", (self.vector_or_generated(node, ctx), opt, extra), mode)
+        if kind == "ShaderNodeTexBrick":
+            opt = self.emit("PACK", [self.value(inp[n], ctx, "FLOAT") for n in ("Scale", "Mortar Size", "Mortar Smooth",
+                                                                               "Bias")])
+            size = self.emit("PACK", (self.value(inp["Brick Width"], ctx, "FLOAT"),
+                                      self.value(inp["Row Height"], ctx, "FLOAT"), self.const(node.offset),
+                                      self.const(node.squash)))
+            tm = self.emit("BRICK", (self.vector_or_generated(node, ctx), opt, size),
+                           int(node.offset_frequency) + 256 * int(node.squash_frequency))
+            mortar = self.emit("SEPARATE", (tm,), 1)
+            if out == "Fac":
+                return mortar
+            mix = MIX_BLENDS.index("MIX")
+            brick = self.emit("MIX", (self.emit("SEPARATE", (tm,), 0), self.value(inp["Color1"], ctx, "RGBA"),
+                                      self.value(inp["Color2"], ctx, "RGBA")), mix)
+            return self.emit("MIX", (mortar, brick, self.value(inp["Mortar"], ctx, "RGBA")), mix)
         if kind == "ShaderNodeTexMagic":
             color = self.emit("MAGIC", (self.vector_or_generated(node, ctx), self.value(inp["Scale"], ctx, "FLOAT"),
                                         self.value(inp["Distortion"], ctx, "FLOAT")), node.turbulence_depth)

@@ -738,6 +738,50 @@ def magic(p: wp.vec3, scale: float, depth: int, distortion: float):
 
 
 @wp.func
+def brick_noise(n0: int):
+    """Cycles' brick_noise: a fast integer noise of [0, 1)."""
+    m = wp.uint32(2147483647)
+    n = (wp.uint32(n0) + wp.uint32(1013)) & m
+    n = (n >> wp.uint32(13)) ^ n
+    nn = (n * (n * n * wp.uint32(60493) + wp.uint32(19990303)) + wp.uint32(1376312589)) & m
+    return 0.5 * (float(nn) / 1073741824.0)
+
+
+@wp.func
+def brick(co: wp.vec3, opt: wp.vec4, size: wp.vec4, mode: int):
+    """(tint, mortar) of Cycles' svm_brick at co times the scale: opt (scale, mortar size, mortar
+    smooth, bias), size (brick width, row height, offset amount, squash amount)."""
+    p = co * opt[0]
+    width = size[0]
+    height = size[1]
+    offset_frequency = mode % 256
+    squash_frequency = mode / 256
+    row = int(wp.floor(p[1] / height))
+    offset = float(0.0)
+    if offset_frequency != 0 and squash_frequency != 0:
+        if row % squash_frequency == 0:
+            width = width * size[3]
+        if row % offset_frequency == 0:
+            offset = width * size[2]
+    num = int(wp.floor((p[0] + offset) / width))
+    x = (p[0] + offset) - width * float(num)
+    y = p[1] - height * float(row)
+    tint = wp.clamp(brick_noise((row << 16) + (num & 65535)) + opt[3], 0.0, 1.0)
+    min_dist = wp.min(wp.min(x, y), wp.min(width - x, height - y))
+    mortar = float(0.0)
+    if min_dist < opt[1]:
+        if opt[2] == 0.0:
+            mortar = 1.0
+        else:
+            f = (1.0 - min_dist / opt[1]) / opt[2]
+            if f >= 1.0:
+                mortar = 1.0
+            elif f > 0.0:
+                mortar = 3.0 * f * f - 2.0 * f * f * f
+    return wp.vec3(tint, mortar, 0.0)
+
+
+@wp.func
 def wrap_index(i: int, n: int):
     return ((i % n) + n) % n
 
@@ -906,6 +950,8 @@ def run_program(sh: ShadeData, prog: int, base: wp.vec3, surface: wp.vec3, gen: 
             res = magic(v3(r, ia), r[ib, 0], mode, r[ic, 0])
         elif op == 22:
             res = voronoi(v3(r, ia), r[ib], r[ic], mode)
+        elif op == 23:
+            res = brick(v3(r, ia), r[ib], r[ic], mode)
         elif op == 16:
             src = v3(r, ia)
             hsv = rgb_to_hsv(src)
