@@ -14,7 +14,7 @@ pytestmark = [pytest.mark.cuda]
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("arch", [90, 86])  # Hopper (H100/H200) and Ampere
+@pytest.mark.parametrize("arch", [90])  # Hopper (H100/H200); Ampere's CUBIN: test_prebuilt's CUDA build
 def test_kernels_compile_for_cuda_without_a_gpu(arch, tmp_path):
     """Warp's NVRTC compiles the CUDA code ahead of time even where no GPU is present."""
     from skeleton_blobs.backend import kernels, naive

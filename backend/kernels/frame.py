@@ -16,7 +16,7 @@ from .data import (
 from .march import trace
 from .meshes import mesh_hit, mesh_look, trace_meshes
 from .shade import camera_ray, lens_jitter, pixel_jitter, sample_ray, shade, surface_normal
-from .shaders import blob_material, mesh_material
+from .shaders import blob_coordinates, mesh_coordinates, run_program
 
 wp.set_module_options(MODULE_OPTIONS)
 
@@ -133,43 +133,58 @@ def _frame_function(lit: bool):
             # the scene's meshes first: the blobs are marched only up to the nearest triangle
             tm, inst, face, fu, fv = trace_meshes(ms, o, d, t0, t1, MESH_NO_CAMERA)
             t, owner = trace_before(sd, o, d, t0, t1, tm, inst)
-            if owner >= 0:
-                p = o + d * t
-                n = surface_normal(sd, owner, p)
-                if (sd.obj_flags[owner] & FLAG_HOLDOUT) == 0:
-                    surface = wp.vec3(0.0, 0.0, 0.0)
+            if owner >= 0 or inst >= 0:
+                # the hit, a blob's or a mesh's: where, its normals, its look and texture coordinates
+                p = wp.vec3(0.0, 0.0, 0.0)
+                n = wp.vec3(0.0, 0.0, 0.0)
+                origin = wp.vec3(0.0, 0.0, 0.0)
+                base = wp.vec3(0.0, 0.0, 0.0)
+                surface = wp.vec3(0.0, 0.0, 0.0)
+                held = int(0)
+                hit_t = tm
+                hit_id = int(0)
+                prog = int(-1)
+                gen = wp.vec3(0.0, 0.0, 0.0)
+                obj = wp.vec3(0.0, 0.0, 0.0)
+                nrm = wp.vec3(0.0, 0.0, 0.0)
+                uv = wp.vec3(0.0, 0.0, 0.0)
+                if owner >= 0:
+                    p = o + d * t
+                    n = surface_normal(sd, owner, p)
+                    held = sd.obj_flags[owner] & FLAG_HOLDOUT
+                    base = sd.obj_color[owner]
                     if wp.static(lit):
                         surface = sh.obj_mat[owner]
-                    base, surface, emit = blob_material(sh, owner, p, n, sd.obj_color[owner], surface)
-                    if wp.static(lit):
-                        color += shade_lit(sd, ms, sh, base, surface, p, n, p + n * sh.shadow_eps, -d, s, seed,
-                                           py * cam.image_width + px)
-                    else:
-                        color += shade(n, -d, base, cam.inv_view)
-                    color += emit
-                    cover += 1.0
-                if s == 0 and cam.aperture == 0.0:
-                    depth[out] = t * cosv
-                    normal[out] = n
-                    object_id[out] = owner + 1
-            elif inst >= 0:
-                p = o + d * tm
-                n, ng = mesh_hit(ms, inst, face, fu, fv, d)
-                if (ms.inst_flags[inst] & MESH_HOLDOUT) == 0:
+                        origin = p + n * sh.shadow_eps
+                    prog, gen, obj, nrm, uv = blob_coordinates(sh, owner, p, n)
+                    hit_t = t
+                    hit_id = owner + 1
+                else:
+                    p = o + d * tm
+                    n, ng = mesh_hit(ms, inst, face, fu, fv, d)
+                    held = ms.inst_flags[inst] & MESH_HOLDOUT
                     look = mesh_look(ms, inst, face)
-                    base, surface, emit = mesh_material(sh, ms, inst, face, fu, fv, look, p, n, ms.look_color[look],
-                                                        ms.look_mat[look])
+                    base = ms.look_color[look]
+                    surface = ms.look_mat[look]
                     if wp.static(lit):
-                        color += shade_lit(sd, ms, sh, base, surface, p, n, p + ng * mesh_eps(sh, p), -d, s, seed,
+                        origin = p + ng * mesh_eps(sh, p)
+                    prog, gen, obj, nrm, uv = mesh_coordinates(sh, ms, inst, face, fu, fv, look, p, n)
+                    hit_id = -(ms.inst_index[inst] + 1)
+                if held == 0:
+                    emit = wp.vec3(0.0, 0.0, 0.0)
+                    if prog >= 0:
+                        base, surface, emit = run_program(sh, prog, base, surface, gen, obj, nrm, uv)
+                    if wp.static(lit):
+                        color += shade_lit(sd, ms, sh, base, surface, p, n, origin, -d, s, seed,
                                            py * cam.image_width + px)
                     else:
                         color += shade(n, -d, base, cam.inv_view)
                     color += emit
                     cover += 1.0
                 if s == 0 and cam.aperture == 0.0:
-                    depth[out] = tm * cosv
+                    depth[out] = hit_t * cosv
                     normal[out] = n
-                    object_id[out] = -(ms.inst_index[inst] + 1)
+                    object_id[out] = hit_id
             else:
                 color += wp.vec3(cam.background[0], cam.background[1], cam.background[2])
                 cover += cam.background[3]

@@ -966,30 +966,35 @@ def run_program(sh: ShadeData, prog: int, base: wp.vec3, surface: wp.vec3, gen: 
 
 
 @wp.func
-def blob_material(sh: ShadeData, owner: int, p: wp.vec3, n: wp.vec3, base: wp.vec3, surface: wp.vec3):
-    """(base, surface, emission) of blob `owner` at p (normal n): its program's, with its Object
-    and Generated coordinates in its own space (the texture moves with it); UV is Generated."""
-    prog = sh.obj_prog[owner]
-    if sh.textured == 0 or prog < 0:
-        return base, surface, wp.vec3(0.0, 0.0, 0.0)
+def blob_coordinates(sh: ShadeData, owner: int, p: wp.vec3, n: wp.vec3):
+    """(program, Generated, Object, object-space normal, UV) of blob `owner`'s hit at p (normal
+    n): its Object coordinates its own space (the texture moves with it), its UV its Generated;
+    program -1 (nothing else read) without textures."""
+    zero = wp.vec3(0.0, 0.0, 0.0)
+    prog = int(-1)
+    if sh.textured != 0:
+        prog = sh.obj_prog[owner]
+    if prog < 0:
+        return int(-1), zero, zero, zero, zero
     obj = wp.transform_point(sh.obj_to_local[owner], p)
     gen = wp.cw_mul(obj - sh.obj_tex_lo[owner], sh.obj_tex_inv[owner])
-    nrm = wp.normalize(sh.obj_nrm[owner] * n)
-    return run_program(sh, prog, base, surface, gen, obj, nrm, gen)
+    return prog, gen, obj, wp.normalize(sh.obj_nrm[owner] * n), gen
 
 
 @wp.func
-def mesh_material(sh: ShadeData, ms: MeshData, inst: int, face: int, u: float, v: float, look: int, p: wp.vec3,
-                  n: wp.vec3, base: wp.vec3, surface: wp.vec3):
-    """(base, surface, emission) of a mesh hit (instance inst, triangle face at barycentrics u, v)
-    with look `look`: its program's, with Object and Generated coordinates in the mesh's space
-    and the corners' UVs interpolated."""
-    prog = ms.look_prog[look]
-    if sh.textured == 0 or prog < 0:
-        return base, surface, wp.vec3(0.0, 0.0, 0.0)
+def mesh_coordinates(sh: ShadeData, ms: MeshData, inst: int, face: int, u: float, v: float, look: int, p: wp.vec3,
+                     n: wp.vec3):
+    """(program, Generated, Object, object-space normal, UV) of a mesh hit (instance inst,
+    triangle face at barycentrics u, v) with look `look`: Object and Generated in the mesh's space,
+    the corners' UVs interpolated; program -1 without textures."""
+    zero = wp.vec3(0.0, 0.0, 0.0)
+    prog = int(-1)
+    if sh.textured != 0:
+        prog = ms.look_prog[look]
+    if prog < 0:
+        return int(-1), zero, zero, zero, zero
     obj = wp.transform_point(ms.inst_to_local[inst], p)
     gen = wp.cw_mul(obj - ms.inst_tex_lo[inst], ms.inst_tex_inv[inst])
-    nrm = wp.normalize(ms.inst_nrm[inst] * n)
     k = 3 * (ms.inst_tri[inst] + face)
     uv2 = ms.corner_uv[k] * u + ms.corner_uv[k + 1] * v + ms.corner_uv[k + 2] * (1.0 - u - v)
-    return run_program(sh, prog, base, surface, gen, obj, nrm, wp.vec3(uv2[0], uv2[1], 0.0))
+    return prog, gen, obj, wp.normalize(ms.inst_nrm[inst] * n), wp.vec3(uv2[0], uv2[1], 0.0)
