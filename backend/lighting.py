@@ -144,6 +144,22 @@ def shade_data(wp, device: str, scene: ValidScene | None, tol: float = 0.0):
     return sh
 
 
+def segment_arcs(scene: ValidScene) -> np.ndarray:
+    """(S, 2) float32: each segment's start and length as fractions of its polyline's length,
+    in the segments' order (the preparation's: object after object, a closed line's closing
+    segment last, one per point blob), for a line blob's UV."""
+    out = []
+    for pts, cyclic in zip(scene.object_points(), scene.cyclic):
+        if len(pts) == 1:
+            out.append([[0.0, 0.0]])
+            continue
+        ends = np.vstack([pts, pts[:1]]) if cyclic and len(pts) >= 3 else pts
+        lengths = np.linalg.norm(np.diff(ends, axis=0), axis=1)
+        total = lengths.sum() or 1.0
+        out.append(np.column_stack([np.cumsum(lengths) - lengths, lengths]) / total)
+    return np.concatenate(out).astype(np.float32) if out else np.zeros((1, 2), np.float32)
+
+
 _uploaded = {}  # device -> (the image arrays, their descriptors and texels on it): unchanged images go up once
 
 
@@ -189,6 +205,7 @@ def programs(wp, device: str, sh, scene: ValidScene | None) -> None:
     # a normal to object space: the transpose of the object's matrix (the inverse of to_local's)
     nrm = np.transpose(np.linalg.inv(to_local[:, :3, :3]), (0, 2, 1)) if has else np.tile(np.eye(3), (n, 1, 1))
     sh.obj_nrm = wp.array(np.ascontiguousarray(nrm).astype(f32), dtype=wp.mat33, device=device)
+    sh.seg_arc = wp.array(segment_arcs(scene) if has else np.zeros((1, 2), f32), dtype=wp.vec2, device=device)
     tex = scene.texspace if has else np.tile([[0.0, 0.0, 0.0], [1.0, 1.0, 1.0]], (n, 1, 1))
     sh.obj_tex_lo = wp.array(tex[:, 0].astype(f32), dtype=wp.vec3, device=device)
     sh.obj_tex_inv = wp.array((1.0 / tex[:, 1]).astype(f32), dtype=wp.vec3, device=device)

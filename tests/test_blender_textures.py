@@ -285,3 +285,16 @@ def test_images_are_read_from_disk_packed_or_missing(addon, tmp_path):
     gone.source, gone.filepath = "FILE", str(tmp_path / "nowhere.png")
     texels, note = image_texels(gone)
     assert texels is MISSING and "cannot be read" in note
+
+
+def test_a_broken_value_in_a_material_falls_back_and_is_named(addon):
+    """A script's NaN in a node's input: the material falls back to its viewport colour, named,
+    and the frame still renders."""
+    from skeleton_blobs.addon.gather.nodes import compile_material
+
+    mat, tree, bsdf = principled("broken")
+    checker(tree, bsdf)
+    tex = next(n for n in tree.nodes if n.bl_idname == "ShaderNodeTexChecker")
+    tex.inputs["Scale"].default_value = float("nan")
+    program, unread = compile_material(mat)
+    assert program is None and "not a finite number" in unread[0]

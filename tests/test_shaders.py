@@ -128,3 +128,28 @@ def test_a_mesh_textured_beside_untextured_blobs(renderer):
     assert (res.object_id > 0).sum() > 200 and wall.sum() > 500
     red = res.rgba[..., 0][wall] > 2 * res.rgba[..., 2][wall]
     assert 0.2 < red.mean() < 0.8  # the checker on the wall
+
+
+def test_a_line_blobs_uv_runs_along_it_and_around_it(renderer):
+    """UV on a line blob: u its arc length's fraction from the first point, v the angle around
+    it; on a point blob v its latitude (0 at the south pole)."""
+    u_program = Program("u", [Instruction("TEXCOORD", 4, mode=3), Instruction("SEPARATE", 5, (4,), 0),
+                              Instruction("COPY", 0, (5,))])
+    v_program = Program("v", [Instruction("TEXCOORD", 4, mode=3), Instruction("SEPARATE", 5, (4,), 1),
+                              Instruction("COPY", 0, (5,))])
+    line = ([[-2.0, 0.0, 0.0], [0.0, 0.0, 0.0], [2.0, 0.0, 0.0]], 0.5)
+    cam = persp_camera(eye=(0.0, -9.0, 0.0))
+    scene = make_scene("single_layer_scaled", [line], camera=cam, width=96, height=48)
+    scene.programs, scene.objects[0].program = [u_program], 0
+    res = renderer.render(scene)
+    hit = res.object_id == 1
+    cols = np.nonzero(hit.any(axis=0))[0]
+    left, right = res.rgba[:, cols[2], 0][hit[:, cols[2]]], res.rgba[:, cols[-3], 0][hit[:, cols[-3]]]
+    assert left.mean() < 0.25 * right.mean()  # u rises from 0 to 1 along the line (times the studio light)
+    ball = make_scene("single_layer_scaled", [([0.0, 0.0, 0.0], 1.0)], camera=cam, width=64, height=64)
+    ball.programs, ball.objects[0].program = [v_program], 0
+    res = renderer.render(ball)
+    hit = res.object_id == 1
+    rows = np.nonzero(hit.any(axis=1))[0]
+    top, bottom = res.rgba[rows[3], :, 0][hit[rows[3]]], res.rgba[rows[-4], :, 0][hit[rows[-4]]]
+    assert bottom.mean() < 0.3 * top.mean()  # v: 1 at the north pole (the picture's top)

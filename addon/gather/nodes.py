@@ -5,10 +5,12 @@ material falls back to its viewport colour (looks.material_look)."""
 
 from __future__ import annotations
 
+import math
+
 import bpy
 import numpy as np
 
-from ...backend.checks import printable
+from ...backend.checks import MAX_MAGNITUDE, printable
 from ...backend.lighting import reflectance
 from ...backend.shaders import (
     GRADIENTS,
@@ -54,6 +56,8 @@ class _Compiler:
         return self.next - 1
 
     def emit(self, op, args=(), mode=0, params=(0.0, 0.0, 0.0, 0.0)) -> int:
+        if not all(math.isfinite(p) and abs(p) <= MAX_MAGNITUDE for p in params):  # (a script can store NaN)
+            raise Unsupported("a value that is not a finite number")
         out = self.reg()
         self.code.append(Instruction(op, out, tuple(args), int(mode), tuple(float(p) for p in params)))
         return out

@@ -186,6 +186,7 @@ class ShadeData:
     obj_nrm: wp.array(dtype=wp.mat33)  # world normals -> object space
     obj_tex_lo: wp.array(dtype=wp.vec3)  # its texture space: Generated = (object - lo) * inv
     obj_tex_inv: wp.array(dtype=wp.vec3)
+    seg_arc: wp.array(dtype=wp.vec2)  # per segment: its start and its length as fractions of its line's (UV's u)
 
 
 # MeshData.inst_flags' bits (scenemeshes.ValidMeshes.flags)

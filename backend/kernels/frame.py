@@ -156,7 +156,7 @@ def _frame_function(lit: bool):
                     if wp.static(lit):
                         surface = sh.obj_mat[owner]
                         origin = p + n * sh.shadow_eps
-                    prog, gen, obj, nrm, uv = blob_coordinates(sh, owner, p, n)
+                    prog, gen, obj, nrm, uv = blob_coordinates(sd, sh, owner, p, n)
                     hit_t = t
                     hit_id = owner + 1
                 else:

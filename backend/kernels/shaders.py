@@ -5,7 +5,7 @@ the Jenkins hash, the fBm, checker, gradient, mapping, math, mix, ramp, colour o
 import warp as wp
 
 from ..shaders import REGISTERS, random_float3_offset
-from .data import MODULE_OPTIONS, MeshData, ShadeData
+from .data import MODULE_OPTIONS, MeshData, SceneData, ShadeData
 
 wp.set_module_options(MODULE_OPTIONS)
 
@@ -966,10 +966,53 @@ def run_program(sh: ShadeData, prog: int, base: wp.vec3, surface: wp.vec3, gen: 
 
 
 @wp.func
-def blob_coordinates(sh: ShadeData, owner: int, p: wp.vec3, n: wp.vec3):
+def blob_uv(sd: SceneData, sh: ShadeData, owner: int, obj: wp.vec3):
+    """A blob's parametric UV at object-space point obj: a point blob's longitude and latitude
+    (0 at the south pole, 1 at the north) around its centre; a line blob's arc length along its
+    skeleton (as a fraction) and its angle around the nearest segment, in the blob's own space."""
+    m = sh.obj_to_local[owner]
+    span = sd.obj_seg[owner]
+    best = float(3.0e38)
+    u = float(0.0)
+    foot = wp.vec3(0.0, 0.0, 0.0)
+    axis = wp.vec3(0.0, 0.0, 1.0)
+    for k in range(span[0], span[0] + span[1]):
+        a = wp.transform_point(m, sd.seg_a[k])
+        dd = sd.seg_d[k]
+        e = wp.transform_vector(m, wp.vec3(dd[0], dd[1], dd[2]))
+        len2 = wp.dot(e, e)
+        t = float(0.0)
+        if len2 > 0.0:
+            t = wp.clamp(wp.dot(obj - a, e) / len2, 0.0, 1.0)
+        q = a + e * t
+        dist = wp.length(obj - q)
+        if dist < best:
+            best = dist
+            arc = sh.seg_arc[k]
+            u = arc[0] + arc[1] * t
+            foot = q
+            if len2 > 0.0:
+                axis = e / wp.sqrt(len2)
+    rel = obj - foot
+    if span[1] == 1 and wp.length(sd.seg_d[span[0]]) == 0.0:  # a point: longitude and latitude
+        r = wp.length(rel)
+        lat = float(0.5)
+        if r > 0.0:
+            lat = 1.0 - wp.acos(wp.clamp(rel[2] / r, -1.0, 1.0)) / 3.141592653589793
+        return wp.vec3(wp.atan2(rel[1], rel[0]) / TWO_PI + 0.5, lat, 0.0)
+    ref = wp.vec3(0.0, 0.0, 1.0)
+    if wp.abs(axis[2]) > 0.9:
+        ref = wp.vec3(1.0, 0.0, 0.0)
+    e1 = wp.normalize(wp.cross(axis, ref))
+    e2 = wp.cross(axis, e1)
+    return wp.vec3(u, wp.atan2(wp.dot(rel, e2), wp.dot(rel, e1)) / TWO_PI + 0.5, 0.0)
+
+
+@wp.func
+def blob_coordinates(sd: SceneData, sh: ShadeData, owner: int, p: wp.vec3, n: wp.vec3):
     """(program, Generated, Object, object-space normal, UV) of blob `owner`'s hit at p (normal
-    n): its Object coordinates its own space (the texture moves with it), its UV its Generated;
-    program -1 (nothing else read) without textures."""
+    n): its Object coordinates its own space (the texture moves with it), its UV parametric
+    (blob_uv); program -1 (nothing else read) without textures."""
     zero = wp.vec3(0.0, 0.0, 0.0)
     prog = int(-1)
     if sh.textured != 0:
@@ -978,7 +1021,7 @@ def blob_coordinates(sh: ShadeData, owner: int, p: wp.vec3, n: wp.vec3):
         return int(-1), zero, zero, zero, zero
     obj = wp.transform_point(sh.obj_to_local[owner], p)
     gen = wp.cw_mul(obj - sh.obj_tex_lo[owner], sh.obj_tex_inv[owner])
-    return prog, gen, obj, wp.normalize(sh.obj_nrm[owner] * n), gen
+    return prog, gen, obj, wp.normalize(sh.obj_nrm[owner] * n), blob_uv(sd, sh, owner, obj)
 
 
 @wp.func
