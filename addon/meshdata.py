@@ -72,9 +72,26 @@ def fill_mesh(me: bpy.types.Mesh, mesh, material_index=None, velocity=None):
         _set_attribute(me, "velocity", "FLOAT_VECTOR", "POINT", velocity, "vector")
     elif me.attributes.get("velocity") is not None:
         me.attributes.remove(me.attributes["velocity"])
-    if nv and hasattr(me, "normals_split_custom_set_from_vertices"):
-        me.normals_split_custom_set_from_vertices(np.asarray(mesh.normals, np.float32).reshape(-1, 3).tolist())
+    if nv:
+        set_vertex_normals(me, np.asarray(mesh.normals, np.float32).reshape(-1, 3))
     me.update()
+
+
+def set_vertex_normals(me, normals: np.ndarray) -> None:
+    """The mesh's custom normals, one per vertex: through the `custom_normal` attribute where
+    Blender reads one (5.x: foreach_set, some 20 times quicker), else through
+    normals_split_custom_set_from_vertices."""
+    attr = me.attributes.get("custom_normal")
+    if attr is not None:
+        me.attributes.remove(attr)
+    if bpy.app.version >= (5, 0, 0):
+        attr = me.attributes.new("custom_normal", "FLOAT_VECTOR", "POINT")
+        attr.data.foreach_set("vector", normals.ravel())
+        if me.has_custom_normals:
+            return
+        me.attributes.remove(me.attributes["custom_normal"])
+    if hasattr(me, "normals_split_custom_set_from_vertices"):
+        me.normals_split_custom_set_from_vertices(normals.tolist())
 
 
 def _set_builtin(me, attribute: str, field: str, collection, prop: str, values):
