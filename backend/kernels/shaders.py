@@ -34,32 +34,6 @@ def deadbeef():
 
 
 @wp.func
-def hash_uint3(kx: wp.uint32, ky: wp.uint32, kz: wp.uint32):
-    """Bob Jenkins' lookup3 of three words (Cycles' hash_uint3)."""
-    a = deadbeef() + wp.uint32(25)  # 0xdeadbeef + (3 << 2) + 13
-    b = a
-    c = a
-    c = c + kz
-    b = b + ky
-    a = a + kx
-    c = c ^ b
-    c = c - rot(b, wp.uint32(14))
-    a = a ^ c
-    a = a - rot(c, wp.uint32(11))
-    b = b ^ a
-    b = b - rot(a, wp.uint32(25))
-    c = c ^ b
-    c = c - rot(b, wp.uint32(16))
-    a = a ^ c
-    a = a - rot(c, wp.uint32(4))
-    b = b ^ a
-    b = b - rot(a, wp.uint32(14))
-    c = c ^ b
-    c = c - rot(b, wp.uint32(24))
-    return c
-
-
-@wp.func
 def final_mix(a0: wp.uint32, b0: wp.uint32, c0: wp.uint32):
     """lookup3's final(a, b, c): c."""
     a = a0
@@ -83,32 +57,10 @@ def final_mix(a0: wp.uint32, b0: wp.uint32, c0: wp.uint32):
 
 
 @wp.func
-def hash_uint4(kx: wp.uint32, ky: wp.uint32, kz: wp.uint32, kw: wp.uint32):
-    """Bob Jenkins' lookup3 of four words (Cycles' hash_uint4)."""
-    a = deadbeef() + wp.uint32(29)  # 0xdeadbeef + (4 << 2) + 13
-    b = a + ky
-    c = a + kz
-    a = a + kx
-    a = a - c
-    a = a ^ rot(c, wp.uint32(4))
-    c = c + b
-    b = b - a
-    b = b ^ rot(a, wp.uint32(6))
-    a = a + c
-    c = c - b
-    c = c ^ rot(b, wp.uint32(8))
-    b = b + a
-    a = a - c
-    a = a ^ rot(c, wp.uint32(16))
-    c = c + b
-    b = b - a
-    b = b ^ rot(a, wp.uint32(19))
-    a = a + c
-    c = c - b
-    c = c ^ rot(b, wp.uint32(4))
-    b = b + a
-    a = a + kw
-    return final_mix(a, b, c)
+def hash_uint3(kx: wp.uint32, ky: wp.uint32, kz: wp.uint32):
+    """Bob Jenkins' lookup3 of three words (Cycles' hash_uint3)."""
+    a = deadbeef() + wp.uint32(25)  # 0xdeadbeef + (3 << 2) + 13
+    return final_mix(a + kx, a + ky, a + kz)
 
 
 @wp.func
