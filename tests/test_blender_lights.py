@@ -12,11 +12,16 @@ bpy = pytest.importorskip("bpy")
 
 from helpers_blender import (  # noqa: E402
     add_camera,
+    add_light,
+    black_world,
+    capsule_mesh,
     f12_png,
-    load_pixels,
+    material,
     new_curve,
     new_empty,
     offscreen,
+    render_still,
+    sphere_mesh,
     stand_in_viewport,
 )
 
@@ -26,147 +31,9 @@ BALL = ((0.0, 0.0, 0.0), 1.0)  # centre, radius
 TUBE = ((1.9, -0.4, -0.7), (2.3, 0.5, 0.9), 0.55)  # ends, radius
 
 
-def load_rgba(path):
-    """An image file's pixels through Blender, rows from the top."""
-    return load_pixels(path)[::-1]
-
-
-def render(scene, engine, path, samples, transparent=True):
-    scene.render.engine = engine
-    scene.render.film_transparent = transparent
-    scene.render.image_settings.file_format = "OPEN_EXR"
-    scene.render.image_settings.color_depth = "32"
-    scene.render.filepath = str(path)
-    scene.view_settings.view_transform = "Standard"
-    if engine == "CYCLES":
-        scene.cycles.samples = samples
-        scene.cycles.device = "CPU"
-        scene.cycles.use_denoising = False
-        scene.cycles.use_adaptive_sampling = False
-        scene.cycles.max_bounces = 0  # direct light only, as the engine lights
-        scene.cycles.pixel_filter_type = "BOX"
-        scene.cycles.filter_width = 1.0
-        scene.cycles.seed = 3
-    else:
-        scene.skeleton_blobs.samples = samples
-        scene.skeleton_blobs.use_scene_meshes = False  # the meshes are Cycles' stand-ins for the blobs
-    bpy.ops.render.render(write_still=True)
-    return load_rgba(path)
-
-
-def material(name, color=(0.8, 0.8, 0.8), principled=None):
-    """A Diffuse BSDF material, or a Principled BSDF one with these inputs."""
-    mat = bpy.data.materials.new(name)
-    if bpy.app.version < (5, 0, 0):
-        mat.use_nodes = True
-    tree = mat.node_tree
-    tree.nodes.clear()
-    out = tree.nodes.new("ShaderNodeOutputMaterial")
-    if principled is None:
-        node = tree.nodes.new("ShaderNodeBsdfDiffuse")
-        node.inputs["Color"].default_value = (*color, 1.0)
-    else:
-        node = tree.nodes.new("ShaderNodeBsdfPrincipled")
-        node.inputs["Base Color"].default_value = (*color, 1.0)
-        for key, value in principled.items():
-            node.inputs[key].default_value = value
-    tree.links.new(node.outputs[0], out.inputs["Surface"])
-    return mat
-
-
-def lathe(name, profile, poles, segments=96):
-    """A closed mesh of revolution about Z from (radius, z, normal radial, normal z) rings and the
-    poles' heights, with the exact normals as custom normals, smooth."""
-    verts, normals = [], []
-    for r, z, nr, nz in profile:
-        for k in range(segments):
-            a = 2 * math.pi * k / segments
-            verts.append((r * math.cos(a), r * math.sin(a), z))
-            normals.append((nr * math.cos(a), nr * math.sin(a), nz))
-    bottom, top = len(verts), len(verts) + 1
-    verts += [(0.0, 0.0, poles[0]), (0.0, 0.0, poles[1])]
-    normals += [(0, 0, -1), (0, 0, 1)]
-    faces = []
-    rings = len(profile)
-    for i in range(rings - 1):
-        for k in range(segments):
-            a, b = i * segments + k, i * segments + (k + 1) % segments
-            faces.append((a, b, b + segments, a + segments))
-    for k in range(segments):
-        faces.append((bottom, (k + 1) % segments, k))
-        last = (rings - 1) * segments
-        faces.append((top, last + k, last + (k + 1) % segments))
-    me = bpy.data.meshes.new(name)
-    me.from_pydata(verts, [], faces)
-    me.shade_smooth()
-    me.normals_split_custom_set_from_vertices(normals)
-    ob = bpy.data.objects.new(name, me)
-    bpy.context.scene.collection.objects.link(ob)
-    return ob
-
-
-def sphere_mesh(name, centre, radius, rings=64):
-    prof = []
-    for i in range(1, rings):
-        t = -math.pi / 2 + math.pi * i / rings
-        prof.append((radius * math.cos(t), radius * math.sin(t), math.cos(t), math.sin(t)))
-    ob = lathe(name, prof, (-radius, radius))
-    ob.location = centre
-    return ob
-
-
-def capsule_mesh(name, a, b, radius, rings=32):
-    """A capsule from a to b: two hemispheres and the cylinder between them."""
-    a, b = np.asarray(a, float), np.asarray(b, float)
-    length = float(np.linalg.norm(b - a))
-    prof = []
-    for i in range(1, rings + 1):
-        t = -math.pi / 2 + (math.pi / 2) * i / rings
-        prof.append((radius * math.cos(t), radius * math.sin(t), math.cos(t), math.sin(t)))
-    for i in range(0, rings):
-        t = (math.pi / 2) * i / rings
-        prof.append((radius * math.cos(t), length + radius * math.sin(t), math.cos(t), math.sin(t)))
-    ob = lathe(name, prof, (-radius, length + radius))
-    from mathutils import Vector
-
-    ob.rotation_mode = "QUATERNION"
-    ob.rotation_quaternion = Vector(tuple(b - a)).to_track_quat("Z", "Y")
-    ob.location = tuple(a)
-    return ob
-
-
-def aim(ob, target):
-    from mathutils import Vector
-
-    ob.rotation_mode = "QUATERNION"
-    ob.rotation_quaternion = (Vector(target) - ob.location).to_track_quat("-Z", "Y")
-
-
-def add_light(kind, loc, target=(0.8, 0.0, 0.0), **settings):
-    light = bpy.data.lights.new(kind.lower(), kind)
-    for key, value in settings.items():
-        setattr(light, key, value)
-    ob = bpy.data.objects.new(kind.lower(), light)
-    bpy.context.scene.collection.objects.link(ob)
-    ob.location = loc
-    aim(ob, target)
-    return ob
-
-
-def black_world(scene, color=(0.0, 0.0, 0.0), strength=1.0):
-    world = bpy.data.worlds.new("world")
-    if bpy.app.version < (5, 0, 0):
-        world.use_nodes = True
-    world.color = color
-    bg = next(n for n in world.node_tree.nodes if n.bl_idname == "ShaderNodeBackground")
-    bg.inputs["Color"].default_value = (*color, 1.0)
-    bg.inputs["Strength"].default_value = strength
-    scene.world = world
-
-
 def blobs_and_meshes(mat):
     """The ball and the tube as blobs (an empty, a curve) and as meshes (Cycles' stand-ins, which
-    render() keeps out of the engine's picture), all wearing `mat`."""
+    render_still() keeps out of the engine's picture), all wearing `mat`."""
     scene = bpy.context.scene
     scene.skeleton_blobs.device = "CPU"
     ball = new_empty("Ball", BALL[0], BALL[1])
@@ -206,8 +73,8 @@ def test_each_light_type_lights_the_blobs_as_cycles_lights_the_meshes(addon, tmp
     scene = blobs_and_meshes(material("grey"))
     settings = dict(LIGHTS[kind])
     add_light(kind, settings.pop("loc"), **settings)
-    ours = render(scene, "SKELETON_BLOBS", tmp_path / "ours.exr", 32)
-    cycles = render(scene, "CYCLES", tmp_path / "cycles.exr", 256)
+    ours = render_still(scene, "SKELETON_BLOBS", tmp_path / "ours.exr", 32)
+    cycles = render_still(scene, "CYCLES", tmp_path / "cycles.exr", 256)
     err, count = lit_error(ours, cycles)
     assert count > 1200, count  # both shapes, most of their lit sides
     print(f"{kind}: mean absolute error {err:.4f} of the mean over {count} directly lit pixels")
@@ -226,9 +93,9 @@ def test_a_blob_casts_the_shadow_cycles_casts(addon, tmp_path):
     masks = []
     for engine, samples in (("SKELETON_BLOBS", 16), ("CYCLES", 128)):
         sun.data.use_shadow = True
-        lit = render(scene, engine, tmp_path / f"{engine}-shadow.exr", samples)
+        lit = render_still(scene, engine, tmp_path / f"{engine}-shadow.exr", samples)
         sun.data.use_shadow = False
-        unlit = render(scene, engine, tmp_path / f"{engine}-none.exr", samples)
+        unlit = render_still(scene, engine, tmp_path / f"{engine}-none.exr", samples)
         both = (lit[..., 3] > 0.999) & (unlit[..., 3] > 0.999)
         lum, ref = lit[..., :3].mean(-1), unlit[..., :3].mean(-1)
         masks.append(both & (ref > 0.05) & (lum < 0.5 * ref))
@@ -257,8 +124,8 @@ def test_roughness_and_base_colour_change_the_picture_as_in_cycles(addon, tmp_pa
     sizes = {"ours": [], "cycles": []}
     for rough in (0.3, 0.5, 0.8):
         node.inputs["Roughness"].default_value = rough
-        ours = render(scene, "SKELETON_BLOBS", tmp_path / "ours.exr", 16)
-        cycles = render(scene, "CYCLES", tmp_path / "cycles.exr", 128)
+        ours = render_still(scene, "SKELETON_BLOBS", tmp_path / "ours.exr", 16)
+        cycles = render_still(scene, "CYCLES", tmp_path / "cycles.exr", 128)
         sizes["ours"].append(highlight_size(ours))
         sizes["cycles"].append(highlight_size(cycles))
         tint = lambda img: img[..., 0].sum() / img[..., 1].sum()  # noqa: E731
@@ -277,12 +144,12 @@ def test_the_world_lights_the_blobs_and_is_seen_behind_them(addon, tmp_path):
     scene = blobs_and_meshes(material("grey"))
     black_world(scene, (0.3, 0.4, 0.5), 2.0)
     scene.skeleton_blobs.lighting = "SCENE"  # no light: Automatic would take the studio light
-    ours = render(scene, "SKELETON_BLOBS", tmp_path / "ours.exr", 64)
-    cycles = render(scene, "CYCLES", tmp_path / "cycles.exr", 256)
+    ours = render_still(scene, "SKELETON_BLOBS", tmp_path / "ours.exr", 64)
+    cycles = render_still(scene, "CYCLES", tmp_path / "cycles.exr", 256)
     err, count = lit_error(ours, cycles)
     print(f"world: mean absolute error {err:.4f} over {count} pixels")
     assert count > 1500 and err <= 0.05, (err, count)
-    opaque = render(scene, "SKELETON_BLOBS", tmp_path / "opaque.exr", 1, transparent=False)
+    opaque = render_still(scene, "SKELETON_BLOBS", tmp_path / "opaque.exr", 1, transparent=False)
     assert np.allclose(opaque[0, 0], (0.6, 0.8, 1.0, 1.0), atol=1e-5)
 
 
@@ -337,8 +204,8 @@ def test_a_principled_material_shades_as_in_cycles(addon, tmp_path, settings):
     scene = blobs_and_meshes(material("principled", (0.7, 0.5, 0.3), settings))
     add_light("POINT", (-2.5, -4.0, 3.0), energy=600.0, shadow_soft_size=0.2)
     add_light("AREA", (3.5, -3.0, 1.0), energy=400.0, shape="DISK", size=1.0)
-    ours = render(scene, "SKELETON_BLOBS", tmp_path / "ours.exr", 32)
-    cycles = render(scene, "CYCLES", tmp_path / "cycles.exr", 256)
+    ours = render_still(scene, "SKELETON_BLOBS", tmp_path / "ours.exr", 32)
+    cycles = render_still(scene, "CYCLES", tmp_path / "cycles.exr", 256)
     err, count = lit_error(ours, cycles)
     print(f"principled {settings}: mean absolute error {err:.4f} over {count} pixels")
     assert count > 1500 and err <= 0.05, (err, count)
@@ -355,7 +222,7 @@ def test_the_exported_scene_renders_the_lit_picture_f12_renders(addon, tmp_path)
     black_world(scene, (0.2, 0.3, 0.4), 0.5)
     add_light("AREA", (-2.0, -4.5, 2.0), energy=500.0, shape="ELLIPSE", size=1.2, size_y=0.5)
     add_light("SPOT", (2.5, -4.0, 3.0), energy=900.0, spot_size=math.radians(40), spot_blend=0.3)
-    f12 = render(scene, "SKELETON_BLOBS", tmp_path / "f12.exr", 8)
+    f12 = render_still(scene, "SKELETON_BLOBS", tmp_path / "f12.exr", 8)
     path = str(tmp_path / "scene.json")
     assert bpy.ops.skeleton_blobs.export_json(filepath=path) == {"FINISHED"}
     exported = load_scene(path)

@@ -10,11 +10,18 @@ import pytest
 
 bpy = pytest.importorskip("bpy")
 
-from test_blender_lights import add_light, black_world, material, sphere_mesh  # noqa: E402
 
 from skeleton_blobs.backend.output import read_exr  # noqa: E402
 
-from helpers_blender import add_camera, new_empty  # noqa: E402
+from helpers_blender import (  # noqa: E402
+    add_camera,
+    add_light,
+    black_world,
+    direct_light_cycles,
+    material,
+    new_empty,
+    sphere_mesh,
+)
 
 pytestmark = pytest.mark.blender
 
@@ -56,13 +63,7 @@ def render_exr(scene, engine, path, samples, stand_ins=()):
     for ob in stand_ins:
         ob.hide_render = engine != "CYCLES"
     if engine == "CYCLES":
-        scene.cycles.samples = samples
-        scene.cycles.device = "CPU"
-        scene.cycles.use_denoising = False
-        scene.cycles.use_adaptive_sampling = False
-        scene.cycles.max_bounces = 0
-        scene.cycles.pixel_filter_type = "BOX"
-        scene.cycles.filter_width = 1.0
+        direct_light_cycles(scene, samples)
     else:
         scene.skeleton_blobs.samples = samples
         scene.skeleton_blobs.device = "CPU"

@@ -10,34 +10,9 @@ import pytest
 
 bpy = pytest.importorskip("bpy")
 
-from test_blender_lights import add_light, black_world, load_rgba, sphere_mesh  # noqa: E402
-
-from helpers_blender import add_camera, new_empty  # noqa: E402
+from helpers_blender import add_camera, add_light, black_world, new_empty, render_still, sphere_mesh  # noqa: E402
 
 pytestmark = pytest.mark.blender
-
-
-def render(scene, engine, path, samples, meshes=False):
-    scene.render.engine = engine
-    scene.render.film_transparent = True
-    scene.render.image_settings.file_format = "OPEN_EXR"
-    scene.render.image_settings.color_depth = "32"
-    scene.render.filepath = str(path)
-    scene.view_settings.view_transform = "Standard"
-    if engine == "CYCLES":
-        scene.cycles.samples = samples
-        scene.cycles.device = "CPU"
-        scene.cycles.use_denoising = False
-        scene.cycles.use_adaptive_sampling = False
-        scene.cycles.max_bounces = 0
-        scene.cycles.pixel_filter_type = "BOX"
-        scene.cycles.filter_width = 1.0
-        scene.cycles.seed = 3
-    else:
-        scene.skeleton_blobs.samples = samples
-        scene.skeleton_blobs.use_scene_meshes = meshes
-    bpy.ops.render.render(write_still=True)
-    return load_rgba(path)
 
 
 def principled(name):
@@ -239,8 +214,8 @@ def test_a_textured_material_matches_cycles(addon, tmp_path, textured, on_mesh):
     if textured in ON_MESH_ONLY and not on_mesh:
         pytest.skip("a mesh's UV map")
     scene = ball_scene(textured, on_mesh)
-    ours = render(scene, "SKELETON_BLOBS", tmp_path / "ours.exr", 16, meshes=on_mesh)
-    cycles = render(scene, "CYCLES", tmp_path / "cycles.exr", 64)
+    ours = render_still(scene, "SKELETON_BLOBS", tmp_path / "ours.exr", 16, meshes=on_mesh)
+    cycles = render_still(scene, "CYCLES", tmp_path / "cycles.exr", 64)
     both = (ours[..., 3] > 0.999) & (cycles[..., 3] > 0.999)
     assert both.sum() > 1200
     err = np.abs(ours[..., :3] - cycles[..., :3])[both].mean() / cycles[..., :3][both].mean()
@@ -252,8 +227,8 @@ def test_a_textured_material_matches_cycles(addon, tmp_path, textured, on_mesh):
         tree.links.remove(lk)
     tree.links.new(bsdf.outputs[0], out.inputs["Surface"])
     bsdf.inputs["Base Color"].default_value = (1.0, 1.0, 1.0, 1.0)
-    flat_ours = render(scene, "SKELETON_BLOBS", tmp_path / "flat_ours.exr", 16, meshes=on_mesh)
-    flat_cycles = render(scene, "CYCLES", tmp_path / "flat_cycles.exr", 64)
+    flat_ours = render_still(scene, "SKELETON_BLOBS", tmp_path / "flat_ours.exr", 16, meshes=on_mesh)
+    flat_cycles = render_still(scene, "CYCLES", tmp_path / "flat_cycles.exr", 64)
     lit = both & (flat_cycles[..., :3].mean(-1) > 0.05) & (flat_ours[..., :3].mean(-1) > 0.05)
     a_ours = (ours[..., :3] / np.maximum(flat_ours[..., :3], 1e-6))[lit]
     a_cyc = (cycles[..., :3] / np.maximum(flat_cycles[..., :3], 1e-6))[lit]
