@@ -190,9 +190,11 @@ def programs(wp, device: str, sh, scene: ValidScene | None) -> None:
     f32, i32 = np.float32, np.int32
     if progs is None:
         ranges, code, par, table = np.zeros((1, 2), i32), np.zeros((1, 8), i32), np.zeros((1, 4), f32), np.zeros((1, 4))
+        flags = np.zeros(1, i32)
     else:
-        ranges, code, par, table = progs.ranges, progs.code, progs.params, progs.table
+        ranges, code, par, table, flags = progs.ranges, progs.code, progs.params, progs.table, progs.flags
     sh.prog_range = wp.array(ranges, dtype=wp.vec2i, device=device)
+    sh.prog_flags = wp.array(flags, dtype=int, device=device)
     sh.prog_code_a = wp.array(np.ascontiguousarray(code[:, :4]), dtype=wp.vec4i, device=device)
     sh.prog_code_b = wp.array(np.ascontiguousarray(code[:, 4:]), dtype=wp.vec4i, device=device)
     sh.prog_par = wp.array(par.astype(f32), dtype=wp.vec4, device=device)

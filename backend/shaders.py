@@ -5,7 +5,8 @@ nodes.py); scripts may write programs themselves.
 
 Registers hold four floats (a colour or vector in x, y, z; a value in x). A program leaves the
 surface in four registers: OUT_BASE (base colour), OUT_SURFACE (roughness, metallic, dielectric
-reflectance at normal incidence), OUT_EMISSION (emitted radiance) and OUT_ALPHA (x)."""
+reflectance at normal incidence), OUT_EMISSION (emitted radiance) and OUT_ALPHA (x); a NORMAL
+instruction sets its shading normal (a Bump node's, say)."""
 
 from __future__ import annotations
 
@@ -24,7 +25,8 @@ RAMP_TABLE = 256  # a colour ramp's samples, as Cycles bakes it
 # opcodes: each instruction's `mode` and `params` are described by its entry
 OPS = {
     "CONST": 0,      # out = params (all four)
-    "TEXCOORD": 1,   # out = the hit's coordinates, mode TEXCOORDS' index: generated, object, normal (object space), UV
+    "TEXCOORD": 1,   # out = the hit's coordinates, mode TEXCOORDS' index; params[0] 1 or 2: at the pixel's
+    #                  footprint's neighbour along x or y times params[1] (a Bump's heights there, its filter width)
     "MAPPING": 2,    # out = a (a vector) mapped with b location, c rotation (XYZ Euler), d scale; mode MAPPINGS' index
     "CHECKER": 3,    # a vector, b colour 1, c colour 2, d scale (x): out the colour (mode 0), (fac, fac, fac) (1)
     "GRADIENT": 4,   # a vector; mode GRADIENTS' index: out (f, f, f)
@@ -55,6 +57,9 @@ OPS = {
     "VORONOI": 22,   # 3-D: a vector, b (scale, detail, roughness, lacunarity), c (exponent, randomness, normalize):
     #                  mode = 16 output (distance, colour, position) + 4 metric (Euclidean, Manhattan, Chebychev,
     #                  Minkowski) + feature (F1, F2)
+    "BUMP": 24,      # Cycles' bump: a (centre, x, y heights), b (strength, distance, filter width), c the normal
+    #                  in (-1: the hit's); mode 1 inverted: out the world normal
+    "NORMAL": 25,    # the shading normal = a (world, normalised; a zero vector leaves the hit's): out = it
 }
 IMAGE_EXTENSIONS = ("REPEAT", "EXTEND", "CLIP", "MIRROR")
 MAX_IMAGE_TEXELS = 64 * 1024 * 1024  # a scene's images together (texels)
@@ -69,7 +74,11 @@ VMATH_OPS = ("ADD", "SUBTRACT", "MULTIPLY", "DIVIDE", "SCALE", "LENGTH", "DISTAN
 MIX_BLENDS = ("MIX", "ADD", "MULTIPLY", "SUBTRACT", "SCREEN", "DIVIDE", "DIFFERENCE", "DARKEN", "LIGHTEN",
               "OVERLAY", "EXCLUSION", "SOFT_LIGHT", "LINEAR_LIGHT")
 GRADIENTS = ("LINEAR", "QUADRATIC", "EASING", "DIAGONAL", "RADIAL", "QUADRATIC_SPHERE", "SPHERICAL")
-TEXCOORDS = ("GENERATED", "OBJECT", "NORMAL", "UV")
+# Texture Coordinate's outputs (generated, object, object-space normal, UV, camera, window,
+# reflection), then Geometry's (world position, world normal, incoming)
+TEXCOORDS = ("GENERATED", "OBJECT", "NORMAL", "UV", "CAMERA", "WINDOW", "REFLECTION", "POSITION", "WORLD_NORMAL",
+             "INCOMING")
+PROGRAM_BUMP = 1  # ValidPrograms.flags: the program offsets coordinates to a pixel's neighbours
 MAPPINGS = ("POINT", "TEXTURE", "VECTOR", "NORMAL")
 
 
@@ -120,6 +129,8 @@ class Program:
                 raise SceneError(f"{where}.params: expected four finite numbers")
             if ins.op == "RAMP" and not (0 <= p[0] and p[0] + p[1] <= rows and p[1] >= 2):
                 raise SceneError(f"{where}: its ramp is not in the program's table")
+            if ins.op == "TEXCOORD" and not (0 <= ins.mode < len(TEXCOORDS) and p[0] in (0.0, 1.0, 2.0)):
+                raise SceneError(f"{where}: expected a mode of 0 to {len(TEXCOORDS) - 1} and an offset of 0, 1 or 2")
             if ins.op == "IMAGE" and not (0 <= p[0] < len(self.images) and p[0] == int(p[0])):
                 raise SceneError(f"{where}: its image is not among the program's {len(self.images)}")
         for k, img in enumerate(self.images):
@@ -139,6 +150,7 @@ class ValidPrograms:
     params: np.ndarray  # (I, 4) float32
     table: np.ndarray  # (R, 4) float32, at least one row
     images: tuple = ()  # every program's images, in order (IMAGE's params[0] shifted to it)
+    flags: np.ndarray | None = None  # (P,) int32: PROGRAM_BUMP where a TEXCOORD is offset
 
     @property
     def count(self) -> int:
@@ -151,12 +163,13 @@ def validate_programs(programs) -> ValidPrograms | None:
         raise SceneError("programs: expected a list")
     if not programs:
         return None
-    code, params, ranges, tables, rows, images = [], [], [], [], 0, []
+    code, params, ranges, tables, rows, images, flags = [], [], [], [], 0, [], []
     for k, prog in enumerate(programs):
         if not isinstance(prog, Program):
             raise SceneError(f"programs[{k}]: expected a program")
         prog.validate(f"programs[{k}] ({prog.name})")
         ranges.append((len(code), len(prog.instructions)))
+        flags.append(PROGRAM_BUMP if any(i.op == "TEXCOORD" and i.params[0] != 0.0 for i in prog.instructions) else 0)
         for ins in prog.instructions:
             args = (list(ins.args) + [-1, -1, -1, -1])[:4]
             code.append([OPS[ins.op], ins.out, *args, int(ins.mode), 0])
@@ -177,7 +190,7 @@ def validate_programs(programs) -> ValidPrograms | None:
     table = np.concatenate(tables) if tables else np.zeros((1, 4))
     return ValidPrograms(names=tuple(p.name for p in programs), ranges=np.array(ranges, np.int32),
                          code=np.array(code, np.int32), params=np.array(params, np.float32),
-                         table=table.astype(np.float32), images=tuple(images))
+                         table=table.astype(np.float32), images=tuple(images), flags=np.array(flags, np.int32))
 
 
 # --- Cycles' hash (util/hash.h), for the noise texture's constant seeds -----------------------------

@@ -175,10 +175,70 @@ def bricks(tree, bsdf):
     link(tree, node.outputs["Color"], bsdf.inputs["Base Color"])
 
 
+def bump_noise(tree, bsdf):
+    noise = tree.nodes.new("ShaderNodeTexNoise")
+    noise.inputs["Scale"].default_value, noise.inputs["Detail"].default_value = 4.0, 1.0
+    bump = tree.nodes.new("ShaderNodeBump")
+    bump.inputs["Distance"].default_value, bump.inputs["Strength"].default_value = 0.3, 0.9
+    link(tree, noise.outputs["Fac"], bump.inputs["Height"])
+    link(tree, bump.outputs["Normal"], bsdf.inputs["Normal"])
+    bsdf.inputs["Base Color"].default_value = (0.7, 0.6, 0.5, 1.0)
+
+
+def bump_checker_inverted(tree, bsdf):
+    """A bumped checker's colour over a diffuse, the bump inverted and fed a Geometry normal."""
+    out = next(n for n in tree.nodes if n.bl_idname == "ShaderNodeOutputMaterial")
+    diffuse = tree.nodes.new("ShaderNodeBsdfDiffuse")
+    wave = tree.nodes.new("ShaderNodeTexWave")
+    wave.inputs["Scale"].default_value, wave.inputs["Distortion"].default_value = 2.0, 0.0
+    geometry = tree.nodes.new("ShaderNodeNewGeometry")
+    bump = tree.nodes.new("ShaderNodeBump")
+    bump.invert = True
+    bump.inputs["Distance"].default_value = 0.05
+    link(tree, wave.outputs["Fac"], bump.inputs["Height"])
+    link(tree, geometry.outputs["Normal"], bump.inputs["Normal"])
+    link(tree, bump.outputs["Normal"], diffuse.inputs["Normal"])
+    link(tree, wave.outputs["Color"], diffuse.inputs["Color"])
+    link(tree, diffuse.outputs[0], out.inputs["Surface"])
+
+
+def camera_window(tree, bsdf):
+    coord = tree.nodes.new("ShaderNodeTexCoord")
+    tex = tree.nodes.new("ShaderNodeTexChecker")
+    tex.inputs["Scale"].default_value = 1.5
+    mix = tree.nodes.new("ShaderNodeMix")
+    mix.data_type, mix.blend_type = "RGBA", "MULTIPLY"
+    mix.inputs[0].default_value = 1.0
+    link(tree, coord.outputs["Camera"], tex.inputs["Vector"])
+    link(tree, tex.outputs["Color"], mix.inputs[6])
+    link(tree, coord.outputs["Window"], mix.inputs[7])
+    link(tree, mix.outputs[2], bsdf.inputs["Base Color"])
+
+
+def reflection_geometry(tree, bsdf):
+    coord = tree.nodes.new("ShaderNodeTexCoord")
+    geometry = tree.nodes.new("ShaderNodeNewGeometry")
+    half = tree.nodes.new("ShaderNodeVectorMath")
+    half.operation = "MULTIPLY_ADD"
+    half.inputs[1].default_value, half.inputs[2].default_value = (0.5, 0.5, 0.5), (0.5, 0.5, 0.5)
+    tex = tree.nodes.new("ShaderNodeTexChecker")
+    tex.inputs["Scale"].default_value = 2.0
+    mix = tree.nodes.new("ShaderNodeMix")
+    mix.data_type = "RGBA"
+    link(tree, coord.outputs["Reflection"], half.inputs[0])
+    link(tree, geometry.outputs["Position"], tex.inputs["Vector"])
+    link(tree, tex.outputs["Fac"], mix.inputs[0])
+    link(tree, half.outputs[0], mix.inputs[6])
+    link(tree, geometry.outputs["Incoming"], mix.inputs[7])
+    link(tree, mix.outputs[2], bsdf.inputs["Base Color"])
+
+
 MATERIALS = {"checker": checker, "noise_ramp": noise_ramp, "noise_color": noise_color,
              "object_gradient": object_gradient, "math_separate": math_separate, "group_hsv": group_hsv,
              "mix_shader": mix_shader, "image_uv": image_uv, "image_generated_closest": image_generated_closest,
-             "wave_magic": wave_magic, "voronoi": voronoi, "bricks": bricks}
+             "wave_magic": wave_magic, "voronoi": voronoi, "bricks": bricks, "bump_noise": bump_noise,
+             "bump_checker_inverted": bump_checker_inverted, "camera_window": camera_window,
+             "reflection_geometry": reflection_geometry}
 ON_MESH_ONLY = {"image_uv"}  # (a blob's UV is its Generated coordinates: a UV sphere's map is not that)
 
 
@@ -219,23 +279,28 @@ def test_a_textured_material_matches_cycles(addon, tmp_path, textured, on_mesh):
     both = (ours[..., 3] > 0.999) & (cycles[..., 3] > 0.999)
     assert both.sum() > 1200
     err = np.abs(ours[..., :3] - cycles[..., :3])[both].mean() / cycles[..., :3][both].mean()
-    # the albedo: the picture over the same scene's with a flat white material
+    # the albedo: the picture over the same scene's with a flat white material (and no bump: a
+    # Bump's pattern is in the shading)
     bsdf = next(n for n in bpy.data.materials["tex"].node_tree.nodes if n.bl_idname == "ShaderNodeBsdfPrincipled")
     out = next(n for n in bpy.data.materials["tex"].node_tree.nodes if n.bl_idname == "ShaderNodeOutputMaterial")
     tree = bpy.data.materials["tex"].node_tree
-    for lk in list(bsdf.inputs["Base Color"].links) + list(out.inputs["Surface"].links):
+    for lk in list(bsdf.inputs["Base Color"].links) + list(bsdf.inputs["Normal"].links) + list(
+            out.inputs["Surface"].links):
         tree.links.remove(lk)
     tree.links.new(bsdf.outputs[0], out.inputs["Surface"])
     bsdf.inputs["Base Color"].default_value = (1.0, 1.0, 1.0, 1.0)
     flat_ours = render_still(scene, "SKELETON_BLOBS", tmp_path / "flat_ours.exr", 16, meshes=on_mesh)
     flat_cycles = render_still(scene, "CYCLES", tmp_path / "flat_cycles.exr", 64)
     lit = both & (flat_cycles[..., :3].mean(-1) > 0.05) & (flat_ours[..., :3].mean(-1) > 0.05)
-    a_ours = (ours[..., :3] / np.maximum(flat_ours[..., :3], 1e-6))[lit]
-    a_cyc = (cycles[..., :3] / np.maximum(flat_cycles[..., :3], 1e-6))[lit]
+    if textured.startswith("bump"):  # a Bump's pattern is in the shading: what it changes, not a ratio
+        a_ours, a_cyc = (ours - flat_ours)[..., :3][both], (cycles - flat_cycles)[..., :3][both]
+    else:
+        a_ours = (ours[..., :3] / np.maximum(flat_ours[..., :3], 1e-6))[lit]
+        a_cyc = (cycles[..., :3] / np.maximum(flat_cycles[..., :3], 1e-6))[lit]
     corr = np.corrcoef(a_ours.ravel(), a_cyc.ravel())[0, 1]
     print(f"{textured} on a {'mesh' if on_mesh else 'blob'}: relative MAE {err:.3f}, albedo correlation {corr:.3f} "
           f"(albedo spread {a_cyc.std():.3f})")
-    assert a_cyc.std() > 0.05  # a pattern, not a flat colour
+    assert a_cyc.std() > (0.02 if textured.startswith("bump") else 0.05)  # a pattern, not a flat colour
     assert err <= 0.15 and corr >= 0.85, (err, corr)
 
 

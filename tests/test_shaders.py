@@ -153,3 +153,45 @@ def test_a_line_blobs_uv_runs_along_it_and_around_it(renderer):
     rows = np.nonzero(hit.any(axis=1))[0]
     top, bottom = res.rgba[rows[3], :, 0][hit[rows[3]]], res.rgba[rows[-4], :, 0][hit[rows[-4]]]
     assert bottom.mean() < 0.3 * top.mean()  # v: 1 at the north pole (the picture's top)
+
+
+def test_a_bump_tilts_the_normal_by_the_heights_surface_gradient(renderer):
+    """Bump (Cycles' svm_node_set_bump) of the height h = Object x at distance s: the shading
+    normal is normalize(N - s grad_t h), grad_t h the part of x's gradient along the surface;
+    the heights at the footprint's neighbours are those of the same program (PROGRAM_BUMP)."""
+    s = 0.3
+    prog = Program("bump", [
+        Instruction("TEXCOORD", 4, mode=1),
+        Instruction("TEXCOORD", 5, mode=1, params=(1.0, 0.1, 0.0, 0.0)),
+        Instruction("TEXCOORD", 6, mode=1, params=(2.0, 0.1, 0.0, 0.0)),
+        Instruction("PACK", 7, (4, 5, 6, 4)),
+        Instruction("CONST", 8, params=(1.0, s, 0.1, 0.0)),
+        Instruction("BUMP", 9, (7, 8, -1)),
+        Instruction("NORMAL", 10, (9,)),
+    ])
+    scene = make_scene("single_layer_scaled", [([0.0, 0.0, 0.0], 1.0)], camera=persp_camera(eye=(0.0, -6.0, 0.0)),
+                       width=48, height=48)
+    plain = renderer.render(scene)
+    scene.programs, scene.objects[0].program = [prog], 0
+    bumped = renderer.render(scene)
+    hit = (plain.object_id == 1) & (bumped.object_id == 1)
+    assert hit.sum() > 300
+    n, b = plain.normal[hit], bumped.normal[hit]
+    grad = np.array([1.0, 0.0, 0.0]) - (n @ np.array([1.0, 0.0, 0.0]))[:, None] * n
+    want = n - s * grad
+    want /= np.linalg.norm(want, axis=1)[:, None]
+    err = np.degrees(np.arccos(np.clip((want * b).sum(1), -1.0, 1.0)))
+    assert err.max() < 0.1, err.max()
+    # inverted, it tilts the other way
+    prog.instructions[5] = Instruction("BUMP", 9, (7, 8, -1), mode=1)
+    inverted = renderer.render(scene).normal[hit]
+    assert np.all((inverted - n) @ np.array([1.0, 0.0, 0.0]) > -1e-4) and np.all((b - n) @ [1.0, 0.0, 0.0] < 1e-4)
+
+
+def test_texture_coordinates_out_of_range_are_refused():
+    from skeleton_blobs.backend.shaders import TEXCOORDS, validate_programs
+
+    for ins in (Instruction("TEXCOORD", 4, mode=len(TEXCOORDS)), Instruction("TEXCOORD", 4, params=(3.0, 0, 0, 0))):
+        with pytest.raises(SceneError, match="offset"):
+            validate_programs([Program("bad", [ins])])
+    assert validate_programs([Program("ok", [Instruction("TEXCOORD", 4, params=(1.0, 0.1, 0, 0))])]).flags[0] == 1

@@ -23,12 +23,17 @@ from ...backend.shaders import (
     OUT_SURFACE,
     RAMP_TABLE,
     REGISTERS,
+    TEXCOORDS,
     VMATH_OPS,
     Instruction,
     Program,
 )
 
-TEXCOORD_OUTPUTS = {"Generated": 0, "Object": 1, "Normal": 2, "UV": 3}
+TEXCOORD_OUTPUTS = {name: TEXCOORDS.index(key) for name, key in (
+    ("Generated", "GENERATED"), ("Object", "OBJECT"), ("Normal", "NORMAL"), ("UV", "UV"), ("Camera", "CAMERA"),
+    ("Window", "WINDOW"), ("Reflection", "REFLECTION"))}
+GEOMETRY_OUTPUTS = {"Position": TEXCOORDS.index("POSITION"), "Normal": TEXCOORDS.index("WORLD_NORMAL"),
+                    "Incoming": TEXCOORDS.index("INCOMING")}
 
 
 class Unsupported(Exception):
@@ -48,6 +53,8 @@ class _Compiler:
         self.notes: list = []  # what is approximated (the program still runs): named, as unread
         self.next = 4
         self.textured = False  # a texture, a link or an emission: worth a program
+        self.offset = 0  # 1 or 2 while a Bump node's height is compiled at the footprint's x or y neighbour
+        self.width = 0.0  # that Bump's filter width
 
     def reg(self) -> int:
         if self.next >= REGISTERS:
@@ -61,6 +68,11 @@ class _Compiler:
         out = self.reg()
         self.code.append(Instruction(op, out, tuple(args), int(mode), tuple(float(p) for p in params)))
         return out
+
+    def texcoord(self, mode: int) -> int:
+        """The hit's coordinates `mode` (TEXCOORDS' index), at the offset being compiled."""
+        self.textured = True
+        return self.emit("TEXCOORD", mode=mode, params=(float(self.offset), self.width, 0.0, 0.0))
 
     def const(self, value) -> int:
         """A constant's register (one per distinct value)."""
@@ -84,7 +96,7 @@ class _Compiler:
         if from_node is None:  # an unlinked group input: the group node's own socket
             return self.value(from_socket, ctx, want)
         self.textured = True
-        key = (ctx, from_node.name, from_socket.identifier)
+        key = (ctx, from_node.name, from_socket.identifier, self.offset, self.width)
         if key not in self.memo:
             self.memo[key] = self.node(from_node, from_socket, ctx)
         r = self.memo[key]
@@ -100,8 +112,7 @@ class _Compiler:
     def vector_or_generated(self, node, ctx, name="Vector") -> int:
         socket = node.inputs.get(name)
         if socket is None or _link(socket) is None:  # a texture's default: Generated coordinates
-            self.textured = True
-            return self.emit("TEXCOORD", mode=0)
+            return self.texcoord(TEXCOORDS.index("GENERATED"))
         return self.value(socket, ctx, "VECTOR")
 
     def node(self, node, socket, ctx) -> int:
@@ -113,9 +124,17 @@ class _Compiler:
         if kind == "ShaderNodeTexCoord":
             if out not in TEXCOORD_OUTPUTS:
                 raise Unsupported(f"the {out} output of Texture Coordinate")
-            return self.emit("TEXCOORD", mode=TEXCOORD_OUTPUTS[out])
+            if getattr(node, "object", None) is not None and out in ("Generated", "Object", "Normal"):
+                raise Unsupported(f"Texture Coordinate '{printable(node.name)}' of another object")
+            return self.texcoord(TEXCOORD_OUTPUTS[out])
+        if kind == "ShaderNodeNewGeometry":
+            if out not in GEOMETRY_OUTPUTS:
+                raise Unsupported(f"the {out} output of Geometry")
+            return self.texcoord(GEOMETRY_OUTPUTS[out])
         if kind == "ShaderNodeUVMap":
-            return self.emit("TEXCOORD", mode=3)
+            return self.texcoord(TEXCOORDS.index("UV"))
+        if kind == "ShaderNodeBump":
+            return self.bump(node, ctx)
         if kind == "ShaderNodeValue":
             return self.const(node.outputs[0].default_value)
         if kind == "ShaderNodeRGB":
@@ -258,9 +277,56 @@ class _Compiler:
         self.images.append(texels)
         socket = node.inputs.get("Vector")
         vector = (self.value(socket, ctx, "VECTOR") if socket is not None and _link(socket) is not None
-                  else self.emit("TEXCOORD", mode=3))  # an image's default: UV
+                  else self.texcoord(TEXCOORDS.index("UV")))  # an image's default: UV
         self.textured = True
         return self.emit("IMAGE", (vector,), mode, (len(self.images) - 1, 0.0, 0.0, 0.0))
+
+    def bump(self, node, ctx) -> int:
+        """Cycles' Bump: its height at the hit and, compiled again, at the pixel's footprint's x
+        and y neighbours (filter width along them); the world normal it perturbs."""
+        inp = node.inputs
+        normal = inp.get("Normal")
+        normal_in = self.value(normal, ctx, "VECTOR") if _link(normal) is not None else -1
+        height = inp["Height"]
+        if _link(height) is None:  # a constant height: no slope, the normal unchanged
+            return normal_in if normal_in >= 0 else self.texcoord(TEXCOORDS.index("WORLD_NORMAL"))
+        if self.offset != 0:
+            raise Unsupported(f"the Bump node '{printable(node.name)}' inside another's height")
+        socket = inp.get("Filter Width")  # (a constant of the node in Cycles, as here)
+        width = float(socket.default_value) if socket is not None else 0.1
+        if not (math.isfinite(width) and width > 0.0):
+            raise Unsupported(f"the filter width {width} of Bump '{printable(node.name)}'")
+        if socket is not None and _link(socket) is not None:
+            self.notes.append(f"a linked Filter Width of Bump '{printable(node.name)}' (its own value is used)")
+        heights = []
+        for offset in (0, 1, 2):
+            self.offset, self.width = offset, (width if offset else 0.0)
+            try:
+                heights.append(self.value(height, ctx, "FLOAT"))
+            finally:
+                self.offset, self.width = 0, 0.0
+        opt = self.emit("PACK", (self.value(inp["Strength"], ctx, "FLOAT"), self.value(inp["Distance"], ctx, "FLOAT"),
+                                 self.const(width), self.const(0.0)))
+        packed = self.emit("PACK", (*heights, self.const(0.0)))
+        return self.emit("BUMP", (packed, opt, normal_in), 1 if node.invert else 0)
+
+    def normal(self, node, ctx):
+        """The register of a closure's Normal input where it is linked, else None (the hit's)."""
+        socket = node.inputs.get("Normal")
+        return self.value(socket, ctx, "VECTOR") if _link(socket) is not None else None
+
+    def normals(self, a, b, fac=None):
+        """Two closures' normals as one (None where both are the hit's): mixed by fac, or summed,
+        then normalised by the NORMAL instruction (Cycles shades each closure with its own)."""
+        if a is None and b is None:
+            return None
+        if a != b:
+            self.notes.append("a mix of shaders with different normals (their normals are blended)")
+        hit = self.texcoord(TEXCOORDS.index("WORLD_NORMAL"))
+        a, b = hit if a is None else a, hit if b is None else b
+        if fac is None:
+            return self.emit("VMATH", (a, b, a), VMATH_OPS.index("ADD"))
+        return self.emit("MIX", (fac, a, b), MIX_BLENDS.index("MIX"), (1.0, 0.0, 0.0, 0.0))
 
     def mix(self, node, ctx) -> int:
         legacy = node.bl_idname == "ShaderNodeMixRGB"
@@ -282,13 +348,14 @@ class _Compiler:
 
     # --- closures -------------------------------------------------------------------------------
     def closure(self, socket, ctx):
-        """(base, surface, emission) registers of a shader socket's closure."""
+        """(base, surface, emission, normal) registers of a shader socket's closure (normal None:
+        the hit's)."""
         link = _link(socket)
         node = None
         if link is not None:
             node, _, ctx = _follow(link, ctx)
         if node is None:  # no closure: it adds nothing, as in Cycles (black)
-            return self.const((0.0, 0.0, 0.0)), self.const((1.0, 0.0, 0.0)), self.const((0.0, 0.0, 0.0))
+            return self.const((0.0, 0.0, 0.0)), self.const((1.0, 0.0, 0.0)), self.const((0.0, 0.0, 0.0)), None
         kind = node.bl_idname
         inp = node.inputs
         if node.mute:
@@ -312,31 +379,33 @@ class _Compiler:
             if _link(color) is not None or (strength is not None and (_link(strength) is not None
                                                                       or strength.default_value != 0.0)):
                 self.textured = True
-            return self.value(inp["Base Color"], ctx, "RGBA"), surface, emission
+            return self.value(inp["Base Color"], ctx, "RGBA"), surface, emission, self.normal(node, ctx)
         if kind == "ShaderNodeBsdfDiffuse":
-            return self.value(inp["Color"], ctx, "RGBA"), self.const((1.0, 0.0, 0.0)), self.const((0.0, 0.0, 0.0))
+            return (self.value(inp["Color"], ctx, "RGBA"), self.const((1.0, 0.0, 0.0)), self.const((0.0, 0.0, 0.0)),
+                    self.normal(node, ctx))
         if kind in ("ShaderNodeBsdfGlossy", "ShaderNodeBsdfAnisotropic"):
             self.textured = True  # (the viewport colour would lose the metal)
             surface = self.emit("PACK", (self.value(inp["Roughness"], ctx, "FLOAT"), self.const(1.0),
                                          self.const(0.0), self.const(0.0)))
-            return self.value(inp["Color"], ctx, "RGBA"), surface, self.const((0.0, 0.0, 0.0))
+            return self.value(inp["Color"], ctx, "RGBA"), surface, self.const((0.0, 0.0, 0.0)), self.normal(node, ctx)
         if kind == "ShaderNodeEmission":
             self.textured = True
             emission = self.emit("VMATH", (self.value(inp["Color"], ctx, "RGBA"), self.const(0.0),
                                            self.value(inp["Strength"], ctx, "FLOAT")), VMATH_OPS.index("SCALE"))
-            return self.const((0.0, 0.0, 0.0)), self.const((1.0, 0.0, 0.0)), emission
+            return self.const((0.0, 0.0, 0.0)), self.const((1.0, 0.0, 0.0)), emission, None
         if kind == "ShaderNodeMixShader":
             self.textured = True
             fac = self.value(inp[0], ctx, "FLOAT")
             a, b = self.closure(inp[1], ctx), self.closure(inp[2], ctx)
             mix = MIX_BLENDS.index("MIX")
-            return tuple(self.emit("MIX", (fac, x, y), mix, (1.0, 0.0, 0.0, 0.0)) for x, y in zip(a, b))
+            return (*(self.emit("MIX", (fac, x, y), mix, (1.0, 0.0, 0.0, 0.0)) for x, y in zip(a[:3], b[:3])),
+                    self.normals(a[3], b[3], fac))
         if kind == "ShaderNodeAddShader":
             self.textured = True
             a, b = self.closure(inp[0], ctx), self.closure(inp[1], ctx)
             add = VMATH_OPS.index("ADD")
             return (self.emit("VMATH", (a[0], b[0], a[0]), add), a[1],
-                    self.emit("VMATH", (a[2], b[2], a[2]), add))
+                    self.emit("VMATH", (a[2], b[2], a[2]), add), self.normals(a[3], b[3]))
         raise Unsupported(f"the {node.bl_label} shader")
 
 
@@ -459,9 +528,12 @@ def compile_material(mat):
     comp = _Compiler(mat.name)
     _GROUPS[:] = [tree]
     try:
-        base, surface, emission = comp.closure(out.inputs["Surface"], None)
+        base, surface, emission, normal = comp.closure(out.inputs["Surface"], None)
         for reg, target in ((base, OUT_BASE), (surface, OUT_SURFACE), (emission, OUT_EMISSION)):
             comp.code.append(Instruction("COPY", target, (reg,)))
+        if normal is not None:
+            comp.textured = True
+            comp.emit("NORMAL", (normal,))
     except Unsupported as exc:
         return None, [f"{exc} in material '{printable(mat.name)}' (its viewport colour is used)"]
     finally:

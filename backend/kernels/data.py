@@ -107,6 +107,8 @@ class SceneData:
 class CameraData:
     inv_proj: wp.mat44
     inv_view: wp.mat44
+    view: wp.mat44  # world -> camera (Blender's view space), for the Camera and Window coordinates
+    proj: wp.mat44  # camera -> clip (the identity for a panorama)
     is_ortho: int
     clip_start: float
     clip_end: float
@@ -175,6 +177,7 @@ class ShadeData:
     # textured materials (backend/shaders.py, docs/math.md 15); textured 0: none, nothing below is read
     textured: int
     prog_range: wp.array(dtype=wp.vec2i)  # per program: first instruction, count
+    prog_flags: wp.array(dtype=int)  # per program: shaders.PROGRAM_BUMP where it offsets Bump heights
     prog_code_a: wp.array(dtype=wp.vec4i)  # per instruction: op, out, a, b
     prog_code_b: wp.array(dtype=wp.vec4i)  # c, d, mode, -
     prog_par: wp.array(dtype=wp.vec4)

@@ -15,8 +15,8 @@ from .data import (
 )
 from .march import trace
 from .meshes import mesh_hit, mesh_look, trace_meshes
-from .shade import camera_ray, lens_jitter, pixel_jitter, sample_ray, shade, surface_normal
-from .shaders import blob_coordinates, mesh_coordinates, run_program
+from .shade import camera_ray, lens_jitter, pixel_jitter, sample_ray, sample_window, shade, surface_normal
+from .shaders import Hit, blob_hit, blob_program, mesh_hit_coordinates, mesh_program, program_footprint, run_program
 
 wp.set_module_options(MODULE_OPTIONS)
 
@@ -144,10 +144,7 @@ def _frame_function(lit: bool):
                 hit_t = tm
                 hit_id = int(0)
                 prog = int(-1)
-                gen = wp.vec3(0.0, 0.0, 0.0)
-                obj = wp.vec3(0.0, 0.0, 0.0)
-                nrm = wp.vec3(0.0, 0.0, 0.0)
-                uv = wp.vec3(0.0, 0.0, 0.0)
+                hit = Hit()
                 if owner >= 0:
                     p = o + d * t
                     n = surface_normal(sd, owner, p)
@@ -156,7 +153,10 @@ def _frame_function(lit: bool):
                     if wp.static(lit):
                         surface = sh.obj_mat[owner]
                         origin = p + n * sh.shadow_eps
-                    prog, gen, obj, nrm, uv = blob_coordinates(sd, sh, owner, p, n)
+                    prog = blob_program(sh, owner)
+                    if prog >= 0:
+                        hit = blob_hit(sd, sh, owner, p, n, -d, program_footprint(sh, cam, prog, px, py, t),
+                                       sample_window(cam, px, py, s, rx, ry))
                     hit_t = t
                     hit_id = owner + 1
                 else:
@@ -168,12 +168,16 @@ def _frame_function(lit: bool):
                     surface = ms.look_mat[look]
                     if wp.static(lit):
                         origin = p + ng * mesh_eps(sh, p)
-                    prog, gen, obj, nrm, uv = mesh_coordinates(sh, ms, inst, face, fu, fv, look, p, n)
+                    prog = mesh_program(sh, ms, look)
+                    if prog >= 0:
+                        hit = mesh_hit_coordinates(ms, inst, face, fu, fv, p, n, ng, -d,
+                                                   program_footprint(sh, cam, prog, px, py, tm),
+                                                   sample_window(cam, px, py, s, rx, ry))
                     hit_id = -(ms.inst_index[inst] + 1)
                 if held == 0:
                     emit = wp.vec3(0.0, 0.0, 0.0)
-                    if prog >= 0:
-                        base, surface, emit = run_program(sh, prog, base, surface, gen, obj, nrm, uv)
+                    if prog >= 0:  # the material's program: its colours, and its normal (a Bump's)
+                        base, surface, emit, n = run_program(sh, cam, prog, base, surface, hit)
                     if wp.static(lit):
                         color += shade_lit(sd, ms, sh, base, surface, p, n, origin, -d, s, seed,
                                            py * cam.image_width + px)

@@ -221,14 +221,29 @@ def lens_jitter(seed: int, idx: int):
 
 
 @wp.func
-def sample_ray(cam: CameraData, px: int, py: int, s: int, rx: float, ry: float, lx: float, ly: float):
-    """Sample s of pixel (px, py): the centre for s = 0, then R2 low-discrepancy points, rotated;
-    with an aperture, through the lens's point s of its own sequence (rotated by lx, ly)."""
+def sample_point(px: int, py: int, s: int, rx: float, ry: float):
+    """Sample s's point in pixel (px, py) (image pixels, rows from the top): the centre for s = 0,
+    then R2 low-discrepancy points, rotated by (rx, ry)."""
     jx = float(0.5)
     jy = float(0.5)
     if s > 0:
         jx = wp.mod(rx + float(s) * 0.7548776662, 1.0)
         jy = wp.mod(ry + float(s) * 0.5698402910, 1.0)
+    return float(px) + jx, float(py) + jy
+
+
+@wp.func
+def sample_window(cam: CameraData, px: int, py: int, s: int, rx: float, ry: float):
+    """Sample s's place in the image's [0, 1]^2 from its bottom left (the Window coordinates)."""
+    x, y = sample_point(px, py, s, rx, ry)
+    return wp.vec3(x / float(cam.image_width), 1.0 - y / float(cam.image_height), 0.0)
+
+
+@wp.func
+def sample_ray(cam: CameraData, px: int, py: int, s: int, rx: float, ry: float, lx: float, ly: float):
+    """Sample s of pixel (px, py) (sample_point); with an aperture, through the lens's point s of
+    its own sequence (rotated by lx, ly)."""
+    x, y = sample_point(px, py, s, rx, ry)
     lu = wp.mod(lx + float(s) * LENS_SEQUENCE_U, 1.0)
     lv = wp.mod(ly + float(s) * LENS_SEQUENCE_V, 1.0)
-    return camera_lens_ray(cam, float(px) + jx, float(py) + jy, 1, lu, lv)
+    return camera_lens_ray(cam, x, y, 1, lu, lv)

@@ -5,7 +5,8 @@ the Jenkins hash, the fBm, checker, gradient, mapping, math, mix, ramp, colour o
 import warp as wp
 
 from ..shaders import REGISTERS, random_float3_offset
-from .data import MODULE_OPTIONS, MeshData, SceneData, ShadeData
+from .data import MODULE_OPTIONS, CameraData, MeshData, SceneData, ShadeData
+from .shade import camera_ray
 
 wp.set_module_options(MODULE_OPTIONS)
 
@@ -792,15 +793,102 @@ def v3(r: Registers, k: int):
     return wp.vec3(r[k, 0], r[k, 1], r[k, 2])
 
 
+@wp.struct
+class Hit:
+    """A camera ray's hit as a material program reads it (docs/math.md 15.1): where, facing which
+    way, and its texture coordinates; dx and dy are the pixel's footprint on the surface (zero
+    unless the program has a Bump node), along which its Bump heights are offset."""
+
+    p: wp.vec3  # the world point
+    n: wp.vec3  # the world shading normal, facing the ray
+    wi: wp.vec3  # the unit direction back to the viewer
+    obj: wp.vec3  # the point in the object's space (its Object coordinates)
+    to_obj: wp.mat33  # world vectors -> object space
+    tex_lo: wp.vec3  # the texture space: Generated = (Object - tex_lo) * tex_inv
+    tex_inv: wp.vec3
+    nrm: wp.vec3  # the normal in object space
+    uv: wp.vec3
+    uv_dx: wp.vec3  # the UV at p + dx and p + dy (in between: linear)
+    uv_dy: wp.vec3
+    dx: wp.vec3
+    dy: wp.vec3
+    window: wp.vec3  # the sample's place in the image (Window), for a panoramic camera
+
+
 @wp.func
-def run_program(sh: ShadeData, prog: int, base: wp.vec3, surface: wp.vec3, gen: wp.vec3, obj: wp.vec3,
-                nrm: wp.vec3, uv: wp.vec3):
-    """(base colour, (roughness, metallic, reflectance), emission) of material program `prog` at
-    a hit whose coordinates are gen (generated), obj (object), nrm (object-space normal) and uv;
-    base and surface are the outputs' values before the program (the material's own)."""
+def texcoord(hit: Hit, cam: CameraData, mode: int, offset: int, width: float):
+    """Texture coordinate `mode` (shaders.TEXCOORDS) at the hit, or with offset 1 or 2 at p +
+    width dx or p + width dy (a Bump node's neighbours, `width` its filter width), as Cycles'
+    svm_node_tex_coord (and _bump_dx, _dy)."""
+    dp = wp.vec3(0.0, 0.0, 0.0)
+    if offset == 1:
+        dp = hit.dx * width
+    elif offset == 2:
+        dp = hit.dy * width
+    res = hit.n
+    if mode == 0:
+        res = wp.cw_mul(hit.obj + hit.to_obj * dp - hit.tex_lo, hit.tex_inv)
+    elif mode == 1:
+        res = hit.obj + hit.to_obj * dp
+    elif mode == 2:
+        res = hit.nrm
+    elif mode == 3:
+        res = hit.uv
+        if offset == 1:
+            res = hit.uv + (hit.uv_dx - hit.uv) * width
+        elif offset == 2:
+            res = hit.uv + (hit.uv_dy - hit.uv) * width
+    elif mode == 4:  # Cycles' camera space: Blender's view space with its Z turned forward
+        c = wp.transform_point(cam.view, hit.p + dp)
+        res = wp.vec3(c[0], c[1], -c[2])
+    elif mode == 5:  # the image's [0, 1]^2, from its bottom left
+        res = hit.window
+        if cam.pano < 0:
+            q = cam.proj * (cam.view * wp.vec4(hit.p[0] + dp[0], hit.p[1] + dp[1], hit.p[2] + dp[2], 1.0))
+            if q[3] != 0.0:
+                res = wp.vec3(0.5 + 0.5 * q[0] / q[3], 0.5 + 0.5 * q[1] / q[3], 0.0)
+    elif mode == 6:  # the view reflected about the normal, in the world
+        res = hit.n * (2.0 * wp.dot(hit.n, hit.wi)) - hit.wi
+    elif mode == 7:
+        res = hit.p + dp
+    elif mode == 9:
+        res = hit.wi
+    return res
+
+
+@wp.func
+def bump(hit: Hit, heights: wp.vec4, opt: wp.vec4, normal_in: wp.vec3, invert: int):
+    """Cycles' svm_node_set_bump: the normal perturbed by the surface gradient of the heights
+    (centre, at p + filter width dx, at p + filter width dy); opt (strength, distance, filter
+    width)."""
+    rx = wp.cross(hit.dy, normal_in)
+    ry = wp.cross(normal_in, hit.dx)
+    det = wp.dot(hit.dx, rx)
+    surfgrad = rx * (heights[1] - heights[0]) + ry * (heights[2] - heights[0])
+    scale = opt[1]
+    if invert != 0:
+        scale = -scale
+    strength = wp.max(opt[0], 0.0)
+    sign = float(1.0)
+    if det < 0.0:
+        sign = -1.0
+    elif det == 0.0:
+        sign = 0.0
+    out = normal_in * (opt[2] * wp.abs(det)) - surfgrad * (scale * sign)
+    if wp.length(out) == 0.0:
+        return normal_in
+    return wp.normalize(wp.normalize(out) * strength + normal_in * (1.0 - strength))
+
+
+@wp.func
+def run_program(sh: ShadeData, cam: CameraData, prog: int, base: wp.vec3, surface: wp.vec3, hit: Hit):
+    """(base colour, (roughness, metallic, reflectance), emission, shading normal) of material
+    program `prog` at the hit; base and surface are the outputs' values before the program (the
+    material's own), the normal the hit's unless the program sets it (NORMAL)."""
     r = Registers()
     r[0] = wp.vec4(base[0], base[1], base[2], 0.0)
     r[1] = wp.vec4(surface[0], surface[1], surface[2], 0.0)
+    shading_normal = hit.n
     rng = sh.prog_range[prog]
     for i in range(rng[0], rng[0] + rng[1]):
         ca = sh.prog_code_a[i]
@@ -826,14 +914,7 @@ def run_program(sh: ShadeData, prog: int, base: wp.vec3, surface: wp.vec3, gen: 
             whole = r[ia]
             four = 1
         elif op == 1:
-            if mode == 0:
-                res = gen
-            elif mode == 1:
-                res = obj
-            elif mode == 2:
-                res = nrm
-            else:
-                res = uv
+            res = texcoord(hit, cam, mode, int(par[0]), par[1])
         elif op == 2:
             res = mapping(v3(r, ia), v3(r, ib), v3(r, ic), v3(r, idd), mode)
         elif op == 3:
@@ -911,10 +992,21 @@ def run_program(sh: ShadeData, prog: int, base: wp.vec3, surface: wp.vec3, gen: 
             hsv = wp.vec3(h - wp.floor(h), wp.clamp(hsv[1] * r[ib, 1], 0.0, 1.0), hsv[2] * r[ib, 2])
             mixed = hsv_to_rgb(hsv) * r[ic, 0] + src * (1.0 - r[ic, 0])
             res = wp.vec3(wp.max(mixed[0], 0.0), wp.max(mixed[1], 0.0), wp.max(mixed[2], 0.0))
+        elif op == 24:
+            nin = hit.n
+            if cb[0] >= 0:
+                nin = wp.normalize(v3(r, ic))
+            res = bump(hit, r[ia], r[ib], nin, mode)
+        elif op == 25:
+            res = v3(r, ia)
+            if wp.length(res) > 0.0:
+                res = wp.normalize(res)
+                shading_normal = res
         if four == 0:
             whole = wp.vec4(res[0], res[1], res[2], 0.0)
         r[out] = whole
-    return v3(r, 0), v3(r, 1), v3(r, 2)
+    # a base colour below zero is black, as Cycles' Principled BSDF clamps it
+    return wp.max(v3(r, 0), wp.vec3(0.0, 0.0, 0.0)), v3(r, 1), v3(r, 2), shading_normal
 
 
 @wp.func
@@ -961,35 +1053,131 @@ def blob_uv(sd: SceneData, sh: ShadeData, owner: int, obj: wp.vec3):
 
 
 @wp.func
-def blob_coordinates(sd: SceneData, sh: ShadeData, owner: int, p: wp.vec3, n: wp.vec3):
-    """(program, Generated, Object, object-space normal, UV) of blob `owner`'s hit at p (normal
-    n): its Object coordinates its own space (the texture moves with it), its UV parametric
-    (blob_uv); program -1 (nothing else read) without textures."""
-    zero = wp.vec3(0.0, 0.0, 0.0)
-    prog = int(-1)
-    if sh.textured != 0:
-        prog = sh.obj_prog[owner]
-    if prog < 0:
-        return int(-1), zero, zero, zero, zero
-    obj = wp.transform_point(sh.obj_to_local[owner], p)
-    gen = wp.cw_mul(obj - sh.obj_tex_lo[owner], sh.obj_tex_inv[owner])
-    return prog, gen, obj, wp.normalize(sh.obj_nrm[owner] * n), blob_uv(sd, sh, owner, obj)
+def make_orthonormals(n: wp.vec3):
+    """Two unit tangents a, b with (a, b, n) right-handed, as Cycles' make_orthonormals."""
+    a = wp.vec3(n[2] - n[1], n[0] - n[2], n[1] - n[0])
+    if n[0] == n[1] and n[0] == n[2]:
+        a = wp.vec3(n[2] - n[1], n[0] + n[2], -n[1] - n[0])
+    a = wp.normalize(a)
+    return a, wp.cross(n, a)
 
 
 @wp.func
-def mesh_coordinates(sh: ShadeData, ms: MeshData, inst: int, face: int, u: float, v: float, look: int, p: wp.vec3,
-                     n: wp.vec3):
-    """(program, Generated, Object, object-space normal, UV) of a mesh hit (instance inst,
-    triangle face at barycentrics u, v) with look `look`: Object and Generated in the mesh's space,
-    the corners' UVs interpolated; program -1 without textures."""
-    zero = wp.vec3(0.0, 0.0, 0.0)
+def pixel_footprint(cam: CameraData, px: int, py: int, t: float):
+    """The size on a surface t along pixel (px, py)'s ray of one pixel: the pinhole rays' spread
+    to the neighbouring pixels (Cycles' compact ray differential, transferred to the hit)."""
+    x = float(px) + 0.5
+    y = float(py) + 0.5
+    o0, d0, a0, b0, c0 = camera_ray(cam, x, y)
+    o1, d1, a1, b1, c1 = camera_ray(cam, x + 1.0, y)
+    o2, d2, a2, b2, c2 = camera_ray(cam, x, y + 1.0)
+    return 0.5 * (wp.length(o1 - o0) + wp.length(o2 - o0) + t * (wp.length(d1 - d0) + wp.length(d2 - d0)))
+
+
+@wp.func
+def blob_program(sh: ShadeData, owner: int):
+    """Blob owner's material program, -1 for none (nothing more is read)."""
+    prog = int(-1)
+    if sh.textured != 0:
+        prog = sh.obj_prog[owner]
+    return prog
+
+
+@wp.func
+def mesh_program(sh: ShadeData, ms: MeshData, look: int):
+    """A mesh look's material program, -1 for none."""
     prog = int(-1)
     if sh.textured != 0:
         prog = ms.look_prog[look]
-    if prog < 0:
-        return int(-1), zero, zero, zero, zero
-    obj = wp.transform_point(ms.inst_to_local[inst], p)
-    gen = wp.cw_mul(obj - ms.inst_tex_lo[inst], ms.inst_tex_inv[inst])
+    return prog
+
+
+@wp.func
+def program_footprint(sh: ShadeData, cam: CameraData, prog: int, px: int, py: int, t: float):
+    """The pixel's footprint where program prog offsets its Bump heights by it, else 0."""
+    fp = float(0.0)
+    if (sh.prog_flags[prog] & 1) != 0:
+        fp = pixel_footprint(cam, px, py, t)
+    return fp
+
+
+@wp.func
+def surface_hit(p: wp.vec3, n: wp.vec3, ng: wp.vec3, wi: wp.vec3, to_local: wp.mat44, nrm: wp.mat33,
+                tex_lo: wp.vec3, tex_inv: wp.vec3, fp: float, window: wp.vec3):
+    """The Hit of a surface at p (shading normal n, geometric ng) of an object whose space
+    to_local maps to, the footprint fp along ng's tangents (Cycles' differential_from_compact)."""
+    hit = Hit()
+    hit.p = p
+    hit.n = n
+    hit.wi = wi
+    hit.obj = wp.transform_point(to_local, p)
+    hit.to_obj = wp.mat33(to_local[0, 0], to_local[0, 1], to_local[0, 2], to_local[1, 0], to_local[1, 1],
+                          to_local[1, 2], to_local[2, 0], to_local[2, 1], to_local[2, 2])
+    hit.tex_lo = tex_lo
+    hit.tex_inv = tex_inv
+    hit.nrm = wp.normalize(nrm * n)
+    hit.window = window
+    tx, ty = make_orthonormals(ng)
+    hit.dx = tx * fp
+    hit.dy = ty * fp
+    return hit
+
+
+@wp.func
+def blob_hit(sd: SceneData, sh: ShadeData, owner: int, p: wp.vec3, n: wp.vec3, wi: wp.vec3, fp: float,
+             window: wp.vec3):
+    """The Hit of blob owner's surface at p (normal n): its Object coordinates its own space (the
+    texture moves with it), its UV parametric (blob_uv), also at the footprint's neighbours."""
+    hit = surface_hit(p, n, n, wi, sh.obj_to_local[owner], sh.obj_nrm[owner], sh.obj_tex_lo[owner],
+                      sh.obj_tex_inv[owner], fp, window)
+    hit.uv = blob_uv(sd, sh, owner, hit.obj)
+    hit.uv_dx = hit.uv
+    hit.uv_dy = hit.uv
+    if fp > 0.0:
+        hit.uv_dx = blob_uv(sd, sh, owner, hit.obj + hit.to_obj * hit.dx)
+        hit.uv_dy = blob_uv(sd, sh, owner, hit.obj + hit.to_obj * hit.dy)
+    return hit
+
+
+@wp.func
+def triangle_uv(ms: MeshData, inst: int, face: int, q: wp.vec3):
+    """The UV of instance inst's triangle face at the mesh-space point q (projected onto its
+    plane): the corners' UVs at q's barycentrics."""
+    mesh = ms.inst_mesh[inst]
+    a = wp.mesh_eval_position(mesh, face, 1.0, 0.0)
+    b = wp.mesh_eval_position(mesh, face, 0.0, 1.0)
+    c = wp.mesh_eval_position(mesh, face, 0.0, 0.0)
+    e1 = a - c
+    e2 = b - c
+    w = q - c
+    d11 = wp.dot(e1, e1)
+    d12 = wp.dot(e1, e2)
+    d22 = wp.dot(e2, e2)
+    det = d11 * d22 - d12 * d12
+    u = float(0.0)
+    v = float(0.0)
+    if det != 0.0:
+        u = (d22 * wp.dot(w, e1) - d12 * wp.dot(w, e2)) / det
+        v = (d11 * wp.dot(w, e2) - d12 * wp.dot(w, e1)) / det
     k = 3 * (ms.inst_tri[inst] + face)
     uv2 = ms.corner_uv[k] * u + ms.corner_uv[k + 1] * v + ms.corner_uv[k + 2] * (1.0 - u - v)
-    return prog, gen, obj, wp.normalize(ms.inst_nrm[inst] * n), wp.vec3(uv2[0], uv2[1], 0.0)
+    return wp.vec3(uv2[0], uv2[1], 0.0)
+
+
+@wp.func
+def mesh_hit_coordinates(ms: MeshData, inst: int, face: int, u: float, v: float, p: wp.vec3, n: wp.vec3,
+                         ng: wp.vec3, wi: wp.vec3, fp: float, window: wp.vec3):
+    """The Hit of a mesh (instance inst, triangle face at barycentrics u, v): Object and
+    Generated in the mesh's space, the corners' UVs interpolated (and at the footprint's
+    neighbours)."""
+    hit = surface_hit(p, n, ng, wi, ms.inst_to_local[inst], ms.inst_nrm[inst], ms.inst_tex_lo[inst],
+                      ms.inst_tex_inv[inst], fp, window)
+    k = 3 * (ms.inst_tri[inst] + face)
+    uv2 = ms.corner_uv[k] * u + ms.corner_uv[k + 1] * v + ms.corner_uv[k + 2] * (1.0 - u - v)
+    hit.uv = wp.vec3(uv2[0], uv2[1], 0.0)
+    hit.uv_dx = hit.uv
+    hit.uv_dy = hit.uv
+    if fp > 0.0:
+        hit.uv_dx = triangle_uv(ms, inst, face, hit.obj + hit.to_obj * hit.dx)
+        hit.uv_dy = triangle_uv(ms, inst, face, hit.obj + hit.to_obj * hit.dy)
+    return hit
