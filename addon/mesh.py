@@ -1,7 +1,8 @@
 """The deformed blobs as Blender meshes (backend/mesh.py makes them).
 
 - **Convert** (Object > Convert > Skeleton Blobs to Mesh): the current frame's blobs as a new
-  mesh object, one for all or one per blob, with a material per blob; undoable.
+  mesh object, one for all or one per blob, each blob with its material (meshmaterials.py for a
+  textured one); undoable.
 - **Live mesh** (an object with skeleton_blobs_mesh.live): its mesh is rebuilt whenever the frame
   changes (a render, an animation, an exporter stepping frames: Alembic and USD write it as a
   mesh sequence: a pass-through Geometry Nodes modifier tells them it changes) and, throttled,
@@ -26,7 +27,7 @@ from ..backend.checks import SceneError
 from . import gather
 from .frames import BLENDER_FRAMES, operator_range
 from .live.mesh import LIVE_NAME, mark_animated, update_live
-from .meshdata import blob_material, extract, fill_mesh
+from .meshdata import coordinates, extract, fill_mesh, material_of
 from .modal import end_modal, start_modal
 
 # --- operators ----------------------------------------------------------------------------------
@@ -55,7 +56,7 @@ class SKELETON_BLOBS_OT_convert_to_mesh(_MeshOptions, bpy.types.Operator):
     def execute(self, context):
         depsgraph = gather.current_depsgraph(context)
         try:
-            mesh, _ = extract(depsgraph, self.voxel, self.separate)
+            mesh, snap = extract(depsgraph, self.voxel, self.separate)
         except SceneError as exc:
             self.report({"ERROR"}, f"Skeleton Blobs: {exc}")
             return {"CANCELLED"}
@@ -69,8 +70,8 @@ class SKELETON_BLOBS_OT_convert_to_mesh(_MeshOptions, bpy.types.Operator):
             me = bpy.data.meshes.new(name)
             blobs, slot = np.unique(part.triangle_blob, return_inverse=True)  # (part.blobs(), each triangle's)
             for k in blobs.tolist():
-                me.materials.append(blob_material(f"{mesh.names[k]} (blob)", mesh.colors[k]))
-            fill_mesh(me, part, slot.astype(np.int32))
+                me.materials.append(material_of(mesh.names[k], mesh.colors[k]))
+            fill_mesh(me, part, slot.astype(np.int32), coords=coordinates(snap, part))
             made.append(_new_object(context, name, me))
         for ob in context.selected_objects:
             ob.select_set(False)

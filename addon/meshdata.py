@@ -1,7 +1,8 @@
 """The deformed blobs as Blender mesh data (backend/mesh.py makes the triangles): the backend
 scene of the evaluated blobs, its mesh, the mesh datablock's vertices, faces, normals and
-attributes (`blob`, `blob_face`, `Blob Color`, `velocity`) set by foreach_set, and a material
-slot per blob."""
+attributes (`blob`, `blob_face`, `Blob Color`, `velocity`; for textured blobs the coordinates
+of meshmaterials.py) set by foreach_set, and a material slot per blob: the blob's own material
+(its mesh copy where it reads coordinates), else one of its colour."""
 
 from __future__ import annotations
 
@@ -11,6 +12,7 @@ import numpy as np
 from ..backend.camera import Camera
 from ..backend.checks import SceneError
 from . import gather, runtime
+from .meshmaterials import COORDINATE_ATTRIBUTES, UV_MAP, is_ours, mesh_material
 
 SLOTS_KEY = "skeleton_blobs_slots"  # the live object's blob names, in material slot order
 
@@ -33,9 +35,11 @@ def extract(depsgraph, voxel: float = 0.0, separate: bool = False, for_render: b
 
 
 def blob_material(name: str, color) -> bpy.types.Material:
+    """A material of a blob's colour for its mesh (one per name, tagged as the add-on's)."""
     mat = bpy.data.materials.get(name)
     if mat is None:
         mat = bpy.data.materials.new(name)
+        mat["skeleton_blobs_blob"] = True
         mat.diffuse_color = (*[float(c) for c in color], 1.0)
         if bpy.app.version < (5, 0, 0) and not mat.use_nodes:  # 5.0+: always nodes
             mat.use_nodes = True
@@ -45,9 +49,35 @@ def blob_material(name: str, color) -> bpy.types.Material:
     return mat
 
 
-def fill_mesh(me: bpy.types.Mesh, mesh, material_index=None, velocity=None):
+def source_material(name: str):
+    """The material of the blob `name` names (an object's, an instance's "object (parent)" or a
+    curve's "object[spline]"), or None."""
+    for key in (name, name.split(" (")[0], name.split("[")[0]):
+        ob = bpy.data.objects.get(key)
+        if ob is not None and getattr(ob, "skeleton_blob", None) is not None:
+            return gather.blob_material(ob, ob.skeleton_blob)
+    return None
+
+
+def material_of(name: str, color):
+    """The material a mesh of blob `name` (of colour `color`) uses (see the module's text)."""
+    mat = mesh_material(source_material(name))
+    return mat if mat is not None else blob_material(f"{name} (blob)", color)
+
+
+def coordinates(snap, mesh):
+    """The corners' texture coordinates of a mesh of the scene snap's blobs (texcoords), or None."""
+    from ..backend.texcoords import corner_coordinates
+
+    if not len(mesh.triangles):
+        return None
+    return corner_coordinates(snap, mesh.vertices, mesh.normals, mesh.triangles, mesh.triangle_blob)
+
+
+def fill_mesh(me: bpy.types.Mesh, mesh, material_index=None, velocity=None, coords=None):
     """Replace me's geometry with the backend Mesh: positions, triangles, smooth shading with the
-    analytic normals, and the attributes `blob` and `Blob Color` (and `velocity`, when given)."""
+    analytic normals, and the attributes `blob` and `Blob Color` (and `velocity`, and the texture
+    coordinates `coords` of coordinates(), when given)."""
     me.clear_geometry()
     v, t = mesh.vertices, mesh.triangles
     nv, nt = len(v), len(t)
@@ -72,6 +102,14 @@ def fill_mesh(me: bpy.types.Mesh, mesh, material_index=None, velocity=None):
         _set_attribute(me, "velocity", "FLOAT_VECTOR", "POINT", velocity, "vector")
     elif me.attributes.get("velocity") is not None:
         me.attributes.remove(me.attributes["velocity"])
+    for key, name in COORDINATE_ATTRIBUTES.items():
+        if coords is not None and nt:
+            _set_attribute(me, name, "FLOAT_VECTOR", "CORNER", coords[key.lower()], "vector")
+        elif me.attributes.get(name) is not None:
+            me.attributes.remove(me.attributes[name])
+    if coords is not None and nt:
+        uv = me.uv_layers.get(UV_MAP) or me.uv_layers.new(name=UV_MAP)
+        uv.data.foreach_set("uv", np.ascontiguousarray(coords["uv"], np.float32).ravel())
     if nv:
         set_vertex_normals(me, np.asarray(mesh.normals, np.float32).reshape(-1, 3))
     me.update()
@@ -117,15 +155,22 @@ def _set_attribute(me, name, kind, domain, values, field):
 
 
 def materials_for(ob, mesh) -> np.ndarray:
-    """The live object's slot per blob name (new blobs get a new slot and material); returns the
+    """The live object's slot per blob name (new blobs get a new slot; a slot holding a material
+    the add-on made follows its blob's material, one the user put there stays); returns the
     material index of each triangle."""
     names = list(ob.get(SLOTS_KEY, []))
     me = ob.data
     for b in mesh.blobs():
         name = mesh.names[b]
+        want = material_of(name, mesh.colors[b])
         if name not in names:
             names.append(name)
-            me.materials.append(blob_material(f"{name} (blob)", mesh.colors[b]))
+            me.materials.append(want)
+        else:
+            k = names.index(name)
+            if k < len(me.materials) and me.materials[k] is not want and (me.materials[k] is None
+                                                                          or is_ours(me.materials[k])):
+                me.materials[k] = want
     ob[SLOTS_KEY] = names
     slot = {name: i for i, name in enumerate(names)}
     lookup = np.array([slot.get(n, 0) for n in mesh.names], np.int32)

@@ -338,3 +338,57 @@ def test_a_broken_value_in_a_material_falls_back_and_is_named(addon):
     tex.inputs["Scale"].default_value = float("nan")
     program, unread = compile_material(mat)
     assert program is None and "not a finite number" in unread[0]
+
+
+def test_the_live_mesh_carries_the_blobs_coordinates_to_cycles(addon, tmp_path):
+    """Two textured blobs pressed together, turned: Cycles renders their Live Mesh (its material
+    copies reading the corners' blob_generated / blob_object attributes and the blob UV map) as
+    the engine renders the blobs: the same pattern, within 15%; editing the material follows."""
+    scene = bpy.context.scene
+    mat_a, tree_a, bsdf_a = principled("object checker and noise")
+    coord = tree_a.nodes.new("ShaderNodeTexCoord")
+    check = tree_a.nodes.new("ShaderNodeTexChecker")
+    check.inputs["Scale"].default_value = 3.0
+    check.inputs["Color1"].default_value, check.inputs["Color2"].default_value = (0.9, 0.3, 0.1, 1), (0.1, 0.3, 0.8, 1)
+    noise = tree_a.nodes.new("ShaderNodeTexNoise")  # its Vector unlinked: Generated coordinates
+    noise.inputs["Scale"].default_value = 3.0
+    mix = tree_a.nodes.new("ShaderNodeMix")
+    mix.data_type, mix.blend_type = "RGBA", "MULTIPLY"
+    mix.inputs[0].default_value = 0.7
+    link(tree_a, coord.outputs["Object"], check.inputs["Vector"])
+    link(tree_a, check.outputs["Color"], mix.inputs[6])
+    link(tree_a, noise.outputs["Color"], mix.inputs[7])
+    link(tree_a, mix.outputs[2], bsdf_a.inputs["Base Color"])
+    mat_b, tree_b, bsdf_b = principled("uv grid")
+    image_uv(tree_b, bsdf_b)
+    a = new_empty("A", (-0.75, 0.0, 0.0), 1.0)
+    b = new_empty("B", (0.75, 0.0, 0.1), 0.9)
+    a.rotation_euler, b.rotation_euler = (0.3, 0.2, 0.5), (-0.4, 0.6, 0.1)
+    a.skeleton_blob.material, b.skeleton_blob.material = mat_a, mat_b
+    add_light("SUN", (-2.0, -3.0, 4.0), target=(0.0, 0.0, 0.0), energy=3.0, angle=math.radians(3))
+    black_world(scene, (0.05, 0.05, 0.05))
+    scene.skeleton_blobs.lighting, scene.skeleton_blobs.device = "SCENE", "CPU"
+    add_camera(loc=(0.0, -6.0, 0.0))
+    scene.render.resolution_x, scene.render.resolution_y, scene.render.resolution_percentage = 120, 80, 100
+    bpy.ops.skeleton_blobs.add_live_mesh(voxel=0.03)
+    live = bpy.context.object
+    me = live.data
+    assert {"blob_generated", "blob_object", "blob_normal"} <= set(me.attributes.keys()) and me.uv_layers.get("UVMap")
+    assert [m.name for m in me.materials] == ["object checker and noise (mesh)", "uv grid"]  # (an image reads UVs)
+    live.hide_render = True
+    ours = render_still(scene, "SKELETON_BLOBS", tmp_path / "ours.exr", 16)
+    live.hide_render = False
+    cycles = render_still(scene, "CYCLES", tmp_path / "cycles.exr", 64)
+    both = (ours[..., 3] > 0.999) & (cycles[..., 3] > 0.999)
+    assert both.sum() > 2500
+    err = np.abs(ours[..., :3] - cycles[..., :3])[both].mean() / cycles[..., :3][both].mean()
+    corr = np.corrcoef(ours[..., :3][both].ravel(), cycles[..., :3][both].ravel())[0, 1]
+    print(f"live mesh against the blobs: relative MAE {err:.3f}, correlation {corr:.3f}")
+    assert err <= 0.15 and corr >= 0.9, (err, corr)
+    # the material edited: the mesh's copy is made again, and the slot follows
+    check.inputs["Scale"].default_value = 6.0
+    scene.frame_set(scene.frame_current)
+    copy = me.materials[0]
+    assert copy.name == "object checker and noise (mesh)"
+    copied = next(n for n in copy.node_tree.nodes if n.bl_idname == "ShaderNodeTexChecker")
+    assert copied.inputs["Scale"].default_value == 6.0

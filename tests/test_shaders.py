@@ -195,3 +195,47 @@ def test_texture_coordinates_out_of_range_are_refused():
         with pytest.raises(SceneError, match="offset"):
             validate_programs([Program("bad", [ins])])
     assert validate_programs([Program("ok", [Instruction("TEXCOORD", 4, params=(1.0, 0.1, 0, 0))])]).flags[0] == 1
+
+
+@pytest.mark.parametrize("mode", ["GENERATED", "OBJECT", "UV"])
+def test_the_numpy_coordinates_are_the_kernels(renderer, mode):
+    """backend/texcoords.py (a mesh's corners) against the kernels' blob_hit: a program emitting
+    the coordinates, read back where the camera's rays hit, a point blob and a line blob turned."""
+    from skeleton_blobs.backend.camera import Camera, camera_matrices
+    from skeleton_blobs.backend.scene import Scene, World
+    from skeleton_blobs.backend.shaders import TEXCOORDS
+    from skeleton_blobs.backend.texcoords import blob_uv
+
+    scene = make_scene("single_layer_scaled", [([-1.3, 0.0, 0.2], 0.9), ([[0.4, 0.0, -0.8], [1.2, 0.3, 0.2],
+                                                                        [1.0, -0.2, 1.1]], 0.45)],
+                       width=96, height=96)
+    scene = Scene(model=scene.model, objects=scene.objects, camera=Camera(
+        type="ORTHO", matrix_world=look_at((0.0, -8.0, 0.0), (0.0, 0.0, 0.0), (0, 0, 1)), ortho_scale=5.0,
+        clip_start=0.1, clip_end=20.0), render=scene.render, lighting="SCENE", lights=[], world=World(color=(0, 0, 0)))
+    scene.programs = [Program("coords", [Instruction("TEXCOORD", 4, mode=TEXCOORDS.index(mode)),
+                                         Instruction("CONST", 0, params=(0.0, 0.0, 0.0, 0.0)),
+                                         Instruction("COPY", 2, (4,))])]
+    for k, o in enumerate(scene.objects):
+        o.program = 0
+        o.matrix_world = rigid(0.5 + k, (0.1 * k, 0.2, -0.1))
+    res = renderer.render(scene)
+    valid = scene.validate()
+    mats = camera_matrices(valid.camera, 96, 96)
+    ys, xs = np.nonzero(res.object_id > 0)
+    ones = np.ones(len(xs))
+    ndc = np.column_stack([2.0 * (xs + 0.5) / 96 - 1.0, 1.0 - 2.0 * (ys + 0.5) / 96, -ones, ones])
+    local = ndc @ mats.inv_projection.T
+    origin = np.column_stack([local[:, :2] / local[:, 3:], 0.0 * ones, ones]) @ mats.inv_view.T
+    direction = mats.inv_view[:3, :3] @ [0.0, 0.0, -1.0]
+    p = origin[:, :3] + direction * res.depth[ys, xs][:, None]
+    got = res.rgba[ys, xs, :3]
+    for b in (0, 1):
+        rows = res.object_id[ys, xs] == b + 1
+        m = valid.to_local[b]
+        obj = p[rows] @ m[:3, :3].T + m[:3, 3]
+        want = {"OBJECT": obj, "GENERATED": (obj - valid.texspace[b][0]) / valid.texspace[b][1],
+                "UV": np.column_stack([blob_uv(valid, b, obj), np.zeros(rows.sum())])}[mode]
+        err = np.abs(got[rows] - want)
+        if mode == "UV":  # (the periodic coordinate, at its seam)
+            err = np.minimum(err, np.abs(1.0 - err))
+        assert rows.sum() > 300 and np.median(err) < 1e-4 and np.percentile(err, 99) < 5e-3, (b, err.max())

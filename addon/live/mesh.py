@@ -12,7 +12,7 @@ import bpy
 import numpy as np
 
 from ...backend.checks import SceneError
-from ..meshdata import blob_scene, extract, fill_mesh, materials_for
+from ..meshdata import blob_scene, coordinates, extract, fill_mesh, materials_for
 
 LIVE_NAME = "Skeleton Blobs Mesh"
 LIVE_INTERVAL = 0.1  # seconds between rebuilds while blobs are being edited
@@ -83,7 +83,7 @@ def update_live(ob, depsgraph, before=None) -> None:
     if settings.velocity:
         velocity = vertex_velocity(mesh, snap, prev[1] if prev and prev[0] == frame - 1 else before, fps)
     _previous[ob.name] = (frame, _skeletons(snap))
-    fill_mesh(ob.data, mesh, materials_for(ob, mesh), velocity)
+    fill_mesh(ob.data, mesh, materials_for(ob, mesh), velocity, coordinates(snap, mesh))
 
 
 def _skeletons_at(scene, frame: int):
