@@ -5,8 +5,9 @@ nodes.py); scripts may write programs themselves.
 
 Registers hold four floats (a colour or vector in x, y, z; a value in x). A program leaves the
 surface in four registers: OUT_BASE (base colour), OUT_SURFACE (roughness, metallic, dielectric
-reflectance at normal incidence), OUT_EMISSION (emitted radiance) and OUT_ALPHA (x); a NORMAL
-instruction sets its shading normal (a Bump node's, say)."""
+reflectance at normal incidence), OUT_EMISSION (emitted radiance) and OUT_ALPHA (the closures'
+weight in x, the fraction of the light from behind they let through in y: 1 and 0 when the program
+leaves them); a NORMAL instruction sets its shading normal (a Bump node's, say)."""
 
 from __future__ import annotations
 

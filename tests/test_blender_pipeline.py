@@ -471,7 +471,8 @@ def test_unhonoured_materials_passes_meshes_and_visibility_are_named(addon, tmp_
     scene.view_layers[0].use_pass_mist = scene.view_layers[0].use_pass_vector = True
     dg = bpy.context.evaluated_depsgraph_get()
     said = engine.unhonoured(scene, dg, scene.camera.evaluated_get(dg))
-    assert said == ["the alpha of material 'Skin' (it renders opaque)", "the transmission of material 'Skin'",
+    assert said == ["transparent shadows (partly transparent surfaces cast full shadow) in material 'Skin'",
+                    "the transmission of material 'Skin'",
                     "the Toon BSDF shader in material 'Toon' (its viewport colour is used)",
                     "shadow catchers", "the Mist, Vector passes",
                     "hair curves, point clouds, volumes and grease pencil (the scene's meshes, curves and text "

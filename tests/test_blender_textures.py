@@ -392,3 +392,72 @@ def test_the_live_mesh_carries_the_blobs_coordinates_to_cycles(addon, tmp_path):
     assert copy.name == "object checker and noise (mesh)"
     copied = next(n for n in copy.node_tree.nodes if n.bl_idname == "ShaderNodeTexChecker")
     assert copied.inputs["Scale"].default_value == 6.0
+
+
+def alpha_constant(tree, bsdf):
+    bsdf.inputs["Alpha"].default_value = 0.45
+    bsdf.inputs["Base Color"].default_value = (0.9, 0.4, 0.1, 1.0)
+
+
+def alpha_cutout(tree, bsdf):
+    tex = tree.nodes.new("ShaderNodeTexChecker")
+    tex.inputs["Scale"].default_value = 3.0
+    link(tree, tex.outputs["Fac"], bsdf.inputs["Alpha"])
+    bsdf.inputs["Base Color"].default_value = (0.2, 0.7, 0.3, 1.0)
+
+
+def transparent_mix(tree, bsdf):
+    out = next(n for n in tree.nodes if n.bl_idname == "ShaderNodeOutputMaterial")
+    noise = tree.nodes.new("ShaderNodeTexNoise")
+    noise.inputs["Scale"].default_value = 3.0
+    diffuse = tree.nodes.new("ShaderNodeBsdfDiffuse")
+    diffuse.inputs["Color"].default_value = (0.3, 0.4, 0.9, 1.0)
+    mix = tree.nodes.new("ShaderNodeMixShader")
+    link(tree, noise.outputs["Fac"], mix.inputs["Fac"])
+    link(tree, tree.nodes.new("ShaderNodeBsdfTransparent").outputs[0], mix.inputs[1])
+    link(tree, diffuse.outputs[0], mix.inputs[2])
+    link(tree, mix.outputs[0], out.inputs["Surface"])
+
+
+@pytest.mark.parametrize("kind", [alpha_constant, alpha_cutout, transparent_mix], ids=lambda f: f.__name__)
+def test_alpha_is_blended_along_the_ray_as_cycles(addon, tmp_path, kind):
+    """A partly transparent blob in front of an opaque one (and of the transparent film): its near
+    and far sides and what lies behind them blended as Cycles blends them at zero bounces, colour
+    and film alpha within 15%. (The light casts no shadow: the engine's shadows of partly
+    transparent surfaces are full, and named.)"""
+    from skeleton_blobs.addon.gather.looks import material_unread
+
+    scene = bpy.context.scene
+    mat, tree, bsdf = principled("glass")
+    kind(tree, bsdf)
+    front = new_empty("Front", (-0.4, -1.0, 0.1), 1.0)
+    front.rotation_euler = (0.3, 0.2, 0.5)
+    front.skeleton_blob.material = mat
+    back = new_empty("Back", (0.9, 1.5, -0.2), 1.0)
+    back.skeleton_blob.material = material_of_color("behind", (0.8, 0.8, 0.75))
+    for ob, name in ((front, "FrontMesh"), (back, "BackMesh")):
+        mesh = sphere_mesh(name, tuple(ob.location), 1.0)
+        mesh.rotation_euler = ob.rotation_euler
+        mesh.data.materials.append(ob.skeleton_blob.material)
+    sun = add_light("SUN", (-2.0, -3.0, 4.0), target=(0.0, 0.0, 0.0), energy=3.0, angle=math.radians(3))
+    sun.data.use_shadow = False
+    black_world(scene, (0.05, 0.05, 0.05))
+    scene.skeleton_blobs.lighting, scene.skeleton_blobs.device = "SCENE", "CPU"
+    add_camera(loc=(0.0, -7.0, 0.0))
+    scene.render.resolution_x, scene.render.resolution_y, scene.render.resolution_percentage = 96, 80, 100
+    ours = render_still(scene, "SKELETON_BLOBS", tmp_path / "ours.exr", 16)
+    cycles = render_still(scene, "CYCLES", tmp_path / "cycles.exr", 64)
+    seen = (ours[..., 3] > 0.01) | (cycles[..., 3] > 0.01)
+    assert seen.sum() > 1500 and (cycles[..., 3][seen] < 0.95).mean() > 0.1  # see-through, not opaque
+    err = np.abs(ours - cycles)[seen].mean() / cycles[seen].mean()
+    corr = np.corrcoef(ours[seen].ravel(), cycles[seen].ravel())[0, 1]
+    print(f"{kind.__name__}: relative MAE {err:.3f} (film alpha {np.abs(ours - cycles)[seen][:, 3].mean():.3f}), "
+          f"correlation {corr:.3f}")
+    assert err <= 0.15 and corr >= 0.9, (err, corr)
+    assert any("transparent shadows" in note for note in material_unread(mat))
+
+
+def material_of_color(name, color):
+    mat, _, bsdf = principled(name)
+    bsdf.inputs["Base Color"].default_value = (*color, 1.0)
+    return mat

@@ -239,3 +239,30 @@ def test_the_numpy_coordinates_are_the_kernels(renderer, mode):
         if mode == "UV":  # (the periodic coordinate, at its seam)
             err = np.minimum(err, np.abs(1.0 - err))
         assert rows.sum() > 300 and np.median(err) < 1e-4 and np.percentile(err, 99) < 5e-3, (b, err.max())
+
+
+def test_partly_transparent_blobs_let_through_each_of_their_surfaces(renderer):
+    """A program of weight 1/2 letting 1/2 through (OUT_ALPHA): a ray through one blob meets two
+    surfaces (film alpha 1 - 1/4), through two blobs pressed together along it four (their
+    contact is a surface of each: 1 - 1/16); an opaque blob behind takes what is left."""
+    half = Program("half", [Instruction("CONST", 4, params=(0.5, 0.5, 0.0, 0.0)), Instruction("COPY", 3, (4,))])
+    cam = look_at((0.0, -10.0, 0.0), (0.0, 0.0, 0.0), (0, 0, 1))
+    from skeleton_blobs.backend.camera import Camera
+
+    def render(blobs, programs):
+        scene = make_scene("single_layer_scaled", blobs, width=64, height=64)
+        scene.camera = Camera(type="ORTHO", matrix_world=cam, ortho_scale=8.0, clip_start=0.1, clip_end=30.0)
+        scene.programs = [half]
+        for o, prog in zip(scene.objects, programs):
+            o.program = prog
+        return renderer.render(scene)
+
+    one = render([([-2.0, 0.0, 0.0], 1.0)], [0])
+    assert abs(one.rgba[32, 16, 3] - 0.75) < 1e-6 and one.object_id[32, 16] == 1
+    pair = render([([2.0, -0.7, 0.0], 1.0), ([2.0, 0.7, 0.0], 1.0)], [0, 0])
+    assert abs(pair.rgba[32, 48, 3] - 0.9375) < 1e-6
+    behind = render([([0.0, -2.0, 0.0], 1.0), ([0.0, 2.0, 0.0], 1.5)], [0, -1])
+    assert behind.rgba[32, 32, 3] == 1.0 and behind.object_id[32, 32] == 1  # (the passes: the first half-opaque)
+    alone = render([([0.0, 2.0, 0.0], 1.5)], [-1])
+    # the opaque blob's colour comes through a quarter of itself, plus the front blob's own two sides
+    assert np.all(behind.rgba[32, 32, :3] > 0.25 * alone.rgba[32, 32, :3] - 1e-6)

@@ -72,7 +72,7 @@ def material_unread(mat) -> list:
 
     out = []
     alpha = value("Alpha", 1.0)
-    if alpha is None or alpha < 1.0:
+    if program is None and (alpha is None or alpha < 1.0):  # (a program blends it along the ray)
         out.append(f"the alpha of material '{name}' (it renders opaque)")
     for label, sockets in (("transmission", ("Transmission Weight", "Transmission")), ("coat", ("Coat Weight",)),
                            ("sheen", ("Sheen Weight",)), ("subsurface", ("Subsurface Weight",))):

@@ -18,6 +18,7 @@ from ...backend.shaders import (
     MAPPINGS,
     MATH_OPS,
     MIX_BLENDS,
+    OUT_ALPHA,
     OUT_BASE,
     OUT_EMISSION,
     OUT_SURFACE,
@@ -310,6 +311,22 @@ class _Compiler:
         packed = self.emit("PACK", (*heights, self.const(0.0)))
         return self.emit("BUMP", (packed, opt, normal_in), 1 if node.invert else 0)
 
+    def clamped(self, reg) -> int:
+        """A value clamped to [0, 1]."""
+        return self.emit("MATH", (reg, self.const(0.0), self.const(0.0)), MATH_OPS.index("ADD"), (1.0, 0.0, 0.0, 0.0))
+
+    def alpha(self, socket, ctx):
+        """A Principled BSDF's opacity from its Alpha (None where it is 1: opaque)."""
+        if socket is None or (_link(socket) is None and socket.default_value >= 1.0):
+            return None
+        self.textured = True
+        a = self.clamped(self.value(socket, ctx, "FLOAT"))
+        return a, self.emit("MATH", (self.const(1.0), a, a), MATH_OPS.index("SUBTRACT"))
+
+    def opacity(self, opacity):
+        """(weight, transparency) registers of a closure's opacity (an opaque one's: 1 and 0)."""
+        return opacity if opacity is not None else (self.const(1.0), self.const(0.0))
+
     def normal(self, node, ctx):
         """The register of a closure's Normal input where it is linked, else None (the hit's)."""
         socket = node.inputs.get("Normal")
@@ -348,14 +365,17 @@ class _Compiler:
 
     # --- closures -------------------------------------------------------------------------------
     def closure(self, socket, ctx):
-        """(base, surface, emission, normal) registers of a shader socket's closure (normal None:
-        the hit's)."""
+        """(base, surface, emission, normal, opacity) registers of a shader socket's closure: normal
+        None for the hit's; opacity None for an opaque closure, else (weight, transparency): its
+        shading counts weight times (base, surface and emission are per unit of it) and it lets
+        through that fraction of the light from behind (docs/math.md 15)."""
         link = _link(socket)
         node = None
         if link is not None:
             node, _, ctx = _follow(link, ctx)
         if node is None:  # no closure: it adds nothing, as in Cycles (black)
-            return self.const((0.0, 0.0, 0.0)), self.const((1.0, 0.0, 0.0)), self.const((0.0, 0.0, 0.0)), None
+            return (self.const((0.0, 0.0, 0.0)), self.const((1.0, 0.0, 0.0)), self.const((0.0, 0.0, 0.0)), None,
+                    None)
         kind = node.bl_idname
         inp = node.inputs
         if node.mute:
@@ -379,33 +399,56 @@ class _Compiler:
             if _link(color) is not None or (strength is not None and (_link(strength) is not None
                                                                       or strength.default_value != 0.0)):
                 self.textured = True
-            return self.value(inp["Base Color"], ctx, "RGBA"), surface, emission, self.normal(node, ctx)
+            return (self.value(inp["Base Color"], ctx, "RGBA"), surface, emission, self.normal(node, ctx),
+                    self.alpha(inp.get("Alpha"), ctx))
         if kind == "ShaderNodeBsdfDiffuse":
             return (self.value(inp["Color"], ctx, "RGBA"), self.const((1.0, 0.0, 0.0)), self.const((0.0, 0.0, 0.0)),
-                    self.normal(node, ctx))
+                    self.normal(node, ctx), None)
         if kind in ("ShaderNodeBsdfGlossy", "ShaderNodeBsdfAnisotropic"):
             self.textured = True  # (the viewport colour would lose the metal)
             surface = self.emit("PACK", (self.value(inp["Roughness"], ctx, "FLOAT"), self.const(1.0),
                                          self.const(0.0), self.const(0.0)))
-            return self.value(inp["Color"], ctx, "RGBA"), surface, self.const((0.0, 0.0, 0.0)), self.normal(node, ctx)
+            return (self.value(inp["Color"], ctx, "RGBA"), surface, self.const((0.0, 0.0, 0.0)), self.normal(node, ctx),
+                    None)
         if kind == "ShaderNodeEmission":
             self.textured = True
             emission = self.emit("VMATH", (self.value(inp["Color"], ctx, "RGBA"), self.const(0.0),
                                            self.value(inp["Strength"], ctx, "FLOAT")), VMATH_OPS.index("SCALE"))
-            return self.const((0.0, 0.0, 0.0)), self.const((1.0, 0.0, 0.0)), emission, None
+            return self.const((0.0, 0.0, 0.0)), self.const((1.0, 0.0, 0.0)), emission, None, None
+        if kind == "ShaderNodeBsdfTransparent":
+            self.textured = True
+            color = inp["Color"]
+            if _link(color) is not None or tuple(color.default_value)[:3] != (1.0, 1.0, 1.0):
+                self.notes.append(f"the colour of Transparent BSDF '{printable(node.name)}' (its luminance is used)")
+            zero = self.const((0.0, 0.0, 0.0))
+            return zero, self.const((1.0, 0.0, 0.0)), zero, None, (zero, self.value(color, ctx, "FLOAT"))
         if kind == "ShaderNodeMixShader":
             self.textured = True
             fac = self.value(inp[0], ctx, "FLOAT")
             a, b = self.closure(inp[1], ctx), self.closure(inp[2], ctx)
             mix = MIX_BLENDS.index("MIX")
+            opacity = None
+            if a[4] is not None or b[4] is not None:  # the parts mixed in proportion to their weights
+                (wa, ta), (wb, tb) = self.opacity(a[4]), self.opacity(b[4])
+                weight = self.emit("MIX", (fac, wa, wb), mix, (1.0, 0.0, 0.0, 0.0))
+                opacity = (weight, self.emit("MIX", (fac, ta, tb), mix, (1.0, 0.0, 0.0, 0.0)))
+                fac = self.emit("MATH", (self.emit("MATH", (self.clamped(fac), wb, wb), MATH_OPS.index("MULTIPLY")),
+                                         weight, weight), MATH_OPS.index("DIVIDE"))
             return (*(self.emit("MIX", (fac, x, y), mix, (1.0, 0.0, 0.0, 0.0)) for x, y in zip(a[:3], b[:3])),
-                    self.normals(a[3], b[3], fac))
+                    self.normals(a[3], b[3], fac), opacity)
         if kind == "ShaderNodeAddShader":
             self.textured = True
             a, b = self.closure(inp[0], ctx), self.closure(inp[1], ctx)
             add = VMATH_OPS.index("ADD")
+            if a[4] is not None or b[4] is not None:  # weights and transparencies add, the parts mix by weight
+                (wa, ta), (wb, tb) = self.opacity(a[4]), self.opacity(b[4])
+                weight = self.emit("VMATH", (wa, wb, wa), add)
+                fac = self.emit("MATH", (wb, weight, weight), MATH_OPS.index("DIVIDE"))
+                mix = MIX_BLENDS.index("MIX")
+                return (*(self.emit("MIX", (fac, x, y), mix, (1.0, 0.0, 0.0, 0.0)) for x, y in zip(a[:3], b[:3])),
+                        self.normals(a[3], b[3], fac), (weight, self.emit("VMATH", (ta, tb, ta), add)))
             return (self.emit("VMATH", (a[0], b[0], a[0]), add), a[1],
-                    self.emit("VMATH", (a[2], b[2], a[2]), add), self.normals(a[3], b[3]))
+                    self.emit("VMATH", (a[2], b[2], a[2]), add), self.normals(a[3], b[3]), None)
         raise Unsupported(f"the {node.bl_label} shader")
 
 
@@ -528,9 +571,13 @@ def compile_material(mat):
     comp = _Compiler(mat.name)
     _GROUPS[:] = [tree]
     try:
-        base, surface, emission, normal = comp.closure(out.inputs["Surface"], None)
+        base, surface, emission, normal, opacity = comp.closure(out.inputs["Surface"], None)
         for reg, target in ((base, OUT_BASE), (surface, OUT_SURFACE), (emission, OUT_EMISSION)):
             comp.code.append(Instruction("COPY", target, (reg,)))
+        if opacity is not None:
+            zero = comp.const(0.0)
+            comp.code.append(Instruction("PACK", OUT_ALPHA, (*opacity, zero, zero)))
+            comp.notes.append("transparent shadows (partly transparent surfaces cast full shadow)")
         if normal is not None:
             comp.textured = True
             comp.emit("NORMAL", (normal,))

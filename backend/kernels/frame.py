@@ -17,10 +17,13 @@ from .march import trace
 from .meshes import mesh_hit, mesh_look, trace_meshes
 from .shade import camera_ray, lens_jitter, pixel_jitter, sample_ray, sample_window, shade, surface_normal
 from .shaders import Hit, blob_hit, blob_program, mesh_hit_coordinates, mesh_program, program_footprint, run_program
+from .trace import trace_exit
 
 wp.set_module_options(MODULE_OPTIONS)
 
 
+MAX_TRANSPARENT = wp.constant(8)  # surfaces a camera ray passes through, as Cycles' Transparent bounces default
+MESH_SKIP = wp.constant(1.0e-5)  # past a partly transparent triangle, relative to its distance (at least 1)
 TILE_W = 8  # a warp of 32 threads takes an 8x4 tile of pixels: neighbouring rays march together
 TILE_H = 4
 
@@ -130,10 +133,40 @@ def _frame_function(lit: bool):
             if t0 > t1:  # no ray leaves there (a fisheye's corner): opaque black, as in Cycles
                 cover += 1.0
                 continue
-            # the scene's meshes first: the blobs are marched only up to the nearest triangle
-            tm, inst, face, fu, fv = trace_meshes(ms, o, d, t0, t1, MESH_NO_CAMERA)
-            t, owner = trace_before(sd, o, d, t0, t1, tm, inst)
-            if owner >= 0 or inst >= 0:
+            # surface after surface while they let light through (docs/math.md 15: transparency)
+            through = float(1.0)  # of the light from behind the surfaces so far
+            ta = t0
+            inside = int(-1)  # the partly transparent blob the ray is in
+            entering = int(-1)  # the blob it enters where it left the last one (their contact)
+            passes = int(0)  # the data passes written (by the first surface at least half opaque)
+            layer = int(0)
+            while layer <= MAX_TRANSPARENT:
+                layer += 1
+                # the scene's meshes first: the blobs are marched only up to the nearest triangle
+                tm, inst, face, fu, fv = trace_meshes(ms, o, d, ta, t1, MESH_NO_CAMERA)
+                t = tm
+                owner = int(-1)
+                leaving = int(0)
+                if entering >= 0:
+                    t = ta
+                    owner = entering
+                    inst = -1
+                    entering = -1
+                elif inside >= 0:
+                    te, after = trace_exit(sd, o, d, ta, wp.where(inst >= 0, tm, t1), inside)
+                    if after != -2:  # it leaves the blob before the mesh
+                        t = te
+                        owner = inside
+                        leaving = 1
+                        entering = after
+                        inside = -1
+                        inst = -1
+                else:
+                    t, owner = trace_before(sd, o, d, ta, t1, tm, inst)
+                if owner < 0 and inst < 0:  # the background, through the surfaces before it
+                    color += wp.vec3(cam.background[0], cam.background[1], cam.background[2]) * through
+                    cover += cam.background[3] * through
+                    break
                 # the hit, a blob's or a mesh's: where, its normals, its look and texture coordinates
                 p = wp.vec3(0.0, 0.0, 0.0)
                 n = wp.vec3(0.0, 0.0, 0.0)
@@ -148,6 +181,8 @@ def _frame_function(lit: bool):
                 if owner >= 0:
                     p = o + d * t
                     n = surface_normal(sd, owner, p)
+                    if leaving != 0:  # the blob's far side, seen from within
+                        n = -n
                     held = sd.obj_flags[owner] & FLAG_HOLDOUT
                     base = sd.obj_color[owner]
                     if wp.static(lit):
@@ -174,24 +209,38 @@ def _frame_function(lit: bool):
                                                    program_footprint(sh, cam, prog, px, py, tm),
                                                    sample_window(cam, px, py, s, rx, ry))
                     hit_id = -(ms.inst_index[inst] + 1)
+                weight = float(1.0)
+                passed = float(0.0)  # of the light from behind, let through
                 if held == 0:
                     emit = wp.vec3(0.0, 0.0, 0.0)
-                    if prog >= 0:  # the material's program: its colours, and its normal (a Bump's)
-                        base, surface, emit, n = run_program(sh, cam, prog, base, surface, hit)
+                    if prog >= 0:  # the material's program: its colours, its normal (a Bump's), its opacity
+                        base, surface, emit, n, weight, passed = run_program(sh, cam, prog, base, surface, hit)
                     if wp.static(lit):
                         color += shade_lit(sd, ms, sh, base, surface, p, n, origin, -d, s, seed,
-                                           py * cam.image_width + px)
+                                           py * cam.image_width + px) * (weight * through)
                     else:
-                        color += shade(n, -d, base, cam.inv_view)
-                    color += emit
-                    cover += 1.0
-                if s == 0 and cam.aperture == 0.0:
+                        color += shade(n, -d, base, cam.inv_view) * (weight * through)
+                    color += emit * (weight * through)
+                if s == 0 and cam.aperture == 0.0 and passes == 0 and passed <= 0.5:
                     depth[out] = hit_t * cosv
                     normal[out] = n
                     object_id[out] = hit_id
-            else:
-                color += wp.vec3(cam.background[0], cam.background[1], cam.background[2])
-                cover += cam.background[3]
+                    passes = 1
+                if held != 0:  # a holdout: nothing from behind it, and transparent in the film
+                    break
+                through = through * passed
+                if through <= 0.0:
+                    break
+                # on past this surface: into the blob, out of it, or past the triangle
+                if owner >= 0 and leaving == 0:
+                    inside = owner
+                    ta = t
+                elif owner >= 0:
+                    ta = t
+                else:
+                    ta = tm + MESH_SKIP * wp.max(1.0, tm)
+            # the surfaces' opacity (past the last surface allowed the light is lost, as a holdout's)
+            cover += 1.0 - through
         if cam.aperture > 0.0 and first_sample == 0:  # through a lens the data passes are the pinhole's
             o, d, t0, t1, cosv = camera_ray(cam, float(px) + 0.5, float(py) + 0.5)
             if t0 <= t1:

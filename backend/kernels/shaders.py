@@ -882,12 +882,15 @@ def bump(hit: Hit, heights: wp.vec4, opt: wp.vec4, normal_in: wp.vec3, invert: i
 
 @wp.func
 def run_program(sh: ShadeData, cam: CameraData, prog: int, base: wp.vec3, surface: wp.vec3, hit: Hit):
-    """(base colour, (roughness, metallic, reflectance), emission, shading normal) of material
-    program `prog` at the hit; base and surface are the outputs' values before the program (the
-    material's own), the normal the hit's unless the program sets it (NORMAL)."""
+    """(base colour, (roughness, metallic, reflectance), emission, shading normal, weight,
+    transparency) of material program `prog` at the hit; base and surface are the outputs' values
+    before the program (the material's own), the normal the hit's unless the program sets it
+    (NORMAL). The shading counts `weight` times (the closures' opacity), and the light from behind
+    passes `transparency` of itself (OUT_ALPHA's x and y; 1 and 0 unless the program sets them)."""
     r = Registers()
     r[0] = wp.vec4(base[0], base[1], base[2], 0.0)
     r[1] = wp.vec4(surface[0], surface[1], surface[2], 0.0)
+    r[3] = wp.vec4(1.0, 0.0, 0.0, 0.0)  # opaque: the closures' weight 1, nothing let through
     shading_normal = hit.n
     rng = sh.prog_range[prog]
     for i in range(rng[0], rng[0] + rng[1]):
@@ -1006,7 +1009,8 @@ def run_program(sh: ShadeData, cam: CameraData, prog: int, base: wp.vec3, surfac
             whole = wp.vec4(res[0], res[1], res[2], 0.0)
         r[out] = whole
     # a base colour below zero is black, as Cycles' Principled BSDF clamps it
-    return wp.max(v3(r, 0), wp.vec3(0.0, 0.0, 0.0)), v3(r, 1), v3(r, 2), shading_normal
+    return (wp.max(v3(r, 0), wp.vec3(0.0, 0.0, 0.0)), v3(r, 1), v3(r, 2), shading_normal, wp.max(r[3, 0], 0.0),
+            wp.clamp(r[3, 1], 0.0, 1.0))
 
 
 @wp.func

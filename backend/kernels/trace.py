@@ -474,3 +474,37 @@ def _trace_function(any_hit: bool):
 trace_lattice = wp.func(_trace_function(False))
 trace_lattice_any = wp.func(_trace_function(True))  # shadow rays: whether, not where
 
+
+
+@wp.func
+def camera_field(sd: SceneData, p: wp.vec3):
+    """G(p) and its owner as camera rays see them (blobs hidden from the camera left out)."""
+    g, owner = eval_cell(sd, cell_id(sd, cell_coords(sd, p)), p, p, p, 1, 0, FLAG_NO_CAMERA)
+    return g[0], owner[0]
+
+
+@wp.func
+def trace_exit(sd: SceneData, o: wp.vec3, d: wp.vec3, t_start: float, t_end: float, blob: int):
+    """Where a camera ray inside blob `blob` at t_start leaves it before t_end (docs/math.md 15:
+    a partly transparent blob's far side): (t, the blob it enters there, -1 for none, or -2 where
+    it does not leave before t_end, t then t_end). The lattice step from t_start, the step that
+    leaves bisected to tol; t is the bracket's outer end, so that marching on starts outside."""
+    lo = t_start
+    t = t_start
+    while t < t_end:
+        t = wp.min(t + sd.dt, t_end)
+        g, owner = camera_field(sd, o + d * t)
+        if not (g > 0.0 and owner == blob):
+            hi = t
+            nxt = wp.where(g > 0.0, owner, -1)
+            while not bisection_done(lo, hi, sd.tol):
+                mid = 0.5 * (lo + hi)
+                gm, om = camera_field(sd, o + d * mid)
+                if gm > 0.0 and om == blob:
+                    lo = mid
+                else:
+                    hi = mid
+                    nxt = wp.where(gm > 0.0, om, -1)
+            return hi, nxt
+        lo = t
+    return t_end, int(-2)
