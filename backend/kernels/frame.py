@@ -16,7 +16,7 @@ from .data import (
 from .march import trace
 from .meshes import mesh_hit, mesh_look, trace_meshes
 from .shade import camera_ray, lens_jitter, pixel_jitter, sample_ray, sample_window, shade, surface_normal
-from .shaders import Hit, blob_hit, blob_program, mesh_hit_coordinates, mesh_program, program_footprint, run_program
+from .shaders import blob_program, mesh_program, program_footprint, run_blob_program, run_mesh_program
 from .trace import trace_exit
 
 wp.set_module_options(MODULE_OPTIONS)
@@ -177,7 +177,7 @@ def _frame_function(lit: bool):
                 hit_t = tm
                 hit_id = int(0)
                 prog = int(-1)
-                hit = Hit()
+                ng = wp.vec3(0.0, 0.0, 0.0)
                 if owner >= 0:
                     p = o + d * t
                     n = surface_normal(sd, owner, p)
@@ -189,9 +189,6 @@ def _frame_function(lit: bool):
                         surface = sh.obj_mat[owner]
                         origin = p + n * sh.shadow_eps
                     prog = blob_program(sh, owner)
-                    if prog >= 0:
-                        hit = blob_hit(sd, sh, owner, p, n, -d, program_footprint(sh, cam, prog, px, py, t),
-                                       sample_window(cam, px, py, s, rx, ry))
                     hit_t = t
                     hit_id = owner + 1
                 else:
@@ -204,17 +201,21 @@ def _frame_function(lit: bool):
                     if wp.static(lit):
                         origin = p + ng * mesh_eps(sh, p)
                     prog = mesh_program(sh, ms, look)
-                    if prog >= 0:
-                        hit = mesh_hit_coordinates(ms, inst, face, fu, fv, p, n, ng, -d,
-                                                   program_footprint(sh, cam, prog, px, py, tm),
-                                                   sample_window(cam, px, py, s, rx, ry))
                     hit_id = -(ms.inst_index[inst] + 1)
                 weight = float(1.0)
                 passed = float(0.0)  # of the light from behind, let through
                 if held == 0:
                     emit = wp.vec3(0.0, 0.0, 0.0)
                     if prog >= 0:  # the material's program: its colours, its normal (a Bump's), its opacity
-                        base, surface, emit, n, weight, passed = run_program(sh, cam, prog, base, surface, hit)
+                        window = sample_window(cam, px, py, s, rx, ry)
+                        if owner >= 0:
+                            base, surface, emit, n, weight, passed = run_blob_program(
+                                sd, sh, cam, prog, owner, p, n, -d, program_footprint(sh, cam, prog, px, py, t),
+                                window, base, surface)
+                        else:
+                            base, surface, emit, n, weight, passed = run_mesh_program(
+                                ms, sh, cam, prog, inst, face, fu, fv, p, n, ng, -d,
+                                program_footprint(sh, cam, prog, px, py, tm), window, base, surface)
                     if wp.static(lit):
                         color += shade_lit(sd, ms, sh, base, surface, p, n, origin, -d, s, seed,
                                            py * cam.image_width + px) * (weight * through)

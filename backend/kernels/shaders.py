@@ -6,7 +6,6 @@ import warp as wp
 
 from ..shaders import REGISTERS, random_float3_offset
 from .data import MODULE_OPTIONS, CameraData, MeshData, SceneData, ShadeData
-from .shade import camera_ray
 
 wp.set_module_options(MODULE_OPTIONS)
 
@@ -1067,15 +1066,35 @@ def make_orthonormals(n: wp.vec3):
 
 
 @wp.func
+def view_point(cam: CameraData, x: float, y: float):
+    """Image point (x, y) on the camera's view plane at distance 1 (view space), through the
+    inverse projection (a perspective or orthographic camera)."""
+    q = cam.inv_proj * wp.vec4(2.0 * x / float(cam.image_width) - 1.0, 1.0 - 2.0 * y / float(cam.image_height),
+                               -1.0, 1.0)
+    return wp.vec3(q[0], q[1], q[2]) / q[3]
+
+
+@wp.func
 def pixel_footprint(cam: CameraData, px: int, py: int, t: float):
-    """The size on a surface t along pixel (px, py)'s ray of one pixel: the pinhole rays' spread
-    to the neighbouring pixels (Cycles' compact ray differential, transferred to the hit)."""
+    """The size of one pixel on a surface t along pixel (px, py)'s ray: the spread of the rays to
+    the neighbouring pixels (Cycles' compact ray differential, transferred to the hit). Kept
+    small: it is inlined into the frame kernel (a panorama's: its angle over the image width)."""
+    if cam.pano >= 0:
+        angle = float(6.283185307179586)
+        if cam.pano_fov > 0.0:
+            angle = cam.pano_fov
+        elif cam.pano_range[0] != 0.0:
+            angle = wp.abs(cam.pano_range[0])
+        return t * angle / float(cam.image_width)
     x = float(px) + 0.5
     y = float(py) + 0.5
-    o0, d0, a0, b0, c0 = camera_ray(cam, x, y)
-    o1, d1, a1, b1, c1 = camera_ray(cam, x + 1.0, y)
-    o2, d2, a2, b2, c2 = camera_ray(cam, x, y + 1.0)
-    return 0.5 * (wp.length(o1 - o0) + wp.length(o2 - o0) + t * (wp.length(d1 - d0) + wp.length(d2 - d0)))
+    c = view_point(cam, x, y)
+    cx = view_point(cam, x + 1.0, y)
+    cy = view_point(cam, x, y + 1.0)
+    if cam.is_ortho != 0:
+        return 0.5 * (wp.length(cx - c) + wp.length(cy - c))
+    d = wp.normalize(c)
+    return 0.5 * t * (wp.length(wp.normalize(cx) - d) + wp.length(wp.normalize(cy) - d))
 
 
 @wp.func
@@ -1185,3 +1204,20 @@ def mesh_hit_coordinates(ms: MeshData, inst: int, face: int, u: float, v: float,
         hit.uv_dx = triangle_uv(ms, inst, face, hit.obj + hit.to_obj * hit.dx)
         hit.uv_dy = triangle_uv(ms, inst, face, hit.obj + hit.to_obj * hit.dy)
     return hit
+
+
+@wp.func
+def run_blob_program(sd: SceneData, sh: ShadeData, cam: CameraData, prog: int, owner: int, p: wp.vec3, n: wp.vec3,
+                     wi: wp.vec3, fp: float, window: wp.vec3, base: wp.vec3, surface: wp.vec3):
+    """run_program at blob owner's hit (blob_hit). The Hit lives in here, so that a frame
+    without textures carries none of it."""
+    return run_program(sh, cam, prog, base, surface, blob_hit(sd, sh, owner, p, n, wi, fp, window))
+
+
+@wp.func
+def run_mesh_program(ms: MeshData, sh: ShadeData, cam: CameraData, prog: int, inst: int, face: int, u: float,
+                     v: float, p: wp.vec3, n: wp.vec3, ng: wp.vec3, wi: wp.vec3, fp: float, window: wp.vec3,
+                     base: wp.vec3, surface: wp.vec3):
+    """run_program at a mesh hit (mesh_hit_coordinates)."""
+    return run_program(sh, cam, prog, base, surface, mesh_hit_coordinates(ms, inst, face, u, v, p, n, ng, wi, fp,
+                                                                           window))
