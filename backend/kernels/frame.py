@@ -15,7 +15,7 @@ from .data import (
 )
 from .march import trace
 from .meshes import mesh_hit, mesh_look, trace_meshes
-from .shade import camera_ray, lens_jitter, pixel_jitter, sample_ray, sample_window, shade, surface_normal
+from .shade import lens_jitter, pixel_jitter, sample_ray, sample_window, shade, surface_normal
 from .shaders import blob_program, mesh_program, program_footprint, run_blob_program, run_mesh_program
 from .trace import trace_exit
 
@@ -128,10 +128,16 @@ def _frame_function(lit: bool):
         depth[out] = FAR
         normal[out] = wp.vec3(0.0, 0.0, 0.0)
         object_id[out] = 0
-        for s in range(first_sample, first_sample + samples):
-            o, d, t0, t1, cosv = sample_ray(cam, px, py, s, rx, ry, lx, ly)
+        # through a lens the data passes are the pinhole's: one more ray first (k = -1), for them only
+        pinhole = int(0)
+        if cam.aperture > 0.0 and first_sample == 0:
+            pinhole = 1
+        for k in range(first_sample - pinhole, first_sample + samples):
+            s = wp.max(k, 0)
+            o, d, t0, t1, cosv = sample_ray(cam, px, py, s, rx, ry, lx, ly, wp.where(k >= 0, 1, 0))
             if t0 > t1:  # no ray leaves there (a fisheye's corner): opaque black, as in Cycles
-                cover += 1.0
+                if k >= 0:
+                    cover += 1.0
                 continue
             # surface after surface while they let light through (docs/math.md 15: transparency)
             through = float(1.0)  # of the light from behind the surfaces so far
@@ -164,8 +170,9 @@ def _frame_function(lit: bool):
                 else:
                     t, owner = trace_before(sd, o, d, ta, t1, tm, inst)
                 if owner < 0 and inst < 0:  # the background, through the surfaces before it
-                    color += wp.vec3(cam.background[0], cam.background[1], cam.background[2]) * through
-                    cover += cam.background[3] * through
+                    if k >= 0:
+                        color += wp.vec3(cam.background[0], cam.background[1], cam.background[2]) * through
+                        cover += cam.background[3] * through
                     break
                 # the hit, a blob's or a mesh's: where, its normals, its look and texture coordinates
                 p = wp.vec3(0.0, 0.0, 0.0)
@@ -216,13 +223,14 @@ def _frame_function(lit: bool):
                             base, surface, emit, n, weight, passed = run_mesh_program(
                                 ms, sh, cam, prog, inst, face, fu, fv, p, n, ng, -d,
                                 program_footprint(sh, cam, prog, px, py, tm), window, base, surface)
-                    if wp.static(lit):
-                        color += shade_lit(sd, ms, sh, base, surface, p, n, origin, -d, s, seed,
-                                           py * cam.image_width + px) * (weight * through)
-                    else:
-                        color += shade(n, -d, base, cam.inv_view) * (weight * through)
-                    color += emit * (weight * through)
-                if s == 0 and cam.aperture == 0.0 and passes == 0 and passed <= 0.5:
+                    if k >= 0:
+                        if wp.static(lit):
+                            color += shade_lit(sd, ms, sh, base, surface, p, n, origin, -d, s, seed,
+                                               py * cam.image_width + px) * (weight * through)
+                        else:
+                            color += shade(n, -d, base, cam.inv_view) * (weight * through)
+                        color += emit * (weight * through)
+                if (k < 0 or (k == 0 and pinhole == 0 and cam.aperture == 0.0)) and passes == 0 and passed <= 0.5:
                     depth[out] = hit_t * cosv
                     normal[out] = n
                     object_id[out] = hit_id
@@ -241,21 +249,8 @@ def _frame_function(lit: bool):
                 else:
                     ta = tm + MESH_SKIP * wp.max(1.0, tm)
             # the surfaces' opacity (past the last surface allowed the light is lost, as a holdout's)
-            cover += 1.0 - through
-        if cam.aperture > 0.0 and first_sample == 0:  # through a lens the data passes are the pinhole's
-            o, d, t0, t1, cosv = camera_ray(cam, float(px) + 0.5, float(py) + 0.5)
-            if t0 <= t1:
-                tm, inst, face, fu, fv = trace_meshes(ms, o, d, t0, t1, MESH_NO_CAMERA)
-                t, owner = trace_before(sd, o, d, t0, t1, tm, inst)
-                if owner >= 0:
-                    depth[out] = t * cosv
-                    normal[out] = surface_normal(sd, owner, o + d * t)
-                    object_id[out] = owner + 1
-                elif inst >= 0:
-                    n, ng = mesh_hit(ms, inst, face, fu, fv, d)
-                    depth[out] = tm * cosv
-                    normal[out] = n
-                    object_id[out] = -(ms.inst_index[inst] + 1)
+            if k >= 0:
+                cover += 1.0 - through
         inv = 1.0 / float(samples)
         rgba[out] = wp.vec4(color[0] * inv, color[1] * inv, color[2] * inv, cover * inv)
 

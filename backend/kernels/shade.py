@@ -240,10 +240,10 @@ def sample_window(cam: CameraData, px: int, py: int, s: int, rx: float, ry: floa
 
 
 @wp.func
-def sample_ray(cam: CameraData, px: int, py: int, s: int, rx: float, ry: float, lx: float, ly: float):
-    """Sample s of pixel (px, py) (sample_point); with an aperture, through the lens's point s of
-    its own sequence (rotated by lx, ly)."""
+def sample_ray(cam: CameraData, px: int, py: int, s: int, rx: float, ry: float, lx: float, ly: float, lens: int):
+    """Sample s of pixel (px, py) (sample_point); with `lens` and an aperture, through the lens's
+    point s of its own sequence (rotated by lx, ly), else the pinhole's ray."""
     x, y = sample_point(px, py, s, rx, ry)
     lu = wp.mod(lx + float(s) * LENS_SEQUENCE_U, 1.0)
     lv = wp.mod(ly + float(s) * LENS_SEQUENCE_V, 1.0)
-    return camera_lens_ray(cam, x, y, 1, lu, lv)
+    return camera_lens_ray(cam, x, y, lens, lu, lv)

@@ -488,23 +488,27 @@ def trace_exit(sd: SceneData, o: wp.vec3, d: wp.vec3, t_start: float, t_end: flo
     """Where a camera ray inside blob `blob` at t_start leaves it before t_end (docs/math.md 15:
     a partly transparent blob's far side): (t, the blob it enters there, -1 for none, or -2 where
     it does not leave before t_end, t then t_end). The lattice step from t_start, the step that
-    leaves bisected to tol; t is the bracket's outer end, so that marching on starts outside."""
+    leaves bisected to tol; t is the bracket's outer end, so that marching on starts outside.
+    One evaluation site, as trace_lattice (the field's code is inlined once)."""
     lo = t_start
+    hi = t_end
     t = t_start
-    while t < t_end:
-        t = wp.min(t + sd.dt, t_end)
+    after = int(-2)
+    bisecting = int(0)
+    while True:
+        if bisecting == 0:
+            if t >= t_end:
+                return t_end, int(-2)
+            t = wp.min(t + sd.dt, t_end)
+        else:
+            if bisection_done(lo, hi, sd.tol):
+                return hi, after
+            t = 0.5 * (lo + hi)
         g, owner = camera_field(sd, o + d * t)
-        if not (g > 0.0 and owner == blob):
+        if g > 0.0 and owner == blob:
+            lo = t
+        else:
             hi = t
-            nxt = wp.where(g > 0.0, owner, -1)
-            while not bisection_done(lo, hi, sd.tol):
-                mid = 0.5 * (lo + hi)
-                gm, om = camera_field(sd, o + d * mid)
-                if gm > 0.0 and om == blob:
-                    lo = mid
-                else:
-                    hi = mid
-                    nxt = wp.where(gm > 0.0, om, -1)
-            return hi, nxt
-        lo = t
-    return t_end, int(-2)
+            after = wp.where(g > 0.0, owner, -1)
+            bisecting = 1
+    return hi, after
