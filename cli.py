@@ -275,7 +275,7 @@ def cmd_kernels(args) -> int:
         target = prebuilt.default_folder() if args.build == "default" else args.build
         out = prebuilt_build.build(target, cpu=not args.no_cpu, ptx_arch=None if args.no_cuda else prebuilt.PTX_ARCH,
                                    cubin_archs=() if args.no_cuda else prebuilt.CUBIN_ARCHS,
-                                   log=lambda m: print(m, file=sys.stderr, flush=True))
+                                   log=lambda m: print(m, file=sys.stderr, flush=True), workers=args.jobs)
         _, files = prebuilt.describe_folder(out, wp.__version__)
         size = sum((out / rel).stat().st_size for rel in files)
         print(f"{out}: {len(files)} files, {size / 1e6:.1f} MB")
@@ -357,6 +357,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="compile them into DIR (default: kernels_prebuilt/ in the package, which the extension ships)")
     k.add_argument("--no-cpu", action="store_true", help="leave out the CPU objects")
     k.add_argument("--no-cuda", action="store_true", help="leave out PTX and CUBINs")
+    k.add_argument("--jobs", type=int, default=None, metavar="N",
+                   help="targets compiled at once, each in a process of its own (default: one per CPU core)")
     k.add_argument("--debug", action="store_true", default=argparse.SUPPRESS, help=argparse.SUPPRESS)
     k.set_defaults(func=cmd_kernels)
 

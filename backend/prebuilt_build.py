@@ -15,33 +15,87 @@ from pathlib import Path
 from .prebuilt import CUBIN_ARCHS, INDEX, PACKAGE_MARK, PTX_ARCH, SOURCE_SUFFIXES, package_name, sha256_file
 
 
-def _compile_cpu(cache: Path):
-    """Compile the CPU modules into the kernel cache `cache`, exactly as a Renderer on the CPU
-    loads them, those it loads when first needed included (a fresh process: this one may have them
-    loaded already, and Warp's CPU launches take their own block size, so the loader's choices are
-    the ones to ship)."""
-    import subprocess
+def _env(cache: Path) -> dict:
+    """A compiling process's environment: its own kernel cache, no shipped kernels."""
+    env = dict(os.environ, SKELETON_BLOBS_KERNEL_CACHE=str(cache), SKELETON_BLOBS_PREBUILT="none")
+    env.pop("WARP_CACHE_PATH", None)
+    return env
 
+
+def _cpu_job(cache: Path) -> tuple:
+    """(what, argv, env) compiling the CPU modules into the kernel cache `cache`, exactly as a
+    Renderer on the CPU loads them, those it loads when first needed included (a fresh process:
+    this one may have them loaded already, and Warp's CPU launches take their own block size, so
+    the loader's choices are the ones to ship)."""
     pkg = package_name()
     code = (f"import sys; sys.path[:0] = {sys.path!r}; "
             f"from {pkg}.backend.renderer import Renderer, kernel_modules; from {pkg}.backend import mesh; "
             "r = Renderer('cpu'); r.lit_kernel(); "
             "[r.wp.load_module(m, device='cpu') for m in kernel_modules(r.wp, 'cpu') + mesh.warp_modules()]")
-    env = dict(os.environ, SKELETON_BLOBS_KERNEL_CACHE=str(cache), SKELETON_BLOBS_PREBUILT="none")
-    env.pop("WARP_CACHE_PATH", None)
-    done = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True)
-    if done.returncode != 0:
-        raise RuntimeError(f"compiling the CPU kernels failed:\n{done.stderr.strip()}")
+    return "the CPU kernels", [sys.executable, "-c", code], _env(cache)
 
 
-def build(out: str | os.PathLike, cpu: bool = True, ptx_arch: int | None = PTX_ARCH,
-          cubin_archs=CUBIN_ARCHS, log=print) -> Path:
-    """Compile the Renderer's modules and write them, with their index, to
-    out/<warp version>/ (replacing what was there). CPU objects are for this platform; CUDA
-    targets compile through NVRTC and need no GPU. Returns that folder."""
+def compile_cuda_target(compiled: str, arch: int, ptx: bool) -> None:
+    """Compile every CUDA module for one target (PTX or a CUBIN of sm_arch) into
+    compiled/<module>/, through NVRTC (no GPU needed): a _cuda_job's process runs this."""
     from . import mesh
     from .device import warp
     from .renderer import kernel_modules
+
+    wp = warp()
+    for module in kernel_modules(wp, "cuda") + mesh.warp_modules():
+        wp.compile_aot_module(module, arch=arch, module_dir=Path(compiled) / module.get_module_identifier(),
+                              use_ptx=ptx)
+
+
+def _cuda_job(cache: Path, compiled: Path, arch: int, ptx: bool) -> tuple:
+    pkg = package_name()
+    code = (f"import sys; sys.path[:0] = {sys.path!r}; "
+            f"from {pkg}.backend.prebuilt_build import compile_cuda_target; "
+            f"compile_cuda_target({str(compiled)!r}, {int(arch)}, {bool(ptx)})")
+    return f"{'PTX' if ptx else 'CUBIN'} (sm_{arch})", [sys.executable, "-c", code], _env(cache)
+
+
+def run_jobs(jobs: list, workers: int, log=print) -> None:
+    """Run the (what, argv, env) jobs as processes, up to `workers` at once (Warp's builds are
+    safe between processes); a failed one stops the others and raises, naming it."""
+    import subprocess
+    import time
+
+    pending, running = list(jobs), []
+    try:
+        while pending or running:
+            while pending and len(running) < max(1, workers):
+                what, argv, env = pending.pop(0)
+                log(f"compiling {what}")
+                err = tempfile.TemporaryFile("w+")  # (a file: a pipe left unread could fill and stall it)
+                running.append((what, subprocess.Popen(argv, env=env, stdout=subprocess.DEVNULL, stderr=err), err))
+            for item in list(running):
+                what, proc, err = item
+                if proc.poll() is None:
+                    continue
+                running.remove(item)
+                err.seek(0)
+                message = err.read().strip()
+                err.close()
+                if proc.returncode != 0:
+                    raise RuntimeError(f"compiling {what} failed:\n{message}")
+            if running:
+                time.sleep(0.2)
+    finally:
+        for _, proc, err in running:
+            proc.kill()
+            proc.wait()
+            err.close()
+
+
+def build(out: str | os.PathLike, cpu: bool = True, ptx_arch: int | None = PTX_ARCH,
+          cubin_archs=CUBIN_ARCHS, log=print, workers: int | None = None) -> Path:
+    """Compile the Renderer's modules and write them, with their index, to
+    out/<warp version>/ (replacing what was there). CPU objects are for this platform; CUDA
+    targets compile through NVRTC and need no GPU, each target in a process of its own, `workers`
+    at once (default: one per CPU core). Returns that folder."""
+    from .device import warp
 
     wp = warp()
     pkg = package_name()
@@ -49,18 +103,10 @@ def build(out: str | os.PathLike, cpu: bool = True, ptx_arch: int | None = PTX_A
     work = Path(tempfile.mkdtemp(prefix="skeleton_blobs_kernels_"))
     try:
         compiled = work / "cache" / wp.__version__  # Warp versions the folder it is given
-        if cpu:
-            log("compiling the CPU kernels")
-            _compile_cpu(work / "cache")
-        if ptx_arch or cubin_archs:
-            for module in kernel_modules(wp, "cuda") + mesh.warp_modules():
-                mdir = compiled / module.get_module_identifier()
-                if ptx_arch:
-                    log(f"compiling {module.name} to PTX (sm_{ptx_arch})")
-                    wp.compile_aot_module(module, arch=ptx_arch, module_dir=mdir, use_ptx=True)
-                for arch in cubin_archs or ():
-                    log(f"compiling {module.name} to CUBIN (sm_{arch})")
-                    wp.compile_aot_module(module, arch=arch, module_dir=mdir, use_ptx=False)
+        jobs = [_cpu_job(work / "cache")] if cpu else []
+        targets = ([(ptx_arch, True)] if ptx_arch else []) + [(arch, False) for arch in cubin_archs or ()]
+        jobs += [_cuda_job(work / f"cuda_{arch}_{ptx}", compiled, arch, ptx) for arch, ptx in targets]
+        run_jobs(jobs, workers or os.cpu_count() or 1, log)
         staged = work / "out"
         staged.mkdir()
         files = {}
