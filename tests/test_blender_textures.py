@@ -268,7 +268,7 @@ def ball_scene(textured, on_mesh):
     return scene
 
 
-@pytest.mark.parametrize("on_mesh", [False, True], ids=["blob", "mesh"])
+@pytest.mark.parametrize("on_mesh", [False, pytest.param(True, marks=pytest.mark.slow)], ids=["blob", "mesh"])
 @pytest.mark.parametrize("textured", list(MATERIALS))
 def test_a_textured_material_matches_cycles(addon, tmp_path, textured, on_mesh):
     if textured in ON_MESH_ONLY and not on_mesh:

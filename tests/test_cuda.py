@@ -287,3 +287,37 @@ def test_cuda_textured_materials_match_the_cpu(renderer, gpu):
     assert (cpu.object_id != cuda.object_id).mean() <= 1e-3
     diff = np.abs(cpu.rgba[..., :3] - cuda.rgba[..., :3])
     assert diff.mean() <= 0.01 * cpu.rgba[..., :3].mean() and np.median(diff) <= 1e-3
+
+
+@needs_gpu
+def test_cuda_bumps_and_transparency_match_the_cpu(renderer, gpu):
+    """A bumped, partly transparent material on every blob (a noise's Bump, alpha 0.6) before
+    opaque ones: the same picture and film alpha on both devices but at a few grazing pixels."""
+    from skeleton_blobs.backend.bench import generate_scene
+    from skeleton_blobs.backend.shaders import Instruction, Program
+
+    program = Program("bumped glass", [
+        Instruction("CONST", 9, params=(4.0, 2.0, 0.5, 2.0)),
+        Instruction("CONST", 10, params=(0.0, 1.0, 0.0, 0.0)),
+        *[ins for k in range(3) for ins in (Instruction("TEXCOORD", 4 + k, mode=0, params=(float(k), 0.1, 0.0, 0.0)),
+                                           Instruction("NOISE", 11 + k, (4 + k, 9, 10)))],
+        Instruction("PACK", 14, (11, 12, 13, 11)),
+        Instruction("CONST", 15, params=(1.0, 0.2, 0.1, 0.0)),
+        Instruction("BUMP", 16, (14, 15, -1)),
+        Instruction("NORMAL", 17, (16,)),
+        Instruction("CONST", 3, params=(0.6, 0.4, 0.0, 0.0)),
+    ])
+    scene = generate_scene(30, 6, 240, 160, seed=5).with_render(samples=2)
+    from dataclasses import replace
+
+    from skeleton_blobs.backend.shaders import validate_programs
+
+    n = scene.num_objects
+    prog = np.where(np.arange(n) % 2 == 0, 0, -1).astype(np.int32)
+    scene = replace(scene, programs=validate_programs([program]), program=prog, to_local=np.tile(np.eye(4), (n, 1, 1)),
+                    texspace=np.tile([[-5.0, -5.0, -5.0], [10.0, 10.0, 10.0]], (n, 1, 1)))
+    cpu, cuda = renderer.render(scene), gpu.render(scene)
+    assert ((cpu.object_id > 0) & (cpu.rgba[..., 3] < 0.999)).mean() > 0.01  # see-through blobs
+    assert (cpu.object_id != cuda.object_id).mean() <= 2e-3
+    diff = np.abs(cpu.rgba - cuda.rgba)
+    assert diff.mean() <= 0.01 * cpu.rgba.mean() and np.median(diff) <= 1e-3
