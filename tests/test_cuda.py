@@ -16,14 +16,14 @@ pytestmark = [pytest.mark.cuda]
 @pytest.mark.slow
 @pytest.mark.parametrize("arch", [90])  # Hopper (H100/H200); Ampere's CUBIN: test_prebuilt's CUDA build
 def test_kernels_compile_for_cuda_without_a_gpu(arch, tmp_path):
-    """Warp's NVRTC compiles the CUDA code ahead of time even where no GPU is present."""
-    from skeleton_blobs.backend import kernels, naive
-    from skeleton_blobs.backend.prepare import kernels as prepare_kernels
-    from skeleton_blobs.backend.prepare import ops as prepare_ops
+    """Warp's NVRTC compiles the CUDA code ahead of time even where no GPU is present: the naive
+    reference here, every module a Renderer loads in test_prebuilt's CUDA build (the frame
+    kernels' builds differ only in their options; each target takes minutes of a core)."""
+    from skeleton_blobs.backend import naive
     from skeleton_blobs.backend.renderer import warp
 
     wp = warp()
-    for module in (kernels.frame, kernels.regions, kernels.render_kernel.module, naive, prepare_ops, prepare_kernels):
+    for module in (naive,):
         try:
             out = wp.compile_aot_module(module, arch=arch, module_dir=str(tmp_path), use_ptx=False)
         except RuntimeError as exc:
