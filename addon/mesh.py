@@ -71,7 +71,7 @@ class SKELETON_BLOBS_OT_convert_to_mesh(_MeshOptions, bpy.types.Operator):
             blobs, slot = np.unique(part.triangle_blob, return_inverse=True)  # (part.blobs(), each triangle's)
             for k in blobs.tolist():
                 me.materials.append(material_of(mesh.names[k], mesh.colors[k]))
-            fill_mesh(me, part, slot.astype(np.int32), coords=coordinates(snap, part))
+            fill_mesh(me, part, slot.astype(np.int32), coords=coordinates(snap, part, list(me.materials)))
             made.append(_new_object(context, name, me))
         for ob in context.selected_objects:
             ob.select_set(False)

@@ -12,7 +12,7 @@ import numpy as np
 from ..backend.camera import Camera
 from ..backend.checks import SceneError
 from . import gather, runtime
-from .meshmaterials import COORDINATE_ATTRIBUTES, UV_MAP, is_ours, mesh_material
+from .meshmaterials import COORDINATE_ATTRIBUTES, UV_MAP, coordinates_read, is_ours, mesh_material
 
 SLOTS_KEY = "skeleton_blobs_slots"  # the live object's blob names, in material slot order
 
@@ -65,13 +65,16 @@ def material_of(name: str, color):
     return mat if mat is not None else blob_material(f"{name} (blob)", color)
 
 
-def coordinates(snap, mesh):
-    """The corners' texture coordinates of a mesh of the scene snap's blobs (texcoords), or None."""
+def coordinates(snap, mesh, materials):
+    """The corners' texture coordinates of a mesh of the scene snap's blobs (texcoords) that its
+    materials read, or None (none read, or no blob has a program)."""
     from ..backend.texcoords import corner_coordinates
 
-    if not len(mesh.triangles):
+    keys = set().union(*(coordinates_read(m) for m in materials if m is not None)) if materials else set()
+    if not len(mesh.triangles) or not keys:
         return None
-    return corner_coordinates(snap, mesh.vertices, mesh.normals, mesh.triangles, mesh.triangle_blob)
+    return corner_coordinates(snap, mesh.vertices, mesh.normals, mesh.triangles, mesh.triangle_blob, mesh.vertex_blob,
+                              keys)
 
 
 def fill_mesh(me: bpy.types.Mesh, mesh, material_index=None, velocity=None, coords=None):
@@ -102,12 +105,13 @@ def fill_mesh(me: bpy.types.Mesh, mesh, material_index=None, velocity=None, coor
         _set_attribute(me, "velocity", "FLOAT_VECTOR", "POINT", velocity, "vector")
     elif me.attributes.get("velocity") is not None:
         me.attributes.remove(me.attributes["velocity"])
+    coords = coords if coords is not None and nt else {}
     for key, name in COORDINATE_ATTRIBUTES.items():
-        if coords is not None and nt:
+        if key.lower() in coords:
             _set_attribute(me, name, "FLOAT_VECTOR", "CORNER", coords[key.lower()], "vector")
         elif me.attributes.get(name) is not None:
             me.attributes.remove(me.attributes[name])
-    if coords is not None and nt:
+    if "uv" in coords:
         uv = me.uv_layers.get(UV_MAP) or me.uv_layers.new(name=UV_MAP)
         uv.data.foreach_set("uv", np.ascontiguousarray(coords["uv"], np.float32).ravel())
     if nv:

@@ -116,9 +116,37 @@ def mesh_material(mat):
     return fresh
 
 
+def coordinates_read(mat, seen=None) -> set:
+    """Which of the blobs' coordinates (backend/texcoords.KEYS) a mesh's material reads: through
+    Texture Coordinate or the attributes of its mesh copy, a texture's Generated default, an
+    image's or UV Map's UVs."""
+    tree = mat if isinstance(mat, bpy.types.NodeTree) else getattr(mat, "node_tree", None)
+    seen = set() if seen is None else seen
+    if tree is None or tree.name in seen:
+        return set()
+    seen.add(tree.name)
+    keys = set()
+    names = {attr: key.lower() for key, attr in COORDINATE_ATTRIBUTES.items()}
+    for node in tree.nodes:
+        kind = node.bl_idname
+        if kind == "ShaderNodeTexCoord":
+            keys |= {out.lower() for out in ("Generated", "Object", "Normal", "UV") if node.outputs[out].is_linked}
+        elif kind == "ShaderNodeAttribute" and node.attribute_name in names:
+            keys.add(names[node.attribute_name])
+        elif kind == "ShaderNodeUVMap":
+            keys.add("uv")
+        elif kind in GENERATED_DEFAULT or kind == "ShaderNodeTexImage":
+            vector = node.inputs.get("Vector")
+            if vector is not None and vector.enabled and not vector.is_linked:
+                keys.add("uv" if kind == "ShaderNodeTexImage" else "generated")
+        elif kind == "ShaderNodeGroup" and node.node_tree is not None:
+            keys |= coordinates_read(node.node_tree, seen)
+    return keys
+
+
 def is_ours(mat) -> bool:
     """Whether a mesh's slot holds a material the add-on made (it may replace it)."""
     return mat is not None and (bool(mat.get(SOURCE_KEY)) or bool(mat.get("skeleton_blobs_blob")))
 
 
-__all__ = ["COORDINATE_ATTRIBUTES", "UV_MAP", "is_ours", "mesh_material"]
+__all__ = ["COORDINATE_ATTRIBUTES", "UV_MAP", "coordinates_read", "is_ours", "mesh_material"]

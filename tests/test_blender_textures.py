@@ -340,6 +340,7 @@ def test_a_broken_value_in_a_material_falls_back_and_is_named(addon):
     assert program is None and "not a finite number" in unread[0]
 
 
+@pytest.mark.slow  # (Cycles' renders; tests/test_shaders.py checks the corners' coordinates in the fast tier)
 def test_the_live_mesh_carries_the_blobs_coordinates_to_cycles(addon, tmp_path):
     """Two textured blobs pressed together, turned: Cycles renders their Live Mesh (its material
     copies reading the corners' blob_generated / blob_object attributes and the blob UV map) as
@@ -373,7 +374,9 @@ def test_the_live_mesh_carries_the_blobs_coordinates_to_cycles(addon, tmp_path):
     bpy.ops.skeleton_blobs.add_live_mesh(voxel=0.03)
     live = bpy.context.object
     me = live.data
-    assert {"blob_generated", "blob_object", "blob_normal"} <= set(me.attributes.keys()) and me.uv_layers.get("UVMap")
+    # what the materials read: Object (the checker), Generated (the noise's default), UVs (the image's)
+    assert {"blob_generated", "blob_object"} <= set(me.attributes.keys()) and me.uv_layers.get("UVMap")
+    assert "blob_normal" not in me.attributes
     assert [m.name for m in me.materials] == ["object checker and noise (mesh)", "uv grid"]  # (an image reads UVs)
     live.hide_render = True
     ours = render_still(scene, "SKELETON_BLOBS", tmp_path / "ours.exr", 16)
@@ -419,6 +422,7 @@ def transparent_mix(tree, bsdf):
     link(tree, mix.outputs[0], out.inputs["Surface"])
 
 
+@pytest.mark.slow  # (Cycles' renders; tests/test_shaders.py counts the surfaces in the fast tier)
 @pytest.mark.parametrize("kind", [alpha_constant, alpha_cutout, transparent_mix], ids=lambda f: f.__name__)
 def test_alpha_is_blended_along_the_ray_as_cycles(addon, tmp_path, kind):
     """A partly transparent blob in front of an opaque one (and of the transparent film): its near

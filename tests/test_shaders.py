@@ -266,3 +266,35 @@ def test_partly_transparent_blobs_let_through_each_of_their_surfaces(renderer):
     alone = render([([0.0, 2.0, 0.0], 1.5)], [-1])
     # the opaque blob's colour comes through a quarter of itself, plus the front blob's own two sides
     assert np.all(behind.rgba[32, 32, :3] > 0.25 * alone.rgba[32, 32, :3] - 1e-6)
+
+
+def test_a_meshs_corners_carry_their_own_blobs_coordinates(renderer):
+    """texcoords.corner_coordinates on the union mesh of two pressed, turned blobs: each corner
+    in its triangle's blob's space (the contact's vertices in both), Generated its texture space,
+    the UV continuous over every triangle, and only the coordinates asked for."""
+    from skeleton_blobs.backend import mesh as backend_mesh
+    from skeleton_blobs.backend.texcoords import corner_coordinates
+
+    scene = textured_scene(rigid(0.4, (0.0, 0.0, 0.0)), persp_camera(), [([1.6, 0.2, 0.0], 1.0)])
+    scene.objects[1].program, scene.objects[1].matrix_world = 0, rigid(-0.7, (1.6, 0.2, 0.0))
+    valid = scene.validate()
+    m = backend_mesh.extract(renderer, valid, voxel=0.08)
+    c = corner_coordinates(valid, m.vertices, m.normals, m.triangles, m.triangle_blob, m.vertex_blob)
+    p = m.vertices[m.triangles].astype(np.float64)
+    shared = m.vertex_blob[m.triangles] != m.triangle_blob[:, None]
+    assert shared.any()  # the contact's vertices, in triangles of both blobs
+    for b in (0, 1):
+        rows = m.triangle_blob == b
+        t = valid.to_local[b]
+        want = p[rows] @ t[:3, :3].T + t[:3, 3]
+        assert np.abs(c["object"][rows] - want).max() < 1e-5
+        lo, size = valid.texspace[b]
+        assert np.abs(c["generated"][rows] - (want - lo) / size).max() < 1e-5
+    # the longitude continuous over each triangle away from the poles (at a pole every longitude meets)
+    lon, lat = c["uv"][:, :, 0], c["uv"][:, :, 1]
+    away = (lat.min(axis=1) > 0.1) & (lat.max(axis=1) < 0.9)
+    assert away.sum() > 1000 and (lon.max(axis=1) - lon.min(axis=1))[away].max() < 0.1
+    assert lon.max() > 1.0  # (the seam's corners taken one turn up)
+    assert np.all(np.abs(np.linalg.norm(c["normal"], axis=2) - 1.0) < 1e-5)
+    only = corner_coordinates(valid, m.vertices, m.normals, m.triangles, m.triangle_blob, m.vertex_blob, ("object",))
+    assert set(only) == {"object"} and np.array_equal(only["object"], c["object"])

@@ -83,7 +83,8 @@ def update_live(ob, depsgraph, before=None) -> None:
     if settings.velocity:
         velocity = vertex_velocity(mesh, snap, prev[1] if prev and prev[0] == frame - 1 else before, fps)
     _previous[ob.name] = (frame, _skeletons(snap))
-    fill_mesh(ob.data, mesh, materials_for(ob, mesh), velocity, coordinates(snap, mesh))
+    slots = materials_for(ob, mesh)
+    fill_mesh(ob.data, mesh, slots, velocity, coordinates(snap, mesh, list(ob.data.materials)))
 
 
 def _skeletons_at(scene, frame: int):
