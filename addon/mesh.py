@@ -63,14 +63,14 @@ class SKELETON_BLOBS_OT_convert_to_mesh(_MeshOptions, bpy.types.Operator):
         if not len(mesh.triangles):
             self.report({"WARNING"}, "Skeleton Blobs: the blobs have no surface to convert")
             return {"CANCELLED"}
-        made = []
+        made, copies = [], {}
         for b in (mesh.blobs() if self.separate else [None]):
             part = mesh if b is None else mesh.part(b)
             name = "Skeleton Blobs" if b is None else f"{mesh.names[b]} (mesh)"
             me = bpy.data.meshes.new(name)
             blobs, slot = np.unique(part.triangle_blob, return_inverse=True)  # (part.blobs(), each triangle's)
             for k in blobs.tolist():
-                me.materials.append(material_of(mesh.names[k], mesh.colors[k]))
+                me.materials.append(material_of(mesh.names[k], mesh.colors[k], copies))
             fill_mesh(me, part, slot.astype(np.int32), coords=coordinates(snap, part, list(me.materials)))
             made.append(_new_object(context, name, me))
         for ob in context.selected_objects:

@@ -59,10 +59,18 @@ def source_material(name: str):
     return None
 
 
-def material_of(name: str, color):
-    """The material a mesh of blob `name` (of colour `color`) uses (see the module's text)."""
-    mat = mesh_material(source_material(name))
-    return mat if mat is not None else blob_material(f"{name} (blob)", color)
+def material_of(name: str, color, made=None):
+    """The material a mesh of blob `name` (of colour `color`) uses (see the module's text);
+    `made`: a dict of the mesh materials made so far for this mesh (by source material)."""
+    source = source_material(name)
+    if source is None:
+        return blob_material(f"{name} (blob)", color)
+    if made is None or source.name not in made:
+        mat = mesh_material(source)
+        if made is None:
+            return mat
+        made[source.name] = mat
+    return made[source.name]
 
 
 def coordinates(snap, mesh, materials):
@@ -164,9 +172,10 @@ def materials_for(ob, mesh) -> np.ndarray:
     material index of each triangle."""
     names = list(ob.get(SLOTS_KEY, []))
     me = ob.data
+    made = {}  # (many blobs share a material: its copy is looked at once)
     for b in mesh.blobs():
         name = mesh.names[b]
-        want = material_of(name, mesh.colors[b])
+        want = material_of(name, mesh.colors[b], made)
         if name not in names:
             names.append(name)
             me.materials.append(want)
