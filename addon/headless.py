@@ -166,6 +166,16 @@ def open_for_render(path, device="auto", width=None, height=None):
     if height:
         scene.render.resolution_y = height
         scene.render.resolution_percentage = 100
+    # the engine's size rule before Blender's pipeline allocates the frame's buffers (a
+    # 20000 x 20000 frame would take gigabytes, and a minute, to be refused)
+    from ..backend.scene import RenderSettings
+    from .gather import render_size
+    from .messages import ui_names
+
+    try:
+        RenderSettings(*render_size(scene), 1).validate()
+    except SceneError as exc:
+        raise SceneError(f"{path}: {ui_names(str(exc))}") from None
     return scene
 
 
