@@ -16,8 +16,9 @@ import sys
 
 from ..backend.checks import SceneError, printable
 from ..backend.files import check_output, make_staging, remove_stale
-from ..backend.scene import MAX_RESOLUTION
+from ..backend.scene import MAX_RESOLUTION, RenderSettings
 from .frames import BLENDER_FRAMES, parse_frames
+from .messages import ui_names
 
 BLENDER_MIN_RESOLUTION = 4  # Blender clamps a smaller resolution up to this
 STAGING = ".skeleton_blobs-staging."
@@ -168,9 +169,7 @@ def open_for_render(path, device="auto", width=None, height=None):
         scene.render.resolution_percentage = 100
     # the engine's size rule before Blender's pipeline allocates the frame's buffers (a
     # 20000 x 20000 frame would take gigabytes, and a minute, to be refused)
-    from ..backend.scene import RenderSettings
-    from .gather import render_size
-    from .messages import ui_names
+    from .gather import render_size  # (gather needs bpy: imported once it is there)
 
     try:
         RenderSettings(*render_size(scene), 1).validate()

@@ -230,7 +230,7 @@ def _frame_function(lit: bool):
                         else:
                             color += shade(n, -d, base, cam.inv_view) * (weight * through)
                         color += emit * (weight * through)
-                if (k < 0 or (k == 0 and pinhole == 0 and cam.aperture == 0.0)) and passes == 0 and passed <= 0.5:
+                if (k < 0 or (k == 0 and cam.aperture == 0.0)) and passes == 0 and passed <= 0.5:
                     depth[out] = hit_t * cosv
                     normal[out] = n
                     object_id[out] = hit_id
@@ -241,11 +241,10 @@ def _frame_function(lit: bool):
                 if through <= 0.0:
                     break
                 # on past this surface: into the blob, out of it, or past the triangle
-                if owner >= 0 and leaving == 0:
-                    inside = owner
+                if owner >= 0:
                     ta = t
-                elif owner >= 0:
-                    ta = t
+                    if leaving == 0:
+                        inside = owner
                 else:
                     ta = tm + MESH_SKIP * wp.max(1.0, tm)
             # the surfaces' opacity (past the last surface allowed the light is lost, as a holdout's)

@@ -4,7 +4,7 @@ the Jenkins hash, the fBm, checker, gradient, mapping, math, mix, ramp, colour o
 
 import warp as wp
 
-from ..shaders import REGISTERS, random_float3_offset
+from ..shaders import PROGRAM_BUMP, REGISTERS, random_float3_offset
 from .data import MODULE_OPTIONS, CameraData, MeshData, SceneData, ShadeData
 
 wp.set_module_options(MODULE_OPTIONS)
@@ -17,6 +17,7 @@ NOISE_OFFSET_3 = wp.constant(wp.vec3(*random_float3_offset(3.0).tolist()))
 NOISE_OFFSET_4 = wp.constant(wp.vec3(*random_float3_offset(4.0).tolist()))
 
 Registers = wp.types.matrix(shape=(REGISTERS, 4), dtype=wp.float32)
+BUMP_FLAG = wp.constant(PROGRAM_BUMP)
 TWO_PI = wp.constant(6.283185307179586)
 
 
@@ -794,7 +795,7 @@ def v3(r: Registers, k: int):
 
 @wp.struct
 class Hit:
-    """A camera ray's hit as a material program reads it (docs/math.md 15.1): where, facing which
+    """A camera ray's hit as a material program reads it (docs/math.md 15): where, facing which
     way, and its texture coordinates; dx and dy are the pixel's footprint on the surface (zero
     unless the program has a Bump node), along which its Bump heights are offset."""
 
@@ -1119,7 +1120,7 @@ def mesh_program(sh: ShadeData, ms: MeshData, look: int):
 def program_footprint(sh: ShadeData, cam: CameraData, prog: int, px: int, py: int, t: float):
     """The pixel's footprint where program prog offsets its Bump heights by it, else 0."""
     fp = float(0.0)
-    if (sh.prog_flags[prog] & 1) != 0:
+    if (sh.prog_flags[prog] & BUMP_FLAG) != 0:
         fp = pixel_footprint(cam, px, py, t)
     return fp
 
@@ -1163,6 +1164,15 @@ def blob_hit(sd: SceneData, sh: ShadeData, owner: int, p: wp.vec3, n: wp.vec3, w
 
 
 @wp.func
+def corner_uv(ms: MeshData, inst: int, face: int, u: float, v: float):
+    """Instance inst's triangle face's corner UVs interpolated at Warp's barycentrics (u, v): the
+    point u a + v b + (1 - u - v) c."""
+    k = 3 * (ms.inst_tri[inst] + face)
+    uv2 = ms.corner_uv[k] * u + ms.corner_uv[k + 1] * v + ms.corner_uv[k + 2] * (1.0 - u - v)
+    return wp.vec3(uv2[0], uv2[1], 0.0)
+
+
+@wp.func
 def triangle_uv(ms: MeshData, inst: int, face: int, q: wp.vec3):
     """The UV of instance inst's triangle face at the mesh-space point q (projected onto its
     plane): the corners' UVs at q's barycentrics."""
@@ -1182,9 +1192,7 @@ def triangle_uv(ms: MeshData, inst: int, face: int, q: wp.vec3):
     if det != 0.0:
         u = (d22 * wp.dot(w, e1) - d12 * wp.dot(w, e2)) / det
         v = (d11 * wp.dot(w, e2) - d12 * wp.dot(w, e1)) / det
-    k = 3 * (ms.inst_tri[inst] + face)
-    uv2 = ms.corner_uv[k] * u + ms.corner_uv[k + 1] * v + ms.corner_uv[k + 2] * (1.0 - u - v)
-    return wp.vec3(uv2[0], uv2[1], 0.0)
+    return corner_uv(ms, inst, face, u, v)
 
 
 @wp.func
@@ -1195,9 +1203,7 @@ def mesh_hit_coordinates(ms: MeshData, inst: int, face: int, u: float, v: float,
     neighbours)."""
     hit = surface_hit(p, n, ng, wi, ms.inst_to_local[inst], ms.inst_nrm[inst], ms.inst_tex_lo[inst],
                       ms.inst_tex_inv[inst], fp, window)
-    k = 3 * (ms.inst_tri[inst] + face)
-    uv2 = ms.corner_uv[k] * u + ms.corner_uv[k + 1] * v + ms.corner_uv[k + 2] * (1.0 - u - v)
-    hit.uv = wp.vec3(uv2[0], uv2[1], 0.0)
+    hit.uv = corner_uv(ms, inst, face, u, v)
     hit.uv_dx = hit.uv
     hit.uv_dy = hit.uv
     if fp > 0.0:
