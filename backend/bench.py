@@ -707,8 +707,7 @@ def main(device="auto", quick=False, out=None, plot_path=None, plot=None, log=No
     from . import kernels
 
     if build:  # another build of the render kernel (kernels.render_kernel_build), for tuning on a GPU
-        renderer.render_kernel = kernels.render_kernel_build(build)
-        renderer.wp.load_module(renderer.render_kernel.module, device=renderer.device)
+        renderer.frame_build = build
     elif renderer.device != "cpu":
         build = kernels.CUDA_RENDER_BUILD
     log = log or (lambda r: print(_fmt_row(r), flush=True))

@@ -30,7 +30,7 @@ def _cpu_job(cache: Path) -> tuple:
     pkg = package_name()
     code = (f"import sys; sys.path[:0] = {sys.path!r}; "
             f"from {pkg}.backend.renderer import Renderer, kernel_modules; from {pkg}.backend import mesh; "
-            "r = Renderer('cpu'); r.lit_kernel(); "
+            "r = Renderer('cpu'); "
             "[r.wp.load_module(m, device='cpu') for m in kernel_modules(r.wp, 'cpu') + mesh.warp_modules()]")
     return "the CPU kernels", [sys.executable, "-c", code], _env(cache)
 

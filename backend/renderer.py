@@ -53,21 +53,25 @@ def _check_background(background):
     return tuple(c.tolist())
 
 
-def frame_kernel(device: str, lit: bool = False):
-    """The frame kernel a Renderer on `device` launches, studio or lit by the scene's lights: on
-    CUDA its tuned build (kernels.CUDA_RENDER_BUILD; `bench --build` swaps in others), on the CPU
-    as written."""
+def frame_kernel(device: str, lit: bool = False, full: bool = False, build: str | None = None):
+    """The frame kernel a Renderer on `device` launches, studio or lit by the scene's lights, plain
+    or full (with meshes and material programs; kernels.frame): on CUDA the build `build` names,
+    by default its tuned one (kernels.CUDA_RENDER_BUILD; `bench --build` names others), on the
+    CPU as written."""
     from . import kernels
 
-    return kernels.render_kernel_build("built" if device == "cpu" else kernels.CUDA_RENDER_BUILD, lit)
+    if device == "cpu":
+        build = "built"
+    return kernels.render_kernel_build(build or kernels.CUDA_RENDER_BUILD, lit, full)
 
 
 def kernel_modules(wp, device: str, lit: bool = True) -> list:
     """The Warp modules a Renderer on `device` loads, in order (prebuilt.py ships these); with `lit`
-    also those it loads when first needed, last: the lit frame kernel's (at its first lit frame),
-    exact marching's bounds (at its first exactly marched frame), the preparation's on the
-    device (at the first frame that takes them: on CUDA, or a large scene) and the point queries',
-    volumes' and meshes' (kernels.regions, at their first launch)."""
+    also those it loads when first needed, last: the full and lit frame kernels' (at the first
+    frame with meshes or material programs, or lit), exact marching's bounds (at its first exactly
+    marched frame), the preparation's on the device (at the first frame that takes them: on CUDA,
+    or a large scene) and the point queries', volumes' and meshes' (kernels.regions, at their
+    first launch)."""
     from . import kernels
 
     out = [wp.get_module(kernels.frame.__name__), frame_kernel(device).module]
@@ -75,9 +79,9 @@ def kernel_modules(wp, device: str, lit: bool = True) -> list:
         from .prepare import kernels as prepare_kernels
         from .prepare import ops
 
-        out += [frame_kernel(device, lit=True).module, wp.get_module(kernels.march.__name__),
-                wp.get_module(ops.__name__), wp.get_module(prepare_kernels.__name__),
-                wp.get_module(kernels.regions.__name__)]
+        out += [frame_kernel(device, lit=a, full=b).module for a, b in ((False, True), (True, False), (True, True))]
+        out += [wp.get_module(kernels.march.__name__), wp.get_module(ops.__name__),
+                wp.get_module(prepare_kernels.__name__), wp.get_module(kernels.regions.__name__)]
     return out
 
 
@@ -126,11 +130,11 @@ class Renderer:
         from . import kernels
 
         self.kernels = kernels
+        self.frame_build = None  # the frame kernels' CUDA build (frame_kernel; None: the tuned one)
         with init_lock:  # compile/load once, before any threaded launch
-            self.render_kernel = frame_kernel(self.device)
             for module in kernel_modules(self.wp, self.device, lit=False):
                 kernel_cache.load_module(self.wp, module, self.device, notice)
-        self._lit_kernel = None  # the lit frame kernel, loaded at the first lit frame (lit_kernel)
+        self._frame_kernels = {}  # (lit, full, build): the frame kernels loaded (frame_kernel_for)
         self._exact_loaded = False  # exact marching's bounds kernel, loaded at its first frame (marching)
         self._studio = None  # the studio kernel's (unread) ShadeData, made at its first launch
         self._prepare_ops = None  # prepare_ops and device_prepare: made (and their kernels loaded) when first used
@@ -353,14 +357,12 @@ class Renderer:
         out = self.outputs.get(cd.width, cd.height)
         sd.march_points = int(min(max(self.tuning.march_points, 1), 3))
         sd.bisect_split = int(bool(self.tuning.bisect_split))
-        kernel = self.render_kernel
         if shading is None:
             shading = self._studio_shade()
-        elif shading.lit:
-            kernel = self.lit_kernel()
-        cd.tile_dx, cd.tile_dy = self.dilation(cd.width, cd.height)
         if meshes is None:
             meshes = self.scene_meshes.empty()
+        kernel = self.frame_kernel_for(lit=bool(shading.lit), full=bool(shading.textured or meshes.count))
+        cd.tile_dx, cd.tile_dy = self.dilation(cd.width, cd.height)
         self.launch_rows(kernel, [sd, cd, shading, meshes, samples, int(first_sample), seed, int(bottom_up)],
                          list(out), cd.width, cd.height, progress=progress, bands=bands, samples=samples)
         return out
@@ -387,14 +389,17 @@ class Renderer:
             self._studio = _lighting.shade_data(self.wp, self.device, None)
         return self._studio
 
-    def lit_kernel(self):
-        """The lit frame kernel (loaded, compiled if need be, at the first call)."""
-        if self._lit_kernel is None:
+    def frame_kernel_for(self, lit: bool = False, full: bool = False):
+        """The frame kernel of a lit or studio, full or plain frame (frame_kernel), in this
+        renderer's build; loaded (compiled if need be) at its first call."""
+        key = (bool(lit), bool(full), self.frame_build)
+        kernel = self._frame_kernels.get(key)
+        if kernel is None:
             with init_lock:
-                kernel = frame_kernel(self.device, lit=True)
+                kernel = frame_kernel(self.device, *key)
                 kernel_cache.load_module(self.wp, kernel.module, self.device, self.notice)
-                self._lit_kernel = kernel
-        return self._lit_kernel
+                self._frame_kernels[key] = kernel
+        return kernel
 
     # --- the steps, for the benchmark and the tests -----------------------------------------------
     def upload(self, frame: Frame):

@@ -168,13 +168,12 @@ def test_cuda_fast_math_build_keeps_the_picture(gpu):
     from skeleton_blobs.backend.bench import generate_scene
 
     scene = generate_scene(160, 40, 480, 270, seed=11)
-    saved = gpu.render_kernel
     try:
         fast = gpu.render(scene)
-        gpu.render_kernel = kernels.render_kernel_build(str(kernels.RENDER_MAX_REGISTERS))
+        gpu.frame_build = str(kernels.RENDER_MAX_REGISTERS)
         precise = gpu.render(scene)
     finally:
-        gpu.render_kernel = saved
+        gpu.frame_build = None
     assert (precise.object_id > 0).mean() > 0.1  # 16% of the frame
     assert (fast.object_id != precise.object_id).mean() <= 1e-4
     same = (fast.object_id == precise.object_id) & (fast.object_id > 0)

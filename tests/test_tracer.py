@@ -48,6 +48,37 @@ def test_points_per_evaluation_do_not_change_the_picture(model):
             np.testing.assert_array_equal(a, b)
 
 
+@pytest.mark.parametrize("lit", [False, True])
+def test_plain_and_full_frame_kernels_draw_the_same_picture(lit, monkeypatch):
+    """A frame without meshes or material programs takes the plain frame kernel (kernels.frame:
+    no meshes' or programs' code, one opaque surface a ray); the full kernel draws it to the bit,
+    studio and lit, lens and all."""
+    from skeleton_blobs.backend.bench import generate_scene, with_depth_of_field, with_two_lights
+    from skeleton_blobs.backend.renderer import Renderer
+
+    r = Renderer("cpu")
+    scene = generate_scene(14, 4, 64, 48, seed=5)
+    scene.render.samples = 2
+    if lit:
+        scene = with_two_lights(scene)
+    pictures, asked = [], []
+    kernel_for = r.frame_kernel_for
+    for full in (False, True):
+        def take(lit=False, full=False, _full=full):
+            asked.append(full)
+            return kernel_for(lit=lit, full=_full)
+
+        monkeypatch.setattr(r, "frame_kernel_for", take)
+        for s in (scene, with_depth_of_field(scene)):
+            res = r.render(s)
+            pictures.append((res.depth, res.object_id, res.rgba, res.normal))
+    assert asked and not any(asked)  # what the renderer asks for such a frame: the plain kernel
+    assert (pictures[0][1] > 0).sum() > 150
+    for a, b in zip(pictures[:2], pictures[2:]):
+        for x, y in zip(a, b):
+            np.testing.assert_array_equal(x, y)
+
+
 @pytest.mark.parametrize("size", [(96, 64), (157, 117)])
 def test_tile_dilation_does_not_change_the_picture(size):
     """Dilated tiles (Renderer.tile_dilation) move pixels between threads, not what a pixel

@@ -1,6 +1,7 @@
 """Warp kernels: fields, deformation, the tracer and shading (docs/math.md sections 2-6).
 
-One fused launch per frame computes every output (`frame.render_kernel`). Each thread is one
+One fused launch per frame computes every output (`frame.render_kernel`: studio or lit, plain or
+with meshes and material programs). Each thread is one
 pixel (a warp takes an 8x4 tile): it casts `samples` rays (sample 0 at the pixel centre, the
 rest jittered), marches each on the fixed-step lattice t_k = t_start + k dt (or, with exact marching, by steps a
 Lipschitz bound proves safe: `march`), refines the first outside->inside bracket by bisection and
@@ -33,7 +34,6 @@ from .frame import (
     TILE_W,
     accumulate_kernel,
     build_options,
-    lit_render_kernel,
     render_kernel,
     render_kernel_build,
     tile_pixel,
@@ -46,7 +46,7 @@ __all__ = ["frame", "march", "accumulate_kernel", "DUAL_LAYER", "FAR", "NO_HIT",
            "CameraData", "SceneData", "ShadeData", "bulge_envelope", "field_sq", "segment_dist2", "segment_ndist2",
            "term_sq", "exact_bounds_kernel",
            "CUDA_RENDER_BUILD", "RENDER_MAX_REGISTERS", "TILE_H", "TILE_W", "build_options", "field_kernel",
-           "gradient_kernel", "object_field_kernel", "render_kernel", "lit_render_kernel", "render_kernel_build",
+           "gradient_kernel", "object_field_kernel", "render_kernel", "render_kernel_build",
            "tile_pixel", "volume_kernel", "MESH_BLOCK", "MESH_BLOCK_POINTS", "MESH_LATTICE_THREADS",
            "mesh_cells_kernel", "mesh_lattice_kernel", "mesh_normal_kernel", "mesh_refine_kernel", "camera_ray",
            "bisection_done", "cell_runs", "lattice_index", "scene_value"]

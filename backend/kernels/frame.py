@@ -51,10 +51,10 @@ def tile_pixel(t: int, width: int, dx: int, dy: int):
 # CUDA register cap of the render kernel: measured on an H200 and an H100 (BENCHMARKS.md); a cap
 # lets more warps stay resident, which these latency-bound rays need more than registers
 RENDER_MAX_REGISTERS = 128
-# The build of render_kernel the Renderer launches on CUDA (render_kernel_build): the cap above
+# The build of the frame kernels the Renderer launches on CUDA (render_kernel_build): the cap above
 # and fast math (approximate division and square root, denormals flushed), 1.4-2.1x faster on the
 # H100; it moves a few grazing pixels in a million, within the CPU-against-CUDA agreement. "128"
-# is the same cap with IEEE arithmetic. The CPU ignores both (it runs render_kernel as is).
+# is the same cap with IEEE arithmetic. The CPU ignores both (it runs render_kernel() as is).
 CUDA_RENDER_BUILD = "128f"
 
 
@@ -82,10 +82,14 @@ def trace_before(sd: SceneData, o: wp.vec3, d: wp.vec3, t0: float, t1: float, tm
     return t, owner
 
 
-def _frame_function(lit: bool):
+def _frame_function(lit: bool, full: bool):
     """The frame kernel's function: lit by the scene's lights and world (`lit`, shade_lit) or by
-    the studio key and fill (shade). Each is its own code: the studio frame carries none of the
-    lit one's (wp.static). The lights' functions are imported (and defined) only for the lit one."""
+    the studio key and fill (shade); `full`, with the scene's meshes, the materials' programs and
+    the surfaces they make transparent, or without (plain: opaque blobs, one surface a ray).
+    Each is its own code (wp.static): a plain frame carries none of the programs' and meshes'
+    code, which on a GPU costs registers and time where no scene uses it. A plain frame's
+    arithmetic is the full one's where there are no meshes or programs, so both draw the same
+    picture. The lights' functions are imported (and defined) only for the lit one."""
     shade_lit = None
     mesh_eps = None
     if lit:
@@ -148,27 +152,36 @@ def _frame_function(lit: bool):
             layer = int(0)
             while layer <= MAX_TRANSPARENT:
                 layer += 1
-                # the scene's meshes first: the blobs are marched only up to the nearest triangle
-                tm, inst, face, fu, fv = trace_meshes(ms, o, d, ta, t1, MESH_NO_CAMERA)
-                t = tm
+                tm = t1
+                inst = int(-1)
+                face = int(0)
+                fu = float(0.0)
+                fv = float(0.0)
+                t = t1
                 owner = int(-1)
                 leaving = int(0)
-                if entering >= 0:
-                    t = ta
-                    owner = entering
-                    inst = -1
-                    entering = -1
-                elif inside >= 0:
-                    te, after = trace_exit(sd, o, d, ta, wp.where(inst >= 0, tm, t1), inside)
-                    if after != -2:  # it leaves the blob before the mesh
-                        t = te
-                        owner = inside
-                        leaving = 1
-                        entering = after
-                        inside = -1
+                if wp.static(full):
+                    # the scene's meshes first: the blobs are marched only up to the nearest triangle
+                    tm, inst, face, fu, fv = trace_meshes(ms, o, d, ta, t1, MESH_NO_CAMERA)
+                    t = tm
+                    if entering >= 0:
+                        t = ta
+                        owner = entering
                         inst = -1
+                        entering = -1
+                    elif inside >= 0:
+                        te, after = trace_exit(sd, o, d, ta, wp.where(inst >= 0, tm, t1), inside)
+                        if after != -2:  # it leaves the blob before the mesh
+                            t = te
+                            owner = inside
+                            leaving = 1
+                            entering = after
+                            inside = -1
+                            inst = -1
+                    else:
+                        t, owner = trace_before(sd, o, d, ta, t1, tm, inst)
                 else:
-                    t, owner = trace_before(sd, o, d, ta, t1, tm, inst)
+                    t, owner = trace(sd, o, d, ta, t1)
                 if owner < 0 and inst < 0:  # the background, through the surfaces before it
                     if k >= 0:
                         color += wp.vec3(cam.background[0], cam.background[1], cam.background[2]) * through
@@ -195,34 +208,37 @@ def _frame_function(lit: bool):
                     if wp.static(lit):
                         surface = sh.obj_mat[owner]
                         origin = p + n * sh.shadow_eps
-                    prog = blob_program(sh, owner)
+                    if wp.static(full):
+                        prog = blob_program(sh, owner)
                     hit_t = t
                     hit_id = owner + 1
                 else:
-                    p = o + d * tm
-                    n, ng = mesh_hit(ms, inst, face, fu, fv, d)
-                    held = ms.inst_flags[inst] & MESH_HOLDOUT
-                    look = mesh_look(ms, inst, face)
-                    base = ms.look_color[look]
-                    surface = ms.look_mat[look]
-                    if wp.static(lit):
-                        origin = p + ng * mesh_eps(sh, p)
-                    prog = mesh_program(sh, ms, look)
-                    hit_id = -(ms.inst_index[inst] + 1)
+                    if wp.static(full):
+                        p = o + d * tm
+                        n, ng = mesh_hit(ms, inst, face, fu, fv, d)
+                        held = ms.inst_flags[inst] & MESH_HOLDOUT
+                        look = mesh_look(ms, inst, face)
+                        base = ms.look_color[look]
+                        surface = ms.look_mat[look]
+                        if wp.static(lit):
+                            origin = p + ng * mesh_eps(sh, p)
+                        prog = mesh_program(sh, ms, look)
+                        hit_id = -(ms.inst_index[inst] + 1)
                 weight = float(1.0)
                 passed = float(0.0)  # of the light from behind, let through
                 if held == 0:
                     emit = wp.vec3(0.0, 0.0, 0.0)
-                    if prog >= 0:  # the material's program: its colours, its normal (a Bump's), its opacity
-                        window = sample_window(cam, px, py, s, rx, ry)
-                        if owner >= 0:
-                            base, surface, emit, n, weight, passed = run_blob_program(
-                                sd, sh, cam, prog, owner, p, n, -d, program_footprint(sh, cam, prog, px, py, t),
-                                window, base, surface)
-                        else:
-                            base, surface, emit, n, weight, passed = run_mesh_program(
-                                ms, sh, cam, prog, inst, face, fu, fv, p, n, ng, -d,
-                                program_footprint(sh, cam, prog, px, py, tm), window, base, surface)
+                    if wp.static(full):
+                        if prog >= 0:  # the material's program: its colours, its normal (a Bump's), its opacity
+                            window = sample_window(cam, px, py, s, rx, ry)
+                            if owner >= 0:
+                                base, surface, emit, n, weight, passed = run_blob_program(
+                                    sd, sh, cam, prog, owner, p, n, -d, program_footprint(sh, cam, prog, px, py, t),
+                                    window, base, surface)
+                            else:
+                                base, surface, emit, n, weight, passed = run_mesh_program(
+                                    ms, sh, cam, prog, inst, face, fu, fv, p, n, ng, -d,
+                                    program_footprint(sh, cam, prog, px, py, tm), window, base, surface)
                     if k >= 0:
                         if wp.static(lit):
                             color += shade_lit(sd, ms, sh, base, surface, p, n, origin, -d, s, seed,
@@ -238,6 +254,8 @@ def _frame_function(lit: bool):
                 if held != 0:  # a holdout: nothing from behind it, and transparent in the film
                     break
                 through = through * passed
+                if wp.static(not full):  # a plain frame's surfaces are opaque
+                    break
                 if through <= 0.0:
                     break
                 # on past this surface: into the blob, out of it, or past the triangle
@@ -256,16 +274,18 @@ def _frame_function(lit: bool):
     return render_kernel
 
 
-render_kernel = wp.kernel(_frame_function(False), **build_options(str(RENDER_MAX_REGISTERS)))
-_lit = []  # the lit frame kernel, made at its first use (lit_render_kernel)
+_defined = {}  # (lit, full): the frame kernel, defined at its first use (render_kernel)
 
 
-def lit_render_kernel():
-    """The frame kernel lit by the scene's lights (its build as render_kernel's), defined at its
-    first use: a studio frame never imports the lights' code."""
-    if not _lit:
-        _lit.append(wp.kernel(_frame_function(True), **build_options(str(RENDER_MAX_REGISTERS))))
-    return _lit[0]
+def render_kernel(lit: bool = False, full: bool = False):
+    """The frame kernel, lit or studio, full or plain (_frame_function), as built for the CPU (and
+    the IEEE build with the default cap on CUDA), defined at its first use: a studio frame never
+    imports the lights' code, and a plain one never parses the programs' into a kernel."""
+    key = (bool(lit), bool(full))
+    if key not in _defined:
+        _defined[key] = wp.kernel(_frame_function(*key), **build_options(str(RENDER_MAX_REGISTERS)))
+    return _defined[key]
+
 
 @wp.kernel
 def accumulate_kernel(acc: wp.array(dtype=wp.vec4), add: wp.array(dtype=wp.vec4), weight: float, first: int):
@@ -280,15 +300,13 @@ def accumulate_kernel(acc: wp.array(dtype=wp.vec4), add: wp.array(dtype=wp.vec4)
 _builds = {}
 
 
-def render_kernel_build(spec: str, lit: bool = False):
-    """The frame kernel a build spec names (build_options), studio or lit: "built" for
-    render_kernel or lit_render_kernel() as built here (the CPU's, and the IEEE build with the
+def render_kernel_build(spec: str, lit: bool = False, full: bool = False):
+    """The frame kernel a build spec names (build_options), studio or lit, plain or full:
+    "built" for render_kernel(lit, full) as built here (the CPU's, and the IEEE build with the
     default cap), else a build of the same function. One kernel (and module) per spec and process."""
-    built = lit_render_kernel() if lit else render_kernel
+    built = render_kernel(lit, full)
     if spec in ("", "built", "none"):
         return built
-    if (spec, lit) not in _builds:
-        _builds[spec, lit] = wp.kernel(built.func, **build_options(spec))
-    return _builds[spec, lit]
-
-
+    if (spec, lit, full) not in _builds:
+        _builds[spec, lit, full] = wp.kernel(built.func, **build_options(spec))
+    return _builds[spec, lit, full]
