@@ -11,6 +11,11 @@ cubes, which shares the vertices of neighbouring cells, so the mesh is closed. E
 then moved onto the surface along its lattice edge (regula falsi with a bisection fallback), and
 its normal comes from the analytic gradient.
 
+Where two colliding blobs leave a groove thinner than two voxels at a contact's rim, the
+lattice points in it count as inside (kernels.regions.mesh_groove_kernel), so marching cubes
+closes it everywhere rather than in places, which made handles; those vertices (Mesh.groove) lie
+within a voxel of the surface.
+
 With `separate`, blob b's mesh bounds the part of the union it owns: its value there is v_b less
 the largest other value (kernels.regions.region_value). Across a contact surface that is the exact
 negative of the other blob's value, so the two meshes meet on the same vertices: no gap and no
@@ -52,6 +57,9 @@ class Mesh:
     colors: np.ndarray = None
     voxel: float = 0.0
     separate: bool = False
+    # (V,) True where a vertex closes a groove thinner than two voxels between colliding blobs
+    # (kernels.regions.mesh_groove_kernel): within a voxel of the surface rather than on it
+    groove: np.ndarray = None
 
     @property
     def vertex_colors(self) -> np.ndarray:
@@ -66,7 +74,7 @@ class Mesh:
         used, inverse = np.unique(tri.ravel(), return_inverse=True)
         return Mesh(self.vertices[used], self.normals[used], inverse.reshape(-1, 3).astype(np.int32),
                     self.vertex_blob[used], np.full(len(tri), blob, np.int32), self.names, self.colors, self.voxel,
-                    self.separate)
+                    self.separate, None if self.groove is None else self.groove[used])
 
     def blobs(self) -> list:
         """The blobs that have triangles, in order."""
@@ -197,6 +205,20 @@ class Blocks:
         keys = self.keys[rows[keep]]  # ascending (the entries are sorted by key)
         return self.unpack(keys), self.region_neighbours(keys, self.keys[rows[~keep]])
 
+    def meeting(self, blocks: np.ndarray, neighbours: np.ndarray) -> np.ndarray:
+        """The indices of the region's `blocks` (with their region_neighbours) where two blobs may
+        meet within two lattice steps: those more than one blob's bound reaches, and those whose
+        neighbour across +x, +y or +z is (kernels.regions.mesh_groove_kernel looks that far)."""
+        shared_keys = np.unique(self.keys[self.shared])
+        keys = self.pack(blocks)
+        pos = np.minimum(np.searchsorted(shared_keys, keys), max(len(shared_keys) - 1, 0))
+        shared = shared_keys[pos] == keys if len(shared_keys) else np.zeros(len(keys), bool)
+        near = shared.copy()
+        for bits in (1, 2, 4):
+            j = neighbours[:, bits - 1]
+            near |= (j >= 0) & shared[np.maximum(j, 0)]
+        return np.flatnonzero(near).astype(np.int32)
+
     @staticmethod
     def region_neighbours(keys: np.ndarray, inside: np.ndarray) -> np.ndarray:
         """(K, 7) int32: for each of the sorted `keys`, the index among them of its neighbour
@@ -278,7 +300,7 @@ def _timed(state, phase, t0):
     return t1
 
 
-def _extract_region(renderer, sd, blocks, blob: int, voxel: float, state: dict, far: float):
+def _extract_region(renderer, sd, lattice_blocks, blob: int, voxel: float, state: dict, far: float):
     """Vertices and triangles of one region (blob b's part, or the union for -1), all on the device:
     the lattice values of its blocks, the cells they cross the surface in, Warp's sparse marching
     cubes on those."""
@@ -289,7 +311,7 @@ def _extract_region(renderer, sd, blocks, blob: int, voxel: float, state: dict, 
     k = renderer.kernels
     B = int(k.MESH_BLOCK)
     t = time.perf_counter()
-    blocks, neighbours = blocks.union() if blob < 0 else blocks.of_blob(blob)
+    blocks, neighbours = lattice_blocks.union() if blob < 0 else lattice_blocks.of_blob(blob)
     t = _timed(state, "blocks", t)
     state["blocks"] += len(blocks)
     if len(blocks) > state["max_blocks"]:
@@ -305,10 +327,19 @@ def _extract_region(renderer, sd, blocks, blob: int, voxel: float, state: dict, 
     # every block's own points, then each block's cells with its neighbours' faces
     values = wp.empty(max(1, len(blocks)) * P, dtype=float, device=dev)
     if len(blocks):
+        owners = wp.empty(len(blocks) * P, dtype=int, device=dev)
         blocks_d = wp.array(blocks, dtype=wp.vec3i, device=dev)
         renderer.launcher.launch_split(k.mesh_lattice_kernel, len(blocks) * int(k.MESH_LATTICE_THREADS),
-                                       [sd, int(blob), blocks_d, wp.vec3(0.0, 0.0, 0.0), float(voxel)], [values])
+                                       [sd, int(blob), blocks_d, wp.vec3(0.0, 0.0, 0.0), float(voxel)],
+                                       [values, owners])
         neighbours_d = wp.array(neighbours.ravel(), dtype=int, device=dev)
+        meeting = lattice_blocks.meeting(blocks, neighbours)
+        if len(meeting):
+            renderer.launcher.launch_split(k.mesh_groove_kernel, len(meeting) * P,
+                                           [sd, int(blob), blocks_d, neighbours_d, wp.array(meeting, dtype=int,
+                                                                                            device=dev),
+                                            owners, wp.vec3(0.0, 0.0, 0.0), float(voxel)], [values])
+        del owners
         slots = [(wp.empty(capacity, dtype=wp.vec3i, device=dev), wp.empty(8 * capacity, dtype=float, device=dev))
                  for _ in range(n_parts)]
         bounds = np.linspace(0, len(blocks), n_parts + 1).astype(int)
@@ -475,6 +506,22 @@ def _polygonise_halves(wp, cells: np.ndarray, corners: np.ndarray, voxel: float)
     return vertices, triangles
 
 
+def _adopt_owners(vertex_blob, triangles, rounds: int = 4):
+    """Vertices with no owner (-1: a closed groove's, beyond every bound) take one of a triangle's
+    other vertices, in place, spreading up to `rounds` triangles from an owned vertex."""
+    for _ in range(rounds):
+        o = vertex_blob[triangles]
+        lost = o < 0
+        if not lost.any():
+            return
+        near = np.where(o[:, 1] >= 0, o[:, 1], np.where(o[:, 2] >= 0, o[:, 2], o[:, 0]))
+        near = np.where(o[:, 0] >= 0, o[:, 0], near)
+        rows, cols = np.nonzero(lost & (near >= 0)[:, None])
+        if not len(rows):
+            return
+        vertex_blob[triangles[rows, cols]] = near[rows]
+
+
 def _fill_flat_normals(vertices, triangles, normals):
     """Where the gradient gives no direction (zero), the area-weighted normal of the faces around."""
     flat = (normals[:, 0] == 0) & (normals[:, 1] == 0) & (normals[:, 2] == 0)
@@ -536,7 +583,7 @@ def extract(renderer, scene, voxel: float | None = None, separate: bool = False,
     if not parts:
         empty3 = np.zeros((0, 3), np.float32)
         return Mesh(empty3, empty3.copy(), np.zeros((0, 3), np.int32), np.zeros(0, np.int32), np.zeros(0, np.int32),
-                    list(scene.names), np.asarray(scene.color, np.float32), voxel, separate)
+                    list(scene.names), np.asarray(scene.color, np.float32), voxel, separate, np.zeros(0, bool))
     vertices = np.concatenate([p[1] for p in parts])
     triangles = np.concatenate([p[2] for p in parts]).astype(np.int32)
     blob_of = np.concatenate([np.full(len(p[1]), p[0], np.int32) for p in parts])
@@ -545,8 +592,9 @@ def extract(renderer, scene, voxel: float | None = None, separate: bool = False,
     t = time.perf_counter()
     pts = wp.array(vertices, dtype=wp.vec3, device=dev)
     blobs = wp.array(blob_of, dtype=int, device=dev)
+    placed = wp.empty(len(vertices), dtype=int, device=dev)
     renderer.launcher.launch_split(k.mesh_refine_kernel, len(vertices),
-                                   [sd, blobs, wp.vec3(0.0, 0.0, 0.0), float(voxel), REFINE_STEPS], [pts])
+                                   [sd, blobs, wp.vec3(0.0, 0.0, 0.0), float(voxel), REFINE_STEPS], [pts, placed])
     normals = wp.empty(len(vertices), dtype=wp.vec3, device=dev)
     owners = wp.empty(len(vertices), dtype=int, device=dev)
     pts.numpy()
@@ -555,6 +603,9 @@ def extract(renderer, scene, voxel: float | None = None, separate: bool = False,
     vertices = pts.numpy().astype(np.float32)
     normals = normals.numpy().astype(np.float32)
     vertex_blob = owners.numpy().astype(np.int32)
+    groove = placed.numpy() == 0  # on a closed groove's edges: off the surface, the faces' normal
+    normals[groove] = 0.0
+    _adopt_owners(vertex_blob, triangles)
     t = _timed(state, "normals", t)
     _fill_flat_normals(vertices, triangles, normals)
     if not separate:  # a triangle belongs to the blob most of its vertices do (the first, on a tie)
@@ -572,4 +623,5 @@ def extract(renderer, scene, voxel: float | None = None, separate: bool = False,
     if stats is not None:
         stats["ms"] = state["ms"]
     return Mesh(vertices, normals, np.ascontiguousarray(triangles, np.int32), vertex_blob,
-                tri_blob.astype(np.int32), list(scene.names), np.asarray(scene.color, np.float32), voxel, separate)
+                tri_blob.astype(np.int32), list(scene.names), np.asarray(scene.color, np.float32), voxel, separate,
+                groove)

@@ -11,6 +11,7 @@ import sys
 import numpy as np
 import pytest
 
+from skeleton_blobs.backend import fields as F
 from skeleton_blobs.backend import mesh as M
 from skeleton_blobs.backend import meshio
 from skeleton_blobs.backend.checks import SceneError
@@ -31,9 +32,11 @@ def test_random_scenes_give_closed_meshes_on_the_surface(renderer, model, seed):
     assert signed_volume(mesh) > 0  # wound outwards
     # every vertex on the surface the ray caster finds: G's root, within voxel / 2 along the
     # gradient; or, where a blob's bound rho+ cuts the surface (G jumps there: in packed dual-layer
-    # scenes bulges reach the support radius R), on that bound
+    # scenes bulges reach the support radius R), on that bound; but where a groove thinner than two
+    # voxels between colliding blobs is closed, within a voxel (docs/math.md 11)
     dist = surface_distance(renderer, scene, mesh.vertices)
-    assert dist.max() <= mesh.voxel / 2
+    assert dist[~mesh.groove].max() <= mesh.voxel / 2
+    assert dist.max() <= mesh.voxel and mesh.groove.mean() < 0.01
     assert np.median(dist) <= mesh.voxel * 1e-3
     # analytic normals: unit length, pointing the way the triangles face
     assert np.allclose(np.linalg.norm(mesh.normals, axis=1), 1.0, atol=1e-4)
@@ -199,6 +202,45 @@ def test_the_union_mesh_has_no_micro_shells_at_the_contact_rims(renderer, model,
     assert_closed_and_wound(mesh)
     pieces = shells(mesh)
     assert len(pieces) == 1 and pieces[0][0] > 0, pieces[:5]
+
+
+def euler_characteristic(mesh):
+    """V - E + F of a triangle mesh: 2 for a closed surface of genus 0, 2 - 2 g with g handles."""
+    edges = np.sort(np.concatenate([mesh.triangles[:, [0, 1]], mesh.triangles[:, [1, 2]], mesh.triangles[:, [2, 0]]]),
+                    axis=1)
+    return len(np.unique(mesh.triangles)) - len(np.unique(edges, axis=0)) + len(mesh.triangles)
+
+
+PRESSED_PAIRS = {
+    "point/point": [([-0.75, 0, 0], 1.0), ([0.75, 0, 0], 1.0)],
+    "point/line": [([0, 0, 0.75], 0.7), ([[-1.6, 0, -0.2], [1.6, 0, -0.2]], 0.5)],
+    "line/line": [([[-1.5, 0, 0.35], [1.5, 0, 0.35]], 0.5), ([[0, -1.5, -0.35], [0, 1.5, -0.35]], 0.5)],
+}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("model", MODELS)
+@pytest.mark.parametrize("pair", sorted(PRESSED_PAIRS))
+def test_pressed_pairs_meet_without_overlap_or_handles(renderer, model, pair):
+    """Bulge against bulge (docs/math.md 11): the two blobs' deformed sets {g_i > iso} never
+    overlap (the float64 reference, sampled), and the union mesh is one closed surface of genus 0,
+    as each blob's shell is, at two voxels. Before grooves thinner than two voxels were closed
+    (kernels.regions.mesh_groove_kernel), marching cubes bridged the contact rim's groove in
+    places and left it open in others: genus 1 to 8 here."""
+    scene = make_scene(model, PRESSED_PAIRS[pair])
+    ref = F.ReferenceScene(scene)
+    assert ref.collides[0, 1]
+    pts = np.random.default_rng(3).uniform(-2.0, 2.0, (200_000, 3))
+    assert not np.any((ref.g(0, pts) > ref.iso()) & (ref.g(1, pts) > ref.iso()))
+    for voxel in (0.0625, 0.04):
+        union = M.extract(renderer, scene, voxel=voxel)
+        assert euler_characteristic(union) == 2 and len(shells(union)) == 1, voxel
+        sep = M.extract(renderer, scene, voxel=voxel, separate=True)
+        assert [euler_characteristic(sep.part(b)) for b in (0, 1)] == [2, 2], voxel
+        # the shells together hold the union, within the rims' crease rounding (as in the test of
+        # the shells above): each closes its own half of a groove, and they meet on its contact
+        v_sep = signed_volume(sep)
+        assert abs(signed_volume(union) - v_sep) <= 2e-3 * v_sep, voxel
 
 
 @pytest.mark.parametrize("model", MODELS)

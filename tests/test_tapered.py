@@ -89,8 +89,9 @@ def test_tapered_blobs_in_contact_meet_on_one_surface(renderer):
     v0 = signed_volume(sep, sep.triangles[sep.triangle_blob == 0])
     v1 = signed_volume(sep, sep.triangles[sep.triangle_blob == 1])
     assert abs(v0 + v1 - signed_volume(union)) <= 2e-3 * signed_volume(union)  # no overlap
-    dist = surface_distance(renderer, scene, union.vertices)
-    assert dist.max() <= union.voxel / 2 and np.median(dist) <= union.voxel * 1e-3
+    dist = surface_distance(renderer, scene, union.vertices)  # (a closed groove's within a voxel: docs/math.md 11)
+    assert dist[~union.groove].max() <= union.voxel / 2 and dist.max() <= union.voxel
+    assert np.median(dist) <= union.voxel * 1e-3
 
 
 def test_widths_of_one_are_no_tapering(renderer):

@@ -149,15 +149,29 @@ MESH_RUNS = wp.constant((MESH_BLOCK + MESH_RUN - 1) // MESH_RUN)  # such runs pe
 MESH_LATTICE_THREADS = wp.constant(MESH_BLOCK * MESH_BLOCK * MESH_RUNS)  # mesh_lattice_kernel's threads per block
 
 
+@wp.func
+def lattice_sample(sd: SceneData, b: int, p: wp.vec3):
+    """(region_value, owner) at p: the owner is the blob that owns p inside the union (the owner
+    rule of blob_region), -1 outside it."""
+    if b < 0:
+        g, o = eval_scene(sd, p)
+        return g, wp.where(g > 0.0, o, -1)
+    G, d, j, flat = blob_region(sd, b, p)
+    owner = int(-1)
+    if G > 0.0:
+        owner = wp.where(d > 0.0, b, j)
+    return wp.min(G, d), owner
+
+
 @wp.kernel
 def mesh_lattice_kernel(sd: SceneData, blob: int, blocks: wp.array(dtype=wp.vec3i), origin: wp.vec3, h: float,
-                        first: int, values: wp.array(dtype=float)):
-    """region_value at every lattice point a block owns, its cells' lower corners: block k's
-    point (x, y, z), each 0..MESH_BLOCK - 1, is values[k * MESH_BLOCK_POINTS + (z * B + y) * B + x]
-    (the points on its upper faces are its neighbours'). Thread first + wp.tid()
-    (launch.launch_split) takes a run of up to MESH_RUN points along x; for the union, when they
-    lie in one grid cell, in one evaluation (eval_cell loads each object once for them all; each
-    point's value is the one it has alone)."""
+                        first: int, values: wp.array(dtype=float), owners: wp.array(dtype=int)):
+    """region_value and its owner (lattice_sample) at every lattice point a block owns, its cells'
+    lower corners: block k's point (x, y, z), each 0..MESH_BLOCK - 1, is
+    values[k * MESH_BLOCK_POINTS + (z * B + y) * B + x] (the points on its upper faces are its
+    neighbours'). Thread first + wp.tid() (launch.launch_split) takes a run of up to MESH_RUN
+    points along x; for the union, when they lie in one grid cell, in one evaluation (eval_cell
+    loads each object once for them all; each point's value is the one it has alone)."""
     tid = wp.tid() + first
     n = MESH_BLOCK
     k = tid / MESH_LATTICE_THREADS
@@ -174,12 +188,102 @@ def mesh_lattice_kernel(sd: SceneData, blob: int, blocks: wp.array(dtype=wp.vec3
     p2 = lattice_point(origin, h, c + wp.vec3i(count - 1, 0, 0))
     cell = cell_id(sd, cell_coords(sd, p0))
     if blob < 0 and cell == cell_id(sd, cell_coords(sd, p2)):  # (the cells are boxes: p1 lies in it too)
-        g, owner = eval_cell(sd, cell, p0, p1, p2, count, 0, 0)
+        g, own = eval_cell(sd, cell, p0, p1, p2, count, 0, 0)
         for i in range(count):
             values[base + i] = g[i]
+            owners[base + i] = wp.where(g[i] > 0.0, own[i], -1)
     else:
         for i in range(count):
-            values[base + i] = region_value(sd, blob, lattice_point(origin, h, c + wp.vec3i(i, 0, 0)))
+            value, owner = lattice_sample(sd, blob, lattice_point(origin, h, c + wp.vec3i(i, 0, 0)))
+            values[base + i] = value
+            owners[base + i] = owner
+
+
+GROOVE_FILL = wp.constant(1.0e-6)  # a closed groove's lattice point: just inside (mesh_cells_kernel keeps it off 0)
+
+
+@wp.func
+def lattice_slot(neighbours: wp.array(dtype=int), k: int, x: int, y: int, z: int):
+    """The index into the lattice's values of block k's point (x, y, z), each 0..2 MESH_BLOCK - 1
+    (past an upper face: the neighbour block's point, as lattice_value); -1 where that block is
+    missing."""
+    n = MESH_BLOCK
+    bits = wp.where(x >= n, 1, 0) + wp.where(y >= n, 2, 0) + wp.where(z >= n, 4, 0)
+    j = k
+    if bits != 0:
+        j = neighbours[7 * k + bits - 1]
+        if j < 0:
+            return -1
+    return j * n * n * n + ((z % n) * n + (y % n)) * n + (x % n)
+
+
+@wp.func
+def colliding(sd: SceneData, i: int, j: int):
+    """1 where j is among i's colliding neighbours (its neighbour entries), else 0."""
+    first = sd.obj_seg[j][0]
+    entries = sd.obj_nbr[i]
+    for e in range(entries[0], entries[0] + entries[1]):
+        if sd.nbr_seg[e][0] == first:
+            return 1
+    return 0
+
+
+@wp.func
+def groove_point(sd: SceneData, b: int, origin: wp.vec3, h: float, c: wp.vec3i):
+    """1 where lattice point c (outside the union) closes a groove, by mesh_groove_kernel's rule
+    with the owners evaluated here: its two neighbours along an axis lie inside two colliding
+    blobs. The refinement asks it at an edge's ends, to tell a contact edge in a closed groove."""
+    for a in range(3):
+        step = wp.vec3i(wp.where(a == 0, 1, 0), wp.where(a == 1, 1, 0), wp.where(a == 2, 1, 0))
+        below, i = lattice_sample(sd, b, lattice_point(origin, h, c - step))
+        if i >= 0:
+            above, j = lattice_sample(sd, b, lattice_point(origin, h, c + step))
+            if j >= 0 and j != i and colliding(sd, i, j) != 0:
+                return 1
+    return 0
+
+
+@wp.kernel
+def mesh_groove_kernel(sd: SceneData, blob: int, blocks: wp.array(dtype=wp.vec3i), neighbours: wp.array(dtype=int),
+                       meeting: wp.array(dtype=int), owners: wp.array(dtype=int), origin: wp.vec3, h: float,
+                       first: int, values: wp.array(dtype=float)):
+    """Closes the grooves thinner than two voxels between colliding blobs (docs/math.md 11): a
+    lattice point outside the union whose two neighbours along an axis lie inside two colliding
+    blobs, i and j, is taken as inside (GROOVE_FILL), in blob b's region only where b's value
+    there exceeds the other's. Marching cubes would close such a groove where no lattice point
+    falls in it and leave it open where one does: a channel under a closed lip, a handle. Thread
+    first + wp.tid() takes point t % MESH_BLOCK_POINTS of block meeting[t / MESH_BLOCK_POINTS]
+    (only where blobs may meet: Blocks.meeting), the lower of the three; it reads only the owners,
+    so the points it closes may be written by several threads alike."""
+    t = wp.tid() + first
+    n = MESH_BLOCK
+    local = t % (n * n * n)
+    k = meeting[t / (n * n * n)]
+    i = owners[k * n * n * n + local]
+    if i < 0:
+        return
+    z = local / (n * n)
+    y = (local - z * n * n) / n
+    x = local - z * n * n - y * n
+    for a in range(3):
+        step = wp.vec3i(wp.where(a == 0, 1, 0), wp.where(a == 1, 1, 0), wp.where(a == 2, 1, 0))
+        mid = lattice_slot(neighbours, k, x + step[0], y + step[1], z + step[2])
+        if mid < 0:
+            continue
+        if owners[mid] >= 0:
+            continue
+        far_end = lattice_slot(neighbours, k, x + 2 * step[0], y + 2 * step[1], z + 2 * step[2])
+        if far_end < 0:
+            continue
+        j = owners[far_end]
+        if j < 0 or j == i or colliding(sd, i, j) == 0:
+            continue
+        fill = float(GROOVE_FILL)
+        if blob >= 0:  # in b's region where b's value exceeds the other's
+            c = blocks[k] * n + wp.vec3i(x, y, z) + step
+            G, d, rival, flat = blob_region(sd, blob, lattice_point(origin, h, c))
+            fill = wp.min(fill, d)
+        values[mid] = fill
 
 
 @wp.func
@@ -271,9 +375,10 @@ def lattice_edge(origin: wp.vec3, h: float, p: wp.vec3):
 
 @wp.kernel
 def mesh_refine_kernel(sd: SceneData, blobs: wp.array(dtype=int), origin: wp.vec3, h: float, steps: int, first: int,
-                       points: wp.array(dtype=wp.vec3)):
+                       points: wp.array(dtype=wp.vec3), placed: wp.array(dtype=int)):
     """Moves each vertex onto the surface along its lattice edge (lattice_edge: marching cubes put
-    it inside one), when the edge's ends are on both sides (else the vertex stays): regula falsi, Illinois' way
+    it inside one), when the edge's ends are on both sides (placed 1; else the vertex stays, placed
+    0: an edge of a closed groove, mesh_groove_kernel): regula falsi, Illinois' way
     (the end that stays twice has its value halved), with a bisection where three steps did not
     halve the bracket and where an end is beyond every bound (NO_HIT): within h / 2^(steps / 3)
     of the surface at worst, much closer where the field is smooth. It stops early once the
@@ -290,7 +395,15 @@ def mesh_refine_kernel(sd: SceneData, blobs: wp.array(dtype=int), origin: wp.vec
     if b >= 0:  # the ends' values as refine_value has them, from one evaluation each
         Ga, da, ja, flat_a = blob_region(sd, b, a)
         Ge, de, je, flat_e = blob_region(sd, b, e)
-        if Ga > 0.0 and Ge > 0.0:
+        in_a = Ga > 0.0
+        in_e = Ge > 0.0
+        # an end outside the union that closes a groove is inside it (mesh_groove_kernel): the
+        # edge to a point of the other blob is a contact edge, the same in both blobs' meshes
+        if in_e and not in_a and ja >= 0:
+            in_a = groove_point(sd, b, origin, h, c0) != 0
+        elif in_a and not in_e and je >= 0:
+            in_e = groove_point(sd, b, origin, h, c1) != 0
+        if in_a and in_e:
             contact = 1
             fa = da
             fe = de
@@ -302,7 +415,9 @@ def mesh_refine_kernel(sd: SceneData, blobs: wp.array(dtype=int), origin: wp.vec
         fe = region_value(sd, b, e)
     inside_a = fa > 0.0
     if inside_a == (fe > 0.0):
+        placed[tid] = 0
         return
+    placed[tid] = 1
     best = (a + e) * 0.5
     side = int(0)
     width = wp.length_sq(e - a)
