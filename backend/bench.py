@@ -276,8 +276,10 @@ def run_case(renderer, name, n_points, n_lines, width, height, frames, repeats, 
     result = None
     scenes = [generate_scene(n_points, n_lines, width, height, seed=n_points * 131 + n_lines, frame=f)
               for f in range(frames)]
-    if variant:
+    full = variant == "full kernel"  # the same frames through the full frame kernel (RenderTuning.full_frames)
+    if variant and not full:
         scenes = [VARIANTS[variant](s) for s in scenes]
+    renderer.tuning.full_frames = full
     cd = renderer.camera_data(camera_matrices(scenes[0].camera, width, height), width, height)
     # read-backs land in buffers of ours (pinned on CUDA), as the Image and the overlay have them
     host = renderer.host_buffers(width, height)
@@ -335,6 +337,7 @@ def run_case(renderer, name, n_points, n_lines, width, height, frames, repeats, 
         ref = naive_render(renderer, scenes[0], times)
         iou, owner, depth = agreement(result, ref)  # result: the fast path's picture of frame 0
         row.update(naive_ms=times[0], speedup=times[0] / k, iou=iou, owner=owner, depth_err=depth)
+    renderer.tuning.full_frames = False
     log(row)
     return row
 
@@ -353,6 +356,8 @@ def cases(quick: bool):
         out += [(f"paper {p}p+{ln}l @{res}", p, ln, res, res) for p, ln in PAPER_MIXES]
     out += [(f"paper {p}p+{ln}l @512, exact marching", p, ln, 512, 512, "exact") for p, ln in PAPER_MIXES]
     out.append(("1080p 50p+10l", 50, 10, 1920, 1080))
+    out.append(("1080p 50p+10l, full kernel", 50, 10, 1920, 1080, "full kernel"))
+    out.append(("paper 50p+0l @512, full kernel", 50, 0, 512, 512, "full kernel"))
     out.append(("1080p 50p+10l, exact marching", 50, 10, 1920, 1080, "exact"))
     out.append(("1080p 50p+10l, depth of field", 50, 10, 1920, 1080, "dof"))
     out.append(("1080p 50p+10l, two lights and shadows", 50, 10, 1920, 1080, "lit"))
@@ -360,6 +365,7 @@ def cases(quick: bool):
     out.append(("paper 10p+0l @256, two lights and shadows", 10, 0, 256, 256, "lit"))
     out.append(("viewport 480x270 50p+10l", 50, 10, 480, 270))  # what an artist drags blobs around in
     out.append(("viewport 480x270 50p+10l, exact marching", 50, 10, 480, 270, "exact"))
+    out.append(("viewport 480x270 50p+10l, full kernel", 50, 10, 480, 270, "full kernel"))
     out.append(("1080p 50p+10l, 1M-triangle set", 50, 10, 1920, 1080, "set"))
     out.append(("1080p 50p+10l, three textures", 50, 10, 1920, 1080, "textured"))
     out.append(("viewport 480x270 50p+10l, three textures", 50, 10, 480, 270, "textured"))

@@ -101,6 +101,9 @@ class RenderTuning:
     # whether frames are prepared wholly on the device (Renderer.scene_data): None decides by
     # device and size, True / False force it (the benchmark's --prepare)
     device_frames: bool | None = None
+    # True: every frame takes the full frame kernel (kernels.frame), plain ones too: the
+    # benchmark's measure of what the plain build saves
+    full_frames: bool = False
 
 
 class Renderer:
@@ -361,7 +364,8 @@ class Renderer:
             shading = self._studio_shade()
         if meshes is None:
             meshes = self.scene_meshes.empty()
-        kernel = self.frame_kernel_for(lit=bool(shading.lit), full=bool(shading.textured or meshes.count))
+        kernel = self.frame_kernel_for(lit=bool(shading.lit),
+                                       full=bool(shading.textured or meshes.count or self.tuning.full_frames))
         cd.tile_dx, cd.tile_dy = self.dilation(cd.width, cd.height)
         self.launch_rows(kernel, [sd, cd, shading, meshes, samples, int(first_sample), seed, int(bottom_up)],
                          list(out), cd.width, cd.height, progress=progress, bands=bands, samples=samples)
