@@ -14,10 +14,7 @@ from .data import (
     ShadeData,
 )
 from .march import trace
-from .meshes import mesh_hit, mesh_look, trace_meshes
 from .shade import lens_jitter, pixel_jitter, sample_ray, sample_window, shade, surface_normal
-from .shaders import blob_program, mesh_program, program_footprint, run_blob_program, run_mesh_program
-from .trace import trace_exit
 
 wp.set_module_options(MODULE_OPTIONS)
 
@@ -89,11 +86,17 @@ def _frame_function(lit: bool, full: bool):
     Each is its own code (wp.static): a plain frame carries none of the programs' and meshes'
     code, which on a GPU costs registers and time where no scene uses it. A plain frame's
     arithmetic is the full one's where there are no meshes or programs, so both draw the same
-    picture. The lights' functions are imported (and defined) only for the lit one."""
-    shade_lit = None
-    mesh_eps = None
+    picture. The lights' functions are imported (and defined) only for the lit one, the meshes'
+    and the programs' only for the full one."""
+    shade_lit = mesh_eps = None
+    trace_meshes = mesh_hit = mesh_look = trace_exit = None
+    blob_program = mesh_program = program_footprint = run_blob_program = run_mesh_program = None
     if lit:
         from .light import mesh_eps, shade_lit
+    if full:
+        from .meshes import mesh_hit, mesh_look, trace_meshes
+        from .shaders import blob_program, mesh_program, program_footprint, run_blob_program, run_mesh_program
+        from .trace import trace_exit
 
     def render_kernel(
         sd: SceneData,
