@@ -191,11 +191,12 @@ class Blocks:
         return (np.stack([k >> (2 * KEY_BITS), (k >> KEY_BITS) & mask, k & mask], axis=1) - KEY_HALF).astype(np.int32)
 
     def union(self):
-        """(blocks (K, 3), neighbours (K, 7)) of the union's region: the blocks that may hold its
-        surface, and region_neighbours of each."""
+        """(blocks (K, 3), neighbours (K, 7), around (K, 27)) of the union's region: the blocks that
+        may hold its surface, region_neighbours of each, and region_around of each (the micro
+        voids' search reads the points around a point, below it too)."""
         inside = np.unique(self.keys[self.inner])
         keys = np.setdiff1d(np.unique(self.keys), inside, assume_unique=True)
-        return self.unpack(keys), self.region_neighbours(keys, inside)
+        return self.unpack(keys), self.region_neighbours(keys, inside), self.region_around(keys, inside)
 
     def of_blob(self, b: int):
         """(blocks (K, 3), neighbours (K, 7)) of blob b's part: the blocks that may hold its
@@ -220,24 +221,35 @@ class Blocks:
         return np.flatnonzero(near).astype(np.int32)
 
     @staticmethod
-    def region_neighbours(keys: np.ndarray, inside: np.ndarray) -> np.ndarray:
-        """(K, 7) int32: for each of the sorted `keys`, the index among them of its neighbour
-        block across +x, +y, +x+y, +z, +x+z, +y+z, +x+y+z (bit 1 x, 2 y, 4 z, less one), or
-        MESH_INSIDE where that block is in `inside` (skipped, wholly inside an undeformed blob),
-        or MESH_OUTSIDE (no bound reaching the region reaches it: its points are beyond them)."""
+    def _neighbour_blocks(keys: np.ndarray, inside: np.ndarray, steps) -> np.ndarray:
+        """(K, len(steps)) int32: for each of the sorted `keys` and each block step (dx, dy, dz),
+        the index among them of the block there, MESH_INSIDE where that block is in `inside`
+        (skipped, wholly inside an undeformed blob), or MESH_OUTSIDE (no bound reaching the
+        region reaches it: its points are beyond them)."""
         known = np.concatenate([keys, inside])
         label = np.concatenate([np.arange(len(keys), dtype=np.int32), np.full(len(inside), MESH_INSIDE, np.int32)])
         order = np.argsort(known, kind="stable")
         known, label = known[order], label[order]
-        out = np.full((len(keys), 7), MESH_OUTSIDE, np.int32)
+        out = np.full((len(keys), len(steps)), MESH_OUTSIDE, np.int32)
         if not len(known):
             return out
-        for bits in range(1, 8):
-            step = ((bits & 1) << (2 * KEY_BITS)) + (((bits >> 1) & 1) << KEY_BITS) + ((bits >> 2) & 1)
-            nk = keys + step
+        for col, (dx, dy, dz) in enumerate(steps):
+            nk = keys + ((dx << (2 * KEY_BITS)) + (dy << KEY_BITS) + dz)
             pos = np.minimum(np.searchsorted(known, nk), len(known) - 1)
-            out[:, bits - 1] = np.where(known[pos] == nk, label[pos], MESH_OUTSIDE)
+            out[:, col] = np.where(known[pos] == nk, label[pos], MESH_OUTSIDE)
         return out
+
+    @classmethod
+    def region_neighbours(cls, keys: np.ndarray, inside: np.ndarray) -> np.ndarray:
+        """(K, 7): _neighbour_blocks across +x, +y, +x+y, +z, +x+z, +y+z, +x+y+z (bit 1 x, 2 y, 4 z,
+        less one)."""
+        return cls._neighbour_blocks(keys, inside, [(b & 1, (b >> 1) & 1, b >> 2) for b in range(1, 8)])
+
+    @classmethod
+    def region_around(cls, keys: np.ndarray, inside: np.ndarray) -> np.ndarray:
+        """(K, 27): _neighbour_blocks at every step in {-1, 0, 1}^3, column (dx + 1) + 3 (dy + 1) +
+        9 (dz + 1) (13: the block itself)."""
+        return cls._neighbour_blocks(keys, inside, [(c % 3 - 1, c // 3 % 3 - 1, c // 9 - 1) for c in range(27)])
 
 
 def _box_min_distance(a, b, lo, size: float, iterations: int = 24) -> np.ndarray:
@@ -311,7 +323,10 @@ def _extract_region(renderer, sd, lattice_blocks, blob: int, voxel: float, state
     k = renderer.kernels
     B = int(k.MESH_BLOCK)
     t = time.perf_counter()
-    blocks, neighbours = lattice_blocks.union() if blob < 0 else lattice_blocks.of_blob(blob)
+    if blob < 0:
+        blocks, neighbours, around = lattice_blocks.union()
+    else:
+        blocks, neighbours = lattice_blocks.of_blob(blob)
     t = _timed(state, "blocks", t)
     state["blocks"] += len(blocks)
     if len(blocks) > state["max_blocks"]:
@@ -340,6 +355,8 @@ def _extract_region(renderer, sd, lattice_blocks, blob: int, voxel: float, state
                                                                                             device=dev),
                                             owners, wp.vec3(0.0, 0.0, 0.0), float(voxel)], [values])
         del owners
+        if blob < 0:  # a micro void's points are taken as inside: its cells close over it
+            _fill_micro_voids(renderer, blocks, around, values)
         slots = [(wp.empty(capacity, dtype=wp.vec3i, device=dev), wp.empty(8 * capacity, dtype=float, device=dev))
                  for _ in range(n_parts)]
         bounds = np.linspace(0, len(blocks), n_parts + 1).astype(int)
@@ -366,18 +383,12 @@ def _extract_region(renderer, sd, lattice_blocks, blob: int, voxel: float, state
     if found == 0:
         return np.zeros((0, 3), np.float32), np.zeros((0, 3), np.int32)
     del values  # (its memory, and the slots', back for marching cubes)
-    # on the host: the CPU's parts (in the blocks' order, as one launch would have them), and the
-    # union, whose micro voids are found there (small_voids)
-    if n_parts > 1 or blob < 0:
+    # on the host: the CPU's parts (in the blocks' order, as one launch would have them)
+    if n_parts > 1:
         cells_np = np.concatenate([c.numpy()[:f] for (c, _), f in zip(slots, found_parts)])
         corners_np = np.concatenate([v.numpy()[:8 * f] for (_, v), f in zip(slots, found_parts)])
         del slots
-        if blob < 0:  # a micro void's corners are taken as inside: its cells close over it
-            flip = small_voids(cells_np, corners_np)
-            if flip.any():
-                corners_np = corners_np.copy()
-                corners_np[flip] = -corners_np[flip]
-        if n_parts > 1 and found >= SPLIT_MIN_CELLS:  # the CPU's marching cubes in two threads
+        if found >= SPLIT_MIN_CELLS:  # the CPU's marching cubes in two threads
             result = _polygonise_halves(wp, cells_np, corners_np, voxel)
             _timed(state, "marching cubes", t)
             return result
@@ -392,47 +403,35 @@ def _extract_region(renderer, sd, lattice_blocks, blob: int, voxel: float, state
     return result
 
 
-# the cells' corner offsets, in mesh_cells_kernel's order
-CORNERS = np.array([(0, 0, 0), (1, 0, 0), (1, 1, 0), (0, 1, 0), (0, 0, 1), (1, 0, 1), (1, 1, 1), (0, 1, 1)], np.int64)
 VOID_MAX_POINTS = 8  # a pocket of at most this many lattice points outside the surface, wholly inside: a micro void
+# the six axis steps, in the order of mesh_enclosed_kernel's bits
+AXIS_STEPS = np.array([(1, 0, 0), (-1, 0, 0), (0, 1, 0), (0, -1, 0), (0, 0, 1), (0, 0, -1)], np.int64)
 
 
-def small_voids(cells: np.ndarray, corners: np.ndarray) -> np.ndarray:
-    """Which corners of the union's surface cells (cells (F, 3), their values (F * 8), inside below
-    0) lie in a micro void: a pocket of at most VOID_MAX_POINTS lattice points outside the surface,
-    joined along lattice edges, every cell around each of them on the surface (so the union
-    encloses it), as a contact's rim can leave between two blobs' bulges. Marching cubes would
-    close each in a tiny inward shell. Returns a mask over the corners: their values are to be
-    taken as inside, at every cell they belong to, so the field stays one field and the mesh
-    closed."""
-    f = len(cells)
-    v = np.asarray(corners, np.float32).reshape(f, 8)
-    flip = np.zeros((f, 8), bool)
-    out_corner = v > 0.0  # outside the surface (the stored values are negated: inside is below 0)
-    cell_of, corner_of = np.nonzero(out_corner)
-    if not len(cell_of):
-        return flip.ravel()
-    pts = np.asarray(cells, np.int64)[cell_of] + CORNERS[corner_of]
+def micro_voids(points: np.ndarray, outside: np.ndarray) -> np.ndarray:
+    """Which of the enclosed lattice points (points (E, 3): outside the surface, every cell around
+    each on the surface; outside (E,) bits: which of its AXIS_STEPS neighbours are outside too)
+    lie in a micro void: a pocket of at most VOID_MAX_POINTS such points, joined along lattice
+    edges, none of them next to an outside point that is not enclosed (so the union encloses it),
+    as a contact's rim can leave between two blobs' bulges. Marching cubes would close each in a
+    tiny inward shell. Returns a mask over the points."""
+    e = len(points)
+    if not e:
+        return np.zeros(0, bool)
+    pts = np.asarray(points, np.int64)
     lo = pts.min(axis=0) - 1
     span = pts.max(axis=0) - lo + 2
 
     def key(q):
         return ((q[..., 2] - lo[2]) * span[1] + (q[..., 1] - lo[1])) * span[0] + (q[..., 0] - lo[0])
 
-    uniq, inverse, counts = np.unique(key(pts), return_inverse=True, return_counts=True)
-    enclosed = np.flatnonzero(counts == 8)  # all 8 cells around the point are surface cells
-    if not len(enclosed):
-        return flip.ravel()
-    point = np.empty((len(uniq), 3), np.int64)
-    point[inverse] = pts
-    steps = np.array([(1, 0, 0), (-1, 0, 0), (0, 1, 0), (0, -1, 0), (0, 0, 1), (0, 0, -1)], np.int64)
-    near = key(point[enclosed][:, None, :] + steps[None, :, :])  # (E, 6) the axis neighbours
-    at = np.minimum(np.searchsorted(uniq, near), len(uniq) - 1)
-    is_outside = uniq[at] == near  # an outside corner (else inside: see the docstring's argument)
-    is_enclosed = np.zeros(len(uniq), bool)
-    is_enclosed[enclosed] = True
-    parent = {int(k): int(k) for k in enclosed}
-    opened = set()
+    keys = key(pts)
+    order = np.argsort(keys)
+    near = key(pts[:, None, :] + AXIS_STEPS[None, :, :])  # (E, 6)
+    at = order[np.minimum(np.searchsorted(keys[order], near), e - 1)]
+    is_outside = (np.asarray(outside, np.int64)[:, None] >> np.arange(6)) & 1 != 0
+    is_enclosed = keys[at] == near
+    parent = list(range(e))
 
     def find(a):
         while parent[a] != a:
@@ -440,29 +439,43 @@ def small_voids(cells: np.ndarray, corners: np.ndarray) -> np.ndarray:
             a = parent[a]
         return a
 
-    for row, k in enumerate(enclosed.tolist()):
-        for col in range(6):
-            if not is_outside[row, col]:
-                continue
-            other = int(at[row, col])
-            if not is_enclosed[other]:
-                opened.add(k)  # joined to the open outside
-            else:
-                ra, rb = find(k), find(other)
-                if ra != rb:
-                    parent[rb] = ra
-    size, open_roots = {}, set()
-    for k in parent:
-        root = find(k)
-        size[root] = size.get(root, 0) + 1
-        if k in opened:
-            open_roots.add(root)
-    void = np.zeros(len(uniq), bool)
-    for k in parent:
-        root = find(k)
-        void[k] = size[root] <= VOID_MAX_POINTS and root not in open_roots
-    flip[cell_of, corner_of] = void[inverse]
-    return flip.ravel()
+    opened = np.zeros(e, bool)
+    opened[np.any(is_outside & ~is_enclosed, axis=1)] = True  # next to the open outside
+    rows, cols = np.nonzero(is_outside & is_enclosed)
+    for a, b in zip(rows.tolist(), at[rows, cols].tolist()):
+        ra, rb = find(a), find(b)
+        if ra != rb:
+            parent[rb] = ra
+    roots = np.array([find(a) for a in range(e)])
+    size = np.bincount(roots, minlength=e)
+    open_root = np.zeros(e, bool)
+    open_root[roots[opened]] = True
+    return (size[roots] <= VOID_MAX_POINTS) & ~open_root[roots]
+
+
+def _fill_micro_voids(renderer, blocks, around, values):
+    """The union's micro voids (micro_voids) taken as inside in the lattice's values, before its
+    cells are found: the enclosed points are found on the device (kernels.regions.
+    mesh_enclosed_kernel), their pockets on the host (few points: thin grooves and voids)."""
+    wp = renderer.wp
+    dev = renderer.device
+    k = renderer.kernels
+    P = int(k.MESH_BLOCK_POINTS)
+    around_d = wp.array(around.ravel(), dtype=int, device=dev)
+    marks = wp.empty(len(blocks) * P, dtype=int, device=dev)
+    renderer.launcher.launch_split(k.mesh_enclosed_kernel, len(blocks) * P, [values, around_d], [marks])
+    m = marks.numpy()
+    slots = np.flatnonzero(m >= 0)
+    if not len(slots):
+        return
+    B = int(k.MESH_BLOCK)
+    local = slots % P
+    points = (blocks[slots // P].astype(np.int64) * B
+              + np.column_stack([local % B, local // B % B, local // (B * B)]))
+    void = micro_voids(points, m[slots])
+    if void.any():
+        renderer.launcher.launch_split(k.mesh_fill_kernel, int(void.sum()),
+                                       [wp.array(slots[void].astype(np.int32), dtype=int, device=dev)], [values])
 
 
 def _polygonise_halves(wp, cells: np.ndarray, corners: np.ndarray, voxel: float):

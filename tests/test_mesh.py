@@ -191,12 +191,27 @@ def shells(mesh):
     return [(signed_volume(mesh, mesh.triangles[roots == r]), int((roots == r).sum())) for r in np.unique(roots)]
 
 
+def test_micro_voids_are_small_enclosed_pockets():
+    """mesh.micro_voids over enclosed points (outside, every cell around on the surface), each with
+    the bits of its outside axis neighbours: a lone point or a pocket of up to eight is a void; a
+    pocket next to an outside point that is not enclosed is open; a longer one is kept."""
+    lone = M.micro_voids(np.array([[0, 0, 0]]), np.array([0]))
+    assert lone.tolist() == [True]
+    pair = np.array([[0, 0, 0], [1, 0, 0]])  # joined along x: bit 0 (+x) of the first, 1 (-x) of the second
+    assert M.micro_voids(pair, np.array([1, 2])).tolist() == [True, True]
+    assert M.micro_voids(pair, np.array([1, 2 | 4])).tolist() == [False, False]  # +y of the second: open
+    row = np.column_stack([np.arange(9), np.zeros(9, int), np.zeros(9, int)])
+    bits = np.array([1] + [3] * 7 + [2])
+    assert not M.micro_voids(row, bits).any()  # nine points: not a micro void
+    assert M.micro_voids(row[:8], np.array([1] + [3] * 6 + [2])).all()
+
+
 @pytest.mark.parametrize("model", MODELS)
 @pytest.mark.parametrize("scale", [1.0, 0.6])
 def test_the_union_mesh_has_no_micro_shells_at_the_contact_rims(renderer, model, scale):
     """Two points on a line: the contact rims leave pockets of a lattice point or a few between
     the bulges, which marching cubes closed in tiny inward shells (4 to 36 of them). They are
-    filled (mesh.small_voids): one closed, outward shell."""
+    filled (mesh.micro_voids): one closed, outward shell."""
     scene = make_scene(model, [([-0.6, 0, 0.3], 0.6), ([0.6, 0, 0.3], 0.6), ([[-1.2, 0, -0.5], [1.2, 0, -0.5]], 0.4)])
     mesh = M.extract(renderer, scene, voxel=M.default_voxel(scene.validate()) * scale)
     assert_closed_and_wound(mesh)

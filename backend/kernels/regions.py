@@ -354,6 +354,71 @@ def mesh_cells_kernel(values: wp.array(dtype=float), neighbours: wp.array(dtype=
 
 
 @wp.func
+def around_value(values: wp.array(dtype=float), around: wp.array(dtype=int), k: int, x: int, y: int, z: int):
+    """The value at block k's point (x, y, z), each -MESH_BLOCK..2 MESH_BLOCK - 1, through the
+    27 blocks around it (Blocks.region_around): a missing one's points are NO_HIT beyond every
+    bound, +1 wholly inside an undeformed blob (as lattice_value)."""
+    n = MESH_BLOCK
+    bx = wp.where(x < 0, 0, wp.where(x >= n, 2, 1))
+    by = wp.where(y < 0, 0, wp.where(y >= n, 2, 1))
+    bz = wp.where(z < 0, 0, wp.where(z >= n, 2, 1))
+    j = around[27 * k + bx + 3 * by + 9 * bz]
+    if j == MESH_OUTSIDE:
+        return float(NO_HIT)
+    if j == MESH_INSIDE:
+        return 1.0
+    return values[j * n * n * n + (((z + n) % n) * n + (y + n) % n) * n + (x + n) % n]
+
+
+@wp.kernel
+def mesh_enclosed_kernel(values: wp.array(dtype=float), around: wp.array(dtype=int), first: int,
+                         marks: wp.array(dtype=int)):
+    """For each lattice point of the union (thread first + wp.tid(), as values): -1, or where it is
+    outside and each of the eight cells around it has a corner inside (so they are all on the
+    surface: mesh.micro_voids looks for micro voids among such points), the bits of its axis
+    neighbours that are outside too (+x, -x, +y, -y, +z, -z: mesh.AXIS_STEPS)."""
+    tid = wp.tid() + first
+    n = MESH_BLOCK
+    k = tid / (n * n * n)
+    local = tid - k * n * n * n
+    z = local / (n * n)
+    y = (local - z * n * n) / n
+    x = local - z * n * n - y * n
+    marks[tid] = -1
+    if values[tid] > 0.0:
+        return
+    for octant in range(8):  # the cell whose corners are the point and its neighbours towards it
+        sx = wp.where(octant & 1 != 0, 1, -1)
+        sy = wp.where((octant >> 1) & 1 != 0, 1, -1)
+        sz = wp.where(octant >> 2 != 0, 1, -1)
+        any_in = int(0)
+        for corner in range(1, 8):  # (most points far outside fail the first cell at once)
+            dx = wp.where(corner & 1 != 0, sx, 0)
+            dy = wp.where((corner >> 1) & 1 != 0, sy, 0)
+            dz = wp.where(corner >> 2 != 0, sz, 0)
+            if around_value(values, around, k, x + dx, y + dy, z + dz) > 0.0:
+                any_in = 1
+                break
+        if any_in == 0:
+            return
+    outside = int(0)
+    for a in range(6):
+        step = wp.where(a % 2 == 0, 1, -1)
+        dx = wp.where(a < 2, step, 0)
+        dy = wp.where(a >= 2 and a < 4, step, 0)
+        dz = wp.where(a >= 4, step, 0)
+        if around_value(values, around, k, x + dx, y + dy, z + dz) <= 0.0:
+            outside = outside | (1 << a)
+    marks[tid] = outside
+
+
+@wp.kernel
+def mesh_fill_kernel(slots: wp.array(dtype=int), first: int, values: wp.array(dtype=float)):
+    """values[slots[i]] taken as inside (GROOVE_FILL): a micro void's points (mesh.micro_voids)."""
+    values[slots[wp.tid() + first]] = GROOVE_FILL
+
+
+@wp.func
 def lattice_edge(origin: wp.vec3, h: float, p: wp.vec3):
     """(lower end, axis) of the lattice edge p lies inside: the axis along which p is farthest
     from a lattice plane (in float64, as mesh._edges_of)."""
