@@ -350,10 +350,10 @@ def _extract_region(renderer, sd, lattice_blocks, blob: int, voxel: float, state
         neighbours_d = wp.array(neighbours.ravel(), dtype=int, device=dev)
         meeting = lattice_blocks.meeting(blocks, neighbours)
         if len(meeting):
+            meeting_d = wp.array(meeting, dtype=int, device=dev)
             renderer.launcher.launch_split(k.mesh_groove_kernel, len(meeting) * P,
-                                           [sd, int(blob), blocks_d, neighbours_d, wp.array(meeting, dtype=int,
-                                                                                            device=dev),
-                                            owners, wp.vec3(0.0, 0.0, 0.0), float(voxel)], [values])
+                                           [sd, int(blob), blocks_d, neighbours_d, meeting_d, owners,
+                                            wp.vec3(0.0, 0.0, 0.0), float(voxel)], [values])
         del owners
         if blob < 0:  # a micro void's points are taken as inside: its cells close over it
             _fill_micro_voids(renderer, blocks, around, values)

@@ -23,7 +23,7 @@ MODELS = ["single_layer_scaled", "single_layer", "dual_layer"]
 
 
 @pytest.mark.parametrize("model", MODELS)
-@pytest.mark.parametrize("seed", [0, 1])
+@pytest.mark.parametrize("seed", [pytest.param(0, marks=pytest.mark.slow), 1])  # (seed 0's larger meshes: slow tier)
 def test_random_scenes_give_closed_meshes_on_the_surface(renderer, model, seed):
     scene = make_scene(model, random_blobs(seed, n=8, box=1.5))
     mesh = M.extract(renderer, scene)

@@ -74,6 +74,7 @@ def test_the_gradient_is_the_derivative_of_the_tapered_field(renderer):
     assert ok.sum() > 50 and np.median(rel) < 1e-2
 
 
+@pytest.mark.slow  # (two meshes at voxel 0.03: seconds)
 def test_tapered_blobs_in_contact_meet_on_one_surface(renderer):
     blobs = [([[-2.0, 0, 0], [-0.1, 0, 0.2]], 0.5, {"widths": [0.4, 1.4]}),
              ([[0.2, 0.1, -0.2], [2.0, 0, 0.1]], 0.5, {"widths": [1.5, 0.5]})]
