@@ -439,8 +439,7 @@ def micro_voids(points: np.ndarray, outside: np.ndarray) -> np.ndarray:
             a = parent[a]
         return a
 
-    opened = np.zeros(e, bool)
-    opened[np.any(is_outside & ~is_enclosed, axis=1)] = True  # next to the open outside
+    opened = np.any(is_outside & ~is_enclosed, axis=1)  # next to the open outside
     rows, cols = np.nonzero(is_outside & is_enclosed)
     for a, b in zip(rows.tolist(), at[rows, cols].tolist()):
         ra, rb = find(a), find(b)

@@ -144,6 +144,21 @@ def lattice_point(origin: wp.vec3, h: float, c: wp.vec3i):
     return wp.vec3(origin[0] + h * float(c[0]), origin[1] + h * float(c[1]), origin[2] + h * float(c[2]))
 
 
+@wp.func
+def block_point(local: int):
+    """(x, y, z) of a block's point `local`, (z * MESH_BLOCK + y) * MESH_BLOCK + x."""
+    n = MESH_BLOCK
+    z = local / (n * n)
+    y = (local - z * n * n) / n
+    return local - z * n * n - y * n, y, z
+
+
+@wp.func
+def axis_step(a: int):
+    """The unit lattice step along axis a (0 x, 1 y, 2 z)."""
+    return wp.vec3i(wp.where(a == 0, 1, 0), wp.where(a == 1, 1, 0), wp.where(a == 2, 1, 0))
+
+
 MESH_RUN = wp.constant(3)  # lattice points along x one thread of mesh_lattice_kernel evaluates together
 MESH_RUNS = wp.constant((MESH_BLOCK + MESH_RUN - 1) // MESH_RUN)  # such runs per row of a block
 MESH_LATTICE_THREADS = wp.constant(MESH_BLOCK * MESH_BLOCK * MESH_RUNS)  # mesh_lattice_kernel's threads per block
@@ -219,7 +234,10 @@ def lattice_slot(neighbours: wp.array(dtype=int), k: int, x: int, y: int, z: int
 
 @wp.func
 def colliding(sd: SceneData, i: int, j: int):
-    """1 where j is among i's colliding neighbours (its neighbour entries), else 0."""
+    """1 where i and j are blobs (not -1) and j is among i's colliding neighbours (its neighbour
+    entries: never i itself), else 0."""
+    if i < 0 or j < 0:
+        return 0
     first = sd.obj_seg[j][0]
     entries = sd.obj_nbr[i]
     for e in range(entries[0], entries[0] + entries[1]):
@@ -234,11 +252,11 @@ def groove_point(sd: SceneData, b: int, origin: wp.vec3, h: float, c: wp.vec3i):
     with the owners evaluated here: its two neighbours along an axis lie inside two colliding
     blobs. The refinement asks it at an edge's ends, to tell a contact edge in a closed groove."""
     for a in range(3):
-        step = wp.vec3i(wp.where(a == 0, 1, 0), wp.where(a == 1, 1, 0), wp.where(a == 2, 1, 0))
+        step = axis_step(a)
         below, i = lattice_sample(sd, b, lattice_point(origin, h, c - step))
         if i >= 0:
             above, j = lattice_sample(sd, b, lattice_point(origin, h, c + step))
-            if j >= 0 and j != i and colliding(sd, i, j) != 0:
+            if colliding(sd, i, j) != 0:
                 return 1
     return 0
 
@@ -262,11 +280,9 @@ def mesh_groove_kernel(sd: SceneData, blob: int, blocks: wp.array(dtype=wp.vec3i
     i = owners[k * n * n * n + local]
     if i < 0:
         return
-    z = local / (n * n)
-    y = (local - z * n * n) / n
-    x = local - z * n * n - y * n
+    x, y, z = block_point(local)
     for a in range(3):
-        step = wp.vec3i(wp.where(a == 0, 1, 0), wp.where(a == 1, 1, 0), wp.where(a == 2, 1, 0))
+        step = axis_step(a)
         mid = lattice_slot(neighbours, k, x + step[0], y + step[1], z + step[2])
         if mid < 0:
             continue
@@ -275,8 +291,7 @@ def mesh_groove_kernel(sd: SceneData, blob: int, blocks: wp.array(dtype=wp.vec3i
         far_end = lattice_slot(neighbours, k, x + 2 * step[0], y + 2 * step[1], z + 2 * step[2])
         if far_end < 0:
             continue
-        j = owners[far_end]
-        if j < 0 or j == i or colliding(sd, i, j) == 0:
+        if colliding(sd, i, owners[far_end]) == 0:
             continue
         fill = float(GROOVE_FILL)
         if blob >= 0:  # in b's region where b's value exceeds the other's
@@ -321,10 +336,7 @@ def mesh_cells_kernel(values: wp.array(dtype=float), neighbours: wp.array(dtype=
     B = MESH_BLOCK
     tid = wp.tid() + first * B * B * B
     k = tid / (B * B * B)
-    local = tid - k * B * B * B
-    z = local / (B * B)
-    y = (local - z * B * B) / B
-    x = local - z * B * B - y * B
+    x, y, z = block_point(tid - k * B * B * B)
     v = wp.vector(lattice_value(values, neighbours, k, x, y, z), lattice_value(values, neighbours, k, x + 1, y, z),
                   lattice_value(values, neighbours, k, x + 1, y + 1, z),
                   lattice_value(values, neighbours, k, x, y + 1, z),
@@ -380,10 +392,7 @@ def mesh_enclosed_kernel(values: wp.array(dtype=float), around: wp.array(dtype=i
     tid = wp.tid() + first
     n = MESH_BLOCK
     k = tid / (n * n * n)
-    local = tid - k * n * n * n
-    z = local / (n * n)
-    y = (local - z * n * n) / n
-    x = local - z * n * n - y * n
+    x, y, z = block_point(tid - k * n * n * n)
     marks[tid] = -1
     if values[tid] > 0.0:
         return
@@ -403,11 +412,8 @@ def mesh_enclosed_kernel(values: wp.array(dtype=float), around: wp.array(dtype=i
             return
     outside = int(0)
     for a in range(6):
-        step = wp.where(a % 2 == 0, 1, -1)
-        dx = wp.where(a < 2, step, 0)
-        dy = wp.where(a >= 2 and a < 4, step, 0)
-        dz = wp.where(a >= 4, step, 0)
-        if around_value(values, around, k, x + dx, y + dy, z + dz) <= 0.0:
+        step = axis_step(a / 2) * wp.where(a % 2 == 0, 1, -1)
+        if around_value(values, around, k, x + step[0], y + step[1], z + step[2]) <= 0.0:
             outside = outside | (1 << a)
     marks[tid] = outside
 
@@ -451,7 +457,7 @@ def mesh_refine_kernel(sd: SceneData, blobs: wp.array(dtype=int), origin: wp.vec
     tid = wp.tid() + first
     b = blobs[tid]
     c0, ax = lattice_edge(origin, h, points[tid])
-    c1 = c0 + wp.vec3i(wp.where(ax == 0, 1, 0), wp.where(ax == 1, 1, 0), wp.where(ax == 2, 1, 0))
+    c1 = c0 + axis_step(ax)
     a = lattice_point(origin, h, c0)
     e = lattice_point(origin, h, c1)
     contact = int(0)
