@@ -176,9 +176,9 @@ class SkeletonBlobSceneSettings(bpy.types.PropertyGroup):
                                           "smaller finds thinner features, larger is faster", **TAG)
     marching: EnumProperty(name="Marching", default="PAPER", items=(
         ("PAPER", "Paper", "The paper's fixed step: fast, may miss features thinner than a step"),
-        ("EXACT", "Exact", "Steps a bound of the fields proves safe: no surface thicker than a thousandth of "
-                           "the smallest radius is missed, at 1.4-2.4 times the ray casting time on the CPU "
-                           "(up to 17 on a GPU)")), **TAG)
+        ("EXACT", "Exact", "Passes only stretches of the ray a bound of the fields proves free: no surface "
+                           "thicker than a thousandth of the smallest radius is missed, at about the paper "
+                           "step's ray casting time")), **TAG)
     dynamics_substeps: IntProperty(name="Substeps", default=8, min=1, max=4096, **OVERRIDE,
                                    description="Simulation steps per frame at least (stiff contacts take more)")
     contact_stiffness: FloatProperty(name="Contact Stiffness", default=1.0e7, min=1.0, soft_max=1.0e9, **OVERRIDE,

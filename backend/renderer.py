@@ -68,8 +68,8 @@ def frame_kernel(device: str, lit: bool = False, full: bool = False, build: str 
 def kernel_modules(wp, device: str, lit: bool = True) -> list:
     """The Warp modules a Renderer on `device` loads, in order (prebuilt.py ships these); with `lit`
     also those it loads when first needed, last: the full and lit frame kernels' (at the first
-    frame with meshes or material programs, or lit), exact marching's bounds (at its first exactly
-    marched frame), the preparation's on the device (at the first frame that takes them: on CUDA,
+    frame with meshes or material programs, or lit), exact marching's tapers (at its first exactly
+    marched frame with tapered lines), the preparation's on the device (at the first frame that takes them: on CUDA,
     or a large scene) and the point queries', volumes' and meshes' (kernels.regions, at their
     first launch)."""
     from . import kernels
@@ -138,7 +138,7 @@ class Renderer:
             for module in kernel_modules(self.wp, self.device, lit=False):
                 kernel_cache.load_module(self.wp, module, self.device, notice)
         self._frame_kernels = {}  # (lit, full, build): the frame kernels loaded (frame_kernel_for)
-        self._exact_loaded = False  # exact marching's bounds kernel, loaded at its first frame (marching)
+        self._exact_loaded = False  # exact marching's taper kernel, loaded at its first tapered frame (marching)
         self._studio = None  # the studio kernel's (unread) ShadeData, made at its first launch
         self._prepare_ops = None  # prepare_ops and device_prepare: made (and their kernels loaded) when first used
         self._device_prepare = None
@@ -295,27 +295,23 @@ class Renderer:
         return self.marching(scene, self.upload(self.prepare(scene)))
 
     def marching(self, scene: ValidScene, sd):
-        """sd set for the scene's marching (render.marching): the paper's lattice, or exact marching
-        with each object's Lipschitz bound computed on the device once per prepared frame
-        (docs/math.md 6.5)."""
+        """sd set for the scene's marching (render.marching): the paper's lattice, or exact marching,
+        which with tapered lines needs each object's taper, computed on the device once per prepared
+        frame (docs/math.md 6.5)."""
         sd.exact = int(scene.render.marching == "EXACT")
         sd.min_step = float(scene.exact_min_step)
         n = sd.obj_par.shape[0]
-        if sd.exact and (sd.obj_lip is None or sd.obj_lip.shape[0] != n):
+        if sd.exact and sd.tapered and (sd.obj_taper is None or sd.obj_taper.shape[0] != n):
             wp = self.wp
             if not self._exact_loaded:
                 with init_lock:
                     kernel_cache.load_module(wp, wp.get_module(self.kernels.march.__name__), self.device, self.notice)
                 self._exact_loaded = True
-            sd.obj_lip = wp.empty(n, dtype=wp.vec4, device=self.device)
-            sd.obj_taper = wp.empty(n, dtype=wp.vec2, device=self.device)
             m = sd.nbr_coef.shape[0]
-            sd.nbr_exact = wp.empty(m, dtype=wp.vec4, device=self.device)
+            sd.obj_taper = wp.empty(n, dtype=wp.vec2, device=self.device)
             sd.nbr_taper = wp.empty(m, dtype=wp.vec2, device=self.device)
-            wp.launch(self.kernels.march.exact_entries_kernel, dim=m, inputs=[sd],
-                      outputs=[sd.nbr_exact, sd.nbr_taper], device=self.device)
-            wp.launch(self.kernels.exact_bounds_kernel, dim=n, inputs=[sd], outputs=[sd.obj_lip, sd.obj_taper],
-                      device=self.device)
+            wp.launch(self.kernels.exact_tapers_kernel, dim=n + m, inputs=[sd],
+                      outputs=[sd.obj_taper, sd.nbr_taper], device=self.device)
         return sd
 
     def _prepared(self, scene: ValidScene):

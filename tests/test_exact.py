@@ -64,6 +64,29 @@ def test_exact_marching_finds_every_hit_of_a_64_times_finer_reference(renderer, 
     assert np.mean(res.object_id[both] == ref.object_id[both]) > 0.98
 
 
+@pytest.mark.parametrize("model", MODELS)
+def test_exact_marching_of_tapered_lines_and_a_hidden_blob(renderer, model):
+    """Tapered lines, whose blobs are no capsules (their windows are bounded through the taper),
+    pressed by points, one of them hidden from the camera (its deformation of its neighbours stays):
+    every pixel the paper's lattice hits with a 64 times finer step, exact marching hits, on the same
+    surface and mostly the same owner."""
+    line = [[-1.2, 0, -0.2], [0.1, 0, 0.3], [1.1, 0, -0.1]]
+    blobs = [(line, 0.35, {"widths": [0.4, 1.5, 0.6]}), ([0.1, 0.1, 0.75], 0.4),
+             ([-0.9, -0.1, 0.15], 0.3, {"visible_camera": False}), ([0.9, 0.2, 0.2], 0.3)]
+    scene = make_scene(model, blobs, camera=_camera((3.5, -4.5, 1.5)), width=64, height=48)
+    valid = scene.validate()
+    fine = renderer.render(replace(scene, render=replace(scene.render, step=valid.marching_step / 64)))
+    res = renderer.render(_exact(scene))
+    want, got = fine.object_id > 0, res.object_id > 0
+    assert want.sum() > 300
+    assert not np.any(want & ~got), f"{int(np.sum(want & ~got))} of {int(want.sum())} reference hits missed"
+    assert not np.any(res.object_id == 3), "the hidden blob is drawn"
+    both = want & got
+    err = np.abs(res.depth[both] - fine.depth[both])
+    assert np.percentile(err, 99) < max(1e-3 * valid.thinnest, valid.marching_step / 64)
+    assert np.mean(res.object_id[both] == fine.object_id[both]) > 0.98
+
+
 @pytest.mark.parametrize("step_scale,missed", [(1.0, 3), (4.0, 20)])
 def test_the_paper_step_misses_grazing_pixels_that_exact_marching_finds(renderer, step_scale, missed):
     """What exact marching is for: crossed lines from a diagonal lose grazing pixels to the paper's

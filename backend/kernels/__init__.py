@@ -38,13 +38,13 @@ from .frame import (
     render_kernel_build,
     tile_pixel,
 )
-from .march import exact_bounds_kernel
+from .march import exact_tapers_kernel
 from .shade import camera_ray
 from .trace import bisection_done, cell_runs, lattice_index, scene_value
 
 __all__ = ["frame", "march", "accumulate_kernel", "DUAL_LAYER", "FAR", "NO_HIT", "SCALED_SINGLE_LAYER", "SINGLE_LAYER",
            "CameraData", "SceneData", "ShadeData", "bulge_envelope", "field_sq", "segment_dist2", "segment_ndist2",
-           "term_sq", "exact_bounds_kernel",
+           "term_sq", "exact_tapers_kernel",
            "CUDA_RENDER_BUILD", "RENDER_MAX_REGISTERS", "TILE_H", "TILE_W", "build_options", "field_kernel",
            "gradient_kernel", "object_field_kernel", "render_kernel", "render_kernel_build",
            "tile_pixel", "volume_kernel", "MESH_BLOCK", "MESH_BLOCK_POINTS", "MESH_LATTICE_THREADS",

@@ -70,13 +70,10 @@ class SceneData:
     march_points: int  # lattice points evaluated together while marching (1-3, Renderer.march_points)
     bisect_split: int  # 1: two bisection steps per evaluation (Renderer.bisect_split)
     exact: int  # 1: exact marching (docs/math.md 6.5): steps from each object's Lipschitz bound
-    min_step: float  # exact marching: the shortest step, EXACT_FEATURE of the thinnest radius
-    obj_lip: wp.array(dtype=wp.vec4)  # exact marching: 1 / L_i (L_i >= |grad g_i| outside the blobs), the sum of
-    # sup |grad P_ij| and of sup P_ij over i's bulges, and sup |grad r_i| (march.exact_bounds_kernel)
-    obj_taper: wp.array(dtype=wp.vec2)  # exact marching: the smallest width factor, the largest |w'|
-    nbr_exact: wp.array(dtype=wp.vec4)  # exact marching, per neighbour entry: its bulge's sup, sup |grad|, and
-    # the normalised distance from the neighbour's skeleton beyond which it is 0 (march.exact_entries_kernel)
-    nbr_taper: wp.array(dtype=wp.vec2)  # exact marching: the neighbour's taper, as obj_taper
+    min_step: float  # exact marching: the shortest window, EXACT_FEATURE of the thinnest radius
+    obj_taper: wp.array(dtype=wp.vec2)  # exact marching with tapered lines: the smallest width factor, the largest
+    # |w'| (march.exact_tapers_kernel)
+    nbr_taper: wp.array(dtype=wp.vec2)  # exact marching with tapered lines: the neighbour's taper, as obj_taper
     seg_a: wp.array(dtype=wp.vec3)  # a segment's first end
     seg_d: wp.array(dtype=wp.vec4)  # b - a, and 1 / |b - a|^2 (0 for a point): no division per distance
     seg_w: wp.array(dtype=wp.vec2)  # tapered lines: the width factor at a and its change to b

@@ -1,32 +1,30 @@
 """Exact marching (docs/math.md 6.5) and the choice of marcher: each ray is traced by the paper's
-fixed-step lattice (trace.py) or, with `SceneData.exact`, by steps that a Lipschitz bound of
-every deformed field proves cannot pass a surface."""
+fixed-step lattice (trace.py) or, with `SceneData.exact`, by segment tracing: windows of the ray
+that bounds of every deformed field over the whole window prove free of surfaces are passed."""
 
 import warp as wp
 
 from .data import (
     DUAL_LAYER,
-    ENVELOPE,
     FLAG_NO_CAMERA,
     FLAG_NO_SHADOW,
     MODULE_OPTIONS,
-    NO_HIT,
+    RUN_SLACK_BOUND,
+    RUN_SLACK_SPAN,
     T_NEVER,
     SceneData,
 )
-from .fields import add_term, base_field, bulge_envelope, field, field_sq, segments_dist2
+from .fields import field, seg_dir, segment_dist2, segments_dist2
 from .trace import (
     bisect_points,
     bisect_step,
     bisection_done,
+    capsule_interval,
     cell_coords,
     cell_exit,
     cell_id,
-    cell_runs,
     eval_cell,
-    keep_best,
     ray_box,
-    scene_value,
     trace_lattice,
     trace_lattice_any,
 )
@@ -34,7 +32,8 @@ from .trace import (
 wp.set_module_options(MODULE_OPTIONS)
 
 EXACT_GROW = wp.constant(1.0001)  # the bounds' growth against float32 rounding
-LOCAL_SAFE_STEPS = wp.constant(4)  # bisection steps of local_safe: within 1/16 of the longest safe step
+EXACT_JUMP = wp.constant(0.01)  # of min_step: a ray bound nearer than this is where the window starts
+RAY_BOUND_STEPS = wp.constant(8)  # bisection steps of ray_bound (dual layer): within 1/256 of the bound
 
 
 # --- the bounds (docs/math.md 6.5) ------------------------------------------------------------
@@ -54,216 +53,262 @@ def taper_of(sd: SceneData, rng: wp.vec2i):
     return wp.vec2(w_min, c)
 
 
-@wp.func
-def field_slope_sup(model: int, par: wp.vec4):
-    """sup |f'(r)| for r >= rho, outside the undeformed blob: the dual layer's cone slope k or its
-    cubic's steepest point; the single layer's k / rho^2."""
-    k = par[0]
-    if model == DUAL_LAYER:
-        r0 = par[1]
-        big_r = par[2]
-        q = r0 - big_r
-        a = -k * q - 2.0
-        b = k * r0 * q - big_r + 3.0 * r0
-        s = k
-        if a != 0.0:  # f' is quadratic in r: its vertex, where f'' = 0
-            rv = (4.0 * a * big_r - 2.0 * b) / (6.0 * a)
-            if rv > r0 and rv < big_r:
-                u = rv - big_r
-                s = wp.max(s, wp.abs((2.0 * u * (a * rv + b) + a * u * u) / (q * q * q)))
-        return s
-    rho = par[3]
-    return k / (rho * rho)
-
-
-@wp.func
-def quadratic_sup(a: float, b: float, c: float, lo: float, hi: float):
-    """sup |a x^2 + b x + c| on [lo, hi]."""
-    s = wp.max(wp.abs((a * lo + b) * lo + c), wp.abs((a * hi + b) * hi + c))
-    if a != 0.0:
-        xv = -b / (2.0 * a)
-        if xv > lo and xv < hi:
-            s = wp.max(s, wp.abs((a * xv + b) * xv + c))
-    return s
-
-
-@wp.func
-def bulge_sup(model: int, iso: float, par_j: wp.vec4, coef: wp.vec4):
-    """(sup d_ij, sup |d d_ij / d r_j|) of a bulge (docs/math.md 4.2 to 4.4, 6.2), from the
-    coefficients deformation_term reads; the single layers' through sup |f_j'| outside j."""
-    if model == DUAL_LAYER:
-        w = coef[3]
-        a0 = coef[2] * w * w * w * 0.25  # C = 4 a0 / w^3
-        k = par_j[0]
-        first = quadratic_sup(3.0 * coef[0], 2.0 * coef[1], k, 0.0, 0.5 * w)  # ((A s + B) s + k) s
-        return a0 + 2.0 * k * w / 27.0, wp.max(first, 3.0 * a0 / w)  # C (s - w)^2 (4 s - w): 3 a0 / w at 3w/4
-    h = coef[0]
-    big_l = iso - coef[1]
-    low = 1.5 * h * coef[2]  # h smoothstep(t), t = (f - c) / (m' - c)
-    high = float(0.0)
-    if coef[3] > 0.0:  # (L' - 3h) u^2 + (2h - L') u^3 in u = (f - m') / L'
-        high = quadratic_sup(3.0 * (2.0 * h - big_l), 2.0 * (big_l - 3.0 * h), 0.0, 0.0, 1.0) * coef[3]
-    return h + 4.0 * big_l / 27.0, wp.max(low, high) * field_slope_sup(model, par_j)
-
-
 @wp.kernel
-def exact_entries_kernel(sd: SceneData, entry: wp.array(dtype=wp.vec4), entry_taper: wp.array(dtype=wp.vec2)):
-    """Per neighbour entry (docs/math.md 6.5): its bulge's sup and sup |grad| (through the neighbour's
-    lambda; both as computed, a reader grows them by EXACT_GROW), the normalised distance from the
-    neighbour's skeleton beyond which the bulge is 0 (dual: r0_j + w; single layers: where f_j falls
-    below c; grown), and the neighbour's taper. exact_bounds_kernel sums these."""
-    e = wp.tid()
-    par_j = sd.nbr_opar[e]
-    coef = sd.nbr_coef[e]
-    tj = taper_of(sd, sd.nbr_seg[e])
-    sup, slope = bulge_sup(sd.model, sd.iso, par_j, coef)
-    zone = par_j[0] / (sd.c + 1.0)
-    if sd.model == DUAL_LAYER:
-        zone = par_j[1] + coef[3]
-    entry[e] = wp.vec4(sup, slope * (1.0 + par_j[2] * tj[1]) / tj[0], zone * EXACT_GROW, 0.0)
-    entry_taper[e] = tj
+def exact_tapers_kernel(sd: SceneData, obj_taper: wp.array(dtype=wp.vec2), nbr_taper: wp.array(dtype=wp.vec2)):
+    """Exact marching in a scene with tapered lines (docs/math.md 6.5): taper_of for each object
+    (the first obj_taper.shape[0] threads) and for each neighbour entry's neighbour (the others),
+    which bound how fast their normalised distances change along a ray."""
+    k = wp.tid()
+    n = obj_taper.shape[0]
+    if k < n:
+        obj_taper[k] = taper_of(sd, sd.obj_seg[k])
+    else:
+        nbr_taper[k - n] = taper_of(sd, sd.nbr_seg[k - n])
 
 
-@wp.kernel
-def exact_bounds_kernel(sd: SceneData, lip: wp.array(dtype=wp.vec4), taper: wp.array(dtype=wp.vec2)):
-    """Per object i (docs/math.md 6.5): 1 / L_i, L_i >= |grad g_i| wherever no undeformed blob is; S_i
-    >= |grad P_i| and B_i >= P_i for the sum P_i of its bulges; lambda_i >= |grad r_i|; and its taper
-    (w_min, c), which bounds how fast its normalised distance changes. It sums its entries'
-    exact_entries_kernel values, which must be there first."""
-    i = wp.tid()
-    par = sd.obj_par[i]
-    ti = taper_of(sd, sd.obj_seg[i])
-    lam_i = (1.0 + par[2] * ti[1]) / ti[0]  # |grad r^| within the support: (1 + R c) / w_min
-    bulges = float(0.0)
-    slopes = float(0.0)
-    nb = sd.obj_nbr[i]
-    for e in range(nb[0], nb[0] + nb[1]):
-        ex = sd.nbr_exact[e]
-        bulges += ex[0]
-        slopes += ex[1]
-    # |grad g_i| <= |f_i'| |grad r_i| (1 + e' sum P) + e sum |P'| |grad r_j|, e <= 1, e' <= 1.5 / f_e
-    big_l = field_slope_sup(sd.model, par) * lam_i * (1.0 + 1.5 / (ENVELOPE * sd.iso) * bulges) + slopes
-    grow = EXACT_GROW
-    lip[i] = wp.vec4(1.0 / (big_l * grow), slopes * grow, bulges * grow, lam_i * grow)
-    taper[i] = ti
-
-
-# --- marching ---------------------------------------------------------------------------------
+# --- the ray bounds ----------------------------------------------------------------------------
 
 @wp.func
-def bound_distance(taper: wp.vec2, r: float, bound: float):
-    """A lower bound of the distance from a point at normalised distance r >= bound to the bound's
-    tube: r - bound times w_min, or with a taper (w_min / c) ln((1 + r c) / (1 + bound c)), from
-    |grad r^| <= (1 + r^ c) / w_min."""
+def ray_segment_dist(p: wp.vec3, d: wp.vec3, span: float, a: wp.vec3, sdir: wp.vec4):
+    """The least distance between the stretch of ray p + s d, s in [0, span] (d a unit vector), and
+    the segment from a along sdir (as SceneData.seg_d; a point when sdir[3] = 0): the closest
+    points of two segments, with the clamps of each end."""
+    ab = seg_dir(sdir)
+    r = p - a
+    c = wp.dot(d, r)
+    s = wp.clamp(-c, 0.0, span)
+    u = float(0.0)
+    if sdir[3] > 0.0:
+        e = wp.dot(ab, ab)
+        b = wp.dot(d, ab)
+        f = wp.dot(ab, r)
+        denom = e - b * b
+        s = float(0.0)
+        if denom > 1.0e-6 * e:
+            s = wp.clamp((b * f - c * e) / denom, 0.0, span)
+        u = (b * s + f) * sdir[3]
+        if u < 0.0:
+            u = 0.0
+            s = wp.clamp(-c, 0.0, span)
+        elif u > 1.0:
+            u = 1.0
+            s = wp.clamp(b - c, 0.0, span)
+    return wp.length(r + d * s - ab * u)
+
+
+@wp.func
+def taper_reach(taper: wp.vec2, r: float, s: float, sign: float):
+    """The least (sign -1) or largest (sign 1) normalised distance of a skeleton of taper (w_min, c)
+    at distance s from a point at normalised distance r: from |grad r^| <= (1 + r^ c) / w_min,
+    ((1 + r c) exp(sign c s / w_min) - 1) / c, or r + sign s / w_min untapered."""
     c = taper[1]
     if c > 0.0:
-        return taper[0] / c * wp.log((1.0 + r * c) / (1.0 + bound * c))
-    return (r - bound) * taper[0]
+        return ((1.0 + r * c) * wp.exp(sign * c * s / taper[0]) - 1.0) / c
+    return r + sign * s / taper[0]
 
 
 @wp.func
-def reach_field(sd: SceneData, par_i: wp.vec4, nb: wp.vec2i, p: wp.vec3, r2: wp.vec3):
-    """g_i at p (deformed_fields' value, to the bit) and how its bulges can grow around p: the sum S of
-    sup |grad P_ij| over the neighbours whose bulge zone holds p, and for the others the sum B of
-    their sups and the least distance D from p to their zones (docs/math.md 6.5)."""
-    g, grows = base_field(sd.model, 1, r2[0], par_i)
-    s_in = float(0.0)
-    b_out = float(0.0)
-    d_out = float(T_NEVER)
-    if grows:
-        env = bulge_envelope(sd.iso, g)
-        for e in range(nb[0], nb[0] + nb[1]):
-            rng = sd.nbr_seg[e]
-            rj2 = segments_dist2(sd, rng[0], rng[1], p, p, p, 1)
-            g = add_term(sd, grows, g, env, rj2[0], sd.nbr_opar[e], sd.nbr_coef[e])
-            ex = sd.nbr_exact[e]
-            rj = wp.sqrt(rj2[0])
-            if rj < ex[2]:
-                s_in += ex[1] * EXACT_GROW
+def run_range(sd: SceneData, first: int, count: int, taper: wp.vec2, p: wp.vec3, d: wp.vec3, span: float):
+    """(least, largest) normalised distance to the segments first .. first + count - 1 over the
+    stretch of ray from p to p + span d. Untapered: the least exactly (ray_segment_dist), the largest
+    at most each segment's larger distance at the stretch's ends (a distance to a segment is convex
+    along a line). Tapered: bounds from the ends' normalised distances through taper_reach over
+    half the stretch, and the least at least the least world distance over each segment's widest
+    factor."""
+    lo = float(T_NEVER)
+    hi = float(T_NEVER)
+    pe = p + d * span
+    if sd.tapered != 0:
+        for s in range(first, first + count):
+            w = sd.seg_w[s]
+            lo = wp.min(lo, ray_segment_dist(p, d, span, sd.seg_a[s], sd.seg_d[s]) / wp.max(w[0], w[0] + w[1]))
+        r2 = segments_dist2(sd, first, count, p, pe, pe, 2)
+        r0 = wp.sqrt(r2[0])
+        r1 = wp.sqrt(r2[1])
+        lo = wp.max(lo, wp.min(taper_reach(taper, r0, 0.5 * span, -1.0), taper_reach(taper, r1, 0.5 * span, -1.0)))
+        hi = wp.max(taper_reach(taper, r0, 0.5 * span, 1.0), taper_reach(taper, r1, 0.5 * span, 1.0))
+        return lo, hi
+    for s in range(first, first + count):
+        a = sd.seg_a[s]
+        sdir = sd.seg_d[s]
+        lo = wp.min(lo, ray_segment_dist(p, d, span, a, sdir))
+        hi = wp.min(hi, wp.sqrt(wp.max(segment_dist2(p, a, sdir), segment_dist2(pe, a, sdir))))
+    return lo, hi
+
+
+@wp.func
+def cubic_sup(a: float, b: float, c: float, lo: float, hi: float):
+    """sup of ((a s + b) s + c) s on [lo, hi]: its ends and its turning points inside."""
+    m = wp.max(((a * lo + b) * lo + c) * lo, ((a * hi + b) * hi + c) * hi)
+    # turning points: 3 a s^2 + 2 b s + c = 0
+    if a != 0.0:
+        disc = b * b - 3.0 * a * c
+        if disc >= 0.0:
+            q = wp.sqrt(disc)
+            for k in range(2):
+                x = (-b + (2.0 * float(k) - 1.0) * q) / (3.0 * a)
+                if x > lo and x < hi:
+                    m = wp.max(m, ((a * x + b) * x + c) * x)
+    elif b != 0.0:
+        x = -c / (2.0 * b)
+        if x > lo and x < hi:
+            m = wp.max(m, (b * x + c) * x)
+    return m
+
+
+@wp.func
+def bulge_range_sup(sd: SceneData, r_lo: float, r_hi: float, par_j: wp.vec4, coef: wp.vec4):
+    """An upper bound of neighbour j's term d_ij (its bulge without the envelope e(f_i) <= 1; a
+    compression, below 0, counts as 0) over points whose normalised distance to j's skeleton lies in
+    [r_lo, r_hi] (docs/math.md 6.5): the exact sup of the pieces of deformation_term there."""
+    if sd.model == DUAL_LAYER:
+        w = coef[3]
+        s0 = wp.max(r_lo - par_j[1], 0.0)
+        s1 = wp.min(r_hi - par_j[1], w)
+        if s0 >= s1:
+            return 0.0
+        half = 0.5 * w
+        if s0 >= half:  # C (s - w)^2 (4 s - w) falls on [w / 2, w]
+            sw = s0 - w
+            return coef[2] * sw * sw * (4.0 * s0 - w)
+        return cubic_sup(coef[0], coef[1], par_j[0], s0, wp.min(s1, half))  # its value at w / 2 is the outer's largest
+    f_hi = wp.min(field(sd.model, r_lo, par_j), sd.iso)
+    f_lo = wp.max(field(sd.model, r_hi, par_j), sd.c)
+    if f_lo >= f_hi:
+        return 0.0
+    h = coef[0]
+    m = coef[1]
+    best = float(0.0)
+    if f_lo <= m:  # h smoothstep((f - c) / (m' - c)) rises to m'
+        t = (wp.min(f_hi, m) - sd.c) * coef[2]
+        best = h * t * t * (3.0 - 2.0 * t)
+    if f_hi > m and coef[3] > 0.0:  # h + (L' - 3h) u^2 + (2h - L') u^3, u = (f - m') / L' in [0, 1]
+        big_l = sd.iso - m
+        u0 = (wp.max(f_lo, m) - m) * coef[3]
+        u1 = (f_hi - m) * coef[3]
+        best = wp.max(best, h + cubic_sup(2.0 * h - big_l, big_l - 3.0 * h, 0.0, u0, u1))
+    return best
+
+
+@wp.func
+def ray_bound(sd: SceneData, par: wp.vec4, bound: float, bulges: float):
+    """The normalised distance from an object's skeleton beyond which g_i < iso where its bulges
+    sum to at most `bulges`: rho where they are 0, else where f_i = iso - bulges (the single layers'
+    k / (iso - bulges + 1); the dual layer's by bisection, its outer end), grown, at most the bound
+    rho+."""
+    rho = par[3]
+    if bulges <= 0.0:
+        return rho
+    v = sd.iso - bulges
+    if v <= 0.0:
+        return bound
+    r = bound
+    if sd.model == DUAL_LAYER:
+        lo = rho
+        for _ in range(RAY_BOUND_STEPS):
+            mid = 0.5 * (lo + r)
+            if field(sd.model, mid, par) > v:
+                lo = mid
             else:
-                b_out += ex[0] * EXACT_GROW
-                d_out = wp.min(d_out, bound_distance(sd.nbr_taper[e], rj, ex[2]))
-    return g, s_in, b_out, d_out
+                r = mid
+    else:
+        r = par[0] / (v + 1.0)
+    return wp.min(r * EXACT_GROW, bound)
 
 
 @wp.func
-def local_bound(sd: SceneData, model: int, par: wp.vec4, lip: wp.vec4, r: float, bulges: float,
-                reach: wp.vec3, s: float):
-    """An upper bound of g_i over the ball of radius s around a point at normalised distance r whose
-    bulges sum to `bulges` (docs/math.md 6.5): f_i(r - lambda s) + e(f_i(...)) min(B_i, P_i + S s + B'),
-    B' the bulges whose zones the ball may reach (reach: reach_field's S, B, D), or iso where the
-    ball may reach i's undeformed blob."""
-    rs = r - lip[3] * s
-    if rs <= par[3]:
-        return sd.iso
-    fs = field(model, rs, par)
-    grown = bulges + reach[0] * s
-    if s >= reach[2]:
-        grown += reach[1]
-    return fs + bulge_envelope(sd.iso, fs) * wp.min(lip[2], grown)
+def ray_bulges(sd: SceneData, nb: wp.vec2i, p: wp.vec3, d: wp.vec3, span: float):
+    """Bulges' sum, at most, over the stretch of ray from p to p + span d, for an object with
+    neighbour entries nb: each neighbour's bulge_range_sup over the range of its distance there."""
+    bulges = float(0.0)
+    for e in range(nb[0], nb[0] + nb[1]):
+        rng = sd.nbr_seg[e]
+        taper = wp.vec2(1.0, 0.0)
+        if sd.tapered != 0:
+            taper = sd.nbr_taper[e]
+        r_lo, r_hi = run_range(sd, rng[0], rng[1], taper, p, d, span)
+        bulges += bulge_range_sup(sd, r_lo / EXACT_GROW, r_hi * EXACT_GROW, sd.nbr_opar[e], sd.nbr_coef[e])
+    return bulges * EXACT_GROW
 
 
 @wp.func
-def local_safe(sd: SceneData, model: int, par: wp.vec4, lip: wp.vec4, r2: float, g: float, v: float,
-               reach: wp.vec3):
-    """A distance from a point outside every blob (G < 0) within which g_i stays below iso, for an
-    object whose bound reaches it (docs/math.md 6.5): the longest s found by bisection between the
-    Lipschitz step -v / L_i and (r_i - rho_i) / lambda_i with local_bound(s) < iso, where P_i =
-    (g_i - f_i) / e(f_i) are the bulges here."""
-    lo = -v * lip[0]
-    r = wp.sqrt(r2)
-    hi = (r - par[3]) / lip[3]
-    if hi <= lo:
-        return lo
-    f = field_sq(model, r2, par)
-    env = bulge_envelope(sd.iso, f)
-    bulges = lip[2]
-    if env > 0.0:
-        bulges = wp.min(bulges, wp.max(g - f, 0.0) / env)
-    for _ in range(LOCAL_SAFE_STEPS):
-        mid = 0.5 * (lo + hi)
-        if local_bound(sd, model, par, lip, r, bulges, reach, mid) < sd.iso:
-            lo = mid
-        else:
-            hi = mid
-    return lo
+def run_interval(sd: SceneData, item: wp.vec3i, p: wp.vec3, d: wp.vec3, r: float):
+    """The hull of the ray's intervals (from p) in the capsules of normalised radius r around the
+    segments of a cell item's run (a tapered segment's: its widest end's)."""
+    lo = float(T_NEVER)
+    hi = float(-T_NEVER)
+    for s in range(item[1], item[1] + item[2]):
+        w = float(1.0)
+        if sd.tapered != 0:
+            ws = sd.seg_w[s]
+            w = wp.max(ws[0], ws[0] + ws[1])
+        t0, t1 = capsule_interval(p, d, sd.seg_a[s], sd.seg_d[s], r * w)
+        lo = wp.min(lo, t0)
+        hi = wp.max(hi, t1)
+    return lo, hi
 
 
 @wp.func
-def eval_safe(sd: SceneData, cell: int, p: wp.vec3, skip: int, hide: int):
-    """(G, owner, safe) at p, over the runs listed in `cell` (eval_cell's, less those whose bit is set
-    in `skip` and those whose objects share a bit with `hide`): safe is a distance from p within which
-    no such object's value can reach 0 where G < 0: local_safe for an object whose bound reaches p,
-    the distance to its bound for one whose bound does not."""
-    best = float(NO_HIT)
+def exact_stretch(sd: SceneData, cell: int, p: wp.vec3, d: wp.vec3, span: float, hide: int):
+    """What exact marching knows of the stretch of ray from p (t' = 0) to t' = span in `cell`
+    (docs/math.md 6.5): the first t' in [0, span] inside an undeformed blob (T_NEVER if none) and
+    its object; the first stretch [u0, u1] within an object's ray bound, outside which no surface of
+    it lies on this stretch ([T_NEVER, -T_NEVER] if none); and cell_runs' bits of the runs whose
+    bound capsules miss the stretch. An object's ray bound (ray_bound) is the normalised distance
+    beyond which g_i < iso with its bulges at most what ray_bulges finds on the stretch; each pass
+    bounds them again on the part of the stretch within the last pass's ray bound. A tapered
+    segment's undeformed blob is no capsule: its ray bound's widest capsule counts as a stretch."""
+    hit = float(T_NEVER)
     owner = int(-1)
-    safe = float(T_NEVER)
+    u0 = float(T_NEVER)
+    missing = int(0)
     first = sd.cell_start[cell]
     for q in range(first, sd.cell_start[cell + 1]):
-        j = q - first
-        if j < 32:
-            if (skip >> j) & 1 != 0:
-                continue
         item = sd.cell_items[q]
         i = item[0]
+        bit = int(0)
+        if q - first < 32:
+            bit = 1 << (q - first)
+        bound = sd.obj_bound[i]
+        slack = span * RUN_SLACK_SPAN + bound * RUN_SLACK_BOUND
+        c0, c1 = run_interval(sd, item, p, d, bound)
+        lo = wp.max(c0, 0.0)
+        hi = wp.min(c1, span)
+        if c1 < -slack or c0 > span + slack:
+            missing = missing | bit
+            continue
+        last = wp.min(hit, u0 + sd.dt)  # the window's evaluations and bracket lie before this
+        if c0 > last + slack:  # it cannot change the hit, nor what the marcher does from u0
+            missing = missing | bit
+            continue
+        if lo > hi or lo > last:
+            continue
         if hide != 0:
             if (sd.obj_flags[i] & hide) != 0:
                 continue
-        b = sd.obj_bound[i]
-        r2 = segments_dist2(sd, item[1], item[2], p, p, p, 1)
-        if r2[0] < b * b:
-            par_i = sd.obj_par[i]
-            g, s_in, b_out, d_out = reach_field(sd, par_i, sd.obj_nbr[i], p, r2)
-            v = scene_value(g, sd.iso, r2[0], par_i[3])
-            best, owner = keep_best(1, v, i, best, owner)
-            if v < 0.0:
-                reach = wp.vec3(s_in, b_out, d_out)
-                safe = wp.min(safe, local_safe(sd, sd.model, par_i, sd.obj_lip[i], r2[0], g, v, reach))
-            else:  # on the surface (v = 0: G is not yet inside): the shortest step
-                safe = 0.0
-        else:
-            safe = wp.min(safe, bound_distance(sd.obj_taper[i], wp.sqrt(r2[0]), b))
-    return best, owner, safe
+        par = sd.obj_par[i]
+        r_ray = ray_bound(sd, par, bound, ray_bulges(sd, sd.obj_nbr[i], p + d * lo, d, hi - lo))
+        c0, c1 = run_interval(sd, item, p, d, r_ray)
+        lo = wp.max(lo, c0)
+        hi = wp.min(hi, c1)
+        if lo <= hi and sd.tapered != 0:  # a tapered run's normalised distance over the stretch
+            r_lo, _r_hi = run_range(sd, item[1], item[2], sd.obj_taper[i], p + d * lo, d, hi - lo)
+            if r_lo >= r_ray:
+                lo = float(T_NEVER)
+        if lo > hi:  # below iso all along the stretch
+            missing = missing | bit
+            continue
+        u0 = wp.min(u0, lo)
+        for s in range(item[1], item[1] + item[2]):  # the undeformed blob's capsules (untapered segments)
+            w = wp.vec2(1.0, 0.0)
+            if sd.tapered != 0:
+                w = sd.seg_w[s]
+            if w[1] == 0.0:
+                t0, t1 = capsule_interval(p, d, sd.seg_a[s], sd.seg_d[s], par[3] * w[0])
+                if t1 >= 0.0 and t0 < hit and t0 <= span:
+                    hit = wp.max(t0, 0.0)
+                    owner = i
+    return hit, owner, u0, missing
 
 
 def _exact_function(any_hit: bool):
@@ -272,13 +317,14 @@ def _exact_function(any_hit: bool):
 
     def trace_exact(sd: SceneData, o: wp.vec3, d: wp.vec3, t_start: float, t_end: float):
         """First hit (t, owner) of the ray on [t_start, t_end] (owner -1 for none) by exact marching
-        (docs/math.md 6.5). `reach` is how far the ray is proven free of surfaces: each point
-        outside every blob proves the distance no listed object can reach the surface in
-        (eval_safe), at least sd.min_step, within its grid cell. From a point that proves less than
-        a lattice step dt, a probe one step ahead (in the same cell): inside, the surface is
-        bracketed between reach and the probe; outside, what the probe proves around itself joins
-        reach if it touches it, else the ray walks on from reach until it does. Bisection ends the
-        bracket at tol. Only a stretch of blob shorter than min_step along the ray can be passed."""
+        (docs/math.md 6.5), a segment tracing: the ray is proven free of surfaces up to t, and
+        exact_stretch looks at a window beyond t, at first the rest of the cell. A window in no ray
+        bound is free: t moves past it and the next window is twice as long. Where an undeformed
+        blob comes first, that is the hit; where one comes within a lattice step of the first ray
+        bound, that step brackets the hit. Else t moves to the first ray bound and, where that is
+        where the window starts, G is evaluated at the window's end (at most a step on): inside,
+        the window brackets the hit; outside, the window is halved, or passed once it is shorter
+        than min_step. Bisection ends a bracket at tol."""
         tb0, tb1 = ray_box(o, d, sd.scene_lo, sd.scene_hi)
         t = wp.max(t_start, tb0)
         tz = wp.min(t_end, tb1)
@@ -296,14 +342,9 @@ def _exact_function(any_hit: bool):
         bisecting = int(0)
         lo = float(0.0)
         hi = float(0.0)
-        reach = t  # no surface on [t_in, reach] but stretches shorter than min_step
-        cert = t  # ... and none at all on [prev, cert]: a bracket's outside end
-        prev = t  # the last point evaluated outside
-        probing = int(0)  # 1: t is a probe a step ahead of reach
-        ahead_lo = float(T_NEVER)  # a stretch a probe proved free, not yet joined to reach
-        ahead_hi = float(-T_NEVER)
         last_cell = int(-1)
-        skip = int(0)  # the runs of last_cell that miss the rest of the ray in it (cell_runs)
+        window = float(T_NEVER)  # the next window's length
+        skip = int(0)  # the runs of last_cell that cannot be inside on the window (exact_stretch)
         while live != 0:
             if bisecting != 0:
                 if bisection_done(lo, hi, sd.tol):
@@ -314,10 +355,11 @@ def _exact_function(any_hit: bool):
                 pm = o + d * mid
                 bcell = cell_id(sd, cell_coords(sd, pm))
                 t1, t2, n = bisect_points(sd, o, d, bcell, lo, mid, hi)
-                gm, om = eval_cell(sd, bcell, pm, o + d * t1, o + d * t2, n, 0, hide)
+                bskip = wp.where(bcell == last_cell, skip, 0)  # the bracket lies in the window
+                gm, om = eval_cell(sd, bcell, pm, o + d * t1, o + d * t2, n, bskip, hide)
                 lo, hi, hit_owner = bisect_step(lo, hi, hit_owner, mid, t1, t2, n, gm, om)
                 continue
-            if t > tz:
+            if t > tz or (t == tz and t > t_in):
                 live = 0  # no hit
                 continue
             p = o + d * t
@@ -326,63 +368,56 @@ def _exact_function(any_hit: bool):
             exit_t = wp.max(cell_exit(sd, cell, c, o, d, t, grid_in, grid_out), t + sd.min_step)
             if sd.cell_start[cell] == sd.cell_start[cell + 1]:  # empty: on to the cell's exit
                 last_cell = cell
-                prev = t
-                reach = exit_t
-                cert = exit_t
                 t = exit_t
                 continue
-            if cell != last_cell:  # a new cell: straight to where the ray first enters a bound there
+            rest = wp.min(exit_t, tz) - t
+            if cell != last_cell:  # a new cell: the first window is all of the ray in it
                 last_cell = cell
-                entry, skip = cell_runs(sd, cell, p, d, exit_t - t)
-                if cell == sd.far_cell:
-                    skip = 0  # (the far list is not one convex cell)
-                if entry > 0.0:
-                    prev = t
-                    reach = wp.min(t + entry, exit_t)
-                    cert = reach
-                    t = reach
-                    continue
-            g, owner, safe = eval_safe(sd, cell, p, skip, hide)
-            if g > 0.0:
-                hit_owner = owner
-                if t == t_in or wp.static(any_hit):  # the ray starts inside (or any hit will do)
-                    hit_t = t
+                window = rest
+            span = wp.min(window, rest)
+            hit_a, owner_a, u0, skip = exact_stretch(sd, cell, p, d, span, hide)
+            if u0 == T_NEVER:  # no surface on the window
+                t = t + span
+                window = 2.0 * span
+                continue
+            if hit_a <= u0 or (wp.static(any_hit) and owner_a >= 0):  # no ray bound before the blob
+                hit_t = t + hit_a
+                hit_owner = owner_a
+                live = 0
+                continue
+            if hit_a - u0 <= sd.dt and (u0 > 0.0 or t > t_in):  # G < 0 at u0, > 0 in the blob:
+                bisecting = 1  # a bracket of at most a step, as the lattice's
+                lo = t + u0
+                hi = t + hit_a
+                hit_owner = owner_a
+                continue
+            if u0 > EXACT_JUMP * sd.min_step:  # on to the first ray bound, where the next window starts
+                t = t + u0
+                window = wp.max(span - u0, sd.min_step)
+                continue
+            step = wp.min(wp.max(span, sd.min_step), sd.dt)
+            if t == t_in:
+                step = 0.0  # the ray may start inside a bulge: G at t first
+            te = t + step
+            g, owner = eval_cell(sd, cell, o + d * te, p, p, 1, skip, hide)
+            if g[0] > 0.0:
+                hit_owner = owner[0]
+                if step == 0.0 or wp.static(any_hit):  # the ray starts inside (or any hit will do)
+                    hit_t = te
                     live = 0
                     continue
                 bisecting = 1
-                lo = wp.where(probing != 0, cert, prev)
-                hi = t
+                lo = t
+                hi = te
                 continue
-            if g == NO_HIT:  # outside every bound here: on to where the ray enters one
-                entry, _missing = cell_runs(sd, cell, p, d, exit_t - t)
-                safe = wp.max(safe, entry)
-            if probing != 0:
-                probing = 0
-                if t - safe <= reach:  # what the probe proves joins reach: probe on beyond it
-                    prev = t
-                    cert = wp.min(t + safe, exit_t)
-                    reach = wp.min(t + wp.max(safe, sd.min_step), exit_t)
-                    if reach + sd.dt < wp.min(exit_t, tz):
-                        probing = 1
-                        t = reach + sd.dt
-                        continue
-                else:  # walk on from reach towards what it proves
-                    ahead_lo = t - safe
-                    ahead_hi = wp.min(t + safe, exit_t)
-                t = reach
-                continue
-            prev = t
-            cert = wp.min(t + safe, exit_t)
-            reach = wp.min(t + wp.max(safe, sd.min_step), exit_t)
-            if reach >= ahead_lo:
-                reach = wp.max(reach, ahead_hi)
-                ahead_lo = float(T_NEVER)
-                ahead_hi = float(-T_NEVER)
-            if reach + sd.dt < wp.min(exit_t, tz) and ahead_lo == T_NEVER:  # probe a step beyond reach
-                probing = 1
-                t = reach + sd.dt
+            if step == 0.0:
+                t_in = -T_NEVER  # G < 0 where the ray starts: on as from any other point
+                window = span
+            elif step <= sd.min_step:  # a stretch shorter than min_step may be passed
+                t = te
+                window = 2.0 * step
             else:
-                t = reach
+                window = 0.5 * step
         return hit_t, hit_owner
 
     return trace_exact
