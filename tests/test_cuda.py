@@ -84,6 +84,21 @@ def test_cpu_and_cuda_agree_on_tapered_lines(renderer, gpu, model):
 
 
 @needs_gpu
+@pytest.mark.parametrize("model", ["dual_layer", "single_layer", "single_layer_scaled"])
+@pytest.mark.parametrize("tapered", [False, True])
+def test_cpu_and_cuda_agree_in_exact_marching(renderer, gpu, model, tapered):
+    """Exact marching's windows and ray bounds (docs/math.md 6.5) on CUDA draw the CPU's picture."""
+    blobs = random_blobs(34, n=12, box=1.8)
+    if tapered:
+        blobs.append(([[-2.2, 0, -0.4], [0.1, 0, 0.6], [2.0, 0, -0.2]], 0.5, {"widths": [0.3, 1.5, 0.6]}))
+    scene = make_scene(model, blobs, camera=persp_camera(eye=(4, -9, 3), lens=40), width=160, height=120)
+    scene.render.marching = "EXACT"
+    a, b = renderer.render(scene), gpu.render(scene)
+    iou, owner, depth = agreement(b, a)
+    assert iou >= 0.999 and owner >= 0.999 and depth <= 1e-4, (iou, owner, depth)
+
+
+@needs_gpu
 @pytest.mark.parametrize("n", [200, 3000])
 def test_cuda_prepare_agrees_with_numpy(gpu, n):
     """The pair search and grid build on CUDA (atomics, LBVH, radix sort) give numpy's frame."""

@@ -346,75 +346,87 @@ def _exact_function(any_hit: bool):
         window = float(T_NEVER)  # the next window's length
         skip = int(0)  # the runs of last_cell that cannot be inside on the window (exact_stretch)
         while live != 0:
+            # this turn's evaluation, at one site (it keeps the CUDA kernel's code and registers down):
+            # a bisection's points, or a window's end
+            mid = float(0.0)
+            t1 = float(0.0)
+            t2 = float(0.0)
+            n = int(1)
+            ecell = int(0)
+            eskip = int(0)
+            step = float(0.0)
+            span = float(0.0)
             if bisecting != 0:
                 if bisection_done(lo, hi, sd.tol):
                     hit_t = 0.5 * (lo + hi)
                     live = 0
                     continue
                 mid = 0.5 * (lo + hi)  # and with bisect_split the midpoints of both halves: two steps
-                pm = o + d * mid
-                bcell = cell_id(sd, cell_coords(sd, pm))
-                t1, t2, n = bisect_points(sd, o, d, bcell, lo, mid, hi)
-                bskip = wp.where(bcell == last_cell, skip, 0)  # the bracket lies in the window
-                gm, om = eval_cell(sd, bcell, pm, o + d * t1, o + d * t2, n, bskip, hide)
-                lo, hi, hit_owner = bisect_step(lo, hi, hit_owner, mid, t1, t2, n, gm, om)
-                continue
-            if t > tz or (t == tz and t > t_in):
-                live = 0  # no hit
-                continue
-            p = o + d * t
-            c = cell_coords(sd, p)
-            cell = cell_id(sd, c)
-            exit_t = wp.max(cell_exit(sd, cell, c, o, d, t, grid_in, grid_out), t + sd.min_step)
-            if sd.cell_start[cell] == sd.cell_start[cell + 1]:  # empty: on to the cell's exit
-                last_cell = cell
-                t = exit_t
-                continue
-            rest = wp.min(exit_t, tz) - t
-            if cell != last_cell:  # a new cell: the first window is all of the ray in it
-                last_cell = cell
-                window = rest
-            span = wp.min(window, rest)
-            hit_a, owner_a, u0, skip = exact_stretch(sd, cell, p, d, span, hide)
-            if u0 == T_NEVER:  # no surface on the window
-                t = t + span
-                window = 2.0 * span
-                continue
-            if hit_a <= u0 or (wp.static(any_hit) and owner_a >= 0):  # no ray bound before the blob
-                hit_t = t + hit_a
-                hit_owner = owner_a
-                live = 0
-                continue
-            if hit_a - u0 <= sd.dt and (u0 > 0.0 or t > t_in):  # G < 0 at u0, > 0 in the blob:
-                bisecting = 1  # a bracket of at most a step, as the lattice's
-                lo = t + u0
-                hi = t + hit_a
-                hit_owner = owner_a
-                continue
-            if u0 > EXACT_JUMP * sd.min_step:  # on to the first ray bound, where the next window starts
-                t = t + u0
-                window = wp.max(span - u0, sd.min_step)
-                continue
-            step = wp.min(wp.max(span, sd.min_step), sd.dt)
-            if t == t_in:
-                step = 0.0  # the ray may start inside a bulge: G at t first
-            te = t + step
-            g, owner = eval_cell(sd, cell, o + d * te, p, p, 1, skip, hide)
-            if g[0] > 0.0:
-                hit_owner = owner[0]
-                if step == 0.0 or wp.static(any_hit):  # the ray starts inside (or any hit will do)
-                    hit_t = te
+                ecell = cell_id(sd, cell_coords(sd, o + d * mid))
+                t1, t2, n = bisect_points(sd, o, d, ecell, lo, mid, hi)
+                eskip = wp.where(ecell == last_cell, skip, 0)  # the bracket lies in the window
+            else:
+                if t > tz or (t == tz and t > t_in):
+                    live = 0  # no hit
+                    continue
+                p = o + d * t
+                c = cell_coords(sd, p)
+                cell = cell_id(sd, c)
+                exit_t = wp.max(cell_exit(sd, cell, c, o, d, t, grid_in, grid_out), t + sd.min_step)
+                if sd.cell_start[cell] == sd.cell_start[cell + 1]:  # empty: on to the cell's exit
+                    last_cell = cell
+                    t = exit_t
+                    continue
+                rest = wp.min(exit_t, tz) - t
+                if cell != last_cell:  # a new cell: the first window is all of the ray in it
+                    last_cell = cell
+                    window = rest
+                span = wp.min(window, rest)
+                hit_a, owner_a, u0, skip = exact_stretch(sd, cell, p, d, span, hide)
+                if u0 == T_NEVER:  # no surface on the window
+                    t = t + span
+                    window = 2.0 * span
+                    continue
+                if hit_a <= u0 or (wp.static(any_hit) and owner_a >= 0):  # no ray bound before the blob
+                    hit_t = t + hit_a
+                    hit_owner = owner_a
                     live = 0
                     continue
-                bisecting = 1
-                lo = t
-                hi = te
-                continue
-            if step == 0.0:
+                if hit_a - u0 <= sd.dt and (u0 > 0.0 or t > t_in):  # G < 0 at u0, > 0 in the blob:
+                    bisecting = 1  # a bracket of at most a step, as the lattice's
+                    lo = t + u0
+                    hi = t + hit_a
+                    hit_owner = owner_a
+                    continue
+                if u0 > EXACT_JUMP * sd.min_step:  # on to the first ray bound, where the next window starts
+                    t = t + u0
+                    window = wp.max(span - u0, sd.min_step)
+                    continue
+                step = wp.min(wp.max(span, sd.min_step), sd.dt)
+                if t == t_in:
+                    step = 0.0  # the ray may start inside a bulge: G at t first
+                mid = t + step
+                t1 = mid
+                t2 = mid
+                ecell = cell
+                eskip = skip
+            g, owner = eval_cell(sd, ecell, o + d * mid, o + d * t1, o + d * t2, n, eskip, hide)
+            if bisecting != 0:
+                lo, hi, hit_owner = bisect_step(lo, hi, hit_owner, mid, t1, t2, n, g, owner)
+            elif g[0] > 0.0:
+                hit_owner = owner[0]
+                if step == 0.0 or wp.static(any_hit):  # the ray starts inside (or any hit will do)
+                    hit_t = mid
+                    live = 0
+                else:
+                    bisecting = 1
+                    lo = t
+                    hi = mid
+            elif step == 0.0:
                 t_in = -T_NEVER  # G < 0 where the ray starts: on as from any other point
                 window = span
             elif step <= sd.min_step:  # a stretch shorter than min_step may be passed
-                t = te
+                t = mid
                 window = 2.0 * step
             else:
                 window = 0.5 * step
