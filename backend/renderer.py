@@ -53,25 +53,26 @@ def _check_background(background):
     return tuple(c.tolist())
 
 
-def frame_kernel(device: str, lit: bool = False, full: bool = False, build: str | None = None):
+def frame_kernel(device: str, lit: bool = False, full: bool = False, build: str | None = None,
+                 exact: bool = False):
     """The frame kernel a Renderer on `device` launches, studio or lit by the scene's lights, plain
-    or full (with meshes and material programs; kernels.frame): on CUDA the build `build` names,
-    by default its tuned one (kernels.CUDA_RENDER_BUILD; `bench --build` names others), on the
-    CPU as written."""
+    or full (with meshes and material programs), a plain one marching by the paper's lattice or
+    exactly (kernels.frame): on CUDA the build `build` names, by default its tuned one
+    (kernels.CUDA_RENDER_BUILD; `bench --build` names others), on the CPU as written."""
     from . import kernels
 
     if device == "cpu":
         build = "built"
-    return kernels.render_kernel_build(build or kernels.CUDA_RENDER_BUILD, lit, full)
+    return kernels.render_kernel_build(build or kernels.CUDA_RENDER_BUILD, lit, full, exact)
 
 
 def kernel_modules(wp, device: str, lit: bool = True) -> list:
     """The Warp modules a Renderer on `device` loads, in order (prebuilt.py ships these); with `lit`
-    also those it loads when first needed, last: the full and lit frame kernels' (at the first
-    frame with meshes or material programs, or lit), exact marching's tapers (at its first exactly
-    marched frame with tapered lines), the preparation's on the device (at the first frame that takes them: on CUDA,
-    or a large scene) and the point queries', volumes' and meshes' (kernels.regions, at their
-    first launch)."""
+    also those it loads when first needed, last: the exact, full and lit frame kernels' (at the
+    first frame marched exactly, with meshes or material programs, or lit), exact marching's
+    tapers (at its first exactly marched frame with tapered lines), the preparation's on the
+    device (at the first frame that takes them: on CUDA, or a large scene) and the point queries',
+    volumes' and meshes' (kernels.regions, at their first launch)."""
     from . import kernels
 
     out = [wp.get_module(kernels.frame.__name__), frame_kernel(device).module]
@@ -79,7 +80,9 @@ def kernel_modules(wp, device: str, lit: bool = True) -> list:
         from .prepare import kernels as prepare_kernels
         from .prepare import ops
 
-        out += [frame_kernel(device, lit=a, full=b).module for a, b in ((False, True), (True, False), (True, True))]
+        out += [frame_kernel(device, lit=a, full=b, exact=e).module
+                for a, b, e in ((False, False, True), (False, True, False), (True, False, False), (True, False, True),
+                                (True, True, False))]
         out += [wp.get_module(kernels.march.__name__), wp.get_module(ops.__name__),
                 wp.get_module(prepare_kernels.__name__), wp.get_module(kernels.regions.__name__)]
     return out
@@ -137,7 +140,7 @@ class Renderer:
         with init_lock:  # compile/load once, before any threaded launch
             for module in kernel_modules(self.wp, self.device, lit=False):
                 kernel_cache.load_module(self.wp, module, self.device, notice)
-        self._frame_kernels = {}  # (lit, full, build): the frame kernels loaded (frame_kernel_for)
+        self._frame_kernels = {}  # (lit, full, build, exact): the frame kernels loaded (frame_kernel_for)
         self._exact_loaded = False  # exact marching's taper kernel, loaded at its first tapered frame (marching)
         self._studio = None  # the studio kernel's (unread) ShadeData, made at its first launch
         self._prepare_ops = None  # prepare_ops and device_prepare: made (and their kernels loaded) when first used
@@ -361,7 +364,8 @@ class Renderer:
         if meshes is None:
             meshes = self.scene_meshes.empty()
         kernel = self.frame_kernel_for(lit=bool(shading.lit),
-                                       full=bool(shading.textured or meshes.count or self.tuning.full_frames))
+                                       full=bool(shading.textured or meshes.count or self.tuning.full_frames),
+                                       exact=bool(sd.exact))
         cd.tile_dx, cd.tile_dy = self.dilation(cd.width, cd.height)
         self.launch_rows(kernel, [sd, cd, shading, meshes, samples, int(first_sample), seed, int(bottom_up)],
                          list(out), cd.width, cd.height, progress=progress, bands=bands, samples=samples)
@@ -389,10 +393,10 @@ class Renderer:
             self._studio = _lighting.shade_data(self.wp, self.device, None)
         return self._studio
 
-    def frame_kernel_for(self, lit: bool = False, full: bool = False):
-        """The frame kernel of a lit or studio, full or plain frame (frame_kernel), in this
-        renderer's build; loaded (compiled if need be) at its first call."""
-        key = (bool(lit), bool(full), self.frame_build)
+    def frame_kernel_for(self, lit: bool = False, full: bool = False, exact: bool = False):
+        """The frame kernel of a lit or studio, full or plain frame, paper or exact marching
+        (frame_kernel), in this renderer's build; loaded (compiled if need be) at its first call."""
+        key = (bool(lit), bool(full), self.frame_build, bool(exact) and not full)
         kernel = self._frame_kernels.get(key)
         if kernel is None:
             with init_lock:

@@ -48,25 +48,27 @@ def test_points_per_evaluation_do_not_change_the_picture(model):
             np.testing.assert_array_equal(a, b)
 
 
-@pytest.mark.parametrize("lit", [False, True])
-def test_plain_and_full_frame_kernels_draw_the_same_picture(lit, monkeypatch):
+@pytest.mark.parametrize("lit,marching", [(False, "PAPER"), (True, "PAPER"), (False, "EXACT"),
+                                         pytest.param(True, "EXACT", marks=pytest.mark.slow)])
+def test_plain_and_full_frame_kernels_draw_the_same_picture(lit, marching, monkeypatch):
     """A frame without meshes or material programs takes the plain frame kernel (kernels.frame:
-    no meshes' or programs' code, one opaque surface a ray); the full kernel draws it to the bit,
-    studio and lit, lens and all."""
+    no meshes' or programs' code, one opaque surface a ray, one marcher); the full kernel, which
+    marches as the scene says, draws it to the bit, studio and lit, lens and all, paper and exact."""
     from skeleton_blobs.backend.bench import generate_scene, with_depth_of_field, with_two_lights
     from skeleton_blobs.backend.renderer import Renderer
 
     r = Renderer("cpu")
     scene = generate_scene(14, 4, 64, 48, seed=5)
     scene.render.samples = 2
+    scene.render.marching = marching
     if lit:
         scene = with_two_lights(scene)
     pictures, asked = [], []
     kernel_for = r.frame_kernel_for
     for full in (False, True):
-        def take(lit=False, full=False, _full=full):
+        def take(lit=False, full=False, exact=False, _full=full):
             asked.append(full)
-            return kernel_for(lit=lit, full=_full)
+            return kernel_for(lit=lit, full=_full, exact=exact)
 
         monkeypatch.setattr(r, "frame_kernel_for", take)
         for s in (scene, with_depth_of_field(scene)):

@@ -13,7 +13,7 @@ from .data import (
     SceneData,
     ShadeData,
 )
-from .march import trace
+from .march import trace, trace_exact, trace_lattice
 from .shade import lens_jitter, pixel_jitter, sample_ray, sample_window, shade, surface_normal
 
 wp.set_module_options(MODULE_OPTIONS)
@@ -79,15 +79,18 @@ def trace_before(sd: SceneData, o: wp.vec3, d: wp.vec3, t0: float, t1: float, tm
     return t, owner
 
 
-def _frame_function(lit: bool, full: bool):
+def _frame_function(lit: bool, full: bool, exact: bool = False):
     """The frame kernel's function: lit by the scene's lights and world (`lit`, shade_lit) or by
     the studio key and fill (shade); `full`, with the scene's meshes, the materials' programs and
-    the surfaces they make transparent, or without (plain: opaque blobs, one surface a ray).
-    Each is its own code (wp.static): a plain frame carries none of the programs' and meshes'
-    code, which on a GPU costs registers and time where no scene uses it. A plain frame's
-    arithmetic is the full one's where there are no meshes or programs, so both draw the same
-    picture. The lights' functions are imported (and defined) only for the lit one, the meshes'
-    and the programs' only for the full one."""
+    the surfaces they make transparent, or without (plain: opaque blobs, one surface a ray); a
+    plain one's camera rays marched by the paper's lattice or, with `exact`, by exact marching
+    (a full one's by the scene's choice, SceneData.exact). Each is its own code (wp.static): a
+    plain frame carries none of the programs' and meshes' code, nor the other marcher's, which on
+    a GPU cost registers (spilled to local memory) and time where no scene uses them. A plain
+    frame's arithmetic is the full one's where there are no meshes or programs, so both draw the
+    same picture. The lights' functions are imported (and defined) only for the lit one, the
+    meshes' and the programs' only for the full one."""
+    camera_trace = trace if full else (trace_exact if exact else trace_lattice)
     shade_lit = mesh_eps = None
     trace_meshes = mesh_hit = mesh_look = trace_exit = None
     blob_program = mesh_program = program_footprint = run_blob_program = run_mesh_program = None
@@ -184,7 +187,7 @@ def _frame_function(lit: bool, full: bool):
                     else:
                         t, owner = trace_before(sd, o, d, ta, t1, tm, inst)
                 else:
-                    t, owner = trace(sd, o, d, ta, t1)
+                    t, owner = wp.static(camera_trace)(sd, o, d, ta, t1)
                 if owner < 0 and inst < 0:  # the background, through the surfaces before it
                     if k >= 0:
                         color += wp.vec3(cam.background[0], cam.background[1], cam.background[2]) * through
@@ -277,14 +280,15 @@ def _frame_function(lit: bool, full: bool):
     return render_kernel
 
 
-_defined = {}  # (lit, full): the frame kernel, defined at its first use (render_kernel)
+_defined = {}  # (lit, full, exact): the frame kernel, defined at its first use (render_kernel)
 
 
-def render_kernel(lit: bool = False, full: bool = False):
-    """The frame kernel, lit or studio, full or plain (_frame_function), as built for the CPU (and
-    the IEEE build with the default cap on CUDA), defined at its first use: a studio frame never
-    imports the lights' code, and a plain one never parses the programs' into a kernel."""
-    key = (bool(lit), bool(full))
+def render_kernel(lit: bool = False, full: bool = False, exact: bool = False):
+    """The frame kernel, lit or studio, full or plain, and a plain one's marcher (_frame_function;
+    `exact` is ignored for a full one), as built for the CPU (and the IEEE build with the default
+    cap on CUDA), defined at its first use: a studio frame never imports the lights' code, and a
+    plain one never parses the programs' into a kernel."""
+    key = (bool(lit), bool(full), bool(exact) and not full)
     if key not in _defined:
         _defined[key] = wp.kernel(_frame_function(*key), **build_options(str(RENDER_MAX_REGISTERS)))
     return _defined[key]
@@ -303,13 +307,15 @@ def accumulate_kernel(acc: wp.array(dtype=wp.vec4), add: wp.array(dtype=wp.vec4)
 _builds = {}
 
 
-def render_kernel_build(spec: str, lit: bool = False, full: bool = False):
-    """The frame kernel a build spec names (build_options), studio or lit, plain or full:
-    "built" for render_kernel(lit, full) as built here (the CPU's, and the IEEE build with the
-    default cap), else a build of the same function. One kernel (and module) per spec and process."""
-    built = render_kernel(lit, full)
+def render_kernel_build(spec: str, lit: bool = False, full: bool = False, exact: bool = False):
+    """The frame kernel a build spec names (build_options), studio or lit, plain or full, paper or
+    exact (render_kernel): "built" for render_kernel(lit, full, exact) as built here (the CPU's,
+    and the IEEE build with the default cap), else a build of the same function. One kernel (and
+    module) per spec and process."""
+    built = render_kernel(lit, full, exact)
     if spec in ("", "built", "none"):
         return built
-    if (spec, lit, full) not in _builds:
-        _builds[spec, lit, full] = wp.kernel(built.func, **build_options(spec))
-    return _builds[spec, lit, full]
+    key = (spec, bool(lit), bool(full), bool(exact) and not full)
+    if key not in _builds:
+        _builds[key] = wp.kernel(built.func, **build_options(spec))
+    return _builds[key]
