@@ -83,8 +83,8 @@ def _frame_function(lit: bool, full: bool, exact: bool = False):
     """The frame kernel's function: lit by the scene's lights and world (`lit`, shade_lit) or by
     the studio key and fill (shade); `full`, with the scene's meshes, the materials' programs and
     the surfaces they make transparent, or without (plain: opaque blobs, one surface a ray); a
-    plain one's camera rays marched by the paper's lattice or, with `exact`, by exact marching
-    (a full one's by the scene's choice, SceneData.exact). Each is its own code (wp.static): a
+    plain one's camera and shadow rays marched by the paper's lattice or, with `exact`, by exact
+    marching (a full one's by the scene's choice, SceneData.exact). Each is its own code (wp.static): a
     plain frame carries none of the programs' and meshes' code, nor the other marcher's, which on
     a GPU cost registers (spilled to local memory) and time where no scene uses them. A plain
     frame's arithmetic is the full one's where there are no meshes or programs, so both draw the
@@ -95,7 +95,9 @@ def _frame_function(lit: bool, full: bool, exact: bool = False):
     trace_meshes = mesh_hit = mesh_look = trace_exit = None
     blob_program = mesh_program = program_footprint = run_blob_program = run_mesh_program = None
     if lit:
-        from .light import mesh_eps, shade_lit
+        from .light import mesh_eps, shade_lit_for
+
+        shade_lit = shade_lit_for(None if full else bool(exact))  # shadow rays: as the camera's
     if full:
         from .meshes import mesh_hit, mesh_look, trace_meshes
         from .shaders import blob_program, mesh_program, program_footprint, run_blob_program, run_mesh_program

@@ -17,7 +17,7 @@ from .data import (
     SceneData,
     ShadeData,
 )
-from .march import trace_any
+from .march import trace_any, trace_exact_any, trace_lattice_any
 from .meshes import meshes_occlude
 
 wp.set_module_options(MODULE_OPTIONS)
@@ -176,77 +176,95 @@ def sample_pair(seed: int, idx: int, stream: int, s: int, du: float, dv: float):
 
 
 @wp.func
-def occluded(sd: SceneData, ms: MeshData, o: wp.vec3, d: wp.vec3, t1: float):
-    """Whether a shadow-casting blob or mesh lies along the shadow ray o + t d, 0 < t < t1."""
-    t, hit = trace_any(sd, o, d, 0.0, t1)
-    if hit >= 0:
-        return True
-    return meshes_occlude(ms, o, d, t1)
-
-
-@wp.func
 def mesh_eps(sh: ShadeData, p: wp.vec3):
     """How far off a mesh's surface at p its shadow rays start: the blobs' offset, or float32's
     spacing at p's distance from the origin where that is more."""
     return wp.max(sh.shadow_eps, 4.0e-6 * wp.max(wp.max(wp.abs(p[0]), wp.abs(p[1])), wp.abs(p[2])))
 
 
-@wp.func
-def shade_lit(sd: SceneData, ms: MeshData, sh: ShadeData, base: wp.vec3, mat: wp.vec3, p: wp.vec3, n: wp.vec3,
-              origin: wp.vec3, v: wp.vec3, s: int, seed: int, idx: int):
-    """The light that leaves p (colour base, material mat: a row of ShadeData.obj_mat) towards
-    the camera (along v) for sample s of pixel idx: every light's direct light through its
-    shadow ray from `origin` (p just off the surface), and the world's (docs/math.md 12)."""
-    rough = wp.clamp(mat[0], 0.0, 1.0)
-    alpha = wp.max(rough * rough, MIN_ALPHA)
-    a2 = alpha * alpha
-    metal = mat[1]
-    f0d = mat[2]
-    nv = wp.max(wp.dot(n, v), 1.0e-4)
-    scale, bias = specular_albedo(sh, rough, nv)
-    dielectric = (f0d * scale + bias) * wp.min(f0d * 25.0, 1.0)  # the dielectric layer's albedo (Schlick's
-    # bias fades out below f0 0.04: a Specular IOR Level of 0 reflects nothing)
-    kd = base * ((1.0 - metal) * (1.0 - dielectric) * INV_PI)
-    # multiple scattering between the microfacets, as Cycles' multiscatter GGX keeps it: the single
-    # scattering's lost energy 1 - E given back in proportion to the Fresnel (Turquin 2019)
-    f0 = base * metal + wp.vec3(f0d, f0d, f0d) * (1.0 - metal)
-    lost = 1.0 / wp.max(scale + bias, 1.0e-3) - 1.0
-    multiple = wp.vec3(1.0, 1.0, 1.0) + f0 * lost
-    color = wp.vec3(0.0, 0.0, 0.0)
-    for i in range(sh.count):
-        u, w = sample_pair(seed, idx, i, s, LIGHT_SEQUENCE_U, LIGHT_SEQUENCE_V)
-        wl, dist, e = light_sample(sh, i, p, u, w)
-        nl = wp.dot(n, wl)
-        if nl <= 0.0 or (e[0] + e[1] + e[2]) <= 0.0:
-            continue
-        flags = sh.light_flags[i]
-        if (flags & LIGHT_SHADOW) != 0:
-            if occluded(sd, ms, origin, wl, dist * SHADOW_SHORTEN):
+def _shade_lit_function(shadow_trace):
+    """shade_lit's function, its shadow rays marched by `shadow_trace`: the scene's choice
+    (trace_any), or statically the paper's lattice or exact marching (a plain frame kernel's, which
+    then carries one marcher's code: on a GPU the other's costs spilled registers)."""
+
+    def occluded(sd: SceneData, ms: MeshData, o: wp.vec3, d: wp.vec3, t1: float):
+        """Whether a shadow-casting blob or mesh lies along the shadow ray o + t d, 0 < t < t1."""
+        t, hit = wp.static(shadow_trace)(sd, o, d, 0.0, t1)
+        if hit >= 0:
+            return True
+        return meshes_occlude(ms, o, d, t1)
+
+    occluded = wp.func(occluded)
+
+    def shade_lit(sd: SceneData, ms: MeshData, sh: ShadeData, base: wp.vec3, mat: wp.vec3, p: wp.vec3, n: wp.vec3,
+                  origin: wp.vec3, v: wp.vec3, s: int, seed: int, idx: int):
+        """The light that leaves p (colour base, material mat: a row of ShadeData.obj_mat) towards
+        the camera (along v) for sample s of pixel idx: every light's direct light through its
+        shadow ray from `origin` (p just off the surface), and the world's (docs/math.md 12)."""
+        rough = wp.clamp(mat[0], 0.0, 1.0)
+        alpha = wp.max(rough * rough, MIN_ALPHA)
+        a2 = alpha * alpha
+        metal = mat[1]
+        f0d = mat[2]
+        nv = wp.max(wp.dot(n, v), 1.0e-4)
+        scale, bias = specular_albedo(sh, rough, nv)
+        dielectric = (f0d * scale + bias) * wp.min(f0d * 25.0, 1.0)  # the dielectric layer's albedo (Schlick's
+        # bias fades out below f0 0.04: a Specular IOR Level of 0 reflects nothing)
+        kd = base * ((1.0 - metal) * (1.0 - dielectric) * INV_PI)
+        # multiple scattering between the microfacets, as Cycles' multiscatter GGX keeps it: the single
+        # scattering's lost energy 1 - E given back in proportion to the Fresnel (Turquin 2019)
+        f0 = base * metal + wp.vec3(f0d, f0d, f0d) * (1.0 - metal)
+        lost = 1.0 / wp.max(scale + bias, 1.0e-3) - 1.0
+        multiple = wp.vec3(1.0, 1.0, 1.0) + f0 * lost
+        color = wp.vec3(0.0, 0.0, 0.0)
+        for i in range(sh.count):
+            u, w = sample_pair(seed, idx, i, s, LIGHT_SEQUENCE_U, LIGHT_SEQUENCE_V)
+            wl, dist, e = light_sample(sh, i, p, u, w)
+            nl = wp.dot(n, wl)
+            if nl <= 0.0 or (e[0] + e[1] + e[2]) <= 0.0:
                 continue
-        f = wp.vec3(0.0, 0.0, 0.0)
-        if (flags & LIGHT_DIFFUSE) != 0:
-            f = kd
-        if (flags & LIGHT_SPECULAR) != 0:
-            h = wp.normalize(wl + v)
-            nh = wp.max(wp.dot(n, h), 0.0)
-            vh = wp.max(wp.dot(v, h), 0.0)
-            q = nh * nh * (a2 - 1.0) + 1.0
-            dist_term = a2 / (PI * q * q)
-            # Smith's height-correlated masking-shadowing, over 4 (n.v)(n.l)
-            vis = 0.5 / (nl * wp.sqrt(nv * nv * (1.0 - a2) + a2) + nv * wp.sqrt(nl * nl * (1.0 - a2) + a2))
-            m5 = wp.pow(1.0 - vh, 5.0)
-            fm = base + (wp.vec3(1.0, 1.0, 1.0) - base) * m5
-            fd = dielectric_fresnel(vh, f0d)
-            fr = fm * metal + wp.vec3(fd, fd, fd) * (1.0 - metal)
-            f = f + wp.cw_mul(fr, multiple) * (dist_term * vis)
-        color += wp.cw_mul(f, e) * nl
-    if sh.world[0] + sh.world[1] + sh.world[2] > 0.0:
-        seen = float(1.0)
-        if sh.world_occlusion != 0:
-            u, w = sample_pair(seed, idx, -1, s, AMBIENT_SEQUENCE_U, AMBIENT_SEQUENCE_V)
-            if occluded(sd, ms, origin, cosine_direction(n, u, w), float(T_NEVER)):
-                seen = 0.0
-        dielectric3 = wp.vec3(dielectric, dielectric, dielectric)
-        spec = (base * scale + wp.vec3(bias, bias, bias)) * metal + dielectric3 * (1.0 - metal)
-        color += wp.cw_mul(base * ((1.0 - metal) * (1.0 - dielectric)) + wp.cw_mul(spec, multiple), sh.world) * seen
-    return color
+            flags = sh.light_flags[i]
+            if (flags & LIGHT_SHADOW) != 0:
+                if occluded(sd, ms, origin, wl, dist * SHADOW_SHORTEN):
+                    continue
+            f = wp.vec3(0.0, 0.0, 0.0)
+            if (flags & LIGHT_DIFFUSE) != 0:
+                f = kd
+            if (flags & LIGHT_SPECULAR) != 0:
+                h = wp.normalize(wl + v)
+                nh = wp.max(wp.dot(n, h), 0.0)
+                vh = wp.max(wp.dot(v, h), 0.0)
+                q = nh * nh * (a2 - 1.0) + 1.0
+                dist_term = a2 / (PI * q * q)
+                # Smith's height-correlated masking-shadowing, over 4 (n.v)(n.l)
+                vis = 0.5 / (nl * wp.sqrt(nv * nv * (1.0 - a2) + a2) + nv * wp.sqrt(nl * nl * (1.0 - a2) + a2))
+                m5 = wp.pow(1.0 - vh, 5.0)
+                fm = base + (wp.vec3(1.0, 1.0, 1.0) - base) * m5
+                fd = dielectric_fresnel(vh, f0d)
+                fr = fm * metal + wp.vec3(fd, fd, fd) * (1.0 - metal)
+                f = f + wp.cw_mul(fr, multiple) * (dist_term * vis)
+            color += wp.cw_mul(f, e) * nl
+        if sh.world[0] + sh.world[1] + sh.world[2] > 0.0:
+            seen = float(1.0)
+            if sh.world_occlusion != 0:
+                u, w = sample_pair(seed, idx, -1, s, AMBIENT_SEQUENCE_U, AMBIENT_SEQUENCE_V)
+                if occluded(sd, ms, origin, cosine_direction(n, u, w), float(T_NEVER)):
+                    seen = 0.0
+            dielectric3 = wp.vec3(dielectric, dielectric, dielectric)
+            spec = (base * scale + wp.vec3(bias, bias, bias)) * metal + dielectric3 * (1.0 - metal)
+            color += wp.cw_mul(base * ((1.0 - metal) * (1.0 - dielectric)) + wp.cw_mul(spec, multiple), sh.world) * seen
+        return color
+
+    return shade_lit
+
+
+_shade_lit = {}  # None, False, True: shade_lit with the scene's marcher, the lattice's, exact marching's
+
+
+def shade_lit_for(exact):
+    """shade_lit (a wp.func) whose shadow rays march as the scene says (exact None: a full frame
+    kernel's) or, statically, by exact marching or the paper's lattice; defined at its first use."""
+    if exact not in _shade_lit:
+        trace = trace_any if exact is None else (trace_exact_any if exact else trace_lattice_any)
+        _shade_lit[exact] = wp.func(_shade_lit_function(trace))
+    return _shade_lit[exact]
