@@ -56,14 +56,21 @@ def _check_background(background):
 def frame_kernel(device: str, lit: bool = False, full: bool = False, build: str | None = None,
                  exact: bool = False):
     """The frame kernel a Renderer on `device` launches, studio or lit by the scene's lights, plain
-    or full (with meshes and material programs), a plain one marching by the paper's lattice or
+    or full (with meshes and material programs), for a frame marched by the paper's lattice or
     exactly (kernels.frame): on CUDA the build `build` names, by default its tuned one
-    (kernels.CUDA_RENDER_BUILD; `bench --build` names others), on the CPU as written."""
+    (kernels.CUDA_RENDER_BUILD; `bench --build` names others), a plain one carrying that marcher
+    alone (the other's registers spill); on the CPU as written, both marchers in one kernel (its
+    LLVM build is 4-8% faster so, BENCHMARKS.md)."""
     from . import kernels
 
-    if device == "cpu":
-        build = "built"
-    return kernels.render_kernel_build(build or kernels.CUDA_RENDER_BUILD, lit, full, exact)
+    return kernels.render_kernel_build("built" if device == "cpu" else build or kernels.CUDA_RENDER_BUILD, lit,
+                                       full, marcher(device, full, exact))
+
+
+def marcher(device: str, full: bool, exact: bool):
+    """The marcher a frame kernel carries (kernels.render_kernel): None for the scene's choice at run
+    time (on the CPU, and in a full kernel), else exact marching's (True) or the lattice's (False)."""
+    return None if device == "cpu" or full else bool(exact)
 
 
 def kernel_modules(wp, device: str, lit: bool = True) -> list:
@@ -85,7 +92,7 @@ def kernel_modules(wp, device: str, lit: bool = True) -> list:
                                 (True, True, False))]
         out += [wp.get_module(kernels.march.__name__), wp.get_module(ops.__name__),
                 wp.get_module(prepare_kernels.__name__), wp.get_module(kernels.regions.__name__)]
-    return out
+    return list(dict.fromkeys(out))  # (on the CPU an exact frame's kernel is the paper one's)
 
 
 @dataclass
@@ -140,7 +147,7 @@ class Renderer:
         with init_lock:  # compile/load once, before any threaded launch
             for module in kernel_modules(self.wp, self.device, lit=False):
                 kernel_cache.load_module(self.wp, module, self.device, notice)
-        self._frame_kernels = {}  # (lit, full, build, exact): the frame kernels loaded (frame_kernel_for)
+        self._frame_kernels = {}  # (lit, full, build, marcher): the frame kernels loaded (frame_kernel_for)
         self._exact_loaded = False  # exact marching's taper kernel, loaded at its first tapered frame (marching)
         self._studio = None  # the studio kernel's (unread) ShadeData, made at its first launch
         self._prepare_ops = None  # prepare_ops and device_prepare: made (and their kernels loaded) when first used
@@ -396,7 +403,7 @@ class Renderer:
     def frame_kernel_for(self, lit: bool = False, full: bool = False, exact: bool = False):
         """The frame kernel of a lit or studio, full or plain frame, paper or exact marching
         (frame_kernel), in this renderer's build; loaded (compiled if need be) at its first call."""
-        key = (bool(lit), bool(full), self.frame_build, bool(exact) and not full)
+        key = (bool(lit), bool(full), self.frame_build, marcher(self.device, full, exact))
         kernel = self._frame_kernels.get(key)
         if kernel is None:
             with init_lock:

@@ -126,10 +126,10 @@ def test_kernels_command_says_when_nothing_is_shipped(tmp_path):
 def test_a_fresh_process_loads_the_shipped_kernels_instead_of_compiling(tmp_path):
     where = prebuilt_build.build(tmp_path / "shipped", cpu=True, ptx_arch=None, cubin_archs=(), log=lambda m: None)
     files = json.loads((where / prebuilt.INDEX).read_text())["files"]
-    # renderer.kernel_modules on the CPU (those loaded when first needed too: the exact, full and lit
-    # frame kernels, exact marching's tapers, the preparation on the device, the queries, volumes and
-    # meshes), and Warp's marching cubes
-    assert len({rel.split("/")[0] for rel in files}) == 12
+    # renderer.kernel_modules on the CPU (those loaded when first needed too: the full and lit frame
+    # kernels, exact marching's tapers, the preparation on the device, the queries, volumes and
+    # meshes), and Warp's marching cubes; the CPU's kernels march either way (renderer.marcher)
+    assert len({rel.split("/")[0] for rel in files}) == 10
     assert not [rel for rel in files if rel.endswith((".cpp", ".cu"))]
     seconds, compiled = bench._timed_first_render(str(tmp_path / "cache1"), str(where.parent))
     assert compiled == 0

@@ -79,25 +79,25 @@ def trace_before(sd: SceneData, o: wp.vec3, d: wp.vec3, t0: float, t1: float, tm
     return t, owner
 
 
-def _frame_function(lit: bool, full: bool, exact: bool = False):
+def _frame_function(lit: bool, full: bool, exact: bool | None = None):
     """The frame kernel's function: lit by the scene's lights and world (`lit`, shade_lit) or by
     the studio key and fill (shade); `full`, with the scene's meshes, the materials' programs and
     the surfaces they make transparent, or without (plain: opaque blobs, one surface a ray); a
-    plain one's camera and shadow rays marched by the paper's lattice or, with `exact`, by exact
-    marching (a full one's by the scene's choice, SceneData.exact). Each is its own code (wp.static): a
+    the camera and shadow rays marched as the scene says (SceneData.exact, `exact` None) or by one
+    marcher, the paper's lattice (False) or exact marching (True). Each is its own code (wp.static): a
     plain frame carries none of the programs' and meshes' code, nor the other marcher's, which on
     a GPU cost registers (spilled to local memory) and time where no scene uses them. A plain
     frame's arithmetic is the full one's where there are no meshes or programs, so both draw the
     same picture. The lights' functions are imported (and defined) only for the lit one, the
     meshes' and the programs' only for the full one."""
-    camera_trace = trace if full else (trace_exact if exact else trace_lattice)
+    camera_trace = trace if exact is None else (trace_exact if exact else trace_lattice)
     shade_lit = mesh_eps = None
     trace_meshes = mesh_hit = mesh_look = trace_exit = None
     blob_program = mesh_program = program_footprint = run_blob_program = run_mesh_program = None
     if lit:
         from .light import mesh_eps, shade_lit_for
 
-        shade_lit = shade_lit_for(None if full else bool(exact))  # shadow rays: as the camera's
+        shade_lit = shade_lit_for(exact)  # shadow rays: as the camera's
     if full:
         from .meshes import mesh_hit, mesh_look, trace_meshes
         from .shaders import blob_program, mesh_program, program_footprint, run_blob_program, run_mesh_program
@@ -282,15 +282,15 @@ def _frame_function(lit: bool, full: bool, exact: bool = False):
     return render_kernel
 
 
-_defined = {}  # (lit, full, exact): the frame kernel, defined at its first use (render_kernel)
+_defined = {}  # (lit, full, marcher): the frame kernel, defined at its first use (render_kernel)
 
 
-def render_kernel(lit: bool = False, full: bool = False, exact: bool = False):
-    """The frame kernel, lit or studio, full or plain, and a plain one's marcher (_frame_function;
-    `exact` is ignored for a full one), as built for the CPU (and the IEEE build with the default
-    cap on CUDA), defined at its first use: a studio frame never imports the lights' code, and a
-    plain one never parses the programs' into a kernel."""
-    key = (bool(lit), bool(full), bool(exact) and not full)
+def render_kernel(lit: bool = False, full: bool = False, exact: bool | None = None):
+    """The frame kernel, lit or studio, full or plain, with the scene's marcher or one
+    (_frame_function; a full one always the scene's), as built for the CPU (and the IEEE build with
+    the default cap on CUDA), defined at its first use: a studio frame never imports the lights'
+    code, and a plain one never parses the programs' into a kernel."""
+    key = (bool(lit), bool(full), None if full or exact is None else bool(exact))
     if key not in _defined:
         _defined[key] = wp.kernel(_frame_function(*key), **build_options(str(RENDER_MAX_REGISTERS)))
     return _defined[key]
@@ -309,7 +309,7 @@ def accumulate_kernel(acc: wp.array(dtype=wp.vec4), add: wp.array(dtype=wp.vec4)
 _builds = {}
 
 
-def render_kernel_build(spec: str, lit: bool = False, full: bool = False, exact: bool = False):
+def render_kernel_build(spec: str, lit: bool = False, full: bool = False, exact: bool | None = None):
     """The frame kernel a build spec names (build_options), studio or lit, plain or full, paper or
     exact (render_kernel): "built" for render_kernel(lit, full, exact) as built here (the CPU's,
     and the IEEE build with the default cap), else a build of the same function. One kernel (and
@@ -317,7 +317,7 @@ def render_kernel_build(spec: str, lit: bool = False, full: bool = False, exact:
     built = render_kernel(lit, full, exact)
     if spec in ("", "built", "none"):
         return built
-    key = (spec, bool(lit), bool(full), bool(exact) and not full)
+    key = (spec, bool(lit), bool(full), None if full or exact is None else bool(exact))
     if key not in _builds:
         _builds[key] = wp.kernel(built.func, **build_options(spec))
     return _builds[key]
