@@ -3,9 +3,9 @@
 One fused launch per frame computes every output (`frame.render_kernel`: studio or lit, plain or
 with meshes and material programs). Each thread is one
 pixel (a warp takes an 8x4 tile): it casts `samples` rays (sample 0 at the pixel centre, the
-rest jittered), marches each on the fixed-step lattice t_k = t_start + k dt (or, with exact marching, by steps a
-Lipschitz bound proves safe: `march`), refines the first outside->inside bracket by bisection and
-shades the hit.
+rest jittered), marches each on the fixed-step lattice t_k = t_start + k dt (or, with exact marching, past
+windows of the ray that bounds of the fields prove free: `march`), refines the first outside->inside
+bracket by bisection and shades the hit.
 
 The fast path samples the *same* lattice as fixed-step marching, so it finds the same first
 hit; it only skips lattice points that are provably outside: points in grid cells no object

@@ -69,7 +69,7 @@ class SceneData:
     tol: float
     march_points: int  # lattice points evaluated together while marching (1-3, Renderer.march_points)
     bisect_split: int  # 1: two bisection steps per evaluation (Renderer.bisect_split)
-    exact: int  # 1: exact marching (docs/math.md 6.5): steps from each object's Lipschitz bound
+    exact: int  # 1: exact marching (docs/math.md 6.5): windows of the ray proven free by the fields' ray bounds
     min_step: float  # exact marching: the shortest window, EXACT_FEATURE of the thinnest radius
     obj_taper: wp.array(dtype=wp.vec2)  # exact marching with tapered lines: the smallest width factor, the largest
     # |w'| (march.exact_tapers_kernel)
