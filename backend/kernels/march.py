@@ -250,14 +250,15 @@ def run_interval(sd: SceneData, item: wp.vec3i, p: wp.vec3, d: wp.vec3, r: float
 
 @wp.func
 def exact_stretch(sd: SceneData, cell: int, p: wp.vec3, d: wp.vec3, span: float, hide: int):
-    """What exact marching knows of the stretch of ray from p (t' = 0) to t' = span in `cell`
+    """What exact marching knows of the window of ray from p (t' = 0) to t' = span in `cell`
     (docs/math.md 6.5): the first t' in [0, span] inside an undeformed blob (T_NEVER if none) and
-    its object; the first stretch [u0, u1] within an object's ray bound, outside which no surface of
-    it lies on this stretch ([T_NEVER, -T_NEVER] if none); and cell_runs' bits of the runs whose
-    bound capsules miss the stretch. An object's ray bound (ray_bound) is the normalised distance
-    beyond which g_i < iso with its bulges at most what ray_bulges finds on the stretch; each pass
-    bounds them again on the part of the stretch within the last pass's ray bound. A tapered
-    segment's undeformed blob is no capsule: its ray bound's widest capsule counts as a stretch."""
+    its object; u0, the first t' within an object's ray bound, before which no surface lies on the
+    window (T_NEVER if none); and the bits (as cell_runs') of the runs that cannot be inside
+    anywhere the window's evaluations and bracket lie: those whose bound capsules miss the window,
+    or start past both the hit and u0 + dt, and those whose ray bound misses it. An object's ray
+    bound (ray_bound) is the normalised distance beyond which g_i < iso with its bulges at most
+    what ray_bulges finds on the part of the window inside its bound capsules. A tapered segment's
+    undeformed blob is no capsule: only its ray bound's widest capsule counts, never as a hit."""
     hit = float(T_NEVER)
     owner = int(-1)
     u0 = float(T_NEVER)
