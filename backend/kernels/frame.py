@@ -82,8 +82,8 @@ def trace_before(sd: SceneData, o: wp.vec3, d: wp.vec3, t0: float, t1: float, tm
 def _frame_function(lit: bool, full: bool, exact: bool | None = None):
     """The frame kernel's function: lit by the scene's lights and world (`lit`, shade_lit) or by
     the studio key and fill (shade); `full`, with the scene's meshes, the materials' programs and
-    the surfaces they make transparent, or without (plain: opaque blobs, one surface a ray); a
-    the camera and shadow rays marched as the scene says (SceneData.exact, `exact` None) or by one
+    the surfaces they make transparent, or without (plain: opaque blobs, one surface a ray); and
+    its camera and shadow rays marched as the scene says (SceneData.exact, `exact` None) or by one
     marcher, the paper's lattice (False) or exact marching (True). Each is its own code (wp.static): a
     plain frame carries none of the programs' and meshes' code, nor the other marcher's, which on
     a GPU cost registers (spilled to local memory) and time where no scene uses them. A plain
@@ -285,12 +285,17 @@ def _frame_function(lit: bool, full: bool, exact: bool | None = None):
 _defined = {}  # (lit, full, marcher): the frame kernel, defined at its first use (render_kernel)
 
 
+def _frame_key(lit, full, exact):
+    """(lit, full, marcher) of a frame kernel: a full one always takes the scene's marcher (None)."""
+    return bool(lit), bool(full), None if full or exact is None else bool(exact)
+
+
 def render_kernel(lit: bool = False, full: bool = False, exact: bool | None = None):
     """The frame kernel, lit or studio, full or plain, with the scene's marcher or one
     (_frame_function; a full one always the scene's), as built for the CPU (and the IEEE build with
     the default cap on CUDA), defined at its first use: a studio frame never imports the lights'
     code, and a plain one never parses the programs' into a kernel."""
-    key = (bool(lit), bool(full), None if full or exact is None else bool(exact))
+    key = _frame_key(lit, full, exact)
     if key not in _defined:
         _defined[key] = wp.kernel(_frame_function(*key), **build_options(str(RENDER_MAX_REGISTERS)))
     return _defined[key]
@@ -317,7 +322,7 @@ def render_kernel_build(spec: str, lit: bool = False, full: bool = False, exact:
     built = render_kernel(lit, full, exact)
     if spec in ("", "built", "none"):
         return built
-    key = (spec, bool(lit), bool(full), None if full or exact is None else bool(exact))
+    key = (spec, *_frame_key(lit, full, exact))
     if key not in _builds:
         _builds[key] = wp.kernel(built.func, **build_options(spec))
     return _builds[key]

@@ -25,6 +25,7 @@ from .trace import (
     cell_id,
     eval_cell,
     ray_box,
+    seg_widest,
     trace_lattice,
     trace_lattice_any,
 )
@@ -120,8 +121,7 @@ def run_range(sd: SceneData, first: int, count: int, taper: wp.vec2, p: wp.vec3,
     pe = p + d * span
     if sd.tapered != 0:
         for s in range(first, first + count):
-            w = sd.seg_w[s]
-            lo = wp.min(lo, ray_segment_dist(p, d, span, sd.seg_a[s], sd.seg_d[s]) / wp.max(w[0], w[0] + w[1]))
+            lo = wp.min(lo, ray_segment_dist(p, d, span, sd.seg_a[s], sd.seg_d[s]) / seg_widest(sd, s))
         r2 = segments_dist2(sd, first, count, p, pe, pe, 2)
         r0 = wp.sqrt(r2[0])
         r1 = wp.sqrt(r2[1])
@@ -238,11 +238,7 @@ def run_interval(sd: SceneData, item: wp.vec3i, p: wp.vec3, d: wp.vec3, r: float
     lo = float(T_NEVER)
     hi = float(-T_NEVER)
     for s in range(item[1], item[1] + item[2]):
-        w = float(1.0)
-        if sd.tapered != 0:
-            ws = sd.seg_w[s]
-            w = wp.max(ws[0], ws[0] + ws[1])
-        t0, t1 = capsule_interval(p, d, sd.seg_a[s], sd.seg_d[s], r * w)
+        t0, t1 = capsule_interval(p, d, sd.seg_a[s], sd.seg_d[s], r * seg_widest(sd, s))
         lo = wp.min(lo, t0)
         hi = wp.max(hi, t1)
     return lo, hi
@@ -275,12 +271,9 @@ def exact_stretch(sd: SceneData, cell: int, p: wp.vec3, d: wp.vec3, span: float,
         c0, c1 = run_interval(sd, item, p, d, bound)
         lo = wp.max(c0, 0.0)
         hi = wp.min(c1, span)
-        if c1 < -slack or c0 > span + slack:
-            missing = missing | bit
-            continue
-        last = wp.min(hit, u0 + sd.dt)  # the window's evaluations and bracket lie before this
-        if c0 > last + slack:  # it cannot change the hit, nor what the marcher does from u0
-            missing = missing | bit
+        last = wp.min(hit, u0 + sd.dt)  # the window's evaluations and bracket lie before this: an item
+        if c1 < -slack or c0 > wp.min(span, last) + slack:  # starting past it cannot change the hit, nor
+            missing = missing | bit  # what the marcher does from u0
             continue
         if lo > hi or lo > last:
             continue

@@ -178,6 +178,16 @@ def capsule_interval(o: wp.vec3, d: wp.vec3, a: wp.vec3, sdir: wp.vec4, r: float
 
 
 @wp.func
+def seg_widest(sd: SceneData, s: int):
+    """Segment s's largest width factor (1 untapered): the capsule of its bound's radius times this
+    holds a tapered segment's bound."""
+    if sd.tapered != 0:
+        w = sd.seg_w[s]
+        return wp.max(w[0], w[0] + w[1])
+    return 1.0
+
+
+@wp.func
 def cell_runs(sd: SceneData, cell: int, p: wp.vec3, d: wp.vec3, span: float):
     """The runs listed in `cell` against the stretch of ray from p (t' = 0) to t' = span, through
     their bound capsules rho+ (the spheres and capsules of docs/math.md section 6 give exact
@@ -196,11 +206,7 @@ def cell_runs(sd: SceneData, cell: int, p: wp.vec3, d: wp.vec3, span: float):
         slack = span * RUN_SLACK_SPAN + r * RUN_SLACK_BOUND
         meets = int(0)
         for s in range(item[1], item[1] + item[2]):
-            rs = r
-            if sd.tapered != 0:  # a tapered segment's bound lies in the capsule of its widest end
-                w = sd.seg_w[s]
-                rs = r * wp.max(w[0], w[0] + w[1])
-            t0, t1 = capsule_interval(p, d, sd.seg_a[s], sd.seg_d[s], rs)
+            t0, t1 = capsule_interval(p, d, sd.seg_a[s], sd.seg_d[s], r * seg_widest(sd, s))
             if t1 >= 0.0 and t0 < best:
                 best = wp.max(t0, 0.0)
             if t1 >= -slack and t0 <= span + slack:
