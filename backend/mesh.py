@@ -313,7 +313,8 @@ def _timed(state, phase, t0):
 
 
 def _extract_region(renderer, sd, lattice_blocks, blob: int, voxel: float, state: dict, far: float):
-    """Vertices and triangles of one region (blob b's part, or the union for -1), all on the device:
+    """Vertices (V,) vec3 and triangles (3 T,) int, Warp arrays on the renderer's device, of one
+    region (blob b's part, or the union for -1), or None where it has no surface; all on the device:
     the lattice values of its blocks, the cells they cross the surface in, Warp's sparse marching
     cubes on those."""
     import warp.geometry as wpg
@@ -381,7 +382,7 @@ def _extract_region(renderer, sd, lattice_blocks, blob: int, voxel: float, state
                          f"use a larger voxel (about {voxel * np.sqrt(2 * state['cells'] / state['max_triangles']):.3g}"
                          " or more), or raise the triangle budget")
     if found == 0:
-        return np.zeros((0, 3), np.float32), np.zeros((0, 3), np.int32)
+        return None
     del values  # (its memory, and the slots', back for marching cubes)
     # on the host: the CPU's parts (in the blocks' order, as one launch would have them)
     if n_parts > 1:
@@ -389,16 +390,16 @@ def _extract_region(renderer, sd, lattice_blocks, blob: int, voxel: float, state
         corners_np = np.concatenate([v.numpy()[:8 * f] for (_, v), f in zip(slots, found_parts)])
         del slots
         if found >= SPLIT_MIN_CELLS:  # the CPU's marching cubes in two threads
-            result = _polygonise_halves(wp, cells_np, corners_np, voxel)
-            _timed(state, "marching cubes", t)
-            return result
+            vertices, triangles = _polygonise_halves(wp, cells_np, corners_np, voxel)
+            _timed(state, "marching cubes", t)  # (the CPU's Warp arrays alias numpy's)
+            return (wp.array(vertices, dtype=wp.vec3, device=dev, copy=False),
+                    wp.array(triangles.ravel(), dtype=int, device=dev, copy=False))
         cells = wp.array(cells_np, dtype=wp.vec3i, device=dev)
         corners = wp.array(corners_np, dtype=float, device=dev)
     else:
         cells, corners = slots[0][0][:found], slots[0][1][:8 * found]
-    verts, idx = wpg.sparse_marching_cubes_from_cells(cells, corners, origin=(0.0, 0.0, 0.0),
-                                                      cell_width=float(voxel), threshold=0.0, device=dev)
-    result = verts.numpy().reshape(-1, 3).astype(np.float32), idx.numpy().reshape(-1, 3).astype(np.int32)
+    result = wpg.sparse_marching_cubes_from_cells(cells, corners, origin=(0.0, 0.0, 0.0), cell_width=float(voxel),
+                                                  threshold=0.0, device=dev)
     _timed(state, "marching cubes", t)
     return result
 
@@ -583,57 +584,65 @@ def extract(renderer, scene, voxel: float | None = None, separate: bool = False,
     blocks = Blocks(frame, int(k.MESH_BLOCK) * voxel)
     _timed(state, "blocks", t0)
     parts = []
-    offset = 0
     for blob in (range(n) if separate else [-1]):
-        v, t = _extract_region(renderer, sd, blocks, blob, voxel, state, far=max(float(frame.iso), 1e-3))
-        if len(t) == 0:
-            continue
-        parts.append((blob, v, t + offset))
-        offset += len(v)
+        part = _extract_region(renderer, sd, blocks, blob, voxel, state, far=max(float(frame.iso), 1e-3))
+        if part is not None and part[1].shape[0]:
+            parts.append((blob, *part))
     if stats is not None:
         stats.update(blocks=state["blocks"], cells=state["cells"])
     if not parts:
         empty3 = np.zeros((0, 3), np.float32)
         return Mesh(empty3, empty3.copy(), np.zeros((0, 3), np.int32), np.zeros(0, np.int32), np.zeros(0, np.int32),
                     list(scene.names), np.asarray(scene.color, np.float32), voxel, separate, np.zeros(0, bool))
-    vertices = np.concatenate([p[1] for p in parts])
-    triangles = np.concatenate([p[2] for p in parts]).astype(np.int32)
-    blob_of = np.concatenate([np.full(len(p[1]), p[0], np.int32) for p in parts])
-
-    # onto the surface, along each vertex's lattice edge; then the analytic normals and owners
     t = time.perf_counter()
-    pts = wp.array(vertices, dtype=wp.vec3, device=dev)
-    blobs = wp.array(blob_of, dtype=int, device=dev)
-    placed = wp.empty(len(vertices), dtype=int, device=dev)
-    renderer.launcher.launch_split(k.mesh_refine_kernel, len(vertices),
+    if len(parts) == 1:  # (the union's: its arrays stay on the device)
+        pts, tris = parts[0][1], parts[0][2]
+        blobs = wp.full(pts.shape[0], parts[0][0], dtype=int, device=dev)
+    else:  # the blobs' own meshes, one after another
+        sizes = np.cumsum([0] + [p[1].shape[0] for p in parts])
+        pts = wp.array(np.concatenate([p[1].numpy() for p in parts]), dtype=wp.vec3, device=dev)
+        tris = wp.array(np.concatenate([p[2].numpy() + int(o) for p, o in zip(parts, sizes)]), dtype=int, device=dev)
+        blobs = wp.array(np.repeat(np.array([p[0] for p in parts], np.int32), np.diff(sizes)), dtype=int, device=dev)
+    del parts
+    num_v, num_t = pts.shape[0], tris.shape[0] // 3
+
+    # onto the surface, along each vertex's lattice edge; then the analytic normals and owners, and
+    # each triangle's blob, all on the device
+    placed = wp.empty(num_v, dtype=int, device=dev)
+    renderer.launcher.launch_split(k.mesh_refine_kernel, num_v,
                                    [sd, blobs, wp.vec3(0.0, 0.0, 0.0), float(voxel), REFINE_STEPS], [pts, placed])
-    normals = wp.empty(len(vertices), dtype=wp.vec3, device=dev)
-    owners = wp.empty(len(vertices), dtype=int, device=dev)
-    pts.numpy()
-    t = _timed(state, "refine", t)
-    renderer.launcher.launch_split(k.mesh_normal_kernel, len(vertices), [sd, blobs, pts], [normals, owners])
-    vertices = pts.numpy().astype(np.float32)
-    normals = normals.numpy().astype(np.float32)
-    vertex_blob = owners.numpy().astype(np.int32)
+    normals = wp.empty(num_v, dtype=wp.vec3, device=dev)
+    owners = wp.empty(num_v, dtype=int, device=dev)
+    renderer.launcher.launch_split(k.mesh_normal_kernel, num_v, [sd, blobs, pts, placed], [normals, owners])
+    tri_blob = wp.empty(num_t, dtype=int, device=dev)
+    touched = wp.empty(num_t, dtype=wp.int8, device=dev)
+    renderer.launcher.launch_split(k.mesh_faces_kernel, num_t, [tris, owners, normals, blobs], [tri_blob, touched])
+    wp.synchronize_device(dev)
+    t = _timed(state, "refine and normals", t)
+    vertices = pts.numpy()
+    normals = normals.numpy()
+    vertex_blob = owners.numpy()
     groove = placed.numpy() == 0  # on a closed groove's edges: off the surface, the faces' normal
-    normals[groove] = 0.0
-    _adopt_owners(vertex_blob, triangles)
-    t = _timed(state, "normals", t)
-    _fill_flat_normals(vertices, triangles, normals)
-    if not separate:  # a triangle belongs to the blob most of its vertices do (the first, on a tie)
-        o = vertex_blob[triangles]
-        tri_blob = np.where(o[:, 1] == o[:, 2], o[:, 1], o[:, 0])
-    else:
-        tri_blob = blob_of[triangles[:, 0]]
+    triangles = tris.numpy().reshape(-1, 3)
+    tri_blob = tri_blob.numpy()
+    mend = np.flatnonzero(touched.numpy())  # the triangles with a vertex of no owner or no normal
+    t = _timed(state, "read back", t)
+    if len(mend):
+        near = triangles[mend]
+        _adopt_owners(vertex_blob, near)
+        if not separate:  # a triangle belongs to the blob most of its vertices do (the first, on a tie)
+            o = vertex_blob[near]
+            tri_blob[mend] = np.where(o[:, 1] == o[:, 2], o[:, 1], o[:, 0])
+        _fill_flat_normals(vertices, near, normals)
     # one winding for the whole mesh: the triangles' faces agree with the analytic normals (a
     # sample of them decides; marching cubes winds them all alike)
     few = triangles[:: max(1, len(triangles) // 20000)]
     face = np.cross(vertices[few[:, 1]] - vertices[few[:, 0]], vertices[few[:, 2]] - vertices[few[:, 0]])
     if np.einsum("ij,ij->", face, normals[few].sum(axis=1)) < 0:
-        triangles = triangles[:, ::-1].copy()
-    _timed(state, "attributes", t)
+        triangles = triangles[:, ::-1]
+    _timed(state, "mend", t)
     if stats is not None:
         stats["ms"] = state["ms"]
     return Mesh(vertices, normals, np.ascontiguousarray(triangles, np.int32), vertex_blob,
-                tri_blob.astype(np.int32), list(scene.names), np.asarray(scene.color, np.float32), voxel, separate,
+                np.asarray(tri_blob, np.int32), list(scene.names), np.asarray(scene.color, np.float32), voxel, separate,
                 groove)

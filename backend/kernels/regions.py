@@ -546,13 +546,15 @@ def nearest_bound(sd: SceneData, p: wp.vec3):
 
 
 @wp.kernel
-def mesh_normal_kernel(sd: SceneData, blobs: wp.array(dtype=int), points: wp.array(dtype=wp.vec3), first: int,
-                       normals: wp.array(dtype=wp.vec3), owners: wp.array(dtype=int)):
+def mesh_normal_kernel(sd: SceneData, blobs: wp.array(dtype=int), points: wp.array(dtype=wp.vec3),
+                       placed: wp.array(dtype=int), first: int, normals: wp.array(dtype=wp.vec3),
+                       owners: wp.array(dtype=int)):
     """The outward unit normal at each vertex from the analytic gradient of the region's value:
     -grad g_o for the union (o its owner there), and for blob b -grad g_b, or -(grad g_b - grad g_j)
     where the contact with j bounds it. Where a bound rho+ cuts the surface (the region's value
-    jumps there, for the marcher too), the bound's own normal. The owner: o (or the blob whose
-    bound cuts there), or b."""
+    jumps there, for the marcher too), the bound's own normal. A vertex mesh_refine_kernel did not
+    place (a closed groove's, off the surface) gets none (0: its faces' normal, mesh.py). The
+    owner: o (or the blob whose bound cuts there), or b."""
     tid = wp.tid() + first
     p = points[tid]
     b = blobs[tid]
@@ -589,9 +591,35 @@ def mesh_normal_kernel(sd: SceneData, blobs: wp.array(dtype=int), points: wp.arr
             grad = grad - deformed_field_gradient(sd, j, p) * grad_j
         n = -grad
     length = wp.length(n)
-    if length > ZERO_GRADIENT:
+    if length > ZERO_GRADIENT and placed[tid] != 0:
         n = n / length
     else:
         n = wp.vec3(0.0)
     normals[tid] = n
     owners[tid] = owner
+
+
+@wp.kernel
+def mesh_faces_kernel(triangles: wp.array(dtype=int), owners: wp.array(dtype=int), normals: wp.array(dtype=wp.vec3),
+                      blobs: wp.array(dtype=int), first: int, triangle_blob: wp.array(dtype=int),
+                      touched: wp.array(dtype=wp.int8)):
+    """Each triangle's blob: its region's (blobs, per vertex, >= 0 in a blob's own mesh), or in
+    the union's mesh the owner most of its vertices have (the first, on a tie); and touched 1
+    where a vertex has no owner (-1) or no normal (0): the few triangles mesh.py then mends on
+    the host."""
+    tid = wp.tid() + first
+    v0 = triangles[3 * tid]
+    v1 = triangles[3 * tid + 1]
+    v2 = triangles[3 * tid + 2]
+    o0 = owners[v0]
+    o1 = owners[v1]
+    o2 = owners[v2]
+    b = blobs[v0]
+    if b < 0:
+        b = wp.where(o1 == o2, o1, o0)
+    triangle_blob[tid] = b
+    mend = wp.int8(0)
+    zero = wp.vec3(0.0)
+    if o0 < 0 or o1 < 0 or o2 < 0 or normals[v0] == zero or normals[v1] == zero or normals[v2] == zero:
+        mend = wp.int8(1)
+    touched[tid] = mend
