@@ -462,17 +462,21 @@ def _fill_micro_voids(renderer, blocks, around, values):
     k = renderer.kernels
     P = int(k.MESH_BLOCK_POINTS)
     around_d = wp.array(around.ravel(), dtype=int, device=dev)
-    marks = wp.empty(len(blocks) * P, dtype=int, device=dev)
-    renderer.launcher.launch_split(k.mesh_enclosed_kernel, len(blocks) * P, [values, around_d], [marks])
-    m = marks.numpy()
-    slots = np.flatnonzero(m >= 0)
-    if not len(slots):
+    n = len(blocks) * P
+    marks, enclosed, rank = (wp.empty(n, dtype=int, device=dev) for _ in range(3))
+    renderer.launcher.launch_split(k.mesh_enclosed_kernel, n, [values, around_d], [marks, enclosed])
+    wp.utils.array_scan(enclosed, rank, inclusive=True)
+    count = int(rank[n - 1:].numpy()[0])
+    if not count:
         return
+    slots_d, bits_d = wp.empty(count, dtype=int, device=dev), wp.empty(count, dtype=int, device=dev)
+    renderer.launcher.launch_split(k.mesh_gather_kernel, n, [marks, enclosed, rank], [slots_d, bits_d])
+    slots, bits = slots_d.numpy(), bits_d.numpy()
     B = int(k.MESH_BLOCK)
     local = slots % P
     points = (blocks[slots // P].astype(np.int64) * B
               + np.column_stack([local % B, local // B % B, local // (B * B)]))
-    void = micro_voids(points, m[slots])
+    void = micro_voids(points, bits)
     if void.any():
         renderer.launcher.launch_split(k.mesh_fill_kernel, int(void.sum()),
                                        [wp.array(slots[void].astype(np.int32), dtype=int, device=dev)], [values])

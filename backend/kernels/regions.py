@@ -384,16 +384,17 @@ def around_value(values: wp.array(dtype=float), around: wp.array(dtype=int), k: 
 
 @wp.kernel
 def mesh_enclosed_kernel(values: wp.array(dtype=float), around: wp.array(dtype=int), first: int,
-                         marks: wp.array(dtype=int)):
-    """For each lattice point of the union (thread first + wp.tid(), as values): -1, or where it is
-    outside and each of the eight cells around it has a corner inside (so they are all on the
-    surface: mesh.micro_voids looks for micro voids among such points), the bits of its axis
-    neighbours that are outside too (+x, -x, +y, -y, +z, -z: mesh.AXIS_STEPS)."""
+                         marks: wp.array(dtype=int), enclosed: wp.array(dtype=int)):
+    """For each lattice point of the union (thread first + wp.tid(), as values): marks -1, or where
+    it is outside and each of the eight cells around it has a corner inside (so they are all on
+    the surface: mesh.micro_voids looks for micro voids among such points; enclosed 1), the bits of
+    its axis neighbours that are outside too (+x, -x, +y, -y, +z, -z: mesh.AXIS_STEPS)."""
     tid = wp.tid() + first
     n = MESH_BLOCK
     k = tid / (n * n * n)
     x, y, z = block_point(tid - k * n * n * n)
     marks[tid] = -1
+    enclosed[tid] = 0
     if values[tid] > 0.0:
         return
     for octant in range(8):  # the cell whose corners are the point and its neighbours towards it
@@ -416,6 +417,19 @@ def mesh_enclosed_kernel(values: wp.array(dtype=float), around: wp.array(dtype=i
         if around_value(values, around, k, x + step[0], y + step[1], z + step[2]) <= 0.0:
             outside = outside | (1 << a)
     marks[tid] = outside
+    enclosed[tid] = 1
+
+
+@wp.kernel
+def mesh_gather_kernel(marks: wp.array(dtype=int), enclosed: wp.array(dtype=int), rank: wp.array(dtype=int),
+                       first: int, slots: wp.array(dtype=int), bits: wp.array(dtype=int)):
+    """The enclosed points (mesh_enclosed_kernel) in their order, each at its rank (the inclusive
+    scan of enclosed) less one: its slot among the lattice's points and its marks."""
+    tid = wp.tid() + first
+    if enclosed[tid] != 0:
+        at = rank[tid] - 1
+        slots[at] = tid
+        bits[at] = marks[tid]
 
 
 @wp.kernel
