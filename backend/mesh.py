@@ -115,6 +115,7 @@ def check_voxel(voxel) -> float:
 KEY_BITS = 21  # bits per axis of a packed block coordinate
 MESH_OUTSIDE, MESH_INSIDE = -1, -2  # kernels.regions': a missing neighbour block beyond the bounds, or inside
 KEY_HALF = 1 << (KEY_BITS - 1)
+DENSE_MAX = 1 << 22  # blocks in the box of a region's up to which its neighbours are read from a table (16 MB)
 
 
 class Blocks:
@@ -225,14 +226,25 @@ class Blocks:
         """(K, len(steps)) int32: for each of the sorted `keys` and each block step (dx, dy, dz),
         the index among them of the block there, MESH_INSIDE where that block is in `inside`
         (skipped, wholly inside an undeformed blob), or MESH_OUTSIDE (no bound reaching the
-        region reaches it: its points are beyond them)."""
+        region reaches it: its points are beyond them). Read from a dense table of the blocks' box
+        where that box (with a block around it) has at most DENSE_MAX blocks, else by a search."""
+        out = np.full((len(keys), len(steps)), MESH_OUTSIDE, np.int32)
+        if not len(keys):
+            return out
         known = np.concatenate([keys, inside])
         label = np.concatenate([np.arange(len(keys), dtype=np.int32), np.full(len(inside), MESH_INSIDE, np.int32)])
+        at = Blocks.unpack(known).astype(np.int64)
+        lo = at.min(axis=0) - 1
+        dims = at.max(axis=0) - lo + 2
+        if int(np.prod(dims)) <= DENSE_MAX:
+            table = np.full(int(np.prod(dims)), MESH_OUTSIDE, np.int32)
+            flat = ((at - lo) * [dims[1] * dims[2], dims[2], 1]).sum(axis=1)
+            table[flat] = label
+            for col, step in enumerate(steps):
+                out[:, col] = table[flat[:len(keys)] + int(np.dot(step, [dims[1] * dims[2], dims[2], 1]))]
+            return out
         order = np.argsort(known, kind="stable")
         known, label = known[order], label[order]
-        out = np.full((len(keys), len(steps)), MESH_OUTSIDE, np.int32)
-        if not len(known):
-            return out
         for col, (dx, dy, dz) in enumerate(steps):
             nk = keys + ((dx << (2 * KEY_BITS)) + (dy << KEY_BITS) + dz)
             pos = np.minimum(np.searchsorted(known, nk), len(known) - 1)

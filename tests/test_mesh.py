@@ -173,6 +173,21 @@ def test_two_halves_on_the_cpu_give_the_same_mesh(renderer, monkeypatch, separat
         assert signed_volume(halves, pick(halves)) == pytest.approx(signed_volume(whole, pick(whole)), rel=1e-6)
 
 
+@pytest.mark.parametrize("separate", [False, True])
+def test_neighbour_blocks_by_table_and_by_search_give_the_same_mesh(renderer, monkeypatch, separate):
+    """A region's block neighbours come from a dense table of its box, or past DENSE_MAX blocks
+    from a search: the same labels (inside, outside, or which block), so the same mesh."""
+    scene = make_scene("dual_layer", random_blobs(1, n=6, box=1.5))
+    voxel = M.default_voxel(scene) * 2
+    table = M.extract(renderer, scene, voxel=voxel, separate=separate)
+    monkeypatch.setattr(M, "DENSE_MAX", 0)
+    search = M.extract(renderer, scene, voxel=voxel, separate=separate)
+    assert len(table.triangles) > 1000
+    for a, b in [(table.vertices, search.vertices), (table.normals, search.normals),
+                 (table.triangles, search.triangles), (table.triangle_blob, search.triangle_blob)]:
+        assert np.array_equal(a, b)
+
+
 def shells(mesh):
     """The union mesh's connected pieces: (signed volume, triangle count) of each."""
     parent = np.arange(len(mesh.vertices))
