@@ -66,6 +66,64 @@ REFINE_TOL = wp.constant(1.0 / 4096.0)  # the refinement stops on a bracket this
 BOUND_CUT = wp.constant(1.0e-4)  # a vertex this close (relative) to its blob's bound lies where the bound cuts it
 
 
+def _blob_region_function(points: int):
+    """blob_region_cell's function for up to `points` points (1 or 3; its loops over them unrolled
+    with wp.static): blob_region takes the one-point build, whose code is as short as before."""
+
+    def region(sd: SceneData, b: int, cell: int, p0: wp.vec3, p1: wp.vec3, p2: wp.vec3, n: int):
+        """blob_region at the first n of p0, p1, p2 (n <= 3, points in grid cell `cell`), as
+        vectors (G, v_b - v_j, j, floors): each object and neighbour is loaded once for them all
+        (as trace.eval_cell), and each point's values are the ones it has alone."""
+        G = wp.vec3(float(NO_HIT))
+        vb = wp.vec3(float(NO_HIT))
+        vj = wp.vec3(float(NO_HIT))
+        j = wp.vec3i(-1)
+        floor_b = wp.vec3i(0)
+        floor_j = wp.vec3i(0)
+        for q in range(sd.cell_start[cell], sd.cell_start[cell + 1]):
+            item = sd.cell_items[q]
+            i = item[0]
+            bound = sd.obj_bound[i]
+            r2 = segments_dist2(sd, item[1], item[2], p0, p1, p2, n)
+            near = int(0)  # bit k: point k is within the bound
+            for k in range(wp.static(points)):
+                if r2[k] < bound * bound:
+                    near = near | (1 << k)
+            if near != 0:
+                par_i = sd.obj_par[i]
+                g = deformed_fields(sd, par_i, sd.obj_nbr[i], p0, p1, p2, n, r2, near)
+                for k in range(wp.static(points)):
+                    if (near >> k) & 1 != 0:
+                        v = scene_value(g[k], sd.iso, r2[k], par_i[3])
+                        G[k] = wp.max(G[k], v)
+                        floor = wp.where(v > g[k] - sd.iso, 1, 0)
+                        if i == b:
+                            if v > vb[k]:
+                                vb[k] = v
+                                floor_b[k] = floor
+                        elif v > vj[k] or (v == vj[k] and i < j[k]):
+                            vj[k] = v
+                            j[k] = i
+                            floor_j[k] = floor
+        d = wp.vec3(float(-NO_HIT))
+        flat = wp.vec3i(0)
+        for k in range(wp.static(points)):
+            if vb[k] <= float(NO_HIT):
+                d[k] = float(NO_HIT)
+            elif j[k] >= 0:
+                d[k] = vb[k] - vj[k]
+                if d[k] == 0.0:  # equal fields: the lower index owns the point, for both blobs' meshes alike
+                    d[k] = wp.where(b < j[k], float(SEAM), -float(SEAM))
+            flat[k] = floor_b[k] | (floor_j[k] << 1)
+        return G, d, j, flat
+
+    return wp.func(region, name=f"blob_region_{points}")
+
+
+blob_region_cell = _blob_region_function(3)
+_blob_region_one = _blob_region_function(1)
+
+
 @wp.func
 def blob_region(sd: SceneData, b: int, p: wp.vec3):
     """(G, v_b - v_j, j) at p: the union's value G, and how far blob b's value v_b (scene_value:
@@ -74,43 +132,8 @@ def blob_region(sd: SceneData, b: int, p: wp.vec3):
     is positive. An exact tie is +-SEAM, the lower index's. Blobs whose bound does not reach p do
     not count (v_b there: NO_HIT; no j: j = -1 and the difference is huge). The fourth value says
     which of v_b (bit 1) and v_j (bit 2) is the floor SEAM rather than g - iso: its gradient is 0."""
-    G = float(NO_HIT)
-    vb = float(NO_HIT)
-    vj = float(NO_HIT)
-    j = int(-1)
-    floor_b = int(0)
-    floor_j = int(0)
-    cell = cell_id(sd, cell_coords(sd, p))
-    for q in range(sd.cell_start[cell], sd.cell_start[cell + 1]):
-        item = sd.cell_items[q]
-        i = item[0]
-        bound = sd.obj_bound[i]
-        r2 = segments_dist2(sd, item[1], item[2], p, p, p, 1)
-        if r2[0] < bound * bound:
-            par_i = sd.obj_par[i]
-            g = deformed_fields(sd, par_i, sd.obj_nbr[i], p, p, p, 1, r2, 1)[0]
-            v = scene_value(g, sd.iso, r2[0], par_i[3])
-            G = wp.max(G, v)
-            floor = wp.where(v > g - sd.iso, 1, 0)
-            if i == b:
-                if v > vb:
-                    vb = v
-                    floor_b = floor
-            elif v > vj or (v == vj and i < j):
-                vj = v
-                j = i
-                floor_j = floor
-    d = float(-NO_HIT)
-    if vb <= float(NO_HIT):
-        d = float(NO_HIT)
-    elif j >= 0:
-        d = vb - vj
-        if d == 0.0:  # equal fields: the lower index owns the point, for both blobs' meshes alike
-            if b < j:
-                d = float(SEAM)
-            else:
-                d = -float(SEAM)
-    return G, d, j, floor_b | (floor_j << 1)
+    G, d, j, flat = _blob_region_one(sd, b, cell_id(sd, cell_coords(sd, p)), p, p, p, 1)
+    return G[0], d[0], j[0], flat[0]
 
 
 @wp.func
@@ -165,6 +188,15 @@ MESH_LATTICE_THREADS = wp.constant(MESH_BLOCK * MESH_BLOCK * MESH_RUNS)  # mesh_
 
 
 @wp.func
+def region_sample(b: int, G: float, d: float, j: int):
+    """(region_value, owner) of blob b's part from blob_region's G, v_b - v_j and j (lattice_sample)."""
+    owner = int(-1)
+    if G > 0.0:
+        owner = wp.where(d > 0.0, b, j)
+    return wp.min(G, d), owner
+
+
+@wp.func
 def lattice_sample(sd: SceneData, b: int, p: wp.vec3):
     """(region_value, owner) at p: the owner is the blob that owns p inside the union (the owner
     rule of blob_region), -1 outside it."""
@@ -172,10 +204,8 @@ def lattice_sample(sd: SceneData, b: int, p: wp.vec3):
         g, o = eval_scene(sd, p)
         return g, wp.where(g > 0.0, o, -1)
     G, d, j, flat = blob_region(sd, b, p)
-    owner = int(-1)
-    if G > 0.0:
-        owner = wp.where(d > 0.0, b, j)
-    return wp.min(G, d), owner
+    return region_sample(b, G, d, j)
+
 
 
 @wp.kernel
@@ -185,8 +215,9 @@ def mesh_lattice_kernel(sd: SceneData, blob: int, blocks: wp.array(dtype=wp.vec3
     lower corners: block k's point (x, y, z), each 0..MESH_BLOCK - 1, is
     values[k * MESH_BLOCK_POINTS + (z * B + y) * B + x] (the points on its upper faces are its
     neighbours'). Thread first + wp.tid() (launch.launch_split) takes a run of up to MESH_RUN
-    points along x; for the union, when they lie in one grid cell, in one evaluation (eval_cell
-    loads each object once for them all; each point's value is the one it has alone)."""
+    points along x; when they lie in one grid cell, in one evaluation (eval_cell for the union,
+    blob_region_cell for a blob's part, load each object once for them all; each point's value is
+    the one it has alone)."""
     tid = wp.tid() + first
     n = MESH_BLOCK
     k = tid / MESH_LATTICE_THREADS
@@ -202,11 +233,19 @@ def mesh_lattice_kernel(sd: SceneData, blob: int, blocks: wp.array(dtype=wp.vec3
     p1 = lattice_point(origin, h, c + wp.vec3i(wp.min(1, count - 1), 0, 0))
     p2 = lattice_point(origin, h, c + wp.vec3i(count - 1, 0, 0))
     cell = cell_id(sd, cell_coords(sd, p0))
-    if blob < 0 and cell == cell_id(sd, cell_coords(sd, p2)):  # (the cells are boxes: p1 lies in it too)
+    if cell != cell_id(sd, cell_coords(sd, p2)):  # (the cells are boxes: p1 lies in p0's if p2 does)
+        cell = -1
+    if blob < 0 and cell >= 0:
         g, own = eval_cell(sd, cell, p0, p1, p2, count, 0, 0)
         for i in range(count):
             values[base + i] = g[i]
             owners[base + i] = wp.where(g[i] > 0.0, own[i], -1)
+    elif cell >= 0:
+        G, d, j, flat = blob_region_cell(sd, blob, cell, p0, p1, p2, count)
+        for i in range(count):
+            value, owner = region_sample(blob, G[i], d[i], j[i])
+            values[base + i] = value
+            owners[base + i] = owner
     else:
         for i in range(count):
             value, owner = lattice_sample(sd, blob, lattice_point(origin, h, c + wp.vec3i(i, 0, 0)))
