@@ -46,7 +46,8 @@ class Uploader:
 
     def arrays(self, parts: list) -> list:
         """parts: (host array of float32 or int32 with n rows, Warp dtype) -> Warp arrays of that
-        dtype on the device, n long, all in one allocation."""
+        dtype on the device, n long, all in one allocation: views of it, made from its address (one
+        array object each), which keep it alive."""
         wp = self.wp
         offsets, words = [], 0
         for a, _ in parts:
@@ -56,22 +57,23 @@ class Uploader:
         for (a, _), o in zip(parts, offsets):
             host[o:o + a.size].view(a.dtype)[:] = a.ravel()
         if self.device == "cpu":
-            buf = wp.array(host, dtype=float, device="cpu", copy=False)
+            buf = host  # (the CPU's device memory)
+            base = host.ctypes.data
         else:
             buf = wp.empty(words, dtype=float, device=self.device)
             wp.copy(buf, self._staging, count=words)
             self._copied = wp.get_stream(self.device).record_event()
+            base = buf.ptr
+
+        def keep(ptr, size, buf=buf):
+            """Each view's deleter: it holds the buffer until the last view of it is gone."""
+
         out = []
         for (a, dtype), o in zip(parts, offsets):
             if a.size == 0:
                 out.append(wp.empty((0,), dtype=dtype, device=self.device))
                 continue
-            view = buf[o:o + a.size]
-            if a.dtype == np.int32:
-                view = view.view(wp.int32)
-            if a.ndim == 2:
-                view = view.reshape(a.shape).view(dtype)
-            out.append(view)
+            out.append(wp.array(ptr=base + 4 * o, dtype=dtype, shape=(len(a),), device=self.device, deleter=keep))
         return out
 
 
