@@ -270,3 +270,35 @@ def test_device_grid_matches_numpy(renderer, seed, n_obj, spread, outliers):
         got_start, got_items = renderer.prepare_ops.grid(lo, hi, owner, origin, cell, dims)
         assert np.array_equal(got_start, want_start) and np.array_equal(got_items, want_items)
         assert got_items[:, 2].max() >= 1 and got_start[-1] == len(want_items)
+
+
+def test_candidate_pairs_by_brute_force_and_by_grid_agree(monkeypatch):
+    """prepare.host.candidate_pairs tests every pair of a few boxes and bins many in a grid: the
+    same pairs, boxes that only touch included, and owners numbered as the caller has them (the
+    dynamics' segment indices, some of them past the box count)."""
+    from skeleton_blobs.backend.prepare import host
+
+    rng = np.random.default_rng(3)
+    cases = []
+    for trial in range(300):
+        n = int(rng.integers(2, 160))
+        c = rng.uniform(-5, 5, (n, 3)) * rng.uniform(0.2, 3)
+        s = rng.uniform(0.1, 2, (n, 1))
+        lo, hi = c - s, c + s * rng.uniform(0.5, 1.5, (n, 3))
+        if trial % 3 == 0:  # boxes that touch another's face exactly
+            hi[1:, 0] = np.maximum(hi[1:, 0], lo[:-1, 0])
+        owner = np.sort(rng.integers(0, max(1, n // 2), n)) + int(rng.integers(0, 3)) * n
+        cases.append((lo, hi, owner))
+    brute = [host.candidate_pairs(*c) for c in cases]
+    monkeypatch.setattr(host, "BRUTE_FORCE_BOXES", 1)
+    grid = [host.candidate_pairs(*c) for c in cases]
+    for (lo, hi, owner), b, g in zip(cases, brute, grid):
+        assert np.array_equal(b, g)
+        for i, j in b:  # each pair's owners have boxes that overlap
+            assert i < j
+            a, c = np.flatnonzero(owner == i), np.flatnonzero(owner == j)
+            assert np.any(np.all((lo[a][:, None] <= hi[c][None]) & (lo[c][None] <= hi[a][:, None]), axis=2))
+    assert sum(len(b) for b in brute) > 500
+    far = host.candidate_pairs(np.array([[0.0, 0, 0], [0.5, 0, 0], [10, 0, 0]]),
+                               np.array([[1.0, 1, 1], [1.5, 1, 1], [11, 1, 1]]), np.array([5, 9, 12]))
+    assert far.tolist() == [[5, 9]]

@@ -37,6 +37,20 @@ def test_an_elastic_head_on_collision_keeps_momentum_and_energy(model):
     assert sim.kinetic_energy() == pytest.approx(e0, rel=0.05)
 
 
+def test_blobs_left_out_of_the_simulation_do_not_disturb_the_others_contacts():
+    """A blob not simulated (kind NONE) ahead of a head-on pair: the pair still bounces off each
+    other (the contact search numbers the simulated blobs' segments apart from the others')."""
+    scene = make_scene("single_layer_scaled", [([0, 6, 0], 0.5), ([-1.5, 0, 0], 0.5), ([1.5, 0, 0], 0.5)]).validate()
+    bodies = [Body("NONE"), Body("ACTIVE", restitution=1.0, friction=0.0, initial_velocity=(2.0, 0, 0)),
+              Body("ACTIVE", restitution=1.0, friction=0.0, initial_velocity=(-2.0, 0, 0))]
+    sim = Simulation(scene, bodies, DynamicsSettings(fps=96.0, **STILL))
+    for _ in range(96):
+        sim.step_frame()
+    x, _, v, _ = sim.state()
+    assert v[1, 0] < 0 < v[2, 0] and x[2, 0] - x[1, 0] > 1.0  # bounced: apart again, moving away
+    assert np.allclose(x[0], [0, 6, 0])
+
+
 @pytest.mark.parametrize("model", MODELS)
 def test_restitution_sets_the_speed_after_the_bounce(model):
     sim = _head_on(model, 0.5)

@@ -103,6 +103,9 @@ def term_coefficients(model: int, iso: float, c: float, nbr_par: np.ndarray, k_j
         return np.stack(cols, axis=1).astype(np.float32)
 
 
+BRUTE_FORCE_BOXES = 96  # up to this many boxes, candidate_pairs tests every pair (2 cores: 24 against 122 us at 10)
+
+
 def _bin_boxes(lo, hi, origin, cell, dims):
     """(cell index, box index) for every grid cell each box overlaps."""
     i0 = np.clip(np.floor((lo - origin) / cell).astype(np.int64), 0, dims - 1)
@@ -178,10 +181,16 @@ def grid_over(lo, hi, hint):
 
 
 def candidate_pairs(lo, hi, owner):
-    """Pairs (i < j) of owners whose boxes overlap, from boxes lo/hi (n, 3) owned by `owner`."""
+    """Pairs (i < j) of owners whose boxes overlap, from boxes lo/hi (n, 3) owned by `owner` (any
+    non-negative numbers): up to BRUTE_FORCE_BOXES boxes each against every other, else through a
+    grid of cells (the same pairs: overlapping boxes share a cell)."""
     n = len(lo)
     if n < 2:
         return np.zeros((0, 2), np.int64)
+    if n <= BRUTE_FORCE_BOXES:
+        touch = np.all((lo[:, None, :] <= hi[None, :, :]) & (lo[None, :, :] <= hi[:, None, :]), axis=2)
+        a, b = np.nonzero(np.triu(touch, 1))
+        return _owner_pairs(owner[a], owner[b])
     size = np.median((hi - lo).max(axis=1))
     origin, cell, dims = grid_over(lo, hi, max(size, MIN_EXTENT))
     cells, box = _bin_boxes(lo, hi, origin, cell, dims)
@@ -205,10 +214,19 @@ def candidate_pairs(lo, hi, owner):
     if not found:
         return np.zeros((0, 2), np.int64)
     bp = np.concatenate(found)
-    a, b = owner[bp[:, 0]], owner[bp[:, 1]]
-    a, b = np.minimum(a, b), np.maximum(a, b)
-    key = np.unique(a.astype(np.int64) * n + b)
-    return np.stack([key // n, key % n], axis=1)
+    return _owner_pairs(owner[bp[:, 0]], owner[bp[:, 1]])
+
+
+def _owner_pairs(a, b):
+    """The distinct pairs (i < j), sorted, of owners a[k] != b[k] (any non-negative numbers: a
+    caller's own indices)."""
+    keep = a != b
+    a, b = np.minimum(a[keep], b[keep]).astype(np.int64), np.maximum(a[keep], b[keep]).astype(np.int64)
+    if not len(a):
+        return np.zeros((0, 2), np.int64)
+    base = int(b.max()) + 1
+    key = np.unique(a * base + b)
+    return np.stack([key // base, key % base], axis=1)
 
 
 def _segment_pairs(pairs, obj_seg):
