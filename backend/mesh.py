@@ -30,7 +30,6 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from . import fields
 from .checks import SceneError
 from .scene import ValidScene, valid_scene
 
@@ -115,6 +114,7 @@ def check_voxel(voxel) -> float:
 KEY_BITS = 21  # bits per axis of a packed block coordinate
 MESH_OUTSIDE, MESH_INSIDE = -1, -2  # kernels.regions': a missing neighbour block beyond the bounds, or inside
 KEY_HALF = 1 << (KEY_BITS - 1)
+MAX_CANDIDATES = 1 << 28  # blocks the segments' boxes may hold in all (a byte each: Blocks)
 DENSE_MAX = 1 << 22  # blocks in the box of a region's up to which its neighbours are read from a table (16 MB)
 
 
@@ -124,8 +124,9 @@ class Blocks:
     union is inside (the seam rule, docs/math.md 5), so such a block holds no surface of the
     union, nor of that blob's own part when no other bound reaches it: neither is evaluated."""
 
-    def __init__(self, frame, block_size: float):
-        half_diag = 0.5 * np.sqrt(3.0) * block_size
+    def __init__(self, renderer, frame, block_size: float):
+        wp = renderer.wp
+        dev = renderer.device
         # per segment, in world units: the bound tube of its widest end (a margin for the kernels'
         # float32 distances), and the undeformed tube of its thinnest
         owner = np.repeat(np.arange(frame.num_objects), frame.obj_seg[:, 1].astype(np.int64))
@@ -134,39 +135,40 @@ class Blocks:
         bound = frame.obj_bound.astype(np.float64)[owner] * 1.001 * np.maximum(w0, w1)
         rho_in = frame.obj_par[:, 3].astype(np.float64)[owner] * (1.0 - 1e-4) * np.minimum(w0, w1)
         seg_a, seg_b = frame.seg_a.astype(np.float64), frame.seg_b.astype(np.float64)
-        grids, dists, segs, objs = [], [], [], []
-        for i in range(frame.num_objects):
-            first, count = (int(v) for v in frame.obj_seg[i])
-            for s in range(first, first + count):
-                reach = bound[s] + half_diag
-                a, b = seg_a[s], seg_b[s]
-                lo = np.floor((np.minimum(a, b) - reach) / block_size).astype(np.int64)
-                hi = np.floor((np.maximum(a, b) + reach) / block_size).astype(np.int64)
-                if np.any(np.abs(lo) >= KEY_HALF - 1) or np.any(np.abs(hi) >= KEY_HALF - 1):
-                    raise SceneError("mesh: the voxel is too small for where the blobs are (more than a million "
-                                     "blocks from the origin); use a larger voxel")
-                axes = [np.arange(lo[k], hi[k] + 1) for k in range(3)]
-                grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
-                d = fields.point_segment_distance((grid + 0.5) * block_size, a, b)
-                near = d <= reach
-                grids.append(grid[near])
-                dists.append(d[near])
-                segs.append(np.full(int(near.sum()), s, np.int32))
-                objs.append(np.full(int(near.sum()), i, np.int32))
-        grid = np.concatenate(grids) if grids else np.zeros((0, 3), np.int64)
-        d = np.concatenate(dists) if dists else np.zeros(0)
-        seg = np.concatenate(segs) if segs else np.zeros(0, np.int32)
-        objs = np.concatenate(objs) if objs else np.zeros(0, np.int32)
-        # each (block, segment) row: the centre's distance decides most; the box's own nearest
-        # and farthest points decide those whose sphere straddles the bound or rho
-        a, b = seg_a[seg], seg_b[seg]
-        near = np.ones(len(grid), bool)
-        edge = np.flatnonzero(d > bound[seg] - half_diag)
-        near[edge] = _box_min_distance(a[edge], b[edge], grid[edge] * block_size, block_size) <= bound[seg[edge]]
-        grid, a, b, d, objs, seg = grid[near], a[near], b[near], d[near], objs[near], seg[near]
-        inner = d + half_diag < rho_in[seg]
-        edge = np.flatnonzero(~inner & (d - half_diag < rho_in[seg]))
-        inner[edge] = _box_max_distance(a[edge], b[edge], grid[edge] * block_size, block_size) < rho_in[seg[edge]]
+        # each segment's box of blocks its bound tube may reach; every block of it a candidate
+        reach = (bound + 0.5 * np.sqrt(3.0) * block_size)[:, None]
+        lo = np.floor((np.minimum(seg_a, seg_b) - reach) / block_size).astype(np.int64)
+        hi = np.floor((np.maximum(seg_a, seg_b) + reach) / block_size).astype(np.int64)
+        if np.any(np.abs(lo) >= KEY_HALF - 1) or np.any(np.abs(hi) >= KEY_HALF - 1):
+            raise SceneError("mesh: the voxel is too small for where the blobs are (more than a million "
+                             "blocks from the origin); use a larger voxel")
+        span = hi - lo + 1
+        counts = span.prod(axis=1)
+        start = np.cumsum(counts) - counts
+        total = int(counts.sum())
+        if total > MAX_CANDIDATES:
+            raise SceneError(f"mesh: the blobs' bounds span more than {MAX_CANDIDATES:,} lattice blocks at this voxel; "
+                             "use a larger voxel")
+        # each candidate's flag on the device (mesh_blocks_kernel): beyond the bound, reached, or inside
+        flags = wp.empty(max(total, 1), dtype=wp.int8, device=dev)
+        if total:
+            k = renderer.kernels
+            renderer.launcher.launch_split(
+                k.mesh_blocks_kernel, total,
+                [wp.array(seg_a, dtype=wp.vec3d, device=dev), wp.array(seg_b, dtype=wp.vec3d, device=dev),
+                 wp.array(lo.astype(np.int32), dtype=wp.vec3i, device=dev),
+                 wp.array(span.astype(np.int32), dtype=wp.vec3i, device=dev),
+                 wp.array(start.astype(np.int32), dtype=int, device=dev),
+                 wp.array(bound, dtype=wp.float64, device=dev), wp.array(rho_in, dtype=wp.float64, device=dev),
+                 wp.float64(block_size)], [flags])
+        flag = flags.numpy()[:total]
+        rows = np.flatnonzero(flag)
+        seg = np.searchsorted(start, rows, side="right") - 1
+        local = rows - start[seg]
+        sy, sz = span[seg, 1], span[seg, 2]
+        grid = lo[seg] + np.column_stack([local // (sy * sz), (local // sz) % sy, local % sz])
+        objs = owner[seg].astype(np.int32)
+        inner = flag[rows] == 2
         keys = self.pack(grid)
         # one entry per (block, blob): inside the blob if any of its segments says so
         order = np.lexsort((~inner, objs, keys))  # per (key, obj), an inner entry first
@@ -262,42 +264,6 @@ class Blocks:
         """(K, 27): _neighbour_blocks at every step in {-1, 0, 1}^3, column (dx + 1) + 3 (dy + 1) +
         9 (dz + 1) (13: the block itself)."""
         return cls._neighbour_blocks(keys, inside, [(c % 3 - 1, c // 3 % 3 - 1, c // 9 - 1) for c in range(27)])
-
-
-def _box_min_distance(a, b, lo, size: float, iterations: int = 24) -> np.ndarray:
-    """A lower bound, within 1e-4 of the segment's length, of the distance from each segment
-    a[k] b[k] to the box [lo[k], lo[k] + size]: the distance to a box is convex along the
-    segment, so a ternary search brackets its minimum; less the most the bracket can still hide
-    (the length times the bracket's half-width)."""
-    hi = lo + size
-
-    def dist(t):
-        p = a + t[:, None] * (b - a)
-        q = np.maximum(np.maximum(lo - p, p - hi), 0.0)
-        return np.sqrt(np.einsum("ij,ij->i", q, q))
-
-    length = np.linalg.norm(b - a, axis=1)
-    out = dist(np.zeros(len(lo)))  # a point's: exact
-    rows = np.flatnonzero(length > 0)
-    if len(rows):
-        a, b, lo, hi = a[rows], b[rows], lo[rows], hi[rows]
-        t0, t1 = np.zeros(len(rows)), np.ones(len(rows))
-        for _ in range(iterations):
-            m0, m1 = t0 + (t1 - t0) / 3.0, t1 - (t1 - t0) / 3.0
-            left = dist(m0) < dist(m1)
-            t1 = np.where(left, m1, t1)
-            t0 = np.where(left, t0, m0)
-        out[rows] = dist(0.5 * (t0 + t1)) - length[rows] * 0.5 * (t1 - t0)
-    return out
-
-
-def _box_max_distance(a, b, lo, size: float) -> np.ndarray:
-    """The largest distance from each segment a[k] b[k] of a point of the box [lo[k], lo[k] +
-    size]: at a corner (the distance is convex)."""
-    out = np.zeros(len(lo))
-    for corner in np.ndindex(2, 2, 2):
-        out = np.maximum(out, fields.point_segment_distance(lo + size * np.asarray(corner, np.float64), a, b))
-    return out
 
 
 def _edge_keys(lo: np.ndarray, axis: np.ndarray) -> np.ndarray:
@@ -597,7 +563,7 @@ def extract(renderer, scene, voxel: float | None = None, separate: bool = False,
     state = {"cells": 0, "blocks": 0, "max_triangles": int(max_triangles), "ms": {},
              "max_blocks": max(MIN_MAX_BLOCKS, int(max_triangles) // 8)}
     t0 = time.perf_counter()
-    blocks = Blocks(frame, int(k.MESH_BLOCK) * voxel)
+    blocks = Blocks(renderer, frame, int(k.MESH_BLOCK) * voxel)
     _timed(state, "blocks", t0)
     parts = []
     for blob in (range(n) if separate else [-1]):

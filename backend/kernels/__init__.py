@@ -42,20 +42,20 @@ from .march import exact_tapers_kernel
 from .shade import camera_ray
 from .trace import bisection_done, cell_runs, lattice_index, scene_value
 
-__all__ = ["frame", "march", "accumulate_kernel", "DUAL_LAYER", "FAR", "NO_HIT", "SCALED_SINGLE_LAYER", "SINGLE_LAYER",
-           "CameraData", "SceneData", "ShadeData", "bulge_envelope", "field_sq", "segment_dist2", "segment_ndist2",
-           "term_sq", "exact_tapers_kernel",
-           "CUDA_RENDER_BUILD", "RENDER_MAX_REGISTERS", "TILE_H", "TILE_W", "build_options", "field_kernel",
-           "gradient_kernel", "object_field_kernel", "render_kernel", "render_kernel_build",
-           "tile_pixel", "volume_kernel", "MESH_BLOCK", "MESH_BLOCK_POINTS", "MESH_LATTICE_THREADS",
-           "mesh_cells_kernel", "mesh_enclosed_kernel", "mesh_faces_kernel", "mesh_fill_kernel", "mesh_gather_kernel",
-           "mesh_groove_kernel", "mesh_lattice_kernel", "mesh_normal_kernel", "mesh_refine_kernel", "camera_ray",
-           "bisection_done", "cell_runs", "lattice_index", "scene_value"]
+__all__ = ["frame", "march", "accumulate_kernel", "DUAL_LAYER", "FAR", "NO_HIT", "SCALED_SINGLE_LAYER",
+           "SINGLE_LAYER", "CameraData", "SceneData", "ShadeData", "bulge_envelope", "field_sq", "segment_dist2",
+           "segment_ndist2", "term_sq", "exact_tapers_kernel", "CUDA_RENDER_BUILD", "RENDER_MAX_REGISTERS", "TILE_H",
+           "TILE_W", "build_options", "field_kernel", "gradient_kernel", "object_field_kernel", "render_kernel",
+           "render_kernel_build", "tile_pixel", "volume_kernel", "MESH_BLOCK", "MESH_BLOCK_POINTS",
+           "MESH_LATTICE_THREADS", "mesh_blocks_kernel", "mesh_cells_kernel", "mesh_enclosed_kernel",
+           "mesh_faces_kernel", "mesh_fill_kernel", "mesh_gather_kernel", "mesh_groove_kernel", "mesh_lattice_kernel",
+           "mesh_normal_kernel", "mesh_refine_kernel", "camera_ray", "bisection_done", "cell_runs", "lattice_index",
+           "scene_value"]
 
 _REGION_NAMES = ("MESH_BLOCK", "MESH_BLOCK_POINTS", "MESH_LATTICE_THREADS", "field_kernel", "gradient_kernel",
-                 "mesh_cells_kernel", "mesh_enclosed_kernel", "mesh_faces_kernel", "mesh_fill_kernel",
-                 "mesh_gather_kernel", "mesh_groove_kernel", "mesh_lattice_kernel", "mesh_normal_kernel",
-                 "mesh_refine_kernel", "object_field_kernel", "volume_kernel")
+                 "mesh_blocks_kernel", "mesh_cells_kernel", "mesh_enclosed_kernel", "mesh_faces_kernel",
+                 "mesh_fill_kernel", "mesh_gather_kernel", "mesh_groove_kernel", "mesh_lattice_kernel",
+                 "mesh_normal_kernel", "mesh_refine_kernel", "object_field_kernel", "volume_kernel")
 
 
 def __getattr__(name):

@@ -182,6 +182,100 @@ def axis_step(a: int):
     return wp.vec3i(wp.where(a == 0, 1, 0), wp.where(a == 1, 1, 0), wp.where(a == 2, 1, 0))
 
 
+@wp.func
+def point_segment_distance64(p: wp.vec3d, a: wp.vec3d, b: wp.vec3d):
+    """|p - the nearest point of segment ab|, in float64 (fields.point_segment_distance)."""
+    ab = b - a
+    den = wp.dot(ab, ab)
+    t = wp.float64(0.0)
+    if den > wp.float64(0.0):
+        t = wp.clamp(wp.dot(p - a, ab) / den, wp.float64(0.0), wp.float64(1.0))
+    return wp.length(p - (a + ab * t))
+
+
+@wp.func
+def box_point_distance64(p: wp.vec3d, lo: wp.vec3d, hi: wp.vec3d):
+    """|p - the nearest point of the box [lo, hi]|, in float64."""
+    q = wp.vec3d(wp.float64(0.0))
+    for k in range(3):
+        q[k] = wp.max(wp.max(lo[k] - p[k], p[k] - hi[k]), wp.float64(0.0))
+    return wp.length(q)
+
+
+BOX_SEARCH_STEPS = wp.constant(24)  # mesh_blocks_kernel's ternary search steps (the bracket: (2/3)^24 of the segment)
+
+
+@wp.func
+def box_segment_distance_below(a: wp.vec3d, b: wp.vec3d, lo: wp.vec3d, hi: wp.vec3d):
+    """A lower bound, within 1e-4 of the segment's length, of the distance from segment ab to the
+    box [lo, hi]: the distance to a box is convex along the segment, so a ternary search brackets
+    its minimum; less the most the bracket can still hide (the length times the bracket's
+    half-width). A point's is exact."""
+    length = wp.length(b - a)
+    if length == wp.float64(0.0):
+        return box_point_distance64(a, lo, hi)
+    t0 = wp.float64(0.0)
+    t1 = wp.float64(1.0)
+    for _step in range(BOX_SEARCH_STEPS):
+        m0 = t0 + (t1 - t0) / wp.float64(3.0)
+        m1 = t1 - (t1 - t0) / wp.float64(3.0)
+        if box_point_distance64(a + (b - a) * m0, lo, hi) < box_point_distance64(a + (b - a) * m1, lo, hi):
+            t1 = m1
+        else:
+            t0 = m0
+    mid = wp.float64(0.5) * (t0 + t1)
+    return box_point_distance64(a + (b - a) * mid, lo, hi) - length * wp.float64(0.5) * (t1 - t0)
+
+
+@wp.kernel
+def mesh_blocks_kernel(seg_a: wp.array(dtype=wp.vec3d), seg_b: wp.array(dtype=wp.vec3d),
+                       low: wp.array(dtype=wp.vec3i), span: wp.array(dtype=wp.vec3i), start: wp.array(dtype=int),
+                       bound: wp.array(dtype=wp.float64), rho_in: wp.array(dtype=wp.float64), size: wp.float64,
+                       first: int, flags: wp.array(dtype=wp.int8)):
+    """mesh.Blocks' candidates: the blocks (of `size`) of each segment s's box of blocks low[s],
+    span[s] (x slowest, z fastest), candidate start[s] on (start: an exclusive scan). Flag 0:
+    bound[s] (its bound tube) misses the block's box; 1: it reaches it; 2: and the box lies within
+    rho_in[s] (its undeformed tube). The centre's distance decides most; the box's nearest points
+    (a ternary search, box_segment_distance_below) and farthest (a corner: the distance is
+    convex) decide those whose sphere straddles the bound or rho_in."""
+    tid = wp.tid() + first
+    lo_s = int(0)
+    hi_s = start.shape[0] - 1
+    while lo_s < hi_s:  # the last segment whose candidates start at or before tid
+        mid = (lo_s + hi_s + 1) / 2
+        if start[mid] <= tid:
+            lo_s = mid
+        else:
+            hi_s = mid - 1
+    s = lo_s
+    local = tid - start[s]
+    sp = span[s]
+    c = low[s] + wp.vec3i(local / (sp[1] * sp[2]), (local / sp[2]) % sp[1], local % sp[2])
+    cd = wp.vec3d(wp.float64(c[0]), wp.float64(c[1]), wp.float64(c[2]))
+    corner = cd * size
+    half_diag = wp.float64(0.5) * wp.sqrt(wp.float64(3.0)) * size
+    a = seg_a[s]
+    b = seg_b[s]
+    d = point_segment_distance64((cd + wp.vec3d(wp.float64(0.5))) * size, a, b)
+    flag = wp.int8(0)
+    if d <= bound[s] + half_diag:
+        near = True
+        if d > bound[s] - half_diag:
+            near = box_segment_distance_below(a, b, corner, corner + wp.vec3d(size)) <= bound[s]
+        if near:
+            flag = wp.int8(1)
+            inner = d + half_diag < rho_in[s]
+            if not inner and d - half_diag < rho_in[s]:
+                far = wp.float64(0.0)
+                for k in range(8):
+                    step = wp.vec3d(wp.float64(k & 1), wp.float64((k >> 1) & 1), wp.float64(k >> 2)) * size
+                    far = wp.max(far, point_segment_distance64(corner + step, a, b))
+                inner = far < rho_in[s]
+            if inner:
+                flag = wp.int8(2)
+    flags[tid] = flag
+
+
 MESH_RUN = wp.constant(3)  # lattice points along x one thread of mesh_lattice_kernel evaluates together
 MESH_RUNS = wp.constant((MESH_BLOCK + MESH_RUN - 1) // MESH_RUN)  # such runs per row of a block
 MESH_LATTICE_THREADS = wp.constant(MESH_BLOCK * MESH_BLOCK * MESH_RUNS)  # mesh_lattice_kernel's threads per block
