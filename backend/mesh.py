@@ -529,12 +529,15 @@ def _fill_flat_normals(vertices, triangles, normals):
     tri = triangles[(near >= 0).any(axis=1)]
     near = slot[tri]
     v0 = vertices[tri[:, 0]]
-    face = np.cross(vertices[tri[:, 1]] - v0, vertices[tri[:, 2]] - v0).astype(np.float64)
+    e1, e2 = (vertices[tri[:, 1]] - v0).T, (vertices[tri[:, 2]] - v0).T
+    # each face's cross product, by components (np.cross's float32 products, in its order)
+    face = [(e1[(c + 1) % 3] * e2[(c + 2) % 3] - e1[(c + 2) % 3] * e2[(c + 1) % 3]).astype(np.float64)
+            for c in range(3)]
     acc = np.zeros((len(rows), 3))
-    for k in range(3):  # each face's area-weighted normal onto its flat corners
-        mine = near[:, k] >= 0
+    for k in range(3):  # each face's area-weighted normal onto its flat corners (others to a spare bin)
+        to = np.where(near[:, k] >= 0, near[:, k], len(rows))
         for c in range(3):
-            acc[:, c] += np.bincount(near[mine, k], weights=face[mine, c], minlength=len(rows))
+            acc[:, c] += np.bincount(to, weights=face[c], minlength=len(rows) + 1)[:-1]
     length = np.linalg.norm(acc, axis=1, keepdims=True)
     normals[rows] = np.where(length > 0, acc / np.maximum(length, 1e-30), 0.0).astype(np.float32)
 
@@ -607,15 +610,18 @@ def extract(renderer, scene, voxel: float | None = None, separate: bool = False,
     groove = placed.numpy() == 0  # on a closed groove's edges: off the surface, the faces' normal
     triangles = tris.numpy().reshape(-1, 3)
     tri_blob = tri_blob.numpy()
-    mend = np.flatnonzero(touched.numpy())  # the triangles with a vertex of no owner or no normal
+    touched = touched.numpy()
     t = _timed(state, "read back", t)
-    if len(mend):
-        near = triangles[mend]
+    lost = np.flatnonzero(touched & 1)  # the triangles with a vertex of no owner
+    if len(lost):
+        near = triangles[lost]
         _adopt_owners(vertex_blob, near)
         if not separate:  # a triangle belongs to the blob most of its vertices do (the first, on a tie)
             o = vertex_blob[near]
-            tri_blob[mend] = np.where(o[:, 1] == o[:, 2], o[:, 1], o[:, 0])
-        _fill_flat_normals(vertices, near, normals)
+            tri_blob[lost] = np.where(o[:, 1] == o[:, 2], o[:, 1], o[:, 0])
+    flat = np.flatnonzero(touched & 2)  # and of no normal
+    if len(flat):
+        _fill_flat_normals(vertices, triangles[flat], normals)
     # one winding for the whole mesh: the triangles' faces agree with the analytic normals (a
     # sample of them decides; marching cubes winds them all alike)
     few = triangles[:: max(1, len(triangles) // 20000)]

@@ -751,9 +751,9 @@ def mesh_faces_kernel(triangles: wp.array(dtype=int), owners: wp.array(dtype=int
                       blobs: wp.array(dtype=int), first: int, triangle_blob: wp.array(dtype=int),
                       touched: wp.array(dtype=wp.int8)):
     """Each triangle's blob: its region's (blobs, per vertex, >= 0 in a blob's own mesh), or in
-    the union's mesh the owner most of its vertices have (the first, on a tie); and touched 1
-    where a vertex has no owner (-1) or no normal (0): the few triangles mesh.py then mends on
-    the host."""
+    the union's mesh the owner most of its vertices have (the first, on a tie); and touched bit 1
+    where a vertex has no owner (-1), bit 2 where one has no normal (0): the few triangles
+    mesh.py then mends on the host."""
     tid = wp.tid() + first
     v0 = triangles[3 * tid]
     v1 = triangles[3 * tid + 1]
@@ -765,8 +765,10 @@ def mesh_faces_kernel(triangles: wp.array(dtype=int), owners: wp.array(dtype=int
     if b < 0:
         b = wp.where(o1 == o2, o1, o0)
     triangle_blob[tid] = b
-    mend = wp.int8(0)
+    mend = int(0)
     zero = wp.vec3(0.0)
-    if o0 < 0 or o1 < 0 or o2 < 0 or normals[v0] == zero or normals[v1] == zero or normals[v2] == zero:
-        mend = wp.int8(1)
-    touched[tid] = mend
+    if o0 < 0 or o1 < 0 or o2 < 0:
+        mend = 1
+    if normals[v0] == zero or normals[v1] == zero or normals[v2] == zero:
+        mend = mend | 2
+    touched[tid] = wp.int8(mend)
