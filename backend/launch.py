@@ -9,7 +9,7 @@ on CUDA one launch, or bands in sequence when progress is wanted.
 from __future__ import annotations
 
 import os
-from concurrent.futures import ThreadPoolExecutor, as_completed
+from concurrent.futures import ThreadPoolExecutor, as_completed, wait
 
 from .kernels import TILE_H, TILE_W
 
@@ -34,6 +34,14 @@ class Launcher:
         self.threads = threads or min(os.cpu_count() or 1, 16)
         self.block_dim = block_dim  # threads per CUDA block: 4 warps, 4 tiles (H200: 64 within 1-5%, 256 slower)
         self._recorded = {}  # recorded CUDA launches (launch), oldest first
+        self._threads = None  # the CPU's thread pool, made at its first use and kept
+
+    def pool(self) -> ThreadPoolExecutor:
+        """The CPU launches' thread pool: one for the launcher's life, not one per launch (a mesh of
+        a thousand blobs in shells made some four thousand). Its tasks must not wait on it."""
+        if self._threads is None:
+            self._threads = ThreadPoolExecutor(self.threads, thread_name_prefix="skeleton_blobs")
+        return self._threads
 
     def launch(self, kernel, dim: int, args: list):
         """wp.launch; on CUDA, a recorded launch replayed when the kernel, size and arguments are
@@ -89,17 +97,17 @@ class Launcher:
                     self.wp.synchronize_device(self.device)
                     progress((i + 1) / len(chunks))
             return
-        with ThreadPoolExecutor(self.threads) as pool:
-            futures = [pool.submit(run, *c) for c in chunks]
-            try:
-                for i, fut in enumerate(as_completed(futures)):
-                    fut.result()
-                    if progress:
-                        progress((i + 1) / len(chunks))
-            except BaseException:
-                for fut in futures:
-                    fut.cancel()
-                raise
+        futures = [self.pool().submit(run, *c) for c in chunks]
+        try:
+            for i, fut in enumerate(as_completed(futures)):
+                fut.result()
+                if progress:
+                    progress((i + 1) / len(chunks))
+        except BaseException:
+            for fut in futures:
+                fut.cancel()
+            wait(futures)  # the bands already running write their rows first
+            raise
 
     def launch_split(self, kernel, dim: int, inputs, outputs, min_chunk: int = 4096):
         """Launch `kernel(*inputs, first, *outputs)` over dim threads (each thread's index is
@@ -113,8 +121,11 @@ class Launcher:
             return
         size = max(min_chunk, -(-dim // (self.threads * 2)))
         chunks = [(first, min(size, dim - first)) for first in range(0, dim, size)]
-        with ThreadPoolExecutor(self.threads) as pool:
-            futures = [pool.submit(self.wp.launch, kernel, dim=n, inputs=[*inputs, first, *outputs], device=self.device)
-                       for first, n in chunks]
+        pool = self.pool()
+        futures = [pool.submit(self.wp.launch, kernel, dim=n, inputs=[*inputs, first, *outputs], device=self.device)
+                   for first, n in chunks]
+        try:
             for fut in futures:
                 fut.result()
+        finally:
+            wait(futures)

@@ -25,7 +25,7 @@ overlap.
 from __future__ import annotations
 
 import time
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import ThreadPoolExecutor, wait
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -182,6 +182,7 @@ class Blocks:
         by_obj = np.argsort(self.objs, kind="stable")
         bounds = np.searchsorted(self.objs[by_obj], np.arange(frame.num_objects + 1))
         self._rows = [by_obj[bounds[i]:bounds[i + 1]] for i in range(frame.num_objects)]
+        self._shared_keys = None  # (meeting's, found at its first call)
 
     @staticmethod
     def pack(c: np.ndarray) -> np.ndarray:
@@ -213,7 +214,9 @@ class Blocks:
         """The indices of the region's `blocks` (with their region_neighbours) where two blobs may
         meet within two lattice steps: those more than one blob's bound reaches, and those whose
         neighbour across +x, +y or +z is (kernels.regions.mesh_groove_kernel looks that far)."""
-        shared_keys = np.unique(self.keys[self.shared])
+        if self._shared_keys is None:
+            self._shared_keys = np.unique(self.keys[self.shared])
+        shared_keys = self._shared_keys
         keys = self.pack(blocks)
         pos = np.minimum(np.searchsorted(shared_keys, keys), max(len(shared_keys) - 1, 0))
         shared = shared_keys[pos] == keys if len(shared_keys) else np.zeros(len(keys), bool)
@@ -348,9 +351,10 @@ def _extract_region(renderer, sd, lattice_blocks, blob: int, voxel: float, state
         if n_parts == 1:
             find_cells(0, values)
         else:
-            with ThreadPoolExecutor(n_parts) as pool:
-                for fut in [pool.submit(find_cells, i, values) for i in range(n_parts)]:
-                    fut.result()
+            futures = [renderer.launcher.pool().submit(find_cells, i, values) for i in range(n_parts)]
+            wait(futures)
+            for fut in futures:
+                fut.result()
     found_parts = [int(c.numpy()[0]) for c in counts] if len(blocks) else [0]
     found = sum(found_parts)
     t = _timed(state, "lattice and cells", t)
