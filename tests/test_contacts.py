@@ -102,8 +102,10 @@ def press(model, n, frame, preserve):
     return make_scene(model, blobs, preserve_volume=preserve)
 
 
-@pytest.mark.parametrize("model", MODELS)
-@pytest.mark.parametrize("n", [2, pytest.param(4, marks=pytest.mark.slow)])  # four blobs: 8-13 s each
+# the dual layer's pair in the fast tier; the single layers' pairs (3-4 s each) and four blobs (8-13 s) slow
+@pytest.mark.parametrize("model, n", [("dual_layer", 2)]
+                         + [pytest.param(m, 2, marks=pytest.mark.slow) for m in MODELS if m != "dual_layer"]
+                         + [pytest.param(m, 4, marks=pytest.mark.slow) for m in MODELS])
 def test_preserve_volume_keeps_every_blob_at_its_rest_volume_through_a_press(renderer, model, n):
     worst_off, worst_on = 0.0, 0.0
     for frame in range(40):
