@@ -358,7 +358,8 @@ def build_parser() -> argparse.ArgumentParser:
     k.add_argument("--no-cpu", action="store_true", help="leave out the CPU objects")
     k.add_argument("--no-cuda", action="store_true", help="leave out PTX and CUBINs")
     k.add_argument("--jobs", type=int, default=None, metavar="N",
-                   help="targets compiled at once, each in a process of its own (default: one per CPU core)")
+                   help="compiles at once, a module of a target each, in a process of its own (default: one per CPU "
+                        "core)")
     k.add_argument("--debug", action="store_true", default=argparse.SUPPRESS, help=argparse.SUPPRESS)
     k.set_defaults(func=cmd_kernels)
 

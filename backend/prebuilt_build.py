@@ -35,25 +35,37 @@ def _cpu_job(cache: Path) -> tuple:
     return "the CPU kernels", [sys.executable, "-c", code], _env(cache)
 
 
-def compile_cuda_target(compiled: str, arch: int, ptx: bool) -> None:
-    """Compile every CUDA module for one target (PTX or a CUBIN of sm_arch) into
-    compiled/<module>/, through NVRTC (no GPU needed): a _cuda_job's process runs this."""
+def cuda_modules(wp) -> list:
+    """The CUDA modules the package ships, in a fixed order: the ones a Renderer loads when first
+    needed first (the lit and full frame kernels: the longest compiles), so that a build's
+    processes, started in this order, finish close together."""
     from . import mesh
-    from .device import warp
     from .renderer import kernel_modules
 
+    return list(reversed(kernel_modules(wp, "cuda") + mesh.warp_modules()))
+
+
+def compile_cuda_target(compiled: str, arch: int, ptx: bool, index: int | None = None) -> None:
+    """Compile the CUDA modules (cuda_modules; only number `index` when given) for one target (PTX
+    or a CUBIN of sm_arch) into compiled/<module>/, through NVRTC (no GPU needed): a _cuda_job's
+    process runs this."""
+    from .device import warp
+
     wp = warp()
-    for module in kernel_modules(wp, "cuda") + mesh.warp_modules():
+    modules = cuda_modules(wp)
+    for module in modules if index is None else [modules[index]]:
         wp.compile_aot_module(module, arch=arch, module_dir=Path(compiled) / module.get_module_identifier(),
                               use_ptx=ptx)
 
 
-def _cuda_job(cache: Path, compiled: Path, arch: int, ptx: bool) -> tuple:
+def _cuda_job(cache: Path, compiled: Path, arch: int, ptx: bool, index: int, name: str) -> tuple:
+    """(what, argv, env) compiling CUDA module `index` (cuda_modules) for one target: one process a
+    module and target, so that the cores share a target's long compiles."""
     pkg = package_name()
     code = (f"import sys; sys.path[:0] = {sys.path!r}; "
             f"from {pkg}.backend.prebuilt_build import compile_cuda_target; "
-            f"compile_cuda_target({str(compiled)!r}, {int(arch)}, {bool(ptx)})")
-    return f"{'PTX' if ptx else 'CUBIN'} (sm_{arch})", [sys.executable, "-c", code], _env(cache)
+            f"compile_cuda_target({str(compiled)!r}, {int(arch)}, {bool(ptx)}, {int(index)})")
+    return f"{'PTX' if ptx else 'CUBIN'} (sm_{arch}) of {name}", [sys.executable, "-c", code], _env(cache)
 
 
 def run_jobs(jobs: list, workers: int, log=print) -> None:
@@ -93,8 +105,8 @@ def build(out: str | os.PathLike, cpu: bool = True, ptx_arch: int | None = PTX_A
           cubin_archs=CUBIN_ARCHS, log=print, workers: int | None = None) -> Path:
     """Compile the Renderer's modules and write them, with their index, to
     out/<warp version>/ (replacing what was there). CPU objects are for this platform; CUDA
-    targets compile through NVRTC and need no GPU, each target in a process of its own, `workers`
-    at once (default: one per CPU core). Returns that folder."""
+    targets compile through NVRTC and need no GPU, each module of each target in a process of its
+    own, `workers` at once (default: one per CPU core). Returns that folder."""
     from .device import warp
 
     wp = warp()
@@ -103,9 +115,12 @@ def build(out: str | os.PathLike, cpu: bool = True, ptx_arch: int | None = PTX_A
     work = Path(tempfile.mkdtemp(prefix="skeleton_blobs_kernels_"))
     try:
         compiled = work / "cache" / wp.__version__  # Warp versions the folder it is given
-        jobs = [_cpu_job(work / "cache")] if cpu else []
         targets = ([(ptx_arch, True)] if ptx_arch else []) + [(arch, False) for arch in cubin_archs or ()]
-        jobs += [_cuda_job(work / f"cuda_{arch}_{ptx}", compiled, arch, ptx) for arch, ptx in targets]
+        names = [m.name.rsplit(".", 1)[-1] for m in cuda_modules(wp)] if targets else []
+        jobs = [_cuda_job(work / f"cuda_{arch}_{ptx}_{i}", compiled, arch, ptx, i, name)
+                for i, name in enumerate(names) for arch, ptx in targets]
+        if cpu:  # (after the longest CUDA compiles have started)
+            jobs.insert(min(len(jobs), max(1, workers or os.cpu_count() or 1)), _cpu_job(work / "cache"))
         run_jobs(jobs, workers or os.cpu_count() or 1, log)
         staged = work / "out"
         staged.mkdir()
