@@ -146,9 +146,11 @@ class Blocks:
         counts = span.prod(axis=1)
         start = np.cumsum(counts) - counts
         total = int(counts.sum())
-        if total > MAX_CANDIDATES:
-            raise SceneError(f"mesh: the blobs' bounds span more than {MAX_CANDIDATES:,} lattice blocks at this voxel; "
-                             "use a larger voxel")
+        if total > MAX_CANDIDATES:  # (blocks grow as the voxel's cube shrinks)
+            voxel = block_size / int(renderer.kernels.MESH_BLOCK)
+            raise SceneError(f"mesh: the blobs' bounds span more than {MAX_CANDIDATES:,} lattice blocks at voxel "
+                             f"{voxel:g}; use a larger voxel (about {voxel * (total / MAX_CANDIDATES) ** (1 / 3):.3g} "
+                             "or more)")
         # each candidate's flag on the device (mesh_blocks_kernel): beyond the bound, reached, or inside
         flags = wp.empty(max(total, 1), dtype=wp.int8, device=dev)
         if total:

@@ -102,6 +102,9 @@ def test_voxel_budget_and_bad_settings(renderer):
         M.extract(renderer, scene, max_triangles=0)
     coarse = M.extract(renderer, scene, voxel=0.5)
     assert_closed_and_wound(coarse)
+    with pytest.raises(SceneError, match="lattice blocks at voxel 0.0002; use a larger voxel") as err:
+        M.extract(renderer, scene, voxel=2e-4)  # (its bounds' boxes: some 10^9 blocks, refused before the work)
+    assert float(str(err.value).split("about ")[1].split()[0]) > 2e-4
 
 
 def test_files_round_trip(renderer, tmp_path):
