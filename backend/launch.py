@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import os
 from concurrent.futures import ThreadPoolExecutor, as_completed, wait
+from functools import partial
 
 from .kernels import TILE_H, TILE_W
 
@@ -36,7 +37,7 @@ class Launcher:
         self._recorded = {}  # recorded CUDA launches (launch), oldest first
         self._threads = None  # the CPU's thread pool, made at its first use and kept
 
-    def pool(self) -> ThreadPoolExecutor:
+    def _pool(self) -> ThreadPoolExecutor:
         """The CPU launches' thread pool: one for the launcher's life, not one per launch (a mesh of
         a thousand blobs in shells made some four thousand). Its tasks must not wait on it."""
         if self._threads is None:
@@ -97,7 +98,7 @@ class Launcher:
                     self.wp.synchronize_device(self.device)
                     progress((i + 1) / len(chunks))
             return
-        futures = [self.pool().submit(run, *c) for c in chunks]
+        futures = [self._pool().submit(run, *c) for c in chunks]
         try:
             for i, fut in enumerate(as_completed(futures)):
                 fut.result()
@@ -121,11 +122,15 @@ class Launcher:
             return
         size = max(min_chunk, -(-dim // (self.threads * 2)))
         chunks = [(first, min(size, dim - first)) for first in range(0, dim, size)]
-        pool = self.pool()
-        futures = [pool.submit(self.wp.launch, kernel, dim=n, inputs=[*inputs, first, *outputs], device=self.device)
-                   for first, n in chunks]
-        try:
-            for fut in futures:
-                fut.result()
-        finally:
-            wait(futures)
+        self.run_all([partial(self.wp.launch, kernel, dim=n, inputs=[*inputs, first, *outputs], device=self.device)
+                      for first, n in chunks])
+
+    def run_all(self, calls: list) -> None:
+        """Run the callables at once on the CPU's thread pool, and return once every one is done
+        (raising the first one's error, if any): none of them is still writing its outputs then.
+        For launches on the CPU, whose threads each take one (none may wait on this pool)."""
+        pool = self._pool()
+        futures = [pool.submit(call) for call in calls]
+        wait(futures)
+        for fut in futures:
+            fut.result()

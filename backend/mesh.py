@@ -25,8 +25,9 @@ overlap.
 from __future__ import annotations
 
 import time
-from concurrent.futures import ThreadPoolExecutor, wait
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
+from functools import partial
 
 import numpy as np
 
@@ -244,11 +245,12 @@ class Blocks:
         lo = at.min(axis=0) - 1
         dims = at.max(axis=0) - lo + 2
         if int(np.prod(dims)) <= DENSE_MAX:
+            stride = np.array([dims[1] * dims[2], dims[2], 1])
             table = np.full(int(np.prod(dims)), MESH_OUTSIDE, np.int32)
-            flat = ((at - lo) * [dims[1] * dims[2], dims[2], 1]).sum(axis=1)
+            flat = (at - lo) @ stride
             table[flat] = label
             for col, step in enumerate(steps):
-                out[:, col] = table[flat[:len(keys)] + int(np.dot(step, [dims[1] * dims[2], dims[2], 1]))]
+                out[:, col] = table[flat[:len(keys)] + int(np.dot(step, stride))]
             return out
         order = np.argsort(known, kind="stable")
         known, label = known[order], label[order]
@@ -353,10 +355,7 @@ def _extract_region(renderer, sd, lattice_blocks, blob: int, voxel: float, state
         if n_parts == 1:
             find_cells(0, values)
         else:
-            futures = [renderer.launcher.pool().submit(find_cells, i, values) for i in range(n_parts)]
-            wait(futures)
-            for fut in futures:
-                fut.result()
+            renderer.launcher.run_all([partial(find_cells, i, values) for i in range(n_parts)])
     found_parts = [int(c.numpy()[0]) for c in counts] if len(blocks) else [0]
     found = sum(found_parts)
     t = _timed(state, "lattice and cells", t)
@@ -586,7 +585,7 @@ def extract(renderer, scene, voxel: float | None = None, separate: bool = False,
         return Mesh(empty3, empty3.copy(), np.zeros((0, 3), np.int32), np.zeros(0, np.int32), np.zeros(0, np.int32),
                     list(scene.names), np.asarray(scene.color, np.float32), voxel, separate, np.zeros(0, bool))
     t = time.perf_counter()
-    if len(parts) == 1:  # (the union's: its arrays stay on the device)
+    if len(parts) == 1:  # (one region's, as the union's: its arrays stay on the device)
         pts, tris = parts[0][1], parts[0][2]
         blobs = wp.full(pts.shape[0], parts[0][0], dtype=int, device=dev)
     else:  # the blobs' own meshes, one after another
