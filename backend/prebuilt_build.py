@@ -45,17 +45,14 @@ def cuda_modules(wp) -> list:
     return list(reversed(kernel_modules(wp, "cuda") + mesh.warp_modules()))
 
 
-def compile_cuda_target(compiled: str, arch: int, ptx: bool, index: int | None = None) -> None:
-    """Compile the CUDA modules (cuda_modules; only number `index` when given) for one target (PTX
-    or a CUBIN of sm_arch) into compiled/<module>/, through NVRTC (no GPU needed): a _cuda_job's
-    process runs this."""
+def compile_cuda_module(compiled: str, arch: int, ptx: bool, index: int) -> None:
+    """Compile CUDA module `index` (cuda_modules) for one target (PTX or a CUBIN of sm_arch) into
+    compiled/<module>/, through NVRTC (no GPU needed): a _cuda_job's process runs this."""
     from .device import warp
 
     wp = warp()
-    modules = cuda_modules(wp)
-    for module in modules if index is None else [modules[index]]:
-        wp.compile_aot_module(module, arch=arch, module_dir=Path(compiled) / module.get_module_identifier(),
-                              use_ptx=ptx)
+    module = cuda_modules(wp)[index]
+    wp.compile_aot_module(module, arch=arch, module_dir=Path(compiled) / module.get_module_identifier(), use_ptx=ptx)
 
 
 def _cuda_job(cache: Path, compiled: Path, arch: int, ptx: bool, index: int, name: str) -> tuple:
@@ -63,8 +60,8 @@ def _cuda_job(cache: Path, compiled: Path, arch: int, ptx: bool, index: int, nam
     module and target, so that the cores share a target's long compiles."""
     pkg = package_name()
     code = (f"import sys; sys.path[:0] = {sys.path!r}; "
-            f"from {pkg}.backend.prebuilt_build import compile_cuda_target; "
-            f"compile_cuda_target({str(compiled)!r}, {int(arch)}, {bool(ptx)}, {int(index)})")
+            f"from {pkg}.backend.prebuilt_build import compile_cuda_module; "
+            f"compile_cuda_module({str(compiled)!r}, {int(arch)}, {bool(ptx)}, {int(index)})")
     return f"{'PTX' if ptx else 'CUBIN'} (sm_{arch}) of {name}", [sys.executable, "-c", code], _env(cache)
 
 
@@ -119,9 +116,10 @@ def build(out: str | os.PathLike, cpu: bool = True, ptx_arch: int | None = PTX_A
         names = [m.name.rsplit(".", 1)[-1] for m in cuda_modules(wp)] if targets else []
         jobs = [_cuda_job(work / f"cuda_{arch}_{ptx}_{i}", compiled, arch, ptx, i, name)
                 for i, name in enumerate(names) for arch, ptx in targets]
+        workers = workers or os.cpu_count() or 1
         if cpu:  # (after the longest CUDA compiles have started)
-            jobs.insert(min(len(jobs), max(1, workers or os.cpu_count() or 1)), _cpu_job(work / "cache"))
-        run_jobs(jobs, workers or os.cpu_count() or 1, log)
+            jobs.insert(min(len(jobs), max(1, workers)), _cpu_job(work / "cache"))
+        run_jobs(jobs, workers, log)
         staged = work / "out"
         staged.mkdir()
         files = {}

@@ -301,7 +301,6 @@ def lattice_sample(sd: SceneData, b: int, p: wp.vec3):
     return region_sample(b, G, d, j)
 
 
-
 @wp.kernel
 def mesh_lattice_kernel(sd: SceneData, blob: int, blocks: wp.array(dtype=wp.vec3i), origin: wp.vec3, h: float,
                         first: int, values: wp.array(dtype=float), owners: wp.array(dtype=int)):
